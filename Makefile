@@ -1,0 +1,60 @@
+# hairbooth: set-up, demo and tests on a fresh Debian 12 machine (run as root, or with sudo available).
+# Every target bootstraps what it needs and skips what is already there.
+
+SHELL := /bin/bash
+.SHELLFLAGS := -euo pipefail -c
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMPS := .make
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+DEMO_OUT ?= out/demo
+
+.PHONY: help setup demo test test-fast lint bench clean
+
+help:
+	@echo "make demo   - set up, then run the main job (prints where its outputs are)"
+	@echo "make test   - set up, then lint, layering check and the whole test suite"
+	@echo "make test-fast / lint / bench / clean"
+
+# Debian packages: listed in packages-apt.txt; apt-get runs only when one is missing.
+$(STAMPS)/apt: packages-apt.txt
+	@mkdir -p $(STAMPS)
+	@missing=$$(for p in $$(grep -v '^#' packages-apt.txt); do \
+	    dpkg-query -W -f='$${Status}\n' "$$p" 2>/dev/null | grep -q 'install ok installed' || echo "$$p"; done); \
+	if [ -n "$$missing" ]; then \
+	    echo "installing Debian packages:" $$missing; \
+	    $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get update -qq; \
+	    $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing; \
+	fi
+	@touch $@
+
+# The virtual environment with pinned versions (requirements.lock) and the project in editable mode.
+$(STAMPS)/venv: $(STAMPS)/apt requirements.lock pyproject.toml
+	@[ -x $(BIN)/python ] || $(PYTHON) -m venv $(VENV)
+	@$(BIN)/python -m pip install -q --disable-pip-version-check -r requirements.lock
+	@$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@touch $@
+
+setup: $(STAMPS)/venv
+
+demo: setup
+	$(BIN)/hairbooth demo --out $(DEMO_OUT)
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/lint-imports
+
+test: lint
+	$(BIN)/python -m pytest -q
+
+test-fast: lint
+	$(BIN)/python -m pytest -q -m "not slow"
+
+bench: setup
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
+
+clean:
+	rm -rf $(STAMPS) out .pytest_cache .ruff_cache

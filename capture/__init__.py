@@ -1,0 +1,1 @@
+"""capture: the daemon (shot orchestration, shoot store, pipeline queue, HTTP API)."""

@@ -1,0 +1,180 @@
+"""Accuracy metrics of a reconstructed hairstyle against ground truth.
+
+Strand-level precision / recall / F1 as the strand-reconstruction literature computes them: both sets
+are resampled at ``spacing`` (~1 mm) and every sample carries its unit tangent. A sample of one set is
+*matched* when a sample of the other set lies within ``d`` mm and their tangents differ by at most ``a``
+degrees, sign-free (a line has no direction). Precision is the matched share of result samples, recall
+the matched share of truth samples, F1 their harmonic mean. Reported at (2 mm, 20°), (3 mm, 30°) and
+(4 mm, 40°).
+
+How "a sample within d" is searched: for each query sample the ``k`` nearest samples of the other set
+(``k = 12`` by default, KD-tree, up to the largest ``d``) are examined and the sample is matched if any
+of them passes both tests. Among k nearest samples at 1 mm spacing, dense hair always has a near
+parallel neighbour when one exists; the estimate can only err low (a parallel sample beyond the
+12th-nearest is missed), never high. For very large sets the query side is a seeded random subset of
+at most ``max_queries`` samples (the KD-tree always holds the whole other set): at the default of
+300,000 the standard error of each share is below 0.001; the report says when it subsampled.
+
+Also: point-cloud accuracy (result → truth distances) and completeness (truth → result), median and
+90th percentile in mm; the strand-length histogram distance (1-D earth mover's distance between the
+length distributions, mm, and the L1 distance of their normalized 10 mm histograms); and the share of
+result strands whose root lies within 5 mm of a given scalp surface.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import wasserstein_distance
+
+from hairfit.errors import ParameterError
+from hairfit.mesh import TriangleMesh, surface_distance
+from hairfit.strands import StrandSet
+
+__all__ = ["DEFAULT_THRESHOLDS", "EvalConfig", "evaluate", "format_report", "match_fraction"]
+
+log = logging.getLogger(__name__)
+
+#: (distance mm, angle degrees) pairs reported by default.
+DEFAULT_THRESHOLDS: tuple[tuple[float, float], ...] = ((2.0, 20.0), (3.0, 30.0), (4.0, 40.0))
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Options of :func:`evaluate`.
+
+    Attributes:
+        spacing: resampling step for both sets, mm.
+        thresholds: (distance mm, angle degrees) pairs.
+        neighbours: samples of the other set examined per query sample.
+        max_queries: at most this many query samples per direction (seeded subset beyond).
+        root_tolerance: a root "lies on the scalp" within this many mm.
+        seed: seed of the query subset.
+        workers: threads for KD-tree queries (-1: all cores).
+    """
+
+    spacing: float = 1.0
+    thresholds: tuple[tuple[float, float], ...] = DEFAULT_THRESHOLDS
+    neighbours: int = 12
+    max_queries: int = 300_000
+    root_tolerance: float = 5.0
+    seed: int = 0
+    workers: int = -1
+    histogram_bin: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (self.spacing > 0 and np.isfinite(self.spacing)):
+            raise ParameterError(f"spacing must be a positive number of mm, got {self.spacing}")
+        if not self.thresholds or any(not (d > 0 and 0 < a <= 90) for d, a in self.thresholds):
+            raise ParameterError("thresholds need distances > 0 mm and angles in (0, 90] degrees")
+        if self.neighbours < 1 or self.max_queries < 1:
+            raise ParameterError("neighbours and max_queries must be >= 1")
+
+
+@dataclass
+class _Samples:
+    points: np.ndarray  # (M, 3) float64
+    tangents: np.ndarray  # (M, 3) float64 unit (zero for bare roots)
+    tree: cKDTree = field(repr=False)
+
+
+def _samples(strands: StrandSet, spacing: float) -> _Samples:
+    multi = strands.select(strands.counts >= 2)
+    dense = multi.resample(spacing=spacing) if multi.n_strands else multi
+    pts = dense.points.astype(np.float64)
+    return _Samples(pts, dense.tangents().astype(np.float64), cKDTree(pts, balanced_tree=False, compact_nodes=False))
+
+
+def match_fraction(query: _Samples, ref: _Samples, thresholds: tuple[tuple[float, float], ...], *, neighbours: int,
+                   max_queries: int, rng: np.random.Generator, workers: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Share of ``query`` samples matched in ``ref`` per threshold, the nearest distances, and the query count used."""
+    m = len(query.points)
+    if m == 0 or len(ref.points) == 0:
+        return np.zeros(len(thresholds)), np.full(m, np.inf), m
+    idx = np.sort(rng.choice(m, size=max_queries, replace=False)) if m > max_queries else np.arange(m)
+    k = min(neighbours, len(ref.points))
+    dist, nb = ref.tree.query(query.points[idx], k=k, workers=workers)
+    dist = dist.reshape(len(idx), k)
+    nb = nb.reshape(len(idx), k)
+    cos = np.abs(np.einsum("qj,qkj->qk", query.tangents[idx], ref.tangents[nb]))
+    fractions = np.empty(len(thresholds))
+    for i, (d, a) in enumerate(thresholds):
+        ok = (dist <= d) & (cos >= np.cos(np.radians(a)) - 1e-9)
+        fractions[i] = ok.any(axis=1).mean()
+    return fractions, dist[:, 0], len(idx)
+
+
+def _key(d: float, a: float) -> str:
+    return f"{d:g}mm/{a:g}deg"
+
+
+def evaluate(result: StrandSet, truth: StrandSet, *, scalp: TriangleMesh | None = None,
+             config: EvalConfig | None = None) -> dict[str, float | int | str]:
+    """Compare ``result`` with ``truth``; returns a flat dict (keys like ``"f1@3mm/30deg"``)."""
+    cfg = config or EvalConfig()
+    rng = np.random.default_rng(cfg.seed)
+    res = _samples(result, cfg.spacing)
+    tru = _samples(truth, cfg.spacing)
+    prec, d_res, n_rq = match_fraction(res, tru, cfg.thresholds, neighbours=cfg.neighbours,
+                                       max_queries=cfg.max_queries, rng=rng, workers=cfg.workers)
+    rec, d_tru, n_tq = match_fraction(tru, res, cfg.thresholds, neighbours=cfg.neighbours,
+                                      max_queries=cfg.max_queries, rng=rng, workers=cfg.workers)
+    out: dict[str, float | int | str] = {
+        "result_strands": result.n_strands, "truth_strands": truth.n_strands,
+        "result_samples": len(res.points), "truth_samples": len(tru.points),
+        "result_samples_queried": n_rq, "truth_samples_queried": n_tq,
+        "spacing_mm": cfg.spacing,
+    }  # fmt: skip
+    for (d, a), p, r in zip(cfg.thresholds, prec, rec, strict=True):
+        f1 = 0.0 if p + r == 0 else 2 * p * r / (p + r)
+        out[f"precision@{_key(d, a)}"] = float(p)
+        out[f"recall@{_key(d, a)}"] = float(r)
+        out[f"f1@{_key(d, a)}"] = float(f1)
+    for name, dist in (("accuracy", d_res), ("completeness", d_tru)):
+        finite = dist[np.isfinite(dist)]
+        out[f"{name}_median_mm"] = float(np.median(finite)) if finite.size else float("inf")
+        out[f"{name}_p90_mm"] = float(np.percentile(finite, 90)) if finite.size else float("inf")
+    lr, lt = result.lengths(), truth.lengths()
+    out["length_mean_result_mm"] = float(lr.mean()) if lr.size else 0.0
+    out["length_mean_truth_mm"] = float(lt.mean()) if lt.size else 0.0
+    if lr.size and lt.size:
+        out["length_emd_mm"] = float(wasserstein_distance(lr, lt))
+        top = max(lr.max(), lt.max()) + cfg.histogram_bin
+        bins = np.arange(0.0, top + cfg.histogram_bin, cfg.histogram_bin)
+        hr = np.histogram(lr, bins)[0] / lr.size
+        ht = np.histogram(lt, bins)[0] / lt.size
+        out["length_hist_l1"] = float(np.abs(hr - ht).sum())
+    if scalp is not None and result.n_strands:
+        d = surface_distance(scalp, result.roots)
+        out[f"roots_on_scalp@{cfg.root_tolerance:g}mm"] = float((d <= cfg.root_tolerance).mean())
+        out["root_scalp_distance_median_mm"] = float(np.median(d))
+    return out
+
+
+def format_report(metrics: dict[str, float | int | str]) -> str:
+    """A readable table of :func:`evaluate`'s output."""
+    lines = [f"result {metrics['result_strands']} strands ({metrics['result_samples']} samples) vs "
+             f"truth {metrics['truth_strands']} strands ({metrics['truth_samples']} samples), "
+             f"resampled at {metrics['spacing_mm']} mm"]
+    subsampled = (metrics["result_samples_queried"], metrics["truth_samples_queried"]) != (
+        metrics["result_samples"], metrics["truth_samples"])
+    if subsampled:
+        lines.append(f"(estimated from {metrics['result_samples_queried']} / {metrics['truth_samples_queried']} query samples)")
+    keys = [k[len("f1@"):] for k in metrics if k.startswith("f1@")]
+    lines.append(f"{'threshold':>14} {'precision':>10} {'recall':>10} {'F1':>10}")
+    for k in keys:
+        lines.append(f"{k:>14} {metrics['precision@' + k]:10.4f} {metrics['recall@' + k]:10.4f} {metrics['f1@' + k]:10.4f}")
+    lines.append(f"accuracy      median {metrics['accuracy_median_mm']:.3f} mm   p90 {metrics['accuracy_p90_mm']:.3f} mm")
+    lines.append(f"completeness  median {metrics['completeness_median_mm']:.3f} mm   p90 {metrics['completeness_p90_mm']:.3f} mm")
+    if "length_emd_mm" in metrics:
+        lines.append(f"strand length mean {metrics['length_mean_result_mm']:.1f} mm "
+                     f"(truth {metrics['length_mean_truth_mm']:.1f}); "
+                     f"EMD {metrics['length_emd_mm']:.2f} mm; histogram L1 {metrics['length_hist_l1']:.3f}")
+    for k, v in metrics.items():
+        if k.startswith("roots_on_scalp@"):
+            lines.append(f"roots on scalp within {k.split('@')[1]}: {100 * float(v):.1f} % "
+                         f"(median distance {metrics['root_scalp_distance_median_mm']:.2f} mm)")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""recon: calibration, segmentation, orientation, point cloud and cover strands (images -> oriented cloud)."""

@@ -1,0 +1,1 @@
+"""One module per hairbooth subcommand group; each exposes ``register(subparsers)``."""

@@ -1,0 +1,34 @@
+"""``hairbooth eval RESULT --truth TRUTH [--scalp MESH] [--json]``: strand accuracy metrics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from hairfit.formats import read_strands
+from hairfit.mesh import read_mesh
+from hairfit.metrics import EvalConfig, evaluate, format_report
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="precision/recall/F1 of a hairstyle against ground truth",
+                       description="Strand-level precision, recall and F1 at (2 mm, 20°), (3 mm, 30°), (4 mm, 40°), "
+                                   "cloud accuracy/completeness, strand-length distance and roots on the scalp.")
+    p.add_argument("result", type=Path, help="reconstructed hair file")
+    p.add_argument("--truth", type=Path, required=True, help="ground-truth hair file")
+    p.add_argument("--scalp", type=Path, help="scalp (or head) mesh, .ply/.obj, for the roots-on-scalp share")
+    p.add_argument("--spacing", type=float, default=1.0, help="resampling step, mm (default 1)")
+    p.add_argument("--max-queries", type=int, default=300_000, help="query samples per direction before subsampling")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = EvalConfig(spacing=args.spacing, max_queries=args.max_queries)
+    result = read_strands(args.result)
+    truth = read_strands(args.truth)
+    scalp = read_mesh(args.scalp) if args.scalp else None
+    metrics = evaluate(result, truth, scalp=scalp, config=cfg)
+    print(json.dumps(metrics, indent=2) if args.json else format_report(metrics))
+    return 0
