@@ -1,0 +1,450 @@
+"""Voting fitting of example strands to cover strands (Hu et al. 2014, §5).
+
+For every cover strand ``S_c`` the nearest scalp point is found and ``roots_per_strand`` potential roots
+are drawn on the scalp within ``root_radius`` of it. For each potential root the root is attached to the
+cover strand as one extra sample, and point-to-point ICP (Besl & McKay) aligns every example strand
+``S_e`` to it for ``icp_iterations`` iterations, minimizing Eq. 3::
+
+    E(S_c, T(S_e)) = Σ_i |p(s_c,i) − T(p(s_e,i))|²      (s_e,i: the example sample closest to s_c,i)
+
+A fit is a *vote* when Eq. 4 holds: ``E ≤ T_E · n(S_c)``.
+
+**Units of Eq. 4, as we read the paper.** ``E`` is a sum of squared distances (mm²) and ``n(S_c)`` a count,
+so ``T_E`` has units of mm²; the paper states "T_E = 10 mm" and calls it "the tolerance of average
+matching error". We take it literally as a bound on the *mean squared* sample distance:
+``T_E = 10`` (mm²), i.e. an RMS distance of about 3.2 mm between cover samples and the example.
+Reading it as a mean distance of 10 mm (``T_E = 100 mm²``) makes clusters swallow neighbouring wisps;
+:func:`threshold_sensitivity` reports the vote and cluster counts over a range of ``T_E`` so the choice
+can be checked on any input.
+
+A vote is a point of the 7-D transformation space ``(t_x, t_y, t_z, 10·r_x, 10·r_y, 10·r_z, 100·I)``
+(translation mm, Euler angles radians ×10, example index ×100). The density of Eq. 5 is
+``ρ(T) = C(T) Σ_i K(|T − T_i| / σ)`` with the Epanechnikov kernel ``K(x) = 1 − x²`` (x < 1), ``σ = 5``, and
+``C(T)`` the number of example samples matched by a cover sample. Mean-shift with that kernel moves a
+point to the mean of the votes within ``σ``. Clusters are extracted one at a time: the densest mode's
+example is transformed by its ``T``, every unclaimed cover strand meeting Eq. 4 against it joins the
+cluster, their votes are removed, and the search repeats until no votes are left or ``max_clusters``
+are found.
+
+Rotations act about the world origin (the head centre), which is also the centre of the spherical
+boundary the examples were simulated on; so examples on the same latitude differ by a rotation about
++y with a small translation, which keeps votes of one wisp close in the transformation space.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from hairfit.errors import ParameterError
+from hairfit.strands import StrandSet
+
+__all__ = ["Cluster", "FitConfig", "FitResult", "draw_potential_roots", "fit_votes", "threshold_sensitivity"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Parameters of the voting fitting (paper values by default).
+
+    Attributes:
+        threshold: ``T_E`` of Eq. 4, mm² (mean squared distance per cover sample; see the module docstring).
+        sigma: kernel radius of Eq. 5 in the transformation space.
+        rotation_scale: weight of the Euler angles (radians) in the transformation space.
+        index_scale: weight of the example index in the transformation space.
+        roots_per_strand: potential roots drawn per cover strand.
+        root_radius: potential roots lie within this distance (mm) of the strand's nearest scalp point.
+        icp_iterations: ICP iterations per (cover strand, root, example) fit.
+        cover_spacing: cover strands are resampled at this step (mm) for fitting.
+        example_spacing: examples are resampled at this step (mm).
+        early_exit: after ``early_exit_iteration`` iterations a fit whose error exceeds ``early_exit``×bound
+            is abandoned (pruning; the benchmark shows its effect on accuracy).
+        max_clusters: stop after this many clusters.
+        min_cluster_strands: a mode that claims fewer cover strands than this ends the search for it.
+        seed: seed of the potential-root draw.
+    """
+
+    threshold: float = 10.0
+    sigma: float = 5.0
+    rotation_scale: float = 10.0
+    index_scale: float = 100.0
+    roots_per_strand: int = 5
+    root_radius: float = 20.0
+    icp_iterations: int = 30
+    cover_spacing: float = 4.0
+    example_spacing: float = 4.0
+    early_exit: float = 4.0
+    early_exit_iteration: int = 8
+    max_clusters: int = 2000
+    min_cluster_strands: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("threshold", "sigma", "rotation_scale", "index_scale", "root_radius", "cover_spacing",
+                     "example_spacing", "early_exit"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ParameterError(f"fitting parameter {name} must be a positive number, got {v}")
+        for name in ("roots_per_strand", "icp_iterations", "max_clusters", "min_cluster_strands", "early_exit_iteration"):
+            if int(getattr(self, name)) < 1:
+                raise ParameterError(f"fitting parameter {name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class Cluster:
+    """One extracted mode: ``example`` index, its transform ``rotation`` (3×3) and ``translation`` (mm),
+    the claimed cover strand indices, the mode's density and ``C(T)``."""
+
+    example: int
+    rotation: np.ndarray
+    translation: np.ndarray
+    strands: np.ndarray
+    density: float
+    matched_samples: int
+
+    def transformed(self, examples: StrandSet) -> np.ndarray:
+        """The cluster's example strand under its transform, ``(n, 3)`` float64 mm."""
+        return examples.strand(self.example).astype(np.float64) @ self.rotation.T + self.translation
+
+
+@dataclass
+class FitResult:
+    clusters: list[Cluster]
+    n_votes: int
+    n_fits: int
+    unclaimed: np.ndarray  # cover strand indices that joined no cluster
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def claimed_fraction(self, n_cover: int) -> float:
+        """Share of the cover strands that joined a cluster."""
+        return 1.0 - self.unclaimed.size / max(n_cover, 1)
+
+
+# --------------------------------------------------------------------------- potential roots
+
+
+def draw_potential_roots(cover: StrandSet, scalp_points: np.ndarray, *, k: int, radius: float,
+                         rng: np.random.Generator) -> np.ndarray:
+    """``(S, k, 3)`` potential roots: scalp samples within ``radius`` of each strand's nearest scalp point.
+
+    ``scalp_points`` is a dense ``(M, 3)`` sampling of the scalp surface (mm). Where fewer than ``k``
+    scalp samples lie within the radius, samples repeat.
+    """
+    scalp_points = np.asarray(scalp_points, dtype=np.float64)
+    tree = cKDTree(scalp_points)
+    d, nearest = tree.query(cover.points.astype(np.float64))
+    sid = cover.strand_index
+    order = np.lexsort((d, sid))  # per strand, closest point first
+    first = order[np.searchsorted(sid[order], np.arange(cover.n_strands))]
+    anchor = scalp_points[nearest[first]]
+    # k random scalp samples in the disc: draw among the 64 nearest scalp samples within the radius
+    kk = min(64, len(scalp_points))
+    dd, nb_idx = tree.query(anchor, k=kk)
+    dd = dd.reshape(len(anchor), kk)
+    nb_idx = nb_idx.reshape(len(anchor), kk)
+    valid = dd <= radius
+    valid[:, 0] = True  # the anchor itself always qualifies
+    counts = valid.sum(axis=1)
+    pick = (rng.random((len(anchor), k)) * counts[:, None]).astype(np.int64)
+    # valid entries are a prefix (sorted by distance), so the pick-th valid one is column pick
+    return scalp_points[nb_idx[np.arange(len(anchor))[:, None], pick]]
+
+
+# --------------------------------------------------------------------------- ICP kernel
+
+
+@nb.njit(cache=True, nogil=True)
+def _kabsch(src: np.ndarray, dst: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    cs = np.zeros(3)
+    cd = np.zeros(3)
+    for i in range(n):
+        cs += src[i]
+        cd += dst[i]
+    cs /= n
+    cd /= n
+    h = np.zeros((3, 3))
+    for i in range(n):
+        for a in range(3):
+            for b in range(3):
+                h[a, b] += (src[i, a] - cs[a]) * (dst[i, b] - cd[b])
+    u, _s, vt = np.linalg.svd(h)
+    d = np.linalg.det(vt.T @ u.T)
+    fix = np.eye(3)
+    fix[2, 2] = 1.0 if d >= 0 else -1.0
+    r = vt.T @ fix @ u.T
+    t = cd - r @ cs
+    return r, t
+
+
+@nb.njit(cache=True, parallel=True)
+def _icp_all(c_pts, c_off, roots, e_pts, e_off, e_azimuth, e_length, n_iter, bound_per_sample, early_factor, early_iter):
+    """ICP of every example against every (cover strand, potential root).
+
+    Returns per fit (S*K*E rows): error E (inf when abandoned or not attempted), rotation (9), translation (3)
+    and the number of distinct example samples matched.
+    """
+    n_c = c_off.size - 1
+    n_k = roots.shape[1]
+    n_e = e_off.size - 1
+    total = n_c * n_k * n_e
+    err = np.full(total, np.inf)
+    rot = np.zeros((total, 9), dtype=np.float32)
+    trans = np.zeros((total, 3), dtype=np.float32)
+    matched = np.zeros(total, dtype=np.int32)
+    for ci in nb.prange(n_c):
+        a, b = c_off[ci], c_off[ci + 1]
+        m = b - a + 1
+        target = np.empty((m, 3))
+        target[: m - 1] = c_pts[a:b]
+        for kk in range(n_k):
+            root = roots[ci, kk]
+            target[m - 1] = root
+            # extent of the cover strand from the root: the example must be at least this long
+            ext = 0.0
+            for i in range(m - 1):
+                dx = target[i, 0] - root[0]
+                dy = target[i, 1] - root[1]
+                dz = target[i, 2] - root[2]
+                ext = max(ext, np.sqrt(dx * dx + dy * dy + dz * dz))
+            az_root = np.arctan2(root[0], root[2])
+            bound = bound_per_sample * (m - 1)
+            for ei in range(n_e):
+                row = (ci * n_k + kk) * n_e + ei
+                if e_length[ei] < 0.8 * ext:
+                    continue
+                ea, eb = e_off[ei], e_off[ei + 1]
+                ne = eb - ea
+                src = e_pts[ea:eb]
+                # initial guess: turn the example about +y to the root's azimuth, then move its sample
+                # nearest to the root onto the root
+                th = az_root - e_azimuth[ei]
+                c, s = np.cos(th), np.sin(th)
+                r = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+                best = 1e30
+                t = np.zeros(3)
+                for j in range(ne):
+                    px = r[0, 0] * src[j, 0] + r[0, 2] * src[j, 2]
+                    py = src[j, 1]
+                    pz = r[2, 0] * src[j, 0] + r[2, 2] * src[j, 2]
+                    d = (px - root[0]) ** 2 + (py - root[1]) ** 2 + (pz - root[2]) ** 2
+                    if d < best:
+                        best = d
+                        t[0] = root[0] - px
+                        t[1] = root[1] - py
+                        t[2] = root[2] - pz
+                moved = np.empty((ne, 3))
+                pairs = np.empty((m, 3))
+                corr = np.empty(m, dtype=np.int64)
+                e_val = np.inf
+                for it in range(n_iter):
+                    for j in range(ne):
+                        for u in range(3):
+                            moved[j, u] = r[u, 0] * src[j, 0] + r[u, 1] * src[j, 1] + r[u, 2] * src[j, 2] + t[u]
+                    e_val = 0.0
+                    for i in range(m):
+                        bd = 1e30
+                        bj = 0
+                        for j in range(ne):
+                            d = ((moved[j, 0] - target[i, 0]) ** 2 + (moved[j, 1] - target[i, 1]) ** 2
+                                 + (moved[j, 2] - target[i, 2]) ** 2)
+                            if d < bd:
+                                bd = d
+                                bj = j
+                        corr[i] = bj
+                        pairs[i] = src[bj]
+                        if i < m - 1:
+                            e_val += bd
+                    if it == early_iter and e_val > early_factor * bound:
+                        break
+                    if it == n_iter - 1:
+                        break
+                    r, t = _kabsch(pairs, target, m)
+                if e_val <= bound:
+                    err[row] = e_val
+                    for u in range(3):
+                        for v in range(3):
+                            rot[row, 3 * u + v] = r[u, v]
+                        trans[row, u] = t[u]
+                    seen = np.zeros(ne, dtype=np.bool_)
+                    cnt = 0
+                    for i in range(m - 1):
+                        if not seen[corr[i]]:
+                            seen[corr[i]] = True
+                            cnt += 1
+                    matched[row] = cnt
+    return err, rot, trans, matched
+
+
+# --------------------------------------------------------------------------- voting and clustering
+
+
+def _example_azimuth(examples: StrandSet) -> np.ndarray:
+    """Azimuth (about +y, from +z toward +x) of each example's overall horizontal heading."""
+    d = examples.tips.astype(np.float64) - examples.roots.astype(np.float64)
+    return np.arctan2(d[:, 0], d[:, 2])
+
+
+def _strand_errors(cover: StrandSet, curve: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Eq. 3 without re-fitting: Σ over each candidate strand's samples of the squared distance to ``curve``."""
+    tree = cKDTree(curve)
+    sub = cover.select(candidates)
+    d, _ = tree.query(sub.points.astype(np.float64))
+    out = np.zeros(sub.n_strands)
+    np.add.at(out, sub.strand_index, d * d)
+    return out
+
+
+def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,
+              config: FitConfig | None = None) -> FitResult:
+    """Cluster ``cover`` strands by voting for transformed ``examples`` (§5).
+
+    Args:
+        cover: cover strands (mm, world frame).
+        examples: example strands of one or more databases, simulated about the origin (mm).
+        scalp_points: ``(M, 3)`` dense samples of the scalp surface, mm.
+    """
+    cfg = config or FitConfig()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    c_rs = cover.resample(spacing=cfg.cover_spacing)
+    e_rs = examples.resample(spacing=cfg.example_spacing)
+    roots = draw_potential_roots(c_rs, scalp_points, k=cfg.roots_per_strand, radius=cfg.root_radius, rng=rng)
+    timings["roots_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    err, rot, trans, matched = _icp_all(
+        c_rs.points.astype(np.float64), c_rs.offsets, roots, e_rs.points.astype(np.float64), e_rs.offsets,
+        _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, cfg.early_exit,
+        cfg.early_exit_iteration)
+    timings["icp_s"] = time.perf_counter() - t0
+    n_fits = err.size
+
+    t0 = time.perf_counter()
+    ok = np.flatnonzero(np.isfinite(err))
+    n_k, n_e = cfg.roots_per_strand, examples.n_strands
+    vote_strand = ok // (n_k * n_e)
+    vote_example = ok % n_e
+    euler = Rotation.from_matrix(rot[ok].reshape(-1, 3, 3).astype(np.float64)).as_euler("xyz") if ok.size else np.zeros((0, 3))
+    space = np.concatenate([trans[ok].astype(np.float64), cfg.rotation_scale * euler,
+                            cfg.index_scale * vote_example[:, None].astype(np.float64)], axis=1)
+    clusters, claimed = _extract_clusters(space, vote_strand, vote_example, matched[ok], c_rs, e_rs, cfg)
+    timings["clustering_s"] = time.perf_counter() - t0
+    unclaimed = np.flatnonzero(~claimed)
+    log.info("voting fit: %d fits, %d votes, %d clusters, %d of %d cover strands unclaimed",
+             n_fits, ok.size, len(clusters), unclaimed.size, cover.n_strands)
+    return FitResult(clusters, int(ok.size), int(n_fits), unclaimed, timings)
+
+
+def _ball_pairs(tree: cKDTree, pts: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """(query row, vote index) of every vote within ``sigma`` of each query point, flat."""
+    groups = tree.query_ball_point(pts, sigma, return_sorted=False)
+    lens = np.fromiter((len(g) for g in groups), dtype=np.int64, count=len(groups))
+    flat = np.fromiter((j for g in groups for j in g), dtype=np.int64, count=int(lens.sum()))
+    return np.repeat(np.arange(len(pts)), lens), flat
+
+
+def _mean_shift(space: np.ndarray, start: np.ndarray, sigma: float, *, iterations: int = 30) -> np.ndarray:
+    """Move each start point to the mean of the votes within ``sigma`` until it settles.
+
+    With the Epanechnikov kernel of Eq. 6 the mean-shift step is the plain mean of the votes inside the
+    kernel radius (Comaniciu & Meer 2002).
+    """
+    tree = cKDTree(space)
+    pts = start.astype(np.float64).copy()
+    for _ in range(iterations):
+        rows, idx = _ball_pairs(tree, pts, sigma)
+        sums = np.zeros_like(pts)
+        np.add.at(sums, rows, space[idx])
+        cnt = np.bincount(rows, minlength=len(pts))[:, None]
+        new = np.where(cnt > 0, sums / np.maximum(cnt, 1), pts)
+        if np.abs(new - pts).max(initial=0.0) < 1e-3:
+            return new
+        pts = new
+    return pts
+
+
+def _density(space: np.ndarray, modes: np.ndarray, sigma: float) -> np.ndarray:
+    """Kernel sum of Eq. 5 (without C(T)) at each mode."""
+    if len(space) == 0:
+        return np.zeros(len(modes))
+    rows, idx = _ball_pairs(cKDTree(space), modes, sigma)
+    x2 = np.sum((space[idx] - modes[rows]) ** 2, axis=1) / sigma**2
+    return np.bincount(rows, weights=np.maximum(1.0 - x2, 0.0), minlength=len(modes))
+
+
+def _matched_count(curve: np.ndarray, cover_tree: cKDTree, radius: float) -> int:
+    """C(T): example samples (of the transformed example ``curve``) with a cover sample within ``radius``."""
+    d, _ = cover_tree.query(curve, distance_upper_bound=radius)
+    return int(np.isfinite(d).sum())
+
+
+def _extract_clusters(space, vote_strand, vote_example, vote_matched, cover: StrandSet, examples: StrandSet,
+                      cfg: FitConfig) -> tuple[list[Cluster], np.ndarray]:
+    claimed = np.zeros(cover.n_strands, dtype=bool)
+    clusters: list[Cluster] = []
+    if len(space) == 0:
+        return clusters, claimed
+    cover_tree = cKDTree(cover.points.astype(np.float64))
+    match_radius = float(np.sqrt(cfg.threshold))
+    active = np.ones(len(space), dtype=bool)
+    # modes: mean-shift from every vote, merged when closer than sigma / 2
+    modes = _mean_shift(space, space, cfg.sigma)
+    modes = np.unique(np.round(modes / (cfg.sigma / 2)), axis=0, return_index=True)[1]
+    modes = _mean_shift(space, space[np.sort(modes)], cfg.sigma)
+    while active.any() and len(clusters) < cfg.max_clusters and len(modes):
+        live = space[active]
+        dens = _density(live, modes, cfg.sigma)
+        if dens.max() <= 0:
+            break
+        # C(T) scales the density: evaluate it for the few densest kernel sums only (it never exceeds the
+        # example's sample count, so a mode far behind in kernel sum cannot win)
+        order = np.argsort(-dens)[:32]
+        scores = []
+        params = []
+        for i in order:
+            if dens[i] <= 0:
+                continue
+            mode = _mean_shift(live, modes[i : i + 1], cfg.sigma)[0]
+            ex = int(np.clip(np.rint(mode[6] / cfg.index_scale), 0, examples.n_strands - 1))
+            rmat = Rotation.from_euler("xyz", mode[3:6] / cfg.rotation_scale).as_matrix()
+            curve = examples.strand(ex).astype(np.float64) @ rmat.T + mode[:3]
+            c_t = _matched_count(curve, cover_tree, match_radius)
+            scores.append(c_t * _density(live, mode[None], cfg.sigma)[0])
+            params.append((i, mode, ex, rmat, curve, c_t))
+        if not scores:
+            break
+        best = int(np.argmax(scores))
+        i, mode, ex, rmat, curve, c_t = params[best]
+        candidates = np.flatnonzero(~claimed)
+        errors = _strand_errors(cover, curve, candidates)
+        members = candidates[errors <= cfg.threshold * cover.counts[candidates]]
+        if members.size < cfg.min_cluster_strands:
+            modes = np.delete(modes, i, axis=0)
+            continue
+        clusters.append(Cluster(ex, rmat, mode[:3].copy(), members, float(scores[best]), c_t))
+        claimed[members] = True
+        active &= ~np.isin(vote_strand, members)
+        modes = np.delete(modes, i, axis=0)
+    return clusters, claimed
+
+
+def threshold_sensitivity(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,
+                          thresholds: tuple[float, ...] = (2.5, 5.0, 10.0, 20.0, 40.0, 100.0),
+                          config: FitConfig | None = None) -> list[dict[str, float]]:
+    """Votes, clusters and unclaimed strands for each ``T_E`` (mm²): the sensitivity of the unit reading."""
+    base = config or FitConfig()
+    rows = []
+    for te in thresholds:
+        cfg = FitConfig(**{**base.__dict__, "threshold": te})
+        res = fit_votes(cover, examples, scalp_points, config=cfg)
+        rows.append({"threshold_mm2": te, "rms_mm": float(np.sqrt(te)), "votes": res.n_votes,
+                     "clusters": len(res.clusters), "unclaimed": int(res.unclaimed.size)})
+    return rows

@@ -1,0 +1,110 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hairfit.errors import ParameterError
+from hairfit.fitting import FitConfig, draw_potential_roots, fit_votes
+from hairfit.strands import StrandSet
+
+R = 95.0
+
+
+def _draped(length: float) -> np.ndarray:
+    """Over the top of the sphere toward +z, then straight down."""
+    s = np.linspace(0, length, 120)
+    ang = np.minimum(s / R, np.pi / 2)
+    down = np.maximum(s - R * np.pi / 2, 0)
+    return np.stack([0 * s, R * np.cos(ang) - down, R * np.sin(ang)], axis=1)
+
+
+def _curly(length: float) -> np.ndarray:
+    """A ringlet hanging from the side of the sphere at +z: helix of radius 12 mm about a vertical axis."""
+    s = np.linspace(0, length, 240)
+    turns = s / 20.0
+    return np.stack([12 * np.sin(turns), R * 0.2 - s * 0.8, R + 14 + 12 * np.cos(turns)], axis=1)
+
+
+def _scalp(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=(30000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return v[v[:, 1] > -0.3] * R
+
+
+def _wisp(curve: np.ndarray, azimuth: float, rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    rot = Rotation.from_euler("y", azimuth).as_matrix()
+    base = curve @ rot.T
+    out = []
+    for _ in range(n):
+        a = int(rng.integers(10, 60))
+        b = a + int(rng.integers(25, 50))
+        out.append(base[a:b] + rng.normal(scale=0.4, size=(b - a, 3)) + rng.normal(scale=0.8, size=3))
+    return out
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(3)
+    examples = StrandSet.from_list([_draped(300), _curly(300), _draped(150)])
+    straight = _wisp(_draped(300), 0.9, rng, 12)
+    curly = _wisp(_curly(300), -1.2, rng, 12)
+    cover = StrandSet.from_list(straight + curly)
+    labels = np.array([0] * 12 + [1] * 12)
+    return examples, cover, labels, _scalp(rng)
+
+
+def test_clusters_separate_wisps_and_pick_the_right_example(scene) -> None:
+    examples, cover, labels, scalp = scene
+    res = fit_votes(cover, examples, scalp)
+    assert res.n_votes > 0 and len(res.clusters) >= 2
+    top = sorted(res.clusters, key=lambda c: -len(c.strands))[:2]
+    for cluster in top:
+        own = labels[cluster.strands]
+        purity = np.bincount(own, minlength=2).max() / own.size
+        assert purity >= 0.9, own
+        # the curly wisp is explained by the curly example, the straight one by a draped example
+        majority = np.bincount(own).argmax()
+        assert (cluster.example == 1) == (majority == 1)
+    assert {np.bincount(labels[c.strands]).argmax() for c in top} == {0, 1}
+
+
+def test_cluster_transform_brings_example_onto_its_strands(scene) -> None:
+    examples, cover, _, scalp = scene
+    res = fit_votes(cover, examples, scalp)
+    best = max(res.clusters, key=lambda c: len(c.strands))
+    curve = best.transformed(examples)
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(curve).query(cover.select(best.strands).points)
+    assert np.sqrt(np.mean(d**2)) <= np.sqrt(FitConfig().threshold) + 1e-6  # Eq. 4 holds for the members
+
+
+def test_tight_threshold_gives_fewer_votes(scene) -> None:
+    examples, cover, _, scalp = scene
+    loose = fit_votes(cover, examples, scalp, config=FitConfig(threshold=20.0))
+    tight = fit_votes(cover, examples, scalp, config=FitConfig(threshold=0.05))
+    assert tight.n_votes < loose.n_votes
+    assert tight.unclaimed.size > loose.unclaimed.size
+
+
+def test_potential_roots_lie_on_scalp_near_strand(scene) -> None:
+    _, cover, _, scalp = scene
+    roots = draw_potential_roots(cover, scalp, k=5, radius=20.0, rng=np.random.default_rng(0))
+    assert roots.shape == (cover.n_strands, 5, 3)
+    np.testing.assert_allclose(np.linalg.norm(roots, axis=2), R, rtol=1e-6)
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(scalp).query(cover.points)[1]
+    sid = cover.strand_index
+    for i in range(cover.n_strands):  # few strands: the check itself may loop
+        dmin = np.linalg.norm(cover.points[sid == i][:, None] - scalp[near[sid == i]][None], axis=2).min()
+        anchor_d = np.linalg.norm(cover.points[sid == i][:, None] - roots[i][None], axis=2).min(axis=0)
+        assert (anchor_d <= dmin + 20.0 + 1e-6).all()
+
+
+def test_bad_parameters() -> None:
+    with pytest.raises(ParameterError, match="threshold"):
+        FitConfig(threshold=-1)
+    with pytest.raises(ParameterError, match="roots_per_strand"):
+        FitConfig(roots_per_strand=0)
