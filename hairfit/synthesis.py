@@ -1,0 +1,368 @@
+"""Strand synthesis from fitted clusters (Hu et al. 2014, §6).
+
+For each cluster (a transformed example strand plus the cover strands it claimed):
+
+1. **Correspondence.** Every cover sample is matched to its closest sample of the example, so each
+   cover strand covers the example-index segment ``[i_min, i_max]``.
+2. **Ribbons.** Cover strands whose segments overlap and whose offsets from the example agree within
+   ``ribbon_gap`` mm are grouped (connected components) into ribbons: flat fragments of close, parallel
+   strands. A ribbon's centre is, at every example index of its segment, the example sample plus the
+   mean offset of the ribbon's samples matched there (interpolated along the index where no sample
+   matched), so a ribbon is "resampled" to length ``i_max − i_min + 1`` as in the paper; its width
+   ``w`` is twice the RMS spread of its samples about the centre.
+3. **Subsets.** Ribbons are split into subsets whose segments do not overlap: each subset is a
+   maximum-total-length non-overlapping choice (weighted interval scheduling) over the ribbons not yet
+   used, then topped up with already-used ribbons that still fit, until every ribbon is in one.
+4. **Wisps.** A subset becomes a wisp as long as the example: matched indices take the ribbon centres;
+   each run of unmatched indices is placed by minimizing Eq. 7,
+   ``Σ |(p_i − p_{i+1}) − (p̃_i − p̃_{i+1})|² + α Σ |p_{i−1} − 2 p_i + p_{i+1}|²`` (``p̃`` the example,
+   ``α = 5``), with the run extended by the adjacent ribbon samples as fixed ends — a sparse linear
+   least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``).
+5. **Dense strands.** The requested number of output strands is spread over the wisps in proportion
+   to how many cover strands each explains; each strand keeps a fixed offset inside the wisp's
+   cross-section (a disc of the local width, in a parallel-transport frame), is re-rooted onto the
+   nearest scalp sample (the displacement fading out over ``root_blend`` mm) and pushed out of the head
+   boundary, so every strand starts on the scalp and none enters the head.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import spsolve
+from scipy.spatial import cKDTree
+
+from hairfit.errors import ParameterError
+from hairfit.fitting import Cluster
+from hairfit.strands import StrandSet
+
+__all__ = ["SynthesisConfig", "Wisp", "build_wisps", "solve_gap", "synthesize", "synthesize_strands"]
+
+log = logging.getLogger(__name__)
+
+
+class SignedDistance(Protocol):
+    def signed_distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(d, grad)``: signed distance (mm, < 0 inside) and its gradient."""
+        ...
+
+
+@dataclass(frozen=True)
+class SynthesisConfig:
+    """Parameters of §6 (mm unless stated).
+
+    Attributes:
+        spacing: sample step of examples and wisps.
+        alpha: weight of the smoothness term of Eq. 7.
+        ribbon_gap: strands whose mean offsets from the example differ by less than this join a ribbon.
+        ribbon_overlap: ... and whose example segments overlap by at least this share of the shorter one.
+        min_width / max_width: clamp of the wisp width.
+        n_strands: output strands in total.
+        root_blend: arc length over which re-rooting onto the scalp fades out.
+        clearance: strands are kept at least this far outside the head boundary.
+        seed: seed of the strand offsets.
+    """
+
+    spacing: float = 2.0
+    alpha: float = 5.0
+    ribbon_gap: float = 4.0
+    ribbon_overlap: float = 0.3
+    min_width: float = 2.0
+    max_width: float = 25.0
+    n_strands: int = 40_000
+    root_blend: float = 30.0
+    clearance: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("spacing", "ribbon_gap", "min_width", "max_width", "root_blend"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ParameterError(f"synthesis parameter {name} must be a positive number, got {v}")
+        if not (np.isfinite(self.alpha) and self.alpha >= 0):
+            raise ParameterError(f"synthesis parameter alpha must be >= 0, got {self.alpha}")
+        if int(self.n_strands) < 1:
+            raise ParameterError(f"the number of output strands must be >= 1, got {self.n_strands}")
+
+
+@dataclass
+class Wisp:
+    """A wisp: ``centre (n, 3)`` along the whole example, ``width (n,)`` mm, ``matched (n,)`` bool, and
+    how many cover strands its ribbons hold."""
+
+    centre: np.ndarray
+    width: np.ndarray
+    matched: np.ndarray
+    n_cover: int
+    cluster: int
+
+
+# --------------------------------------------------------------------------- Eq. 7
+
+
+def solve_gap(reference: np.ndarray, before: np.ndarray | None, after: np.ndarray | None, *, alpha: float) -> np.ndarray:
+    """Positions of an unmatched run of ``N`` example samples by Eq. 7.
+
+    Args:
+        reference: ``(N, 3)`` the example's own positions ``p̃`` over the run.
+        before / after: ``(3,)`` fixed positions ``p(s_0)`` / ``p(s_{N+1})`` of the adjacent ribbon samples, or
+            ``None`` where the run reaches the end of the strand.
+
+    The chain is extended by the fixed ends (their reference positions continue the example's first and
+    last steps), both terms of Eq. 7 run over the extended chain, and the normal equations of the sparse
+    least-squares problem are solved directly. With neither end fixed the example itself is returned.
+    """
+    ref = np.asarray(reference, dtype=np.float64)
+    n = len(ref)
+    if before is None and after is None:
+        return ref.copy()
+    first_step = ref[1] - ref[0] if n > 1 else np.zeros(3)
+    last_step = ref[-1] - ref[-2] if n > 1 else np.zeros(3)
+    chain = [ref]
+    if before is not None:
+        chain.insert(0, (ref[0] - first_step)[None])
+    if after is not None:
+        chain.append((ref[-1] + last_step)[None])
+    pref = np.concatenate(chain)
+    m = len(pref)
+    d1 = sp.diags([np.ones(m - 1), -np.ones(m - 1)], [0, 1], shape=(m - 1, m))
+    blocks = [d1]
+    rhs = [d1 @ pref]
+    if m >= 3 and alpha > 0:
+        d2 = sp.diags([np.ones(m - 2), -2 * np.ones(m - 2), np.ones(m - 2)], [0, 1, 2], shape=(m - 2, m)) * np.sqrt(alpha)
+        blocks.append(d2)
+        rhs.append(np.zeros((m - 2, 3)))
+    a = sp.vstack(blocks).tocsc()
+    b = np.concatenate(rhs)
+    unknown = np.arange(m)
+    known_vals = []
+    known_cols = []
+    if before is not None:
+        known_cols.append(0)
+        known_vals.append(np.asarray(before, dtype=np.float64))
+    if after is not None:
+        known_cols.append(m - 1)
+        known_vals.append(np.asarray(after, dtype=np.float64))
+    unknown = np.setdiff1d(unknown, known_cols)
+    b = b - a[:, known_cols] @ np.stack(known_vals)
+    au = a[:, unknown]
+    normal = (au.T @ au).tocsc()
+    return np.asarray(spsolve(normal, au.T @ b)).reshape(n, 3)
+
+
+# --------------------------------------------------------------------------- ribbons, subsets, wisps
+
+
+def _interval_schedule(starts: np.ndarray, ends: np.ndarray, weight: np.ndarray) -> list[int]:
+    """Indices of a maximum-weight set of pairwise non-overlapping closed intervals."""
+    order = np.argsort(ends, kind="stable")
+    s, e, w = starts[order], ends[order], weight[order]
+    # p[j]: last interval (in sorted order) ending before s[j]
+    p = np.searchsorted(e, s, side="left") - 1
+    best = np.zeros(len(order) + 1)
+    take = np.zeros(len(order), dtype=bool)
+    for j in range(len(order)):
+        incl = w[j] + best[p[j] + 1]
+        if incl > best[j]:
+            best[j + 1], take[j] = incl, True
+        else:
+            best[j + 1] = best[j]
+    chosen = []
+    j = len(order) - 1
+    while j >= 0:
+        if take[j] and w[j] + best[p[j] + 1] >= best[j]:
+            chosen.append(int(order[j]))
+            j = p[j]
+        else:
+            j -= 1
+    return chosen[::-1]
+
+
+def _subsets(starts: np.ndarray, ends: np.ndarray) -> list[list[int]]:
+    """Split ribbons into subsets without overlap, each of maximal covered length, every ribbon used."""
+    n = len(starts)
+    used = np.zeros(n, dtype=bool)
+    weight = (ends - starts + 1).astype(np.float64)
+    out: list[list[int]] = []
+    while not used.all():
+        free = np.flatnonzero(~used)
+        chosen = [int(free[i]) for i in _interval_schedule(starts[free], ends[free], weight[free])]
+        used[chosen] = True
+        # top up with already-used ribbons that fit in the gaps
+        for j in np.argsort(-weight):
+            if j in chosen:
+                continue
+            if all(ends[j] < starts[c] or starts[j] > ends[c] for c in chosen):
+                chosen.append(int(j))
+        out.append(sorted(chosen, key=lambda c: starts[c]))
+    return out
+
+
+def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, members: np.ndarray,
+                cfg: SynthesisConfig) -> list[Wisp]:
+    """The wisps of one cluster. ``example`` is the transformed example ``(n, 3)`` at ``cfg.spacing``."""
+    example = np.asarray(example, dtype=np.float64)
+    n = len(example)
+    sub = cover.select(members)
+    pts = sub.points.astype(np.float64)
+    sid = sub.strand_index
+    _, idx = cKDTree(example).query(pts)
+    offset = pts - example[idx]
+    k = sub.n_strands
+    seg_lo = np.full(k, n, dtype=np.int64)
+    seg_hi = np.full(k, -1, dtype=np.int64)
+    np.minimum.at(seg_lo, sid, idx)
+    np.maximum.at(seg_hi, sid, idx)
+    mean_off = np.zeros((k, 3))
+    np.add.at(mean_off, sid, offset)
+    mean_off /= sub.counts[:, None]
+    # ribbons: overlapping segments and agreeing offsets
+    lo = np.maximum(seg_lo[:, None], seg_lo[None, :])
+    hi = np.minimum(seg_hi[:, None], seg_hi[None, :])
+    span = seg_hi - seg_lo + 1
+    overlap = (hi - lo + 1) / np.minimum(span[:, None], span[None, :])
+    close = np.linalg.norm(mean_off[:, None] - mean_off[None, :], axis=2) < cfg.ribbon_gap
+    adj = sp.csr_matrix((overlap >= cfg.ribbon_overlap) & close)
+    n_rib, rib_of_strand = connected_components(adj, directed=False)
+    rib_of_point = rib_of_strand[sid]
+    # ribbon centre offsets per example index: mean of matched offsets, interpolated along the index
+    sums = np.zeros((n_rib, n, 3))
+    cnts = np.zeros((n_rib, n))
+    np.add.at(sums, (rib_of_point, idx), offset)
+    np.add.at(cnts, (rib_of_point, idx), 1.0)
+    r_lo = np.full(n_rib, n, dtype=np.int64)
+    r_hi = np.full(n_rib, -1, dtype=np.int64)
+    np.minimum.at(r_lo, rib_of_strand, seg_lo)
+    np.maximum.at(r_hi, rib_of_strand, seg_hi)
+    centre_off = np.zeros((n_rib, n, 3))
+    width = np.zeros(n_rib)
+    n_cover = np.bincount(rib_of_strand, minlength=n_rib)
+    for r in range(n_rib):  # ribbons of one cluster: a handful
+        have = np.flatnonzero(cnts[r] > 0)
+        mean = sums[r, have] / cnts[r, have, None]
+        grid = np.arange(n)
+        for d in range(3):
+            centre_off[r, :, d] = np.interp(grid, have, mean[:, d])
+        on = rib_of_point == r
+        spread = offset[on] - centre_off[r, idx[on]]
+        width[r] = 2.0 * np.sqrt(np.mean(np.sum(spread**2, axis=1)))
+    width = np.clip(width, cfg.min_width, cfg.max_width)
+    wisps = []
+    for subset in _subsets(r_lo, r_hi):
+        centre = np.empty((n, 3))
+        wid = np.empty(n)
+        matched = np.zeros(n, dtype=bool)
+        for r in subset:
+            sl = slice(r_lo[r], r_hi[r] + 1)
+            centre[sl] = example[sl] + centre_off[r, sl]
+            wid[sl] = width[r]
+            matched[sl] = True
+        runs = _runs(~matched)
+        for a, b in runs:  # unmatched runs [a, b)
+            before = centre[a - 1] if a > 0 else None
+            after = centre[b] if b < n else None
+            centre[a:b] = solve_gap(example[a:b], before, after, alpha=cfg.alpha)
+        have = np.flatnonzero(matched)
+        wid = np.interp(np.arange(n), have, wid[have])
+        wisps.append(Wisp(centre, wid, matched, int(n_cover[subset].sum()), cluster_index))
+    return wisps
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open ``[a, b)`` runs of True in a boolean array."""
+    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    d = np.diff(padded)
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+# --------------------------------------------------------------------------- dense strands
+
+
+def _frames(centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Parallel-transport normal/binormal ``(n, 3)`` each along a polyline."""
+    t = np.gradient(centre, axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    u = np.cross(t[0], [0.0, 1.0, 0.0])
+    if np.linalg.norm(u) < 1e-6:
+        u = np.cross(t[0], [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    us = np.empty_like(centre)
+    us[0] = u
+    for i in range(1, len(centre)):  # along one wisp (≤ a few hundred samples)
+        u = u - np.dot(u, t[i]) * t[i]
+        norm = np.linalg.norm(u)
+        u = u / norm if norm > 1e-9 else us[i - 1]
+        us[i] = u
+    return us, np.cross(t, us)
+
+
+def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary: SignedDistance | None,
+                       cfg: SynthesisConfig) -> StrandSet:
+    """Dense output strands from ``wisps``: ``cfg.n_strands`` in all, rooted on the scalp samples."""
+    if not wisps:
+        raise ParameterError("no wisps to synthesize strands from (the fitting found no cluster)")
+    rng = np.random.default_rng(cfg.seed)
+    weight = np.array([max(w.n_cover, 1) for w in wisps], dtype=np.float64)
+    share = weight / weight.sum() * cfg.n_strands
+    count = np.floor(share).astype(np.int64)
+    rest = cfg.n_strands - int(count.sum())
+    count[np.argsort(-(share - count))[:rest]] += 1
+    scalp = np.asarray(scalp_points, dtype=np.float64)
+    scalp_tree = cKDTree(scalp)
+    parts = []
+    for wisp, c in zip(wisps, count, strict=True):
+        if c == 0:
+            continue
+        u, v = _frames(wisp.centre)
+        rad = np.sqrt(rng.random(c))
+        ang = rng.random(c) * 2 * np.pi
+        a, b = rad * np.cos(ang), rad * np.sin(ang)
+        half = 0.5 * wisp.width
+        pts = (wisp.centre[None] + (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * half[None, :, None])
+        parts.append(pts)
+    # every wisp has the length of its example; strands of different wisps have different counts
+    counts = np.concatenate([np.full(p.shape[0], p.shape[1]) for p in parts])
+    flat = np.concatenate([p.reshape(-1, 3) for p in parts])
+    strands = StrandSet.from_counts(flat, counts)
+    return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
+
+
+def _root_and_clear(strands: StrandSet, scalp: np.ndarray, tree: cKDTree, boundary: SignedDistance | None,
+                    cfg: SynthesisConfig) -> StrandSet:
+    pts = strands.points.astype(np.float64)
+    s = strands.arclength()
+    sid = strands.strand_index
+    _, nearest = tree.query(strands.roots.astype(np.float64))
+    shift = scalp[nearest] - strands.roots
+    fade = np.clip(1.0 - s / cfg.root_blend, 0.0, 1.0)
+    pts += shift[sid] * fade[:, None]
+    if boundary is not None:
+        for _ in range(3):  # projection along the gradient: exact for a sphere, converges for smooth bodies
+            d, grad = boundary.signed_distance(pts)
+            inside = d < cfg.clearance
+            if not inside.any():
+                break
+            pts[inside] -= (d[inside] - cfg.clearance)[:, None] * grad[inside]
+    return StrandSet(pts, strands.offsets)
+
+
+def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, scalp_points: np.ndarray, *,
+               boundary: SignedDistance | None = None, config: SynthesisConfig | None = None) -> tuple[StrandSet, list[Wisp]]:
+    """§6 end to end: wisps from every cluster, then dense output strands.
+
+    ``cover`` must be the cover strands the cluster indices refer to; ``examples`` the examples in
+    their simulation frame (the clusters carry the transforms).
+    """
+    cfg = config or SynthesisConfig()
+    ex = examples.resample(spacing=cfg.spacing)
+    wisps: list[Wisp] = []
+    for ci, cl in enumerate(clusters):
+        curve = ex.strand(cl.example).astype(np.float64) @ cl.rotation.T + cl.translation
+        wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg))
+    log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
+    return synthesize_strands(wisps, scalp_points, boundary=boundary, cfg=cfg), wisps

@@ -1,0 +1,97 @@
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from hairfit.errors import ParameterError
+from hairfit.fitting import fit_votes
+from hairfit.superhelix import SphereBoundary
+from hairfit.synthesis import SynthesisConfig, _interval_schedule, _subsets, solve_gap, synthesize
+from tests.hairfit.test_fitting import R, scene  # noqa: F401  (module-scoped fixture reused)
+
+
+def _arc(n: int = 30) -> np.ndarray:
+    t = np.linspace(0, 1.5, n)
+    return np.stack([50 * np.cos(t), 50 * np.sin(t), 3 * t], axis=1)
+
+
+def _line(n: int = 30) -> np.ndarray:
+    t = np.linspace(0, 60, n)
+    return np.stack([t, -0.5 * t, 0.2 * t], axis=1)
+
+
+def test_gap_reproduces_a_translated_straight_example() -> None:
+    ref = _line()
+    moved = ref + [4.0, -2.0, 1.0]
+    step = ref[1] - ref[0]
+    out = solve_gap(ref, moved[0] - step, moved[-1] + step, alpha=5.0)
+    np.testing.assert_allclose(out, moved, atol=1e-6)
+    out = solve_gap(ref, None, moved[-1] + step, alpha=5.0)  # one fixed end: the shape is kept
+    np.testing.assert_allclose(out, moved, atol=1e-6)
+
+
+def test_gap_follows_a_curved_example_closely() -> None:
+    # Eq. 7's second term penalizes absolute curvature, so a curved example is flattened slightly
+    ref = _arc()
+    moved = ref + [4.0, -2.0, 1.0]
+    out = solve_gap(ref, moved[0] - (ref[1] - ref[0]), moved[-1] + (ref[-1] - ref[-2]), alpha=5.0)
+    err = np.linalg.norm(out - moved, axis=1)
+    assert err.max() < 1.0
+    assert err.max() > 1e-3  # and it is not a copy: the smoothness term acts
+    flat = solve_gap(ref, moved[0] - (ref[1] - ref[0]), moved[-1] + (ref[-1] - ref[-2]), alpha=0.0)
+    np.testing.assert_allclose(flat, moved, atol=1e-6)  # without it a translation is exact
+
+
+def test_gap_bridges_inconsistent_ends_smoothly() -> None:
+    ref = np.stack([np.arange(20.0), np.zeros(20), np.zeros(20)], axis=1)
+    out = solve_gap(ref, np.array([-1.0, 0, 0]), np.array([20.0, 10.0, 0]), alpha=5.0)
+    assert np.all(np.diff(out[:, 1]) > 0)  # rises monotonically from 0 to 10
+    assert out[0, 1] < 1.0 and out[-1, 1] > 9.0
+    second = np.diff(out, 2, axis=0)
+    assert np.abs(second).max() < 0.5
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_interval_schedule_is_optimal(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 7
+    s = rng.integers(0, 30, n)
+    e = s + rng.integers(0, 12, n)
+    w = (e - s + 1).astype(float)
+    best = 0.0
+    for mask in itertools.product([0, 1], repeat=n):
+        pick = [i for i in range(n) if mask[i]]
+        if all(e[a] < s[b] or e[b] < s[a] for a, b in itertools.combinations(pick, 2)):
+            best = max(best, w[pick].sum())
+    chosen = _interval_schedule(s, e, w)
+    assert w[chosen].sum() == best
+    for part in _subsets(s, e):
+        assert all(e[a] < s[b] or e[b] < s[a] for a, b in itertools.combinations(part, 2))
+    assert set(itertools.chain(*_subsets(s, e))) == set(range(n))
+
+
+def test_synthesis_roots_on_scalp_outside_head_near_cover(scene) -> None:  # noqa: F811
+    examples, cover, _, scalp = scene
+    fit = fit_votes(cover, examples, scalp)
+    cfg = SynthesisConfig(n_strands=3000)
+    boundary = SphereBoundary(radius=R)
+    hair, wisps = synthesize(fit.clusters, examples, cover.resample(spacing=4.0), scalp, boundary=boundary, config=cfg)
+    assert hair.n_strands == 3000 and len(wisps) >= len(fit.clusters)
+    d_root, _ = cKDTree(scalp).query(hair.roots)
+    assert np.percentile(d_root, 99) < 1.0  # rooted on the scalp (pushed out by the clearance at most)
+    d, _ = boundary.signed_distance(hair.points)
+    assert d.min() >= cfg.clearance - 1e-3  # nothing inside the head
+    # the claimed cover strands are explained by the output: most cover samples have hair within 5 mm
+    claimed = np.concatenate([c.strands for c in fit.clusters])
+    near, _ = cKDTree(hair.points).query(cover.resample(spacing=4.0).select(np.unique(claimed)).points)
+    assert np.median(near) < 5.0
+
+
+def test_bad_config() -> None:
+    with pytest.raises(ParameterError, match="n_strands|output strands"):
+        SynthesisConfig(n_strands=0)
+    with pytest.raises(ParameterError, match="alpha"):
+        SynthesisConfig(alpha=-1)
