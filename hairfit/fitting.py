@@ -45,7 +45,8 @@ from scipy.spatial.transform import Rotation
 from hairfit.errors import ParameterError
 from hairfit.strands import StrandSet
 
-__all__ = ["Cluster", "FitConfig", "FitResult", "draw_potential_roots", "fit_votes", "threshold_sensitivity"]
+__all__ = ["Cluster", "FitConfig", "FitResult", "draw_potential_roots", "fit_direct", "fit_votes", "strand_errors",
+           "threshold_sensitivity"]
 
 log = logging.getLogger(__name__)
 
@@ -184,11 +185,14 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, n: int) -> tuple[np.ndarray, np.nd
 
 
 @nb.njit(cache=True, parallel=True)
-def _icp_all(c_pts, c_off, roots, e_pts, e_off, e_azimuth, e_length, n_iter, bound_per_sample, early_factor, early_iter):
+def _icp_all(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter, bound_per_sample, early_factor,
+             early_iter, keep_all):
     """ICP of every example against every (cover strand, potential root).
 
-    Returns per fit (S*K*E rows): error E (inf when abandoned or not attempted), rotation (9), translation (3)
-    and the number of distinct example samples matched.
+    ``jitter (S, K)`` is added to the initial azimuth of every fit (zero for voting; random for the
+    direct-fitting baseline). Returns per fit (S*K*E rows): error E (inf when abandoned, not attempted,
+    or above the Eq. 4 bound unless ``keep_all``), rotation (9), translation (3) and the number of
+    distinct example samples matched.
     """
     n_c = c_off.size - 1
     n_k = roots.shape[1]
@@ -224,7 +228,7 @@ def _icp_all(c_pts, c_off, roots, e_pts, e_off, e_azimuth, e_length, n_iter, bou
                 src = e_pts[ea:eb]
                 # initial guess: turn the example about +y to the root's azimuth, then move its sample
                 # nearest to the root onto the root
-                th = az_root - e_azimuth[ei]
+                th = az_root - e_azimuth[ei] + jitter[ci, kk]
                 c, s = np.cos(th), np.sin(th)
                 r = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
                 best = 1e30
@@ -266,7 +270,7 @@ def _icp_all(c_pts, c_off, roots, e_pts, e_off, e_azimuth, e_length, n_iter, bou
                     if it == n_iter - 1:
                         break
                     r, t = _kabsch(pairs, target, m)
-                if e_val <= bound:
+                if e_val <= bound or (keep_all and np.isfinite(e_val)):
                     err[row] = e_val
                     for u in range(3):
                         for v in range(3):
@@ -321,9 +325,9 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
 
     t0 = time.perf_counter()
     err, rot, trans, matched = _icp_all(
-        c_rs.points.astype(np.float64), c_rs.offsets, roots, e_rs.points.astype(np.float64), e_rs.offsets,
-        _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, cfg.early_exit,
-        cfg.early_exit_iteration)
+        c_rs.points.astype(np.float64), c_rs.offsets, roots, np.zeros(roots.shape[:2]), e_rs.points.astype(np.float64),
+        e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, cfg.early_exit,
+        cfg.early_exit_iteration, False)
     timings["icp_s"] = time.perf_counter() - t0
     n_fits = err.size
 
@@ -448,3 +452,53 @@ def threshold_sensitivity(cover: StrandSet, examples: StrandSet, scalp_points: n
         rows.append({"threshold_mm2": te, "rms_mm": float(np.sqrt(te)), "votes": res.n_votes,
                      "clusters": len(res.clusters), "unclaimed": int(res.unclaimed.size)})
     return rows
+
+
+def fit_direct(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *, inits: int = 5,
+               config: FitConfig | None = None) -> FitResult:
+    """The direct-fitting baseline of the paper's Fig. 11 (Bradley et al. 2013, adapted to hair).
+
+    Every example is started from ``inits`` random rigid placements per cover strand (a random potential
+    root and a random turn about +y), aligned by ICP, and each cover strand keeps the single fit with
+    the smallest error — no voting. Each cover strand whose best fit meets Eq. 4 becomes a one-strand
+    cluster; the others stay unclaimed.
+    """
+    cfg = config or FitConfig()
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    c_rs = cover.resample(spacing=cfg.cover_spacing)
+    e_rs = examples.resample(spacing=cfg.example_spacing)
+    roots = draw_potential_roots(c_rs, scalp_points, k=inits, radius=cfg.root_radius, rng=rng)
+    jitter = rng.uniform(-np.pi, np.pi, size=roots.shape[:2])
+    err, rot, trans, matched = _icp_all(
+        c_rs.points.astype(np.float64), c_rs.offsets, roots, jitter, e_rs.points.astype(np.float64), e_rs.offsets,
+        _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, np.inf, cfg.icp_iterations, True)
+    per = err.reshape(c_rs.n_strands, -1)
+    best = np.argmin(per, axis=1)
+    best_err = per[np.arange(c_rs.n_strands), best]
+    ok = np.isfinite(best_err) & (best_err <= cfg.threshold * c_rs.counts)
+    clusters = []
+    for ci in np.flatnonzero(ok):
+        row = ci * per.shape[1] + best[ci]
+        clusters.append(Cluster(int(best[ci] % examples.n_strands), rot[row].reshape(3, 3).astype(np.float64),
+                                trans[row].astype(np.float64), np.array([ci]), float(-best_err[ci]), int(matched[row])))
+    return FitResult(clusters, int(ok.sum()), int(err.size), np.flatnonzero(~ok),
+                     {"icp_s": time.perf_counter() - t0})
+
+
+def strand_errors(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,
+                  config: FitConfig | None = None) -> np.ndarray:
+    """Per cover strand, the smallest mean squared fitting error (mm²) over all examples and roots.
+
+    Used to rank example databases: strands with no fit under ``early_exit`` × the bound get ``inf``.
+    """
+    cfg = config or FitConfig()
+    rng = np.random.default_rng(cfg.seed)
+    c_rs = cover.resample(spacing=cfg.cover_spacing)
+    e_rs = examples.resample(spacing=cfg.example_spacing)
+    roots = draw_potential_roots(c_rs, scalp_points, k=cfg.roots_per_strand, radius=cfg.root_radius, rng=rng)
+    err, _, _, _ = _icp_all(
+        c_rs.points.astype(np.float64), c_rs.offsets, roots, np.zeros(roots.shape[:2]), e_rs.points.astype(np.float64),
+        e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, cfg.early_exit,
+        cfg.early_exit_iteration, True)
+    return err.reshape(c_rs.n_strands, -1).min(axis=1) / c_rs.counts

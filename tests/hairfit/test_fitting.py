@@ -108,3 +108,27 @@ def test_bad_parameters() -> None:
         FitConfig(threshold=-1)
     with pytest.raises(ParameterError, match="roots_per_strand"):
         FitConfig(roots_per_strand=0)
+
+
+def test_direct_baseline_fits_each_strand_alone(scene) -> None:
+    from hairfit.fitting import fit_direct
+
+    examples, cover, _, scalp = scene
+    res = fit_direct(cover, examples, scalp)
+    assert all(c.strands.size == 1 for c in res.clusters)
+    assert len(res.clusters) + res.unclaimed.size == cover.n_strands
+    voting = fit_votes(cover, examples, scalp)
+    assert len(voting.clusters) < len(res.clusters)  # voting groups strands; the baseline cannot
+
+
+def test_strand_errors_rank_the_matching_database(scene) -> None:
+    from hairfit.fitting import strand_errors
+
+    examples, cover, labels, scalp = scene
+    curly_only = examples.select([1])
+    straight_only = examples.select([0, 2])
+    e_curly = strand_errors(cover, curly_only, scalp)
+    e_straight = strand_errors(cover, straight_only, scalp)
+    # curly cover strands fit the curly database better, straight ones the straight database
+    assert np.median(np.minimum(e_curly[labels == 1], 1e9)) < np.median(np.minimum(e_straight[labels == 1], 1e9))
+    assert np.median(np.minimum(e_straight[labels == 0], 1e9)) < np.median(np.minimum(e_curly[labels == 0], 1e9))
