@@ -184,6 +184,9 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, n: int) -> tuple[np.ndarray, np.nd
     return r, t
 
 
+_WINDOW = 6  # after the first ICP iteration a cover sample looks for its closest example sample within ±6
+
+
 @nb.njit(cache=True, parallel=True)
 def _icp_all(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter, bound_per_sample, early_factor,
              early_iter, keep_all):
@@ -193,6 +196,11 @@ def _icp_all(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_i
     direct-fitting baseline). Returns per fit (S*K*E rows): error E (inf when abandoned, not attempted,
     or above the Eq. 4 bound unless ``keep_all``), rotation (9), translation (3) and the number of
     distinct example samples matched.
+
+    Correspondences: exhaustive at the first iteration and every tenth; in between each cover sample
+    searches a window of ±``_WINDOW`` example samples around its previous match (correspondences move
+    little between iterations and are ordered along both strands). The loop stops early once the error
+    no longer decreases (relative change < 1e-5): further iterations would not move the transform.
     """
     n_c = c_off.size - 1
     n_k = roots.shape[1]
@@ -207,6 +215,8 @@ def _icp_all(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_i
         m = b - a + 1
         target = np.empty((m, 3))
         target[: m - 1] = c_pts[a:b]
+        pairs = np.empty((m, 3))
+        corr = np.zeros(m, dtype=np.int64)
         for kk in range(n_k):
             root = roots[ci, kk]
             target[m - 1] = root
@@ -243,21 +253,23 @@ def _icp_all(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_i
                         t[0] = root[0] - px
                         t[1] = root[1] - py
                         t[2] = root[2] - pz
-                moved = np.empty((ne, 3))
-                pairs = np.empty((m, 3))
-                corr = np.empty(m, dtype=np.int64)
                 e_val = np.inf
+                prev = np.inf
                 for it in range(n_iter):
-                    for j in range(ne):
-                        for u in range(3):
-                            moved[j, u] = r[u, 0] * src[j, 0] + r[u, 1] * src[j, 1] + r[u, 2] * src[j, 2] + t[u]
+                    full = it % 10 == 0
                     e_val = 0.0
                     for i in range(m):
+                        lo, hi = 0, ne
+                        if not full:
+                            lo = max(corr[i] - _WINDOW, 0)
+                            hi = min(corr[i] + _WINDOW + 1, ne)
                         bd = 1e30
-                        bj = 0
-                        for j in range(ne):
-                            d = ((moved[j, 0] - target[i, 0]) ** 2 + (moved[j, 1] - target[i, 1]) ** 2
-                                 + (moved[j, 2] - target[i, 2]) ** 2)
+                        bj = lo
+                        for j in range(lo, hi):
+                            qx = r[0, 0] * src[j, 0] + r[0, 1] * src[j, 1] + r[0, 2] * src[j, 2] + t[0] - target[i, 0]
+                            qy = r[1, 0] * src[j, 0] + r[1, 1] * src[j, 1] + r[1, 2] * src[j, 2] + t[1] - target[i, 1]
+                            qz = r[2, 0] * src[j, 0] + r[2, 1] * src[j, 1] + r[2, 2] * src[j, 2] + t[2] - target[i, 2]
+                            d = qx * qx + qy * qy + qz * qz
                             if d < bd:
                                 bd = d
                                 bj = j
@@ -267,8 +279,9 @@ def _icp_all(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_i
                             e_val += bd
                     if it == early_iter and e_val > early_factor * bound:
                         break
-                    if it == n_iter - 1:
+                    if it == n_iter - 1 or (not full and prev - e_val <= 1e-5 * e_val):
                         break
+                    prev = e_val
                     r, t = _kabsch(pairs, target, m)
                 if e_val <= bound or (keep_all and np.isfinite(e_val)):
                     err[row] = e_val
@@ -324,7 +337,7 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
     timings["roots_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    err, rot, trans, matched = _icp_all(
+    err, rot, trans, _matched = _icp_all(
         c_rs.points.astype(np.float64), c_rs.offsets, roots, np.zeros(roots.shape[:2]), e_rs.points.astype(np.float64),
         e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, cfg.early_exit,
         cfg.early_exit_iteration, False)
@@ -339,7 +352,7 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
     euler = Rotation.from_matrix(rot[ok].reshape(-1, 3, 3).astype(np.float64)).as_euler("xyz") if ok.size else np.zeros((0, 3))
     space = np.concatenate([trans[ok].astype(np.float64), cfg.rotation_scale * euler,
                             cfg.index_scale * vote_example[:, None].astype(np.float64)], axis=1)
-    clusters, claimed = _extract_clusters(space, vote_strand, vote_example, matched[ok], c_rs, e_rs, cfg)
+    clusters, claimed = _extract_clusters(space, vote_strand, vote_example, c_rs, e_rs, cfg)
     timings["clustering_s"] = time.perf_counter() - t0
     unclaimed = np.flatnonzero(~claimed)
     log.info("voting fit: %d fits, %d votes, %d clusters, %d of %d cover strands unclaimed",
@@ -347,96 +360,143 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
     return FitResult(clusters, int(ok.size), int(n_fits), unclaimed, timings)
 
 
-def _ball_pairs(tree: cKDTree, pts: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """(query row, vote index) of every vote within ``sigma`` of each query point, flat."""
-    groups = tree.query_ball_point(pts, sigma, return_sorted=False)
-    lens = np.fromiter((len(g) for g in groups), dtype=np.int64, count=len(groups))
-    flat = np.fromiter((j for g in groups for j in g), dtype=np.int64, count=int(lens.sum()))
-    return np.repeat(np.arange(len(pts)), lens), flat
+def _kernel_weights(space: np.ndarray, centre: np.ndarray, idx: np.ndarray, sigma: float) -> np.ndarray:
+    x2 = np.sum((space[idx] - centre) ** 2, axis=1) / sigma**2
+    return np.maximum(1.0 - x2, 0.0)
 
 
-def _mean_shift(space: np.ndarray, start: np.ndarray, sigma: float, *, iterations: int = 30) -> np.ndarray:
-    """Move each start point to the mean of the votes within ``sigma`` until it settles.
+class _Group:
+    """The votes for one example (votes of different examples never share a kernel: index × 100 ≫ σ)."""
 
-    With the Epanechnikov kernel of Eq. 6 the mean-shift step is the plain mean of the votes inside the
-    kernel radius (Comaniciu & Meer 2002).
-    """
-    tree = cKDTree(space)
-    pts = start.astype(np.float64).copy()
-    for _ in range(iterations):
-        rows, idx = _ball_pairs(tree, pts, sigma)
-        sums = np.zeros_like(pts)
-        np.add.at(sums, rows, space[idx])
-        cnt = np.bincount(rows, minlength=len(pts))[:, None]
-        new = np.where(cnt > 0, sums / np.maximum(cnt, 1), pts)
-        if np.abs(new - pts).max(initial=0.0) < 1e-3:
-            return new
-        pts = new
-    return pts
+    def __init__(self, rows: np.ndarray, space: np.ndarray):
+        self.rows = rows
+        self.space = space[rows]
+        self.tree = cKDTree(self.space)
+
+    def near(self, point: np.ndarray, sigma: float, active: np.ndarray) -> np.ndarray:
+        """Global vote rows of the active votes within ``sigma`` of ``point``."""
+        local = np.asarray(self.tree.query_ball_point(point, sigma), dtype=np.int64)
+        rows = self.rows[local]
+        return rows[active[rows]]
 
 
-def _density(space: np.ndarray, modes: np.ndarray, sigma: float) -> np.ndarray:
-    """Kernel sum of Eq. 5 (without C(T)) at each mode."""
-    if len(space) == 0:
-        return np.zeros(len(modes))
-    rows, idx = _ball_pairs(cKDTree(space), modes, sigma)
-    x2 = np.sum((space[idx] - modes[rows]) ** 2, axis=1) / sigma**2
-    return np.bincount(rows, weights=np.maximum(1.0 - x2, 0.0), minlength=len(modes))
+def _peaks(group: _Group, sigma: float) -> np.ndarray:
+    """Starting modes of a group: vote bins whose kernel density is the largest within ``σ`` (density
+    peaks), computed on the votes binned at ``σ/2`` so dense clusters cost little."""
+    cell = sigma / 2
+    keys, inverse, counts = np.unique(np.floor(group.space / cell).astype(np.int64), axis=0, return_inverse=True,
+                                      return_counts=True)
+    inverse = inverse.reshape(-1)
+    centres = np.zeros((len(keys), group.space.shape[1]))
+    np.add.at(centres, inverse, group.space)
+    centres /= counts[:, None]
+    tree = cKDTree(centres)
+    pairs = tree.sparse_distance_matrix(tree, sigma, output_type="coo_matrix")
+    w = np.maximum(1.0 - (pairs.data / sigma) ** 2, 0.0) * counts[pairs.col]
+    density = np.bincount(pairs.row, weights=w, minlength=len(keys)) + counts  # the diagonal (d = 0) is not stored
+    near = pairs.data < sigma
+    beaten = np.zeros(len(keys), dtype=bool)
+    np.logical_or.at(beaten, pairs.row[near], density[pairs.col[near]] > density[pairs.row[near]])
+    return centres[~beaten]
 
 
-def _matched_count(curve: np.ndarray, cover_tree: cKDTree, radius: float) -> int:
-    """C(T): example samples (of the transformed example ``curve``) with a cover sample within ``radius``."""
-    d, _ = cover_tree.query(curve, distance_upper_bound=radius)
-    return int(np.isfinite(d).sum())
-
-
-def _extract_clusters(space, vote_strand, vote_example, vote_matched, cover: StrandSet, examples: StrandSet,
+def _extract_clusters(space, vote_strand, vote_example, cover: StrandSet, examples: StrandSet,
                       cfg: FitConfig) -> tuple[list[Cluster], np.ndarray]:
+    """Iterative mode extraction (§5) as a lazy greedy search.
+
+    Candidate modes are the density peaks of every example's votes, each refined by mean-shift. A mode's
+    score is ``ρ(T) = C(T) Σ K`` over the *active* votes within σ, where ``C(T)`` counts the samples of the
+    example, transformed by T, that have a not yet claimed cover sample within ``sqrt(T_E)`` (our reading
+    of "samples on the example strand that have been matched to certain samples on the cover strands").
+    Removing votes and claiming strands only lowers scores, so the
+    scores are kept in a max-heap and recomputed when popped: a popped mode whose fresh score still beats
+    the next one is the dominant mode. Its example, transformed, claims every unclaimed cover strand that
+    meets Eq. 4; their votes are removed.
+    """
+    import heapq
+
     claimed = np.zeros(cover.n_strands, dtype=bool)
     clusters: list[Cluster] = []
     if len(space) == 0:
         return clusters, claimed
-    cover_tree = cKDTree(cover.points.astype(np.float64))
-    match_radius = float(np.sqrt(cfg.threshold))
+    sigma = cfg.sigma
     active = np.ones(len(space), dtype=bool)
-    # modes: mean-shift from every vote, merged when closer than sigma / 2
-    modes = _mean_shift(space, space, cfg.sigma)
-    modes = np.unique(np.round(modes / (cfg.sigma / 2)), axis=0, return_index=True)[1]
-    modes = _mean_shift(space, space[np.sort(modes)], cfg.sigma)
-    while active.any() and len(clusters) < cfg.max_clusters and len(modes):
-        live = space[active]
-        dens = _density(live, modes, cfg.sigma)
-        if dens.max() <= 0:
-            break
-        # C(T) scales the density: evaluate it for the few densest kernel sums only (it never exceeds the
-        # example's sample count, so a mode far behind in kernel sum cannot win)
-        order = np.argsort(-dens)[:32]
-        scores = []
-        params = []
-        for i in order:
-            if dens[i] <= 0:
-                continue
-            mode = _mean_shift(live, modes[i : i + 1], cfg.sigma)[0]
-            ex = int(np.clip(np.rint(mode[6] / cfg.index_scale), 0, examples.n_strands - 1))
-            rmat = Rotation.from_euler("xyz", mode[3:6] / cfg.rotation_scale).as_matrix()
-            curve = examples.strand(ex).astype(np.float64) @ rmat.T + mode[:3]
-            c_t = _matched_count(curve, cover_tree, match_radius)
-            scores.append(c_t * _density(live, mode[None], cfg.sigma)[0])
-            params.append((i, mode, ex, rmat, curve, c_t))
-        if not scores:
-            break
-        best = int(np.argmax(scores))
-        i, mode, ex, rmat, curve, c_t = params[best]
-        candidates = np.flatnonzero(~claimed)
-        errors = _strand_errors(cover, curve, candidates)
-        members = candidates[errors <= cfg.threshold * cover.counts[candidates]]
-        if members.size < cfg.min_cluster_strands:
-            modes = np.delete(modes, i, axis=0)
+    votes_of_strand = np.split(np.argsort(vote_strand, kind="stable"),
+                               np.searchsorted(np.sort(vote_strand), np.arange(1, cover.n_strands)))
+    groups: dict[int, _Group] = {}
+    order = np.argsort(vote_example, kind="stable")
+    bounds = np.searchsorted(vote_example[order], np.arange(examples.n_strands + 1))
+    for e in range(examples.n_strands):
+        if bounds[e + 1] > bounds[e]:
+            groups[e] = _Group(order[bounds[e] : bounds[e + 1]], space)
+
+    def refine(group: _Group, point: np.ndarray) -> np.ndarray:
+        for _ in range(20):
+            idx = group.near(point, sigma, active)
+            if idx.size == 0:
+                return point
+            new = space[idx].mean(axis=0)
+            if np.abs(new - point).max() < 1e-3:
+                return new
+            point = new
+        return point
+
+    def matched_count(e: int, point: np.ndarray) -> int:
+        """C(T): samples of the example under T with an unclaimed cover sample within sqrt(T_E)."""
+        rmat = Rotation.from_euler("xyz", point[3:6] / cfg.rotation_scale).as_matrix()
+        d, nb_idx = cover_tree.query(ex_pts[e] @ rmat.T + point[:3], k=4, distance_upper_bound=match_radius)
+        hit = np.isfinite(d)
+        hit[hit] = ~claimed[point_strand[nb_idx[hit]]]
+        return int(hit.any(axis=1).sum())
+
+    def score(group: _Group, e: int, point: np.ndarray) -> float:
+        idx = group.near(point, sigma, active)
+        if idx.size == 0:
+            return 0.0
+        return matched_count(e, point) * float(_kernel_weights(space, point, idx, sigma).sum())
+
+    cover_pts = cover.points.astype(np.float64)
+    cover_tree = cKDTree(cover_pts)
+    point_strand = cover.strand_index
+    match_radius = float(np.sqrt(cfg.threshold))
+    reach = match_radius + cfg.example_spacing
+    ex_pts = [examples.strand(i).astype(np.float64) for i in range(examples.n_strands)]
+    heap: list[tuple[float, int, int, np.ndarray]] = []
+    serial = 0
+    for e, group in groups.items():
+        for peak in _peaks(group, sigma):
+            mode = refine(group, peak)
+            heapq.heappush(heap, (-score(group, e, mode), serial, e, mode))
+            serial += 1
+    while heap and len(clusters) < cfg.max_clusters and active.any():
+        _, _, e, mode = heapq.heappop(heap)
+        group = groups[e]
+        fresh = score(group, e, mode)
+        if fresh <= 0:
             continue
-        clusters.append(Cluster(ex, rmat, mode[:3].copy(), members, float(scores[best]), c_t))
+        if heap and fresh < -heap[0][0] - 1e-9:
+            heapq.heappush(heap, (-fresh, serial, e, mode))  # stale: back in line with its fresh score
+            serial += 1
+            continue
+        mode = refine(group, mode)
+        rmat = Rotation.from_euler("xyz", mode[3:6] / cfg.rotation_scale).as_matrix()
+        curve = ex_pts[e] @ rmat.T + mode[:3]
+        # a strand meeting Eq. 4 has a sample within sqrt(T_E) of the example: look only near the curve
+        near_pts = np.unique(np.concatenate(cover_tree.query_ball_point(curve, reach)).astype(np.int64))
+        candidates = np.unique(point_strand[near_pts]) if near_pts.size else np.zeros(0, np.int64)
+        candidates = candidates[~claimed[candidates]]
+        members = np.zeros(0, np.int64)
+        if candidates.size:
+            errors = _strand_errors(cover, curve, candidates)
+            members = candidates[errors <= cfg.threshold * cover.counts[candidates]]
+        if members.size < cfg.min_cluster_strands:
+            continue
+        clusters.append(Cluster(e, rmat, mode[:3].copy(), members, fresh, matched_count(e, mode)))
         claimed[members] = True
-        active &= ~np.isin(vote_strand, members)
-        modes = np.delete(modes, i, axis=0)
+        for m in members:  # per claimed strand: drop its votes
+            active[votes_of_strand[m]] = False
+        heapq.heappush(heap, (-score(group, e, mode), serial, e, mode))  # the same example may explain another wisp
+        serial += 1
     return clusters, claimed
 
 

@@ -13,11 +13,15 @@ For each cluster (a transformed example strand plus the cover strands it claimed
 3. **Subsets.** Ribbons are split into subsets whose segments do not overlap: each subset is a
    maximum-total-length non-overlapping choice (weighted interval scheduling) over the ribbons not yet
    used, then topped up with already-used ribbons that still fit, until every ribbon is in one.
-4. **Wisps.** A subset becomes a wisp as long as the example: matched indices take the ribbon centres;
+4. **Wisps.** A subset becomes a wisp along the example: matched indices take the ribbon centres;
    each run of unmatched indices is placed by minimizing Eq. 7,
    ``Σ |(p_i − p_{i+1}) − (p̃_i − p̃_{i+1})|² + α Σ |p_{i−1} − 2 p_i + p_{i+1}|²`` (``p̃`` the example,
    ``α = 5``), with the run extended by the adjacent ribbon samples as fixed ends — a sparse linear
-   least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``).
+   least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``). The wisp then starts at
+   its sample nearest the scalp before the first matched one (an example stands for strands starting at
+   any of its points, §4) and runs to the example's tip, unless its unmatched tail climbs more than
+   ``tail_rise`` above, or stands out ``tail_spread`` farther from the vertical axis than, the last
+   matched sample (an example turned against gravity; cut there).
 5. **Dense strands.** The requested number of output strands is spread over the wisps in proportion
    to how many cover strands each explains; each strand keeps a fixed offset inside the wisp's
    cross-section (a disc of the local width, in a parallel-transport frame), is re-rooted onto the
@@ -64,6 +68,8 @@ class SynthesisConfig:
         min_width / max_width: clamp of the wisp width.
         n_strands: output strands in total.
         root_blend: arc length over which re-rooting onto the scalp fades out.
+        tail_rise: an unmatched tail is cut where it climbs this far above its last matched sample.
+        tail_spread: ... or where it moves this much farther from the vertical head axis than that sample.
         clearance: strands are kept at least this far outside the head boundary.
         seed: seed of the strand offsets.
     """
@@ -76,6 +82,8 @@ class SynthesisConfig:
     max_width: float = 25.0
     n_strands: int = 40_000
     root_blend: float = 30.0
+    tail_rise: float = 5.0
+    tail_spread: float = 40.0
     clearance: float = 0.5
     seed: int = 0
 
@@ -204,8 +212,13 @@ def _subsets(starts: np.ndarray, ends: np.ndarray) -> list[list[int]]:
 
 
 def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, members: np.ndarray,
-                cfg: SynthesisConfig) -> list[Wisp]:
-    """The wisps of one cluster. ``example`` is the transformed example ``(n, 3)`` at ``cfg.spacing``."""
+                cfg: SynthesisConfig, *, scalp_tree: cKDTree | None = None) -> list[Wisp]:
+    """The wisps of one cluster. ``example`` is the transformed example ``(n, 3)`` at ``cfg.spacing``.
+
+    With ``scalp_tree`` (a KD-tree of scalp samples) each wisp starts at its sample nearest the scalp
+    before its first matched sample: a simulated example also stands for the strands that start at any
+    of its middle points (§4), so the part before that point is not hair of this wisp.
+    """
     example = np.asarray(example, dtype=np.float64)
     n = len(example)
     sub = cover.select(members)
@@ -269,7 +282,20 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
             centre[a:b] = solve_gap(example[a:b], before, after, alpha=cfg.alpha)
         have = np.flatnonzero(matched)
         wid = np.interp(np.arange(n), have, wid[have])
-        wisps.append(Wisp(centre, wid, matched, int(n_cover[subset].sum()), cluster_index))
+        start = 0
+        if scalp_tree is not None:
+            d, _ = scalp_tree.query(centre[: have[0] + 1])
+            start = int(np.argmin(d))
+        # the unmatched tail follows the example only while it hangs: examples hang under gravity (-y)
+        # close to the body, so a tail climbing above, or standing out sideways from, its last matched
+        # sample means T turned the example away from gravity there, where no data supports it
+        last = int(have[-1])
+        tail = centre[last + 1 :]
+        spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(centre[last, 0], centre[last, 2])
+        rising = np.flatnonzero((tail[:, 1] > centre[last, 1] + cfg.tail_rise) | (spread > cfg.tail_spread))
+        stop = last + 1 + int(rising[0]) if rising.size else n
+        sl = slice(start, max(stop, start + 2))
+        wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index))
     return wisps
 
 
@@ -286,7 +312,13 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 def _frames(centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Parallel-transport normal/binormal ``(n, 3)`` each along a polyline."""
     t = np.gradient(centre, axis=0)
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    norm = np.linalg.norm(t, axis=1)
+    good = norm > 1e-9
+    if not good.any():  # a wisp collapsed to a point: any frame will do
+        t = np.tile([0.0, -1.0, 0.0], (len(centre), 1))
+    else:  # repeated samples take the tangent of the nearest sample that has one
+        nearest = np.flatnonzero(good)[np.clip(np.searchsorted(np.flatnonzero(good), np.arange(len(t))), 0, good.sum() - 1)]
+        t = t[nearest] / norm[nearest, None]
     u = np.cross(t[0], [0.0, 1.0, 0.0])
     if np.linalg.norm(u) < 1e-6:
         u = np.cross(t[0], [1.0, 0.0, 0.0])
@@ -360,9 +392,10 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)
+    scalp_tree = cKDTree(np.asarray(scalp_points, dtype=np.float64))
     wisps: list[Wisp] = []
     for ci, cl in enumerate(clusters):
         curve = ex.strand(cl.example).astype(np.float64) @ cl.rotation.T + cl.translation
-        wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg))
+        wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
     return synthesize_strands(wisps, scalp_points, boundary=boundary, cfg=cfg), wisps

@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 #: Subcommand modules under ``ui.commands``, in the order ``hairbooth --help`` lists them.
-COMMANDS: tuple[str, ...] = ("formats", "evaluate")
+COMMANDS: tuple[str, ...] = ("formats", "evaluate", "simulate", "synth", "grow", "fit", "demo")
 
 #: Exit status for a user error (bad input, bad parameter, missing file).
 EXIT_USER_ERROR = 2
@@ -26,10 +26,11 @@ EXIT_INTERNAL_ERROR = 70
 def _user_errors() -> tuple[type[BaseException], ...]:
     from capture.errors import CaptureError
     from hairfit.errors import HairfitError
+    from hwmocks.errors import MockError
     from recon.errors import ReconError
     from rig.errors import RigError
 
-    return (HairfitError, ReconError, RigError, CaptureError, OSError)
+    return (HairfitError, ReconError, RigError, CaptureError, MockError, OSError)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -25,7 +25,7 @@ def _line(n: int = 30) -> np.ndarray:
 
 def test_gap_reproduces_a_translated_straight_example() -> None:
     ref = _line()
-    moved = ref + [4.0, -2.0, 1.0]
+    moved = ref + np.array([4.0, -2.0, 1.0])
     step = ref[1] - ref[0]
     out = solve_gap(ref, moved[0] - step, moved[-1] + step, alpha=5.0)
     np.testing.assert_allclose(out, moved, atol=1e-6)
@@ -36,7 +36,7 @@ def test_gap_reproduces_a_translated_straight_example() -> None:
 def test_gap_follows_a_curved_example_closely() -> None:
     # Eq. 7's second term penalizes absolute curvature, so a curved example is flattened slightly
     ref = _arc()
-    moved = ref + [4.0, -2.0, 1.0]
+    moved = ref + np.array([4.0, -2.0, 1.0])
     out = solve_gap(ref, moved[0] - (ref[1] - ref[0]), moved[-1] + (ref[-1] - ref[-2]), alpha=5.0)
     err = np.linalg.norm(out - moved, axis=1)
     assert err.max() < 1.0
@@ -91,7 +91,7 @@ def test_synthesis_roots_on_scalp_outside_head_near_cover(scene) -> None:  # noq
 
 
 def test_bad_config() -> None:
-    with pytest.raises(ParameterError, match="n_strands|output strands"):
+    with pytest.raises(ParameterError, match=r"n_strands|output strands"):
         SynthesisConfig(n_strands=0)
     with pytest.raises(ParameterError, match="alpha"):
         SynthesisConfig(alpha=-1)

@@ -1,0 +1,82 @@
+"""Benchmark: voting fitting at the paper's Table-1 "Fig. 1f" size — 5,860 cover strands against 112
+examples (target ≤ 60 s on the 2-core machine, < 4 GB; the paper: 10–40 min on a quad-core i7).
+
+The cover strands are pieces of the database's own examples placed around the head (turned about +y),
+with noise — a workload of the right size and shape whose answer is known. Prints the time of each
+stage, peak memory, the ratio to the paper's 10 minutes, and the effect of the early-exit pruning on
+the clustering (share of strands claimed by the same example with and without pruning).
+
+Run: .venv/bin/python benchmarks/bench_fitting.py [--cover 5860]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hairfit.examples import DatabaseParams, load_or_simulate
+from hairfit.fitting import FitConfig, fit_votes
+from hairfit.strands import StrandSet
+from hairfit.synthesis import SynthesisConfig, synthesize
+
+PAPER_S = 600.0
+
+
+def cover_from_examples(examples: StrandSet, n: int, rng: np.random.Generator) -> tuple[StrandSet, np.ndarray]:
+    pieces, labels = [], []
+    for _ in range(n):  # building the synthetic input: n small arrays
+        e = int(rng.integers(examples.n_strands))
+        pts = examples.strand(e).astype(np.float64) @ Rotation.from_euler("y", rng.uniform(-np.pi, np.pi)).as_matrix().T
+        a = int(rng.integers(0, max(len(pts) - 30, 1)))
+        b = min(a + int(rng.integers(12, 30)), len(pts))
+        pieces.append(pts[a:b] + rng.normal(scale=0.5, size=(b - a, 3)))
+        labels.append(e)
+    return StrandSet.from_list(pieces), np.array(labels)
+
+
+def scalp_samples(radius: float, rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=(40000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return v[v[:, 1] > -0.3] * radius
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cover", type=int, default=5860)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    t0 = time.perf_counter()
+    db, cached = load_or_simulate(DatabaseParams(curvature=0.03, stiffness=1.0, n_phi=7, n_lengths=16))
+    t_db = time.perf_counter() - t0
+    cover, _ = cover_from_examples(db.strands, args.cover, rng)
+    scalp = scalp_samples(db.params.radius, rng)
+    fit_votes(cover.select(slice(0, 5)), db.strands.select(slice(0, 3)), scalp)  # compile outside the timing
+    print(f"database: {len(db)} examples ({'cache' if cached else 'simulated'}) {t_db:.1f} s", flush=True)
+    results = {}
+    for label, cfg in (("pruned", FitConfig()), ("unpruned", FitConfig(early_exit=1e9))):
+        t0 = time.perf_counter()
+        res = fit_votes(cover, db.strands, scalp, config=cfg)
+        secs = time.perf_counter() - t0
+        results[label] = (secs, res)
+        stages = ", ".join(f"{k} {v:.1f} s" for k, v in res.timings.items())
+        print(f"fitting {label}: {cover.n_strands} cover x {len(db)} examples x 5 roots = {res.n_fits:,} ICP fits, "
+              f"{res.n_votes:,} votes, {len(res.clusters)} clusters, {res.claimed_fraction(cover.n_strands):.1%} claimed; "
+              f"{secs:.1f} s ({stages}); ratio to the paper's {PAPER_S:.0f} s: {secs / PAPER_S:.3f}", flush=True)
+    t0 = time.perf_counter()
+    hair, wisps = synthesize(results["pruned"][1].clusters, db.strands, cover.resample(spacing=4.0), scalp,
+                             config=SynthesisConfig(n_strands=47_000))
+    t_syn = time.perf_counter() - t0
+    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    a, b = results["pruned"][1], results["unpruned"][1]
+    print(f"pruning: votes kept {a.n_votes / max(b.n_votes, 1):.1%}, claimed {a.claimed_fraction(cover.n_strands):.1%} vs "
+          f"{b.claimed_fraction(cover.n_strands):.1%} unpruned, speed-up {results['unpruned'][0] / results['pruned'][0]:.1f}x")
+    print(f"synthesis: {len(wisps)} wisps -> {hair.n_strands} strands in {t_syn:.1f} s")
+    print(f"peak memory {peak_gb:.2f} GB (target < 4 GB)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,13 @@
+"""Exceptions of the hwmocks package: one base, subclasses that keep the built-in meaning."""
+
+from __future__ import annotations
+
+__all__ = ["MockError", "StudioError"]
+
+
+class MockError(Exception):
+    """Base of every error hwmocks raises on purpose (bad parameters, unknown names)."""
+
+
+class StudioError(MockError, ValueError):
+    """A synthetic-studio request is invalid: unknown style, out-of-range count, length or noise level."""

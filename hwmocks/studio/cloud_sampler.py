@@ -1,0 +1,335 @@
+"""Direct oriented-cloud sampler: what multi-view stereo would reconstruct of a known hairstyle.
+
+Used to test fitting without rendering images. Visibility is a **z-buffer test from virtual cameras**:
+``n_views`` pinhole cameras on a Fibonacci spiral over the sphere (elevation >= ``min_elevation_deg``) at
+``camera_distance_mm`` from the head, all aimed at ``target``. Per camera, the hair (resampled every
+``spacing_mm``) and the head surface (area-uniform samples) are splatted into a depth buffer of
+``pixel_mm`` pixels (at the target distance); a hair sample is *seen* by that camera when its depth is
+within ``depth_tolerance_mm`` of the nearest depth in its pixel. A sample seen by at least ``min_views``
+cameras (stereo needs two) belongs to the visible outer layer; hair under other hair or behind the head
+is never sampled.
+
+Inliers are drawn from visible samples (uniformly, each moved to a random point of the polyline
+segment to its neighbour), take that segment's direction as orientation (sign randomized: orientations
+are sign-free), then get Gaussian position noise (``position_noise_mm`` per axis) and orientation noise
+(the tangent is rotated by the angle |g| toward g, g an isotropic 2-D Gaussian of scale
+``orientation_noise_deg`` in its normal plane, so the angular error is Rayleigh distributed with that
+scale: median 1.18 sigma). Outliers make up exactly
+``round(outliers * n_points)`` of the points, of two kinds (as unprocessed stereo produces):
+
+* *scattered*: uniform in the bounding box of hair and head region (random orientation);
+* *structured*: on the visible face, ears, neck and shoulders (non-scalp mesh surface, not hidden by
+  hair), with position noise and random orientation.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from hairfit.cloud import OrientedCloud
+from hairfit.strands import StrandSet
+from hwmocks.errors import StudioError
+from hwmocks.studio.head import Head, default_head
+
+__all__ = ["CloudSample", "CloudSamplerConfig", "camera_directions", "sample_cloud", "visible_mask"]
+
+log = logging.getLogger(__name__)
+
+#: ``CloudSample.kind`` codes.
+INLIER, SCATTERED, STRUCTURED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class CloudSamplerConfig:
+    """Virtual-camera visibility settings (mm, degrees).
+
+    Attributes:
+        n_views: number of virtual cameras.
+        camera_distance_mm: distance of every camera from ``target``.
+        min_elevation_deg: lowest camera elevation (a booth has no cameras under the chin).
+        target: point the cameras aim at (mm).
+        pixel_mm: depth-buffer pixel size at the target distance.
+        depth_tolerance_mm: a sample is seen when within this depth of its pixel's nearest surface.
+        min_views: cameras that must see a sample for it to be reconstructed.
+        spacing_mm: hair resampling step for the visibility test and inlier sampling.
+        head_spacing_mm: spacing of the head-surface samples that occlude hair.
+        structured_fraction: share of the outliers that lie on the skin (face/neck/shoulders).
+        bbox_margin_mm: margin added around the hair's bounding box for scattered outliers.
+    """
+
+    n_views: int = 40
+    camera_distance_mm: float = 1200.0
+    min_elevation_deg: float = -30.0
+    target: tuple[float, float, float] = (0.0, -40.0, 0.0)
+    pixel_mm: float = 2.0
+    depth_tolerance_mm: float = 3.0
+    min_views: int = 2
+    spacing_mm: float = 2.5
+    head_spacing_mm: float = 1.2
+    structured_fraction: float = 0.5
+    bbox_margin_mm: float = 20.0
+
+
+@dataclass(frozen=True, eq=False)
+class CloudSample:
+    """A sampled cloud and its ground truth (all arrays have one row per cloud point).
+
+    Attributes:
+        cloud: the :class:`OrientedCloud` (points mm, unit sign-free orientations, no confidence).
+        is_outlier: ``(N,)`` bool.
+        kind: ``(N,)`` int8: 0 inlier, 1 scattered outlier, 2 structured (skin) outlier.
+        strand: ``(N,)`` int64 strand index of each inlier, -1 for outliers.
+        true_points: ``(N, 3)`` float32 noise-free positions (on the strand for inliers).
+        true_orientations: ``(N, 3)`` float32 noise-free unit tangents (outliers: their random orientation).
+    """
+
+    cloud: OrientedCloud
+    is_outlier: np.ndarray
+    kind: np.ndarray
+    strand: np.ndarray
+    true_points: np.ndarray
+    true_orientations: np.ndarray
+
+    @property
+    def outlier_fraction(self) -> float:
+        return float(self.is_outlier.mean()) if self.is_outlier.size else 0.0
+
+
+def camera_directions(n: int, *, min_elevation_deg: float = -30.0) -> np.ndarray:
+    """``(n, 3)`` unit directions from the target to the cameras: a Fibonacci spiral over the spherical cap."""
+    if n < 1:
+        raise StudioError(f"need at least one camera, got {n}")
+    y_min = np.sin(np.radians(min_elevation_deg))
+    i = np.arange(n) + 0.5
+    y = 1.0 - i / n * (1.0 - y_min)
+    r = np.sqrt(np.maximum(1.0 - y * y, 0.0))
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.sin(phi), y, r * np.cos(phi)], axis=1)
+
+
+def _view_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    f = -direction  # camera looks back at the target
+    up = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.99 else np.array([0.0, 0.0, 1.0])
+    r = np.cross(f, up)
+    r /= np.linalg.norm(r)
+    return r, np.cross(r, f), f
+
+
+def _head_samples(head: Head, spacing: float, rng: np.random.Generator, floor: float) -> np.ndarray:
+    mesh = head.mesh(resolution_mm=4.0)
+    keep = mesh.vertices[mesh.faces].mean(axis=1)[:, 1] > floor
+    return mesh.submesh(keep).sample_surface(spacing, rng=rng)
+
+
+def visible_mask(
+    points: np.ndarray,
+    occluders: np.ndarray,
+    *,
+    config: CloudSamplerConfig | None = None,
+) -> np.ndarray:
+    """``(N,)`` int32 count of virtual cameras that see each of ``points`` ``(N, 3)``.
+
+    The depth buffers hold ``points`` (one pixel each) and ``occluders`` ``(M, 3)`` (e.g. head-surface
+    samples, splatted 3x3 pixels so that gaps between samples do not leak) together.
+    """
+    cfg = config or CloudSamplerConfig()
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    occ = np.asarray(occluders, dtype=np.float64).reshape(-1, 3)
+    both = np.ascontiguousarray(np.concatenate([pts, occ]))
+    target = np.asarray(cfg.target, dtype=np.float64)
+    focal = cfg.camera_distance_mm / cfg.pixel_mm
+    half = int(np.ceil(500.0 / cfg.pixel_mm))  # +-500 mm at the target distance
+    seen = np.zeros(pts.shape[0], dtype=np.int32)
+    zbuf = np.empty((2 * half) ** 2)
+    for d in camera_directions(cfg.n_views, min_elevation_deg=cfg.min_elevation_deg):
+        r, u, f = _view_basis(d)
+        basis = np.ascontiguousarray(np.stack([r, u, f]))
+        _zbuffer_view(
+            both, pts.shape[0], target + cfg.camera_distance_mm * d, basis, focal, half, cfg.depth_tolerance_mm, zbuf, seen
+        )
+    return seen
+
+
+@numba.njit(cache=True)
+def _zbuffer_view(pts, n_test, cam, basis, focal, half, tol, zbuf, seen):  # pragma: no cover - compiled
+    """Splat all ``pts`` into the depth buffer of one pinhole camera; count a view for each of the first
+    ``n_test`` points that is within ``tol`` of its pixel's nearest depth. Points after ``n_test`` only
+    occlude, with a 3x3-pixel footprint."""
+    width = 2 * half
+    zbuf[:] = np.inf
+    n = pts.shape[0]
+    pix = np.empty(n, dtype=np.int64)
+    depth = np.empty(n)
+    for i in range(n):
+        x = pts[i, 0] - cam[0]
+        y = pts[i, 1] - cam[1]
+        z = pts[i, 2] - cam[2]
+        cz = x * basis[2, 0] + y * basis[2, 1] + z * basis[2, 2]
+        pix[i] = -1
+        if cz <= 1.0:
+            continue
+        cx = (x * basis[0, 0] + y * basis[0, 1] + z * basis[0, 2]) / cz * focal
+        cy = (x * basis[1, 0] + y * basis[1, 1] + z * basis[1, 2]) / cz * focal
+        ix = int(np.floor(cx)) + half
+        iy = int(np.floor(cy)) + half
+        if ix < 0 or ix >= width or iy < 0 or iy >= width:
+            continue
+        k = iy * width + ix
+        pix[i] = k
+        depth[i] = cz
+        if i < n_test:
+            if cz < zbuf[k]:
+                zbuf[k] = cz
+        else:
+            # occluder-only samples (the skin) cover a 3x3 footprint so sampling gaps never see through
+            for jy in range(max(iy - 1, 0), min(iy + 2, width)):
+                for jx in range(max(ix - 1, 0), min(ix + 2, width)):
+                    kk = jy * width + jx
+                    if cz < zbuf[kk]:
+                        zbuf[kk] = cz
+    for i in range(n_test):
+        k = pix[i]
+        if k >= 0 and depth[i] <= zbuf[k] + tol:
+            seen[i] += 1
+
+
+def _random_units(rng: np.random.Generator, n: int) -> np.ndarray:
+    v = rng.normal(size=(n, 3))
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+
+
+def _tilt(o: np.ndarray, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
+    """Tilt unit vectors ``(N, 3)`` by an isotropic Gaussian of scale ``sigma_rad`` in their normal plane."""
+    if sigma_rad <= 0 or o.shape[0] == 0:
+        return o.copy()
+    a = np.where((np.abs(o[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    e1 = np.cross(o, a)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(o, e1)
+    g = rng.normal(0.0, sigma_rad, (o.shape[0], 2))
+    # rotate by the angle |g| exactly (not tan) so the angular error is Rayleigh(sigma)
+    ang = np.linalg.norm(g, axis=1)
+    dirn = (g[:, :1] * e1 + g[:, 1:] * e2) / np.maximum(ang, 1e-12)[:, None]
+    return np.cos(ang)[:, None] * o + np.sin(ang)[:, None] * dirn
+
+
+def sample_cloud(
+    strands: StrandSet,
+    head: Head | None = None,
+    *,
+    n_points: int = 100_000,
+    position_noise_mm: float = 0.5,
+    orientation_noise_deg: float = 5.0,
+    outliers: float = 0.1,
+    rng: np.random.Generator | int | None = None,
+    config: CloudSamplerConfig | None = None,
+) -> CloudSample:
+    """Sample an oriented cloud of the visible outer layer of ``strands`` with noise and outliers.
+
+    Args:
+        strands: the ground-truth hairstyle (mm).
+        head: the subject (occluder and source of structured outliers); default :func:`default_head`.
+        n_points: total points (inliers + outliers), 1..20,000,000.
+        position_noise_mm: Gaussian position noise per axis, >= 0 (mm).
+        orientation_noise_deg: orientation noise scale, in [0, 90] degrees.
+        outliers: fraction F = outliers / (inliers + outliers), in [0, 1).
+        rng: a Generator or a seed.
+        config: visibility settings.
+
+    Returns:
+        A :class:`CloudSample` (points shuffled; ``is_outlier`` tells which are outliers).
+    """
+    cfg = config or CloudSamplerConfig()
+    if not 1 <= int(n_points) <= 20_000_000:
+        raise StudioError(f"n_points must be in [1, 20000000], got {n_points}")
+    if not (np.isfinite(position_noise_mm) and position_noise_mm >= 0):
+        raise StudioError(f"position noise must be >= 0 mm, got {position_noise_mm}")
+    if not (np.isfinite(orientation_noise_deg) and 0 <= orientation_noise_deg <= 90):
+        raise StudioError(f"orientation noise must be in [0, 90] degrees, got {orientation_noise_deg}")
+    if not (np.isfinite(outliers) and 0 <= outliers < 1):
+        raise StudioError(f"outlier fraction must be in [0, 1), got {outliers}")
+    if not 0 <= cfg.structured_fraction <= 1:
+        raise StudioError(f"structured_fraction must be in [0, 1], got {cfg.structured_fraction}")
+    if strands.n_strands == 0:
+        raise StudioError("cannot sample a cloud from an empty strand set")
+    head = head or default_head()
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    n_points = int(n_points)
+    n_out = round(outliers * n_points)
+    n_in = n_points - n_out
+    if n_in < 1 and outliers > 0:
+        n_out, n_in = n_points - 1, 1
+
+    # ---------------------------------------------------------------- visibility
+    dense = strands.resample(spacing=cfg.spacing_mm) if strands.n_points > strands.n_strands else strands
+    hp = dense.points.astype(np.float64)
+    tang = dense.tangents().astype(np.float64)
+    strand_of = dense.strand_index
+    lo_box, hi_box = hp.min(axis=0), hp.max(axis=0)
+    floor = max(float(lo_box[1]) - 50.0, head.config.floor_mm)
+    skin = _head_samples(head, cfg.head_spacing_mm, gen, floor)
+    skin_scalp = head.is_scalp(skin)
+    cand = skin[~skin_scalp]
+    n_struct = round(n_out * cfg.structured_fraction)
+    n_scat = n_out - n_struct
+    # structured candidates are tested for visibility along with the hair
+    cand = cand[gen.choice(cand.shape[0], size=min(cand.shape[0], max(4 * n_struct, 1000)), replace=False)]
+    cand = head.project(cand, iterations=3)  # mesh samples lie on chords: put them on the skin itself
+    seen = visible_mask(np.concatenate([hp, cand]), skin, config=cfg)
+    vis_hair = np.flatnonzero(seen[: hp.shape[0]] >= cfg.min_views)
+    vis_skin = np.flatnonzero(seen[hp.shape[0] :] >= cfg.min_views)
+    log.debug("cloud sampler: %d of %d hair samples visible, %d skin candidates", vis_hair.size, hp.shape[0], vis_skin.size)
+    if vis_hair.size == 0:
+        vis_hair = np.arange(hp.shape[0])
+
+    # ---------------------------------------------------------------- inliers
+    k = vis_hair[gen.choice(vis_hair.size, size=n_in, replace=n_in > vis_hair.size)]
+    # a random point on the segment from the visible sample to its neighbour (toward the tip if there is one)
+    last = np.repeat(dense.offsets[1:] - 1, dense.counts)
+    first = np.repeat(dense.offsets[:-1], dense.counts)
+    nb = np.where(k < last[k], k + 1, np.maximum(k - 1, first[k]))
+    t = gen.uniform(0.0, 1.0, n_in)[:, None]
+    true_p = hp[k] * (1.0 - t) + hp[nb] * t
+    seg = hp[nb] - hp[k]
+    seg_len = np.linalg.norm(seg, axis=1, keepdims=True)
+    true_o = np.where(seg_len > 1e-9, seg / np.maximum(seg_len, 1e-12), tang[k])
+    zero = np.linalg.norm(true_o, axis=1) < 0.5
+    true_o[zero] = _random_units(gen, int(zero.sum()))
+    in_strand = strand_of[k]
+
+    # ---------------------------------------------------------------- outliers
+    lo = np.minimum(lo_box, skin.min(axis=0)) - cfg.bbox_margin_mm
+    hi = np.maximum(hi_box, skin.max(axis=0)) + cfg.bbox_margin_mm
+    scat_p = gen.uniform(lo, hi, (n_scat, 3))
+    pool = vis_skin if vis_skin.size else np.arange(cand.shape[0])
+    struct_p = cand[pool[gen.choice(pool.size, size=n_struct, replace=n_struct > pool.size)]] if n_struct else np.zeros((0, 3))
+    out_o = _random_units(gen, n_out)
+
+    pts_true = np.concatenate([true_p, scat_p, struct_p])
+    ori_true = np.concatenate([true_o, out_o])
+    kind = np.concatenate([
+        np.full(n_in, INLIER, np.int8), np.full(n_scat, SCATTERED, np.int8), np.full(n_struct, STRUCTURED, np.int8)
+    ])  # fmt: skip
+    strand_idx = np.concatenate([in_strand, np.full(n_out, -1, np.int64)])
+
+    # ---------------------------------------------------------------- noise, sign, shuffle
+    noisy = pts_true.copy()
+    measured = kind != SCATTERED
+    noisy[measured] += gen.normal(0.0, position_noise_mm, (int(measured.sum()), 3)) if position_noise_mm > 0 else 0.0
+    ori = ori_true.copy()
+    ori[:n_in] = _tilt(ori_true[:n_in], np.radians(orientation_noise_deg), gen)
+    ori *= gen.choice([-1.0, 1.0], n_points)[:, None]
+    perm = gen.permutation(n_points)
+    cloud = OrientedCloud(noisy[perm].astype(np.float32), ori[perm].astype(np.float32), None)
+    return CloudSample(
+        cloud=cloud,
+        is_outlier=(kind != INLIER)[perm],
+        kind=kind[perm],
+        strand=strand_idx[perm],
+        true_points=pts_true[perm].astype(np.float32),
+        true_orientations=ori_true[perm].astype(np.float32),
+    )

@@ -1,0 +1,220 @@
+"""From an oriented hair cloud to a full hairstyle: cover strands → head/scalp → example databases →
+database selection → voting fitting → synthesis (Hu et al. 2014, §3–§6).
+
+Frames: the cloud is in the world frame (mm, +y up, +z toward the face). The example databases are
+simulated about the origin on a sphere of the fitted head radius, so fitting and synthesis run in
+head-centred coordinates (the fitted head centre subtracted) and the result is moved back.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from hairfit.cloud import OrientedCloud
+from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_or_simulate
+from hairfit.fitting import Cluster, FitConfig, FitResult, fit_direct, fit_votes
+from hairfit.mesh import TriangleMesh
+from hairfit.selection import DatabaseScore, select_databases
+from hairfit.strands import StrandSet
+from hairfit.superhelix import SphereBoundary
+from hairfit.synthesis import SynthesisConfig, Wisp, synthesize
+from recon.cover import CoverConfig, grow_cover_strands
+from recon.errors import ReconError
+from recon.head import HeadModel, fit_head, head_from_mesh
+
+__all__ = ["FitPipelineError", "HairstyleConfig", "HairstyleResult", "adapt_cover_config", "reconstruct_hairstyle"]
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, float], None]
+
+
+class FitPipelineError(ReconError, ValueError):
+    """The hairstyle pipeline cannot go on (no cover strands, no cluster, bad method)."""
+
+
+@dataclass(frozen=True)
+class HairstyleConfig:
+    """Options of :func:`reconstruct_hairstyle`.
+
+    Attributes:
+        method: ``"voting"`` (§5) or ``"ransac"`` (the direct-fitting baseline of Fig. 11).
+        databases: example databases to consider; ``None`` means the paper's 18-database grid
+            (κ1⁰ ∈ 0.01..0.06, k ∈ 1.0/1.5/2.0) at ``n_phi`` × ``n_lengths`` examples each.
+        max_databases: keep at most this many after selection (paper: 1–5).
+        selection_sample: cover strands used to rank databases.
+        scalp_spacing: spacing of the scalp samples used for roots, mm.
+        adapt_cover: widen the cover-growing neighbourhood to the cloud's sampling density
+            (:func:`adapt_cover_config`); off, ``cover`` is used as given.
+    """
+
+    method: str = "voting"
+    databases: tuple[DatabaseParams, ...] | None = None
+    n_phi: int = 8
+    n_lengths: int = 8
+    max_databases: int = 3
+    selection_sample: int = 300
+    scalp_spacing: float = 1.5
+    adapt_cover: bool = True
+    cover: CoverConfig = field(default_factory=CoverConfig)
+    fit: FitConfig = field(default_factory=FitConfig)
+    synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.method not in ("voting", "ransac"):
+            raise FitPipelineError(f"unknown fitting method {self.method!r} (use 'voting' or 'ransac')")
+        if self.max_databases < 1:
+            raise FitPipelineError(f"max_databases must be >= 1, got {self.max_databases}")
+
+
+@dataclass
+class HairstyleResult:
+    strands: StrandSet  # world frame
+    cover: StrandSet  # world frame
+    head: HeadModel
+    clusters: list[Cluster]
+    wisps: list[Wisp]
+    examples: StrandSet  # head-centred (simulation) frame, all kept databases
+    scores: list[DatabaseScore]
+    fit: FitResult
+    report: dict[str, object]
+
+
+def _databases(cfg: HairstyleConfig, radius: float) -> list[DatabaseParams]:
+    base = cfg.databases if cfg.databases is not None else tuple(grid_params(n_phi=cfg.n_phi, n_lengths=cfg.n_lengths))
+    # simulate on the fitted head: the radius is rounded to the mm so nearby heads share the cache
+    return [replace(p, radius=float(round(radius))) for p in base]
+
+
+def adapt_cover_config(cloud: OrientedCloud, cover: CoverConfig, *, sample: int = 5000, max_radius: float = 8.0) -> CoverConfig:
+    """``cover`` with its neighbourhood radius raised to the cloud's density.
+
+    Growing needs ``min_neighbours`` points within ``radius``; stereo clouds vary from dense (PMVS, ~1 M
+    points) to sparse. The radius becomes 1.25 × the median distance to the ``(min_neighbours + 2)``-th
+    neighbour (never below the configured radius, never above ``max_radius`` mm); the cover radius
+    follows at 0.75 × the radius.
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(cloud)
+    k = cover.min_neighbours + 2
+    if n <= k:
+        return cover
+    pick = np.random.default_rng(0).choice(n, size=min(sample, n), replace=False)
+    d, _ = cKDTree(cloud.points).query(cloud.points[pick], k=k + 1)
+    radius = float(np.clip(1.25 * np.median(d[:, -1]), cover.radius, max_radius))
+    if radius <= cover.radius:
+        return cover
+    log.info("cover strands: neighbourhood radius %.2f mm for this cloud's density", radius)
+    return replace(cover, radius=radius, cover_radius=max(cover.cover_radius, 0.75 * radius))
+
+
+def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = None, scalp: TriangleMesh | None = None,
+                          databases: list[ExampleDatabase] | None = None, config: HairstyleConfig | None = None,
+                          progress: Progress | None = None) -> HairstyleResult:
+    """Run the whole §3–§6 chain on ``cloud``.
+
+    ``cover``, ``scalp`` and ``databases`` (already simulated, e.g. read with ``hairbooth fit --db``) skip
+    their own stages when given. ``progress(stage, fraction)`` is called as the stages advance.
+    """
+    cfg = config or HairstyleConfig()
+    say = progress or (lambda stage, frac: None)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    say("head", 0.0)
+    # the project frame puts the head centre at the origin: the fit starts there (and may move away)
+    head = head_from_mesh(scalp) if scalp is not None else fit_head(cloud.points, initial_center=np.zeros(3))
+    timings["head_s"] = time.perf_counter() - t0
+    centre = np.asarray(head.center, dtype=np.float64)
+
+    t0 = time.perf_counter()
+    say("cover", 0.0)
+    if cover is None:
+        cover_cfg = adapt_cover_config(cloud, cfg.cover) if cfg.adapt_cover else cfg.cover
+        grown = grow_cover_strands(cloud, config=cover_cfg, head_center=centre, scalp=head.scalp)
+        cover = grown.strands
+        cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius}
+    else:
+        cover_stats = {}
+    timings["cover_s"] = time.perf_counter() - t0
+    if cover.n_strands == 0:
+        raise FitPipelineError("no cover strands could be grown from the cloud (is it an oriented hair cloud?)")
+
+    local_cover = cover.transform(translation=-centre)
+    scalp_pts = head.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre
+
+    t0 = time.perf_counter()
+    say("examples", 0.0)
+    if databases:
+        dbs = list(databases)
+        for db in dbs:
+            if abs(db.params.radius - head.radius) > 0.1 * head.radius:
+                log.warning("database %s was simulated on a %.0f mm boundary, the fitted head is %.0f mm",
+                            db.params.name(), db.params.radius, head.radius)
+    else:
+        params = _databases(cfg, head.radius)
+        dbs = []
+        for i, p in enumerate(params):
+            db, _ = load_or_simulate(p, cache_dir=cfg.cache_dir)
+            dbs.append(db)
+            say("examples", (i + 1) / len(params))
+    timings["examples_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("selection", 0.0)
+    sel_cfg = replace(cfg.fit, roots_per_strand=min(cfg.fit.roots_per_strand, 2))
+    scores, reason = select_databases(local_cover, [(db.params.name(), db.strands) for db in dbs], scalp_pts,
+                                      max_keep=cfg.max_databases, sample=cfg.selection_sample, config=sel_cfg)
+    kept = [s.index for s in scores if s.kept]
+    examples = StrandSet.concatenate([dbs[i].strands for i in kept])
+    timings["selection_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("fitting", 0.0)
+    if cfg.method == "voting":
+        fit = fit_votes(local_cover, examples, scalp_pts, config=cfg.fit)
+    else:
+        fit = fit_direct(local_cover, examples, scalp_pts, inits=cfg.fit.roots_per_strand, config=cfg.fit)
+    timings["fitting_s"] = time.perf_counter() - t0
+    if not fit.clusters:
+        raise FitPipelineError(f"the fitting found no cluster among {cover.n_strands} cover strands "
+                               f"({fit.n_votes} votes); the cloud may not be hair")
+
+    t0 = time.perf_counter()
+    say("synthesis", 0.0)
+    boundary = SphereBoundary(radius=float(np.min(head.radii)) * 0.98)
+    local_hair, wisps = synthesize(fit.clusters, examples, local_cover.resample(spacing=cfg.fit.cover_spacing), scalp_pts,
+                                   boundary=boundary, config=cfg.synthesis)
+    hair = local_hair.transform(translation=centre)
+    timings["synthesis_s"] = time.perf_counter() - t0
+    say("done", 1.0)
+
+    report: dict[str, object] = {
+        "method": cfg.method,
+        "cloud_points": len(cloud),
+        "cover_strands": cover.n_strands,
+        **{f"cover_{k}": v for k, v in cover_stats.items()},
+        "head": {"center_mm": centre.round(3).tolist(), "radii_mm": np.asarray(head.radii).round(3).tolist()},
+        "databases": [{"name": dbs[s.index].params.name(), "score_mm2": round(s.score, 4), "explained": round(s.explained, 4),
+                       "kept": s.kept} for s in scores],
+        "database_selection": reason,
+        "examples": examples.n_strands,
+        "fits": fit.n_fits,
+        "votes": fit.n_votes,
+        "clusters": len(fit.clusters),
+        "cover_claimed": round(fit.claimed_fraction(cover.n_strands), 4),
+        "cluster_sizes": sorted((int(c.strands.size) for c in fit.clusters), reverse=True)[:50],
+        "wisps": len(wisps),
+        "output_strands": hair.n_strands,
+        "threshold_mm2": cfg.fit.threshold,
+        "timings_s": {**{k: round(v, 3) for k, v in timings.items()},
+                      **{f"fit_{k}": round(v, 3) for k, v in fit.timings.items()}},
+    }
+    return HairstyleResult(hair, cover, head, fit.clusters, wisps, examples, scores, fit, report)

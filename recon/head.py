@@ -1,0 +1,499 @@
+"""Head and scalp: a sphere fitted to the inner envelope of the hair cloud, and potential strand roots.
+
+The hair lies *outside* the scalp, so the scalp is where the radial point density jumps from (almost)
+nothing inside to a lot just outside, over the upper part of the head. :func:`fit_head` finds it in
+three steps, robust to scattered outliers and to face/shoulder points:
+
+1. **Edge search.** For a candidate centre ``c`` take the points above ``c_y + upper_cut`` (the top of
+   the head, no shoulders), histogram their distances ``|p - c|`` and score every radius ``R`` by
+   ``#(R <= d < R + shell) - inside_weight * #(R - shell <= d < R)``: many points just outside, few just
+   inside (a one-sided criterion; scattered outliers add about equally to both windows). The best
+   ``(c, R)`` is found by a coarse-to-fine grid search over ``c`` around ``initial_center`` (default the
+   median of the points), ``R`` in ``radius_range``.
+2. **Inner boundary points.** Around that centre the upper points are binned by direction
+   (``n_directions`` Fibonacci directions); in each bin the ``boundary_quantile`` point in distance
+   (ignoring points far inside ``R``) is the inner envelope there.
+3. **RANSAC + least squares.** A sphere is fitted to the boundary points by RANSAC (4-point samples,
+   ``inlier_tol``) and refined by geometric least squares on the inliers; the radius is then re-set by
+   the edge criterion at the refined centre (the quantile sits slightly outside the true scalp).
+
+The scalp surface is the upper part of the fitted sphere (:func:`scalp_mesh`): elevations above
+``scalp_min_elevation_deg`` all round, above ``scalp_front_elevation_deg`` over the face (+z, within 60°
+of azimuth). Units: mm, world frame (+y up, +z toward the face).
+
+For §5 of Hu et al. 2014 (root estimation), :func:`nearest_scalp_points` gives, for each cover strand,
+the scalp point nearest to it and :func:`sample_root_candidates` draws ``k`` random potential roots on
+the scalp within ``radius`` (20 mm) of each such point, all vectorized.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+from scipy.spatial import cKDTree
+
+from hairfit.mesh import TriangleMesh
+from hairfit.strands import StrandSet
+from recon.errors import CoverError
+
+__all__ = [
+    "HeadConfig",
+    "HeadModel",
+    "closest_points",
+    "fit_ellipsoid",
+    "fit_head",
+    "fit_sphere",
+    "head_from_mesh",
+    "nearest_scalp_points",
+    "sample_root_candidates",
+    "scalp_mesh",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """Parameters of :func:`fit_head` (lengths in mm, angles in degrees).
+
+    Attributes:
+        radius_range: admissible head (scalp) radii.
+        shell: width of the windows just inside / just outside the sphere in the edge score.
+        inside_weight: weight of the points just inside (penalty) against those just outside.
+        upper_cut: only points with ``y > c_y + upper_cut`` take part (top of the head, no shoulders).
+        max_points: the fit uses a random subset of at most this many points.
+        search_half_width: the centre is searched within this distance (per axis) of the initial centre.
+        n_directions: direction bins for the inner boundary points.
+        min_bin_points: bins with fewer points give no boundary point.
+        boundary_quantile: the boundary point of a bin is this quantile of its distances.
+        ransac_iterations: sphere hypotheses tried on the boundary points.
+        inlier_tol: a boundary point within this distance of a sphere is an inlier.
+        seed: random seed (subsampling, RANSAC).
+        scalp_min_elevation_deg: the scalp covers directions above this elevation (from the centre).
+        scalp_front_elevation_deg: ... and above this one over the face (the hairline).
+        scalp_resolution_deg: angular spacing of the scalp mesh vertices.
+        ellipsoid: refine the sphere to an axis-aligned ellipsoid (kept only if plausible and better).
+        max_axis_ratio: largest accepted ratio of the ellipsoid's semi-axes.
+    """
+
+    radius_range: tuple[float, float] = (60.0, 140.0)
+    shell: float = 6.0
+    inside_weight: float = 2.0
+    upper_cut: float = -10.0
+    max_points: int = 60_000
+    search_half_width: float = 60.0
+    n_directions: int = 300
+    min_bin_points: int = 5
+    boundary_quantile: float = 0.05
+    ransac_iterations: int = 500
+    inlier_tol: float = 3.0
+    seed: int = 0
+    scalp_min_elevation_deg: float = -20.0
+    scalp_front_elevation_deg: float = 25.0
+    scalp_resolution_deg: float = 3.0
+    ellipsoid: bool = True
+    max_axis_ratio: float = 1.35
+
+    def __post_init__(self) -> None:
+        lo, hi = self.radius_range
+        if not 0 < lo < hi:
+            raise CoverError(f"head radius_range must be 0 < min < max mm, got {self.radius_range}")
+        for name in ("shell", "search_half_width", "inlier_tol", "scalp_resolution_deg"):
+            if getattr(self, name) <= 0:
+                raise CoverError(f"head {name} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.boundary_quantile < 1:
+            raise CoverError(f"head boundary_quantile must be in [0, 1), got {self.boundary_quantile}")
+
+
+@dataclass(frozen=True, eq=False)
+class HeadModel:
+    """A fitted head: ``center`` ``(3,)`` float64 mm, axis-aligned semi-axes ``radii`` ``(3,)`` mm (x, y, z;
+    all equal for a sphere) and the ``scalp`` surface.
+
+    :attr:`radius` (the mean semi-axis) is the boundary radius of the example-strand databases.
+    """
+
+    center: np.ndarray
+    radii: np.ndarray
+    scalp: TriangleMesh
+
+    @property
+    def radius(self) -> float:
+        """Mean semi-axis, mm."""
+        return float(np.mean(self.radii))
+
+
+# ---------------------------------------------------------------------------------------------- fitting
+def fit_sphere(points: np.ndarray, *, iterations: int = 10) -> tuple[np.ndarray, float]:
+    """Least-squares sphere (algebraic start, then Gauss-Newton on the geometric distance); mm."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) < 4:
+        raise CoverError(f"a sphere needs at least 4 points, got {len(p)}")
+    a = np.column_stack([2 * p, np.ones(len(p))])
+    sol = np.linalg.lstsq(a, (p**2).sum(axis=1), rcond=None)[0]
+    c = sol[:3]
+    r = float(np.sqrt(max(sol[3] + c @ c, 1e-12)))
+    for _ in range(iterations):
+        diff = p - c
+        d = np.linalg.norm(diff, axis=1)
+        d = np.maximum(d, 1e-12)
+        res = d - r
+        jac = np.column_stack([-diff / d[:, None], -np.ones(len(p))])
+        step = np.linalg.lstsq(jac, -res, rcond=None)[0]
+        c, r = c + step[:3], r + float(step[3])
+        if np.abs(step).max() < 1e-6:
+            break
+    return c, abs(r)
+
+
+def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_center: np.ndarray | None = None) -> HeadModel:
+    """Fit the head sphere to a hair cloud's points ``(N, 3)`` mm (outliers allowed); see the module docstring."""
+    cfg = config or HeadConfig()
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) < 20:
+        raise CoverError(f"head fitting needs at least 20 points, got {len(pts)}")
+    rng = np.random.default_rng(cfg.seed)
+    if len(pts) > cfg.max_points:
+        pts = pts[rng.choice(len(pts), cfg.max_points, replace=False)]
+    c0 = np.median(pts, axis=0) if initial_center is None else np.asarray(initial_center, dtype=np.float64).reshape(3)
+
+    # 1. coarse-to-fine edge search over the centre
+    center, radius, score = c0, 0.5 * sum(cfg.radius_range), -np.inf
+    half = cfg.search_half_width
+    coarse = max(half / 6, 1.0)
+    for spacing, axis_half, n_sub in ((coarse, half, 6000), (coarse / 3, coarse * 1.5, 15000), (1.0, 3.0, 40000)):
+        sub = pts if n_sub >= len(pts) else pts[rng.choice(len(pts), n_sub, replace=False)]
+        axis = np.arange(-axis_half, axis_half + 1e-9, spacing)
+        grid = center + np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+        radii, scores = _edge_scores(sub, grid, cfg, bin_width=min(1.0, spacing / 2))
+        best = int(np.argmax(scores))
+        center, radius, score = grid[best], float(radii[best]), float(scores[best])
+    score *= len(pts) / min(len(pts), 40000)  # comparable with full-set scores below
+    log.debug("head edge search: centre %s radius %.1f score %.0f", np.round(center, 1), radius, score)
+
+    # 2. inner boundary points by direction, 3. RANSAC + least squares
+    boundary = _boundary_points(pts, center, radius, cfg)
+    if len(boundary) >= 8:
+        c_fit, r_fit, n_in = _ransac_sphere(boundary, cfg, rng)
+        if n_in >= max(8, len(boundary) // 4) and cfg.radius_range[0] <= r_fit <= cfg.radius_range[1]:
+            r_edge, s_edge = _edge_scores(pts, c_fit[None], cfg)
+            log.debug(
+                "head RANSAC: %d/%d inliers, centre %s radius %.1f (edge %.1f)",
+                n_in,
+                len(boundary),
+                np.round(c_fit, 1),
+                r_fit,
+                r_edge[0],
+            )
+            if s_edge[0] >= 0.9 * score:
+                center, radius = c_fit, float(r_edge[0])
+    radii = np.full(3, radius)
+    if cfg.ellipsoid:
+        center, radii = _refine_ellipsoid(pts, center, radius, cfg)
+    log.info("head: centre %s mm, semi-axes %s mm", np.round(center, 1), np.round(radii, 1))
+    return HeadModel(center, radii, scalp_mesh(center, radii, config=cfg))
+
+
+def fit_ellipsoid(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares axis-aligned ellipsoid ``a x² + b y² + c z² + d x + e y + f z = 1`` → centre, semi-axes (mm)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) < 6:
+        raise CoverError(f"an ellipsoid needs at least 6 points, got {len(p)}")
+    shift = p.mean(axis=0)
+    q = p - shift
+    scale = np.abs(q).max() or 1.0
+    q = q / scale
+    sol = np.linalg.lstsq(np.column_stack([q**2, q]), np.ones(len(q)), rcond=None)[0]
+    a, lin = sol[:3], sol[3:]
+    if (a <= 0).any():
+        raise CoverError("points do not lie on an ellipsoid")
+    c = -lin / (2 * a)
+    g = 1 + (a * c**2).sum()
+    radii = np.sqrt(g / a)
+    return shift + c * scale, radii * scale
+
+
+def _refine_ellipsoid(pts: np.ndarray, center: np.ndarray, radius: float, cfg: HeadConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned ellipsoid through the inner boundary points, scale set by the edge criterion.
+
+    Falls back to the sphere when the boundary points are too few or the ellipsoid is implausible
+    (a semi-axis outside ``radius_range`` or an axis ratio above ``max_axis_ratio``).
+    """
+    sphere = (center, np.full(3, radius))
+    c, r = center, np.full(3, radius)
+    for _ in range(3):
+        boundary = _boundary_points(pts, c, float(np.mean(r)), cfg, radii=r)
+        if len(boundary) < 12:
+            return sphere
+        resid = np.abs(np.linalg.norm((boundary - c) / r, axis=1) - 1.0) * np.mean(r)
+        inl = boundary[resid <= 2 * cfg.inlier_tol]
+        if len(inl) < 12:
+            return sphere
+        try:
+            c, r = fit_ellipsoid(inl)
+        except (CoverError, np.linalg.LinAlgError):
+            return sphere
+        lo, hi = cfg.radius_range
+        if (r < lo).any() or (r > hi).any() or r.max() / r.min() > cfg.max_axis_ratio:
+            return sphere
+    # the boundary quantile sits a little outside the scalp: re-set the scale by the edge criterion
+    mean_r = float(np.mean(r))
+    unit = (pts - c) / r * mean_r
+    s_r, s_score = _edge_scores(unit, np.zeros((1, 3)), cfg)
+    _, sph_score = _edge_scores(pts, center[None], cfg)
+    if s_score[0] < sph_score[0]:
+        return sphere
+    return c, r * (s_r[0] / mean_r)
+
+
+def _edge_scores(
+    pts: np.ndarray, centers: np.ndarray, cfg: HeadConfig, *, bin_width: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best radius and its one-sided edge score for each candidate centre ``(C, 3)``."""
+    r_lo, r_hi = cfg.radius_range
+    w = max(round(cfg.shell / bin_width), 1)
+    base = r_lo - cfg.shell
+    n_bins = int(np.ceil((r_hi + cfg.shell - base) / bin_width)) + 1
+    hist = _radial_histograms(
+        np.ascontiguousarray(pts, dtype=np.float64),
+        np.ascontiguousarray(centers, dtype=np.float64),
+        cfg.upper_cut,
+        base,
+        bin_width,
+        n_bins,
+    )
+    cum = np.concatenate([np.zeros((len(centers), 1)), np.cumsum(hist, axis=1)], axis=1)
+    # candidate radius at bin edge j: outside window bins [j, j + w), inside [j - w, j)
+    j = np.arange(w, n_bins - w + 1)
+    sc = (cum[:, j + w] - cum[:, j]) - cfg.inside_weight * (cum[:, j] - cum[:, j - w])
+    best = np.argmax(sc, axis=1)
+    return base + j[best] * bin_width, sc[np.arange(len(centers)), best]
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _radial_histograms(
+    pts: np.ndarray, centers: np.ndarray, upper_cut: float, base: float, bin_width: float, n_bins: int
+) -> np.ndarray:
+    """``(C, n_bins)`` histograms of ``|p - c|`` over the points above ``c_y + upper_cut``, bins from ``base``."""
+    hist = np.zeros((centers.shape[0], n_bins), dtype=np.float64)
+    for ci in nb.prange(centers.shape[0]):
+        cx, cy, cz = centers[ci, 0], centers[ci, 1], centers[ci, 2]
+        for i in range(pts.shape[0]):
+            if pts[i, 1] <= cy + upper_cut:
+                continue
+            ex, ey, ez = pts[i, 0] - cx, pts[i, 1] - cy, pts[i, 2] - cz
+            b = int(np.floor((np.sqrt(ex * ex + ey * ey + ez * ez) - base) / bin_width))
+            if 0 <= b < n_bins:
+                hist[ci, b] += 1.0
+    return hist
+
+
+def _fibonacci_directions(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    y = 1 - 2 * i / n
+    r = np.sqrt(1 - y**2)
+    phi = np.pi * (3 - np.sqrt(5)) * i
+    return np.column_stack([r * np.cos(phi), y, r * np.sin(phi)])
+
+
+def _boundary_points(
+    pts: np.ndarray, center: np.ndarray, radius: float, cfg: HeadConfig, radii: np.ndarray | None = None
+) -> np.ndarray:
+    """The inner-envelope point of each direction bin (points above the cut, not far inside ``radius``).
+
+    With ``radii`` (an ellipsoid's semi-axes) distances are measured in the ellipsoid's normalized frame
+    scaled by ``radius``.
+    """
+    diff = pts - center
+    d = np.linalg.norm(diff if radii is None else diff / radii * radius, axis=1)
+    sel = (diff[:, 1] > cfg.upper_cut) & (d > radius - 2 * cfg.shell) & (d < radius + 40.0)
+    if sel.sum() < cfg.min_bin_points:
+        return np.zeros((0, 3))
+    p, dist = pts[sel], d[sel]
+    dirs = _fibonacci_directions(cfg.n_directions)
+    _, bin_of = cKDTree(dirs).query(diff[sel] / dist[:, None])
+    order = np.lexsort((dist, bin_of))
+    bins = bin_of[order]
+    starts = np.searchsorted(bins, np.arange(cfg.n_directions))
+    counts = np.bincount(bins, minlength=cfg.n_directions)
+    good = counts >= cfg.min_bin_points
+    pick = starts[good] + np.floor(cfg.boundary_quantile * (counts[good] - 1)).astype(np.int64)
+    return p[order[pick]]
+
+
+def _ransac_sphere(p: np.ndarray, cfg: HeadConfig, rng: np.random.Generator) -> tuple[np.ndarray, float, int]:
+    """RANSAC sphere over ``p`` (4-point hypotheses, all at once), refined by least squares on the inliers."""
+    n = len(p)
+    idx = np.stack([rng.choice(n, 4, replace=False) for _ in range(cfg.ransac_iterations)])
+    s = p[idx]  # (I, 4, 3)
+    a = np.concatenate([2 * s, np.ones((*s.shape[:2], 1))], axis=2)
+    rhs = (s**2).sum(axis=2)
+    det = np.linalg.det(a)
+    ok = np.abs(det) > 1e-6 * np.abs(a).max(axis=(1, 2)) ** 4
+    sol = np.linalg.solve(a[ok], rhs[ok][..., None])[..., 0]
+    c = sol[:, :3]
+    r = np.sqrt(np.maximum(sol[:, 3] + (c**2).sum(axis=1), 0))
+    lo, hi = cfg.radius_range
+    plausible = (r >= lo) & (r <= hi)
+    c, r = c[plausible], r[plausible]
+    if len(c) == 0:
+        return np.zeros(3), 0.0, 0
+    res = np.abs(np.linalg.norm(p[None] - c[:, None], axis=2) - r[:, None])
+    counts = (res <= cfg.inlier_tol).sum(axis=1)
+    best = int(np.argmax(counts))
+    inliers = res[best] <= cfg.inlier_tol
+    center, radius = fit_sphere(p[inliers])
+    for _ in range(3):
+        inliers = np.abs(np.linalg.norm(p - center, axis=1) - radius) <= cfg.inlier_tol
+        if inliers.sum() < 4:
+            break
+        center, radius = fit_sphere(p[inliers])
+    return center, radius, int(inliers.sum())
+
+
+def head_from_mesh(mesh: TriangleMesh) -> HeadModel:
+    """A head model from a given scalp (or head) mesh: the least-squares sphere of its vertices, the mesh as scalp."""
+    center, radius = fit_sphere(mesh.vertices)
+    return HeadModel(center, np.full(3, radius), mesh)
+
+
+# ---------------------------------------------------------------------------------------------- scalp surface
+def scalp_mesh(center: np.ndarray, radii: float | np.ndarray, *, config: HeadConfig | None = None) -> TriangleMesh:
+    """The upper part of the ellipsoid ``(center, radii)`` (a sphere for a scalar) as a triangle mesh, mm.
+
+    Directions (from the centre) above ``scalp_min_elevation_deg``, and above ``scalp_front_elevation_deg``
+    over the face, are kept; faces point outward; vertex label ``scalp`` = 1.
+    """
+    cfg = config or HeadConfig()
+    n_lat = max(int(np.ceil(180.0 / cfg.scalp_resolution_deg)), 4)
+    n_lon = max(int(np.ceil(360.0 / cfg.scalp_resolution_deg)), 8)
+    el = np.linspace(np.pi / 2, -np.pi / 2, n_lat + 1)[1:-1]  # rings between the poles
+    az = np.arange(n_lon) * 2 * np.pi / n_lon
+    e, a = np.meshgrid(el, az, indexing="ij")
+    ring = np.stack([np.cos(e) * np.sin(a), np.sin(e), np.cos(e) * np.cos(a)], axis=-1).reshape(-1, 3)
+    u = np.concatenate([[[0.0, 1.0, 0.0]], ring, [[0.0, -1.0, 0.0]]])
+    n_ring = n_lat - 1
+    v = lambda i, j: 1 + i * n_lon + (j % n_lon)  # noqa: E731
+    i, j = np.meshgrid(np.arange(n_ring - 1), np.arange(n_lon), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    quads_a = np.stack([v(i, j), v(i + 1, j), v(i + 1, j + 1)], axis=1)
+    quads_b = np.stack([v(i, j), v(i + 1, j + 1), v(i, j + 1)], axis=1)
+    jj = np.arange(n_lon)
+    top = np.stack([np.zeros(n_lon, np.int64), v(0, jj), v(0, jj + 1)], axis=1)
+    bottom_pole = len(u) - 1
+    bottom = np.stack([np.full(n_lon, bottom_pole), v(n_ring - 1, jj + 1), v(n_ring - 1, jj)], axis=1)
+    faces = np.concatenate([top, quads_a, quads_b, bottom]).astype(np.int64)
+    # keep the scalp part: above the minimum elevation all round, above the hairline over the face
+    horiz = np.maximum(np.hypot(u[:, 0], u[:, 2]), 1e-12)
+    front = u[:, 2] > 0.5 * horiz
+    allowed = (u[:, 1] >= np.sin(np.radians(cfg.scalp_min_elevation_deg))) & (
+        ~front | (u[:, 1] >= np.sin(np.radians(cfg.scalp_front_elevation_deg)))
+    )
+    inward = (np.cross(u[faces[:, 1]] - u[faces[:, 0]], u[faces[:, 2]] - u[faces[:, 0]]) * u[faces].mean(axis=1)).sum(1) < 0
+    faces[inward] = faces[inward][:, ::-1]  # normals point away from the centre
+    scale = np.broadcast_to(np.asarray(radii, dtype=np.float64), (3,))
+    full = TriangleMesh(np.asarray(center, dtype=np.float64) + scale * u, faces, {"scalp": np.ones(len(u), np.float32)})
+    return full.submesh(allowed[faces].all(axis=1))
+
+
+# ---------------------------------------------------------------------------------------------- roots
+def closest_points(mesh: TriangleMesh, points: np.ndarray, *, candidates: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Closest surface point ``(N, 3)`` float64 and its face ``(N,)`` for each of ``points``, mm.
+
+    Candidate faces are the ``candidates`` nearest by centroid (exact for meshes of even, small triangles
+    such as :func:`scalp_mesh`; for very uneven meshes raise ``candidates``).
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if mesh.faces.shape[0] == 0:
+        raise CoverError("the scalp mesh has no faces")
+    tri = mesh.vertices[mesh.faces].astype(np.float64)
+    k = min(candidates, len(tri))
+    _, idx = cKDTree(tri.mean(axis=1)).query(pts, k=k)
+    idx = idx.reshape(len(pts), k)
+    q = _closest_on_triangles(pts[:, None, :], tri[idx])  # (N, k, 3)
+    best = np.argmin(((q - pts[:, None, :]) ** 2).sum(axis=2), axis=1)
+    rows = np.arange(len(pts))
+    return q[rows, best], idx[rows, best]
+
+
+def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Closest points on triangles ``tri (..., 3, 3)`` to ``p (..., 3)`` (Ericson's region tests)."""
+    a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        denom = va + vb + vc
+        q = a + ab * (vb / denom)[..., None] + ac * (vc / denom)[..., None]
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    q = np.where(((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))[..., None], b + t_bc[..., None] * (c - b), q)
+    q = np.where(((vb <= 0) & (d2 >= 0) & (d6 <= 0))[..., None], a + t_ac[..., None] * ac, q)
+    q = np.where(((vc <= 0) & (d1 >= 0) & (d3 <= 0))[..., None], a + t_ab[..., None] * ab, q)
+    q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, q)
+    q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, q)
+    return np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, q)
+
+
+def nearest_scalp_points(strands: StrandSet, scalp: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
+    """For each strand, the scalp point nearest to it ``(S, 3)`` mm and the index of the strand point ``(S,)``.
+
+    The strand point nearest the scalp is found against the scalp vertices (and its neighbours' faces are
+    then searched exactly); the returned index is into ``strands.points``.
+    """
+    if strands.n_strands == 0:
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    d, _ = cKDTree(scalp.vertices.astype(np.float64)).query(strands.points.astype(np.float64))
+    sid = strands.strand_index
+    order = np.lexsort((d, sid))
+    first = order[strands.offsets[:-1]]  # per strand, the point with the smallest vertex distance
+    q, _ = closest_points(scalp, strands.points[first])
+    return q, first
+
+
+def sample_root_candidates(
+    scalp: TriangleMesh, anchors: np.ndarray, *, k: int = 5, radius: float = 20.0, rng: np.random.Generator | None = None
+) -> np.ndarray:
+    """``(S, k, 3)`` random points on ``scalp`` within ``radius`` mm of each anchor ``(S, 3)`` (on the scalp).
+
+    Offsets are drawn uniformly in the disc of ``radius`` in the tangent plane at the anchor and projected
+    to the closest scalp point; a projection that lands farther than ``radius`` from its anchor (at the
+    scalp's border) is redrawn with half the offset, and after a few tries replaced by the anchor.
+    """
+    rng = rng or np.random.default_rng(0)
+    if k < 1 or radius <= 0:
+        raise CoverError(f"root sampling needs k >= 1 and radius > 0 mm, got k={k}, radius={radius}")
+    a = np.asarray(anchors, dtype=np.float64).reshape(-1, 3)
+    if len(a) == 0:
+        return np.zeros((0, k, 3))
+    anchor_q, face = closest_points(scalp, a)
+    normal = scalp.face_normals()[face]
+    helper = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(normal, e1)
+    rho = radius * np.sqrt(rng.random((len(a), k)))
+    phi = 2 * np.pi * rng.random((len(a), k))
+    offset = rho[..., None] * (np.cos(phi)[..., None] * e1[:, None] + np.sin(phi)[..., None] * e2[:, None])
+    out = np.repeat(anchor_q[:, None], k, axis=1)
+    todo = np.ones((len(a), k), dtype=bool)
+    for _ in range(4):
+        rows, cols = np.nonzero(todo)
+        if rows.size == 0:
+            break
+        q, _ = closest_points(scalp, anchor_q[rows] + offset[rows, cols])
+        good = np.linalg.norm(q - anchor_q[rows], axis=1) <= radius
+        out[rows[good], cols[good]] = q[good]
+        todo[rows[good], cols[good]] = False
+        offset[rows[~good], cols[~good]] *= 0.5
+    return out

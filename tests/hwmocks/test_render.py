@@ -1,0 +1,225 @@
+"""The GL renderer: COLMAP-exact projection (sub-pixel), occlusion, mask/orientation/depth, plates, shoots."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hairfit.mesh import TriangleMesh
+from hairfit.strands import StrandSet
+from hwmocks.studio.rig import make_rig
+from recon.colmap_model import Camera, Image, rotmat_to_qvec
+
+render = pytest.importorskip("hwmocks.studio.render")
+pytest.importorskip("moderngl")
+
+
+def _egl_works() -> bool:
+    try:
+        import moderngl
+
+        moderngl.create_standalone_context(backend="egl").release()
+        return True
+    except Exception:
+        return False
+
+
+pytestmark = pytest.mark.skipif(not _egl_works(), reason="no headless EGL OpenGL context")
+
+
+# ---------------------------------------------------------------------------------------------- scenes
+def ellipsoid(radii=(60.0, 60.0, 60.0), centre=(0.0, 0.0, 0.0), n: int = 48) -> TriangleMesh:
+    th = np.linspace(0, np.pi, n)
+    ph = np.linspace(0, 2 * np.pi, 2 * n, endpoint=False)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    v = np.stack([np.sin(t) * np.sin(p), np.cos(t), np.sin(t) * np.cos(p)], -1).reshape(-1, 3) * radii + centre
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(2 * n), indexing="ij")
+    a = i * 2 * n + j
+    b = i * 2 * n + (j + 1) % (2 * n)
+    f = np.concatenate([np.stack([a, a + 2 * n, b], -1).reshape(-1, 3), np.stack([b, a + 2 * n, b + 2 * n], -1).reshape(-1, 3)])
+    return TriangleMesh(v, f)
+
+
+def square(centre: np.ndarray, u: np.ndarray, v: np.ndarray) -> TriangleMesh:
+    corners = np.array([centre - u - v, centre + u - v, centre + u + v, centre - u + v])
+    return TriangleMesh(corners, np.array([[0, 1, 2], [0, 2, 3]]))
+
+
+def grid_strands(*, z: float, direction: np.ndarray, n: int = 60, spacing: float = 4.0, length: float = 300.0) -> StrandSet:
+    """Parallel straight strands (15 points each) in the plane ``z``, centred on the origin."""
+    direction = np.asarray(direction, float) / np.linalg.norm(direction)
+    across = np.cross(direction, [0, 0, 1.0])
+    offs = (np.arange(n) - (n - 1) / 2) * spacing
+    s = np.linspace(-length / 2, length / 2, 15)
+    pts = offs[:, None, None] * across + s[None, :, None] * direction + np.array([0, 0, z])
+    return StrandSet.from_counts(pts.reshape(-1, 3), np.full(n, 15))
+
+
+def hemisphere_strands(n: int = 1500, seed: int = 0) -> StrandSet:
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n * 3, 3))
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 1] > 0.1][:n]
+    s = np.linspace(0, 1, 16)[None, :, None]
+    p = d[:, None, :] * 62 + d[:, None, :] * s * 20 + np.array([0, -1.0, 0]) * s**1.5 * 150
+    return StrandSet.from_counts(p.reshape(-1, 3), np.full(len(d), 16))
+
+
+@pytest.fixture(scope="module")
+def cam():
+    """A jittered rig camera (off-centre principal point, non-square pixels) in front of the face."""
+    rc = make_rig(seed=11).cameras[18]  # second ring, facing the front
+    assert rc.centre[2] > 1000
+    return rc.camera, rc.image
+
+
+def front_camera(distance: float = 1200.0) -> tuple[Camera, Image]:
+    camera = Camera(1, "PINHOLE", 864, 1296, [1739.6, 1743.5, 431.3, 650.8])
+    r = np.diag([-1.0, -1.0, 1.0]) @ np.array([[1.0, 0, 0], [0, 1, 0], [0, 0, -1]])  # look along -z, x right, y down
+    return camera, Image(1, rotmat_to_qvec(r), -r @ np.array([0, 0, distance]), 1, "front.jpg")
+
+
+# ---------------------------------------------------------------------------------------------- projection
+def test_gl_projection_matches_colmap(cam, rng):
+    camera, image = cam
+    pts = rng.uniform(-150, 150, (100, 3))
+    pix, depth = image.project(camera, pts)
+    clip = np.c_[pts, np.ones(len(pts))] @ (render.gl_projection(camera) @ image.world_to_camera).T
+    ndc = clip[:, :3] / clip[:, 3:]
+    u = (ndc[:, 0] + 1) / 2 * camera.width
+    v = (1 - ndc[:, 1]) / 2 * camera.height
+    np.testing.assert_allclose(np.c_[u, v], pix, atol=1e-9)
+    np.testing.assert_allclose(clip[:, 3], depth)
+    with pytest.raises(Exception, match="distortion"):
+        render.gl_projection(Camera(2, "SIMPLE_RADIAL", 10, 10, [10, 5, 5, 0.1]))
+
+
+def polygon_centroid(poly: np.ndarray) -> tuple[np.ndarray, float]:
+    x, y = poly[:, 0], poly[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    area = cross.sum() / 2
+    return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6 * area), abs(area)
+
+
+@pytest.mark.parametrize("samples", [0, 4])
+def test_rendered_square_lands_where_colmap_projects_it(cam, samples):
+    """Coverage centroid of a rendered tilted square == centroid of its COLMAP-projected outline (< 0.05 px)."""
+    camera, image = cam
+    r = image.rotation
+    # a 60 mm square tilted w.r.t. the image plane, off the optical axis
+    centre = np.array([23.0, -31.0, 17.0])
+    u = r.T @ np.array([30.0, 4.0, 9.0])
+    v = r.T @ np.array([-3.0, 30.0, 6.0])
+    mesh = square(centre, u, v)
+    with render.HairRenderer(None, mesh, width=camera.width, height=camera.height, samples=samples) as rend:
+        out = rend.render(camera, image)
+    cov = out.coverage.astype(np.float64)
+    rows, cols = np.mgrid[0 : camera.height, 0 : camera.width]
+    got = np.array([(cov * (cols + 0.5)).sum(), (cov * (rows + 0.5)).sum()]) / cov.sum()  # COLMAP pixel centres
+    poly, _ = image.project(camera, mesh.vertices)
+    want, area = polygon_centroid(poly)
+    assert np.abs(got - want).max() < 0.05, (got, want)
+    assert cov.sum() == pytest.approx(area, rel=0.01)
+    # depth at the pixel nearest the square's centre is the camera depth of the square there
+    c_pix, c_depth = image.project(camera, centre[None])
+    rr, cc = int(c_pix[0, 1]), int(c_pix[0, 0])
+    assert out.depth[rr, cc] == pytest.approx(c_depth[0], abs=1.0)
+    assert not out.mask.any() and out.depth[0, 0] == 0
+
+
+# ---------------------------------------------------------------------------------------------- hair maps
+def test_occlusion_mask_and_orientation():
+    camera, image = front_camera()
+    head = ellipsoid((60, 60, 60))
+    behind = grid_strands(z=-100.0, direction=[0, 1, 0])  # vertical strands behind the sphere
+    with render.HairRenderer(behind, head, width=864, height=1296) as rend:
+        out = rend.render(camera, image)
+        bare = rend.render(camera, image, mesh=False)
+    # sphere silhouette (shrunk by 2 px): no hair visible there, though hair is there without the mesh
+    pc = image.to_camera(np.zeros((1, 3)))[0]
+    rows, cols = np.mgrid[0:1296, 0:864]
+    cpix, _ = image.project(camera, np.zeros((1, 3)))
+    radius_px = camera.focal[0] * 60 / np.sqrt(pc[2] ** 2 - 60**2) - 2
+    inside = np.hypot(cols + 0.5 - cpix[0, 0], rows + 0.5 - cpix[0, 1]) < radius_px
+    assert not out.mask[inside].any()
+    assert bare.mask[inside].mean() > 0.15
+    assert out.mask[~inside].sum() > 5000
+    # vertical strands: orientation π/2 (from +u toward +v) wherever valid
+    assert out.valid.sum() > 0.9 * out.mask.sum()
+    assert (out.valid <= out.mask).all() and (out.mask <= (out.coverage > 0)).all()
+    assert np.abs(out.angle[out.valid] - np.pi / 2).max() < 0.02
+    # depth of visible hair ≈ its camera z
+    assert np.abs(out.depth[out.mask] - (pc[2] + 100)).max() < 1.5
+
+
+@pytest.mark.parametrize("deg", [0.0, 30.0, 135.0])
+def test_orientation_follows_projected_tangent(deg):
+    camera, image = front_camera()
+    a = np.deg2rad(deg)
+    d = np.array([np.cos(a), np.sin(a), 0.0])
+    strands = grid_strands(z=0.0, direction=d, n=30, spacing=6.0, length=200.0)
+    with render.HairRenderer(strands, None, width=864, height=1296) as rend:
+        out = rend.render(camera, image)
+    p, _ = image.project(camera, np.array([[0, 0, 0], d * 10]))
+    du, dv = p[1] - p[0]
+    want = np.mod(np.arctan2(dv, du), np.pi)
+    err = np.abs(out.angle[out.valid] - want)
+    err = np.minimum(err, np.pi - err)
+    assert out.valid.sum() > 1000 and err.max() < 0.02
+
+
+def test_plate_is_the_background_and_photo_pipeline(cam):
+    camera, image = cam
+    strands = hemisphere_strands()
+    with render.HairRenderer(strands, ellipsoid(), width=camera.width, height=camera.height, seed=3) as rend:
+        out = rend.render(camera, image)
+        plate = rend.render_plate(camera, image)
+    bg = out.coverage == 0
+    assert bg.mean() > 0.5 and out.mask.mean() > 0.01
+    np.testing.assert_array_equal(out.linear[bg], plate[bg])
+    # hair is darker than the booth wall, and shaded (not flat)
+    hair = out.linear[out.mask].mean(axis=1)
+    assert hair.mean() < plate[out.mask].mean() and hair.std() > 0.005
+    photo = render.develop(out.linear, rng=np.random.default_rng(0))
+    again = render.develop(out.linear, rng=np.random.default_rng(0))
+    assert photo.dtype == np.uint8 and photo.shape == (1296, 864, 3)
+    np.testing.assert_array_equal(photo, again)
+    assert not np.array_equal(photo, render.develop(out.linear, rng=np.random.default_rng(1)))
+    jpg = render.encode_jpeg(photo, quality=92)
+    assert jpg[:2] == b"\xff\xd8" and 20_000 < len(jpg) < 1_000_000
+
+
+def test_simplify_for_render_keeps_shape():
+    t = np.linspace(0, 1, 200)
+    straight = np.c_[t * 300, np.zeros_like(t), np.zeros_like(t)]
+    curl = np.c_[10 * np.cos(t * 40), t * 200, 10 * np.sin(t * 40)]
+    s = StrandSet.from_list([straight, curl])
+    out = render.simplify_for_render(s, tolerance_mm=0.15)
+    assert out.counts[0] < 60 and out.counts[1] >= 100  # the curl keeps its points
+    np.testing.assert_allclose(out.lengths()[0], 300, rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------- shoots
+def test_synthetic_shoot_validates_and_contact_sheet(tmp_path):
+    import cv2
+
+    from hwmocks.studio.shoot import contact_sheet, write_synthetic_shoot
+    from recon.shoot import load_shoot
+
+    out = write_synthetic_shoot(tmp_path / "shoot", hemisphere_strands(800), ellipsoid((70, 85, 80)), seed=4, n_cameras=4)
+    shoot = load_shoot(out)
+    assert len(shoot.cameras) == 4 and shoot.manifest.synthetic and shoot.manifest.status == "complete"
+    cam = shoot.cameras[0]
+    img = shoot.read_image(cam)
+    mask = shoot.read_mask(cam)
+    _, valid = shoot.read_orientation(cam)
+    assert img.shape == (1296, 864, 3) and mask.shape == (1296, 864) and mask.any()
+    assert (valid <= mask).all()
+    # the calibration projects the hair where the mask is
+    roots, _ = shoot.calibration.project(cam.name, hemisphere_strands(800).points)
+    inside = (roots[:, 0] > 0) & (roots[:, 0] < 864) & (roots[:, 1] > 0) & (roots[:, 1] < 1296)
+    assert inside.all()
+    assert shoot.read_plate(cam).shape == img.shape
+    sheet = contact_sheet(out, tmp_path / "sheet.png")
+    assert cv2.imread(str(sheet)).shape[1] > 4 * 144

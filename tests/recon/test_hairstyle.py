@@ -1,0 +1,81 @@
+"""The cloud → hairstyle chain on a small synthetic subject with outliers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from hairfit.cloud import OrientedCloud
+from hairfit.examples import DatabaseParams, load_or_simulate
+from hairfit.metrics import evaluate
+from hairfit.synthesis import SynthesisConfig
+from hwmocks.studio.cloud_sampler import sample_cloud
+from hwmocks.studio.head import default_head
+from hwmocks.studio.styles import generate_style
+from recon.hairstyle import FitPipelineError, HairstyleConfig, adapt_cover_config, reconstruct_hairstyle
+
+
+@pytest.fixture(scope="module")
+def subject(tmp_path_factory):
+    head = default_head()
+    truth = generate_style("long_straight", n_strands=3000, seed=1)
+    sample = sample_cloud(truth, head, n_points=40_000, outliers=0.3, rng=1)
+    db, _ = load_or_simulate(DatabaseParams(curvature=0.01, stiffness=1.5, n_phi=6, n_lengths=6),
+                             cache_dir=tmp_path_factory.mktemp("cache"))
+    return truth, sample, db
+
+
+@pytest.fixture(scope="module")
+def result(subject):
+    _, sample, db = subject
+    cfg = HairstyleConfig(synthesis=SynthesisConfig(n_strands=3000))
+    return reconstruct_hairstyle(sample.cloud, databases=[db], config=cfg)
+
+
+def test_result_is_a_rooted_hairstyle_near_the_truth(subject, result) -> None:
+    truth, _, _ = subject
+    hair = result.strands
+    assert hair.n_strands == 3000
+    scalp = result.head.scalp.sample_surface(1.0)
+    d, _ = cKDTree(scalp).query(hair.roots)
+    assert np.percentile(d, 95) < 2.0  # every strand starts on the (fitted) scalp
+    m = evaluate(hair, truth)
+    assert m["precision@4mm/40deg"] > 0.6  # the output lies on the hair, outliers did not make hair
+    assert m["accuracy_median_mm"] < 3.0
+
+
+def test_report_names_stages_and_choices(result) -> None:
+    r = result.report
+    assert r["clusters"] == len(result.clusters) > 0
+    assert r["output_strands"] == 3000
+    assert {"head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s"} <= set(r["timings_s"])
+    assert r["databases"][0]["kept"] and r["database_selection"].startswith("kept")
+    claimed = sum(c.strands.size for c in result.clusters) / result.cover.n_strands
+    assert r["cover_claimed"] == pytest.approx(claimed, abs=1e-4) and claimed > 0.2
+
+
+def test_head_fit_finds_the_head(result) -> None:
+    centre = np.asarray(result.report["head"]["center_mm"])
+    assert np.linalg.norm(centre) < 30.0  # the studio head's cranium sits near the origin
+    assert 80 < np.mean(result.report["head"]["radii_mm"]) < 110
+
+
+def test_sparse_clouds_get_a_wider_neighbourhood(subject) -> None:
+    _, sample, _ = subject
+    base = HairstyleConfig().cover
+    sparse = sample.cloud.select(np.arange(0, len(sample.cloud), 4))
+    assert adapt_cover_config(sparse, base).radius > adapt_cover_config(sample.cloud, base).radius >= base.radius
+
+
+def test_a_cloud_without_hair_is_refused_clearly(subject) -> None:
+    _, _, db = subject
+    rng = np.random.default_rng(0)
+    noise = OrientedCloud(rng.uniform(-150, 150, (3000, 3)), rng.normal(size=(3000, 3)))
+    with pytest.raises(FitPipelineError, match=r"no cover strands|no cluster"):
+        reconstruct_hairstyle(noise, databases=[db])
+
+
+def test_bad_method() -> None:
+    with pytest.raises(FitPipelineError, match="method"):
+        HairstyleConfig(method="magic")

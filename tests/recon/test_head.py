@@ -1,0 +1,156 @@
+"""Head / scalp fitting on synthetic hair clouds with outliers, and root candidates (recon.head)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hairfit.mesh import surface_distance
+from hairfit.strands import StrandSet
+from recon.errors import CoverError
+from recon.head import (
+    HeadConfig,
+    closest_points,
+    fit_ellipsoid,
+    fit_head,
+    fit_sphere,
+    head_from_mesh,
+    nearest_scalp_points,
+    sample_root_candidates,
+    scalp_mesh,
+)
+
+
+def _hair_directions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Unit directions of the hair-covered part of a head: top, sides and back (not the face)."""
+    u = rng.normal(size=(4 * n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    front = u[:, 2] > 0.5 * np.hypot(u[:, 0], u[:, 2])
+    return u[(u[:, 1] > -0.3) & (~front | (u[:, 1] > 0.45))][:n]
+
+
+def synthetic_head_cloud(
+    rng: np.random.Generator,
+    center: np.ndarray,
+    radii: np.ndarray,
+    *,
+    outlier_share: float,
+    n_hair: int = 12000,
+    thickness: float = 20.0,
+) -> np.ndarray:
+    """Hair in layers 0.5..``thickness`` mm outside an ellipsoid, a face, shoulders and scattered outliers.
+
+    ``outlier_share`` of all points are outliers (face, shoulders and scattered points together).
+    """
+    u = _hair_directions(rng, n_hair)
+    hair = center + u * radii + u * rng.uniform(0.5, thickness, len(u))[:, None]
+    n_out = int(outlier_share / (1 - outlier_share) * len(hair))
+    v = rng.normal(size=(8 * n_out, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = v[(v[:, 2] > 0.5) & (v[:, 1] < 0.45)][: n_out // 4]
+    face = center + v * radii * np.array([0.97, 1.1, 1.08]) + rng.normal(scale=1.0, size=v.shape)
+    ns = n_out // 4
+    shoulders = center + np.column_stack([rng.uniform(-200, 200, ns), rng.uniform(-220, -160, ns), rng.uniform(-80, 80, ns)])
+    scattered = center + rng.uniform(-250, 250, size=(n_out - len(face) - ns, 3))
+    return np.concatenate([hair, face, shoulders, scattered])
+
+
+@pytest.mark.parametrize(("seed", "share"), [(0, 0.3), (1, 0.5), (2, 0.4)])
+def test_sphere_head_recovered_despite_outliers(seed: int, share: float) -> None:
+    rng = np.random.default_rng(seed)
+    center = rng.uniform(-15, 15, 3)
+    radius = rng.uniform(88, 102)
+    head = fit_head(synthetic_head_cloud(rng, center, np.full(3, radius), outlier_share=share))
+    assert np.linalg.norm(head.center - center) < 3.0
+    assert abs(head.radius - radius) < 5.0
+    assert np.abs(head.radii - radius).max() < 6.0
+
+
+def test_ellipsoid_head_recovered() -> None:
+    rng = np.random.default_rng(5)
+    center = np.array([4.0, -6.0, 8.0])
+    radii = np.array([88.0, 100.0, 97.0])
+    head = fit_head(synthetic_head_cloud(rng, center, radii, outlier_share=0.4, thickness=15.0))
+    assert np.linalg.norm(head.center - center) < 3.0
+    assert np.abs(head.radii - radii).max() < 5.0
+    # a sphere-only fit finds the inner envelope: its radius is near the smallest semi-axis
+    sphere = fit_head(
+        synthetic_head_cloud(rng, center, radii, outlier_share=0.4, thickness=15.0), config=HeadConfig(ellipsoid=False)
+    )
+    assert np.all(sphere.radii == sphere.radii[0])
+    assert radii.min() - 5 < sphere.radius < radii.mean() + 5
+
+
+def test_fit_sphere_and_ellipsoid_exact() -> None:
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(200, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    c, r = fit_sphere(np.array([1.0, 2.0, 3.0]) + 90.0 * u)
+    assert np.allclose(c, [1, 2, 3], atol=1e-6) and r == pytest.approx(90.0)
+    c, radii = fit_ellipsoid(np.array([1.0, 2.0, 3.0]) + np.array([80.0, 100.0, 90.0]) * u)
+    assert np.allclose(c, [1, 2, 3], atol=1e-6) and np.allclose(radii, [80, 100, 90])
+    with pytest.raises(CoverError):
+        fit_sphere(u[:3])
+
+
+def test_scalp_mesh_is_the_upper_part_of_the_surface() -> None:
+    center = np.array([0.0, 5.0, -3.0])
+    mesh = scalp_mesh(center, 95.0)
+    d = np.linalg.norm(mesh.vertices - center, axis=1)
+    assert np.allclose(d, 95.0, atol=1e-3)
+    u = (mesh.vertices - center) / 95.0
+    assert u[:, 1].min() >= np.sin(np.radians(HeadConfig().scalp_min_elevation_deg)) - 1e-6
+    assert u[:, 1].max() == pytest.approx(1.0)  # the crown is included
+    face_dir = u[:, 2] > 0.5 * np.hypot(u[:, 0], u[:, 2])
+    assert u[face_dir, 1].min() >= np.sin(np.radians(HeadConfig().scalp_front_elevation_deg)) - 1e-6
+    tri_c = mesh.vertices[mesh.faces].mean(axis=1) - center
+    assert (np.einsum("ij,ij->i", mesh.face_normals(), tri_c) > 0).all()  # outward
+    assert np.all(mesh.vertex_labels["scalp"] == 1)
+
+
+def test_head_from_mesh_recovers_the_sphere() -> None:
+    head = head_from_mesh(scalp_mesh(np.array([2.0, -1.0, 0.5]), 92.0))
+    assert np.allclose(head.center, [2, -1, 0.5], atol=0.1) and head.radius == pytest.approx(92.0, abs=0.1)
+
+
+def test_closest_points_lie_on_the_mesh() -> None:
+    mesh = scalp_mesh(np.zeros(3), 90.0)
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=(500, 3))
+    u[:, 1] = np.abs(u[:, 1]) + 0.5
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    q, face = closest_points(mesh, u * 120.0)
+    assert np.allclose(surface_distance(mesh, q), 0.0, atol=1e-6)
+    assert np.allclose(np.linalg.norm(q - u * 120.0, axis=1), surface_distance(mesh, u * 120.0), atol=1e-6)
+    assert face.shape == (500,)
+
+
+def test_nearest_scalp_point_and_root_candidates() -> None:
+    scalp = scalp_mesh(np.zeros(3), 95.0)
+    # a strand hanging beside the head (the scalp reaches 20° below the equator): nearest at y = 0
+    s = np.linspace(0, 60, 61)
+    hanging = np.column_stack([np.full_like(s, 105.0), 20.0 - s, np.zeros_like(s)])
+    top = np.column_stack([np.zeros_like(s[:20]), np.full(20, 110.0), s[:20] - 10])
+    strands = StrandSet.from_list([hanging, top])
+    anchors, idx = nearest_scalp_points(strands, scalp)
+    assert idx[0] == 20 and idx[1] == strands.offsets[1] + 10  # (105, 0, 0) and (0, 110, 0)
+    assert np.allclose(anchors[0], [95, 0, 0], atol=0.5) and np.allclose(anchors[1], [0, 95, 0], atol=0.5)
+    rng = np.random.default_rng(3)
+    roots = sample_root_candidates(scalp, anchors, k=5, radius=20.0, rng=rng)
+    assert roots.shape == (2, 5, 3)
+    assert (np.linalg.norm(roots - anchors[:, None], axis=2) <= 20.0 + 1e-6).all()
+    assert np.allclose(surface_distance(scalp, roots.reshape(-1, 3)), 0.0, atol=1e-6)
+    many = sample_root_candidates(scalp, np.repeat(anchors[1:], 400, axis=0), k=5, radius=20.0, rng=rng)
+    spread = np.linalg.norm(many - anchors[1], axis=2)
+    assert 11.0 < np.median(spread) < 16.0  # area-uniform in a 20 mm disc: median ~14 mm
+    again = sample_root_candidates(scalp, anchors, k=5, radius=20.0, rng=np.random.default_rng(3))
+    assert np.array_equal(roots, again)
+
+
+def test_bad_head_input() -> None:
+    with pytest.raises(CoverError):
+        fit_head(np.zeros((5, 3)))
+    with pytest.raises(CoverError):
+        HeadConfig(radius_range=(100.0, 50.0))
+    with pytest.raises(CoverError):
+        sample_root_candidates(scalp_mesh(np.zeros(3), 90.0), np.zeros((1, 3)), k=0)

@@ -1,0 +1,58 @@
+"""`hairbooth fit` and `hairbooth demo` end to end (small sizes)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hairfit.cloud import write_cloud
+from hairfit.examples import DatabaseParams, save_database, simulate_database
+from hairfit.formats import read_strands
+from hwmocks.studio.cloud_sampler import sample_cloud
+from hwmocks.studio.head import default_head
+from hwmocks.studio.styles import generate_style
+from ui.cli import main
+
+
+@pytest.mark.slow
+def test_fit_writes_hair_report_and_preview(tmp_path: Path, capsys) -> None:
+    truth = generate_style("short_straight", n_strands=2000, seed=2)
+    write_cloud(tmp_path / "cloud.ply", sample_cloud(truth, default_head(), n_points=30_000, outliers=0.2, rng=2).cloud)
+    db = simulate_database(DatabaseParams(curvature=0.02, stiffness=1.0, n_phi=4, n_lengths=4))
+    save_database(db, tmp_path / "db.npz")
+    out = tmp_path / "hair.usdc"
+    code = main(["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--db", str(tmp_path / "db.npz"), "--strands", "1500"])
+    assert code == 0
+    assert read_strands(out).n_strands == 1500
+    report = json.loads((tmp_path / "hair.usdc.report.json").read_text())
+    assert report["clusters"] > 0 and report["databases"][0]["kept"]
+    assert (tmp_path / "hair.usdc.preview.png").stat().st_size > 10_000
+    assert "clusters" in capsys.readouterr().out
+
+
+def test_fit_bad_input_is_one_line(tmp_path: Path, capsys) -> None:
+    (tmp_path / "bad.ply").write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n")
+    assert main(["fit", str(tmp_path / "bad.ply"), "--out", str(tmp_path / "o.hair")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.ply" in err[0]
+    assert main(["fit", str(tmp_path / "bad.ply"), "--out", str(tmp_path / "o.txt")]) == 2
+    assert "unknown hair file extension" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_demo_runs_and_says_where_outputs_are(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "demo"
+    code = main(["demo", "--out", str(out), "--truth-strands", "2000", "--points", "30000", "--strands", "2000",
+                 "--databases", "1"])
+    assert code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith(f"outputs in {out.resolve()}")
+    for name in ("hair.hair", "hair.usdc", "hair.data", "hair.ply", "cover.hair", "cloud.ply", "truth.hair",
+                 "preview.png", "report.json"):
+        assert (out / name).is_file(), name
+    report = json.loads((out / "report.json").read_text())
+    assert report["evaluation"]["hairstyle"]["precision@4mm/40deg"] > 0.3
+    assert np.isfinite(report["total_s"])

@@ -1,0 +1,95 @@
+"""``hairbooth fit CLOUD.ply --out hair.hair``: oriented cloud → cover strands → voting fitting → synthesis.
+
+Writes the hairstyle, a JSON report (clusters, chosen databases, timings per stage) next to it
+(``--report``, default ``OUT.report.json``) and a preview PNG (cover strands, top clusters, result;
+``--preview``, default ``OUT.preview.png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from hairfit.cloud import read_cloud
+from hairfit.drawing import draw_views, write_png
+from hairfit.examples import load_database
+from hairfit.formats import format_of, read_strands, write_strands
+from hairfit.mesh import read_mesh
+from hairfit.strands import StrandSet
+from recon.hairstyle import HairstyleConfig, HairstyleResult, reconstruct_hairstyle
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fit", help="fit a full hairstyle to an oriented hair cloud (voting fitting + synthesis)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("cloud", type=Path, help="oriented cloud PLY (x y z, orientation in nx ny nz, optional confidence)")
+    p.add_argument("--out", type=Path, required=True, help="output hairstyle (.hair, .data, .ply, .usda/.usdc/.usd)")
+    p.add_argument("--cover", type=Path, help="use these cover strands instead of growing them")
+    p.add_argument("--db", type=Path, action="append", default=[], help="example database file (repeatable); "
+                   "default: the paper's 18-database grid, simulated and cached")
+    p.add_argument("--scalp", type=Path, help="scalp mesh (.ply/.obj) instead of fitting the head to the cloud")
+    p.add_argument("--strands", type=int, default=40_000, help="output strands (default 40000)")
+    p.add_argument("--method", choices=("voting", "ransac"), default="voting", help="voting (§5) or the direct baseline")
+    p.add_argument("--threshold", type=float, default=10.0, help="T_E of Eq. 4, mm² mean squared distance (default 10)")
+    p.add_argument("--databases", type=int, default=3, help="keep at most this many databases (default 3)")
+    p.add_argument("--examples", type=int, nargs=2, metavar=("PHI", "LENGTHS"), default=(8, 8),
+                   help="examples per simulated database: phi samples x length samples (default 8 8)")
+    p.add_argument("--report", type=Path, help="JSON report path (default OUT.report.json)")
+    p.add_argument("--preview", type=Path, help="preview PNG path (default OUT.preview.png)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _progress(stage: str, fraction: float) -> None:
+    if sys.stderr.isatty():
+        print(f"\r{stage:<10} {'#' * int(20 * fraction):<20} {100 * fraction:3.0f} %", end="", file=sys.stderr, flush=True)
+
+
+def preview(result: HairstyleResult, path: Path, *, top: int = 12) -> Path:
+    """Three panels side by side: cover strands; the top clusters' examples over their strands; the result."""
+    palette = [(40, 40, 200), (40, 160, 40), (200, 80, 40), (160, 40, 160), (40, 160, 200), (200, 160, 40)]
+    cover_img = draw_views([(result.cover, (90, 60, 30))], title=f"cover strands ({result.cover.n_strands})")
+    layers: list[tuple[StrandSet, tuple[int, int, int]]] = [(result.cover, (215, 215, 215))]
+    centre = np.asarray(result.head.center, dtype=np.float64)
+    for i, c in enumerate(sorted(result.clusters, key=lambda c: -c.strands.size)[:top]):
+        colour = palette[i % len(palette)]
+        layers.append((result.cover.select(c.strands), colour))
+        layers.append((StrandSet.from_list([c.transformed(result.examples) + centre]), (0, 0, 0)))
+    cluster_img = draw_views(layers, title=f"top {min(top, len(result.clusters))} of {len(result.clusters)} clusters "
+                                           "(examples in black)")
+    hair_img = draw_views([(result.strands, (30, 50, 90))], title=f"result ({result.strands.n_strands} strands)")
+    return write_png(path, np.concatenate([cover_img, cluster_img, hair_img], axis=0))
+
+
+def run(args: argparse.Namespace) -> int:
+    format_of(args.out)
+    cloud = read_cloud(args.cloud)
+    cover = read_strands(args.cover) if args.cover else None
+    scalp = read_mesh(args.scalp) if args.scalp else None
+    dbs = [load_database(p) for p in args.db] or None
+    base = HairstyleConfig()
+    cfg = HairstyleConfig(method=args.method, n_phi=args.examples[0], n_lengths=args.examples[1],
+                          max_databases=args.databases, fit=replace(base.fit, threshold=args.threshold, seed=args.seed),
+                          synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed))
+    result = reconstruct_hairstyle(cloud, cover=cover, scalp=scalp, databases=dbs, config=cfg, progress=_progress)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_strands(args.out, result.strands)
+    report_path = args.report or args.out.with_name(args.out.name + ".report.json")
+    report_path.write_text(json.dumps(result.report, indent=2) + "\n")
+    preview_path = preview(result, args.preview or args.out.with_name(args.out.name + ".preview.png"))
+    r = result.report
+    print(f"{args.out}: {result.strands.n_strands} strands from {r['cover_strands']} cover strands, {r['clusters']} clusters "
+          f"({r['method']}; databases: {', '.join(d['name'] for d in r['databases'] if d['kept'])})")
+    print(f"report {report_path}; preview {preview_path}")
+    return 0
