@@ -145,8 +145,9 @@ def draw_potential_roots(cover: StrandSet, scalp_points: np.ndarray, *, k: int, 
     order = np.lexsort((d, sid))  # per strand, closest point first
     first = order[np.searchsorted(sid[order], np.arange(cover.n_strands))]
     anchor = scalp_points[nearest[first]]
-    # k random scalp samples in the disc: draw among the 64 nearest scalp samples within the radius
-    kk = min(64, len(scalp_points))
+    # k scalp samples drawn uniformly among those within the radius (the samples are area-uniform, so the
+    # draw is area-uniform in the disc); 1024 nearest cover a 20 mm disc at spacings down to ~1.2 mm
+    kk = min(1024, len(scalp_points))
     dd, nb_idx = tree.query(anchor, k=kk)
     dd = dd.reshape(len(anchor), kk)
     nb_idx = nb_idx.reshape(len(anchor), kk)

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from hairfit.errors import HairFormatError, StrandError
 from hairfit.ply import PlyElement, read_ply, write_ply
 
-__all__ = ["TriangleMesh", "read_mesh", "surface_distance", "write_mesh"]
+__all__ = ["TriangleMesh", "closest_on_triangles", "read_mesh", "surface_distance", "write_mesh"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,8 +99,8 @@ def surface_distance(mesh: TriangleMesh, points: np.ndarray, *, candidates: int 
     return best
 
 
-def _point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """Distance from points ``p (..., 3)`` to triangles ``tri (..., 3, 3)`` (Ericson's region tests)."""
+def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Closest points on triangles ``tri (..., 3, 3)`` to points ``p (..., 3)`` (Ericson's region tests), mm."""
     a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
     ab, ac, ap = b - a, c - a, p - a
     d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
@@ -113,9 +113,7 @@ def _point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     vc = d1 * d4 - d3 * d2
     with np.errstate(invalid="ignore", divide="ignore"):
         denom = va + vb + vc
-        v = vb / denom
-        w = vc / denom
-        q = a + ab * v[..., None] + ac * w[..., None]  # interior
+        q = a + ab * (vb / denom)[..., None] + ac * (vc / denom)[..., None]  # interior
         t_ab = d1 / (d1 - d3)
         t_ac = d2 / (d2 - d6)
         t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
@@ -124,8 +122,12 @@ def _point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     q = np.where(((vc <= 0) & (d1 >= 0) & (d3 <= 0))[..., None], a + t_ab[..., None] * ab, q)
     q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, q)
     q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, q)
-    q = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, q)
-    return np.linalg.norm(p - q, axis=-1)
+    return np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, q)
+
+
+def _point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Distance from points ``p (..., 3)`` to triangles ``tri (..., 3, 3)``."""
+    return np.linalg.norm(p - closest_on_triangles(p, tri), axis=-1)
 
 
 def write_mesh(path: str | Path, mesh: TriangleMesh, *, binary: bool = True) -> None:

@@ -21,9 +21,8 @@ The scalp surface is the upper part of the fitted sphere (:func:`scalp_mesh`): e
 ``scalp_min_elevation_deg`` all round, above ``scalp_front_elevation_deg`` over the face (+z, within 60°
 of azimuth). Units: mm, world frame (+y up, +z toward the face).
 
-For §5 of Hu et al. 2014 (root estimation), :func:`nearest_scalp_points` gives, for each cover strand,
-the scalp point nearest to it and :func:`sample_root_candidates` draws ``k`` random potential roots on
-the scalp within ``radius`` (20 mm) of each such point, all vectorized.
+The potential roots of §5 are drawn from samples of this scalp by
+:func:`hairfit.fitting.draw_potential_roots`.
 """
 
 from __future__ import annotations
@@ -35,8 +34,7 @@ import numba as nb
 import numpy as np
 from scipy.spatial import cKDTree
 
-from hairfit.mesh import TriangleMesh
-from hairfit.strands import StrandSet
+from hairfit.mesh import TriangleMesh, closest_on_triangles
 from recon.errors import CoverError
 
 __all__ = [
@@ -47,8 +45,6 @@ __all__ = [
     "fit_head",
     "fit_sphere",
     "head_from_mesh",
-    "nearest_scalp_points",
-    "sample_root_candidates",
     "scalp_mesh",
 ]
 
@@ -413,87 +409,7 @@ def closest_points(mesh: TriangleMesh, points: np.ndarray, *, candidates: int = 
     k = min(candidates, len(tri))
     _, idx = cKDTree(tri.mean(axis=1)).query(pts, k=k)
     idx = idx.reshape(len(pts), k)
-    q = _closest_on_triangles(pts[:, None, :], tri[idx])  # (N, k, 3)
+    q = closest_on_triangles(pts[:, None, :], tri[idx])  # (N, k, 3)
     best = np.argmin(((q - pts[:, None, :]) ** 2).sum(axis=2), axis=1)
     rows = np.arange(len(pts))
     return q[rows, best], idx[rows, best]
-
-
-def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """Closest points on triangles ``tri (..., 3, 3)`` to ``p (..., 3)`` (Ericson's region tests)."""
-    a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(invalid="ignore", divide="ignore"):
-        denom = va + vb + vc
-        q = a + ab * (vb / denom)[..., None] + ac * (vc / denom)[..., None]
-        t_ab = d1 / (d1 - d3)
-        t_ac = d2 / (d2 - d6)
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-    q = np.where(((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))[..., None], b + t_bc[..., None] * (c - b), q)
-    q = np.where(((vb <= 0) & (d2 >= 0) & (d6 <= 0))[..., None], a + t_ac[..., None] * ac, q)
-    q = np.where(((vc <= 0) & (d1 >= 0) & (d3 <= 0))[..., None], a + t_ab[..., None] * ab, q)
-    q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, q)
-    q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, q)
-    return np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, q)
-
-
-def nearest_scalp_points(strands: StrandSet, scalp: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
-    """For each strand, the scalp point nearest to it ``(S, 3)`` mm and the index of the strand point ``(S,)``.
-
-    The strand point nearest the scalp is found against the scalp vertices (and its neighbours' faces are
-    then searched exactly); the returned index is into ``strands.points``.
-    """
-    if strands.n_strands == 0:
-        return np.zeros((0, 3)), np.zeros(0, np.int64)
-    d, _ = cKDTree(scalp.vertices.astype(np.float64)).query(strands.points.astype(np.float64))
-    sid = strands.strand_index
-    order = np.lexsort((d, sid))
-    first = order[strands.offsets[:-1]]  # per strand, the point with the smallest vertex distance
-    q, _ = closest_points(scalp, strands.points[first])
-    return q, first
-
-
-def sample_root_candidates(
-    scalp: TriangleMesh, anchors: np.ndarray, *, k: int = 5, radius: float = 20.0, rng: np.random.Generator | None = None
-) -> np.ndarray:
-    """``(S, k, 3)`` random points on ``scalp`` within ``radius`` mm of each anchor ``(S, 3)`` (on the scalp).
-
-    Offsets are drawn uniformly in the disc of ``radius`` in the tangent plane at the anchor and projected
-    to the closest scalp point; a projection that lands farther than ``radius`` from its anchor (at the
-    scalp's border) is redrawn with half the offset, and after a few tries replaced by the anchor.
-    """
-    rng = rng or np.random.default_rng(0)
-    if k < 1 or radius <= 0:
-        raise CoverError(f"root sampling needs k >= 1 and radius > 0 mm, got k={k}, radius={radius}")
-    a = np.asarray(anchors, dtype=np.float64).reshape(-1, 3)
-    if len(a) == 0:
-        return np.zeros((0, k, 3))
-    anchor_q, face = closest_points(scalp, a)
-    normal = scalp.face_normals()[face]
-    helper = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(normal, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(normal, e1)
-    rho = radius * np.sqrt(rng.random((len(a), k)))
-    phi = 2 * np.pi * rng.random((len(a), k))
-    offset = rho[..., None] * (np.cos(phi)[..., None] * e1[:, None] + np.sin(phi)[..., None] * e2[:, None])
-    out = np.repeat(anchor_q[:, None], k, axis=1)
-    todo = np.ones((len(a), k), dtype=bool)
-    for _ in range(4):
-        rows, cols = np.nonzero(todo)
-        if rows.size == 0:
-            break
-        q, _ = closest_points(scalp, anchor_q[rows] + offset[rows, cols])
-        good = np.linalg.norm(q - anchor_q[rows], axis=1) <= radius
-        out[rows[good], cols[good]] = q[good]
-        todo[rows[good], cols[good]] = False
-        offset[rows[~good], cols[~good]] *= 0.5
-    return out

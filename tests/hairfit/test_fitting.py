@@ -132,3 +132,13 @@ def test_strand_errors_rank_the_matching_database(scene) -> None:
     # curly cover strands fit the curly database better, straight ones the straight database
     assert np.median(np.minimum(e_curly[labels == 1], 1e9)) < np.median(np.minimum(e_straight[labels == 1], 1e9))
     assert np.median(np.minimum(e_straight[labels == 0], 1e9)) < np.median(np.minimum(e_curly[labels == 0], 1e9))
+
+
+def test_potential_roots_are_area_uniform_in_the_disc() -> None:
+    rng = np.random.default_rng(5)
+    scalp = _scalp(rng)
+    top = StrandSet.from_list([np.array([[0.0, R + 5 + i, 0.0], [1.0, R + 6 + i, 0.0]]) for i in range(400)])
+    roots = draw_potential_roots(top, scalp, k=5, radius=20.0, rng=rng)
+    spread = np.linalg.norm(roots - np.array([0.0, R, 0.0]), axis=2)
+    assert spread.max() <= 20.0 + 2.0  # within the disc (plus the anchor's own offset from the apex)
+    assert 11.0 < np.median(spread) < 16.5  # area-uniform in a 20 mm disc: median 20 / sqrt(2) ≈ 14 mm

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from hairfit.mesh import surface_distance
-from hairfit.strands import StrandSet
 from recon.errors import CoverError
 from recon.head import (
     HeadConfig,
@@ -15,8 +14,6 @@ from recon.head import (
     fit_head,
     fit_sphere,
     head_from_mesh,
-    nearest_scalp_points,
-    sample_root_candidates,
     scalp_mesh,
 )
 
@@ -125,32 +122,8 @@ def test_closest_points_lie_on_the_mesh() -> None:
     assert face.shape == (500,)
 
 
-def test_nearest_scalp_point_and_root_candidates() -> None:
-    scalp = scalp_mesh(np.zeros(3), 95.0)
-    # a strand hanging beside the head (the scalp reaches 20° below the equator): nearest at y = 0
-    s = np.linspace(0, 60, 61)
-    hanging = np.column_stack([np.full_like(s, 105.0), 20.0 - s, np.zeros_like(s)])
-    top = np.column_stack([np.zeros_like(s[:20]), np.full(20, 110.0), s[:20] - 10])
-    strands = StrandSet.from_list([hanging, top])
-    anchors, idx = nearest_scalp_points(strands, scalp)
-    assert idx[0] == 20 and idx[1] == strands.offsets[1] + 10  # (105, 0, 0) and (0, 110, 0)
-    assert np.allclose(anchors[0], [95, 0, 0], atol=0.5) and np.allclose(anchors[1], [0, 95, 0], atol=0.5)
-    rng = np.random.default_rng(3)
-    roots = sample_root_candidates(scalp, anchors, k=5, radius=20.0, rng=rng)
-    assert roots.shape == (2, 5, 3)
-    assert (np.linalg.norm(roots - anchors[:, None], axis=2) <= 20.0 + 1e-6).all()
-    assert np.allclose(surface_distance(scalp, roots.reshape(-1, 3)), 0.0, atol=1e-6)
-    many = sample_root_candidates(scalp, np.repeat(anchors[1:], 400, axis=0), k=5, radius=20.0, rng=rng)
-    spread = np.linalg.norm(many - anchors[1], axis=2)
-    assert 11.0 < np.median(spread) < 16.0  # area-uniform in a 20 mm disc: median ~14 mm
-    again = sample_root_candidates(scalp, anchors, k=5, radius=20.0, rng=np.random.default_rng(3))
-    assert np.array_equal(roots, again)
-
-
 def test_bad_head_input() -> None:
     with pytest.raises(CoverError):
         fit_head(np.zeros((5, 3)))
     with pytest.raises(CoverError):
         HeadConfig(radius_range=(100.0, 50.0))
-    with pytest.raises(CoverError):
-        sample_root_candidates(scalp_mesh(np.zeros(3), 90.0), np.zeros((1, 3)), k=0)
