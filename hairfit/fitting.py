@@ -401,6 +401,53 @@ def _peaks(group: _Group, sigma: float) -> np.ndarray:
     return centres[~beaten]
 
 
+def _euler_xyz(angles: np.ndarray) -> np.ndarray:
+    """Rotation matrix of extrinsic x-y-z Euler angles (radians), as ``Rotation.from_euler("xyz", ...)``,
+    without its per-call overhead (the cluster search builds one per candidate mode)."""
+    a, b, c = angles
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    return np.array([
+        [cb * cc, sa * sb * cc - ca * sc, ca * sb * cc + sa * sc],
+        [cb * sc, sa * sb * sc + ca * cc, ca * sb * sc - sa * cc],
+        [-sb, sa * cb, ca * cb],
+    ])  # fmt: skip
+
+
+def _refine_all(group: _Group, points: np.ndarray, sigma: float, *, iterations: int = 20) -> np.ndarray:
+    """Mean-shift of many start points at once over all of a group's votes (the Epanechnikov step)."""
+    pts = np.asarray(points, dtype=np.float64).copy()
+    for _ in range(iterations):
+        pairs = cKDTree(pts).sparse_distance_matrix(group.tree, sigma, output_type="coo_matrix")
+        # coincident points have distance 0 and are not stored: add them back from a nearest query
+        d0, j0 = group.tree.query(pts, distance_upper_bound=1e-12)
+        rows = np.concatenate([pairs.row, np.flatnonzero(np.isfinite(d0))])
+        cols = np.concatenate([pairs.col, j0[np.isfinite(d0)]])
+        cnt = np.bincount(rows, minlength=len(pts))
+        sums = np.zeros_like(pts)
+        np.add.at(sums, rows, group.space[cols])
+        new = np.where(cnt[:, None] > 0, sums / np.maximum(cnt, 1)[:, None], pts)
+        moved = np.abs(new - pts).max(initial=0.0)
+        pts = new
+        if moved < 1e-3:
+            break
+    return pts
+
+
+def _scores_all(group: _Group, modes: np.ndarray, example: np.ndarray, cover_tree: cKDTree, match_radius: float,
+                cfg: FitConfig) -> np.ndarray:
+    """``C(T) Σ K`` at many modes of one group while every vote is active and no strand is claimed."""
+    sigma = cfg.sigma
+    pairs = cKDTree(modes).sparse_distance_matrix(group.tree, sigma, output_type="coo_matrix")
+    kernel = np.bincount(pairs.row, weights=1.0 - (pairs.data / sigma) ** 2, minlength=len(modes))
+    d0, _ = group.tree.query(modes, distance_upper_bound=1e-12)
+    kernel += np.isfinite(d0)  # a vote exactly at the mode (distance 0, not stored) weighs 1
+    rot = Rotation.from_euler("xyz", modes[:, 3:6] / cfg.rotation_scale).as_matrix()
+    curves = np.einsum("mij,nj->mni", rot, example) + modes[:, None, :3]
+    d, _ = cover_tree.query(curves.reshape(-1, 3), distance_upper_bound=match_radius)
+    c_t = np.isfinite(d).reshape(len(modes), -1).sum(axis=1)
+    return c_t * kernel
+
+
 def _extract_clusters(space, vote_strand, vote_example, cover: StrandSet, examples: StrandSet,
                       cfg: FitConfig) -> tuple[list[Cluster], np.ndarray]:
     """Iterative mode extraction (§5) as a lazy greedy search.
@@ -444,7 +491,7 @@ def _extract_clusters(space, vote_strand, vote_example, cover: StrandSet, exampl
 
     def matched_count(e: int, point: np.ndarray) -> int:
         """C(T): samples of the example under T with an unclaimed cover sample within sqrt(T_E)."""
-        rmat = Rotation.from_euler("xyz", point[3:6] / cfg.rotation_scale).as_matrix()
+        rmat = _euler_xyz(point[3:6] / cfg.rotation_scale)
         d, nb_idx = cover_tree.query(ex_pts[e] @ rmat.T + point[:3], k=4, distance_upper_bound=match_radius)
         hit = np.isfinite(d)
         hit[hit] = ~claimed[point_strand[nb_idx[hit]]]
@@ -465,9 +512,10 @@ def _extract_clusters(space, vote_strand, vote_example, cover: StrandSet, exampl
     heap: list[tuple[float, int, int, np.ndarray]] = []
     serial = 0
     for e, group in groups.items():
-        for peak in _peaks(group, sigma):
-            mode = refine(group, peak)
-            heapq.heappush(heap, (-score(group, e, mode), serial, e, mode))
+        # every vote is still active here: all peaks of the group are refined and scored at once
+        modes = _refine_all(group, _peaks(group, sigma), sigma)
+        for mode, sc in zip(modes, _scores_all(group, modes, ex_pts[e], cover_tree, match_radius, cfg), strict=True):
+            heapq.heappush(heap, (-sc, serial, e, mode))
             serial += 1
     while heap and len(clusters) < cfg.max_clusters and active.any():
         _, _, e, mode = heapq.heappop(heap)
@@ -480,7 +528,7 @@ def _extract_clusters(space, vote_strand, vote_example, cover: StrandSet, exampl
             serial += 1
             continue
         mode = refine(group, mode)
-        rmat = Rotation.from_euler("xyz", mode[3:6] / cfg.rotation_scale).as_matrix()
+        rmat = _euler_xyz(mode[3:6] / cfg.rotation_scale)
         curve = ex_pts[e] @ rmat.T + mode[:3]
         # a strand meeting Eq. 4 has a sample within sqrt(T_E) of the example: look only near the curve
         near_pts = np.unique(np.concatenate(cover_tree.query_ball_point(curve, reach)).astype(np.int64))

@@ -142,3 +142,10 @@ def test_potential_roots_are_area_uniform_in_the_disc() -> None:
     spread = np.linalg.norm(roots - np.array([0.0, R, 0.0]), axis=2)
     assert spread.max() <= 20.0 + 2.0  # within the disc (plus the anchor's own offset from the apex)
     assert 11.0 < np.median(spread) < 16.5  # area-uniform in a 20 mm disc: median 20 / sqrt(2) ≈ 14 mm
+
+
+def test_euler_matrix_matches_scipy() -> None:
+    from hairfit.fitting import _euler_xyz
+
+    for angles in np.random.default_rng(0).uniform(-3.2, 3.2, (50, 3)):
+        np.testing.assert_allclose(_euler_xyz(angles), Rotation.from_euler("xyz", angles).as_matrix(), atol=1e-12)
