@@ -14,7 +14,7 @@ import numpy as np
 
 from hairfit.strands import StrandSet
 
-__all__ = ["VIEWS", "draw_views", "write_png"]
+__all__ = ["VIEWS", "draw_views", "with_title", "write_png"]
 
 #: view name -> (horizontal axis, vertical axis) as signed world axes
 VIEWS: dict[str, tuple[tuple[int, float], tuple[int, float]]] = {
@@ -58,11 +58,14 @@ def draw_views(layers: Sequence[tuple[StrandSet, tuple[int, int, int]]], *, view
         cv2.putText(img, view, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (60, 60, 60), 1, cv2.LINE_AA)
         panels.append(img)
     out = np.concatenate(panels, axis=1)
-    if title:
-        bar = np.full((28, out.shape[1], 3), 255, np.uint8)
-        cv2.putText(bar, title, (8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-        out = np.concatenate([bar, out], axis=0)
-    return out
+    return with_title(out, title) if title else out
+
+
+def with_title(image: np.ndarray, title: str) -> np.ndarray:
+    """``image`` with a white 28-pixel bar on top holding ``title``."""
+    bar = np.full((28, image.shape[1], 3), 255, np.uint8)
+    cv2.putText(bar, title, (8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([bar, image], axis=0)
 
 
 def write_png(path: str | Path, image: np.ndarray) -> Path:

@@ -20,7 +20,8 @@ can be checked on any input.
 A vote is a point of the 7-D transformation space ``(t_x, t_y, t_z, 10·r_x, 10·r_y, 10·r_z, 100·I)``
 (translation mm, Euler angles radians ×10, example index ×100). The density of Eq. 5 is
 ``ρ(T) = C(T) Σ_i K(|T − T_i| / σ)`` with the Epanechnikov kernel ``K(x) = 1 − x²`` (x < 1), ``σ = 5``, and
-``C(T)`` the number of example samples matched by a cover sample. Mean-shift with that kernel moves a
+``C(T)`` the number of samples of the example, transformed by T, that have an unclaimed cover sample
+within ``sqrt(T_E)``. Mean-shift with that kernel moves a
 point to the mean of the votes within ``σ``. Clusters are extracted one at a time: the densest mode's
 example is transformed by its ``T``, every unclaimed cover strand meeting Eq. 4 against it joins the
 cluster, their votes are removed, and the search repeats until no votes are left or ``max_clusters``

@@ -28,6 +28,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from hairfit.drawing import with_title, write_png
 from hairfit.strands import StrandSet
 from hwmocks.errors import StudioError
 from hwmocks.studio.head import Head, default_head
@@ -744,12 +745,4 @@ def preview_style_png(
         cv2.putText(img, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
         panels.append(img)
     out = np.concatenate(panels, axis=1)
-    if title:
-        bar = np.full((28, out.shape[1], 3), 255, np.uint8)
-        cv2.putText(bar, title, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-        out = np.concatenate([bar, out], axis=0)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), out):
-        raise OSError(f"could not write {path}")
-    return path
+    return write_png(path, with_title(out, title) if title else out)
