@@ -1,0 +1,70 @@
+"""The trigger-output protocol every backend (gpiod, serial trigger box, USB relay board, mocks) implements.
+
+A *channel* is one camera's trigger port (focus + release wires), numbered from 0 as in the rig config's
+``trigger_channel``. Times are ``time.monotonic_ns()`` values of the process that fired, so a fire report
+can be compared with the cameras' arrival times; durations are in milliseconds (``*_ms``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+from rig.health import DeviceHealth
+
+__all__ = ["FireReport", "TriggerOutput"]
+
+
+@dataclass(frozen=True)
+class FireReport:
+    """What one :meth:`TriggerOutput.fire` call did.
+
+    ``asserted_ns`` maps each fired channel to when its release line went active (host clock, ns), as the
+    backend knows it (one ``set_values`` call gives every line the same time; a trigger box reports its own
+    per-channel delays). ``feedback_ns`` maps channels to measured fire times from a feedback input
+    (flash-sync / hot-shoe edge events) when the backend has one, else it is empty.
+    """
+
+    channels: tuple[int, ...]
+    asserted_ns: Mapping[int, int]
+    released_ns: Mapping[int, int]
+    feedback_ns: Mapping[int, int] = field(default_factory=dict)
+
+    @property
+    def spread_ms(self) -> float:
+        """First to last release assertion, ms."""
+        t = list(self.asserted_ns.values())
+        return (max(t) - min(t)) / 1e6 if t else 0.0
+
+    @property
+    def feedback_spread_ms(self) -> float | None:
+        """First to last measured fire time, ms (``None`` without a feedback input)."""
+        t = list(self.feedback_ns.values())
+        return (max(t) - min(t)) / 1e6 if t else None
+
+
+@runtime_checkable
+class TriggerOutput(Protocol):
+    """Focus and release outputs for a set of channels.
+
+    Implementations are not thread-safe; the capture daemon calls one output from one thread.
+    """
+
+    name: str
+    channels: tuple[int, ...]
+
+    def open(self) -> None:
+        """Acquire the device (request lines, open the port, claim the interface); idempotent."""
+
+    def focus(self, channels: Sequence[int], on: bool) -> None:
+        """Assert (``on``) or release the focus (half-press) line of every listed channel, in one call."""
+
+    def fire(self, channels: Sequence[int], *, pulse_ms: float, delays_ms: Mapping[int, float] | None = None) -> FireReport:
+        """Pulse the release line of every listed channel for ``pulse_ms`` (optional per-channel delays)."""
+
+    def health(self) -> DeviceHealth:
+        """State of the device (opened, acknowledging, last error)."""
+
+    def close(self) -> None:
+        """Release the device; idempotent."""
