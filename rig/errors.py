@@ -5,9 +5,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 __all__ = [
+    "CameraDisconnected",
     "CameraError",
     "CameraNotFound",
     "CameraTimeout",
+    "CameraUnsupported",
     "ConfigError",
     "RigError",
     "RigHealthError",
@@ -52,6 +54,18 @@ class CameraNotFound(CameraError, LookupError):
 
 class CameraTimeout(CameraError, TimeoutError):
     """A camera did not deliver (a frame, an answer) before its deadline."""
+
+
+class CameraDisconnected(CameraError, ConnectionError):
+    """A camera that was open stopped answering (unplugged, USB I/O error, network lost)."""
+
+
+class CameraUnsupported(CameraError, NotImplementedError):
+    """A camera lacks a setting, a value or an operation it was asked for; ``unsupported`` names each one."""
+
+    def __init__(self, serial: str, problem: str, *, unsupported: Mapping[str, str] | None = None) -> None:
+        self.unsupported = dict(unsupported or {})
+        super().__init__(serial, problem)
 
 
 class RigHealthError(RigError):

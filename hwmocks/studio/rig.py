@@ -15,11 +15,12 @@ origin at the head centre, +z toward the face. Serial numbers, jitter and ids ar
 
 :func:`make_rig` builds the rig; :meth:`VirtualRig.colmap_model` exports the calibration (one PINHOLE
 camera per rig camera, image names as in :func:`recon.shoot.image_name`); :meth:`VirtualRig.write_toml`
-writes the simple rig configuration the capture daemon reads.
+writes the rig configuration (:mod:`rig.config` schema) of a simulated booth the capture daemon reads.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,33 +97,126 @@ class VirtualRig:
             images={c.image.image_id: c.image for c in self.cameras},
         )
 
-    def toml(self) -> str:
-        """The rig configuration as TOML text (``rig_id``, image size, ``[[cameras]]`` entries)."""
+    def toml(
+        self,
+        *,
+        store_dir: str | Path = "store",
+        replay_dir: str | Path | None = None,
+        trigger_backend: str = "gpiod",
+        calibration_dir: str | Path | None = None,
+        n_buses: int = 6,
+        channels_per_box: int = 24,
+        feedback: bool = True,
+        pulse_ms: float = 50.0,
+        api_port: int = 8080,
+    ) -> str:
+        """The rig configuration (schema of :mod:`rig.config`) as TOML text, for a simulated booth.
+
+        The trigger is ``simulated`` (the real adapter over a hwmocks transport) with ``trigger_backend``
+        ``"gpiod"`` (release/focus line offsets ``2k``/``2k + 1`` on ``/dev/gpiochip0`` for the ``k``-th
+        camera, flash feedback on ``/dev/gpiochip1`` line ``k`` when ``feedback``), ``"esper"`` (enough
+        chained boxes of ``channels_per_box`` outputs for the highest channel) or ``"usb"`` (one board, the
+        channel count rounded up to a multiple of 8). Cameras are replay cameras (``replay_dir``: the shoot
+        they replay), spread in position order over ``n_buses`` USB buses ``usb0``… as contiguous blocks
+        (neighbouring cameras share a hub). Relative paths are relative to the file's folder.
+        """
+        if trigger_backend not in ("gpiod", "esper", "usb"):
+            raise StudioError(f"trigger_backend must be 'gpiod', 'esper' or 'usb', got {trigger_backend!r}")
+        if not 1 <= n_buses <= 64:
+            raise StudioError(f"n_buses must be in [1, 64], got {n_buses}")
+        if not 1 <= channels_per_box <= 64:
+            raise StudioError(f"channels_per_box must be in [1, 64], got {channels_per_box}")
+        n = len(self.cameras)
+        max_ch = max(c.trigger_channel for c in self.cameras)
         lines = [
-            "# hairbooth rig configuration (virtual studio). Units: mm; frame: +y up, +z toward the face.",
-            f'rig_id = "{self.rig_id}"',
-            f"image_width = {IMAGE_WIDTH}",
-            f"image_height = {IMAGE_HEIGHT}",
-            f"lens_mm = {LENS_MM}",
+            "# hairbooth rig configuration of the virtual studio (hwmocks.studio.rig); schema: rig/config.py.",
+            "# Simulated trigger and replay cameras. Units are in the key names (_ms, _s, _mb_per_s).",
+            f"rig_id = {_toml_str(self.rig_id)}",
+            "",
+            "[store]",
+            f"path = {_toml_str(store_dir)}",
+        ]
+        if calibration_dir is not None:
+            lines.append(f"calibration = {_toml_str(calibration_dir)}")
+        lines += [
+            "",
+            "[api]",
+            'host = "127.0.0.1"',
+            f"port = {int(api_port)}",
+            "",
+            "[timeouts]",
+            "camera_open_s = 10.0",
+            "frame_s = 5.0",
+            "download_s = 30.0",
+            "trigger_ack_ms = 50.0",
+            "max_capture_spread_ms = 40.0",
+            "shot_s = 120.0",
+            "",
+            "[trigger]",
+            f'backend = "{trigger_backend}"',
+            "simulated = true",
+            f"pulse_ms = {float(pulse_ms)}",
+            "focus_lead_ms = 200.0",
             "",
         ]
-        for c in self.cameras:
-            x, y, z = (float(v) for v in c.centre)
+        if trigger_backend == "gpiod":
+            lines += ["[trigger.gpiod]", 'chip = "/dev/gpiochip0"', 'consumer = "hairbooth"', "active_low = false"]
+            if feedback:
+                lines.append('feedback_chip = "/dev/gpiochip1"')
+            for table, offset in (("release_lines", lambda k: 2 * k), ("focus_lines", lambda k: 2 * k + 1)) + (
+                (("feedback_lines", lambda k: k),) if feedback else ()
+            ):
+                lines += ["", f"[trigger.gpiod.{table}]"]
+                lines += [f'"{c.trigger_channel}" = {offset(k)}' for k, c in enumerate(self.cameras)]
+        elif trigger_backend == "esper":
+            boxes = max_ch // channels_per_box + 1
+            ports = ", ".join(f'"/dev/ttyACM{i}"' for i in range(boxes))
+            lines += ["[trigger.esper]", f"ports = [{ports}]", f"channels_per_box = {channels_per_box}", "baud = 115200",
+                      "ack_timeout_ms = 50.0"]
+        else:
+            lines += ["[trigger.usb]", "vendor_id = 0x1209", "product_id = 0x0001", 'serial = "HBRB0001"',
+                      f"channels_per_board = {(max_ch + 1 + 7) // 8 * 8}"]
+        lines += [
+            "",
+            "[cameras]",
+            'backend = "replay"',
+            "max_downloads_per_bus = 2",
+            "keepalive_s = 30.0",
+            "delete_after_download = false",
+            "",
+            "[cameras.settings]",
+            "iso = 100",
+            'aperture = "8"',
+            'shutter = "1/125"',
+            'capture_target = "card"',
+            'image_format = "jpeg"',
+            "",
+            "[cameras.replay]",
+        ]
+        if replay_dir is not None:
+            lines.append(f"shoot_dir = {_toml_str(replay_dir)}")
+        lines += ["shutter_lag_ms = 97.0", "shutter_jitter_ms = 7.0", "bus_mb_per_s = 18.0", "seed = 0", ""]
+        for k, c in enumerate(self.cameras):
             lines += [
-                "[[cameras]]",
-                f'serial = "{c.serial}"',
+                "[[camera]]",
+                f"serial = {_toml_str(c.serial)}",
                 f"position = {c.position}",
+                f'bus = "usb{k * n_buses // n}"',
                 f"trigger_channel = {c.trigger_channel}",
-                f'image = "{c.name}"',
-                f"centre_mm = [{x:.3f}, {y:.3f}, {z:.3f}]",
                 "",
             ]
         return "\n".join(lines)
 
-    def write_toml(self, path: str | Path) -> Path:
+    def write_toml(self, path: str | Path, **options: object) -> Path:
+        """Write :meth:`toml` (with ``options``) to ``path``; returns the path."""
         path = Path(path)
-        path.write_text(self.toml(), encoding="utf-8")
+        path.write_text(self.toml(**options), encoding="utf-8")  # type: ignore[arg-type]
         return path
+
+
+def _toml_str(value: str | Path) -> str:
+    """A TOML basic string (JSON's escapes are valid TOML escapes)."""
+    return json.dumps(str(value), ensure_ascii=False)
 
 
 def look_at(

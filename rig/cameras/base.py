@@ -12,7 +12,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from rig.health import DeviceHealth
 
-__all__ = ["Camera", "CameraSettings", "CameraStatus", "Frame", "FrameRef"]
+__all__ = ["LOW_BATTERY_PCT", "Camera", "CameraSettings", "CameraStatus", "Frame", "FrameRef", "camera_health"]
 
 
 @dataclass(frozen=True)
@@ -112,3 +112,30 @@ class Camera(Protocol):
     def health(self) -> DeviceHealth: ...
 
     def close(self) -> None: ...
+
+
+#: below this battery level a camera is reported not ok: a 66-camera shoot must not lose one camera mid-session.
+LOW_BATTERY_PCT = 10
+
+
+def camera_health(status: CameraStatus, *, label: str | None = None, low_battery_pct: int = LOW_BATTERY_PCT) -> DeviceHealth:
+    """One :class:`DeviceHealth` from a :class:`CameraStatus`, the same rule for every backend.
+
+    Not ok: disconnected (``state="missing"``), an error, the battery under ``low_battery_pct`` %, or no free
+    shots (``state="error"``). ``label`` is the display name (default ``"camera <serial>"``; backends that know
+    their rig position pass ``"camera 37 (SN4DA1C3)"``).
+    """
+    device = label or f"camera {status.serial}"
+    details = {k: v for k, v in status.to_json().items() if k not in ("serial", "connected", "error")}
+    if not status.connected:
+        return DeviceHealth(device, False, "missing", status.error or "not connected", details)
+    causes = []
+    if status.error:
+        causes.append(status.error)
+    if status.battery_pct is not None and status.battery_pct < low_battery_pct:
+        causes.append(f"battery {status.battery_pct} %")
+    if status.free_shots is not None and status.free_shots <= 0:
+        causes.append("card full (0 free shots)")
+    if causes:
+        return DeviceHealth(device, False, "error", "; ".join(causes), details)
+    return DeviceHealth(device, True, "ready", None, details)

@@ -1,4 +1,4 @@
-"""The virtual 66-camera rig: optics of capture set A, layout, determinism, COLMAP and TOML export."""
+"""The virtual 66-camera rig: optics of capture set A, layout, determinism, COLMAP and rig-config TOML export."""
 
 from __future__ import annotations
 
@@ -7,10 +7,13 @@ import tomllib
 import numpy as np
 import pytest
 
+from hwmocks.devices.fake_gpiod import FakeGpiod
 from hwmocks.errors import StudioError
 from hwmocks.studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig, nominal_focal_px
 from recon.colmap_model import read_model, write_model
 from recon.shoot import image_name
+from rig.config import load_rig_config, parse_rig_config
+from rig.triggers.factory import build_trigger
 
 
 @pytest.fixture(scope="module")
@@ -87,9 +90,49 @@ def test_colmap_export_round_trip(rig, tmp_path):
 def test_rig_toml(rig, tmp_path):
     path = rig.write_toml(tmp_path / "rig.toml")
     cfg = tomllib.loads(path.read_text())
-    assert cfg["rig_id"] == rig.rig_id and cfg["image_width"] == 864 and cfg["image_height"] == 1296
-    assert len(cfg["cameras"]) == 66
-    first = cfg["cameras"][0]
-    assert first["serial"] == rig.cameras[0].serial and first["position"] == 1 and first["trigger_channel"] == 1
-    assert first["image"] == rig.cameras[0].name
-    np.testing.assert_allclose(first["centre_mm"], rig.cameras[0].centre, atol=1e-3)
+    assert cfg["rig_id"] == rig.rig_id and cfg["store"]["path"] == "store"
+    assert cfg["trigger"]["backend"] == "gpiod" and cfg["trigger"]["simulated"] is True
+    assert cfg["cameras"]["backend"] == "replay"
+    assert len(cfg["camera"]) == 66
+    first = cfg["camera"][0]
+    assert first == {"serial": rig.cameras[0].serial, "position": 1, "bus": "usb0", "trigger_channel": 1}
+    assert {c["bus"] for c in cfg["camera"]} == {f"usb{i}" for i in range(6)}
+    lines = cfg["trigger"]["gpiod"]
+    assert lines["release_lines"]["1"] == 0 and lines["focus_lines"]["1"] == 1 and lines["feedback_lines"]["66"] == 65
+
+
+@pytest.mark.parametrize("backend", ["gpiod", "esper", "usb"])
+def test_rig_toml_parses_without_problems(rig, tmp_path, backend):
+    path = rig.write_toml(tmp_path / "rig.toml", trigger_backend=backend, replay_dir="shoot", calibration_dir="calibration")
+    cfg = load_rig_config(path)
+    assert cfg.rig_id == rig.rig_id and cfg.store_dir == tmp_path / "store" and cfg.calibration_dir == tmp_path / "calibration"
+    assert cfg.trigger.backend == backend and cfg.trigger.simulated and cfg.trigger.section() is not None
+    assert [c.serial for c in cfg.cameras] == [c.serial for c in rig.cameras]
+    assert [c.trigger_channel for c in cfg.cameras] == [c.trigger_channel for c in rig.cameras]
+    buses = cfg.buses()
+    assert len(buses) == 6 and all(len(cams) == 11 for cams in buses.values())
+    assert cfg.camera_backend.backend == "replay" and cfg.camera_backend.replay.shoot_dir == tmp_path / "shoot"
+    if backend == "esper":
+        assert cfg.trigger.esper.n_channels >= 67 and len(cfg.trigger.esper.ports) == 3
+    if backend == "usb":
+        assert cfg.trigger.usb.channels_per_board == 72
+
+
+def test_rig_toml_of_other_rigs_and_bad_options(tmp_path):
+    small = make_rig(seed=0, n_cameras=7)
+    cfg = parse_rig_config(small.toml(n_buses=2, feedback=False))
+    assert len(cfg.cameras) == 7 and sorted(cfg.buses()) == ["usb0", "usb1"] and cfg.trigger.gpiod.feedback_lines == {}
+    with pytest.raises(StudioError, match="trigger_backend"):
+        small.toml(trigger_backend="relay")
+
+
+def test_rig_toml_drives_the_simulated_trigger(rig):
+    cfg = parse_rig_config(rig.toml(trigger_backend="gpiod"))
+    fired: list[tuple[int, ...]] = []
+    fake = FakeGpiod.for_config(cfg.trigger.gpiod, flash_delay_ms=2.0, on_release=lambda chans, t: fired.append(chans))
+    trig = build_trigger(cfg.trigger, transport=fake)
+    channels = sorted(cfg.trigger_channels())
+    report = trig.fire(channels, pulse_ms=2.0)
+    trig.close()
+    assert sorted(c for chans in fired for c in chans) == channels == [c.trigger_channel for c in rig.cameras]
+    assert sorted(report.feedback_ns) == channels  # every camera's flash feedback came back

@@ -1,0 +1,613 @@
+"""Replay cameras: a simulated rig that serves a recorded shoot through the :class:`~rig.cameras.base.Camera` protocol.
+
+:class:`ReplayRig` builds one :class:`ReplayCamera` per rig entry from a shoot folder (:mod:`recon.shoot`
+layout). Hand :meth:`ReplayRig.on_release` to a trigger simulator: every camera wired to a fired channel
+"exposes" after its shutter lag (normal, ``shutter_lag_ms`` ± ``shutter_jitter_ms``, seeded per camera, never
+negative) and then has a frame on its simulated card, reported to :meth:`~ReplayCamera.wait_frame` like a
+FILE_ADDED event. The frame's bytes are that serial's JPEG in the shoot and its capture time is the simulated
+exposure time (epoch seconds). :meth:`~ReplayCamera.software_trigger` does the same for cameras without a
+trigger channel. A camera whose shoot record failed (or that the shoot lacks) fires but never delivers,
+as it did when recorded.
+
+State that persists like on a real body: settings (a camera may start with settings that differ from the
+rig's), battery (drains ``battery_drain_pct`` per shot), free shots, the card (frames stay until deleted, so
+a restarted daemon finds an interrupted shot's frames with :meth:`~ReplayCamera.list_frames`) and the
+connection. A body keeps shooting while no host is connected (the trigger line does not need USB), but
+only a connected host gets the FILE_ADDED.
+
+Downloads go through a :class:`SimulatedBus` per bus name (processor sharing: concurrent transfers on a bus
+split its bandwidth equally, ``bus_mb_per_s`` MB/s with MB = 10^6 bytes), so 66 cameras on 4 USB buses take
+as long to empty as the real ones. Faults (:mod:`hwmocks.devices.faults`) are applied at construction or at
+run time with :meth:`ReplayRig.inject`.
+
+Time: ``clock`` (seconds, monotonic; ``on_release``'s ``t_ns`` is ``clock() * 1e9``, i.e.
+``time.monotonic_ns()`` by default) and ``sleep`` are injectable. With the real ``time.sleep``, waits are
+condition waits that wake on triggers; with an injected ``sleep`` the simulation calls it for the whole wait,
+which suits single-threaded tests on a fake clock. No threads are created: exposures and transfers are
+computed from the clock when a camera is asked.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hwmocks.devices.faults import CAMERA_FAULTS, Fault, FaultError, parse_faults
+from hwmocks.errors import MockError
+from recon.shoot import MANIFEST_NAME, parse_manifest
+from rig.cameras.base import CameraSettings, CameraStatus, Frame, FrameRef, camera_health
+from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
+from rig.health import DeviceHealth
+
+__all__ = ["DEFAULT_SETTINGS", "ReplayCamera", "ReplayRig", "SimulatedBus"]
+
+log = logging.getLogger(__name__)
+
+MB = 1_000_000
+DEFAULT_SETTINGS = CameraSettings(iso=100, aperture="8", shutter="1/125", capture_target="card", image_format="jpeg")
+CARD_FOLDER = "/store_00020001/DCIM/100CANON"
+_CAPTURE_TARGETS = ("card", "ram")
+_IMAGE_FORMATS = ("jpeg", "raw", "raw+jpeg")
+
+
+def _wait(cond: threading.Condition, seconds: float, sleep: Callable[[float], None]) -> None:
+    """Wait up to ``seconds`` holding ``cond`` on return: a condition wait for real time, else ``sleep``."""
+    if seconds <= 0:
+        return
+    if sleep is time.sleep:
+        cond.wait(seconds)
+        return
+    cond.release()
+    try:
+        sleep(seconds)
+    finally:
+        cond.acquire()
+
+
+# ---------------------------------------------------------------------------------------------- the bus
+class SimulatedBus:
+    """A shared transfer link: ``n`` concurrent transfers each get ``mb_per_s / n`` (processor sharing).
+
+    :meth:`transfer` blocks the calling thread for as long as its bytes take given everything else on the
+    bus at the same time, computed exactly from the clock at every arrival and departure.
+    """
+
+    def __init__(self, name: str, *, mb_per_s: float = 18.0, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not mb_per_s > 0:
+            raise MockError(f"bus {name}: bandwidth must be > 0 MB/s, got {mb_per_s!r}")
+        self.name = name
+        self.rate = float(mb_per_s) * MB  # bytes per second
+        self._clock, self._sleep = clock, sleep
+        self._cond = threading.Condition()
+        self._remaining: dict[int, float] = {}
+        self._done: set[int] = set()
+        self._next_id = 0
+        self._t = clock()
+        self.bytes_total = 0
+        self.transfers_total = 0
+        self.peak_concurrency = 0
+
+    @property
+    def active(self) -> int:
+        with self._cond:
+            return len(self._remaining)
+
+    def _advance(self, now: float) -> None:
+        """Serve the active transfers from ``self._t`` to ``now`` (lock held), retiring those that finish."""
+        dt, self._t = now - self._t, max(self._t, now)
+        while dt > 0 and self._remaining:
+            n = len(self._remaining)
+            smallest = min(self._remaining.values())
+            t_small = smallest * n / self.rate
+            step = min(dt, t_small)
+            served = self.rate * step / n
+            for tid in list(self._remaining):
+                self._remaining[tid] -= served
+                if self._remaining[tid] <= 1e-6:
+                    del self._remaining[tid]
+                    self._done.add(tid)
+            dt -= step
+        if self._done:
+            self._cond.notify_all()
+
+    def transfer(self, nbytes: int) -> float:
+        """Move ``nbytes`` over the bus; returns the simulated seconds it took."""
+        with self._cond:
+            start = self._clock()
+            self._advance(start)
+            tid = self._next_id
+            self._next_id += 1
+            self.transfers_total += 1
+            self.bytes_total += int(nbytes)
+            if nbytes <= 0:
+                return 0.0
+            self._remaining[tid] = float(nbytes)
+            self.peak_concurrency = max(self.peak_concurrency, len(self._remaining))
+            self._cond.notify_all()  # the others slow down: let them recompute
+            while True:
+                now = self._clock()
+                self._advance(now)
+                if tid in self._done:
+                    self._done.discard(tid)
+                    self._cond.notify_all()  # the others speed up
+                    return now - start
+                eta = self._remaining[tid] * len(self._remaining) / self.rate
+                _wait(self._cond, eta, self._sleep)
+
+
+# ---------------------------------------------------------------------------------------------- one camera
+@dataclass
+class _CardFile:
+    ref: FrameRef
+    data: bytes
+    shot: int
+    downloaded: bool = False
+
+
+@dataclass
+class _Exposure:
+    expose_at: float  # rig clock, s
+    ready_at: float  # when the frame reaches the card (later than expose_at under a "late" fault)
+    shot: int
+
+
+class ReplayCamera:
+    """One simulated DSLR of a :class:`ReplayRig` (implements :class:`~rig.cameras.base.Camera`).
+
+    Thread-safe: the trigger simulator's thread calls the rig's ``on_release`` while the camera's worker
+    thread waits in :meth:`wait_frame`.
+    """
+
+    def __init__(self, rig: ReplayRig, serial: str, position: int, bus: str, trigger_channel: int | None,
+                 image: bytes | None, settings: CameraSettings, *, battery_pct: float, free_shots: int) -> None:
+        self.rig = rig
+        self.serial = serial
+        self.position = int(position)
+        self.bus = bus
+        self.trigger_channel = trigger_channel
+        self.image = image
+        self.settings = settings
+        self.battery = float(battery_pct)
+        self.free_shots = int(free_shots)
+        self.present = True
+        self.connected = False
+        self.reported_serial = serial
+        self.disconnect_reason = "not open"
+        self.faults: dict[str, Fault] = {}
+        self.keepalives = 0
+        self.settings_pushes = 0
+        self._rng = np.random.default_rng([rig.seed, self.position, 0x5E7A])
+        self._cond = threading.Condition()
+        self._card: dict[str, _CardFile] = {}
+        self._events: deque[FrameRef] = deque()
+        self._scheduled: list[_Exposure] = []
+        self._shot = 0
+        self._counter = 0
+        self._drop_pending = False
+        self._saved: dict[str, float] = {}
+
+    @property
+    def label(self) -> str:
+        return f"camera {self.position} ({self.serial})"
+
+    # ------------------------------------------------------------------ simulation core (lock held)
+    def _advance(self) -> float:
+        """Bring the simulated body up to the rig clock: land every exposure whose frame is due."""
+        now = self.rig.clock()
+        due = sorted((e for e in self._scheduled if e.ready_at <= now), key=lambda e: e.ready_at)
+        for e in due:
+            self._scheduled.remove(e)
+            self._land(e)
+        return now
+
+    def _land(self, e: _Exposure) -> None:
+        if not self.present:
+            return
+        if "no-frame" in self.faults:
+            log.info("%s: no-frame fault, exposure at %.3f never delivered", self.label, e.expose_at)
+            return
+        if self.free_shots <= 0:
+            log.info("%s: card full, exposure refused", self.label)
+            return
+        self.battery = max(0.0, self.battery - self.rig.battery_drain_pct)
+        if self.image is None:
+            log.info("%s: the shoot has no image for this camera; nothing delivered", self.label)
+            return
+        self._counter += 1
+        name = f"IMG_{self._counter:04d}.JPG"
+        ref = FrameRef(self.serial, CARD_FOLDER, name, self.rig.to_epoch(e.expose_at))
+        self._card[name] = _CardFile(ref, self.image, e.shot)
+        self.free_shots -= 1
+        if self.connected:
+            self._events.append(ref)
+        if self._drop_pending:
+            self._drop_pending = False
+            self._disconnect("disconnected after the trigger (drop fault)")
+
+    def _disconnect(self, reason: str) -> None:
+        self.connected = False
+        self.present = False
+        self.disconnect_reason = reason
+        self._events.clear()
+        log.warning("%s: %s", self.label, reason)
+
+    def _require_connected(self) -> None:
+        self._advance()
+        if not self.connected:
+            raise CameraDisconnected(self.serial, self.disconnect_reason)
+
+    def _schedule(self, t: float) -> None:
+        """An exposure triggered at rig time ``t`` (s): lands after the seeded shutter lag (lock held)."""
+        if not self.present:
+            return
+        lag = max(0.0, float(self._rng.normal(self.rig.shutter_lag_ms, self.rig.shutter_jitter_ms))) / 1000.0
+        expose = t + lag
+        late = self.faults["late"].late_s if "late" in self.faults else 0.0
+        self._scheduled.append(_Exposure(expose, expose + late, self._shot))
+        self._cond.notify_all()
+
+    def trigger_at(self, t: float) -> None:
+        """The release line went active at rig time ``t`` (s)."""
+        with self._cond:
+            self._advance()
+            self._schedule(t)
+
+    # ------------------------------------------------------------------ faults
+    def inject(self, fault: Fault) -> None:
+        """Apply a camera fault now (also in the middle of a shot)."""
+        with self._cond:
+            self._advance()
+            k = fault.kind
+            self.faults[k] = fault
+            if k == "missing":
+                self._disconnect("absent (missing fault)")
+            elif k == "drop":
+                current = [f for f in self._card.values() if f.shot == self._shot and not f.downloaded]
+                if current and self.connected:
+                    self._disconnect("disconnected before download (drop fault)")
+                else:
+                    self._drop_pending = True  # at the next exposure: after the trigger, before download
+            elif k == "late":
+                for e in self._scheduled:
+                    e.ready_at = e.expose_at + fault.late_s
+            elif k == "no-frame":
+                self._scheduled.clear()
+            elif k == "swapped-serial":
+                self.reported_serial = fault.param or self.rig.neighbour_serial(self)
+            elif k == "card-full":
+                self._saved.setdefault("free_shots", self.free_shots)
+                self.free_shots = 0
+            elif k == "battery-low":
+                self._saved.setdefault("battery", self.battery)
+                self.battery = 5.0
+            self._cond.notify_all()
+        log.warning("%s: injected fault %s", self.label, fault)
+
+    def clear_faults(self) -> None:
+        """Remove every fault: an absent or dropped body is plugged back in (``open()`` reconnects it)."""
+        with self._cond:
+            if "missing" in self.faults or "drop" in self.faults or not self.present:
+                self.present = True
+                self.disconnect_reason = "not open"
+            self._drop_pending = False
+            self.reported_serial = self.serial
+            if "free_shots" in self._saved:
+                self.free_shots = int(self._saved.pop("free_shots"))
+            if "battery" in self._saved:
+                self.battery = self._saved.pop("battery")
+            self.faults.clear()
+
+    # ------------------------------------------------------------------ the Camera protocol
+    def open(self) -> None:
+        with self._cond:
+            self._advance()
+            if not self.present:
+                raise CameraNotFound(self.serial, f"not on any USB port ({self.disconnect_reason})")
+            if self.reported_serial != self.serial:
+                raise CameraNotFound(self.serial, f"the camera at its port reports serial {self.reported_serial}")
+            self.connected = True
+            self.disconnect_reason = "disconnected"
+            self._events.clear()
+
+    def close(self) -> None:
+        with self._cond:
+            if self.connected:
+                self.connected = False
+                self.disconnect_reason = "not open"
+
+    def status(self) -> CameraStatus:
+        with self._cond:
+            self._advance()
+            if not self.connected:
+                return CameraStatus(self.serial, False, error=self.disconnect_reason)
+            return CameraStatus(self.serial, True, round(self.battery), self.free_shots, self.settings)
+
+    def read_settings(self) -> CameraSettings:
+        with self._cond:
+            self._require_connected()
+            return self.settings
+
+    def apply_settings(self, settings: CameraSettings) -> None:
+        with self._cond:
+            self._require_connected()
+            bad = {}
+            if settings.capture_target not in _CAPTURE_TARGETS:
+                bad["capture_target"] = f"{settings.capture_target!r} is not one of {', '.join(_CAPTURE_TARGETS)}"
+            if settings.image_format not in _IMAGE_FORMATS:
+                bad["image_format"] = f"{settings.image_format!r} is not one of {', '.join(_IMAGE_FORMATS)}"
+            if bad:
+                raise CameraUnsupported(self.serial, "cannot apply " + "; ".join(bad.values()), unsupported=bad)
+            if self.settings.differences(settings):
+                self.settings = settings
+                self.settings_pushes += 1
+
+    def arm(self) -> None:
+        """Drain the FILE_ADDED events already delivered; the next one is this shot's."""
+        with self._cond:
+            self._require_connected()
+            self._events.clear()
+            self._shot += 1
+
+    def software_trigger(self) -> None:
+        with self._cond:
+            self._require_connected()
+            if self.free_shots <= 0:
+                raise CameraError(self.serial, "card full (0 free shots): the camera refuses to capture")
+            self._schedule(self.rig.clock())
+
+    def wait_frame(self, timeout_s: float) -> FrameRef:
+        with self._cond:
+            now = self._advance()
+            deadline = now + float(timeout_s)
+            while True:
+                if not self.connected:
+                    raise CameraDisconnected(self.serial, self.disconnect_reason)
+                if self._events:
+                    return self._events.popleft()
+                if now >= deadline:
+                    raise CameraTimeout(self.serial, f"no new frame within {timeout_s:g} s")
+                nxt = min((e.ready_at for e in self._scheduled), default=deadline)
+                _wait(self._cond, min(deadline, nxt) - now, self.rig.sleep)
+                now = self._advance()
+
+    def download(self, ref: FrameRef) -> Frame:
+        with self._cond:
+            self._require_connected()
+            f = self._card.get(ref.name)
+            if f is None or f.ref.folder != ref.folder:
+                raise CameraError(self.serial, f"download {ref.folder}/{ref.name} failed: no such file on the card")
+            data = f.data
+            if "corrupt" in self.faults:
+                data = _corrupt(data, self.faults["corrupt"].corrupt_mode, self._rng)
+        self.rig.bus(self.bus).transfer(len(data))  # outside the lock: triggers and other calls go on meanwhile
+        with self._cond:
+            self._advance()
+            if not self.connected:
+                raise CameraDisconnected(self.serial, f"connection lost while downloading {ref.name}")
+            f.downloaded = True
+            if self.settings.capture_target == "ram" and self._card.pop(ref.name, None) is not None:
+                self.free_shots += 1  # a RAM capture is gone once the host has it
+            return Frame(f.ref, data, "image/jpeg")
+
+    def delete(self, ref: FrameRef) -> None:
+        with self._cond:
+            self._require_connected()
+            if self._card.pop(ref.name, None) is None:
+                raise CameraError(self.serial, f"delete {ref.folder}/{ref.name} failed: no such file on the card")
+            self.free_shots += 1
+
+    def list_frames(self) -> list[FrameRef]:
+        with self._cond:
+            self._require_connected()
+            return sorted((f.ref for f in self._card.values()), key=lambda r: (r.capture_time, r.name))
+
+    def keepalive(self) -> None:
+        with self._cond:
+            self._require_connected()
+            self.keepalives += 1
+
+    def health(self) -> DeviceHealth:
+        return camera_health(self.status(), label=self.label)
+
+
+def _corrupt(data: bytes, mode: str, rng: np.random.Generator) -> bytes:
+    """Damage a JPEG: ``truncate`` keeps the first half (no EOI marker); ``garble`` scrambles 1 KiB mid-scan."""
+    if mode == "truncate":
+        return data[: max(2, len(data) // 2)]
+    buf = bytearray(data)
+    start = min(len(buf) // 2, max(0, len(buf) - 1026))
+    n = min(1024, max(0, len(buf) - 2 - start))
+    buf[start:start + n] = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+    return bytes(buf)
+
+
+# ---------------------------------------------------------------------------------------------- the rig
+@dataclass(frozen=True)
+class _Entry:
+    serial: str
+    position: int
+    bus: str
+    trigger_channel: int | None
+
+
+def _entry(e: Any) -> _Entry:
+    if hasattr(e, "serial"):
+        return _Entry(str(e.serial), int(e.position), str(e.bus), e.trigger_channel)
+    serial, position, bus, channel = e
+    return _Entry(str(serial), int(position), str(bus), None if channel is None else int(channel))
+
+
+class ReplayRig:
+    """Replay cameras for every rig entry, serving the JPEGs of a recorded shoot.
+
+    Args:
+        shoot_dir: a shoot folder (``manifest.json`` + ``images/``).
+        entries: ``(serial, position, bus, trigger_channel)`` tuples or ``rig.config.CameraEntry`` objects;
+            ``trigger_channel`` None means the camera is fired with ``software_trigger()``.
+        shutter_lag_ms, shutter_jitter_ms: release-to-exposure lag, mean and standard deviation (ms).
+        bus_mb_per_s: bandwidth of each bus, shared by its concurrent downloads (MB/s, 10^6 bytes).
+        seed: seeds every camera's lag draws (per rig position, so independent of entry order).
+        clock, sleep: time source (monotonic seconds) and sleeper; see the module docstring.
+        faults: faults present from the start (:class:`~hwmocks.devices.faults.Fault` or ``"drop:37"``).
+        settings: every camera's starting settings; ``camera_settings`` overrides some (by serial or position).
+        battery_pct, free_shots, battery_drain_pct: starting battery (%), free shots, drain per shot (%).
+    """
+
+    def __init__(
+        self,
+        shoot_dir: str | Path,
+        entries: Sequence[Any],
+        *,
+        shutter_lag_ms: float = 97.0,
+        shutter_jitter_ms: float = 7.0,
+        bus_mb_per_s: float = 18.0,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        faults: Iterable[Fault | str] = (),
+        settings: CameraSettings = DEFAULT_SETTINGS,
+        camera_settings: Mapping[str | int, CameraSettings] | None = None,
+        battery_pct: float = 100.0,
+        free_shots: int = 1000,
+        battery_drain_pct: float = 0.1,
+    ) -> None:
+        problems = []
+        if shutter_lag_ms < 0 or shutter_jitter_ms < 0:
+            problems.append(f"shutter lag {shutter_lag_ms} ms and jitter {shutter_jitter_ms} ms must be >= 0")
+        if not bus_mb_per_s > 0:
+            problems.append(f"bus_mb_per_s must be > 0, got {bus_mb_per_s}")
+        if not 0 <= battery_pct <= 100 or free_shots < 0 or battery_drain_pct < 0:
+            problems.append(f"battery {battery_pct} %, free shots {free_shots}, drain {battery_drain_pct} % are out of range")
+        ents = [_entry(e) for e in entries]
+        if not ents:
+            problems.append("no camera entries")
+        for key in ("serial", "position"):
+            values = [getattr(e, key) for e in ents]
+            dups = sorted({v for v in values if values.count(v) > 1}, key=str)
+            if dups:
+                problems.append(f"duplicate camera {key}(s): {', '.join(map(str, dups))}")
+        if problems:
+            raise MockError("replay rig: " + "; ".join(problems))
+        self.shoot_dir = Path(shoot_dir)
+        self.shutter_lag_ms = float(shutter_lag_ms)
+        self.shutter_jitter_ms = float(shutter_jitter_ms)
+        self.bus_mb_per_s = float(bus_mb_per_s)
+        self.seed = int(seed)
+        self.clock = clock
+        self.sleep = sleep
+        self.battery_drain_pct = float(battery_drain_pct)
+        self._epoch_offset = time.time() - clock()
+        self._buses: dict[str, SimulatedBus] = {}
+        self._bus_lock = threading.Lock()
+        images = self._load_images(ents)
+        overrides = dict(camera_settings or {})
+        self._cameras: dict[str, ReplayCamera] = {}
+        for e in ents:
+            s = overrides.get(e.serial, overrides.get(e.position, settings))
+            self._cameras[e.serial] = ReplayCamera(self, e.serial, e.position, e.bus, e.trigger_channel,
+                                                   images.get(e.serial), s, battery_pct=battery_pct, free_shots=free_shots)
+        self._by_position = {c.position: c for c in self._cameras.values()}
+        for f in parse_faults(faults):
+            self.inject(f)
+
+    def _load_images(self, ents: list[_Entry]) -> dict[str, bytes]:
+        path = self.shoot_dir / MANIFEST_NAME
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise MockError(f"replay rig: cannot read {path}: {exc}") from exc
+        problems: list[str] = []
+        manifest = parse_manifest(data, problems)
+        if manifest is None:
+            raise MockError(f"replay rig: {path}: " + "; ".join(problems))
+        images: dict[str, bytes] = {}
+        by_serial = {c.serial: c for c in manifest.cameras}
+        for e in ents:
+            rec = by_serial.get(e.serial)
+            if rec is None or rec.status != "ok":
+                why = "is not in the shoot" if rec is None else f"failed in the shoot ({rec.error})"
+                log.warning("replay: camera %s (pos %d) %s: it will not deliver", e.serial, e.position, why)
+                continue
+            try:
+                images[e.serial] = (self.shoot_dir / rec.file).read_bytes()
+            except OSError as exc:
+                raise MockError(f"replay rig: image of camera {e.serial} unreadable: {exc}") from exc
+        return images
+
+    # ------------------------------------------------------------------ access
+    @property
+    def cameras(self) -> tuple[ReplayCamera, ...]:
+        return tuple(self._cameras.values())
+
+    def __iter__(self) -> Iterator[ReplayCamera]:
+        return iter(self._cameras.values())
+
+    def __len__(self) -> int:
+        return len(self._cameras)
+
+    def camera(self, target: str | int) -> ReplayCamera:
+        """A camera by serial or rig position (``37`` or ``"37"``); FaultError listing the valid ones."""
+        key = str(target).strip()
+        cam = self._cameras.get(key)
+        if cam is None and key.lstrip("-").isdigit():
+            cam = self._by_position.get(int(key))
+        if cam is None:
+            positions = ", ".join(str(p) for p in sorted(self._by_position))
+            raise FaultError(f"no camera {key!r} in the replay rig (positions: {positions}; serials: {', '.join(self._cameras)})")
+        return cam
+
+    def bus(self, name: str) -> SimulatedBus:
+        with self._bus_lock:
+            if name not in self._buses:
+                self._buses[name] = SimulatedBus(name, mb_per_s=self.bus_mb_per_s, clock=self.clock, sleep=self.sleep)
+            return self._buses[name]
+
+    @property
+    def buses(self) -> dict[str, SimulatedBus]:
+        with self._bus_lock:
+            return dict(self._buses)
+
+    def to_epoch(self, t: float) -> float:
+        """Rig clock seconds → UNIX epoch seconds."""
+        return t + self._epoch_offset
+
+    def neighbour_serial(self, cam: ReplayCamera) -> str:
+        """The serial of the next camera by position (what a swapped cable would report)."""
+        order = sorted(self._by_position)
+        return self._by_position[order[(order.index(cam.position) + 1) % len(order)]].serial
+
+    # ------------------------------------------------------------------ triggering and faults
+    def on_release(self, channels: tuple[int, ...], t_ns: int) -> None:
+        """Trigger-simulator callback: release lines ``channels`` went active at ``t_ns`` (clock() * 1e9)."""
+        fired = set(channels)
+        t = t_ns / 1e9
+        for cam in self._cameras.values():
+            if cam.trigger_channel is not None and cam.trigger_channel in fired:
+                cam.trigger_at(t)
+
+    def inject(self, fault: Fault | str) -> None:
+        """Apply a camera fault at run time (FaultError for trigger faults, unknown kinds or targets)."""
+        (f,) = parse_faults([fault])
+        if f.is_trigger_fault:
+            raise FaultError(f"{f} is a trigger fault: apply it to the trigger simulator "
+                             f"(faults.apply_trigger_fault); camera faults are {', '.join(CAMERA_FAULTS)}")
+        self.camera(f.target).inject(f)
+
+    def clear_faults(self, target: str | int | None = None) -> None:
+        """Remove the faults of one camera (or all): absent/dropped bodies are plugged back in."""
+        for cam in [self.camera(target)] if target is not None else self._cameras.values():
+            cam.clear_faults()
+
+    @property
+    def faults(self) -> list[Fault]:
+        return [f for cam in self._cameras.values() for f in cam.faults.values()]

@@ -1,0 +1,633 @@
+"""DSLRs through libgphoto2 (python-gphoto2 2.6): one :class:`GPhotoCamera` per body, found by serial number.
+
+Why by serial: USB port paths (``usb:001,014``) change whenever a cable is replugged or a hub re-enumerates,
+so :meth:`GPhotoCamera.open` treats its ``port`` only as a hint, rescans every port libgphoto2 detects and
+keeps the one whose PTP serial number (config widget ``serialnumber``/``eosserialnumber``, else the summary's
+``Serial Number:`` line) is ours. Serials are compared case-insensitively with leading zeros stripped (Canon
+pads the PTP serial with zeros that are not printed on the body). Probing a port opens a PTP session on it, so
+probes run under one process-wide lock and skip ports that another :class:`GPhotoCamera` here holds open.
+
+Settings (:class:`~rig.cameras.base.CameraSettings`) map to config widgets whose names vary by vendor; each
+field tries its known names in order (:data:`SETTING_WIDGETS`). Values are normalised so that a rig config
+reads the same on every body: aperture ``"8"`` (no ``f/``), shutter ``"1/125"`` or seconds (``"2"``, ``"0.3"``),
+ISO an int (0: Auto, or no ISO setting), capture target ``"card"``/``"ram"``, image format
+``"jpeg"``/``"raw"``/``"raw+jpeg"``. A field the body has no widget for reads as ``0``/``""`` (the image format
+falls back to the device's capture formats when those are JPEG only); :meth:`GPhotoCamera.apply_settings`
+pushes what it can and then raises one :class:`~rig.errors.CameraUnsupported` naming every field it could not
+set and why. Every libgphoto2 error becomes a :class:`~rig.errors.CameraError` naming the serial and what
+failed (USB I/O errors: :class:`~rig.errors.CameraDisconnected`, timeouts:
+:class:`~rig.errors.CameraTimeout`, unsupported operations: :class:`~rig.errors.CameraUnsupported`).
+
+A :class:`GPhotoCamera` is not thread-safe: drive it from its :class:`~rig.cameras.worker.CameraWorker`.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+import weakref
+from collections import deque
+from collections.abc import Callable, Iterable
+from types import ModuleType
+from typing import Any
+
+from rig.cameras.base import CameraSettings, CameraStatus, Frame, FrameRef, camera_health
+from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
+from rig.health import DeviceHealth
+
+__all__ = ["SETTING_WIDGETS", "GPhotoCamera", "discover_gphoto_cameras"]
+
+log = logging.getLogger(__name__)
+
+#: config widget names tried, in order, for each setting (Canon EOS, Nikon, Sony, generic PTP)
+SETTING_WIDGETS: dict[str, tuple[str, ...]] = {
+    "iso": ("iso", "isospeed", "exposureindex"),
+    "aperture": ("aperture", "f-number", "fnumber"),
+    "shutter": ("shutterspeed", "shutterspeed2", "exposuretime"),
+    "capture_target": ("capturetarget",),
+    "image_format": ("imageformat", "imagequality", "imageformatsd", "imageformatcf"),
+}
+SERIAL_WIDGETS = ("serialnumber", "eosserialnumber")
+BATTERY_WIDGETS = ("batterylevel",)
+#: words some bodies report instead of a percentage (Canon's "Low" is its last warning: flag it like 5 %)
+BATTERY_WORDS = {"full": 100, "normal": 60, "half": 50, "low": 5, "empty": 0}
+
+# libgphoto2 result codes (gphoto2-port-result.h / gphoto2-result.h): stable across versions
+_DISCONNECT_CODES = {-7, -34, -35, -51, -52}  # I/O, read, write, clear halt, device not found on USB
+_TIMEOUT_CODES = {-10}
+_UNSUPPORTED_CODES = {-6}
+_NOT_FOUND_CODES = {-5, -105}  # unknown port, model not found
+_BUSY_CODES = {-53, -60, -110}  # USB claim failed, port locked, camera busy
+
+_SCAN_LOCK = threading.Lock()
+#: the open GPhotoCameras of this process (weak: a camera dropped without close() does not hold its port forever)
+_OPEN: weakref.WeakSet[GPhotoCamera] = weakref.WeakSet()
+
+
+def _claimed_ports(gp: ModuleType) -> dict[str, str]:
+    """``{port: serial}`` held open by GPhotoCameras of this process using the library ``gp``."""
+    return {c.port: c.serial for c in list(_OPEN) if c._cam is not None and c._gp is gp and c.port}
+
+
+def _load_gp(gp_module: ModuleType | None) -> ModuleType:
+    if gp_module is not None:
+        return gp_module
+    import gphoto2  # deferred: importing it reads VCAMERADIR/IOLIBS, and hosts without cameras never need it
+
+    return gphoto2
+
+
+def _norm_serial(serial: str) -> str:
+    s = str(serial).strip().upper().lstrip("0")
+    return s or "0"
+
+
+# ---------------------------------------------------------------------------------------------- value parsing
+def _num(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def normalise_aperture(value: str) -> str:
+    """``"f/5.6"``, ``"F5.6"``, ``"5.6"`` → ``"5.6"``; ``"f/8"`` → ``"8"``; non-numeric values unchanged."""
+    text = str(value).strip()
+    bare = re.sub(r"^[fF]/?\s*", "", text)
+    v = _num(bare)
+    return f"{v:g}" if v is not None else text
+
+
+def shutter_seconds(value: str) -> float | None:
+    """Exposure time in seconds of ``"1/125"``, ``"1/125s"``, ``"0.0050s"``, ``"2"``, ``'1"3'`` (1.3 s); None for bulb etc."""
+    text = str(value).strip().lower().rstrip("s").strip()
+    m = re.fullmatch(r"(\d+)\s*/\s*(\d+(?:\.\d+)?)", text)
+    if m:
+        den = float(m.group(2))
+        return float(m.group(1)) / den if den else None
+    m = re.fullmatch(r'(\d+)"(\d+)?', text)
+    if m:
+        return float(f"{m.group(1)}.{m.group(2) or 0}")
+    return _num(text)
+
+
+def normalise_shutter(value: str) -> str:
+    """Canonical shutter string: ``"1/N"`` when the time is within 3 % of one N-th of a second, else seconds."""
+    text = str(value).strip()
+    if re.fullmatch(r"1/\d+", text):
+        return text
+    sec = shutter_seconds(text)
+    if sec is None or sec <= 0:
+        return text
+    if sec < 1.0:
+        n = round(1.0 / sec)
+        if n >= 1 and abs(1.0 / n - sec) <= 0.03 * sec:
+            return f"1/{n}"
+    return f"{sec:g}"
+
+
+def normalise_iso(value: str) -> int:
+    """``"ISO 100"``/``"100"`` → 100; ``"Auto"`` and anything without digits → 0."""
+    m = re.search(r"\d+", str(value))
+    return int(m.group(0)) if m and "auto" not in str(value).lower() else 0
+
+
+def classify_format(value: str) -> str | None:
+    """``"jpeg"``, ``"raw"`` or ``"raw+jpeg"`` for a vendor's image-format choice, None when unrecognised."""
+    v = str(value).lower()
+    raw = any(k in v for k in ("raw", "nef", "cr2", "cr3", "arw", "orf", "dng"))
+    jpeg = any(k in v for k in ("jpeg", "jpg", "fine", "normal", "basic", "standard", "extra fine"))
+    if raw and (jpeg or "+" in v):
+        return "raw+jpeg"
+    if raw:
+        return "raw"
+    if jpeg:
+        return "jpeg"
+    return None
+
+
+def classify_target(value: str) -> str | None:
+    """``"card"`` or ``"ram"`` for a capture-target choice (``"Memory card"``, ``"Internal RAM"``, ``"sdram"``)."""
+    v = str(value).lower()
+    if "card" in v:
+        return "card"
+    if "ram" in v:
+        return "ram"
+    return None
+
+
+def parse_battery(value: str) -> int | None:
+    """``"50%"`` → 50; Canon's words (:data:`BATTERY_WORDS`) → their level; None when unreadable."""
+    text = str(value).strip().lower()
+    m = re.search(r"(\d+)\s*%?", text)
+    if m:
+        return max(0, min(100, int(m.group(1))))
+    return BATTERY_WORDS.get(text)
+
+
+_MIME = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".cr2": "image/x-canon-cr2", ".cr3": "image/x-canon-cr3",
+         ".nef": "image/x-nikon-nef", ".arw": "image/x-sony-arw", ".dng": "image/x-adobe-dng", ".png": "image/png"}
+
+
+def _mime(name: str) -> str:
+    dot = name.rfind(".")
+    return _MIME.get(name[dot:].lower(), "application/octet-stream") if dot >= 0 else "application/octet-stream"
+
+
+# ---------------------------------------------------------------------------------------------- widgets
+class _Tree:
+    """The config widget tree of one ``get_config`` call, looked up by name."""
+
+    def __init__(self, gp: ModuleType, root: Any) -> None:
+        self.gp = gp
+        self.root = root
+
+    def find(self, names: Iterable[str]) -> Any | None:
+        for name in names:
+            try:
+                w = self.root.get_child_by_name(name)
+            except self.gp.GPhoto2Error:
+                continue
+            if w is not None:
+                return w
+        return None
+
+    @staticmethod
+    def choices(widget: Any) -> list[str]:
+        try:
+            return [widget.get_choice(i) for i in range(widget.count_choices())]
+        except Exception:  # not a radio/menu widget: no choice list
+            return []
+
+
+def _match_choice(field: str, wanted: Any, choices: list[str], current: str) -> str | None:
+    """The widget choice that means ``wanted`` for ``field`` (None if the camera offers none)."""
+    if field == "iso":
+        exact = [c for c in choices if normalise_iso(c) == int(wanted) and ("auto" in c.lower()) == (int(wanted) == 0)]
+        return exact[0] if exact else None
+    if field == "aperture":
+        w = normalise_aperture(str(wanted))
+        wv = _num(w)
+        for c in choices:
+            cv = _num(normalise_aperture(c))
+            if normalise_aperture(c) == w or (wv is not None and cv is not None and abs(cv - wv) <= 1e-6 * max(1.0, wv)):
+                return c
+        return None
+    if field == "shutter":
+        ws = shutter_seconds(str(wanted))
+        if ws is None:
+            return next((c for c in choices if c.strip().lower() == str(wanted).strip().lower()), None)
+        best = None
+        for c in choices:
+            cs = shutter_seconds(c)
+            if cs is not None and abs(cs - ws) <= 0.03 * ws and (best is None or abs(cs - ws) < abs(shutter_seconds(best) - ws)):
+                best = c
+        return best
+    if field == "capture_target":
+        return next((c for c in choices if classify_target(c) == wanted), None)
+    if field == "image_format":
+        matching = [c for c in choices if classify_format(c) == wanted]
+        if not matching:
+            return None
+        if current in matching:
+            return current
+        # best JPEG quality first: "Large Fine JPEG", "JPEG Fine", "NEF+Fine" before "Small Normal" or "Basic"
+        def rank(c: str) -> tuple[int, int]:
+            lc = c.lower()
+            return (0 if "fine" in lc or "extra" in lc else 1, 0 if "large" in lc or lc.startswith("l ") else 1)
+
+        return sorted(matching, key=rank)[0]
+    raise KeyError(field)
+
+
+# ---------------------------------------------------------------------------------------------- the camera
+class GPhotoCamera:
+    """One DSLR through libgphoto2 (implements :class:`~rig.cameras.base.Camera`).
+
+    Args:
+        serial: the body's serial number, as the rig config names it.
+        port: last known port (``"usb:001,014"``), tried first; None scans every port.
+        bus: the USB bus (controller) whose bandwidth this camera's downloads share.
+        gp_module: the ``gphoto2`` module (tests pass a fake; default imports python-gphoto2).
+        position: rig position, only for display names in health records.
+    """
+
+    def __init__(
+        self, serial: str, *, port: str | None = None, bus: str = "usb0", gp_module: ModuleType | None = None,
+        position: int | None = None,
+    ) -> None:
+        self.serial = str(serial)
+        self.port = port
+        self.bus = bus
+        self.position = position
+        self.model: str | None = None
+        self._gp_module = gp_module
+        self._gp: ModuleType | None = None
+        self._cam: Any | None = None
+        self._capture_formats: tuple[str, ...] = ()
+        self._pending: deque[FrameRef] = deque()
+        self._seen: set[tuple[str, str]] = set()
+        self.unsupported_settings: dict[str, str] = {}
+
+    # ------------------------------------------------------------------ plumbing
+    @property
+    def gp(self) -> ModuleType:
+        if self._gp is None:
+            self._gp = _load_gp(self._gp_module)
+        return self._gp
+
+    @property
+    def label(self) -> str:
+        return f"camera {self.position} ({self.serial})" if self.position is not None else f"camera {self.serial}"
+
+    def _fail(self, what: str, exc: Exception) -> CameraError:
+        code = getattr(exc, "code", None)
+        text = f"{what} failed: {exc}"
+        if code in _DISCONNECT_CODES:
+            self._drop()
+            return CameraDisconnected(self.serial, f"{text} (camera disconnected from {self.port})")
+        if code in _TIMEOUT_CODES:
+            return CameraTimeout(self.serial, text)
+        if code in _UNSUPPORTED_CODES:
+            return CameraUnsupported(self.serial, text, unsupported={what: "not supported by this camera"})
+        if code in _NOT_FOUND_CODES:
+            return CameraNotFound(self.serial, text)
+        if code in _BUSY_CODES:
+            return CameraError(self.serial, f"{text} (camera busy or claimed by another program)")
+        return CameraError(self.serial, text)
+
+    def _call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        try:
+            return fn(*args)
+        except self.gp.GPhoto2Error as exc:
+            raise self._fail(what, exc) from exc
+
+    def _camera(self) -> Any:
+        if self._cam is None:
+            raise CameraDisconnected(self.serial, "not open (call open() first)")
+        return self._cam
+
+    def _drop(self) -> None:
+        """Forget a camera that stopped answering; exit() on a dead session can crash libgphoto2, so skip it."""
+        self._cam = None
+        _OPEN.discard(self)
+
+    # ------------------------------------------------------------------ open / close
+    def open(self) -> None:
+        """Find the camera by serial (port hint first, then every detected port), start a PTP session."""
+        if self._cam is not None:
+            return
+        gp = self.gp
+        want = _norm_serial(self.serial)
+        seen: dict[str, str] = {}
+        summary = ""
+        with _SCAN_LOCK:
+            ports: list[str] = []
+            if self.port:
+                ports.append(self.port)
+            try:
+                detected = _autodetect(gp)
+            except gp.GPhoto2Error as exc:
+                raise CameraError(self.serial, f"USB port scan failed: {exc}") from exc
+            ports += [p for _, p in detected if p not in ports]
+            claimed = _claimed_ports(gp)
+            for port in ports:
+                if port in claimed:
+                    if _norm_serial(claimed[port]) == want:
+                        raise CameraError(self.serial, f"already open on {port} by another GPhotoCamera of this process")
+                    seen[port] = claimed[port]
+                    continue
+                try:
+                    cam, serial, text = _probe(gp, port)
+                except gp.GPhoto2Error as exc:
+                    seen[port] = f"unreadable ({exc})"
+                    continue
+                if _norm_serial(serial) != want:
+                    seen[port] = serial
+                    _exit_quietly(cam)
+                    continue
+                if self.port and port != self.port:
+                    log.info("camera %s moved from %s to %s", self.serial, self.port, port)
+                self.port = port
+                self._cam = cam
+                summary = text
+                _OPEN.add(self)
+                break
+        if self._cam is None:
+            found = ", ".join(f"{p}: {s}" for p, s in seen.items()) or "no camera detected"
+            raise CameraNotFound(self.serial, f"no camera with this serial on {len(ports)} port(s) ({found})")
+        self.model = getattr(self._call("read abilities", self._cam.get_abilities), "model", None)
+        self._capture_formats = _capture_formats(summary)
+        self._pending.clear()
+        self._seen.clear()
+        log.info("camera %s open on %s (%s)", self.serial, self.port, self.model)
+
+    def close(self) -> None:
+        """End the PTP session (idempotent)."""
+        cam = self._cam
+        if cam is None:
+            return
+        self._drop()
+        _exit_quietly(cam)
+
+    # ------------------------------------------------------------------ status and settings
+    def _tree(self) -> _Tree:
+        return _Tree(self.gp, self._call("read config", self._camera().get_config))
+
+    def _settings_from(self, tree: _Tree) -> CameraSettings:
+        values: dict[str, Any] = {}
+        self.unsupported_settings = {}
+        for field, names in SETTING_WIDGETS.items():
+            w = tree.find(names)
+            raw = "" if w is None else str(w.get_value())
+            if w is None:
+                self.unsupported_settings[field] = f"no widget ({', '.join(names)})"
+            if field == "iso":
+                values[field] = normalise_iso(raw)
+            elif field == "aperture":
+                values[field] = normalise_aperture(raw) if raw else ""
+            elif field == "shutter":
+                values[field] = normalise_shutter(raw) if raw else ""
+            elif field == "capture_target":
+                values[field] = classify_target(raw) or raw
+            else:
+                fmt = classify_format(raw) if raw else None
+                if w is None and self._capture_formats and all(f == "JPEG" for f in self._capture_formats):
+                    fmt = "jpeg"  # no format widget, but the body can only capture JPEG
+                    del self.unsupported_settings[field]
+                values[field] = fmt or raw
+        return CameraSettings(**values)
+
+    def read_settings(self) -> CameraSettings:
+        return self._settings_from(self._tree())
+
+    def apply_settings(self, settings: CameraSettings) -> None:
+        """Push the fields that differ; then raise :class:`CameraUnsupported` for any that could not be set."""
+        tree = self._tree()
+        current = self._settings_from(tree)
+        wanted = settings.to_json()
+        changed: list[str] = []
+        problems: dict[str, str] = {}
+        for field, (have, want) in current.differences(settings).items():
+            w = tree.find(SETTING_WIDGETS[field])
+            if w is None:
+                problems[field] = f"camera has no {field} setting (tried widgets {', '.join(SETTING_WIDGETS[field])})"
+                continue
+            choices = tree.choices(w)
+            choice = _match_choice(field, want, choices, str(w.get_value()))
+            if choice is None:
+                problems[field] = f"{want!r} is not offered (choices: {', '.join(choices) or 'none'})"
+                continue
+            if w.get_readonly():
+                problems[field] = f"widget {w.get_name()} is read-only (now {have!r})"
+                continue
+            self._call(f"set {field}", w.set_value, choice)
+            changed.append(f"{field}={choice}")
+        if changed:
+            self._call("push settings " + ", ".join(changed), self._camera().set_config, tree.root)
+            log.info("camera %s: applied %s", self.serial, ", ".join(changed))
+        if problems:
+            detail = "; ".join(f"{k}={wanted[k]!r}: {v}" for k, v in problems.items())
+            done = f" (applied {', '.join(changed)})" if changed else ""
+            raise CameraUnsupported(self.serial, f"cannot apply {detail}{done}", unsupported=problems)
+
+    def _battery(self, tree: _Tree) -> int | None:
+        w = tree.find(BATTERY_WIDGETS)
+        return None if w is None else parse_battery(str(w.get_value()))
+
+    def _free_shots(self) -> int | None:
+        gp = self.gp
+        try:
+            infos = self._camera().get_storageinfo()
+        except gp.GPhoto2Error as exc:
+            if getattr(exc, "code", None) in _UNSUPPORTED_CODES:
+                return None
+            raise self._fail("read storage info", exc) from exc
+        counts = [int(s.freeimages) for s in infos if int(s.fields) & int(gp.GP_STORAGEINFO_FREESPACEIMAGES)]
+        return sum(counts) if counts else None
+
+    def status(self) -> CameraStatus:
+        """Never raises for a lost camera: that is ``connected=False`` with the reason in ``error``."""
+        if self._cam is None:
+            return CameraStatus(self.serial, False, error="not open")
+        try:
+            tree = self._tree()
+            settings = self._settings_from(tree)
+            return CameraStatus(self.serial, True, self._battery(tree), self._free_shots(), settings)
+        except CameraDisconnected as exc:
+            return CameraStatus(self.serial, False, error=exc.problem)
+        except CameraError as exc:
+            return CameraStatus(self.serial, self._cam is not None, error=exc.problem)
+
+    def health(self) -> DeviceHealth:
+        return camera_health(self.status(), label=self.label)
+
+    # ------------------------------------------------------------------ capture
+    def arm(self) -> None:
+        """Drain queued events (up to 2 s / 500 events) so the next FILE_ADDED is this shot's."""
+        gp = self.gp
+        cam = self._camera()
+        self._pending.clear()
+        self._seen.clear()
+        deadline = time.monotonic() + 2.0
+        for _ in range(500):
+            kind, data = self._call("drain events", cam.wait_for_event, 10)
+            if kind == gp.GP_EVENT_TIMEOUT or time.monotonic() > deadline:
+                return
+            if kind == gp.GP_EVENT_FILE_ADDED:
+                log.warning("camera %s: stale frame %s/%s left on the card before arming", self.serial, data.folder, data.name)
+
+    def software_trigger(self) -> None:
+        """Release the shutter over USB: ``trigger_capture`` (frame reported by event) or ``capture``."""
+        gp = self.gp
+        cam = self._camera()
+        ops = int(getattr(self._call("read abilities", cam.get_abilities), "operations", 0))
+        if ops & int(gp.GP_OPERATION_TRIGGER_CAPTURE):
+            self._call("trigger capture", cam.trigger_capture)
+        elif ops & int(gp.GP_OPERATION_CAPTURE_IMAGE):
+            path = self._call("capture", cam.capture, gp.GP_CAPTURE_IMAGE)
+            self._pending.append(FrameRef(self.serial, path.folder, path.name, time.time()))
+        else:
+            raise CameraUnsupported(
+                self.serial, "camera cannot capture over USB", unsupported={"capture": "no capture operation"}
+            )
+
+    def wait_frame(self, timeout_s: float) -> FrameRef:
+        """The next new file: a FILE_ADDED event (or a ``capture`` result); capture time = host arrival time."""
+        gp = self.gp
+        cam = self._camera()
+        deadline = time.monotonic() + float(timeout_s)
+        while True:
+            while self._pending:
+                ref = self._pending.popleft()
+                if (ref.folder, ref.name) not in self._seen:
+                    self._seen.add((ref.folder, ref.name))
+                    return ref
+            remaining_ms = int((deadline - time.monotonic()) * 1000)
+            if remaining_ms <= 0:
+                raise CameraTimeout(self.serial, f"no new frame within {timeout_s:g} s")
+            kind, data = self._call("wait for event", cam.wait_for_event, min(remaining_ms, 1000))
+            if kind == gp.GP_EVENT_FILE_ADDED:
+                self._pending.append(FrameRef(self.serial, data.folder, data.name, time.time()))
+
+    def download(self, ref: FrameRef) -> Frame:
+        gp = self.gp
+        f = self._call(f"download {ref.folder}/{ref.name}", self._camera().file_get, ref.folder, ref.name, gp.GP_FILE_TYPE_NORMAL)
+        data = bytes(memoryview(self._call(f"read {ref.name}", f.get_data_and_size)))
+        return Frame(ref, data, _mime(ref.name))
+
+    def delete(self, ref: FrameRef) -> None:
+        self._call(f"delete {ref.folder}/{ref.name}", self._camera().file_delete, ref.folder, ref.name)
+
+    def list_frames(self) -> list[FrameRef]:
+        """Every file on the camera's storages (recursive walk); capture time from the camera's file time."""
+        gp = self.gp
+        cam = self._camera()
+        out: list[FrameRef] = []
+        todo = ["/"]
+        while todo:
+            folder = todo.pop()
+            files = self._call(f"list files in {folder}", cam.folder_list_files, folder)
+            for i in range(files.count()):
+                name = files.get_name(i)
+                info = self._call(f"read info of {folder}/{name}", cam.file_get_info, folder, name)
+                mtime = float(info.file.mtime) if int(info.file.fields) & int(gp.GP_FILE_INFO_MTIME) else 0.0
+                out.append(FrameRef(self.serial, folder, name, mtime))
+            subs = self._call(f"list folders in {folder}", cam.folder_list_folders, folder)
+            base = folder.rstrip("/")
+            todo.extend(f"{base}/{subs.get_name(i)}" for i in range(subs.count()))
+        return sorted(out, key=lambda r: (r.capture_time, r.folder, r.name))
+
+    def keepalive(self) -> None:
+        """Read one small widget (battery level, else the serial number): cheap, and it resets the sleep timer."""
+        tree_names = BATTERY_WIDGETS + SERIAL_WIDGETS
+        cam = self._camera()
+        last: Exception | None = None
+        for name in tree_names:
+            try:
+                cam.get_single_config(name)
+                return
+            except self.gp.GPhoto2Error as exc:
+                if getattr(exc, "code", None) in _DISCONNECT_CODES:
+                    raise self._fail("keep-alive", exc) from exc
+                last = exc
+        raise self._fail("keep-alive", last) if last else CameraError(self.serial, "keep-alive failed")
+
+
+# ---------------------------------------------------------------------------------------------- discovery
+def _autodetect(gp: ModuleType) -> list[tuple[str, str]]:
+    found = gp.Camera.autodetect()
+    return [(found.get_name(i), found.get_value(i)) for i in range(found.count())]
+
+
+def _probe(gp: ModuleType, port: str) -> tuple[Any, str, str]:
+    """Start a session on ``port``; ``(camera, serial, summary text)``. Raises GPhoto2Error."""
+    ports = gp.PortInfoList()
+    ports.load()
+    idx = ports.lookup_path(port)
+    if idx < 0:
+        raise gp.GPhoto2Error(idx)
+    cam = gp.Camera()
+    cam.set_port_info(ports[idx])
+    cam.init()
+    try:
+        summary = str(cam.get_summary())
+        serial = _serial_of(gp, cam, summary)
+    except gp.GPhoto2Error:
+        _exit_quietly(cam)
+        raise
+    return cam, serial, summary
+
+
+def _serial_of(gp: ModuleType, cam: Any, summary: str) -> str:
+    tree = _Tree(gp, cam.get_config())
+    w = tree.find(SERIAL_WIDGETS)
+    if w is not None and str(w.get_value()).strip():
+        return str(w.get_value()).strip()
+    m = re.search(r"Serial Number:\s*(\S+)", summary)
+    return m.group(1) if m else ""
+
+
+def _capture_formats(summary: str) -> tuple[str, ...]:
+    m = re.search(r"Capture Formats:\s*(.+)", summary)
+    return tuple(f.strip() for f in m.group(1).split(",") if f.strip()) if m else ()
+
+
+def _exit_quietly(cam: Any) -> None:
+    try:
+        cam.exit()
+    except Exception as exc:  # the session is being abandoned either way
+        log.debug("camera exit failed: %s", exc)
+
+
+def discover_gphoto_cameras(gp_module: ModuleType | None = None) -> dict[str, str]:
+    """``{serial: port}`` of every camera libgphoto2 detects (opens a short session on each free port).
+
+    Ports held open by a :class:`GPhotoCamera` of this process are reported from memory, not probed.
+    Cameras whose serial cannot be read are logged and left out; a failed port scan raises CameraError
+    (serial ``"*"``: no one camera).
+    """
+    gp = _load_gp(gp_module)
+    out: dict[str, str] = {}
+    with _SCAN_LOCK:
+        claimed = _claimed_ports(gp)
+        try:
+            detected = _autodetect(gp)
+        except gp.GPhoto2Error as exc:
+            raise CameraError("*", f"USB port scan failed: {exc}") from exc
+        for model, port in detected:
+            if port in claimed:
+                out[claimed[port]] = port
+                continue
+            try:
+                cam, serial, _ = _probe(gp, port)
+            except gp.GPhoto2Error as exc:
+                log.warning("cannot read the serial of %s on %s: %s", model, port, exc)
+                continue
+            _exit_quietly(cam)
+            if serial in out:
+                log.warning("serial %s reported on both %s and %s", serial, out[serial], port)
+            out[serial] = port
+    return out

@@ -1,0 +1,375 @@
+"""Trigger outputs on GPIO lines through libgpiod v2 (PyPI ``gpiod`` 2.x), with optional flash-sync feedback.
+
+Why GPIO: every camera's remote port (focus + release contacts, through an opto-coupler) hangs on one line of
+a GPIO chip, and libgpiod sets many lines of one request in a single ioctl. So the adapter makes as few
+line requests as the kernel allows and, per edge, one ``set_values`` call per request for all channels at
+once: on a 66-camera rig the release edges of all cameras land within microseconds.
+
+The kernel caps one request at 64 lines (``GPIO_V2_LINES_MAX``); libgpiod refuses more with ``E2BIG``.
+Up to 64 focus + release lines are therefore ONE request and one ``set_values`` per edge; beyond that the
+lines are split into the fewest requests (release lines first, so they share as few requests as possible)
+and an edge is one ``set_values`` per request, back to back.
+
+Per-channel delays (``delays_ms``) group the channels with equal delay: every distinct time (an assertion
+or a release of some group) is one ``set_values`` round, at its time, holding all lines that change then.
+The adapter sleeps coarsely and spins the last ~1.5 ms before each round, so rounds start within tens of µs
+of their schedule on an idle host.
+
+Feedback: when ``feedback_lines`` are configured, a second request watches them (input, rising edges,
+``CLOCK_MONOTONIC`` event clock). After a fire the adapter reads the edge events that arrive within
+``feedback_timeout_ms`` of the last assertion and reports each channel's first rising edge, converted to
+the host ``time.monotonic_ns()`` clock, as :attr:`FireReport.feedback_ns` — the measured spread of the
+actual flashes, not just of the commands.
+
+The ``gpiod`` module is injected (``gpiod_module``) so :mod:`hwmocks.devices.fake_gpiod` can stand in for a
+chip; the adapter uses only the module surface (``request_lines``, ``LineSettings``, ``line.*`` enums,
+``EdgeEvent.Type``), never a concrete type.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from datetime import timedelta
+from typing import Any
+
+from rig.config import GpiodConfig, TriggerArgumentError, UnknownChannelError
+from rig.errors import TriggerError
+from rig.health import DeviceHealth
+from rig.triggers.base import FireReport
+
+__all__ = ["MAX_LINES_PER_REQUEST", "GpiodTrigger", "sleep_until_ns"]
+
+log = logging.getLogger(__name__)
+
+#: ``GPIO_V2_LINES_MAX`` of the Linux GPIO character device: lines per request.
+MAX_LINES_PER_REQUEST = 64
+#: spin (instead of sleeping) for the last this many ns before a scheduled edge: sleep() overshoots ~0.1-1 ms
+_SPIN_NS = 1_500_000
+
+
+def sleep_until_ns(deadline_ns: int) -> None:
+    """Wait until ``time.monotonic_ns() >= deadline_ns``: sleep coarsely, then spin the last ~1.5 ms."""
+    while True:
+        rem = deadline_ns - time.monotonic_ns()
+        if rem <= 0:
+            return
+        if rem > _SPIN_NS:
+            time.sleep((rem - _SPIN_NS) / 1e9)
+
+
+def _cause(e: BaseException) -> str:
+    """One-line cause of a libgpiod error, with the usual errno spelled out for a technician."""
+    if isinstance(e, OSError) and e.errno == errno.EBUSY:
+        return "line busy (requested by another process or request)"
+    if isinstance(e, OSError) and e.errno == errno.ENOENT:
+        return "no such GPIO chip"
+    if isinstance(e, OSError) and e.errno == errno.E2BIG:
+        return f"too many lines in one request (kernel limit {MAX_LINES_PER_REQUEST})"
+    if isinstance(e, OSError) and e.errno == errno.EACCES:
+        return "permission denied (is the user in the gpio group?)"
+    if isinstance(e, OSError) and e.strerror:
+        return e.strerror
+    text = str(e).strip() or type(e).__name__
+    return text.splitlines()[0]
+
+
+def _chunks(offsets: Sequence[int], n: int) -> list[tuple[int, ...]]:
+    return [tuple(offsets[i : i + n]) for i in range(0, len(offsets), n)]
+
+
+class GpiodTrigger:
+    """Focus and release lines on one GPIO chip (see the module docstring for timing and limits).
+
+    Args:
+        config: chip, ``channel -> offset`` maps, polarity, consumer label, feedback lines.
+        feedback_timeout_ms: how long after the last release assertion to wait for flash-sync edges.
+        gpiod_module: the ``gpiod`` module or a stand-in with its surface; ``None`` imports ``gpiod``.
+        name: display name (default ``"gpiod <chip>"``).
+    """
+
+    def __init__(
+        self,
+        config: GpiodConfig,
+        *,
+        feedback_timeout_ms: float = 100.0,
+        gpiod_module: Any = None,
+        name: str | None = None,
+    ) -> None:
+        if not config.release_lines:
+            raise UnknownChannelError(f"gpiod {config.chip}: no release lines configured")
+        if not 0 < feedback_timeout_ms <= 10_000:
+            raise TriggerArgumentError(f"feedback_timeout_ms must be in (0, 10000], got {feedback_timeout_ms}")
+        self.config = config
+        self.name = name or f"gpiod {config.chip}"
+        self.channels: tuple[int, ...] = tuple(sorted(config.release_lines))
+        self.feedback_timeout_ms = float(feedback_timeout_ms)
+        self._gpiod = gpiod_module
+        self._requests: list[Any] = []
+        self._request_of: dict[int, int] = {}  # output offset -> index into _requests
+        self._feedback: list[Any] = []
+        self._feedback_channel: dict[int, int] = {v: k for k, v in config.feedback_lines.items()}
+        self._focused: set[int] = set()
+        self._last_error: str | None = None
+        self._missing_feedback: tuple[int, ...] = ()
+        self.fires = 0
+
+    # -- lifecycle ------------------------------------------------------------------------------------------
+
+    @property
+    def opened(self) -> bool:
+        return bool(self._requests)
+
+    def _module(self) -> Any:
+        if self._gpiod is None:
+            try:
+                import gpiod  # the real binding; only needed when no stand-in is injected
+            except ImportError as e:  # pragma: no cover - pinned dependency
+                raise self._fail(f"python gpiod binding not importable: {e}") from None
+            self._gpiod = gpiod
+        return self._gpiod
+
+    def _fail(self, cause: str, exc: type[TriggerError] = TriggerError) -> TriggerError:
+        self._last_error = cause
+        return exc(f"{self.name}: {cause}")
+
+    def open(self) -> None:
+        """Request every focus and release line (outputs, inactive) and the feedback inputs; idempotent."""
+        if self.opened:
+            return
+        g = self._module()
+        cfg = self.config
+        out = g.LineSettings(direction=g.line.Direction.OUTPUT, output_value=g.line.Value.INACTIVE, active_low=cfg.active_low)
+        # release lines first: with more than 64 lines, the release edge then touches the fewest requests
+        offsets = [cfg.release_lines[c] for c in sorted(cfg.release_lines)]
+        offsets += [cfg.focus_lines[c] for c in sorted(cfg.focus_lines)]
+        try:
+            for i, chunk in enumerate(_chunks(offsets, MAX_LINES_PER_REQUEST)):
+                try:
+                    req = g.request_lines(cfg.chip, consumer=cfg.consumer, config={chunk: out})
+                except (OSError, ValueError) as e:
+                    raise self._fail(f"cannot request output lines {list(chunk)} on {cfg.chip}: {_cause(e)}") from e
+                self._requests.append(req)
+                for off in chunk:
+                    self._request_of[off] = i
+            if cfg.feedback_lines:
+                fb_chip = cfg.feedback_chip or cfg.chip
+                fb = g.LineSettings(
+                    direction=g.line.Direction.INPUT, edge_detection=g.line.Edge.RISING, event_clock=g.line.Clock.MONOTONIC
+                )
+                for chunk in _chunks(sorted(cfg.feedback_lines.values()), MAX_LINES_PER_REQUEST):
+                    try:
+                        req = g.request_lines(fb_chip, consumer=f"{cfg.consumer}-feedback", config={chunk: fb})
+                    except (OSError, ValueError) as e:
+                        raise self._fail(f"cannot request feedback lines {list(chunk)} on {fb_chip}: {_cause(e)}") from e
+                    self._feedback.append(req)
+        except TriggerError:
+            self._release_all()
+            raise
+        self._last_error = None
+        log.info("%s: %d output lines in %d request(s), %d feedback lines in %d", self.name, len(offsets),
+                 len(self._requests), len(cfg.feedback_lines), len(self._feedback))
+
+    def _release_all(self) -> None:
+        for req in [*self._requests, *self._feedback]:
+            try:
+                req.release()
+            except Exception as e:  # releasing is best effort; the fds go with the process anyway
+                log.warning("%s: releasing a line request failed: %s", self.name, _cause(e))
+        self._requests = []
+        self._request_of = {}
+        self._feedback = []
+
+    def close(self) -> None:
+        """Drive every output inactive and release the lines; idempotent."""
+        if not self.opened:
+            return
+        g = self._gpiod
+        try:
+            offsets = list(self._request_of)
+            self._set({o: g.line.Value.INACTIVE for o in offsets})
+        except Exception as e:  # the lines are released next; log and go on
+            log.warning("%s: could not drive lines inactive before release: %s", self.name, _cause(e))
+        self._focused.clear()
+        self._release_all()
+
+    # -- edges ----------------------------------------------------------------------------------------------
+
+    def _set(self, values: Mapping[int, Any]) -> list[int]:
+        """Set output offsets -> Value with one ``set_values`` per request touched; returns per-request host times.
+
+        The time of a request is the midpoint of its ``set_values`` call (ns, ``time.monotonic_ns``).
+        """
+        per_req: dict[int, dict[int, Any]] = {}
+        for off, v in values.items():
+            per_req.setdefault(self._request_of[off], {})[off] = v
+        stamps = [0] * len(self._requests)
+        for i in sorted(per_req):
+            t0 = time.monotonic_ns()
+            self._requests[i].set_values(per_req[i])
+            stamps[i] = (t0 + time.monotonic_ns()) // 2
+        return stamps
+
+    def _check_channels(self, channels: Sequence[int]) -> tuple[int, ...]:
+        chans = tuple(dict.fromkeys(int(c) for c in channels))
+        unknown = [c for c in chans if c not in self.config.release_lines]
+        if unknown:
+            raise UnknownChannelError(f"{self.name}: channel(s) {unknown} have no release line")
+        return chans
+
+    def focus(self, channels: Sequence[int], on: bool) -> None:
+        """Assert (``on``) or release the focus lines of ``channels`` in one ``set_values`` per request.
+
+        Channels without a focus line (focus not wired) are skipped.
+        """
+        chans = self._check_channels(channels)
+        self.open()
+        g = self._gpiod
+        lines = {self.config.focus_lines[c]: (g.line.Value.ACTIVE if on else g.line.Value.INACTIVE)
+                 for c in chans if c in self.config.focus_lines}
+        if not lines:
+            return
+        try:
+            self._set(lines)
+        except (OSError, ValueError, RuntimeError) as e:
+            raise self._fail(f"setting focus lines failed: {_cause(e)}") from e
+        if on:
+            self._focused.update(c for c in chans if c in self.config.focus_lines)
+        else:
+            self._focused.difference_update(chans)
+
+    def fire(self, channels: Sequence[int], *, pulse_ms: float, delays_ms: Mapping[int, float] | None = None) -> FireReport:
+        """Pulse the release lines of ``channels`` for ``pulse_ms`` (each after its ``delays_ms``); blocks until done.
+
+        Returns when every release line is inactive again and the feedback window (if any) has closed.
+        """
+        chans = self._check_channels(channels)
+        if not chans:
+            raise TriggerArgumentError(f"{self.name}: fire needs at least one channel")
+        if not 0 < pulse_ms <= 10_000:
+            raise TriggerArgumentError(f"{self.name}: pulse_ms must be in (0, 10000], got {pulse_ms}")
+        delays = {c: float((delays_ms or {}).get(c, 0.0)) for c in chans}
+        if any(d < 0 or d > 10_000 for d in delays.values()):
+            raise TriggerArgumentError(f"{self.name}: delays_ms must be in [0, 10000], got {delays}")
+        self.open()
+        g = self._gpiod
+        active, inactive = g.line.Value.ACTIVE, g.line.Value.INACTIVE
+        pulse_ns = round(pulse_ms * 1e6)
+        # schedule: offset from t0 (ns) -> {release offset: value}; equal times are one set_values round
+        rounds: dict[int, dict[int, Any]] = {}
+        members: dict[int, list[tuple[int, bool]]] = {}
+        for c in chans:
+            d = round(delays[c] * 1e6)
+            off = self.config.release_lines[c]
+            for t, v in ((d, active), (d + pulse_ns, inactive)):
+                rounds.setdefault(t, {})[off] = v
+                members.setdefault(t, []).append((c, v is active))
+        self._drain_feedback()
+        asserted: dict[int, int] = {}
+        released: dict[int, int] = {}
+        t0 = time.monotonic_ns()
+        try:
+            for k, t in enumerate(sorted(rounds)):
+                sleep_until_ns(t0 + t)
+                stamps = self._set(rounds[t])
+                if k == 0:
+                    # anchor the schedule on the first edge as it happened: a late first call (preemption)
+                    # then delays every later edge alike instead of shortening the delays and the pulse
+                    t0 = max(t0, stamps[min(self._request_of[o] for o in rounds[t])] - t)
+                for c, is_assert in members[t]:
+                    stamp = stamps[self._request_of[self.config.release_lines[c]]]
+                    (asserted if is_assert else released)[c] = stamp
+        except (OSError, ValueError, RuntimeError) as e:
+            self._emergency_release()
+            raise self._fail(f"release pulse failed: {_cause(e)}") from e
+        except BaseException:
+            self._emergency_release()  # never leave a shutter held (KeyboardInterrupt mid-pulse included)
+            raise
+        feedback = self._collect_feedback(chans, max(asserted.values()))
+        self.fires += 1
+        self._last_error = None
+        report = FireReport(channels=chans, asserted_ns=asserted, released_ns=released, feedback_ns=feedback)
+        log.debug("%s: fired %d channels, command spread %.3f ms, feedback spread %s ms", self.name, len(chans),
+                  report.spread_ms, report.feedback_spread_ms)
+        return report
+
+    def _emergency_release(self) -> None:
+        try:
+            self._set({self.config.release_lines[c]: self._gpiod.line.Value.INACTIVE for c in self.channels})
+        except Exception as e:  # already failing; report the original error
+            log.error("%s: could not drive release lines inactive after a failure: %s", self.name, _cause(e))
+
+    # -- feedback -------------------------------------------------------------------------------------------
+
+    def _drain_feedback(self) -> None:
+        """Drop stale edge events (a flash fired by hand, a bounce) so the next fire reads only its own."""
+        for req in self._feedback:
+            while req.wait_edge_events(timedelta(0)):
+                req.read_edge_events()
+
+    def _to_host_ns(self, ts_ns: int) -> int:
+        """Event timestamp -> host ``time.monotonic_ns()``.
+
+        The feedback requests ask for the ``CLOCK_MONOTONIC`` event clock, which is the clock Python's
+        ``time.monotonic_ns()`` reads on Linux, so the conversion is the identity; it is kept as one place
+        to change should a chip need ``REALTIME`` or HTE timestamps.
+        """
+        return int(ts_ns)
+
+    def _collect_feedback(self, chans: tuple[int, ...], last_assert_ns: int) -> dict[int, int]:
+        if not self._feedback:
+            return {}
+        g = self._gpiod
+        want = {c for c in chans if c in self.config.feedback_lines}
+        got: dict[int, int] = {}
+        deadline = last_assert_ns + round(self.feedback_timeout_ms * 1e6)
+        rising = g.EdgeEvent.Type.RISING_EDGE
+        # one request: block on it; several (over 64 feedback lines): poll them in 0.5 ms slices
+        slice_us = None if len(self._feedback) == 1 else 500.0
+        while want - got.keys():
+            rem_us = (deadline - time.monotonic_ns()) / 1000
+            if rem_us <= 0:
+                break
+            wait = timedelta(microseconds=rem_us if slice_us is None else min(rem_us, slice_us))
+            ready = [r for r in self._feedback if r.wait_edge_events(wait if r is self._feedback[0] else timedelta(0))]
+            for req in ready:
+                for ev in req.read_edge_events():
+                    c = self._feedback_channel.get(ev.line_offset)
+                    if c in want and c not in got and ev.event_type == rising:
+                        got[c] = self._to_host_ns(ev.timestamp_ns)
+        self._missing_feedback = tuple(sorted(want - got.keys()))
+        if self._missing_feedback:
+            log.warning("%s: no flash feedback from channel(s) %s within %.0f ms", self.name, list(self._missing_feedback),
+                        self.feedback_timeout_ms)
+        return got
+
+    # -- health ---------------------------------------------------------------------------------------------
+
+    def health(self) -> DeviceHealth:
+        """Opened or not, last error, line counts, and the channels whose last feedback edge never came."""
+        details = {
+            "opened": self.opened,
+            "chip": self.config.chip,
+            "release_lines": len(self.config.release_lines),
+            "focus_lines": len(self.config.focus_lines),
+            "requests": len(self._requests),
+            "feedback_lines": len(self.config.feedback_lines),
+            "fires": self.fires,
+            "focused": sorted(self._focused),
+            "missing_feedback": list(self._missing_feedback),
+            "last_error": self._last_error,
+        }
+        if self._last_error is not None:
+            return DeviceHealth(self.name, False, "error", self._last_error, details)
+        if not self.opened:
+            return DeviceHealth(self.name, False, "closed", "not opened", details)
+        return DeviceHealth(self.name, True, "ready", None, details)
+
+    def __enter__(self) -> GpiodTrigger:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,323 @@
+"""Rig configuration: defaults, every problem kind with its key path, cross-checks, the check function."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from rig.config import (
+    CameraEntry,
+    EsperConfig,
+    GpiodConfig,
+    RigConfig,
+    TriggerConfig,
+    UnknownCameraError,
+    check_rig_config,
+    load_rig_config,
+    parse_rig_config,
+)
+from rig.errors import ConfigError
+from rig.secrets import hash_secret
+
+REPO = Path(__file__).resolve().parents[2]
+
+MINIMAL = """
+rig_id = "booth-a"
+[store]
+path = "store"
+[[camera]]
+serial = "SN000001"
+position = 1
+[[camera]]
+serial = "SN000002"
+position = 2
+bus = "usb1"
+"""
+
+GPIOD = """
+rig_id = "booth-a"
+[store]
+path = "/data/store"
+[trigger]
+backend = "gpiod"
+pulse_ms = 30
+[trigger.gpiod.release_lines]
+"0" = 10
+"1" = 11
+"2" = 12
+[trigger.gpiod.focus_lines]
+"0" = 20
+"1" = 21
+"2" = 22
+[[camera]]
+serial = "SN000001"
+position = 1
+trigger_channel = 0
+[[camera]]
+serial = "SN000002"
+position = 2
+trigger_channel = 1
+[[camera]]
+serial = "SN000003"
+position = 3
+trigger_channel = 2
+"""
+
+
+def problems_of(text: str) -> list[str]:
+    with pytest.raises(ConfigError) as ei:
+        parse_rig_config(text)
+    return ei.value.problems
+
+
+def with_lines(text: str, section: str, *lines: str) -> str:
+    """Put ``lines`` into table ``[section]`` (``""``: the top level), replacing keys of the same name there;
+    a table the text lacks is appended at the end."""
+    keys = {ln.split("=")[0].strip() for ln in lines if "=" in ln and not ln.startswith("[")}
+    out: list[str] = list(lines) if section == "" else []
+    current, placed = "", section == ""
+    for ln in text.splitlines():
+        head = ln.strip()
+        if head.startswith("["):
+            current = head if head.startswith("[[") else head.strip("[] ")
+            out.append(ln)
+            if current == section and not placed:
+                out += lines
+                placed = True
+        elif not (current == section and "=" in ln and ln.split("=")[0].strip() in keys):
+            out.append(ln)
+    if not placed:
+        out += [f"[{section}]", *lines]
+    return "\n".join(out) + "\n"
+
+
+def test_minimal_config_has_defaults_everywhere(tmp_path):
+    (tmp_path / "rig.toml").write_text(MINIMAL)
+    cfg = load_rig_config(tmp_path / "rig.toml")
+    assert cfg.rig_id == "booth-a" and cfg.source == str(tmp_path / "rig.toml")
+    assert cfg.store_dir == tmp_path / "store" and cfg.calibration_dir is None  # relative to the file's folder
+    assert cfg.trigger == TriggerConfig() and cfg.trigger.backend == "gpiod" and cfg.trigger.pulse_ms == 50.0
+    assert cfg.camera_backend.backend == "gphoto2" and cfg.camera_backend.settings.iso == 100
+    assert cfg.timeouts.frame_s == 5.0 and cfg.api.port == 8080 and cfg.api.booth_token_hash is None
+    assert [c.trigger_channel for c in cfg.cameras] == [None, None]  # software-triggered: no trigger section needed
+    assert cfg.camera_by_serial("SN000002").bus == "usb1" and cfg.camera_by_position(1).serial == "SN000001"
+    assert {b: [c.serial for c in cs] for b, cs in cfg.buses().items()} == {"usb0": ["SN000001"], "usb1": ["SN000002"]}
+    with pytest.raises(UnknownCameraError, match="no camera with serial 'NOPE'") as ei:
+        cfg.camera_by_serial("NOPE")
+    assert isinstance(ei.value, KeyError)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.rig_id = "other"  # type: ignore[misc]
+
+
+def test_full_gpiod_config_and_lookups():
+    cfg = parse_rig_config(GPIOD)
+    assert cfg.store_dir == Path("/data/store") and cfg.trigger.pulse_ms == 30.0
+    g = cfg.trigger.gpiod
+    assert isinstance(g, GpiodConfig) and g.release_lines == {0: 10, 1: 11, 2: 12} and g.focus_lines[2] == 22
+    assert g.chip == "/dev/gpiochip0" and g.consumer == "hairbooth" and g.feedback_chip is None
+    assert cfg.trigger.section() is g
+    assert sorted(cfg.trigger_channels()) == [0, 1, 2]
+
+
+def test_the_example_config_is_valid():
+    cfg = load_rig_config(REPO / "configs" / "example-rig.toml")
+    assert check_rig_config(REPO / "configs" / "example-rig.toml") == []
+    assert cfg.trigger.channel_delays_ms == {7: 0.5} and cfg.trigger.esper is not None and cfg.trigger.usb is not None
+    assert cfg.calibration_dir == REPO / "configs" / "calibration"
+    assert cfg.cameras[-1].trigger_channel is None
+
+
+def test_unknown_keys_everywhere_with_suggestions():
+    text = with_lines(GPIOD, "trigger", "pulse_sm = 3")
+    text = with_lines(text, "trigger.gpiod.release_lines", "'x' = 1")
+    text = with_lines(text, "", "rigid = 'x'")
+    text = text.replace('serial = "SN000002"', 'serial = "SN000002"\nserail = "x"')
+    text += "\n[bogus]\na = 1\n"
+    probs = problems_of(text)
+    assert "trigger.pulse_sm: unknown key (did you mean 'pulse_ms'?)" in probs
+    assert "rigid: unknown key (did you mean 'rig_id'?)" in probs
+    assert "camera[1].serail: unknown key (did you mean 'serial'?)" in probs
+    assert "bogus: unknown key" in probs
+    assert "trigger.gpiod.release_lines.x: key must be a channel number (an integer >= 0)" in probs
+
+
+@pytest.mark.parametrize(
+    ("section", "line", "problem"),
+    [
+        ("trigger", 'pulse_ms = "fast"', "trigger.pulse_ms: must be a number, got string 'fast'"),
+        ("trigger", "simulated = 1", "trigger.simulated: must be true or false, got integer 1"),
+        ("trigger", 'backend = "serial"', "trigger.backend: must be one of 'gpiod', 'esper', 'usb', got 'serial'"),
+        ("trigger.gpiod", "chip = 0", "trigger.gpiod.chip: must be a string, got integer 0"),
+        ("trigger.gpiod", "active_low = 'no'", "trigger.gpiod.active_low: must be true or false, got string 'no'"),
+        ("trigger.gpiod.release_lines", '"5" = "a"', "trigger.gpiod.release_lines.5: must be an integer, got string 'a'"),
+        ("", "rig_id = 7", "rig_id: must be a string, got integer 7"),
+        ("", 'rig_id = "has space"', "rig_id: must be 1-64 letters, digits, '.', '_' or '-' (starting alphanumeric), "
+                                      "got 'has space'"),
+        ("store", "calibration = 3", "store.calibration: must be a path string, got integer 3"),
+    ],
+)
+def test_type_problems_name_their_key(section, line, problem):
+    assert problem in problems_of(with_lines(GPIOD, section, line))
+
+
+@pytest.mark.parametrize(
+    ("section", "line", "problem"),
+    [
+        ("trigger", "pulse_ms = 0", "trigger.pulse_ms: must be in (0, 1000], got 0"),
+        ("trigger", "pulse_ms = 1000.5", "trigger.pulse_ms: must be in (0, 1000], got 1000.5"),
+        ("trigger", "focus_lead_ms = -1", "trigger.focus_lead_ms: must be in [0, 5000], got -1"),
+        ("trigger.channel_delays_ms", '"1" = 2000', "trigger.channel_delays_ms.1: must be in [0, 1000], got 2000"),
+        ("trigger.gpiod.release_lines", '"9" = -1', "trigger.gpiod.release_lines.9: must be in [0, 65535], got -1"),
+        ("api", "port = 70000", "api.port: must be in [1, 65535], got 70000"),
+        ("timeouts", "frame_s = 0", "timeouts.frame_s: must be in (0, 600], got 0"),
+        ("cameras", "max_downloads_per_bus = 0", "cameras.max_downloads_per_bus: must be in [1, 64], got 0"),
+        ("cameras.settings", "iso = 3", "cameras.settings.iso: must be in [25, 409600], got 3"),
+        ("cameras.settings", 'capture_target = "sd"', "cameras.settings.capture_target: must be one of 'card', 'ram', "
+                                                      "got 'sd'"),
+        ("cameras.replay", "bus_mb_per_s = 0", "cameras.replay.bus_mb_per_s: must be in (0, 10000], got 0"),
+    ],
+)
+def test_range_problems(section, line, problem):
+    probs = problems_of(with_lines(GPIOD, section, line))
+    assert problem in probs, probs
+
+
+def test_bad_camera_fields_and_duplicates():
+    text = MINIMAL + '[[camera]]\nserial = "SN000001"\nposition = 2\n[[camera]]\nserial = "bad serial!"\nposition = -1\n'
+    probs = problems_of(text)
+    assert "camera[2].serial: duplicate of camera[0]" in probs
+    assert "camera[2].position: duplicate of camera[1]" in probs
+    assert "camera[3].serial: must be 1-64 letters, digits or '-', got 'bad serial!'" in probs
+    assert "camera[3].position: must be in [0, 9999], got -1" in probs
+
+
+def test_duplicate_trigger_channels_and_channels_without_lines():
+    text = GPIOD.replace("trigger_channel = 2", "trigger_channel = 1")
+    text += '[[camera]]\nserial = "SN000004"\nposition = 4\ntrigger_channel = 9\n'
+    probs = problems_of(text)
+    assert "camera[2].trigger_channel: duplicate of camera[1]" in probs
+    assert "camera[3].trigger_channel: channel 9 has no line in trigger.gpiod.release_lines" in probs
+
+
+def test_gpiod_line_conflicts_and_missing_focus_line():
+    text = GPIOD.replace('"2" = 22', "").replace('"1" = 11', '"1" = 10')
+    text = with_lines(text, "trigger.gpiod", "feedback_lines = {0 = 20}")
+    probs = problems_of(text)
+    assert "trigger.gpiod.release_lines.1: line offset 10 also used by trigger.gpiod.release_lines.0" in probs
+    # feedback on the output chip may not reuse an output line
+    assert "trigger.gpiod.feedback_lines.0: line offset 20 also used by trigger.gpiod.focus_lines.0" in probs
+    # cross-checks that need a valid gpiod section wait for it; fix the section and they show
+    fixed = GPIOD.replace('"2" = 22', "")
+    assert problems_of(fixed) == ["camera[2].trigger_channel: channel 2 has no line in trigger.gpiod.focus_lines"]
+
+
+def test_missing_required_things():
+    probs = problems_of('[store]\n[cameras]\nbackend = "replay"\n')
+    assert "rig_id: missing (required)" in probs
+    assert "store.path: missing (required)" in probs
+    assert "camera: at least one [[camera]] is required" in probs
+    assert "store: missing section (store.path is required)" in problems_of('rig_id = "a"\n[[camera]]\nserial="A"\nposition=1\n')
+    assert "camera[0].position: missing (required)" in problems_of(MINIMAL.replace("position = 1\n", ""))
+
+
+def test_backend_section_must_exist_for_triggered_cameras():
+    text = GPIOD.replace('backend = "gpiod"', 'backend = "esper"')
+    probs = problems_of(text)
+    assert probs == ["trigger.esper: missing section (trigger.backend = 'esper' drives the cameras' trigger channels)"]
+    # with an esper section the channel count is checked instead
+    text = with_lines(text, "trigger.esper", 'ports = ["/dev/ttyACM0"]', "channels_per_box = 2")
+    assert problems_of(text) == ["camera[2].trigger_channel: channel 2 exceeds the 2 outputs of trigger.esper "
+                                 "(1 box(es) x 2)"]
+    usb = GPIOD.replace('backend = "gpiod"', 'backend = "usb"') + "\n"
+    usb = with_lines(usb, "trigger.usb", "channels_per_board = 2")
+    assert problems_of(usb) == ["camera[2].trigger_channel: channel 2 exceeds the 2 outputs of trigger.usb"]
+
+
+def test_esper_section_defaults_its_ack_timeout_from_timeouts():
+    text = GPIOD.replace('backend = "gpiod"', 'backend = "esper"')
+    text = with_lines(text, "trigger.esper", 'ports = ["/dev/ttyACM0", "/dev/ttyACM1"]')
+    text = with_lines(text, "timeouts", "trigger_ack_ms = 80")
+    cfg = parse_rig_config(text)
+    assert cfg.trigger.esper == EsperConfig(ports=("/dev/ttyACM0", "/dev/ttyACM1"), channels_per_box=6, ack_timeout_ms=80.0)
+    dup = with_lines(GPIOD, "trigger.esper", 'ports = ["/dev/x", "/dev/x"]')
+    assert "trigger.esper.ports[1]: duplicate of ports[0]" in problems_of(dup)
+
+
+def test_channel_delays_must_name_used_channels():
+    text = GPIOD.replace("pulse_ms = 30\n", 'pulse_ms = 30\n[trigger.channel_delays_ms]\n"1" = 0.5\n"5" = 1.0\n')
+    assert problems_of(text) == ["trigger.channel_delays_ms.5: no camera uses channel 5"]
+    ok = parse_rig_config(text.replace('"5" = 1.0\n', ""))
+    assert ok.trigger.channel_delays_ms == {1: 0.5}
+
+
+def test_secrets_must_be_hashes_and_are_never_echoed():
+    text = with_lines(MINIMAL, "api", 'booth_token_hash = "hunter2-plain"', "console_password_hash = 5")
+    probs = problems_of(text)
+    assert any(p.startswith("api.booth_token_hash: must be a scrypt hash") for p in probs)
+    assert "api.console_password_hash: must be a string, got integer" in probs
+    assert not any("hunter2" in p for p in probs)
+    stored = hash_secret("hunter2-plain")
+    cfg = parse_rig_config(with_lines(MINIMAL, "api", f'booth_token_hash = "{stored}"'))
+    assert cfg.api.booth_token_hash == stored
+
+
+def test_replay_backend_gets_replay_defaults(tmp_path):
+    text = with_lines(MINIMAL, "cameras", 'backend = "replay"')
+    cfg = parse_rig_config(text)
+    r = cfg.camera_backend.replay
+    assert r is not None and (r.shoot_dir, r.shutter_lag_ms, r.shutter_jitter_ms, r.bus_mb_per_s, r.seed) == (
+        None, 97.0, 7.0, 18.0, 0)
+    text = with_lines(text, "cameras.replay", 'shoot_dir = "shoots/a"', "seed = 4")
+    cfg = parse_rig_config(text, base_dir=tmp_path)
+    assert cfg.camera_backend.replay.shoot_dir == tmp_path / "shoots" / "a" and cfg.camera_backend.replay.seed == 4
+
+
+def test_check_lists_several_problems_at_once(tmp_path):
+    path = tmp_path / "rig.toml"
+    text = GPIOD.replace("pulse_ms = 30", "pulse_ms = 0\nfocus_lead_ms = 9999\nbogus = 1")
+    path.write_text(text + '[[camera]]\nserial = "SN000001"\nposition = 9\n')
+    probs = check_rig_config(path)
+    assert probs == [
+        "trigger.pulse_ms: must be in (0, 1000], got 0",
+        "trigger.focus_lead_ms: must be in [0, 5000], got 9999",
+        "trigger.bogus: unknown key",
+        "camera[3].serial: duplicate of camera[0]",
+    ]
+    with pytest.raises(ConfigError) as ei:
+        load_rig_config(path)
+    assert ei.value.source == str(path) and ei.value.problems == probs
+    assert str(ei.value).startswith(f"{path}: 4 problem(s): trigger.pulse_ms") and "\n" not in str(ei.value)
+
+
+def test_check_unreadable_and_non_toml_files_are_one_problem(tmp_path):
+    missing = check_rig_config(tmp_path / "nope.toml")
+    assert len(missing) == 1 and missing[0].startswith("cannot read") and "No such file" in missing[0]
+    bad = tmp_path / "bad.toml"
+    bad.write_text("rig_id = \n[store\n")
+    probs = check_rig_config(bad)
+    assert len(probs) == 1 and probs[0].startswith("invalid TOML:")
+    ok = tmp_path / "ok.toml"
+    ok.write_text(MINIMAL)
+    assert check_rig_config(ok) == []
+
+
+def test_old_cameras_array_gets_a_hint():
+    probs = problems_of(MINIMAL + '[[cameras]]\nserial = "x"\n')
+    assert any(p.startswith("cameras: must be a table") and "[[camera]]" in p for p in probs)
+
+
+def test_dataclasses_validate_themselves():
+    with pytest.raises(ConfigError, match=r"pulse_ms: must be in \(0, 1000\], got 0"):
+        TriggerConfig(pulse_ms=0)
+    with pytest.raises(ConfigError, match="serial: must be 1-64 letters"):
+        CameraEntry(serial="a b", position=1)
+    with pytest.raises(ConfigError, match=r"release_lines\.1: line offset 4 also used"):
+        GpiodConfig(release_lines={0: 4, 1: 4})
+    cam = CameraEntry("SN1", 1, trigger_channel=3)
+    trig = TriggerConfig(gpiod=GpiodConfig(release_lines={3: 0}))
+    cfg = RigConfig(rig_id="r", store_dir="/tmp/s", cameras=(CameraEntry("SN2", 5), cam), trigger=trig)  # type: ignore[arg-type]
+    assert cfg.store_dir == Path("/tmp/s") and [c.position for c in cfg.cameras] == [1, 5]  # position order
+    with pytest.raises(ConfigError, match=r"camera\[1\].serial: duplicate of camera\[0\]"):
+        RigConfig(rig_id="r", store_dir=Path("/s"), cameras=(cam, CameraEntry("SN1", 2)), trigger=trig)
