@@ -38,7 +38,17 @@ $(STAMPS)/venv: $(STAMPS)/apt requirements.lock pyproject.toml
 	@$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $@
 
-setup: $(STAMPS)/venv
+# The web pages' JavaScript: three.js (and esbuild) from the npm registry, bundled into ui/web/static/dist
+# at build time so the booth serves every asset itself (it has no internet).
+WEB := ui/web
+$(STAMPS)/web: $(STAMPS)/apt $(WEB)/package.json $(WEB)/package-lock.json $(wildcard $(WEB)/src/*.js)
+	@command -v npm >/dev/null || $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nodejs npm
+	@cd $(WEB) && npm ci --no-audit --no-fund --loglevel=error
+	@cd $(WEB) && ./node_modules/.bin/esbuild src/booth.js src/console.js --bundle --format=esm --minify \
+	    --outdir=static/dist --log-level=warning
+	@touch $@
+
+setup: $(STAMPS)/venv $(STAMPS)/web
 
 demo: setup
 	$(BIN)/hairbooth demo --out $(DEMO_OUT)

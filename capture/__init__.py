@@ -1,1 +1,16 @@
-"""capture: the daemon (shot orchestration, shoot store, pipeline queue, HTTP API)."""
+"""capture: the daemon that turns one button press into a stored, verified shoot of every camera.
+
+Modules, bottom up:
+
+- :mod:`capture.state`   the shot state machine (explicit transition table; history into the manifest)
+- :mod:`capture.events`  the event bus (ids for SSE resume, bounded subscriber queues)
+- :mod:`capture.devices` the trigger and the cameras behind their worker threads; health of every device
+- :mod:`capture.store`   the shoot store: staging + journal, atomic commit into ``shoots/``, ``failed/``
+- :mod:`capture.shot`    one shot: arm, fire, collect (bounded per USB bus), verify, store; resume after a crash
+- :mod:`capture.queue`   the persistent pipeline queue (sqlite) and its worker thread
+- :mod:`capture.daemon`  owns all of the above: one shot at a time, status, clean start/stop
+- :mod:`capture.api`     the HTTP API (FastAPI) with server-sent events and booth/console token roles
+
+Layering: capture uses ``rig`` (device protocols), ``recon`` (the shoot layout) and ``hairfit``; it never
+imports ``hwmocks`` — simulated devices are wired in by ``ui.wiring``.
+"""

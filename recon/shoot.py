@@ -25,7 +25,12 @@ Layout of one shoot (``<dir>`` below)::
                   "status": "ok" | "failed", "error": "<why, for failed>"}, ...],
      "plates": "plates" | null,
      "truth": {"strands": "truth/strands.hair", "head": "truth/head.ply",
-               "masks": "truth/masks", "orientation": "truth/orientation"} | null}
+               "masks": "truth/masks", "orientation": "truth/orientation"} | null,
+     "capture": {...}}                                     # optional, written by the capture daemon
+
+``capture`` (optional; absent in shoots not made by the daemon) is a JSON object the capture daemon owns:
+its state history (``[{"state", "at", "note"}]``), the fire report, verification results and timings. It is
+kept verbatim (:attr:`Manifest.capture`); recon only checks that it is an object.
 
 A camera with status ``failed`` has no image (its ``bytes``/``sha256`` are null). ``complete`` means every
 camera is ``ok``; ``partial`` that some are; ``failed`` that none is.
@@ -188,9 +193,10 @@ class Manifest:
     calibration_dir: str = "calibration"
     plates: str | None = None
     truth: dict[str, str] | None = None
+    capture: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        d: dict[str, Any] = {
             "format": FORMAT,
             "version": VERSION,
             "shoot_id": self.shoot_id,
@@ -203,6 +209,9 @@ class Manifest:
             "plates": self.plates,
             "truth": self.truth,
         }
+        if self.capture is not None:
+            d["capture"] = self.capture
+        return d
 
     @property
     def ok_cameras(self) -> tuple[CameraRecord, ...]:
@@ -254,6 +263,10 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
         if not isinstance(truth, dict) or any(not isinstance(truth.get(k), str) for k in want):
             problems.append(f"manifest: truth must be null or an object with string entries {want}, got {truth!r}")
             truth = None
+    capture = data.get("capture")
+    if capture is not None and not isinstance(capture, dict):
+        problems.append(f"manifest: capture must be an object when present, got {type(capture).__name__}")
+        capture = None
     cams = data.get("cameras")
     if not isinstance(cams, list) or not cams:
         problems.append("manifest: cameras must be a non-empty list")
@@ -317,6 +330,7 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
         calibration_dir=str(calib.get("dir")),
         plates=plates,
         truth=truth,
+        capture=capture,
     )
 
 
@@ -428,13 +442,43 @@ def _imread(path: Path, *, colour: bool, anydepth: bool = False) -> np.ndarray:
     return img
 
 
+#: camera models recon can project and undistort (:mod:`recon.colmap_model`)
+_RECON_CAMERA_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
+#: the record a rig calibration keeps next to its model (written by :mod:`recon.calibrate`)
+_CALIBRATION_RECORD = "calibration.json"
+
+
+def _calibration_record_problems(calib_dir: Path, manifest: Manifest) -> list[str]:
+    """A rig calibration's ``calibration.json`` (when present) must name the manifest's calibration ref and rig."""
+    path = calib_dir / _CALIBRATION_RECORD
+    if not path.is_file():
+        return []
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        return [f"calibration: {_CALIBRATION_RECORD} is not valid JSON: {exc}"]
+    if not isinstance(record, dict):
+        return [f"calibration: {_CALIBRATION_RECORD} must be a JSON object"]
+    out = []
+    ref = record.get("calibration_id")
+    if ref != manifest.calibration_ref:
+        out.append(f"calibration is {ref!r} but the manifest's calibration ref is {manifest.calibration_ref!r}")
+    rig = record.get("rig_id")
+    if isinstance(rig, str) and rig and rig != manifest.rig_id:
+        out.append(f"calibration is of rig {rig!r} but the shoot is of rig {manifest.rig_id!r}")
+    return out
+
+
 def load_shoot(directory: str | Path, *, verify_checksums: bool = True) -> Shoot:
     """Read and validate a shoot folder; raise :class:`ShootError` listing every inconsistency at once.
 
     Checked: the manifest schema and status; every ``ok`` camera's file exists with the recorded byte size
     and SHA-256 (``verify_checksums``); no unlisted files in ``images/``; the calibration model reads, is
-    self-consistent, has exactly the manifest's image names, and its image sizes equal the JPEGs'; clean
-    plates and ground truth (when the manifest declares them) exist for every image with the same size.
+    self-consistent (text or binary), uses camera models recon can project, has an image for every ``ok``
+    camera and none for cameras the manifest does not list, and its cameras' width/height equal the JPEGs';
+    a ``calibration.json`` record (a rig calibration, :mod:`recon.calibrate`) names the manifest's
+    ``calibration.ref`` and rig; clean plates and ground truth (when the manifest declares them) exist for
+    every image with the same size.
     """
     root = Path(directory)
     problems: list[str] = []
@@ -454,12 +498,20 @@ def load_shoot(directory: str | Path, *, verify_checksums: bool = True) -> Shoot
     calib_dir = root / (manifest.calibration_dir if manifest else "calibration")
     model: ColmapModel | None = None
     try:
-        model = read_model(calib_dir, ext=".txt")
+        model = read_model(calib_dir)  # text or binary, whichever is there
         problems.extend(f"calibration: {p}" for p in model.check())
     except FileNotFoundError as exc:
-        problems.append(f"calibration: {Path(exc.filename).name if exc.filename else calib_dir} is missing")
+        if exc.filename and Path(exc.filename) != calib_dir:
+            problems.append(f"calibration: {Path(exc.filename).name} is missing")
+        else:
+            problems.append(f"calibration: {calib_dir.name}/ is missing or holds no COLMAP model (cameras, images: .txt or .bin)")
     except (ColmapModelError, OSError, UnicodeDecodeError) as exc:
         problems.append(f"calibration: {exc}")
+    if model is not None:
+        for cm in model.cameras.values():
+            if cm.model not in _RECON_CAMERA_MODELS:
+                known = ", ".join(_RECON_CAMERA_MODELS)
+                problems.append(f"calibration camera {cm.camera_id} is {cm.model}; recon needs one of {known}")
 
     sizes: dict[str, tuple[int, int]] = {}
     if manifest is not None:
@@ -502,6 +554,7 @@ def load_shoot(directory: str | Path, *, verify_checksums: bool = True) -> Shoot
                     )
             for name in sorted(set(calib_names) - listed):
                 problems.append(f"calibration image {name} is not a camera of the manifest")
+            problems.extend(_calibration_record_problems(calib_dir, manifest))
 
         if manifest.plates is not None:
             pdir = root / manifest.plates
@@ -615,8 +668,8 @@ class ShootWriter:
         _atomic_write(t / "masks" / f"{stem}.png", m.tobytes())
         _atomic_write(t / "orientation" / f"{stem}.png", o.tobytes())
 
-    def finish(self, *, status: str | None = None) -> Manifest:
-        """Write ``manifest.json`` (status from the cameras unless given) and return the manifest."""
+    def finish(self, *, status: str | None = None, capture: dict[str, Any] | None = None) -> Manifest:
+        """Write ``manifest.json`` (status from the cameras unless given; optional ``capture`` section) and return it."""
         cams = tuple(self._cameras[p] for p in sorted(self._cameras))
         n_ok = sum(c.status == "ok" for c in cams)
         if status is None:
@@ -631,6 +684,7 @@ class ShootWriter:
             synthetic=self.synthetic,
             plates="plates" if self._plates else None,
             truth=self._truth,
+            capture=capture,
         )
         _atomic_write(self.root / MANIFEST_NAME, (json.dumps(manifest.to_json(), indent=2) + "\n").encode("utf-8"))
         return manifest

@@ -1,0 +1,390 @@
+"""The capture daemon: owns the rig's devices, the shoot store, the pipeline queue and the event bus.
+
+One shot at a time: the booth has one subject and one trigger, and two overlapping shots would fight over
+every camera's card and every bus. :meth:`Daemon.shoot` starts a shot on its own thread and returns its
+id at once (the API answers the button press immediately and the page follows the events); a second
+request while a shot runs raises :class:`DaemonBusy` naming the running shot and its state. A stored
+shoot (complete or incomplete) is queued for the pipeline.
+
+:meth:`Daemon.start` opens every device (reporting, not refusing, missing ones), finishes the shots a crash
+left in the store's staging area (:meth:`capture.shot.Shot.resume`), queues stored shoots the queue does
+not know yet (a crash between commit and enqueue) and starts the pipeline worker. :meth:`Daemon.stop`
+waits for a running shot, stops the worker, closes every device and the event bus — no thread or file
+descriptor of the daemon outlives it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from capture.devices import RigDevices
+from capture.errors import CaptureError
+from capture.events import EventBus
+from capture.queue import Job, PipelineQueue, QueueBusy
+from capture.shot import Calibration, CalibrationMissing, Shot, ShotResult, load_calibration
+from capture.state import ShotState
+from capture.store import ShootStore, ShotNotFound, check_shot_id
+from rig.errors import RigError
+from rig.triggers.base import FireReport
+
+__all__ = ["Daemon", "DaemonBusy", "DaemonNotStarted", "ShotWaitTimeout", "UnknownChannel"]
+
+log = logging.getLogger(__name__)
+
+
+class DaemonBusy(CaptureError, RuntimeError):
+    """A shot (or a trigger test) is already running; the message names it and its state."""
+
+
+class DaemonNotStarted(CaptureError, RuntimeError):
+    """The daemon was asked to shoot before :meth:`Daemon.start` (or after :meth:`Daemon.stop`)."""
+
+
+class Daemon:
+    """The capture daemon of one rig (see the module docstring).
+
+    ``clock`` gives epoch seconds (shot ids, history times); ``checkpoint`` is passed to every shot (crash tests);
+    ``pipeline_worker=False`` queues stored shoots without running them in this process (``hairbooth replay``
+    without ``--pipeline``): a later daemon on the same store runs them.
+    """
+
+    def __init__(
+        self,
+        config: Any,
+        devices: RigDevices,
+        store: ShootStore,
+        queue: PipelineQueue,
+        events: EventBus,
+        *,
+        clock: Callable[[], float] = time.time,
+        checkpoint: Callable[[str], None] | None = None,
+        pipeline_worker: bool = True,
+    ) -> None:
+        self.config = config
+        self.devices = devices
+        self.store = store
+        self.queue = queue
+        self.events = events
+        self._clock = clock
+        self._checkpoint = checkpoint
+        self._pipeline_worker = pipeline_worker
+        self._lock = threading.Lock()
+        self._shot: Shot | None = None
+        self._shot_thread: threading.Thread | None = None
+        self._busy_with: str | None = None
+        self._results: dict[str, ShotResult] = {}
+        self._done = threading.Condition(self._lock)
+        self._calibration: Calibration | None = None
+        self.calibration_error: str | None = None
+        self.resumed: list[ShotResult] = []
+        self._started = False
+        self._stopped = False
+
+    # ------------------------------------------------------------------ life cycle
+    @property
+    def started(self) -> bool:
+        return self._started and not self._stopped
+
+    def start(self) -> Daemon:
+        """Open devices, resume interrupted shots, queue unqueued shoots, start the pipeline worker."""
+        if self._stopped:
+            raise DaemonNotStarted("a stopped daemon cannot be started again; build a new one")
+        if self._started:
+            return self
+        try:
+            self._calibration = load_calibration(self.config.calibration_dir)
+            self.calibration_error = None
+            rig = self._calibration.record.get("rig_id")
+            if isinstance(rig, str) and rig and rig != self.config.rig_id:
+                self._calibration = None
+                raise CaptureError(f"calibration {self.config.calibration_dir} is of rig {rig!r}, "
+                                   f"this rig is {self.config.rig_id!r}")
+        except CaptureError as exc:
+            self.calibration_error = str(exc)
+            log.error("%s", exc)
+        health = self.devices.open()
+        failures = {h.device: (h.cause or h.state) for h in health if not h.ok}
+        self.events.publish("rig", {"ok": not failures, "failures": failures})
+        for dev, why in failures.items():
+            log.warning("%s: %s", dev, why)
+        self._started = True
+        self._resume_staged()
+        self._queue_unqueued()
+        if self._pipeline_worker:
+            self.queue.start()
+        log.info("daemon for rig %s started: %d of %d cameras usable", self.config.rig_id, len(self.devices.usable),
+                 len(self.devices.entries))
+        return self
+
+    def _resume_staged(self) -> None:
+        for staging in self.store.staged():
+            if self._calibration is None:
+                log.error("shot %s was interrupted but cannot be resumed without a calibration; left in %s",
+                          staging.shot_id, staging.root)
+                continue
+            with self._lock:
+                self._busy_with = f"resuming {staging.shot_id}"
+            try:
+                result = Shot.resume(staging, self.devices, self.store, calibration=self._calibration, events=self.events,
+                                     clock=self._clock, checkpoint=self._checkpoint)
+            except (CaptureError, RigError, OSError) as exc:
+                log.exception("resuming shot %s failed; left in %s", staging.shot_id, staging.root)
+                self.events.publish("fault", {"device": "store", "cause": f"resuming shot {staging.shot_id}: {exc}"})
+                continue
+            finally:
+                with self._lock:
+                    self._busy_with = None
+            log.warning("shot %s interrupted by a restart: %s", result.shot_id, result.state.value)
+            self.resumed.append(result)
+            self._results[result.shot_id] = result
+            if result.stored and result.shoot_dir is not None:
+                self._enqueue(result.shot_id, result.shoot_dir)
+
+    def _queue_unqueued(self) -> None:
+        known = self.queue.known_shoots()
+        for sid in self.store.stored_ids():
+            if sid not in known:
+                self._enqueue(sid, self.store.shoots_dir / sid)
+
+    def _enqueue(self, shot_id: str, shoot_dir: Path) -> Job | None:
+        try:
+            return self.queue.enqueue(shot_id, shoot_dir)
+        except QueueBusy:
+            return None
+
+    def stop(self, timeout_s: float | None = None) -> None:
+        """Wait for a running shot (``timeouts.shot_s`` by default), stop the queue, close devices and events."""
+        if self._stopped:
+            return
+        self._stopped = True
+        t = self._shot_thread
+        if t is not None:
+            t.join(float(self.config.timeouts.shot_s) + 10.0 if timeout_s is None else timeout_s)
+            if t.is_alive():
+                log.error("shot thread still running at stop; aborting it")
+                if self._shot is not None:
+                    self._shot.abort_event.set()
+                t.join(10.0)
+        self.queue.close()
+        self.devices.close()
+        self.events.close()
+        log.info("daemon for rig %s stopped", self.config.rig_id)
+
+    def __enter__(self) -> Daemon:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ shots
+    @property
+    def busy(self) -> str | None:
+        """What the daemon is doing (``"shot <id> (collecting)"``), None when idle."""
+        with self._lock:
+            return self._busy_text()
+
+    def _busy_text(self) -> str | None:
+        if self._shot is not None:
+            return f"shot {self._shot.shot_id} ({self._shot.state.value})"
+        return self._busy_with
+
+    def shoot(self) -> str:
+        """Start a shot; returns its id at once. :class:`DaemonBusy` while another shot runs."""
+        if not self.started:
+            raise DaemonNotStarted("the daemon is not running")
+        if self._calibration is None:
+            raise CalibrationMissing(self.calibration_error or "no calibration")
+        with self._lock:
+            busy = self._busy_text()
+            if busy is not None:
+                raise DaemonBusy(f"busy: {busy}; one shot at a time")
+            shot_id = self.store.new_id(self._clock)
+            shot = Shot(shot_id, self.devices, self.store, calibration=self._calibration, events=self.events,
+                        clock=self._clock, checkpoint=self._checkpoint)
+            self._shot = shot
+            self._shot_thread = threading.Thread(target=self._run_shot, args=(shot,), name=f"shot-{shot_id}", daemon=True)
+            self._shot_thread.start()
+        return shot_id
+
+    def shoot_and_wait(self, timeout_s: float | None = None) -> ShotResult:
+        """Start a shot and wait for its end (the replay command, tests, the benchmark)."""
+        return self.wait(self.shoot(), timeout_s)
+
+    def _run_shot(self, shot: Shot) -> None:
+        try:
+            result = shot.run()
+        except Exception as exc:  # a bug in the orchestration: the shot still ends, and says so
+            log.exception("shot %s crashed", shot.shot_id)
+            result = ShotResult(shot.shot_id, ShotState.FAILED, None, None, {}, f"internal error: {type(exc).__name__}: {exc}")
+        if result.stored and result.shoot_dir is not None:
+            self._enqueue(result.shot_id, result.shoot_dir)
+        with self._lock:
+            self._results[shot.shot_id] = result
+            if len(self._results) > 16:  # recent results only (wait() and status); the store holds the rest
+                self._results.pop(next(iter(self._results)))
+            self._shot = None
+            self._done.notify_all()
+
+    def wait(self, shot_id: str, timeout_s: float | None = None) -> ShotResult:
+        """Block until shot ``shot_id`` has ended; :class:`TimeoutError` (a CaptureError) after ``timeout_s``."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._lock:
+            while shot_id not in self._results:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    raise ShotWaitTimeout(f"shot {shot_id} still running after {timeout_s:g} s")
+                self._done.wait(left)
+            result = self._results[shot_id]
+        t = self._shot_thread
+        if t is not None and t.name == f"shot-{shot_id}":
+            t.join(5.0)
+        return result
+
+    def abort(self) -> bool:
+        """Ask the running shot to stop at its next step; False when nothing runs."""
+        with self._lock:
+            shot = self._shot
+        if shot is None:
+            return False
+        shot.abort_event.set()
+        return True
+
+    # ------------------------------------------------------------------ trigger test
+    def trigger_test(self, channel: int | None = None) -> dict[str, Any]:
+        """Fire one channel (or all) with the configured pulse, outside a shot; returns the fire report."""
+        chans = sorted(self.devices.channels)
+        if channel is not None:
+            if channel not in self.devices.channels:
+                raise UnknownChannel(f"no camera is wired to trigger channel {channel} (channels {chans[0]}..{chans[-1]})"
+                                     if chans else f"no camera is wired to trigger channel {channel}")
+            chans = [channel]
+        if not chans:
+            raise CaptureError("no camera of this rig has a trigger channel")
+        with self._lock:
+            busy = self._busy_text()
+            if busy is not None:
+                raise DaemonBusy(f"busy: {busy}; the trigger test waits for the shot")
+            self._busy_with = "trigger test"
+        try:
+            report: FireReport = self.devices.fire(chans)
+        finally:
+            with self._lock:
+                self._busy_with = None
+        return {
+            "channels": list(report.channels),
+            "spread_ms": report.spread_ms,
+            "feedback_spread_ms": report.feedback_spread_ms,
+            "fired": len(report.asserted_ns),
+            "missing_feedback": sorted(set(report.channels) - set(report.feedback_ns)) if report.feedback_ns else [],
+        }
+
+    # ------------------------------------------------------------------ status for the API
+    def status(self) -> dict[str, Any]:
+        """What the daemon is doing now; cheap (no device calls)."""
+        with self._lock:
+            shot = self._shot
+            last = next(reversed(self._results.values()), None) if self._results else None
+            busy = self._busy_text()
+        return {
+            "rig_id": self.config.rig_id,
+            "running": self.started,
+            "busy": busy,
+            "shot": None if shot is None else {"id": shot.shot_id, "state": shot.state.value},
+            "last_shot": None if last is None else last.to_json(),
+            "cameras": {"configured": len(self.devices.entries), "usable": len(self.devices.usable)},
+            "trigger_error": self.devices.trigger_error,
+            "calibration": None if self._calibration is None else self._calibration.ref,
+            "calibration_error": self.calibration_error,
+            "pipeline": self.queue.summary(),
+            "last_event_id": self.events.last_id,
+        }
+
+    def rig(self) -> dict[str, Any]:
+        """Every device, in rig order (the camera statuses are refreshed unless a shot is using the cameras)."""
+        return self.devices.rig_json(refresh=self.busy is None)
+
+    def shots(self, limit: int = 100) -> list[dict[str, Any]]:
+        """Newest first: id, where it is, manifest status, trigger time, cameras ok / expected, states."""
+        out = []
+        jobs = {j.shoot_id: j for j in reversed(self.queue.jobs(limit=1000))}
+        for sid, where, folder in self.store.iter_shots():
+            if len(out) >= limit:
+                break
+            m = self._manifest_of(folder)
+            cams = (m or {}).get("cameras") or []
+            job = jobs.get(sid)
+            out.append({
+                "id": sid, "where": where, "dir": str(folder), "status": (m or {}).get("status"),
+                "trigger_time": (m or {}).get("trigger_time"),
+                "cameras_ok": sum(c.get("status") == "ok" for c in cams), "cameras": len(cams),
+                "state": self._capture_state(sid, where, m),
+                "pipeline": None if job is None else {"id": job.id, "state": job.state, "error": job.error},
+            })  # fmt: skip
+        return out
+
+    @staticmethod
+    def _manifest_of(folder: Path) -> dict[str, Any] | None:
+        import json
+
+        try:
+            return json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+    def _capture_state(self, sid: str, where: str, manifest: dict[str, Any] | None) -> str | None:
+        with self._lock:
+            if self._shot is not None and self._shot.shot_id == sid:
+                return self._shot.state.value
+        if manifest and isinstance(manifest.get("capture"), dict):
+            return manifest["capture"].get("state")
+        if where != "stored":
+            j = self.store.journal(sid)
+            return None if j is None else j.get("state")
+        return None
+
+    def shot(self, shot_id: str) -> dict[str, Any]:
+        """One shot: manifest, capture state and history, pipeline jobs. :class:`ShotNotFound` if unknown."""
+        check_shot_id(shot_id)
+        where, folder = self.store.locate(shot_id)
+        manifest = self._manifest_of(folder)
+        with self._lock:
+            live = self._shot if self._shot is not None and self._shot.shot_id == shot_id else None
+        if live is not None:
+            capture = {"state": live.state.value, "history": live.machine.history_json()}
+        elif manifest and isinstance(manifest.get("capture"), dict):
+            capture = manifest["capture"]
+        else:
+            j = self.store.journal(shot_id) or {}
+            capture = {"state": j.get("state"), "history": j.get("history", [])}
+        jobs = [j.to_json() for j in self.queue.jobs(shoot_id=shot_id)]
+        files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() and not p.name.startswith("."))
+        return {"id": shot_id, "where": where, "dir": str(folder), "manifest": manifest, "capture": capture,
+                "pipeline": jobs, "files": files}
+
+    def shot_file(self, shot_id: str, relpath: str) -> Path:
+        return self.store.safe_file(shot_id, relpath)
+
+    def pipeline(self) -> dict[str, Any]:
+        return {"summary": self.queue.summary(), "jobs": [j.to_json() for j in self.queue.jobs(limit=100)]}
+
+    def rerun_pipeline(self, shot_id: str, stage: str | None = None) -> Job:
+        """Queue a stored shoot again (whole pipeline, or from ``stage``)."""
+        where, folder = self.store.locate(shot_id)
+        if where != "stored":
+            raise ShotNotFound(f"shot {shot_id} is {where}, not a stored shoot: nothing to reconstruct")
+        if self.queue.latest_for(shot_id) is None:
+            return self.queue.enqueue(shot_id, folder, stage=stage)
+        return self.queue.rerun(shot_id, stage=stage)
+
+
+class UnknownChannel(CaptureError, ValueError):
+    """A trigger test named a channel no camera is wired to."""
+
+
+class ShotWaitTimeout(CaptureError, TimeoutError):
+    """A shot did not end within the time a caller waited for it."""

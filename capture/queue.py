@@ -1,0 +1,332 @@
+"""The persistent pipeline queue: stored shoots wait here for the in-process reconstruction pipeline.
+
+Jobs live in an sqlite3 database (stdlib; one file, crash-safe transactions) so a queue survives a crash
+or a power cut. One worker thread runs the injected pipeline callable, one job at a time — reconstruction
+takes all the cores, so two jobs at once would only make both slower::
+
+    pipeline(shoot_dir: pathlib.Path, progress) -> dict             # the report, stored as JSON
+    pipeline(shoot_dir, progress, force=("stage",)) -> dict         # a stage re-run on request
+
+``progress(stage: str, fraction: float | None = None, message: str = "")`` may be called from the pipeline
+at any rate; the queue keeps the latest value per job (``fraction`` in [0, 1]) and forwards it as a
+``pipeline`` event.
+
+Job states: ``queued → running → done | failed`` (``error`` holds the one-line reason). A job found
+``running`` when the queue opens was interrupted by a crash: it goes back to ``queued`` (``attempts`` counts
+the starts) and runs again. Times are epoch seconds (``enqueued_at``, ``started_at``, ``finished_at``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sqlite3
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from capture.errors import CaptureError
+from capture.events import EventBus
+
+__all__ = ["JOB_STATES", "Job", "JobNotFound", "PipelineQueue", "QueueBusy"]
+
+log = logging.getLogger(__name__)
+
+JOB_STATES = ("queued", "running", "done", "failed")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    shoot_id TEXT NOT NULL,
+    shoot_dir TEXT NOT NULL,
+    stage TEXT,
+    state TEXT NOT NULL CHECK (state IN ('queued', 'running', 'done', 'failed')),
+    enqueued_at REAL NOT NULL,
+    started_at REAL,
+    finished_at REAL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    error TEXT,
+    report TEXT,
+    progress TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, id);
+CREATE INDEX IF NOT EXISTS jobs_shoot ON jobs (shoot_id, id);
+"""
+
+
+class JobNotFound(CaptureError, LookupError):
+    """No pipeline job (or no job for a shoot) with that id."""
+
+
+class QueueBusy(CaptureError, RuntimeError):
+    """A shoot already has a queued or running job."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One pipeline job as stored. ``seconds`` is the run time of a finished job."""
+
+    id: int
+    shoot_id: str
+    shoot_dir: str
+    stage: str | None
+    state: str
+    enqueued_at: float
+    started_at: float | None
+    finished_at: float | None
+    attempts: int
+    error: str | None
+    report: dict[str, Any] | None
+    progress: dict[str, Any] | None
+
+    @property
+    def seconds(self) -> float | None:
+        if self.started_at is None or self.finished_at is None:
+            return None
+        return self.finished_at - self.started_at
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.id, "shoot_id": self.shoot_id, "shoot_dir": self.shoot_dir, "stage": self.stage,
+            "state": self.state, "enqueued_at": self.enqueued_at, "started_at": self.started_at,
+            "finished_at": self.finished_at, "seconds": self.seconds, "attempts": self.attempts,
+            "error": self.error, "report": self.report, "progress": self.progress,
+        }  # fmt: skip
+
+
+Pipeline = Callable[..., dict[str, Any]]
+
+
+class PipelineQueue:
+    """Jobs in ``db_path``; :meth:`start` launches the worker thread, :meth:`stop` joins it.
+
+    ``pipeline`` is the callable described in the module docstring; ``events`` (optional) receives
+    ``pipeline`` events; ``clock`` gives epoch seconds.
+    """
+
+    def __init__(
+        self,
+        db_path: str | Path,
+        pipeline: Pipeline,
+        *,
+        events: EventBus | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.db_path = Path(db_path)
+        self.db_path.parent.mkdir(parents=True, exist_ok=True)
+        self._pipeline = pipeline
+        self._events = events
+        self._clock = clock
+        self._lock = threading.RLock()
+        self._wake = threading.Condition(self._lock)
+        self._db = sqlite3.connect(str(self.db_path), check_same_thread=False, isolation_level=None, timeout=10.0)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.executescript(_SCHEMA)
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+        self._current: int | None = None
+        self._closed = False
+        self._requeue_interrupted()
+
+    # ------------------------------------------------------------------ storage
+    def _requeue_interrupted(self) -> None:
+        with self._lock:
+            cur = self._db.execute(
+                "UPDATE jobs SET state='queued', started_at=NULL, error='interrupted (daemon restarted); re-queued' "
+                "WHERE state='running'"
+            )
+            if cur.rowcount:
+                log.warning("re-queued %d pipeline job(s) interrupted by a restart", cur.rowcount)
+
+    @staticmethod
+    def _row(r: tuple) -> Job:
+        return Job(
+            id=r[0], shoot_id=r[1], shoot_dir=r[2], stage=r[3], state=r[4], enqueued_at=r[5], started_at=r[6],
+            finished_at=r[7], attempts=r[8], error=r[9], report=None if r[10] is None else json.loads(r[10]),
+            progress=None if r[11] is None else json.loads(r[11]),
+        )  # fmt: skip
+
+    _COLS = "id, shoot_id, shoot_dir, stage, state, enqueued_at, started_at, finished_at, attempts, error, report, progress"
+
+    def enqueue(self, shoot_id: str, shoot_dir: str | Path, *, stage: str | None = None) -> Job:
+        """Queue a shoot (a stage re-run with ``stage``); :class:`QueueBusy` if it already has a pending job."""
+        with self._lock:
+            self._check_open()
+            busy = self._db.execute(
+                "SELECT id, state FROM jobs WHERE shoot_id=? AND state IN ('queued','running') ORDER BY id LIMIT 1", (shoot_id,)
+            ).fetchone()
+            if busy:
+                raise QueueBusy(f"shoot {shoot_id} already has pipeline job {busy[0]} ({busy[1]})")
+            cur = self._db.execute(
+                "INSERT INTO jobs (shoot_id, shoot_dir, stage, state, enqueued_at) VALUES (?, ?, ?, 'queued', ?)",
+                (shoot_id, str(shoot_dir), stage, self._clock()),
+            )
+            job = self.job(int(cur.lastrowid or 0))
+            self._wake.notify_all()
+        log.info("queued pipeline job %d for shoot %s%s", job.id, shoot_id, f" (stage {stage})" if stage else "")
+        self._publish(job)
+        return job
+
+    def rerun(self, shoot_id: str, *, stage: str | None = None) -> Job:
+        """Run a shoot's pipeline again (the whole of it, or from ``stage``); it must have had a job before."""
+        last = self.latest_for(shoot_id)
+        if last is None:
+            raise JobNotFound(f"shoot {shoot_id} has never been queued for the pipeline")
+        return self.enqueue(shoot_id, last.shoot_dir, stage=stage)
+
+    def job(self, job_id: int) -> Job:
+        with self._lock:
+            self._check_open()
+            r = self._db.execute(f"SELECT {self._COLS} FROM jobs WHERE id=?", (job_id,)).fetchone()
+        if r is None:
+            raise JobNotFound(f"no pipeline job {job_id}")
+        return self._row(r)
+
+    def jobs(self, *, shoot_id: str | None = None, limit: int = 200) -> list[Job]:
+        """Newest first."""
+        with self._lock:
+            self._check_open()
+            if shoot_id is None:
+                rows = self._db.execute(f"SELECT {self._COLS} FROM jobs ORDER BY id DESC LIMIT ?", (limit,)).fetchall()
+            else:
+                rows = self._db.execute(
+                    f"SELECT {self._COLS} FROM jobs WHERE shoot_id=? ORDER BY id DESC LIMIT ?", (shoot_id, limit)
+                ).fetchall()
+        return [self._row(r) for r in rows]
+
+    def latest_for(self, shoot_id: str) -> Job | None:
+        js = self.jobs(shoot_id=shoot_id, limit=1)
+        return js[0] if js else None
+
+    def known_shoots(self) -> set[str]:
+        with self._lock:
+            self._check_open()
+            return {r[0] for r in self._db.execute("SELECT DISTINCT shoot_id FROM jobs")}
+
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            self._check_open()
+            got = dict(self._db.execute("SELECT state, COUNT(*) FROM jobs GROUP BY state").fetchall())
+        return {s: int(got.get(s, 0)) for s in JOB_STATES}
+
+    def summary(self) -> dict[str, Any]:
+        return {"counts": self.counts(), "running": self._current, "worker": self.running}
+
+    # ------------------------------------------------------------------ worker
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        with self._lock:
+            self._check_open()
+            if self.running:
+                return
+            self._stopping = False
+            self._thread = threading.Thread(target=self._loop, name="pipeline-queue", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout_s: float = 30.0) -> bool:
+        """Stop the worker after its current job; True when the thread has ended within ``timeout_s``."""
+        with self._lock:
+            self._stopping = True
+            self._wake.notify_all()
+            t = self._thread
+        if t is not None:
+            t.join(timeout_s)
+            if t.is_alive():
+                log.warning("pipeline worker still running job %s after %.0f s; it will be re-queued at restart",
+                            self._current, timeout_s)
+                return False
+        self._thread = None
+        return True
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Stop the worker and close the database."""
+        ended = self.stop(timeout_s)
+        with self._lock:
+            if not self._closed and ended:
+                self._db.close()
+                self._closed = True
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Block until no job is queued or running (tests and the replay command)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            c = self.counts()
+            if c["queued"] == 0 and c["running"] == 0:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise CaptureError(f"pipeline queue {self.db_path} is closed")
+
+    def _claim(self) -> Job | None:
+        with self._lock:
+            while not self._stopping:
+                r = self._db.execute(f"SELECT {self._COLS} FROM jobs WHERE state='queued' ORDER BY id LIMIT 1").fetchone()
+                if r is not None:
+                    self._db.execute(
+                        "UPDATE jobs SET state='running', started_at=?, finished_at=NULL, attempts=attempts+1, "
+                        "error=NULL, progress=NULL WHERE id=?",
+                        (self._clock(), r[0]),
+                    )
+                    self._current = int(r[0])
+                    return self.job(int(r[0]))
+                self._wake.wait(1.0)
+            return None
+
+    def _loop(self) -> None:
+        while True:
+            job = self._claim()
+            if job is None:
+                return
+            self._publish(job)
+            self._run(job)
+
+    def _run(self, job: Job) -> None:
+        log.info("pipeline job %d: shoot %s starts", job.id, job.shoot_id)
+
+        def progress(stage: str, fraction: float | None = None, message: str = "") -> None:
+            p = {"stage": str(stage), "fraction": None if fraction is None else float(fraction), "message": str(message)}
+            with self._lock:
+                if not self._closed:
+                    self._db.execute("UPDATE jobs SET progress=? WHERE id=?", (json.dumps(p), job.id))
+            if self._events is not None:
+                self._events.publish("pipeline", {"job": job.id, "shot": job.shoot_id, "state": "running", **p})
+
+        try:
+            if job.stage:
+                report = self._pipeline(Path(job.shoot_dir), progress, force=(job.stage,))
+            else:
+                report = self._pipeline(Path(job.shoot_dir), progress)
+            text = json.dumps(report if isinstance(report, dict) else {"result": report}, default=str)
+            state, error = "done", None
+        except Exception as exc:  # a failed reconstruction must not kill the worker; the job records why
+            text = None
+            state, error = "failed", " ".join(f"{type(exc).__name__}: {exc}".split())
+            log.warning("pipeline job %d (shoot %s) failed: %s", job.id, job.shoot_id, error)
+            log.debug("pipeline job %d traceback:\n%s", job.id, traceback.format_exc())
+        with self._lock:
+            if self._closed:
+                return
+            self._db.execute("UPDATE jobs SET state=?, finished_at=?, error=?, report=? WHERE id=?",
+                             (state, self._clock(), error, text, job.id))
+            self._current = None
+            done = self.job(job.id)
+        log.info("pipeline job %d: shoot %s %s in %.1f s", job.id, job.shoot_id, state, done.seconds or 0.0)
+        self._publish(done)
+
+    def _publish(self, job: Job) -> None:
+        if self._events is not None:
+            d: dict[str, Any] = {"job": job.id, "shot": job.shoot_id, "state": job.state, "stage": job.stage}
+            if job.error:
+                d["error"] = job.error
+            self._events.publish("pipeline", d)

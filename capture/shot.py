@@ -1,0 +1,995 @@
+"""One shot: fire every camera at once, ingest every frame, verify, and store the shoot atomically.
+
+Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/journal.json``):
+
+1. ``arming`` — cameras that did not open, are disconnected or have a full card are named as failed;
+   settings are read and pushed where they differ from the rig's (what still differs is recorded);
+   every camera is armed (stale events drained, so the next frame event is this shot's).
+2. ``firing`` — focus (half-press) on every channel, wait ``trigger.focus_lead_ms``, fire every channel in
+   ONE ``TriggerOutput.fire`` call, software-trigger the cameras without a channel, focus off. The trigger
+   time (epoch seconds) is journalled *before* the fire, so a restarted daemon can tell this shot's frames
+   on the cards from older ones.
+3. ``collecting`` — every camera waits for its frame (deadline ``timeouts.frame_s``) on its own worker
+   thread; downloads run in parallel, at most ``cameras.max_downloads_per_bus`` at a time on one USB bus
+   (more only share the bus's bandwidth and make every transfer late), each within ``timeouts.download_s``;
+   each frame is written as it arrives (temporary file, fsync, rename) — a frame that reached the host is
+   never lost, whatever happens next.
+4. ``verifying`` — byte count and SHA-256 of every file on disk, a complete, decodable JPEG, its size equal
+   to the calibration's, and capture times within ``timeouts.max_capture_spread_ms`` of each other.
+   A frame that fails is moved to ``rejected/`` (kept, not a shoot image) and its camera named as failed.
+5. ``storing`` — the calibration's COLMAP model (only this shoot's image names) into ``calibration/``,
+   ``manifest.json`` last (with the ``capture`` section: history, fire report, verification, timings),
+   validated by :func:`recon.shoot.load_shoot`, then renamed into ``shoots/`` in one step.
+6. ``stored`` (every camera), ``incomplete`` (some; the missing are named), or ``failed`` (none; the shot is
+   moved to ``failed/`` with its journal and a manifest saying why). Frames are deleted from the cards only
+   after the shoot is safely stored (``cameras.delete_after_download``).
+
+:meth:`Shot.resume` takes a journal left by a crash through ``resuming``: frames already on disk are
+checked and kept, the others are fetched again from the cards (``list_frames``, matched by capture time
+after the trigger time), then verification and storing run as usual.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import logging
+import queue as _queue
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from capture.devices import LOW_BATTERY_PCT, RigDevices, _problem
+from capture.errors import CaptureError
+from capture.events import EventBus
+from capture.state import STORED_STATES, TERMINAL_STATES, ShotState, ShotStateMachine, Transition, utc_iso
+from capture.store import ShootStore, Staging, atomic_write_bytes
+from recon.calibrate import CALIBRATION_FILE
+from recon.calibrate import load_calibration as recon_load_calibration
+from recon.colmap_model import ColmapModel
+from recon.errors import ReconError, ShootError
+from recon.shoot import MANIFEST_NAME, ShootWriter, file_digest, image_name, image_size, load_shoot
+from rig.cameras.base import CameraSettings, Frame, FrameRef
+from rig.errors import CameraError, RigError, TriggerError
+from rig.triggers.base import FireReport
+
+__all__ = ["Calibration", "CalibrationMissing", "Shot", "ShotAborted", "ShotResult", "load_calibration"]
+
+log = logging.getLogger(__name__)
+
+S = ShotState
+#: How far (s) before the journalled trigger time a frame on a card may be stamped and still be this shot's
+#: (host and camera clocks, event latency).
+CARD_MATCH_SLACK_S = 2.0
+
+
+class CalibrationMissing(CaptureError, FileNotFoundError):
+    """The rig has no usable calibration (``store.calibration`` in the config), so no shoot can be stored."""
+
+
+class CameraSoftwareTriggerFailed(CameraError):
+    """A camera without a trigger channel refused its software trigger (so it has no frame to wait for)."""
+
+
+class ShotAborted(CaptureError):
+    """Raised inside a shot when an abort was requested (control flow, ends in ``aborted``)."""
+
+
+# ---------------------------------------------------------------------------------------------- calibration
+@dataclass(frozen=True)
+class Calibration:
+    """The rig's COLMAP calibration; ``ref`` is its id as :mod:`recon.calibrate` names it (the ``calibration_id``
+    of its ``calibration.json`` record, else ``<folder name>@<digest>``), ``record`` that JSON record ({} if none).
+    """
+
+    model: ColmapModel
+    ref: str
+    source: Path
+    record: dict[str, Any] = field(default_factory=dict)
+
+    def size(self, name: str) -> tuple[int, int] | None:
+        """``(width, height)`` px of the calibration camera of image ``name`` (None if it is not calibrated)."""
+        try:
+            im = self.model.image_by_name(name)
+        except KeyError:
+            return None
+        cam = self.model.cameras.get(im.camera_id)
+        return None if cam is None else (int(cam.width), int(cam.height))
+
+    def subset(self, names: Iterable[str]) -> ColmapModel:
+        """The model restricted to ``names`` (cameras they use; point tracks to kept images)."""
+        want = set(names)
+        images = {i: im for i, im in self.model.images.items() if im.name in want}
+        cameras = {c: self.model.cameras[c] for c in {im.camera_id for im in images.values()} if c in self.model.cameras}
+        keep = np.array(sorted(images), dtype=np.int64)
+        points = {}
+        for pid, pt in self.model.points3D.items():
+            m = np.isin(pt.image_ids, keep)
+            if m.any():
+                points[pid] = replace(pt, image_ids=pt.image_ids[m], point2D_idxs=pt.point2D_idxs[m])
+        kept_pts = np.array(sorted(points), dtype=np.int64)
+        images = {
+            i: replace(im, point3D_ids=np.where(np.isin(im.point3D_ids, kept_pts), im.point3D_ids, -1))
+            for i, im in images.items()
+        }
+        return ColmapModel(cameras, images, points)
+
+    def write_record(self, calib_dir: Path) -> None:
+        """Copy the rig calibration's ``calibration.json`` into a shoot's ``calibration/`` (when it has one), so
+        the shoot names its calibration the way :func:`recon.shoot.load_shoot` checks it."""
+        if self.record:
+            atomic_write_bytes(calib_dir / CALIBRATION_FILE, (json.dumps(self.record, indent=2) + "\n").encode("utf-8"))
+
+
+def load_calibration(directory: str | Path | None) -> Calibration:
+    """Read the rig calibration (COLMAP text or binary model, optional ``calibration.json``) from ``directory``."""
+    if directory is None:
+        raise CalibrationMissing("no calibration configured (store.calibration in the rig config): a shoot needs one")
+    d = Path(directory)
+    try:
+        ref, model, record = recon_load_calibration(d)
+    except FileNotFoundError as exc:
+        raise CalibrationMissing(f"calibration {d}: no COLMAP model there ({exc.strerror or exc})") from None
+    except (ReconError, OSError) as exc:
+        raise CaptureError(f"calibration {d}: {exc}") from None
+    problems = model.check()
+    if problems:
+        raise CaptureError(f"calibration {d}: " + "; ".join(problems[:5]))
+    return Calibration(model, ref, d, dict(record))
+
+
+# ---------------------------------------------------------------------------------------------- result
+@dataclass(frozen=True)
+class ShotResult:
+    """How a shot ended: ``state`` (stored / incomplete / failed / aborted), where its folder is, who is missing."""
+
+    shot_id: str
+    state: ShotState
+    shoot_dir: Path | None
+    status: str | None
+    missing: dict[str, str] = field(default_factory=dict)
+    note: str = ""
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def stored(self) -> bool:
+        return self.state in STORED_STATES
+
+    def to_json(self) -> dict[str, Any]:
+        return {"id": self.shot_id, "state": self.state.value, "dir": None if self.shoot_dir is None else str(self.shoot_dir),
+                "status": self.status, "missing": self.missing, "note": self.note, "timings_s": self.timings_s}
+
+
+def _iso(epoch: float) -> str:
+    return utc_iso(epoch)
+
+
+def _ref_json(ref: FrameRef) -> dict[str, Any]:
+    return {"serial": ref.serial, "folder": ref.folder, "name": ref.name, "capture_time": ref.capture_time}
+
+
+def _ref_from(d: Mapping[str, Any]) -> FrameRef:
+    return FrameRef(str(d["serial"]), str(d["folder"]), str(d["name"]), float(d["capture_time"]))
+
+
+#: markers that may follow a scan's entropy-coded data (restart markers are inside it; a progressive or
+#: multi-scan JPEG continues with tables and another SOS; the last scan ends with EOI)
+_AFTER_SCAN = frozenset({0xC4, 0xCC, 0xDA, 0xDB, 0xDD, 0xD9})
+
+
+def _jpeg_problem(data: bytes) -> str | None:
+    """Why ``data`` is not a complete, well-formed, decodable JPEG (None if it is).
+
+    Checked: SOI and EOI markers; the marker structure of every segment; inside entropy-coded data, every
+    0xFF byte is stuffing (0xFF00), a fill byte, a restart marker or the marker that ends the scan — a
+    scrambled stretch of scan data almost always breaks that (random bytes hold an 0xFF every 256 bytes,
+    followed by an arbitrary byte); finally OpenCV must decode it (at 1/8 scale: cheap). Not detectable
+    without a camera-side checksum: damage that keeps the byte syntax valid (a few flipped bits).
+    """
+    import cv2
+
+    if not data.startswith(b"\xff\xd8"):
+        return "not a JPEG (no SOI marker)"
+    if not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        return "truncated JPEG (no EOI marker)"
+    buf = np.frombuffer(data, np.uint8)
+    n = len(buf)
+    i = 2
+    while i < n:
+        if buf[i] != 0xFF:
+            return f"corrupt JPEG (no marker at byte {i})"
+        while i < n and buf[i] == 0xFF:
+            i += 1
+        if i >= n:
+            return "truncated JPEG (marker at the end)"
+        marker = int(buf[i])
+        i += 1
+        if marker == 0xD9:
+            return None if (n - i) <= 0 or not buf[i:].any() else "corrupt JPEG (data after EOI)"
+        if 0xD0 <= marker <= 0xD7 or marker == 0x01:
+            continue
+        if i + 2 > n:
+            return "truncated JPEG (segment header)"
+        length = int(buf[i]) << 8 | int(buf[i + 1])
+        if length < 2 or i + length > n:
+            return f"corrupt JPEG (segment 0xFF{marker:02X} at byte {i - 2} has length {length})"
+        i += length
+        if marker != 0xDA:
+            continue
+        # entropy-coded data until the next marker that is not stuffing / fill / restart (vectorised scan)
+        ff = np.flatnonzero(buf[i : n - 1] == 0xFF) + i
+        nxt = buf[ff + 1]
+        ends = ff[(nxt != 0x00) & (nxt != 0xFF) & ((nxt < 0xD0) | (nxt > 0xD7))]
+        if ends.size == 0:
+            return "truncated JPEG (scan data runs to the end)"
+        j = int(ends[0])
+        if int(buf[j + 1]) not in _AFTER_SCAN:
+            return f"corrupt JPEG (scan data broken at byte {j}: 0xFF{int(buf[j + 1]):02X})"
+        i = j
+    img = cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8)
+    if img is None or img.size == 0:
+        return "JPEG does not decode (corrupt)"
+    return None
+
+
+def _best_window(times: Mapping[str, float], width_s: float) -> set[str]:
+    """The largest set of cameras whose capture times fit in ``width_s`` (ties: the window nearest the median)."""
+    if not times:
+        return set()
+    items = sorted(times.items(), key=lambda kv: kv[1])
+    t = np.array([v for _, v in items])
+    ends = np.searchsorted(t, t + width_s, side="right")
+    counts = ends - np.arange(len(t))
+    best = np.flatnonzero(counts == counts.max())
+    med = float(np.median(t))
+    i = int(best[np.argmin(np.abs((t[best] + t[ends[best] - 1]) / 2 - med))])
+    return {k for k, _ in items[i : ends[i]]}
+
+
+class _BusScheduler:
+    """At most ``limit`` downloads at once per bus; the rest wait their turn (FIFO per bus)."""
+
+    def __init__(self, limit: int, launch: Callable[[str, FrameRef], Future], done: Callable[[str, Future], None]) -> None:
+        self._limit = max(1, int(limit))
+        self._launch = launch
+        self._done = done
+        self._lock = threading.Lock()
+        self._active: dict[str, set[str]] = {}
+        self._waiting: dict[str, list[tuple[str, FrameRef]]] = {}
+        self.started: dict[str, float] = {}
+
+    def request(self, bus: str, serial: str, ref: FrameRef) -> None:
+        with self._lock:
+            act = self._active.setdefault(bus, set())
+            if len(act) >= self._limit:
+                self._waiting.setdefault(bus, []).append((serial, ref))
+                return
+            act.add(serial)
+        self._start(bus, serial, ref)
+
+    def _start(self, bus: str, serial: str, ref: FrameRef) -> None:
+        self.started[serial] = time.monotonic()
+        try:
+            fut = self._launch(serial, ref)
+        except Exception as exc:  # the worker refused the job: report it like a failed download
+            fut = Future()
+            fut.set_exception(exc)
+        fut.add_done_callback(lambda f: self._finished(bus, serial, f))
+
+    def _finished(self, bus: str, serial: str, fut: Future | None) -> None:
+        if fut is not None:
+            self._done(serial, fut)
+        nxt = None
+        with self._lock:
+            act = self._active.get(bus, set())
+            if serial not in act:
+                return
+            act.discard(serial)
+            wait = self._waiting.get(bus)
+            if wait:
+                nxt = wait.pop(0)
+                act.add(nxt[0])
+        if nxt is not None:
+            self._start(bus, *nxt)
+
+    def give_up(self, bus: str, serial: str) -> None:
+        """Free the slot of a download that ran past its deadline (its late result is ignored by the shot)."""
+        with self._lock:
+            wait = self._waiting.get(bus, [])
+            self._waiting[bus] = [w for w in wait if w[0] != serial]
+        self._finished(bus, serial, None)
+
+
+# ---------------------------------------------------------------------------------------------- the shot
+class Shot:
+    """One shot of ``devices`` into ``store``; :meth:`run` (a new shot) or :meth:`resume` (after a crash).
+
+    ``checkpoint(name)`` (optional) is called at each durable step (``"begun"``, ``"armed"``, ``"before-fire"``,
+    ``"after-fire"``, ``"frame-<n>"``, ``"collected"``, ``"verified"``, ``"manifest-written"``,
+    ``"committed"``) — the crash tests kill the process there. ``clock`` gives epoch seconds.
+    """
+
+    def __init__(
+        self,
+        shot_id: str,
+        devices: RigDevices,
+        store: ShootStore,
+        *,
+        calibration: Calibration,
+        events: EventBus | None = None,
+        clock: Callable[[], float] = time.time,
+        sleep: Callable[[float], None] = time.sleep,
+        checkpoint: Callable[[str], None] | None = None,
+        abort: threading.Event | None = None,
+    ) -> None:
+        self.shot_id = shot_id
+        self.devices = devices
+        self.store = store
+        self.config = devices.config
+        self.calibration = calibration
+        self.events = events
+        self._clock = clock
+        self._sleep = sleep
+        self._checkpoint = checkpoint
+        self.abort_event = abort or threading.Event()
+        self.machine = ShotStateMachine(shot_id, clock=clock, on_change=self._on_state)
+        self.staging: Staging | None = None
+        self.writer: ShootWriter | None = None
+        self._timings: dict[str, float] = {}
+        self._t0 = time.monotonic()
+        self._last_transfer: float | None = None
+        self._received = 0
+        self._soft: dict[str, Future] = {}
+
+    # ------------------------------------------------------------------ plumbing
+    @property
+    def state(self) -> ShotState:
+        return self.machine.state
+
+    @property
+    def journal(self) -> dict[str, Any]:
+        assert self.staging is not None
+        return self.staging.journal
+
+    def _cp(self, name: str) -> None:
+        if self._checkpoint is not None:
+            self._checkpoint(name)
+
+    def _publish(self, kind: str, data: dict[str, Any]) -> None:
+        if self.events is not None:
+            self.events.publish(kind, {"shot": self.shot_id, **data})
+
+    def _on_state(self, machine: ShotStateMachine, tr: Transition) -> None:
+        log.info("shot %s: %s%s", self.shot_id, tr.state.value, f" ({tr.note})" if tr.note else "")
+        if self.staging is not None and self.staging.root.is_dir():
+            self.journal["state"] = tr.state.value
+            self.journal["history"] = machine.history_json()
+            self.staging.save()
+        self._publish("state", {"state": tr.state.value, "note": tr.note, "at": tr.at})
+
+    def _check_abort(self) -> None:
+        if self.abort_event.is_set():
+            raise ShotAborted(f"shot {self.shot_id} aborted on request")
+
+    def _entries(self) -> list[Any]:
+        return list(self.devices.entries)
+
+    def _fail_camera(self, serial: str, why: str, *, before_fire: bool = False) -> None:
+        cam = self.journal["cameras"][serial]
+        if cam["status"] in ("stored", "rejected", "failed"):
+            return
+        cam.update(status="failed", error=why, before_fire=before_fire)
+        self.devices.last_errors[serial] = why
+        log.warning("shot %s: %s failed: %s", self.shot_id, self.devices.label(serial), why)
+        self._publish("camera", {"serial": serial, "position": cam["position"], "error": why})
+
+    def _parallel(self, serials: Iterable[str], fn: Callable[[Any], Callable[[], Any]], timeout_s: float,
+                  what: str, *, fatal: bool = True) -> dict[str, Any]:
+        """Run ``fn(camera)()`` on each camera's worker; returns serial -> result. A failure fails the camera
+        (``fatal``) or becomes a warning in the journal (the camera still shoots)."""
+        futs: dict[str, Future] = {}
+        problems: dict[str, str] = {}
+        for s in serials:
+            cam = self.devices.cameras[s]
+            try:
+                futs[s] = self.devices.call(s, fn(cam))
+            except RuntimeError as exc:
+                problems[s] = f"{what}: {exc}"
+        out: dict[str, Any] = {}
+        deadline = time.monotonic() + timeout_s
+        for s, f in futs.items():
+            try:
+                out[s] = f.result(max(0.0, deadline - time.monotonic()))
+            except FutureTimeout:
+                problems[s] = f"{what}: no answer within {timeout_s:g} s"
+            except (RigError, OSError) as exc:
+                problems[s] = f"{what}: {_problem(exc)}"
+        for s, why in problems.items():
+            if fatal:
+                self._fail_camera(s, why, before_fire=True)
+            else:
+                self.journal["warnings"][s] = why
+                log.warning("shot %s: %s: %s", self.shot_id, self.devices.label(s), why)
+        return out
+
+    def _live(self) -> list[str]:
+        return [s for s, c in self.journal["cameras"].items() if c["status"] == "pending"]
+
+    # ------------------------------------------------------------------ a new shot
+    def run(self) -> ShotResult:
+        """Run the whole shot; every outcome (including device faults) ends in a terminal state and a result."""
+        cfg = self.config
+        journal = {
+            "rig_id": cfg.rig_id,
+            "created_at": _iso(self._clock()),
+            "host": socket.gethostname(),
+            "state": self.machine.state.value,
+            "history": self.machine.history_json(),
+            "calibration_ref": self.calibration.ref,
+            "trigger": None,
+            "cameras": {
+                e.serial: {"position": e.position, "bus": e.bus, "channel": e.trigger_channel, "status": "pending"}
+                for e in self._entries()
+            },
+            "settings_differences": {},
+            "warnings": {},
+            "resumed": [],
+        }
+        self.staging = self.store.begin(self.shot_id, journal)
+        self._cp("begun")
+        try:
+            self.machine.advance(S.ARMING)
+            self._arm()
+            self._cp("armed")
+            self._check_abort()
+            if not self._live():
+                return self._finish_unstored(S.FAILED, "no camera is usable: " + self._missing_text())
+            self.machine.advance(S.FIRING)
+            self._fire()
+            self._cp("after-fire")
+            self.machine.advance(S.COLLECTING)
+            self._collect_live()
+            self._cp("collected")
+            return self._verify_and_store()
+        except ShotAborted as exc:
+            return self._finish_unstored(S.ABORTED, str(exc))
+        except (RigError, CaptureError, ReconError, OSError) as exc:
+            log.exception("shot %s failed", self.shot_id)
+            return self._finish_unstored(S.FAILED, f"{type(exc).__name__}: {_problem(exc)}")
+
+    def _arm(self) -> None:
+        t = time.monotonic()
+        timeout = float(self.config.timeouts.camera_open_s)
+        for e in self._entries():
+            if e.serial not in self.devices.usable:
+                self._fail_camera(e.serial, self.devices.open_errors.get(e.serial) or "not opened", before_fire=True)
+        statuses = self._parallel(self._live(), lambda cam: cam.status, timeout, "status")
+        for s, st in statuses.items():
+            if not st.connected:
+                self._fail_camera(s, st.error or "not connected", before_fire=True)
+            elif st.free_shots is not None and st.free_shots <= 0:
+                self._fail_camera(s, "card full (0 free shots)", before_fire=True)
+            elif st.battery_pct is not None and st.battery_pct < LOW_BATTERY_PCT:
+                self.journal["warnings"][s] = f"battery {st.battery_pct} %"
+        want: CameraSettings = self.config.camera_backend.settings
+        current = {s: st.settings for s, st in statuses.items() if st.settings is not None and s in self._live()}
+        differ = [s for s, have in current.items() if want.differences(have)]
+        if differ:
+            self._parallel(differ, lambda cam: (lambda: cam.apply_settings(want)), timeout, "apply settings", fatal=False)
+            again = self._parallel(differ, lambda cam: cam.read_settings, timeout, "read settings", fatal=False)
+            current.update(again)
+        diffs = {s: {k: list(v) for k, v in want.differences(have).items()} for s, have in current.items()
+                 if s in self._live() and want.differences(have)}
+        self.journal["settings_differences"] = diffs
+        for s, d in diffs.items():
+            log.warning("shot %s: %s settings still differ from the rig's: %s", self.shot_id, self.devices.label(s), d)
+        self._timings["settings_s"] = time.monotonic() - t
+        t = time.monotonic()
+        self._parallel(self._live(), lambda cam: cam.arm, timeout, "arm")
+        self._timings["arm_s"] = time.monotonic() - t
+        self.staging.save()  # type: ignore[union-attr]
+
+    def _fire(self) -> None:
+        cfg = self.config
+        live = self._live()
+        cams = self.journal["cameras"]
+        channels = sorted({cams[s]["channel"] for s in live if cams[s]["channel"] is not None})
+        soft = [s for s in live if cams[s]["channel"] is None]
+        trig: dict[str, Any] = {"epoch": None, "time": None, "channels": channels, "software": soft, "error": None}
+        self.journal["trigger"] = trig
+        t = time.monotonic()
+        report: FireReport | None = None
+        try:
+            if channels:
+                self.devices.focus(channels, True)
+                self._sleep(float(cfg.trigger.focus_lead_ms) / 1000.0)
+            trig["epoch"] = self._clock()
+            trig["time"] = _iso(trig["epoch"])
+            self.staging.save()  # type: ignore[union-attr]  # the trigger time is durable before anything fires
+            self._cp("before-fire")
+            if channels:
+                report = self.devices.fire(channels)
+        except TriggerError as exc:
+            trig["error"] = _problem(exc)
+            log.error("shot %s: trigger failed: %s", self.shot_id, trig["error"])
+            if self.events is not None:
+                self.events.publish("fault", {"shot": self.shot_id, "device": self.devices.trigger_label, "cause": trig["error"]})
+        if trig["epoch"] is None:  # focus failed: nothing fired, the software cameras still shoot
+            trig["epoch"] = self._clock()
+            trig["time"] = _iso(trig["epoch"])
+        for s in soft:
+            try:
+                self._soft[s] = self.devices.call(s, self.devices.cameras[s].software_trigger)
+            except RuntimeError as exc:
+                self._fail_camera(s, f"software trigger: {exc}")
+        if channels:
+            try:
+                self.devices.focus(channels, False)
+            except TriggerError as exc:
+                log.warning("shot %s: focus release failed: %s", self.shot_id, exc)
+        if report is not None:
+            trig["report"] = {
+                "backend": getattr(self.devices.trigger, "name", type(self.devices.trigger).__name__),
+                "spread_ms": report.spread_ms,
+                "feedback_spread_ms": report.feedback_spread_ms,
+                "asserted_ns": {str(k): v for k, v in report.asserted_ns.items()},
+                "feedback_ns": {str(k): v for k, v in report.feedback_ns.items()},
+            }
+        self._timings["fire_s"] = time.monotonic() - t
+        self.staging.save()  # type: ignore[union-attr]
+
+    def _collect_live(self) -> None:
+        frame_s = float(self.config.timeouts.frame_s)
+
+        def job(serial: str) -> Callable[[], FrameRef]:
+            cam = self.devices.cameras[serial]
+            soft = self._soft.get(serial)
+
+            def wait() -> FrameRef:
+                if soft is not None:  # ran before on this same worker thread: its error is the real cause
+                    try:
+                        soft.result(0)
+                    except RigError as exc:
+                        raise CameraSoftwareTriggerFailed(serial, f"software trigger failed: {_problem(exc)}") from exc
+                return cam.wait_frame(frame_s)
+
+            return wait
+
+        self._collect({s: job(s) for s in self._live()}, wait_deadline_s=frame_s + 2.0, what=f"no frame within {frame_s:g} s")
+
+    # ------------------------------------------------------------------ collecting (shared with resume)
+    def _collect(self, jobs: Mapping[str, Callable[[], FrameRef | None]], *, wait_deadline_s: float, what: str) -> None:
+        """Get a frame reference per camera (``jobs``), download it (bounded per bus) and write it as it arrives."""
+        cfg = self.config
+        t_start = time.monotonic()
+        shot_deadline = t_start + float(cfg.timeouts.shot_s)
+        download_s = float(cfg.timeouts.download_s)
+        inbox: _queue.Queue[tuple[str, str, Future]] = _queue.Queue()
+        cams = self.journal["cameras"]
+
+        def launch(serial: str, ref: FrameRef) -> Future:
+            return self.devices.call(serial, self.devices.cameras[serial].download, ref)
+
+        sched = _BusScheduler(int(cfg.camera_backend.max_downloads_per_bus), launch, lambda s, f: inbox.put(("data", s, f)))
+        # frames are written (temp file, fsync, rename) on a few threads: fsyncs overlap instead of queueing
+        self._ensure_writer()
+        writers = ThreadPoolExecutor(max_workers=4, thread_name_prefix=f"shot-{self.shot_id}-write")
+        phase: dict[str, str] = {}  # serial -> "wait" | "download"
+        wait_started: dict[str, float] = {}
+        for s, job in jobs.items():
+            try:
+                fut = self.devices.call(s, job)
+            except RuntimeError as exc:
+                self._fail_camera(s, f"{what}: {exc}")
+                continue
+            phase[s] = "wait"
+            wait_started[s] = time.monotonic()
+            fut.add_done_callback(lambda f, s=s: inbox.put(("ref", s, f)))
+        expected = len(cams)
+        while phase:
+            try:
+                kind, s, fut = inbox.get(timeout=0.05)
+            except _queue.Empty:
+                kind = ""
+            if kind and s in phase:
+                if kind == "ref" and phase[s] == "wait":
+                    try:
+                        ref = fut.result()
+                    except (RigError, OSError) as exc:
+                        self._fail_camera(s, _problem(exc))
+                        del phase[s]
+                    else:
+                        if ref is None:
+                            self._fail_camera(s, what)
+                            del phase[s]
+                        else:
+                            cams[s]["ref"] = _ref_json(ref)
+                            phase[s] = "download"
+                            sched.request(cams[s]["bus"], s, ref)
+                elif kind == "data" and phase[s] == "download":
+                    try:
+                        frame: Frame = fut.result()
+                    except (RigError, OSError) as exc:
+                        self._fail_camera(s, f"download failed: {_problem(exc)}")
+                        del phase[s]
+                    else:
+                        self._last_transfer = time.monotonic()
+                        phase[s] = "write"
+                        wf = writers.submit(self._write_frame, s, frame)
+                        wf.add_done_callback(lambda f, s=s: inbox.put(("written", s, f)))
+                elif kind == "written" and phase[s] == "write":
+                    del phase[s]
+                    try:
+                        rec, frame = fut.result()
+                    except (OSError, ReconError, CaptureError) as exc:
+                        self._fail_camera(s, f"cannot store the frame: {exc}")
+                    else:
+                        self._frame_stored(s, rec, frame, expected)
+            now = time.monotonic()
+            for s in list(phase):
+                if phase[s] == "write":  # a disk write has no deadline of its own (shot_s still applies)
+                    if now <= shot_deadline:
+                        continue
+                late = None
+                if now > shot_deadline:
+                    doing = "waiting" if phase[s] == "wait" else "downloading"
+                    late = f"shot deadline ({float(cfg.timeouts.shot_s):g} s) passed while {doing}"
+                elif phase[s] == "wait" and now - wait_started[s] > wait_deadline_s:
+                    late = what
+                elif phase[s] == "download" and s in sched.started and now - sched.started[s] > download_s:
+                    late = f"download did not finish within {download_s:g} s"
+                if late:
+                    self._fail_camera(s, late)
+                    if phase[s] == "download":
+                        sched.give_up(cams[s]["bus"], s)
+                    del phase[s]
+            if self.abort_event.is_set():
+                writers.shutdown(wait=True)
+                self.staging.save()  # type: ignore[union-attr]
+                raise ShotAborted(f"shot {self.shot_id} aborted on request while collecting")
+        writers.shutdown(wait=True)
+        self._timings["collect_s"] = self._timings.get("collect_s", 0.0) + time.monotonic() - t_start
+        self.staging.save()  # type: ignore[union-attr]
+
+    def _ensure_writer(self) -> ShootWriter:
+        if self.writer is None:
+            trig = self.journal.get("trigger") or {}
+            self.writer = ShootWriter(
+                self.staging.shoot_dir,  # type: ignore[union-attr]
+                shoot_id=self.shot_id,
+                rig_id=self.config.rig_id,
+                calibration_ref=self.calibration.ref,
+                trigger_time=trig.get("time") or self.journal["created_at"],
+                exist_ok=True,
+            )
+        return self.writer
+
+    def _write_frame(self, serial: str, frame: Frame) -> tuple[Any, Frame]:
+        """On a writer thread: the frame's file (temp, fsync, rename) through the shoot writer."""
+        cam = self.journal["cameras"][serial]
+        if frame.ref.serial != serial:
+            raise CaptureError(f"camera {serial} delivered a frame of camera {frame.ref.serial}")
+        rec = self._ensure_writer().add_image(position=cam["position"], serial=serial, data=frame.data,
+                                              timestamp=_dt.datetime.fromtimestamp(frame.ref.capture_time, _dt.UTC))
+        return rec, frame
+
+    def _frame_stored(self, serial: str, rec: Any, frame: Frame, expected: int) -> None:
+        cam = self.journal["cameras"][serial]
+        cam.update(status="stored", ref=_ref_json(frame.ref), file=rec.file, bytes=rec.size, sha256=rec.sha256,
+                   capture_time=frame.ref.capture_time, timestamp=rec.timestamp, mime=frame.mime, error=None)
+        self.staging.save(durable=False)  # type: ignore[union-attr]
+        self._received += 1
+        self._publish("frame", {"serial": serial, "position": cam["position"], "received": self._received,
+                                "expected": expected})
+        self._cp(f"frame-{self._received}")
+
+    # ------------------------------------------------------------------ verify and store
+    def _reject(self, serial: str, why: str) -> None:
+        cam = self.journal["cameras"][serial]
+        src = self.staging.shoot_dir / cam["file"]  # type: ignore[union-attr]
+        name = Path(cam["file"]).name
+        kept = None
+        if src.is_file():
+            self.staging.rejected_dir.mkdir(parents=True, exist_ok=True)  # type: ignore[union-attr]
+            src.replace(self.staging.rejected_dir / name)  # type: ignore[union-attr]
+            kept = f"rejected/{name}"
+        cam.update(status="rejected", error=why + (f" (frame kept as {kept})" if kept else ""), rejected=kept)
+        if self.writer is not None:
+            self.writer._cameras.pop(cam["position"], None)
+        log.warning("shot %s: %s rejected: %s", self.shot_id, self.devices.label(serial), why)
+        self._publish("camera", {"serial": serial, "position": cam["position"], "error": cam["error"]})
+
+    def _verify(self) -> dict[str, Any]:
+        t = time.monotonic()
+        cams = self.journal["cameras"]
+        root = self.staging.shoot_dir  # type: ignore[union-attr]
+        for s, cam in cams.items():
+            if cam["status"] != "stored":
+                continue
+            path = root / cam["file"]
+            try:
+                data = path.read_bytes()
+            except OSError as exc:
+                self._fail_camera_after(s, f"stored file unreadable: {exc}")
+                continue
+            if len(data) != cam["bytes"]:
+                self._reject(s, f"file is {len(data)} bytes, download was {cam['bytes']}")
+                continue
+            if hashlib.sha256(data).hexdigest() != cam["sha256"]:
+                self._reject(s, "SHA-256 of the stored file differs from the download")
+                continue
+            bad = _jpeg_problem(data)
+            if bad:
+                self._reject(s, bad)
+                continue
+            name = Path(cam["file"]).name
+            want = self.calibration.size(name)
+            have = image_size(path)
+            if want is None:
+                self._reject(s, f"image {name} is not in the calibration {self.calibration.ref}")
+            elif have != want:
+                self._reject(s, f"image is {have[0]}x{have[1]} px, calibration says {want[0]}x{want[1]}" if have
+                             else "image size unreadable")
+        limit_ms = float(self.config.timeouts.max_capture_spread_ms)
+        times = {s: float(c["capture_time"]) for s, c in cams.items() if c["status"] == "stored"}
+        keep = _best_window(times, limit_ms / 1000.0)
+        if keep:
+            ref_t = float(np.median([times[s] for s in keep]))
+            for s in sorted(set(times) - keep):
+                self._reject(s, f"captured {1000 * (times[s] - ref_t):+.0f} ms from the other cameras (limit {limit_ms:g} ms)")
+        kept_t = [times[s] for s in keep]
+        spread = 1000.0 * (max(kept_t) - min(kept_t)) if kept_t else None
+        result = {
+            "expected": len(cams),
+            "ok": sum(c["status"] == "stored" for c in cams.values()),
+            "capture_spread_ms": spread,
+            "max_capture_spread_ms": limit_ms,
+            "failed": {s: c.get("error") for s, c in cams.items() if c["status"] != "stored"},
+        }
+        self.journal["verification"] = result
+        self.staging.save()  # type: ignore[union-attr]
+        self._timings["verify_s"] = time.monotonic() - t
+        self._publish("verify", {"ok": result["ok"], "expected": result["expected"], "failed": result["failed"],
+                                 "spread_ms": spread})
+        return result
+
+    def _fail_camera_after(self, serial: str, why: str) -> None:
+        cam = self.journal["cameras"][serial]
+        cam.update(status="failed", error=why)
+        if self.writer is not None:
+            self.writer._cameras.pop(cam["position"], None)
+
+    def _missing(self) -> dict[str, str]:
+        return {s: str(c.get("error") or c["status"]) for s, c in self.journal["cameras"].items() if c["status"] != "stored"}
+
+    def _missing_text(self) -> str:
+        m = self._missing()
+        parts = [f"{self.devices.label(s) if s in self.devices._entry else s}: {why}" for s, why in m.items()]
+        return "; ".join(parts[:8]) + (f"; and {len(parts) - 8} more" if len(parts) > 8 else "")
+
+    def _capture_section(self, final: Transition) -> dict[str, Any]:
+        j = self.journal
+        total = time.monotonic() - self._t0
+        self._timings["total_s"] = total
+        return {
+            "state": final.state.value,
+            "note": final.note,
+            "history": [*self.machine.history_json(), final.to_json()],
+            "trigger": j.get("trigger"),
+            "verification": j.get("verification"),
+            "missing": self._missing(),
+            "settings_differences": j.get("settings_differences", {}),
+            "warnings": j.get("warnings", {}),
+            "rejected": {s: c["rejected"] for s, c in j["cameras"].items() if c.get("rejected")},
+            "resumed": j.get("resumed", []),
+            "host": j.get("host"),
+            "timings_s": {k: round(v, 4) for k, v in self._timings.items()},
+        }
+
+    def _write_manifest(self, final: Transition) -> None:
+        writer = self._ensure_writer()
+        names = []
+        for s, c in self.journal["cameras"].items():
+            names.append(image_name(c["position"], s))
+            if c["status"] != "stored":
+                writer.add_failed(position=c["position"], serial=s, error=str(c.get("error") or c["status"]),
+                                  timestamp=(self.journal.get("trigger") or {}).get("time") or self.journal["created_at"])
+        writer.write_calibration(self.calibration.subset(names))
+        self.calibration.write_record(writer.root / "calibration")
+        n_ok = sum(c["status"] == "stored" for c in self.journal["cameras"].values())
+        status = "complete" if n_ok == len(self.journal["cameras"]) else ("failed" if n_ok == 0 else "partial")
+        writer.finish(status=status, capture=self._capture_section(final))
+
+    def _verify_and_store(self) -> ShotResult:
+        self.machine.advance(S.VERIFYING)
+        ver = self._verify()
+        self._cp("verified")
+        self._check_abort()
+        self.machine.advance(S.STORING)
+        t = time.monotonic()
+        if ver["ok"] == 0:
+            return self._finish_unstored(S.FAILED, "no camera delivered a usable frame: " + self._missing_text())
+        missing = self._missing()
+        final_state = S.STORED if not missing else S.INCOMPLETE
+        note = "" if not missing else f"{len(missing)} of {ver['expected']} cameras missing: " + self._missing_text()
+        final = Transition(final_state, _iso(self._clock()), " ".join(note.split()))
+        self._write_manifest(final)
+        self._cp("manifest-written")
+        try:
+            load_shoot(self.staging.shoot_dir)  # type: ignore[union-attr]
+        except ShootError as exc:
+            log.error("shot %s: stored folder does not validate: %s", self.shot_id, exc)
+            return self._finish_unstored(S.FAILED, f"the written shoot does not validate: {exc}")
+        dest = self.store.commit(self.staging)  # type: ignore[arg-type]
+        self._timings["store_s"] = time.monotonic() - t
+        if self._last_transfer is not None:
+            self._timings["last_transfer_to_stored_s"] = time.monotonic() - self._last_transfer
+        self._cp("committed")
+        cams = self.journal["cameras"]
+        self.staging = None  # committed: the journal is gone, the manifest holds the history
+        self.machine.advance(final_state, final.note, at=final.at)
+        result = ShotResult(self.shot_id, final_state, dest, "complete" if final_state == S.STORED else "partial",
+                            missing, final.note, dict(self._timings))
+        self._publish("stored", {"stored": True, "state": final_state.value, "dir": str(dest), "status": result.status,
+                                 "missing": missing})
+        try:
+            self._delete_from_cards(cams)
+        except Exception as exc:  # the shoot is stored; a card clean-up problem must not turn it into a failure
+            log.warning("shot %s: deleting frames from the cards failed: %s", self.shot_id, exc)
+        return result
+
+    def _finish_unstored(self, state: ShotState, reason: str) -> ShotResult:
+        """End in ``failed`` / ``aborted``: a manifest that says why, then the whole staging folder to ``failed/``."""
+        assert self.staging is not None
+        if self.machine.terminal:
+            state = self.machine.state
+        final = Transition(state, _iso(self._clock()), " ".join(reason.split()))
+        for c in self.journal["cameras"].values():
+            if c["status"] == "pending":
+                c.update(status="failed", error=f"shot {state.value}: {reason}"[:300])
+        try:
+            self._write_manifest(final)
+        except (OSError, ReconError, CaptureError) as exc:  # the journal still says everything
+            log.error("shot %s: cannot write the manifest of a %s shot: %s", self.shot_id, state.value, exc)
+        if not self.machine.terminal:
+            self.machine.advance(state, final.note, at=final.at)
+        dest = self.store.fail(self.staging)
+        self.staging = None
+        log.warning("shot %s %s: %s", self.shot_id, state.value, reason)
+        shoot = dest / "shoot"
+        status = json_manifest_status(shoot)
+        self._publish("stored", {"stored": False, "state": state.value, "note": final.note, "dir": str(shoot),
+                                 "status": status or "failed", "missing": self._missing_from(shoot)})
+        return ShotResult(self.shot_id, state, shoot, status, self._missing_from(shoot), final.note, dict(self._timings))
+
+    @staticmethod
+    def _missing_from(shoot: Path) -> dict[str, str]:
+        try:
+            m = json.loads((shoot / MANIFEST_NAME).read_text())
+            return {c["serial"]: c.get("error") or c["status"] for c in m["cameras"] if c["status"] != "ok"}
+        except (OSError, ValueError, KeyError):
+            return {}
+
+    def _delete_from_cards(self, cams: Mapping[str, Mapping[str, Any]]) -> None:
+        """Delete this shot's frames from the cards — only those now safely on disk (images/ or rejected/)."""
+        if not bool(self.config.camera_backend.delete_after_download):
+            return
+        for s, c in cams.items():
+            if c.get("ref") and c["status"] in ("stored", "rejected") and s in self.devices.workers:
+                try:
+                    self.devices.call(s, self.devices.cameras[s].delete, _ref_from(c["ref"]))
+                except RuntimeError as exc:
+                    log.warning("shot %s: cannot delete the frame of %s from its card: %s", self.shot_id, s, exc)
+
+    # ------------------------------------------------------------------ after a crash
+    @classmethod
+    def resume(
+        cls,
+        staging: Staging,
+        devices: RigDevices,
+        store: ShootStore,
+        *,
+        calibration: Calibration,
+        events: EventBus | None = None,
+        clock: Callable[[], float] = time.time,
+        checkpoint: Callable[[str], None] | None = None,
+    ) -> ShotResult:
+        """Finish a shot a crash interrupted (see the module docstring); always ends in a terminal state."""
+        shot = cls(staging.shot_id, devices, store, calibration=calibration, events=events, clock=clock,
+                   checkpoint=checkpoint)
+        return shot._resume(staging)
+
+    def _resume(self, staging: Staging) -> ShotResult:
+        self.staging = staging
+        j = staging.journal
+        removed = staging.remove_temp_files()
+        if j.get("journal_error") or not j.get("history"):
+            j.clear()
+            j.update(shoot_id=self.shot_id, rig_id=self.config.rig_id, created_at=_iso(self._clock()),
+                     host=socket.gethostname(), calibration_ref=self.calibration.ref, trigger=None,
+                     cameras={e.serial: {"position": e.position, "bus": e.bus, "channel": e.trigger_channel,
+                                         "status": "pending"} for e in self._entries()},
+                     settings_differences={}, warnings={}, resumed=[], state="idle", history=self.machine.history_json())
+            return self._finish_unstored(S.FAILED, "interrupted while the shot was being created (no journal); nothing was taken")
+        self.machine = ShotStateMachine.from_history(self.shot_id, j["history"], clock=self._clock, on_change=self._on_state)
+        last = self.machine.state
+        j.setdefault("resumed", []).append({"at": _iso(self._clock()), "from": last.value, "temp_files_removed": removed})
+        committed = self.store.shoots_dir / self.shot_id
+        if committed.is_dir():  # killed after the commit rename, before the staging folder was dropped
+            self.store.finish_committed(staging)
+            self.staging = None
+            status = json_manifest_status(committed)
+            final = S.STORED if status == "complete" else S.INCOMPLETE
+            if not self.machine.terminal:
+                self.machine.advance(S.RESUMING, f"daemon restarted during {last.value}; the shoot was already committed")
+                self.machine.advance(final, "committed before the restart")
+            return ShotResult(self.shot_id, final, committed, status, self._missing_from(committed), "resumed after commit")
+        if last in TERMINAL_STATES:  # killed while moving a failed shot away
+            return self._finish_unstored(last, next((t.note for t in reversed(self.machine.history) if t.note), last.value))
+        trig = j.get("trigger") or {}
+        if last is S.IDLE:
+            return self._finish_unstored(S.FAILED, "interrupted before arming; nothing was taken")
+        self.machine.advance(S.RESUMING, f"daemon restarted during {last.value}"
+                             + (f"; removed {removed} partial file(s)" if removed else ""))
+        if last in (S.IDLE, S.ARMING) or trig.get("epoch") is None:
+            return self._finish_unstored(S.FAILED, f"interrupted during {last.value} before the trigger fired; nothing was taken")
+        cams = j["cameras"]
+        writer = self._ensure_writer()
+        for s, c in cams.items():
+            if c["status"] == "stored":
+                path = staging.shoot_dir / c["file"]
+                ok = path.is_file() and file_digest(path) == (c["bytes"], c["sha256"])
+                if ok:
+                    writer.add_image(position=c["position"], serial=s, data=path.read_bytes(), timestamp=c["timestamp"])
+                    self._received += 1
+                else:
+                    c.update(status="pending", error=None)
+            elif c["status"] == "failed" and not c.get("before_fire"):
+                c.update(status="pending", error=None)  # it may have delivered to its card after all
+        self.staging.save()  # type: ignore[union-attr]
+        pending = self._live()
+        for s in pending:
+            if s not in self.devices.usable:
+                self._fail_camera(s, "not available after the restart: " + (self.devices.open_errors.get(s) or "not opened"))
+        if self._live():
+            self.machine.advance(S.COLLECTING, f"fetching {len(self._live())} frame(s) again from the cards")
+            epoch = float(trig["epoch"])
+            frame_s = float(self.config.timeouts.frame_s)
+            jobs = {s: self._card_job(s, epoch, frame_s) for s in self._live()}
+            t = self.config.timeouts
+            self._collect(jobs, wait_deadline_s=float(t.download_s) + float(t.camera_open_s),
+                          what="no frame of this shot on the card")
+        return self._verify_and_store()
+
+    def _card_job(self, serial: str, epoch: float, frame_s: float) -> Callable[[], FrameRef | None]:
+        cam = self.devices.cameras[serial]
+        hint = self.journal["cameras"][serial].get("ref")
+
+        def pick() -> FrameRef | None:
+            frames = cam.list_frames()
+            if hint:
+                for f in frames:
+                    if f.folder == hint["folder"] and f.name == hint["name"]:
+                        return f
+            lo, hi = epoch - CARD_MATCH_SLACK_S, epoch + frame_s + CARD_MATCH_SLACK_S
+            cands = [f for f in frames if lo <= f.capture_time <= hi]
+            return min(cands, key=lambda f: f.capture_time) if cands else None
+
+        return pick
+
+
+def json_manifest_status(shoot: Path) -> str | None:
+    """The ``status`` of a shoot's manifest, None if unreadable."""
+    try:
+        return str(json.loads((shoot / MANIFEST_NAME).read_text(encoding="utf-8"))["status"])
+    except (OSError, ValueError, KeyError):
+        return None

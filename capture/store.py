@@ -1,0 +1,299 @@
+"""The shoot store: where shots are written, committed, and found again after a crash.
+
+Layout under ``config.store_dir``::
+
+    staging/<shot id>/journal.json      a shot in progress: its journal (rewritten atomically at each step)
+    staging/<shot id>/shoot/            the shoot folder being written (recon.shoot layout)
+    shoots/<shot id>/                   committed shoots: each passes recon.shoot.load_shoot
+    failed/<shot id>/journal.json       shots that stored nothing usable (or were aborted), kept with
+    failed/<shot id>/shoot/             whatever frames they got (a "failed" manifest says why)
+    pipeline.sqlite                     the pipeline queue (capture.queue)
+
+Why it is crash-safe: a file in the shoot folder is written to a temporary name, fsynced and renamed
+(recon.shoot's writer does that); the manifest is written last; the folder becomes a shoot only by one
+``rename(staging/<id>/shoot, shoots/<id>)`` (atomic on one file system; parent folders fsynced). So after
+``kill -9`` at any point, ``shoots/`` holds only whole shoots, and ``staging/`` holds a journal that says
+how far the shot got — :meth:`ShootStore.staged` returns them for the daemon to resume or fail. The
+journal is JSON: ``shoot_id``, ``state``, ``history``, ``trigger`` (epoch seconds of the fire, the fire
+report), and per camera (by serial) its ``status`` (``pending`` → ``stored`` | ``rejected`` | ``failed``),
+frame reference, size, SHA-256 and error.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import os
+import re
+import secrets
+import shutil
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from capture.errors import CaptureError
+from recon.shoot import MANIFEST_NAME
+
+__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError"]
+
+log = logging.getLogger(__name__)
+
+#: What a shot id looks like (it names folders and appears in URLs).
+SHOT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,95}$")
+JOURNAL = "journal.json"
+
+
+class StoreError(CaptureError, OSError):
+    """The store cannot do what was asked (a folder it needs is missing or taken)."""
+
+
+class ShotNotFound(CaptureError, LookupError):
+    """No stored, failed or staged shot has that id."""
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a rename or a new entry in ``path`` durable (directory fsync; a no-op where unsupported)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (readers see the old or the new file,
+    never a part); ``durable`` also fsyncs the file first, so it survives a power cut, not just a crash."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        if durable:
+            fh.flush()
+            os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_json(path: Path, data: Any, *, durable: bool = True) -> None:
+    atomic_write_bytes(path, (json.dumps(data, separators=(",", ":"), default=str) + "\n").encode("utf-8"), durable=durable)
+
+
+def check_shot_id(shot_id: str) -> str:
+    if not isinstance(shot_id, str) or not SHOT_ID.match(shot_id):
+        raise ShotNotFound(f"{shot_id!r} is not a shot id")
+    return shot_id
+
+
+class Staging:
+    """A shot in progress: ``root`` = ``staging/<id>``, ``shoot_dir`` the folder being written, ``journal`` its state.
+
+    :meth:`save` rewrites the journal atomically (temp file, fsync, rename); the shot calls it after each step.
+    """
+
+    def __init__(self, root: Path, journal: dict[str, Any]) -> None:
+        self.root = root
+        self.journal = journal
+
+    @property
+    def shot_id(self) -> str:
+        return str(self.journal["shoot_id"])
+
+    @property
+    def shoot_dir(self) -> Path:
+        return self.root / "shoot"
+
+    @property
+    def rejected_dir(self) -> Path:
+        return self.shoot_dir / "rejected"
+
+    def save(self, *, durable: bool = True) -> None:
+        """Rewrite the journal atomically; ``durable=False`` skips the fsync (per-frame progress: a frame the
+        journal lost after a power cut is still on disk and on its card, and is checked or fetched again)."""
+        self.journal["saved_at"] = time.time()
+        atomic_write_json(self.root / JOURNAL, self.journal, durable=durable)
+
+    def camera(self, serial: str) -> dict[str, Any]:
+        return self.journal["cameras"][serial]
+
+    def write_rejected(self, name: str, data: bytes) -> str:
+        """Keep a frame that failed verification under ``rejected/`` (never lost; not a shoot image)."""
+        self.rejected_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(self.rejected_dir / name, data)
+        return f"rejected/{name}"
+
+    def remove_temp_files(self) -> int:
+        """Delete temporary files a killed writer left behind (``.<name>.tmp<pid>``); returns how many."""
+        n = 0
+        if self.root.is_dir():
+            for p in self.root.rglob(".*.tmp*"):
+                if p.is_file():
+                    p.unlink()
+                    n += 1
+        return n
+
+
+class ShootStore:
+    """The store under ``root`` (see the module docstring)."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        for sub in ("staging", "shoots", "failed"):
+            (self.root / sub).mkdir(parents=True, exist_ok=True)
+
+    @property
+    def queue_path(self) -> Path:
+        return self.root / "pipeline.sqlite"
+
+    @property
+    def shoots_dir(self) -> Path:
+        return self.root / "shoots"
+
+    @property
+    def failed_dir(self) -> Path:
+        return self.root / "failed"
+
+    @property
+    def staging_dir(self) -> Path:
+        return self.root / "staging"
+
+    # ------------------------------------------------------------------ ids
+    def new_id(self, clock: Callable[[], float] = time.time) -> str:
+        """``YYYYMMDD-HHMMSS-xxxx`` (UTC; random suffix), unused in every part of the store."""
+        while True:
+            stamp = _dt.datetime.fromtimestamp(clock(), _dt.UTC).strftime("%Y%m%d-%H%M%S")
+            sid = f"{stamp}-{secrets.token_hex(2)}"
+            if not any((self.root / sub / sid).exists() for sub in ("staging", "shoots", "failed")):
+                return sid
+
+    # ------------------------------------------------------------------ writing
+    def begin(self, shot_id: str, journal: dict[str, Any]) -> Staging:
+        """Create ``staging/<id>`` with its first journal; the shoot folder is created by the writer."""
+        check_shot_id(shot_id)
+        root = self.staging_dir / shot_id
+        if root.exists() or (self.shoots_dir / shot_id).exists() or (self.failed_dir / shot_id).exists():
+            raise StoreError(f"shot {shot_id} already exists in {self.root}")
+        root.mkdir()
+        st = Staging(root, {**journal, "shoot_id": shot_id})
+        st.save()
+        fsync_dir(self.staging_dir)
+        return st
+
+    def commit(self, staging: Staging) -> Path:
+        """Present the staged shoot: one rename into ``shoots/``, then drop the staging folder."""
+        dest = self.shoots_dir / staging.shot_id
+        src = staging.shoot_dir
+        if not (src / MANIFEST_NAME).is_file():
+            raise StoreError(f"shot {staging.shot_id}: refusing to commit a shoot without {MANIFEST_NAME}")
+        if dest.exists():
+            raise StoreError(f"shot {staging.shot_id}: {dest} already exists")
+        for d in (src / "images", src / "calibration", src / "rejected", src):
+            if d.is_dir():
+                fsync_dir(d)
+        os.rename(src, dest)
+        fsync_dir(self.shoots_dir)
+        fsync_dir(staging.root)
+        self._drop_staging(staging)
+        return dest
+
+    def fail(self, staging: Staging) -> Path:
+        """Move a shot that stored nothing usable (journal and any frames) to ``failed/<id>``."""
+        dest = self.failed_dir / staging.shot_id
+        if dest.exists():
+            raise StoreError(f"shot {staging.shot_id}: {dest} already exists")
+        staging.remove_temp_files()
+        os.rename(staging.root, dest)
+        fsync_dir(self.failed_dir)
+        fsync_dir(self.staging_dir)
+        staging.root = dest
+        return dest
+
+    def _drop_staging(self, staging: Staging) -> None:
+        shutil.rmtree(staging.root, ignore_errors=True)
+        fsync_dir(self.staging_dir)
+
+    def finish_committed(self, staging: Staging) -> None:
+        """After a crash between the commit rename and the staging clean-up: drop the leftover staging folder."""
+        self._drop_staging(staging)
+
+    # ------------------------------------------------------------------ reading
+    def staged(self) -> list[Staging]:
+        """Shots left in ``staging/`` (after a crash), oldest first; unreadable journals get a stub journal."""
+        out = []
+        for root in sorted(p for p in self.staging_dir.iterdir() if p.is_dir()):
+            try:
+                journal = json.loads((root / JOURNAL).read_text(encoding="utf-8"))
+                if not isinstance(journal, dict) or journal.get("shoot_id") != root.name:
+                    raise ValueError("journal does not name this shot")
+            except (OSError, ValueError) as exc:
+                log.warning("staged shot %s has no readable journal (%s)", root.name, exc)
+                journal = {"shoot_id": root.name, "state": None, "history": [], "cameras": {}, "journal_error": str(exc)}
+            out.append(Staging(root, journal))
+        return out
+
+    def locate(self, shot_id: str) -> tuple[str, Path]:
+        """``("stored" | "failed" | "staging", shoot folder)`` of a shot; :class:`ShotNotFound` otherwise."""
+        check_shot_id(shot_id)
+        if (self.shoots_dir / shot_id).is_dir():
+            return "stored", self.shoots_dir / shot_id
+        if (self.failed_dir / shot_id).is_dir():
+            return "failed", self.failed_dir / shot_id / "shoot"
+        if (self.staging_dir / shot_id).is_dir():
+            return "staging", self.staging_dir / shot_id / "shoot"
+        raise ShotNotFound(f"no shot {shot_id} in {self.root}")
+
+    def journal(self, shot_id: str) -> dict[str, Any] | None:
+        """The journal of a failed or staged shot (committed shoots keep theirs in the manifest)."""
+        where, _ = self.locate(shot_id)
+        base = {"failed": self.failed_dir, "staging": self.staging_dir}.get(where)
+        if base is None:
+            return None
+        try:
+            return json.loads((base / shot_id / JOURNAL).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+    def manifest(self, shot_id: str) -> dict[str, Any] | None:
+        """The raw ``manifest.json`` of a shot (None while it is not written)."""
+        _, d = self.locate(shot_id)
+        try:
+            return json.loads((d / MANIFEST_NAME).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+    def safe_file(self, shot_id: str, relpath: str) -> Path:
+        """The file ``relpath`` inside shot ``shot_id``'s folder — never anything outside it.
+
+        Refused (:class:`ShotNotFound`): absolute paths, ``..`` or empty components, backslashes and NUL
+        bytes, and any path whose real location (symlinks resolved) is not inside the shoot's real folder.
+        """
+        _, root = self.locate(shot_id)
+        bad = (not relpath or "\x00" in relpath or "\\" in relpath or relpath.startswith("/")
+               or any(part in ("", ".", "..") for part in relpath.split("/")))
+        if bad:
+            raise ShotNotFound(f"shot {shot_id}: {relpath!r} is not a file path inside the shoot")
+        real_root = root.resolve()
+        target = (root / relpath).resolve()
+        if not target.is_relative_to(real_root) or target == real_root:
+            raise ShotNotFound(f"shot {shot_id}: {relpath!r} leads outside the shoot")
+        if not target.is_file():
+            raise ShotNotFound(f"shot {shot_id}: no file {relpath}")
+        return target
+
+    def iter_shots(self) -> Iterator[tuple[str, str, Path]]:
+        """``(shot id, where, shoot folder)`` of every shot, newest id first."""
+        rows = []
+        for where, base, inner in (("stored", self.shoots_dir, ""), ("failed", self.failed_dir, "shoot"),
+                                   ("staging", self.staging_dir, "shoot")):
+            for p in base.iterdir():
+                if p.is_dir() and SHOT_ID.match(p.name):
+                    rows.append((p.name, where, p / inner if inner else p))
+        rows.sort(key=lambda r: r[0], reverse=True)
+        yield from rows
+
+    def stored_ids(self) -> list[str]:
+        return sorted(p.name for p in self.shoots_dir.iterdir() if p.is_dir() and SHOT_ID.match(p.name))

@@ -1,0 +1,186 @@
+"""The HTTP API: open status endpoints, token roles (401/403), path traversal, starting shots, SSE events."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+from fastapi.testclient import TestClient
+
+from capture.api import create_app
+from rig.config import ApiConfig
+from rig.secrets import hash_secret
+
+BOOTH, CONSOLE = "booth-token-123", "console-token-456"
+API = ApiConfig(booth_token_hash=hash_secret(BOOTH), console_token_hash=hash_secret(CONSOLE))
+
+
+def _auth(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+@pytest.fixture
+def api(make_daemon):
+    d, rig = make_daemon(4, api=API)
+    with TestClient(create_app(d)) as client:
+        yield client, d, rig
+
+
+def _wait_shot(client: TestClient, sid: str) -> dict:
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        info = client.get(f"/api/shots/{sid}").json()
+        if info.get("capture", {}).get("state") in ("stored", "incomplete", "failed", "aborted") and info["where"] != "staging":
+            return info
+        time.sleep(0.05)
+    raise AssertionError(f"shot {sid} did not end")
+
+
+def test_status_endpoints_are_open(api) -> None:
+    client, _d, _rig = api
+    h = client.get("/api/health").json()
+    assert h["ok"] is True and h["rig_id"] == "test-rig" and h["busy"] is None
+    r = client.get("/api/rig").json()
+    assert [c["position"] for c in r["cameras"]] == [1, 2, 3, 4]
+    c0 = r["cameras"][0]
+    assert {"serial", "position", "bus", "connection", "battery_pct", "free_shots", "settings", "settings_differences",
+            "last_error"} <= set(c0)
+    assert c0["connection"] == "ready" and c0["battery_pct"] == 80
+    assert client.get("/api/shots").json() == {"shots": []}
+    assert client.get("/api/pipeline").json()["summary"]["counts"]["queued"] == 0
+
+
+def test_control_endpoints_need_a_token_and_the_right_role(api) -> None:
+    client, _d, rig = api
+    for method, url in (("post", "/api/shots"), ("post", "/api/trigger-test"), ("post", "/api/abort"),
+                        ("post", "/api/shots/20260101-000000-abcd/pipeline")):
+        r = client.request(method, url)
+        assert r.status_code == 401 and "Bearer" in r.json()["error"] and r.headers["www-authenticate"].startswith("Bearer")
+        assert client.request(method, url, headers=_auth("wrong")).status_code == 401
+        assert client.request(method, url, headers={"Authorization": "Basic abc"}).status_code == 401
+    for url in ("/api/trigger-test", "/api/abort", "/api/shots/20260101-000000-abcd/pipeline"):
+        r = client.post(url, headers=_auth(BOOTH), json={"all": True})
+        assert r.status_code == 403 and "booth token may not" in r.json()["error"]
+    assert rig.trigger.fired == []
+    r = client.post("/api/trigger-test", headers=_auth(CONSOLE), json={"channel": 2})
+    assert r.status_code == 200 and r.json()["channels"] == [2] and r.json()["spread_ms"] == 0.0
+    r = client.post("/api/trigger-test", headers=_auth(CONSOLE), json={"all": True})
+    assert r.json()["channels"] == [0, 1, 2, 3] and r.json()["spread_ms"] >= 0
+    assert client.post("/api/trigger-test", headers=_auth(CONSOLE), json={"channel": 99}).status_code == 422
+    assert client.post("/api/trigger-test", headers=_auth(CONSOLE), json={}).status_code == 422
+
+
+def test_booth_token_starts_a_shot_and_the_shot_is_served(api, tmp_path: Path) -> None:
+    client, d, _rig = api
+    r = client.post("/api/shots", headers=_auth(BOOTH))
+    assert r.status_code == 202
+    sid = r.json()["id"]
+    assert isinstance(r.json()["event_id"], int)
+    info = _wait_shot(client, sid)
+    assert info["where"] == "stored" and info["manifest"]["status"] == "complete"
+    assert info["capture"]["state"] == "stored" and "images/pos01_SNT0001.jpg" in info["files"]
+    assert client.get("/api/shots").json()["shots"][0]["id"] == sid
+    img = client.get(f"/api/shots/{sid}/files/images/pos01_SNT0001.jpg")
+    assert img.status_code == 200 and img.headers["content-type"] == "image/jpeg" and img.content[:2] == b"\xff\xd8"
+    assert client.get(f"/api/shots/{sid}/files/manifest.json").json()["shoot_id"] == sid
+    # nothing outside the shoot
+    secret = tmp_path / "secret.txt"
+    secret.write_text("top secret")
+    os.symlink(secret, d.store.shoots_dir / sid / "images" / "evil.jpg")
+    for bad in ("../../../secret.txt", "..%2F..%2Fsecret.txt", "images/%2e%2e/%2e%2e/manifest.json", "%2Fetc%2Fpasswd",
+                "images/evil.jpg", "images/nope.jpg"):
+        r = client.get(f"/api/shots/{sid}/files/{bad}")
+        assert r.status_code == 404, bad
+        assert "top secret" not in r.text and "error" in r.json()
+    assert client.get("/api/shots/..%2F..%2Fetc/files/passwd").status_code == 404
+    assert client.get("/api/shots/no-such-shot").status_code == 404
+    # pipeline re-run needs the console token
+    assert d.queue.wait_idle(10)
+    r = client.post(f"/api/shots/{sid}/pipeline", headers=_auth(CONSOLE), json={"stage": "stereo"})
+    assert r.status_code == 202 and r.json()["stage"] == "stereo"
+    assert d.queue.wait_idle(10)
+    jobs = client.get(f"/api/shots/{sid}").json()["pipeline"]
+    assert [j["stage"] for j in jobs] == ["stereo", None] and all(j["state"] == "done" for j in jobs)
+
+
+def test_a_second_shot_while_busy_is_409(make_daemon) -> None:
+    d, _rig = make_daemon(3, api=API, faults={2: "late"}, late_s=0.8)
+    with TestClient(create_app(d)) as client:
+        first = client.post("/api/shots", headers=_auth(CONSOLE))
+        second = client.post("/api/shots", headers=_auth(BOOTH))
+        assert first.status_code == 202 and second.status_code == 409
+        assert first.json()["id"] in second.json()["error"]
+        d.wait(first.json()["id"], 20)
+
+
+def _serve(app):
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="off"))
+    t = threading.Thread(target=server.run, daemon=True)
+    t.start()
+    deadline = time.monotonic() + 10
+    while not server.started:
+        assert time.monotonic() < deadline, "server did not start"
+        time.sleep(0.02)
+    port = server.servers[0].sockets[0].getsockname()[1]
+    return server, t, f"http://127.0.0.1:{port}"
+
+
+def _read_events(resp, until_kind: str, limit_s: float = 20.0) -> tuple[list[dict], list[str]]:
+    events, comments, cur = [], [], {}
+    deadline = time.monotonic() + limit_s
+    for line in resp.iter_lines():
+        assert time.monotonic() < deadline
+        if line.startswith(":"):
+            comments.append(line)
+        elif line == "":
+            if "event" in cur:
+                events.append(cur)
+                if cur["event"] == until_kind:
+                    return events, comments
+            cur = {}
+        else:
+            k, _, v = line.partition(": ")
+            cur[k] = json.loads(v) if k == "data" else (int(v) if k == "id" else v)
+    return events, comments
+
+
+@pytest.mark.hwsim
+def test_sse_stream_delivers_a_shot_and_resumes_with_last_event_id(make_daemon) -> None:
+    d, _rig = make_daemon(3, api=API)
+    server, thread, base = _serve(create_app(d, keepalive_s=0.2))
+    try:
+        with httpx.Client(base_url=base, timeout=10) as http:
+            with http.stream("GET", "/api/events") as resp:
+                assert resp.headers["content-type"].startswith("text/event-stream")
+                sid = http.post("/api/shots", headers=_auth(BOOTH)).json()["id"]
+                events, _ = _read_events(resp, "stored")
+            kinds = [e["event"] for e in events]
+            assert kinds.count("frame") == 3 and kinds[-1] == "stored" and "verify" in kinds
+            assert [e["data"]["state"] for e in events if e["event"] == "state" and e["data"].get("shot") == sid] == [
+                "arming", "firing", "collecting", "verifying", "storing", "stored"]
+            assert [e["data"]["received"] for e in events if e["event"] == "frame"] == [1, 2, 3]
+            ids = [e["id"] for e in events]
+            assert ids == sorted(ids) and len(set(ids)) == len(ids)
+            # reconnect after the 3rd event: exactly the rest comes again, then keep-alive comments
+            with http.stream("GET", "/api/events", headers={"Last-Event-ID": str(ids[2])}) as resp:
+                again, _ = _read_events(resp, "stored")
+            assert [e["id"] for e in again][: len(ids) - 3] == ids[3:]
+            with http.stream("GET", f"/api/events?last_event_id={d.events.last_id}") as resp:
+                comments = []
+                for line in resp.iter_lines():
+                    if line.startswith(":"):
+                        comments.append(line)
+                    if comments.count(": keep-alive") >= 2:
+                        break
+            assert ": keep-alive" in comments
+    finally:
+        d.events.close()
+        server.should_exit = True
+        thread.join(10)
+    assert not thread.is_alive()

@@ -1,0 +1,179 @@
+"""The capture commands: rig check/status/test-trigger, replay (faults, --pipeline), daemon --mock + shoot."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import httpx
+import pytest
+
+from recon.shoot import load_shoot
+from tests.capture.fakes import write_recorded_shoot
+from ui.cli import main
+from ui.wiring import PipelineUnavailable, build_pipeline, mock_config_toml
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def recorded(tmp_path: Path) -> Path:
+    return write_recorded_shoot(tmp_path / "recorded", 5)
+
+
+@pytest.fixture
+def rig_toml(recorded: Path, tmp_path: Path) -> Path:
+    p = tmp_path / "rig.toml"
+    p.write_text(mock_config_toml(recorded, tmp_path / "store"))
+    return p
+
+
+def test_rig_check_lists_every_problem(tmp_path: Path, rig_toml: Path, capsys) -> None:
+    assert main(["rig", "check", "--config", str(rig_toml)]) == 0
+    assert "ok: rig mock-recorded-rig, 5 cameras" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    text = rig_toml.read_text().replace("pulse_ms = 50.0", "pulse_ms = 0").replace("[[camera]]", "[[camera]]\nlens = 3", 1)
+    bad.write_text(text)
+    assert main(["rig", "check", "--config", str(bad)]) == 2
+    out = capsys.readouterr().out
+    assert "2 problem(s)" in out and "trigger.pulse_ms: must be in (0, 1000], got 0" in out
+    assert "camera[0].lens: unknown key" in out
+    # beyond the schema: the calibration must cover every camera
+    (Path(text.split('calibration = "')[1].split('"')[0]) / "images.txt").write_text("# empty\n")
+    assert main(["rig", "check", "--config", str(rig_toml)]) == 2
+    assert "store.calibration: no image for camera position(s) 1, 2, 3, 4, 5" in capsys.readouterr().out
+    assert main(["rig", "check", "--config", str(tmp_path / "missing.toml")]) == 2
+    assert "cannot read" in capsys.readouterr().out
+
+
+def test_rig_status_and_test_trigger(rig_toml: Path, capsys) -> None:
+    assert main(["rig", "status", "--config", str(rig_toml)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 6 and lines[0].startswith("ok   trigger") and all(ln.startswith("ok   camera") for ln in lines[1:])
+    assert main(["rig", "status", "--config", str(rig_toml), "--fault", "battery-low:2", "--fault", "missing:4"]) == 2
+    cap = capsys.readouterr()
+    assert "FAIL camera 2 (SNR0002) [battery]: battery 5 %" in cap.out
+    err = cap.err.strip().splitlines()[-1]
+    assert err.startswith("hairbooth: error: ") and "camera 2 (SNR0002): battery 5 %" in err
+    assert "camera 4 (SNR0004): not on" in err
+    assert main(["rig", "test-trigger", "--config", str(rig_toml), "--channel", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip())["channels"] == [2]
+    assert main(["rig", "test-trigger", "--config", str(rig_toml), "--all"]) == 0
+    assert "fired 5 channel(s)" in capsys.readouterr().out
+    assert main(["rig", "test-trigger", "--config", str(rig_toml), "--channel", "40"]) == 2
+    assert "no camera is wired to trigger channel 40" in capsys.readouterr().err
+
+
+def test_replay_with_faults_prints_the_stored_folder_last(recorded: Path, tmp_path: Path, capsys) -> None:
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "drop:2", "--fault", "corrupt:SNR0004"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    folder = Path(out[-1])
+    assert folder.parent == tmp_path / "s" / "shoots"
+    shoot = load_shoot(folder)
+    assert shoot.manifest.status == "partial" and {c.position for c in shoot.manifest.ok_cameras} == {1, 3, 5}
+    assert any("camera 2 (SNR0002): disconnected" in ln for ln in out) and any("camera 4 (SNR0004)" in ln for ln in out)
+    assert (folder / "rejected" / "pos04_SNR0004.jpg").is_file()
+
+
+def test_replay_where_nothing_is_stored_exits_1(recorded: Path, tmp_path: Path, capsys) -> None:
+    faults = [a for p in range(1, 6) for a in ("--fault", f"no-frame:{p}")]
+    store = tmp_path / "s"
+    code = main(["replay", str(recorded), "--store", str(store), *faults])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert code == 1 and "failed" in out[0] and Path(out[-1]).parent.parent == store / "failed"
+
+
+def test_replay_with_pipeline_runs_it(recorded: Path, tmp_path: Path, capsys, monkeypatch) -> None:
+    calls = []
+
+    def fake_build_pipeline(config=None):
+        def pipeline(shoot_dir, progress, *, force=()):
+            calls.append(shoot_dir)
+            progress("recon", 1.0, "done")
+            return {"ok": True}
+
+        return pipeline
+
+    monkeypatch.setattr("ui.wiring.build_pipeline", fake_build_pipeline)
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--pipeline"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert calls == [Path(out[-1])] and any(ln.startswith("pipeline: done") for ln in out)
+
+
+def test_user_errors_are_one_line(recorded: Path, tmp_path: Path, capsys) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for argv in (["replay", str(empty), "--store", str(tmp_path / "s")],
+                 ["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "explode:3"],
+                 ["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "drop:99"],
+                 ["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "box-no-ack:A"],
+                 ["shoot", "--url", "http://127.0.0.1:9", "--token", "x"]):
+        code = main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2, argv
+        assert err and err[-1].startswith("hairbooth: error: ") and "Traceback" not in "\n".join(err), (argv, err)
+
+
+def test_build_pipeline_without_and_with_recon_pipeline(monkeypatch, tmp_path: Path) -> None:
+    monkeypatch.setitem(sys.modules, "recon.pipeline", None)  # "not installed"
+    p = build_pipeline()
+    with pytest.raises(PipelineUnavailable, match="pipeline not available"):
+        p(tmp_path, lambda *a: None)
+    seen = {}
+
+    def run_shoot(shoot_dir, *, progress=None, force=()):
+        progress("stereo", 3, 4)
+        seen.update(dir=shoot_dir, force=force)
+        return {"stages": ["stereo"]}
+
+    monkeypatch.setitem(sys.modules, "recon.pipeline", types.SimpleNamespace(run_shoot=run_shoot))
+    got = []
+    p = build_pipeline()
+    assert p(tmp_path, lambda *a: got.append(a), force=("stereo",)) == {"stages": ["stereo"]}
+    assert seen == {"dir": tmp_path, "force": ("stereo",)} and got == [("stereo", 0.75, "")]
+
+
+@pytest.mark.slow
+@pytest.mark.hwsim
+def test_daemon_mock_and_the_shoot_button(recorded: Path, tmp_path: Path, capsys) -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "ui.cli", "daemon", "--mock", str(recorded), "--store",
+                             str(tmp_path / "store"), "--port", "0"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    try:
+        lines = []
+        deadline = time.monotonic() + 30
+        while not any(ln.startswith("  console token:") for ln in lines):
+            assert time.monotonic() < deadline and proc.poll() is None, lines
+            lines.append(proc.stdout.readline().rstrip("\n"))
+        base = lines[0].split(": ")[-1]
+        assert base.startswith("http://127.0.0.1:")
+        tokens = {ln.split(":")[0].strip(): ln.split(": ")[-1].strip() for ln in lines if "token:" in ln}
+        assert any(ln.strip().startswith("booth:") for ln in lines) and any(ln.strip().startswith("console:") for ln in lines)
+        pages = [ln.strip() for ln in lines if ln.strip().startswith(("booth:", "console:"))]
+        urls = {ln.split(":")[0]: ln.split(": ", 1)[-1].strip() for ln in pages}
+        booth = httpx.get(urls["booth"], timeout=10)
+        assert booth.status_code == 200 and 'data-testid="shoot-button"' in booth.text
+        console = httpx.get(urls["console"], timeout=10)  # no session: the login form, not the console
+        assert console.status_code in (200, 401) and 'data-testid="login-form"' in console.text
+        assert main(["shoot", "--url", base, "--token", tokens["booth token"]]) == 0
+        cap = capsys.readouterr()
+        folder = Path(cap.out.strip().splitlines()[-1])
+        assert folder.parent == tmp_path / "store" / "shoots" and load_shoot(folder).manifest.status == "complete"
+        assert "frame 5/5" in cap.err
+        assert main(["shoot", "--url", base, "--token", "not-a-token"]) == 2
+        assert "invalid token" in capsys.readouterr().err
+    finally:
+        proc.send_signal(signal.SIGTERM)  # what systemd sends: a clean stop (devices closed), exit status 0
+        try:
+            rest, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rest, _ = proc.communicate()
+    assert proc.returncode == 0 and rest.strip().endswith("hairbooth daemon stopped")

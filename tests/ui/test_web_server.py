@@ -1,0 +1,558 @@
+"""The booth/console web server (ui.web): pages and local assets, sessions, CSRF, roles, console login and its
+rate limit, the /web endpoints over a daemon on the fake card rig, and the shoot-folder helpers.
+
+The daemon here is the real one (``capture.daemon.Daemon``) over the capture tests' fake cameras; its pipeline
+callable writes a tiny hairstyle and previews into ``SHOOT/hair`` and ``SHOOT/recon`` the way the real pipeline
+lays them out, so the result, summary and export endpoints have something real to find.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from capture.daemon import Daemon
+from capture.devices import RigDevices
+from capture.events import EventBus
+from capture.queue import PipelineQueue
+from capture.store import ShootStore
+from hairfit.cloud import OrientedCloud, write_cloud
+from hairfit.formats import read_strands, write_strands
+from hairfit.strands import StrandSet
+from recon.colmap_model import Camera as ColmapCamera
+from recon.colmap_model import ColmapModel, Image, Point3D, qvec_to_rotmat, read_model, write_model
+from recon.pipeline import STAGES
+from recon.shoot import image_name, load_shoot
+from rig.config import ApiConfig
+from rig.secrets import hash_secret
+from tests.capture.fakes import FakeRig, rig_config
+from ui.web.control import stages_of, wire_devices
+from ui.web.results import find_outputs, frontal_camera, read_decision, record_decision, viewing_directions
+from ui.web.server import create_web_app
+from ui.web.sessions import LoginLimiter, SessionStore
+
+PASSWORD, CONSOLE_TOKEN, BOOTH_TOKEN = "correct horse battery", "console-token-xyz", "booth-token-abc"
+API = ApiConfig(booth_token_hash=hash_secret(BOOTH_TOKEN), console_token_hash=hash_secret(CONSOLE_TOKEN),
+                console_password_hash=hash_secret(PASSWORD))
+FRONTAL = 3  # the fake rig's camera that looks along -z (the others look along +z, at the back of the head)
+
+
+def tiny_pipeline(shoot_dir: Path, progress: Callable[..., None], **kw: Any) -> dict[str, Any]:
+    """Stands in for recon.pipeline.run_shoot (minutes of work): progress through its stages, then a 3-strand
+    hairstyle (hair/hair.{hair,ply,data}), cover strands, a fit preview and an oriented cloud where it writes them."""
+    for stage in STAGES:
+        progress(stage, 0.5)
+        progress(stage, 1.0)
+    pts = np.concatenate([np.stack([np.full(5, 10.0 * s), 80.0 - 20.0 * np.arange(5), np.full(5, 5.0)], axis=1)
+                          for s in range(3)])
+    strands = StrandSet.from_counts(pts.astype(np.float32), [5, 5, 5])
+    (shoot_dir / "hair").mkdir(exist_ok=True)
+    (shoot_dir / "recon").mkdir(exist_ok=True)
+    for ext in (".hair", ".ply", ".data"):
+        write_strands(shoot_dir / "hair" / f"hair{ext}", strands)
+    write_strands(shoot_dir / "hair" / "cover.hair", strands)
+    cv2.imwrite(str(shoot_dir / "hair" / "preview.png"), np.full((20, 30, 3), 200, np.uint8))
+    cloud = OrientedCloud(pts.astype(np.float32), np.tile(np.float32([0, -1, 0]), (len(pts), 1)))
+    write_cloud(shoot_dir / "recon" / "cloud.ply", cloud)
+    return {"stages": list(STAGES), "force": list(kw.get("force", ()))}
+
+
+def _frontal_calibration(config: Any) -> None:
+    """Rewrite the fake rig's calibration so that camera FRONTAL stands at +z looking along -z (180° about y)."""
+    model = read_model(config.calibration_dir)
+    im = model.image_by_name(image_name(FRONTAL, f"SNT{FRONTAL:04d}"))
+    im.qvec = np.array([0.0, 0.0, 1.0, 0.0])
+    im.tvec = np.array([0.0, 0.0, 1000.0])
+    write_model(config.calibration_dir, model)
+
+
+@pytest.fixture
+def booth(tmp_path: Path) -> Iterator[Callable[..., tuple[TestClient, Daemon, FakeRig]]]:
+    """``make(n, faults=..., late_s=...)`` -> (client, daemon, fake rig) over a started daemon; all stopped after."""
+    made: list[tuple[TestClient, Daemon]] = []
+
+    def make(n: int = 4, *, faults: dict[int, str] | None = None, late_s: float = 3.0, limiter: LoginLimiter | None = None,
+             calibrate: Callable[..., Any] | None = None) -> tuple[TestClient, Daemon, FakeRig]:
+        config = rig_config(tmp_path, n, api=API)
+        _frontal_calibration(config)
+        rig = FakeRig(config, tmp_path / "cards", faults=faults, late_s=late_s)
+        store = ShootStore(config.store_dir)
+        events = EventBus()
+        daemon = Daemon(config, RigDevices(config, rig.trigger, rig.cameras), store,
+                        PipelineQueue(store.queue_path, tiny_pipeline, events=events), events).start()
+        app = create_web_app(daemon, config, limiter=limiter, calibrate=calibrate)
+        client = TestClient(app)
+        made.append((client, daemon))
+        return client, daemon, rig
+
+    yield make
+    for client, daemon in made:
+        client.close()
+        daemon.stop()
+
+
+def _csrf(client: TestClient) -> dict[str, str]:
+    return {"X-CSRF-Token": client.cookies["hb_csrf"]}
+
+
+def _console(client: TestClient) -> TestClient:
+    """Log ``client`` in to the console with the password."""
+    page = client.get("/console")
+    token = re.search(r'name="csrf" value="([^"]+)"', page.text).group(1)
+    r = client.post("/console/login", data={"password": PASSWORD, "csrf": token}, follow_redirects=False)
+    assert r.status_code == 303 and r.headers["location"] == "/console"
+    return client
+
+
+def _shoot(client: TestClient, daemon: Daemon) -> str:
+    r = client.post("/web/shots", headers=_csrf(client))
+    assert r.status_code == 202, r.text
+    sid = r.json()["id"]
+    daemon.wait(sid, 20)
+    assert daemon.queue.wait_idle(20)
+    return sid
+
+
+# ---------------------------------------------------------------------------------------------- pages
+def test_booth_page_gives_a_booth_session_and_serves_every_asset_itself(booth) -> None:
+    client, _, _ = booth()
+    r = client.get("/")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert "script-src 'self'" in r.headers["content-security-policy"] and r.headers["x-frame-options"] == "DENY"
+    cookies = r.headers.get_list("set-cookie")
+    session = next(c for c in cookies if c.startswith("hb_session="))
+    csrf = next(c for c in cookies if c.startswith("hb_csrf="))
+    assert "HttpOnly" in session and "SameSite=strict" in session.replace("Strict", "strict")
+    assert "HttpOnly" not in csrf and "SameSite=strict" in csrf.replace("Strict", "strict")
+    assert app_sessions(client).count("booth") == 1
+    # no CDN: every script, style and image of both pages is served from this origin
+    for page in (r.text, _console(TestClient(client.app)).get("/console").text):
+        refs = re.findall(r'(?:src|href)="([^"]+)"', page)
+        assert refs and all(u.startswith(("/static/", "data:", "/console")) for u in refs), refs
+    css = client.get("/static/style.css")
+    assert css.status_code == 200 and css.headers["content-type"].startswith("text/css")
+    bundle = Path(__file__).resolve().parents[2] / "ui" / "web" / "static" / "dist" / "booth.js"
+    if bundle.is_file():
+        js = client.get("/static/dist/booth.js")
+        assert js.status_code == 200 and js.headers["content-type"].startswith("text/javascript")
+        assert re.search(r"""(?:from|import)\s*\(?\s*["']https?://""", js.text) is None  # three.js is bundled, not fetched
+        assert 'data-bundle="missing"' not in r.text
+    else:  # not built (`make .make/web`): the page says so instead of showing a dead button
+        assert 'data-testid="bundle-missing"' in r.text
+    for bad in ("/static/booth.html", "/static/login.html", "/static/../server.py", "/static/%2e%2e/server.py",
+                "/static/nope.css"):
+        assert client.get(bad).status_code == 404, bad
+    assert client.get("/booth").status_code == 200  # the URL `hairbooth daemon` prints
+
+
+def test_a_page_whose_script_is_not_built_says_so(booth, tmp_path: Path) -> None:
+    import shutil
+
+    from ui.web.server import STATIC_DIR
+
+    _, daemon, _ = booth()
+    bare = tmp_path / "static"
+    bare.mkdir()
+    for name in ("booth.html", "console.html", "login.html", "style.css"):
+        shutil.copy(STATIC_DIR / name, bare / name)
+    page = TestClient(create_web_app(daemon, daemon.config, static_dir=bare)).get("/")
+    assert page.status_code == 200 and 'data-testid="bundle-missing"' in page.text and "make .make/web" in page.text
+
+
+def app_sessions(client: TestClient) -> SessionStore:
+    return client.app.state.web_sessions
+
+
+def test_web_calls_need_a_session_the_csrf_token_and_the_right_role(booth) -> None:
+    client, _, rig = booth()
+    anon = TestClient(client.app)
+    assert anon.post("/web/shots").status_code == 401
+    assert anon.get("/web/rig").status_code == 401 and "log in" in anon.get("/web/rig").json()["error"]
+    client.get("/")
+    for headers in ({}, {"X-CSRF-Token": "forged"}):
+        r = client.post("/web/shots", headers=headers)
+        assert r.status_code == 403 and "CSRF" in r.json()["error"]
+    r = client.post("/web/shots", headers={**_csrf(client), "Origin": "http://evil.example"})
+    assert r.status_code == 403 and "another origin" in r.json()["error"]
+    assert rig.trigger.fired == []
+    # the booth page may shoot, but nothing of the console
+    for method, url in (("get", "/web/rig"), ("get", "/web/shots"), ("get", "/web/wire-log"), ("get", "/web/faults"),
+                        ("get", "/web/calibration"), ("post", "/web/trigger-test"), ("post", "/web/calibration"),
+                        ("post", "/web/abort"), ("get", "/web/shots/20260101-000000-abcd/summary")):
+        r = client.request(method, url, headers=_csrf(client), json={"all": True})
+        assert r.status_code == 403 and "booth page may not" in r.json()["error"], url
+    assert rig.trigger.fired == []
+    # a guest session (the login page) may do nothing at all
+    guest = TestClient(client.app)
+    guest.get("/console")
+    assert guest.post("/web/shots", headers=_csrf(guest)).status_code == 401
+
+
+def test_console_login_rotates_the_session_and_logout_ends_it(booth) -> None:
+    client, _, _ = booth()
+    page = client.get("/console")
+    assert page.status_code == 200 and 'data-testid="login-form"' in page.text and "{{" not in page.text
+    token = re.search(r'name="csrf" value="([^"]+)"', page.text).group(1)
+    assert token == client.cookies["hb_csrf"]
+    before = client.cookies["hb_session"]
+    r = client.post("/console/login", data={"password": "wrong", "csrf": token}, follow_redirects=False)
+    assert r.status_code == 401 and "Wrong password or console token." in r.text
+    r = client.post("/console/login", data={"password": PASSWORD}, follow_redirects=False)
+    assert r.status_code == 403 and "expired" in r.text  # no CSRF field
+    r = client.post("/console/login", data={"password": PASSWORD, "csrf": token}, follow_redirects=False)
+    assert r.status_code == 303
+    assert client.cookies["hb_session"] != before and client.cookies["hb_csrf"] != token  # no session fixation
+    assert app_sessions(client).get(before) is None
+    console = client.get("/console")
+    assert 'data-testid="camera-grid"' in console.text and client.get("/web/rig").status_code == 200
+    big = client.post("/console/login", content=b"password=" + b"x" * 9000,
+                      headers={"content-type": "application/x-www-form-urlencoded"}, follow_redirects=False)
+    assert big.status_code == 413
+    # the console token logs in as well; the booth token does not
+    other = TestClient(client.app)
+    tok = re.search(r'name="csrf" value="([^"]+)"', other.get("/console").text).group(1)
+    assert other.post("/console/login", data={"password": BOOTH_TOKEN, "csrf": tok}, follow_redirects=False).status_code == 401
+    assert other.post("/console/login", data={"password": CONSOLE_TOKEN, "csrf": tok}, follow_redirects=False).status_code == 303
+    # logout needs the CSRF token, then the session is gone
+    assert client.post("/console/logout").status_code == 403
+    r = client.post("/console/logout", headers=_csrf(client))
+    assert r.status_code == 200 and r.json() == {"logged_out": True}
+    assert client.get("/web/rig").status_code == 401
+    assert 'data-testid="login-form"' in client.get("/console").text
+
+
+def test_failed_logins_are_rate_limited_per_client(booth) -> None:
+    client, _, _ = booth(limiter=LoginLimiter(max_failures=3, window_s=60.0, lockout_s=30.0))
+    token = re.search(r'name="csrf" value="([^"]+)"', client.get("/console").text).group(1)
+    for _ in range(3):
+        assert client.post("/console/login", data={"password": "guess", "csrf": token}, follow_redirects=False).status_code == 401
+    r = client.post("/console/login", data={"password": PASSWORD, "csrf": token}, follow_redirects=False)
+    assert r.status_code == 429 and int(r.headers["retry-after"]) >= 29 and "Too many failed attempts" in r.text
+
+
+def test_login_limiter_locks_out_doubles_and_clears() -> None:
+    now = [1000.0]
+    lim = LoginLimiter(max_failures=2, window_s=60.0, lockout_s=10.0, max_lockout_s=35.0, global_max_failures=100,
+                       clock=lambda: now[0])
+    assert lim.wait_s("a") == 0.0
+    lim.failure("a")
+    assert lim.wait_s("a") == 0.0
+    lim.failure("a")
+    assert lim.wait_s("a") == pytest.approx(10.0) and lim.wait_s("b") == 0.0
+    now[0] += 10.5
+    assert lim.wait_s("a") == 0.0
+    lim.failure("a")  # one more after the lockout: twice as long
+    assert lim.wait_s("a") == pytest.approx(20.0)
+    lim.failure("a")
+    lim.failure("a")
+    assert lim.wait_s("a") == pytest.approx(35.0)  # capped
+    lim.success("a")
+    assert lim.wait_s("a") == 0.0
+    # many clients together: everyone waits until the window has passed
+    spread = LoginLimiter(max_failures=5, window_s=60.0, global_max_failures=4, clock=lambda: now[0])
+    for k in range(4):
+        spread.failure(f"10.0.0.{k}")
+    assert spread.wait_s("10.0.0.99") == pytest.approx(60.0)
+    now[0] += 61.0
+    assert spread.wait_s("10.0.0.99") == 0.0
+
+
+def test_session_store_expires_evicts_guests_first_and_replaces() -> None:
+    now = [0.0]
+    store = SessionStore(idle_s={"booth": 10.0, "console": 20.0, "guest": 5.0}, max_sessions=3, clock=lambda: now[0])
+    c = store.create("console")
+    b = store.create("booth")
+    g = store.create("guest")
+    assert store.create("booth") and store.get(g.id) is None and store.get(c.id) is c  # the guest went first
+    now[0] = 11.0
+    assert store.get(b.id) is None and store.get(c.id) is c
+    new = store.replace(c, "console")
+    assert new.id != c.id and new.csrf != c.csrf and store.get(c.id) is None and store.get(new.id) is new
+    assert new.csrf_ok(new.csrf) and not new.csrf_ok(c.csrf) and not new.csrf_ok("")
+    with pytest.raises(ValueError, match="unknown session role"):
+        store.create("admin")
+
+
+# ---------------------------------------------------------------------------------------------- booth flow
+def test_booth_shot_result_files_and_decision(booth) -> None:
+    client, daemon, _ = booth()
+    client.get("/")
+    sid = _shoot(client, daemon)
+    r = client.get(f"/web/shots/{sid}/result")
+    assert r.status_code == 200, r.text
+    res = r.json()
+    assert res["hair"] == f"/web/shots/{sid}/files/hair/hair.hair"
+    assert res["reference"] == f"/web/shots/{sid}/files/images/{image_name(FRONTAL, f'SNT{FRONTAL:04d}')}"
+    assert res["reference_camera"] == FRONTAL and res["missing"] == [] and res["decision"] is None
+    hair = client.get(res["hair"])
+    assert hair.status_code == 200 and hair.content[:4] == b"HAIR"
+    assert client.get(res["reference"]).content[:2] == b"\xff\xd8"
+    # the booth may load its result and nothing else of the shoot
+    for other in ("manifest.json", "hair/hair.ply", f"images/{image_name(1, 'SNT0001')}"):
+        assert client.get(f"/web/shots/{sid}/files/{other}").status_code == 403, other
+    # another booth page does not see this shot
+    stranger = TestClient(client.app)
+    stranger.get("/")
+    assert stranger.get(f"/web/shots/{sid}/result").status_code == 403
+    # the decision lands in booth.json beside the manifest; the shoot itself is untouched and still validates
+    folder = daemon.store.shoots_dir / sid
+    manifest_before = (folder / "manifest.json").read_bytes()
+    assert client.post(f"/web/shots/{sid}/decision", json={"keep": "yes"}, headers=_csrf(client)).status_code == 422
+    r = client.post(f"/web/shots/{sid}/decision", json={"keep": True}, headers=_csrf(client))
+    assert r.status_code == 200 and r.json()["keep"] is True
+    r = client.post(f"/web/shots/{sid}/decision", json={"keep": False}, headers=_csrf(client))
+    rec = json.loads((folder / "booth.json").read_text())
+    assert rec["keep"] is False and [h["keep"] for h in rec["history"]] == [True, False] and rec["by"] == "booth"
+    assert (folder / "manifest.json").read_bytes() == manifest_before
+    load_shoot(folder)
+    assert not list(folder.glob(".*tmp*"))
+
+
+def test_result_is_404_until_the_hair_exists_and_a_second_shot_is_409(booth) -> None:
+    client, daemon, _ = booth(3, faults={2: "late"}, late_s=0.8)
+    client.get("/")
+    first = client.post("/web/shots", headers=_csrf(client))
+    second = client.post("/web/shots", headers=_csrf(client))
+    assert first.status_code == 202 and second.status_code == 409 and first.json()["id"] in second.json()["error"]
+    sid = first.json()["id"]
+    r = client.get(f"/web/shots/{sid}/result")
+    assert r.status_code in (404, 409) and sid in r.json()["error"]
+    daemon.wait(sid, 20)
+    assert daemon.queue.wait_idle(20)
+    assert client.get(f"/web/shots/{sid}/result").status_code == 200
+
+
+# ---------------------------------------------------------------------------------------------- console
+def test_console_summary_list_thumbnails_exports_and_rerun(booth) -> None:
+    client, daemon, _ = booth(4, faults={4: "no-frame"})
+    _console(client)
+    sid = _shoot(client, daemon)
+    s = client.get(f"/web/shots/{sid}/summary").json()
+    assert s["status"] == "partial" and s["cameras_ok"] == 3 and s["cameras_expected"] == 4 and s["missing"] == [4]
+    assert s["pipeline"] == "done" and s["stages"] == list(STAGES)
+    assert [e["format"] for e in s["exports"]] == ["hair", "ply", "data"]  # the hairstyle, not the cover strands
+    assert s["hair"].endswith("/files/hair/hair.hair") and s["fit_preview"].endswith("/files/hair/preview.png")
+    assert s["cloud"].endswith("/files/recon/cloud.ply") and s["cloud_preview"] is None
+    assert [im["position"] for im in s["images"]] == [1, 2, 3, 4] and s["images"][3]["url"] is None
+    for e in s["exports"]:
+        got = client.get(e["url"])
+        assert got.status_code == 200 and _strand_count(got.content, e["format"]) == 3
+    th = client.get(s["images"][0]["thumb"].replace("w=216", "w=32"))
+    assert th.status_code == 200 and th.headers["content-type"] == "image/jpeg"
+    assert cv2.imdecode(np.frombuffer(th.content, np.uint8), cv2.IMREAD_COLOR).shape[1] == 32
+    assert client.get(f"/web/shots/{sid}/thumbs/manifest.json").status_code == 404
+    assert client.get(f"/web/shots/{sid}/files/manifest.json").json()["shoot_id"] == sid  # the console sees every file
+    for bad in ("..%2F..%2Fpipeline.sqlite", "images/%2e%2e/%2e%2e/%2e%2e/pipeline.sqlite", "%2Fetc%2Fpasswd"):
+        assert client.get(f"/web/shots/{sid}/files/{bad}").status_code == 404, bad
+    rows = client.get("/web/shots").json()["shots"]
+    assert rows[0]["id"] == sid and [m["position"] for m in rows[0]["missing"]] == [4] and rows[0]["cameras_expected"] == 4
+    assert rows[0]["timings_s"]["total_s"] > 0 and rows[0]["pipeline"]["state"] == "done"
+    r = client.post(f"/web/shots/{sid}/pipeline", json={"stage": "hairstyle"}, headers=_csrf(client))
+    assert r.status_code == 202 and r.json()["stage"] == "hairstyle"
+    assert daemon.queue.wait_idle(20)
+    assert daemon.queue.latest_for(sid).report["force"] == ["hairstyle"]
+    for bad in ("", "fitting"):
+        r = client.post(f"/web/shots/{sid}/pipeline", json={"stage": bad}, headers=_csrf(client))
+        assert r.status_code == 422 and "stage" in r.json()["error"], bad
+    assert client.get("/web/shots/no-such-shot/summary").status_code == 404
+
+
+def _strand_count(data: bytes, fmt: str) -> int:
+    """Strand count of a downloaded export (written to a temp file and read back with hairfit)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / f"x.{fmt}"
+        p.write_bytes(data)
+        return read_strands(p).n_strands
+
+
+def test_console_rig_grid_trigger_test_wire_log_and_fault_log(booth) -> None:
+    client, daemon, rig = booth(4, faults={2: "battery-low", 3: "settings"})
+    _console(client)
+    sid = _shoot(client, daemon)
+    cams = {c["position"]: c for c in client.get("/web/rig").json()["cameras"]}
+    assert [p for p in cams] == [1, 2, 3, 4]
+    assert cams[2]["ok"] is False and cams[2]["cause"] == "battery 5 %" and cams[2]["battery_pct"] == 5
+    assert cams[3]["differs"] is True and cams[3]["settings_differences"]["iso"] == [100, 800]
+    assert cams[1]["ok"] is True and cams[1]["last_frame"].startswith(f"/web/shots/{sid}/thumbs/images/pos01_")
+    assert client.get(cams[1]["last_frame"]).headers["content-type"] == "image/jpeg"
+    r = client.post("/web/trigger-test", json={"channel": 1}, headers=_csrf(client))
+    assert r.status_code == 200 and r.json()["channels"] == [1] and rig.trigger.fired[-1] == (1,)
+    assert client.post("/web/trigger-test", json={}, headers=_csrf(client)).status_code == 422
+    assert client.post("/web/trigger-test", json={"channel": True}, headers=_csrf(client)).status_code == 422
+    assert client.post("/web/trigger-test", json={"channel": 99}, headers=_csrf(client)).status_code == 422
+    assert client.post("/web/trigger-test", json={"all": True}, headers=_csrf(client)).json()["channels"] == [0, 1, 2, 3]
+    assert client.get("/web/wire-log").json() == {"devices": []}  # the fake trigger keeps no wire log
+    daemon.events.publish("fault", {"device": "trigger box A", "cause": "no acknowledgement"})
+    f = client.get("/web/faults").json()
+    assert "trigger box A: no acknowledgement" in [e["text"] for e in f["events"]]
+    assert client.get(f"/web/faults?after={f['last_event_id']}").json()["events"] == []
+    assert client.post("/web/abort", headers=_csrf(client)).json() == {"aborting": False}
+
+
+def test_wire_log_is_split_per_esper_box() -> None:
+    class Chain:
+        name = "esper chain"
+
+        def wire_log(self) -> list[str]:
+            return ["box0 >>> S", "box0 <<< tenFour", "box1 >>> S", "reopened port /dev/ttyACM1"]
+
+    devs = wire_devices(Chain())
+    assert devs == [{"device": "esper chain box0", "lines": ["box0 >>> S", "box0 <<< tenFour"]},
+                    {"device": "esper chain box1", "lines": ["box1 >>> S"]},
+                    {"device": "esper chain", "lines": ["reopened port /dev/ttyACM1"]}]
+    assert wire_devices(object()) == []
+
+
+def test_calibration_tab_shows_the_rig_calibration_then_a_run(booth, tmp_path: Path) -> None:
+    """The run substitutes the calibrator (``calibrate=``): the real one (pycolmap SfM) needs target photos, and
+    the fake rig's photos are noise. It returns the rig's model with known per-camera errors; what is tested is the
+    wiring: a shot through the daemon, the ok photos and the rig calibration's centres handed over, the result
+    written and shown per camera."""
+    from recon.calibrate import CalibrationResult
+
+    seen: dict[str, Any] = {}
+
+    def calibrate(image_dir: Path, names: list[str], *, layout: Any, rig_id: str, progress: Callable[..., None]) -> Any:
+        seen.update(image_dir=Path(image_dir), names=list(names), layout=layout, rig_id=rig_id)
+        for stage in ("features", "matching", "mapping"):
+            progress(stage, 1.0)
+        model = read_model(daemon.config.calibration_dir)
+        per = {n: 0.1 * (i + 1) for i, n in enumerate(sorted(names))}
+        report = {"calibration_id": f"{rig_id}@abc", "unregistered": [], "reprojection_error_px": {
+            "mean": 0.25, "per_camera": {n: {"mean_px": v, "observations": 100} for n, v in per.items()}}}
+        return CalibrationResult(model, f"{rig_id}@abc", sorted(names), [], per, 0.25, True, report)
+
+    client, daemon, _ = booth(4, faults={4: "no-frame"}, calibrate=calibrate)
+    _console(client)
+    st = client.get("/web/calibration").json()
+    assert st["available"] is True and st["running"] is False and st["source"].startswith("rig calibration")
+    assert [(c["position"], c["registered"], c["mean_error_px"], c["observations"]) for c in st["cameras"]] == [
+        (1, True, None, 0), (2, True, None, 0), (3, True, None, 0), (4, True, None, 0)]  # the fake model has no 3D points
+    r = client.post("/web/calibration", headers=_csrf(client))
+    assert r.status_code == 202 and r.json()["state"] == "shooting"
+    assert client.post("/web/calibration", headers=_csrf(client)).status_code in (202, 409)
+    assert client.app.state.web_calibration.wait(30)
+    st = client.get("/web/calibration").json()
+    assert st["job"]["state"] == "done", st["job"]
+    assert seen["names"] == [image_name(p, f"SNT{p:04d}") for p in (1, 2, 3)] and seen["rig_id"] == "test-rig"
+    assert seen["image_dir"].name == "images" and set(seen["layout"].centres) == set(seen["names"])
+    out = Path(st["job"]["out_dir"])
+    assert (out / "calibration.json").is_file() and (out / "cameras.txt").is_file() and out.parent.name == "calibrations"
+    assert [(c["position"], c["registered"], c["mean_error_px"]) for c in st["cameras"]] == [
+        (1, True, pytest.approx(0.1)), (2, True, pytest.approx(0.2)), (3, True, pytest.approx(0.3)), (4, False, None)]
+    assert st["mean_px"] == pytest.approx(0.25) and st["calibration_id"] == "test-rig@abc"
+
+
+def test_calibration_errors_are_computed_from_a_model_with_points(booth) -> None:
+    client, daemon, _ = booth(3)
+    model = read_model(daemon.config.calibration_dir)
+    im = model.image_by_name(image_name(1, "SNT0001"))
+    cam = model.cameras[im.camera_id]
+    xyz = np.array([[0.0, 0.0, 0.0]])
+    px, _ = im.project(cam, xyz)
+    im.xys = px + np.array([[3.0, 4.0]])  # 5 px off
+    im.point3D_ids = np.array([7])
+    model.points3D[7] = Point3D(7, xyz[0], np.zeros(3, np.uint8), 5.0, np.array([im.image_id]), np.array([0]))
+    write_model(daemon.config.calibration_dir, model)
+    _console(client)
+    rows = {c["position"]: c for c in client.get("/web/calibration").json()["cameras"]}
+    assert rows[1]["mean_error_px"] == pytest.approx(5.0) and rows[1]["observations"] == 1
+    assert rows[2]["observations"] == 0
+
+
+# ---------------------------------------------------------------------------------------------- shoot-folder helpers
+def test_find_outputs_prefers_the_hairstyle_and_ignores_truth_and_cover(tmp_path: Path) -> None:
+    root = tmp_path / "shoot"
+    for rel in ("hair/cover.hair", "hair/hair.hair", "hair/hair.usdc", "hair/hair.ply", "hair/scalp.ply", "hair/preview.png",
+                "hair/report.json", "recon/cloud.ply", "recon/cloud_preview.png", "truth/strands.hair", "hair/.hair.hair.tmp1"):
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(b"x")
+    out = find_outputs(root)
+    assert out.hair == "hair/hair.hair" and out.exports == (("hair", "hair/hair.hair"), ("usdc", "hair/hair.usdc"),
+                                                            ("ply", "hair/hair.ply"))
+    assert (out.cloud, out.cloud_preview, out.fit_preview, out.report) == (
+        "recon/cloud.ply", "recon/cloud_preview.png", "hair/preview.png", "hair/report.json")
+    (root / "hair" / "hair.hair").unlink()
+    (root / "hair" / "hair.usdc").unlink()
+    (root / "hair" / "hair.ply").unlink()
+    assert find_outputs(root).hair is None and find_outputs(root).exports == ()  # cover strands and scalp are not results
+    empty = find_outputs(tmp_path / "nothing")
+    assert empty.hair is None and empty.exports == () and empty.fit_preview is None
+
+
+def test_viewing_directions_match_the_rotation_and_the_frontal_camera_is_found() -> None:
+    from hwmocks.studio.rig import make_rig
+
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(20, 4))
+    dirs = viewing_directions(q)
+    want = np.stack([qvec_to_rotmat(x).T @ np.array([0.0, 0.0, 1.0]) for x in q])
+    np.testing.assert_allclose(dirs, want, atol=1e-12)
+    rig = make_rig(seed=0, n_cameras=66)
+    model = rig.colmap_model()
+    # independently: the camera whose line of sight from its centre to the head centre points most along -z
+    aim = np.array([0.0, -30.0, 10.0])
+    sight = np.stack([(aim - c.centre) / np.linalg.norm(aim - c.centre) for c in rig.cameras])
+    best = rig.cameras[int(np.argmin(sight[:, 2]))]
+    assert frontal_camera(model) == best.name
+    assert model.image_by_name(best.name).centre[2] > 1000  # in front of the face
+    others = [c.name for c in rig.cameras if c.name != best.name]
+    second = frontal_camera(model, others)
+    assert second != best.name and second in others
+    assert frontal_camera(model, []) is None
+    tiny = ColmapModel({1: ColmapCamera(1, "PINHOLE", 8, 8, np.array([1.0, 1, 4, 4]))},
+                       {1: Image(1, np.array([1.0, 0, 0, 0]), np.zeros(3), 1, "a.jpg")})
+    assert frontal_camera(tiny) == "a.jpg"
+
+
+def test_record_decision_is_atomic_and_keeps_history(tmp_path: Path) -> None:
+    folder = tmp_path / "s"
+    folder.mkdir()
+    assert read_decision(folder) is None
+    errors: list[BaseException] = []
+
+    def decide(k: int) -> None:
+        try:
+            record_decision(folder, "s", k % 2 == 0, by="booth")
+        except BaseException as exc:  # collected and asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=decide, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    rec = read_decision(folder)
+    assert not errors and len(rec["history"]) == 8 and rec["keep"] == rec["history"][-1]["keep"]
+    assert [p.name for p in folder.iterdir()] == ["booth.json"]
+    with pytest.raises(FileNotFoundError):
+        record_decision(tmp_path / "missing", "x", True, by="booth")
+
+
+def test_stages_are_the_pipelines_own_else_those_its_jobs_reported() -> None:
+    jobs = [{"report": None, "progress": {"stage": "export"}},
+            {"report": {"stages": [{"name": "cloud"}, "fitting"]}, "progress": {"stage": "fitting"}},
+            {"report": {"stages": {"segmentation": 1.0}}, "progress": {"stage": "pipeline"}}]
+    assert stages_of(jobs) == ["segmentation", "cloud", "fitting", "export"]
+    assert stages_of(jobs, ("segment", "orient")) == ["segment", "orient"]
+    assert stages_of([]) == []
+
+
+def test_session_store_is_bounded_under_a_flood_of_page_opens() -> None:
+    """Anyone can open the booth page; thousands of booth sessions must neither grow memory nor log a technician out."""
+    store = SessionStore(max_sessions=500)
+    tech = store.create("console")
+    for _ in range(5000):
+        store.create("booth")
+    assert len(store) == 500 and store.get(tech.id) is tech and store.count("booth") == 499

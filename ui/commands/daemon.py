@@ -1,0 +1,125 @@
+"""``hairbooth daemon``: run the capture daemon and serve its HTTP API (see :mod:`capture.api`).
+
+``--config rig.toml`` runs the rig of that file. ``--mock SHOOT_DIR`` runs a mock booth: a generated config
+whose replay cameras serve that recorded shoot on a simulated trigger (the real daemon, trigger adapter and
+worker code run; only the transports are simulated); it generates a booth and a console token and prints
+them. Either way it prints the base URL first, then serves until Ctrl-C / SIGTERM (a running shot finishes
+first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from rig.config import load_rig_config
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("daemon", help="run the capture daemon and its HTTP API", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--config", type=Path, help="rig configuration (TOML)")
+    src.add_argument("--mock", type=Path, metavar="SHOOT_DIR", help="run a mock booth replaying this recorded shoot")
+    p.add_argument("--store", type=Path, help="shoot store folder (--mock; default: a new temporary folder)")
+    p.add_argument("--host", help="listen address (default: the config's api.host; 127.0.0.1 for --mock)")
+    p.add_argument("--port", type=int, help="listen port (default: the config's api.port; 8080 for --mock; 0: any free)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
+                   help="--mock: inject a fault (e.g. drop:37, late:12:8, box-no-ack:A); repeatable")
+    p.add_argument("--trigger", choices=("gpiod", "esper", "usb"), default="gpiod",
+                   help="--mock: the simulated trigger backend (default gpiod)")
+    p.set_defaults(func=run)
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(fam, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise OSError(exc.errno, f"cannot listen on {host}:{port}: {exc.strerror}") from None
+    sock.listen(128)
+    sock.set_inheritable(True)
+    return sock
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from rig.secrets import new_token
+    from ui.wiring import build_daemon, mock_config_toml
+
+    tokens: dict[str, str] = {}
+    if args.mock is not None:
+        store = args.store or Path(tempfile.mkdtemp(prefix="hairbooth-store-"))
+        tokens = {"booth": new_token(), "console": new_token()}
+        text = mock_config_toml(args.mock, store, host=args.host or "127.0.0.1", port=args.port or 8080,
+                                booth_token=tokens["booth"], console_token=tokens["console"], trigger_backend=args.trigger)
+        store.mkdir(parents=True, exist_ok=True)
+        mock_file = store / "mock-rig.toml"
+        mock_file.write_text(text, encoding="utf-8")  # only hashes in it: the tokens are printed, not stored
+        cfg = load_rig_config(mock_file)
+    else:
+        if args.fault:
+            from capture.errors import CaptureError
+
+            raise CaptureError("--fault is for a mock booth (--mock SHOOT_DIR)")
+        cfg = load_rig_config(args.config)
+        if args.store is not None:
+            cfg = dataclasses.replace(cfg, store_dir=args.store)
+    host = args.host or cfg.api.host
+    port = cfg.api.port if args.port is None else args.port
+    sock = _bind(host, port)
+    port = sock.getsockname()[1]
+    base = f"http://{host if ':' not in host else f'[{host}]'}:{port}"
+    try:
+        daemon = build_daemon(cfg, faults=args.fault)
+    except BaseException:
+        sock.close()
+        raise
+    try:
+        daemon.start()
+        print(f"hairbooth daemon for rig {cfg.rig_id}: {base}", flush=True)
+        print(f"  API:     {base}/api/health  (events: {base}/api/events, docs: {base}/api/docs)", flush=True)
+        print(f"  booth:   {base}/booth", flush=True)
+        print(f"  console: {base}/console", flush=True)
+        print(f"  store:   {cfg.store_dir}", flush=True)
+        if tokens:
+            print(f"  config:  {cfg.source}", flush=True)
+        if tokens:
+            print(f"  booth token:   {tokens['booth']}", flush=True)
+            print(f"  console token: {tokens['console']}", flush=True)
+        if daemon.calibration_error:
+            print(f"  warning: {daemon.calibration_error}: shots are refused", flush=True)
+        _serve(daemon, sock, verbose=logging.getLogger().level <= logging.INFO)
+    finally:
+        daemon.stop()
+        sock.close()
+    print("hairbooth daemon stopped", flush=True)
+    return 0
+
+
+def _serve(daemon: Any, sock: socket.socket, *, verbose: bool) -> None:
+    import uvicorn
+
+    from ui.web.server import create_web_app
+
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            daemon.events.close()  # end the event streams first, or the server waits for them
+            super().handle_exit(sig, frame)
+            # uvicorn re-raises the signal after serving; SIGTERM would then kill us before daemon.stop()
+            # (devices left open, a running shot cut off): a signal is a request to stop cleanly instead
+            self._captured_signals.clear()
+
+    config = uvicorn.Config(create_web_app(daemon, daemon.config), log_level="info" if verbose else "warning", lifespan="off",
+                            timeout_graceful_shutdown=5)
+    Server(config).run(sockets=[sock])

@@ -1,0 +1,148 @@
+"""``hairbooth rig check|status|test-trigger --config rig.toml``: the rig configuration and its devices.
+
+- ``check`` lists every problem of the file at once (each naming its key), plus what the daemon needs beyond
+  the schema: a readable calibration whose image names cover every camera, a store folder it can write.
+- ``status`` opens every device and prints one line each (trigger, then cameras in rig order: state,
+  battery, free shots, settings differences); any failing device makes it end with one error naming
+  them all (exit status 2).
+- ``test-trigger`` fires one channel (``--channel N``) or all of them (``--all``) and prints the spread of
+  the line assertions (and of the flash feedback where the trigger has it). It takes pictures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from recon.shoot import image_name
+from rig.config import check_rig_config, load_rig_config
+from rig.errors import RigHealthError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("rig", help="check the rig configuration, show device health, test the trigger",
+                       description="Rig configuration and devices (see `hairbooth rig COMMAND --help`).")
+    rs = p.add_subparsers(dest="rig_command", metavar="COMMAND")
+    rs.required = True
+
+    c = rs.add_parser("check", help="list every problem of a rig config", description=__doc__)
+    c.add_argument("--config", type=Path, required=True, help="rig configuration (TOML)")
+    c.set_defaults(func=run_check)
+
+    s = rs.add_parser("status", help="open every device and print its health")
+    s.add_argument("--config", type=Path, required=True, help="rig configuration (TOML)")
+    s.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
+                   help="inject a fault into a simulated rig (e.g. missing:37, battery-low:12); repeatable")
+    s.add_argument("--json", action="store_true", help="print the health records as JSON")
+    s.set_defaults(func=run_status)
+
+    t = rs.add_parser("test-trigger", help="fire one channel or all channels and print the spread")
+    t.add_argument("--config", type=Path, required=True, help="rig configuration (TOML)")
+    which = t.add_mutually_exclusive_group(required=True)
+    which.add_argument("--channel", type=int, help="the trigger channel to fire")
+    which.add_argument("--all", action="store_true", help="fire every channel a camera is wired to")
+    t.add_argument("--json", action="store_true", help="print the fire report as JSON")
+    t.set_defaults(func=run_test_trigger)
+
+
+def daemon_problems(config: object) -> list[str]:
+    """What the capture daemon needs beyond the schema: calibration covering the cameras, a writable store."""
+    from capture.errors import CaptureError
+    from capture.shot import load_calibration
+
+    problems = []
+    try:
+        calib = load_calibration(getattr(config, "calibration_dir", None))
+    except CaptureError as exc:
+        problems.append(f"store.calibration: {exc}")
+    else:
+        rig = calib.record.get("rig_id")
+        if isinstance(rig, str) and rig and rig != config.rig_id:  # type: ignore[attr-defined]
+            problems.append(f"store.calibration: the calibration is of rig {rig!r}, not {config.rig_id!r}")  # type: ignore[attr-defined]
+        names = set(calib.model.names())
+        missing = [f"{c.position}" for c in config.cameras if image_name(c.position, c.serial) not in names]  # type: ignore[attr-defined]
+        if missing:
+            problems.append(f"store.calibration: no image for camera position(s) {', '.join(missing[:12])}"
+                            + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
+                            + " (names must be posNN_SERIAL.jpg)")
+    store = Path(config.store_dir)  # type: ignore[attr-defined]
+    probe = store
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        problems.append(f"store.path: {store} cannot be created or written")
+    return problems
+
+
+def run_check(args: argparse.Namespace) -> int:
+    from ui.cli import EXIT_USER_ERROR
+
+    problems = check_rig_config(args.config)
+    if not problems:
+        problems = daemon_problems(load_rig_config(args.config))
+    if problems:
+        print(f"{args.config}: {len(problems)} problem(s):")
+        for p in problems:
+            print(f"  {p}")
+        return EXIT_USER_ERROR
+    cfg = load_rig_config(args.config)
+    trig = f"{cfg.trigger.backend}{' (simulated)' if cfg.trigger.simulated else ''}"
+    print(f"{args.config}: ok: rig {cfg.rig_id}, {len(cfg.cameras)} cameras on {len(cfg.buses())} bus(es), "
+          f"trigger {trig}, cameras {cfg.camera_backend.backend}")
+    return 0
+
+
+def run_status(args: argparse.Namespace) -> int:
+    from ui.wiring import build_devices
+
+    cfg = load_rig_config(args.config)
+    devices = build_devices(cfg, faults=args.fault)
+    try:
+        records = devices.open()
+    finally:
+        devices.close()
+    if args.json:
+        print(json.dumps([r.to_json() for r in records], indent=2))
+    else:
+        for r in records:
+            d = r.details
+            extra = []
+            if d.get("battery_pct") is not None:
+                extra.append(f"battery {d['battery_pct']} %")
+            if d.get("free_shots") is not None:
+                extra.append(f"{d['free_shots']} free shots")
+            if d.get("settings_differences"):
+                extra.append("settings differ: " + ", ".join(f"{k} {v[1]} (rig {v[0]})" for k, v in
+                                                                d["settings_differences"].items()))
+            cause = f": {r.cause}" if r.cause else ""
+            print(f"{'ok  ' if r.ok else 'FAIL'} {r.device} [{r.state}]{cause}" + (f"  ({'; '.join(extra)})" if extra else ""))
+    failures = {r.device: (r.cause or r.state) for r in records if not r.ok}
+    if failures:
+        raise RigHealthError(failures)
+    return 0
+
+
+def run_test_trigger(args: argparse.Namespace) -> int:
+    from capture.daemon import UnknownChannel
+    from ui.wiring import build_devices
+
+    cfg = load_rig_config(args.config)
+    devices = build_devices(cfg)
+    try:
+        devices.trigger.open()
+        wired = devices.channels
+        if args.channel is not None and args.channel not in wired:
+            raise UnknownChannel(f"no camera is wired to trigger channel {args.channel}")
+        chans = sorted(wired) if args.all else [args.channel]
+        report = devices.fire(chans)
+    finally:
+        devices.close()
+    out = {"channels": list(report.channels), "spread_ms": report.spread_ms, "feedback_spread_ms": report.feedback_spread_ms}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    fb = "" if report.feedback_spread_ms is None else f", flash feedback spread {report.feedback_spread_ms:.3f} ms"
+    print(f"fired {len(report.channels)} channel(s) on {devices.trigger_label}: line spread {report.spread_ms:.3f} ms{fb}")
+    return 0

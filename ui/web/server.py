@@ -1,0 +1,239 @@
+"""The web server of the booth: the daemon's JSON API plus the booth page, the technician console and its login.
+
+:func:`create_web_app` returns the FastAPI app of :func:`capture.api.create_app` with these routes added:
+
+=========================================  ======================================================================
+``GET  /`` (also ``/booth``)               the booth page; gives the browser a ``booth`` session (a console
+                                           session keeps its role)
+``GET  /console``                          the console, or its login page without a console session
+``POST /console/login``                    form ``password`` (console password or console token) + ``csrf``;
+                                           failures are rate-limited per client and overall (429)
+``POST /console/logout``                   ends the session (CSRF header or form field)
+``GET  /static/{path}``                    the pages' CSS and bundled JavaScript (every asset is served
+                                           from here: the booth has no internet)
+``/web/*``                                 what the pages call (:mod:`ui.web.control`)
+=========================================  ======================================================================
+
+Sessions and CSRF: :mod:`ui.web.sessions` and :mod:`ui.web.access`. The password and token are checked
+with :func:`rig.secrets.verify_secret` against ``config.api.console_password_hash`` and
+``console_token_hash`` (the config holds only scrypt hashes). HTML pages carry a strict
+Content-Security-Policy (scripts only from this origin, no framing); every response has ``nosniff``.
+
+The JavaScript is bundled by ``make .make/web`` (esbuild) into ``static/dist/``; a page whose bundle is
+missing says so instead of showing a dead button.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import html
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs
+
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
+from starlette.datastructures import MutableHeaders
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from capture.api import create_app
+from rig.secrets import verify_secret
+from ui.web.access import CSRF_FIELD, CSRF_HEADER, Access
+from ui.web.calibration import CalibrationRunner
+from ui.web.control import install_control_routes
+from ui.web.errors import CsrfRejected, NotReady, WebError
+from ui.web.sessions import LoginLimiter, SessionStore
+
+__all__ = ["STATIC_DIR", "create_web_app"]
+
+log = logging.getLogger(__name__)
+
+STATIC_DIR = Path(__file__).resolve().with_name("static")
+#: what /static serves (the HTML pages are served only through their routes, with their session logic)
+_STATIC_TYPES = {".css": "text/css; charset=utf-8", ".js": "text/javascript; charset=utf-8", ".map": "application/json",
+                 ".png": "image/png", ".svg": "image/svg+xml", ".ico": "image/x-icon", ".woff2": "font/woff2"}
+_CSP = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
+        "connect-src 'self'; font-src 'self'; object-src 'none'; base-uri 'none'; frame-ancestors 'none'; form-action 'self'")
+_MAX_FORM_BYTES = 8192
+
+
+class _SecurityHeaders:
+    """ASGI middleware adding ``nosniff`` / ``no-referrer`` to every response and the CSP to HTML pages.
+
+    Pure ASGI (not ``BaseHTTPMiddleware``) so the event stream passes through unbuffered.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = MutableHeaders(scope=message)
+                headers.setdefault("X-Content-Type-Options", "nosniff")
+                headers.setdefault("Referrer-Policy", "no-referrer")
+                if headers.get("content-type", "").startswith("text/html"):
+                    headers.setdefault("Content-Security-Policy", _CSP)
+                    headers.setdefault("X-Frame-Options", "DENY")
+                    headers.setdefault("Cache-Control", "no-store")
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
+
+
+def _page(static_dir: Path, name: str) -> str:
+    """An HTML page of ``static_dir``; one whose script bundle is missing gets a visible notice instead of dead buttons."""
+    text = (static_dir / name).read_text(encoding="utf-8")
+    bundle = {"booth.html": "booth.js", "console.html": "console.js"}.get(name)
+    if bundle and not (static_dir / "dist" / bundle).is_file():
+        log.error("%s is missing: run `make .make/web` to bundle the page scripts", static_dir / "dist" / bundle)
+        notice = (f'<p class="error" data-testid="bundle-missing">This page\'s script (static/dist/{bundle}) is not built: '
+                  "run <code>make .make/web</code> on the booth computer.</p>")
+        text = text.replace("<body", "<body data-bundle=\"missing\"", 1).replace("</main>", notice + "</main>", 1)
+        if notice not in text:
+            text = text.replace("</body>", notice + "</body>", 1)
+    return text
+
+
+def create_web_app(
+    daemon: Any,
+    config: Any,
+    *,
+    sessions: SessionStore | None = None,
+    limiter: LoginLimiter | None = None,
+    keepalive_s: float = 15.0,
+    calibrate: Callable[..., Any] | None = None,
+    static_dir: str | Path | None = None,
+) -> FastAPI:
+    """The daemon's API app plus the booth page, the console and the ``/web`` endpoints (module docstring).
+
+    ``config`` is the rig configuration (:class:`rig.config.RigConfig`; its ``api`` section holds the
+    console hashes, ``store_dir`` receives ``calibrations/``). ``sessions`` / ``limiter`` replace the default
+    session store and login limiter; ``calibrate`` replaces ``recon.calibrate.calibrate``; ``static_dir``
+    the pages' folder (default ``ui/web/static``).
+    """
+    app = create_app(daemon, keepalive_s=keepalive_s)
+    app.add_middleware(_SecurityHeaders)
+    static = Path(static_dir).resolve() if static_dir is not None else STATIC_DIR
+    access = Access(sessions or SessionStore())
+    limit = limiter or LoginLimiter()
+    api = config.api
+    login_hashes = [h for h in (getattr(api, "console_password_hash", None), getattr(api, "console_token_hash", None)) if h]
+    booth_html = _page(static, "booth.html")
+    console_html = _page(static, "console.html")
+    login_template = (static / "login.html").read_text(encoding="utf-8")
+    runner = CalibrationRunner(daemon, config, out_root=Path(config.store_dir) / "calibrations", calibrate=calibrate)
+
+    @app.exception_handler(WebError)
+    async def _web_error(request: Request, exc: WebError) -> JSONResponse:
+        return JSONResponse({"error": str(exc)}, status_code=exc.status, headers=exc.headers or None)
+
+    def login_page(request: Request, *, error: str = "", status: int = 200,
+                   headers: dict[str, str] | None = None) -> HTMLResponse:
+        """The login form, its CSRF token bound to the visitor's session (a new ``guest`` session if none)."""
+        s = access.session(request) or access.store.create("guest")
+        body = login_template.replace("{{csrf}}", html.escape(s.csrf, quote=True)).replace("{{error}}", html.escape(error))
+        resp = HTMLResponse(body, status_code=status, headers=headers)
+        access.set_cookies(resp, request, s)
+        return resp
+
+    # ------------------------------------------------------------------ pages
+    @app.get("/", response_class=HTMLResponse)
+    @app.get("/booth", response_class=HTMLResponse)
+    def booth_page(request: Request) -> HTMLResponse:
+        s = access.session(request)
+        if s is None or s.role == "guest":
+            s = access.store.replace(s, "booth")
+        resp = HTMLResponse(booth_html)
+        access.set_cookies(resp, request, s)
+        return resp
+
+    @app.get("/console", response_class=HTMLResponse)
+    def console_page(request: Request) -> HTMLResponse:
+        s = access.session(request)
+        if s is not None and s.role == "console":
+            resp = HTMLResponse(console_html)
+            access.set_cookies(resp, request, s)
+            return resp
+        return login_page(request)
+
+    @app.post("/console/login", response_model=None)
+    async def login(request: Request) -> Response:
+        client = request.client.host if request.client else "unknown"
+        wait = limit.wait_s(client)
+        if wait > 0:
+            secs = int(wait) + 1
+            log.warning("console login from %s refused: rate limited for %d s", client, secs)
+            return login_page(request, error=f"Too many failed attempts: try again in {secs} s.", status=429,
+                              headers={"Retry-After": str(secs)})
+        declared = request.headers.get("content-length", "0")
+        if not declared.isdigit() or int(declared) > _MAX_FORM_BYTES:
+            return login_page(request, error="The login form is too large.", status=413)
+        raw = await request.body()
+        if len(raw) > _MAX_FORM_BYTES:
+            return login_page(request, error="The login form is too large.", status=413)
+        try:
+            form = parse_qs(raw.decode("utf-8", "replace"), keep_blank_values=True, max_num_fields=20)
+        except ValueError:
+            return login_page(request, error="The login form is malformed.", status=400)
+        password = (form.get("password") or [""])[0]
+        submitted = (form.get(CSRF_FIELD) or [""])[0]
+        s = access.session(request)
+        try:
+            if s is None:
+                raise CsrfRejected("no session to check the login form against")
+            access.check_csrf(request, s, submitted)
+        except CsrfRejected:
+            return login_page(request, error="The login form had expired. Please try again.", status=403)
+        if not login_hashes:
+            return login_page(request, error="No console password or token is configured "
+                              "(api.console_password_hash / api.console_token_hash in the rig config).", status=503)
+        ok = bool(password) and any(await asyncio.gather(*(asyncio.to_thread(verify_secret, password, h) for h in login_hashes)))
+        if not ok:
+            limit.failure(client)
+            log.warning("console login from %s failed", client)
+            return login_page(request, error="Wrong password or console token.", status=401)
+        limit.success(client)
+        new = access.store.replace(s, "console")
+        log.info("console login from %s", client)
+        resp = RedirectResponse("/console", status_code=303)
+        access.set_cookies(resp, request, new)
+        return resp
+
+    @app.post("/console/logout", response_model=None)
+    async def logout(request: Request) -> Response:
+        s = access.session(request)
+        is_form = request.headers.get("content-type", "").startswith("application/x-www-form-urlencoded")
+        if s is not None:
+            submitted = request.headers.get(CSRF_HEADER)
+            if submitted is None and is_form:
+                raw = await request.body()
+                try:
+                    submitted = (parse_qs(raw.decode("utf-8", "replace"), max_num_fields=20).get(CSRF_FIELD) or [""])[0]
+                except ValueError:
+                    submitted = None
+            access.check_csrf(request, s, submitted)
+            access.store.remove(s.id)
+            log.info("console logout (%s session)", s.role)
+        resp: Response = RedirectResponse("/console", status_code=303) if is_form else JSONResponse({"logged_out": True})
+        access.clear_cookies(resp)
+        return resp
+
+    @app.get("/static/{path:path}", response_model=None)
+    def static_file(path: str) -> FileResponse:
+        target = (static / path).resolve()
+        kind = _STATIC_TYPES.get(target.suffix.lower())
+        if kind is None or not target.is_relative_to(static) or not target.is_file():
+            raise NotReady(f"no static file {path}")
+        return FileResponse(target, media_type=kind, headers={"Cache-Control": "no-cache"})
+
+    install_control_routes(app, daemon, config, access, calibration=runner)
+    app.state.web_sessions = access.store
+    app.state.web_calibration = runner
+    return app

@@ -1,0 +1,431 @@
+// The booth page: one button; then the shot's progress live from the event stream (cameras fired, photos
+// arriving n / 66, verification, the pipeline's stages); then the 3D hairstyle and the reference photo with
+// Keep / Retake. Failures speak plainly ("Camera 37 did not deliver — please stay seated, retaking") and every
+// screen has a way forward: a failed capture is retaken once by itself, then the person chooses; a watchdog
+// re-reads the shot from the daemon when the events go quiet, so a lost event never leaves the page stuck.
+import { api, events } from './api.js';
+import { HairViewer } from './viewer.js';
+
+const $ = (id) => document.getElementById(id);
+const root = $('booth');
+const CAPTURE_STALL_MS = 45000; // no event of the shot while its photos are taken
+const PIPELINE_STALL_MS = 300000; // no progress while the hair is built
+const AUTO_RETAKE_S = 6;
+const MAX_AUTO_RETAKES = 1; // per button press: a second failure asks the person
+const DONE_RETURN_MS = 45000;
+const STAGE_NAMES = { // recon.pipeline.STAGES, in words for the person in the chair
+  segment: 'Finding your hair in the photos', orient: 'Following the direction of your hair',
+  stereo: 'Measuring your hair in 3D', cloud: 'Joining the views into one shape', hairstyle: 'Growing every strand',
+  export: 'Saving your hairstyle',
+};
+
+let st = null; // the shot being followed (see fresh())
+let viewer = null;
+let watchdog = null;
+let countdown = null;
+let doneTimer = null;
+let autoRetakes = 0;
+let pipelineStages = [];
+
+function fresh() {
+  return {
+    shot: null, starting: false, buffer: [], phase: 'capture', stored: false, partial: false, awaitingChoice: false,
+    resultReady: false, resultShown: false, decided: false, cams: new Map(), failed: new Map(), stages: [], current: null,
+  };
+}
+st = fresh();
+
+function show(phase) {
+  root.dataset.phase = phase;
+  for (const s of document.querySelectorAll('.screen')) s.hidden = s.id !== phase;
+}
+
+function step(name, state) {
+  const li = document.querySelector(`[data-step="${name}"]`);
+  if (li) li.dataset.state = state; // "active" | "done" | "failed"
+}
+
+function bar(fraction) {
+  $('bar-fill').style.width = `${Math.round(100 * Math.max(0, Math.min(1, fraction)))}%`;
+}
+
+function note(text) {
+  $('progress-note').textContent = text;
+}
+
+function armWatchdog() {
+  clearTimeout(watchdog);
+  if (!st.shot || st.resultShown) return;
+  watchdog = setTimeout(resync, st.phase === 'pipeline' ? PIPELINE_STALL_MS : CAPTURE_STALL_MS);
+}
+
+function stopTimers() {
+  clearTimeout(watchdog);
+  clearInterval(countdown);
+  clearTimeout(doneTimer);
+  countdown = null;
+}
+
+function problem(text, { canContinue = false, autoRetakeS = 0, retakeLabel = 'Retake now' } = {}) {
+  stopTimers();
+  $('problem-text').textContent = text;
+  $('continue-anyway').hidden = !canContinue;
+  $('retake-after-problem').textContent = retakeLabel;
+  $('countdown').textContent = '';
+  st.awaitingChoice = canContinue;
+  show('problem');
+  if (autoRetakeS > 0) {
+    let left = autoRetakeS;
+    const tick = () => {
+      $('countdown').textContent = `Retaking in ${left} s…`;
+      if (left-- <= 0) { clearInterval(countdown); countdown = null; retake(true); }
+    };
+    tick();
+    countdown = setInterval(tick, 1000);
+  }
+}
+
+function names(list) {
+  return list.length === 1 ? list[0] : `${list.slice(0, -1).join(', ')} and ${list[list.length - 1]}`;
+}
+
+/** "Camera 37", "Cameras 12 and 37" or "5 cameras", from the cameras that failed in this shot. */
+function whoFailed(missing) {
+  const positions = new Set(st.failed.keys());
+  for (const serial of Object.keys(missing || {})) {
+    const pos = st.cams.get(serial);
+    positions.add(pos !== undefined ? pos : serial);
+  }
+  const list = [...positions].sort((a, b) => Number(a) - Number(b));
+  if (list.length === 0) return null;
+  if (list.length > 3) return `${list.length} cameras`;
+  return `${list.length === 1 ? 'Camera' : 'Cameras'} ${names(list.map(String))}`;
+}
+
+function stageLabel(name) {
+  return STAGE_NAMES[name] || String(name).replace(/[_-]+/g, ' ').replace(/^./, (c) => c.toUpperCase());
+}
+
+function stageItem(name) {
+  let li = document.querySelector(`#stages li[data-stage="${CSS.escape(name)}"]`);
+  if (!li) {
+    li = document.createElement('li');
+    li.dataset.stage = name;
+    li.dataset.testid = `stage-${name}`;
+    li.innerHTML = '<span class="label"></span> <span class="pct"></span>';
+    li.querySelector('.label').textContent = stageLabel(name);
+    $('stages').appendChild(li);
+    if (!st.stages.includes(name)) st.stages.push(name);
+  }
+  return li;
+}
+
+function stageProgress(name, fraction, message) {
+  if (!name || name === 'pipeline') return;
+  if (!st.stages.includes(name) && pipelineStages.length) {
+    // the pipeline reports a stage it did not declare: its declared list is not this run's, drop the unseen ones
+    for (const li of [...document.querySelectorAll('#stages li')]) {
+      if (!li.dataset.state) { li.remove(); st.stages = st.stages.filter((s) => s !== li.dataset.stage); }
+    }
+    pipelineStages = [];
+  }
+  const li = stageItem(name);
+  if (st.current && st.current !== name) {
+    const prev = stageItem(st.current);
+    prev.dataset.state = 'done';
+    prev.querySelector('.pct').textContent = '';
+  }
+  st.current = name;
+  li.dataset.state = 'active';
+  if (typeof fraction === 'number') li.querySelector('.pct').textContent = `${Math.round(100 * fraction)} %`;
+  $('stage').textContent = `— ${stageLabel(name)}`;
+  if (message) note(message);
+  const total = Math.max(st.stages.length, pipelineStages.length, 1);
+  const done = st.stages.indexOf(name) + (typeof fraction === 'number' ? fraction : 0);
+  bar(0.45 + 0.55 * Math.min(1, done / total));
+}
+
+function resetProgress() {
+  for (const li of document.querySelectorAll('[data-step]')) delete li.dataset.state;
+  $('frame-count').textContent = '0 / 0';
+  $('stage').textContent = '';
+  $('stages').innerHTML = '';
+  for (const name of pipelineStages) stageItem(name);
+  $('progress-title').textContent = 'Taking your photo…';
+  $('progress-back').hidden = true;
+  bar(0);
+  note('Hold still…');
+  delete root.dataset.result;
+}
+
+async function decide(shotId, keep) {
+  try {
+    await api(`/web/shots/${encodeURIComponent(shotId)}/decision`, { method: 'POST', body: { keep } });
+  } catch (e) {
+    if (e.sessionLost) location.reload();
+    // the shoot stays stored either way; the technician sees it undecided
+  }
+}
+
+async function startShot() {
+  if (st.starting) return;
+  stopTimers();
+  const previous = st;
+  st = fresh();
+  if (previous.shot && previous.stored && !previous.decided) decide(previous.shot, false); // abandoned: a retake
+  resetProgress();
+  show('progress');
+  $('shoot').disabled = true;
+  st.starting = true;
+  try {
+    const r = await api('/web/shots', { method: 'POST', body: {} });
+    st.shot = r.id;
+    if (Array.isArray(r.stages) && r.stages.length) {
+      pipelineStages = r.stages;
+      for (const name of pipelineStages) stageItem(name);
+    }
+    root.dataset.shot = r.id;
+    step('fired', 'active');
+    const early = st.buffer;
+    st.buffer = [];
+    for (const [kind, d] of early) dispatch(kind, d);
+    armWatchdog();
+  } catch (e) {
+    if (e.sessionLost) { location.reload(); return; }
+    problem(e.status === 409 ? 'The booth is still busy with the last photo. Please wait a moment, then try again.'
+      : `The photo could not be started: ${e.message}. Please ask the technician.`, { retakeLabel: 'Try again' });
+  } finally {
+    st.starting = false;
+    $('shoot').disabled = false;
+  }
+}
+
+function retake(auto = false) {
+  if (!auto) autoRetakes = 0;
+  startShot();
+}
+
+/** A capture that did not give a complete set of photos: retake by itself once, then let the person choose. */
+function captureProblem(who, { stored }) {
+  const what = who ? `${who} did not deliver` : 'The cameras did not deliver the photos';
+  if (autoRetakes < MAX_AUTO_RETAKES) {
+    autoRetakes += 1;
+    problem(`${what} — please stay seated, retaking.`, { canContinue: stored, autoRetakeS: AUTO_RETAKE_S });
+  } else {
+    problem(stored ? `${what} again. You can continue with these photos, retake, or ask the technician.`
+      : `${what} again — please ask the technician.`, { canContinue: stored, retakeLabel: 'Retake' });
+  }
+}
+
+function toPipeline() {
+  st.phase = 'pipeline';
+  st.awaitingChoice = false;
+  step('stored', 'done');
+  step('pipeline', 'active');
+  $('progress-title').textContent = 'Building your hair…';
+  $('progress-back').hidden = false;
+  if (!st.current) { bar(0.45); note(st.partial ? 'Some cameras did not deliver; building from the others…' : 'Building your hair…'); }
+  show('progress');
+  if (st.resultReady) showResult();
+  else armWatchdog();
+}
+
+const handlers = {
+  state(d) {
+    armWatchdog();
+    if (d.state === 'arming') note('Getting the cameras ready…');
+    if (d.state === 'firing') step('fired', 'active');
+    if (d.state === 'collecting') { step('fired', 'done'); step('frames', 'active'); note('Photos arriving…'); }
+    if (d.state === 'verifying') { step('frames', 'done'); step('verify', 'active'); note('Checking the photos…'); bar(0.4); }
+    if (d.state === 'storing') { step('verify', 'done'); step('stored', 'active'); }
+    if (d.state === 'failed' || d.state === 'aborted') step('stored', 'failed');
+  },
+  frame(d) {
+    armWatchdog();
+    st.cams.set(d.serial, d.position);
+    $('frame-count').textContent = `${d.received} / ${d.expected}`;
+    bar(0.4 * d.received / Math.max(1, d.expected));
+  },
+  camera(d) {
+    st.cams.set(d.serial, d.position);
+    st.failed.set(d.position, d.error);
+    note(`Camera ${d.position} did not deliver.`);
+  },
+  verify(d) {
+    armWatchdog();
+    step('verify', 'done');
+    const failed = Object.keys(d.failed || {});
+    if (failed.length) note(`${failed.length} camera(s) did not deliver a usable photo.`);
+  },
+  stored(d) {
+    if (st.stored || st.phase !== 'capture' || st.awaitingChoice) return;
+    if (!d.stored) {
+      step('stored', 'failed');
+      clearTimeout(watchdog);
+      captureProblem(whoFailed(d.missing), { stored: false });
+      return;
+    }
+    st.stored = true;
+    if (d.status === 'partial') {
+      st.partial = true;
+      step('stored', 'done');
+      clearTimeout(watchdog);
+      captureProblem(whoFailed(d.missing), { stored: true });
+      return;
+    }
+    toPipeline();
+  },
+  pipeline(d) {
+    if (!st.stored) return;
+    armWatchdog();
+    if (d.state === 'queued' && !st.current) note('Waiting for the computer…');
+    if (d.state === 'running' && d.stage) stageProgress(d.stage, d.fraction, d.message);
+    if (d.state === 'done') {
+      for (const li of document.querySelectorAll('#stages li')) { li.dataset.state = 'done'; li.querySelector('.pct').textContent = ''; }
+      step('pipeline', 'done');
+      bar(1);
+      st.resultReady = true;
+      if (st.phase === 'pipeline' && !st.awaitingChoice) showResult();
+    }
+    if (d.state === 'failed') {
+      step('pipeline', 'failed');
+      if (!st.awaitingChoice) {
+        problem('We could not build your hair from these photos. Please stay seated and press Retake.', { retakeLabel: 'Retake' });
+      }
+    }
+  },
+};
+
+function dispatch(kind, d) {
+  if (d.shot !== st.shot) return;
+  handlers[kind](d);
+}
+
+function onEvent(kind) {
+  return (d) => {
+    if (kind === 'dropped') { if (st.shot) resync(); return; }
+    if (st.starting && !st.shot) { if (st.buffer.length < 1000) st.buffer.push([kind, d]); return; }
+    if (st.shot) dispatch(kind, d);
+  };
+}
+
+/** Re-read the shot from the daemon when the events went quiet or were lost. */
+async function resync() {
+  if (!st.shot || st.resultShown || root.dataset.phase === 'done' || root.dataset.phase === 'idle') return;
+  let info;
+  try {
+    info = await api(`/api/shots/${encodeURIComponent(st.shot)}`);
+  } catch (e) {
+    if (root.dataset.phase === 'progress') {
+      problem(`The booth computer does not answer (${e.message}). Please stay seated — press Retake, or ask the technician.`);
+    }
+    return;
+  }
+  const shot = st.shot;
+  const missing = {};
+  for (const c of (info.manifest && info.manifest.cameras) || []) {
+    st.cams.set(c.serial, c.position);
+    if (c.status !== 'ok') missing[c.serial] = c.error || c.status;
+  }
+  if (info.where === 'staging') { note('Still taking the photos…'); armWatchdog(); return; }
+  if (info.where === 'failed') { handlers.stored({ shot, stored: false, state: info.capture && info.capture.state, missing }); return; }
+  if (st.phase === 'capture') handlers.stored({ shot, stored: true, status: info.manifest && info.manifest.status, missing });
+  const job = (info.pipeline || [])[0];
+  if (!job) { armWatchdog(); return; }
+  if (job.state === 'done') handlers.pipeline({ shot, state: 'done' });
+  else if (job.state === 'failed') handlers.pipeline({ shot, state: 'failed', error: job.error });
+  else {
+    if (job.progress && job.progress.stage) stageProgress(job.progress.stage, job.progress.fraction, job.progress.message);
+    if (root.dataset.phase === 'progress') note('Still working on your hair…');
+    armWatchdog();
+  }
+}
+
+async function showResult() {
+  clearTimeout(watchdog);
+  if (st.resultShown) return;
+  const shot = st.shot;
+  let r;
+  for (let attempt = 0; ; attempt++) {
+    try {
+      r = await api(`/web/shots/${encodeURIComponent(shot)}/result`);
+      break;
+    } catch (e) {
+      if (e.sessionLost) { location.reload(); return; }
+      if (e.status === 404 && attempt < 5) { await new Promise((ok) => setTimeout(ok, 1000)); continue; }
+      problem(`Your hair was built but cannot be shown (${e.message}). Press Retake, or ask the technician.`, { retakeLabel: 'Retake' });
+      return;
+    }
+  }
+  if (shot !== st.shot) return;
+  st.resultShown = true;
+  show('result');
+  const ref = $('reference');
+  ref.hidden = !r.reference;
+  if (r.reference) ref.src = r.reference;
+  const missing = r.missing && r.missing.length ? ` (${r.missing.length} camera(s) missing)` : '';
+  $('result-note').textContent = `Loading your hairstyle…${missing}`;
+  try {
+    if (!viewer) viewer = new HairViewer($('viewer'));
+    viewer.resize();
+    const n = await viewer.load(r.hair);
+    $('result-note').textContent = `${n.toLocaleString('en')} strands${missing}`;
+    root.dataset.result = 'shown';
+  } catch (e) {
+    $('result-note').textContent = `Your hairstyle is saved, but this screen cannot draw it (${e.message}).`;
+    root.dataset.result = 'error';
+  }
+}
+
+function toStart() {
+  stopTimers();
+  autoRetakes = 0;
+  st = fresh();
+  show('idle');
+  refreshHealth();
+}
+
+$('shoot').addEventListener('click', () => retake(false));
+$('retake-after-problem').addEventListener('click', () => retake(false));
+$('back-to-start').addEventListener('click', () => {
+  if (st.shot && st.stored && st.partial && !st.decided) decide(st.shot, false);
+  toStart();
+});
+$('continue-anyway').addEventListener('click', () => { stopTimers(); toPipeline(); });
+$('progress-back').addEventListener('click', toStart);
+$('keep').addEventListener('click', async () => {
+  st.decided = true;
+  await decide(st.shot, true);
+  stopTimers();
+  show('done');
+  doneTimer = setTimeout(toStart, DONE_RETURN_MS);
+});
+$('retake').addEventListener('click', () => {
+  st.decided = true;
+  decide(st.shot, false);
+  retake(false);
+});
+$('next').addEventListener('click', toStart);
+
+async function refreshHealth() {
+  try {
+    const h = await api('/api/health');
+    let text = '';
+    if (!h.running) text = 'The booth is starting…';
+    else if (h.calibration_error) text = 'The booth is not ready yet (it needs a calibration) — please ask the technician.';
+    else if (h.cameras && h.cameras.usable < h.cameras.configured) {
+      text = `${h.cameras.configured - h.cameras.usable} camera(s) need attention — please tell the technician.`;
+    } else if (h.busy) text = 'Finishing the previous photo…';
+    $('rig-note').textContent = text;
+  } catch (e) {
+    $('rig-note').textContent = `The booth computer does not answer (${e.message}).`;
+  }
+}
+
+const kinds = ['state', 'frame', 'camera', 'verify', 'stored', 'pipeline', 'dropped'];
+events(Object.fromEntries(kinds.map((k) => [k, onEvent(k)])), {
+  onError: () => { if (root.dataset.phase === 'idle') $('rig-note').textContent = 'Reconnecting to the booth computer…'; },
+  onOpen: () => { if (root.dataset.phase === 'idle') refreshHealth(); else if (st.shot) resync(); },
+});
+show('idle');
+refreshHealth();

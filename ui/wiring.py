@@ -1,0 +1,319 @@
+"""Config -> objects: the one place that picks real device adapters or the simulated ones from ``hwmocks``.
+
+``capture`` and ``rig`` never import ``hwmocks`` (checked by import-linter); this module does, so a mock
+rig runs the *real* daemon, the real trigger adapter and the real camera worker code, with only the
+transport underneath simulated:
+
+- ``trigger.simulated = true``: the real adapter of ``trigger.backend`` over a simulated transport — a
+  fake ``gpiod`` module (:class:`hwmocks.devices.fake_gpiod.FakeGpiod`), a chain of ESPER-style boxes on
+  pseudo-terminals (:class:`~hwmocks.devices.esper_box.EsperChain`) or a pyusb backend board
+  (:class:`~hwmocks.devices.usb_board.UsbRelayBoardSimulator`); its ``on_release(channels, t_ns)`` is the
+  replay cameras' shutter.
+- ``cameras.backend = "replay"``: :class:`hwmocks.devices.replay.ReplayRig` serving a recorded shoot.
+- otherwise :func:`rig.triggers.factory.build_trigger` / :func:`rig.cameras.factory.build_camera`.
+
+Faults (``"drop:37"``, ``"box-no-ack:A"``, :func:`hwmocks.devices.faults.parse_fault`): camera faults go to
+the replay rig; trigger faults strike the simulator at the first fire (so the shot sees them, not the
+open): ``box-no-ack`` makes that ESPER box stop answering, ``usb-reset`` resets the USB board once.
+
+:func:`build_pipeline` returns the callable the pipeline queue runs (``recon.pipeline.run_shoot``), and
+:func:`mock_config` the configuration of a mock booth replaying a recorded shoot.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import json
+import logging
+import re
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from capture.devices import RigDevices
+from capture.errors import CaptureError
+from rig.config import RigConfig, parse_rig_config
+from rig.errors import ConfigError
+from rig.secrets import hash_secret
+from rig.triggers.base import FireReport, TriggerOutput
+
+__all__ = ["PipelineUnavailable", "build_daemon", "build_devices", "build_pipeline", "mock_config", "mock_config_toml"]
+
+log = logging.getLogger(__name__)
+
+TRIGGER_FAULTS = ("box-no-ack", "usb-reset")
+
+
+class PipelineUnavailable(CaptureError, RuntimeError):
+    """The reconstruction pipeline (``recon.pipeline.run_shoot``) is not installed in this build."""
+
+
+# ---------------------------------------------------------------------------------------------- faults
+def _parse_faults(faults: Sequence[Any]) -> list[Any]:
+    if not faults:
+        return []
+    from hwmocks.devices.faults import parse_fault
+
+    return [parse_fault(f) if isinstance(f, str) else f for f in faults]
+
+
+class _FaultAtFire:
+    """Delegates to a trigger output; runs the injected trigger faults just before its first fire."""
+
+    def __init__(self, inner: TriggerOutput, actions: Sequence[Callable[[], None]]) -> None:
+        self._inner = inner
+        self._actions = list(actions)
+        self.name = getattr(inner, "name", type(inner).__name__)
+        self.channels = getattr(inner, "channels", ())
+
+    def open(self) -> None:
+        self._inner.open()
+
+    def focus(self, channels: Sequence[int], on: bool) -> None:
+        self._inner.focus(channels, on)
+
+    def fire(self, channels: Sequence[int], *, pulse_ms: float, delays_ms: Mapping[int, float] | None = None) -> FireReport:
+        actions, self._actions = self._actions, []
+        for act in actions:
+            act()
+        return self._inner.fire(channels, pulse_ms=pulse_ms, delays_ms=delays_ms)
+
+    def health(self) -> Any:
+        return self._inner.health()
+
+    def close(self) -> None:
+        self._inner.close()
+
+    def __getattr__(self, name: str) -> Any:  # wire_log() and other adapter extras
+        return getattr(self._inner, name)
+
+
+# ---------------------------------------------------------------------------------------------- devices
+def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...], int], None] | None,
+                       trigger_faults: Sequence[Any], closers: list[Callable[[], None]]) -> TriggerOutput:
+    from rig.triggers.factory import build_trigger
+
+    t = config.trigger
+    for f in trigger_faults:
+        if {"box-no-ack": "esper", "usb-reset": "usb"}[f.kind] != t.backend:
+            raise CaptureError(f"fault {f.kind} does not apply to the {t.backend} trigger backend")
+    actions: list[Callable[[], None]] = []
+    if t.backend == "gpiod":
+        from hwmocks.devices.fake_gpiod import FakeGpiod
+
+        if t.gpiod is None:
+            raise ConfigError(config.source, ["trigger.gpiod: missing section (trigger.backend = 'gpiod')"])
+        transport: Any = FakeGpiod.for_config(t.gpiod, on_release=on_release)
+        named: dict[str, Any] = {}
+    elif t.backend == "esper":
+        from hwmocks.devices.esper_box import EsperChain
+
+        if t.esper is None:
+            raise ConfigError(config.source, ["trigger.esper: missing section (trigger.backend = 'esper')"])
+        chain = EsperChain(len(t.esper.ports), t.esper.channels_per_box, on_release=on_release)
+        closers.append(chain.close)
+        transport = chain.ports
+        named = {b.box_id: b for b in chain.boxes}
+    else:
+        from hwmocks.devices.usb_board import UsbRelayBoardSimulator
+
+        if t.usb is None:
+            raise ConfigError(config.source, ["trigger.usb: missing section (trigger.backend = 'usb')"])
+        board = UsbRelayBoardSimulator(vendor_id=t.usb.vendor_id, product_id=t.usb.product_id,
+                                       serial=t.usb.serial or "HBRB0001", channels=t.usb.channels_per_board,
+                                       on_release=on_release)
+        transport = board
+        named = {board.serial: board, "usb": board}
+    if trigger_faults:
+        from hwmocks.devices.faults import apply_trigger_fault
+
+        for f in trigger_faults:
+            if f.target not in named:
+                raise CaptureError(f"fault {f}: no trigger {'box' if t.backend == 'esper' else 'board'} {f.target!r} "
+                                   f"(valid: {', '.join(sorted(named))})")
+            actions.append(lambda f=f: apply_trigger_fault(f, named))
+    trigger = build_trigger(t, transport=transport)
+    return _FaultAtFire(trigger, actions) if actions else trigger
+
+
+def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevices:
+    """The trigger and cameras of ``config`` (real or simulated, see the module docstring), faults applied."""
+    parsed = _parse_faults(faults)
+    cam_faults = [f for f in parsed if f.kind not in TRIGGER_FAULTS]
+    trig_faults = [f for f in parsed if f.kind in TRIGGER_FAULTS]
+    closers: list[Callable[[], None]] = []
+    unavailable: dict[str, str] = {}
+    try:
+        cb = config.camera_backend
+        on_release = None
+        if cb.backend == "replay":
+            from hwmocks.devices.replay import ReplayRig
+
+            rp = cb.replay
+            if rp is None or rp.shoot_dir is None:
+                raise ConfigError(config.source, ["cameras.replay.shoot_dir: missing (the replay cameras need a recorded shoot)"])
+            if not config.trigger.simulated and any(e.trigger_channel is not None for e in config.cameras):
+                raise ConfigError(config.source, ["trigger.simulated: must be true with cameras.backend = 'replay' (replay "
+                                                  "cameras expose when the simulated trigger fires)"])
+            replay = ReplayRig(rp.shoot_dir, config.cameras, shutter_lag_ms=rp.shutter_lag_ms,
+                               shutter_jitter_ms=rp.shutter_jitter_ms, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed,
+                               faults=cam_faults)
+            # ReplayRig.cameras is a tuple of ReplayCamera (the brief said serial -> Camera): key them by serial
+            cameras: dict[str, Any] = {c.serial: c for c in replay.cameras}
+            on_release = replay.on_release
+            close = getattr(replay, "close", None)
+            if close is not None:
+                closers.append(close)
+        else:
+            if cam_faults:
+                raise CaptureError("camera faults can only be injected into replay cameras (cameras.backend = 'replay')")
+            from rig.cameras.factory import build_camera
+
+            cameras = {}
+            for e in config.cameras:
+                try:
+                    cameras[e.serial] = build_camera(e, cb.backend)
+                except Exception as exc:  # reported as that camera's open error by RigDevices
+                    unavailable[e.serial] = f"cannot be built: {' '.join(str(exc).split())}"
+        if config.trigger.simulated:
+            trigger = _simulated_trigger(config, on_release, trig_faults, closers)
+        else:
+            if trig_faults:
+                raise CaptureError("trigger faults need a simulated trigger (trigger.simulated = true)")
+            from rig.triggers.factory import build_trigger
+
+            trigger = build_trigger(config.trigger)
+    except BaseException:
+        for c in closers:  # a simulator already started must not outlive a failed build
+            c()
+        raise
+    return RigDevices(config, trigger, cameras, closers=closers, unavailable=unavailable)
+
+
+# ---------------------------------------------------------------------------------------------- pipeline
+def build_pipeline(config: RigConfig | None = None) -> Callable[..., dict[str, Any]]:
+    """The pipeline the queue runs: ``recon.pipeline.run_shoot(shoot_dir, progress=..., force=...)``.
+
+    When this build has no ``recon.pipeline.run_shoot`` the callable raises :class:`PipelineUnavailable`
+    (the job fails with that one line; nothing pretends to reconstruct).
+    """
+    try:
+        mod = importlib.import_module("recon.pipeline")
+        run_shoot = getattr(mod, "run_shoot", None)
+        why = "recon.pipeline has no run_shoot"
+    except ImportError as exc:
+        run_shoot, why = None, f"recon.pipeline cannot be imported ({exc})"
+    accepts_force = run_shoot is not None and "force" in inspect.signature(run_shoot).parameters
+
+    def pipeline(shoot_dir: Path, progress: Callable[..., None], *, force: tuple[str, ...] = ()) -> dict[str, Any]:
+        if run_shoot is None:
+            raise PipelineUnavailable(f"pipeline not available: {why}")
+        kwargs: dict[str, Any] = {"progress": _progress_adapter(progress)}
+        if force:
+            if not accepts_force:
+                raise PipelineUnavailable("pipeline not available for a stage re-run: run_shoot takes no force=")
+            kwargs["force"] = tuple(force)
+        report = run_shoot(Path(shoot_dir), **kwargs)
+        return report if isinstance(report, dict) else {"report": report}
+
+    return pipeline
+
+
+def _progress_adapter(progress: Callable[..., None]) -> Callable[..., None]:
+    """Turn whatever ``run_shoot`` reports (``(stage, fraction)``, ``(stage, done, total)``, an object with
+    ``stage``/``fraction`` attributes) into the queue's ``progress(stage, fraction, message)``."""
+
+    def report(*args: Any, **kwargs: Any) -> None:
+        stage = kwargs.get("stage")
+        fraction = kwargs.get("fraction")
+        message = kwargs.get("message", "")
+        if args and not isinstance(args[0], str) and hasattr(args[0], "stage"):
+            obj = args[0]
+            stage, fraction = obj.stage, getattr(obj, "fraction", None)
+            message = getattr(obj, "message", "") or ""
+        elif args:
+            stage = args[0]
+            nums = [a for a in args[1:] if isinstance(a, int | float) and not isinstance(a, bool)]
+            strs = [a for a in args[1:] if isinstance(a, str)]
+            if len(nums) >= 2 and nums[1]:
+                fraction = nums[0] / nums[1]
+            elif nums:
+                fraction = nums[0]
+            if strs:
+                message = strs[0]
+        if fraction is not None:
+            fraction = max(0.0, min(1.0, float(fraction)))
+        progress(str(stage or "pipeline"), fraction, str(message))
+
+    return report
+
+
+# ---------------------------------------------------------------------------------------------- mock booth
+def mock_config_toml(
+    shoot_dir: str | Path,
+    store_dir: str | Path,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    booth_token: str | None = None,
+    console_token: str | None = None,
+    trigger_backend: str = "gpiod",
+) -> str:
+    """The rig config (TOML) of a mock booth replaying ``shoot_dir``: its cameras (those with an image), its
+    calibration, a simulated trigger, replay cameras, scrypt hashes of the given tokens."""
+    from hwmocks.studio.rig import RigCamera, VirtualRig
+    from recon.shoot import load_shoot
+
+    shoot = load_shoot(shoot_dir, verify_checksums=False)
+    cams = []
+    for k, rec in enumerate(sorted(shoot.manifest.ok_cameras, key=lambda c: c.position)):
+        image = shoot.colmap_image(rec)
+        cams.append(RigCamera(rec.position, rec.serial, k, shoot.calibration.camera_of(image), image))
+    if not cams:
+        raise CaptureError(f"{shoot_dir}: the shoot has no camera with an image to replay")
+    virtual = VirtualRig(f"mock-{shoot.manifest.rig_id}"[:64], tuple(cams))
+    root = Path(shoot_dir).resolve()
+    text = virtual.toml(store_dir=Path(store_dir).resolve(), replay_dir=root, trigger_backend=trigger_backend,
+                        calibration_dir=root / shoot.manifest.calibration_dir, api_port=port)
+    api = [f"host = {json.dumps(host)}"]
+    for key, token in (("booth_token_hash", booth_token), ("console_token_hash", console_token)):
+        if token:
+            api.append(f"{key} = {json.dumps(hash_secret(token))}")
+    text = re.sub(r'^host = ".*"$', "\n".join(api), text, count=1, flags=re.M)
+    # the replay cameras' capture times carry the simulated shutter jitter (Gaussian): allow ~10 sigma so a
+    # healthy mock shot is not flagged by chance, while a frame from another shot still is
+    jitter = re.search(r"^shutter_jitter_ms = ([0-9.]+)$", text, flags=re.M)
+    m = re.search(r"^max_capture_spread_ms = ([0-9.]+)$", text, flags=re.M)
+    if jitter and m:
+        spread = max(float(m.group(1)), 10.0 * float(jitter.group(1)))
+        text = text[: m.start(1)] + f"{spread:g}" + text[m.end(1):]
+    return text
+
+
+def mock_config(shoot_dir: str | Path, store_dir: str | Path, **options: Any) -> RigConfig:
+    """:func:`mock_config_toml` parsed (every option of it); the config of a mock booth replaying ``shoot_dir``."""
+    text = mock_config_toml(shoot_dir, store_dir, **options)
+    return parse_rig_config(text, source=f"mock booth for {Path(shoot_dir).resolve()}", base_dir=Path(shoot_dir).resolve())
+
+
+def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Callable[..., dict[str, Any]] | None = None,
+                 checkpoint: Callable[[str], None] | None = None, pipeline_worker: bool = True) -> Any:
+    """The whole daemon of ``config`` (devices, store, queue, events), not yet started.
+
+    ``pipeline_worker=False``: stored shoots are queued (persistently) but this process runs no pipeline job.
+    """
+    from capture.daemon import Daemon
+    from capture.events import EventBus
+    from capture.queue import PipelineQueue
+    from capture.store import ShootStore
+
+    devices = build_devices(config, faults=faults)
+    try:
+        store = ShootStore(config.store_dir)
+        events = EventBus()
+        queue = PipelineQueue(store.queue_path, pipeline or build_pipeline(config), events=events)
+    except BaseException:
+        devices.close()
+        raise
+    return Daemon(config, devices, store, queue, events, checkpoint=checkpoint, pipeline_worker=pipeline_worker)
