@@ -11,8 +11,6 @@ Open (read-only status, no token):
 ``GET  /api/shots``                        shots newest first (``?limit=N``): id, where (stored / failed /
                                            staging), status, trigger time, cameras ok / expected, state, pipeline
 ``GET  /api/shots/{id}``                   manifest, capture state and history, pipeline jobs, file list
-``GET  /api/shots/{id}/files/{path}``      one file of that shot (images, calibration, manifest, rejected frames);
-                                           absolute paths, ``..`` and symlinks leading out of the shoot are 404
 ``GET  /api/pipeline``                     queue counts and the latest jobs (state, timings, error, progress)
 ``GET  /api/events``                       server-sent events (``id:``, ``event:``, ``data:`` JSON); resume with
                                            the ``Last-Event-ID`` header (or ``?last_event_id=``); a ``: keep-alive``
@@ -30,6 +28,9 @@ Control (``Authorization: Bearer <token>``; 401 without a valid token, 403 when 
 ``POST /api/trigger-test``                 console: ``{"channel": N}`` or ``{"all": true}`` -> fire report with
                                            ``spread_ms`` (first to last line assertion) and ``feedback_spread_ms``
 ``POST /api/abort``                        console: stop the running shot at its next step
+``GET  /api/shots/{id}/files/{path}``      console: one file of that shot (images, calibration, manifest, rejected
+                                           frames; photos of people, so not open); absolute paths, ``..`` and
+                                           symlinks leading out of the shoot are 404
 =========================================  ======================================================================
 
 Roles come from the rig config's ``[api]`` section, which holds only scrypt hashes: the booth token may
@@ -65,7 +66,7 @@ __all__ = ["ROLES", "create_app"]
 log = logging.getLogger(__name__)
 
 #: role -> what it may do
-ROLES = {"booth": frozenset({"shoot"}), "console": frozenset({"shoot", "pipeline", "trigger", "abort"})}
+ROLES = {"booth": frozenset({"shoot"}), "console": frozenset({"shoot", "pipeline", "trigger", "abort", "files"})}
 _MIME = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png", ".json": "application/json",
          ".txt": "text/plain; charset=utf-8", ".ply": "application/octet-stream"}
 
@@ -194,7 +195,8 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
         return daemon.shot(shot_id)
 
     @app.get("/api/shots/{shot_id}/files/{path:path}")
-    def shot_file(shot_id: str, path: str) -> FileResponse:
+    def shot_file(shot_id: str, path: str, role: str = Depends(auth.require("files"))) -> FileResponse:
+        # the photos are of people: console only (the booth page reads its own result through /web, per session)
         p = daemon.shot_file(shot_id, path)
         return FileResponse(p, media_type=_MIME.get(p.suffix.lower(), "application/octet-stream"))
 

@@ -86,19 +86,22 @@ def test_booth_token_starts_a_shot_and_the_shot_is_served(api, tmp_path: Path) -
     assert info["where"] == "stored" and info["manifest"]["status"] == "complete"
     assert info["capture"]["state"] == "stored" and "images/pos01_SNT0001.jpg" in info["files"]
     assert client.get("/api/shots").json()["shots"][0]["id"] == sid
-    img = client.get(f"/api/shots/{sid}/files/images/pos01_SNT0001.jpg")
+    # the photos are console-only
+    assert client.get(f"/api/shots/{sid}/files/images/pos01_SNT0001.jpg").status_code == 401
+    assert client.get(f"/api/shots/{sid}/files/images/pos01_SNT0001.jpg", headers=_auth(BOOTH)).status_code == 403
+    img = client.get(f"/api/shots/{sid}/files/images/pos01_SNT0001.jpg", headers=_auth(CONSOLE))
     assert img.status_code == 200 and img.headers["content-type"] == "image/jpeg" and img.content[:2] == b"\xff\xd8"
-    assert client.get(f"/api/shots/{sid}/files/manifest.json").json()["shoot_id"] == sid
+    assert client.get(f"/api/shots/{sid}/files/manifest.json", headers=_auth(CONSOLE)).json()["shoot_id"] == sid
     # nothing outside the shoot
     secret = tmp_path / "secret.txt"
     secret.write_text("top secret")
     os.symlink(secret, d.store.shoots_dir / sid / "images" / "evil.jpg")
     for bad in ("../../../secret.txt", "..%2F..%2Fsecret.txt", "images/%2e%2e/%2e%2e/manifest.json", "%2Fetc%2Fpasswd",
                 "images/evil.jpg", "images/nope.jpg"):
-        r = client.get(f"/api/shots/{sid}/files/{bad}")
+        r = client.get(f"/api/shots/{sid}/files/{bad}", headers=_auth(CONSOLE))
         assert r.status_code == 404, bad
         assert "top secret" not in r.text and "error" in r.json()
-    assert client.get("/api/shots/..%2F..%2Fetc/files/passwd").status_code == 404
+    assert client.get("/api/shots/..%2F..%2Fetc/files/passwd", headers=_auth(CONSOLE)).status_code == 404
     assert client.get("/api/shots/no-such-shot").status_code == 404
     # pipeline re-run needs the console token
     assert d.queue.wait_idle(10)
