@@ -30,7 +30,9 @@ import cv2
 import numpy as np
 import pytest
 
-from recon.pipeline import STAGES  # the real pipeline's stage names: the substitute reports the same ones
+#: recon.pipeline.STAGES (the substitute pipeline reports the real pipeline's stage names)
+STAGES = ("segment", "orient", "stereo", "cloud", "hairstyle", "export")
+
 
 CHROMIUM = "/usr/bin/chromium"
 ROOT = Path(__file__).resolve().parents[2]

@@ -30,7 +30,6 @@ from hairfit.formats import read_strands, write_strands
 from hairfit.strands import StrandSet
 from recon.colmap_model import Camera as ColmapCamera
 from recon.colmap_model import ColmapModel, Image, Point3D, qvec_to_rotmat, read_model, write_model
-from recon.pipeline import STAGES
 from recon.shoot import image_name, load_shoot
 from rig.config import ApiConfig
 from rig.secrets import hash_secret
@@ -44,6 +43,9 @@ PASSWORD, CONSOLE_TOKEN, BOOTH_TOKEN = "correct horse battery", "console-token-x
 API = ApiConfig(booth_token_hash=hash_secret(BOOTH_TOKEN), console_token_hash=hash_secret(CONSOLE_TOKEN),
                 console_password_hash=hash_secret(PASSWORD))
 FRONTAL = 3  # the fake rig's camera that looks along -z (the others look along +z, at the back of the head)
+
+#: recon.pipeline.STAGES (the substitute pipeline reports the real pipeline's stage names)
+STAGES = ("segment", "orient", "stereo", "cloud", "hairstyle", "export")
 
 
 def tiny_pipeline(shoot_dir: Path, progress: Callable[..., None], **kw: Any) -> dict[str, Any]:
