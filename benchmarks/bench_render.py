@@ -1,9 +1,12 @@
-"""Benchmark: render 66 views of a 30k-strand style with the GL renderer (issue target: <= 60 s on 2 cores).
+"""Benchmark: render 66 views of a 30k-strand style (issue target: <= 60 s on the 2-core machine).
 
-Measures (1) the bare renderer — upload once, then 66 draws with read-back of the photo, mask, orientation
-and depth — and (2) the whole synthetic shoot (renders + clean plates + noise + JPEG + truth PNGs + checksums
-+ manifest), and prints each figure with its ratio to the 60 s budget. Style growth and head meshing are
-timed separately (not part of the budget). Prints figures only (no assertions).
+Measures (1) the bare renderer — set-up once, then 66 views of anti-aliased strands over the mesh with the
+read-back of the photo, mask, orientation and depth — and (2) the whole synthetic shoot write (renders + clean
+plates + noise + JPEG + truth PNGs + checksums + manifest), the figure the target is about. Each is printed as
+wall time, with its ratio to the 60 s budget, and as the CPU time of the process (all its threads): the
+machine is shared, so the wall time depends on the load (the load average is printed with it), the CPU time
+much less. Style growth, head meshing and the one-time numba compilation (cached on disk after the first
+run) are timed separately and not counted. Prints figures only (no assertions).
 
     .venv/bin/python benchmarks/bench_render.py [--style wavy] [--strands 30000] [--cameras 66] [--msaa 0]
 """
@@ -11,12 +14,16 @@ timed separately (not part of the budget). Prints figures only (no assertions).
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from hairfit.strands import StrandSet
 from hwmocks.studio.head import default_head
-from hwmocks.studio.render import HairRenderer
+from hwmocks.studio.render import HairRenderer, develop
 from hwmocks.studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig
 from hwmocks.studio.shoot import write_synthetic_shoot
 from hwmocks.studio.styles import generate_style
@@ -24,51 +31,77 @@ from hwmocks.studio.styles import generate_style
 BUDGET_S = 60.0
 
 
+class Clock:
+    """Wall and process CPU time since construction."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def read(self) -> tuple[float, float]:
+        return time.perf_counter() - self.wall, time.process_time() - self.cpu
+
+
+def load() -> str:
+    return "load average " + " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def warm_up(mesh, rig, msaa: int) -> float:
+    """Compile (or load from the on-disk cache) every numba kernel on a tiny scene; returns the wall seconds."""
+    clock = Clock()
+    pts = np.random.default_rng(0).normal(size=(40, 3)).astype(np.float32) * 60
+    cam = rig.cameras[0]
+    with HairRenderer(StrandSet.from_counts(pts, [10] * 4), mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, samples=msaa) as r:
+        develop(r.render(cam.camera, cam.image).linear, rng=np.random.default_rng(0))
+    return clock.read()[0]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--style", default="wavy")
     ap.add_argument("--strands", type=int, default=30000)
     ap.add_argument("--cameras", type=int, default=66)
-    ap.add_argument("--msaa", type=int, default=0)
+    ap.add_argument("--msaa", type=int, default=0, help="MSAA samples of the mesh pass (strands are always anti-aliased)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-shoot", action="store_true", help="only time the bare renderer")
+    ap.add_argument("--skip-bare", action="store_true", help="only time the full shoot write")
     args = ap.parse_args()
 
-    t = time.perf_counter()
+    clock = Clock()
     strands = generate_style(args.style, n_strands=args.strands, seed=args.seed)
     mesh = default_head().mesh(resolution_mm=6.0)
-    t_prep = time.perf_counter() - t
+    rig = make_rig(seed=args.seed, n_cameras=args.cameras)
     print(
         f"scene: {args.style!r}, {strands.n_strands} strands, {strands.n_points} points, mesh {mesh.faces.shape[0]} faces "
-        f"(prepared in {t_prep:.1f} s, not counted)"
+        f"(prepared in {clock.read()[0]:.1f} s, not counted); numba kernels ready in {warm_up(mesh, rig, args.msaa):.1f} s "
+        "(one-time compile or cache load, not counted)"
     )
-    rig = make_rig(seed=args.seed, n_cameras=args.cameras)
-
-    t = time.perf_counter()
-    with HairRenderer(strands, mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, samples=args.msaa, seed=args.seed) as r:
-        t_setup = time.perf_counter() - t
-        t = time.perf_counter()
-        hair_px = 0
-        for cam in rig.cameras:
-            hair_px += int(r.render(cam.camera, cam.image).mask.sum())
-        t_views = time.perf_counter() - t
-        segs = r.n_hair_segments
-    total = t_setup + t_views
-    print(
-        f"renderer ({r.samples} MSAA samples, {segs} line segments after simplification): setup {t_setup:.2f} s, "
-        f"{len(rig)} views {t_views:.2f} s ({t_views / len(rig):.3f} s/view, mean {hair_px / len(rig):.0f} hair px/view)"
-    )
-    print(f"  bare renderer total {total:.1f} s  ratio to {BUDGET_S:.0f} s budget: {total / BUDGET_S:.2f}")
+    if not args.skip_bare:
+        print(f"bare renderer ({load()}):")
+        clock = Clock()
+        with HairRenderer(strands, mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, samples=args.msaa, seed=args.seed) as r:
+            t_setup = clock.read()[0]
+            hair_px = 0
+            for cam in rig.cameras:
+                hair_px += int(r.render(cam.camera, cam.image).mask.sum())
+            segs, samples = r.n_hair_segments, r.samples
+        wall, cpu = clock.read()
+        views = wall - t_setup
+        print(
+            f"  {segs} anti-aliased strand segments, mesh MSAA {samples}: setup {t_setup:.2f} s, {len(rig)} views "
+            f"{views:.1f} s ({views / len(rig):.3f} s/view, mean {hair_px / len(rig):.0f} hair px/view)"
+        )
+        print(f"  bare total {wall:.1f} s wall, {cpu:.1f} s CPU  ratio to {BUDGET_S:.0f} s budget: {wall / BUDGET_S:.2f}")
     if args.skip_shoot:
         return
+    print(f"full synthetic shoot write ({load()}):")
     with tempfile.TemporaryDirectory() as tmp:
-        t = time.perf_counter()
+        clock = Clock()
         write_synthetic_shoot(Path(tmp) / "shoot", strands, mesh, seed=args.seed, n_cameras=args.cameras, samples=args.msaa)
-        t_shoot = time.perf_counter() - t
+        wall, cpu = clock.read()
         size = sum(p.stat().st_size for p in (Path(tmp) / "shoot").rglob("*") if p.is_file())
     print(
-        f"full synthetic shoot ({len(rig)} views + plates + truth, {size / 1e6:.0f} MB): {t_shoot:.1f} s "
-        f"({t_shoot / len(rig):.3f} s/view)  ratio to {BUDGET_S:.0f} s budget: {t_shoot / BUDGET_S:.2f}"
+        f"  {len(rig)} views + plates + truth, {size / 1e6:.0f} MB: {wall:.1f} s wall ({wall / len(rig):.3f} s/view), "
+        f"{cpu:.1f} s CPU  ratio to {BUDGET_S:.0f} s budget: {wall / BUDGET_S:.2f}  ({load()})"
     )
 
 

@@ -5,6 +5,10 @@ one JPEG per camera, the COLMAP calibration of the rig, the rig configuration ``
 the ground truth (strands, head mesh, per-view hair masks and orientation maps). Output is deterministic in
 ``seed`` (noise, rig jitter, serials and timestamps).
 
+One :class:`~hwmocks.studio.render.HairRenderer` prepares the strands once and draws the views one after the
+other on the calling thread (its kernels use every core); meanwhile two worker threads develop the views
+already drawn (noise, JPEG) and write them (checksums, clean plates, truth PNGs), a few views in flight.
+
 :func:`contact_sheet` draws every view of a shoot into one PNG grid.
 """
 
@@ -57,7 +61,8 @@ def write_synthetic_shoot(
         head_mesh: occluding head/body mesh in mm, or None.
         seed: seeds the rig (when ``rig`` is None), sensor noise, serials and timestamps.
         n_cameras: cameras of the default rig (ignored when ``rig`` is given).
-        samples: MSAA samples for the renderer (0: one sample per pixel, fastest).
+        samples: MSAA samples of the renderer's mesh pass (0: one sample per pixel, fastest); the strands are
+            always anti-aliased.
         plates, truth: also write clean plates / ground truth.
 
     Returns the shoot folder. The result passes :func:`recon.shoot.load_shoot`.

@@ -1,4 +1,5 @@
-"""The GL renderer: COLMAP-exact projection (sub-pixel), occlusion, mask/orientation/depth, plates, shoots."""
+"""The renderer: COLMAP-exact projection (sub-pixel), anti-aliased strands, occlusion and depth order,
+mask/orientation/depth, plates, shoots."""
 
 from __future__ import annotations
 
@@ -126,6 +127,161 @@ def test_rendered_square_lands_where_colmap_projects_it(cam, samples):
     rr, cc = int(c_pix[0, 1]), int(c_pix[0, 0])
     assert out.depth[rr, cc] == pytest.approx(c_depth[0], abs=1.0)
     assert not out.mask.any() and out.depth[0, 0] == 0
+
+
+# ---------------------------------------------------------------------------------------------- anti-aliased strands
+def line_frame(camera, image, a, b):
+    """Pixel centres' signed distance to the projected line a→b (px) and their parameter along it."""
+    (pa, pb), _ = image.project(camera, np.array([a, b]))
+    e = pb - pa
+    n = np.array([-e[1], e[0]]) / np.linalg.norm(e)
+    rows, cols = np.mgrid[0 : camera.height, 0 : camera.width]
+    q = np.stack([cols + 0.5, rows + 0.5], -1) - pa
+    return q @ n, (q @ e) / (e @ e), float(np.linalg.norm(e))
+
+
+def test_strand_is_an_antialiased_line_on_the_colmap_projection(cam):
+    """One straight strand, slanted in depth: its coverage is a 1-px line centred (< 0.01 px) on the COLMAP line."""
+    camera, image = cam
+    r = image.rotation
+    a = np.array([-40.0, 55.0, 20.0])
+    b = a + r.T @ np.array([170.0, 110.0, 60.0])  # across the image and away from the camera
+    strand = StrandSet.from_counts(np.linspace(a, b, 15), [15])
+    with render.HairRenderer(strand, None, width=camera.width, height=camera.height, simplify_mm=None) as rend:
+        assert rend.ctx is None  # no mesh: no OpenGL needed
+        out = rend.render(camera, image)
+    d, t, length = line_frame(camera, image, a, b)
+    cov = out.hair_coverage.astype(np.float64)
+    inner = (t > 0.05) & (t < 0.95)
+    assert cov.max() <= 1.0 and (cov[~((t > -0.01) & (t < 1.01) & (np.abs(d) < 1.0))] == 0).all()
+    # area of a 1-px-wide line; coverage-weighted centre on the projected centre line
+    assert cov.sum() == pytest.approx(length, rel=0.01)
+    assert abs((cov * d)[inner].sum() / cov[inner].sum()) < 0.01
+    # anti-aliased: a tent across the line (1 - |d|), not a staircase of full pixels
+    band = inner & (np.abs(d) < 1.0)
+    np.testing.assert_allclose(cov[band], 1.0 - np.abs(d[band]), atol=2e-3)
+    assert ((cov[band] > 0.1) & (cov[band] < 0.9)).mean() > 0.5
+    # the truth mask is exactly the pixels whose centre lies inside the 1-px line
+    sure = inner & (np.abs(np.abs(d) - 0.5) > 1e-3)
+    np.testing.assert_array_equal(out.mask[sure], np.abs(d[sure]) <= 0.5)
+    # ... with the perspective-correct depth of the strand there
+    rows, cols = np.nonzero(out.mask & inner)
+    pix = np.c_[cols + 0.5, rows + 0.5]
+    ray_t = t[rows, cols]
+    (pa, pb), (za, zb) = image.project(camera, np.array([a, b]))
+    # 1/z is linear along the image line: z(t) = 1 / ((1 - t)/za + t/zb), evaluated at the pixel's foot point
+    foot = pa + ray_t[:, None] * (pb - pa)
+    assert np.abs(foot - pix).max() < 0.51
+    np.testing.assert_allclose(out.depth[rows, cols], 1.0 / ((1 - ray_t) / za + ray_t / zb), rtol=1e-5)
+
+
+def crossing(*, front: bool = True, back: bool = True, swap: bool = False) -> StrandSet:
+    """A red horizontal strand 100 mm in front of a blue vertical one (either may be left out)."""
+    s = np.linspace(-80, 80, 9)
+    parts = []
+    if front:
+        parts.append((np.c_[s, s * 0 + 3.3, s * 0 + 50.0], (0.5, 0.0, 0.0)))
+    if back:
+        parts.append((np.c_[s * 0 - 2.7, s, s * 0 - 50.0], (0.0, 0.0, 0.5)))
+    if swap:
+        parts = parts[::-1]
+    col = np.concatenate([np.tile(c, (9, 1)) for _, c in parts]).astype(np.float32)
+    return StrandSet.from_counts(np.concatenate([p for p, _ in parts]), [9] * len(parts), color=col)
+
+
+def test_nearer_strand_covers_the_farther_whatever_their_order():
+    camera, image = front_camera()
+    # 2-px lines, so that pixels well inside a line are fully covered; no per-strand randomness: order-free
+    look = render.HairLook(colour_jitter=0.0, secondary_strength=0.0, line_width_px=2.0)
+
+    def shot(**which) -> render.ViewRender:
+        with render.HairRenderer(crossing(**which), None, width=864, height=1296, hair=look) as rend:
+            return rend.render(camera, image)
+
+    both, swapped, front, back = shot(), shot(swap=True), shot(back=False), shot(front=False)
+    np.testing.assert_allclose(swapped.linear, both.linear, atol=1e-6)
+    np.testing.assert_array_equal(swapped.mask, both.mask)
+    # where the front strand covers a pixel fully, the back one (drawn there too) leaves no trace
+    hidden = (front.hair_coverage == 1.0) & (back.hair_coverage > 0.5)
+    assert hidden.sum() >= 2
+    np.testing.assert_allclose(both.linear[hidden], front.linear[hidden], atol=1e-6)
+    assert (np.abs(both.linear[hidden] - back.linear[hidden]).max(axis=1) > 0.05).all()
+    # truth there: depth and orientation (horizontal) of the front strand
+    (_,), (z_front,) = image.project(camera, np.array([[-2.7, 3.3, 50.0]]))
+    np.testing.assert_allclose(both.depth[hidden], z_front, atol=0.5)
+    assert (np.minimum(both.angle[hidden], np.pi - both.angle[hidden]) < 0.02).all()
+    # away from the crossing the back strand shows: vertical, farther
+    (pb,), (zb,) = image.project(camera, np.array([[-2.7, 40.0, -50.0]]))
+    rb, cb = int(pb[1]), int(pb[0])
+    assert both.mask[rb, cb] and both.depth[rb, cb] == pytest.approx(zb, abs=0.5)
+    assert abs(both.angle[rb, cb] - np.pi / 2) < 0.02
+
+
+def test_truth_maps_of_dense_hair_match_a_brute_force_reference():
+    """Many layers of hair on a small image (so most segments are skipped as hidden): the mask is exactly the
+    pixels whose centre lies inside some strand's 1-px line, the depth that of the nearest such line."""
+    camera = Camera(1, "PINHOLE", 160, 200, [420.0, 420.0, 80.3, 100.7])
+    _, image = front_camera()
+    strands = hemisphere_strands(2500, seed=5)
+    with render.HairRenderer(strands, None, width=160, height=200, simplify_mm=None) as rend:
+        out = rend.render(camera, image)
+    pix, z = image.project(camera, strands.points)
+    joins = np.ones(strands.n_points - 1, bool)
+    joins[strands.offsets[1:-1] - 1] = False
+    i = np.flatnonzero(joins)
+    p0, p1, z0, z1 = pix[i], pix[i + 1], z[i], z[i + 1]
+    e = p1 - p0
+    m = int(np.ceil(np.abs(e).max())) + 3  # short segments: m x m pixels from their bounding box corner cover them
+    assert m <= 10
+    dr, dc = np.mgrid[0:m, 0:m]
+    lo = np.floor(np.minimum(p0, p1)).astype(int) - 1
+    rows = lo[:, 1:] + dr.ravel()
+    cols = lo[:, :1] + dc.ravel()
+    q = np.stack([cols + 0.5, rows + 0.5], -1) - p0[:, None]
+    l2 = (e**2).sum(1)[:, None]
+    t = (q * e[:, None]).sum(-1) / l2
+    d = (q[..., 0] * -e[:, None, 1] + q[..., 1] * e[:, None, 0]) / np.sqrt(l2)
+    inside = (t >= 0) & (t < 1) & (np.abs(d) <= 0.5) & (rows >= 0) & (rows < 200) & (cols >= 0) & (cols < 160)
+    zz = 1.0 / ((1 - t) / z0[:, None] + t / z1[:, None])
+    want = np.full((200, 160), np.inf)
+    np.minimum.at(want, (rows[inside], cols[inside]), zz[inside])
+    # pixel centres on a line's edge (|d| = 0.5 within float rounding) may go either way
+    edge = np.zeros((200, 160), bool)
+    near_edge = (t >= 0) & (t < 1) & (np.abs(np.abs(d) - 0.5) < 1e-4) & (rows >= 0) & (rows < 200) & (cols >= 0) & (cols < 160)
+    edge[rows[near_edge], cols[near_edge]] = True
+    assert np.isfinite(want).sum() > 2500 and (out.hair_coverage[out.mask] > 0.999).mean() > 0.5  # mostly opaque
+    np.testing.assert_array_equal(out.mask[~edge], np.isfinite(want)[~edge])
+    sure = out.mask & np.isfinite(want) & ~edge
+    np.testing.assert_allclose(out.depth[sure], want[sure], rtol=1e-5)
+
+
+def test_render_is_deterministic_across_thread_counts(cam):
+    import numba
+
+    camera, image = cam
+    with render.HairRenderer(hemisphere_strands(600), ellipsoid(), width=camera.width, height=camera.height) as rend:
+        first = rend.render(camera, image)
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            single = rend.render(camera, image)
+        finally:
+            numba.set_num_threads(threads)
+    for name in ("linear", "coverage", "hair_coverage", "mask", "angle", "valid", "depth"):
+        np.testing.assert_array_equal(getattr(single, name), getattr(first, name), err_msg=name)
+
+
+def test_looks_are_validated():
+    from hwmocks.errors import StudioError
+
+    with pytest.raises(StudioError, match="opacity"):
+        render.HairLook(opacity=1.5)
+    with pytest.raises(StudioError, match="line_width_px"):
+        render.HairLook(line_width_px=0.0)
+    with pytest.raises(StudioError, match="lights"):
+        render.StudioLook(lights=())
+    with pytest.raises(StudioError, match="jpeg_quality"):
+        render.StudioLook(jpeg_quality=0)
 
 
 # ---------------------------------------------------------------------------------------------- hair maps

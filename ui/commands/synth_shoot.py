@@ -26,7 +26,14 @@ def add_actions(actions: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="shoot folder to create")
     p.add_argument("--cameras", type=int, default=66, help="number of cameras (default 66)")
     p.add_argument("--strands", type=int, default=30000, help="number of strands (default 30000)")
-    p.add_argument("--msaa", type=int, default=0, choices=(0, 4), help="multisample anti-aliasing samples (default 0: fastest)")
+    p.add_argument(
+        "--msaa",
+        type=int,
+        default=0,
+        choices=(0, 4),
+        help="multisample anti-aliasing of the head/body mesh silhouettes (default 0: fastest; 4 costs ~0.13 CPU-s "
+        "per view); strands are always anti-aliased",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing shoot folder's manifest")
     p.set_defaults(func=shoot)
 
