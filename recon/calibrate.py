@@ -490,6 +490,7 @@ def _map(pycolmap: Any, db: Path, image_dir: Path, work: Path, n_images: int, cf
     (work / "sparse").mkdir()
     recs = pycolmap.incremental_mapping(db, image_dir, work / "sparse", options=options,
                                         initial_image_pair_callback=on_images(2), next_image_callback=on_images(1))
+    say("mapping", 1.0)  # also when some images never register
     if not recs:
         raise CalibrationError(f"no images of {image_dir} could be registered (is there enough texture in view?)")
     rec = max(recs.values(), key=lambda r: r.num_reg_images())

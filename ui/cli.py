@@ -17,7 +17,7 @@ from collections.abc import Sequence
 #: Subcommand modules under ``ui.commands``, in the order ``hairbooth --help`` lists them.
 COMMANDS: tuple[str, ...] = (
     "formats", "evaluate", "simulate", "synth", "grow", "fit", "demo",
-    "rig", "daemon", "shoot", "replay",
+    "calibrate", "recon", "run", "rig", "daemon", "shoot", "replay",
 )
 
 #: Exit status for a user error (bad input, bad parameter, missing file).

@@ -1,0 +1,544 @@
+"""The whole images → hairstyle pipeline, stage by stage and resumable (``hairbooth recon`` / ``hairbooth run``).
+
+Stages (:data:`STAGES`), each reading the previous ones' files (paths under the dataset folder):
+
+* ``segment`` — a hair mask per view (:func:`recon.segment.segment_hair`, with the clean plate when the shoot
+  has one): ``recon/views/<stem>.mask.png``.
+* ``orient`` — 2D orientation + confidence per view inside its mask (:func:`recon.orient2d.orientation_map`):
+  ``recon/views/<stem>.orient.png`` and ``<stem>.orient.conf.png``.
+* ``stereo`` — a hair depth map per view (:func:`recon.mvs.compute_depth_maps`): ``recon/views/<stem>.depth.npz``.
+* ``cloud`` — fusion + 3D orientation (:func:`recon.mvs.hair_cloud`): ``recon/cloud.ply`` (x y z, orientation
+  in nx ny nz, confidence) and the preview ``recon/cloud.png`` coloured by orientation.
+* ``hairstyle`` — grow → fit → synthesis (:func:`recon.hairstyle.reconstruct_hairstyle`): ``hair/hair.hair``,
+  ``hair/cover.hair`` and its report ``hair/hairstyle.json``.
+* ``export`` — the hairstyle in every format and a preview: ``hair/hair.usdc`` (or ``.usda``), ``hair/hair.ply``,
+  ``hair/hair.data``, ``hair/preview.png``.
+
+``hairbooth recon`` runs the first four (:data:`RECON_STAGES`) and writes ``recon/report.json``;
+``hairbooth run`` (and :func:`run_shoot`, the capture daemon's entry) all six and ``hair/report.json``.
+
+**Resuming.** After a stage finishes it writes ``recon/stages/<stage>.json``: the SHA-256 of every input file
+(photos, plates, calibration, earlier stages' outputs), the digest of the stage's own config, and the digest
+of each output. A stage whose record matches its current inputs and config, and whose outputs are all there
+unchanged, is skipped. So changing one stage's config reruns that stage, and the later stages rerun exactly
+when its outputs change; ``force`` reruns the named stages regardless. (The record keys on data and config,
+not on code: after changing the code of a stage, force it.)
+
+Inputs are :func:`recon.dataset.load_dataset` folders: our shoots (``partial`` ones reconstruct from the
+cameras that fired) or plain ``images/`` + COLMAP-model folders. Progress goes to
+``progress(stage, fraction, message)`` (the capture daemon's queue signature). Units: mm, world frame.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import logging
+import os
+import resource
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hairfit.cloud import OrientedCloud, read_cloud, write_cloud
+from hairfit.drawing import draw_views, write_png
+from hairfit.formats import read_strands, write_strands
+from recon.dataset import Dataset, View, load_dataset, read_bgr
+from recon.errors import ReconError
+from recon.hairstyle import HairstyleConfig, reconstruct_hairstyle
+from recon.mvs import MVSConfig, StereoView, cloud_preview, compute_depth_maps, hair_cloud, read_depth_map, write_depth_map
+from recon.orient2d import OrientationMap, OrientConfig, load_orientation_map, orientation_map, save_orientation_map
+from recon.segment import SegmentConfig, segment_hair
+from recon.shoot import decode_orientation
+
+__all__ = [
+    "RECON_STAGES",
+    "STAGES",
+    "PipelineConfig",
+    "PipelineError",
+    "run_pipeline",
+    "run_recon",
+    "run_shoot",
+    "stage_config",
+]
+
+log = logging.getLogger(__name__)
+
+STAGES = ("segment", "orient", "stereo", "cloud", "hairstyle", "export")
+RECON_STAGES = STAGES[:4]
+_RECORD_FORMAT = "hairbooth-stage-1"
+
+Progress = Callable[[str, float, str], None]
+
+
+class PipelineError(ReconError, ValueError):
+    """The pipeline cannot run: an unknown stage, a bad option, a dataset without usable views."""
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Options of every stage. Each stage's record keys on its own part only (see :func:`stage_config`).
+
+    Attributes:
+        masks: ``"segment"`` (automatic segmentation) or ``"truth"`` (a synthetic shoot's ground-truth masks).
+        orientations: ``"estimate"`` (filter bank) or ``"truth"`` (a synthetic shoot's ground truth, confidence 1).
+        segment, orient, mvs, hairstyle: the stages' own configs (``mvs.fusion`` / ``mvs.orientation`` belong
+            to the ``cloud`` stage).
+        usd: ``".usdc"`` (binary crate) or ``".usda"`` (text) for the USD export.
+        workers: threads for the per-view stages (0: one per CPU core).
+    """
+
+    masks: str = "segment"
+    orientations: str = "estimate"
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    orient: OrientConfig = field(default_factory=OrientConfig)
+    mvs: MVSConfig = field(default_factory=MVSConfig)
+    hairstyle: HairstyleConfig = field(default_factory=HairstyleConfig)
+    usd: str = ".usdc"
+    workers: int = 0
+
+    def __post_init__(self) -> None:
+        if self.masks not in ("segment", "truth"):
+            raise PipelineError(f"masks must be 'segment' or 'truth', got {self.masks!r}")
+        if self.orientations not in ("estimate", "truth"):
+            raise PipelineError(f"orientations must be 'estimate' or 'truth', got {self.orientations!r}")
+        if self.usd not in (".usdc", ".usda"):
+            raise PipelineError(f"usd must be '.usdc' or '.usda', got {self.usd!r}")
+        if not isinstance(self.workers, int) or self.workers < 0:
+            raise PipelineError(f"workers must be an integer >= 0, got {self.workers!r}")
+
+    @property
+    def threads(self) -> int:
+        return self.workers or (os.cpu_count() or 1)
+
+
+def stage_config(config: PipelineConfig, stage: str) -> dict[str, Any]:
+    """The part of ``config`` that ``stage``'s outputs depend on (JSON-ready); its digest goes in the record."""
+    if stage == "segment":
+        return {"masks": config.masks, **({"segment": asdict(config.segment)} if config.masks == "segment" else {})}
+    if stage == "orient":
+        return {"orientations": config.orientations,
+                **({"orient": asdict(config.orient)} if config.orientations == "estimate" else {})}
+    if stage == "stereo":
+        return {"mvs": {k: v for k, v in asdict(config.mvs).items() if k not in ("fusion", "orientation")}}
+    if stage == "cloud":
+        return {"fusion": asdict(config.mvs.fusion), "orientation": asdict(config.mvs.orientation)}
+    if stage == "hairstyle":
+        return {"hairstyle": asdict(config.hairstyle)}
+    if stage == "export":
+        return {"usd": config.usd}
+    raise PipelineError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
+
+
+# ---------------------------------------------------------------------------------------------- digests
+def _digest_json(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
+class _Digests:
+    """SHA-256 of files, cached by (path, size, mtime) for one run (a stage's outputs are the next one's inputs)."""
+
+    def __init__(self) -> None:
+        self._cache: dict[Path, tuple[int, int, str]] = {}
+
+    def file(self, path: Path) -> str:
+        st = path.stat()
+        hit = self._cache.get(path)
+        if hit is not None and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
+            return hit[2]
+        h = hashlib.sha256()
+        with open(path, "rb") as fh:
+            while chunk := fh.read(1 << 20):
+                h.update(chunk)
+        self._cache[path] = (st.st_size, st.st_mtime_ns, h.hexdigest())
+        return h.hexdigest()
+
+    def files(self, root: Path, paths: Sequence[Path]) -> dict[str, str]:
+        """``{path relative to root: sha256}``; a missing input is recorded as such (and forces a rerun)."""
+        out = {}
+        for p in paths:
+            key = p.relative_to(root).as_posix() if p.is_relative_to(root) else str(p)
+            out[key] = self.file(p) if p.is_file() else "missing"
+        return out
+
+
+# ---------------------------------------------------------------------------------------------- context
+@dataclass
+class _Run:
+    """Everything a stage needs: the dataset, where files go, the config and the progress sink."""
+
+    dataset: Dataset
+    config: PipelineConfig
+    progress: Progress
+    digests: _Digests
+
+    @property
+    def root(self) -> Path:
+        return self.dataset.root
+
+    @property
+    def recon_dir(self) -> Path:
+        return self.root / "recon"
+
+    @property
+    def views_dir(self) -> Path:
+        return self.recon_dir / "views"
+
+    @property
+    def hair_dir(self) -> Path:
+        return self.root / "hair"
+
+    def mask_path(self, v: View) -> Path:
+        return self.views_dir / f"{v.stem}.mask.png"
+
+    def orient_path(self, v: View) -> Path:
+        return self.views_dir / f"{v.stem}.orient.png"
+
+    def conf_path(self, v: View) -> Path:
+        return self.views_dir / f"{v.stem}.orient.conf.png"
+
+    def depth_path(self, v: View) -> Path:
+        return self.views_dir / f"{v.stem}.depth.npz"
+
+    def calibration_files(self) -> list[Path]:
+        d = self.dataset.calibration_dir
+        return sorted(p for p in d.iterdir() if p.is_file() and p.name.split(".")[0] in ("cameras", "images"))
+
+    def say(self, stage: str, fraction: float, message: str = "") -> None:
+        """Progress from inside a stage: below 1 (the runner reports the end, with the stage's time)."""
+        self.progress(stage, min(float(fraction), 0.99), message)
+
+    def map_views(self, stage: str, fn: Callable[[View], Any]) -> list[Any]:
+        """``fn`` over every view on the thread pool (cv2 and numba release the GIL), progress per view."""
+        views = self.dataset.views
+        out: list[Any] = [None] * len(views)
+        done = 0
+        with ThreadPoolExecutor(max_workers=min(self.config.threads, len(views))) as pool:
+            futures = {pool.submit(fn, v): i for i, v in enumerate(views)}
+            for fut in futures:
+                out[futures[fut]] = fut.result()
+                done += 1
+                self.say(stage, done / len(views), views[futures[fut]].name)
+        return out
+
+
+def _imwrite(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    if not cv2.imwrite(str(path), image):
+        raise OSError(5, "cannot write image", str(path))
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    import cv2
+
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise FileNotFoundError(2, "cannot read mask", str(path))
+    return m > 127
+
+
+# ---------------------------------------------------------------------------------------------- stages
+@dataclass(frozen=True)
+class _Stage:
+    name: str
+    inputs: Callable[[_Run], list[Path]]
+    outputs: Callable[[_Run], list[Path]]
+    run: Callable[[_Run], dict[str, Any]]
+
+
+def _segment_inputs(r: _Run) -> list[Path]:
+    out = []
+    for v in r.dataset.views:
+        if r.config.masks == "truth":
+            out.append(_truth(v, "mask"))
+        else:
+            out.append(v.image_path)
+            if v.plate_path is not None:
+                out.append(v.plate_path)
+    return out
+
+
+def _truth(v: View, what: str) -> Path:
+    p = v.truth_mask_path if what == "mask" else v.truth_orientation_path
+    if p is None:
+        raise PipelineError(f"view {v.name} has no ground-truth {what} (use automatic {what}s for this dataset)")
+    return p
+
+
+def _run_segment(r: _Run) -> dict[str, Any]:
+    cfg = r.config
+
+    def one(v: View) -> int:
+        if cfg.masks == "truth":
+            mask = _read_mask(_truth(v, "mask"))
+        else:
+            plate = read_bgr(v.plate_path) if v.plate_path is not None else None
+            mask = segment_hair(read_bgr(v.image_path), plate=plate, config=cfg.segment)
+        _imwrite(r.mask_path(v), np.where(mask, 255, 0).astype(np.uint8))
+        return int(mask.sum())
+
+    pixels = r.map_views("segment", one)
+    return {"hair_pixels": dict(zip([v.name for v in r.dataset.views], pixels, strict=True)),
+            "views_without_hair": [v.name for v, n in zip(r.dataset.views, pixels, strict=True) if n == 0]}
+
+
+def _orient_inputs(r: _Run) -> list[Path]:
+    if r.config.orientations == "truth":
+        return [_truth(v, "orientation") for v in r.dataset.views] + [r.mask_path(v) for v in r.dataset.views]
+    return [p for v in r.dataset.views for p in (v.image_path, r.mask_path(v))]
+
+
+def _run_orient(r: _Run) -> dict[str, Any]:
+    import cv2
+
+    cfg = r.config
+
+    def one(v: View) -> float:
+        mask = _read_mask(r.mask_path(v))
+        if cfg.orientations == "truth":
+            raw = cv2.imread(str(_truth(v, "orientation")), cv2.IMREAD_UNCHANGED)
+            if raw is None:
+                raise FileNotFoundError(2, "cannot read orientation map", str(_truth(v, "orientation")))
+            angle, valid = decode_orientation(raw)
+            valid &= mask
+            omap = OrientationMap(np.where(valid, angle, 0).astype(np.float32), valid.astype(np.float32))
+        else:
+            omap = orientation_map(read_bgr(v.image_path), mask=mask, config=cfg.orient)
+        save_orientation_map(r.orient_path(v), omap)
+        conf = omap.confidence[mask]
+        return float(conf.mean()) if conf.size else 0.0
+
+    means = r.map_views("orient", one)
+    return {"mean_confidence": round(float(np.mean(means)), 4) if means else 0.0}
+
+
+def _stereo_inputs(r: _Run) -> list[Path]:
+    per_view = [p for v in r.dataset.views for p in (v.image_path, r.mask_path(v), r.orient_path(v), r.conf_path(v))]
+    return per_view + r.calibration_files()
+
+
+def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
+    import cv2
+
+    def one(v: View) -> StereoView:
+        grey = cv2.cvtColor(read_bgr(v.image_path), cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1 / 255)
+        omap = load_orientation_map(r.orient_path(v))
+        return StereoView(v.name, v.camera, v.image, grey, _read_mask(r.mask_path(v)), omap.angle, omap.confidence)
+
+    r.say(stage, 0.0, "loading views")
+    return r.map_views(stage, one)
+
+
+def _run_stereo(r: _Run) -> dict[str, Any]:
+    views = _stereo_views(r, "stereo")
+    depths = compute_depth_maps(views, config=r.config.mvs,
+                                progress=lambda stage, done, total: r.say("stereo", done / max(total, 1), stage))
+    valid = {}
+    for v in r.dataset.views:
+        d = depths[v.name]
+        write_depth_map(r.depth_path(v), d)
+        valid[v.name] = int(d.valid.sum())
+    return {"depth_pixels": valid}
+
+
+def _cloud_inputs(r: _Run) -> list[Path]:
+    return _stereo_inputs(r) + [r.depth_path(v) for v in r.dataset.views]
+
+
+def _run_cloud(r: _Run) -> dict[str, Any]:
+    views = _stereo_views(r, "cloud")
+    depths = {v.name: read_depth_map(r.depth_path(v)) for v in r.dataset.views}
+    def say(stage: str, done: int, total: int) -> None:  # fusion is the first half, 3D orientation the second
+        r.say("cloud", 0.5 if stage == "fusion" else 0.5 + 0.5 * done / max(total, 1), stage)
+
+    cloud = hair_cloud(views, config=r.config.mvs, depths=depths, progress=say)
+    if len(cloud) == 0:
+        raise PipelineError("the hair cloud is empty: no depth survived fusion (check the masks and the calibration)")
+    write_cloud(r.recon_dir / "cloud.ply", cloud)
+    _imwrite(r.recon_dir / "cloud.png", cloud_preview(cloud, views))
+    return {"points": len(cloud), "mean_confidence": round(float(cloud.confidence.mean()), 4)
+            if cloud.confidence is not None else None}
+
+
+def _run_hairstyle(r: _Run) -> dict[str, Any]:
+    cloud: OrientedCloud = read_cloud(r.recon_dir / "cloud.ply")
+    order = ("head", "cover", "examples", "selection", "fitting", "synthesis", "done")
+
+    def say(stage: str, frac: float) -> None:  # reconstruct_hairstyle's own stages, in their order
+        i = order.index(stage) if stage in order else 0
+        r.say("hairstyle", (i + min(max(frac, 0.0), 1.0)) / (len(order) - 1), stage)
+
+    result = reconstruct_hairstyle(cloud, config=r.config.hairstyle, progress=say)
+    r.hair_dir.mkdir(parents=True, exist_ok=True)
+    write_strands(r.hair_dir / "hair.hair", result.strands)
+    write_strands(r.hair_dir / "cover.hair", result.cover)
+    (r.hair_dir / "hairstyle.json").write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8")
+    return {"strands": result.strands.n_strands, "cover_strands": result.cover.n_strands, "clusters": len(result.clusters),
+            "timings_s": result.report.get("timings_s", {})}
+
+
+def _export_outputs(r: _Run) -> list[Path]:
+    return [r.hair_dir / f"hair{ext}" for ext in (r.config.usd, ".ply", ".data")] + [r.hair_dir / "preview.png"]
+
+
+def _run_export(r: _Run) -> dict[str, Any]:
+    hair = read_strands(r.hair_dir / "hair.hair")
+    cover = read_strands(r.hair_dir / "cover.hair")
+    paths = _export_outputs(r)
+    for i, path in enumerate(paths[:-1]):
+        write_strands(path, hair)
+        r.say("export", (i + 1) / len(paths), path.name)
+    top = draw_views([(cover, (90, 60, 30))], title=f"cover strands ({cover.n_strands})")
+    bottom = draw_views([(hair, (30, 50, 90))], title=f"hairstyle ({hair.n_strands} strands)")
+    write_png(paths[-1], np.concatenate([top, bottom], axis=0))
+    return {"files": [p.name for p in paths]}
+
+
+_STAGE_TABLE: dict[str, _Stage] = {
+    "segment": _Stage("segment", _segment_inputs, lambda r: [r.mask_path(v) for v in r.dataset.views], _run_segment),
+    "orient": _Stage("orient", _orient_inputs, lambda r: [p for v in r.dataset.views for p in (r.orient_path(v), r.conf_path(v))],
+                     _run_orient),
+    "stereo": _Stage("stereo", _stereo_inputs, lambda r: [r.depth_path(v) for v in r.dataset.views], _run_stereo),
+    "cloud": _Stage("cloud", _cloud_inputs, lambda r: [r.recon_dir / "cloud.ply", r.recon_dir / "cloud.png"], _run_cloud),
+    "hairstyle": _Stage("hairstyle", lambda r: [r.recon_dir / "cloud.ply"],
+                        lambda r: [r.hair_dir / n for n in ("hair.hair", "cover.hair", "hairstyle.json")], _run_hairstyle),
+    "export": _Stage("export", lambda r: [r.hair_dir / "hair.hair", r.hair_dir / "cover.hair"], _export_outputs, _run_export),
+}
+
+
+# ---------------------------------------------------------------------------------------------- the runner
+def _record_path(r: _Run, stage: str) -> Path:
+    return r.recon_dir / "stages" / f"{stage}.json"
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+
+
+def _up_to_date(r: _Run, stage: _Stage, inputs: dict[str, str], config_digest: str) -> dict[str, Any] | None:
+    """The stage's record if it is still valid (same inputs, config, intact outputs), else None."""
+    path = _record_path(r, stage.name)
+    if not path.is_file():
+        return None
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    if not isinstance(rec, dict) or rec.get("format") != _RECORD_FORMAT:
+        return None
+    if rec.get("inputs") != inputs or rec.get("config_digest") != config_digest:
+        return None
+    outs = stage.outputs(r)
+    if rec.get("outputs") != r.digests.files(r.root, outs):
+        return None
+    return rec
+
+
+def _run_stage(r: _Run, stage: _Stage, *, force: bool) -> dict[str, Any]:
+    cfg_part = stage_config(r.config, stage.name)
+    cfg_digest = _digest_json(cfg_part)
+    inputs = r.digests.files(r.root, stage.inputs(r))
+    lost = sorted(k for k, v in inputs.items() if v == "missing")
+    rec = None if force else _up_to_date(r, stage, inputs, cfg_digest)
+    if rec is not None:
+        r.progress(stage.name, 1.0, "up to date")
+        log.info("stage %s of %s is up to date", stage.name, r.dataset.dataset_id)
+        return {"status": "skipped", "seconds": 0.0, "ran_seconds": rec.get("seconds"), "info": rec.get("info", {})}
+    if lost:
+        raise PipelineError(f"stage {stage.name} lacks {len(lost)} input file(s), e.g. {lost[0]} (run the earlier stages)")
+    record_path = _record_path(r, stage.name)
+    record_path.parent.mkdir(parents=True, exist_ok=True)
+    record_path.unlink(missing_ok=True)  # a crash mid-stage must not leave a valid-looking record
+    r.views_dir.mkdir(parents=True, exist_ok=True)
+    r.progress(stage.name, 0.0, "forced" if force else "")
+    t0 = time.perf_counter()
+    info = stage.run(r)
+    seconds = time.perf_counter() - t0
+    rec = {
+        "format": _RECORD_FORMAT,
+        "stage": stage.name,
+        "dataset": r.dataset.dataset_id,
+        "finished": _dt.datetime.now(_dt.UTC).isoformat(),
+        "seconds": round(seconds, 3),
+        "config": cfg_part,
+        "config_digest": cfg_digest,
+        "inputs": inputs,
+        "outputs": r.digests.files(r.root, stage.outputs(r)),
+        "info": info,
+    }
+    tmp = record_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rec, indent=1, default=str) + "\n", encoding="utf-8")
+    os.replace(tmp, record_path)
+    r.progress(stage.name, 1.0, f"done in {seconds:.1f} s")
+    log.info("stage %s of %s done in %.1f s", stage.name, r.dataset.dataset_id, seconds)
+    return {"status": "forced" if force else "ran", "seconds": round(seconds, 3), "info": info}
+
+
+def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
+                 config: PipelineConfig = PipelineConfig(),
+                 force: Sequence[str] = (), progress: Progress | None = None) -> dict[str, Any]:
+    """Run ``stages`` (in pipeline order) on a dataset folder; returns the report (also written as JSON).
+
+    The report: dataset id and kind, views used and left out, per stage ``status`` (``ran``, ``skipped``,
+    ``forced``), ``seconds``, ``peak_rss_mb`` (the process's peak so far) and the stage's own figures, the total
+    time and the output paths. It is written to ``hair/report.json`` when the hairstyle stages ran, else
+    ``recon/report.json``.
+    """
+    bad = [s for s in (*stages, *force) if s not in STAGES]
+    if bad:
+        raise PipelineError(f"unknown stage {bad[0]!r}; stages are {', '.join(STAGES)}")
+    wanted = [s for s in STAGES if s in stages]
+    say: Progress = progress or (lambda stage, fraction, message="": None)
+    t_start = time.perf_counter()
+    dataset = load_dataset(directory)
+    if not dataset.views:
+        raise PipelineError(f"{dataset.root}: no camera delivered an image; nothing to reconstruct")
+    run = _Run(dataset, config, say, _Digests())
+    report: dict[str, Any] = {
+        "dataset": dataset.dataset_id,
+        "kind": dataset.kind,
+        "root": str(dataset.root),
+        "views": len(dataset.views),
+        "left_out": dataset.missing,
+        "stages": {},
+    }
+    for name in wanted:
+        entry = _run_stage(run, _STAGE_TABLE[name], force=name in force)
+        entry["peak_rss_mb"] = round(_peak_rss_mb(), 1)
+        report["stages"][name] = entry
+    report["total_s"] = round(time.perf_counter() - t_start, 3)
+    outputs = {"cloud": str(run.recon_dir / "cloud.ply"), "cloud_preview": str(run.recon_dir / "cloud.png"),
+               "views": str(run.views_dir)}
+    if "hairstyle" in wanted or "export" in wanted:
+        outputs.update({"hair": str(run.hair_dir / "hair.hair"), "exports": [str(p) for p in _export_outputs(run)]})
+        out_dir = run.hair_dir
+    else:
+        out_dir = run.recon_dir
+    report["outputs"] = outputs
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report["report"] = str(out_dir / "report.json")
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
+    return report
+
+
+def run_recon(directory: str | Path, *, config: PipelineConfig = PipelineConfig(),
+              force: Sequence[str] = (), progress: Progress | None = None) -> dict[str, Any]:
+    """Images → oriented hair cloud (:data:`RECON_STAGES`); see :func:`run_pipeline`."""
+    return run_pipeline(directory, stages=RECON_STAGES, config=config, force=force, progress=progress)
+
+
+def run_shoot(shoot_dir: str | Path, *, progress: Progress | None = None, force: Sequence[str] = ()) -> dict[str, Any]:
+    """The capture daemon's entry: the whole pipeline on a stored shoot with the default config; returns the report.
+
+    ``force`` names stages to redo even if up to date; ``progress(stage, fraction, message)`` follows the
+    queue's signature.
+    """
+    return run_pipeline(shoot_dir, stages=STAGES, config=PipelineConfig(), force=tuple(force), progress=progress)
+

@@ -1,0 +1,98 @@
+"""`hairbooth calibrate`, `hairbooth recon` and `hairbooth run`: progress display, one-line errors, end to end."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tests.recon.test_pipeline import plain_folder, synthetic_shoot
+from ui.cli import main
+from ui.commands.recon import ProgressBar
+
+
+class FakeTTY(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_rewrites_one_line_on_a_terminal() -> None:
+    out = FakeTTY()
+    bar = ProgressBar(out)
+    bar("segment", 0.0, "")
+    bar("segment", 1.0, "done in 1.0 s")
+    bar("orient", 0.5, "view03.png")
+    bar.close()
+    text = out.getvalue()
+    assert text.count("\r") == 3 and text.endswith("\n") and text.count("\n") == 1
+    assert "segment    [########################] 100 % done in 1.0 s" in text
+    assert "orient     [############            ]  50 % view03.png" in text
+
+
+def test_progress_bar_prints_plain_lines_otherwise() -> None:
+    out = io.StringIO()
+    bar = ProgressBar(out)
+    for f in (0.0, 0.3, 0.6, 1.0):
+        bar("stereo", f, "")
+    bar("cloud", None, "fusion")
+    bar("cloud", 1.0, "done in 2.0 s")
+    bar.close()
+    assert out.getvalue().splitlines() == ["stereo: started", "stereo: done", "cloud: started", "cloud: done in 2.0 s"]
+
+
+@pytest.mark.parametrize("command", ["recon", "run"])
+def test_folders_without_images_or_calibration_fail_in_one_line(tmp_path: Path, capsys, command: str) -> None:
+    (tmp_path / "empty").mkdir()
+    assert main([command, str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no images (expected PNG or JPEG files in" in err[0]
+    root = plain_folder(tmp_path / "nocal")
+    shutil.rmtree(root / "calibration")
+    assert main([command, str(root)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no calibration (expected a COLMAP model in calibration/ or sparse/0/" in err[0]
+
+
+def test_calibrate_without_images_fails_in_one_line(tmp_path: Path, capsys) -> None:
+    (tmp_path / "shoot" / "images").mkdir(parents=True)
+    assert main(["calibrate", str(tmp_path / "shoot"), "--out", str(tmp_path / "calib")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no PNG or JPEG images" in err[0]
+    assert main(["calibrate", str(tmp_path / "shoot"), "--out", str(tmp_path / "calib"), "--camera-model", "NOPE"]) == 2
+    assert "unknown COLMAP camera model 'NOPE'" in capsys.readouterr().err
+
+
+def test_unknown_stage_is_refused(tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["recon", str(tmp_path), "--force", "mesh"])
+    assert exc.value.code == 2 and "invalid choice: 'mesh'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_run_then_recon_resume_from_the_command_line(tmp_path: Path, capsys) -> None:
+    """A partial few-camera shoot (camera 1, in front, did not fire) all the way to the exports, then resumed."""
+    shoot = synthetic_shoot(tmp_path / "shoot", max_angle_deg=40.0, failed=1)
+    # the direct-fitting baseline: fastest, and the pipeline plumbing is what this test is about
+    small = ["--strands", "1200", "--databases", "1", "--examples", "4", "4", "--method", "ransac"]
+    assert main(["run", str(shoot), *small, "--usda"]) == 0
+    out = capsys.readouterr()
+    lines = out.out.strip().splitlines()
+    assert lines[-1] == str(shoot / "hair" / "hair.hair")
+    assert "cover strands" in lines[0] and "strands in" in lines[0]
+    assert "hairstyle: started" in out.err and "export: done" in out.err  # not a terminal: plain lines
+    for name in ("hair.hair", "hair.usda", "hair.ply", "hair.data", "preview.png", "report.json"):
+        assert (shoot / "hair" / name).is_file(), name
+    report = json.loads((shoot / "hair" / "report.json").read_text())
+    assert all(s["status"] == "ran" for s in report["stages"].values())
+    assert len(report["left_out"]) == 1 and report["left_out"][0].startswith("camera pos 1 ")
+    assert report["stages"]["cloud"]["info"]["points"] > 2000
+    assert not any(name.startswith("pos01_") for name in report["stages"]["segment"]["info"]["hair_pixels"])
+    # the recon stages are up to date; forcing the cloud redoes just that one
+    assert main(["recon", str(shoot), "--force", "cloud", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert {k: v["status"] for k, v in rep["stages"].items()} == {"segment": "skipped", "orient": "skipped",
+                                                                  "stereo": "skipped", "cloud": "forced"}
+    assert (shoot / "recon" / "report.json").is_file()

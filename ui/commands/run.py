@@ -1,0 +1,71 @@
+"""``hairbooth run SHOOT_DIR``: the whole pipeline, photos → oriented hair cloud → strands → exports.
+
+The recon stages of ``hairbooth recon`` (segment, orient, stereo, cloud), then grow → fit → synthesis
+(``recon.hairstyle.reconstruct_hairstyle``) and the exports, all in ``SHOOT_DIR/hair/``: ``hair.hair``,
+``hair.usdc`` (``--usda``: text USD), ``hair.ply``, ``hair.data``, ``cover.hair``, ``preview.png`` and
+``report.json`` (timings and figures per stage). Finished stages whose inputs and options did not change are
+skipped; ``--force STAGE`` redoes one. The capture daemon runs the same with the defaults
+(``recon.pipeline.run_shoot``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+
+from ui.commands.recon import ProgressBar, add_recon_arguments, print_stages, recon_config
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="the whole pipeline on a shoot: hair cloud, strands and exports in SHOOT_DIR/hair/",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_recon_arguments(p)
+    p.add_argument("--strands", type=int, default=None, help="output strands (default 40000)")
+    p.add_argument("--method", choices=("voting", "ransac"), default=None, help="voting fitting (default) or the direct baseline")
+    p.add_argument("--databases", type=int, default=None, help="keep at most this many example databases (default 3)")
+    p.add_argument("--examples", type=int, nargs=2, metavar=("PHI", "LENGTHS"), default=None,
+                   help="examples per simulated database: phi samples x length samples (default 8 8)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the fitting and synthesis (default 0)")
+    p.add_argument("--usda", action="store_true", help="export text USD (hair.usda) instead of hair.usdc")
+    p.set_defaults(func=run)
+
+
+def hairstyle_config(args: argparse.Namespace):
+    """The :class:`recon.hairstyle.HairstyleConfig` of these options; unset options keep its defaults."""
+    from recon.hairstyle import HairstyleConfig
+
+    cfg = HairstyleConfig()
+    if args.method is not None:
+        cfg = replace(cfg, method=args.method)
+    if args.databases is not None:
+        cfg = replace(cfg, max_databases=args.databases)
+    if args.examples is not None:
+        cfg = replace(cfg, n_phi=args.examples[0], n_lengths=args.examples[1])
+    if args.strands is not None:
+        cfg = replace(cfg, synthesis=replace(cfg.synthesis, n_strands=args.strands))
+    if args.seed is not None:
+        cfg = replace(cfg, fit=replace(cfg.fit, seed=args.seed), synthesis=replace(cfg.synthesis, seed=args.seed))
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    from recon.pipeline import STAGES, run_pipeline
+
+    config = recon_config(args, hairstyle=hairstyle_config(args), usd=".usda" if args.usda else ".usdc")
+    bar = ProgressBar()
+    try:
+        report = run_pipeline(args.shoot_dir, stages=STAGES, config=config, force=tuple(args.force), progress=bar)
+    finally:
+        bar.close()
+    if args.json:
+        print(json.dumps(report, indent=2, default=str))
+        return 0
+    hs = report["stages"]["hairstyle"]["info"]
+    points = report["stages"]["cloud"]["info"].get("points", 0)
+    print(f"{report['dataset']}: {report['views']} views -> {points} hair points -> {hs.get('cover_strands', 0)} cover strands "
+          f"-> {hs.get('clusters', 0)} clusters -> {hs.get('strands', 0)} strands in {report['total_s']:.1f} s")
+    print_stages(report)
+    print(f"report {report['report']}; exports {' '.join(report['outputs']['exports'])}")
+    print(report["outputs"]["hair"])
+    return 0
