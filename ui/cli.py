@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 #: Subcommand modules under ``ui.commands``, in the order ``hairbooth --help`` lists them.
 COMMANDS: tuple[str, ...] = (
-    "formats", "evaluate", "simulate", "synth", "grow", "fit", "demo",
+    "formats", "evaluate", "simulate", "synth", "grow", "fit", "booth_demo", "demo",
     "calibrate", "recon", "run", "rig", "daemon", "shoot", "replay",
 )
 

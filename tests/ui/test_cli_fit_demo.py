@@ -45,7 +45,7 @@ def test_fit_bad_input_is_one_line(tmp_path: Path, capsys) -> None:
 @pytest.mark.slow
 def test_demo_runs_and_says_where_outputs_are(tmp_path: Path, capsys) -> None:
     out = tmp_path / "demo"
-    code = main(["demo", "--out", str(out), "--truth-strands", "2000", "--points", "30000", "--strands", "2000",
+    code = main(["demo-cloud", "--out", str(out), "--truth-strands", "2000", "--points", "30000", "--strands", "2000",
                  "--databases", "1"])
     assert code == 0
     lines = capsys.readouterr().out.strip().splitlines()

@@ -23,7 +23,7 @@ from ui.commands.fit import preview
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the main job: synthetic subject -> cloud -> fitted hairstyle -> evaluation",
+    p = sub.add_parser("demo-cloud", help="the fitting half alone: synthetic subject -> sampled cloud -> hairstyle -> evaluation",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
     p.add_argument("--style", default="wavy", help="ground-truth style (hairbooth synth styles)")
