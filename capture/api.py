@@ -9,8 +9,9 @@ Open (read-only status, no token):
                                            bus, connection, battery, free shots, settings, settings differences,
                                            last error (statuses are not re-read from the cameras during a shot)
 ``GET  /api/shots``                        shots newest first (``?limit=N``): id, where (stored / failed /
-                                           staging), status, trigger time, cameras ok / expected, state, pipeline
-``GET  /api/shots/{id}``                   manifest, capture state and history, pipeline jobs, file list
+                                           staging), kind (hair / calibration), status, trigger time, cameras
+                                           ok / expected, state, pipeline
+``GET  /api/shots/{id}``                   kind, manifest, capture state and history, pipeline jobs, file list
 ``GET  /api/pipeline``                     queue counts and the latest jobs (state, timings, error, progress)
 ``GET  /api/events``                       server-sent events (``id:``, ``event:``, ``data:`` JSON); resume with
                                            the ``Last-Event-ID`` header (or ``?last_event_id=``); a ``: keep-alive``
@@ -23,8 +24,12 @@ Control (``Authorization: Bearer <token>``; 401 without a valid token, 403 when 
 ``POST /api/shots``                        booth or console: start a shot -> 202 ``{"id", "event_id"}``
                                            (``event_id``: the last event before the shot, to follow it from);
                                            409 while another shot runs
-``POST /api/shots/{id}/pipeline``          console: re-run the pipeline of a stored shoot; JSON body
+``POST /api/shots/{id}/pipeline``          console: re-run the pipeline of a stored hair shoot; JSON body
                                            ``{"stage": "<name>"}`` optional -> 202 job; 409 if one is pending
+                                           or the shoot is a calibration shoot
+``POST /api/shots/{id}/pipeline/cancel``   console: cancel the shoot's pending job -> the job (``cancelled``, or
+                                           ``running`` with ``cancelling`` until its next progress report);
+                                           409 when it has no queued or running job
 ``POST /api/trigger-test``                 console: ``{"channel": N}`` or ``{"all": true}`` -> fire report with
                                            ``spread_ms`` (first to last line assertion) and ``feedback_spread_ms``
 ``POST /api/abort``                        console: stop the running shot at its next step
@@ -53,10 +58,10 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, UnknownChannel
+from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, UnknownChannel
 from capture.errors import CaptureError
 from capture.queue import JobNotFound, QueueBusy
-from capture.shot import CalibrationMissing
+from capture.shot import CalibrationMissing, UnknownShotKind
 from capture.store import ShotNotFound
 from rig.errors import RigError
 from rig.secrets import verify_secret
@@ -125,9 +130,9 @@ class _Auth:
 def _status_of(exc: Exception) -> int:
     if isinstance(exc, ShotNotFound | JobNotFound):
         return 404
-    if isinstance(exc, DaemonBusy | QueueBusy):
+    if isinstance(exc, DaemonBusy | QueueBusy | NotAHairShoot):
         return 409
-    if isinstance(exc, UnknownChannel):
+    if isinstance(exc, UnknownChannel | UnknownShotKind):
         return 422
     if isinstance(exc, CalibrationMissing | DaemonNotStarted | RigError):
         return 503
@@ -219,6 +224,13 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
         if stage is not None and (not isinstance(stage, str) or not stage.strip()):
             raise ApiError(422, "stage must be a non-empty string")
         job = await asyncio.to_thread(daemon.rerun_pipeline, shot_id, stage)
+        return job.to_json()
+
+    @app.post("/api/shots/{shot_id}/pipeline/cancel")
+    async def cancel_pipeline(shot_id: str, role: str = Depends(auth.require("pipeline"))) -> dict[str, Any]:
+        job = await asyncio.to_thread(daemon.cancel_pipeline, shot_id, reason="through the API (console token)")
+        if job is None:
+            raise ApiError(409, f"shot {shot_id} has no queued or running pipeline job to cancel")
         return job.to_json()
 
     @app.post("/api/trigger-test")

@@ -4,7 +4,11 @@ One shot at a time: the booth has one subject and one trigger, and two overlappi
 every camera's card and every bus. :meth:`Daemon.shoot` starts a shot on its own thread and returns its
 id at once (the API answers the button press immediately and the page follows the events); a second
 request while a shot runs raises :class:`DaemonBusy` naming the running shot and its state. A stored
-shoot (complete or incomplete) is queued for the pipeline.
+``hair`` shoot (complete or incomplete) is queued for the pipeline; a ``calibration`` shot
+(``shoot(kind="calibration")``: the target, for :mod:`recon.calibrate`) is stored the same way and never
+queued — the hair pipeline would spend minutes on a picture of a target — neither when it ends, nor when a
+restart resumes it, nor when a restart finds it unqueued. :meth:`Daemon.cancel_pipeline` cancels a shoot's
+pending pipeline job (a booth retake, the console; :meth:`capture.queue.PipelineQueue.cancel`).
 
 :meth:`Daemon.start` opens every device (reporting, not refusing, missing ones), finishes the shots a crash
 left in the store's staging area (:meth:`capture.shot.Shot.resume`), queues stored shoots the queue does
@@ -26,13 +30,13 @@ from capture.devices import RigDevices
 from capture.errors import CaptureError
 from capture.events import EventBus
 from capture.queue import Job, PipelineQueue, QueueBusy
-from capture.shot import Calibration, CalibrationMissing, Shot, ShotResult, load_calibration
+from capture.shot import Calibration, CalibrationMissing, Shot, ShotResult, check_kind, load_calibration, shot_kind
 from capture.state import ShotState
 from capture.store import ShootStore, ShotNotFound, check_shot_id
 from rig.errors import RigError
 from rig.triggers.base import FireReport
 
-__all__ = ["Daemon", "DaemonBusy", "DaemonNotStarted", "ShotWaitTimeout", "UnknownChannel"]
+__all__ = ["Daemon", "DaemonBusy", "DaemonNotStarted", "NotAHairShoot", "ShotWaitTimeout", "UnknownChannel"]
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +47,10 @@ class DaemonBusy(CaptureError, RuntimeError):
 
 class DaemonNotStarted(CaptureError, RuntimeError):
     """The daemon was asked to shoot before :meth:`Daemon.start` (or after :meth:`Daemon.stop`)."""
+
+
+class NotAHairShoot(CaptureError, ValueError):
+    """The hair pipeline was asked to run on a shoot that is not of a person (a calibration shoot)."""
 
 
 class Daemon:
@@ -142,14 +150,27 @@ class Daemon:
             log.warning("shot %s interrupted by a restart: %s", result.shot_id, result.state.value)
             self.resumed.append(result)
             self._results[result.shot_id] = result
-            if result.stored and result.shoot_dir is not None:
-                self._enqueue(result.shot_id, result.shoot_dir)
+            self._enqueue_result(result)
 
     def _queue_unqueued(self) -> None:
         known = self.queue.known_shoots()
         for sid in self.store.stored_ids():
-            if sid not in known:
-                self._enqueue(sid, self.store.shoots_dir / sid)
+            if sid in known:
+                continue
+            folder = self.store.shoots_dir / sid
+            if shot_kind(self._manifest_of(folder)) != "hair":
+                continue  # a calibration shoot: never queued (and so never "known"; checked again at each start)
+            self._enqueue(sid, folder)
+
+    def _enqueue_result(self, result: ShotResult) -> None:
+        """Queue a shot that stored a shoot, if it is a hair shoot."""
+        if not result.stored or result.shoot_dir is None:
+            return
+        if result.kind != "hair":
+            log.info("%s shot %s stored in %s; not queued for the hair pipeline", result.kind, result.shot_id,
+                     result.shoot_dir)
+            return
+        self._enqueue(result.shot_id, result.shoot_dir)
 
     def _enqueue(self, shot_id: str, shoot_dir: Path) -> Job | None:
         try:
@@ -193,8 +214,10 @@ class Daemon:
             return f"shot {self._shot.shot_id} ({self._shot.state.value})"
         return self._busy_with
 
-    def shoot(self) -> str:
-        """Start a shot; returns its id at once. :class:`DaemonBusy` while another shot runs."""
+    def shoot(self, kind: str = "hair") -> str:
+        """Start a shot of ``kind`` (``"hair"`` or ``"calibration"``); returns its id at once. :class:`DaemonBusy` while
+        another shot runs, :class:`~capture.shot.UnknownShotKind` for another kind."""
+        check_kind(kind)
         if not self.started:
             raise DaemonNotStarted("the daemon is not running")
         if self._calibration is None:
@@ -205,24 +228,24 @@ class Daemon:
                 raise DaemonBusy(f"busy: {busy}; one shot at a time")
             shot_id = self.store.new_id(self._clock)
             shot = Shot(shot_id, self.devices, self.store, calibration=self._calibration, events=self.events,
-                        clock=self._clock, checkpoint=self._checkpoint)
+                        clock=self._clock, checkpoint=self._checkpoint, kind=kind)
             self._shot = shot
             self._shot_thread = threading.Thread(target=self._run_shot, args=(shot,), name=f"shot-{shot_id}", daemon=True)
             self._shot_thread.start()
         return shot_id
 
-    def shoot_and_wait(self, timeout_s: float | None = None) -> ShotResult:
+    def shoot_and_wait(self, timeout_s: float | None = None, *, kind: str = "hair") -> ShotResult:
         """Start a shot and wait for its end (the replay command, tests, the benchmark)."""
-        return self.wait(self.shoot(), timeout_s)
+        return self.wait(self.shoot(kind), timeout_s)
 
     def _run_shot(self, shot: Shot) -> None:
         try:
             result = shot.run()
         except Exception as exc:  # a bug in the orchestration: the shot still ends, and says so
             log.exception("shot %s crashed", shot.shot_id)
-            result = ShotResult(shot.shot_id, ShotState.FAILED, None, None, {}, f"internal error: {type(exc).__name__}: {exc}")
-        if result.stored and result.shoot_dir is not None:
-            self._enqueue(result.shot_id, result.shoot_dir)
+            result = ShotResult(shot.shot_id, ShotState.FAILED, None, None, {}, f"internal error: {type(exc).__name__}: {exc}",
+                                kind=shot.kind)
+        self._enqueue_result(result)
         with self._lock:
             self._results[shot.shot_id] = result
             if len(self._results) > 16:  # recent results only (wait() and status); the store holds the rest
@@ -294,7 +317,7 @@ class Daemon:
             "rig_id": self.config.rig_id,
             "running": self.started,
             "busy": busy,
-            "shot": None if shot is None else {"id": shot.shot_id, "state": shot.state.value},
+            "shot": None if shot is None else {"id": shot.shot_id, "state": shot.state.value, "kind": shot.kind},
             "last_shot": None if last is None else last.to_json(),
             "cameras": {"configured": len(self.devices.entries), "usable": len(self.devices.usable)},
             "trigger_error": self.devices.trigger_error,
@@ -309,7 +332,7 @@ class Daemon:
         return self.devices.rig_json(refresh=self.busy is None)
 
     def shots(self, limit: int = 100) -> list[dict[str, Any]]:
-        """Newest first: id, where it is, manifest status, trigger time, cameras ok / expected, states."""
+        """Newest first: id, where it is, kind, manifest status, trigger time, cameras ok / expected, states."""
         out = []
         jobs = {j.shoot_id: j for j in reversed(self.queue.jobs(limit=1000))}
         for sid, where, folder in self.store.iter_shots():
@@ -319,7 +342,8 @@ class Daemon:
             cams = (m or {}).get("cameras") or []
             job = jobs.get(sid)
             out.append({
-                "id": sid, "where": where, "dir": str(folder), "status": (m or {}).get("status"),
+                "id": sid, "where": where, "kind": self._kind(sid, where, m), "dir": str(folder),
+                "status": (m or {}).get("status"),
                 "trigger_time": (m or {}).get("trigger_time"),
                 "cameras_ok": sum(c.get("status") == "ok" for c in cams), "cameras": len(cams),
                 "state": self._capture_state(sid, where, m),
@@ -336,6 +360,15 @@ class Daemon:
         except (OSError, ValueError):
             return None
 
+    def _kind(self, sid: str, where: str, manifest: dict[str, Any] | None) -> str:
+        """The shot's kind: the live shot's, else the manifest's, else (failed / staged shots) the journal's."""
+        with self._lock:
+            if self._shot is not None and self._shot.shot_id == sid:
+                return self._shot.kind
+        if where != "stored" and not (manifest and isinstance(manifest.get("capture"), dict)):
+            return shot_kind(journal=self.store.journal(sid))
+        return shot_kind(manifest)
+
     def _capture_state(self, sid: str, where: str, manifest: dict[str, Any] | None) -> str | None:
         with self._lock:
             if self._shot is not None and self._shot.shot_id == sid:
@@ -348,7 +381,7 @@ class Daemon:
         return None
 
     def shot(self, shot_id: str) -> dict[str, Any]:
-        """One shot: manifest, capture state and history, pipeline jobs. :class:`ShotNotFound` if unknown."""
+        """One shot: kind, manifest, capture state and history, pipeline jobs. :class:`ShotNotFound` if unknown."""
         check_shot_id(shot_id)
         where, folder = self.store.locate(shot_id)
         manifest = self._manifest_of(folder)
@@ -363,8 +396,8 @@ class Daemon:
             capture = {"state": j.get("state"), "history": j.get("history", [])}
         jobs = [j.to_json() for j in self.queue.jobs(shoot_id=shot_id)]
         files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() and not p.name.startswith("."))
-        return {"id": shot_id, "where": where, "dir": str(folder), "manifest": manifest, "capture": capture,
-                "pipeline": jobs, "files": files}
+        return {"id": shot_id, "where": where, "kind": self._kind(shot_id, where, manifest), "dir": str(folder),
+                "manifest": manifest, "capture": capture, "pipeline": jobs, "files": files}
 
     def shot_file(self, shot_id: str, relpath: str) -> Path:
         return self.store.safe_file(shot_id, relpath)
@@ -373,13 +406,25 @@ class Daemon:
         return {"summary": self.queue.summary(), "jobs": [j.to_json() for j in self.queue.jobs(limit=100)]}
 
     def rerun_pipeline(self, shot_id: str, stage: str | None = None) -> Job:
-        """Queue a stored shoot again (whole pipeline, or from ``stage``)."""
+        """Queue a stored hair shoot again (whole pipeline, or from ``stage``); :class:`NotAHairShoot` for a
+        calibration shoot."""
         where, folder = self.store.locate(shot_id)
         if where != "stored":
             raise ShotNotFound(f"shot {shot_id} is {where}, not a stored shoot: nothing to reconstruct")
+        kind = shot_kind(self._manifest_of(folder))
+        if kind != "hair":
+            raise NotAHairShoot(f"shot {shot_id} is a {kind} shoot: the hair pipeline does not run on it")
         if self.queue.latest_for(shot_id) is None:
             return self.queue.enqueue(shot_id, folder, stage=stage)
         return self.queue.rerun(shot_id, stage=stage)
+
+
+    def cancel_pipeline(self, shot_id: str, *, reason: str = "on request") -> Job | None:
+        """Cancel the pending pipeline job of shot ``shot_id`` (``reason`` completes "cancelled …"); None when it has
+        none. A queued job is cancelled at once, a running one at the pipeline's next progress report.
+        :class:`ShotNotFound` for an unknown shot."""
+        self.store.locate(shot_id)
+        return self.queue.cancel(shot_id, reason=reason)
 
 
 class UnknownChannel(CaptureError, ValueError):

@@ -14,7 +14,8 @@ Event kinds (``Event.kind``) and their ``data``:
 - ``verify``     ``{"shot": id, "ok": n, "failed": {serial: why}, "spread_ms": float}``
 - ``stored``     ``{"shot": id, "stored": bool, "state": final state, "dir": path, "status": manifest status,
   "missing": {serial: why}}`` — the last event of every shot (``stored`` false: kept under failed/, ``note`` why)
-- ``pipeline``   ``{"job": id, "shot": id, "state": "queued"|"running"|"done"|"failed", "stage", "fraction"}``
+- ``pipeline``   ``{"job": id, "shot": id, "state": "queued"|"running"|"done"|"failed"|"cancelled", "stage",
+  "fraction"}`` (``"cancelling": true`` while a running job has been asked to stop)
 - ``fault``      ``{"device": name, "cause": str}`` — a device problem outside a shot (or a trigger error)
 - ``rig``        ``{"ok": bool, "failures": {device: cause}}`` — rig health after open / a status refresh
 - ``dropped``    ``{"count": n}`` — this subscriber lost ``n`` events (queue overflow)

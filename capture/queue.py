@@ -11,9 +11,22 @@ takes all the cores, so two jobs at once would only make both slower::
 at any rate; the queue keeps the latest value per job (``fraction`` in [0, 1]) and forwards it as a
 ``pipeline`` event.
 
-Job states: ``queued → running → done | failed`` (``error`` holds the one-line reason). A job found
+Job states: ``queued → running → done | failed | cancelled`` (``error`` holds the one-line reason). A job found
 ``running`` when the queue opens was interrupted by a crash: it goes back to ``queued`` (``attempts`` counts
-the starts) and runs again. Times are epoch seconds (``enqueued_at``, ``started_at``, ``finished_at``).
+the starts) and runs again. Times are epoch seconds (``enqueued_at``, ``started_at``, ``finished_at``,
+``cancel_at``).
+
+Cancelling (:meth:`PipelineQueue.cancel`; a booth retake, the console): a ``queued`` job becomes ``cancelled`` at
+once and never runs. A ``running`` job cannot be stopped from outside its thread, so the request is stored
+(``cancel_at``, ``cancel_reason``: persistent, so a request made through another process's queue on the same
+database counts too) and the job's ``progress`` callback raises :class:`~capture.errors.JobCancelled` at the
+pipeline's next progress report; whatever the pipeline raises after a cancel request (it may wrap the
+exception) ends the job ``cancelled``. A pipeline that finishes without another progress report ends ``done``:
+its outputs exist, and saying otherwise would be false. A job that was ``running`` with a cancel request when
+the daemon crashed ends ``cancelled`` at the restart instead of running again.
+
+Databases made before the ``cancelled`` state existed are migrated when the queue opens (the table is
+rebuilt once, in one transaction: sqlite cannot alter a CHECK constraint in place).
 """
 
 from __future__ import annotations
@@ -29,33 +42,39 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from capture.errors import CaptureError
+from capture.errors import CaptureError, JobCancelled
 from capture.events import EventBus
 
-__all__ = ["JOB_STATES", "Job", "JobNotFound", "PipelineQueue", "QueueBusy"]
+__all__ = ["JOB_STATES", "PENDING_STATES", "Job", "JobNotFound", "PipelineQueue", "QueueBusy", "QueueSchemaError"]
 
 log = logging.getLogger(__name__)
 
-JOB_STATES = ("queued", "running", "done", "failed")
+JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
+#: states of a job that still has work ahead (at most one per shoot)
+PENDING_STATES = ("queued", "running")
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS jobs (
+_TABLE = """
+CREATE TABLE IF NOT EXISTS {name} (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     shoot_id TEXT NOT NULL,
     shoot_dir TEXT NOT NULL,
     stage TEXT,
-    state TEXT NOT NULL CHECK (state IN ('queued', 'running', 'done', 'failed')),
+    state TEXT NOT NULL CHECK (state IN ('queued', 'running', 'done', 'failed', 'cancelled')),
     enqueued_at REAL NOT NULL,
     started_at REAL,
     finished_at REAL,
     attempts INTEGER NOT NULL DEFAULT 0,
     error TEXT,
     report TEXT,
-    progress TEXT
-);
-CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, id);
-CREATE INDEX IF NOT EXISTS jobs_shoot ON jobs (shoot_id, id);
+    progress TEXT,
+    cancel_at REAL,
+    cancel_reason TEXT
+)
 """
+_INDEXES = ("CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, id)",
+            "CREATE INDEX IF NOT EXISTS jobs_shoot ON jobs (shoot_id, id)")
+#: the columns of the first schema (no cancelled state, no cancel columns): what a migration copies
+_V1_COLS = "id, shoot_id, shoot_dir, stage, state, enqueued_at, started_at, finished_at, attempts, error, report, progress"
 
 
 class JobNotFound(CaptureError, LookupError):
@@ -66,9 +85,15 @@ class QueueBusy(CaptureError, RuntimeError):
     """A shoot already has a queued or running job."""
 
 
+class QueueSchemaError(CaptureError, RuntimeError):
+    """The queue database's ``jobs`` table is not one this code knows how to use or migrate."""
+
+
 @dataclass(frozen=True)
 class Job:
-    """One pipeline job as stored. ``seconds`` is the run time of a finished job."""
+    """One pipeline job as stored. ``seconds`` is the run time of a finished job; ``cancel_at`` (epoch s) and
+    ``cancel_reason`` are set once a cancel was requested (a running job keeps running until its next progress
+    report)."""
 
     id: int
     shoot_id: str
@@ -82,6 +107,18 @@ class Job:
     error: str | None
     report: dict[str, Any] | None
     progress: dict[str, Any] | None
+    cancel_at: float | None = None
+    cancel_reason: str | None = None
+
+    @property
+    def pending(self) -> bool:
+        """Queued or running: work still ahead (what :meth:`PipelineQueue.cancel` acts on)."""
+        return self.state in PENDING_STATES
+
+    @property
+    def cancelling(self) -> bool:
+        """Running, with a cancel request it has not reached yet."""
+        return self.state == "running" and self.cancel_at is not None
 
     @property
     def seconds(self) -> float | None:
@@ -95,6 +132,7 @@ class Job:
             "state": self.state, "enqueued_at": self.enqueued_at, "started_at": self.started_at,
             "finished_at": self.finished_at, "seconds": self.seconds, "attempts": self.attempts,
             "error": self.error, "report": self.report, "progress": self.progress,
+            "cancel_at": self.cancel_at, "cancel_reason": self.cancel_reason, "cancelling": self.cancelling,
         }  # fmt: skip
 
 
@@ -126,7 +164,7 @@ class PipelineQueue:
         self._db = sqlite3.connect(str(self.db_path), check_same_thread=False, isolation_level=None, timeout=10.0)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
-        self._db.executescript(_SCHEMA)
+        self._open_schema()
         self._thread: threading.Thread | None = None
         self._stopping = False
         self._current: int | None = None
@@ -134,8 +172,49 @@ class PipelineQueue:
         self._requeue_interrupted()
 
     # ------------------------------------------------------------------ storage
+    def _open_schema(self) -> None:
+        """Create the table, or migrate one of the first schema (without the ``cancelled`` state) in place.
+
+        All in one write transaction, the schema read again inside it: two processes opening an old database
+        at once migrate it once.
+        """
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                row = self._db.execute("SELECT sql FROM sqlite_master WHERE type='table' AND name='jobs'").fetchone()
+                migrated = False
+                if row is None:
+                    self._db.execute(_TABLE.format(name="jobs"))
+                elif "'cancelled'" not in row[0]:
+                    cols = {r[1] for r in self._db.execute("PRAGMA table_info(jobs)")}
+                    missing = set(_V1_COLS.split(", ")) - cols
+                    if missing:
+                        raise QueueSchemaError(f"pipeline queue {self.db_path}: its jobs table lacks "
+                                               f"{', '.join(sorted(missing))}; not a queue database this code can migrate")
+                    self._db.execute("DROP TABLE IF EXISTS jobs_migrating")
+                    self._db.execute(_TABLE.format(name="jobs_migrating"))
+                    self._db.execute(f"INSERT INTO jobs_migrating ({_V1_COLS}) SELECT {_V1_COLS} FROM jobs")
+                    self._db.execute("DROP TABLE jobs")
+                    self._db.execute("ALTER TABLE jobs_migrating RENAME TO jobs")
+                    migrated = True
+                for ddl in _INDEXES:
+                    self._db.execute(ddl)
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+        if migrated:
+            log.info("pipeline queue %s migrated to the schema with cancelled jobs", self.db_path)
+
     def _requeue_interrupted(self) -> None:
         with self._lock:
+            now = self._clock()
+            cur = self._db.execute(
+                "UPDATE jobs SET state='cancelled', finished_at=?, error='cancelled ' || COALESCE(cancel_reason, 'on request') "
+                "|| ' (the daemon restarted before it stopped)' WHERE state='running' AND cancel_at IS NOT NULL", (now,)
+            )
+            if cur.rowcount:
+                log.warning("%d pipeline job(s) cancelled while running when the daemon stopped: left cancelled", cur.rowcount)
             cur = self._db.execute(
                 "UPDATE jobs SET state='queued', started_at=NULL, error='interrupted (daemon restarted); re-queued' "
                 "WHERE state='running'"
@@ -148,10 +227,10 @@ class PipelineQueue:
         return Job(
             id=r[0], shoot_id=r[1], shoot_dir=r[2], stage=r[3], state=r[4], enqueued_at=r[5], started_at=r[6],
             finished_at=r[7], attempts=r[8], error=r[9], report=None if r[10] is None else json.loads(r[10]),
-            progress=None if r[11] is None else json.loads(r[11]),
+            progress=None if r[11] is None else json.loads(r[11]), cancel_at=r[12], cancel_reason=r[13],
         )  # fmt: skip
 
-    _COLS = "id, shoot_id, shoot_dir, stage, state, enqueued_at, started_at, finished_at, attempts, error, report, progress"
+    _COLS = _V1_COLS + ", cancel_at, cancel_reason"
 
     def enqueue(self, shoot_id: str, shoot_dir: str | Path, *, stage: str | None = None) -> Job:
         """Queue a shoot (a stage re-run with ``stage``); :class:`QueueBusy` if it already has a pending job."""
@@ -169,6 +248,43 @@ class PipelineQueue:
             job = self.job(int(cur.lastrowid or 0))
             self._wake.notify_all()
         log.info("queued pipeline job %d for shoot %s%s", job.id, shoot_id, f" (stage {stage})" if stage else "")
+        self._publish(job)
+        return job
+
+    def cancel(self, shoot_id: str, *, reason: str = "on request") -> Job | None:
+        """Cancel the shoot's queued or running job (module docstring); None when it has none.
+
+        ``reason`` completes "cancelled …" in the job's ``error`` (e.g. ``"by a retake (booth page)"``). A queued
+        job is returned ``cancelled``; a running one ``running`` with ``cancel_at`` set — it ends ``cancelled`` at
+        the pipeline's next progress report (a ``pipeline`` event says so). Asking twice keeps the first request.
+        """
+        reason = " ".join(str(reason).split()) or "on request"
+        with self._lock:
+            self._check_open()
+            r = self._db.execute(
+                "SELECT id, state FROM jobs WHERE shoot_id=? AND state IN ('queued','running') ORDER BY id DESC LIMIT 1",
+                (shoot_id,),
+            ).fetchone()
+            if r is None:
+                return None
+            job_id, state = int(r[0]), str(r[1])
+            now = self._clock()
+            if state == "queued":
+                self._db.execute(
+                    "UPDATE jobs SET state='cancelled', finished_at=?, cancel_at=?, cancel_reason=?, error=? WHERE id=?",
+                    (now, now, reason, f"cancelled {reason}", job_id),
+                )
+            else:
+                self._db.execute(
+                    "UPDATE jobs SET cancel_at=COALESCE(cancel_at, ?), cancel_reason=COALESCE(cancel_reason, ?) WHERE id=?",
+                    (now, reason, job_id),
+                )
+            job = self.job(job_id)
+        if job.state == "cancelled":
+            log.info("pipeline job %d (shoot %s) cancelled before it ran: %s", job.id, shoot_id, reason)
+        else:
+            log.info("pipeline job %d (shoot %s) running: cancel requested (%s); it stops at its next progress report",
+                     job.id, shoot_id, reason)
         self._publish(job)
         return job
 
@@ -298,6 +414,11 @@ class PipelineQueue:
             p = {"stage": str(stage), "fraction": None if fraction is None else float(fraction), "message": str(message)}
             with self._lock:
                 if not self._closed:
+                    # one indexed read per report: cheap next to the write below, and it sees a cancel request made
+                    # by another process on the same database as well
+                    why = self._cancel_reason(job.id)
+                    if why is not None:
+                        raise JobCancelled(f"pipeline job {job.id} (shoot {job.shoot_id}) cancelled {why}")
                     self._db.execute("UPDATE jobs SET progress=? WHERE id=?", (json.dumps(p), job.id))
             if self._events is not None:
                 self._events.publish("pipeline", {"job": job.id, "shot": job.shoot_id, "state": "running", **p})
@@ -309,11 +430,18 @@ class PipelineQueue:
                 report = self._pipeline(Path(job.shoot_dir), progress)
             text = json.dumps(report if isinstance(report, dict) else {"result": report}, default=str)
             state, error = "done", None
+            if self._cancel_reason(job.id) is not None:
+                log.info("pipeline job %d (shoot %s) finished before its cancel request took effect", job.id, job.shoot_id)
         except Exception as exc:  # a failed reconstruction must not kill the worker; the job records why
             text = None
-            state, error = "failed", " ".join(f"{type(exc).__name__}: {exc}".split())
-            log.warning("pipeline job %d (shoot %s) failed: %s", job.id, job.shoot_id, error)
-            log.debug("pipeline job %d traceback:\n%s", job.id, traceback.format_exc())
+            why = self._cancel_reason(job.id)
+            if why is not None or isinstance(exc, JobCancelled):
+                state, error = "cancelled", f"cancelled {why or 'on request'}"
+                log.info("pipeline job %d (shoot %s) %s", job.id, job.shoot_id, error)
+            else:
+                state, error = "failed", " ".join(f"{type(exc).__name__}: {exc}".split())
+                log.warning("pipeline job %d (shoot %s) failed: %s", job.id, job.shoot_id, error)
+                log.debug("pipeline job %d traceback:\n%s", job.id, traceback.format_exc())
         with self._lock:
             if self._closed:
                 return
@@ -324,9 +452,19 @@ class PipelineQueue:
         log.info("pipeline job %d: shoot %s %s in %.1f s", job.id, job.shoot_id, state, done.seconds or 0.0)
         self._publish(done)
 
+    def _cancel_reason(self, job_id: int) -> str | None:
+        """The stored cancel reason of job ``job_id`` (None: no cancel requested, or the queue is closed)."""
+        with self._lock:
+            if self._closed:
+                return None
+            r = self._db.execute("SELECT cancel_reason FROM jobs WHERE id=? AND cancel_at IS NOT NULL", (job_id,)).fetchone()
+        return None if r is None else str(r[0] or "on request")
+
     def _publish(self, job: Job) -> None:
         if self._events is not None:
             d: dict[str, Any] = {"job": job.id, "shot": job.shoot_id, "state": job.state, "stage": job.stage}
             if job.error:
                 d["error"] = job.error
+            if job.cancelling:
+                d["cancelling"] = True
             self._events.publish("pipeline", d)

@@ -27,6 +27,12 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
 :meth:`Shot.resume` takes a journal left by a crash through ``resuming``: frames already on disk are
 checked and kept, the others are fetched again from the cards (``list_frames``, matched by capture time
 after the trigger time), then verification and storing run as usual.
+
+A shot has a *kind* (:data:`SHOT_KINDS`): ``hair`` (a person in the chair; the daemon queues the stored shoot for
+the hair pipeline) or ``calibration`` (the calibration target; stored the same way, never reconstructed). The
+kind is in the journal from the first write (so a resumed shot keeps it) and in the manifest's ``capture``
+section (``capture.kind``), which :mod:`recon.shoot` keeps verbatim and does not interpret. A shoot without
+it (older shoots, shoots not made by the daemon) is a ``hair`` shoot: :func:`shot_kind`.
 """
 
 from __future__ import annotations
@@ -62,7 +68,8 @@ from rig.cameras.base import CameraSettings, Frame, FrameRef
 from rig.errors import CameraError, RigError, TriggerError
 from rig.triggers.base import FireReport
 
-__all__ = ["Calibration", "CalibrationMissing", "Shot", "ShotAborted", "ShotResult", "load_calibration"]
+__all__ = ["SHOT_KINDS", "Calibration", "CalibrationMissing", "Shot", "ShotAborted", "ShotResult", "UnknownShotKind",
+           "check_kind", "load_calibration", "shot_kind"]
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +77,8 @@ S = ShotState
 #: How far (s) before the journalled trigger time a frame on a card may be stamped and still be this shot's
 #: (host and camera clocks, event latency).
 CARD_MATCH_SLACK_S = 2.0
+#: what a shot is of: ``hair`` (reconstructed by the pipeline) or ``calibration`` (the target; never reconstructed)
+SHOT_KINDS = ("hair", "calibration")
 
 
 class CalibrationMissing(CaptureError, FileNotFoundError):
@@ -82,6 +91,27 @@ class CameraSoftwareTriggerFailed(CameraError):
 
 class ShotAborted(CaptureError):
     """Raised inside a shot when an abort was requested (control flow, ends in ``aborted``)."""
+
+
+class UnknownShotKind(CaptureError, ValueError):
+    """A shot was asked for with a kind that is not one of :data:`SHOT_KINDS`."""
+
+
+def check_kind(kind: object) -> str:
+    """``kind`` if it is one of :data:`SHOT_KINDS`; :class:`UnknownShotKind` otherwise."""
+    if not isinstance(kind, str) or kind not in SHOT_KINDS:
+        raise UnknownShotKind(f"unknown shot kind {kind!r} (kinds: {', '.join(SHOT_KINDS)})")
+    return kind
+
+
+def shot_kind(manifest: Mapping[str, Any] | None = None, journal: Mapping[str, Any] | None = None) -> str:
+    """The kind of a shot from its manifest's ``capture.kind``, else its journal's ``kind``, else ``hair``."""
+    capture = (manifest or {}).get("capture") if isinstance(manifest, Mapping) else None
+    for k in ((capture or {}).get("kind") if isinstance(capture, Mapping) else None,
+              (journal or {}).get("kind") if isinstance(journal, Mapping) else None):
+        if k in SHOT_KINDS:
+            return str(k)
+    return "hair"
 
 
 # ---------------------------------------------------------------------------------------------- calibration
@@ -150,7 +180,8 @@ def load_calibration(directory: str | Path | None) -> Calibration:
 # ---------------------------------------------------------------------------------------------- result
 @dataclass(frozen=True)
 class ShotResult:
-    """How a shot ended: ``state`` (stored / incomplete / failed / aborted), where its folder is, who is missing."""
+    """How a shot ended: ``state`` (stored / incomplete / failed / aborted), where its folder is, who is missing,
+    and its ``kind`` (:data:`SHOT_KINDS`)."""
 
     shot_id: str
     state: ShotState
@@ -159,6 +190,7 @@ class ShotResult:
     missing: dict[str, str] = field(default_factory=dict)
     note: str = ""
     timings_s: dict[str, float] = field(default_factory=dict)
+    kind: str = "hair"
 
     @property
     def stored(self) -> bool:
@@ -166,7 +198,8 @@ class ShotResult:
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.shot_id, "state": self.state.value, "dir": None if self.shoot_dir is None else str(self.shoot_dir),
-                "status": self.status, "missing": self.missing, "note": self.note, "timings_s": self.timings_s}
+                "status": self.status, "missing": self.missing, "note": self.note, "timings_s": self.timings_s,
+                "kind": self.kind}
 
 
 def _iso(epoch: float) -> str:
@@ -315,7 +348,8 @@ class Shot:
 
     ``checkpoint(name)`` (optional) is called at each durable step (``"begun"``, ``"armed"``, ``"before-fire"``,
     ``"after-fire"``, ``"frame-<n>"``, ``"collected"``, ``"verified"``, ``"manifest-written"``,
-    ``"committed"``) — the crash tests kill the process there. ``clock`` gives epoch seconds.
+    ``"committed"``) — the crash tests kill the process there. ``clock`` gives epoch seconds. ``kind``: what the shot
+    is of (:data:`SHOT_KINDS`; module docstring).
     """
 
     def __init__(
@@ -330,8 +364,10 @@ class Shot:
         sleep: Callable[[float], None] = time.sleep,
         checkpoint: Callable[[str], None] | None = None,
         abort: threading.Event | None = None,
+        kind: str = "hair",
     ) -> None:
         self.shot_id = shot_id
+        self.kind = check_kind(kind)
         self.devices = devices
         self.store = store
         self.config = devices.config
@@ -429,6 +465,7 @@ class Shot:
         """Run the whole shot; every outcome (including device faults) ends in a terminal state and a result."""
         cfg = self.config
         journal = {
+            "kind": self.kind,
             "rig_id": cfg.rig_id,
             "created_at": _iso(self._clock()),
             "host": socket.gethostname(),
@@ -781,6 +818,7 @@ class Shot:
         total = time.monotonic() - self._t0
         self._timings["total_s"] = total
         return {
+            "kind": self.kind,
             "state": final.state.value,
             "note": final.note,
             "history": [*self.machine.history_json(), final.to_json()],
@@ -838,7 +876,7 @@ class Shot:
         self.staging = None  # committed: the journal is gone, the manifest holds the history
         self.machine.advance(final_state, final.note, at=final.at)
         result = ShotResult(self.shot_id, final_state, dest, "complete" if final_state == S.STORED else "partial",
-                            missing, final.note, dict(self._timings))
+                            missing, final.note, dict(self._timings), kind=self.kind)
         self._publish("stored", {"stored": True, "state": final_state.value, "dir": str(dest), "status": result.status,
                                  "missing": missing})
         try:
@@ -869,7 +907,8 @@ class Shot:
         status = json_manifest_status(shoot)
         self._publish("stored", {"stored": False, "state": state.value, "note": final.note, "dir": str(shoot),
                                  "status": status or "failed", "missing": self._missing_from(shoot)})
-        return ShotResult(self.shot_id, state, shoot, status, self._missing_from(shoot), final.note, dict(self._timings))
+        return ShotResult(self.shot_id, state, shoot, status, self._missing_from(shoot), final.note, dict(self._timings),
+                          kind=self.kind)
 
     @staticmethod
     def _missing_from(shoot: Path) -> dict[str, str]:
@@ -903,9 +942,10 @@ class Shot:
         clock: Callable[[], float] = time.time,
         checkpoint: Callable[[str], None] | None = None,
     ) -> ShotResult:
-        """Finish a shot a crash interrupted (see the module docstring); always ends in a terminal state."""
+        """Finish a shot a crash interrupted (see the module docstring); always ends in a terminal state, of the
+        kind its journal names."""
         shot = cls(staging.shot_id, devices, store, calibration=calibration, events=events, clock=clock,
-                   checkpoint=checkpoint)
+                   checkpoint=checkpoint, kind=shot_kind(journal=staging.journal))
         return shot._resume(staging)
 
     def _resume(self, staging: Staging) -> ShotResult:
@@ -914,7 +954,7 @@ class Shot:
         removed = staging.remove_temp_files()
         if j.get("journal_error") or not j.get("history"):
             j.clear()
-            j.update(shoot_id=self.shot_id, rig_id=self.config.rig_id, created_at=_iso(self._clock()),
+            j.update(shoot_id=self.shot_id, kind=self.kind, rig_id=self.config.rig_id, created_at=_iso(self._clock()),
                      host=socket.gethostname(), calibration_ref=self.calibration.ref, trigger=None,
                      cameras={e.serial: {"position": e.position, "bus": e.bus, "channel": e.trigger_channel,
                                          "status": "pending"} for e in self._entries()},
@@ -932,7 +972,8 @@ class Shot:
             if not self.machine.terminal:
                 self.machine.advance(S.RESUMING, f"daemon restarted during {last.value}; the shoot was already committed")
                 self.machine.advance(final, "committed before the restart")
-            return ShotResult(self.shot_id, final, committed, status, self._missing_from(committed), "resumed after commit")
+            return ShotResult(self.shot_id, final, committed, status, self._missing_from(committed), "resumed after commit",
+                              kind=self.kind)
         if last in TERMINAL_STATES:  # killed while moving a failed shot away
             return self._finish_unstored(last, next((t.note for t in reversed(self.machine.history) if t.note), last.value))
         trig = j.get("trigger") or {}

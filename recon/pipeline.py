@@ -219,12 +219,19 @@ class _Run:
         views = self.dataset.views
         out: list[Any] = [None] * len(views)
         done = 0
-        with ThreadPoolExecutor(max_workers=min(self.config.threads, len(views))) as pool:
+        pool = ThreadPoolExecutor(max_workers=min(self.config.threads, len(views)))
+        try:
             futures = {pool.submit(fn, v): i for i, v in enumerate(views)}
             for fut in futures:
                 out[futures[fut]] = fut.result()
                 done += 1
                 self.say(stage, done / len(views), views[futures[fut]].name)
+        except BaseException:
+            # a failed view or a cancelled job (raised by the progress report): the views not started yet
+            # are dropped rather than computed for nothing; those running finish
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
         return out
 
 

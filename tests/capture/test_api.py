@@ -122,6 +122,47 @@ def test_a_second_shot_while_busy_is_409(make_daemon) -> None:
         d.wait(first.json()["id"], 20)
 
 
+def test_console_token_cancels_a_pending_job_and_calibration_shoots_are_not_reconstructed(make_daemon) -> None:
+    release = threading.Event()
+
+    def pipeline(shoot_dir: Path, progress, **kw) -> dict:
+        for i in range(500):  # reports every 10 ms until released (at most 5 s)
+            progress("stereo", i / 500)
+            if release.wait(0.01):
+                break
+        return {"shoot": shoot_dir.name}
+
+    d, _rig = make_daemon(3, api=API, pipeline=pipeline)
+    try:
+        with TestClient(create_app(d)) as client:
+            sid = d.shoot_and_wait(20).shot_id
+            url = f"/api/shots/{sid}/pipeline/cancel"
+            assert client.post(url).status_code == 401
+            r = client.post(url, headers=_auth(BOOTH))
+            assert r.status_code == 403 and "booth token may not pipeline" in r.json()["error"]
+            deadline = time.monotonic() + 5
+            while d.queue.latest_for(sid).state != "running":
+                assert time.monotonic() < deadline, "the job did not start"
+                time.sleep(0.01)
+            r = client.post(url, headers=_auth(CONSOLE))
+            assert r.status_code == 200, r.text
+            assert r.json()["state"] == "running" and r.json()["cancelling"] is True
+            assert d.queue.wait_idle(5)
+            job = client.get(f"/api/shots/{sid}").json()["pipeline"][0]
+            assert job["state"] == "cancelled" and job["error"] == "cancelled through the API (console token)"
+            assert client.get("/api/pipeline").json()["summary"]["counts"]["cancelled"] == 1
+            r = client.post(url, headers=_auth(CONSOLE))
+            assert r.status_code == 409 and "no queued or running pipeline job" in r.json()["error"]
+            assert client.post("/api/shots/20260101-000000-abcd/pipeline/cancel", headers=_auth(CONSOLE)).status_code == 404
+            cal = d.shoot_and_wait(20, kind="calibration").shot_id
+            r = client.post(f"/api/shots/{cal}/pipeline", headers=_auth(CONSOLE))
+            assert r.status_code == 409 and "calibration shoot" in r.json()["error"]
+            kinds = {s["id"]: s["kind"] for s in client.get("/api/shots").json()["shots"]}
+            assert kinds == {sid: "hair", cal: "calibration"} and client.get(f"/api/shots/{cal}").json()["kind"] == "calibration"
+    finally:
+        release.set()
+
+
 def _serve(app):
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="off"))
     t = threading.Thread(target=server.run, daemon=True)

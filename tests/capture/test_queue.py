@@ -1,15 +1,18 @@
-"""The persistent pipeline queue: states, errors and timings, persistence, crash re-queue, re-runs."""
+"""The persistent pipeline queue: states, errors and timings, persistence, crash re-queue, re-runs, cancelling,
+and the migration of a database of the first schema."""
 
 from __future__ import annotations
 
+import sqlite3
 import threading
 import time
 from pathlib import Path
 
 import pytest
 
+from capture.errors import CaptureError, JobCancelled
 from capture.events import EventBus
-from capture.queue import JobNotFound, PipelineQueue, QueueBusy
+from capture.queue import JobNotFound, PipelineQueue, QueueBusy, QueueSchemaError
 
 
 class Recorder:
@@ -45,7 +48,7 @@ def test_jobs_run_in_order_with_report_error_and_timings(tmp_path: Path) -> None
         assert j.started_at >= j.enqueued_at and j.finished_at >= j.started_at and j.seconds >= 0 and j.attempts == 1
         assert j.progress == {"stage": "segment", "fraction": 0.5, "message": "half"}
     assert [c[0] for c in pipe.calls] == ["a", "bad"]
-    assert q.counts() == {"queued": 0, "running": 0, "done": 1, "failed": 1}
+    assert q.counts() == {"queued": 0, "running": 0, "done": 1, "failed": 1, "cancelled": 0}
     states = [(e.data["job"], e.data["state"]) for e in bus.since(0) if e.kind == "pipeline" and "fraction" not in e.data]
     assert states == [(1, "queued"), (2, "queued"), (1, "running"), (1, "done"), (2, "running"), (2, "failed")]
     q.close()
@@ -104,3 +107,183 @@ def test_stop_waits_for_the_running_job(tmp_path: Path) -> None:
     assert q.stop(5.0)
     assert q.job(1).state == "done"
     q.close()
+
+
+class Steady:
+    """A pipeline that reports progress every 10 ms until ``release`` is set (then returns), for at most 10 s.
+
+    It records what its progress callback raised; ``wrap=True`` re-raises that as another error, the way a
+    pipeline stage that wraps its failures would.
+    """
+
+    def __init__(self, *, wrap: bool = False) -> None:
+        self.started = threading.Event()
+        self.release = threading.Event()
+        self.calls: list[str] = []
+        self.raised: list[BaseException] = []
+        self.wrap = wrap
+
+    def __call__(self, shoot_dir: Path, progress, **kw) -> dict:
+        self.calls.append(shoot_dir.name)
+        self.started.set()
+        try:
+            for i in range(1000):
+                progress("stereo", i / 1000, f"view {i}")
+                if self.release.wait(0.01):
+                    return {"dir": shoot_dir.name}
+        except JobCancelled as exc:
+            self.raised.append(exc)
+            if self.wrap:
+                raise RuntimeError("stereo stage stopped") from exc
+            raise
+        raise RuntimeError("neither released nor cancelled within 10 s")
+
+
+def _until(pred, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < deadline, "condition not reached"
+        time.sleep(0.01)
+
+
+def test_cancel_stops_a_running_job_at_its_next_progress_report_and_a_queued_one_at_once(tmp_path: Path) -> None:
+    bus = EventBus()
+    pipe = Steady()
+    q = PipelineQueue(tmp_path / "q.sqlite", pipe, events=bus)
+    a = q.enqueue("a", tmp_path / "a")
+    b = q.enqueue("b", tmp_path / "b")
+    q.start()
+    assert pipe.started.wait(5)
+    jb = q.cancel("b", reason="by a retake (booth page)")
+    assert jb is not None and jb.id == b.id and jb.state == "cancelled" and not jb.pending
+    assert jb.error == "cancelled by a retake (booth page)" and jb.finished_at is not None and jb.started_at is None
+    assert q.cancel("b") is None  # nothing pending any more
+    ja = q.cancel("a", reason="from the console")
+    assert ja is not None and ja.state == "running" and ja.cancelling and ja.cancel_reason == "from the console"
+    assert ja.to_json()["cancelling"] is True
+    assert q.wait_idle(5)
+    done = q.job(a.id)
+    assert done.state == "cancelled" and done.error == "cancelled from the console" and done.report is None
+    assert done.seconds is not None and not done.cancelling
+    (exc,) = pipe.raised
+    assert isinstance(exc, JobCancelled) and isinstance(exc, CaptureError) and "job 1 (shoot a) cancelled" in str(exc)
+    assert pipe.calls == ["a"]  # the cancelled queued job never ran
+    assert q.counts() == {"queued": 0, "running": 0, "done": 0, "failed": 0, "cancelled": 2}
+    ev = [(e.data["job"], e.data["state"], e.data.get("cancelling", False)) for e in bus.since(0)
+          if e.kind == "pipeline" and "fraction" not in e.data]
+    assert ev == [(1, "queued", False), (2, "queued", False), (1, "running", False), (2, "cancelled", False),
+                  (1, "running", True), (1, "cancelled", False)]
+    last = [e for e in bus.since(0) if e.kind == "pipeline"][-1]
+    assert last.data["error"] == "cancelled from the console"
+    q.close()
+    # persistent, and a cancelled shoot can be reconstructed again
+    pipe.release.set()
+    q2 = PipelineQueue(tmp_path / "q.sqlite", pipe)
+    assert [(j.id, j.state) for j in q2.jobs()] == [(2, "cancelled"), (1, "cancelled")]
+    again = q2.rerun("b")
+    assert again.state == "queued" and again.id == 3
+    q2.start()
+    assert q2.wait_idle(5) and q2.job(3).state == "done" and pipe.calls == ["a", "b"]
+    q2.close()
+
+
+def test_a_cancel_ends_the_job_cancelled_even_when_the_pipeline_wraps_the_exception(tmp_path: Path) -> None:
+    pipe = Steady(wrap=True)
+    q = PipelineQueue(tmp_path / "q.sqlite", pipe)
+    job = q.enqueue("s", tmp_path / "s")
+    q.start()
+    assert pipe.started.wait(5)
+    q.cancel("s")
+    assert q.wait_idle(5)
+    j = q.job(job.id)
+    assert j.state == "cancelled" and j.error == "cancelled on request" and len(pipe.raised) == 1
+    q.close()
+
+
+def test_a_pipeline_that_finishes_before_its_next_report_ends_done(tmp_path: Path) -> None:
+    gate = threading.Event()
+    entered = threading.Event()
+
+    def pipeline(shoot_dir: Path, progress, **kw) -> dict:
+        progress("export", 0.5)
+        entered.set()
+        gate.wait(5)
+        return {"hair": "written"}  # no progress report after the cancel request: the work is done
+
+    q = PipelineQueue(tmp_path / "q.sqlite", pipeline)
+    job = q.enqueue("s", tmp_path / "s")
+    q.start()
+    assert entered.wait(5)
+    assert q.cancel("s").cancelling
+    gate.set()
+    assert q.wait_idle(5)
+    j = q.job(job.id)
+    assert j.state == "done" and j.report == {"hair": "written"} and j.cancel_at is not None
+    q.close()
+
+
+def test_a_job_cancelled_while_running_at_a_crash_stays_cancelled(tmp_path: Path) -> None:
+    q = PipelineQueue(tmp_path / "q.sqlite", Steady())
+    q.enqueue("s1", tmp_path / "s1")
+    q.enqueue("s2", tmp_path / "s2")
+    claimed = q._claim()  # the worker took s1 ...
+    assert claimed is not None and claimed.shoot_id == "s1"
+    assert q.cancel("s1", reason="by a retake (booth page)").cancelling  # ... a retake asked it to stop ...
+    q._db.close()  # ... and the process died before the pipeline's next report
+    q2 = PipelineQueue(tmp_path / "q.sqlite", Steady())
+    j = q2.job(claimed.id)
+    assert j.state == "cancelled" and j.error.startswith("cancelled by a retake (booth page)") and "restarted" in j.error
+    assert q2.latest_for("s2").state == "queued"  # the others are untouched
+    q2.close()
+
+
+_FIRST_SCHEMA = """
+CREATE TABLE jobs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, shoot_id TEXT NOT NULL, shoot_dir TEXT NOT NULL, stage TEXT,
+    state TEXT NOT NULL CHECK (state IN ('queued', 'running', 'done', 'failed')),
+    enqueued_at REAL NOT NULL, started_at REAL, finished_at REAL, attempts INTEGER NOT NULL DEFAULT 0,
+    error TEXT, report TEXT, progress TEXT
+);
+CREATE INDEX jobs_state ON jobs (state, id);
+CREATE INDEX jobs_shoot ON jobs (shoot_id, id);
+"""
+
+
+def test_a_database_of_the_first_schema_is_migrated_with_its_jobs(tmp_path: Path) -> None:
+    path = tmp_path / "q.sqlite"
+    db = sqlite3.connect(path)
+    db.executescript(_FIRST_SCHEMA)
+    db.execute("INSERT INTO jobs (shoot_id, shoot_dir, state, enqueued_at, started_at, finished_at, attempts, error, "
+               "report) VALUES ('old', '/s/old', 'failed', 1.0, 2.0, 3.0, 1, 'RuntimeError: x', NULL)")
+    db.execute("INSERT INTO jobs (shoot_id, shoot_dir, state, enqueued_at, attempts, report) "
+               "VALUES ('new', '/s/new', 'queued', 4.0, 0, NULL)")
+    db.commit()
+    with pytest.raises(sqlite3.IntegrityError):  # what the old CHECK constraint does to the new state
+        db.execute("UPDATE jobs SET state='cancelled' WHERE id=2")
+    db.close()
+    q = PipelineQueue(path, Steady())
+    old, new = q.job(1), q.job(2)
+    assert (old.shoot_id, old.state, old.error, old.seconds, old.cancel_at) == ("old", "failed", "RuntimeError: x", 1.0, None)
+    assert (new.shoot_id, new.state) == ("new", "queued")
+    assert q.cancel("new").state == "cancelled"
+    assert q.enqueue("new", "/s/new").id == 3  # AUTOINCREMENT carried on
+    q.close()
+    db = sqlite3.connect(path)
+    sql = db.execute("SELECT sql FROM sqlite_master WHERE name='jobs'").fetchone()[0]
+    indexes = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='index'")}
+    tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    db.close()
+    assert "'cancelled'" in sql and {"jobs_state", "jobs_shoot"} <= indexes and "jobs_migrating" not in tables
+    q = PipelineQueue(path, Steady())  # opening it again changes nothing
+    assert [j.state for j in q.jobs()] == ["queued", "cancelled", "failed"]
+    q.close()
+
+
+def test_a_foreign_jobs_table_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "q.sqlite"
+    db = sqlite3.connect(path)
+    db.execute("CREATE TABLE jobs (id INTEGER PRIMARY KEY, name TEXT)")
+    db.commit()
+    db.close()
+    with pytest.raises(QueueSchemaError, match="lacks"):
+        PipelineQueue(path, Steady())

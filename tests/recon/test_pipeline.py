@@ -162,6 +162,30 @@ def test_stages_resume_and_rerun_when_their_inputs_or_config_change(tmp_path: Pa
     assert statuses(run_pipeline(root, stages=TWO, config=cfg3)) == {"segment": "skipped", "orient": "ran"}
 
 
+class _Stop(Exception):
+    pass
+
+
+def test_a_progress_report_that_raises_stops_the_stage_without_the_remaining_views(tmp_path: Path) -> None:
+    # the capture daemon cancels a job by raising from its progress callback: the views not started yet are
+    # dropped, nothing of the interrupted stage is recorded, and the next run does the stage again
+    root = plain_folder(tmp_path / "ds", n=8)
+    reports: list[str] = []
+
+    def progress(stage: str, fraction: float, message: str = "") -> None:
+        if message.startswith("view"):
+            reports.append(message)
+            raise _Stop("cancelled")
+
+    with pytest.raises(_Stop):
+        run_pipeline(root, stages=TWO, config=PipelineConfig(workers=1), progress=progress)
+    masks = sorted(p.name for p in (root / "recon" / "views").glob("*.mask.png"))
+    assert reports == ["view00.png"] and len(masks) < 8, masks
+    assert not (root / "recon" / "stages" / "segment.json").exists()
+    again = run_pipeline(root, stages=TWO, config=PipelineConfig(workers=1))
+    assert statuses(again) == {"segment": "ran", "orient": "ran"}
+
+
 def test_pipeline_refuses_what_it_cannot_do(tmp_path: Path) -> None:
     root = plain_folder(tmp_path / "ds")
     with pytest.raises(PipelineError, match="unknown stage 'mesh'"):

@@ -104,12 +104,12 @@ def _photo(cam: Any) -> bytes:
     return buf.tobytes()
 
 
-def recorded_shoot(folder: Path) -> tuple[Path, Any]:
-    """A recorded 66-camera shoot (recon.shoot layout) with the virtual rig's calibration; returns (folder, rig)."""
+def recorded_shoot(folder: Path, n_cameras: int = 66) -> tuple[Path, Any]:
+    """A recorded shoot of ``n_cameras`` (recon.shoot layout) with the virtual rig's calibration; returns (folder, rig)."""
     from hwmocks.studio.rig import make_rig
     from recon.shoot import ShootWriter
 
-    rig = make_rig(seed=0, n_cameras=66)
+    rig = make_rig(seed=0, n_cameras=n_cameras)
     w = ShootWriter(folder, shoot_id="browser-recorded", rig_id=rig.rig_id, calibration_ref=f"{rig.rig_id}:colmap",
                     trigger_time=dt.datetime(2026, 1, 1, 9, 0, tzinfo=dt.UTC))
     w.write_calibration(rig.colmap_model())
@@ -129,6 +129,13 @@ def frontal_name(rig: Any) -> str:
 @pytest.fixture
 def served(tmp_path: Path) -> Iterator[dict[str, Any]]:
     """The mock booth (camera 12 with a low battery) behind uvicorn on a free port; everything stopped after."""
+    yield from _serve(tmp_path, substitute_pipeline, n_cameras=66, faults=[f"battery-low:{BATTERY_LOW}"])
+
+
+def _serve(tmp_path: Path, pipeline: Callable[..., dict[str, Any]], *, n_cameras: int,
+           faults: list[str]) -> Iterator[dict[str, Any]]:
+    """A mock booth of ``n_cameras`` replay cameras running ``pipeline``, behind uvicorn on a free port (a generator:
+    the fixtures yield from it, and everything is stopped after)."""
     import uvicorn
 
     from ui.web.server import create_web_app
@@ -136,9 +143,9 @@ def served(tmp_path: Path) -> Iterator[dict[str, Any]]:
 
     missing = [str(b) for b in BUNDLES if not b.is_file()]
     assert not missing, f"page bundles not built: {missing} (run `make .make/web`)"
-    shoot, rig = recorded_shoot(tmp_path / "recorded")
+    shoot, rig = recorded_shoot(tmp_path / "recorded", n_cameras)
     cfg = mock_config(shoot, tmp_path / "store", booth_token=BOOTH_TOKEN, console_token=CONSOLE_TOKEN)
-    daemon = build_daemon(cfg, faults=[f"battery-low:{BATTERY_LOW}"], pipeline=substitute_pipeline)
+    daemon = build_daemon(cfg, faults=faults, pipeline=pipeline)
     daemon.start()
     server = uvicorn.Server(uvicorn.Config(create_web_app(daemon, cfg, keepalive_s=5.0), host="127.0.0.1", port=0,
                                            log_level="warning", lifespan="off", timeout_graceful_shutdown=2))
@@ -336,3 +343,83 @@ def test_booth_shot_to_3d_result_console_with_faults_and_refused_requests(served
         finally:
             browser.close()
     print(f"screenshots in {shots}")
+
+
+class SteadyPipeline:
+    """A reconstruction that never ends by itself: progress through ``segment`` every 50 ms until ``release`` is set
+    (or 60 s pass). A cancelled job stops at its next report; ``release`` lets a job that is still running end."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def __call__(self, shoot_dir: Path, progress: Callable[..., None], **kw: Any) -> dict[str, Any]:
+        for i in range(1200):
+            progress("segment", i / 1200, "steady test pipeline")
+            if self.release.wait(0.05):
+                break
+        return {"stages": ["segment"], "steady": True}
+
+
+@pytest.fixture
+def served_steady(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    """A small mock booth (8 cameras, no faults) whose pipeline runs until it is cancelled."""
+    pipe = SteadyPipeline()
+    serving = _serve(tmp_path, pipe, n_cameras=8, faults=[])
+    booth = next(serving)
+    try:
+        yield {**booth, "pipeline": pipe}
+    finally:
+        pipe.release.set()  # the retake's job may still be running: let it end before the daemon stops
+        for _ in serving:  # the rest of _serve: stops the server and the daemon
+            pass
+
+
+def test_a_job_cancelled_from_the_console_is_said_plainly_on_the_booth(served_steady: dict[str, Any]) -> None:
+    """The console cancels the running job of the booth's shot: the console's job list and shot list say
+    ``cancelled``, and the booth page says so in plain words and offers the button for a new photo."""
+    from playwright.sync_api import expect, sync_playwright
+
+    base, daemon = served_steady["base"], served_steady["daemon"]
+    with sync_playwright() as p:
+        browser = _launch(p)
+        try:
+            errors: list[str] = []
+            booth = browser.new_page(viewport={"width": 1280, "height": 900})
+            booth.on("pageerror", lambda e: errors.append(str(e)))
+            booth.goto(base + "/")
+            booth.get_by_test_id("shoot-button").click()
+            expect(booth.get_by_test_id("step-pipeline")).to_have_attribute("data-state", "active", timeout=20_000)
+            sid = booth.get_by_test_id("booth").get_attribute("data-shot")
+            console = browser.new_page(viewport={"width": 1400, "height": 1000})
+            console.on("pageerror", lambda e: errors.append(f"console: {e}"))
+            console.goto(base + "/console")
+            console.get_by_test_id("login-password").fill(CONSOLE_TOKEN)
+            console.get_by_test_id("login-submit").click()
+            console.get_by_test_id("tab-shots").click()
+            row = console.get_by_test_id(f"shot-{sid}")
+            expect(row.get_by_test_id("shot-kind")).to_have_text("hair")
+            row.click()
+            expect(console.get_by_test_id("cancel-pipeline")).to_be_visible()
+            console.get_by_test_id("cancel-pipeline").click()
+            expect(console.get_by_test_id("rerun-result")).to_contain_text("job 1")
+            # the booth: plain words and the button again
+            expect(booth.get_by_test_id("problem-text")).to_have_text(
+                "Building your hair was stopped by the technician. Your photos are kept. "
+                "Please press the button to take a new photo.", timeout=10_000)
+            expect(booth.get_by_test_id("retake-button")).to_have_text("Take a new photo")
+            expect(booth.get_by_test_id("booth")).to_have_attribute("data-pipeline", "cancelled")
+            expect(booth.get_by_test_id("step-pipeline")).to_have_attribute("data-state", "failed")
+            assert daemon.queue.latest_for(sid).state == "cancelled"
+            # the console: its job list and the shot list say cancelled, the cancel button is gone
+            expect(console.get_by_test_id("job-1")).to_have_attribute("data-state", "cancelled", timeout=10_000)
+            expect(console.get_by_test_id("job-1")).to_contain_text("cancelled from the console")
+            expect(row.get_by_test_id("shot-pipeline")).to_contain_text("cancelled")
+            expect(console.get_by_test_id("cancel-pipeline")).to_be_hidden()
+            expect(console.get_by_test_id("pipeline-health")).to_contain_text("1 cancelled")
+            # the button starts a new shot
+            booth.get_by_test_id("retake-button").click()
+            expect(booth.get_by_test_id("booth")).not_to_have_attribute("data-shot", sid, timeout=10_000)
+            expect(booth.get_by_test_id("booth")).not_to_have_attribute("data-pipeline", "cancelled")
+            assert errors == [], errors
+        finally:
+            browser.close()

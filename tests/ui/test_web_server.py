@@ -79,18 +79,20 @@ def _frontal_calibration(config: Any) -> None:
 
 @pytest.fixture
 def booth(tmp_path: Path) -> Iterator[Callable[..., tuple[TestClient, Daemon, FakeRig]]]:
-    """``make(n, faults=..., late_s=...)`` -> (client, daemon, fake rig) over a started daemon; all stopped after."""
+    """``make(n, faults=..., late_s=..., pipeline=...)`` -> (client, daemon, fake rig) over a started daemon; all stopped
+    after."""
     made: list[tuple[TestClient, Daemon]] = []
 
     def make(n: int = 4, *, faults: dict[int, str] | None = None, late_s: float = 3.0, limiter: LoginLimiter | None = None,
-             calibrate: Callable[..., Any] | None = None) -> tuple[TestClient, Daemon, FakeRig]:
+             calibrate: Callable[..., Any] | None = None,
+             pipeline: Callable[..., dict[str, Any]] = tiny_pipeline) -> tuple[TestClient, Daemon, FakeRig]:
         config = rig_config(tmp_path, n, api=API)
         _frontal_calibration(config)
         rig = FakeRig(config, tmp_path / "cards", faults=faults, late_s=late_s)
         store = ShootStore(config.store_dir)
         events = EventBus()
         daemon = Daemon(config, RigDevices(config, rig.trigger, rig.cameras), store,
-                        PipelineQueue(store.queue_path, tiny_pipeline, events=events), events).start()
+                        PipelineQueue(store.queue_path, pipeline, events=events), events).start()
         app = create_web_app(daemon, config, limiter=limiter, calibrate=calibrate)
         client = TestClient(app)
         made.append((client, daemon))
@@ -368,6 +370,116 @@ def test_console_summary_list_thumbnails_exports_and_rerun(booth) -> None:
     assert client.get("/web/shots/no-such-shot/summary").status_code == 404
 
 
+class SteadyPipeline:
+    """Stands in for a long reconstruction: reports progress every 10 ms until ``release`` is set (at most 10 s),
+    then writes the tiny hairstyle. A cancelled job stops at its next report."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def __call__(self, shoot_dir: Path, progress: Callable[..., None], **kw: Any) -> dict[str, Any]:
+        for i in range(1000):
+            progress("stereo", i / 1000)
+            if self.release.wait(0.01):
+                return tiny_pipeline(shoot_dir, progress, **kw)
+        raise RuntimeError("neither released nor cancelled within 10 s")
+
+
+def _until(pred: Callable[[], bool], timeout_s: float = 5.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < deadline, "condition not reached"
+        time.sleep(0.01)
+
+
+def _take(client: TestClient, daemon: Daemon) -> str:
+    """Start a shot from ``client``'s page and wait until it is stored (not for its pipeline)."""
+    r = client.post("/web/shots", headers=_csrf(client))
+    assert r.status_code == 202, r.text
+    daemon.wait(r.json()["id"], 20)
+    return r.json()["id"]
+
+
+def test_a_retake_cancels_the_shoots_pending_pipeline_job(booth) -> None:
+    pipe = SteadyPipeline()
+    client, daemon, _ = booth(3, pipeline=pipe)
+    try:
+        client.get("/")
+        first = _take(client, daemon)
+        _until(lambda: daemon.queue.latest_for(first).state == "running")
+        second = _take(client, daemon)
+        assert daemon.queue.latest_for(second).state == "queued"  # behind the first: one job at a time
+        # retake of the queued one: cancelled at once; of the running one: stopped at its next progress report
+        r = client.post(f"/web/shots/{second}/decision", json={"keep": False}, headers=_csrf(client))
+        assert r.status_code == 200 and r.json()["keep"] is False
+        job = r.json()["pipeline"]
+        assert job["state"] == "cancelled" and job["error"] == "cancelled by a retake (booth page)"
+        r = client.post(f"/web/shots/{first}/decision", json={"keep": False}, headers=_csrf(client))
+        assert r.json()["pipeline"]["state"] == "running" and r.json()["pipeline"]["cancelling"] is True
+        _until(lambda: daemon.queue.latest_for(first).state == "cancelled")
+        assert daemon.queue.latest_for(first).error == "cancelled by a retake (booth page)"
+        assert [j.state for j in daemon.queue.jobs()] == ["cancelled", "cancelled"]  # neither failed
+        ended = {(e.data["shot"], e.data["state"]) for e in daemon.events.since(0) if e.kind == "pipeline"}
+        assert {(first, "cancelled"), (second, "cancelled")} <= ended and (first, "failed") not in ended
+        # keeping a shot does not touch its job; a retake of a shoot whose job is over has nothing to cancel
+        third = _take(client, daemon)
+        _until(lambda: daemon.queue.latest_for(third).state == "running")
+        r = client.post(f"/web/shots/{third}/decision", json={"keep": True}, headers=_csrf(client))
+        assert r.json()["pipeline"] is None and daemon.queue.latest_for(third).state == "running"
+        pipe.release.set()
+        assert daemon.queue.wait_idle(10) and daemon.queue.latest_for(third).state == "done"
+        r = client.post(f"/web/shots/{third}/decision", json={"keep": False}, headers=_csrf(client))
+        assert r.json()["pipeline"] is None and daemon.queue.latest_for(third).state == "done"
+        # what the console shows of it
+        console = _console(TestClient(client.app))
+        rows = {r["id"]: r for r in console.get("/web/shots").json()["shots"]}
+        assert [(rows[s]["kind"], rows[s]["decision"], rows[s]["pipeline"]["state"]) for s in (first, second, third)] == [
+            ("hair", "retake", "cancelled"), ("hair", "retake", "cancelled"), ("hair", "retake", "done")]
+        s = console.get(f"/web/shots/{first}/summary").json()
+        assert s["pipeline"] == "cancelled" and s["pipeline_error"] == "cancelled by a retake (booth page)"
+        assert [j["state"] for j in s["pipeline_jobs"]] == ["cancelled"] and s["pipeline_cancellable"] is False
+        assert s["kind"] == "hair" and s["decision_word"] == "retake" and s["decision"]["keep"] is False
+        assert console.get("/api/health").json()["pipeline"]["counts"]["cancelled"] == 2
+    finally:
+        pipe.release.set()
+
+
+def test_the_console_cancels_a_running_job_and_may_run_it_again(booth) -> None:
+    pipe = SteadyPipeline()
+    client, daemon, _ = booth(3, pipeline=pipe)
+    try:
+        _console(client)
+        sid = _take(client, daemon)
+        _until(lambda: daemon.queue.latest_for(sid).state == "running")
+        s = client.get(f"/web/shots/{sid}/summary").json()
+        assert s["pipeline"] == "running" and s["pipeline_cancellable"] is True
+        url = f"/web/shots/{sid}/pipeline/cancel"
+        r = client.post(url)
+        assert r.status_code == 403 and "CSRF" in r.json()["error"]
+        kiosk = TestClient(client.app)
+        kiosk.get("/")
+        r = kiosk.post(url, headers=_csrf(kiosk))
+        assert r.status_code == 403 and "booth page may not" in r.json()["error"]
+        assert daemon.queue.latest_for(sid).cancel_at is None
+        r = client.post(url, headers=_csrf(client))
+        assert r.status_code == 200 and r.json()["cancelling"] is True
+        _until(lambda: daemon.queue.latest_for(sid).state == "cancelled")
+        assert daemon.queue.latest_for(sid).error == "cancelled from the console"
+        r = client.post(url, headers=_csrf(client))
+        assert r.status_code == 409 and "no queued or running pipeline job" in r.json()["error"]
+        assert client.post("/web/shots/20260101-000000-abcd/pipeline/cancel", headers=_csrf(client)).status_code == 404
+        pipe.release.set()
+        r = client.post(f"/web/shots/{sid}/pipeline", json={}, headers=_csrf(client))
+        assert r.status_code == 202
+        assert daemon.queue.wait_idle(10)
+        s = client.get(f"/web/shots/{sid}/summary").json()
+        assert [j["state"] for j in s["pipeline_jobs"]] == ["done", "cancelled"] and s["hair"] is not None
+    finally:
+        pipe.release.set()
+
+
 def _strand_count(data: bytes, fmt: str) -> int:
     """Strand count of a downloaded export (written to a temp file and read back with hairfit)."""
     import tempfile
@@ -454,6 +566,15 @@ def test_calibration_tab_shows_the_rig_calibration_then_a_run(booth, tmp_path: P
     assert [(c["position"], c["registered"], c["mean_error_px"]) for c in st["cameras"]] == [
         (1, True, pytest.approx(0.1)), (2, True, pytest.approx(0.2)), (3, True, pytest.approx(0.3)), (4, False, None)]
     assert st["mean_px"] == pytest.approx(0.25) and st["calibration_id"] == "test-rig@abc"
+    # the calibration shoot is listed as one and was never queued for the hair pipeline
+    cal = st["job"]["shot"]
+    assert daemon.queue.jobs(shoot_id=cal) == []
+    row = next(r for r in client.get("/web/shots").json()["shots"] if r["id"] == cal)
+    assert row["kind"] == "calibration" and row["pipeline"] is None and row["decision"] is None
+    s = client.get(f"/web/shots/{cal}/summary").json()
+    assert s["kind"] == "calibration" and s["pipeline"] is None and s["pipeline_jobs"] == [] and not s["pipeline_cancellable"]
+    r = client.post(f"/web/shots/{cal}/pipeline", json={}, headers=_csrf(client))
+    assert r.status_code == 409 and "calibration shoot" in r.json()["error"]
 
 
 def test_calibration_errors_are_computed_from_a_model_with_points(booth) -> None:

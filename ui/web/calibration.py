@@ -2,8 +2,9 @@
 show the reprojection error of every camera.
 
 A run is: one shot through the daemon (the technician has put the calibration target in the booth; the shot
-is an ordinary shot, verified and stored like any other), then :func:`recon.calibrate.calibrate` on its
-photos in a background thread, with its stages (features, matching, mapping, refinement, alignment) as
+is a ``calibration`` shot — verified and stored like any other, but never queued for the hair pipeline, which
+would spend minutes on a picture of a target), then :func:`recon.calibrate.calibrate` on its photos in a
+background thread, with its stages (features, matching, mapping, refinement, alignment) as
 progress. The metric frame (mm, head-centred, +y up) comes from the camera centres of the *current* rig
 calibration used as the surveyed layout: a re-calibration after a camera was nudged keeps the frame, and a
 camera that moved by more than ``layout_tolerance_mm`` is reported as a layout outlier. The result is
@@ -113,7 +114,7 @@ class CalibrationRunner:
         with self._lock:
             if self._job is not None and self._job["state"] in ("shooting", "calibrating"):
                 raise Busy(f"a calibration is already running (shot {self._job['shot']}, {self._job['state']})")
-            shot_id = self.daemon.shoot()  # DaemonBusy / CalibrationMissing reach the caller
+            shot_id = self.daemon.shoot(kind="calibration")  # DaemonBusy / CalibrationMissing reach the caller
             self._job = {"state": "shooting", "shot": shot_id, "stage": "shot", "fraction": None,
                          "message": f"calibration shoot {shot_id} running", "started_at": self._clock(),
                          "finished_at": None, "out_dir": None, "calibration_id": None}

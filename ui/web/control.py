@@ -7,7 +7,10 @@ Booth role (and console):
                                            ``stages``: the pipeline's stage names when it declares them)
 ``GET  /web/shots/{id}/result``            ``{"hair": URL, "reference": URL, "reference_camera", "missing":
                                            [positions], "decision"}``; 404 until the pipeline wrote the hair
-``POST /web/shots/{id}/decision``          ``{"keep": bool}`` -> recorded in the shoot's ``booth.json``
+``POST /web/shots/{id}/decision``          ``{"keep": bool}`` -> recorded in the shoot's ``booth.json``; a
+                                           retake (``false``) also cancels the shoot's pending pipeline job
+                                           (``pipeline`` in the answer: that job, or null) — its result is
+                                           no longer wanted, and the next shot should not wait behind it
 ``GET  /web/shots/{id}/files/{path}``      the result's hair file and reference photo (console: any file)
 =========================================  ======================================================================
 
@@ -17,11 +20,15 @@ Console role only:
 
 =========================================  ======================================================================
 ``GET  /web/rig``                          ``/api/rig`` plus each camera's last-frame thumbnail URL
-``GET  /web/shots``                        shoot list with missing cameras, timings, decision
-``GET  /web/shots/{id}/summary``           status, cameras ok/expected, missing, pipeline, stages, images,
-                                           previews, exports ``[{format, url}]``, hair URL
+``GET  /web/shots``                        shoot list with kind, missing cameras, timings, decision (keep /
+                                           retake / null), pipeline state
+``GET  /web/shots/{id}/summary``           kind, status, cameras ok/expected, missing, pipeline and its jobs,
+                                           stages, images, previews, exports ``[{format, url}]``, hair URL
 ``GET  /web/shots/{id}/thumbs/{path}``     a JPEG thumbnail of a photo (``?w=`` px, default 216)
-``POST /web/shots/{id}/pipeline``          ``{"stage": name}`` optional -> 202 job (409 if one is pending)
+``POST /web/shots/{id}/pipeline``          ``{"stage": name}`` optional -> 202 job (409 if one is pending, or
+                                           for a calibration shoot)
+``POST /web/shots/{id}/pipeline/cancel``   cancel the shoot's pending job -> the job (``cancelled``, or
+                                           ``running`` with ``cancelling``); 409 when none is pending
 ``POST /web/trigger-test``                 ``{"channel": N}`` or ``{"all": true}`` -> fire report
 ``POST /web/abort``                        stop the running shot at its next step
 ``GET  /web/wire-log``                     ``{"devices": [{"device", "lines"}]}`` (trigger adapters with
@@ -30,6 +37,9 @@ Console role only:
 ``GET  /web/calibration``                  the latest calibration, per camera (:mod:`ui.web.calibration`)
 ``POST /web/calibration``                  run a calibration shoot -> 202 job
 =========================================  ======================================================================
+
+Why a retake cancels: the queue runs one job at a time, oldest first, so the person retaking would otherwise
+wait for minutes of work on the photos they just rejected before their new photos are even started.
 """
 
 import asyncio
@@ -46,10 +56,11 @@ from urllib.parse import quote
 from fastapi import Depends, FastAPI, Request
 from fastapi.responses import FileResponse, JSONResponse, Response
 
+from capture.queue import PENDING_STATES
 from ui.web.access import Access
 from ui.web.calibration import CalibrationRunner
 from ui.web.errors import BadRequest, Busy, Forbidden, NotReady
-from ui.web.results import find_outputs, read_decision, record_decision, reference_image
+from ui.web.results import decision_word, find_outputs, read_decision, record_decision, reference_image
 from ui.web.sessions import Session
 from ui.web.thumbs import ThumbnailCache
 
@@ -256,7 +267,11 @@ def install_control_routes(app: FastAPI, daemon: Any, config: Any, access: Acces
             raise Busy(f"shot {shot_id} is {where}: there is nothing to keep")
         rec = await asyncio.to_thread(record_decision, folder, shot_id, keep, by=session.role)
         log.info("shot %s: %s (from the %s page)", shot_id, "kept" if keep else "retake", session.role)
-        return {"id": shot_id, "keep": rec["keep"], "decided_at": rec["decided_at"]}
+        job = None
+        if not keep:
+            job = await asyncio.to_thread(daemon.cancel_pipeline, shot_id, reason=f"by a retake ({session.role} page)")
+        return {"id": shot_id, "keep": rec["keep"], "decided_at": rec["decided_at"],
+                "pipeline": None if job is None else job.to_json()}
 
     @app.get("/web/shots/{shot_id}/files/{path:path}")
     def shot_file(shot_id: str, path: str, session: AsResult) -> FileResponse:
@@ -304,8 +319,7 @@ def install_control_routes(app: FastAPI, daemon: Any, config: Any, access: Acces
             r["timings_s"] = ((m or {}).get("capture") or {}).get("timings_s") or {}
             job = jobs.get(r["id"])
             r["pipeline_seconds"] = None if job is None else job.seconds
-            dec = read_decision(Path(r["dir"]))
-            r["decision"] = None if dec is None else ("keep" if dec.get("keep") else "retake")
+            r["decision"] = decision_word(read_decision(Path(r["dir"])))
         return {"shots": rows}
 
     @app.get("/web/shots/{shot_id}/summary")
@@ -318,13 +332,18 @@ def install_control_routes(app: FastAPI, daemon: Any, config: Any, access: Acces
         latest = jobs[0] if jobs else None
         out = find_outputs(folder)
         capture = info.get("capture") or {}
+        decision = read_decision(folder)
         return {
-            "id": shot_id, "where": info["where"], "status": manifest.get("status") or capture.get("state"),
+            "id": shot_id, "where": info["where"], "kind": info.get("kind", "hair"),
+            "status": manifest.get("status") or capture.get("state"),
             "state": capture.get("state"), "trigger_time": manifest.get("trigger_time"),
             "cameras_ok": sum(c.get("status") == "ok" for c in cams), "cameras_expected": len(cams),
             "missing": [m["position"] for m in _missing(manifest)], "missing_detail": _missing(manifest),
             "pipeline": None if latest is None else latest["state"],
             "pipeline_job": latest, "pipeline_error": None if latest is None else latest.get("error"),
+            "pipeline_jobs": [{k: j.get(k) for k in ("id", "stage", "state", "seconds", "attempts", "error", "cancelling")}
+                              for j in jobs],
+            "pipeline_cancellable": latest is not None and latest["state"] in PENDING_STATES,
             "stages": stages_of(jobs, _pipeline_stage_names()),
             "images": [{"position": c.get("position"), "serial": c.get("serial"), "status": c.get("status"),
                         "error": c.get("error"),
@@ -336,7 +355,7 @@ def install_control_routes(app: FastAPI, daemon: Any, config: Any, access: Acces
             "hair": file_url(shot_id, out.hair),
             "timings_s": ((manifest.get("capture") or {}).get("timings_s")) or {},
             "history": capture.get("history") or [],
-            "decision": read_decision(folder),
+            "decision": decision, "decision_word": decision_word(decision),
         }  # fmt: skip
 
     @app.post("/web/shots/{shot_id}/pipeline", status_code=202)
@@ -350,6 +369,14 @@ def install_control_routes(app: FastAPI, daemon: Any, config: Any, access: Acces
             raise BadRequest(f"unknown stage {stage!r} (stages: {', '.join(fixed)})")
         job = await asyncio.to_thread(daemon.rerun_pipeline, shot_id, stage)
         log.info("pipeline of shot %s re-queued from the console%s", shot_id, f" (stage {stage})" if stage else "")
+        return job.to_json()
+
+    @app.post("/web/shots/{shot_id}/pipeline/cancel")
+    async def cancel_pipeline(shot_id: str, session: AsPipeline) -> dict[str, Any]:
+        job = await asyncio.to_thread(daemon.cancel_pipeline, shot_id, reason="from the console")
+        if job is None:
+            raise Busy(f"shot {shot_id} has no queued or running pipeline job to cancel")
+        log.info("pipeline job %d of shot %s cancelled from the console (%s)", job.id, shot_id, job.state)
         return job.to_json()
 
     @app.post("/web/trigger-test")

@@ -35,6 +35,7 @@ __all__ = [
     "DECISION_FILE",
     "EXPORT_FORMATS",
     "Outputs",
+    "decision_word",
     "find_outputs",
     "frontal_camera",
     "read_decision",
@@ -178,6 +179,13 @@ def read_decision(shoot_dir: str | Path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     return d if isinstance(d, dict) else None
+
+
+def decision_word(record: Mapping[str, Any] | None) -> str | None:
+    """``"keep"``, ``"retake"`` or None (undecided) for a decision record of :func:`read_decision`."""
+    if not record or not isinstance(record.get("keep"), bool):
+        return None
+    return "keep" if record["keep"] else "retake"
 
 
 def record_decision(shoot_dir: str | Path, shot_id: str, keep: bool, *, by: str,

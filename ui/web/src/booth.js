@@ -3,6 +3,8 @@
 // Keep / Retake. Failures speak plainly ("Camera 37 did not deliver — please stay seated, retaking") and every
 // screen has a way forward: a failed capture is retaken once by itself, then the person chooses; a watchdog
 // re-reads the shot from the daemon when the events go quiet, so a lost event never leaves the page stuck.
+// A retake records the decision, which cancels the old shot's pipeline job on the daemon (the new photos do not
+// wait behind it); a job cancelled from elsewhere (the console) is said plainly, with the button to start again.
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
 
@@ -30,7 +32,8 @@ let pipelineStages = [];
 function fresh() {
   return {
     shot: null, starting: false, buffer: [], phase: 'capture', stored: false, partial: false, awaitingChoice: false,
-    resultReady: false, resultShown: false, decided: false, cams: new Map(), failed: new Map(), stages: [], current: null,
+    resultReady: false, resultShown: false, decided: false, cancelled: false, cams: new Map(), failed: new Map(), stages: [],
+    current: null,
   };
 }
 st = fresh();
@@ -156,6 +159,7 @@ function resetProgress() {
   bar(0);
   note('Hold still…');
   delete root.dataset.result;
+  delete root.dataset.pipeline;
 }
 
 async function decide(shotId, keep) {
@@ -293,6 +297,16 @@ const handlers = {
         problem('We could not build your hair from these photos. Please stay seated and press Retake.', { retakeLabel: 'Retake' });
       }
     }
+    if (d.state === 'cancelled') {
+      if (st.cancelled || st.decided) return; // already said, or this page chose to retake
+      st.cancelled = true;
+      step('pipeline', 'failed');
+      for (const li of document.querySelectorAll('#stages li[data-state="active"]')) li.dataset.state = 'failed';
+      root.dataset.pipeline = 'cancelled';
+      // it replaces any choice on screen: "continue with these photos" would wait for a job that will never run
+      problem('Building your hair was stopped by the technician. Your photos are kept. '
+        + 'Please press the button to take a new photo.', { retakeLabel: 'Take a new photo' });
+    }
   },
 };
 
@@ -334,6 +348,7 @@ async function resync() {
   if (!job) { armWatchdog(); return; }
   if (job.state === 'done') handlers.pipeline({ shot, state: 'done' });
   else if (job.state === 'failed') handlers.pipeline({ shot, state: 'failed', error: job.error });
+  else if (job.state === 'cancelled') handlers.pipeline({ shot, state: 'cancelled', error: job.error });
   else {
     if (job.progress && job.progress.stage) stageProgress(job.progress.stage, job.progress.fraction, job.progress.message);
     if (root.dataset.phase === 'progress') note('Still working on your hair…');
@@ -381,6 +396,7 @@ function toStart() {
   stopTimers();
   autoRetakes = 0;
   st = fresh();
+  delete root.dataset.pipeline;
   show('idle');
   refreshHealth();
 }

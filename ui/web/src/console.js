@@ -1,6 +1,6 @@
 // The technician console: camera grid in rig order (settings that differ from the rig's are highlighted),
 // trigger test, live wire and fault logs, daemon/pipeline health, shoots (images, previews, 3D result,
-// re-run, exports) and calibration. The page is served only to a logged-in session (ui/web/server.py);
+// re-run, cancel, its pipeline jobs, exports) and calibration. The page is served only to a logged-in session (ui/web/server.py);
 // if the session ends (logout elsewhere, daemon restart) the next call brings the login back.
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
@@ -58,7 +58,7 @@ async function loadHealth() {
     const c = p.counts || {};
     $('pipeline-health').innerHTML = `<span class="${c.failed || p.worker === false ? 'bad' : 'ok'}">pipeline `
       + `${p.worker === false ? 'worker stopped' : 'worker up'}: ${esc(c.running || 0)} running, ${esc(c.queued || 0)} queued, `
-      + `${esc(c.done || 0)} done, ${esc(c.failed || 0)} failed</span>`;
+      + `${esc(c.done || 0)} done, ${esc(c.failed || 0)} failed, ${esc(c.cancelled || 0)} cancelled</span>`;
   } catch (e) {
     $('daemon-health').innerHTML = `<span class="bad">${esc(e.message)}</span>`;
   }
@@ -161,11 +161,17 @@ async function loadShots() {
     const tr = document.createElement('tr');
     tr.className = 'clickable';
     tr.dataset.testid = `shot-${s.id}`;
+    tr.dataset.kind = s.kind || 'hair';
+    if (s.pipeline) tr.dataset.pipeline = s.pipeline.state;
+    if (s.decision) tr.dataset.decision = s.decision;
     const missing = (s.missing || []).map((m) => esc(m.position)).join(', ');
-    const p = s.pipeline ? `${esc(s.pipeline.state)} ${seconds(s.pipeline_seconds)}` : '';
-    tr.innerHTML = `<td>${esc(s.id)}</td><td>${esc(s.status || s.state || s.where)}</td><td>${esc(s.cameras_ok)} / ${esc(s.cameras_expected)}</td>`
-      + `<td>${missing}</td><td>${esc(s.trigger_time || '')}</td><td>${seconds(s.timings_s && s.timings_s.total_s)}</td><td>${p}</td>`
-      + `<td>${esc(s.decision || '')}</td>`;
+    const p = s.pipeline ? `${esc(s.pipeline.state)} ${seconds(s.pipeline_seconds)}`
+      : (s.kind === 'calibration' ? '<span class="note">not for the hair pipeline</span>' : '');
+    tr.innerHTML = `<td>${esc(s.id)}</td><td data-testid="shot-kind">${esc(s.kind || 'hair')}</td>`
+      + `<td>${esc(s.status || s.state || s.where)}</td><td>${esc(s.cameras_ok)} / ${esc(s.cameras_expected)}</td>`
+      + `<td>${missing}</td><td>${esc(s.trigger_time || '')}</td><td>${seconds(s.timings_s && s.timings_s.total_s)}</td>`
+      + `<td data-testid="shot-pipeline" class="job-${esc(s.pipeline ? s.pipeline.state : 'none')}">${p}</td>`
+      + `<td data-testid="shot-decision">${esc(s.decision || '')}</td>`;
     tr.addEventListener('click', () => openShotDetail(s.id));
     rows.appendChild(tr);
   }
@@ -178,11 +184,22 @@ async function openShotDetail(id) {
   $('shot-detail').hidden = false;
   $('shot-title').textContent = `Shoot ${id}`;
   const t = d.timings_s || {};
-  $('shot-summary').textContent = `${d.status} (${d.where}) · ${d.cameras_ok} / ${d.cameras_expected} cameras`
+  $('shot-summary').textContent = `${d.kind === 'calibration' ? 'calibration shoot · ' : ''}`
+    + `${d.status} (${d.where}) · ${d.cameras_ok} / ${d.cameras_expected} cameras`
     + (d.missing.length ? ` · missing: ${d.missing_detail.map((m) => `${m.position} (${m.error})`).join(', ')}` : '')
     + (t.total_s != null ? ` · capture ${seconds(t.total_s)}` : '')
-    + (d.pipeline ? ` · pipeline ${d.pipeline}${d.pipeline_error ? `: ${d.pipeline_error}` : ''}` : ' · pipeline not queued')
+    + (d.pipeline ? ` · pipeline ${d.pipeline}${d.pipeline_job && d.pipeline_job.cancelling ? ' (cancelling)' : ''}`
+      + `${d.pipeline_error ? `: ${d.pipeline_error}` : ''}`
+      : (d.kind === 'calibration' ? ' · not for the hair pipeline' : ' · pipeline not queued'))
     + (d.decision ? ` · booth: ${d.decision.keep ? 'kept' : 'retake'}` : '');
+  $('rerun').disabled = d.kind === 'calibration' || d.where !== 'stored';
+  $('cancel-pipeline').hidden = !d.pipeline_cancellable;
+  $('cancel-pipeline').disabled = Boolean(d.pipeline_job && d.pipeline_job.cancelling);
+  $('shot-jobs').innerHTML = (d.pipeline_jobs || []).map((j) => `<tr data-testid="job-${esc(j.id)}" data-state="${esc(j.state)}">`
+    + `<td>${esc(j.id)}</td><td>${esc(j.stage || 'all stages')}</td>`
+    + `<td class="job-${esc(j.state)}">${esc(j.state)}${j.cancelling ? ' (cancelling)' : ''}</td>`
+    + `<td>${seconds(j.seconds)}</td><td>${esc(j.attempts)}</td><td>${esc(j.error || '')}</td></tr>`).join('')
+    || '<tr><td colspan="6" class="note">no pipeline job</td></tr>';
   const chosen = $('rerun-stage').value;
   $('rerun-stage').innerHTML = '<option value="">all stages</option>' + (d.stages || []).map((s) => `<option value="${esc(s)}">${esc(s)}</option>`).join('');
   if ((d.stages || []).includes(chosen)) $('rerun-stage').value = chosen;
@@ -217,6 +234,19 @@ async function rerun() {
   }
 }
 
+async function cancelPipeline() {
+  if (!openShot) return;
+  const id = openShot;
+  try {
+    const job = await call(`/web/shots/${encodeURIComponent(id)}/pipeline/cancel`, { method: 'POST', body: {} });
+    $('rerun-result').textContent = job.state === 'cancelled' ? `job ${job.id} cancelled`
+      : `job ${job.id} is stopping at its next progress report`;
+  } catch (e) {
+    $('rerun-result').textContent = `cancel refused: ${e.message}`;
+  }
+  if (openShot === id) openShotDetail(id);
+}
+
 async function loadCalibration() {
   let r;
   try { r = await call('/web/calibration'); } catch (e) { return; }
@@ -246,6 +276,7 @@ $('fire-one').addEventListener('click', () => fire({ channel: Number($('trigger-
 $('fire-all').addEventListener('click', () => fire({ all: true }));
 $('wire-device').addEventListener('change', loadWire);
 $('rerun').addEventListener('click', rerun);
+$('cancel-pipeline').addEventListener('click', cancelPipeline);
 $('calibrate').addEventListener('click', calibrate);
 $('refresh-rig').addEventListener('click', loadRig);
 $('abort').addEventListener('click', async () => {
@@ -270,7 +301,7 @@ events({
   camera: faultsSoon,
   rig: () => { faultsSoon(); rigSoon(); },
   stored: () => { faultsSoon(); rigSoon(); loadHealth(); shotsSoon(); },
-  pipeline: (d) => { loadHealth(); if (d.state === 'failed') faultsSoon(); if (d.state !== 'running') shotsSoon(); },
+  pipeline: (d) => { loadHealth(); if (d.state === 'failed') faultsSoon(); if (d.state !== 'running' || d.cancelling) shotsSoon(); },
   state: loadHealth,
   dropped: () => { loadHealth(); loadFaults(); rigSoon(); },
 }, { onOpen: loadHealth });
