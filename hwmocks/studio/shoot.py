@@ -5,9 +5,12 @@ one JPEG per camera, the COLMAP calibration of the rig, the rig configuration ``
 the ground truth (strands, head mesh, per-view hair masks and orientation maps). Output is deterministic in
 ``seed`` (noise, rig jitter, serials and timestamps).
 
-One :class:`~hwmocks.studio.render.HairRenderer` prepares the strands once and draws the views one after the
-other on the calling thread (its kernels use every core); meanwhile two worker threads develop the views
-already drawn (noise, JPEG) and write them (checksums, clean plates, truth PNGs), a few views in flight.
+One :class:`~hwmocks.studio.render.HairRenderer` prepares the strands once; then one worker thread per core
+(numba's thread setting) takes the next camera and does all of that view on its own: render (single-threaded
+kernels, the mesh pass on the renderer's GL thread), clean plate (the backdrop the render just drew, no strand
+pass), develop (noise, JPEG) and write (checksums, truth PNGs). Whole views in flight, rather than each view's
+kernels split over the cores, keep both cores busy the whole time: no barrier per kernel, no serial GL or
+encoding step between them. The output does not depend on the order the views finish in.
 
 :func:`contact_sheet` draws every view of a shoot into one PNG grid.
 """
@@ -17,9 +20,11 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from hairfit.formats import write_strands
@@ -91,25 +96,33 @@ def write_synthetic_shoot(
         else:
             write_mesh(tdir / "head.ply", TriangleMesh(np.zeros((3, 3), np.float32), np.array([[0, 1, 2]])))
     t0 = time.perf_counter()
-    pending: list[Future] = []
-    with (
-        HairRenderer(
-            strands, head_mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, hair=hair, studio=studio, samples=samples, seed=seed
-        ) as r,
-        ThreadPoolExecutor(max_workers=2) as pool,
-    ):
-        for cam in rig.cameras:
-            view = r.render(cam.camera, cam.image)
-            plate = r.render_plate(cam.camera, cam.image) if plates else None
+    with HairRenderer(
+        strands, head_mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, hair=hair, studio=studio, samples=samples, seed=seed
+    ) as r:
+
+        def shoot_view(cam: RigCamera) -> None:
+            view = r.render(cam.camera, cam.image, threads=1)
+            plate = r.render_plate(cam.camera, cam.image, threads=1) if plates else None
             stamp = trigger + dt.timedelta(microseconds=int(np.random.default_rng([seed, cam.position, 7]).integers(0, 4000)))
-            pending.append(pool.submit(_finish_view, writer, cam, view, plate, stamp, seed, studio, truth))
-            while len(pending) > 3:  # bound memory: at most a few views in flight
-                pending.pop(0).result()
-        for f in pending:
-            f.result()
+            _finish_view(writer, cam, view, plate, stamp, seed, studio, truth)
+
+        _on_threads(shoot_view, rig.cameras, max(1, numba.get_num_threads()))
     manifest = writer.finish()
     log.info("wrote synthetic shoot %s: %d views in %.1f s", out, len(manifest.cameras), time.perf_counter() - t0)
     return out
+
+
+def _on_threads(fn: Callable[[RigCamera], None], cams: Sequence[RigCamera], n_threads: int) -> None:
+    """``fn(cam)`` for every camera, ``n_threads`` at a time; the first error cancels the views not yet started."""
+    with ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="synthetic-shoot") as pool:
+        futures = [pool.submit(fn, cam) for cam in cams]
+        try:
+            for f in futures:
+                f.result()
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
 
 
 def _finish_view(

@@ -379,3 +379,51 @@ def test_synthetic_shoot_validates_and_contact_sheet(tmp_path):
     assert shoot.read_plate(cam).shape == img.shape
     sheet = contact_sheet(out, tmp_path / "sheet.png")
     assert cv2.imread(str(sheet)).shape[1] > 4 * 144
+
+
+def test_views_drawn_on_several_threads_match_one_at_a_time():
+    """render/render_plate are thread-safe: views drawn two at a time (one kernel thread each, the mesh pass on
+    the renderer's GL thread) are exactly those drawn one after the other."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rig = make_rig(seed=2)
+    cams = [rig.cameras[i] for i in (3, 18, 30, 47)]
+    with render.HairRenderer(hemisphere_strands(600), ellipsoid(), width=864, height=1296) as rend:
+        alone = [(rend.render(c.camera, c.image), rend.render_plate(c.camera, c.image)) for c in cams]
+
+        def both(c):
+            return rend.render(c.camera, c.image, threads=1), rend.render_plate(c.camera, c.image, threads=1)
+
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            together = list(pool.map(both, cams))
+    for (view_a, plate_a), (view_b, plate_b) in zip(alone, together, strict=True):
+        assert view_a.mask.any()
+        for name in ("linear", "coverage", "mask", "angle", "valid", "depth"):
+            np.testing.assert_array_equal(getattr(view_b, name), getattr(view_a, name), err_msg=name)
+        np.testing.assert_array_equal(plate_b, plate_a)
+    with pytest.raises(Exception, match="threads"):
+        rend.render(cams[0].camera, cams[0].image, threads=0)
+
+
+def test_synthetic_shoot_is_deterministic_by_seed(tmp_path):
+    """Same seed → the same bytes in every file of the shoot, whatever order the views finish in; another
+    seed → other photos (sensor noise)."""
+    from hwmocks.studio.shoot import write_synthetic_shoot
+
+    strands, head = hemisphere_strands(500), ellipsoid((70, 85, 80))
+    dirs = [
+        write_synthetic_shoot(tmp_path / name, strands, head, seed=seed, n_cameras=3)
+        for name, seed in (("a", 4), ("b", 4), ("c", 5))
+    ]
+
+    def files(d):
+        return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+    a, b, c = (files(d) for d in dirs)
+    # per view: photo, plate, mask, orientation; truth strands + head; COLMAP cameras/images/points3D; rig.toml; manifest
+    assert len(a) == 3 * 4 + 2 + 3 + 1 + 1
+    assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
+    photos_a = sorted(k for k in a if k.startswith("images/"))
+    photos_c = sorted(k for k in c if k.startswith("images/"))
+    assert len(photos_a) == len(photos_c) == 3
+    assert all(a[ka] != c[kc] for ka, kc in zip(photos_a, photos_c, strict=True))
