@@ -214,8 +214,9 @@ class _Run:
         """Progress from inside a stage: below 1 (the runner reports the end, with the stage's time)."""
         self.progress(stage, min(float(fraction), 0.99), message)
 
-    def map_views(self, stage: str, fn: Callable[[View], Any]) -> list[Any]:
-        """``fn`` over every view on the thread pool (cv2 and numba release the GIL), progress per view."""
+    def map_views(self, stage: str, fn: Callable[[View], Any], *, span: tuple[float, float] = (0.0, 1.0)) -> list[Any]:
+        """``fn`` over every view on the thread pool (cv2 and numba release the GIL), progress per view
+        (the stage's fraction moves across ``span``: a stage that loads views first reports them as its start)."""
         views = self.dataset.views
         out: list[Any] = [None] * len(views)
         done = 0
@@ -225,7 +226,7 @@ class _Run:
             for fut in futures:
                 out[futures[fut]] = fut.result()
                 done += 1
-                self.say(stage, done / len(views), views[futures[fut]].name)
+                self.say(stage, span[0] + (span[1] - span[0]) * done / len(views), views[futures[fut]].name)
         except BaseException:
             # a failed view or a cancelled job (raised by the progress report): the views not started yet
             # are dropped rather than computed for nothing; those running finish
@@ -331,6 +332,10 @@ def _stereo_inputs(r: _Run) -> list[Path]:
     return per_view + r.calibration_files()
 
 
+#: Share of the stereo and cloud stages' progress given to loading their views.
+_LOAD_SHARE = 0.05
+
+
 def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
     import cv2
 
@@ -340,13 +345,14 @@ def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
         return StereoView(v.name, v.camera, v.image, grey, _read_mask(r.mask_path(v)), omap.angle, omap.confidence)
 
     r.say(stage, 0.0, "loading views")
-    return r.map_views(stage, one)
+    return r.map_views(stage, one, span=(0.0, _LOAD_SHARE))
 
 
 def _run_stereo(r: _Run) -> dict[str, Any]:
     views = _stereo_views(r, "stereo")
     depths = compute_depth_maps(views, config=r.config.mvs,
-                                progress=lambda stage, done, total: r.say("stereo", done / max(total, 1), stage))
+                                progress=lambda stage, done, total: r.say(
+                                    "stereo", _LOAD_SHARE + (1 - _LOAD_SHARE) * done / max(total, 1), stage))
     valid = {}
     for v in r.dataset.views:
         d = depths[v.name]

@@ -140,6 +140,9 @@ def test_stages_resume_and_rerun_when_their_inputs_or_config_change(tmp_path: Pa
     assert statuses(first) == {"segment": "ran", "orient": "ran"}
     assert first["stages"]["segment"]["info"]["hair_pixels"]["view01.png"] > 500
     assert {s for s, _, _ in seen} == {"segment", "orient"} and seen[-1][1] == 1.0
+    for stage in TWO:  # each stage's fraction only grows, up to 1
+        fr = [f for s, f, _ in seen if s == stage]
+        assert fr == sorted(fr) and fr[-1] == 1.0, (stage, fr)
     omap = load_orientation_map(root / "recon" / "views" / "view00.orient.png")
     assert omap.shape == (H, W) and omap.valid.sum() > 500
     report = json.loads((root / "recon" / "report.json").read_text())
