@@ -7,7 +7,9 @@
 2. Accuracy: median angular error vs the ground-truth orientation on hair pixels with high confidence
    (per view, the top 50 % by confidence among the true-mask pixels that have a truth angle), pooled over
    views, for the 66-view shoot and every style's small shoot; also the median over all those pixels and
-   the worst view. Figures only, no assertions.
+   the worst view. Each style is marked against the 10° target, and a last line sums up both targets
+   (the 66-view time with automatic masks, the worst style's confident-half median). Figures only, no
+   assertions.
 
     .venv/bin/python benchmarks/bench_orient2d.py [--cameras 66] [--styles ...] [--style-cameras 6] [--shoots DIR]
 """
@@ -22,11 +24,12 @@ from pathlib import Path
 import numpy as np
 from bench_segment import STYLES, default_cache, ensure_shoot
 
-from recon.orient2d import OrientationMap, angular_difference, orientation_maps
+from recon.orient2d import OrientationMap, OrientConfig, angular_difference, orientation_maps
 from recon.segment import segment_hairs
 from recon.shoot import Shoot
 
 TARGET_S = 30.0
+TARGET_DEG = 10.0
 
 
 def errors(shoot: Shoot, maps: list[OrientationMap]) -> tuple[np.ndarray, np.ndarray, list[float]]:
@@ -64,16 +67,19 @@ def main() -> None:
     truths = [shoot.read_mask(c) for c in shoot.cameras]
     n = len(images)
     h, w = images[0].shape[:2]
+    print(f"orientation config: {OrientConfig()}")
     print(f"speed shoot: {n} views of {w}x{h}, 'wavy' 30k strands, {args.workers} threads")
 
     t, c = time.perf_counter(), time.process_time()
     auto = segment_hairs(images, plates, workers=args.workers)
     t_seg, cpu = time.perf_counter() - t, time.process_time() - c
     print(f"  segmentation (with plates): {t_seg:.1f} s ({t_seg / n:.2f} s/view), CPU time {cpu:.1f} s")
+    times = {}
     for label, masks in (("automatic masks", auto), ("ground-truth masks", truths)):
         t, c = time.perf_counter(), time.process_time()
         maps = orientation_maps(images, masks, workers=args.workers)
         dt, cpu = time.perf_counter() - t, time.process_time() - c
+        times[label] = dt
         box = np.mean([float(m.any(axis=1).sum() * m.any(axis=0).sum()) for m in masks]) / 1e6
         print(
             f"  orientation maps, {label}: {dt:.1f} s ({dt / n:.3f} s/view, mean mask box {box:.2f} Mpx)  "
@@ -89,6 +95,7 @@ def main() -> None:
             f"truth hair, worst view {max(per_view):.2f} deg"
         )
 
+    medians: dict[str, float] = {}
     if args.styles:
         print(f"accuracy per style ({args.style_cameras} views, seed {args.seed}, ground-truth masks):")
         for style in args.styles.split(","):
@@ -97,10 +104,21 @@ def main() -> None:
                 [s.read_image(c) for c in s.cameras], [s.read_mask(c) for c in s.cameras], workers=args.workers
             )
             top, every, per_view = errors(s, maps)
+            medians[style] = float(np.median(top))
+            verdict = "meets" if medians[style] <= TARGET_DEG else "MISSES"
             print(
-                f"  {style:15s} confident half {np.median(top):5.2f} deg  all {np.median(every):5.2f} deg  "
-                f"views {' '.join(f'{v:.1f}' for v in per_view)}"
+                f"  {style:15s} confident half {medians[style]:5.2f} deg ({verdict} {TARGET_DEG:.0f})  "
+                f"all {np.median(every):5.2f} deg  views {' '.join(f'{v:.1f}' for v in per_view)}"
             )
+    dt = times["automatic masks"]
+    line = f"summary: {n} views in {dt:.1f} s ({'meets' if dt <= TARGET_S else 'MISSES'} {TARGET_S:.0f} s)"
+    if medians:
+        worst = max(medians, key=medians.__getitem__)
+        line += (
+            f"; worst style {worst} {medians[worst]:.2f} deg "
+            f"({'meets' if medians[worst] <= TARGET_DEG else 'MISSES'} {TARGET_DEG:.0f} deg on every style)"
+        )
+    print(line)
 
 
 if __name__ == "__main__":

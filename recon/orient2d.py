@@ -8,6 +8,19 @@ capture, which Hu et al. 2014 take as the input of their stereo:
    direction ``φ``, ``d`` across it; made zero-mean so flat regions answer 0). A strand is a thin ridge, so
    ``|K_φ * I|`` peaks at the bin ``φ`` of its direction. Filtering is ``cv2.filter2D`` per orientation
    (the image is cropped to the mask's bounding box first, with a margin that keeps every pass exact).
+   **Why λ = 3 px** (not Luo/Chai's 4): the pass band must sit on the strands and clear of the hair's coarse
+   shading. Tight curls (ringlets: ~10 px coil radius, ~30 px pitch at booth distance) modulate the brightness
+   at 7–20 px periods (coil fronts lit, gaps between coils dark): 3–5x the power of wavy hair at 0.10–0.15
+   cycles/px, while the strand band (0.25–0.45 c/px) is the same. The λ = 4, σ_across = 2 kernel still passes
+   15–40 % of its peak gain there and peaks at 0.26 c/px, below most of the strand band; on the curly shoot it
+   measures 13.4° median error on the confident half (11.0° with the shading removed by a high-pass pre-filter
+   first). At λ = 3 that gain is 2–5 %, the peak at 0.34 c/px, and the error 9.2°, with the other styles at
+   most 0.15° worse (66-view wavy shoot: 6.13° → 6.26°; most 6-view style shoots 0.1–0.4° better). The
+   curvature itself is not the limit: on analytic 1-px concentric rings of 6–15 px radius the λ = 3 bank
+   measures 2.0° (λ = 4: 1.1°). A shorter along-strand envelope, multi-scale (per-pixel strongest normalised
+   response of λ = 3 and 4), quadrature energy, pooled responses, a high-pass pre-filter, along-strand
+   (anisotropic) refinement and other confidence measures all measured worse on the curls or within 0.3° of
+   this (6-view synthetic shoots, seeds 2 and 3).
 2. **Orientation** is the argmax bin, refined to sub-bin precision by a parabola through the peak and its
    two (circular) neighbours.
 3. **Confidence** is the response's peakedness, the spread of the responses around the maximum
@@ -19,9 +32,14 @@ capture, which Hu et al. 2014 take as the input of their stereo:
    ``refine_sigma`` px; each pass takes the new angle from the filtered vector, and the new weight
    ``|v̄|² / w̄`` (filtered magnitude times coherence ``|v̄| / w̄``), so consistent neighbourhoods gain and
    pixels among conflicting votes lose. Only pixels inside the mask vote. On the synthetic shoots this
-   cuts the first pass's median error by a quarter to a half (wavy: 7.0° → 5.2° on the confident half,
-   11.5° → 6.4° overall); re-applying the oriented bank to the confidence map instead (Chai et al. 2012)
-   measured slightly worse than the first pass alone there.
+   cuts the first pass's median error by a quarter to more than a half (λ = 4 bank, wavy: 7.0° → 5.2° on
+   the confident half, 11.5° → 6.4° overall; λ = 3, curly: 23° → 9.2°); re-applying the oriented bank to
+   the confidence map instead (Chai et al. 2012) measured slightly worse than the first pass alone there.
+   The rest of the curls' error is mostly the minority of pixels whose true direction differs from their
+   neighbourhood's (true angle 40–110°, away from the ringlets' dominant ~150° coil fronts: 19 % of the truth
+   hair, 28° median error, which the raw bank already misses at 31°): the truth itself smoothed with a σ = 2–3
+   px Gaussian is 5–7° off on those shoots, so a local estimator of this scale has at most a few degrees more
+   to gain.
 
 Output convention (as :mod:`recon.shoot`): angle ``θ ∈ [0, π)`` (rad) of the strand direction in the image
 plane, measured from +u (right, increasing column) toward +v (down, increasing row). The confidence is the
@@ -95,23 +113,29 @@ class OrientConfig:
         n_orientations: filter orientations over [0, π) (>= 32; bin spacing π / n).
         sigma_across: Gaussian envelope across the strand, px.
         sigma_along: Gaussian envelope along the strand, px: longer averages more noise away but bends less.
-            (Luo/Chai use 1.8 / 2.4 at λ = 4; 2 / 4 measured best on the synthetic shoots' 1-px strands.)
-        wavelength: cosine period across the strand, px (4: a ridge one or two pixels wide).
+            (Luo/Chai use 1.8 / 2.4 at λ = 4; 2 / 3 at λ = 3 measured best on the synthetic shoots' 1-px
+            strands, 0.1–0.3° better than 2 / 4 on curls, no worse on the other styles.)
+        wavelength: cosine period across the strand, px. 3 keeps the kernel's gain below 5 % of its peak at
+            periods over 7 px, so curls' coil-scale shading does not steer the angle (module docstring); 4
+            (Luo/Chai) passes 15–40 % there (curly 13.4° instead of 9.2°), 2.5 nears the pixel grid's limit.
+            The price: on clean tight arcs (rings of 6–15 px radius) 2.0° instead of 1.1°. (:mod:`recon.segment`
+            builds its texture cue from these defaults too; its cue was tuned at λ = 4, σ_along = 4.)
         radius: kernel half-size, px (kernels are ``2·radius + 1`` square). 5 (11×11) stays under the size at
             which ``cv2.filter2D`` switches to its DFT path (area >= 130), which is 3–7x slower per call for these
-            crops; cutting the envelope at 1.25 ``sigma_along`` measured 0.2–0.3° of extra median error.
+            crops; it cuts the envelope at 1.67 ``sigma_along`` (a larger kernel measured no better).
         iterations: refinement passes over the confidence-weighted orientation field (Luo: 2–3; 0: none).
-        refine_sigma: Gaussian sigma (px) of each refinement pass.
+        refine_sigma: Gaussian sigma (px) of each refinement pass. 3 (with 2 passes) measured as well as
+            3 passes of 2.5 and 0.3° better than 2 on curls, and the same as 2 on analytic tight rings.
         confidence_percentile: percentile of the final raw confidence over the mask that maps to 1.
     """
 
     n_orientations: int = 32
     sigma_across: float = 2.0
-    sigma_along: float = 4.0
-    wavelength: float = 4.0
+    sigma_along: float = 3.0
+    wavelength: float = 3.0
     radius: int = 5
     iterations: int = 2
-    refine_sigma: float = 2.0
+    refine_sigma: float = 3.0
     confidence_percentile: float = 99.0
 
     def __post_init__(self) -> None:

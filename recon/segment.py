@@ -49,7 +49,7 @@ import cv2
 import numpy as np
 
 from recon.errors import ReconError
-from recon.orient2d import OrientConfig, bank_response, gabor_kernels
+from recon.orient2d import bank_response, gabor_kernels
 
 __all__ = ["SegmentConfig", "SegmentCues", "SegmentationError", "hair_cues", "mask_iou", "segment_hair", "segment_hairs"]
 
@@ -69,7 +69,12 @@ class SegmentConfig:
         plate_blur: Gaussian sigma (px) applied to image and plate before differencing.
         median_ksize: median filter size (px, odd >= 3) whose residual carries the strand texture.
         texture_orientations: orientations of the texture filter bank (>= 4).
-        texture_radius: kernel half-size (px) of that bank (its kernels otherwise are the orientation maps').
+        texture_radius: kernel half-size (px) of that bank.
+        texture_sigma_across, texture_sigma_along, texture_wavelength: the bank's Gabor shape (px). Its own,
+            not the orientation maps': the maps' filter is tuned to pick the angle of 1–3 px strands under
+            coarse shading (wavelength 3), while this cue must respond to any hair texture, combed straight
+            hair's broader bands included (wavelength 4 keeps long-straight and ponytail IoU at 0.90–0.95,
+            where wavelength 3 measured 0.74).
         texture_sigma: Gaussian sigma (px) that turns peakedness into the local texture ``E``.
         floor_percentile: percentile of ``E`` over the frame taken as the noise floor.
         sure_texture, probable_texture, smooth_texture: ``E`` thresholds (noise-floor multiples) of sure hair,
@@ -97,6 +102,9 @@ class SegmentConfig:
     median_ksize: int = 5
     texture_orientations: int = 8
     texture_radius: int = 5
+    texture_sigma_across: float = 2.0
+    texture_sigma_along: float = 4.0
+    texture_wavelength: float = 4.0
     texture_sigma: float = 2.0
     seed_sigma_plate: float = 4.0
     floor_percentile: float = 25.0
@@ -126,6 +134,9 @@ class SegmentConfig:
                 raise SegmentationError(f"{name} must be an integer, got {getattr(self, name)!r}")
         if self.median_ksize < 3 or self.median_ksize % 2 == 0:
             raise SegmentationError(f"median_ksize must be odd and >= 3 px, got {self.median_ksize}")
+        for name in ("texture_sigma_across", "texture_sigma_along", "texture_wavelength"):
+            if getattr(self, name) <= 0:
+                raise SegmentationError(f"{name} must be > 0 px, got {getattr(self, name)}")
         if self.texture_radius < 1:
             raise SegmentationError(f"texture_radius must be >= 1 px, got {self.texture_radius}")
         if self.texture_orientations < 4:
@@ -181,12 +192,11 @@ def _disk(r: int) -> np.ndarray:
 
 
 def _texture_bank(config: SegmentConfig) -> np.ndarray:
-    o = OrientConfig()  # the orientation maps' kernel shape: the cue measures the texture they will see
     return gabor_kernels(
         config.texture_orientations,
-        sigma_across=o.sigma_across,
-        sigma_along=o.sigma_along,
-        wavelength=o.wavelength,
+        sigma_across=config.texture_sigma_across,
+        sigma_along=config.texture_sigma_along,
+        wavelength=config.texture_wavelength,
         radius=config.texture_radius,
     )
 

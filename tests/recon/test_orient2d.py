@@ -44,10 +44,13 @@ def interior(shape: tuple[int, int], border: int = 16) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- fast
 @pytest.mark.parametrize("theta", [0.0, 0.3, math.pi / 4, 1.0, math.pi / 2, 2.0, 2.9, math.pi - 0.02])
 def test_grating_angle_is_recovered_to_sub_bin_precision(theta: float) -> None:
-    omap = orientation_map(np.dstack([grating(theta)] * 3))
-    inside = interior(omap.shape)
-    err = np.degrees(angular_difference(omap.angle[inside], theta))
-    assert np.median(err) < 1.0  # bins are 5.6 degrees apart
+    """Bins are 5.6° apart; the parabola through the peak bin gets well under one on a grating of the kernels'
+    own period (measured <= 0.5°) and still under 1.5° on a 4-px one (measured <= 1.3°)."""
+    for period, bound in ((OrientConfig().wavelength, 1.0), (4.0, 1.5)):
+        omap = orientation_map(np.dstack([grating(theta, period=period)] * 3))
+        inside = interior(omap.shape)
+        err = np.degrees(angular_difference(omap.angle[inside], theta))
+        assert np.median(err) < bound, period
     assert omap.angle.dtype == np.float32 and omap.confidence.dtype == np.float32
     assert omap.angle.min() >= 0 and omap.angle.max() < math.pi
     assert 0 <= omap.confidence.min() and omap.confidence.max() <= 1
@@ -91,6 +94,57 @@ def test_mask_restricts_the_maps() -> None:
     assert not np.allclose(a.confidence[j:-j, j + 10 : -j - 10], short.confidence, atol=1e-3)
     empty = orientation_map(img, mask=np.zeros(img.shape, bool))
     assert not empty.confidence.any() and not empty.angle.any()
+
+
+def rings(*, size: int = 160, spacing: float = 3.0, noise: float = 15.0, seed: int = 0) -> tuple[np.ndarray, ...]:
+    """Concentric one-pixel rings ``spacing`` px apart around the image centre, anti-aliased (4x4 supersampled).
+
+    Returns the ``(size, size)`` uint8 image, the analytic tangent angle of the ring through each pixel
+    centre (rad from +u toward +v, ``(size, size)`` float64) and each pixel centre's radius (px).
+    """
+    ss = 4
+    y, x = (np.mgrid[0 : size * ss, 0 : size * ss] + 0.5) / ss
+    c = size / 2
+    r = np.hypot(x - c, y - c)
+    line = (np.abs((r + spacing / 2) % spacing - spacing / 2) <= 0.5).astype(np.float64)
+    img = 80 + 120 * line.reshape(size, ss, size, ss).mean(axis=(1, 3))
+    img += np.random.default_rng(seed).normal(0, noise, img.shape)
+    yc, xc = np.mgrid[0:size, 0:size] + 0.5
+    tangent = np.mod(np.arctan2(yc - c, xc - c) + math.pi / 2, math.pi)
+    return np.clip(img, 0, 255).astype(np.uint8), tangent, np.hypot(xc - c, yc - c)
+
+
+@pytest.mark.parametrize("spacing", [3.0, 4.0])
+def test_tight_arcs_keep_their_analytic_tangent(spacing: float) -> None:
+    """Ringlet-like curvature is no problem for the bank: rings of 6–15 px radius measured 2.0° / 1.9° median
+    error for 3 / 4 px spacing (the λ = 4 bank of Luo/Chai 1.1° / 1.3°), wider rings 0.3–0.7°. (The synthetic
+    ringlets' projected coils bend to ~2.4 px radius only at their turning points, a few pixels each.)"""
+    img, tangent, radius = rings(spacing=spacing)
+    omap = orientation_map(img)
+    err = np.degrees(angular_difference(omap.angle, tangent))
+    assert np.median(err[(radius >= 6) & (radius < 15)]) < 3.0
+    assert np.median(err[(radius >= 15) & (radius < 60)]) < 1.2
+
+
+def test_coarse_shading_does_not_steer_the_angle() -> None:
+    """Fine strands under a strong coarser brightness pattern, as curls' coils make (module docstring).
+
+    3-px strands at 0.4 rad under an 8-px grating 60° off, of more contrast: the λ = 3 bank ignores the
+    grating (measured 0.0°); the λ = 4 one of Luo/Chai, whose pass band reaches 8-px periods, is pulled off
+    (measured 9.3°).
+    """
+    y, x = np.mgrid[0:128, 0:128].astype(np.float64) + 0.5
+    theta, shade = 0.4, 0.4 + math.pi / 3
+    img = 128 + 30 * np.cos(2 * math.pi * (-x * math.sin(theta) + y * math.cos(theta)) / 3.0)
+    img += 40 * np.cos(2 * math.pi * (-x * math.sin(shade) + y * math.cos(shade)) / 8.0)
+    img = np.clip(img + np.random.default_rng(3).normal(0, 4, img.shape), 0, 255).astype(np.uint8)
+    inside = interior(img.shape)
+    errs = []
+    for cfg in (OrientConfig(), OrientConfig(wavelength=4.0, sigma_along=4.0, refine_sigma=2.0)):
+        omap = orientation_map(img, config=cfg)
+        errs.append(float(np.median(np.degrees(angular_difference(omap.angle[inside], theta)))))
+    assert errs[0] < 1.0
+    assert errs[1] > 3.0  # what the default's shorter wavelength is for
 
 
 def test_confidence_separates_strands_from_noise() -> None:
@@ -215,7 +269,7 @@ def test_config_and_map_validation() -> None:
 # ---------------------------------------------------------------------------------------------- synthetic shoot
 @pytest.mark.slow
 def test_synthetic_view_accuracy(tmp_path_factory) -> None:
-    """Median error <= 10° on the confident half of the true hair (measured 3.3° and 4.5° on the two views).
+    """Median error <= 10° on the confident half of the true hair (measured 3.2° and 4.5° on the two views).
 
     "High confidence" = the top 50 % by confidence among the true-mask pixels with a ground-truth angle.
     With the automatic mask (plate) the same pixels measure the same error.
