@@ -44,36 +44,57 @@ def scalp_samples(radius: float, rng: np.random.Generator) -> np.ndarray:
     return v[v[:, 1] > -0.3] * radius
 
 
+def _claim_stats(res, labels: np.ndarray) -> tuple[float, float]:
+    """Claimed share of the cover length, and the share of claimed pieces whose cluster's example is the one
+    the piece was cut from (examples of one database overlap in shape, so this is a lower bound)."""
+    same = n = 0
+    for c in res.clusters:
+        same += int((labels[res.parent[c.strands]] == c.example).sum())
+        n += c.strands.size
+    return res.claimed_fraction(), same / max(n, 1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cover", type=int, default=5860)
+    ap.add_argument("--no-unpruned", action="store_true", help="skip the (slow) run without pruning")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
     db, cached = load_or_simulate(DatabaseParams(curvature=0.03, stiffness=1.0, n_phi=7, n_lengths=16))
     t_db = time.perf_counter() - t0
-    cover, _ = cover_from_examples(db.strands, args.cover, rng)
+    cover, labels = cover_from_examples(db.strands, args.cover, rng)
     scalp = scalp_samples(db.params.radius, rng)
-    fit_votes(cover.select(slice(0, 5)), db.strands.select(slice(0, 3)), scalp)  # compile outside the timing
-    print(f"database: {len(db)} examples ({'cache' if cached else 'simulated'}) {t_db:.1f} s", flush=True)
+    t0 = time.perf_counter()
+    fit_votes(cover.select(slice(0, 5)), db.strands.select(slice(0, 3)), scalp)  # compile (or load) outside the timing
+    print(f"database: {len(db)} examples ({'cache' if cached else 'simulated'}) {t_db:.1f} s; "
+          f"kernels ready in {time.perf_counter() - t0:.1f} s", flush=True)
+    runs = [("pruned", FitConfig())] + ([] if args.no_unpruned else [("unpruned", FitConfig(early_exit=()))])
     results = {}
-    for label, cfg in (("pruned", FitConfig()), ("unpruned", FitConfig(early_exit=1e9))):
+    for label, cfg in runs:
         t0 = time.perf_counter()
         res = fit_votes(cover, db.strands, scalp, config=cfg)
         secs = time.perf_counter() - t0
         results[label] = (secs, res)
+        claimed, same = _claim_stats(res, labels)
         stages = ", ".join(f"{k} {v:.1f} s" for k, v in res.timings.items())
-        print(f"fitting {label}: {cover.n_strands} cover x {len(db)} examples x 5 roots = {res.n_fits:,} ICP fits, "
-              f"{res.n_votes:,} votes, {len(res.clusters)} clusters, {res.claimed_fraction(cover.n_strands):.1%} claimed; "
-              f"{secs:.1f} s ({stages}); ratio to the paper's {PAPER_S:.0f} s: {secs / PAPER_S:.3f}", flush=True)
+        sub = ", ".join(f"{k} {v:.1f} s" for k, v in res.stats.items() if k.endswith("_s"))
+        print(f"fitting {label}: {cover.n_strands} cover strands ({res.strands.n_strands} pieces) x {len(db)} examples x "
+              f"{cfg.roots_per_strand} roots = {res.n_fits:,} ICP fits ({res.stats['icp_iterations_per_fit']:.1f} "
+              f"iterations per fit), {res.n_votes:,} votes, {len(res.clusters)} clusters, {claimed:.1%} of the cover "
+              f"length claimed, {same:.1%} by the example it came from", flush=True)
+        print(f"  {secs:.1f} s ({stages}; clustering: {sub}); paper 10-40 min: {PAPER_S / secs:.0f}-"
+              f"{4 * PAPER_S / secs:.0f}x faster (ratio {secs / PAPER_S:.3f} of 10 min)", flush=True)
     t0 = time.perf_counter()
-    hair, wisps = synthesize(results["pruned"][1].clusters, db.strands, cover.resample(spacing=4.0), scalp,
-                             config=SynthesisConfig(n_strands=47_000))
+    pruned = results["pruned"][1]
+    hair, wisps = synthesize(pruned.clusters, db.strands, pruned.strands, scalp, config=SynthesisConfig(n_strands=47_000))
     t_syn = time.perf_counter() - t0
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
-    a, b = results["pruned"][1], results["unpruned"][1]
-    print(f"pruning: votes kept {a.n_votes / max(b.n_votes, 1):.1%}, claimed {a.claimed_fraction(cover.n_strands):.1%} vs "
-          f"{b.claimed_fraction(cover.n_strands):.1%} unpruned, speed-up {results['unpruned'][0] / results['pruned'][0]:.1f}x")
+    if "unpruned" in results:
+        a, b = pruned, results["unpruned"][1]
+        print(f"pruning: votes kept {a.n_votes / max(b.n_votes, 1):.1%}, claimed {a.claimed_fraction():.1%} vs "
+              f"{b.claimed_fraction():.1%} unpruned, speed-up {results['unpruned'][0] / results['pruned'][0]:.1f}x "
+              "(its F1 cost: benchmarks/bench_hairstyle.py --compare-pruning)")
     print(f"synthesis: {len(wisps)} wisps -> {hair.n_strands} strands in {t_syn:.1f} s")
     print(f"peak memory {peak_gb:.2f} GB (target < 4 GB)")
 

@@ -1,26 +1,54 @@
 """Benchmark: every synthetic style at outlier fractions 0, 0.3 and 0.5 through grow → fit → eval, voting
-against the direct-fitting baseline (Fig. 11), F1 at (2 mm, 20°) / (3 mm, 30°) / (4 mm, 40°) side by side.
+against the direct-fitting baseline (Fig. 11), F1 at (2 mm, 20°) / (3 mm, 30°) / (4 mm, 40°) side by side,
+the share of output roots within 5 mm of the true head surface, and the time of each stage.
 
 Targets (issue 5): F1@3mm/30° ≥ 0.75 on clean input for straight and wavy styles, falling by ≤ 0.05 from
 0 to 50 % outliers; voting above the baseline everywhere. The figures are printed, never asserted.
 
+``--cloud PLY --truth HAIR`` evaluates one given cloud instead (e.g. a 600k-point one from
+``hairbooth synth cloud``); ``--compare-pruning`` adds a voting run without the ICP early exit, to show
+what the pruning costs in F1.
+
 Run: .venv/bin/python benchmarks/bench_hairstyle.py [--styles wavy long_straight] [--outliers 0 0.5]
-     [--truth-strands 20000] [--points 150000] [--strands 20000] [--methods voting ransac]
+     [--truth-strands 20000] [--points 150000] [--strands 20000] [--methods voting ransac] [--compare-pruning]
+     .venv/bin/python benchmarks/bench_hairstyle.py --cloud /tmp/c.ply --truth /tmp/gt.hair
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 from dataclasses import replace
 
+from hairfit.cloud import OrientedCloud, read_cloud
+from hairfit.formats import read_strands
 from hairfit.metrics import evaluate
+from hairfit.strands import StrandSet
 from hwmocks.studio.cloud_sampler import sample_cloud
 from hwmocks.studio.head import default_head
 from hwmocks.studio.styles import generate_style, style_names
 from recon.hairstyle import HairstyleConfig, reconstruct_hairstyle
 
 KEYS = ("f1@2mm/20deg", "f1@3mm/30deg", "f1@4mm/40deg")
+STAGES = ("thin_s", "head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s")
+
+
+def _row(style: str, frac: float | str, method: str, cloud: OrientedCloud, truth: StrandSet, cfg: HairstyleConfig,
+         cover: StrandSet | None, scalp) -> StrandSet:
+    t0 = time.perf_counter()
+    res = reconstruct_hairstyle(cloud, cover=cover, config=cfg)
+    secs = time.perf_counter() - t0
+    m = evaluate(res.strands, truth, scalp=scalp)
+    t = res.report["timings_s"]
+    frac_s = f"{frac:>8.1f}" if isinstance(frac, float) else f"{frac:>8}"
+    print(f"{style:<15} {frac_s} {method:>9} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
+          + f" {m['roots_on_scalp@5mm']:>7.1%} {secs:>7.1f}  "
+          + " ".join(f"{k[:-2]} {t.get(k, 0.0):.1f}" for k in STAGES)
+          + f" (fit: icp {t.get('fit_icp_s', 0.0):.1f} clustering {t.get('fit_clustering_s', 0.0):.1f})"
+          + f"  ({res.report['cover_strands']} cover, {res.report['cover_pieces']} pieces, {res.report['examples']} examples, "
+          f"{res.report['clusters']} clusters)", flush=True)
+    return res.cover
 
 
 def main() -> None:
@@ -33,25 +61,36 @@ def main() -> None:
     ap.add_argument("--strands", type=int, default=20_000)
     ap.add_argument("--databases", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--compare-pruning", action="store_true", help="also run voting without the ICP early exit")
+    ap.add_argument("--cloud", help="evaluate this oriented cloud PLY (with --truth) instead of the synthetic grid")
+    ap.add_argument("--truth", help="ground-truth hairstyle of --cloud")
     args = ap.parse_args()
     head = default_head()
-    print(f"{'style':<15} {'outliers':>8} {'method':>7} " + " ".join(f"{k:>14}" for k in KEYS) + f" {'seconds':>8}")
-    for style in args.styles:
-        truth = generate_style(style, n_strands=args.truth_strands, seed=args.seed)
-        for frac in args.outliers:
-            cloud = sample_cloud(truth, head, n_points=args.points, outliers=frac, rng=args.seed).cloud
-            cover = None
-            for method in args.methods:
-                base = HairstyleConfig()
-                cfg = replace(base, method=method, max_databases=args.databases,
-                              synthesis=replace(base.synthesis, n_strands=args.strands))
-                t0 = time.perf_counter()
-                res = reconstruct_hairstyle(cloud, cover=cover, config=cfg)
-                secs = time.perf_counter() - t0
-                cover = res.cover  # both methods fit the same cover strands
-                m = evaluate(res.strands, truth)
-                print(f"{style:<15} {frac:>8.1f} {method:>7} " + " ".join(f"{m[k]:>14.3f}" for k in KEYS)
-                      + f" {secs:>8.1f}", flush=True)
+    scalp = head.mesh()
+    base = HairstyleConfig()
+    methods = [(m, replace(base, method=m, max_databases=args.databases,
+                           synthesis=replace(base.synthesis, n_strands=args.strands))) for m in args.methods]
+    if args.compare_pruning:
+        methods.append(("unpruned", replace(methods[0][1], method="voting", fit=replace(base.fit, early_exit=()))))
+    print(f"{'style':<15} {'outliers':>8} {'method':>9} " + " ".join(f"{k:>12}" for k in KEYS)
+          + f" {'roots5mm':>7} {'seconds':>7}  stages (s)")
+    if args.cloud:
+        if not args.truth:
+            ap.error("--cloud needs --truth")
+        cloud, truth = read_cloud(args.cloud), read_strands(args.truth)
+        cover = None
+        for name, cfg in methods:
+            cover = _row(f"{len(cloud)} pts", "given", name, cloud, truth, cfg, cover, scalp)
+    else:
+        for style in args.styles:
+            truth = generate_style(style, n_strands=args.truth_strands, seed=args.seed)
+            for frac in args.outliers:
+                cloud = sample_cloud(truth, head, n_points=args.points, outliers=frac, rng=args.seed).cloud
+                cover = None  # every method fits the same cover strands
+                for name, cfg in methods:
+                    cover = _row(style, frac, name, cloud, truth, cfg, cover, scalp)
+    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    print(f"peak memory {peak_gb:.2f} GB")
 
 
 if __name__ == "__main__":

@@ -3,53 +3,73 @@
 For every cover strand ``S_c`` the nearest scalp point is found and ``roots_per_strand`` potential roots
 are drawn on the scalp within ``root_radius`` of it. For each potential root the root is attached to the
 cover strand as one extra sample, and point-to-point ICP (Besl & McKay) aligns every example strand
-``S_e`` to it for ``icp_iterations`` iterations, minimizing Eq. 3::
+``S_e`` to it for at most ``icp_iterations`` iterations, minimizing Eq. 3::
 
     E(S_c, T(S_e)) = Σ_i |p(s_c,i) − T(p(s_e,i))|²      (s_e,i: the example sample closest to s_c,i)
 
-A fit is a *vote* when Eq. 4 holds: ``E ≤ T_E · n(S_c)``.
+A fit is a *vote* when Eq. 4 holds: ``E ≤ T_E · n(S_c)`` (the sum over the cover samples; the attached
+root guides the fit but is not counted).
 
-**Units of Eq. 4, as we read the paper.** ``E`` is a sum of squared distances (mm²) and ``n(S_c)`` a count,
-so ``T_E`` has units of mm²; the paper states "T_E = 10 mm" and calls it "the tolerance of average
-matching error". We take it literally as a bound on the *mean squared* sample distance:
-``T_E = 10`` (mm²), i.e. an RMS distance of about 3.2 mm between cover samples and the example.
-Reading it as a mean distance of 10 mm (``T_E = 100 mm²``) makes clusters swallow neighbouring wisps;
-:func:`threshold_sensitivity` reports the vote and cluster counts over a range of ``T_E`` so the choice
-can be checked on any input.
+**How the paper's units are read.**
 
-A vote is a point of the 7-D transformation space ``(t_x, t_y, t_z, 10·r_x, 10·r_y, 10·r_z, 100·I)``
-(translation mm, Euler angles radians ×10, example index ×100). The density of Eq. 5 is
-``ρ(T) = C(T) Σ_i K(|T − T_i| / σ)`` with the Epanechnikov kernel ``K(x) = 1 − x²`` (x < 1), ``σ = 5``, and
-``C(T)`` the number of samples of the example, transformed by T, that have an unclaimed cover sample
-within ``sqrt(T_E)``. Mean-shift with that kernel moves a
-point to the mean of the votes within ``σ``. Clusters are extracted one at a time: the densest mode's
-example is transformed by its ``T``, every unclaimed cover strand meeting Eq. 4 against it joins the
-cluster, their votes are removed, and the search repeats until no votes are left or ``max_clusters``
-are found.
+* ``T_E`` (Eq. 4). ``E`` is a sum of squared distances (mm²) and ``n(S_c)`` a count, so ``T_E`` has units
+  of mm²; the paper states "T_E = 10 mm" and calls it "the tolerance of average matching error". We take
+  it as a bound on the *mean squared* sample distance: ``T_E = 10`` mm², an RMS distance of about 3.2 mm
+  between cover samples and the example. Reading it as a mean distance of 10 mm (``T_E = 100`` mm²)
+  makes clusters swallow neighbouring wisps; :func:`threshold_sensitivity` reports the vote and cluster
+  counts over a range of ``T_E`` so the choice can be checked on any input.
+* The transformation space. A vote is the point ``(t_x, t_y, t_z, 10·a, 10·b, 10·c)`` plus the example
+  index ``I``: translation in mm, rotation ``R = R_y(a) R_x(b) R_z(c)`` as Euler angles in radians scaled
+  by ``rotation_scale = 10`` (so 0.1 rad weighs as 1 mm), about the world origin (the head centre, also
+  the centre of the sphere the examples were simulated on). The paper does not name its Euler
+  convention; yaw about +y first keeps the common motion of examples — a turn about the vertical axis
+  — on one coordinate, far from gimbal lock, and that coordinate (and the roll) is treated as periodic.
+  The index enters scaled by ``index_scale = 100``, so that votes for different examples never share a
+  kernel (``100 ≫ σ``): the search is run per example, which is exactly what the scaling achieves.
+* ``σ = 5`` (Eq. 5) is the kernel radius in those units: 5 mm of translation or 0.5 rad of rotation.
 
-Rotations act about the world origin (the head centre), which is also the centre of the spherical
-boundary the examples were simulated on; so examples on the same latitude differ by a rotation about
-+y with a small translation, which keeps votes of one wisp close in the transformation space.
+The density of Eq. 5 is ``ρ(T) = C(T) Σ_i K(|T − T_i| / σ)`` with the Epanechnikov kernel
+``K(x) = 1 − x²`` (x < 1) and ``C(T)`` the number of samples of the example, transformed by T, that have a
+cover sample of a not yet claimed strand within ``sqrt(T_E)`` (our reading of "samples on the example
+strand that have been matched to certain samples on the cover strands"). Mean-shift with that kernel
+moves a point to the mean of the votes within ``σ``.
+
+**The mode search** (compiled, :mod:`hairfit._fit_kernels`). Seeds are one vote per occupied
+``σ``-cell of the transformation space (the densest cells first, at most ``max_seeds``); each is
+mean-shifted to its mode, and coinciding modes are merged. Clusters are then extracted one at a time,
+as in the paper: the densest mode's example is transformed by its ``T``, every unclaimed cover strand
+meeting Eq. 4 against it joins the cluster, their votes are removed, and the search repeats (a lazy
+greedy over a max-heap: removing votes only lowers scores). When the modes are used up while votes
+remain, the remaining votes are seeded again (``rounds``), until no votes are left, a round finds
+nothing, or ``max_clusters`` are found.
+
+**Pruning.** ``early_exit`` lists ``(iteration, factor)`` checkpoints: a fit whose error at that
+iteration exceeds factor × the Eq. 4 bound is abandoned (a fit that far off after a few iterations
+does not come back under the bound; ``benchmarks/bench_fitting.py`` measures the votes it costs and
+``benchmarks/bench_hairstyle.py`` the accuracy). ICP also stops as soon as its correspondences stop
+changing, and examples shorter than 0.8 × the cover strand's extent from the root are not tried.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
-import numba as nb
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
+from hairfit import _fit_kernels as kern
 from hairfit.errors import ParameterError
 from hairfit.strands import StrandSet
 
-__all__ = ["Cluster", "FitConfig", "FitResult", "draw_potential_roots", "fit_direct", "fit_votes", "strand_errors",
-           "threshold_sensitivity"]
+__all__ = ["Cluster", "FitConfig", "FitResult", "angles_to_matrix", "draw_potential_roots", "fit_direct", "fit_votes",
+           "split_strands", "strand_errors", "threshold_sensitivity"]
 
 log = logging.getLogger(__name__)
+
+#: Pull of each ICP rotation toward the previous one, relative to the point spread (see _fit_kernels).
+_PULL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -60,16 +80,22 @@ class FitConfig:
         threshold: ``T_E`` of Eq. 4, mm² (mean squared distance per cover sample; see the module docstring).
         sigma: kernel radius of Eq. 5 in the transformation space.
         rotation_scale: weight of the Euler angles (radians) in the transformation space.
-        index_scale: weight of the example index in the transformation space.
+        index_scale: weight of the example index in the transformation space (only checked to be ≫ σ:
+            the search runs per example, which is what a large scale achieves).
         roots_per_strand: potential roots drawn per cover strand.
         root_radius: potential roots lie within this distance (mm) of the strand's nearest scalp point.
-        icp_iterations: ICP iterations per (cover strand, root, example) fit.
+        icp_iterations: ICP iterations per (cover strand, root, example) fit, at most.
         cover_spacing: cover strands are resampled at this step (mm) for fitting.
+        max_piece_length: cover strands longer than this (mm) are fitted as pieces of at most this length
+            (a long strand rarely matches one example within ``T_E`` over its whole length, while its
+            pieces do, and the voting joins pieces that one example explains).
         example_spacing: examples are resampled at this step (mm).
-        early_exit: after ``early_exit_iteration`` iterations a fit whose error exceeds ``early_exit``×bound
-            is abandoned (pruning; the benchmark shows its effect on accuracy).
+        early_exit: ``(iteration, factor)`` pruning checkpoints: a fit whose error after ``iteration`` ICP
+            steps exceeds ``factor`` × the Eq. 4 bound is abandoned; ``()`` disables pruning.
         max_clusters: stop after this many clusters.
-        min_cluster_strands: a mode that claims fewer cover strands than this ends the search for it.
+        min_cluster_strands: a mode that claims fewer cover strands than this yields no cluster.
+        max_seeds: mean-shift seeds per round, at most (the densest vote cells first).
+        rounds: seeding rounds over the votes left by the previous round.
         seed: seed of the potential-root draw.
     """
 
@@ -81,28 +107,40 @@ class FitConfig:
     root_radius: float = 20.0
     icp_iterations: int = 30
     cover_spacing: float = 4.0
+    max_piece_length: float = 60.0
     example_spacing: float = 4.0
-    early_exit: float = 4.0
-    early_exit_iteration: int = 8
-    max_clusters: int = 2000
+    early_exit: tuple[tuple[int, float], ...] = ((2, 10.0), (8, 3.0))
+    max_clusters: int = 5000
     min_cluster_strands: int = 1
+    max_seeds: int = 50_000
+    rounds: int = 3
     seed: int = 0
 
     def __post_init__(self) -> None:
         for name in ("threshold", "sigma", "rotation_scale", "index_scale", "root_radius", "cover_spacing",
-                     "example_spacing", "early_exit"):
+                     "max_piece_length", "example_spacing"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ParameterError(f"fitting parameter {name} must be a positive number, got {v}")
-        for name in ("roots_per_strand", "icp_iterations", "max_clusters", "min_cluster_strands", "early_exit_iteration"):
+        for name in ("roots_per_strand", "icp_iterations", "max_clusters", "min_cluster_strands", "max_seeds", "rounds"):
             if int(getattr(self, name)) < 1:
                 raise ParameterError(f"fitting parameter {name} must be >= 1, got {getattr(self, name)}")
+        if self.index_scale < 2 * self.sigma:
+            raise ParameterError(f"index_scale ({self.index_scale}) must exceed 2 sigma so examples do not mix")
+        for item in self.early_exit:
+            if len(item) != 2 or int(item[0]) < 0 or not (np.isfinite(item[1]) and item[1] >= 1):
+                raise ParameterError(f"early_exit entries must be (iteration >= 0, factor >= 1), got {item!r}")
+
+    def _early(self) -> tuple[np.ndarray, np.ndarray]:
+        it = np.array([int(i) for i, _ in self.early_exit], dtype=np.int64)
+        fac = np.array([float(f) for _, f in self.early_exit], dtype=np.float64)
+        return it, fac
 
 
 @dataclass
 class Cluster:
     """One extracted mode: ``example`` index, its transform ``rotation`` (3×3) and ``translation`` (mm),
-    the claimed cover strand indices, the mode's density and ``C(T)``."""
+    the claimed cover strand indices, the mode's density ``ρ`` and ``C(T)``."""
 
     example: int
     rotation: np.ndarray
@@ -118,15 +156,40 @@ class Cluster:
 
 @dataclass
 class FitResult:
+    """What the fitting found.
+
+    Attributes:
+        clusters: the extracted modes; their ``strands`` index ``strands`` below.
+        strands: the strands that were fitted: the cover strands resampled at ``cover_spacing`` and split
+            into pieces of at most ``max_piece_length`` (mm, head-centred frame).
+        parent: ``(len(strands),)`` int64, the input cover strand each fitted piece comes from.
+        n_votes, n_fits: valid votes and ICP fits.
+        unclaimed: indices into ``strands`` of the pieces that joined no cluster.
+        timings: seconds per stage; stats: counters of the mode search.
+    """
+
     clusters: list[Cluster]
+    strands: StrandSet
+    parent: np.ndarray
     n_votes: int
     n_fits: int
-    unclaimed: np.ndarray  # cover strand indices that joined no cluster
+    unclaimed: np.ndarray
     timings: dict[str, float] = field(default_factory=dict)
+    stats: dict[str, float] = field(default_factory=dict)
 
-    def claimed_fraction(self, n_cover: int) -> float:
-        """Share of the cover strands that joined a cluster."""
-        return 1.0 - self.unclaimed.size / max(n_cover, 1)
+    def claimed_fraction(self) -> float:
+        """Share of the fitted cover length that joined a cluster."""
+        lengths = self.strands.lengths()
+        total = float(lengths.sum())
+        return 1.0 - float(lengths[self.unclaimed].sum()) / total if total > 0 else 0.0
+
+
+def angles_to_matrix(angles: np.ndarray) -> np.ndarray:
+    """``R = R_y(a) R_x(b) R_z(c)`` for ``angles = (a, b, c)`` radians (the fitting's Euler convention)."""
+    r = np.empty((3, 3))
+    a, b, c = (float(v) for v in np.asarray(angles, dtype=np.float64).reshape(3))
+    kern.ypr_to_matrix(a, b, c, r)
+    return r
 
 
 # --------------------------------------------------------------------------- potential roots
@@ -160,148 +223,7 @@ def draw_potential_roots(cover: StrandSet, scalp_points: np.ndarray, *, k: int, 
     return scalp_points[nb_idx[np.arange(len(anchor))[:, None], pick]]
 
 
-# --------------------------------------------------------------------------- ICP kernel
-
-
-@nb.njit(cache=True, nogil=True)
-def _kabsch(src: np.ndarray, dst: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    cs = np.zeros(3)
-    cd = np.zeros(3)
-    for i in range(n):
-        cs += src[i]
-        cd += dst[i]
-    cs /= n
-    cd /= n
-    h = np.zeros((3, 3))
-    for i in range(n):
-        for a in range(3):
-            for b in range(3):
-                h[a, b] += (src[i, a] - cs[a]) * (dst[i, b] - cd[b])
-    u, _s, vt = np.linalg.svd(h)
-    d = np.linalg.det(vt.T @ u.T)
-    fix = np.eye(3)
-    fix[2, 2] = 1.0 if d >= 0 else -1.0
-    r = vt.T @ fix @ u.T
-    t = cd - r @ cs
-    return r, t
-
-
-_WINDOW = 6  # after the first ICP iteration a cover sample looks for its closest example sample within ±6
-
-
-@nb.njit(cache=True, parallel=True)
-def _icp_all(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter, bound_per_sample, early_factor,
-             early_iter, keep_all):
-    """ICP of every example against every (cover strand, potential root).
-
-    ``jitter (S, K)`` is added to the initial azimuth of every fit (zero for voting; random for the
-    direct-fitting baseline). Returns per fit (S*K*E rows): error E (inf when abandoned, not attempted,
-    or above the Eq. 4 bound unless ``keep_all``), rotation (9), translation (3) and the number of
-    distinct example samples matched.
-
-    Correspondences: exhaustive at the first iteration and every tenth; in between each cover sample
-    searches a window of ±``_WINDOW`` example samples around its previous match (correspondences move
-    little between iterations and are ordered along both strands). The loop stops early once the error
-    no longer decreases (relative change < 1e-5): further iterations would not move the transform.
-    """
-    n_c = c_off.size - 1
-    n_k = roots.shape[1]
-    n_e = e_off.size - 1
-    total = n_c * n_k * n_e
-    err = np.full(total, np.inf)
-    rot = np.zeros((total, 9), dtype=np.float32)
-    trans = np.zeros((total, 3), dtype=np.float32)
-    matched = np.zeros(total, dtype=np.int32)
-    for ci in nb.prange(n_c):
-        a, b = c_off[ci], c_off[ci + 1]
-        m = b - a + 1
-        target = np.empty((m, 3))
-        target[: m - 1] = c_pts[a:b]
-        pairs = np.empty((m, 3))
-        corr = np.zeros(m, dtype=np.int64)
-        for kk in range(n_k):
-            root = roots[ci, kk]
-            target[m - 1] = root
-            # extent of the cover strand from the root: the example must be at least this long
-            ext = 0.0
-            for i in range(m - 1):
-                dx = target[i, 0] - root[0]
-                dy = target[i, 1] - root[1]
-                dz = target[i, 2] - root[2]
-                ext = max(ext, np.sqrt(dx * dx + dy * dy + dz * dz))
-            az_root = np.arctan2(root[0], root[2])
-            bound = bound_per_sample * (m - 1)
-            for ei in range(n_e):
-                row = (ci * n_k + kk) * n_e + ei
-                if e_length[ei] < 0.8 * ext:
-                    continue
-                ea, eb = e_off[ei], e_off[ei + 1]
-                ne = eb - ea
-                src = e_pts[ea:eb]
-                # initial guess: turn the example about +y to the root's azimuth, then move its sample
-                # nearest to the root onto the root
-                th = az_root - e_azimuth[ei] + jitter[ci, kk]
-                c, s = np.cos(th), np.sin(th)
-                r = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-                best = 1e30
-                t = np.zeros(3)
-                for j in range(ne):
-                    px = r[0, 0] * src[j, 0] + r[0, 2] * src[j, 2]
-                    py = src[j, 1]
-                    pz = r[2, 0] * src[j, 0] + r[2, 2] * src[j, 2]
-                    d = (px - root[0]) ** 2 + (py - root[1]) ** 2 + (pz - root[2]) ** 2
-                    if d < best:
-                        best = d
-                        t[0] = root[0] - px
-                        t[1] = root[1] - py
-                        t[2] = root[2] - pz
-                e_val = np.inf
-                prev = np.inf
-                for it in range(n_iter):
-                    full = it % 10 == 0
-                    e_val = 0.0
-                    for i in range(m):
-                        lo, hi = 0, ne
-                        if not full:
-                            lo = max(corr[i] - _WINDOW, 0)
-                            hi = min(corr[i] + _WINDOW + 1, ne)
-                        bd = 1e30
-                        bj = lo
-                        for j in range(lo, hi):
-                            qx = r[0, 0] * src[j, 0] + r[0, 1] * src[j, 1] + r[0, 2] * src[j, 2] + t[0] - target[i, 0]
-                            qy = r[1, 0] * src[j, 0] + r[1, 1] * src[j, 1] + r[1, 2] * src[j, 2] + t[1] - target[i, 1]
-                            qz = r[2, 0] * src[j, 0] + r[2, 1] * src[j, 1] + r[2, 2] * src[j, 2] + t[2] - target[i, 2]
-                            d = qx * qx + qy * qy + qz * qz
-                            if d < bd:
-                                bd = d
-                                bj = j
-                        corr[i] = bj
-                        pairs[i] = src[bj]
-                        if i < m - 1:
-                            e_val += bd
-                    if it == early_iter and e_val > early_factor * bound:
-                        break
-                    if it == n_iter - 1 or (not full and prev - e_val <= 1e-5 * e_val):
-                        break
-                    prev = e_val
-                    r, t = _kabsch(pairs, target, m)
-                if e_val <= bound or (keep_all and np.isfinite(e_val)):
-                    err[row] = e_val
-                    for u in range(3):
-                        for v in range(3):
-                            rot[row, 3 * u + v] = r[u, v]
-                        trans[row, u] = t[u]
-                    seen = np.zeros(ne, dtype=np.bool_)
-                    cnt = 0
-                    for i in range(m - 1):
-                        if not seen[corr[i]]:
-                            seen[corr[i]] = True
-                            cnt += 1
-                    matched[row] = cnt
-    return err, rot, trans, matched
-
-
-# --------------------------------------------------------------------------- voting and clustering
+# --------------------------------------------------------------------------- ICP
 
 
 def _example_azimuth(examples: StrandSet) -> np.ndarray:
@@ -310,14 +232,51 @@ def _example_azimuth(examples: StrandSet) -> np.ndarray:
     return np.arctan2(d[:, 0], d[:, 2])
 
 
-def _strand_errors(cover: StrandSet, curve: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-    """Eq. 3 without re-fitting: Σ over each candidate strand's samples of the squared distance to ``curve``."""
-    tree = cKDTree(curve)
-    sub = cover.select(candidates)
-    d, _ = tree.query(sub.points.astype(np.float64))
-    out = np.zeros(sub.n_strands)
-    np.add.at(out, sub.strand_index, d * d)
-    return out
+def _icp(c_rs: StrandSet, e_rs: StrandSet, roots: np.ndarray, jitter: np.ndarray, cfg: FitConfig, mode: int,
+         early: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    return kern.icp_fits(
+        np.ascontiguousarray(c_rs.points, dtype=np.float64), c_rs.offsets, np.ascontiguousarray(roots, dtype=np.float64),
+        np.ascontiguousarray(jitter, dtype=np.float64), np.ascontiguousarray(e_rs.points, dtype=np.float64),
+        e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths().astype(np.float64), int(cfg.icp_iterations),
+        float(cfg.threshold), early[0], early[1], _PULL, mode, float(cfg.rotation_scale))
+
+
+def split_strands(strands: StrandSet, max_length: float) -> tuple[StrandSet, np.ndarray]:
+    """Each strand cut into ``ceil(L / max_length)`` pieces of equal sample count (neighbouring pieces share
+    their boundary sample); returns the pieces and the index of the strand each comes from."""
+    counts = strands.counts
+    k = np.maximum(np.ceil(strands.lengths() / max_length).astype(np.int64), 1)
+    k = np.minimum(k, np.maximum(counts - 1, 1))  # at least two samples per piece
+    parent = np.repeat(np.arange(strands.n_strands), k)
+    j = np.arange(parent.size) - np.repeat(np.cumsum(k) - k, k)
+    span = (counts - 1)[parent]
+    lo = np.round(j * span / k[parent]).astype(np.int64)
+    hi = np.round((j + 1) * span / k[parent]).astype(np.int64)
+    n = hi - lo + 1
+    start = strands.offsets[:-1][parent] + lo
+    idx = np.repeat(start - np.cumsum(n) + n, n) + np.arange(n.sum())
+    return StrandSet.from_counts(strands.points[idx], n), parent
+
+
+def _stratified_turns(roots: np.ndarray) -> np.ndarray:
+    """``(S, K)`` extra initial turns: the k-th potential root of every strand starts its examples turned a
+    further ``2πk / K`` about +y, so that the K fits of a (strand, example) pair also start from K
+    headings (a strand combed sideways or back is missed when every start hangs the example outward)."""
+    n_k = roots.shape[1]
+    return np.ascontiguousarray(np.broadcast_to(2 * np.pi * np.arange(n_k) / n_k, roots.shape[:2]))
+
+
+def _prepare(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, cfg: FitConfig, k: int,
+             rng: np.random.Generator) -> tuple[StrandSet, np.ndarray, StrandSet, np.ndarray]:
+    if cover.n_strands == 0 or examples.n_strands == 0:
+        raise ParameterError(f"fitting needs cover strands and examples, got {cover.n_strands} and {examples.n_strands}")
+    c_rs, parent = split_strands(cover.resample(spacing=cfg.cover_spacing), cfg.max_piece_length)
+    e_rs = examples.resample(spacing=cfg.example_spacing)
+    roots = draw_potential_roots(c_rs, scalp_points, k=k, radius=cfg.root_radius, rng=rng)
+    return c_rs, parent, e_rs, roots
+
+
+# --------------------------------------------------------------------------- voting and clustering
 
 
 def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,
@@ -325,229 +284,158 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
     """Cluster ``cover`` strands by voting for transformed ``examples`` (§5).
 
     Args:
-        cover: cover strands (mm, world frame).
+        cover: cover strands (mm, head-centred frame of the examples).
         examples: example strands of one or more databases, simulated about the origin (mm).
         scalp_points: ``(M, 3)`` dense samples of the scalp surface, mm.
+
+    Cluster strand indices refer to :attr:`FitResult.strands`: ``cover`` resampled at ``cover_spacing``
+    and split into pieces of at most ``max_piece_length`` (in order; ``FitResult.parent`` maps back).
     """
     cfg = config or FitConfig()
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
-    c_rs = cover.resample(spacing=cfg.cover_spacing)
-    e_rs = examples.resample(spacing=cfg.example_spacing)
-    roots = draw_potential_roots(c_rs, scalp_points, k=cfg.roots_per_strand, radius=cfg.root_radius, rng=rng)
+    c_rs, parent, e_rs, roots = _prepare(cover, examples, scalp_points, cfg, cfg.roots_per_strand, rng)
     timings["roots_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    err, rot, trans, _matched = _icp_all(
-        c_rs.points.astype(np.float64), c_rs.offsets, roots, np.zeros(roots.shape[:2]), e_rs.points.astype(np.float64),
-        e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, cfg.early_exit,
-        cfg.early_exit_iteration, False)
+    err, coords, _, matched, iters = _icp(c_rs, e_rs, roots, _stratified_turns(roots), cfg, kern.MODE_VOTES,
+                                          cfg._early())
     timings["icp_s"] = time.perf_counter() - t0
     n_fits = err.size
 
     t0 = time.perf_counter()
     ok = np.flatnonzero(np.isfinite(err))
     n_k, n_e = cfg.roots_per_strand, examples.n_strands
-    vote_strand = ok // (n_k * n_e)
-    vote_example = ok % n_e
-    euler = Rotation.from_matrix(rot[ok].reshape(-1, 3, 3).astype(np.float64)).as_euler("xyz") if ok.size else np.zeros((0, 3))
-    space = np.concatenate([trans[ok].astype(np.float64), cfg.rotation_scale * euler,
-                            cfg.index_scale * vote_example[:, None].astype(np.float64)], axis=1)
-    clusters, claimed = _extract_clusters(space, vote_strand, vote_example, c_rs, e_rs, cfg)
+    clusters, claimed, stats = _cluster_votes(coords[ok].astype(np.float64), ok % n_e, ok // (n_k * n_e), c_rs, e_rs, cfg)
     timings["clustering_s"] = time.perf_counter() - t0
+    del err, coords, matched
     unclaimed = np.flatnonzero(~claimed)
-    log.info("voting fit: %d fits, %d votes, %d clusters, %d of %d cover strands unclaimed",
-             n_fits, ok.size, len(clusters), unclaimed.size, cover.n_strands)
-    return FitResult(clusters, int(ok.size), int(n_fits), unclaimed, timings)
+    stats["icp_iterations_per_fit"] = float(iters.sum() / max(n_fits, 1))
+    log.info("voting fit: %d fits, %d votes, %d clusters, %d of %d cover pieces unclaimed",
+             n_fits, ok.size, len(clusters), unclaimed.size, c_rs.n_strands)
+    return FitResult(clusters, c_rs, parent, int(ok.size), int(n_fits), unclaimed, timings, stats)
 
 
-def _kernel_weights(space: np.ndarray, centre: np.ndarray, idx: np.ndarray, sigma: float) -> np.ndarray:
-    x2 = np.sum((space[idx] - centre) ** 2, axis=1) / sigma**2
-    return np.maximum(1.0 - x2, 0.0)
+@dataclass(frozen=True, eq=False)
+class _PointGrid:
+    """Cover samples in a dense uniform grid (cells along z contiguous), as the kernels expect."""
+
+    points: np.ndarray  # (P, 3) float64, sorted by cell
+    strand: np.ndarray  # (P,) int64 strand of each sorted point
+    starts: np.ndarray
+    origin: np.ndarray
+    dims: np.ndarray
+    cell: float
+
+    @classmethod
+    def build(cls, strands: StrandSet, cell: float, *, max_cells: int = 4_000_000) -> _PointGrid:
+        pts = strands.points.astype(np.float64)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        extent = hi - lo + 2 * cell
+        cell = max(cell, float(np.prod(extent) / max_cells) ** (1 / 3) * 1.01)
+        origin = lo - cell
+        dims = np.floor((hi - origin) / cell).astype(np.int64) + 2
+        ijk = np.floor((pts - origin) / cell).astype(np.int64)
+        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+        order = np.argsort(key, kind="stable")
+        starts = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
+        np.cumsum(np.bincount(key, minlength=starts.size - 1), out=starts[1:])
+        return cls(np.ascontiguousarray(pts[order]), strands.strand_index[order].astype(np.int64), starts, origin,
+                   dims, float(cell))
 
 
-class _Group:
-    """The votes for one example (votes of different examples never share a kernel: index × 100 ≫ σ)."""
-
-    def __init__(self, rows: np.ndarray, space: np.ndarray):
-        self.rows = rows
-        self.space = space[rows]
-        self.tree = cKDTree(self.space)
-
-    def near(self, point: np.ndarray, sigma: float, active: np.ndarray) -> np.ndarray:
-        """Global vote rows of the active votes within ``sigma`` of ``point``."""
-        local = np.asarray(self.tree.query_ball_point(point, sigma), dtype=np.int64)
-        rows = self.rows[local]
-        return rows[active[rows]]
+def vote_index(x: np.ndarray, example: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bucket votes ``x (V, 6)`` of ``example (V,)`` by (example, σ-cell of the translation), as the mode
+    search kernels expect: returns ``order`` (the votes sorted by bucket), the sorted distinct bucket keys
+    ``ukeys (B,)`` and ``ustart (B + 1,)``, the first sorted row of each bucket (int64)."""
+    keys = kern.vote_keys(np.ascontiguousarray(x, dtype=np.float64), np.asarray(example, dtype=np.int64), float(sigma))
+    order = np.argsort(keys, kind="stable")
+    ukeys, ustart = np.unique(keys[order], return_index=True)
+    return order, ukeys, np.append(ustart, len(keys)).astype(np.int64)
 
 
-def _peaks(group: _Group, sigma: float) -> np.ndarray:
-    """Starting modes of a group: vote bins whose kernel density is the largest within ``σ`` (density
-    peaks), computed on the votes binned at ``σ/2`` so dense clusters cost little."""
-    cell = sigma / 2
-    keys, inverse, counts = np.unique(np.floor(group.space / cell).astype(np.int64), axis=0, return_inverse=True,
-                                      return_counts=True)
-    inverse = inverse.reshape(-1)
-    centres = np.zeros((len(keys), group.space.shape[1]))
-    np.add.at(centres, inverse, group.space)
-    centres /= counts[:, None]
-    tree = cKDTree(centres)
-    pairs = tree.sparse_distance_matrix(tree, sigma, output_type="coo_matrix")
-    w = np.maximum(1.0 - (pairs.data / sigma) ** 2, 0.0) * counts[pairs.col]
-    density = np.bincount(pairs.row, weights=w, minlength=len(keys)) + counts  # the diagonal (d = 0) is not stored
-    near = pairs.data < sigma
-    beaten = np.zeros(len(keys), dtype=bool)
-    np.logical_or.at(beaten, pairs.row[near], density[pairs.col[near]] > density[pairs.row[near]])
-    return centres[~beaten]
+def _cell_seeds(x: np.ndarray, example: np.ndarray, rows: np.ndarray, sigma: float, limit: int) -> np.ndarray:
+    """One vote per occupied σ-cell (6-D, per example) among ``rows``; the most populated cells first."""
+    ijk = np.floor(x[rows] / sigma).astype(np.int64)
+    # a hash of (example, 6 cell indices); a rare collision only merges two seeds' cells
+    mult = np.array([0x9E3779B1, 0x85EBCA77, 0xC2B2AE3D, 0x27D4EB2F, 0x165667B1, 0xD3A2646C], dtype=np.int64)
+    h = (ijk * mult).sum(axis=1) + example[rows].astype(np.int64) * np.int64(0x61C88647)
+    _, first, counts = np.unique(h, return_index=True, return_counts=True)
+    order = np.argsort(-counts, kind="stable")[:limit]
+    return rows[first[order]]
 
 
-def _euler_xyz(angles: np.ndarray) -> np.ndarray:
-    """Rotation matrix of extrinsic x-y-z Euler angles (radians), as ``Rotation.from_euler("xyz", ...)``,
-    without its per-call overhead (the cluster search builds one per candidate mode)."""
-    a, b, c = angles
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    return np.array([
-        [cb * cc, sa * sb * cc - ca * sc, ca * sb * cc + sa * sc],
-        [cb * sc, sa * sb * sc + ca * cc, ca * sb * sc - sa * cc],
-        [-sb, sa * cb, ca * cb],
-    ])  # fmt: skip
-
-
-def _refine_all(group: _Group, points: np.ndarray, sigma: float, *, iterations: int = 20) -> np.ndarray:
-    """Mean-shift of many start points at once over all of a group's votes (the Epanechnikov step)."""
-    pts = np.asarray(points, dtype=np.float64).copy()
-    for _ in range(iterations):
-        pairs = cKDTree(pts).sparse_distance_matrix(group.tree, sigma, output_type="coo_matrix")
-        # coincident points have distance 0 and are not stored: add them back from a nearest query
-        d0, j0 = group.tree.query(pts, distance_upper_bound=1e-12)
-        rows = np.concatenate([pairs.row, np.flatnonzero(np.isfinite(d0))])
-        cols = np.concatenate([pairs.col, j0[np.isfinite(d0)]])
-        cnt = np.bincount(rows, minlength=len(pts))
-        sums = np.zeros_like(pts)
-        np.add.at(sums, rows, group.space[cols])
-        new = np.where(cnt[:, None] > 0, sums / np.maximum(cnt, 1)[:, None], pts)
-        moved = np.abs(new - pts).max(initial=0.0)
-        pts = new
-        if moved < 1e-3:
+def _cluster_votes(x: np.ndarray, vote_example: np.ndarray, vote_strand: np.ndarray, c_rs: StrandSet, e_rs: StrandSet,
+                   cfg: FitConfig) -> tuple[list[Cluster], np.ndarray, dict[str, float]]:
+    """Mode search and iterative extraction over votes ``x (V, 6)`` (see the module docstring)."""
+    n_s = c_rs.n_strands
+    claimed = np.zeros(n_s, dtype=np.bool_)
+    stats: dict[str, float] = {"seeds": 0.0, "modes": 0.0, "rounds": 0.0}
+    if len(x) == 0:
+        return [], claimed, stats
+    sigma, period = float(cfg.sigma), float(2 * np.pi * cfg.rotation_scale)
+    order, ukeys, ustart = vote_index(x, vote_example, sigma)
+    x = np.ascontiguousarray(x[order])
+    vote_example = vote_example[order].astype(np.int64)
+    vote_strand = vote_strand[order].astype(np.int64)
+    by_strand = np.argsort(vote_strand, kind="stable").astype(np.int64)
+    by_strand_start = np.searchsorted(vote_strand[by_strand], np.arange(n_s + 1)).astype(np.int64)
+    grid = _PointGrid.build(c_rs, float(np.sqrt(cfg.threshold)))
+    c_pts = np.ascontiguousarray(c_rs.points, dtype=np.float64)
+    e_pts = np.ascontiguousarray(e_rs.points, dtype=np.float64)
+    active = np.ones(len(x), dtype=np.bool_)
+    out_q = np.zeros((n_s, 6))
+    out_e = np.zeros(n_s, dtype=np.int64)
+    out_density = np.zeros(n_s)
+    out_matched = np.zeros(n_s, dtype=np.int64)
+    out_members = np.zeros(n_s, dtype=np.int64)
+    out_member_start = np.zeros(n_s + 1, dtype=np.int64)
+    n_out = 0
+    max_clusters = min(int(cfg.max_clusters), n_s)
+    for _round in range(cfg.rounds):
+        rows = np.flatnonzero(active)
+        if rows.size == 0 or n_out >= max_clusters:
             break
-    return pts
-
-
-def _scores_all(group: _Group, modes: np.ndarray, example: np.ndarray, cover_tree: cKDTree, match_radius: float,
-                cfg: FitConfig) -> np.ndarray:
-    """``C(T) Σ K`` at many modes of one group while every vote is active and no strand is claimed."""
-    sigma = cfg.sigma
-    pairs = cKDTree(modes).sparse_distance_matrix(group.tree, sigma, output_type="coo_matrix")
-    kernel = np.bincount(pairs.row, weights=1.0 - (pairs.data / sigma) ** 2, minlength=len(modes))
-    d0, _ = group.tree.query(modes, distance_upper_bound=1e-12)
-    kernel += np.isfinite(d0)  # a vote exactly at the mode (distance 0, not stored) weighs 1
-    rot = Rotation.from_euler("xyz", modes[:, 3:6] / cfg.rotation_scale).as_matrix()
-    curves = np.einsum("mij,nj->mni", rot, example) + modes[:, None, :3]
-    d, _ = cover_tree.query(curves.reshape(-1, 3), distance_upper_bound=match_radius)
-    c_t = np.isfinite(d).reshape(len(modes), -1).sum(axis=1)
-    return c_t * kernel
-
-
-def _extract_clusters(space, vote_strand, vote_example, cover: StrandSet, examples: StrandSet,
-                      cfg: FitConfig) -> tuple[list[Cluster], np.ndarray]:
-    """Iterative mode extraction (§5) as a lazy greedy search.
-
-    Candidate modes are the density peaks of every example's votes, each refined by mean-shift. A mode's
-    score is ``ρ(T) = C(T) Σ K`` over the *active* votes within σ, where ``C(T)`` counts the samples of the
-    example, transformed by T, that have a not yet claimed cover sample within ``sqrt(T_E)`` (our reading
-    of "samples on the example strand that have been matched to certain samples on the cover strands").
-    Removing votes and claiming strands only lowers scores, so the
-    scores are kept in a max-heap and recomputed when popped: a popped mode whose fresh score still beats
-    the next one is the dominant mode. Its example, transformed, claims every unclaimed cover strand that
-    meets Eq. 4; their votes are removed.
-    """
-    import heapq
-
-    claimed = np.zeros(cover.n_strands, dtype=bool)
-    clusters: list[Cluster] = []
-    if len(space) == 0:
-        return clusters, claimed
-    sigma = cfg.sigma
-    active = np.ones(len(space), dtype=bool)
-    votes_of_strand = np.split(np.argsort(vote_strand, kind="stable"),
-                               np.searchsorted(np.sort(vote_strand), np.arange(1, cover.n_strands)))
-    groups: dict[int, _Group] = {}
-    order = np.argsort(vote_example, kind="stable")
-    bounds = np.searchsorted(vote_example[order], np.arange(examples.n_strands + 1))
-    for e in range(examples.n_strands):
-        if bounds[e + 1] > bounds[e]:
-            groups[e] = _Group(order[bounds[e] : bounds[e + 1]], space)
-
-    def refine(group: _Group, point: np.ndarray) -> np.ndarray:
-        for _ in range(20):
-            idx = group.near(point, sigma, active)
-            if idx.size == 0:
-                return point
-            new = space[idx].mean(axis=0)
-            if np.abs(new - point).max() < 1e-3:
-                return new
-            point = new
-        return point
-
-    def matched_count(e: int, point: np.ndarray) -> int:
-        """C(T): samples of the example under T with an unclaimed cover sample within sqrt(T_E)."""
-        rmat = _euler_xyz(point[3:6] / cfg.rotation_scale)
-        d, nb_idx = cover_tree.query(ex_pts[e] @ rmat.T + point[:3], k=4, distance_upper_bound=match_radius)
-        hit = np.isfinite(d)
-        hit[hit] = ~claimed[point_strand[nb_idx[hit]]]
-        return int(hit.any(axis=1).sum())
-
-    def score(group: _Group, e: int, point: np.ndarray) -> float:
-        idx = group.near(point, sigma, active)
-        if idx.size == 0:
-            return 0.0
-        return matched_count(e, point) * float(_kernel_weights(space, point, idx, sigma).sum())
-
-    cover_pts = cover.points.astype(np.float64)
-    cover_tree = cKDTree(cover_pts)
-    point_strand = cover.strand_index
-    match_radius = float(np.sqrt(cfg.threshold))
-    reach = match_radius + cfg.example_spacing
-    ex_pts = [examples.strand(i).astype(np.float64) for i in range(examples.n_strands)]
-    heap: list[tuple[float, int, int, np.ndarray]] = []
-    serial = 0
-    for e, group in groups.items():
-        # every vote is still active here: all peaks of the group are refined and scored at once
-        modes = _refine_all(group, _peaks(group, sigma), sigma)
-        for mode, sc in zip(modes, _scores_all(group, modes, ex_pts[e], cover_tree, match_radius, cfg), strict=True):
-            heapq.heappush(heap, (-sc, serial, e, mode))
-            serial += 1
-    while heap and len(clusters) < cfg.max_clusters and active.any():
-        _, _, e, mode = heapq.heappop(heap)
-        group = groups[e]
-        fresh = score(group, e, mode)
-        if fresh <= 0:
-            continue
-        if heap and fresh < -heap[0][0] - 1e-9:
-            heapq.heappush(heap, (-fresh, serial, e, mode))  # stale: back in line with its fresh score
-            serial += 1
-            continue
-        mode = refine(group, mode)
-        rmat = _euler_xyz(mode[3:6] / cfg.rotation_scale)
-        curve = ex_pts[e] @ rmat.T + mode[:3]
-        # a strand meeting Eq. 4 has a sample within sqrt(T_E) of the example: look only near the curve
-        near_pts = np.unique(np.concatenate(cover_tree.query_ball_point(curve, reach)).astype(np.int64))
-        candidates = np.unique(point_strand[near_pts]) if near_pts.size else np.zeros(0, np.int64)
-        candidates = candidates[~claimed[candidates]]
-        members = np.zeros(0, np.int64)
-        if candidates.size:
-            errors = _strand_errors(cover, curve, candidates)
-            members = candidates[errors <= cfg.threshold * cover.counts[candidates]]
-        if members.size < cfg.min_cluster_strands:
-            continue
-        clusters.append(Cluster(e, rmat, mode[:3].copy(), members, fresh, matched_count(e, mode)))
-        claimed[members] = True
-        for m in members:  # per claimed strand: drop its votes
-            active[votes_of_strand[m]] = False
-        heapq.heappush(heap, (-score(group, e, mode), serial, e, mode))  # the same example may explain another wisp
-        serial += 1
-    return clusters, claimed
+        t0 = time.perf_counter()
+        seeds = _cell_seeds(x, vote_example, rows, sigma, cfg.max_seeds)
+        t1 = time.perf_counter()
+        modes = kern.mean_shift(x, active, ukeys, ustart, seeds, vote_example, sigma, period, 10)
+        mode_example = vote_example[seeds]
+        # merge modes that converged to the same point
+        snap = np.round(modes / (0.05 * sigma)).astype(np.int64)
+        _, uniq = np.unique(np.column_stack([mode_example, snap]), axis=0, return_index=True)
+        modes, mode_example = np.ascontiguousarray(modes[uniq]), mode_example[uniq]
+        t2 = time.perf_counter()
+        stats["seeds"] += seeds.size
+        stats["modes"] += len(modes)
+        stats["rounds"] += 1
+        mode_c, mode_k = kern.score_modes(x, active, ukeys, ustart, modes, mode_example, grid.points, grid.strand, grid.starts,
+                                  grid.origin, grid.dims, grid.cell, e_pts, e_rs.offsets, float(cfg.threshold), sigma,
+                                  period, float(cfg.rotation_scale), claimed)
+        t3 = time.perf_counter()
+        before = n_out
+        n_out = kern.extract_clusters(
+            x, vote_example, vote_strand, ukeys, ustart, active, modes, mode_example, mode_c, mode_k, by_strand, by_strand_start,
+            c_pts,
+            c_rs.offsets, grid.points, grid.strand, grid.starts, grid.origin, grid.dims, grid.cell, e_pts, e_rs.offsets,
+            float(cfg.threshold), sigma, period, float(cfg.rotation_scale), max_clusters, int(cfg.min_cluster_strands),
+            claimed, out_q, out_e, out_density, out_matched, out_members, out_member_start, n_out)
+        t4 = time.perf_counter()
+        for name, secs in (("seeding_s", t1 - t0), ("mean_shift_s", t2 - t1), ("scoring_s", t3 - t2), ("extraction_s", t4 - t3)):
+            stats[name] = stats.get(name, 0.0) + secs
+        log.debug("clustering round %d: %d seeds, %d modes, %d clusters (%d new)", _round, seeds.size, len(modes),
+                  n_out, n_out - before)
+        if n_out == before:
+            break
+    clusters = []
+    for k in range(n_out):  # one small object per cluster
+        q = out_q[k]
+        clusters.append(Cluster(int(out_e[k]), angles_to_matrix(q[3:6] / cfg.rotation_scale), q[:3].copy(),
+                                out_members[out_member_start[k] : out_member_start[k + 1]].copy(), float(out_density[k]),
+                                int(out_matched[k])))
+    stats["active_votes_left"] = float(active.sum())
+    return clusters, claimed, stats
 
 
 def threshold_sensitivity(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,
@@ -557,11 +445,14 @@ def threshold_sensitivity(cover: StrandSet, examples: StrandSet, scalp_points: n
     base = config or FitConfig()
     rows = []
     for te in thresholds:
-        cfg = FitConfig(**{**base.__dict__, "threshold": te})
+        cfg = replace(base, threshold=te)
         res = fit_votes(cover, examples, scalp_points, config=cfg)
         rows.append({"threshold_mm2": te, "rms_mm": float(np.sqrt(te)), "votes": res.n_votes,
                      "clusters": len(res.clusters), "unclaimed": int(res.unclaimed.size)})
     return rows
+
+
+# --------------------------------------------------------------------------- the direct baseline and ranking
 
 
 def fit_direct(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *, inits: int = 5,
@@ -571,44 +462,44 @@ def fit_direct(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, 
     Every example is started from ``inits`` random rigid placements per cover strand (a random potential
     root and a random turn about +y), aligned by ICP, and each cover strand keeps the single fit with
     the smallest error — no voting. Each cover strand whose best fit meets Eq. 4 becomes a one-strand
-    cluster; the others stay unclaimed.
+    cluster; the others stay unclaimed. The same pruning checkpoints as the voting apply, relative to
+    the Eq. 4 bound (a fit pruned there could not have been a strand's accepted best fit).
     """
     cfg = config or FitConfig()
     t0 = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
-    c_rs = cover.resample(spacing=cfg.cover_spacing)
-    e_rs = examples.resample(spacing=cfg.example_spacing)
-    roots = draw_potential_roots(c_rs, scalp_points, k=inits, radius=cfg.root_radius, rng=rng)
+    c_rs, parent, e_rs, roots = _prepare(cover, examples, scalp_points, cfg, inits, rng)
     jitter = rng.uniform(-np.pi, np.pi, size=roots.shape[:2])
-    err, rot, trans, matched = _icp_all(
-        c_rs.points.astype(np.float64), c_rs.offsets, roots, jitter, e_rs.points.astype(np.float64), e_rs.offsets,
-        _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, np.inf, cfg.icp_iterations, True)
-    per = err.reshape(c_rs.n_strands, -1)
-    best = np.argmin(per, axis=1)
-    best_err = per[np.arange(c_rs.n_strands), best]
-    ok = np.isfinite(best_err) & (best_err <= cfg.threshold * c_rs.counts)
+    err, coords, rot, packed, _ = _icp(c_rs, e_rs, roots, jitter, cfg, kern.MODE_BEST, cfg._early())
+    ok = np.isfinite(err) & (err <= cfg.threshold * c_rs.counts)
     clusters = []
-    for ci in np.flatnonzero(ok):
-        row = ci * per.shape[1] + best[ci]
-        clusters.append(Cluster(int(best[ci] % examples.n_strands), rot[row].reshape(3, 3).astype(np.float64),
-                                trans[row].astype(np.float64), np.array([ci]), float(-best_err[ci]), int(matched[row])))
-    return FitResult(clusters, int(ok.sum()), int(err.size), np.flatnonzero(~ok),
-                     {"icp_s": time.perf_counter() - t0})
+    for ci in np.flatnonzero(ok):  # one small object per accepted strand
+        clusters.append(Cluster(int(packed[ci] // 65536), rot[ci].reshape(3, 3).copy(), coords[ci, :3].astype(np.float64),
+                                np.array([ci]), float(-err[ci]), int(packed[ci] % 65536)))
+    return FitResult(clusters, c_rs, parent, int(ok.sum()), int(c_rs.n_strands * inits * examples.n_strands),
+                     np.flatnonzero(~ok), {"icp_s": time.perf_counter() - t0})
 
 
 def strand_errors(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,
-                  config: FitConfig | None = None) -> np.ndarray:
-    """Per cover strand, the smallest mean squared fitting error (mm²) over all examples and roots.
+                  config: FitConfig | None = None, cap: float | None = None) -> np.ndarray:
+    """Per cover strand, the smallest mean squared fitting error (mm²) over all examples and roots
+    (a strand fitted in pieces takes its worst piece).
 
-    Used to rank example databases: strands with no fit under ``early_exit`` × the bound get ``inf``.
+    Used to rank example databases. With ``cap`` (a multiple of ``T_E``), the pruning checkpoints apply
+    with no factor below ``cap``: fits far above ``cap × T_E`` early on are abandoned, and strands with no
+    fit left get ``inf``. The minimum can only grow by that, and the ranking caps errors at the cap
+    anyway; strands with an exact fit keep their error (tests/hairfit/test_fit_kernels.py).
     """
     cfg = config or FitConfig()
     rng = np.random.default_rng(cfg.seed)
-    c_rs = cover.resample(spacing=cfg.cover_spacing)
-    e_rs = examples.resample(spacing=cfg.example_spacing)
-    roots = draw_potential_roots(c_rs, scalp_points, k=cfg.roots_per_strand, radius=cfg.root_radius, rng=rng)
-    err, _, _, _ = _icp_all(
-        c_rs.points.astype(np.float64), c_rs.offsets, roots, np.zeros(roots.shape[:2]), e_rs.points.astype(np.float64),
-        e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths(), cfg.icp_iterations, cfg.threshold, cfg.early_exit,
-        cfg.early_exit_iteration, True)
-    return err.reshape(c_rs.n_strands, -1).min(axis=1) / c_rs.counts
+    c_rs, parent, e_rs, roots = _prepare(cover, examples, scalp_points, cfg, cfg.roots_per_strand, rng)
+    it, fac = cfg._early()
+    if cap is None:
+        it, fac = np.zeros(0, np.int64), np.zeros(0)
+    else:
+        fac = np.maximum(fac, float(cap))
+    err, _, _, _, _ = _icp(c_rs, e_rs, roots, _stratified_turns(roots), cfg, kern.MODE_MIN, (it, fac))
+    per_piece = err / c_rs.counts
+    out = np.full(cover.n_strands, -np.inf)
+    np.maximum.at(out, parent, per_piece)  # every strand has a piece
+    return out

@@ -25,8 +25,10 @@ For each cluster (a transformed example strand plus the cover strands it claimed
 5. **Dense strands.** The requested number of output strands is spread over the wisps in proportion
    to how many cover strands each explains; each strand keeps a fixed offset inside the wisp's
    cross-section (a disc of the local width, in a parallel-transport frame), is re-rooted onto the
-   nearest scalp sample (the displacement fading out over ``root_blend`` mm) and pushed out of the head
-   boundary, so every strand starts on the scalp and none enters the head.
+   nearest scalp sample (the displacement fading out over ``root_blend`` mm; a strand that starts far
+   from the scalp, in the captured outer layer above hidden ones, can instead be joined to it by a
+   straight ``root_bridge``) and pushed out of the head boundary, so every strand starts on the scalp and none
+   enters the head.
 """
 
 from __future__ import annotations
@@ -68,9 +70,20 @@ class SynthesisConfig:
         min_width / max_width: clamp of the wisp width.
         n_strands: output strands in total.
         root_blend: arc length over which re-rooting onto the scalp fades out.
+        root_bridge: a strand starting farther than ``root_blend / 4`` from the scalp is not bent onto it but
+            joined to its nearest scalp sample by a straight segment (the root end of a wisp sits in the
+            captured outer layer; bending its first ``root_blend`` mm over a large gap moves captured hair).
+            Off by default: on the wavy style it scored 0.005 lower in F1@3mm/30deg than the bending.
         tail_rise: an unmatched tail is cut where it climbs this far above its last matched sample.
         tail_spread: ... or where it moves this much farther from the vertical head axis than that sample.
+        tail_gap: ... or where it gets farther than this from every cover sample (past the end of the
+            captured hair; the hidden layers under the captured surface lie within about this depth).
+        root_gap: the part before the first matched sample starts where, going back toward the scalp, it
+            first gets farther than this from every cover sample (``inf``: at its sample nearest the scalp).
         clearance: strands are kept at least this far outside the head boundary.
+        follow_members: each output strand follows one of its wisp's cover strands (offset from the wisp
+            centre as that strand is, within ``strand_jitter``) instead of a random place in the wisp's disc.
+        strand_jitter: radius (mm) of the disc about the followed cover strand.
         seed: seed of the strand offsets.
     """
 
@@ -82,9 +95,14 @@ class SynthesisConfig:
     max_width: float = 25.0
     n_strands: int = 40_000
     root_blend: float = 30.0
+    root_bridge: bool = False
     tail_rise: float = 5.0
     tail_spread: float = 40.0
+    tail_gap: float = 15.0
+    root_gap: float = np.inf
     clearance: float = 0.5
+    follow_members: bool = True
+    strand_jitter: float = 1.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -100,14 +118,17 @@ class SynthesisConfig:
 
 @dataclass
 class Wisp:
-    """A wisp: ``centre (n, 3)`` along the whole example, ``width (n,)`` mm, ``matched (n,)`` bool, and
-    how many cover strands its ribbons hold."""
+    """A wisp: ``centre (n, 3)`` along the whole example, ``width (n,)`` mm, ``matched (n,)`` bool, how many
+    cover strands its ribbons hold, and ``members (M, n, 3)`` float32: each of those cover strands'
+    offset from the centre (mm) at every sample — measured where the strand lies along the example,
+    interpolated between, held at its end values beyond."""
 
     centre: np.ndarray
     width: np.ndarray
     matched: np.ndarray
     n_cover: int
     cluster: int
+    members: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- Eq. 7
@@ -212,7 +233,8 @@ def _subsets(starts: np.ndarray, ends: np.ndarray) -> list[list[int]]:
 
 
 def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, members: np.ndarray,
-                cfg: SynthesisConfig, *, scalp_tree: cKDTree | None = None) -> list[Wisp]:
+                cfg: SynthesisConfig, *, scalp_tree: cKDTree | None = None,
+                cover_tree: cKDTree | None = None) -> list[Wisp]:
     """The wisps of one cluster. ``example`` is the transformed example ``(n, 3)`` at ``cfg.spacing``.
 
     With ``scalp_tree`` (a KD-tree of scalp samples) each wisp starts at its sample nearest the scalp
@@ -265,6 +287,7 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         spread = offset[on] - centre_off[r, idx[on]]
         width[r] = 2.0 * np.sqrt(np.mean(np.sum(spread**2, axis=1)))
     width = np.clip(width, cfg.min_width, cfg.max_width)
+    member_dev = _member_deviation(sid, idx, offset - centre_off[rib_of_point, idx], k, n)
     wisps = []
     for subset in _subsets(r_lo, r_hi):
         centre = np.empty((n, 3))
@@ -286,17 +309,53 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         if scalp_tree is not None:
             d, _ = scalp_tree.query(centre[: have[0] + 1])
             start = int(np.argmin(d))
+        if cover_tree is not None and np.isfinite(cfg.root_gap) and have[0] > start:
+            # the root side follows the example back toward the scalp while it stays in the captured hair;
+            # from where it leaves it, the strand is rooted directly (the re-rooting bridges the rest)
+            d_cov, _ = cover_tree.query(centre[start : have[0]], distance_upper_bound=cfg.root_gap)
+            out = np.flatnonzero(~np.isfinite(d_cov))
+            if out.size:
+                start += int(out[-1]) + 1
         # the unmatched tail follows the example only while it hangs: examples hang under gravity (-y)
         # close to the body, so a tail climbing above, or standing out sideways from, its last matched
         # sample means T turned the example away from gravity there, where no data supports it
         last = int(have[-1])
         tail = centre[last + 1 :]
         spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(centre[last, 0], centre[last, 2])
-        rising = np.flatnonzero((tail[:, 1] > centre[last, 1] + cfg.tail_rise) | (spread > cfg.tail_spread))
+        away = (tail[:, 1] > centre[last, 1] + cfg.tail_rise) | (spread > cfg.tail_spread)
+        if cover_tree is not None and len(tail):
+            # ... or where it leaves the captured hair: no cover sample within tail_gap
+            d_cov, _ = cover_tree.query(tail, distance_upper_bound=cfg.tail_gap)
+            away |= ~np.isfinite(d_cov)
+        rising = np.flatnonzero(away)
         stop = last + 1 + int(rising[0]) if rising.size else n
         sl = slice(start, max(stop, start + 2))
-        wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index))
+        mine = np.isin(rib_of_strand, subset)
+        wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
+                          member_dev[mine, sl].astype(np.float32)))
     return wisps
+
+
+def _member_deviation(sid: np.ndarray, idx: np.ndarray, dev: np.ndarray, k: int, n: int) -> np.ndarray:
+    """``(k, n, 3)``: per strand, the mean of ``dev`` over its samples matched to each example index,
+    linearly interpolated between matched indices and held constant beyond the first / last one."""
+    sums = np.zeros((k, n, 3))
+    cnts = np.zeros((k, n))
+    np.add.at(sums, (sid, idx), dev)
+    np.add.at(cnts, (sid, idx), 1.0)
+    known = cnts > 0
+    mean = sums / np.maximum(cnts, 1.0)[..., None]
+    pos = np.broadcast_to(np.arange(n), (k, n))
+    prev = np.maximum.accumulate(np.where(known, pos, -1), axis=1)
+    nxt = np.minimum.accumulate(np.where(known, pos, n)[:, ::-1], axis=1)[:, ::-1]
+    first = known.argmax(axis=1)[:, None]
+    last = (n - 1 - known[:, ::-1].argmax(axis=1))[:, None]
+    prev = np.where(prev < 0, first, prev)
+    nxt = np.where(nxt >= n, last, nxt)
+    gap = nxt - prev
+    w = np.where(gap > 0, (pos - prev) / np.maximum(gap, 1), 0.0)
+    rows = np.arange(k)[:, None]
+    return mean[rows, prev] * (1.0 - w[..., None]) + mean[rows, nxt] * w[..., None]
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -347,15 +406,21 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     scalp = np.asarray(scalp_points, dtype=np.float64)
     scalp_tree = cKDTree(scalp)
     parts = []
-    for wisp, c in zip(wisps, count, strict=True):
+    for wisp, c in zip(wisps, count, strict=True):  # one small batch of strands per wisp
         if c == 0:
             continue
         u, v = _frames(wisp.centre)
         rad = np.sqrt(rng.random(c))
         ang = rng.random(c) * 2 * np.pi
         a, b = rad * np.cos(ang), rad * np.sin(ang)
-        half = 0.5 * wisp.width
-        pts = (wisp.centre[None] + (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * half[None, :, None])
+        if cfg.follow_members and wisp.members is not None and len(wisp.members):
+            # each strand follows one of the wisp's cover strands, within a small disc about it
+            who = rng.permutation(np.arange(c) % len(wisp.members))
+            disc = (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * cfg.strand_jitter
+            pts = wisp.centre[None] + wisp.members[who].astype(np.float64) + disc
+        else:
+            half = 0.5 * wisp.width
+            pts = (wisp.centre[None] + (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * half[None, :, None])
         parts.append(pts)
     # every wisp has the length of its example; strands of different wisps have different counts
     counts = np.concatenate([np.full(p.shape[0], p.shape[1]) for p in parts])
@@ -366,11 +431,17 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
 
 def _root_and_clear(strands: StrandSet, scalp: np.ndarray, tree: cKDTree, boundary: SignedDistance | None,
                     cfg: SynthesisConfig) -> StrandSet:
+    _, nearest = tree.query(strands.roots.astype(np.float64))
+    shift = scalp[nearest] - strands.roots
+    if cfg.root_bridge:
+        gap = np.linalg.norm(shift, axis=1)
+        far = gap > 0.25 * cfg.root_blend
+        if far.any():
+            strands = _bridge(strands, scalp[nearest], np.where(far, np.ceil(gap / cfg.spacing), 0).astype(np.int64))
+            shift[far] = 0.0  # the bridge starts on the scalp
     pts = strands.points.astype(np.float64)
     s = strands.arclength()
     sid = strands.strand_index
-    _, nearest = tree.query(strands.roots.astype(np.float64))
-    shift = scalp[nearest] - strands.roots
     fade = np.clip(1.0 - s / cfg.root_blend, 0.0, 1.0)
     pts += shift[sid] * fade[:, None]
     if boundary is not None:
@@ -383,6 +454,24 @@ def _root_and_clear(strands: StrandSet, scalp: np.ndarray, tree: cKDTree, bounda
     return StrandSet(pts, strands.offsets)
 
 
+def _bridge(strands: StrandSet, roots: np.ndarray, n_new: np.ndarray) -> StrandSet:
+    """``strands`` with ``n_new[i]`` points prepended to strand ``i``, evenly on the segment from
+    ``roots[i]`` (the first new point) toward its old first point (vectorized over all strands)."""
+    counts = strands.counts
+    total = counts + n_new
+    out = np.empty((int(total.sum()), 3))
+    start = np.concatenate([[0], np.cumsum(total)[:-1]])
+    # the old points, shifted back by the new ones in front
+    old_dst = np.repeat(start + n_new, counts) + (np.arange(strands.n_points) - np.repeat(strands.offsets[:-1], counts))
+    out[old_dst] = strands.points
+    sid = np.repeat(np.arange(strands.n_strands), n_new)
+    k = np.arange(int(n_new.sum())) - np.repeat(np.cumsum(n_new) - n_new, n_new)  # 0 .. n_new - 1
+    first = strands.roots.astype(np.float64)
+    t = (k / np.maximum(n_new[sid], 1))[:, None]
+    out[np.repeat(start, n_new) + k] = roots[sid] + t * (first[sid] - roots[sid])
+    return StrandSet.from_counts(out, total)
+
+
 def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, scalp_points: np.ndarray, *,
                boundary: SignedDistance | None = None, config: SynthesisConfig | None = None) -> tuple[StrandSet, list[Wisp]]:
     """§6 end to end: wisps from every cluster, then dense output strands.
@@ -393,9 +482,10 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)
     scalp_tree = cKDTree(np.asarray(scalp_points, dtype=np.float64))
+    cover_tree = cKDTree(cover.points.astype(np.float64)) if np.isfinite(cfg.tail_gap) else None
     wisps: list[Wisp] = []
     for ci, cl in enumerate(clusters):
         curve = ex.strand(cl.example).astype(np.float64) @ cl.rotation.T + cl.translation
-        wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree))
+        wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
     return synthesize_strands(wisps, scalp_points, boundary=boundary, cfg=cfg), wisps

@@ -49,7 +49,7 @@ from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
 from recon.errors import CoverError
 
-__all__ = ["CoverConfig", "CoverResult", "coverage", "grow_cover_strands", "orient_strands"]
+__all__ = ["CoverConfig", "CoverResult", "coverage", "grow_cover_strands", "orient_strands", "thin_cloud", "voxel_downsample"]
 
 log = logging.getLogger(__name__)
 
@@ -499,6 +499,72 @@ def _mark_covered(grid: _Grid, strand_points: np.ndarray, covered: np.ndarray, c
         hit,
     )
     covered |= hit[grid.rank]
+
+
+def voxel_downsample(cloud: OrientedCloud, voxel: float) -> OrientedCloud:
+    """One point per occupied ``voxel``-mm cell: the confidence-weighted mean position, the principal axis
+    of the weighted orientation tensor ``Σ w o oᵀ`` (sign-free, so opposite signs do not cancel) and the
+    mean confidence times the tensor's coherence (largest eigenvalue / trace, in [1/3, 1]: a cell of
+    parallel fibres keeps its confidence, a cell of random orientations, stereo noise, loses two thirds).
+
+    Why: cover strands step ~1-2 mm and interpolate orientations over ~2 mm, so a denser cloud only
+    costs time (growth, coverage bookkeeping, and more, shorter, redundant strands for the fitting).
+    Vectorized: one sort, bincounts and a batched 3×3 eigendecomposition.
+    """
+    if not (np.isfinite(voxel) and voxel > 0):
+        raise CoverError(f"voxel size must be a positive number of mm, got {voxel}")
+    n = len(cloud)
+    if n == 0:
+        return cloud
+    pts = cloud.points.astype(np.float64)
+    ori = cloud.orientations.astype(np.float64)
+    conf = np.ones(n) if cloud.confidence is None else np.clip(cloud.confidence.astype(np.float64), 0.0, None)
+    ijk = np.floor((pts - pts.min(axis=0)) / voxel).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, cell = np.unique(key, return_inverse=True)
+    m = int(cell.max()) + 1
+    w = np.maximum(conf, 1e-6)  # zero-confidence cells still get a position
+    wsum = np.bincount(cell, weights=w, minlength=m)
+    mean = np.stack([np.bincount(cell, weights=w * pts[:, a], minlength=m) for a in range(3)], axis=1) / wsum[:, None]
+    tensor = np.empty((m, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            tensor[:, a, b] = tensor[:, b, a] = np.bincount(cell, weights=w * ori[:, a] * ori[:, b], minlength=m)
+    evals, evecs = np.linalg.eigh(tensor)
+    axis = evecs[:, :, -1]
+    coherence = evals[:, -1] / np.maximum(evals.sum(axis=1), 1e-300)
+    count = np.bincount(cell, minlength=m)
+    mean_conf = np.bincount(cell, weights=conf, minlength=m) / count
+    return OrientedCloud(mean, axis, mean_conf * coherence)  # a lone point's coherence is 1
+
+
+def thin_cloud(cloud: OrientedCloud, *, max_points: int, min_voxel: float,
+               max_voxel: float = np.inf) -> tuple[OrientedCloud, float]:
+    """``cloud`` voxel-downsampled (:func:`voxel_downsample`) until it has at most ``max_points`` points
+    or the voxel reaches ``max_voxel`` mm; returns it and the voxel size used (0 when the cloud was small
+    enough already).
+
+    The voxel starts at ``min_voxel`` mm and grows by ``sqrt(count / max_points)`` per try (hair is a
+    surface, so the count falls about with the square of the voxel). ``max_voxel`` keeps the hair's
+    sampling fine enough for the cover strands' neighbourhoods: past it, what remains above the budget
+    is mostly scattered outliers (each alone in its cell), and those cost the growth one step each.
+    """
+    if max_points < 1:
+        raise CoverError(f"max_points must be >= 1, got {max_points}")
+    if not (0 < min_voxel <= max_voxel):
+        raise CoverError(f"need 0 < min_voxel <= max_voxel, got {min_voxel}, {max_voxel}")
+    if len(cloud) <= max_points:
+        return cloud, 0.0
+    voxel = float(min_voxel)
+    out = voxel_downsample(cloud, voxel)
+    for _ in range(8):
+        if len(out) <= max_points or voxel >= max_voxel:
+            break
+        voxel = min(float(max_voxel), voxel * max(1.05, float(np.sqrt(len(out) / max_points))))
+        out = voxel_downsample(cloud, voxel)
+    log.info("cloud thinned from %d to %d points on a %.2f mm voxel grid", len(cloud), len(out), voxel)
+    return out, voxel
 
 
 def coverage(cloud_points: np.ndarray, strands: StrandSet, *, radius: float, workers: int = -1) -> np.ndarray:

@@ -4,6 +4,12 @@ database selection → voting fitting → synthesis (Hu et al. 2014, §3–§6).
 Frames: the cloud is in the world frame (mm, +y up, +z toward the face). The example databases are
 simulated about the origin on a sphere of the fitted head radius, so fitting and synthesis run in
 head-centred coordinates (the fitted head centre subtracted) and the result is moved back.
+
+Large clouds (multi-view stereo gives 0.5-1 M points): the cloud is voxel-downsampled to at most
+``max_cloud_points`` (voxels of ``min_voxel``..``max_voxel`` mm) before the head fit and cover growing,
+and the cover strands passed on are capped by count and total length (a seeded random subset), since
+selection and fitting cost grow linearly with the cover length. The head fit finds the inner envelope
+of the visible hair; the scalp the output is rooted on lies ``hair_depth`` mm beneath it.
 """
 
 from __future__ import annotations
@@ -23,9 +29,9 @@ from hairfit.selection import DatabaseScore, select_databases
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
 from hairfit.synthesis import SynthesisConfig, Wisp, synthesize
-from recon.cover import CoverConfig, grow_cover_strands
+from recon.cover import CoverConfig, grow_cover_strands, thin_cloud
 from recon.errors import ReconError
-from recon.head import HeadModel, fit_head, head_from_mesh
+from recon.head import HeadModel, fit_head, head_from_mesh, inset_head
 
 __all__ = ["FitPipelineError", "HairstyleConfig", "HairstyleResult", "adapt_cover_config", "reconstruct_hairstyle"]
 
@@ -47,10 +53,23 @@ class HairstyleConfig:
         databases: example databases to consider; ``None`` means the paper's 18-database grid
             (κ1⁰ ∈ 0.01..0.06, k ∈ 1.0/1.5/2.0) at ``n_phi`` × ``n_lengths`` examples each.
         max_databases: keep at most this many after selection (paper: 1–5).
-        selection_sample: cover strands used to rank databases.
+        selection_sample: cover pieces (as the fitting cuts them) used to rank databases.
         scalp_spacing: spacing of the scalp samples used for roots, mm.
         adapt_cover: widen the cover-growing neighbourhood to the cloud's sampling density
             (:func:`adapt_cover_config`); off, ``cover`` is used as given.
+        max_cloud_points: clouds with more points are voxel-downsampled to at most this many before the
+            head fit and cover growing (:func:`recon.cover.thin_cloud`; multi-view stereo gives 0.5-1 M
+            points, the cover strands need far fewer, and the growth and fitting costs grow with them).
+        min_voxel / max_voxel: the smallest and largest voxel of that downsampling, mm (at most about the
+            cover strands' neighbourhood radius, so that the hair keeps a few points per neighbourhood).
+        hair_depth: the scalp is taken this far (mm) beneath the fitted inner envelope of the cloud
+            (:func:`recon.head.inset_head`: the cloud shows only the outer layer of the hair); the output
+            is rooted there and it is the result's ``head``; the potential roots of the fitting stay on the
+            envelope. Not applied to a given ``scalp`` mesh.
+        max_cover_strands / max_cover_length: at most this many cover strands, of at most this total
+            length (mm), go to selection and fitting: a seeded random subset beyond (uniform over the
+            hair, so no region loses all its strands). The fitting cost is linear in the cover length
+            (its pieces); the paper's inputs have 700-5,860 strands; 700 m fit in 1-2 minutes here.
     """
 
     method: str = "voting"
@@ -61,6 +80,12 @@ class HairstyleConfig:
     selection_sample: int = 300
     scalp_spacing: float = 1.5
     adapt_cover: bool = True
+    max_cloud_points: int = 150_000
+    min_voxel: float = 1.0
+    max_voxel: float = 2.0
+    hair_depth: float = 10.0
+    max_cover_strands: int = 6000
+    max_cover_length: float = 700_000.0
     cover: CoverConfig = field(default_factory=CoverConfig)
     fit: FitConfig = field(default_factory=FitConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
@@ -69,8 +94,15 @@ class HairstyleConfig:
     def __post_init__(self) -> None:
         if self.method not in ("voting", "ransac"):
             raise FitPipelineError(f"unknown fitting method {self.method!r} (use 'voting' or 'ransac')")
-        if self.max_databases < 1:
-            raise FitPipelineError(f"max_databases must be >= 1, got {self.max_databases}")
+        for name in ("max_databases", "selection_sample", "max_cloud_points", "max_cover_strands"):
+            if int(getattr(self, name)) < 1:
+                raise FitPipelineError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not (np.isfinite(self.hair_depth) and self.hair_depth >= 0):
+            raise FitPipelineError(f"hair_depth must be a non-negative number of mm, got {self.hair_depth}")
+        if not self.max_cover_length > 0:
+            raise FitPipelineError(f"max_cover_length must be a positive number of mm, got {self.max_cover_length}")
+        if not (np.isfinite(self.max_voxel) and 0 < self.min_voxel <= self.max_voxel):
+            raise FitPipelineError(f"need 0 < min_voxel <= max_voxel (mm), got {self.min_voxel}, {self.max_voxel}")
 
 
 @dataclass
@@ -115,6 +147,16 @@ def adapt_cover_config(cloud: OrientedCloud, cover: CoverConfig, *, sample: int 
     return replace(cover, radius=radius, cover_radius=max(cover.cover_radius, 0.75 * radius))
 
 
+def _cover_budget(lengths: np.ndarray, max_strands: int, max_length: float, seed: int) -> np.ndarray:
+    """Sorted indices of a seeded random subset of strands with ``lengths (S,)`` mm: at most ``max_strands``
+    of them, of total length at most ``max_length`` mm (all of them when they fit)."""
+    if lengths.size <= max_strands and lengths.sum() <= max_length:
+        return np.arange(lengths.size)
+    order = np.random.default_rng(seed).permutation(lengths.size)
+    n = min(max_strands, int(np.searchsorted(np.cumsum(lengths[order]), max_length, side="right")))
+    return np.sort(order[: max(n, 1)])
+
+
 def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = None, scalp: TriangleMesh | None = None,
                           databases: list[ExampleDatabase] | None = None, config: HairstyleConfig | None = None,
                           progress: Progress | None = None) -> HairstyleResult:
@@ -129,18 +171,30 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
 
     t0 = time.perf_counter()
     say("head", 0.0)
+    work, voxel = thin_cloud(cloud, max_points=cfg.max_cloud_points, min_voxel=cfg.min_voxel, max_voxel=cfg.max_voxel)
+    timings["thin_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     # the project frame puts the head centre at the origin: the fit starts there (and may move away)
-    head = head_from_mesh(scalp) if scalp is not None else fit_head(cloud.points, initial_center=np.zeros(3))
+    if scalp is not None:
+        head = envelope = head_from_mesh(scalp)
+    else:
+        envelope = fit_head(work.points, initial_center=np.zeros(3), orientations=work.orientations)
+        head = inset_head(envelope, cfg.hair_depth) if cfg.hair_depth > 0 else envelope
     timings["head_s"] = time.perf_counter() - t0
     centre = np.asarray(head.center, dtype=np.float64)
 
     t0 = time.perf_counter()
     say("cover", 0.0)
     if cover is None:
-        cover_cfg = adapt_cover_config(cloud, cfg.cover) if cfg.adapt_cover else cfg.cover
-        grown = grow_cover_strands(cloud, config=cover_cfg, head_center=centre, scalp=head.scalp)
+        cover_cfg = adapt_cover_config(work, cfg.cover) if cfg.adapt_cover else cfg.cover
+        grown = grow_cover_strands(work, config=cover_cfg, head_center=centre, scalp=head.scalp)
         cover = grown.strands
-        cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius}
+        cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius,
+                       "cloud_points": len(work), "voxel_mm": voxel}
+        keep = _cover_budget(cover.lengths(), cfg.max_cover_strands, cfg.max_cover_length, cfg.fit.seed)
+        if keep.size < cover.n_strands:
+            cover_stats["dropped"] = cover.n_strands - keep.size
+            cover = cover.select(keep)
     else:
         cover_stats = {}
     timings["cover_s"] = time.perf_counter() - t0
@@ -149,17 +203,23 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
 
     local_cover = cover.transform(translation=-centre)
     scalp_pts = head.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre
+    # the potential roots stay on the envelope: the examples were simulated on it, and the fit is of the
+    # outer layer; the synthesized strands are rooted on the scalp beneath (measured: rooting the fit on
+    # the inset scalp too lowered F1@3mm/30deg by 0.03 on the wavy style)
+    fit_scalp_pts = scalp_pts if envelope is head else (
+        envelope.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre)
 
     t0 = time.perf_counter()
     say("examples", 0.0)
     if databases:
         dbs = list(databases)
         for db in dbs:
-            if abs(db.params.radius - head.radius) > 0.1 * head.radius:
+            if abs(db.params.radius - envelope.radius) > 0.1 * envelope.radius:
                 log.warning("database %s was simulated on a %.0f mm boundary, the fitted head is %.0f mm",
-                            db.params.name(), db.params.radius, head.radius)
+                            db.params.name(), db.params.radius, envelope.radius)
     else:
-        params = _databases(cfg, head.radius)
+        # on the envelope: the outer layer, which the cover strands sample, drapes over the hidden layers
+        params = _databases(cfg, envelope.radius)
         dbs = []
         for i, p in enumerate(params):
             db, _ = load_or_simulate(p, cache_dir=cfg.cache_dir)
@@ -170,7 +230,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     say("selection", 0.0)
     sel_cfg = replace(cfg.fit, roots_per_strand=min(cfg.fit.roots_per_strand, 2))
-    scores, reason = select_databases(local_cover, [(db.params.name(), db.strands) for db in dbs], scalp_pts,
+    scores, reason = select_databases(local_cover, [(db.params.name(), db.strands) for db in dbs], fit_scalp_pts,
                                       max_keep=cfg.max_databases, sample=cfg.selection_sample, config=sel_cfg)
     kept = [s.index for s in scores if s.kept]
     examples = StrandSet.concatenate([dbs[i].strands for i in kept])
@@ -179,9 +239,9 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     say("fitting", 0.0)
     if cfg.method == "voting":
-        fit = fit_votes(local_cover, examples, scalp_pts, config=cfg.fit)
+        fit = fit_votes(local_cover, examples, fit_scalp_pts, config=cfg.fit)
     else:
-        fit = fit_direct(local_cover, examples, scalp_pts, inits=cfg.fit.roots_per_strand, config=cfg.fit)
+        fit = fit_direct(local_cover, examples, fit_scalp_pts, inits=cfg.fit.roots_per_strand, config=cfg.fit)
     timings["fitting_s"] = time.perf_counter() - t0
     if not fit.clusters:
         raise FitPipelineError(f"the fitting found no cluster among {cover.n_strands} cover strands "
@@ -190,8 +250,8 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     say("synthesis", 0.0)
     boundary = SphereBoundary(radius=float(np.min(head.radii)) * 0.98)
-    local_hair, wisps = synthesize(fit.clusters, examples, local_cover.resample(spacing=cfg.fit.cover_spacing), scalp_pts,
-                                   boundary=boundary, config=cfg.synthesis)
+    local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary,
+                                   config=cfg.synthesis)
     hair = local_hair.transform(translation=centre)
     timings["synthesis_s"] = time.perf_counter() - t0
     say("done", 1.0)
@@ -201,7 +261,8 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         "cloud_points": len(cloud),
         "cover_strands": cover.n_strands,
         **{f"cover_{k}": v for k, v in cover_stats.items()},
-        "head": {"center_mm": centre.round(3).tolist(), "radii_mm": np.asarray(head.radii).round(3).tolist()},
+        "head": {"center_mm": centre.round(3).tolist(), "radii_mm": np.asarray(head.radii).round(3).tolist(),
+                 "envelope_radii_mm": np.asarray(envelope.radii).round(3).tolist()},
         "databases": [{"name": dbs[s.index].params.name(), "score_mm2": round(s.score, 4), "explained": round(s.explained, 4),
                        "kept": s.kept} for s in scores],
         "database_selection": reason,
@@ -209,7 +270,8 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         "fits": fit.n_fits,
         "votes": fit.n_votes,
         "clusters": len(fit.clusters),
-        "cover_claimed": round(fit.claimed_fraction(cover.n_strands), 4),
+        "cover_pieces": fit.strands.n_strands,
+        "cover_claimed": round(fit.claimed_fraction(), 4),
         "cluster_sizes": sorted((int(c.strands.size) for c in fit.clusters), reverse=True)[:50],
         "wisps": len(wisps),
         "output_strands": hair.n_strands,

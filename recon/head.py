@@ -44,7 +44,9 @@ __all__ = [
     "fit_ellipsoid",
     "fit_head",
     "fit_sphere",
+    "hair_like",
     "head_from_mesh",
+    "inset_head",
     "scalp_mesh",
 ]
 
@@ -73,6 +75,9 @@ class HeadConfig:
         scalp_resolution_deg: angular spacing of the scalp mesh vertices.
         ellipsoid: refine the sphere to an axis-aligned ellipsoid (kept only if plausible and better).
         max_axis_ratio: largest accepted ratio of the ellipsoid's semi-axes.
+        coherence_neighbours / min_coherence: with orientations, only points whose neighbourhood has this
+            orientation coherence take part (:func:`hair_like`).
+        min_hair_share: ... unless fewer than this share of the points pass (then all do).
     """
 
     radius_range: tuple[float, float] = (60.0, 140.0)
@@ -92,6 +97,9 @@ class HeadConfig:
     scalp_resolution_deg: float = 3.0
     ellipsoid: bool = True
     max_axis_ratio: float = 1.35
+    coherence_neighbours: int = 12
+    min_coherence: float = 0.8
+    min_hair_share: float = 0.2
 
     def __post_init__(self) -> None:
         lo, hi = self.radius_range
@@ -121,6 +129,23 @@ class HeadModel:
         """Mean semi-axis, mm."""
         return float(np.mean(self.radii))
 
+    def signed_distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Approximate signed distance to the head ellipsoid ``(N,)`` mm (< 0 inside) and its unit gradient.
+
+        First-order ``k0 (k0 − 1) / k1`` (``k0 = |q / r|``, ``k1 = |q / r²|``): exact on the surface and
+        within a few per cent in the band of a few centimetres where hair lives (used to keep
+        synthesized strands out of the head).
+        """
+        q = np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.center
+        r = np.asarray(self.radii, dtype=np.float64)
+        k0 = np.linalg.norm(q / r, axis=1)
+        qrr = q / r**2
+        k1 = np.maximum(np.linalg.norm(qrr, axis=1), 1e-12)
+        grad = qrr / k1[:, None]
+        centre = k0 < 1e-9
+        grad[centre] = (0.0, 1.0, 0.0)
+        return k0 * (k0 - 1.0) / k1, grad
+
 
 # ---------------------------------------------------------------------------------------------- fitting
 def fit_sphere(points: np.ndarray, *, iterations: int = 10) -> tuple[np.ndarray, float]:
@@ -145,15 +170,48 @@ def fit_sphere(points: np.ndarray, *, iterations: int = 10) -> tuple[np.ndarray,
     return c, abs(r)
 
 
-def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_center: np.ndarray | None = None) -> HeadModel:
-    """Fit the head sphere to a hair cloud's points ``(N, 3)`` mm (outliers allowed); see the module docstring."""
+def hair_like(points: np.ndarray, orientations: np.ndarray, *, neighbours: int = 12, min_coherence: float = 0.8,
+              query: np.ndarray | None = None) -> np.ndarray:
+    """``(Q,)`` bool: the points (``query`` rows of ``points``, default all) whose ``neighbours`` nearest
+    cloud points have coherent orientations.
+
+    Coherence is the largest eigenvalue of the mean orientation tensor ``mean(o oᵀ)`` (sign-free, in
+    [1/3, 1]): about 1 inside hair, where neighbouring fibres run alike, and near 1/3 for random
+    orientations — the skin of face, neck and shoulders and scattered stereo noise.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    ori = np.asarray(orientations, dtype=np.float64).reshape(-1, 3)
+    ori = ori / np.maximum(np.linalg.norm(ori, axis=1, keepdims=True), 1e-12)
+    rows = np.arange(len(pts)) if query is None else np.asarray(query, dtype=np.int64)
+    k = min(neighbours, len(pts))
+    _, idx = cKDTree(pts).query(pts[rows], k=k)
+    o = ori[idx.reshape(len(rows), k)]
+    tensor = np.einsum("nki,nkj->nij", o, o) / k
+    return np.linalg.eigvalsh(tensor)[:, -1] >= min_coherence
+
+
+def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_center: np.ndarray | None = None,
+             orientations: np.ndarray | None = None) -> HeadModel:
+    """Fit the head to a hair cloud's points ``(N, 3)`` mm (outliers allowed); see the module docstring.
+
+    With ``orientations`` (the cloud's ``(N, 3)`` sign-free orientations) only hair-like points
+    (:func:`hair_like`) take part, so skin and scattered outliers cannot pull the fit.
+    """
     cfg = config or HeadConfig()
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < 20:
         raise CoverError(f"head fitting needs at least 20 points, got {len(pts)}")
     rng = np.random.default_rng(cfg.seed)
+    rows = np.arange(len(pts))
     if len(pts) > cfg.max_points:
-        pts = pts[rng.choice(len(pts), cfg.max_points, replace=False)]
+        rows = np.sort(rng.choice(len(pts), cfg.max_points, replace=False))
+    if orientations is not None:
+        keep = hair_like(pts, orientations, neighbours=cfg.coherence_neighbours, min_coherence=cfg.min_coherence, query=rows)
+        if keep.sum() >= max(20, cfg.min_hair_share * len(rows)):
+            rows = rows[keep]
+        else:
+            log.warning("head: only %d of %d points look like hair; fitting to all", int(keep.sum()), len(rows))
+    pts = pts[rows]
     c0 = np.median(pts, axis=0) if initial_center is None else np.asarray(initial_center, dtype=np.float64).reshape(3)
 
     # 1. coarse-to-fine edge search over the centre
@@ -188,7 +246,13 @@ def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_ce
                 center, radius = c_fit, float(r_edge[0])
     radii = np.full(3, radius)
     if cfg.ellipsoid:
-        center, radii = _refine_ellipsoid(pts, center, radius, cfg)
+        # refine from the sphere's centre and from the initial one (asymmetric hair, e.g. a side part,
+        # can pull the sphere search sideways); keep the best edge score, the sphere's included
+        best = float(_edge_scores(pts, center[None], cfg)[1][0])
+        for start in (center, c0):
+            cand = _refine_ellipsoid(pts, start, radius, cfg)
+            if cand is not None and cand[2] > best:
+                center, radii, best = cand
     log.info("head: centre %s mm, semi-axes %s mm", np.round(center, 1), np.round(radii, 1))
     return HeadModel(center, radii, scalp_mesh(center, radii, config=cfg))
 
@@ -212,37 +276,35 @@ def fit_ellipsoid(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return shift + c * scale, radii * scale
 
 
-def _refine_ellipsoid(pts: np.ndarray, center: np.ndarray, radius: float, cfg: HeadConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned ellipsoid through the inner boundary points, scale set by the edge criterion.
+def _refine_ellipsoid(pts: np.ndarray, center: np.ndarray, radius: float,
+                      cfg: HeadConfig) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """Axis-aligned ellipsoid through the inner boundary points seen from ``center``, its scale set by the
+    edge criterion; returns ``(centre, semi-axes, edge score)``.
 
-    Falls back to the sphere when the boundary points are too few or the ellipsoid is implausible
-    (a semi-axis outside ``radius_range`` or an axis ratio above ``max_axis_ratio``).
+    ``None`` when the boundary points are too few or the ellipsoid is implausible (a semi-axis outside
+    ``radius_range`` or an axis ratio above ``max_axis_ratio``).
     """
-    sphere = (center, np.full(3, radius))
     c, r = center, np.full(3, radius)
     for _ in range(3):
         boundary = _boundary_points(pts, c, float(np.mean(r)), cfg, radii=r)
         if len(boundary) < 12:
-            return sphere
+            return None
         resid = np.abs(np.linalg.norm((boundary - c) / r, axis=1) - 1.0) * np.mean(r)
         inl = boundary[resid <= 2 * cfg.inlier_tol]
         if len(inl) < 12:
-            return sphere
+            return None
         try:
             c, r = fit_ellipsoid(inl)
         except (CoverError, np.linalg.LinAlgError):
-            return sphere
+            return None
         lo, hi = cfg.radius_range
         if (r < lo).any() or (r > hi).any() or r.max() / r.min() > cfg.max_axis_ratio:
-            return sphere
+            return None
     # the boundary quantile sits a little outside the scalp: re-set the scale by the edge criterion
     mean_r = float(np.mean(r))
     unit = (pts - c) / r * mean_r
     s_r, s_score = _edge_scores(unit, np.zeros((1, 3)), cfg)
-    _, sph_score = _edge_scores(pts, center[None], cfg)
-    if s_score[0] < sph_score[0]:
-        return sphere
-    return c, r * (s_r[0] / mean_r)
+    return c, r * (s_r[0] / mean_r), float(s_score[0])
 
 
 def _edge_scores(
@@ -348,6 +410,22 @@ def _ransac_sphere(p: np.ndarray, cfg: HeadConfig, rng: np.random.Generator) -> 
             break
         center, radius = fit_sphere(p[inliers])
     return center, radius, int(inliers.sum())
+
+
+def inset_head(head: HeadModel, depth: float, *, config: HeadConfig | None = None) -> HeadModel:
+    """``head`` with every semi-axis ``depth`` mm shorter and its scalp rebuilt there (:func:`scalp_mesh`).
+
+    Why: :func:`fit_head` finds the inner envelope of the *visible* hair; multi-view stereo sees only the
+    outer layer, which lies on the hidden layers, so the scalp the roots grow from is deeper. ``depth``
+    is that hair-layer thickness (a prior: the cloud of the outer layer alone does not show it).
+    """
+    if not (np.isfinite(depth) and depth >= 0):
+        raise CoverError(f"inset depth must be a non-negative number of mm, got {depth}")
+    radii = np.asarray(head.radii, dtype=np.float64) - float(depth)
+    if (radii <= 0.25 * np.asarray(head.radii)).any():
+        raise CoverError(f"inset depth {depth} mm leaves no head inside semi-axes {np.round(head.radii, 1)} mm")
+    center = np.asarray(head.center, dtype=np.float64)
+    return HeadModel(center, radii, scalp_mesh(center, radii, config=config))
 
 
 def head_from_mesh(mesh: TriangleMesh) -> HeadModel:

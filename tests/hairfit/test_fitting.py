@@ -58,15 +58,16 @@ def test_clusters_separate_wisps_and_pick_the_right_example(scene) -> None:
     examples, cover, labels, scalp = scene
     res = fit_votes(cover, examples, scalp)
     assert res.n_votes > 0 and len(res.clusters) >= 2
+    piece_labels = labels[res.parent]  # cluster members are pieces; their cover strand carries the label
     top = sorted(res.clusters, key=lambda c: -len(c.strands))[:2]
     for cluster in top:
-        own = labels[cluster.strands]
+        own = piece_labels[cluster.strands]
         purity = np.bincount(own, minlength=2).max() / own.size
         assert purity >= 0.9, own
         # the curly wisp is explained by the curly example, the straight one by a draped example
         majority = np.bincount(own).argmax()
         assert (cluster.example == 1) == (majority == 1)
-    assert {np.bincount(labels[c.strands]).argmax() for c in top} == {0, 1}
+    assert {np.bincount(piece_labels[c.strands]).argmax() for c in top} == {0, 1}
 
 
 def test_cluster_transform_brings_example_onto_its_strands(scene) -> None:
@@ -76,8 +77,10 @@ def test_cluster_transform_brings_example_onto_its_strands(scene) -> None:
     curve = best.transformed(examples)
     from scipy.spatial import cKDTree
 
-    d, _ = cKDTree(curve).query(cover.select(best.strands).points)
-    assert np.sqrt(np.mean(d**2)) <= np.sqrt(FitConfig().threshold) + 1e-6  # Eq. 4 holds for the members
+    members = res.strands.select(best.strands)
+    d, _ = cKDTree(curve).query(members.points)
+    sq = np.bincount(members.strand_index, weights=d**2) / members.counts
+    assert (sq <= FitConfig().threshold + 1e-6).all()  # Eq. 4 holds for every member piece
 
 
 def test_tight_threshold_gives_fewer_votes(scene) -> None:
@@ -116,7 +119,7 @@ def test_direct_baseline_fits_each_strand_alone(scene) -> None:
     examples, cover, _, scalp = scene
     res = fit_direct(cover, examples, scalp)
     assert all(c.strands.size == 1 for c in res.clusters)
-    assert len(res.clusters) + res.unclaimed.size == cover.n_strands
+    assert len(res.clusters) + res.unclaimed.size == res.strands.n_strands
     voting = fit_votes(cover, examples, scalp)
     assert len(voting.clusters) < len(res.clusters)  # voting groups strands; the baseline cannot
 
@@ -145,7 +148,8 @@ def test_potential_roots_are_area_uniform_in_the_disc() -> None:
 
 
 def test_euler_matrix_matches_scipy() -> None:
-    from hairfit.fitting import _euler_xyz
+    from hairfit.fitting import angles_to_matrix
 
     for angles in np.random.default_rng(0).uniform(-3.2, 3.2, (50, 3)):
-        np.testing.assert_allclose(_euler_xyz(angles), Rotation.from_euler("xyz", angles).as_matrix(), atol=1e-12)
+        # R = R_y(a) R_x(b) R_z(c): scipy's intrinsic "YXZ"
+        np.testing.assert_allclose(angles_to_matrix(angles), Rotation.from_euler("YXZ", angles).as_matrix(), atol=1e-12)

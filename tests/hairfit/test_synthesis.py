@@ -78,7 +78,7 @@ def test_synthesis_roots_on_scalp_outside_head_near_cover(scene) -> None:  # noq
     fit = fit_votes(cover, examples, scalp)
     cfg = SynthesisConfig(n_strands=3000)
     boundary = SphereBoundary(radius=R)
-    hair, wisps = synthesize(fit.clusters, examples, cover.resample(spacing=4.0), scalp, boundary=boundary, config=cfg)
+    hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp, boundary=boundary, config=cfg)
     assert hair.n_strands == 3000 and len(wisps) >= len(fit.clusters)
     d_root, _ = cKDTree(scalp).query(hair.roots)
     assert np.percentile(d_root, 99) < 1.0  # rooted on the scalp (pushed out by the clearance at most)
@@ -86,7 +86,7 @@ def test_synthesis_roots_on_scalp_outside_head_near_cover(scene) -> None:  # noq
     assert d.min() >= cfg.clearance - 1e-3  # nothing inside the head
     # the claimed cover strands are explained by the output: most cover samples have hair within 5 mm
     claimed = np.concatenate([c.strands for c in fit.clusters])
-    near, _ = cKDTree(hair.points).query(cover.resample(spacing=4.0).select(np.unique(claimed)).points)
+    near, _ = cKDTree(hair.points).query(fit.strands.select(np.unique(claimed)).points)
     assert np.median(near) < 5.0
 
 
@@ -95,3 +95,29 @@ def test_bad_config() -> None:
         SynthesisConfig(n_strands=0)
     with pytest.raises(ParameterError, match="alpha"):
         SynthesisConfig(alpha=-1)
+
+
+def test_far_roots_are_bridged_and_near_ones_bent_onto_the_scalp() -> None:
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import _root_and_clear
+
+    scalp = np.stack(np.meshgrid(np.arange(-50.0, 51.0), np.arange(-50.0, 51.0)), axis=-1).reshape(-1, 2)
+    scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])  # the plane y = 0, 1 mm samples
+    s = np.arange(0.0, 60.0, 2.0)
+    far = np.column_stack([0.2 + s, np.full_like(s, 12.0), 0.3 + 0 * s])  # 12 mm above the scalp, sideways
+    near = np.column_stack([10.2 + s, np.full_like(s, 3.0), 5.3 + 0 * s])  # 3 mm above
+    cfg = SynthesisConfig(root_bridge=True)
+    out = _root_and_clear(StrandSet.from_list([far, near]), scalp, cKDTree(scalp), None, cfg)
+    bridged, bent = out.strand(0).astype(np.float64), out.strand(1).astype(np.float64)
+    assert np.linalg.norm(bridged[0] - [0.0, 0.0, 0.0]) < 1e-6 and np.linalg.norm(bent[0] - [10.0, 0.0, 5.0]) < 1e-6
+    # the far strand keeps all of its captured points, after a straight bridge of ~spacing steps
+    n_b = len(bridged) - len(far)
+    assert n_b == int(np.ceil(np.linalg.norm(far[0] - [0.0, 0, 0]) / cfg.spacing))
+    np.testing.assert_allclose(bridged[n_b:], far, atol=1e-5)
+    step = np.diff(bridged[: n_b + 1], axis=0)
+    np.testing.assert_allclose(step, np.broadcast_to(step[0], step.shape), atol=1e-5)
+    # the near one is bent: same sample count, displacement fading out over root_blend
+    assert len(bent) == len(near)
+    np.testing.assert_allclose(bent[s >= cfg.root_blend], near[s >= cfg.root_blend], atol=1e-5)
+    plain = _root_and_clear(StrandSet.from_list([far]), scalp, cKDTree(scalp), None, SynthesisConfig(root_bridge=False))
+    assert plain.n_points == len(far)

@@ -196,3 +196,49 @@ def test_larger_cloud_many_strands() -> None:
     assert result.coverage >= 0.9
     d, ang = _distance_and_angle(result.strands, truth)
     assert np.percentile(d, 95) < 1.5 and np.median(ang) < 4.0
+
+
+# --------------------------------------------------------------------------------------------- thinning
+
+
+def test_voxel_downsample_keeps_fibre_directions_and_downweights_noise() -> None:
+    from recon.cover import voxel_downsample
+
+    rng = np.random.default_rng(0)
+    # a dense sheet of parallel fibres along x (sign-random orientations), and a cube of random noise
+    n = 20000
+    sheet = np.column_stack([rng.uniform(0, 40, n), rng.uniform(0, 40, n), rng.normal(scale=0.1, size=n)])
+    sheet_o = np.array([1.0, 0, 0]) * rng.choice([-1.0, 1.0], size=(n, 1))
+    noise = rng.uniform(100, 140, (n, 3))
+    noise_o = rng.normal(size=(n, 3))
+    cloud = OrientedCloud(np.concatenate([sheet, noise]), np.concatenate([sheet_o, noise_o]))
+    out = voxel_downsample(cloud, 2.0)
+    assert len(out) < 0.6 * len(cloud)
+    on_sheet = out.points[:, 0] < 50
+    # opposite signs do not cancel: the sheet's cells keep the fibre axis and full confidence
+    assert np.abs(out.orientations[on_sheet, 0]).min() > 0.999
+    assert out.confidence[on_sheet].min() > 0.999
+    # sheet cells hold ~12 points each; noise cells mostly one (confidence 1) or a few random ones (lower)
+    assert out.confidence[~on_sheet].mean() < out.confidence[on_sheet].mean()
+    # positions are cell means: inside the cell bounds and on the sheet
+    assert np.abs(out.points[on_sheet, 2]).max() < 0.5
+
+
+def test_thin_cloud_meets_the_budget_or_stops_at_the_largest_voxel() -> None:
+    from recon.cover import thin_cloud
+
+    rng = np.random.default_rng(1)
+    truth = wavy_strands(grid=9, spacing=2.0)
+    cloud = sample_cloud(truth, rng, density=20.0)
+    same, v0 = thin_cloud(cloud, max_points=len(cloud), min_voxel=1.0)
+    assert same is cloud and v0 == 0.0
+    out, voxel = thin_cloud(cloud, max_points=len(cloud) // 8, min_voxel=0.5)
+    assert len(out) <= len(cloud) // 8 and voxel > 0.5
+    capped, v_max = thin_cloud(cloud, max_points=10, min_voxel=0.5, max_voxel=1.5)
+    assert v_max == pytest.approx(1.5) and len(capped) > 10
+    # the thinned cloud still grows cover strands along the truth
+    res = grow_cover_strands(out, config=CoverConfig(radius=max(2.0, 1.5 * voxel), cover_radius=max(1.5, voxel)))
+    assert res.strands.n_strands > 0
+    assert evaluate(res.strands, truth)["precision@2mm/20deg"] > 0.9
+    with pytest.raises(CoverError, match="min_voxel"):
+        thin_cloud(cloud, max_points=10, min_voxel=2.0, max_voxel=1.0)

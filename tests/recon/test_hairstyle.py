@@ -51,7 +51,12 @@ def test_report_names_stages_and_choices(result) -> None:
     assert r["output_strands"] == 3000
     assert {"head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s"} <= set(r["timings_s"])
     assert r["databases"][0]["kept"] and r["database_selection"].startswith("kept")
-    claimed = sum(c.strands.size for c in result.clusters) / result.cover.n_strands
+    # clusters claim pieces of the cover strands (FitResult.strands); the share is by length
+    pieces = result.fit.strands
+    assert r["cover_pieces"] == pieces.n_strands >= r["cover_strands"]
+    members = np.concatenate([c.strands for c in result.clusters])
+    assert np.unique(members).size == members.size  # a piece joins one cluster at most
+    claimed = pieces.lengths()[members].sum() / pieces.lengths().sum()
     assert r["cover_claimed"] == pytest.approx(claimed, abs=1e-4) and claimed > 0.2
 
 
@@ -79,3 +84,26 @@ def test_a_cloud_without_hair_is_refused_clearly(subject) -> None:
 def test_bad_method() -> None:
     with pytest.raises(FitPipelineError, match="method"):
         HairstyleConfig(method="magic")
+
+
+@pytest.mark.slow
+def test_large_clouds_are_thinned_and_cover_strands_capped(subject) -> None:
+    truth, sample, db = subject
+    cfg = HairstyleConfig(max_cloud_points=15_000, max_cover_strands=150, max_cover_length=20_000.0,
+                          synthesis=SynthesisConfig(n_strands=500))
+    res = reconstruct_hairstyle(sample.cloud, databases=[db], config=cfg)
+    r = res.report
+    assert r["cloud_points"] == len(sample.cloud)
+    assert r["cover_cloud_points"] <= 15_000 or r["cover_voxel_mm"] == pytest.approx(cfg.max_voxel)
+    assert cfg.min_voxel <= r["cover_voxel_mm"] <= cfg.max_voxel
+    assert r["cover_strands"] == res.cover.n_strands <= 150 and r["cover_dropped"] > 0
+    assert res.cover.lengths().sum() <= 20_000.0
+    assert "thin_s" in r["timings_s"]
+    assert evaluate(res.strands, truth)["precision@4mm/40deg"] > 0.5  # still hair where the hair is
+
+
+def test_thinning_options_are_validated() -> None:
+    with pytest.raises(FitPipelineError, match="min_voxel"):
+        HairstyleConfig(min_voxel=3.0, max_voxel=2.0)
+    with pytest.raises(FitPipelineError, match="max_cover_strands"):
+        HairstyleConfig(max_cover_strands=0)

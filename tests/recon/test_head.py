@@ -127,3 +127,23 @@ def test_bad_head_input() -> None:
         fit_head(np.zeros((5, 3)))
     with pytest.raises(CoverError):
         HeadConfig(radius_range=(100.0, 50.0))
+
+
+def test_inset_head_moves_the_scalp_inward_by_the_depth() -> None:
+    from recon.head import HeadModel, inset_head
+
+    center, radii = np.array([1.0, 10.0, -5.0]), np.array([95.0, 105.0, 100.0])
+    head = HeadModel(center, radii, scalp_mesh(center, radii))
+    deeper = inset_head(head, 10.0)
+    np.testing.assert_allclose(deeper.radii, radii - 10.0)
+    np.testing.assert_allclose(deeper.center, center)
+    # every scalp vertex of the inset head lies on the shrunk ellipsoid, ~10 mm inside the original
+    u = (deeper.scalp.vertices - center) / deeper.radii
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0, atol=1e-5)
+    d, _ = head.signed_distance(deeper.scalp.vertices)
+    assert np.all((d > -11.0) & (d < -9.0))
+    assert inset_head(head, 0.0).radii.tolist() == radii.tolist()
+    with pytest.raises(CoverError, match="depth"):
+        inset_head(head, -1.0)
+    with pytest.raises(CoverError, match="leaves no head"):
+        inset_head(head, 90.0)

@@ -18,17 +18,20 @@ from ui.cli import main
 
 
 @pytest.mark.slow
-def test_fit_writes_hair_report_and_preview(tmp_path: Path, capsys) -> None:
+@pytest.mark.parametrize("method", ["voting", "ransac"])
+def test_fit_writes_hair_report_and_preview(tmp_path: Path, capsys, method: str) -> None:
     truth = generate_style("short_straight", n_strands=2000, seed=2)
     write_cloud(tmp_path / "cloud.ply", sample_cloud(truth, default_head(), n_points=30_000, outliers=0.2, rng=2).cloud)
     db = simulate_database(DatabaseParams(curvature=0.02, stiffness=1.0, n_phi=4, n_lengths=4))
     save_database(db, tmp_path / "db.npz")
     out = tmp_path / "hair.usdc"
-    code = main(["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--db", str(tmp_path / "db.npz"), "--strands", "1500"])
+    code = main(["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--db", str(tmp_path / "db.npz"), "--strands", "1500",
+                 "--method", method])
     assert code == 0
     assert read_strands(out).n_strands == 1500
     report = json.loads((tmp_path / "hair.usdc.report.json").read_text())
-    assert report["clusters"] > 0 and report["databases"][0]["kept"]
+    assert report["clusters"] > 0 and report["databases"][0]["kept"] and report["method"] == method
+    assert report["cover_pieces"] >= report["cover_strands"]
     assert (tmp_path / "hair.usdc.preview.png").stat().st_size > 10_000
     assert "clusters" in capsys.readouterr().out
 

@@ -60,9 +60,11 @@ def preview(result: HairstyleResult, path: Path, *, top: int = 12) -> Path:
     cover_img = draw_views([(result.cover, (90, 60, 30))], title=f"cover strands ({result.cover.n_strands})")
     layers: list[tuple[StrandSet, tuple[int, int, int]]] = [(result.cover, (215, 215, 215))]
     centre = np.asarray(result.head.center, dtype=np.float64)
+    # cluster strands index the fitted pieces (head-centred frame), not the cover strands
+    pieces = result.fit.strands.transform(translation=centre)
     for i, c in enumerate(sorted(result.clusters, key=lambda c: -c.strands.size)[:top]):
         colour = palette[i % len(palette)]
-        layers.append((result.cover.select(c.strands), colour))
+        layers.append((pieces.select(c.strands), colour))
         layers.append((StrandSet.from_list([c.transformed(result.examples) + centre]), (0, 0, 0)))
     cluster_img = draw_views(layers, title=f"top {min(top, len(result.clusters))} of {len(result.clusters)} clusters "
                                            "(examples in black)")
