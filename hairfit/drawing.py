@@ -1,7 +1,13 @@
 """Orthographic line drawings of strand sets (previews for reports, like the paper's Fig. 15).
 
-Views use the project frame (mm, +y up, +z toward the face): ``front`` looks along −z at the face,
-``side`` along −x (the subject's left side), ``back`` along +z, ``top`` down along −y.
+Views use the project frame (mm, +y up, +z toward the face, +x toward the subject's left), seen as a person
+standing there would see them: ``front`` from +z (the subject's left on the image's right), ``side`` from
+the subject's right (−x, the face on the image's right), ``back`` from −z, ``top`` from +y (the face at the
+bottom of the image).
+
+Each view has a depth cue, without which front and back would be mirror images: strands are drawn far to
+near, and farther strands fade toward the background (``depth_fade``), so the layer nearest the viewer
+reads on top, as in a photograph.
 """
 
 from __future__ import annotations
@@ -12,27 +18,40 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hairfit.errors import ParameterError
 from hairfit.strands import StrandSet
 
 __all__ = ["VIEWS", "draw_views", "with_title", "write_png"]
 
-#: view name -> (horizontal axis, vertical axis) as signed world axes
-VIEWS: dict[str, tuple[tuple[int, float], tuple[int, float]]] = {
-    "front": ((0, -1.0), (1, 1.0)),
-    "side": ((2, 1.0), (1, 1.0)),
-    "back": ((0, 1.0), (1, 1.0)),
-    "top": ((0, -1.0), (2, -1.0)),
+#: view name -> (image right, image up, toward the viewer) as signed world axes; each triple is right-handed
+#: (right × up = toward the viewer), so no view is mirrored
+VIEWS: dict[str, tuple[tuple[int, float], tuple[int, float], tuple[int, float]]] = {
+    "front": ((0, 1.0), (1, 1.0), (2, 1.0)),
+    "side": ((2, 1.0), (1, 1.0), (0, -1.0)),
+    "back": ((0, -1.0), (1, 1.0), (2, -1.0)),
+    "top": ((0, 1.0), (2, -1.0), (1, 1.0)),
 }
+
+#: depth bins per layer (one polyline call each)
+_DEPTH_BINS = 8
+_BACKGROUND = 250
 
 
 def draw_views(layers: Sequence[tuple[StrandSet, tuple[int, int, int]]], *, views: Sequence[str] = ("front", "side", "back"),
                size: int = 400, extent: float = 330.0, max_strands: int = 6000, title: str | None = None,
-               seed: int = 0) -> np.ndarray:
+               seed: int = 0, depth_fade: float = 0.6) -> np.ndarray:
     """A BGR image with one panel per view; each layer drawn in its colour, later layers on top.
 
     Each panel fits the bounding box of all layers (at least ``extent`` mm wide, so a small set is not
     blown up); at most ``max_strands`` strands per layer are drawn (a seeded subset) to keep it fast.
+    Within a layer, strands are drawn far to near (by their mean depth in 8 bins); the farthest are mixed
+    ``depth_fade`` of the way toward the background (0: no depth cue).
     """
+    if not 0.0 <= depth_fade < 1.0:
+        raise ParameterError(f"depth_fade must be in [0, 1), got {depth_fade}")
+    unknown = [v for v in views if v not in VIEWS]
+    if unknown:
+        raise ParameterError(f"unknown view(s) {', '.join(unknown)} (views: {', '.join(VIEWS)})")
     rng = np.random.default_rng(seed)
     panels = []
     nonempty = [s for s, _ in layers if s.n_points]
@@ -41,20 +60,30 @@ def draw_views(layers: Sequence[tuple[StrandSet, tuple[int, int, int]]], *, view
     mid = (lo + hi) / 2
     span = max(float((hi - lo).max()) * 1.08, extent)
     scale = size / span
+    subsets = [s.select(np.sort(rng.choice(s.n_strands, max_strands, replace=False))) if s.n_strands > max_strands else s
+               for s, _ in layers]
     for view in views:
-        (ha, hs), (va, vs) = VIEWS[view]
-        img = np.full((size, size, 3), 250, np.uint8)
-        for strands, colour in layers:
-            if strands.n_strands == 0:
+        (ha, hs), (va, vs), (da, ds) = VIEWS[view]
+        img = np.full((size, size, 3), _BACKGROUND, np.uint8)
+        for sel, (_, colour) in zip(subsets, layers, strict=True):
+            if sel.n_strands == 0:
                 continue
-            sel = strands
-            if strands.n_strands > max_strands:
-                sel = strands.select(np.sort(rng.choice(strands.n_strands, max_strands, replace=False)))
             u = (sel.points[:, ha] - mid[ha]) * hs * scale + size / 2
             v = size / 2 - (sel.points[:, va] - mid[va]) * vs * scale
             pix = np.round(np.stack([u, v], axis=1) * 4).astype(np.int32)  # 2 fractional bits
             lines = np.split(pix, sel.offsets[1:-1])
-            cv2.polylines(img, lines, False, colour, 1, cv2.LINE_AA, shift=2)
+            # nearness in [0, 1] of each strand's mean depth over the whole drawing's depth range
+            depth = np.add.reduceat(sel.points[:, da].astype(np.float64) * ds, sel.offsets[:-1]) / sel.counts
+            near_lo, near_hi = sorted((lo[da] * ds, hi[da] * ds))
+            nearness = np.clip((depth - near_lo) / max(near_hi - near_lo, 1e-9), 0.0, 1.0)
+            bins = np.minimum((nearness * _DEPTH_BINS).astype(np.int64), _DEPTH_BINS - 1)
+            for b in range(_DEPTH_BINS):  # far to near
+                which = np.flatnonzero(bins == b)
+                if which.size == 0:
+                    continue
+                fade = depth_fade * (1.0 - (b + 0.5) / _DEPTH_BINS)
+                shade = tuple(round(c + (_BACKGROUND - c) * fade) for c in colour)
+                cv2.polylines(img, [lines[i] for i in which], False, shade, 1, cv2.LINE_AA, shift=2)
         cv2.putText(img, view, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (60, 60, 60), 1, cv2.LINE_AA)
         panels.append(img)
     out = np.concatenate(panels, axis=1)
