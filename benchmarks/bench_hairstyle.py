@@ -11,6 +11,8 @@ what the pruning costs in F1.
 
 Run: .venv/bin/python benchmarks/bench_hairstyle.py [--styles wavy long_straight] [--outliers 0 0.5]
      [--truth-strands 20000] [--points 150000] [--strands 20000] [--methods voting ransac] [--compare-pruning]
+     [--cover-length MM]   (the full six-style grid in ~20 min: --points 50000 --truth-strands 10000
+     --strands 10000 --cover-length 100000)
      .venv/bin/python benchmarks/bench_hairstyle.py --cloud /tmp/c.ply --truth /tmp/gt.hair
 """
 
@@ -43,7 +45,7 @@ def _row(style: str, frac: float | str, method: str, cloud: OrientedCloud, truth
     t = res.report["timings_s"]
     frac_s = f"{frac:>8.1f}" if isinstance(frac, float) else f"{frac:>8}"
     print(f"{style:<15} {frac_s} {method:>9} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
-          + f" {m['roots_on_scalp@5mm']:>7.1%} {secs:>7.1f}  "
+          + f" {m['roots_on_scalp@5mm']:>7.1%} {secs:>7.1f}  depth {res.report['head']['hair_depth_mm']:.1f}  "
           + " ".join(f"{k[:-2]} {t.get(k, 0.0):.1f}" for k in STAGES)
           + f" (fit: icp {t.get('fit_icp_s', 0.0):.1f} clustering {t.get('fit_clustering_s', 0.0):.1f})"
           + f"  ({res.report['cover_strands']} cover, {res.report['cover_pieces']} pieces, {res.report['examples']} examples, "
@@ -60,6 +62,8 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=150_000)
     ap.add_argument("--strands", type=int, default=20_000)
     ap.add_argument("--databases", type=int, default=2)
+    ap.add_argument("--cover-length", type=float, default=None,
+                    help="cap the cover strands passed to fitting at this total length, mm (fitting time is linear in it)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--compare-pruning", action="store_true", help="also run voting without the ICP early exit")
     ap.add_argument("--cloud", help="evaluate this oriented cloud PLY (with --truth) instead of the synthetic grid")
@@ -68,6 +72,8 @@ def main() -> None:
     head = default_head()
     scalp = head.mesh()
     base = HairstyleConfig()
+    if args.cover_length is not None:
+        base = replace(base, max_cover_length=args.cover_length)
     methods = [(m, replace(base, method=m, max_databases=args.databases,
                            synthesis=replace(base.synthesis, n_strands=args.strands))) for m in args.methods]
     if args.compare_pruning:

@@ -66,6 +66,9 @@ class SynthesisConfig:
         spacing: sample step of examples and wisps.
         alpha: weight of the smoothness term of Eq. 7.
         ribbon_gap: strands whose mean offsets from the example differ by less than this join a ribbon.
+            1 mm, not 4: a wisp's unmatched runs are placed from its ribbon centres, and wide ribbons
+            average apart strands that lie side by side in the hair (measured, 150k-point long_straight:
+            F1@3mm/30deg 0.856 -> 0.873, precision 0.800 -> 0.828; wavy at 2 mm: 0.793 -> 0.796).
         ribbon_overlap: ... and whose example segments overlap by at least this share of the shorter one.
         min_width / max_width: clamp of the wisp width.
         n_strands: output strands in total.
@@ -83,13 +86,16 @@ class SynthesisConfig:
         clearance: strands are kept at least this far outside the head boundary.
         follow_members: each output strand follows one of its wisp's cover strands (offset from the wisp
             centre as that strand is, within ``strand_jitter``) instead of a random place in the wisp's disc.
-        strand_jitter: radius (mm) of the disc about the followed cover strand.
+        strand_jitter: radius (mm) of the disc about the followed cover strand. 3 mm, not 1: the cover
+            strands sample only the outer layer, and the output strands spread about them fill the hidden
+            hair beside and under it (measured, 150k-point clouds: F1@3mm/30deg 0.834 -> 0.846 on
+            long_straight, 0.771 -> 0.793 on wavy; recall +0.035 / +0.054 at unchanged precision).
         seed: seed of the strand offsets.
     """
 
     spacing: float = 2.0
     alpha: float = 5.0
-    ribbon_gap: float = 4.0
+    ribbon_gap: float = 1.0
     ribbon_overlap: float = 0.3
     min_width: float = 2.0
     max_width: float = 25.0
@@ -102,7 +108,7 @@ class SynthesisConfig:
     root_gap: float = np.inf
     clearance: float = 0.5
     follow_members: bool = True
-    strand_jitter: float = 1.0
+    strand_jitter: float = 3.0
     seed: int = 0
 
     def __post_init__(self) -> None:

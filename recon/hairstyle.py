@@ -31,7 +31,7 @@ from hairfit.superhelix import SphereBoundary
 from hairfit.synthesis import SynthesisConfig, Wisp, synthesize
 from recon.cover import CoverConfig, grow_cover_strands, thin_cloud
 from recon.errors import ReconError
-from recon.head import HeadModel, fit_head, head_from_mesh, inset_head
+from recon.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, head_from_mesh, inset_head
 
 __all__ = ["FitPipelineError", "HairstyleConfig", "HairstyleResult", "adapt_cover_config", "reconstruct_hairstyle"]
 
@@ -65,7 +65,12 @@ class HairstyleConfig:
         hair_depth: the scalp is taken this far (mm) beneath the fitted inner envelope of the cloud
             (:func:`recon.head.inset_head`: the cloud shows only the outer layer of the hair); the output
             is rooted there and it is the result's ``head``; the potential roots of the fitting stay on the
-            envelope. Not applied to a given ``scalp`` mesh.
+            envelope. Not applied to a given ``scalp`` mesh. With ``adaptive_depth`` it only places the
+            provisional scalp that orients the cover strands.
+        adaptive_depth: estimate the depth from the waviness of the cover strands instead
+            (:func:`recon.head.hair_layer_depth`, parameters ``layer_depth``): a fixed 10 mm put 77 % of
+            the wavy style's roots within 5 mm of the true scalp but 28 % of long_straight's, whose hair
+            lies 3-4 mm deep.
         max_cover_strands / max_cover_length: at most this many cover strands, of at most this total
             length (mm), go to selection and fitting: a seeded random subset beyond (uniform over the
             hair, so no region loses all its strands). The fitting cost is linear in the cover length
@@ -84,6 +89,8 @@ class HairstyleConfig:
     min_voxel: float = 1.0
     max_voxel: float = 2.0
     hair_depth: float = 10.0
+    adaptive_depth: bool = True
+    layer_depth: LayerDepthConfig = field(default_factory=LayerDepthConfig)
     max_cover_strands: int = 6000
     max_cover_length: float = 700_000.0
     cover: CoverConfig = field(default_factory=CoverConfig)
@@ -197,9 +204,13 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
             cover = cover.select(keep)
     else:
         cover_stats = {}
-    timings["cover_s"] = time.perf_counter() - t0
     if cover.n_strands == 0:
         raise FitPipelineError("no cover strands could be grown from the cloud (is it an oriented hair cloud?)")
+    depth = 0.0 if scalp is not None else cfg.hair_depth
+    if cfg.adaptive_depth and scalp is None:
+        depth = hair_layer_depth(cover, envelope, config=cfg.layer_depth)
+        head = inset_head(envelope, depth) if depth > 0 else envelope
+    timings["cover_s"] = time.perf_counter() - t0
 
     local_cover = cover.transform(translation=-centre)
     scalp_pts = head.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre
@@ -262,7 +273,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         "cover_strands": cover.n_strands,
         **{f"cover_{k}": v for k, v in cover_stats.items()},
         "head": {"center_mm": centre.round(3).tolist(), "radii_mm": np.asarray(head.radii).round(3).tolist(),
-                 "envelope_radii_mm": np.asarray(envelope.radii).round(3).tolist()},
+                 "envelope_radii_mm": np.asarray(envelope.radii).round(3).tolist(), "hair_depth_mm": round(depth, 2)},
         "databases": [{"name": dbs[s.index].params.name(), "score_mm2": round(s.score, 4), "explained": round(s.explained, 4),
                        "kept": s.kept} for s in scores],
         "database_selection": reason,

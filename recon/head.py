@@ -35,19 +35,23 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from hairfit.mesh import TriangleMesh, closest_on_triangles
+from hairfit.strands import StrandSet
 from recon.errors import CoverError
 
 __all__ = [
     "HeadConfig",
     "HeadModel",
+    "LayerDepthConfig",
     "closest_points",
     "fit_ellipsoid",
     "fit_head",
     "fit_sphere",
+    "hair_layer_depth",
     "hair_like",
     "head_from_mesh",
     "inset_head",
     "scalp_mesh",
+    "waviness",
 ]
 
 log = logging.getLogger(__name__)
@@ -426,6 +430,88 @@ def inset_head(head: HeadModel, depth: float, *, config: HeadConfig | None = Non
         raise CoverError(f"inset depth {depth} mm leaves no head inside semi-axes {np.round(head.radii, 1)} mm")
     center = np.asarray(head.center, dtype=np.float64)
     return HeadModel(center, radii, scalp_mesh(center, radii, config=config))
+
+
+@dataclass(frozen=True)
+class LayerDepthConfig:
+    """Parameters of :func:`hair_layer_depth` (mm).
+
+    The depth is ``base + gain * max(s - floor, 0)`` clipped to ``max_depth``, where ``s`` is the median
+    :func:`waviness` of the cover samples lying on the upper head within ``band`` mm of the envelope.
+    Calibrated on the six synthetic styles at 60k and 150k cloud points (measured envelope-to-scalp gap
+    → waviness: long_straight 3.1-3.7 mm → 0.54-0.67, short_straight 3.9 → 0.56, layered 2.8 → 0.74,
+    ponytail 1.9 → 0.59, wavy 8.6-11.6 → 0.94-1.11, curly 14.8 → 4.6); ``floor`` is about the waviness
+    of straight cover strands (their noise and the head's curvature under the chord).
+
+    Attributes:
+        half_window: the waviness chord runs this far either side of a sample along the strand.
+        band: only samples within this distance outside the envelope take part (the hair lying on the
+            head, not hanging tails).
+        min_elevation: ... and above this height over the centre, as a share of the y semi-axis.
+        base / gain / floor / max_depth: the map from waviness to depth.
+        min_samples: with fewer qualifying samples the depth is ``base + gain * 0`` (straight-hair prior).
+    """
+
+    half_window: float = 10.0
+    band: float = 25.0
+    min_elevation: float = -0.3
+    base: float = 2.5
+    gain: float = 16.0
+    floor: float = 0.55
+    max_depth: float = 16.0
+    min_samples: int = 200
+
+    def __post_init__(self) -> None:
+        for name in ("half_window", "band", "max_depth"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise CoverError(f"layer depth {name} must be a positive number of mm, got {getattr(self, name)}")
+        if not (0 <= self.base <= self.max_depth and self.gain >= 0 and self.floor >= 0):
+            raise CoverError(f"layer depth needs 0 <= base <= max_depth, gain >= 0, floor >= 0; got {self}")
+
+
+def waviness(strands: StrandSet, *, half_window: float = 10.0, step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Sagitta of every interior sample: ``(points (M, 3) float64, sagitta (M,) float64)``, mm.
+
+    The strands are resampled at ``step`` mm; a sample's sagitta is its distance from the midpoint of the
+    chord between the samples ``half_window`` mm before and after it on the same strand (samples nearer
+    an end than that are left out). Straight hair gives about its noise; a wave of amplitude ``A`` and a
+    wavelength near ``4 * half_window`` gives about ``A``.
+    """
+    dense = strands.resample(spacing=step)
+    p = dense.points.astype(np.float64)
+    sid = dense.strand_index
+    k = max(round(half_window / step), 1)
+    i = np.arange(k, len(p) - k)
+    i = i[(sid[i - k] == sid[i]) & (sid[i + k] == sid[i])]
+    return p[i], np.linalg.norm(p[i] - 0.5 * (p[i - k] + p[i + k]), axis=1)
+
+
+def hair_layer_depth(cover: StrandSet, envelope: HeadModel, *, config: LayerDepthConfig | None = None) -> float:
+    """Depth (mm) of the scalp beneath the fitted envelope, from the waviness of the cover strands.
+
+    Why: the envelope is the inner surface of the *visible* hair; the hidden layers under it are thin
+    where hair lies flat (straight, ponytail: 2-4 mm measured) and thick where waves and curls hold it off
+    the scalp (wavy 9-12 mm, curly 15 mm). The local spread of the cloud along the envelope normal does
+    not show it (the cloud samples the outer layer only; measured correlation with the gap ≈ 0), but the
+    waviness of the captured strands lying on the head does, across all six synthetic styles
+    (:class:`LayerDepthConfig`). One depth for the whole head: per region the waviness anti-correlates
+    with the gap (partings and the crown curve sharply over little hair), so it is pooled.
+    """
+    cfg = config or LayerDepthConfig()
+    pts, sag = waviness(cover, half_window=cfg.half_window)
+    radii = np.asarray(envelope.radii, dtype=np.float64)
+    q = pts - np.asarray(envelope.center, dtype=np.float64)
+    r = np.linalg.norm(q, axis=1)
+    u = q / np.maximum(r, 1e-9)[:, None]
+    r_env = 1.0 / np.sqrt(((u / radii) ** 2).sum(axis=1))  # envelope radius along u
+    on_head = (r - r_env < cfg.band) & (q[:, 1] > cfg.min_elevation * radii[1])
+    if on_head.sum() < cfg.min_samples:
+        log.info("hair layer depth: %d cover samples on the head, using the straight-hair depth", int(on_head.sum()))
+        return float(cfg.base)
+    s = float(np.median(sag[on_head]))
+    depth = float(min(cfg.base + cfg.gain * max(s - cfg.floor, 0.0), cfg.max_depth))
+    log.info("hair layer depth %.1f mm (cover waviness %.2f mm over %d samples)", depth, s, int(on_head.sum()))
+    return depth
 
 
 def head_from_mesh(mesh: TriangleMesh) -> HeadModel:

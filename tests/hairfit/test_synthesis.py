@@ -121,3 +121,25 @@ def test_far_roots_are_bridged_and_near_ones_bent_onto_the_scalp() -> None:
     np.testing.assert_allclose(bent[s >= cfg.root_blend], near[s >= cfg.root_blend], atol=1e-5)
     plain = _root_and_clear(StrandSet.from_list([far]), scalp, cKDTree(scalp), None, SynthesisConfig(root_bridge=False))
     assert plain.n_points == len(far)
+
+
+def test_side_by_side_strands_keep_their_own_wisps() -> None:
+    """Two bundles 2.5 mm apart along one example: the default ribbon gap (1 mm) keeps them apart, so each
+    wisp centre runs through its own bundle; a 4 mm gap merges them into one ribbon midway between."""
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import build_wisps
+
+    example = np.stack([np.zeros(60), -2.0 * np.arange(60), np.zeros(60)], axis=1)  # 2 mm steps, hanging down
+    strands = []
+    for x0 in (0.0, 2.5):
+        for dz in (-0.3, 0.0, 0.3):
+            y = -np.arange(10.0, 90.0, 1.0)
+            strands.append(np.stack([np.full_like(y, x0), y, np.full_like(y, dz)], axis=1))
+    cover = StrandSet.from_counts(np.concatenate(strands).astype(np.float32), [len(s) for s in strands])
+    members = np.arange(cover.n_strands)
+    wisps = build_wisps(0, example, cover, members, SynthesisConfig())
+    assert len(wisps) == 2
+    xs = sorted(float(np.median(w.centre[w.matched, 0])) for w in wisps)
+    np.testing.assert_allclose(xs, [0.0, 2.5], atol=0.05)
+    merged = build_wisps(0, example, cover, members, SynthesisConfig(ribbon_gap=4.0))
+    assert len(merged) == 1 and abs(float(np.median(merged[0].centre[merged[0].matched, 0])) - 1.25) < 0.05

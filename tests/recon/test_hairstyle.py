@@ -66,6 +66,14 @@ def test_head_fit_finds_the_head(result) -> None:
     assert 80 < np.mean(result.report["head"]["radii_mm"]) < 110
 
 
+def test_scalp_lies_beneath_the_envelope_by_the_estimated_layer_depth(result) -> None:
+    h = result.report["head"]
+    depth, cfg = h["hair_depth_mm"], HairstyleConfig().layer_depth
+    assert cfg.base <= depth < cfg.max_depth  # estimated from the cover (straight hair: below the curly maximum)
+    np.testing.assert_allclose(np.asarray(h["envelope_radii_mm"]) - np.asarray(h["radii_mm"]), depth, atol=0.02)
+    np.testing.assert_allclose(result.head.radii, h["radii_mm"], atol=1e-3)
+
+
 def test_sparse_clouds_get_a_wider_neighbourhood(subject) -> None:
     _, sample, _ = subject
     base = HairstyleConfig().cover
@@ -90,7 +98,7 @@ def test_bad_method() -> None:
 def test_large_clouds_are_thinned_and_cover_strands_capped(subject) -> None:
     truth, sample, db = subject
     cfg = HairstyleConfig(max_cloud_points=15_000, max_cover_strands=150, max_cover_length=20_000.0,
-                          synthesis=SynthesisConfig(n_strands=500))
+                          adaptive_depth=False, hair_depth=7.0, synthesis=SynthesisConfig(n_strands=500))
     res = reconstruct_hairstyle(sample.cloud, databases=[db], config=cfg)
     r = res.report
     assert r["cloud_points"] == len(sample.cloud)
@@ -99,6 +107,7 @@ def test_large_clouds_are_thinned_and_cover_strands_capped(subject) -> None:
     assert r["cover_strands"] == res.cover.n_strands <= 150 and r["cover_dropped"] > 0
     assert res.cover.lengths().sum() <= 20_000.0
     assert "thin_s" in r["timings_s"]
+    assert r["head"]["hair_depth_mm"] == 7.0  # the fixed prior when the estimate is off
     assert evaluate(res.strands, truth)["precision@4mm/40deg"] > 0.5  # still hair where the hair is
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hairfit.mesh import surface_distance
+from hairfit.strands import StrandSet
 from recon.errors import CoverError
 from recon.head import (
     HeadConfig,
@@ -147,3 +148,49 @@ def test_inset_head_moves_the_scalp_inward_by_the_depth() -> None:
         inset_head(head, -1.0)
     with pytest.raises(CoverError, match="leaves no head"):
         inset_head(head, 90.0)
+
+
+def _strands_on_head(center: np.ndarray, radius: float, amplitude: float, *, n: int = 40) -> StrandSet:
+    """``n`` strands 150 mm long running down the head from the crown, ``1 mm`` above a sphere, with a
+    sinusoidal wave of ``amplitude`` mm (wavelength 40 mm) along the head normal."""
+    pts = []
+    s = np.arange(0.0, 150.0, 1.0)
+    for az in np.linspace(0, 2 * np.pi, n, endpoint=False):
+        el = np.pi / 2 - 0.15 - s / radius
+        rad = radius + 1.0 + amplitude * (1 + np.sin(2 * np.pi * s / 40.0))
+        u = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], axis=1)
+        pts.append(center + rad[:, None] * u)
+    return StrandSet.from_counts(np.concatenate(pts).astype(np.float32), np.full(n, len(s)))
+
+
+def test_waviness_is_the_sagitta_of_the_chord() -> None:
+    from recon.head import waviness
+
+    line = StrandSet.from_counts(np.stack([np.zeros(101), np.zeros(101), np.arange(101.0)], 1).astype(np.float32), [101])
+    pts, sag = waviness(line, half_window=10.0)
+    assert len(pts) == 81 and np.allclose(sag, 0.0, atol=1e-4)  # the 10 mm at either end have no full chord
+    s = np.arange(0.0, 400.0, 0.25)
+    wave = StrandSet.from_counts(np.stack([3.0 * np.sin(2 * np.pi * s / 40.0), np.zeros_like(s), s], 1).astype(np.float32),
+                                 [len(s)])
+    _, sag = waviness(wave, half_window=10.0)
+    # a quarter-wavelength chord: the sagitta swings between 0 and the amplitude (arc length > z, so below it)
+    assert 1.0 < np.median(sag) < 3.0 and sag.max() <= 3.0 + 1e-3
+
+
+def test_hair_layer_depth_grows_with_the_waviness_of_the_cover() -> None:
+    from recon.head import HeadModel, LayerDepthConfig, hair_layer_depth
+
+    center, radius = np.array([0.0, 5.0, 0.0]), 95.0
+    head = HeadModel(center, np.full(3, radius), scalp_mesh(center, radius))
+    cfg = LayerDepthConfig()
+    flat = hair_layer_depth(_strands_on_head(center, radius, 0.0), head)
+    wavy = hair_layer_depth(_strands_on_head(center, radius, 1.0), head)
+    curly = hair_layer_depth(_strands_on_head(center, radius, 6.0), head)
+    assert flat < 4.0 and flat >= cfg.base  # straight hair lying on the head: a thin layer
+    assert flat < wavy < curly == cfg.max_depth
+    # strands hanging far outside the envelope (not lying on the head) do not count: straight-hair prior
+    assert hair_layer_depth(_strands_on_head(center, radius + 60.0, 6.0), head) == cfg.base
+    with pytest.raises(CoverError, match="max_depth"):
+        LayerDepthConfig(max_depth=0.0)
+    with pytest.raises(CoverError, match="base"):
+        LayerDepthConfig(base=20.0)
