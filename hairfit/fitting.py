@@ -61,6 +61,7 @@ from scipy.spatial import cKDTree
 
 from hairfit import _fit_kernels as kern
 from hairfit.errors import ParameterError
+from hairfit.grid import cell_index
 from hairfit.strands import StrandSet
 
 __all__ = ["Cluster", "FitConfig", "FitResult", "angles_to_matrix", "draw_potential_roots", "fit_direct", "fit_votes",
@@ -331,18 +332,9 @@ class _PointGrid:
     @classmethod
     def build(cls, strands: StrandSet, cell: float, *, max_cells: int = 4_000_000) -> _PointGrid:
         pts = strands.points.astype(np.float64)
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        extent = hi - lo + 2 * cell
-        cell = max(cell, float(np.prod(extent) / max_cells) ** (1 / 3) * 1.01)
-        origin = lo - cell
-        dims = np.floor((hi - origin) / cell).astype(np.int64) + 2
-        ijk = np.floor((pts - origin) / cell).astype(np.int64)
-        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-        order = np.argsort(key, kind="stable")
-        starts = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
-        np.cumsum(np.bincount(key, minlength=starts.size - 1), out=starts[1:])
-        return cls(np.ascontiguousarray(pts[order]), strands.strand_index[order].astype(np.int64), starts, origin,
-                   dims, float(cell))
+        idx = cell_index(pts, cell, max_cells=max_cells)
+        return cls(np.ascontiguousarray(pts[idx.order]), strands.strand_index[idx.order].astype(np.int64), idx.starts,
+                   idx.origin, idx.dims, idx.cell)
 
 
 def vote_index(x: np.ndarray, example: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -45,6 +45,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from hairfit.cloud import OrientedCloud
+from hairfit.grid import cell_index
 from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
 from recon.errors import CoverError
@@ -320,27 +321,17 @@ class _Grid:
 
     @classmethod
     def build(cls, pts: np.ndarray, ori: np.ndarray, conf: np.ndarray, cell: float) -> _Grid:
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        extent = hi - lo + 2 * cell
-        cell = max(cell, float(np.prod(extent) / _MAX_CELLS) ** (1 / 3) * 1.01)
-        origin = lo - cell
-        dims = np.floor((hi - origin) / cell).astype(np.int64) + 2
-        ijk = np.floor((pts - origin) / cell).astype(np.int64)
-        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-        order = np.argsort(key, kind="stable")
-        starts = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
-        np.cumsum(np.bincount(key, minlength=starts.size - 1), out=starts[1:])
-        rank = np.empty_like(order)
-        rank[order] = np.arange(order.size)
+        idx = cell_index(pts, cell, max_cells=_MAX_CELLS)
+        order = idx.order
         return cls(
             np.ascontiguousarray(pts[order]),
             np.ascontiguousarray(ori[order]),
             np.ascontiguousarray(conf[order]),
-            rank,
-            starts,
-            origin,
-            dims,
-            float(cell),
+            idx.rank(),
+            idx.starts,
+            idx.origin,
+            idx.dims,
+            idx.cell,
         )
 
 
