@@ -31,6 +31,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from hairfit.grid import cell_span
+
 #: Between exhaustive searches a cover sample looks for its closest example sample within ± this many.
 WINDOW = 6
 
@@ -536,26 +538,15 @@ def mean_shift(x, active, ukeys, ustart, seed_rows, vote_example, sigma, period,
 
 
 @nb.njit(cache=True, nogil=True)
-def _span(x: float, origin: float, cell: float, radius: float, dim: int) -> tuple[int, int]:
-    """Cells ``[lo, hi)`` along one axis that a ball of ``radius`` about ``x`` overlaps, ``0 <= lo <= hi <= dim``
-    (an empty range for a ball outside the grid, whatever ``x``)."""
-    f_lo = np.floor((x - radius - origin) / cell)
-    f_hi = np.floor((x + radius - origin) / cell) + 1.0
-    if not (f_lo < dim and f_hi > 0):  # also catches NaN
-        return 0, 0
-    return max(int(f_lo), 0), min(int(f_hi), dim)
-
-
-@nb.njit(cache=True, nogil=True)
 def _matched_count(curve, ne, g_pts, g_strand, starts, origin, dims, cell, radius, claimed):
     """C(T): samples of ``curve[:ne]`` with a cover sample of an unclaimed strand within ``radius``."""
     r2 = radius * radius
     cnt = 0
     for j in range(ne):
         px, py, pz = curve[j, 0], curve[j, 1], curve[j, 2]
-        x0, x1 = _span(px, origin[0], cell, radius, dims[0])
-        y0, y1 = _span(py, origin[1], cell, radius, dims[1])
-        z0, z1 = _span(pz, origin[2], cell, radius, dims[2])
+        x0, x1 = cell_span(px, origin[0], cell, radius, dims[0])
+        y0, y1 = cell_span(py, origin[1], cell, radius, dims[1])
+        z0, z1 = cell_span(pz, origin[2], cell, radius, dims[2])
         hit = False
         for ix in range(x0, x1):
             for iy in range(y0, y1):
@@ -716,9 +707,9 @@ def extract_clusters(x, vote_example, vote_strand, ukeys, ustart, active, modes,
         r2 = radius * radius
         for j in range(ne):
             px, py, pz = curve[j, 0], curve[j, 1], curve[j, 2]
-            x0, x1 = _span(px, origin[0], cell, radius, dims[0])
-            y0, y1 = _span(py, origin[1], cell, radius, dims[1])
-            z0, z1 = _span(pz, origin[2], cell, radius, dims[2])
+            x0, x1 = cell_span(px, origin[0], cell, radius, dims[0])
+            y0, y1 = cell_span(py, origin[1], cell, radius, dims[1])
+            z0, z1 = cell_span(pz, origin[2], cell, radius, dims[2])
             for ix in range(x0, x1):
                 for iy in range(y0, y1):
                     row = (ix * dims[1] + iy) * dims[2]

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from hairfit.errors import ParameterError
 
-__all__ = ["CellIndex", "cell_index"]
+__all__ = ["CellIndex", "cell_index", "cell_span"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,3 +56,14 @@ def cell_index(points: np.ndarray, cell: float, *, max_cells: int) -> CellIndex:
     starts = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
     np.cumsum(np.bincount(key, minlength=starts.size - 1), out=starts[1:])
     return CellIndex(order, starts, origin, dims, float(cell))
+
+
+@nb.njit(cache=True, nogil=True)
+def cell_span(x: float, origin: float, cell: float, radius: float, dim: int) -> tuple[int, int]:
+    """Cells ``[lo, hi)`` along one axis that a ball of ``radius`` about ``x`` overlaps, ``0 <= lo <= hi <= dim``
+    (an empty range for a ball outside the grid, whatever ``x``; the kernels' neighbour scans call it per axis)."""
+    f_lo = np.floor((x - radius - origin) / cell)
+    f_hi = np.floor((x + radius - origin) / cell) + 1.0
+    if not (f_lo < dim and f_hi > 0):  # also catches NaN
+        return 0, 0
+    return max(int(f_lo), 0), min(int(f_hi), dim)

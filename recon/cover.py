@@ -45,7 +45,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from hairfit.cloud import OrientedCloud
-from hairfit.grid import cell_index
+from hairfit.grid import cell_index, cell_span
 from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
 from recon.errors import CoverError
@@ -335,14 +335,6 @@ class _Grid:
         )
 
 
-@nb.njit(cache=True, nogil=True)
-def _span(x: float, origin: float, cell: float, radius: float, dim: int) -> tuple[int, int]:
-    """Cells ``[lo, hi)`` along one axis that a ball of ``radius`` about ``x`` overlaps (clipped to the grid)."""
-    lo = int(np.floor((x - radius - origin) / cell))
-    hi = int(np.floor((x + radius - origin) / cell)) + 1
-    return max(lo, 0), min(hi, dim)
-
-
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _advance_kernel(
     pts: np.ndarray,
@@ -375,9 +367,9 @@ def _advance_kernel(
         ok = True
         n = 0
         while n < n_steps:
-            x0, x1 = _span(px, origin[0], cell, radius, dims[0])
-            y0, y1 = _span(py, origin[1], cell, radius, dims[1])
-            z0, z1 = _span(pz, origin[2], cell, radius, dims[2])
+            x0, x1 = cell_span(px, origin[0], cell, radius, dims[0])
+            y0, y1 = cell_span(py, origin[1], cell, radius, dims[1])
+            z0, z1 = cell_span(pz, origin[2], cell, radius, dims[2])
             cnt = 0
             wsum = 0.0
             mx = my = mz = 0.0
@@ -452,9 +444,9 @@ def _cover_kernel(
     r2 = radius * radius
     for m in nb.prange(query.shape[0]):
         px, py, pz = query[m, 0], query[m, 1], query[m, 2]
-        x0, x1 = _span(px, origin[0], cell, radius, dims[0])
-        y0, y1 = _span(py, origin[1], cell, radius, dims[1])
-        z0, z1 = _span(pz, origin[2], cell, radius, dims[2])
+        x0, x1 = cell_span(px, origin[0], cell, radius, dims[0])
+        y0, y1 = cell_span(py, origin[1], cell, radius, dims[1])
+        z0, z1 = cell_span(pz, origin[2], cell, radius, dims[2])
         for ix in range(x0, x1):
             for iy in range(y0, y1):
                 row = (ix * dims[1] + iy) * dims[2]
