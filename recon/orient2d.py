@@ -66,7 +66,6 @@ import logging
 import math
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,6 +74,7 @@ import numba as nb
 import numpy as np
 
 from recon.errors import ReconError
+from recon.parallel import map_threads
 from recon.shoot import decode_orientation, encode_orientation
 
 __all__ = [
@@ -427,15 +427,8 @@ def orientation_maps(
     if workers < 1:
         raise OrientationError(f"workers must be >= 1, got {workers}")
     t0 = time.perf_counter()
-    # one view per thread: cv2's own worker threads would only oversubscribe the cores (measured 2x slower)
-    previous = cv2.getNumThreads()
-    if workers > 1:
-        cv2.setNumThreads(1)
-    try:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            out = list(pool.map(lambda im_m: orientation_map(im_m[0], mask=im_m[1], config=config), zip(imgs, ms, strict=True)))
-    finally:
-        cv2.setNumThreads(previous)
+    out = map_threads(lambda im_m: orientation_map(im_m[0], mask=im_m[1], config=config), zip(imgs, ms, strict=True),
+                      workers=workers)
     log.info("orientation maps of %d views in %.2f s (%d threads)", len(out), time.perf_counter() - t0, workers)
     return out
 

@@ -54,6 +54,7 @@ from recon.errors import ReconError
 from recon.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from recon.mvs import MVSConfig, StereoView, cloud_preview, compute_depth_maps, hair_cloud, read_depth_map, write_depth_map
 from recon.orient2d import OrientationMap, OrientConfig, load_orientation_map, orientation_map, save_orientation_map
+from recon.parallel import one_cv2_thread_per_worker
 from recon.segment import SegmentConfig, segment_hair
 from recon.shoot import decode_orientation
 
@@ -215,24 +216,27 @@ class _Run:
         self.progress(stage, min(float(fraction), 0.99), message)
 
     def map_views(self, stage: str, fn: Callable[[View], Any], *, span: tuple[float, float] = (0.0, 1.0)) -> list[Any]:
-        """``fn`` over every view on the thread pool (cv2 and numba release the GIL), progress per view
-        (the stage's fraction moves across ``span``: a stage that loads views first reports them as its start)."""
+        """``fn`` over every view on the thread pool (cv2 held to one thread per worker, :mod:`recon.parallel`),
+        progress per view (the stage's fraction moves across ``span``: a stage that loads views first reports
+        them as its start)."""
         views = self.dataset.views
         out: list[Any] = [None] * len(views)
         done = 0
-        pool = ThreadPoolExecutor(max_workers=min(self.config.threads, len(views)))
-        try:
-            futures = {pool.submit(fn, v): i for i, v in enumerate(views)}
-            for fut in futures:
-                out[futures[fut]] = fut.result()
-                done += 1
-                self.say(stage, span[0] + (span[1] - span[0]) * done / len(views), views[futures[fut]].name)
-        except BaseException:
-            # a failed view or a cancelled job (raised by the progress report): the views not started yet
-            # are dropped rather than computed for nothing; those running finish
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
-        pool.shutdown(wait=True)
+        workers = min(self.config.threads, len(views))
+        with one_cv2_thread_per_worker(workers):
+            pool = ThreadPoolExecutor(max_workers=workers)
+            try:
+                futures = {pool.submit(fn, v): i for i, v in enumerate(views)}
+                for fut in futures:
+                    out[futures[fut]] = fut.result()
+                    done += 1
+                    self.say(stage, span[0] + (span[1] - span[0]) * done / len(views), views[futures[fut]].name)
+            except BaseException:
+                # a failed view or a cancelled job (raised by the progress report): the views not started yet
+                # are dropped rather than computed for nothing; those running finish
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True)
         return out
 
 

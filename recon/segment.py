@@ -42,7 +42,6 @@ import logging
 import math
 import time
 from collections.abc import Iterable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 
 import cv2
@@ -50,6 +49,7 @@ import numpy as np
 
 from recon.errors import ReconError
 from recon.orient2d import bank_response, gabor_kernels
+from recon.parallel import map_threads
 
 __all__ = ["SegmentConfig", "SegmentCues", "SegmentationError", "hair_cues", "mask_iou", "segment_hair", "segment_hairs"]
 
@@ -353,14 +353,8 @@ def segment_hairs(
     if workers < 1:
         raise SegmentationError(f"workers must be >= 1, got {workers}")
     t0 = time.perf_counter()
-    previous = cv2.getNumThreads()
-    if workers > 1:
-        cv2.setNumThreads(1)
-    try:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            out = list(pool.map(lambda ip: segment_hair(ip[0], plate=ip[1], config=config), zip(imgs, pls, strict=True)))
-    finally:
-        cv2.setNumThreads(previous)
+    out = map_threads(lambda ip: segment_hair(ip[0], plate=ip[1], config=config), zip(imgs, pls, strict=True),
+                      workers=workers)
     log.info("segmented %d views in %.2f s (%d threads)", len(out), time.perf_counter() - t0, workers)
     return out
 
