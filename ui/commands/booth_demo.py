@@ -117,7 +117,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = mock_config(subject, out / "store")
     daemon = build_daemon(cfg, faults=args.fault, pipeline_worker=True)
     hair_dir: Path | None = None
-    code = 0
     try:
         daemon.start()
         for rec in daemon.devices.health(refresh=False):
@@ -154,4 +153,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"pipeline stages: {times}")
     print(f"whole job {time.perf_counter() - t_start:.0f} s; evaluation against the truth in {hair_dir / 'evaluation.json'}")
     print(hair_dir)
-    return code
+    return 0
