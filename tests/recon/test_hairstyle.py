@@ -7,12 +7,14 @@ import pytest
 from scipy.spatial import cKDTree
 
 from hairfit.cloud import OrientedCloud
+from hairfit.curl import curl_databases, estimate_curl
 from hairfit.examples import DatabaseParams, load_or_simulate
 from hairfit.metrics import evaluate
 from hairfit.synthesis import SynthesisConfig
 from hwmocks.studio.cloud_sampler import sample_cloud
 from hwmocks.studio.head import default_head
 from hwmocks.studio.styles import generate_style
+from recon.cover import grow_cover_strands
 from recon.hairstyle import FitPipelineError, HairstyleConfig, adapt_cover_config, reconstruct_hairstyle
 
 
@@ -116,3 +118,30 @@ def test_thinning_options_are_validated() -> None:
         HairstyleConfig(min_voxel=3.0, max_voxel=2.0)
     with pytest.raises(FitPipelineError, match="max_cover_strands"):
         HairstyleConfig(max_cover_strands=0)
+
+
+@pytest.mark.slow
+def test_ringlets_bring_helical_databases_into_the_selection(tmp_path) -> None:
+    """With the default grid, cover strands that curl beyond it add helical databases, and selection
+    prefers them."""
+    head = default_head()
+    truth = generate_style("curly", n_strands=1500, seed=2)
+    cloud = sample_cloud(truth, head, n_points=20_000, outliers=0.0, rng=2).cloud
+    cfg = HairstyleConfig(n_phi=2, n_lengths=3, max_databases=2, cache_dir=str(tmp_path),
+                          synthesis=SynthesisConfig(n_strands=1000))
+    res = reconstruct_hairstyle(cloud, config=cfg)
+    curl = res.report["cover_curl"]
+    assert curl["curvature_per_mm"] > cfg.curl.threshold and curl["handedness"] > 0.65
+    assert len(curl["databases"]) == 4
+    names = [d["name"] for d in res.report["databases"]]
+    assert len(names) == 18 + 4 and set(curl["databases"]) <= set(names)
+    best = res.report["databases"][0]
+    assert best["kept"] and best["name"] in curl["databases"]
+
+
+def test_straight_hair_adds_no_helical_database(subject) -> None:
+    _, sample, _ = subject
+    grown = grow_cover_strands(sample.cloud, config=adapt_cover_config(sample.cloud, HairstyleConfig().cover))
+    est = estimate_curl(grown.strands)
+    assert est.curvature < HairstyleConfig().curl.threshold / 2
+    assert curl_databases(est, DatabaseParams()) == []
