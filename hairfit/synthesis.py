@@ -126,8 +126,8 @@ class SynthesisConfig:
 class Wisp:
     """A wisp: ``centre (n, 3)`` along the whole example, ``width (n,)`` mm, ``matched (n,)`` bool, how many
     cover strands its ribbons hold, and ``members (M, n, 3)`` float32: each of those cover strands'
-    offset from the centre (mm) at every sample — measured where the strand lies along the example,
-    interpolated between, held at its end values beyond."""
+    offset from the centre (mm) at every sample — the strand itself, resampled to one point per example
+    index over the segment it covers, held at its end values beyond."""
 
     centre: np.ndarray
     width: np.ndarray
@@ -293,7 +293,7 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         spread = offset[on] - centre_off[r, idx[on]]
         width[r] = 2.0 * np.sqrt(np.mean(np.sum(spread**2, axis=1)))
     width = np.clip(width, cfg.min_width, cfg.max_width)
-    member_dev = _member_deviation(sid, idx, offset - centre_off[rib_of_point, idx], k, n)
+    member_dev = _member_deviation(sub, idx, example[None] + centre_off[rib_of_strand], seg_lo, seg_hi)
     wisps = []
     for subset in _subsets(r_lo, r_hi):
         centre = np.empty((n, 3))
@@ -342,26 +342,39 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
     return wisps
 
 
-def _member_deviation(sid: np.ndarray, idx: np.ndarray, dev: np.ndarray, k: int, n: int) -> np.ndarray:
-    """``(k, n, 3)``: per strand, the mean of ``dev`` over its samples matched to each example index,
-    linearly interpolated between matched indices and held constant beyond the first / last one."""
-    sums = np.zeros((k, n, 3))
-    cnts = np.zeros((k, n))
-    np.add.at(sums, (sid, idx), dev)
-    np.add.at(cnts, (sid, idx), 1.0)
-    known = cnts > 0
-    mean = sums / np.maximum(cnts, 1.0)[..., None]
-    pos = np.broadcast_to(np.arange(n), (k, n))
-    prev = np.maximum.accumulate(np.where(known, pos, -1), axis=1)
-    nxt = np.minimum.accumulate(np.where(known, pos, n)[:, ::-1], axis=1)[:, ::-1]
-    first = known.argmax(axis=1)[:, None]
-    last = (n - 1 - known[:, ::-1].argmax(axis=1))[:, None]
-    prev = np.where(prev < 0, first, prev)
-    nxt = np.where(nxt >= n, last, nxt)
-    gap = nxt - prev
-    w = np.where(gap > 0, (pos - prev) / np.maximum(gap, 1), 0.0)
-    rows = np.arange(k)[:, None]
-    return mean[rows, prev] * (1.0 - w[..., None]) + mean[rows, nxt] * w[..., None]
+def _member_deviation(strands: StrandSet, idx: np.ndarray, centres: np.ndarray, lo: np.ndarray,
+                      hi: np.ndarray) -> np.ndarray:
+    """``(k, n, 3)``: each strand's offset from its ribbon centre ``centres (k, n, 3)`` at every example index.
+
+    Strand ``i`` (its samples matched to example indices ``idx``) spans the example segment
+    ``[lo[i], hi[i]]``: it is oriented along the example (reversed if its samples run against the
+    indices) and resampled evenly in its own arc length to one point per index of the segment, so the
+    strand's own shape (curls and waves included, however the example bends) is kept; averaging the
+    samples matched to each index instead folds a strand that is curlier than its example (a ringlet
+    matched to a smooth example puts samples of different turns on one index). Beyond the segment the
+    offset is held at its end values.
+    """
+    k, n = centres.shape[:2]
+    counts = strands.counts
+    sid = strands.strand_index
+    pos = np.arange(strands.n_points) - strands.offsets[sid]
+    # orientation: the sign of the covariance of sample order and matched index, per strand
+    mean_pos = np.bincount(sid, weights=pos, minlength=k) / counts
+    mean_idx = np.bincount(sid, weights=idx, minlength=k) / counts
+    cov = np.bincount(sid, weights=(pos - mean_pos[sid]) * (idx - mean_idx[sid]), minlength=k)
+    flip = cov < 0
+    order = np.where(flip[sid], strands.offsets[sid] + counts[sid] - 1 - pos, np.arange(strands.n_points))
+    oriented = StrandSet(strands.points[order], strands.offsets)
+    lo = np.minimum(lo, n - 2)
+    hi = np.maximum(hi, lo + 1)  # at least two points per strand
+    span = hi - lo + 1
+    q = oriented.resample_counts(span).points.astype(np.float64)
+    rows = np.repeat(np.arange(k), span)
+    cols = np.repeat(lo, span) + (np.arange(int(span.sum())) - np.repeat(np.cumsum(span) - span, span))
+    dev = np.zeros((k, n, 3))
+    dev[rows, cols] = q - centres[rows, cols]
+    held = np.clip(np.arange(n)[None, :], lo[:, None], hi[:, None])
+    return dev[np.arange(k)[:, None], held]
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
