@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numba as nb
 import numpy as np
@@ -50,7 +50,8 @@ from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
 from recon.errors import CoverError
 
-__all__ = ["CoverConfig", "CoverResult", "coverage", "grow_cover_strands", "orient_strands", "thin_cloud", "voxel_downsample"]
+__all__ = ["CoverConfig", "CoverResult", "coverage", "grow_cover_passes", "grow_cover_strands", "orient_strands", "thin_cloud",
+           "voxel_downsample"]
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +152,7 @@ def grow_cover_strands(
     config: CoverConfig | None = None,
     head_center: np.ndarray | None = None,
     scalp: TriangleMesh | None = None,
+    covered: np.ndarray | None = None,
 ) -> CoverResult:
     """Grow cover strands through ``cloud`` (see the module docstring for the method).
 
@@ -159,6 +161,8 @@ def grow_cover_strands(
         config: growth parameters.
         head_center: ``(3,)`` mm, orients the output strands (default: the origin).
         scalp: if given, strands are oriented by distance to this surface instead of to ``head_center``.
+        covered: ``(N,)`` bool, points already covered by an earlier pass: they never seed (they still
+            guide the growth) and count as covered in the result.
     """
     cfg = config or CoverConfig()
     t0 = time.perf_counter()
@@ -177,7 +181,12 @@ def grow_cover_strands(
         order = shuffle
     order = order[conf[order] > 0]  # zero-confidence points never seed
 
-    covered = np.zeros(n, dtype=bool)
+    if covered is None:
+        covered = np.zeros(n, dtype=bool)
+    else:
+        covered = np.asarray(covered, dtype=bool).copy()
+        if covered.shape != (n,):
+            raise CoverError(f"covered mask has shape {covered.shape}, the cloud has {n} points")
     tried = np.zeros(n, dtype=bool)
     kept: list[StrandSet] = []
     batch = cfg.batch_size
@@ -232,6 +241,81 @@ def grow_cover_strands(
         seconds,
     )
     return CoverResult(result, covered, tried_total, rounds, seconds, stats)
+
+
+def grow_cover_passes(
+    cloud: OrientedCloud,
+    *,
+    config: CoverConfig | None = None,
+    scales: tuple[float, ...] = (1.0,),
+    max_radius: float = 8.0,
+    seed_agreement_deg: float = 25.0,
+    head_center: np.ndarray | None = None,
+    scalp: TriangleMesh | None = None,
+) -> CoverResult:
+    """Cover strands grown coarse-after-fine: a pass per scale of ``config.radius`` (and ``cover_radius``),
+    each seeded only from the points the earlier passes left uncovered.
+
+    A cloud's density varies: a multi-view cloud samples a ponytail's tail, or hair seen by few cameras,
+    several times more sparsely than the crown (measured on the synthetic ponytail at 50k points: 5.6 mm
+    to the 6th neighbour in the tail against 1.4 mm elsewhere), and a neighbourhood sized for the dense
+    part finds too few points there to grow anything. Later passes widen the neighbourhood (at most
+    ``max_radius`` mm) only where the earlier ones found no hair; the dense part keeps its fine strands.
+    A wide neighbourhood also reaches from a scattered outlier to the hair beside it, so in the later
+    passes a point seeds only if its own orientation agrees with its neighbours' (median angle to its
+    8 nearest within the radius at most ``seed_agreement_deg``): hair does, an outlier's random
+    orientation does not (measured, long_straight at 50 % outliers: F1@3mm/30deg 0.810 with one pass,
+    0.800 with the later passes seeded anywhere).
+    """
+    cfg = config or CoverConfig()
+    if not scales or any(not (np.isfinite(f) and f > 0) for f in scales):
+        raise CoverError(f"cover scales must be positive numbers, got {scales!r}")
+    covered: np.ndarray | None = None
+    parts: list[StrandSet] = []
+    seeds = rounds = 0
+    seconds = 0.0
+    stats: dict[str, float] = {}
+    for i, f in enumerate(scales):
+        radius = min(cfg.radius * f, max(max_radius, cfg.radius))
+        pass_cfg = cfg if i == 0 else replace(cfg, radius=radius, cover_radius=cfg.cover_radius * radius / cfg.radius)
+        if covered is None:
+            res = grow_cover_strands(cloud, config=pass_cfg, head_center=head_center, scalp=scalp)
+            covered = res.covered
+        else:
+            blocked = covered | ~_agrees_with_neighbours(cloud, ~covered, pass_cfg.radius, seed_agreement_deg)
+            res = grow_cover_strands(cloud, config=pass_cfg, head_center=head_center, scalp=scalp, covered=blocked)
+            covered = covered | coverage(cloud.points, res.strands, radius=pass_cfg.cover_radius, workers=cfg.workers)
+        parts.append(res.strands)
+        seeds, rounds, seconds = seeds + res.seeds_tried, rounds + res.rounds, seconds + res.seconds
+        for k, v in res.stats.items():
+            stats[k] = stats.get(k, 0.0) + v
+        stats[f"pass{i}_strands"] = float(res.strands.n_strands)
+        stats[f"pass{i}_radius_mm"] = float(pass_cfg.radius)
+    assert covered is not None
+    return CoverResult(StrandSet.concatenate(parts), covered, seeds, rounds, seconds, stats)
+
+
+def _agrees_with_neighbours(cloud: OrientedCloud, candidates: np.ndarray, radius: float, max_angle_deg: float,
+                            k: int = 8) -> np.ndarray:
+    """``(N,)`` bool: the ``candidates`` whose orientation is within ``max_angle_deg`` (median over their
+    ``k`` nearest neighbours within ``radius``, sign-free) of their neighbours'; False elsewhere and for
+    points with no neighbour."""
+    out = np.zeros(len(cloud), dtype=bool)
+    idx = np.flatnonzero(candidates)
+    if idx.size == 0 or len(cloud) < 2:
+        return out
+    pts = cloud.points.astype(np.float64)
+    ori = cloud.orientations.astype(np.float64)
+    kk = min(k + 1, len(cloud))
+    dist, nb = cKDTree(pts).query(pts[idx], k=kk, distance_upper_bound=radius, workers=-1)
+    dist, nb = dist[:, 1:], nb[:, 1:]  # the point itself first
+    have = np.isfinite(dist)
+    cos = np.abs(np.einsum("ijk,ik->ij", ori[np.where(have, nb, 0)], ori[idx]))
+    cos = np.where(have, cos, np.nan)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(np.where(have.any(axis=1)[:, None], cos, 0.0), axis=1)
+    out[idx] = have.any(axis=1) & (med >= np.cos(np.radians(max_angle_deg)))
+    return out
 
 
 def _grow_batch(grid: _Grid, seeds: np.ndarray, cfg: CoverConfig) -> StrandSet:

@@ -30,7 +30,7 @@ from hairfit.selection import DatabaseScore, select_databases
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
 from hairfit.synthesis import SynthesisConfig, Wisp, synthesize
-from recon.cover import CoverConfig, grow_cover_strands, thin_cloud
+from recon.cover import CoverConfig, grow_cover_passes, thin_cloud
 from recon.errors import ReconError
 from recon.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, head_from_mesh, inset_head
 
@@ -58,6 +58,10 @@ class HairstyleConfig:
         scalp_spacing: spacing of the scalp samples used for roots, mm.
         adapt_cover: widen the cover-growing neighbourhood to the cloud's sampling density
             (:func:`adapt_cover_config`); off, ``cover`` is used as given.
+        cover_scales: the cover strands are grown in passes with the neighbourhood radius scaled by each
+            factor in turn (at most ``max_cover_radius`` mm), every pass seeded only where the earlier ones
+            left the cloud uncovered (:func:`recon.cover.grow_cover_passes`): sparse parts of a cloud (a
+            ponytail's tail) get strands too. ``(1.0,)``: one pass.
         max_cloud_points: clouds with more points are voxel-downsampled to at most this many before the
             head fit and cover growing (:func:`recon.cover.thin_cloud`; multi-view stereo gives 0.5-1 M
             points, the cover strands need far fewer, and the growth and fitting costs grow with them).
@@ -89,6 +93,8 @@ class HairstyleConfig:
     selection_sample: int = 300
     scalp_spacing: float = 1.5
     adapt_cover: bool = True
+    cover_scales: tuple[float, ...] = (1.0, 2.0, 3.0)
+    max_cover_radius: float = 8.0
     max_cloud_points: int = 150_000
     min_voxel: float = 1.0
     max_voxel: float = 2.0
@@ -199,8 +205,9 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     say("cover", 0.0)
     if cover is None:
-        cover_cfg = adapt_cover_config(work, cfg.cover) if cfg.adapt_cover else cfg.cover
-        grown = grow_cover_strands(work, config=cover_cfg, head_center=centre, scalp=head.scalp)
+        cover_cfg = adapt_cover_config(work, cfg.cover, max_radius=cfg.max_cover_radius) if cfg.adapt_cover else cfg.cover
+        grown = grow_cover_passes(work, config=cover_cfg, scales=cfg.cover_scales, max_radius=cfg.max_cover_radius,
+                                  head_center=centre, scalp=head.scalp)
         cover = grown.strands
         cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius,
                        "cloud_points": len(work), "voxel_mm": voxel}

@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 from hairfit.cloud import OrientedCloud
 from hairfit.metrics import evaluate
 from hairfit.strands import StrandSet
-from recon.cover import CoverConfig, coverage, grow_cover_strands, orient_strands
+from recon.cover import CoverConfig, coverage, grow_cover_passes, grow_cover_strands, orient_strands
 from recon.errors import CoverError, ReconError
 from recon.head import scalp_mesh
 
@@ -242,3 +242,39 @@ def test_thin_cloud_meets_the_budget_or_stops_at_the_largest_voxel() -> None:
     assert evaluate(res.strands, truth)["precision@2mm/20deg"] > 0.9
     with pytest.raises(CoverError, match="min_voxel"):
         thin_cloud(cloud, max_points=10, min_voxel=2.0, max_voxel=1.0)
+
+
+def test_coarse_passes_cover_a_sparse_part_the_fine_pass_cannot() -> None:
+    """A dense sheet and a sparse sheet of parallel points: the first pass grows only in the dense one;
+    the wider second pass, seeded from what is left uncovered, grows in the sparse one too."""
+    rng = np.random.default_rng(3)
+    dense = np.stack([rng.uniform(0, 60, 6000), rng.uniform(0, 100, 6000), np.zeros(6000)], axis=1)
+    sparse = np.stack([rng.uniform(100, 160, 400), rng.uniform(0, 100, 400), np.zeros(400)], axis=1)
+    pts = np.concatenate([dense, sparse]) + rng.normal(scale=0.1, size=(6400, 3))
+    ori = np.tile([0.0, 1.0, 0.0], (6400, 1))
+    cloud = OrientedCloud(pts, ori)
+    cfg = CoverConfig(radius=2.0, cover_radius=1.5, min_length=20.0)
+    one = grow_cover_passes(cloud, config=cfg, scales=(1.0,))
+    two = grow_cover_passes(cloud, config=cfg, scales=(1.0, 3.0))
+    in_sparse = lambda s: (s.points[:, 0] > 90).mean()  # noqa: E731
+    assert in_sparse(one.strands) == 0.0 and one.covered[6000:].mean() < 0.05
+    assert in_sparse(two.strands) > 0.02 and two.covered[6000:].mean() > 0.5
+    # the dense sheet keeps the fine pass's strands, the second pass adds no strand there
+    fine = two.strands.select(np.arange(one.strands.n_strands))
+    np.testing.assert_array_equal(fine.points, one.strands.points)
+    extra = two.strands.select(np.arange(one.strands.n_strands, two.strands.n_strands))
+    assert (extra.points[:, 0] > 90).mean() > 0.9
+    assert two.stats["pass1_radius_mm"] == 6.0 and two.covered[:6000].mean() >= one.covered[:6000].mean()
+
+
+def test_covered_points_never_seed_and_bad_passes_are_refused() -> None:
+    pts = np.stack([np.zeros(200), np.linspace(0, 100, 200), np.zeros(200)], axis=1)
+    cloud = OrientedCloud(pts, np.tile([0.0, 1.0, 0.0], (200, 1)))
+    res = grow_cover_strands(cloud, covered=np.ones(200, dtype=bool))
+    assert res.strands.n_strands == 0 and res.covered.all()
+    with pytest.raises(CoverError, match="covered mask"):
+        grow_cover_strands(cloud, covered=np.ones(5, dtype=bool))
+    with pytest.raises(CoverError, match="scales"):
+        grow_cover_passes(cloud, scales=())
+    with pytest.raises(CoverError, match="scales"):
+        grow_cover_passes(cloud, scales=(1.0, -2.0))
