@@ -1,6 +1,8 @@
 """Benchmark: every synthetic style at outlier fractions 0, 0.3 and 0.5 through grow → fit → eval, voting
 against the direct-fitting baseline (Fig. 11), F1 at (2 mm, 20°) / (3 mm, 30°) / (4 mm, 40°) side by side,
-the share of output roots within 5 mm of the true head surface, and the time of each stage.
+the share of output roots within 5 mm of the true head surface, the strand-length plausibility (``lenEMD``:
+earth mover's distance between the output's and the truth's strand-length distributions, mm; Fig. 11's
+point: direct fitting leaves strands of implausible length), and the time of each stage.
 
 Targets (issue 5): F1@3mm/30° ≥ 0.75 on clean input for straight and wavy styles, falling by ≤ 0.05 from
 0 to 50 % outliers; voting above the baseline everywhere. The figures are printed, never asserted.
@@ -44,12 +46,14 @@ def _row(style: str, frac: float | str, method: str, cloud: OrientedCloud, truth
     m = evaluate(res.strands, truth, scalp=scalp)
     t = res.report["timings_s"]
     frac_s = f"{frac:>8.1f}" if isinstance(frac, float) else f"{frac:>8}"
+    kept = ",".join(d["name"] for d in res.report["databases"] if d["kept"])
     print(f"{style:<15} {frac_s} {method:>9} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
-          + f" {m['roots_on_scalp@5mm']:>7.1%} {secs:>7.1f}  depth {res.report['head']['hair_depth_mm']:.1f}  "
+          + f" {m['roots_on_scalp@5mm']:>7.1%} {m['length_emd_mm']:>7.1f} {secs:>7.1f}"
+          + f"  depth {res.report['head']['hair_depth_mm']:.1f}  "
           + " ".join(f"{k[:-2]} {t.get(k, 0.0):.1f}" for k in STAGES)
           + f" (fit: icp {t.get('fit_icp_s', 0.0):.1f} clustering {t.get('fit_clustering_s', 0.0):.1f})"
           + f"  ({res.report['cover_strands']} cover, {res.report['cover_pieces']} pieces, {res.report['examples']} examples, "
-          f"{res.report['clusters']} clusters)", flush=True)
+          f"{res.report['clusters']} clusters; databases {kept})", flush=True)
     return res.cover
 
 
@@ -79,7 +83,7 @@ def main() -> None:
     if args.compare_pruning:
         methods.append(("unpruned", replace(methods[0][1], method="voting", fit=replace(base.fit, early_exit=()))))
     print(f"{'style':<15} {'outliers':>8} {'method':>9} " + " ".join(f"{k:>12}" for k in KEYS)
-          + f" {'roots5mm':>7} {'seconds':>7}  stages (s)")
+          + f" {'roots5mm':>7} {'lenEMD':>7} {'seconds':>7}  stages (s)")
     if args.cloud:
         if not args.truth:
             ap.error("--cloud needs --truth")
