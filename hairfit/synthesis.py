@@ -81,6 +81,11 @@ class SynthesisConfig:
         tail_spread: ... or where it moves this much farther from the vertical head axis than that sample.
         tail_gap: ... or where it gets farther than this from every cover sample (past the end of the
             captured hair; the hidden layers under the captured surface lie within about this depth).
+        tail_angle: ... and a cover sample within ``tail_gap`` counts only if it runs along the tail within this
+            angle (degrees, sign-free; >= 90 disables the test): over short hair lying crosswise, or a
+            layer combed another way, an example's tail is not the hair there. 40 degrees (measured, 50k
+            points, voting, F1@3mm/30deg: short_straight 0.862 -> 0.892, wavy 0.715 -> 0.741,
+            long_straight 0.819 -> 0.823; strands get shorter: wavy's mean length 248 -> 230 mm, truth 314).
         root_gap: the part before the first matched sample starts where, going back toward the scalp, it
             first gets farther than this from every cover sample (``inf``: at its sample nearest the scalp).
         clearance: strands are kept at least this far outside the head boundary.
@@ -105,6 +110,7 @@ class SynthesisConfig:
     tail_rise: float = 5.0
     tail_spread: float = 40.0
     tail_gap: float = 15.0
+    tail_angle: float = 40.0
     root_gap: float = np.inf
     clearance: float = 0.5
     follow_members: bool = True
@@ -116,6 +122,8 @@ class SynthesisConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ParameterError(f"synthesis parameter {name} must be a positive number, got {v}")
+        if not 0.0 < self.tail_angle <= 180.0:
+            raise ParameterError(f"synthesis parameter tail_angle must be in (0, 180] degrees, got {self.tail_angle}")
         if not (np.isfinite(self.alpha) and self.alpha >= 0):
             raise ParameterError(f"synthesis parameter alpha must be >= 0, got {self.alpha}")
         if int(self.n_strands) < 1:
@@ -240,7 +248,7 @@ def _subsets(starts: np.ndarray, ends: np.ndarray) -> list[list[int]]:
 
 def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, members: np.ndarray,
                 cfg: SynthesisConfig, *, scalp_tree: cKDTree | None = None,
-                cover_tree: cKDTree | None = None) -> list[Wisp]:
+                cover_tree: cKDTree | None = None, cover_tangents: np.ndarray | None = None) -> list[Wisp]:
     """The wisps of one cluster. ``example`` is the transformed example ``(n, 3)`` at ``cfg.spacing``.
 
     With ``scalp_tree`` (a KD-tree of scalp samples) each wisp starts at its sample nearest the scalp
@@ -330,9 +338,18 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(centre[last, 0], centre[last, 2])
         away = (tail[:, 1] > centre[last, 1] + cfg.tail_rise) | (spread > cfg.tail_spread)
         if cover_tree is not None and len(tail):
-            # ... or where it leaves the captured hair: no cover sample within tail_gap
-            d_cov, _ = cover_tree.query(tail, distance_upper_bound=cfg.tail_gap)
-            away |= ~np.isfinite(d_cov)
+            # ... or where it leaves the captured hair: no cover sample within tail_gap (with
+            # cover_tangents: none that also runs along the tail within tail_angle)
+            if cover_tangents is None or cfg.tail_angle >= 90.0:
+                d_cov, _ = cover_tree.query(tail, distance_upper_bound=cfg.tail_gap)
+                away |= ~np.isfinite(d_cov)
+            else:
+                d_cov, near = cover_tree.query(tail, k=8, distance_upper_bound=cfg.tail_gap)
+                found = np.isfinite(d_cov)
+                t_tail = np.gradient(centre, axis=0)[last + 1 :]
+                t_tail /= np.maximum(np.linalg.norm(t_tail, axis=1, keepdims=True), 1e-12)
+                cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], t_tail))
+                away |= ~(found & (cos >= np.cos(np.radians(cfg.tail_angle)))).any(axis=1)
         rising = np.flatnonzero(away)
         stop = last + 1 + int(rising[0]) if rising.size else n
         sl = slice(start, max(stop, start + 2))
@@ -502,9 +519,11 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     ex = examples.resample(spacing=cfg.spacing)
     scalp_tree = cKDTree(np.asarray(scalp_points, dtype=np.float64))
     cover_tree = cKDTree(cover.points.astype(np.float64)) if np.isfinite(cfg.tail_gap) else None
+    cover_tangents = cover.tangents().astype(np.float64) if cover_tree is not None and cfg.tail_angle < 90.0 else None
     wisps: list[Wisp] = []
     for ci, cl in enumerate(clusters):
         curve = ex.strand(cl.example).astype(np.float64) @ cl.rotation.T + cl.translation
-        wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree))
+        wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree,
+                                  cover_tangents=cover_tangents))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
     return synthesize_strands(wisps, scalp_points, boundary=boundary, cfg=cfg), wisps

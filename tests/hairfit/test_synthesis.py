@@ -143,3 +143,33 @@ def test_side_by_side_strands_keep_their_own_wisps() -> None:
     np.testing.assert_allclose(xs, [0.0, 2.5], atol=0.05)
     merged = build_wisps(0, example, cover, members, SynthesisConfig(ribbon_gap=4.0))
     assert len(merged) == 1 and abs(float(np.median(merged[0].centre[merged[0].matched, 0])) - 1.25) < 0.05
+
+
+def test_a_tail_stops_where_the_hair_around_it_runs_across_it() -> None:
+    """A wisp's unmatched tail follows its example through captured hair only while some cover strand
+    near it runs along it (``tail_angle``): across short hair lying crosswise it stops; beside hair
+    running the same way it goes on."""
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import build_wisps
+
+    example = np.stack([np.zeros(60), -2.0 * np.arange(60), np.zeros(60)], axis=1)  # hanging down to y = -118
+    own = np.stack([np.zeros(41), -np.arange(10.0, 51.0), np.zeros(41)], axis=1)
+    x = np.arange(-20.0, 21.0)
+    across = [np.stack([x, np.full_like(x, y), np.zeros_like(x)], axis=1) for y in np.arange(-54.0, -120.0, -3.0)]
+    y = -np.arange(54.0, 119.0)
+    along = [np.stack([np.full_like(y, 3.0), y, np.zeros_like(y)], axis=1)]
+
+    def tail_end(others: list[np.ndarray], angle: float) -> float:
+        cover = StrandSet.from_list([own, *others])
+        pts = cover.points.astype(np.float64)
+        cfg = SynthesisConfig(tail_angle=angle)
+        wisps = build_wisps(0, example, cover, np.array([0]), cfg, cover_tree=cKDTree(pts),
+                            cover_tangents=cover.tangents().astype(np.float64))
+        assert len(wisps) == 1
+        return float(wisps[0].centre[-1, 1])
+
+    assert tail_end(across, 90.0) < -115.0  # the gap test alone: hair is near all the way
+    assert -60.0 < tail_end(across, 40.0) < -50.0  # ... but it runs across: stop after the matched part
+    assert tail_end(along, 40.0) < -115.0
+    with pytest.raises(ParameterError, match="tail_angle"):
+        SynthesisConfig(tail_angle=0.0)
