@@ -65,6 +65,11 @@ def test_grow_json_and_options(tmp_path: Path, cloud_file: Path, capsys: pytest.
     assert info["coverage"] > 0.5  # the hair is 75 % of the cloud
     assert np.linalg.norm(info["head"]["center_mm"]) < 5.0
     assert (read_strands(out).lengths() >= 20.0).all()
+    assert info["scales"] == [1.0, 2.0, 3.0] and sum(info["pass_strands"]) == info["strands"]
+    one = tmp_path / "one.hair"
+    assert main(["grow", str(cloud_file), "--out", str(one), "--step", "2", "--min-length", "20", "--scales", "1", "--json"]) == 0
+    single = json.loads(capsys.readouterr().out)
+    assert single["pass_strands"] == [single["strands"]] and single["strands"] <= info["strands"]
 
 
 def test_grow_with_given_scalp_or_center(tmp_path: Path, cloud_file: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -85,5 +90,7 @@ def test_bad_input_is_one_line(tmp_path: Path, cloud_file: Path, capsys: pytest.
     assert "missing.ply" in _one_line_error(capsys)
     assert main(["grow", str(cloud_file), "--out", str(tmp_path / "o.hair"), "--step", "0"]) == 2
     assert "step" in _one_line_error(capsys)
+    assert main(["grow", str(cloud_file), "--out", str(tmp_path / "o.hair"), "--scales", "1", "-2"]) == 2
+    assert "scales" in _one_line_error(capsys)
     assert main(["grow", str(cloud_file), "--out", str(tmp_path / "o.xyz")]) == 2
     assert ".xyz" in _one_line_error(capsys)

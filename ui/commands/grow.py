@@ -18,7 +18,8 @@ import numpy as np
 from hairfit.cloud import read_cloud
 from hairfit.formats import format_of, write_strands
 from hairfit.mesh import read_mesh, write_mesh
-from recon.cover import CoverConfig, grow_cover_strands
+from recon.cover import CoverConfig, grow_cover_passes
+from recon.hairstyle import HairstyleConfig
 from recon.head import HeadModel, fit_head, head_from_mesh
 
 
@@ -63,6 +64,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=d.min_neighbours,
         help=f"stop with fewer neighbours within the radius (default {d.min_neighbours})",
+    )
+    p.add_argument(
+        "--scales",
+        type=float,
+        nargs="+",
+        default=list(HairstyleConfig().cover_scales),
+        metavar="F",
+        help="grow in passes with the radius scaled by each factor, each pass seeded only where the earlier "
+        "ones left points uncovered (sparse parts of the cloud); '1' for one pass (default: "
+        + " ".join(f"{f:g}" for f in HairstyleConfig().cover_scales) + ")",
     )
     p.add_argument("--seed-order", choices=("confidence", "random"), default=d.seed_order, help="seed order")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (default 0)")
@@ -109,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
         write_mesh(args.scalp_out, head.scalp)
 
     center = np.asarray(args.center, dtype=np.float64) if head is None else head.center
-    result = grow_cover_strands(cloud, config=cfg, head_center=center, scalp=None if head is None else head.scalp)
+    result = grow_cover_passes(cloud, config=cfg, scales=tuple(args.scales), max_radius=HairstyleConfig().max_cover_radius,
+                               head_center=center, scalp=None if head is None else head.scalp)
     t0 = time.perf_counter()
     write_strands(args.out, result.strands)
     t_write = time.perf_counter() - t0
@@ -119,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
         "output": str(args.out), "strands": result.strands.n_strands, "points": result.strands.n_points,
         "length_median_mm": float(np.median(lengths)) if lengths.size else 0.0,
         "cloud_points": len(cloud), "coverage": result.coverage, "cover_radius_mm": cfg.cover_radius,
-        "seeds_tried": result.seeds_tried, "rounds": result.rounds,
+        "seeds_tried": result.seeds_tried, "rounds": result.rounds, "scales": list(args.scales),
+        "pass_strands": [int(v) for k, v in sorted(result.stats.items()) if k.endswith("_strands")],
         "seconds": {"read": t_read, "head": t_head, "grow": result.seconds, "write": t_write},
     }  # fmt: skip
     if head is not None:
