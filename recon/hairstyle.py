@@ -118,6 +118,8 @@ class HairstyleConfig:
                 raise FitPipelineError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not (np.isfinite(self.hair_depth) and self.hair_depth >= 0):
             raise FitPipelineError(f"hair_depth must be a non-negative number of mm, got {self.hair_depth}")
+        if not self.cover_scales or any(not (np.isfinite(f) and f > 0) for f in self.cover_scales):
+            raise FitPipelineError(f"cover_scales must be positive numbers, got {self.cover_scales!r}")
         if not self.max_cover_length > 0:
             raise FitPipelineError(f"max_cover_length must be a positive number of mm, got {self.max_cover_length}")
         if not (np.isfinite(self.max_voxel) and 0 < self.min_voxel <= self.max_voxel):
@@ -209,7 +211,10 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         grown = grow_cover_passes(work, config=cover_cfg, scales=cfg.cover_scales, max_radius=cfg.max_cover_radius,
                                   head_center=centre, scalp=head.scalp)
         cover = grown.strands
+        passes = [{"radius_mm": grown.stats[f"pass{i}_radius_mm"], "strands": int(grown.stats[f"pass{i}_strands"])}
+                  for i in range(len(cfg.cover_scales))]
         cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius,
+                       "passes": passes,
                        "cloud_points": len(work), "voxel_mm": voxel}
         keep = _cover_budget(cover.lengths(), cfg.max_cover_strands, cfg.max_cover_length, cfg.fit.seed)
         if keep.size < cover.n_strands:

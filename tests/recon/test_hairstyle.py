@@ -53,6 +53,8 @@ def test_report_names_stages_and_choices(result) -> None:
     assert r["output_strands"] == 3000
     assert {"head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s"} <= set(r["timings_s"])
     assert r["databases"][0]["kept"] and r["database_selection"].startswith("kept")
+    radii = [p["radius_mm"] for p in r["cover_passes"]]  # the coarse cover passes, widening
+    assert len(radii) == len(HairstyleConfig().cover_scales) and radii == sorted(radii) and r["cover_passes"][0]["strands"] > 0
     # clusters claim pieces of the cover strands (FitResult.strands); the share is by length
     pieces = result.fit.strands
     assert r["cover_pieces"] == pieces.n_strands >= r["cover_strands"]
@@ -118,6 +120,8 @@ def test_thinning_options_are_validated() -> None:
         HairstyleConfig(min_voxel=3.0, max_voxel=2.0)
     with pytest.raises(FitPipelineError, match="max_cover_strands"):
         HairstyleConfig(max_cover_strands=0)
+    with pytest.raises(FitPipelineError, match="cover_scales"):
+        HairstyleConfig(cover_scales=(1.0, 0.0))
 
 
 @pytest.mark.slow
