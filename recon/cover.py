@@ -131,6 +131,7 @@ class CoverResult:
         seeds_tried: seeds grown (kept, too short, or dropped as duplicates).
         rounds: batches grown.
         seconds: wall time of the whole growth.
+        passes: for :func:`grow_cover_passes`, each pass's neighbourhood radius (mm) and strand count, in order.
     """
 
     strands: StrandSet
@@ -139,6 +140,7 @@ class CoverResult:
     rounds: int
     seconds: float
     stats: dict[str, float] = field(default_factory=dict)
+    passes: tuple[tuple[float, int], ...] = ()
 
     @property
     def coverage(self) -> float:
@@ -272,9 +274,11 @@ def grow_cover_passes(
         raise CoverError(f"cover scales must be positive numbers, got {scales!r}")
     covered: np.ndarray | None = None
     parts: list[StrandSet] = []
+    passes: list[tuple[float, int]] = []
     seeds = rounds = 0
     seconds = 0.0
     stats: dict[str, float] = {}
+    tree = cKDTree(cloud.points.astype(np.float64)) if len(scales) > 1 else None  # one for every later pass
     for i, f in enumerate(scales):
         radius = min(cfg.radius * f, max(max_radius, cfg.radius))
         pass_cfg = cfg if i == 0 else replace(cfg, radius=radius, cover_radius=cfg.cover_radius * radius / cfg.radius)
@@ -282,32 +286,30 @@ def grow_cover_passes(
             res = grow_cover_strands(cloud, config=pass_cfg, head_center=head_center, scalp=scalp)
             covered = res.covered
         else:
-            blocked = covered | ~_agrees_with_neighbours(cloud, ~covered, pass_cfg.radius, seed_agreement_deg)
+            blocked = covered | ~_agrees_with_neighbours(cloud, tree, ~covered, pass_cfg.radius, seed_agreement_deg)
             res = grow_cover_strands(cloud, config=pass_cfg, head_center=head_center, scalp=scalp, covered=blocked)
             covered = covered | coverage(cloud.points, res.strands, radius=pass_cfg.cover_radius, workers=cfg.workers)
         parts.append(res.strands)
         seeds, rounds, seconds = seeds + res.seeds_tried, rounds + res.rounds, seconds + res.seconds
         for k, v in res.stats.items():
             stats[k] = stats.get(k, 0.0) + v
-        stats[f"pass{i}_strands"] = float(res.strands.n_strands)
-        stats[f"pass{i}_radius_mm"] = float(pass_cfg.radius)
+        passes.append((float(pass_cfg.radius), res.strands.n_strands))
     assert covered is not None
-    return CoverResult(StrandSet.concatenate(parts), covered, seeds, rounds, seconds, stats)
+    return CoverResult(StrandSet.concatenate(parts), covered, seeds, rounds, seconds, stats, tuple(passes))
 
 
-def _agrees_with_neighbours(cloud: OrientedCloud, candidates: np.ndarray, radius: float, max_angle_deg: float,
-                            k: int = 8) -> np.ndarray:
+def _agrees_with_neighbours(cloud: OrientedCloud, tree: cKDTree, candidates: np.ndarray, radius: float,
+                            max_angle_deg: float, k: int = 8) -> np.ndarray:
     """``(N,)`` bool: the ``candidates`` whose orientation is within ``max_angle_deg`` (median over their
     ``k`` nearest neighbours within ``radius``, sign-free) of their neighbours'; False elsewhere and for
-    points with no neighbour."""
+    points with no neighbour. ``tree``: a KD-tree of the cloud's points."""
     out = np.zeros(len(cloud), dtype=bool)
     idx = np.flatnonzero(candidates)
     if idx.size == 0 or len(cloud) < 2:
         return out
-    pts = cloud.points.astype(np.float64)
     ori = cloud.orientations.astype(np.float64)
     kk = min(k + 1, len(cloud))
-    dist, nb = cKDTree(pts).query(pts[idx], k=kk, distance_upper_bound=radius, workers=-1)
+    dist, nb = tree.query(tree.data[idx], k=kk, distance_upper_bound=radius, workers=-1)
     dist, nb = dist[:, 1:], nb[:, 1:]  # the point itself first
     have = np.isfinite(dist)
     cos = np.abs(np.einsum("ijk,ik->ij", ori[np.where(have, nb, 0)], ori[idx]))

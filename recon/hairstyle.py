@@ -211,8 +211,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         grown = grow_cover_passes(work, config=cover_cfg, scales=cfg.cover_scales, max_radius=cfg.max_cover_radius,
                                   head_center=centre, scalp=head.scalp)
         cover = grown.strands
-        passes = [{"radius_mm": grown.stats[f"pass{i}_radius_mm"], "strands": int(grown.stats[f"pass{i}_strands"])}
-                  for i in range(len(cfg.cover_scales))]
+        passes = [{"radius_mm": r, "strands": n} for r, n in grown.passes]
         cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius,
                        "passes": passes,
                        "cloud_points": len(work), "voxel_mm": voxel}

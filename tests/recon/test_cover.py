@@ -264,7 +264,7 @@ def test_coarse_passes_cover_a_sparse_part_the_fine_pass_cannot() -> None:
     np.testing.assert_array_equal(fine.points, one.strands.points)
     extra = two.strands.select(np.arange(one.strands.n_strands, two.strands.n_strands))
     assert (extra.points[:, 0] > 90).mean() > 0.9
-    assert two.stats["pass1_radius_mm"] == 6.0 and two.covered[:6000].mean() >= one.covered[:6000].mean()
+    assert two.passes[1][0] == 6.0 and two.covered[:6000].mean() >= one.covered[:6000].mean()
 
 
 def test_covered_points_never_seed_and_bad_passes_are_refused() -> None:

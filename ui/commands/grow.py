@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         "length_median_mm": float(np.median(lengths)) if lengths.size else 0.0,
         "cloud_points": len(cloud), "coverage": result.coverage, "cover_radius_mm": cfg.cover_radius,
         "seeds_tried": result.seeds_tried, "rounds": result.rounds, "scales": list(args.scales),
-        "pass_strands": [int(v) for k, v in sorted(result.stats.items()) if k.endswith("_strands")],
+        "pass_strands": [n for _, n in result.passes],
         "seconds": {"read": t_read, "head": t_head, "grow": result.seconds, "write": t_write},
     }  # fmt: skip
     if head is not None:
