@@ -279,9 +279,10 @@ def grow_cover_passes(
     seconds = 0.0
     stats: dict[str, float] = {}
     tree = cKDTree(cloud.points.astype(np.float64)) if len(scales) > 1 else None  # one for every later pass
-    for i, f in enumerate(scales):
+    for f in scales:
         radius = min(cfg.radius * f, max(max_radius, cfg.radius))
-        pass_cfg = cfg if i == 0 else replace(cfg, radius=radius, cover_radius=cfg.cover_radius * radius / cfg.radius)
+        pass_cfg = cfg if radius == cfg.radius else replace(cfg, radius=radius,
+                                                            cover_radius=cfg.cover_radius * radius / cfg.radius)
         if covered is None:
             res = grow_cover_strands(cloud, config=pass_cfg, head_center=head_center, scalp=scalp)
             covered = res.covered

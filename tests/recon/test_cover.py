@@ -265,6 +265,9 @@ def test_coarse_passes_cover_a_sparse_part_the_fine_pass_cannot() -> None:
     extra = two.strands.select(np.arange(one.strands.n_strands, two.strands.n_strands))
     assert (extra.points[:, 0] > 90).mean() > 0.9
     assert two.passes[1][0] == 6.0 and two.covered[:6000].mean() >= one.covered[:6000].mean()
+    # the first factor scales the first pass too
+    wide = grow_cover_passes(cloud, config=cfg, scales=(3.0,))
+    assert wide.passes[0][0] == 6.0 and in_sparse(wide.strands) > 0.02
 
 
 def test_covered_points_never_seed_and_bad_passes_are_refused() -> None:
