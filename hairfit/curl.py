@@ -106,10 +106,7 @@ def estimate_curl(strands: StrandSet, config: CurlConfig | None = None) -> CurlE
         return CurlEstimate(0.0, 0.0, 0.5, 0, float(h))
     dense = strands.resample(spacing=1.0)
     p = dense.points.astype(np.float64)
-    sid = dense.strand_index
-    n = len(p)
-    j = np.arange(h, max(n - 2 * h, h))
-    j = j[(sid[j - h] == sid[j]) & (sid[j + 2 * h] == sid[j])]
+    j = dense.window_indices(h, 2 * h)
     if j.size == 0:
         return CurlEstimate(0.0, 0.0, 0.5, 0, float(h))
     a, b, c = p[j] - p[j - h], p[j + h] - p[j], p[j + 2 * h] - p[j + h]

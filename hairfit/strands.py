@@ -200,6 +200,13 @@ class StrandSet:
         """``(P,)`` float64 arc length from the strand's root to each point, mm."""
         return arclength_kernel(self.points, self.offsets)
 
+    def window_indices(self, back: int, ahead: int) -> np.ndarray:
+        """``(M,)`` int64 indices ``i`` of the points whose strand also holds points ``i − back`` and
+        ``i + ahead`` (windows of samples along one strand, e.g. for chord-based curvature)."""
+        i = np.arange(back, max(self.n_points - ahead, back))
+        sid = self.strand_index
+        return i[(sid[i - back] == sid[i]) & (sid[i + ahead] == sid[i])]
+
     def tangents(self) -> np.ndarray:
         """``(P, 3)`` float32 unit tangents (root → tip), central differences inside a strand.
 

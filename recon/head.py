@@ -479,10 +479,8 @@ def waviness(strands: StrandSet, *, half_window: float = 10.0, step: float = 1.0
     """
     dense = strands.resample(spacing=step)
     p = dense.points.astype(np.float64)
-    sid = dense.strand_index
     k = max(round(half_window / step), 1)
-    i = np.arange(k, len(p) - k)
-    i = i[(sid[i - k] == sid[i]) & (sid[i + k] == sid[i])]
+    i = dense.window_indices(k, k)
     return p[i], np.linalg.norm(p[i] - 0.5 * (p[i - k] + p[i + k]), axis=1)
 
 

@@ -151,3 +151,11 @@ def test_equals_detects_differences(small_set: StrandSet) -> None:
     assert not small_set.equals(small_set.transform(translation=[0.01, 0, 0]))
     assert small_set.equals(small_set.transform(translation=[0.01, 0, 0]), atol=0.02)
     assert not small_set.equals(small_set.with_attributes(color=None))
+
+
+def test_window_indices_stay_on_one_strand() -> None:
+    s = StrandSet.from_counts(np.zeros((9, 3)), [4, 2, 3])  # points 0-3, 4-5, 6-8
+    np.testing.assert_array_equal(s.window_indices(1, 1), [1, 2, 7])
+    np.testing.assert_array_equal(s.window_indices(1, 2), [1])
+    assert s.window_indices(2, 2).size == 0
+    assert StrandSet.from_counts(np.zeros((0, 3)), np.zeros(0, dtype=np.int64)).window_indices(1, 1).size == 0
