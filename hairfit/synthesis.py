@@ -253,7 +253,9 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
 
     With ``scalp_tree`` (a KD-tree of scalp samples) each wisp starts at its sample nearest the scalp
     before its first matched sample: a simulated example also stands for the strands that start at any
-    of its middle points (§4), so the part before that point is not hair of this wisp.
+    of its middle points (§4), so the part before that point is not hair of this wisp. ``cover_tree`` (a
+    KD-tree of the cover samples) and ``cover_tangents`` (their unit tangents) decide where the unmatched
+    tail leaves the captured hair (``tail_gap``, ``tail_angle``).
     """
     example = np.asarray(example, dtype=np.float64)
     n = len(example)

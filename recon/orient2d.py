@@ -119,7 +119,7 @@ class OrientConfig:
             periods over 7 px, so curls' coil-scale shading does not steer the angle (module docstring); 4
             (Luo/Chai) passes 15–40 % there (curly 13.4° instead of 9.2°), 2.5 nears the pixel grid's limit.
             The price: on clean tight arcs (rings of 6–15 px radius) 2.0° instead of 1.1°. (:mod:`recon.segment`
-            builds its texture cue from these defaults too; its cue was tuned at λ = 4, σ_along = 4.)
+            keeps its own texture kernel at λ = 4, σ_along = 4: ``SegmentConfig.texture_*``.)
         radius: kernel half-size, px (kernels are ``2·radius + 1`` square). 5 (11×11) stays under the size at
             which ``cv2.filter2D`` switches to its DFT path (area >= 130), which is 3–7x slower per call for these
             crops; it cuts the envelope at 1.67 ``sigma_along`` (a larger kernel measured no better).
