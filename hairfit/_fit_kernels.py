@@ -168,36 +168,6 @@ def best_rigid(src: np.ndarray, dst: np.ndarray, m: int, q: np.ndarray, r: np.nd
 
 
 @nb.njit(cache=True, nogil=True)
-def matrix_to_quat(r: np.ndarray, q: np.ndarray) -> None:
-    """Unit quaternion ``(w, x, y, z)`` of the rotation matrix ``r`` (Shepperd's method)."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q[0] = 0.25 * s
-        q[1] = (r[2, 1] - r[1, 2]) / s
-        q[2] = (r[0, 2] - r[2, 0]) / s
-        q[3] = (r[1, 0] - r[0, 1]) / s
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q[0] = (r[2, 1] - r[1, 2]) / s
-        q[1] = 0.25 * s
-        q[2] = (r[0, 1] + r[1, 0]) / s
-        q[3] = (r[0, 2] + r[2, 0]) / s
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q[0] = (r[0, 2] - r[2, 0]) / s
-        q[1] = (r[0, 1] + r[1, 0]) / s
-        q[2] = 0.25 * s
-        q[3] = (r[1, 2] + r[2, 1]) / s
-    else:
-        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q[0] = (r[1, 0] - r[0, 1]) / s
-        q[1] = (r[0, 2] + r[2, 0]) / s
-        q[2] = (r[1, 2] + r[2, 1]) / s
-        q[3] = 0.25 * s
-
-
-@nb.njit(cache=True, nogil=True)
 def matrix_to_ypr(r: np.ndarray) -> tuple[float, float, float]:
     """Angles ``(a, b, c)`` (radians) with ``r = R_y(a) R_x(b) R_z(c)``; ``b`` in [−π/2, π/2]."""
     sb = -r[1, 2]
