@@ -46,8 +46,9 @@ from scipy.spatial import cKDTree
 from hairfit.errors import ParameterError
 from hairfit.fitting import Cluster
 from hairfit.strands import StrandSet
+from hairfit.volume import HairVolume
 
-__all__ = ["SynthesisConfig", "Wisp", "build_wisps", "solve_gap", "synthesize", "synthesize_strands"]
+__all__ = ["SynthesisConfig", "Wisp", "build_wisps", "fill_bundles", "solve_gap", "synthesize", "synthesize_strands"]
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +96,15 @@ class SynthesisConfig:
             strands sample only the outer layer, and the output strands spread about them fill the hidden
             hair beside and under it (measured, 150k-point clouds: F1@3mm/30deg 0.834 -> 0.846 on
             long_straight, 0.771 -> 0.793 on wavy; recall +0.035 / +0.054 at unchanged precision).
+        fill_bundles: move output strands into the hidden inside of hair bundles (:mod:`hairfit.volume`): a
+            strand on a bundle's skin (where the volume is at least ``fill_min_depth`` deep and its medial
+            point lies ``fill_margin`` mm clear of the head) is moved a random share ``f`` of the way to the
+            bundle's axis, ``f = 1 - sqrt(u)`` (``u`` uniform) so the strands spread evenly over the
+            cross-section; the offset is smoothed over ``fill_smooth`` mm along the strand. Measured (50k
+            points, 10k strands, voting, F1@3mm/30deg): ponytail 0.677 -> 0.834, at 50 % outliers 0.611 ->
+            0.796; wavy 0.741 -> 0.762; long_straight 0.823 -> 0.827.
+        fill_voxel / fill_wall / fill_ray / fill_hits: the volume's voxel (mm), wall dilation (voxels), ray
+            length (mm) and how many of the 26 rays must meet a wall (see :class:`hairfit.volume.HairVolume`).
         seed: seed of the strand offsets.
     """
 
@@ -115,10 +125,18 @@ class SynthesisConfig:
     clearance: float = 0.5
     follow_members: bool = True
     strand_jitter: float = 3.0
+    fill_bundles: bool = True
+    fill_voxel: float = 3.0
+    fill_wall: int = 2
+    fill_ray: float = 70.0
+    fill_hits: int = 20
+    fill_min_depth: float = 6.0
+    fill_margin: float = 10.0
+    fill_smooth: float = 12.0
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("spacing", "ribbon_gap", "min_width", "max_width", "root_blend"):
+        for name in ("spacing", "ribbon_gap", "min_width", "max_width", "root_blend", "fill_voxel", "fill_ray"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ParameterError(f"synthesis parameter {name} must be a positive number, got {v}")
@@ -126,6 +144,14 @@ class SynthesisConfig:
             raise ParameterError(f"synthesis parameter tail_angle must be in (0, 180] degrees, got {self.tail_angle}")
         if not (np.isfinite(self.alpha) and self.alpha >= 0):
             raise ParameterError(f"synthesis parameter alpha must be >= 0, got {self.alpha}")
+        if not 1 <= int(self.fill_hits) <= 26:
+            raise ParameterError(f"synthesis parameter fill_hits must be in 1..26 ray directions, got {self.fill_hits}")
+        if int(self.fill_wall) < 0:
+            raise ParameterError(f"synthesis parameter fill_wall must be >= 0 voxels, got {self.fill_wall}")
+        for name in ("fill_min_depth", "fill_margin", "fill_smooth"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ParameterError(f"synthesis parameter {name} must be a number >= 0, got {v}")
         if int(self.n_strands) < 1:
             raise ParameterError(f"the number of output strands must be >= 1, got {self.n_strands}")
 
@@ -431,8 +457,12 @@ def _frames(centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary: SignedDistance | None,
-                       cfg: SynthesisConfig) -> StrandSet:
-    """Dense output strands from ``wisps``: ``cfg.n_strands`` in all, rooted on the scalp samples."""
+                       cfg: SynthesisConfig, volume: HairVolume | None = None, body: SignedDistance | None = None) -> StrandSet:
+    """Dense output strands from ``wisps``: ``cfg.n_strands`` in all, rooted on the scalp samples.
+
+    With a ``volume`` (and ``cfg.fill_bundles``) strands on a bundle's skin are spread into its inside;
+    ``body`` (default ``boundary``) is the head the medial points must stay ``cfg.fill_margin`` clear of.
+    """
     if not wisps:
         raise ParameterError("no wisps to synthesize strands from (the fitting found no cluster)")
     rng = np.random.default_rng(cfg.seed)
@@ -464,7 +494,46 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     counts = np.concatenate([np.full(p.shape[0], p.shape[1]) for p in parts])
     flat = np.concatenate([p.reshape(-1, 3) for p in parts])
     strands = StrandSet.from_counts(flat, counts)
+    if volume is not None and cfg.fill_bundles:
+        strands = fill_bundles(strands, volume, body if body is not None else boundary, cfg, rng)
     return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
+
+
+def _smooth_along(strands: StrandSet, values: np.ndarray, half: int) -> np.ndarray:
+    """``values (P, k)`` averaged over a window of ``2 half + 1`` samples along each strand (clipped at its ends)."""
+    if half <= 0:
+        return values
+    sid = strands.strand_index
+    i = np.arange(strands.n_points)
+    a = np.maximum(strands.offsets[sid], i - half)
+    b = np.minimum(strands.offsets[sid + 1] - 1, i + half)
+    cs = np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
+    return (cs[b + 1] - cs[a]) / (b - a + 1)[:, None]
+
+
+def fill_bundles(strands: StrandSet, volume: HairVolume, body: SignedDistance | None, cfg: SynthesisConfig,
+                 rng: np.random.Generator) -> StrandSet:
+    """``strands`` with each one moved a random share of the way from a bundle's skin toward its axis
+    (see ``SynthesisConfig.fill_bundles``); samples where the volume is shallow, or whose medial point lies
+    within ``cfg.fill_margin`` of ``body``, do not move."""
+    pts = strands.points.astype(np.float64)
+    # the offsets are climbed at every third sample (and each strand's last) and interpolated between:
+    # they vary over the bundle's radius, and are smoothed over fill_smooth along the strand anyway
+    sid = strands.strand_index
+    pos = np.arange(strands.n_points) - strands.offsets[sid]
+    at = np.flatnonzero((pos % 3 == 0) | (pos == strands.counts[sid] - 1))
+    offset, depth = volume.medial_offsets(pts[at], strands.tangents()[at].astype(np.float64))
+    keep = depth >= cfg.fill_min_depth
+    if body is not None and keep.any():
+        keep[keep] = body.signed_distance(pts[at][keep] + offset[keep])[0] > cfg.fill_margin
+    offset[~keep] = 0.0
+    every = np.arange(strands.n_points)
+    offset = np.stack([np.interp(every, at, offset[:, c]) for c in range(3)], axis=1)
+    offset = _smooth_along(strands, offset, round(cfg.fill_smooth / cfg.spacing))
+    share = 1.0 - np.sqrt(rng.random(strands.n_strands))
+    log.info("synthesis: %.1f %% of the strand samples lie on a bundle's skin and are spread into it",
+             100.0 * keep.mean() if keep.size else 0.0)
+    return StrandSet(pts + share[sid, None] * offset, strands.offsets)
 
 
 def _root_and_clear(strands: StrandSet, scalp: np.ndarray, tree: cKDTree, boundary: SignedDistance | None,
@@ -511,11 +580,14 @@ def _bridge(strands: StrandSet, roots: np.ndarray, n_new: np.ndarray) -> StrandS
 
 
 def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, scalp_points: np.ndarray, *,
-               boundary: SignedDistance | None = None, config: SynthesisConfig | None = None) -> tuple[StrandSet, list[Wisp]]:
+               boundary: SignedDistance | None = None, body: SignedDistance | None = None,
+               config: SynthesisConfig | None = None) -> tuple[StrandSet, list[Wisp]]:
     """§6 end to end: wisps from every cluster, then dense output strands.
 
     ``cover`` must be the cover strands the cluster indices refer to; ``examples`` the examples in
-    their simulation frame (the clusters carry the transforms).
+    their simulation frame (the clusters carry the transforms). ``boundary`` keeps strands out of the
+    head; ``body`` (default ``boundary``) is the head as the hair volume sees it (its walls, and the
+    clearance of filled bundles), best the fitted head itself rather than an inset boundary.
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)
@@ -528,4 +600,9 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
         wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree,
                                   cover_tangents=cover_tangents))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
-    return synthesize_strands(wisps, scalp_points, boundary=boundary, cfg=cfg), wisps
+    body = body if body is not None else boundary
+    volume = None
+    if cfg.fill_bundles and wisps:
+        volume = HairVolume.build(cover, head=body, voxel=cfg.fill_voxel, wall=cfg.fill_wall, ray=cfg.fill_ray,
+                                  hits=cfg.fill_hits)
+    return synthesize_strands(wisps, scalp_points, boundary=boundary, cfg=cfg, volume=volume, body=body), wisps

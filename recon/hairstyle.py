@@ -284,7 +284,9 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     say("synthesis", 0.0)
     boundary = SphereBoundary(radius=float(np.min(head.radii)) * 0.98)
-    local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary,
+    # the hair volume's walls are the fitted head itself, in the head-centred frame of the synthesis
+    body = replace(head, center=np.zeros(3))
+    local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary, body=body,
                                    config=cfg.synthesis)
     hair = local_hair.transform(translation=centre)
     timings["synthesis_s"] = time.perf_counter() - t0
@@ -310,6 +312,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         "cluster_sizes": sorted((int(c.strands.size) for c in fit.clusters), reverse=True)[:50],
         "wisps": len(wisps),
         "output_strands": hair.n_strands,
+        "bundle_fill": cfg.synthesis.fill_bundles,
         "threshold_mm2": cfg.fit.threshold,
         "timings_s": {**{k: round(v, 3) for k, v in timings.items()},
                       **{f"fit_{k}": round(v, 3) for k, v in fit.timings.items()}},

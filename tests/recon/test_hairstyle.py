@@ -149,3 +149,32 @@ def test_straight_hair_adds_no_helical_database(subject) -> None:
     est = estimate_curl(grown.strands)
     assert est.curvature < HairstyleConfig().curl.threshold / 2
     assert curl_databases(est, DatabaseParams()) == []
+
+
+@pytest.mark.slow
+def test_a_ponytail_tail_is_filled_not_just_its_skin(tmp_path) -> None:
+    """The cloud sees only the outside of the tail; the output strands spread through its inside."""
+    head = default_head()
+    truth = generate_style("ponytail", n_strands=2000, seed=3)
+    cloud = sample_cloud(truth, head, n_points=25_000, outliers=0.0, rng=3).cloud
+    db, _ = load_or_simulate(DatabaseParams(curvature=0.01, stiffness=1.5, n_phi=6, n_lengths=6), cache_dir=tmp_path)
+    res = reconstruct_hairstyle(cloud, databases=[db], config=HairstyleConfig(synthesis=SynthesisConfig(n_strands=2000)))
+    assert res.report["bundle_fill"] is True
+    band = (-140.0, -60.0)  # the hanging tail, well below the tie
+
+    def in_band(points: np.ndarray) -> np.ndarray:
+        return points[(points[:, 1] > band[0]) & (points[:, 1] < band[1])].astype(np.float64)
+
+    tail = in_band(truth.resample(spacing=2.0).points)
+    axis = tail.mean(axis=0)[[0, 2]]
+    radius = np.percentile(np.linalg.norm(tail[:, [0, 2]] - axis, axis=1), 90)
+
+    def inner_share(points: np.ndarray) -> float:
+        return float((np.linalg.norm(points[:, [0, 2]] - axis, axis=1) < 0.5 * radius).mean())
+
+    cover, hair = in_band(res.cover.resample(spacing=2.0).points), in_band(res.strands.resample(spacing=2.0).points)
+    assert len(cover) > 100 and len(hair) > 1000
+    assert inner_share(cover) < 0.05  # the cover strands outline the tail's skin...
+    assert inner_share(hair) > 0.12  # ... the hairstyle fills it (area-uniform would be a quarter)
+    assert inner_share(tail) > 0.12
+    assert evaluate(res.strands, truth)["precision@3mm/30deg"] > 0.6

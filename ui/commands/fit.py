@@ -44,6 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--databases", type=int, default=3, help="keep at most this many databases (default 3)")
     p.add_argument("--examples", type=int, nargs=2, metavar=("PHI", "LENGTHS"), default=(8, 8),
                    help="examples per simulated database: phi samples x length samples (default 8 8)")
+    p.add_argument("--no-fill", dest="fill", action="store_false",
+                   help="keep the output strands about the captured surface: do not spread them into the hidden "
+                        "inside of hair bundles such as a ponytail's tail")
     p.add_argument("--report", type=Path, help="JSON report path (default OUT.report.json)")
     p.add_argument("--preview", type=Path, help="preview PNG path (default OUT.preview.png)")
     p.add_argument("--seed", type=int, default=0)
@@ -81,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     base = HairstyleConfig()
     cfg = HairstyleConfig(method=args.method, n_phi=args.examples[0], n_lengths=args.examples[1],
                           max_databases=args.databases, fit=replace(base.fit, threshold=args.threshold, seed=args.seed),
-                          synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed))
+                          synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed,
+                                            fill_bundles=args.fill))
     result = reconstruct_hairstyle(cloud, cover=cover, scalp=scalp, databases=dbs, config=cfg, progress=_progress)
     if sys.stderr.isatty():
         print(file=sys.stderr)
