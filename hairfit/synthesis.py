@@ -97,12 +97,14 @@ class SynthesisConfig:
             hair beside and under it (measured, 150k-point clouds: F1@3mm/30deg 0.834 -> 0.846 on
             long_straight, 0.771 -> 0.793 on wavy; recall +0.035 / +0.054 at unchanged precision).
         fill_bundles: move output strands into the hidden inside of hair bundles (:mod:`hairfit.volume`): a
-            strand on a bundle's skin (where the volume is at least ``fill_min_depth`` deep and its medial
-            point lies ``fill_margin`` mm clear of the head) is moved a random share ``f`` of the way to the
-            bundle's axis, ``f = 1 - sqrt(u)`` (``u`` uniform) so the strands spread evenly over the
-            cross-section; the offset is smoothed over ``fill_smooth`` mm along the strand. Measured (50k
-            points, 10k strands, voting, F1@3mm/30deg): ponytail 0.677 -> 0.834, at 50 % outliers 0.611 ->
-            0.796; wavy 0.741 -> 0.762; long_straight 0.823 -> 0.827.
+            strand on a bundle's skin (where the volume is at least ``fill_min_depth`` deep, its medial point
+            lies in a hidden cavity rather than inside a wall, and ``fill_margin`` mm clear of the head) is
+            moved a random share ``f`` of the way to the bundle's axis, ``f = 1 - sqrt(u)`` (``u`` uniform)
+            so the strands spread evenly over the cross-section; the offset is averaged over
+            ``± fill_smooth`` mm along the strand, so a strand moves as a whole and a curl keeps its turns.
+            Measured (50k points, 10k strands, voting, F1@3mm/30deg): ponytail 0.677 -> 0.838; wavy 0.741
+            -> 0.750; long_straight 0.823 -> 0.825; curly 0.624 -> 0.621 (at ``± 12`` mm and without the
+            cavity test, 0.551: ringlets were pulled onto their axes).
         fill_voxel / fill_wall / fill_ray / fill_hits: the volume's voxel (mm), wall dilation (voxels), ray
             length (mm) and how many of the 26 rays must meet a wall (see :class:`hairfit.volume.HairVolume`).
         seed: seed of the strand offsets.
@@ -132,7 +134,7 @@ class SynthesisConfig:
     fill_hits: int = 20
     fill_min_depth: float = 6.0
     fill_margin: float = 10.0
-    fill_smooth: float = 12.0
+    fill_smooth: float = 40.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -523,7 +525,9 @@ def fill_bundles(strands: StrandSet, volume: HairVolume, body: SignedDistance | 
     pos = np.arange(strands.n_points) - strands.offsets[sid]
     at = np.flatnonzero((pos % 3 == 0) | (pos == strands.counts[sid] - 1))
     offset, depth = volume.medial_offsets(pts[at], strands.tangents()[at].astype(np.float64))
-    keep = depth >= cfg.fill_min_depth
+    # the medial point must lie in a hidden cavity, not just deep inside a wall: curls dilated by the walls
+    # look like solid bundles, and a strand moved to a ringlet's axis leaves the ringlet
+    keep = (depth >= cfg.fill_min_depth) & volume.enclosed_at(pts[at] + offset)
     if body is not None and keep.any():
         keep[keep] = body.signed_distance(pts[at][keep] + offset[keep])[0] > cfg.fill_margin
     offset[~keep] = 0.0

@@ -118,6 +118,14 @@ class HairVolume:
         coords = ((points - self.origin) / self.voxel - 0.5).T
         return ndimage.map_coordinates(grid, coords, order=1, mode="constant", cval=0.0)
 
+    def enclosed_at(self, points: np.ndarray) -> np.ndarray:
+        """``(N,)`` bool: whether each point lies in an enclosed (hidden, not wall) voxel."""
+        ijk = np.floor((np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.origin) / self.voxel).astype(np.int64)
+        ok = np.all((ijk >= 0) & (ijk < self.enclosed.shape), axis=1)
+        out = np.zeros(len(ijk), dtype=bool)
+        out[ok] = self.enclosed[ijk[ok, 0], ijk[ok, 1], ijk[ok, 2]]
+        return out
+
     def depth_at(self, points: np.ndarray) -> np.ndarray:
         """``(N,)`` mm, the (trilinear) depth at ``points (N, 3)``: 0 outside the volume."""
         return self._sample(self.depth, np.asarray(points, dtype=np.float64).reshape(-1, 3))

@@ -131,3 +131,19 @@ def test_an_empty_cover_is_refused() -> None:
 def test_bad_fill_settings_are_named(field: str, value: float) -> None:
     with pytest.raises(ParameterError, match=field):
         SynthesisConfig(**{field: value})
+
+
+def test_ringlets_keep_their_turns() -> None:
+    """Tight curls dilated by the walls look like solid bundles; with no hidden cavity inside they stay put."""
+    s = np.arange(0.0, 300.0, 2.0)
+    turn = 2 * np.pi * s / np.hypot(2 * np.pi * 7.0, 22.0)
+    curls = []
+    for cx in (-40.0, 0.0, 40.0):  # three ringlets side by side, each a handful of helices
+        for phase in np.linspace(0.0, 2 * np.pi, 6, endpoint=False):
+            curls.append(np.stack([cx + 7.0 * np.cos(turn + phase), -22.0 * turn / (2 * np.pi),
+                                   -150.0 + 7.0 * np.sin(turn + phase)], axis=1))
+    ringlets = StrandSet.from_list(curls)
+    vol = HairVolume.build(ringlets, voxel=3.0, wall=2, ray=70.0, hits=20)
+    out = fill_bundles(ringlets, vol, None, SynthesisConfig(), np.random.default_rng(0))
+    moved = np.linalg.norm(out.points - ringlets.points, axis=1)
+    assert np.percentile(moved, 95) < 1.0
