@@ -81,7 +81,10 @@ class SynthesisConfig:
         tail_rise: an unmatched tail is cut where it climbs this far above its last matched sample.
         tail_spread: ... or where it moves this much farther from the vertical head axis than that sample.
         tail_gap: ... or where it gets farther than this from every cover sample (past the end of the
-            captured hair; the hidden layers under the captured surface lie within about this depth).
+            captured hair). 10 mm, not 15 (measured, 50k points, voting, F1@3mm/30deg: short_straight 0.892
+            -> 0.904, layered 0.832 -> 0.842, wavy 0.750 -> 0.754, long_straight 0.825 -> 0.828 and 0.820 ->
+            0.822 at 50 % outliers, ponytail 0.838 -> 0.842, curly unchanged; the tails past the nape of
+            short hair stop, and long hair's strands get a little shorter: length EMD 92 -> 98 mm).
         tail_angle: ... and a cover sample within ``tail_gap`` counts only if it runs along the tail within this
             angle (degrees, sign-free; >= 90 disables the test): over short hair lying crosswise, or a
             layer combed another way, an example's tail is not the hair there. 40 degrees (measured, 50k
@@ -121,7 +124,7 @@ class SynthesisConfig:
     root_bridge: bool = False
     tail_rise: float = 5.0
     tail_spread: float = 40.0
-    tail_gap: float = 15.0
+    tail_gap: float = 10.0
     tail_angle: float = 40.0
     root_gap: float = np.inf
     clearance: float = 0.5
