@@ -28,7 +28,9 @@ For each cluster (a transformed example strand plus the cover strands it claimed
    nearest scalp sample (the displacement fading out over ``root_blend`` mm; a strand that starts far
    from the scalp, in the captured outer layer above hidden ones, can instead be joined to it by a
    straight ``root_bridge``) and pushed out of the head boundary, so every strand starts on the scalp and none
-   enters the head.
+   enters the head. Where a wisp lies on the scalp, its strands start anywhere along its first
+   ``root_spread`` mm (hair rooted under it joins it), and strands on the skin of a hair bundle are
+   spread into the bundle's hidden inside (``fill_bundles``, :mod:`hairfit.volume`).
 """
 
 from __future__ import annotations
@@ -99,6 +101,15 @@ class SynthesisConfig:
             strands sample only the outer layer, and the output strands spread about them fill the hidden
             hair beside and under it (measured, 150k-point clouds: F1@3mm/30deg 0.834 -> 0.846 on
             long_straight, 0.771 -> 0.793 on wavy; recall +0.035 / +0.054 at unchanged precision).
+        root_spread: hair lying on the scalp covers the roots of the hair beneath it, so a wisp of two or
+            more cover strands starts each of its strands at a uniformly drawn sample of its first
+            ``root_spread`` mm, as long as the wisp runs within ``root_reach`` mm of the head there (and
+            leaves the strand at least ``min_strand`` mm); 0 starts them all at the wisp's root. A single
+            cover strand's fit (the direct baseline's clusters) is one strand, not a wisp, and keeps its
+            start. 60 mm within 6 mm (measured, 50k points, voting, F1@3mm/30deg: short_straight 0.904 ->
+            0.912 and length EMD 60 -> 53 mm, layered 0.842 -> 0.846, long_straight 0.828 -> 0.830, wavy
+            unchanged, ponytail 0.842 -> 0.839; reaching 15 mm, ponytail lost 0.010: a start far above the
+            scalp bends down onto it at a wrong angle).
         fill_bundles: move output strands into the hidden inside of hair bundles (:mod:`hairfit.volume`): a
             strand on a bundle's skin (where the volume is at least ``fill_min_depth`` deep, its medial point
             lies in a hidden cavity rather than inside a wall, and ``fill_margin`` mm clear of the head) is
@@ -130,6 +141,9 @@ class SynthesisConfig:
     clearance: float = 0.5
     follow_members: bool = True
     strand_jitter: float = 3.0
+    root_spread: float = 60.0
+    root_reach: float = 6.0
+    min_strand: float = 50.0
     fill_bundles: bool = True
     fill_voxel: float = 3.0
     fill_wall: int = 2
@@ -478,6 +492,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     count[np.argsort(-(share - count))[:rest]] += 1
     scalp = np.asarray(scalp_points, dtype=np.float64)
     scalp_tree = cKDTree(scalp)
+    start_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: the offsets do not change with it
     parts = []
     for wisp, c in zip(wisps, count, strict=True):  # one small batch of strands per wisp
         if c == 0:
@@ -494,14 +509,35 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
         else:
             half = 0.5 * wisp.width
             pts = (wisp.centre[None] + (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * half[None, :, None])
-        parts.append(pts)
-    # every wisp has the length of its example; strands of different wisps have different counts
-    counts = np.concatenate([np.full(p.shape[0], p.shape[1]) for p in parts])
-    flat = np.concatenate([p.reshape(-1, 3) for p in parts])
+        if cfg.root_spread > 0 and wisp.n_cover >= 2 and len(wisp.centre) > 2:
+            first = _root_starts(wisp.centre, c, body if body is not None else boundary, cfg, start_rng)
+            keep = np.arange(pts.shape[1])[None, :] >= first[:, None]
+            parts.append((pts[keep], pts.shape[1] - first))
+        else:
+            parts.append((pts.reshape(-1, 3), np.full(c, pts.shape[1])))
+    # every wisp has the length of its example (less where a strand starts along it)
+    counts = np.concatenate([n for _, n in parts])
+    flat = np.concatenate([p for p, _ in parts])
     strands = StrandSet.from_counts(flat, counts)
     if volume is not None and cfg.fill_bundles:
         strands = fill_bundles(strands, volume, body if body is not None else boundary, cfg, rng)
     return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
+
+
+def _root_starts(centre: np.ndarray, c: int, body: SignedDistance | None, cfg: SynthesisConfig,
+                 rng: np.random.Generator) -> np.ndarray:
+    """``(c,)`` int: the wisp sample each of ``c`` strands starts at, uniform over the wisp's first
+    ``cfg.root_spread`` mm while it runs within ``cfg.root_reach`` mm of ``body``, leaving every strand at
+    least ``cfg.min_strand`` mm."""
+    seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    near = np.ones(len(centre), dtype=bool) if body is None else body.signed_distance(centre)[0] <= cfg.root_reach
+    run = len(centre) if near.all() else int(np.argmin(near))  # the first run of samples over the scalp
+    last = min(run - 1, int(np.searchsorted(s, cfg.root_spread, side="right")) - 1,
+               int(np.searchsorted(s, s[-1] - cfg.min_strand, side="right")) - 1)
+    if last <= 0:
+        return np.zeros(c, dtype=np.int64)
+    return rng.integers(0, last + 1, size=c)
 
 
 def _smooth_along(strands: StrandSet, values: np.ndarray, half: int) -> np.ndarray:

@@ -173,3 +173,51 @@ def test_a_tail_stops_where_the_hair_around_it_runs_across_it() -> None:
     assert tail_end(along, 40.0) < -115.0
     with pytest.raises(ParameterError, match="tail_angle"):
         SynthesisConfig(tail_angle=0.0)
+
+
+class _Floor:
+    """The scalp as the plane y = 0 (signed distance y)."""
+
+    def signed_distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return p[:, 1].copy(), np.tile([0.0, 1.0, 0.0], (len(p), 1))
+
+
+def _lying_wisp(height: float, n_cover: int, flat_mm: float = 150.0):
+    """A wisp lying ``height`` mm over the floor for ``flat_mm`` along +x, then hanging down 100 mm (2 mm steps)."""
+    from hairfit.synthesis import Wisp
+
+    x = np.arange(0.0, flat_mm, 2.0)
+    flat = np.stack([x, np.full_like(x, height), np.zeros_like(x)], axis=1)
+    y = height - np.arange(2.0, 102.0, 2.0)
+    hang = np.stack([np.full_like(y, flat_mm), y, np.zeros_like(y)], axis=1)
+    centre = np.concatenate([flat, hang])
+    n = len(centre)
+    members = np.zeros((n_cover, n, 3), dtype=np.float32)
+    return Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), n_cover, 0, members)
+
+
+def test_strands_of_a_wisp_lying_on_the_scalp_root_all_along_its_first_part() -> None:
+    """Hair lying on the scalp covers the roots of the hair under it: a wisp of several cover strands
+    roots its strands anywhere over its first ``root_spread`` mm there; a single strand's fit does not."""
+    from hairfit.synthesis import synthesize_strands
+
+    scalp = np.stack(np.meshgrid(np.arange(-10.0, 200.0), np.arange(-30.0, 31.0)), axis=-1).reshape(-1, 2)
+    scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])
+    cfg = SynthesisConfig(n_strands=400, root_spread=60.0, root_reach=6.0, strand_jitter=0.0, fill_bundles=False)
+    full = len(_lying_wisp(3.0, 5).centre)
+    out = synthesize_strands([_lying_wisp(3.0, 5)], scalp, boundary=None, cfg=cfg, body=_Floor())
+    root_x = out.roots[:, 0]
+    assert root_x.min() < 3.0 and root_x.max() > 55.0 and root_x.max() < 62.0
+    assert 0.35 < (root_x < 30.0).mean() < 0.65  # uniform over the first 60 mm
+    counts = out.counts
+    assert counts.max() == full and counts.min() >= full - 31  # at most 60 mm (30 steps) shorter
+    np.testing.assert_allclose(out.tips, np.broadcast_to(out.tips[0], out.tips.shape), atol=1e-5)  # one tip
+    for wisp in (_lying_wisp(3.0, 1), _lying_wisp(12.0, 5)):  # one strand's fit; a wisp 12 mm over the scalp
+        same = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg, body=_Floor())
+        assert (same.counts == full).all()
+    short = synthesize_strands([_lying_wisp(3.0, 5, flat_mm=40.0)], scalp, boundary=None, body=_Floor(),
+                               cfg=SynthesisConfig(n_strands=200, root_spread=60.0, min_strand=130.0, fill_bundles=False))
+    # 40 + 100 mm: strands start within its first 10 mm (5 steps), never leaving less than min_strand
+    n_short = len(_lying_wisp(3.0, 5, flat_mm=40.0).centre)
+    assert (short.counts >= n_short - 5).all() and short.counts.min() < n_short
