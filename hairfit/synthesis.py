@@ -540,6 +540,20 @@ def _root_starts(centre: np.ndarray, c: int, body: SignedDistance | None, cfg: S
     return rng.integers(0, last + 1, size=c)
 
 
+def _fill_targets(points: np.ndarray, tangents: np.ndarray, volume: HairVolume, body: SignedDistance | None,
+                  cfg: SynthesisConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``(offset (N, 3), depth (N,))`` toward the medial point of the bundle under each point, zero (and
+    depth 0) where it is not a bundle to fill: too shallow, no hidden cavity there, or against ``body``."""
+    offset, depth = volume.medial_offsets(points, tangents)
+    # the medial point must lie in a hidden cavity, not just deep inside a wall: curls dilated by the walls
+    # look like solid bundles, and a strand moved to a ringlet's axis leaves the ringlet
+    keep = (depth >= cfg.fill_min_depth) & volume.enclosed_at(points + offset)
+    if body is not None and keep.any():
+        keep[keep] = body.signed_distance(points[keep] + offset[keep])[0] > cfg.fill_margin
+    offset[~keep] = 0.0
+    return offset, np.where(keep, depth, 0.0)
+
+
 def _smooth_along(strands: StrandSet, values: np.ndarray, half: int) -> np.ndarray:
     """``values (P, k)`` averaged over a window of ``2 half + 1`` samples along each strand (clipped at its ends)."""
     if half <= 0:
@@ -563,13 +577,8 @@ def fill_bundles(strands: StrandSet, volume: HairVolume, body: SignedDistance | 
     sid = strands.strand_index
     pos = np.arange(strands.n_points) - strands.offsets[sid]
     at = np.flatnonzero((pos % 3 == 0) | (pos == strands.counts[sid] - 1))
-    offset, depth = volume.medial_offsets(pts[at], strands.tangents()[at].astype(np.float64))
-    # the medial point must lie in a hidden cavity, not just deep inside a wall: curls dilated by the walls
-    # look like solid bundles, and a strand moved to a ringlet's axis leaves the ringlet
-    keep = (depth >= cfg.fill_min_depth) & volume.enclosed_at(pts[at] + offset)
-    if body is not None and keep.any():
-        keep[keep] = body.signed_distance(pts[at][keep] + offset[keep])[0] > cfg.fill_margin
-    offset[~keep] = 0.0
+    offset, depth = _fill_targets(pts[at], strands.tangents()[at].astype(np.float64), volume, body, cfg)
+    keep = depth > 0
     every = np.arange(strands.n_points)
     offset = np.stack([np.interp(every, at, offset[:, c]) for c in range(3)], axis=1)
     offset = _smooth_along(strands, offset, round(cfg.fill_smooth / cfg.spacing))
