@@ -48,7 +48,7 @@ from scipy.spatial import cKDTree
 from hairfit.errors import ParameterError
 from hairfit.fitting import Cluster
 from hairfit.strands import StrandSet
-from hairfit.volume import HairVolume
+from hairfit.volume import N_DIRECTIONS, HairVolume
 
 __all__ = ["SynthesisConfig", "Wisp", "build_wisps", "fill_bundles", "solve_gap", "synthesize", "synthesize_strands"]
 
@@ -163,8 +163,9 @@ class SynthesisConfig:
             raise ParameterError(f"synthesis parameter tail_angle must be in (0, 180] degrees, got {self.tail_angle}")
         if not (np.isfinite(self.alpha) and self.alpha >= 0):
             raise ParameterError(f"synthesis parameter alpha must be >= 0, got {self.alpha}")
-        if not 1 <= int(self.fill_hits) <= 26:
-            raise ParameterError(f"synthesis parameter fill_hits must be in 1..26 ray directions, got {self.fill_hits}")
+        if not 1 <= int(self.fill_hits) <= N_DIRECTIONS:
+            raise ParameterError(f"synthesis parameter fill_hits must be in 1..{N_DIRECTIONS} ray directions, "
+                                 f"got {self.fill_hits}")
         if int(self.fill_wall) < 0:
             raise ParameterError(f"synthesis parameter fill_wall must be >= 0 voxels, got {self.fill_wall}")
         for name in ("fill_min_depth", "fill_margin", "fill_smooth"):
@@ -484,6 +485,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     """
     if not wisps:
         raise ParameterError("no wisps to synthesize strands from (the fitting found no cluster)")
+    body = body if body is not None else boundary
     rng = np.random.default_rng(cfg.seed)
     weight = np.array([max(w.n_cover, 1) for w in wisps], dtype=np.float64)
     share = weight / weight.sum() * cfg.n_strands
@@ -510,7 +512,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
             half = 0.5 * wisp.width
             pts = (wisp.centre[None] + (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * half[None, :, None])
         if cfg.root_spread > 0 and wisp.n_cover >= 2 and len(wisp.centre) > 2:
-            first = _root_starts(wisp.centre, c, body if body is not None else boundary, cfg, start_rng)
+            first = _root_starts(wisp.centre, c, body, cfg, start_rng)
             keep = np.arange(pts.shape[1])[None, :] >= first[:, None]
             parts.append((pts[keep], pts.shape[1] - first))
         else:
@@ -520,7 +522,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     flat = np.concatenate([p for p, _ in parts])
     strands = StrandSet.from_counts(flat, counts)
     if volume is not None and cfg.fill_bundles:
-        strands = fill_bundles(strands, volume, body if body is not None else boundary, cfg, rng)
+        strands = fill_bundles(strands, volume, body, cfg, rng)
     return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
 
 

@@ -31,11 +31,13 @@ from scipy import ndimage
 from hairfit.errors import ParameterError
 from hairfit.strands import StrandSet
 
-__all__ = ["HairVolume"]
+__all__ = ["N_DIRECTIONS", "HairVolume"]
 
 #: Largest voxel grid built (voxels); a larger extent coarsens the voxel instead.
 MAX_VOXELS = 24_000_000
 _DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], dtype=np.int64) - 1
+#: Ray directions of the enclosure test (the 26 grid neighbours).
+N_DIRECTIONS = len(_DIRECTIONS)
 
 
 class SignedDistance(Protocol):
@@ -72,8 +74,8 @@ class HairVolume:
             raise ParameterError(f"hair-volume ray length must be positive mm, got {ray}")
         if int(wall) < 0:
             raise ParameterError(f"hair-volume wall dilation must be >= 0 voxels, got {wall}")
-        if not 1 <= int(hits) <= len(_DIRECTIONS):
-            raise ParameterError(f"hair-volume hits must be in 1..{len(_DIRECTIONS)} directions, got {hits}")
+        if not 1 <= int(hits) <= N_DIRECTIONS:
+            raise ParameterError(f"hair-volume hits must be in 1..{N_DIRECTIONS} directions, got {hits}")
         if cover.n_points == 0:
             raise ParameterError("no cover strands to build the hair volume from")
         lo, hi = cover.bounds()
@@ -109,10 +111,10 @@ class HairVolume:
                 dst = tuple(slice(max(0, -int(v)), n + min(0, -int(v))) for v, n in zip(s, shape, strict=True))
                 blocked[dst] |= walls[src]
             count += blocked
-        enclosed = (count >= int(hits)) & ~walls
+        enclosed = (count >= int(hits)) & ~walls  # the walls include the head
         inside = (occupied | enclosed) & ~body
         depth = (ndimage.distance_transform_edt(inside) * voxel).astype(np.float32)
-        return cls(origin, voxel, inside, enclosed & ~body, depth)
+        return cls(origin, voxel, inside, enclosed, depth)
 
     def _sample(self, grid: np.ndarray, points: np.ndarray) -> np.ndarray:
         coords = ((points - self.origin) / self.voxel - 0.5).T
