@@ -37,6 +37,8 @@ from recon.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, 
 __all__ = ["FitPipelineError", "HairstyleConfig", "HairstyleResult", "adapt_cover_config", "reconstruct_hairstyle"]
 
 log = logging.getLogger(__name__)
+#: Cell (mm) of the coverage test that chooses the cover strands kept under a budget (:func:`_cover_budget`).
+COVER_BUDGET_CELL = 8.0
 
 Progress = Callable[[str, float], None]
 
@@ -77,9 +79,11 @@ class HairstyleConfig:
             the wavy style's roots within 5 mm of the true scalp but 28 % of long_straight's, whose hair
             lies 3-4 mm deep.
         max_cover_strands / max_cover_length: at most this many cover strands, of at most this total
-            length (mm), go to selection and fitting: a seeded random subset beyond (uniform over the
-            hair, so no region loses all its strands). The fitting cost is linear in the cover length
-            (its pieces); the paper's inputs have 700-5,860 strands; 700 m fit in 1-2 minutes here.
+            length (mm), go to selection and fitting; beyond, a seeded subset that keeps the hair covered
+            first (:func:`_cover_budget`). The fitting cost is linear in the cover length (its pieces);
+            the paper's inputs have 700-5,860 strands; 700 m fit in 1-2 minutes here. Measured (150k
+            points, ponytail, 30 % outliers, 100 m of the 310 m grown, F1@3mm/30deg): a random subset
+            0.704 voting / 0.758 direct, the covering one 0.854 / 0.844; all 310 m: 0.849 / 0.858.
         curl_databases: with the default grid, also consider helical databases when the cover strands
             curl more tightly than the grid's examples can (:mod:`hairfit.curl`, parameters ``curl``;
             measured on the synthetic curly style, 50k points, clean: voting F1@3mm/30deg 0.40 -> 0.56).
@@ -168,14 +172,47 @@ def adapt_cover_config(cloud: OrientedCloud, cover: CoverConfig, *, sample: int 
     return replace(cover, radius=radius, cover_radius=max(cover.cover_radius, 0.75 * radius))
 
 
-def _cover_budget(lengths: np.ndarray, max_strands: int, max_length: float, seed: int) -> np.ndarray:
-    """Sorted indices of a seeded random subset of strands with ``lengths (S,)`` mm: at most ``max_strands``
-    of them, of total length at most ``max_length`` mm (all of them when they fit)."""
+def _cover_budget(strands: StrandSet, max_strands: int, max_length: float, seed: int, *,
+                  cell: float = COVER_BUDGET_CELL) -> np.ndarray:
+    """Sorted indices of at most ``max_strands`` of ``strands``, of total length at most ``max_length`` mm
+    (all of them when they fit), chosen to keep the hair covered.
+
+    The strands are visited in a seeded random order; a first pass keeps each strand of which at least
+    half the ``cell``-mm cells it passes through hold no kept strand yet, a second pass fills what is left
+    of the budget in the same order. A plain random subset thins every region alike and leaves holes
+    wherever a few long strands were the only cover (a ponytail's tail: with a third of the strands kept,
+    two thirds of its hair lay over 15 mm from any kept cover sample).
+    """
+    lengths = strands.lengths()
     if lengths.size <= max_strands and lengths.sum() <= max_length:
         return np.arange(lengths.size)
     order = np.random.default_rng(seed).permutation(lengths.size)
-    n = min(max_strands, int(np.searchsorted(np.cumsum(lengths[order]), max_length, side="right")))
-    return np.sort(order[: max(n, 1)])
+    cells = np.floor(strands.points.astype(np.float64) / cell).astype(np.int64)
+    _, cell_id = np.unique(cells, axis=0, return_inverse=True)
+    cell_id = cell_id.reshape(-1)
+    covered = np.zeros(int(cell_id.max()) + 1, dtype=bool)
+    kept = np.zeros(lengths.size, dtype=bool)
+    total, n = 0.0, 0
+    offsets = strands.offsets
+    for i in order:  # one small array per strand (thousands of strands)
+        if n >= max_strands or total + lengths[i] > max_length:
+            continue
+        mine = cell_id[offsets[i] : offsets[i + 1]]
+        if np.mean(~covered[mine]) >= 0.5:
+            covered[mine] = True
+            kept[i] = True
+            total += lengths[i]
+            n += 1
+    for i in order:  # the rest of the budget, in the same order
+        if n >= max_strands:
+            break
+        if not kept[i] and total + lengths[i] <= max_length:
+            kept[i] = True
+            total += lengths[i]
+            n += 1
+    if n == 0:
+        kept[order[0]] = True
+    return np.flatnonzero(kept)
 
 
 def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = None, scalp: TriangleMesh | None = None,
@@ -215,7 +252,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius,
                        "passes": passes,
                        "cloud_points": len(work), "voxel_mm": voxel}
-        keep = _cover_budget(cover.lengths(), cfg.max_cover_strands, cfg.max_cover_length, cfg.fit.seed)
+        keep = _cover_budget(cover, cfg.max_cover_strands, cfg.max_cover_length, cfg.fit.seed)
         if keep.size < cover.n_strands:
             cover_stats["dropped"] = cover.n_strands - keep.size
             cover = cover.select(keep)

@@ -10,12 +10,13 @@ from hairfit.cloud import OrientedCloud
 from hairfit.curl import curl_databases, estimate_curl
 from hairfit.examples import DatabaseParams, load_or_simulate
 from hairfit.metrics import evaluate
+from hairfit.strands import StrandSet
 from hairfit.synthesis import SynthesisConfig
 from hwmocks.studio.cloud_sampler import sample_cloud
 from hwmocks.studio.head import default_head
 from hwmocks.studio.styles import generate_style
 from recon.cover import grow_cover_strands
-from recon.hairstyle import FitPipelineError, HairstyleConfig, adapt_cover_config, reconstruct_hairstyle
+from recon.hairstyle import FitPipelineError, HairstyleConfig, _cover_budget, adapt_cover_config, reconstruct_hairstyle
 
 
 @pytest.fixture(scope="module")
@@ -113,6 +114,29 @@ def test_large_clouds_are_thinned_and_cover_strands_capped(subject) -> None:
     assert "thin_s" in r["timings_s"]
     assert r["head"]["hair_depth_mm"] == 7.0  # the fixed prior when the estimate is off
     assert evaluate(res.strands, truth)["precision@4mm/40deg"] > 0.5  # still hair where the hair is
+
+
+def _patch_and_bundle() -> tuple[StrandSet, np.ndarray]:
+    """900 short strands crowded in a 40 mm patch, and 30 long strands 20 mm apart far below it (a tail)."""
+    rng = np.random.default_rng(3)
+    step = np.arange(10)[:, None] * np.array([2.0, 0.0, 0.0])
+    patch = rng.uniform(0.0, 40.0, size=(900, 1, 3)) + step[None]
+    run = np.arange(100)[:, None] * np.array([0.0, -2.0, 0.0])
+    tail = np.array([0.0, -300.0, 0.0]) + np.arange(30)[:, None, None] * np.array([0.0, 0.0, 20.0]) + run[None]
+    pts = np.concatenate([patch.reshape(-1, 3), tail.reshape(-1, 3)])
+    return StrandSet.from_counts(pts, np.r_[np.full(900, 10), np.full(30, 100)]), np.arange(900, 930)
+
+
+def test_a_cover_budget_keeps_every_region_covered() -> None:
+    strands, tail = _patch_and_bundle()
+    total = strands.lengths().sum()
+    keep = _cover_budget(strands, 6000, total / 3, seed=0)
+    assert np.all(np.diff(keep) > 0) and strands.lengths()[keep].sum() <= total / 3
+    assert np.isin(tail, keep).all()  # a random third would keep about 10 of the 30 tail strands
+    assert (keep < 900).sum() > 10  # the rest of the budget goes to the crowded patch
+    np.testing.assert_array_equal(keep, _cover_budget(strands, 6000, total / 3, seed=0))
+    assert _cover_budget(strands, 25, total, seed=0).size == 25
+    np.testing.assert_array_equal(_cover_budget(strands, 6000, total, seed=0), np.arange(930))
 
 
 def test_thinning_options_are_validated() -> None:
