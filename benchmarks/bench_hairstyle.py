@@ -13,8 +13,9 @@ what the pruning costs in F1.
 
 Run: .venv/bin/python benchmarks/bench_hairstyle.py [--styles wavy long_straight] [--outliers 0 0.5]
      [--truth-strands 20000] [--points 150000] [--strands 20000] [--methods voting ransac] [--compare-pruning]
-     [--cover-length MM]   (the full six-style grid at the issue's cloud size in ~25 min: --points 150000
-     --truth-strands 20000 --strands 20000 --cover-length 100000; --points 50000 --truth-strands 10000
+     [--cover-length MM]   (the full six-style grid at the issue's cloud size in ~30 min: --points 150000
+     --truth-strands 20000 --strands 20000 --cover-length 100000; without --cover-length every grown cover
+     strand is fitted, up to the pipeline's own budget, in ~70 min; --points 50000 --truth-strands 10000
      --strands 10000 for a quicker one)
      .venv/bin/python benchmarks/bench_hairstyle.py --cloud /tmp/c.ply --truth /tmp/gt.hair
 """
