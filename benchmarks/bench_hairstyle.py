@@ -13,6 +13,7 @@ what the pruning costs in F1.
 
 Run: .venv/bin/python benchmarks/bench_hairstyle.py [--styles wavy long_straight] [--outliers 0 0.5]
      [--truth-strands 20000] [--points 150000] [--strands 20000] [--methods voting ransac] [--compare-pruning]
+     [--synthesis KEY=VALUE ...] [--fit KEY=VALUE ...]   (SynthesisConfig / FitConfig overrides)
      [--cover-length MM]   (the full six-style grid at the issue's cloud size in ~30 min: --points 150000
      --truth-strands 20000 --strands 20000 --cover-length 100000; without --cover-length every grown cover
      strand is fitted, up to the pipeline's own budget, in ~70 min; --points 50000 --truth-strands 10000
@@ -23,6 +24,7 @@ Run: .venv/bin/python benchmarks/bench_hairstyle.py [--styles wavy long_straight
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import resource
 import time
 from dataclasses import replace
@@ -59,6 +61,34 @@ def _row(style: str, frac: float | str, method: str, cloud: OrientedCloud, truth
     return res.cover
 
 
+def _with(config, pairs: list[str], what: str, ap: argparse.ArgumentParser):
+    """``config`` (a frozen dataclass) with ``KEY=VALUE`` pairs applied, each parsed as the field's current type."""
+    if not pairs:
+        return config
+    names = [f.name for f in dataclasses.fields(config)]
+    changes = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or key not in names:
+            ap.error(f"--{what} takes KEY=VALUE with KEY one of: {', '.join(names)} (got {pair!r})")
+        kind = type(getattr(config, key))
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError(text)
+                changes[key] = text.lower() in ("true", "1", "yes")
+            elif kind in (int, float, str):
+                changes[key] = kind(text)
+            else:
+                ap.error(f"--{what} {key}: a {kind.__name__} cannot be given on the command line")
+        except ValueError:
+            ap.error(f"--{what} {key}: {text!r} is not a {kind.__name__}")
+    try:
+        return dataclasses.replace(config, **changes)
+    except (ValueError, TypeError) as exc:  # the config's own checks (ParameterError is a ValueError)
+        ap.error(f"--{what}: {exc}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--styles", nargs="+", default=list(style_names()))
@@ -74,16 +104,23 @@ def main() -> None:
     ap.add_argument("--compare-pruning", action="store_true", help="also run voting without the ICP early exit")
     ap.add_argument("--cloud", help="evaluate this oriented cloud PLY (with --truth) instead of the synthetic grid")
     ap.add_argument("--truth", help="ground-truth hairstyle of --cloud")
+    ap.add_argument("--synthesis", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="SynthesisConfig overrides for every run, e.g. root_spread=0 fill_bundles=false")
+    ap.add_argument("--fit", nargs="+", default=[], metavar="KEY=VALUE", help="FitConfig overrides, e.g. threshold=20")
     args = ap.parse_args()
     head = default_head()
     scalp = head.mesh()
     base = HairstyleConfig()
     if args.cover_length is not None:
         base = replace(base, max_cover_length=args.cover_length)
+    base = replace(base, synthesis=_with(base.synthesis, args.synthesis, "synthesis", ap),
+                   fit=_with(base.fit, args.fit, "fit", ap))
     methods = [(m, replace(base, method=m, max_databases=args.databases,
                            synthesis=replace(base.synthesis, n_strands=args.strands))) for m in args.methods]
     if args.compare_pruning:
         methods.append(("unpruned", replace(methods[0][1], method="voting", fit=replace(base.fit, early_exit=()))))
+    if args.synthesis or args.fit:
+        print("overrides:", " ".join([f"synthesis.{p}" for p in args.synthesis] + [f"fit.{p}" for p in args.fit]))
     print(f"{'style':<15} {'outliers':>8} {'method':>9} " + " ".join(f"{k:>12}" for k in KEYS)
           + f" {'roots5mm':>7} {'lenEMD':>7} {'seconds':>7}  stages (s)")
     if args.cloud:
