@@ -9,6 +9,7 @@ settable per camera. The trigger implements :class:`rig.triggers.base.TriggerOut
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -45,7 +46,7 @@ class CardCamera:
     (delivers after ``late_s``), ``"drop"`` (download fails), ``"corrupt"`` (truncated JPEG), ``"swapped"``
     (reports another serial), ``"card-full"``, ``"battery-low"``, ``"settings"`` (starts with ISO 800 and
     ignores apply_settings), ``"stale"`` (its frame is stamped 10 s early), ``"hang"`` (download blocks
-    ``late_s``).
+    ``late_s``), ``"bug"`` (download raises a ValueError, as a driver bug would).
     """
 
     def __init__(self, serial: str, bus: str, card_dir: Path, *, fault: str | None = None, late_s: float = 3.0,
@@ -105,8 +106,12 @@ class CardCamera:
         name = f"IMG_{int(t * 1e6)}_{self.shots:04d}.jpg"
         seed = int(t * 1000) % (2**31) + sum(map(ord, self.serial))
         data = tiny_jpeg(seed, *self.size)
-        (self.card / name).write_bytes(data)
-        (self.card / (name + ".json")).write_text(json.dumps({"capture_time": t}))
+        # a camera's card is not half-written when the host's process dies: write, then rename
+        meta = json.dumps({"capture_time": t}).encode()
+        for target, payload in ((self.card / name, data), (self.card / (name + ".json"), meta)):
+            tmp = target.with_name(target.name + ".part")
+            tmp.write_bytes(payload)
+            os.replace(tmp, target)
         ref = FrameRef(self.serial, str(self.card), name, t)
 
         def announce() -> None:
@@ -139,6 +144,8 @@ class CardCamera:
         self._note("download")
         if self.fault == "drop":
             raise CameraError(self.serial, "disconnected")
+        if self.fault == "bug":
+            raise ValueError("frame table index out of range")
         if self.fault == "hang":
             time.sleep(self.late_s)
         data = (Path(ref.folder) / ref.name).read_bytes()

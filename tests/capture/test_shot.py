@@ -65,6 +65,7 @@ def test_each_camera_is_driven_from_one_thread(make_daemon) -> None:
     ("no-frame", "no frame within"),
     ("late", "no frame within"),
     ("drop", "download failed: disconnected"),
+    ("bug", "download failed: driver error: ValueError: frame table index out of range"),
     ("corrupt", "truncated JPEG"),
     ("swapped", "reports serial SWAPPED1"),
     ("card-full", "card full"),
@@ -86,7 +87,7 @@ def test_a_faulty_camera_gives_an_incomplete_shoot_naming_it(make_daemon, fault:
     if fault in ("corrupt", "stale"):  # the frame reached the host: it is kept, outside images/
         kept = r.shoot_dir / "rejected" / "pos03_SNT0003.jpg"
         assert kept.is_file() and shoot.manifest.capture["rejected"] == {"SNT0003": "rejected/pos03_SNT0003.jpg"}
-    if fault in ("drop", "late"):  # never downloaded: still on its card
+    if fault in ("drop", "late", "bug"):  # never downloaded: still on its card
         assert list(rig.camera_at(3).card.glob("*.jpg"))
 
 

@@ -164,3 +164,27 @@ def test_resume_refetches_a_frame_whose_file_was_lost(make_daemon) -> None:
     assert ("list_frames", "camera-SNT0002") in rig2.camera_at(2).calls
     assert ("list_frames", "camera-SNT0001") not in rig2.camera_at(1).calls
     load_shoot(result.shoot_dir)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_driver_error_on_resume_fails_that_camera_not_the_restart(make_daemon) -> None:
+    def crash(name: str) -> None:
+        if name == "collected":
+            raise SimulatedCrash(name)
+
+    d, rig = make_daemon(3, checkpoint=crash)
+    sid = d.shoot()
+    d._shot_thread.join(10)
+    d._shot = None
+    d.stop()
+    images = d.store.staging_dir / sid / "shoot" / "images"
+    victim = images / "pos02_SNT0002.jpg"
+    victim.write_bytes(victim.read_bytes()[:100])  # must be fetched again ...
+    for meta in rig.camera_at(2).card.glob("*.jpg.json"):
+        meta.write_text("")  # ... from a card whose listing the driver cannot parse
+    d2, _ = make_daemon(3)
+    (result,) = d2.resumed
+    assert result.state is S.INCOMPLETE, result.note
+    assert list(result.missing) == ["SNT0002"] and "driver error: JSONDecodeError" in result.missing["SNT0002"]
+    assert len(load_shoot(result.shoot_dir).manifest.ok_cameras) == 2
+    assert d2.shoot_and_wait(20).state is not S.FAILED  # the daemon is up and shoots again
