@@ -144,20 +144,26 @@ def test_restart_between_commit_rename_and_staging_cleanup(make_daemon) -> None:
     assert list(d2.store.staging_dir.iterdir()) == []
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
-def test_resume_refetches_a_frame_whose_file_was_lost(make_daemon) -> None:
+def _killed_after_collecting_with_frame_2_damaged(make_daemon):
+    """A 3-camera shot killed once every frame was staged, then camera 2's staged frame damaged on disk
+    (its checksum no longer matches, so a restart must fetch it from the card again). Returns the rig."""
     def crash(name: str) -> None:
         if name == "collected":
             raise SimulatedCrash(name)
 
-    d, _rig = make_daemon(3, checkpoint=crash)
+    d, rig = make_daemon(3, checkpoint=crash)
     sid = d.shoot()
     d._shot_thread.join(10)
     d._shot = None
     d.stop()
-    images = d.store.staging_dir / sid / "shoot" / "images"
-    victim = images / "pos02_SNT0002.jpg"
-    victim.write_bytes(victim.read_bytes()[:100])  # damaged on disk: its checksum no longer matches
+    victim = d.store.staging_dir / sid / "shoot" / "images" / "pos02_SNT0002.jpg"
+    victim.write_bytes(victim.read_bytes()[:100])
+    return rig
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_resume_refetches_a_frame_whose_file_was_lost(make_daemon) -> None:
+    _killed_after_collecting_with_frame_2_damaged(make_daemon)
     d2, rig2 = make_daemon(3)
     (result,) = d2.resumed
     assert result.state is S.STORED
@@ -168,20 +174,9 @@ def test_resume_refetches_a_frame_whose_file_was_lost(make_daemon) -> None:
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_a_driver_error_on_resume_fails_that_camera_not_the_restart(make_daemon) -> None:
-    def crash(name: str) -> None:
-        if name == "collected":
-            raise SimulatedCrash(name)
-
-    d, rig = make_daemon(3, checkpoint=crash)
-    sid = d.shoot()
-    d._shot_thread.join(10)
-    d._shot = None
-    d.stop()
-    images = d.store.staging_dir / sid / "shoot" / "images"
-    victim = images / "pos02_SNT0002.jpg"
-    victim.write_bytes(victim.read_bytes()[:100])  # must be fetched again ...
+    rig = _killed_after_collecting_with_frame_2_damaged(make_daemon)
     for meta in rig.camera_at(2).card.glob("*.jpg.json"):
-        meta.write_text("")  # ... from a card whose listing the driver cannot parse
+        meta.write_text("")  # the card to fetch it from again has a listing the driver cannot parse
     d2, _ = make_daemon(3)
     (result,) = d2.resumed
     assert result.state is S.INCOMPLETE, result.note
