@@ -27,7 +27,7 @@ from rig.errors import CameraError, CameraNotFound, RigError, RigHealthError, Tr
 from rig.health import DeviceHealth
 from rig.triggers.base import FireReport, TriggerOutput
 
-__all__ = ["LOW_BATTERY_PCT", "RigDevices", "Worker", "camera_label"]
+__all__ = ["LOW_BATTERY_PCT", "RigDevices", "Worker", "camera_label", "device_failure"]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +55,16 @@ def _problem(exc: BaseException) -> str:
     if isinstance(exc, FutureTimeout | TimeoutError) and not str(exc):
         return "timed out"
     return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def device_failure(exc: BaseException) -> str:
+    """A device call's failure, in one line. A driver raising something other than a device or I/O error
+    has a bug: it is logged with its traceback and fails that one device, not the shot, the open or the
+    status poll (nor the daemon with them)."""
+    if isinstance(exc, RigError | OSError):
+        return _problem(exc)
+    log.error("unexpected error from a device driver", exc_info=exc)
+    return f"driver error: {type(exc).__name__}: {_problem(exc)}"
 
 
 def _default_worker_factory(keepalive_s: float) -> Callable[[Camera], Worker]:
@@ -139,8 +149,8 @@ class RigDevices:
         try:
             self.trigger.open()
             self.trigger_error = None
-        except (RigError, OSError) as exc:
-            self.trigger_error = _problem(exc)
+        except Exception as exc:  # any driver failure is the trigger's (device_failure)
+            self.trigger_error = device_failure(exc)
             log.error("%s: %s", self.trigger_label, self.trigger_error)
         timeout = float(self.config.timeouts.camera_open_s)
         pending: dict[str, Future] = {}
@@ -162,8 +172,8 @@ class RigDevices:
             except FutureTimeout:
                 self.open_errors[serial] = f"did not open within {timeout:g} s"
                 self._open_state[serial] = "timeout"
-            except (RigError, OSError) as exc:
-                self.open_errors[serial] = _problem(exc)
+            except Exception as exc:  # any driver failure fails that camera (device_failure)
+                self.open_errors[serial] = device_failure(exc)
                 self._open_state[serial] = "missing" if isinstance(exc, CameraNotFound) else "error"
             if self.open_errors[serial]:
                 self.last_errors[serial] = str(self.open_errors[serial])
@@ -246,9 +256,9 @@ class RigDevices:
                 except FutureTimeout:
                     self.last_errors[s] = f"status did not answer within {timeout_s:g} s"
                     self._statuses.pop(s, None)
-                except (RigError, OSError) as exc:
-                    self.last_errors[s] = _problem(exc)
-                    self._statuses[s] = CameraStatus(s, False, error=_problem(exc))
+                except Exception as exc:  # any driver failure marks that camera (device_failure)
+                    self.last_errors[s] = device_failure(exc)
+                    self._statuses[s] = CameraStatus(s, False, error=self.last_errors[s])
             self._status_at = time.time()
         return {e.serial: self._statuses.get(e.serial) for e in self.entries}
 

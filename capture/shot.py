@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from capture.devices import LOW_BATTERY_PCT, RigDevices, _problem
+from capture.devices import LOW_BATTERY_PCT, RigDevices, _problem, device_failure
 from capture.errors import CaptureError
 from capture.events import EventBus
 from capture.state import STORED_STATES, TERMINAL_STATES, ShotState, ShotStateMachine, Transition, utc_iso
@@ -73,14 +73,6 @@ __all__ = ["SHOT_KINDS", "Calibration", "CalibrationMissing", "Shot", "ShotAbort
 
 log = logging.getLogger(__name__)
 
-
-def _device_failure(exc: BaseException) -> str:
-    """One camera's failure, in one line. A driver raising something other than a device or I/O error is a
-    bug there: it is logged with its traceback and fails that camera, not the shot or the daemon."""
-    if isinstance(exc, RigError | OSError):
-        return _problem(exc)
-    log.error("unexpected error from a camera driver", exc_info=exc)
-    return f"driver error: {type(exc).__name__}: {_problem(exc)}"
 
 S = ShotState
 #: How far (s) before the journalled trigger time a frame on a card may be stamped and still be this shot's
@@ -456,8 +448,8 @@ class Shot:
                 out[s] = f.result(max(0.0, deadline - time.monotonic()))
             except FutureTimeout:
                 problems[s] = f"{what}: no answer within {timeout_s:g} s"
-            except Exception as exc:  # any driver failure fails that camera (_device_failure)
-                problems[s] = f"{what}: {_device_failure(exc)}"
+            except Exception as exc:  # any driver failure fails that camera (device_failure)
+                problems[s] = f"{what}: {device_failure(exc)}"
         for s, why in problems.items():
             if fatal:
                 self._fail_camera(s, why, before_fire=True)
@@ -650,8 +642,8 @@ class Shot:
                 if kind == "ref" and phase[s] == "wait":
                     try:
                         ref = fut.result()
-                    except Exception as exc:  # any driver failure fails that camera (_device_failure)
-                        self._fail_camera(s, _device_failure(exc))
+                    except Exception as exc:  # any driver failure fails that camera (device_failure)
+                        self._fail_camera(s, device_failure(exc))
                         del phase[s]
                     else:
                         if ref is None:
@@ -664,8 +656,8 @@ class Shot:
                 elif kind == "data" and phase[s] == "download":
                     try:
                         frame: Frame = fut.result()
-                    except Exception as exc:  # any driver failure fails that camera (_device_failure)
-                        self._fail_camera(s, f"download failed: {_device_failure(exc)}")
+                    except Exception as exc:  # any driver failure fails that camera (device_failure)
+                        self._fail_camera(s, f"download failed: {device_failure(exc)}")
                         del phase[s]
                     else:
                         self._last_transfer = time.monotonic()

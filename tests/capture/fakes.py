@@ -46,7 +46,9 @@ class CardCamera:
     (delivers after ``late_s``), ``"drop"`` (download fails), ``"corrupt"`` (truncated JPEG), ``"swapped"``
     (reports another serial), ``"card-full"``, ``"battery-low"``, ``"settings"`` (starts with ISO 800 and
     ignores apply_settings), ``"stale"`` (its frame is stamped 10 s early), ``"hang"`` (download blocks
-    ``late_s``), ``"bug"`` (download raises a ValueError, as a driver bug would).
+    ``late_s``), ``"bug"`` (download raises a ValueError, as a driver bug would), ``"open-bug"`` (open
+    raises a RuntimeError), ``"status-bug"`` (status raises a KeyError once the camera has been opened and
+    asked once).
     """
 
     def __init__(self, serial: str, bus: str, card_dir: Path, *, fault: str | None = None, late_s: float = 3.0,
@@ -66,6 +68,7 @@ class CardCamera:
         self.calls: list[tuple[str, str]] = []  # (method, thread name)
         self.deleted: list[str] = []
         self.shots = 0
+        self.status_calls = 0
 
     def _note(self, what: str) -> None:
         self.calls.append((what, threading.current_thread().name))
@@ -74,10 +77,15 @@ class CardCamera:
         self._note("open")
         if self.fault == "missing":
             raise CameraNotFound(self.serial, "not found")
+        if self.fault == "open-bug":
+            raise RuntimeError("libusb context lost")
         self.opened = True
 
     def status(self) -> CameraStatus:
         self._note("status")
+        self.status_calls += 1
+        if self.fault == "status-bug" and self.status_calls > 1:
+            raise KeyError("batterylevel")
         serial = "SWAPPED1" if self.fault == "swapped" else self.serial
         return CameraStatus(serial, self.opened, battery_pct=5 if self.fault == "battery-low" else 80,
                             free_shots=0 if self.fault == "card-full" else 500, settings=self.settings)

@@ -138,6 +138,27 @@ def test_all_cameras_missing_fails_before_firing(make_daemon) -> None:
     assert [h["state"] for h in hist] == ["idle", "arming", "failed"]
 
 
+def test_a_driver_bug_on_open_fails_that_camera_not_the_daemon(make_daemon, caplog) -> None:
+    d, _rig = make_daemon(3, faults={2: "open-bug"})  # open() raises a RuntimeError: the daemon still starts
+    assert d.started and d.devices.usable == ["SNT0001", "SNT0003"]
+    bad = {h.device: h for h in d.devices.health(refresh=False)}["camera 2 (SNT0002)"]
+    assert not bad.ok and bad.cause == "driver error: RuntimeError: libusb context lost"
+    assert "Traceback" in caplog.text  # the bug is logged with its traceback, for the developer
+    r = d.shoot_and_wait(20)
+    assert r.state is S.INCOMPLETE and list(r.missing) == ["SNT0002"]
+    assert "driver error: RuntimeError: libusb context lost" in r.missing["SNT0002"]
+
+
+def test_a_driver_bug_on_a_status_poll_marks_that_camera(make_daemon) -> None:
+    d, _rig = make_daemon(3, faults={3: "status-bug"})  # opens, then status() raises a KeyError
+    health = {h.device: h for h in d.devices.health(refresh=True)}  # does not raise
+    bad = health["camera 3 (SNT0003)"]
+    assert not bad.ok and bad.cause == "driver error: KeyError: 'batterylevel'"
+    assert all(h.ok for name, h in health.items() if name != "camera 3 (SNT0003)")
+    cam = next(c for c in d.rig()["cameras"] if c["position"] == 3)
+    assert "driver error: KeyError" in str(cam)
+
+
 def test_second_shot_while_busy_is_refused(make_daemon) -> None:
     d, _rig = make_daemon(3, faults={2: "late"}, late_s=0.6,
                          timeouts=TimeoutsConfig(camera_open_s=2.0, frame_s=1.0, shot_s=10.0))
