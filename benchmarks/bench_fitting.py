@@ -87,7 +87,8 @@ def main() -> None:
               f"{4 * PAPER_S / secs:.0f}x faster (ratio {secs / PAPER_S:.3f} of 10 min)", flush=True)
     t0 = time.perf_counter()
     pruned = results["pruned"][1]
-    hair, wisps = synthesize(pruned.clusters, db.strands, pruned.strands, scalp, config=SynthesisConfig(n_strands=47_000))
+    hair, wisps = synthesize(pruned.clusters, db.strands, pruned.strands, scalp, config=SynthesisConfig(n_strands=47_000),
+                             own=pruned.best)
     t_syn = time.perf_counter() - t0
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
     if "unpruned" in results:

@@ -64,8 +64,8 @@ from hairfit.errors import ParameterError
 from hairfit.grid import cell_index
 from hairfit.strands import StrandSet
 
-__all__ = ["Cluster", "FitConfig", "FitResult", "angles_to_matrix", "draw_potential_roots", "fit_direct", "fit_votes",
-           "split_strands", "strand_errors", "threshold_sensitivity"]
+__all__ = ["Cluster", "FitConfig", "FitResult", "PieceFits", "angles_to_matrix", "draw_potential_roots", "fit_direct",
+           "fit_votes", "split_strands", "strand_errors", "threshold_sensitivity"]
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +156,25 @@ class Cluster:
 
 
 @dataclass
+class PieceFits:
+    """Each fitted cover piece's own best fit: ``example (S,)`` int64 (``-1`` where the piece has no fit
+    meeting Eq. 4), its ``rotation (S, 3, 3)`` and ``translation (S, 3)`` (mm), and ``error (S,)`` the mean
+    squared sample distance (mm², ``inf`` where none)."""
+
+    example: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    error: np.ndarray
+
+    def curve(self, piece: int, examples: StrandSet) -> np.ndarray | None:
+        """Piece ``piece``'s fitted example under its own transform, ``(n, 3)`` float64 mm (None without a fit)."""
+        e = int(self.example[piece])
+        if e < 0:
+            return None
+        return examples.strand(e).astype(np.float64) @ self.rotation[piece].T + self.translation[piece]
+
+
+@dataclass
 class FitResult:
     """What the fitting found.
 
@@ -167,6 +186,8 @@ class FitResult:
         n_votes, n_fits: valid votes and ICP fits.
         unclaimed: indices into ``strands`` of the pieces that joined no cluster.
         timings: seconds per stage; stats: counters of the mode search.
+        best: each piece's own fit of smallest error among its votes (the direct baseline: its accepted fit);
+            synthesis takes a wisp member's hidden root side from it (see ``SynthesisConfig.own_roots``).
     """
 
     clusters: list[Cluster]
@@ -177,6 +198,7 @@ class FitResult:
     unclaimed: np.ndarray
     timings: dict[str, float] = field(default_factory=dict)
     stats: dict[str, float] = field(default_factory=dict)
+    best: PieceFits | None = None
 
     def claimed_fraction(self) -> float:
         """Share of the fitted cover length that joined a cluster."""
@@ -310,12 +332,33 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
     n_k, n_e = cfg.roots_per_strand, examples.n_strands
     clusters, claimed, stats = _cluster_votes(coords[ok].astype(np.float64), ok % n_e, ok // (n_k * n_e), c_rs, e_rs, cfg)
     timings["clustering_s"] = time.perf_counter() - t0
+    best = _best_votes(err, coords, ok, n_k * n_e, n_e, c_rs, cfg)
     del err, coords, matched
     unclaimed = np.flatnonzero(~claimed)
     stats["icp_iterations_per_fit"] = float(iters.sum() / max(n_fits, 1))
     log.info("voting fit: %d fits, %d votes, %d clusters, %d of %d cover pieces unclaimed",
              n_fits, ok.size, len(clusters), unclaimed.size, c_rs.n_strands)
-    return FitResult(clusters, c_rs, parent, int(ok.size), int(n_fits), unclaimed, timings, stats)
+    return FitResult(clusters, c_rs, parent, int(ok.size), int(n_fits), unclaimed, timings, stats, best)
+
+
+def _best_votes(err: np.ndarray, coords: np.ndarray, ok: np.ndarray, per_strand: int, n_e: int, c_rs: StrandSet,
+                cfg: FitConfig) -> PieceFits:
+    """Each piece's vote of smallest error (fit rows ``ok``, ``per_strand`` rows per piece)."""
+    n_s = c_rs.n_strands
+    strand = ok // per_strand
+    order = np.lexsort((err[ok], strand))  # per piece, smallest error first
+    first = order[np.r_[True, strand[order][1:] != strand[order][:-1]]] if ok.size else order
+    rows, who = ok[first], strand[first]
+    example = np.full(n_s, -1, dtype=np.int64)
+    rotation = np.tile(np.eye(3), (n_s, 1, 1))
+    translation = np.zeros((n_s, 3))
+    error = np.full(n_s, np.inf)
+    example[who] = rows % n_e
+    translation[who] = coords[rows, :3]
+    for i, r in zip(who.tolist(), rows.tolist(), strict=True):  # one matrix per piece (thousands)
+        rotation[i] = angles_to_matrix(coords[r, 3:6].astype(np.float64) / cfg.rotation_scale)
+    error[who] = err[rows] / c_rs.counts[who]
+    return PieceFits(example, rotation, translation, error)
 
 
 @dataclass(frozen=True, eq=False)
@@ -468,8 +511,12 @@ def fit_direct(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, 
     for ci in np.flatnonzero(ok):  # one small object per accepted strand
         clusters.append(Cluster(int(packed[ci] // 65536), rot[ci].reshape(3, 3).copy(), coords[ci, :3].astype(np.float64),
                                 np.array([ci]), float(-err[ci]), int(packed[ci] % 65536)))
-    return FitResult(clusters, c_rs, parent, int(ok.sum()), int(c_rs.n_strands * inits * examples.n_strands),
-                     np.flatnonzero(~ok), {"icp_s": time.perf_counter() - t0})
+    n_s = c_rs.n_strands
+    best = PieceFits(np.where(ok, packed // 65536, -1).astype(np.int64),
+                     np.where(ok[:, None, None], rot.reshape(n_s, 3, 3), np.eye(3)),
+                     np.where(ok[:, None], coords[:, :3].astype(np.float64), 0.0), np.where(ok, err / c_rs.counts, np.inf))
+    return FitResult(clusters, c_rs, parent, int(ok.sum()), int(n_s * inits * examples.n_strands),
+                     np.flatnonzero(~ok), {"icp_s": time.perf_counter() - t0}, {}, best)
 
 
 def strand_errors(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,

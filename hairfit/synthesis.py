@@ -46,7 +46,7 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
 from hairfit.errors import ParameterError
-from hairfit.fitting import Cluster
+from hairfit.fitting import Cluster, PieceFits
 from hairfit.strands import StrandSet
 from hairfit.volume import N_DIRECTIONS, HairVolume
 
@@ -101,6 +101,15 @@ class SynthesisConfig:
             strands sample only the outer layer, and the output strands spread about them fill the hidden
             hair beside and under it (measured, 150k-point clouds: F1@3mm/30deg 0.834 -> 0.846 on
             long_straight, 0.771 -> 0.793 on wavy; recall +0.035 / +0.054 at unchanged precision).
+        own_roots: the hidden root side of a wisp (from the scalp to its first captured sample) is, for each
+            output strand, the root side of its followed cover strand's own best fit (its vote of smallest
+            error, :attr:`hairfit.fitting.FitResult.best`) rather than the cluster example's: the strands of
+            one wisp part where they go under the captured layer toward their own roots, as each cover
+            strand's fits say, instead of running parallel to the scalp as copies of one curve. The own
+            fit's part before the sample nearest the strand's first wisp sample is moved rigidly to meet it;
+            where that sample is farther than ``own_root_gap`` mm, or the piece has no fit, the wisp's own
+            root side is kept. Measured (150k points, 20k strands, 100 m cover, voting, F1@3mm/30deg): see
+            the README.
         root_spread: hair lying on the scalp covers the roots of the hair beneath it, so a wisp of two or
             more cover strands starts each of its strands at a uniformly drawn sample of its first
             ``root_spread`` mm, as long as the wisp runs within ``root_reach`` mm of the head there (and
@@ -141,6 +150,8 @@ class SynthesisConfig:
     clearance: float = 0.5
     follow_members: bool = True
     strand_jitter: float = 3.0
+    own_roots: bool = True
+    own_root_gap: float = 10.0
     root_spread: float = 60.0
     root_reach: float = 6.0
     min_strand: float = 50.0
@@ -181,7 +192,9 @@ class Wisp:
     """A wisp: ``centre (n, 3)`` along the whole example, ``width (n,)`` mm, ``matched (n,)`` bool, how many
     cover strands its ribbons hold, and ``members (M, n, 3)`` float32: each of those cover strands'
     offset from the centre (mm) at every sample — the strand itself, resampled to one point per example
-    index over the segment it covers, held at its end values beyond."""
+    index over the segment it covers, held at its end values beyond. ``roots`` (``M`` arrays ``(k, 3)``,
+    ``k`` may be 0) is each member's own root side (``SynthesisConfig.own_roots``): the points that replace
+    the wisp's samples before ``first`` (its first matched sample) for strands following that member."""
 
     centre: np.ndarray
     width: np.ndarray
@@ -189,6 +202,8 @@ class Wisp:
     n_cover: int
     cluster: int
     members: np.ndarray | None = None
+    roots: list[np.ndarray] | None = None
+    first: int = 0
 
 
 # --------------------------------------------------------------------------- Eq. 7
@@ -294,7 +309,8 @@ def _subsets(starts: np.ndarray, ends: np.ndarray) -> list[list[int]]:
 
 def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, members: np.ndarray,
                 cfg: SynthesisConfig, *, scalp_tree: cKDTree | None = None,
-                cover_tree: cKDTree | None = None, cover_tangents: np.ndarray | None = None) -> list[Wisp]:
+                cover_tree: cKDTree | None = None, cover_tangents: np.ndarray | None = None,
+                own: list[np.ndarray | None] | None = None) -> list[Wisp]:
     """The wisps of one cluster. ``example`` is the transformed example ``(n, 3)`` at ``cfg.spacing``.
 
     With ``scalp_tree`` (a KD-tree of scalp samples) each wisp starts at its sample nearest the scalp
@@ -402,9 +418,31 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         stop = last + 1 + int(rising[0]) if rising.size else n
         sl = slice(start, max(stop, start + 2))
         mine = np.isin(rib_of_strand, subset)
+        dev = member_dev[mine, sl]
+        roots = None
+        first = int(have[0]) - start
+        if own is not None and cfg.own_roots and first > 0:
+            at = centre[have[0]] + dev[:, first]  # each member's first wisp sample
+            roots = [_own_root(own[i], p, cfg, scalp_tree) for i, p in zip(np.flatnonzero(mine).tolist(), at, strict=True)]
         wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
-                          member_dev[mine, sl].astype(np.float32)))
+                          dev.astype(np.float32), roots, first))
     return wisps
+
+
+def _own_root(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig, scalp_tree: cKDTree | None) -> np.ndarray:
+    """``(k, 3)``: the part of ``curve`` (a member's own fit) before its sample nearest ``joint``, moved to meet
+    ``joint`` and starting at its sample nearest the scalp; empty where the curve does not come within
+    ``cfg.own_root_gap`` of ``joint`` (or leaves nothing before it)."""
+    if curve is None or len(curve) < 2:
+        return np.empty((0, 3))
+    d = np.linalg.norm(curve - joint, axis=1)
+    j = int(np.argmin(d))
+    if d[j] > cfg.own_root_gap or j == 0:
+        return np.empty((0, 3))
+    part = curve[:j] + (joint - curve[j])
+    if scalp_tree is not None:
+        part = part[int(np.argmin(scalp_tree.query(part)[0])):]
+    return part
 
 
 def _member_deviation(strands: StrandSet, idx: np.ndarray, centres: np.ndarray, lo: np.ndarray,
@@ -503,6 +541,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
         rad = np.sqrt(rng.random(c))
         ang = rng.random(c) * 2 * np.pi
         a, b = rad * np.cos(ang), rad * np.sin(ang)
+        who = None
         if cfg.follow_members and wisp.members is not None and len(wisp.members):
             # each strand follows one of the wisp's cover strands, within a small disc about it
             who = rng.permutation(np.arange(c) % len(wisp.members))
@@ -513,10 +552,13 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
             pts = (wisp.centre[None] + (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * half[None, :, None])
         if cfg.root_spread > 0 and wisp.n_cover >= 2 and len(wisp.centre) > 2:
             first = _root_starts(wisp.centre, c, body, cfg, start_rng)
+        else:
+            first = np.zeros(c, dtype=np.int64)
+        if who is not None and wisp.roots is not None and cfg.own_roots:
+            parts.append(_with_own_roots(pts, first, wisp, who, disc[:, wisp.first]))
+        else:
             keep = np.arange(pts.shape[1])[None, :] >= first[:, None]
             parts.append((pts[keep], pts.shape[1] - first))
-        else:
-            parts.append((pts.reshape(-1, 3), np.full(c, pts.shape[1])))
     # every wisp has the length of its example (less where a strand starts along it)
     counts = np.concatenate([n for _, n in parts])
     flat = np.concatenate([p for p, _ in parts])
@@ -524,6 +566,31 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     if volume is not None and cfg.fill_bundles:
         strands = fill_bundles(strands, volume, body, cfg, rng)
     return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
+
+
+def _with_own_roots(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarray,
+                    disc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Strands ``pts (c, n, 3)`` of ``wisp`` (strand ``s`` following member ``who[s]``, starting at sample
+    ``first[s]``, its disc offset at the wisp's first matched sample ``disc[s]``) with the wisp's root side
+    replaced by the member's own (``wisp.roots``) where it has one and the strand starts before
+    ``wisp.first``; returns the flat points and the count of each strand."""
+    k_member = np.array([len(r) for r in wisp.roots], dtype=np.int64)
+    k = np.where(first < wisp.first, k_member[who], 0)  # prefix length of each strand
+    begin = np.where(k > 0, wisp.first, first)
+    n = pts.shape[1]
+    body = n - begin
+    counts = k + body
+    out = np.empty((int(counts.sum()), 3))
+    start = np.cumsum(counts) - counts
+    keep = np.arange(n)[None, :] >= begin[:, None]
+    out[(np.repeat(start + k, body) + np.arange(int(body.sum())) - np.repeat(np.cumsum(body) - body, body))] = pts[keep]
+    if k.any():
+        flat = np.concatenate([r for r in wisp.roots if len(r)]) if k_member.any() else np.empty((0, 3))
+        r_off = np.cumsum(k_member) - k_member  # each member's first row in flat (members with none are skipped)
+        s = np.repeat(np.arange(len(k)), k)
+        j = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)
+        out[start[s] + j] = flat[r_off[who[s]] + j] + disc[s]
+    return out, counts
 
 
 def _root_starts(centre: np.ndarray, c: int, body: SignedDistance | None, cfg: SynthesisConfig,
@@ -635,13 +702,15 @@ def _bridge(strands: StrandSet, roots: np.ndarray, n_new: np.ndarray) -> StrandS
 
 def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, scalp_points: np.ndarray, *,
                boundary: SignedDistance | None = None, body: SignedDistance | None = None,
-               config: SynthesisConfig | None = None) -> tuple[StrandSet, list[Wisp]]:
+               config: SynthesisConfig | None = None, own: PieceFits | None = None) -> tuple[StrandSet, list[Wisp]]:
     """§6 end to end: wisps from every cluster, then dense output strands.
 
     ``cover`` must be the cover strands the cluster indices refer to; ``examples`` the examples in
     their simulation frame (the clusters carry the transforms). ``boundary`` keeps strands out of the
     head; ``body`` (default ``boundary``) is the head as the hair volume sees it (its walls, and the
-    clearance of filled bundles), best the fitted head itself rather than an inset boundary.
+    clearance of filled bundles), best the fitted head itself rather than an inset boundary. ``own`` (each
+    cover strand's own best fit, :attr:`hairfit.fitting.FitResult.best`) gives the wisp members their own
+    root sides (``cfg.own_roots``).
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)
@@ -651,8 +720,9 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     wisps: list[Wisp] = []
     for ci, cl in enumerate(clusters):
         curve = ex.strand(cl.example).astype(np.float64) @ cl.rotation.T + cl.translation
+        mine = [own.curve(int(i), ex) for i in cl.strands] if own is not None and cfg.own_roots else None
         wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree,
-                                  cover_tangents=cover_tangents))
+                                  cover_tangents=cover_tangents, own=mine))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
     body = body if body is not None else boundary
     volume = None

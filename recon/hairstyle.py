@@ -324,7 +324,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     # the hair volume's walls are the fitted head itself, in the head-centred frame of the synthesis
     body = replace(head, center=np.zeros(3))
     local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary, body=body,
-                                   config=cfg.synthesis)
+                                   config=cfg.synthesis, own=fit.best)
     hair = local_hair.transform(translation=centre)
     timings["synthesis_s"] = time.perf_counter() - t0
     say("done", 1.0)

@@ -83,6 +83,37 @@ def test_cluster_transform_brings_example_onto_its_strands(scene) -> None:
     assert (sq <= FitConfig().threshold + 1e-6).all()  # Eq. 4 holds for every member piece
 
 
+def test_each_piece_keeps_its_own_best_vote(scene) -> None:
+    from scipy.spatial import cKDTree
+
+    from hairfit.fitting import fit_direct
+
+    examples, cover, _, scalp = scene
+    res = fit_votes(cover, examples, scalp)
+    best = res.best
+    has = best.example >= 0
+    claimed = np.concatenate([c.strands for c in res.clusters])
+    assert has[claimed].all()  # every claimed piece voted
+    assert (best.error[has] <= FitConfig().threshold + 1e-6).all() and np.isinf(best.error[~has]).all()
+    assert all(best.curve(int(i), examples) is None for i in np.flatnonzero(~has))
+    for i in np.flatnonzero(has):  # the recorded transform brings the example onto the piece: Eq. 4 holds
+        piece = res.strands.strand(int(i)).astype(np.float64)
+        d, _ = cKDTree(best.curve(int(i), examples)).query(piece)
+        # (the error is ICP's, from the correspondences of its last step and float32 coordinates)
+        assert np.mean(d**2) <= 1.05 * best.error[i] + 0.05 <= 1.05 * FitConfig().threshold + 0.05, i
+        np.testing.assert_allclose(best.rotation[i] @ best.rotation[i].T, np.eye(3), atol=1e-5)
+    # the curly wisp's pieces pick the curly example as their own best fit, the straight ones a draped one
+    labels = scene[2][res.parent]
+    assert np.mean((best.example[has] == 1) == (labels[has] == 1)) > 0.9
+    # the direct baseline's own fit of a piece is its accepted fit, i.e. its one-strand cluster
+    direct = fit_direct(cover, examples, scalp)
+    for c in direct.clusters:
+        (i,) = c.strands
+        assert direct.best.example[i] == c.example
+        np.testing.assert_allclose(direct.best.curve(int(i), examples), c.transformed(examples), atol=1e-4)
+    assert (direct.best.example[direct.unclaimed] == -1).all()
+
+
 def test_tight_threshold_gives_fewer_votes(scene) -> None:
     examples, cover, _, scalp = scene
     loose = fit_votes(cover, examples, scalp, config=FitConfig(threshold=20.0))

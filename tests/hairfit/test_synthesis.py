@@ -221,3 +221,62 @@ def test_strands_of_a_wisp_lying_on_the_scalp_root_all_along_its_first_part() ->
     # 40 + 100 mm: strands start within its first 10 mm (5 steps), never leaving less than min_strand
     n_short = len(_lying_wisp(3.0, 5, flat_mm=40.0).centre)
     assert (short.counts >= n_short - 5).all() and short.counts.min() < n_short
+
+
+def test_a_wisp_member_takes_its_own_fits_root_side() -> None:
+    """The hidden root side of a wisp (scalp to first captured sample) follows each member's own best fit
+    where that fit passes the member's first wisp sample; a fit that passes farther than ``own_root_gap``
+    leaves the wisp's own root side."""
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import build_wisps
+
+    scalp = np.stack(np.meshgrid(np.arange(-30.0, 31.0), np.arange(-30.0, 31.0)), axis=-1).reshape(-1, 2)
+    scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])  # the plane y = 0
+    example = np.stack([np.zeros(60), -2.0 * np.arange(60), np.zeros(60)], axis=1)  # hanging from the scalp
+    y = -np.arange(40.0, 101.0)
+    cover = StrandSet.from_list([np.stack([np.zeros_like(y), y, np.zeros_like(y)], axis=1)])  # captured from y = -40
+    # its own fit comes down from a root 10 mm to the side, then hangs through the captured part
+    s = np.linspace(0.0, 1.0, 21)[:, None]
+    slant = np.array([10.0, 0.0, 0.0]) * (1 - s) + np.array([0.0, -40.0, 0.0]) * s
+    own = np.concatenate([slant, np.stack([np.zeros(30), -40.0 - 2.0 * np.arange(1, 31), np.zeros(30)], axis=1)])
+    cfg = SynthesisConfig()
+    (wisp,) = build_wisps(0, example, cover, np.array([0]), cfg, scalp_tree=cKDTree(scalp), own=[own])
+    assert wisp.first == 20 and np.allclose(wisp.centre[0], [0.0, 0.0, 0.0])  # the wisp's root side: 40 mm straight up
+    (root,) = wisp.roots
+    joint = wisp.centre[wisp.first] + wisp.members[0, wisp.first]
+    np.testing.assert_allclose(root[0], [10.0, 0.0, 0.0], atol=1e-6)  # starts on the scalp, at the fit's root
+    assert len(root) == 20 and np.linalg.norm(root[-1] + (slant[1] - slant[0]) - joint) < 0.5  # and meets the wisp
+    far = own + np.array([0.0, 0.0, cfg.own_root_gap + 2.0])  # never within own_root_gap of the joint
+    (kept,) = build_wisps(0, example, cover, np.array([0]), cfg, scalp_tree=cKDTree(scalp), own=[far])
+    assert len(kept.roots[0]) == 0
+    (plain,) = build_wisps(0, example, cover, np.array([0]), SynthesisConfig(own_roots=False), scalp_tree=cKDTree(scalp),
+                           own=[own])
+    assert plain.roots is None
+
+
+def test_strands_following_a_member_start_on_its_own_root_side() -> None:
+    from hairfit.synthesis import Wisp, synthesize_strands
+
+    scalp = np.stack(np.meshgrid(np.arange(-10.0, 120.0), np.arange(-20.0, 21.0)), axis=-1).reshape(-1, 2)
+    scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])  # the plane y = 0, 1 mm samples
+    n, first = 50, 10
+    centre = np.stack([2.0 * np.arange(n), np.full(n, 10.0), np.zeros(n)], axis=1)  # 10 mm over the scalp
+    members = np.zeros((2, n, 3), dtype=np.float32)
+    members[1, :, 2] = 4.0
+    root = np.stack([np.linspace(10.0, 18.0, 5), np.linspace(0.0, 8.0, 5), np.zeros(5)], axis=1)  # from the scalp
+    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, np.empty((0, 3))], first)
+    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, root_spread=0.0, fill_bundles=False)
+    out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
+    assert sorted(out.counts.tolist()) == [n - first + 5] * 5 + [n] * 5
+    for i in range(out.n_strands):
+        pts = out.strand(i).astype(np.float64)
+        if len(pts) == n:  # member 1 has no own root side: the wisp's, bent onto the scalp over root_blend
+            np.testing.assert_allclose(pts[0], [0.0, 0.0, 4.0], atol=1e-5)
+            np.testing.assert_allclose(pts[20:], centre[20:] + np.array([0.0, 0.0, 4.0]), atol=1e-5)
+        else:  # member 0: its own root side, then the wisp from its first captured sample
+            np.testing.assert_allclose(pts[:5], root, atol=1e-5)
+            np.testing.assert_allclose(pts[20:], centre[first + 15 :], atol=1e-5)
+    same = synthesize_strands([wisp], scalp, boundary=None, cfg=SynthesisConfig(n_strands=10, strand_jitter=0.0,
+                                                                               root_spread=0.0, fill_bundles=False,
+                                                                               own_roots=False))
+    assert (same.counts == n).all()
