@@ -46,6 +46,19 @@ class SignedDistance(Protocol):
         ...
 
 
+def _grid_shape(extent: np.ndarray, voxel: float, pad: int) -> tuple[int, int, int]:
+    """Voxels along each axis of a grid over ``extent`` (mm) padded by ``pad`` voxels on every side."""
+    return tuple(int(s) for s in np.ceil((extent + 2 * pad * voxel) / voxel).astype(np.int64) + 1)
+
+
+def _capped_voxel(extent: np.ndarray, voxel: float, pad: int) -> float:
+    """``voxel``, or a coarser one where its padded grid over ``extent`` would exceed MAX_VOXELS."""
+    while int(np.prod(_grid_shape(extent, voxel, pad), dtype=np.int64)) > MAX_VOXELS:
+        # the grid's voxels at this size, spread over MAX_VOXELS (never less than 1 % coarser per step)
+        voxel = max(1.01 * voxel, float(np.cbrt(np.prod(extent + (2 * pad + 2) * voxel) / MAX_VOXELS)))
+    return voxel
+
+
 @dataclass(frozen=True)
 class HairVolume:
     """A voxel model of the hair volume.
@@ -81,11 +94,11 @@ class HairVolume:
         lo, hi = cover.bounds()
         lo, hi = lo.astype(np.float64), hi.astype(np.float64)
         extent = hi - lo
-        voxel = max(float(voxel), float(np.cbrt(np.prod(extent + 8.0 * voxel) / MAX_VOXELS)))
+        voxel = _capped_voxel(extent, float(voxel), int(wall) + 2)
         steps = max(round(ray / voxel), 1)
         pad = (int(wall) + 2) * voxel
         origin = lo - pad
-        shape = tuple(int(s) for s in np.ceil((extent + 2 * pad) / voxel).astype(np.int64) + 1)
+        shape = _grid_shape(extent, voxel, int(wall) + 2)
         pts = cover.resample(spacing=0.5 * voxel).points.astype(np.float64)
         occupied = np.zeros(shape, dtype=bool)
         ijk = np.clip(np.floor((pts - origin) / voxel).astype(np.int64), 0, np.array(shape) - 1)

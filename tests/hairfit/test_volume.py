@@ -147,3 +147,13 @@ def test_ringlets_keep_their_turns() -> None:
     out = fill_bundles(ringlets, vol, None, SynthesisConfig(), np.random.default_rng(0))
     moved = np.linalg.norm(out.points - ringlets.points, axis=1)
     assert np.percentile(moved, 95) < 1.0
+
+
+@pytest.mark.parametrize("wall", [0, 2, 6])
+def test_a_large_extent_coarsens_the_voxel_to_the_grid_cap_for_any_wall(monkeypatch, wall: int) -> None:
+    import hairfit.volume as volume
+
+    monkeypatch.setattr(volume, "MAX_VOXELS", 60_000)
+    vol = HairVolume.build(_tube(n_around=8), voxel=1.0, wall=wall, ray=10.0)  # 1 mm over 200 mm: ~10^6 voxels
+    assert vol.inside.size <= 60_000 and vol.voxel > 1.0
+    assert vol.inside.size > 60_000 / 2  # ... and no coarser than it needs to be (within the 1 % steps' slack)
