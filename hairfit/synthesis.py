@@ -101,15 +101,16 @@ class SynthesisConfig:
             strands sample only the outer layer, and the output strands spread about them fill the hidden
             hair beside and under it (measured, 150k-point clouds: F1@3mm/30deg 0.834 -> 0.846 on
             long_straight, 0.771 -> 0.793 on wavy; recall +0.035 / +0.054 at unchanged precision).
-        own_roots: the hidden root side of a wisp (from the scalp to its first captured sample) is, for each
-            output strand, the root side of its followed cover strand's own best fit (its vote of smallest
-            error, :attr:`hairfit.fitting.FitResult.best`) rather than the cluster example's: the strands of
-            one wisp part where they go under the captured layer toward their own roots, as each cover
-            strand's fits say, instead of running parallel to the scalp as copies of one curve. The own
-            fit's part before the sample nearest the strand's first wisp sample is moved rigidly to meet it;
-            where that sample is farther than ``own_root_gap`` mm, or the piece has no fit, the wisp's own
-            root side is kept. Measured (150k points, 20k strands, 100 m cover, voting, F1@3mm/30deg): see
-            the README.
+        own_roots: a wisp's parts beyond its captured hair follow, for each output strand, the followed cover
+            strand's own best fit (its vote of smallest error, :attr:`hairfit.fitting.FitResult.best`) rather
+            than the cluster example: the hidden root side (from the scalp to the wisp's first matched
+            sample) and the tail (after its last matched sample, cut by the same ``tail_*`` rules). The
+            strands of one wisp then part toward their own roots and ends, as each cover strand's fits say,
+            instead of running on as parallel copies of one curve. The own fit is moved rigidly to meet the
+            strand at its sample nearest the joint; where that sample is farther than ``own_root_gap`` mm,
+            or the piece has no fit, the wisp's part is kept. Measured (150k points, 20k strands, 100 m
+            cover, 0 % outliers, F1@3mm/30deg, voting / direct baseline): curly 0.538 / 0.545 -> 0.586 /
+            0.570, short straight 0.918 / 0.913 -> see the README for the whole grid.
         root_spread: hair lying on the scalp covers the roots of the hair beneath it, so a wisp of two or
             more cover strands starts each of its strands at a uniformly drawn sample of its first
             ``root_spread`` mm, as long as the wisp runs within ``root_reach`` mm of the head there (and
@@ -194,7 +195,9 @@ class Wisp:
     offset from the centre (mm) at every sample — the strand itself, resampled to one point per example
     index over the segment it covers, held at its end values beyond. ``roots`` (``M`` arrays ``(k, 3)``,
     ``k`` may be 0) is each member's own root side (``SynthesisConfig.own_roots``): the points that replace
-    the wisp's samples before ``first`` (its first matched sample) for strands following that member."""
+    the wisp's samples before ``first`` (its first matched sample) for strands following that member;
+    ``tails`` likewise each member's own tail (None: the wisp's), replacing the samples after ``last``
+    (its last matched sample)."""
 
     centre: np.ndarray
     width: np.ndarray
@@ -204,6 +207,8 @@ class Wisp:
     members: np.ndarray | None = None
     roots: list[np.ndarray] | None = None
     first: int = 0
+    tails: list[np.ndarray | None] | None = None
+    last: int = 0
 
 
 # --------------------------------------------------------------------------- Eq. 7
@@ -394,39 +399,68 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
             out = np.flatnonzero(~np.isfinite(d_cov))
             if out.size:
                 start += int(out[-1]) + 1
-        # the unmatched tail follows the example only while it hangs: examples hang under gravity (-y)
-        # close to the body, so a tail climbing above, or standing out sideways from, its last matched
-        # sample means T turned the example away from gravity there, where no data supports it
         last = int(have[-1])
-        tail = centre[last + 1 :]
-        spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(centre[last, 0], centre[last, 2])
-        away = (tail[:, 1] > centre[last, 1] + cfg.tail_rise) | (spread > cfg.tail_spread)
-        if cover_tree is not None and len(tail):
-            # ... or where it leaves the captured hair: no cover sample within tail_gap (with
-            # cover_tangents: none that also runs along the tail within tail_angle)
-            if cover_tangents is None or cfg.tail_angle >= 90.0:
-                d_cov, _ = cover_tree.query(tail, distance_upper_bound=cfg.tail_gap)
-                away |= ~np.isfinite(d_cov)
-            else:
-                d_cov, near = cover_tree.query(tail, k=8, distance_upper_bound=cfg.tail_gap)
-                found = np.isfinite(d_cov)
-                t_tail = np.gradient(centre, axis=0)[last + 1 :]
-                t_tail /= np.maximum(np.linalg.norm(t_tail, axis=1, keepdims=True), 1e-12)
-                cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], t_tail))
-                away |= ~(found & (cos >= np.cos(np.radians(cfg.tail_angle)))).any(axis=1)
-        rising = np.flatnonzero(away)
-        stop = last + 1 + int(rising[0]) if rising.size else n
+        stop = last + 1 + _tail_length(centre[last:], cfg, cover_tree, cover_tangents)
         sl = slice(start, max(stop, start + 2))
         mine = np.isin(rib_of_strand, subset)
         dev = member_dev[mine, sl]
-        roots = None
-        first = int(have[0]) - start
-        if own is not None and cfg.own_roots and first > 0:
-            at = centre[have[0]] + dev[:, first]  # each member's first wisp sample
-            roots = [_own_root(own[i], p, cfg, scalp_tree) for i, p in zip(np.flatnonzero(mine).tolist(), at, strict=True)]
+        roots = tails = None
+        first, end = int(have[0]) - start, last - start
+        if own is not None and cfg.own_roots:
+            who = np.flatnonzero(mine).tolist()
+            if first > 0:
+                at = centre[have[0]] + dev[:, first]  # each member's first wisp sample
+                roots = [_own_root(own[i], p, cfg, scalp_tree) for i, p in zip(who, at, strict=True)]
+            at = centre[last] + dev[:, end]  # ... and its last matched one
+            tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
         wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
-                          dev.astype(np.float32), roots, first))
+                          dev.astype(np.float32), roots, first, tails, end))
     return wisps
+
+
+def _tail_length(path: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | None,
+                 cover_tangents: np.ndarray | None) -> int:
+    """How many samples of the unmatched tail ``path[1:]`` to keep after its last matched sample ``path[0]``.
+
+    The tail follows its example only while it hangs: examples hang under gravity (-y) close to the body,
+    so a tail climbing above, or standing out sideways from, the last matched sample means T turned the
+    example away from gravity there, where no data supports it; nor past where it leaves the captured
+    hair (no cover sample within ``tail_gap``; with ``cover_tangents``, none that also runs along it
+    within ``tail_angle``).
+    """
+    tail = path[1:]
+    if not len(tail):
+        return 0
+    spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(path[0, 0], path[0, 2])
+    away = (tail[:, 1] > path[0, 1] + cfg.tail_rise) | (spread > cfg.tail_spread)
+    if cover_tree is not None:
+        if cover_tangents is None or cfg.tail_angle >= 90.0:
+            d_cov, _ = cover_tree.query(tail, distance_upper_bound=cfg.tail_gap)
+            away |= ~np.isfinite(d_cov)
+        else:
+            d_cov, near = cover_tree.query(tail, k=8, distance_upper_bound=cfg.tail_gap)
+            found = np.isfinite(d_cov)
+            t_tail = np.gradient(path, axis=0)[1:] if len(path) > 1 else np.zeros_like(tail)
+            t_tail /= np.maximum(np.linalg.norm(t_tail, axis=1, keepdims=True), 1e-12)
+            cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], t_tail))
+            away |= ~(found & (cos >= np.cos(np.radians(cfg.tail_angle)))).any(axis=1)
+    rising = np.flatnonzero(away)
+    return int(rising[0]) if rising.size else len(tail)
+
+
+def _own_tail(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | None,
+              cover_tangents: np.ndarray | None) -> np.ndarray | None:
+    """``(k, 3)``: the part of ``curve`` (a member's own fit) after its sample nearest ``joint``, moved to
+    start from ``joint`` and cut as a wisp's tail is (:func:`_tail_length`); None (keep the wisp's tail)
+    where the curve does not come within ``cfg.own_root_gap`` of ``joint``."""
+    if curve is None or len(curve) < 2:
+        return None
+    d = np.linalg.norm(curve - joint, axis=1)
+    j = int(np.argmin(d))
+    if d[j] > cfg.own_root_gap:
+        return None
+    path = curve[j:] + (joint - curve[j])
+    return path[1 : 1 + _tail_length(path, cfg, cover_tree, cover_tangents)]
 
 
 def _own_root(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig, scalp_tree: cKDTree | None) -> np.ndarray:
@@ -554,8 +588,8 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
             first = _root_starts(wisp.centre, c, body, cfg, start_rng)
         else:
             first = np.zeros(c, dtype=np.int64)
-        if who is not None and wisp.roots is not None and cfg.own_roots:
-            parts.append(_with_own_roots(pts, first, wisp, who, disc[:, wisp.first]))
+        if who is not None and (wisp.roots is not None or wisp.tails is not None) and cfg.own_roots:
+            parts.append(_with_own_roots(pts, first, wisp, who, disc))
         else:
             keep = np.arange(pts.shape[1])[None, :] >= first[:, None]
             parts.append((pts[keep], pts.shape[1] - first))
@@ -568,28 +602,42 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
 
 
+def _ragged(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(flat (P, 3), first row (M,), count (M,))`` of ``M`` point arrays (None counts as empty)."""
+    count = np.array([0 if p is None else len(p) for p in parts], dtype=np.int64)
+    flat = np.concatenate([p for p in parts if p is not None and len(p)]) if count.any() else np.empty((0, 3))
+    return flat, np.cumsum(count) - count, count
+
+
 def _with_own_roots(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarray,
                     disc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Strands ``pts (c, n, 3)`` of ``wisp`` (strand ``s`` following member ``who[s]``, starting at sample
-    ``first[s]``, its disc offset at the wisp's first matched sample ``disc[s]``) with the wisp's root side
-    replaced by the member's own (``wisp.roots``) where it has one and the strand starts before
-    ``wisp.first``; returns the flat points and the count of each strand."""
-    k_member = np.array([len(r) for r in wisp.roots], dtype=np.int64)
-    k = np.where(first < wisp.first, k_member[who], 0)  # prefix length of each strand
+    ``first[s]``, its disc offset ``disc[s]``) with the wisp's root side replaced by the member's own
+    (``wisp.roots``) where it has one and the strand starts before ``wisp.first``, and its tail by the
+    member's own (``wisp.tails``) where it has one; returns the flat points and the count of each strand."""
+    c, n = pts.shape[:2]
+    pre_flat, pre_row, pre_n = _ragged(wisp.roots if wisp.roots is not None else [None] * len(wisp.members))
+    suf_flat, suf_row, suf_n = _ragged(wisp.tails if wisp.tails is not None else [None] * len(wisp.members))
+    has_tail = np.array([t is not None for t in wisp.tails], dtype=bool) if wisp.tails is not None else np.zeros(
+        len(wisp.members), dtype=bool)
+    k = np.where(first < wisp.first, pre_n[who], 0)  # prefix length of each strand
     begin = np.where(k > 0, wisp.first, first)
-    n = pts.shape[1]
-    body = n - begin
-    counts = k + body
+    own_tail = has_tail[who] & (begin <= wisp.last)
+    end = np.where(own_tail, wisp.last + 1, n)
+    q = np.where(own_tail, suf_n[who], 0)  # suffix length
+    body = end - begin
+    counts = k + body + q
     out = np.empty((int(counts.sum()), 3))
     start = np.cumsum(counts) - counts
-    keep = np.arange(n)[None, :] >= begin[:, None]
-    out[(np.repeat(start + k, body) + np.arange(int(body.sum())) - np.repeat(np.cumsum(body) - body, body))] = pts[keep]
-    if k.any():
-        flat = np.concatenate([r for r in wisp.roots if len(r)]) if k_member.any() else np.empty((0, 3))
-        r_off = np.cumsum(k_member) - k_member  # each member's first row in flat (members with none are skipped)
-        s = np.repeat(np.arange(len(k)), k)
-        j = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)
-        out[start[s] + j] = flat[r_off[who[s]] + j] + disc[s]
+    idx = np.arange(n)[None, :]
+    keep = (idx >= begin[:, None]) & (idx < end[:, None])
+    out[np.repeat(start + k, body) + np.arange(int(body.sum())) - np.repeat(np.cumsum(body) - body, body)] = pts[keep]
+    for flat, row, length, at, d in ((pre_flat, pre_row, k, start, disc[:, wisp.first]),
+                                     (suf_flat, suf_row, q, start + k + body, disc[:, min(wisp.last, n - 1)])):
+        if length.any():
+            s = np.repeat(np.arange(c), length)
+            j = np.arange(int(length.sum())) - np.repeat(np.cumsum(length) - length, length)
+            out[at[s] + j] = flat[row[who[s]] + j] + d[s]
     return out, counts
 
 

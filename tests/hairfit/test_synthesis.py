@@ -264,19 +264,50 @@ def test_strands_following_a_member_start_on_its_own_root_side() -> None:
     members = np.zeros((2, n, 3), dtype=np.float32)
     members[1, :, 2] = 4.0
     root = np.stack([np.linspace(10.0, 18.0, 5), np.linspace(0.0, 8.0, 5), np.zeros(5)], axis=1)  # from the scalp
-    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, np.empty((0, 3))], first)
+    last = 39  # the wisp's last matched sample; its samples 40..49 are its tail
+    tail = centre[last] + np.stack([np.zeros(3), np.full(3, -1.0), np.zeros(3)], axis=1) * np.arange(1, 4)[:, None]
+    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, np.empty((0, 3))], first,
+                [tail, None], last)
     cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, root_spread=0.0, fill_bundles=False)
     out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
-    assert sorted(out.counts.tolist()) == [n - first + 5] * 5 + [n] * 5
+    assert sorted(out.counts.tolist()) == [5 + (last + 1 - first) + 3] * 5 + [n] * 5
     for i in range(out.n_strands):
         pts = out.strand(i).astype(np.float64)
-        if len(pts) == n:  # member 1 has no own root side: the wisp's, bent onto the scalp over root_blend
+        if len(pts) == n:  # member 1 has no own root side or tail: the wisp's, bent onto the scalp over root_blend
             np.testing.assert_allclose(pts[0], [0.0, 0.0, 4.0], atol=1e-5)
             np.testing.assert_allclose(pts[20:], centre[20:] + np.array([0.0, 0.0, 4.0]), atol=1e-5)
-        else:  # member 0: its own root side, then the wisp from its first captured sample
+        else:  # member 0: its own root side, the wisp from its first to its last captured sample, its own tail
             np.testing.assert_allclose(pts[:5], root, atol=1e-5)
-            np.testing.assert_allclose(pts[20:], centre[first + 15 :], atol=1e-5)
+            np.testing.assert_allclose(pts[20:-3], centre[first + 15 : last + 1], atol=1e-5)
+            np.testing.assert_allclose(pts[-3:], tail, atol=1e-5)
     same = synthesize_strands([wisp], scalp, boundary=None, cfg=SynthesisConfig(n_strands=10, strand_jitter=0.0,
                                                                                root_spread=0.0, fill_bundles=False,
                                                                                own_roots=False))
     assert (same.counts == n).all()
+
+
+def test_a_wisp_member_takes_its_own_fits_tail_cut_as_a_wisps_tail_is() -> None:
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import build_wisps
+
+    example = np.stack([np.zeros(80), -2.0 * np.arange(80), np.zeros(80)], axis=1)  # hanging straight down
+    y = -np.arange(0.0, 101.0)
+    cover = StrandSet.from_list([np.stack([np.zeros_like(y), y, np.zeros_like(y)], axis=1)])  # captured to y = -100
+    # its own fit runs down through the captured part, swings out to +x, then climbs back (turned against gravity)
+    down = np.stack([np.zeros(51), -2.0 * np.arange(51), np.zeros(51)], axis=1)
+    t = np.linspace(0.0, np.pi, 40)[1:]
+    swing = np.stack([20.0 * np.sin(t / 2) ** 2, -100.0 - 30.0 * np.sin(t), np.zeros_like(t)], axis=1)
+    climb = np.arange(-98.0, -79.0, 2.0)
+    swing = np.concatenate([swing, np.stack([np.full_like(climb, 20.0), climb, np.zeros_like(climb)], axis=1)])
+    own = np.concatenate([down, swing])
+    cfg = SynthesisConfig(tail_gap=np.inf)
+    (wisp,) = build_wisps(0, example, cover, np.array([0]), cfg, own=[own])
+    (tail,) = wisp.tails
+    joint = wisp.centre[wisp.last] + wisp.members[0, wisp.last]
+    assert np.allclose(joint, [0.0, -100.0, 0.0], atol=1e-6) and len(wisp.centre) == 80  # the wisp's tail: straight on
+    assert np.linalg.norm(tail[0] - joint) < 3.0 and tail[:, 0].max() > 19.0  # its own tail swings out...
+    assert tail[-1, 1] <= -100.0 + cfg.tail_rise and tail[:, 1].min() < -125.0  # ... and stops before it climbs back
+    stop = np.flatnonzero(swing[:, 1] > -100.0 + cfg.tail_rise)[0]
+    np.testing.assert_allclose(tail, swing[:stop], atol=1e-6)
+    (far,) = build_wisps(0, example, cover, np.array([0]), cfg, own=[own + np.array([0.0, 0.0, cfg.own_root_gap + 2.0])])
+    assert far.tails == [None]  # a fit that does not pass the member's end leaves the wisp's tail
