@@ -110,7 +110,10 @@ class SynthesisConfig:
             strand at its sample nearest the joint; where that sample is farther than ``own_root_gap`` mm,
             or the piece has no fit, the wisp's part is kept. Measured (150k points, 20k strands, 100 m
             cover, 0 % outliers, F1@3mm/30deg, voting / direct baseline): curly 0.538 / 0.545 -> 0.586 /
-            0.570, short straight 0.918 / 0.913 -> see the README for the whole grid.
+            0.570, short straight 0.918 / 0.913 -> 0.923 / 0.912, long straight 0.856 / 0.829 -> 0.852 /
+            0.828, wavy 0.810 / 0.783 -> 0.808 / 0.783 (the whole grid: README).
+        own_tails: ... the tail as well as the root side (off: the root side only; then curly 0.573, wavy
+            0.813, long straight 0.856, short straight 0.922).
         root_spread: hair lying on the scalp covers the roots of the hair beneath it, so a wisp of two or
             more cover strands starts each of its strands at a uniformly drawn sample of its first
             ``root_spread`` mm, as long as the wisp runs within ``root_reach`` mm of the head there (and
@@ -152,6 +155,7 @@ class SynthesisConfig:
     follow_members: bool = True
     strand_jitter: float = 3.0
     own_roots: bool = True
+    own_tails: bool = True
     own_root_gap: float = 10.0
     root_spread: float = 60.0
     root_reach: float = 6.0
@@ -411,8 +415,9 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
             if first > 0:
                 at = centre[have[0]] + dev[:, first]  # each member's first wisp sample
                 roots = [_own_root(own[i], p, cfg, scalp_tree) for i, p in zip(who, at, strict=True)]
-            at = centre[last] + dev[:, end]  # ... and its last matched one
-            tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
+            if cfg.own_tails:
+                at = centre[last] + dev[:, end]  # ... and its last matched one
+                tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
         wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
                           dev.astype(np.float32), roots, first, tails, end))
     return wisps

@@ -311,3 +311,6 @@ def test_a_wisp_member_takes_its_own_fits_tail_cut_as_a_wisps_tail_is() -> None:
     np.testing.assert_allclose(tail, swing[:stop], atol=1e-6)
     (far,) = build_wisps(0, example, cover, np.array([0]), cfg, own=[own + np.array([0.0, 0.0, cfg.own_root_gap + 2.0])])
     assert far.tails == [None]  # a fit that does not pass the member's end leaves the wisp's tail
+    (roots_only,) = build_wisps(0, example, cover, np.array([0]), SynthesisConfig(tail_gap=np.inf, own_tails=False),
+                                own=[own])
+    assert roots_only.tails is None
