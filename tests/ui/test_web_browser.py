@@ -395,6 +395,8 @@ def test_a_job_cancelled_from_the_console_is_said_plainly_on_the_booth(served_st
             console.goto(base + "/console")
             console.get_by_test_id("login-password").fill(CONSOLE_TOKEN)
             console.get_by_test_id("login-submit").click()
+            # the tabs work once the console's script has run (it fills the camera grid); a click before is lost
+            expect(console.get_by_test_id("camera-1")).to_have_attribute("data-state", "ready")
             console.get_by_test_id("tab-shots").click()
             row = console.get_by_test_id(f"shot-{sid}")
             expect(row.get_by_test_id("shot-kind")).to_have_text("hair")
