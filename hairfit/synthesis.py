@@ -23,8 +23,10 @@ For each cluster (a transformed example strand plus the cover strands it claimed
    ``tail_rise`` above, or stands out ``tail_spread`` farther from the vertical axis than, the last
    matched sample (an example turned against gravity; cut there).
 5. **Dense strands.** The requested number of output strands is spread over the wisps in proportion
-   to how many cover strands each explains; each strand keeps a fixed offset inside the wisp's
-   cross-section (a disc of the local width, in a parallel-transport frame), is re-rooted onto the
+   to how many cover strands each explains; each strand follows one of the wisp's cover strands, and
+   beyond the captured hair (the root side and the tail) that strand's own best fit (``own_roots``);
+   it keeps a fixed offset inside the wisp's cross-section (a small disc about that cover strand, in a
+   parallel-transport frame), is re-rooted onto the
    nearest scalp sample (the displacement fading out over ``root_blend`` mm; a strand that starts far
    from the scalp, in the captured outer layer above hidden ones, can instead be joined to it by a
    straight ``root_bridge``) and pushed out of the head boundary, so every strand starts on the scalp and none
@@ -113,7 +115,7 @@ class SynthesisConfig:
             0.570, short straight 0.918 / 0.913 -> 0.923 / 0.912, long straight 0.856 / 0.829 -> 0.852 /
             0.828, wavy 0.810 / 0.783 -> 0.808 / 0.783 (the whole grid: README).
         own_tails: ... the tail as well as the root side (off: the root side only; then curly 0.573, wavy
-            0.813, long straight 0.856, short straight 0.922).
+            0.813, long straight 0.856, short straight 0.922). Acts only with ``own_roots``.
         root_spread: hair lying on the scalp covers the roots of the hair beneath it, so a wisp of two or
             more cover strands starts each of its strands at a uniformly drawn sample of its first
             ``root_spread`` mm, as long as the wisp runs within ``root_reach`` mm of the head there (and
