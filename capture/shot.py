@@ -73,7 +73,6 @@ __all__ = ["SHOT_KINDS", "Calibration", "CalibrationMissing", "Shot", "ShotAbort
 
 log = logging.getLogger(__name__)
 
-
 S = ShotState
 #: How far (s) before the journalled trigger time a frame on a card may be stamped and still be this shot's
 #: (host and camera clocks, event latency).

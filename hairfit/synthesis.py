@@ -455,18 +455,28 @@ def _tail_length(path: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | N
     return int(rising[0]) if rising.size else len(tail)
 
 
-def _own_tail(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | None,
-              cover_tangents: np.ndarray | None) -> np.ndarray | None:
-    """``(k, 3)``: the part of ``curve`` (a member's own fit) after its sample nearest ``joint``, moved to
-    start from ``joint`` and cut as a wisp's tail is (:func:`_tail_length`); None (keep the wisp's tail)
-    where the curve does not come within ``cfg.own_root_gap`` of ``joint``."""
+def _joined(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig) -> tuple[int, np.ndarray] | None:
+    """``(j, moved)``: ``curve`` (a member's own fit) moved rigidly so that its sample ``j`` nearest ``joint``
+    lies on it; None where the curve does not come within ``cfg.own_root_gap`` of ``joint``."""
     if curve is None or len(curve) < 2:
         return None
     d = np.linalg.norm(curve - joint, axis=1)
     j = int(np.argmin(d))
     if d[j] > cfg.own_root_gap:
         return None
-    path = curve[j:] + (joint - curve[j])
+    return j, curve + (joint - curve[j])
+
+
+def _own_tail(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | None,
+              cover_tangents: np.ndarray | None) -> np.ndarray | None:
+    """``(k, 3)``: the part of ``curve`` (a member's own fit) after its sample nearest ``joint``, moved to
+    start from ``joint`` and cut as a wisp's tail is (:func:`_tail_length`); None (keep the wisp's tail)
+    where the curve does not come within ``cfg.own_root_gap`` of ``joint``."""
+    hit = _joined(curve, joint, cfg)
+    if hit is None:
+        return None
+    j, moved = hit
+    path = moved[j:]
     return path[1 : 1 + _tail_length(path, cfg, cover_tree, cover_tangents)]
 
 
@@ -474,13 +484,11 @@ def _own_root(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig,
     """``(k, 3)``: the part of ``curve`` (a member's own fit) before its sample nearest ``joint``, moved to meet
     ``joint`` and starting at its sample nearest the scalp; empty where the curve does not come within
     ``cfg.own_root_gap`` of ``joint`` (or leaves nothing before it)."""
-    if curve is None or len(curve) < 2:
+    hit = _joined(curve, joint, cfg)
+    if hit is None or hit[0] == 0:
         return np.empty((0, 3))
-    d = np.linalg.norm(curve - joint, axis=1)
-    j = int(np.argmin(d))
-    if d[j] > cfg.own_root_gap or j == 0:
-        return np.empty((0, 3))
-    part = curve[:j] + (joint - curve[j])
+    j, moved = hit
+    part = moved[:j]
     if scalp_tree is not None:
         part = part[int(np.argmin(scalp_tree.query(part)[0])):]
     return part
@@ -596,7 +604,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
         else:
             first = np.zeros(c, dtype=np.int64)
         if who is not None and (wisp.roots is not None or wisp.tails is not None) and cfg.own_roots:
-            parts.append(_with_own_roots(pts, first, wisp, who, disc))
+            parts.append(_with_own_ends(pts, first, wisp, who, disc))
         else:
             keep = np.arange(pts.shape[1])[None, :] >= first[:, None]
             parts.append((pts[keep], pts.shape[1] - first))
@@ -609,24 +617,26 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
 
 
-def _ragged(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(flat (P, 3), first row (M,), count (M,))`` of ``M`` point arrays (None counts as empty)."""
+def _ragged(parts: list[np.ndarray | None] | None, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(flat (P, 3), first row (m,), count (m,), given (m,) bool)`` of ``m`` point arrays, each possibly
+    None (``parts`` None: all of them)."""
+    parts = parts if parts is not None else [None] * m
+    given = np.array([p is not None for p in parts], dtype=bool)
     count = np.array([0 if p is None else len(p) for p in parts], dtype=np.int64)
     flat = np.concatenate([p for p in parts if p is not None and len(p)]) if count.any() else np.empty((0, 3))
-    return flat, np.cumsum(count) - count, count
+    return flat, np.cumsum(count) - count, count, given
 
 
-def _with_own_roots(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarray,
-                    disc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _with_own_ends(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarray,
+                   disc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Strands ``pts (c, n, 3)`` of ``wisp`` (strand ``s`` following member ``who[s]``, starting at sample
     ``first[s]``, its disc offset ``disc[s]``) with the wisp's root side replaced by the member's own
     (``wisp.roots``) where it has one and the strand starts before ``wisp.first``, and its tail by the
     member's own (``wisp.tails``) where it has one; returns the flat points and the count of each strand."""
     c, n = pts.shape[:2]
-    pre_flat, pre_row, pre_n = _ragged(wisp.roots if wisp.roots is not None else [None] * len(wisp.members))
-    suf_flat, suf_row, suf_n = _ragged(wisp.tails if wisp.tails is not None else [None] * len(wisp.members))
-    has_tail = np.array([t is not None for t in wisp.tails], dtype=bool) if wisp.tails is not None else np.zeros(
-        len(wisp.members), dtype=bool)
+    m = len(wisp.members)
+    pre_flat, pre_row, pre_n, _ = _ragged(wisp.roots, m)
+    suf_flat, suf_row, suf_n, has_tail = _ragged(wisp.tails, m)
     k = np.where(first < wisp.first, pre_n[who], 0)  # prefix length of each strand
     begin = np.where(k > 0, wisp.first, first)
     own_tail = has_tail[who] & (begin <= wisp.last)
@@ -765,7 +775,7 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     head; ``body`` (default ``boundary``) is the head as the hair volume sees it (its walls, and the
     clearance of filled bundles), best the fitted head itself rather than an inset boundary. ``own`` (each
     cover strand's own best fit, :attr:`hairfit.fitting.FitResult.best`) gives the wisp members their own
-    root sides (``cfg.own_roots``).
+    root sides and tails (``cfg.own_roots``, ``cfg.own_tails``).
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)

@@ -94,11 +94,11 @@ class HairVolume:
         lo, hi = cover.bounds()
         lo, hi = lo.astype(np.float64), hi.astype(np.float64)
         extent = hi - lo
-        voxel = _capped_voxel(extent, float(voxel), int(wall) + 2)
+        pad_voxels = int(wall) + 2
+        voxel = _capped_voxel(extent, float(voxel), pad_voxels)
         steps = max(round(ray / voxel), 1)
-        pad = (int(wall) + 2) * voxel
-        origin = lo - pad
-        shape = _grid_shape(extent, voxel, int(wall) + 2)
+        origin = lo - pad_voxels * voxel
+        shape = _grid_shape(extent, voxel, pad_voxels)
         pts = cover.resample(spacing=0.5 * voxel).points.astype(np.float64)
         occupied = np.zeros(shape, dtype=bool)
         ijk = np.clip(np.floor((pts - origin) / voxel).astype(np.int64), 0, np.array(shape) - 1)
