@@ -116,6 +116,21 @@ class SynthesisConfig:
             0.828, wavy 0.810 / 0.783 -> 0.808 / 0.783 (the whole grid: README).
         own_tails: ... the tail as well as the root side (off: the root side only; then curly 0.573, wavy
             0.813, long straight 0.856, short straight 0.922). Acts only with ``own_roots``.
+        own_inside: a member captured over only part of its wisp's matched range joins its own root side
+            at its own first sample and its own tail at its own last, instead of at the wisp's, where its
+            own fit runs along at least as much captured hair as the wisp's stretch (the other members'
+            hair, at the member's held offset) does: cover samples within ``own_support_gap`` mm running
+            along within ``tail_angle`` (:func:`_own_inside`). Where many short cover strands make a wisp
+            (the nape of short hair, the gathered hair of a ponytail) their strands then part as their own
+            fits say rather than all running down the wisp. Acts with ``own_roots`` and a cover tree
+            (``tail_gap`` finite). Measured (150k points, 20k strands, 0 % outliers, voting, F1@3mm/30deg,
+            synthesis rerun on one fit, strands on their own root side not spread (``root_spread``)):
+            with every cover strand, short straight 0.910 -> 0.918, ponytail 0.860 -> 0.868 (0.848 -> 0.857
+            at 30 % outliers); with a 100 m cover budget, curly 0.586 -> 0.589, long straight 0.852 ->
+            0.850, layered and wavy unchanged.
+        own_support_gap: see ``own_inside``; 4 mm, not ``tail_gap``'s 10: a 10 mm band takes in the
+            neighbouring hair a fit drifts onto (measured as above, at 10 / 4 mm: short straight 0.915 / 0.918,
+            ponytail 0.866 / 0.868, long straight 0.845 / 0.850, layered 0.859 / 0.864).
         root_spread: hair lying on the scalp covers the roots of the hair beneath it, so a wisp of two or
             more cover strands starts each of its strands at a uniformly drawn sample of its first
             ``root_spread`` mm, as long as the wisp runs within ``root_reach`` mm of the head there (and
@@ -124,7 +139,11 @@ class SynthesisConfig:
             start. 60 mm within 6 mm (measured, 50k points, voting, F1@3mm/30deg: short_straight 0.904 ->
             0.912 and length EMD 60 -> 53 mm, layered 0.842 -> 0.846, long_straight 0.828 -> 0.830, wavy
             unchanged, ponytail 0.842 -> 0.839; reaching 15 mm, ponytail lost 0.010: a start far above the
-            scalp bends down onto it at a wrong angle).
+            scalp bends down onto it at a wrong angle). A strand whose member has its own root side
+            (``own_roots``) starts on that instead: its fit says where its root is. Measured (as for
+            ``own_inside``, with it): ponytail 0.868 -> 0.876 and roots within 5 mm of the true scalp 97.5
+            -> 95.9 % (not spreading any strand: 0.877 and 93.8 %), 0.857 -> 0.865 at 30 % outliers; short
+            straight 0.918 -> 0.921; layered 0.864 -> 0.862; long straight, wavy and curly unchanged.
         fill_bundles: move output strands into the hidden inside of hair bundles (:mod:`hairfit.volume`): a
             strand on a bundle's skin (where the volume is at least ``fill_min_depth`` deep, its medial point
             lies in a hidden cavity rather than inside a wall, and ``fill_margin`` mm clear of the head) is
@@ -159,6 +178,8 @@ class SynthesisConfig:
     own_roots: bool = True
     own_tails: bool = True
     own_root_gap: float = 10.0
+    own_inside: bool = True
+    own_support_gap: float = 4.0
     root_spread: float = 60.0
     root_reach: float = 6.0
     min_strand: float = 50.0
@@ -201,9 +222,10 @@ class Wisp:
     offset from the centre (mm) at every sample — the strand itself, resampled to one point per example
     index over the segment it covers, held at its end values beyond. ``roots`` (``M`` arrays ``(k, 3)``,
     ``k`` may be 0) is each member's own root side (``SynthesisConfig.own_roots``): the points that replace
-    the wisp's samples before ``first`` (its first matched sample) for strands following that member;
-    ``tails`` likewise each member's own tail (None: the wisp's), replacing the samples after ``last``
-    (its last matched sample)."""
+    the wisp's samples before ``first`` for strands following that member; ``tails`` likewise each
+    member's own tail (None: the wisp's), replacing the samples after ``last``. ``first`` / ``last`` are
+    the wisp's first / last matched sample, or ``(M,)`` each member's own joint samples
+    (``SynthesisConfig.own_inside``)."""
 
     centre: np.ndarray
     width: np.ndarray
@@ -212,9 +234,9 @@ class Wisp:
     cluster: int
     members: np.ndarray | None = None
     roots: list[np.ndarray] | None = None
-    first: int = 0
+    first: int | np.ndarray = 0
     tails: list[np.ndarray | None] | None = None
-    last: int = 0
+    last: int | np.ndarray = 0
 
 
 # --------------------------------------------------------------------------- Eq. 7
@@ -414,11 +436,19 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         first, end = int(have[0]) - start, last - start
         if own is not None and cfg.own_roots:
             who = np.flatnonzero(mine).tolist()
-            if first > 0:
-                at = centre[have[0]] + dev[:, first]  # each member's first wisp sample
-                roots = [_own_root(own[i], p, cfg, scalp_tree) for i, p in zip(who, at, strict=True)]
+            first = np.full(len(who), first, dtype=np.int64)
+            end = np.full(len(who), end, dtype=np.int64)
+            if cfg.own_inside:
+                # where a member's captured segment stops short of the wisp's first / last matched sample
+                first, end = _own_inside(centre[sl], dev, seg_lo[mine] - start, seg_hi[mine] - start, first, end,
+                                         [own[i] for i in who], cfg, cover_tree, cover_tangents)
+            rows = np.arange(len(who))
+            if (first > 0).any():
+                at = centre[start + first] + dev[rows, first]  # each member's first sample
+                roots = [_own_root(own[i], p, cfg, scalp_tree) if f > 0 else np.empty((0, 3))
+                         for i, p, f in zip(who, at, first, strict=True)]
             if cfg.own_tails:
-                at = centre[last] + dev[:, end]  # ... and its last matched one
+                at = centre[start + end] + dev[rows, end]  # ... and its last one
                 tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
         wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
                           dev.astype(np.float32), roots, first, tails, end))
@@ -441,18 +471,82 @@ def _tail_length(path: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | N
     spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(path[0, 0], path[0, 2])
     away = (tail[:, 1] > path[0, 1] + cfg.tail_rise) | (spread > cfg.tail_spread)
     if cover_tree is not None:
-        if cover_tangents is None or cfg.tail_angle >= 90.0:
-            d_cov, _ = cover_tree.query(tail, distance_upper_bound=cfg.tail_gap)
-            away |= ~np.isfinite(d_cov)
-        else:
-            d_cov, near = cover_tree.query(tail, k=8, distance_upper_bound=cfg.tail_gap)
-            found = np.isfinite(d_cov)
-            t_tail = np.gradient(path, axis=0)[1:] if len(path) > 1 else np.zeros_like(tail)
-            t_tail /= np.maximum(np.linalg.norm(t_tail, axis=1, keepdims=True), 1e-12)
-            cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], t_tail))
-            away |= ~(found & (cos >= np.cos(np.radians(cfg.tail_angle)))).any(axis=1)
+        away |= ~_along_cover(tail, _unit_tangents(path)[1:], cfg.tail_gap, cfg, cover_tree, cover_tangents)
     rising = np.flatnonzero(away)
     return int(rising[0]) if rising.size else len(tail)
+
+
+def _along_cover(points: np.ndarray, tangents: np.ndarray, gap: float, cfg: SynthesisConfig,
+                 cover_tree: cKDTree, cover_tangents: np.ndarray | None) -> np.ndarray:
+    """``(N,)`` bool: a cover sample lies within ``gap`` mm of each point and (with ``cover_tangents``, unless
+    ``cfg.tail_angle >= 90``) runs along its unit tangent within ``cfg.tail_angle`` degrees, sign-free."""
+    if cover_tangents is None or cfg.tail_angle >= 90.0:
+        d_cov, _ = cover_tree.query(points, distance_upper_bound=gap)
+        return np.isfinite(d_cov)
+    d_cov, near = cover_tree.query(points, k=8, distance_upper_bound=gap)
+    found = np.isfinite(d_cov)
+    cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], tangents))
+    return (found & (cos >= np.cos(np.radians(cfg.tail_angle)))).any(axis=1)
+
+
+def _unit_tangents(path: np.ndarray) -> np.ndarray:
+    t = np.gradient(path, axis=0) if len(path) > 1 else np.zeros_like(path)
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def _own_inside(centre: np.ndarray, dev: np.ndarray, seg_first: np.ndarray, seg_last: np.ndarray, first: np.ndarray,
+                last: np.ndarray, own: list[np.ndarray | None], cfg: SynthesisConfig, cover_tree: cKDTree | None,
+                cover_tangents: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Per member of a wisp (``centre (n, 3)``, member offsets ``dev (M, n, 3)``, each member's captured
+    segment ``[seg_first, seg_last]`` within the wisp's matched range ``[first, last]``): the samples where
+    its own root side and own tail join it, ``(first (M,), last (M,))``.
+
+    Between the end of its segment and the wisp's end, a member's strand either follows the wisp (the
+    other members' captured hair, its own offset held) or its own fit (moved to meet the segment's end),
+    whichever runs along more cover samples (:func:`_along_cover` within ``cfg.own_support_gap``, over
+    as many samples as that stretch of the wisp has; ties go to the own fit). Without a cover tree, or
+    where the own fit does not come within ``cfg.own_root_gap`` of the segment's end, the wisp's.
+    """
+    first, last = first.copy(), last.copy()
+    if cover_tree is None:
+        return first, last
+    seg_first = np.clip(seg_first, first, last)
+    seg_last = np.clip(seg_last, seg_first, last)
+    paths, sides = [], []  # the wisp's and the own fit's stretch of each (member, root side?), in turn
+    for r, curve in enumerate(own):
+        for root_side in (True, False):
+            if root_side and seg_first[r] > first[r]:
+                a, b = first[r], seg_first[r]
+            elif not root_side and cfg.own_tails and seg_last[r] < last[r]:
+                a, b = seg_last[r], last[r]
+            else:
+                continue
+            wisp_part = centre[a : b + 1] + dev[r, a : b + 1]
+            joint = wisp_part[-1] if root_side else wisp_part[0]
+            hit = _joined(curve, joint, cfg)
+            if hit is None:
+                continue
+            j, moved = hit
+            own_part = moved[max(0, j - (b - a)) : j + 1] if root_side else moved[j : j + (b - a) + 1]
+            if len(own_part) < 2:
+                continue
+            sides.append((r, root_side))
+            for part in (wisp_part, own_part):  # each scored without its joint sample
+                keep = slice(None, -1) if root_side else slice(1, None)
+                paths.append((part[keep], _unit_tangents(part)[keep]))
+    if not sides:
+        return first, last
+    lengths = np.array([len(p) for p, _ in paths])
+    hits = _along_cover(np.concatenate([p for p, _ in paths]), np.concatenate([t for _, t in paths]),
+                        cfg.own_support_gap, cfg, cover_tree, cover_tangents)  # one query for the whole wisp
+    score = np.add.reduceat(hits.astype(np.float64), np.cumsum(lengths) - lengths) / lengths
+    for (r, root_side), wisp_score, own_score in zip(sides, score[::2], score[1::2], strict=True):
+        if own_score >= wisp_score:
+            if root_side:
+                first[r] = seg_first[r]
+            else:
+                last[r] = seg_last[r]
+    return first, last
 
 
 def _joined(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig) -> tuple[int, np.ndarray] | None:
@@ -631,16 +725,20 @@ def _with_own_ends(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarr
                    disc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Strands ``pts (c, n, 3)`` of ``wisp`` (strand ``s`` following member ``who[s]``, starting at sample
     ``first[s]``, its disc offset ``disc[s]``) with the wisp's root side replaced by the member's own
-    (``wisp.roots``) where it has one and the strand starts before ``wisp.first``, and its tail by the
-    member's own (``wisp.tails``) where it has one; returns the flat points and the count of each strand."""
+    (``wisp.roots``) where it has one and the strand starts before the member's ``wisp.first``, and its
+    tail after the member's ``wisp.last`` by the member's own (``wisp.tails``) where it has one; returns
+    the flat points and the count of each strand."""
     c, n = pts.shape[:2]
     m = len(wisp.members)
     pre_flat, pre_row, pre_n, _ = _ragged(wisp.roots, m)
     suf_flat, suf_row, suf_n, has_tail = _ragged(wisp.tails, m)
-    k = np.where(first < wisp.first, pre_n[who], 0)  # prefix length of each strand
-    begin = np.where(k > 0, wisp.first, first)
-    own_tail = has_tail[who] & (begin <= wisp.last)
-    end = np.where(own_tail, wisp.last + 1, n)
+    w_first = np.broadcast_to(np.asarray(wisp.first, dtype=np.int64), (m,))[who]
+    w_last = np.broadcast_to(np.asarray(wisp.last, dtype=np.int64), (m,))[who]
+    first = np.where(pre_n[who] > 0, 0, first)  # a strand with its member's own root side starts on it
+    k = np.where(first < w_first, pre_n[who], 0)  # prefix length of each strand
+    begin = np.where(k > 0, w_first, first)
+    own_tail = has_tail[who] & (begin <= w_last)
+    end = np.where(own_tail, w_last + 1, n)
     q = np.where(own_tail, suf_n[who], 0)  # suffix length
     body = end - begin
     counts = k + body + q
@@ -649,8 +747,9 @@ def _with_own_ends(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarr
     idx = np.arange(n)[None, :]
     keep = (idx >= begin[:, None]) & (idx < end[:, None])
     out[np.repeat(start + k, body) + np.arange(int(body.sum())) - np.repeat(np.cumsum(body) - body, body)] = pts[keep]
-    for flat, row, length, at, d in ((pre_flat, pre_row, k, start, disc[:, wisp.first]),
-                                     (suf_flat, suf_row, q, start + k + body, disc[:, min(wisp.last, n - 1)])):
+    rows = np.arange(c)
+    for flat, row, length, at, d in ((pre_flat, pre_row, k, start, disc[rows, np.minimum(w_first, n - 1)]),
+                                     (suf_flat, suf_row, q, start + k + body, disc[rows, np.minimum(w_last, n - 1)])):
         if length.any():
             s = np.repeat(np.arange(c), length)
             j = np.arange(int(length.sum())) - np.repeat(np.cumsum(length) - length, length)

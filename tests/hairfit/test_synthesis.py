@@ -314,3 +314,95 @@ def test_a_wisp_member_takes_its_own_fits_tail_cut_as_a_wisps_tail_is() -> None:
     (roots_only,) = build_wisps(0, example, cover, np.array([0]), SynthesisConfig(tail_gap=np.inf, own_tails=False),
                                 own=[own])
     assert roots_only.tails is None
+
+
+def _vertical(x: float, y0: float, y1: float, step: float = 1.0) -> np.ndarray:
+    y = np.arange(y0, y1 - 1e-9, -step)
+    return np.stack([np.full_like(y, x), y, np.zeros_like(y)], axis=1)
+
+
+def test_a_member_stopping_inside_its_wisp_goes_on_along_its_own_fit_where_that_runs_along_the_hair() -> None:
+    """A member captured over part of its wisp's range goes on past its segment's end along its own fit where
+    that runs along as much captured hair as the wisp's stretch does, and along the wisp where its fit
+    leaves the hair; likewise toward the root."""
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import build_wisps
+
+    example = _vertical(0.0, 0.0, -159.0, 2.0)  # 80 samples hanging straight down
+    # A captured from y = 0 to -100; B beside it from 0 to -50; C beside it from -50 to -100
+    cover = StrandSet.from_list([_vertical(0.0, 0.0, -100.0), _vertical(0.6, 0.0, -50.0), _vertical(-0.6, -50.0, -100.0)])
+    tree, tangents = cKDTree(cover.points.astype(np.float64)), cover.tangents().astype(np.float64)
+    cfg = SynthesisConfig()
+    straight_b, straight_c = _vertical(0.6, 0.0, -159.0, 2.0), _vertical(-0.6, 0.0, -159.0, 2.0)
+    out = np.stack([np.arange(30.0) * 1.5, -50.0 - np.arange(30.0) * 1.5, np.zeros(30)], axis=1)  # B's fit leaves at 45°
+    away_b = np.concatenate([_vertical(0.6, 0.0, -48.0, 2.0), out + np.array([0.6, 0.0, 0.0])])
+    away_c = np.concatenate([out[::-1] * [-1, -1, 1] + [-0.6, -100.0, 0], _vertical(-0.6, -52.0, -159.0, 2.0)])
+
+    def wisp(own: list[np.ndarray]):
+        (w,) = build_wisps(0, example, cover, np.array([0, 1, 2]), cfg, cover_tree=tree, cover_tangents=tangents,
+                           own=own)
+        return w
+
+    w = wisp([_vertical(0.0, 0.0, -159.0, 2.0), straight_b, straight_c])
+    assert w.last.tolist() == [50, 25, 50] and w.first.tolist() == [0, 0, 25]  # B's tail and C's root: their own
+    (c_root, tail_b) = w.roots[2], w.tails[1]
+    np.testing.assert_allclose(c_root, straight_c[:25] + (w.centre[25] + w.members[2, 25] - straight_c[25]), atol=1e-6)
+    assert np.linalg.norm(tail_b[0] - (w.centre[25] + w.members[1, 25]) - [0.0, -2.0, 0.0]) < 1e-6
+    assert np.ptp(tail_b[:, 0]) < 1e-6 and len(tail_b) >= 25  # straight on down B's own line, into A's hair
+    w = wisp([_vertical(0.0, 0.0, -159.0, 2.0), away_b, away_c])
+    assert w.last.tolist() == [50, 50, 50] and w.first.tolist() == [0, 0, 0]  # fits leaving the hair: the wisp's
+    w = wisp([_vertical(0.0, 0.0, -159.0, 2.0), away_b, straight_c])
+    assert w.last[1] == 50 and w.first[2] == 25
+    plain = build_wisps(0, example, cover, np.array([0, 1, 2]), SynthesisConfig(own_inside=False), cover_tree=tree,
+                        cover_tangents=tangents, own=[_vertical(0.0, 0.0, -159.0, 2.0), straight_b, straight_c])[0]
+    assert plain.last.tolist() == [50] * 3 and plain.first.tolist() == [0] * 3
+
+
+def test_strands_take_their_members_own_joints() -> None:
+    """Each strand joins its member's own root side and tail at that member's own first / last sample."""
+    from hairfit.synthesis import Wisp, synthesize_strands
+
+    scalp = np.stack(np.meshgrid(np.arange(-10.0, 120.0), np.arange(-20.0, 21.0)), axis=-1).reshape(-1, 2)
+    scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])
+    n = 50
+    centre = np.stack([2.0 * np.arange(n), np.full(n, 10.0), np.zeros(n)], axis=1)
+    members = np.zeros((2, n, 3), dtype=np.float32)
+    members[1, :, 2] = 4.0
+    root = np.stack([np.linspace(10.0, 18.0, 5), np.linspace(0.0, 8.0, 5), np.zeros(5)], axis=1)
+    tails = [centre[i] + np.stack([np.zeros(3), -np.arange(1.0, 4.0), np.zeros(3)], axis=1) for i in (39, 20)]
+    dz = np.array([0.0, 0.0, 4.0])  # member 1's offset
+    tails[1] = tails[1] + dz
+    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, root + dz],
+                np.array([10, 4]), tails, np.array([39, 20]))
+    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, root_spread=0.0, fill_bundles=False)
+    out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
+    assert sorted(out.counts.tolist()) == [5 + 17 + 3] * 5 + [5 + 30 + 3] * 5
+    for i in range(out.n_strands):
+        pts = out.strand(i).astype(np.float64)
+        if len(pts) == 25:  # member 1: its own root side, the wisp from sample 4 to 20, its own tail
+            np.testing.assert_allclose(pts[5 + 15 : 5 + 17], centre[19:21] + dz, atol=1e-5)
+            np.testing.assert_allclose(pts[-3:], tails[1], atol=1e-5)
+        else:
+            np.testing.assert_allclose(pts[5 + 20 : 5 + 30], centre[30:40], atol=1e-5)
+            np.testing.assert_allclose(pts[-3:], tails[0], atol=1e-5)
+
+
+def test_root_spread_leaves_a_strand_with_its_own_root_side_on_it() -> None:
+    """Strands spread along a wisp's first ``root_spread`` mm only where their member has no own root side."""
+    from hairfit.synthesis import Wisp, synthesize_strands
+
+    scalp = np.stack(np.meshgrid(np.arange(-10.0, 120.0), np.arange(-20.0, 21.0)), axis=-1).reshape(-1, 2)
+    scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])
+    n, first = 50, 10
+    centre = np.stack([2.0 * np.arange(n), np.full(n, 10.0), np.zeros(n)], axis=1)
+    members = np.zeros((2, n, 3), dtype=np.float32)
+    members[1, :, 2] = 4.0
+    root = np.stack([np.linspace(10.0, 18.0, 5), np.linspace(0.0, 8.0, 5), np.zeros(5)], axis=1)
+    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, np.empty((0, 3))], first,
+                [None, None], n - 1)
+    cfg = SynthesisConfig(n_strands=40, strand_jitter=0.0, root_spread=60.0, fill_bundles=False)
+    out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
+    own = np.abs(out.points[out.offsets[:-1] + 1, 2]) < 1e-6  # member 0's strands (member 1 runs at z = 4)
+    assert own.sum() == 20 and (out.counts[own] == 5 + n - first).all()  # all on their own root side
+    spread = out.counts[~own]
+    assert len(np.unique(spread)) > 5 and spread.max() <= n  # member 1's start along the wisp's first 48 mm
