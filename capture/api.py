@@ -23,7 +23,9 @@ Control (``Authorization: Bearer <token>``; 401 without a valid token, 403 when 
 =========================================  ======================================================================
 ``POST /api/shots``                        booth or console: start a shot -> 202 ``{"id", "event_id"}``
                                            (``event_id``: the last event before the shot, to follow it from);
-                                           409 while another shot runs
+                                           409 while another shot runs. JSON body ``{"kind": "calibration"}``
+                                           optional (console only; default ``hair``): a shot of the
+                                           calibration target, stored and never reconstructed
 ``POST /api/shots/{id}/pipeline``          console: re-run the pipeline of a stored hair shoot; JSON body
                                            ``{"stage": "<name>"}`` optional -> 202 job; 409 if one is pending
                                            or the shoot is a calibration shoot
@@ -48,6 +50,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import json
 import logging
 import threading
 from collections.abc import AsyncIterator
@@ -61,7 +64,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, UnknownChannel
 from capture.errors import CaptureError
 from capture.queue import JobNotFound, QueueBusy
-from capture.shot import CalibrationMissing, UnknownShotKind
+from capture.shot import SHOT_KINDS, CalibrationMissing, UnknownShotKind, check_kind
 from capture.store import ShotNotFound
 from rig.errors import RigError
 from rig.secrets import verify_secret
@@ -71,7 +74,8 @@ __all__ = ["ROLES", "create_app"]
 log = logging.getLogger(__name__)
 
 #: role -> what it may do
-ROLES = {"booth": frozenset({"shoot"}), "console": frozenset({"shoot", "pipeline", "trigger", "abort", "files"})}
+ROLES = {"booth": frozenset({"shoot"}),
+         "console": frozenset({"shoot", "calibrate", "pipeline", "trigger", "abort", "files"})}
 _MIME = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png", ".json": "application/json",
          ".txt": "text/plain; charset=utf-8", ".ply": "application/octet-stream"}
 
@@ -172,8 +176,6 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
         if not raw.strip():
             return {}
         try:
-            import json
-
             body = json.loads(raw)
         except ValueError:
             raise ApiError(422, "request body must be JSON") from None
@@ -211,10 +213,17 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
 
     # ------------------------------------------------------------------ control endpoints
     @app.post("/api/shots", status_code=202)
-    def start_shot(role: str = Depends(auth.require("shoot"))) -> dict[str, Any]:
+    async def start_shot(request: Request, role: str = Depends(auth.require("shoot"))) -> dict[str, Any]:
+        body = await _json_body(request)
+        kind = body.get("kind", "hair")
+        if not isinstance(kind, str):
+            raise ApiError(422, f"kind must be a string ({' or '.join(SHOT_KINDS)}), not {json.dumps(kind)}")
+        check_kind(kind)
+        if kind == "calibration" and "calibrate" not in ROLES[role]:
+            raise ApiError(403, f"the {role} token may not start a calibration shot")
         before = daemon.events.last_id
-        sid = daemon.shoot()
-        log.info("shot %s started through the API (%s token)", sid, role)
+        sid = await asyncio.to_thread(daemon.shoot, kind)
+        log.info("%s shot %s started through the API (%s token)", kind, sid, role)
         return {"id": sid, "event_id": before, "events": f"/api/events?last_event_id={before}"}
 
     @app.post("/api/shots/{shot_id}/pipeline", status_code=202)

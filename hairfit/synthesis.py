@@ -350,7 +350,9 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
     before its first matched sample: a simulated example also stands for the strands that start at any
     of its middle points (§4), so the part before that point is not hair of this wisp. ``cover_tree`` (a
     KD-tree of the cover samples) and ``cover_tangents`` (their unit tangents) decide where the unmatched
-    tail leaves the captured hair (``tail_gap``, ``tail_angle``).
+    tail leaves the captured hair (``tail_gap``, ``tail_angle``). ``own`` (each member's own best fit, at
+    ``cfg.spacing``; None where it has none) gives the members their own root sides and tails
+    (``cfg.own_roots``, ``own_tails``, ``own_inside``).
     """
     example = np.asarray(example, dtype=np.float64)
     n = len(example)
@@ -874,7 +876,8 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     head; ``body`` (default ``boundary``) is the head as the hair volume sees it (its walls, and the
     clearance of filled bundles), best the fitted head itself rather than an inset boundary. ``own`` (each
     cover strand's own best fit, :attr:`hairfit.fitting.FitResult.best`) gives the wisp members their own
-    root sides and tails (``cfg.own_roots``, ``cfg.own_tails``).
+    root sides and tails (``cfg.own_roots``, ``cfg.own_tails``), joined where each member's captured
+    segment ends if the fit runs along the captured hair there (``cfg.own_inside``).
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)

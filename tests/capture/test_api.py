@@ -76,6 +76,26 @@ def test_control_endpoints_need_a_token_and_the_right_role(api) -> None:
     assert client.post("/api/trigger-test", headers=_auth(CONSOLE), json={}).status_code == 422
 
 
+def test_the_console_token_starts_a_calibration_shot(api) -> None:
+    """``{"kind": "calibration"}``: console only; stored like any shot, never queued for the hair pipeline."""
+    client, _d, _rig = api
+    r = client.post("/api/shots", headers=_auth(BOOTH), json={"kind": "calibration"})
+    assert r.status_code == 403 and r.json()["error"] == "the booth token may not start a calibration shot"
+    for body, words in (({"kind": "wig"}, "wig"), ({"kind": 3}, "kind must be a string")):
+        r = client.post("/api/shots", headers=_auth(CONSOLE), json=body)
+        assert r.status_code == 422 and words in r.json()["error"], r.text
+    r = client.post("/api/shots", headers=_auth(CONSOLE), content=b"not json")
+    assert r.status_code == 422 and "JSON" in r.json()["error"]
+    assert client.get("/api/shots").json() == {"shots": []}  # nothing was started by the refusals
+    r = client.post("/api/shots", headers=_auth(CONSOLE), json={"kind": "calibration"})
+    assert r.status_code == 202, r.text
+    info = _wait_shot(client, r.json()["id"])
+    assert info["kind"] == "calibration" and info["where"] == "stored" and info["manifest"]["status"] == "complete"
+    assert info["pipeline"] == [] and client.get("/api/pipeline").json()["summary"]["counts"]["queued"] == 0
+    r = client.post("/api/shots", headers=_auth(CONSOLE), json={"kind": "hair"})
+    assert r.status_code == 202 and _wait_shot(client, r.json()["id"])["kind"] == "hair"
+
+
 def test_booth_token_starts_a_shot_and_the_shot_is_served(api, tmp_path: Path) -> None:
     client, d, _rig = api
     r = client.post("/api/shots", headers=_auth(BOOTH))

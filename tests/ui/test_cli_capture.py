@@ -14,6 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from capture.shot import shot_kind
 from recon.shoot import load_shoot
 from tests.capture.fakes import write_recorded_shoot
 from ui.cli import main
@@ -169,6 +170,17 @@ def test_daemon_mock_and_the_shoot_button(recorded: Path, tmp_path: Path, capsys
         assert "frame 5/5" in cap.err
         assert main(["shoot", "--url", base, "--token", "not-a-token"]) == 2
         assert "invalid token" in capsys.readouterr().err
+        assert main(["shoot", "--calibration", "--url", base, "--token", tokens["booth token"]]) == 2
+        assert "the booth token may not start a calibration shot" in capsys.readouterr().err
+        deadline = time.monotonic() + 10
+        while httpx.get(f"{base}/api/health", timeout=10).json()["busy"] is not None:  # the last shot winds up
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert main(["shoot", "--calibration", "--url", base, "--token", tokens["console token"]]) == 0
+        cap = capsys.readouterr()
+        folder = Path(cap.out.strip().splitlines()[-1])
+        assert "calibration shot" in cap.err and folder.parent == tmp_path / "store" / "shoots"
+        assert shot_kind(json.loads((folder / "manifest.json").read_text())) == "calibration"
     finally:
         proc.send_signal(signal.SIGTERM)  # what systemd sends: a clean stop (devices closed), exit status 0
         try:

@@ -1,9 +1,12 @@
-"""``hairbooth shoot [--url URL --token T]``: the button — start a shot on a running daemon and follow it.
+"""``hairbooth shoot [--url URL --token T] [--calibration]``: the button — start a shot on a running daemon and
+follow it.
 
 POSTs ``/api/shots`` with the (booth or console) token, then follows ``/api/events`` from the event before
 the shot (reconnecting with ``Last-Event-ID`` if the stream drops), printing frames as they arrive on
 stderr, and prints the stored shoot folder as its last line. A shot that stores nothing is an error
-naming why. Only the standard library is used (urllib), so the button works on any machine with Python.
+naming why. ``--calibration`` (console token) shoots the calibration target instead: the shoot is stored
+and never reconstructed; ``hairbooth calibrate`` recovers the cameras from it. Only the standard library
+is used (urllib), so the button works on any machine with Python.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="booth or console token (default $HAIRBOOTH_TOKEN)")
     p.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds (default 300)")
     p.add_argument("--quiet", action="store_true", help="print only the shoot folder")
+    p.add_argument("--calibration", action="store_true",
+                   help="shoot the calibration target (console token): stored, never reconstructed")
     p.set_defaults(func=run)
 
 
@@ -43,8 +48,9 @@ def _error_text(exc: urllib.error.HTTPError) -> str:
         return f"HTTP {exc.code} {exc.reason}"
 
 
-def _post(url: str, token: str | None, timeout: float) -> dict[str, Any]:
-    req = urllib.request.Request(url, data=b"", method="POST", headers={"Accept": "application/json"})
+def _post(url: str, token: str | None, timeout: float, body: dict[str, Any] | None = None) -> dict[str, Any]:
+    req = urllib.request.Request(url, data=b"" if body is None else json.dumps(body).encode("utf-8"), method="POST",
+                                 headers={"Accept": "application/json", "Content-Type": "application/json"})
     if token:
         req.add_header("Authorization", f"Bearer {token}")
     try:
@@ -89,10 +95,11 @@ def _events(base: str, last_id: int, timeout: float) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     base = args.url.rstrip("/")
-    started = _post(f"{base}/api/shots", args.token, 30.0)
+    kind = "calibration" if args.calibration else "hair"
+    started = _post(f"{base}/api/shots", args.token, 30.0, {"kind": kind})
     sid = started["id"]
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    say(f"shot {sid} started")
+    say(f"{kind} shot {sid} started")
     for _, kind, data in _events(base, int(started.get("event_id", 0)), args.timeout):
         if data.get("shot") != sid:
             continue
