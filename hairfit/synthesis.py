@@ -492,6 +492,7 @@ def _along_cover(points: np.ndarray, tangents: np.ndarray, gap: float, cfg: Synt
 
 
 def _unit_tangents(path: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` unit tangents of a polyline (central differences; zero for a single point)."""
     t = np.gradient(path, axis=0) if len(path) > 1 else np.zeros_like(path)
     return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
 
