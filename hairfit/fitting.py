@@ -64,8 +64,9 @@ from hairfit.errors import ParameterError
 from hairfit.grid import cell_index
 from hairfit.strands import StrandSet
 
-__all__ = ["Cluster", "FitConfig", "FitResult", "PieceFits", "angles_to_matrix", "draw_potential_roots", "fit_direct",
-           "fit_votes", "split_strands", "strand_errors", "threshold_sensitivity"]
+__all__ = ["Cluster", "FitConfig", "FitResult", "PieceFits", "angles_to_matrices", "angles_to_matrix",
+           "draw_potential_roots", "fit_direct", "fit_votes", "split_strands", "strand_errors",
+           "threshold_sensitivity"]
 
 log = logging.getLogger(__name__)
 
@@ -215,6 +216,20 @@ def angles_to_matrix(angles: np.ndarray) -> np.ndarray:
     return r
 
 
+def angles_to_matrices(angles: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)``: :func:`angles_to_matrix` of each row of ``angles (N, 3)``, vectorized."""
+    a, b, c = np.asarray(angles, dtype=np.float64).reshape(-1, 3).T
+    one, zero = np.ones_like(a), np.zeros_like(a)
+
+    def stack(rows: list[list[np.ndarray]]) -> np.ndarray:
+        return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+    ry = stack([[np.cos(a), zero, np.sin(a)], [zero, one, zero], [-np.sin(a), zero, np.cos(a)]])
+    rx = stack([[one, zero, zero], [zero, np.cos(b), -np.sin(b)], [zero, np.sin(b), np.cos(b)]])
+    rz = stack([[np.cos(c), -np.sin(c), zero], [np.sin(c), np.cos(c), zero], [zero, zero, one]])
+    return ry @ rx @ rz
+
+
 # --------------------------------------------------------------------------- potential roots
 
 
@@ -355,8 +370,7 @@ def _best_votes(err: np.ndarray, coords: np.ndarray, ok: np.ndarray, per_strand:
     error = np.full(n_s, np.inf)
     example[who] = rows % n_e
     translation[who] = coords[rows, :3]
-    for i, r in zip(who.tolist(), rows.tolist(), strict=True):  # one matrix per piece (thousands)
-        rotation[i] = angles_to_matrix(coords[r, 3:6].astype(np.float64) / cfg.rotation_scale)
+    rotation[who] = angles_to_matrices(coords[rows, 3:6].astype(np.float64) / cfg.rotation_scale)
     error[who] = err[rows] / c_rs.counts[who]
     return PieceFits(example, rotation, translation, error)
 

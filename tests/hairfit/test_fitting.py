@@ -179,8 +179,11 @@ def test_potential_roots_are_area_uniform_in_the_disc() -> None:
 
 
 def test_euler_matrix_matches_scipy() -> None:
-    from hairfit.fitting import angles_to_matrix
+    from hairfit.fitting import angles_to_matrices, angles_to_matrix
 
-    for angles in np.random.default_rng(0).uniform(-3.2, 3.2, (50, 3)):
+    many = np.random.default_rng(0).uniform(-3.2, 3.2, (50, 3))
+    for angles in many:
         # R = R_y(a) R_x(b) R_z(c): scipy's intrinsic "YXZ"
         np.testing.assert_allclose(angles_to_matrix(angles), Rotation.from_euler("YXZ", angles).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(angles_to_matrices(many), Rotation.from_euler("YXZ", many).as_matrix(), atol=1e-12)
+    assert angles_to_matrices(np.empty((0, 3))).shape == (0, 3, 3)
