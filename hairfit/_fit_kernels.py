@@ -197,6 +197,13 @@ def ypr_to_matrix(a: float, b: float, c: float, r: np.ndarray) -> None:
     r[2, 2] = ca * cb
 
 
+@nb.njit(cache=True, nogil=True)
+def ypr_to_matrices(angles: np.ndarray, out: np.ndarray) -> None:
+    """:func:`ypr_to_matrix` of each row of ``angles (N, 3)`` into ``out (N, 3, 3)``."""
+    for i in range(angles.shape[0]):
+        ypr_to_matrix(angles[i, 0], angles[i, 1], angles[i, 2], out[i])
+
+
 # ----------------------------------------------------------------------------------------------- ICP
 
 #: ``icp_fits`` output modes.

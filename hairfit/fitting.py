@@ -217,17 +217,11 @@ def angles_to_matrix(angles: np.ndarray) -> np.ndarray:
 
 
 def angles_to_matrices(angles: np.ndarray) -> np.ndarray:
-    """``(N, 3, 3)``: :func:`angles_to_matrix` of each row of ``angles (N, 3)``, vectorized."""
-    a, b, c = np.asarray(angles, dtype=np.float64).reshape(-1, 3).T
-    one, zero = np.ones_like(a), np.zeros_like(a)
-
-    def stack(rows: list[list[np.ndarray]]) -> np.ndarray:
-        return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-    ry = stack([[np.cos(a), zero, np.sin(a)], [zero, one, zero], [-np.sin(a), zero, np.cos(a)]])
-    rx = stack([[one, zero, zero], [zero, np.cos(b), -np.sin(b)], [zero, np.sin(b), np.cos(b)]])
-    rz = stack([[np.cos(c), -np.sin(c), zero], [np.sin(c), np.cos(c), zero], [zero, zero, one]])
-    return ry @ rx @ rz
+    """``(N, 3, 3)``: :func:`angles_to_matrix` of each row of ``angles (N, 3)``, in one kernel call."""
+    a = np.ascontiguousarray(np.asarray(angles, dtype=np.float64).reshape(-1, 3))
+    out = np.empty((len(a), 3, 3))
+    kern.ypr_to_matrices(a, out)
+    return out
 
 
 # --------------------------------------------------------------------------- potential roots
