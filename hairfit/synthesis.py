@@ -727,18 +727,18 @@ def _ragged(parts: list[np.ndarray | None] | None, m: int) -> tuple[np.ndarray, 
 def _with_own_ends(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarray,
                    disc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Strands ``pts (c, n, 3)`` of ``wisp`` (strand ``s`` following member ``who[s]``, starting at sample
-    ``first[s]``, its disc offset ``disc[s]``) with the wisp's root side replaced by the member's own
-    (``wisp.roots``) where it has one and the strand starts before the member's ``wisp.first``, and its
-    tail after the member's ``wisp.last`` by the member's own (``wisp.tails``) where it has one; returns
-    the flat points and the count of each strand."""
+    ``first[s]``, its disc offset ``disc[s]``) with the wisp's root side (before the member's
+    ``wisp.first``) replaced by the member's own (``wisp.roots``) where it has one, whatever ``first[s]``,
+    and its tail after the member's ``wisp.last`` by the member's own (``wisp.tails``) where it has one;
+    returns the flat points and the count of each strand. A member's own root side is non-empty only
+    where its ``wisp.first`` is above 0 (:func:`build_wisps`)."""
     c, n = pts.shape[:2]
     m = len(wisp.members)
     pre_flat, pre_row, pre_n, _ = _ragged(wisp.roots, m)
     suf_flat, suf_row, suf_n, has_tail = _ragged(wisp.tails, m)
     w_first = np.broadcast_to(np.asarray(wisp.first, dtype=np.int64), (m,))[who]
     w_last = np.broadcast_to(np.asarray(wisp.last, dtype=np.int64), (m,))[who]
-    first = np.where(pre_n[who] > 0, 0, first)  # a strand with its member's own root side starts on it
-    k = np.where(first < w_first, pre_n[who], 0)  # prefix length of each strand
+    k = pre_n[who]  # prefix length: a strand with its member's own root side starts on it (not at ``first``)
     begin = np.where(k > 0, w_first, first)
     own_tail = has_tail[who] & (begin <= w_last)
     end = np.where(own_tail, w_last + 1, n)
