@@ -64,7 +64,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, UnknownChannel
 from capture.errors import CaptureError
 from capture.queue import JobNotFound, QueueBusy
-from capture.shot import SHOT_KINDS, CalibrationMissing, UnknownShotKind, check_kind
+from capture.shot import SHOT_KINDS, CalibrationMissing, UnknownShotKind
 from capture.store import ShotNotFound
 from rig.errors import RigError
 from rig.secrets import verify_secret
@@ -218,7 +218,6 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
         kind = body.get("kind", "hair")
         if not isinstance(kind, str):
             raise ApiError(422, f"kind must be a string ({' or '.join(SHOT_KINDS)}), not {json.dumps(kind)}")
-        check_kind(kind)
         if kind == "calibration" and "calibrate" not in ROLES[role]:
             raise ApiError(403, f"the {role} token may not start a calibration shot")
         before = daemon.events.last_id

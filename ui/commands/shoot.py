@@ -48,8 +48,8 @@ def _error_text(exc: urllib.error.HTTPError) -> str:
         return f"HTTP {exc.code} {exc.reason}"
 
 
-def _post(url: str, token: str | None, timeout: float, body: dict[str, Any] | None = None) -> dict[str, Any]:
-    req = urllib.request.Request(url, data=b"" if body is None else json.dumps(body).encode("utf-8"), method="POST",
+def _post(url: str, token: str | None, timeout: float, body: dict[str, Any]) -> dict[str, Any]:
+    req = urllib.request.Request(url, data=json.dumps(body).encode("utf-8"), method="POST",
                                  headers={"Accept": "application/json", "Content-Type": "application/json"})
     if token:
         req.add_header("Authorization", f"Bearer {token}")
@@ -95,11 +95,11 @@ def _events(base: str, last_id: int, timeout: float) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     base = args.url.rstrip("/")
-    kind = "calibration" if args.calibration else "hair"
-    started = _post(f"{base}/api/shots", args.token, 30.0, {"kind": kind})
+    shot_kind = "calibration" if args.calibration else "hair"
+    started = _post(f"{base}/api/shots", args.token, 30.0, {"kind": shot_kind})
     sid = started["id"]
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    say(f"{kind} shot {sid} started")
+    say(f"{shot_kind} shot {sid} started")
     for _, kind, data in _events(base, int(started.get("event_id", 0)), args.timeout):
         if data.get("shot") != sid:
             continue
