@@ -1,6 +1,6 @@
 """Benchmark: calibrate the full 66-camera virtual rig from photos of the calibration target (pycolmap, CPU).
 
-Renders the synthetic calibration shoot (textured cube in a textured booth, ``hwmocks.studio.calib_target``;
+Renders the synthetic calibration shoot (textured cube in a textured booth, ``studio.calib_target``;
 not timed against the budget), runs ``recon.calibrate.calibrate_shoot`` and prints the time of each stage
 (features, matching, mapping, refinement, alignment), the registered cameras, the mean reprojection error,
 and the pose errors against the rig's truth: directly in the metric frame the layout gave, and after the best
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hwmocks.studio.calib_target import write_calibration_shoot
 from recon.calibrate import CalibrationConfig, calibrate_shoot, umeyama
 from recon.colmap_model import read_model
+from studio.calib_target import write_calibration_shoot
 
 #: issue target for the pose accuracy (after similarity alignment)
 MAX_ROTATION_DEG = 0.5

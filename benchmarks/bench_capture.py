@@ -36,9 +36,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hwmocks.studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig
 from recon.colmap_model import Camera, ColmapModel
 from recon.shoot import ShootWriter
+from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig
 from ui.wiring import build_daemon, mock_config
 
 TARGET_S = 5.0

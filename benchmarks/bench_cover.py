@@ -15,8 +15,8 @@ import time
 import numpy as np
 
 from hairfit.cloud import OrientedCloud
+from hairfit.cover import CoverConfig, grow_cover_strands
 from hairfit.strands import StrandSet
-from recon.cover import CoverConfig, grow_cover_strands
 
 
 def hair_curves(n: int, rng: np.random.Generator, *, head_radius: float = 95.0, ds: float = 1.0) -> StrandSet:

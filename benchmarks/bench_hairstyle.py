@@ -31,12 +31,12 @@ from dataclasses import replace
 
 from hairfit.cloud import OrientedCloud, read_cloud
 from hairfit.formats import read_strands
+from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from hairfit.metrics import evaluate
 from hairfit.strands import StrandSet
-from hwmocks.studio.cloud_sampler import sample_cloud
-from hwmocks.studio.head import default_head
-from hwmocks.studio.styles import generate_style, style_names
-from recon.hairstyle import HairstyleConfig, reconstruct_hairstyle
+from studio.cloud_sampler import sample_cloud
+from studio.head import default_head
+from studio.styles import generate_style, style_names
 
 KEYS = ("f1@2mm/20deg", "f1@3mm/30deg", "f1@4mm/40deg")
 STAGES = ("thin_s", "head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s")

@@ -13,7 +13,7 @@ cloud; median orientation error <= 12 deg. Prints each figure with its ratio to 
 * Distance: exact point-to-polyline distance to the truth strands; orientation error: the sign-free angle
   between a point's direction and the tangent of its nearest truth segment.
 * Visible truth: truth strand samples (1 mm apart) that lie within 2 mm of the rendered depth (hair and
-  head mesh, :class:`hwmocks.studio.render.HairRenderer`) on a hair-mask pixel of at least two views —
+  head mesh, :class:`studio.render.HairRenderer`) on a hair-mask pixel of at least two views —
   the hair any camera pair could reconstruct. The renders are cached next to the shoot.
 * The machine is shared: the load average is printed at the start and the end, and CPU seconds (all
   threads of this process) beside each wall time. Peak memory is the process's maximum resident size at
@@ -97,7 +97,7 @@ def polyline_distance(points: np.ndarray, strands: StrandSet, spacing: float = 0
 
 def visible_truth(shoot: Shoot, strands: StrandSet, *, tol: float = 2.0, min_views: int = 2) -> np.ndarray:
     """``(M, 3)`` truth samples (1 mm apart) on the rendered visible hair of at least ``min_views`` views (cached)."""
-    from hwmocks.studio.render import HairRenderer
+    from studio.render import HairRenderer
 
     digest = hashlib.sha256((shoot.root / "manifest.json").read_bytes()).hexdigest()[:16]
     cache = shoot.root.parent / f".{shoot.root.name}.visible-{digest}.npy"

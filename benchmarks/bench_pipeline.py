@@ -1,6 +1,6 @@
 """Benchmark: a 66-view 864×1296 synthetic shoot through ``hairbooth run`` (every stage, from the photos).
 
-Renders the shoot first (``hwmocks.studio.shoot``; not counted), then runs ``recon.pipeline.run_pipeline``
+Renders the shoot first (``studio.shoot``; not counted), then runs ``recon.pipeline.run_pipeline``
 with the default configuration — what the capture daemon runs — and prints each stage's time and peak memory
 (resident set size sampled every 50 ms while the stage runs) against the issue's targets:
 
@@ -23,10 +23,10 @@ import threading
 import time
 from pathlib import Path
 
-from hwmocks.studio.head import default_head
-from hwmocks.studio.shoot import write_synthetic_shoot
-from hwmocks.studio.styles import generate_style
 from recon.pipeline import RECON_STAGES, STAGES, PipelineConfig, run_pipeline
+from studio.head import default_head
+from studio.shoot import write_synthetic_shoot
+from studio.styles import generate_style
 
 TARGETS_S = {"orientation maps (orient)": (("orient",), 30.0), "stereo + fusion (stereo, cloud)": (("stereo", "cloud"), 240.0)}
 TOTAL_S = 480.0

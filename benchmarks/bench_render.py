@@ -30,12 +30,12 @@ import numba
 import numpy as np
 
 from hairfit.strands import StrandSet
-from hwmocks.studio.head import default_head
-from hwmocks.studio.render import HairRenderer, StudioLook, develop, encode_jpeg
-from hwmocks.studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig
-from hwmocks.studio.shoot import write_synthetic_shoot
-from hwmocks.studio.styles import generate_style
 from recon.shoot import encode_orientation
+from studio.head import default_head
+from studio.render import HairRenderer, StudioLook, develop, encode_jpeg
+from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig
+from studio.shoot import write_synthetic_shoot
+from studio.styles import generate_style
 
 BUDGET_S = 60.0
 

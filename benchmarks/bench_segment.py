@@ -31,9 +31,9 @@ def default_cache() -> Path:
 
 def ensure_shoot(cache: Path, style: str, *, cameras: int, seed: int, strands: int = 30000) -> Shoot:
     """The cached synthetic shoot of ``style`` (rendered on first use: about 3 s a view on 2 cores)."""
-    from hwmocks.studio.head import default_head
-    from hwmocks.studio.shoot import write_synthetic_shoot
-    from hwmocks.studio.styles import generate_style
+    from studio.head import default_head
+    from studio.shoot import write_synthetic_shoot
+    from studio.styles import generate_style
 
     out = cache / f"{style}-{cameras}cam-seed{seed}-{strands}"
     if not (out / "manifest.json").is_file():

@@ -22,3 +22,7 @@ class HairFormatError(HairfitError, ValueError):
 
 class ParameterError(HairfitError, ValueError):
     """A parameter is out of its documented range."""
+
+
+class CoverError(HairfitError, ValueError):
+    """Cover-strand growing or head/scalp fitting got bad input or parameters (empty cloud, bad config)."""

@@ -2,7 +2,7 @@
 
 Cell ``(i, j, k)`` of a grid with ``dims`` has the linear index ``(i * dims[1] + j) * dims[2] + k``, and owns
 the points ``order[starts[c]:starts[c + 1]]``; so a run of cells along z is one contiguous range of sorted
-points, which is what lets the numba kernels of :mod:`recon.cover` and :mod:`hairfit._fit_kernels` scan a
+points, which is what lets the numba kernels of :mod:`hairfit.cover` and :mod:`hairfit._fit_kernels` scan a
 neighbourhood as a few contiguous slices. The grid has one empty cell of margin on every side, and its cell
 grows beyond the requested size when the cells inside that margin would number more than ``max_cells``
 (memory bound).

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["MockError", "StudioError"]
+__all__ = ["MockError"]
 
 
 class MockError(Exception):
     """Base of every error hwmocks raises on purpose (bad parameters, unknown names)."""
 
-
-class StudioError(MockError, ValueError):
-    """A synthetic-studio request is invalid: unknown style, out-of-range count, length or noise level."""

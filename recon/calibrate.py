@@ -1,7 +1,7 @@
 """Rig calibration from photographs: COLMAP structure-from-motion in-process (pycolmap), then the metric frame.
 
 ``hairbooth calibrate SHOOT_DIR --out CALIB_DIR`` photographs a textured target with every camera (see
-:mod:`hwmocks.studio.calib_target` for the synthetic one) and recovers every camera's intrinsics and pose:
+:mod:`studio.calib_target` for the synthetic one) and recovers every camera's intrinsics and pose:
 
 1. **features** — SIFT per image (``pycolmap.extract_features``), one COLMAP camera per physical camera
    (``CameraMode.PER_IMAGE``; model ``OPENCV`` by default: the booth's sensors are not exactly square-pixelled,

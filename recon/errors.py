@@ -20,6 +20,3 @@ class ShootError(ReconError, ValueError):
         head = f"shoot {self.directory}: {len(self.problems)} problem(s)"
         super().__init__(head + ("" if not self.problems else ": " + "; ".join(self.problems)))
 
-
-class CoverError(ReconError, ValueError):
-    """Cover-strand growing or head/scalp fitting got bad input or parameters (empty cloud, bad config)."""

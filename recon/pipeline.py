@@ -9,7 +9,7 @@ Stages (:data:`STAGES`), each reading the previous ones' files (paths under the 
 * ``stereo`` — a hair depth map per view (:func:`recon.mvs.compute_depth_maps`): ``recon/views/<stem>.depth.npz``.
 * ``cloud`` — fusion + 3D orientation (:func:`recon.mvs.hair_cloud`): ``recon/cloud.ply`` (x y z, orientation
   in nx ny nz, confidence) and the preview ``recon/cloud.png`` coloured by orientation.
-* ``hairstyle`` — grow → fit → synthesis (:func:`recon.hairstyle.reconstruct_hairstyle`): ``hair/hair.hair``,
+* ``hairstyle`` — grow → fit → synthesis (:func:`hairfit.hairstyle.reconstruct_hairstyle`): ``hair/hair.hair``,
   ``hair/cover.hair`` and its report ``hair/hairstyle.json``.
 * ``export`` — the hairstyle in every format and a preview: ``hair/hair.usdc`` (or ``.usda``), ``hair/hair.ply``,
   ``hair/hair.data``, ``hair/preview.png``.
@@ -49,9 +49,9 @@ import numpy as np
 from hairfit.cloud import OrientedCloud, read_cloud, write_cloud
 from hairfit.drawing import draw_views, write_png
 from hairfit.formats import read_strands, write_strands
+from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
-from recon.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from recon.mvs import MVSConfig, StereoView, cloud_preview, compute_depth_maps, hair_cloud, read_depth_map, write_depth_map
 from recon.orient2d import OrientationMap, OrientConfig, load_orientation_map, orientation_map, save_orientation_map
 from recon.parallel import one_cv2_thread_per_worker

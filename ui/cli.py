@@ -32,8 +32,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from hwmocks.errors import MockError
     from recon.errors import ReconError
     from rig.errors import RigError
+    from studio.errors import StudioError
 
-    return (HairfitError, ReconError, RigError, CaptureError, MockError, OSError)
+    return (HairfitError, ReconError, RigError, CaptureError, MockError, StudioError, OSError)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -262,8 +262,8 @@ def mock_config_toml(
 ) -> str:
     """The rig config (TOML) of a mock booth replaying ``shoot_dir``: its cameras (those with an image), its
     calibration, a simulated trigger, replay cameras, scrypt hashes of the given tokens."""
-    from hwmocks.studio.rig import RigCamera, VirtualRig
     from recon.shoot import load_shoot
+    from studio.rig import RigCamera, VirtualRig
 
     shoot = load_shoot(shoot_dir, verify_checksums=False)
     cams = []

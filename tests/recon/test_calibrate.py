@@ -10,8 +10,6 @@ import cv2
 import numpy as np
 import pytest
 
-from hwmocks.studio.calib_target import CalibTarget, TargetScene, pixel_rays, render_target, write_calibration_shoot
-from hwmocks.studio.rig import VirtualRig, make_rig
 from recon.calibrate import (
     CALIBRATION_FILE,
     CalibrationConfig,
@@ -33,6 +31,8 @@ from recon.calibrate import (
 from recon.colmap_model import Camera, ColmapModel, Image, Point3D, qvec_to_rotmat, read_model, write_model
 from recon.errors import ReconError, ShootError
 from recon.shoot import ShootWriter, load_shoot
+from studio.calib_target import CalibTarget, TargetScene, pixel_rays, render_target, write_calibration_shoot
+from studio.rig import VirtualRig, make_rig
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

@@ -372,8 +372,8 @@ def test_small_studio_case_meets_loose_floors() -> None:
     """
     from scipy.spatial import cKDTree
 
-    from hwmocks.studio.render import HairRenderer, develop
-    from hwmocks.studio.rig import make_rig
+    from studio.render import HairRenderer, develop
+    from studio.rig import make_rig
 
     rng = np.random.default_rng(0)
     truth = hair_cap(4000, rng)

@@ -213,10 +213,10 @@ def synthetic_shoot(out: Path, *, max_angle_deg: float = 40.0, failed: int | Non
     ``failed``: the rig position of a camera that then counts as not having fired (its files removed, the
     manifest's camera ``failed`` and the shoot ``partial``), as the capture daemon records it.
     """
-    from hwmocks.studio.head import default_head
-    from hwmocks.studio.rig import VirtualRig, make_rig
-    from hwmocks.studio.shoot import write_synthetic_shoot
-    from hwmocks.studio.styles import generate_style
+    from studio.head import default_head
+    from studio.rig import VirtualRig, make_rig
+    from studio.shoot import write_synthetic_shoot
+    from studio.styles import generate_style
 
     full = make_rig(seed=0)
     aim = np.array([0.0, -30.0, 10.0])

@@ -144,9 +144,9 @@ def test_bad_inputs_and_config() -> None:
 # ---------------------------------------------------------------------------------------------- synthetic shoot
 def render_small_shoot(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 2-camera 'wavy' synthetic shoot (20k strands), rendered once per test session and shared."""
-    from hwmocks.studio.head import default_head
-    from hwmocks.studio.shoot import write_synthetic_shoot
-    from hwmocks.studio.styles import generate_style
+    from studio.head import default_head
+    from studio.shoot import write_synthetic_shoot
+    from studio.styles import generate_style
 
     out = tmp_path_factory.getbasetemp() / "recon-h4-wavy-2cam"
     if not (out / "manifest.json").is_file():

@@ -11,9 +11,9 @@ import pytest
 from hairfit.cloud import write_cloud
 from hairfit.examples import DatabaseParams, save_database, simulate_database
 from hairfit.formats import read_strands
-from hwmocks.studio.cloud_sampler import sample_cloud
-from hwmocks.studio.head import default_head
-from hwmocks.studio.styles import generate_style
+from studio.cloud_sampler import sample_cloud
+from studio.head import default_head
+from studio.styles import generate_style
 from ui.cli import main
 
 

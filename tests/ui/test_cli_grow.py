@@ -10,8 +10,8 @@ import pytest
 
 from hairfit.cloud import OrientedCloud, write_cloud
 from hairfit.formats import read_strands
+from hairfit.head import scalp_mesh
 from hairfit.mesh import read_mesh, write_mesh
-from recon.head import scalp_mesh
 from ui.cli import main
 
 

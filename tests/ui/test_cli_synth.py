@@ -10,7 +10,7 @@ import pytest
 from hairfit.cloud import read_cloud
 from hairfit.formats import read_strands
 from hairfit.mesh import read_mesh
-from hwmocks.studio.styles import style_names
+from studio.styles import style_names
 from ui.cli import EXIT_USER_ERROR, main
 
 

@@ -6,7 +6,7 @@ on the simulated gpiod trigger), served by uvicorn on a free localhost port in a
 
 **The pipeline is substituted.** The real one (images → cloud → strands → fitting → synthesis) takes minutes;
 here the queue runs :func:`substitute_pipeline`, which reports progress through seven named stages and writes
-a real small hairstyle — ``hwmocks.studio.styles.generate_style`` strands, written with
+a real small hairstyle — ``studio.styles.generate_style`` strands, written with
 ``hairfit.formats.write_strands`` into ``SHOOT/hair/hair.hair`` — so the booth's 3D view draws genuine strands.
 What is under test is everything around it: the event stream, the pages, the sessions, the result endpoints.
 
@@ -66,7 +66,7 @@ def substitute_pipeline(shoot_dir: Path, progress: Callable[..., None], **kw: An
     """Stands in for ``recon.pipeline.run_shoot`` (minutes of work) in this browser test: progress through its
     :data:`STAGES`, then a real 600-strand ``wavy`` hairstyle from the synthetic studio into ``hair/hair.hair``."""
     from hairfit.formats import write_strands
-    from hwmocks.studio.styles import generate_style
+    from studio.styles import generate_style
 
     for stage in STAGES[:-1]:
         for f in (0.0, 0.5, 1.0):
@@ -82,7 +82,7 @@ def substitute_pipeline(shoot_dir: Path, progress: Callable[..., None], **kw: An
 
 def _photo(cam: Any) -> bytes:
     """A cheap stand-in photo (864×1296): a mannequin head projected through the camera, face marks where it sees them."""
-    from hwmocks.studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH
+    from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH
 
     img = np.full((IMAGE_HEIGHT, IMAGE_WIDTH, 3), (196, 200, 204), np.uint8)
     pts = np.array([[0.0, 0, 0], [0, -180, -10], [-35, 15, 82], [35, 15, 82], [0, -18, 96], [0, -55, 80]])
@@ -106,8 +106,8 @@ def _photo(cam: Any) -> bytes:
 
 def recorded_shoot(folder: Path, n_cameras: int = 66) -> tuple[Path, Any]:
     """A recorded shoot of ``n_cameras`` (recon.shoot layout) with the virtual rig's calibration; returns (folder, rig)."""
-    from hwmocks.studio.rig import make_rig
     from recon.shoot import ShootWriter
+    from studio.rig import make_rig
 
     rig = make_rig(seed=0, n_cameras=n_cameras)
     w = ShootWriter(folder, shoot_id="browser-recorded", rig_id=rig.rig_id, calibration_ref=f"{rig.rig_id}:colmap",

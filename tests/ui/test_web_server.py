@@ -615,7 +615,7 @@ def test_find_outputs_prefers_the_hairstyle_and_ignores_truth_and_cover(tmp_path
 
 
 def test_viewing_directions_match_the_rotation_and_the_frontal_camera_is_found() -> None:
-    from hwmocks.studio.rig import make_rig
+    from studio.rig import make_rig
 
     rng = np.random.default_rng(5)
     q = rng.normal(size=(20, 4))

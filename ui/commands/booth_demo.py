@@ -41,9 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _subject(out: Path, args: argparse.Namespace) -> Path:
     """The recorded shoot of the synthetic subject, rendered unless an identical one is already there."""
-    from hwmocks.studio.head import default_head
-    from hwmocks.studio.shoot import write_synthetic_shoot
-    from hwmocks.studio.styles import generate_style
+    from studio.head import default_head
+    from studio.shoot import write_synthetic_shoot
+    from studio.styles import generate_style
 
     folder = out / "subject"
     want = {"style": args.style, "seed": args.seed, "cameras": args.cameras, "subject_strands": args.subject_strands}

@@ -10,7 +10,7 @@ copies it into each shoot's ``calibration/`` (``recon.calibrate.install_calibrat
 id into the manifest's ``calibration.ref``.
 
 ``--synthetic N`` first writes a synthetic calibration shoot (a textured cube in a textured booth, seen by N
-cameras of the virtual rig; ``hwmocks.studio.calib_target``) into SHOOT_DIR.
+cameras of the virtual rig; ``studio.calib_target``) into SHOOT_DIR.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from recon.calibrate import CalibrationConfig, calibrate_shoot
 
     if args.synthetic is not None:
-        from hwmocks.studio.calib_target import write_calibration_shoot
+        from studio.calib_target import write_calibration_shoot
 
         write_calibration_shoot(args.shoot_dir, seed=args.seed, n_cameras=args.synthetic)
     kw = {} if args.features is None else {"max_features": args.features}

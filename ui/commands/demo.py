@@ -16,9 +16,9 @@ from pathlib import Path
 
 from hairfit.cloud import write_cloud
 from hairfit.formats import write_strands
+from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from hairfit.mesh import write_mesh
 from hairfit.metrics import evaluate, format_report
-from recon.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from ui.commands.fit import preview
 
 
@@ -37,9 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hwmocks.studio.cloud_sampler import sample_cloud
-    from hwmocks.studio.head import default_head
-    from hwmocks.studio.styles import generate_style
+    from studio.cloud_sampler import sample_cloud
+    from studio.head import default_head
+    from studio.styles import generate_style
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)

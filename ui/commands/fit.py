@@ -19,9 +19,9 @@ from hairfit.cloud import read_cloud
 from hairfit.drawing import draw_views, write_png
 from hairfit.examples import load_database
 from hairfit.formats import format_of, read_strands, write_strands
+from hairfit.hairstyle import HairstyleConfig, HairstyleResult, reconstruct_hairstyle
 from hairfit.mesh import read_mesh
 from hairfit.strands import StrandSet
-from recon.hairstyle import HairstyleConfig, HairstyleResult, reconstruct_hairstyle
 
 
 def register(sub: argparse._SubParsersAction) -> None:

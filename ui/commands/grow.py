@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from hairfit.cloud import read_cloud
+from hairfit.cover import CoverConfig, grow_cover_passes
 from hairfit.formats import format_of, write_strands
+from hairfit.hairstyle import HairstyleConfig
+from hairfit.head import HeadModel, fit_head, head_from_mesh
 from hairfit.mesh import read_mesh, write_mesh
-from recon.cover import CoverConfig, grow_cover_passes
-from recon.hairstyle import HairstyleConfig
-from recon.head import HeadModel, fit_head, head_from_mesh
 
 
 def register(sub: argparse._SubParsersAction) -> None:

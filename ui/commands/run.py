@@ -1,7 +1,7 @@
 """``hairbooth run SHOOT_DIR``: the whole pipeline, photos → oriented hair cloud → strands → exports.
 
 The recon stages of ``hairbooth recon`` (segment, orient, stereo, cloud), then grow → fit → synthesis
-(``recon.hairstyle.reconstruct_hairstyle``) and the exports, all in ``SHOOT_DIR/hair/``: ``hair.hair``,
+(``hairfit.hairstyle.reconstruct_hairstyle``) and the exports, all in ``SHOOT_DIR/hair/``: ``hair.hair``,
 ``hair.usdc`` (``--usda``: text USD), ``hair.ply``, ``hair.data``, ``cover.hair``, ``preview.png`` and
 ``report.json`` (timings and figures per stage). Finished stages whose inputs and options did not change are
 skipped; ``--force STAGE`` redoes one. The capture daemon runs the same with the defaults
@@ -32,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def hairstyle_config(args: argparse.Namespace):
-    """The :class:`recon.hairstyle.HairstyleConfig` of these options; unset options keep its defaults."""
-    from recon.hairstyle import HairstyleConfig
+    """The :class:`hairfit.hairstyle.HairstyleConfig` of these options; unset options keep its defaults."""
+    from hairfit.hairstyle import HairstyleConfig
 
     cfg = HairstyleConfig()
     if args.method is not None:

@@ -89,7 +89,7 @@ def _hair_args(a: argparse.ArgumentParser) -> None:
 
 
 def styles(args: argparse.Namespace) -> int:
-    from hwmocks.studio.styles import describe_styles
+    from studio.styles import describe_styles
 
     rows = describe_styles()
     width = max(len(n) for n, _ in rows)
@@ -99,7 +99,7 @@ def styles(args: argparse.Namespace) -> int:
 
 
 def _grow(args: argparse.Namespace) -> StrandSet:
-    from hwmocks.studio.styles import generate_style
+    from studio.styles import generate_style
 
     t0 = time.perf_counter()
     strands = generate_style(args.style, n_strands=args.strands, seed=args.seed)
@@ -114,7 +114,7 @@ def hair(args: argparse.Namespace) -> int:
     strands = _grow(args)
     write_strands(args.out, strands)
     if args.preview is not None:
-        from hwmocks.studio.styles import preview_style_png
+        from studio.styles import preview_style_png
 
         preview_style_png(strands, None, args.preview, title=f"{args.style} seed {args.seed}")
     lengths = strands.lengths()
@@ -131,9 +131,9 @@ def cloud(args: argparse.Namespace) -> int:
     from hairfit.cloud import write_cloud
     from hairfit.formats import format_of, write_strands
     from hairfit.mesh import write_mesh
-    from hwmocks.errors import StudioError
-    from hwmocks.studio.cloud_sampler import sample_cloud
-    from hwmocks.studio.head import default_head
+    from studio.cloud_sampler import sample_cloud
+    from studio.errors import StudioError
+    from studio.head import default_head
 
     if args.out.suffix.lower() != ".ply":
         raise StudioError(f"{args.out}: the cloud is written as PLY; use a .ply name")
@@ -171,8 +171,8 @@ def cloud(args: argparse.Namespace) -> int:
 
 def head(args: argparse.Namespace) -> int:
     from hairfit.mesh import write_mesh
-    from hwmocks.errors import StudioError
-    from hwmocks.studio.head import default_head
+    from studio.errors import StudioError
+    from studio.head import default_head
 
     if args.out.suffix.lower() not in (".ply", ".obj"):
         raise StudioError(f"{args.out}: the head mesh is written as .ply or .obj")

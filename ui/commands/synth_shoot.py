@@ -49,9 +49,9 @@ def add_actions(actions: argparse._SubParsersAction) -> None:
 
 
 def shoot(args: argparse.Namespace) -> int:
-    from hwmocks.studio.head import default_head
-    from hwmocks.studio.shoot import write_synthetic_shoot
-    from hwmocks.studio.styles import generate_style
+    from studio.head import default_head
+    from studio.shoot import write_synthetic_shoot
+    from studio.styles import generate_style
 
     t0 = time.perf_counter()
     strands = generate_style(args.style, n_strands=args.strands, seed=args.seed)
@@ -76,7 +76,7 @@ def shoot(args: argparse.Namespace) -> int:
 
 
 def preview(args: argparse.Namespace) -> int:
-    from hwmocks.studio.shoot import contact_sheet
+    from studio.shoot import contact_sheet
 
     png = args.out or (args.shoot_dir / "contact_sheet.png")
     print(contact_sheet(args.shoot_dir, png, columns=args.columns))

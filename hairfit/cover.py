@@ -45,10 +45,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from hairfit.cloud import OrientedCloud
+from hairfit.errors import CoverError
 from hairfit.grid import cell_index, cell_span
 from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
-from recon.errors import CoverError
 
 __all__ = ["CoverConfig", "CoverResult", "coverage", "grow_cover_passes", "grow_cover_strands", "orient_strands", "thin_cloud",
            "voxel_downsample"]

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from hwmocks.devices.fake_gpiod import FakeGpiod
-from hwmocks.errors import StudioError
-from hwmocks.studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig, nominal_focal_px
 from recon.colmap_model import read_model, write_model
 from recon.shoot import image_name
 from rig.config import load_rig_config, parse_rig_config
 from rig.triggers.factory import build_trigger
+from studio.errors import StudioError
+from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig, nominal_focal_px
 
 
 @pytest.fixture(scope="module")

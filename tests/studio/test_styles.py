@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from hairfit.strands import StrandSet
-from hwmocks.errors import MockError, StudioError
-from hwmocks.studio.head import Head, default_head
-from hwmocks.studio.styles import (
+from studio.errors import StudioError
+from studio.head import Head, default_head
+from studio.styles import (
     MAX_LENGTH_MM,
     MIN_LENGTH_MM,
     describe_styles,
@@ -129,7 +129,7 @@ def test_wisps_clump_toward_their_guide(name: str, hair_wisps: dict[str, tuple[S
 def test_bad_requests() -> None:
     with pytest.raises(StudioError, match="unknown hairstyle"):
         generate_style("mohawk", n_strands=10)
-    with pytest.raises(MockError):
+    with pytest.raises(StudioError):
         generate_style("curly", n_strands=0)
     with pytest.raises(StudioError):
         generate_style("curly", n_strands=10, points=2)

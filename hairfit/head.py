@@ -34,9 +34,9 @@ import numba as nb
 import numpy as np
 from scipy.spatial import cKDTree
 
+from hairfit.errors import CoverError
 from hairfit.mesh import TriangleMesh, closest_on_triangles
 from hairfit.strands import StrandSet
-from recon.errors import CoverError
 
 __all__ = [
     "HeadConfig",

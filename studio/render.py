@@ -50,7 +50,7 @@ Only undistorted (``SIMPLE_PINHOLE``/``PINHOLE``) cameras can be rendered exactl
 :func:`develop` turns a linear render into a photo (lens blur, vignetting, shot + read noise, sRGB, 8 bit) and
 :func:`encode_jpeg` compresses it.
 
-The numba kernels live in :mod:`hwmocks.studio._raster`; this module holds the looks, the GL mesh pass and
+The numba kernels live in :mod:`studio._raster`; this module holds the looks, the GL mesh pass and
 the orchestration. The kernels run serially (``nogil``) on the renderer's own threads, as many as numba's
 thread setting (``NUMBA_NUM_THREADS`` / :func:`numba.set_num_threads`) or a view's ``threads``, rather than
 as numba parallel loops: they compile three times faster and can be called from several threads at once.
@@ -75,8 +75,8 @@ from scipy import special
 
 from hairfit.mesh import TriangleMesh
 from hairfit.strands import StrandSet
-from hwmocks.errors import StudioError
-from hwmocks.studio._raster import (
+from recon.colmap_model import Camera, Image
+from studio._raster import (
     _OCC_BLOCK,
     _TILE,
     _backdrop,
@@ -90,7 +90,7 @@ from hwmocks.studio._raster import (
     _shade,
     _volume_occlusion_kernel,
 )
-from recon.colmap_model import Camera, Image
+from studio.errors import StudioError
 
 __all__ = [
     "HairLook",

@@ -30,8 +30,8 @@ from scipy.spatial import cKDTree
 
 from hairfit.drawing import with_title, write_png
 from hairfit.strands import StrandSet
-from hwmocks.errors import StudioError
-from hwmocks.studio.head import Head, default_head
+from studio.errors import StudioError
+from studio.head import Head, default_head
 
 __all__ = [
     "STYLES",

@@ -22,17 +22,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hairfit.cloud import OrientedCloud
+from hairfit.cover import CoverConfig, grow_cover_passes, thin_cloud
 from hairfit.curl import CurlConfig, curl_databases, estimate_curl
+from hairfit.errors import HairfitError
 from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_or_simulate
 from hairfit.fitting import Cluster, FitConfig, FitResult, fit_direct, fit_votes
+from hairfit.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, head_from_mesh, inset_head
 from hairfit.mesh import TriangleMesh
 from hairfit.selection import DatabaseScore, select_databases
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
 from hairfit.synthesis import SynthesisConfig, Wisp, synthesize
-from recon.cover import CoverConfig, grow_cover_passes, thin_cloud
-from recon.errors import ReconError
-from recon.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, head_from_mesh, inset_head
 
 __all__ = ["FitPipelineError", "HairstyleConfig", "HairstyleResult", "adapt_cover_config", "reconstruct_hairstyle"]
 
@@ -43,7 +43,7 @@ COVER_BUDGET_CELL = 8.0
 Progress = Callable[[str, float], None]
 
 
-class FitPipelineError(ReconError, ValueError):
+class FitPipelineError(HairfitError, ValueError):
     """The hairstyle pipeline cannot go on (no cover strands, no cluster, bad method)."""
 
 
@@ -62,20 +62,20 @@ class HairstyleConfig:
             (:func:`adapt_cover_config`); off, ``cover`` is used as given.
         cover_scales: the cover strands are grown in passes with the neighbourhood radius scaled by each
             factor in turn (at most ``max_cover_radius`` mm), every pass seeded only where the earlier ones
-            left the cloud uncovered (:func:`recon.cover.grow_cover_passes`): sparse parts of a cloud (a
+            left the cloud uncovered (:func:`hairfit.cover.grow_cover_passes`): sparse parts of a cloud (a
             ponytail's tail) get strands too. ``(1.0,)``: one pass.
         max_cloud_points: clouds with more points are voxel-downsampled to at most this many before the
-            head fit and cover growing (:func:`recon.cover.thin_cloud`; multi-view stereo gives 0.5-1 M
+            head fit and cover growing (:func:`hairfit.cover.thin_cloud`; multi-view stereo gives 0.5-1 M
             points, the cover strands need far fewer, and the growth and fitting costs grow with them).
         min_voxel / max_voxel: the smallest and largest voxel of that downsampling, mm (at most about the
             cover strands' neighbourhood radius, so that the hair keeps a few points per neighbourhood).
         hair_depth: the scalp is taken this far (mm) beneath the fitted inner envelope of the cloud
-            (:func:`recon.head.inset_head`: the cloud shows only the outer layer of the hair); the output
+            (:func:`hairfit.head.inset_head`: the cloud shows only the outer layer of the hair); the output
             is rooted there and it is the result's ``head``; the potential roots of the fitting stay on the
             envelope. Not applied to a given ``scalp`` mesh. With ``adaptive_depth`` it only places the
             provisional scalp that orients the cover strands.
         adaptive_depth: estimate the depth from the waviness of the cover strands instead
-            (:func:`recon.head.hair_layer_depth`, parameters ``layer_depth``): a fixed 10 mm put 77 % of
+            (:func:`hairfit.head.hair_layer_depth`, parameters ``layer_depth``): a fixed 10 mm put 77 % of
             the wavy style's roots within 5 mm of the true scalp but 28 % of long_straight's, whose hair
             lies 3-4 mm deep.
         max_cover_strands / max_cover_length: at most this many cover strands, of at most this total

@@ -32,8 +32,8 @@ import numpy as np
 
 from hairfit.cloud import OrientedCloud
 from hairfit.strands import StrandSet
-from hwmocks.errors import StudioError
-from hwmocks.studio.head import Head, default_head
+from studio.errors import StudioError
+from studio.head import Head, default_head
 
 __all__ = ["CloudSample", "CloudSamplerConfig", "camera_directions", "sample_cloud", "visible_mask"]
 

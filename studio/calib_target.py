@@ -28,12 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hwmocks.errors import StudioError
-from hwmocks.studio.render import encode_jpeg
-from hwmocks.studio.rig import VirtualRig, make_rig, nominal_focal_px
 from recon.calibrate import LAYOUT_FILE, CameraLayout, write_layout
 from recon.colmap_model import Camera, Image, write_model
 from recon.shoot import ShootWriter
+from studio.errors import StudioError
+from studio.render import encode_jpeg
+from studio.rig import VirtualRig, make_rig, nominal_focal_px
 
 __all__ = ["CalibTarget", "TargetScene", "blob_texture", "render_target", "write_calibration_shoot"]
 
@@ -299,7 +299,7 @@ def write_calibration_shoot(
     Args:
         out_dir: the shoot folder (created).
         seed: seeds the rig (when ``rig`` is None), the texture and the sensor noise.
-        rig: the rig to use (default :func:`~hwmocks.studio.rig.make_rig` with ``seed`` and ``n_cameras``).
+        rig: the rig to use (default :func:`~studio.rig.make_rig` with ``seed`` and ``n_cameras``).
         target: the scene.
         missing: rig positions recorded as failed (no image), to exercise partial calibrations.
         survey_mm: standard deviation (mm, per axis) of the surveyed camera centres in ``layout.toml``.

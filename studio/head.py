@@ -29,7 +29,7 @@ import numba
 import numpy as np
 
 from hairfit.mesh import TriangleMesh
-from hwmocks.errors import StudioError
+from studio.errors import StudioError
 
 __all__ = ["Capsule", "Ellipsoid", "Head", "HeadConfig", "default_head"]
 

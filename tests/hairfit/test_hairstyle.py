@@ -7,16 +7,16 @@ import pytest
 from scipy.spatial import cKDTree
 
 from hairfit.cloud import OrientedCloud
+from hairfit.cover import grow_cover_strands
 from hairfit.curl import curl_databases, estimate_curl
 from hairfit.examples import DatabaseParams, load_or_simulate
+from hairfit.hairstyle import FitPipelineError, HairstyleConfig, _cover_budget, adapt_cover_config, reconstruct_hairstyle
 from hairfit.metrics import evaluate
 from hairfit.strands import StrandSet
 from hairfit.synthesis import SynthesisConfig
-from hwmocks.studio.cloud_sampler import sample_cloud
-from hwmocks.studio.head import default_head
-from hwmocks.studio.styles import generate_style
-from recon.cover import grow_cover_strands
-from recon.hairstyle import FitPipelineError, HairstyleConfig, _cover_budget, adapt_cover_config, reconstruct_hairstyle
+from studio.cloud_sampler import sample_cloud
+from studio.head import default_head
+from studio.styles import generate_style
 
 
 @pytest.fixture(scope="module")

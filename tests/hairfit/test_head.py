@@ -1,14 +1,12 @@
-"""Head / scalp fitting on synthetic hair clouds with outliers, and root candidates (recon.head)."""
+"""Head / scalp fitting on synthetic hair clouds with outliers, and root candidates (hairfit.head)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hairfit.mesh import surface_distance
-from hairfit.strands import StrandSet
-from recon.errors import CoverError
-from recon.head import (
+from hairfit.errors import CoverError
+from hairfit.head import (
     HeadConfig,
     closest_points,
     fit_ellipsoid,
@@ -17,6 +15,8 @@ from recon.head import (
     head_from_mesh,
     scalp_mesh,
 )
+from hairfit.mesh import surface_distance
+from hairfit.strands import StrandSet
 
 
 def _hair_directions(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -131,7 +131,7 @@ def test_bad_head_input() -> None:
 
 
 def test_inset_head_moves_the_scalp_inward_by_the_depth() -> None:
-    from recon.head import HeadModel, inset_head
+    from hairfit.head import HeadModel, inset_head
 
     center, radii = np.array([1.0, 10.0, -5.0]), np.array([95.0, 105.0, 100.0])
     head = HeadModel(center, radii, scalp_mesh(center, radii))
@@ -164,7 +164,7 @@ def _strands_on_head(center: np.ndarray, radius: float, amplitude: float, *, n: 
 
 
 def test_waviness_is_the_sagitta_of_the_chord() -> None:
-    from recon.head import waviness
+    from hairfit.head import waviness
 
     line = StrandSet.from_counts(np.stack([np.zeros(101), np.zeros(101), np.arange(101.0)], 1).astype(np.float32), [101])
     pts, sag = waviness(line, half_window=10.0)
@@ -178,7 +178,7 @@ def test_waviness_is_the_sagitta_of_the_chord() -> None:
 
 
 def test_hair_layer_depth_grows_with_the_waviness_of_the_cover() -> None:
-    from recon.head import HeadModel, LayerDepthConfig, hair_layer_depth
+    from hairfit.head import HeadModel, LayerDepthConfig, hair_layer_depth
 
     center, radius = np.array([0.0, 5.0, 0.0]), 95.0
     head = HeadModel(center, np.full(3, radius), scalp_mesh(center, radius))

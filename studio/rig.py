@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hwmocks.errors import StudioError
 from recon.colmap_model import Camera, ColmapModel, Image, rotmat_to_qvec
 from recon.shoot import image_name
+from studio.errors import StudioError
 
 __all__ = ["IMAGE_HEIGHT", "IMAGE_WIDTH", "LENS_MM", "SENSOR_MM", "RigCamera", "VirtualRig", "make_rig"]
 
@@ -129,7 +129,7 @@ class VirtualRig:
         n = len(self.cameras)
         max_ch = max(c.trigger_channel for c in self.cameras)
         lines = [
-            "# hairbooth rig configuration of the virtual studio (hwmocks.studio.rig); schema: rig/config.py.",
+            "# hairbooth rig configuration of the virtual studio (studio.rig); schema: rig/config.py.",
             "# Simulated trigger and replay cameras. Units are in the key names (_ms, _s, _mb_per_s).",
             f"rig_id = {_toml_str(self.rig_id)}",
             "",

@@ -8,10 +8,10 @@ import pytest
 
 from hairfit.mesh import TriangleMesh
 from hairfit.strands import StrandSet
-from hwmocks.studio.rig import make_rig
 from recon.colmap_model import Camera, Image, rotmat_to_qvec
+from studio.rig import make_rig
 
-render = pytest.importorskip("hwmocks.studio.render")
+render = pytest.importorskip("studio.render")
 pytest.importorskip("moderngl")
 
 
@@ -272,7 +272,7 @@ def test_render_is_deterministic_across_thread_counts(cam):
 
 
 def test_looks_are_validated():
-    from hwmocks.errors import StudioError
+    from studio.errors import StudioError
 
     with pytest.raises(StudioError, match="opacity"):
         render.HairLook(opacity=1.5)
@@ -360,8 +360,8 @@ def test_simplify_for_render_keeps_shape():
 def test_synthetic_shoot_validates_and_contact_sheet(tmp_path):
     import cv2
 
-    from hwmocks.studio.shoot import contact_sheet, write_synthetic_shoot
     from recon.shoot import load_shoot
+    from studio.shoot import contact_sheet, write_synthetic_shoot
 
     out = write_synthetic_shoot(tmp_path / "shoot", hemisphere_strands(800), ellipsoid((70, 85, 80)), seed=4, n_cameras=4)
     shoot = load_shoot(out)
@@ -408,7 +408,7 @@ def test_views_drawn_on_several_threads_match_one_at_a_time():
 def test_synthetic_shoot_is_deterministic_by_seed(tmp_path):
     """Same seed → the same bytes in every file of the shoot, whatever order the views finish in; another
     seed → other photos (sensor noise)."""
-    from hwmocks.studio.shoot import write_synthetic_shoot
+    from studio.shoot import write_synthetic_shoot
 
     strands, head = hemisphere_strands(500), ellipsoid((70, 85, 80))
     dirs = [

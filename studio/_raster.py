@@ -1,11 +1,11 @@
-"""The numba kernels of the studio renderer (:mod:`hwmocks.studio.render`): hair shading, projection,
+"""The numba kernels of the studio renderer (:mod:`studio.render`): hair shading, projection,
 culling, binning, scan conversion, the booth backdrop, the hair-volume occlusion proxy and the sensor's
 exposure pass.
 
 They live apart from the renderer's Python side (looks, the GL mesh pass, buffers, threads) because they are
 the part that is compiled: each is a serial ``nogil`` function over a range of items (``lo:hi``) or a list of
-tiles, so :class:`~hwmocks.studio.render.HairRenderer` can split one view over several threads, or run
-several views on several threads at once, with the same results. See :mod:`hwmocks.studio.render` for the
+tiles, so :class:`~studio.render.HairRenderer` can split one view over several threads, or run
+several views on several threads at once, with the same results. See :mod:`studio.render` for the
 pipeline they make up; array shapes, dtypes and units are given per kernel. Compiled with ``cache=True``
 (on disk after the first run).
 """

@@ -8,8 +8,7 @@ from scipy.spatial import cKDTree
 
 from hairfit.cloud import OrientedCloud
 from hairfit.strands import StrandSet
-from hwmocks.errors import StudioError
-from hwmocks.studio.cloud_sampler import (
+from studio.cloud_sampler import (
     INLIER,
     SCATTERED,
     STRUCTURED,
@@ -19,8 +18,9 @@ from hwmocks.studio.cloud_sampler import (
     sample_cloud,
     visible_mask,
 )
-from hwmocks.studio.head import Head, default_head
-from hwmocks.studio.styles import generate_style
+from studio.errors import StudioError
+from studio.head import Head, default_head
+from studio.styles import generate_style
 
 SIGMA_MM = 0.5
 SIGMA_DEG = 6.0

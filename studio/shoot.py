@@ -5,7 +5,7 @@ one JPEG per camera, the COLMAP calibration of the rig, the rig configuration ``
 the ground truth (strands, head mesh, per-view hair masks and orientation maps). Output is deterministic in
 ``seed`` (noise, rig jitter, serials and timestamps).
 
-One :class:`~hwmocks.studio.render.HairRenderer` prepares the strands once; then one worker thread per core
+One :class:`~studio.render.HairRenderer` prepares the strands once; then one worker thread per core
 (numba's thread setting) takes the next camera and does all of that view on its own: render (single-threaded
 kernels, the mesh pass on the renderer's GL thread), clean plate (the backdrop the render just drew, no strand
 pass), develop (noise, JPEG) and write (checksums, truth PNGs). Whole views in flight, rather than each view's
@@ -30,10 +30,10 @@ import numpy as np
 from hairfit.formats import write_strands
 from hairfit.mesh import TriangleMesh, write_mesh
 from hairfit.strands import StrandSet
-from hwmocks.errors import StudioError
-from hwmocks.studio.render import HairLook, HairRenderer, StudioLook, ViewRender, develop, encode_jpeg
-from hwmocks.studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, RigCamera, VirtualRig, make_rig
 from recon.shoot import ShootWriter, load_shoot
+from studio.errors import StudioError
+from studio.render import HairLook, HairRenderer, StudioLook, ViewRender, develop, encode_jpeg
+from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, RigCamera, VirtualRig, make_rig
 
 __all__ = ["contact_sheet", "write_synthetic_shoot"]
 

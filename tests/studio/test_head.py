@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hwmocks.errors import MockError, StudioError
-from hwmocks.studio.head import Head, default_head
+from studio.errors import StudioError
+from studio.head import Head, default_head
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +94,6 @@ def test_sample_scalp_area_uniform_deterministic(head: Head) -> None:
 def test_bad_parameters_raise_mock_errors(head: Head) -> None:
     with pytest.raises(StudioError):
         head.mesh(resolution_mm=0.1)
-    with pytest.raises(MockError):
+    with pytest.raises(StudioError):
         head.sample_scalp(0, np.random.default_rng(0))
     assert issubclass(StudioError, ValueError)

@@ -1,4 +1,4 @@
-"""Cover strands grown through clouds sampled from known smooth strands (recon.cover)."""
+"""Cover strands grown through clouds sampled from known smooth strands (hairfit.cover)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import pytest
 from scipy.spatial import cKDTree
 
 from hairfit.cloud import OrientedCloud
+from hairfit.cover import CoverConfig, coverage, grow_cover_passes, grow_cover_strands, orient_strands
+from hairfit.errors import CoverError, HairfitError
+from hairfit.head import scalp_mesh
 from hairfit.metrics import evaluate
 from hairfit.strands import StrandSet
-from recon.cover import CoverConfig, coverage, grow_cover_passes, grow_cover_strands, orient_strands
-from recon.errors import CoverError, ReconError
-from recon.head import scalp_mesh
 
 
 def wavy_strands(
@@ -177,7 +177,7 @@ def test_bad_input_raises_cover_error() -> None:
         with pytest.raises(CoverError):
             CoverConfig(**bad)
     empty = OrientedCloud(np.zeros((0, 3)), np.zeros((0, 3)))
-    with pytest.raises(ReconError):
+    with pytest.raises(HairfitError):
         grow_cover_strands(empty)
 
 
@@ -202,7 +202,7 @@ def test_larger_cloud_many_strands() -> None:
 
 
 def test_voxel_downsample_keeps_fibre_directions_and_downweights_noise() -> None:
-    from recon.cover import voxel_downsample
+    from hairfit.cover import voxel_downsample
 
     rng = np.random.default_rng(0)
     # a dense sheet of parallel fibres along x (sign-random orientations), and a cube of random noise
@@ -225,7 +225,7 @@ def test_voxel_downsample_keeps_fibre_directions_and_downweights_noise() -> None
 
 
 def test_thin_cloud_meets_the_budget_or_stops_at_the_largest_voxel() -> None:
-    from recon.cover import thin_cloud
+    from hairfit.cover import thin_cloud
 
     rng = np.random.default_rng(1)
     truth = wavy_strands(grid=9, spacing=2.0)
