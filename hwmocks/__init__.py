@@ -1,4 +1,7 @@
-"""hwmocks: simulated devices and the synthetic studio (subject, hairstyles, virtual rig, renderer).
+"""hwmocks: device simulators only — a fake gpiod chip, ESPER-style boxes on ptys, a pyusb relay board,
+replay cameras serving a recorded shoot, and the faults injected into them.
 
-Only ``ui`` (the wiring) may import this package; the layering test enforces it.
+Each simulates a device's transport from its documented behaviour, so the real adapters in ``rig`` run on
+top. Only ``ui`` (the wiring) may import this package; import-linter enforces it. The synthetic studio that
+makes the subjects and shoots they replay is the separate package ``studio``.
 """
