@@ -1,14 +1,15 @@
-"""The daemon's HTTP API (FastAPI; served by uvicorn from ``hairbooth daemon``). The booth page and the
-technician console are built on these endpoints; every answer is JSON (errors: ``{"error": "<one line>"}``).
+"""The daemon's HTTP API (FastAPI; served by uvicorn from ``hairbooth daemon``): the one control router that the
+booth page, the technician console, ``hairbooth shoot`` and any script use. Every answer is JSON (errors:
+``{"error": "<one line>"}``, whoever asked and however they authenticated).
 
-Open (read-only status, no token):
+Open (read-only status, no credentials):
 
 =========================================  ======================================================================
 ``GET  /api/health``                       daemon up, rig id, busy (what it is doing), last shot, pipeline counts
 ``GET  /api/rig``                          rig id, settings, trigger health, cameras in rig order: serial, position,
                                            bus, connection, battery, free shots, settings, settings differences,
                                            last error (statuses are not re-read from the cameras during a shot)
-``GET  /api/shots``                        shots newest first (``?limit=N``): id, where (stored / failed /
+``GET  /api/shots``                        shots newest first (``?limit=N``, 1..1000): id, where (stored / failed /
                                            staging), kind (hair / calibration), status, trigger time, cameras
                                            ok / expected, state, pipeline
 ``GET  /api/shots/{id}``                   kind, manifest, capture state and history, pipeline jobs, file list
@@ -18,34 +19,39 @@ Open (read-only status, no token):
                                            comment every ``keepalive_s``. Event kinds: :mod:`capture.events`
 =========================================  ======================================================================
 
-Control (``Authorization: Bearer <token>``; 401 without a valid token, 403 when the role may not):
+Control (a credential, see below; 401 without a valid one, 403 when its role may not):
 
 =========================================  ======================================================================
-``POST /api/shots``                        booth or console: start a shot -> 202 ``{"id", "event_id"}``
-                                           (``event_id``: the last event before the shot, to follow it from);
-                                           409 while another shot runs. JSON body ``{"kind": "calibration"}``
-                                           optional (console only; default ``hair``): a shot of the
-                                           calibration target, stored and never reconstructed
-``POST /api/shots/{id}/pipeline``          console: re-run the pipeline of a stored hair shoot; JSON body
-                                           ``{"stage": "<name>"}`` optional -> 202 job; 409 if one is pending
-                                           or the shoot is a calibration shoot
-``POST /api/shots/{id}/pipeline/cancel``   console: cancel the shoot's pending job -> the job (``cancelled``, or
-                                           ``running`` with ``cancelling`` until its next progress report);
+``POST /api/shots``                        ``shoot``: start a shot -> 202 ``{"id", "event_id", "events",
+                                           "stages"}`` (``event_id``: the last event before the shot, to follow it
+                                           from; ``stages``: the pipeline's stage names, if it declares them); 409
+                                           while another shot runs. JSON body ``{"kind": "calibration"}`` optional
+                                           (``calibrate`` too; default ``hair``): a shot of the calibration
+                                           target, stored and never reconstructed
+``POST /api/shots/{id}/pipeline``          ``pipeline``: re-run the pipeline of a stored hair shoot; JSON body
+                                           ``{"stage": "<name>"}`` optional (one of the declared stages) -> 202
+                                           job; 409 if one is pending or the shoot is a calibration shoot
+``POST /api/shots/{id}/pipeline/cancel``   ``pipeline``: cancel the shoot's pending job -> the job (``cancelled``,
+                                           or ``running`` with ``cancelling`` until its next progress report);
                                            409 when it has no queued or running job
-``POST /api/trigger-test``                 console: ``{"channel": N}`` or ``{"all": true}`` -> fire report with
-                                           ``spread_ms`` (first to last line assertion) and ``feedback_spread_ms``
-``POST /api/abort``                        console: stop the running shot at its next step
-``GET  /api/shots/{id}/files/{path}``      console: one file of that shot (images, calibration, manifest, rejected
-                                           frames; photos of people, so not open); absolute paths, ``..`` and
-                                           symlinks leading out of the shoot are 404
+``POST /api/trigger-test``                 ``trigger``: ``{"channel": N}`` or ``{"all": true}`` -> fire report
+                                           with ``spread_ms`` (first to last line assertion) and
+                                           ``feedback_spread_ms``
+``POST /api/abort``                        ``abort``: stop the running shot at its next step
+``GET  /api/shots/{id}/files/{path}``      ``files``: one file of that shot (images, calibration, manifest,
+                                           results; photos of people, so not open). ``result`` only: the
+                                           hairstyle and reference photo of a shot this client started.
+                                           Absolute paths, ``..`` and symlinks leading out of the shoot are 404
 =========================================  ======================================================================
 
-Roles come from the rig config's ``[api]`` section, which holds only scrypt hashes: the booth token may
-start shots and nothing else (the booth tablet stands in a public room); the console token may do
-everything. Verified tokens are remembered by their SHA-256 so a poll does not cost an scrypt each time.
+Who is asking is resolved by an :class:`Auth` over pluggable :class:`AuthProvider` s, tried in order, each
+turning a request into a :class:`Principal` (a role from :data:`ROLES` and what it has started) or passing:
+:class:`BearerTokens` reads ``Authorization: Bearer <token>`` against the rig config's ``[api]`` hashes
+(scrypt; verified tokens are remembered by their SHA-256 so a poll does not cost an scrypt each time); the
+web console adds its browser sessions (cookie, and the CSRF token on every unsafe method) from ``ui.web``.
+The booth role may start shots and see the results of the shots it started (the booth tablet stands in a
+public room); the console role may do everything.
 """
-
-from __future__ import annotations
 
 import asyncio
 import contextlib
@@ -53,10 +59,11 @@ import hashlib
 import json
 import logging
 import threading
-from collections.abc import AsyncIterator
-from typing import Any
+from collections.abc import AsyncIterator, Callable, Collection, Mapping, MutableSequence, Sequence
+from dataclasses import dataclass
+from typing import Annotated, Any, Protocol
 
-from fastapi import Depends, FastAPI, Request
+from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -69,29 +76,105 @@ from capture.store import ShotNotFound
 from rig.errors import RigError
 from rig.secrets import verify_secret
 
-__all__ = ["ROLES", "create_app"]
+__all__ = ["MIME_TYPES", "PERMISSIONS", "ROLES", "ApiError", "Auth", "AuthProvider", "BearerTokens", "Principal",
+           "control_router", "create_app", "install_error_handlers", "json_body", "list_shots"]
 
 log = logging.getLogger(__name__)
 
+#: every action a role may be allowed: the control router's and the web pages' (results, decisions, views)
+PERMISSIONS = frozenset({"shoot", "calibrate", "result", "decide", "files", "pipeline", "trigger", "abort", "rig", "shots",
+                         "summary", "wire-log", "faults", "calibration"})
 #: role -> what it may do
-ROLES = {"booth": frozenset({"shoot"}),
-         "console": frozenset({"shoot", "calibrate", "pipeline", "trigger", "abort", "files"})}
-_MIME = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png", ".json": "application/json",
-         ".txt": "text/plain; charset=utf-8", ".ply": "application/octet-stream"}
+ROLES: Mapping[str, frozenset[str]] = {"booth": frozenset({"shoot", "result", "decide"}), "console": PERMISSIONS}
+#: media types of shoot files by extension (anything else is ``application/octet-stream``)
+MIME_TYPES: Mapping[str, str] = {
+    ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png", ".json": "application/json",
+    ".txt": "text/plain; charset=utf-8", ".usda": "text/plain; charset=utf-8"}  # fmt: skip
+_MAX_SHOTS = 1000
 
 
 class ApiError(Exception):
-    def __init__(self, status: int, message: str, headers: dict[str, str] | None = None) -> None:
-        super().__init__(message)
-        self.status = status
-        self.message = message
-        self.headers = headers
+    """An answer other than success: ``status`` (HTTP), the one-line message, extra response ``headers``.
+
+    Subclasses may fix ``status`` as a class attribute (the web pages' errors do).
+    """
+
+    status: int = 400
+
+    def __init__(self, message: str, *, status: int | None = None, headers: Mapping[str, str] | None = None) -> None:
+        super().__init__(" ".join(message.split()))
+        if status is not None:
+            self.status = status
+        self.headers = dict(headers or {})
 
 
-class _Auth:
-    """Bearer-token roles from the config's hashes (``rig.secrets.verify_secret``), with a small verified cache."""
+# ---------------------------------------------------------------------------------------------- who is asking
+@dataclass(frozen=True)
+class Principal:
+    """Who a request comes from: a ``role`` of :data:`ROLES`, as a named credential.
 
-    def __init__(self, api_config: Any) -> None:
+    ``name`` says which credential in answers (``"booth token"``, ``"booth page"``); ``via`` says how the
+    request came, for logs and cancel reasons (``"through the API (console token)"``, ``"from the console"``);
+    ``hint`` ends a refusal (what to do instead); ``shots`` are the shots this client started, where the
+    credential remembers them (a browser session does; a token does not: None).
+    """
+
+    role: str
+    name: str
+    via: str
+    hint: str = ""
+    shots: MutableSequence[str] | None = None
+
+    def __post_init__(self) -> None:
+        if self.role not in ROLES:
+            raise ValueError(f"unknown role {self.role!r} (roles: {', '.join(ROLES)})")
+
+    def may(self, action: str) -> bool:
+        return action in ROLES[self.role]
+
+    def refusal(self, action: str) -> ApiError:
+        return ApiError(f"the {self.name} may not {action}{self.hint}", status=403)
+
+    def sees(self, shot_id: str) -> bool:
+        """A principal that may read every shot's files sees every shot; any other only the shots it started."""
+        return self.may("files") or (self.shots is not None and shot_id in self.shots)
+
+    def check_sees(self, shot_id: str) -> None:
+        if not self.sees(shot_id):
+            raise ApiError(f"shot {shot_id} was not taken from this {self.name}", status=403)
+
+    def remember(self, shot_id: str) -> None:
+        """Note a shot this client started (its results become visible to it), where the credential keeps shots."""
+        if self.shots is not None:
+            self.shots.append(shot_id)
+
+
+class AuthProvider(Protocol):
+    """One way to authenticate: ``principal(request)`` is the request's principal, None when the request does not
+    carry this kind of credential (the next provider is asked), or raises :class:`ApiError` when it carries a bad one.
+
+    ``how`` tells a client how to authenticate this way (in the 401 answer); ``challenge`` is the
+    ``WWW-Authenticate`` value for that answer, if any.
+    """
+
+    @property
+    def how(self) -> str: ...
+
+    @property
+    def challenge(self) -> str | None: ...
+
+    def principal(self, request: Request) -> Principal | None: ...
+
+
+class BearerTokens:
+    """``Authorization: Bearer <token>``: the booth or console token, checked against the config's scrypt hashes
+    (:func:`rig.secrets.verify_secret`) with a small cache of verified tokens. Tokens are sent explicitly, never
+    by the browser on its own, so they need no CSRF check."""
+
+    how = "send Authorization: Bearer <token>"
+    challenge = "Bearer"
+
+    def __init__(self, api_config: object) -> None:
         self._hashes = {"console": getattr(api_config, "console_token_hash", None),
                         "booth": getattr(api_config, "booth_token_hash", None)}
         self._known: dict[str, str] = {}
@@ -111,26 +194,54 @@ class _Auth:
                 return role
         return None
 
-    def require(self, action: str) -> Any:
-        def check(request: Request) -> str:
-            header = request.headers.get("authorization", "")
-            scheme, _, token = header.partition(" ")
-            if not header:
-                raise ApiError(401, "authentication required: send Authorization: Bearer <token>",
-                               {"WWW-Authenticate": "Bearer"})
-            if scheme.lower() != "bearer" or not token.strip():
-                raise ApiError(401, "malformed Authorization header: expected Bearer <token>", {"WWW-Authenticate": "Bearer"})
-            role = self.role(token.strip())
-            if role is None:
-                raise ApiError(401, "invalid token", {"WWW-Authenticate": 'Bearer error="invalid_token"'})
-            if action not in ROLES[role]:
-                extra = " (it may only start shots)" if role == "booth" else ""
-                raise ApiError(403, f"the {role} token may not {action}{extra}")
-            return role
+    def principal(self, request: Request) -> Principal | None:
+        header = request.headers.get("authorization")
+        if header is None:
+            return None
+        scheme, _, token = header.partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            raise ApiError("malformed Authorization header: expected Bearer <token>", status=401,
+                           headers={"WWW-Authenticate": "Bearer"})
+        role = self.role(token.strip())
+        if role is None:
+            raise ApiError("invalid token", status=401, headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
+        return Principal(role, f"{role} token", f"through the API ({role} token)",
+                         " (it may only start shots)" if role == "booth" else "")
+
+
+class Auth:
+    """The providers, tried in order; :meth:`require` is the FastAPI dependency of a route that needs ``action``."""
+
+    def __init__(self, *providers: AuthProvider) -> None:
+        if not providers:
+            raise ValueError("Auth needs at least one provider")
+        self.providers = providers
+
+    def principal(self, request: Request) -> Principal:
+        """The request's principal (the first provider that recognises its credential); 401 when none does."""
+        for p in self.providers:
+            who = p.principal(request)
+            if who is not None:
+                return who
+        challenges = [p.challenge for p in self.providers if p.challenge]
+        raise ApiError("authentication required: " + ", or ".join(p.how for p in self.providers), status=401,
+                       headers={"WWW-Authenticate": challenges[0]} if challenges else None)
+
+    def require(self, action: str) -> Callable[[Request], Principal]:
+        """A dependency: the request's principal, which must be allowed ``action`` (403 otherwise)."""
+        if action not in PERMISSIONS:
+            raise ValueError(f"unknown action {action!r} (actions: {', '.join(sorted(PERMISSIONS))})")
+
+        def check(request: Request) -> Principal:
+            who = self.principal(request)
+            if not who.may(action):
+                raise who.refusal(action)
+            return who
 
         return check
 
 
+# ---------------------------------------------------------------------------------------------- errors and input
 def _status_of(exc: Exception) -> int:
     if isinstance(exc, ShotNotFound | JobNotFound):
         return 404
@@ -143,23 +254,24 @@ def _status_of(exc: Exception) -> int:
     return 500 if not isinstance(exc, CaptureError) else 400
 
 
-def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
-    """The API of ``daemon`` (see the module docstring). ``keepalive_s``: SSE keep-alive comment period."""
-    app = FastAPI(title="hairbooth capture daemon", version="1", docs_url="/api/docs", openapi_url="/api/openapi.json",
-                  redoc_url=None)
-    auth = _Auth(daemon.config.api)
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Answer every error of ``app`` as ``{"error": "<one line>"}`` with its status."""
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
-        return JSONResponse({"error": exc.message}, status_code=exc.status, headers=exc.headers)
+        return JSONResponse({"error": str(exc)}, status_code=exc.status, headers=exc.headers or None)
 
     @app.exception_handler(CaptureError)
     async def _capture_error(request: Request, exc: CaptureError) -> JSONResponse:
-        return JSONResponse({"error": " ".join(str(exc).split())}, status_code=_status_of(exc))
+        return JSONResponse({"error": _one_line(exc)}, status_code=_status_of(exc))
 
     @app.exception_handler(RigError)
     async def _rig_error(request: Request, exc: RigError) -> JSONResponse:
-        return JSONResponse({"error": " ".join(str(exc).split())}, status_code=503)
+        return JSONResponse({"error": _one_line(exc)}, status_code=503)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -171,92 +283,136 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
         where = ".".join(str(p) for p in first.get("loc", ()))
         return JSONResponse({"error": f"invalid request: {where}: {first.get('msg', 'invalid')}"}, status_code=422)
 
-    async def _json_body(request: Request) -> dict[str, Any]:
-        raw = await request.body()
-        if not raw.strip():
-            return {}
-        try:
-            body = json.loads(raw)
-        except ValueError:
-            raise ApiError(422, "request body must be JSON") from None
-        if not isinstance(body, dict):
-            raise ApiError(422, "request body must be a JSON object")
-        return body
+
+async def json_body(request: Request) -> dict[str, Any]:
+    """The request's JSON object body (``{}`` when empty); 422 for anything else."""
+    raw = await request.body()
+    if not raw.strip():
+        return {}
+    try:
+        body = json.loads(raw)
+    except ValueError:
+        raise ApiError("request body must be JSON", status=422) from None
+    if not isinstance(body, dict):
+        raise ApiError("request body must be a JSON object", status=422)
+    return body
+
+
+def list_shots(daemon: Daemon, limit: int) -> list[dict[str, Any]]:
+    """The daemon's shots, newest first, at most ``limit`` (clamped to 1..1000)."""
+    return daemon.shots(limit=max(1, min(limit, _MAX_SHOTS)))
+
+
+# ---------------------------------------------------------------------------------------------- the router
+def control_router(daemon: Daemon, auth: Auth, *, stages: Sequence[str] | None = None,
+                   result_files: Callable[[str], Collection[str]] | None = None,
+                   keepalive_s: float = 15.0) -> APIRouter:
+    """The ``/api`` routes of ``daemon`` (module docstring), each control route guarded by ``auth``.
+
+    ``stages``: the pipeline's stage names (a re-run's ``stage`` must be one; None: not checked here).
+    ``result_files(shot_id)``: the files of a stored shot that are its result (what a principal with ``result``
+    but not ``files`` may load from the shots it started); None: no such files.
+    ``keepalive_s``: SSE keep-alive comment period.
+    """
+    router = APIRouter()
+    declared = tuple(stages or ())
+    # the principal each route needs (evaluated now: this module has no `from __future__ import annotations`, so
+    # FastAPI sees the dependency objects themselves)
+    Anyone = Annotated[Principal, Depends(auth.principal)]
+    AsShoot = Annotated[Principal, Depends(auth.require("shoot"))]
+    AsPipeline = Annotated[Principal, Depends(auth.require("pipeline"))]
+    AsTrigger = Annotated[Principal, Depends(auth.require("trigger"))]
+    AsAbort = Annotated[Principal, Depends(auth.require("abort"))]
 
     # ------------------------------------------------------------------ open endpoints
-    @app.get("/api/health")
+    @router.get("/api/health")
     def health() -> dict[str, Any]:
         s = daemon.status()
         return {"ok": s["running"], **s}
 
-    @app.get("/api/rig")
+    @router.get("/api/rig")
     def rig() -> dict[str, Any]:
         return daemon.rig()
 
-    @app.get("/api/shots")
+    @router.get("/api/shots")
     def shots(limit: int = 100) -> dict[str, Any]:
-        return {"shots": daemon.shots(limit=max(1, min(limit, 1000)))}
+        return {"shots": list_shots(daemon, limit)}
 
-    @app.get("/api/shots/{shot_id}")
+    @router.get("/api/shots/{shot_id}")
     def shot(shot_id: str) -> dict[str, Any]:
         return daemon.shot(shot_id)
 
-    @app.get("/api/shots/{shot_id}/files/{path:path}")
-    def shot_file(shot_id: str, path: str, role: str = Depends(auth.require("files"))) -> FileResponse:
-        # the photos are of people: console only (the booth page reads its own result through /web, per session)
-        p = daemon.shot_file(shot_id, path)
-        return FileResponse(p, media_type=_MIME.get(p.suffix.lower(), "application/octet-stream"))
-
-    @app.get("/api/pipeline")
+    @router.get("/api/pipeline")
     def pipeline() -> dict[str, Any]:
         return daemon.pipeline()
 
     # ------------------------------------------------------------------ control endpoints
-    @app.post("/api/shots", status_code=202)
-    async def start_shot(request: Request, role: str = Depends(auth.require("shoot"))) -> dict[str, Any]:
-        body = await _json_body(request)
+    @router.get("/api/shots/{shot_id}/files/{path:path}")
+    def shot_file(shot_id: str, path: str, who: Anyone) -> FileResponse:
+        # the photos are of people: all files with `files`; with `result` only, a shot's result, to the one who took it
+        if not who.may("files"):
+            if not who.may("result"):
+                raise who.refusal("files")
+            who.check_sees(shot_id)
+            if path not in (result_files(shot_id) if result_files is not None else ()):
+                raise ApiError(f"the {who.name} may only load its hairstyle and reference photo", status=403)
+        p = daemon.shot_file(shot_id, path)
+        return FileResponse(p, media_type=MIME_TYPES.get(p.suffix.lower(), "application/octet-stream"),
+                            headers={"Cache-Control": "private, no-cache"})
+
+    @router.post("/api/shots", status_code=202)
+    async def start_shot(request: Request, who: AsShoot) -> dict[str, Any]:
+        body = await json_body(request)
         kind = body.get("kind", "hair")
         if not isinstance(kind, str):
-            raise ApiError(422, f"kind must be a string ({' or '.join(SHOT_KINDS)}), not {json.dumps(kind)}")
-        if kind == "calibration" and "calibrate" not in ROLES[role]:
-            raise ApiError(403, f"the {role} token may not start a calibration shot")
+            raise ApiError(f"kind must be a string ({' or '.join(SHOT_KINDS)}), not {json.dumps(kind)}", status=422)
+        if kind == "calibration" and not who.may("calibrate"):
+            raise ApiError(f"the {who.name} may not start a calibration shot", status=403)
         before = daemon.events.last_id
         sid = await asyncio.to_thread(daemon.shoot, kind)
-        log.info("%s shot %s started through the API (%s token)", kind, sid, role)
-        return {"id": sid, "event_id": before, "events": f"/api/events?last_event_id={before}"}
+        who.remember(sid)
+        log.info("%s shot %s started %s", kind, sid, who.via)
+        return {"id": sid, "event_id": before, "events": f"/api/events?last_event_id={before}", "stages": list(declared)}
 
-    @app.post("/api/shots/{shot_id}/pipeline", status_code=202)
-    async def rerun(shot_id: str, request: Request, role: str = Depends(auth.require("pipeline"))) -> dict[str, Any]:
-        body = await _json_body(request)
+    @router.post("/api/shots/{shot_id}/pipeline", status_code=202)
+    async def rerun(shot_id: str, request: Request, who: AsPipeline) -> dict[str, Any]:
+        body = await json_body(request)
         stage = body.get("stage")
         if stage is not None and (not isinstance(stage, str) or not stage.strip()):
-            raise ApiError(422, "stage must be a non-empty string")
+            raise ApiError("stage must be a non-empty string", status=422)
+        if stage is not None and declared and stage not in declared:
+            raise ApiError(f"unknown stage {stage!r} (stages: {', '.join(declared)})", status=422)
         job = await asyncio.to_thread(daemon.rerun_pipeline, shot_id, stage)
+        log.info("pipeline of shot %s re-queued %s%s", shot_id, who.via, f" (stage {stage})" if stage else "")
         return job.to_json()
 
-    @app.post("/api/shots/{shot_id}/pipeline/cancel")
-    async def cancel_pipeline(shot_id: str, role: str = Depends(auth.require("pipeline"))) -> dict[str, Any]:
-        job = await asyncio.to_thread(daemon.cancel_pipeline, shot_id, reason="through the API (console token)")
+    @router.post("/api/shots/{shot_id}/pipeline/cancel")
+    async def cancel_pipeline(shot_id: str, who: AsPipeline) -> dict[str, Any]:
+        job = await asyncio.to_thread(daemon.cancel_pipeline, shot_id, reason=who.via)
         if job is None:
-            raise ApiError(409, f"shot {shot_id} has no queued or running pipeline job to cancel")
+            raise ApiError(f"shot {shot_id} has no queued or running pipeline job to cancel", status=409)
+        log.info("pipeline job %d of shot %s cancelled %s (%s)", job.id, shot_id, who.via, job.state)
         return job.to_json()
 
-    @app.post("/api/trigger-test")
-    async def trigger_test(request: Request, role: str = Depends(auth.require("trigger"))) -> dict[str, Any]:
-        body = await _json_body(request)
+    @router.post("/api/trigger-test")
+    async def trigger_test(request: Request, who: AsTrigger) -> dict[str, Any]:
+        body = await json_body(request)
         channel = body.get("channel")
         if channel is None and body.get("all") is not True:
-            raise ApiError(422, 'give {"channel": N} or {"all": true}')
+            raise ApiError('give {"channel": N} or {"all": true}', status=422)
         if channel is not None and (isinstance(channel, bool) or not isinstance(channel, int)):
-            raise ApiError(422, f"channel must be an integer, got {channel!r}")
+            raise ApiError(f"channel must be an integer, got {channel!r}", status=422)
         return await asyncio.to_thread(daemon.trigger_test, channel)
 
-    @app.post("/api/abort")
-    def abort(role: str = Depends(auth.require("abort"))) -> dict[str, Any]:
-        return {"aborting": daemon.abort()}
+    @router.post("/api/abort")
+    def abort(who: AsAbort) -> dict[str, Any]:
+        aborting = daemon.abort()
+        if aborting:
+            log.info("shot abort requested %s", who.via)
+        return {"aborting": aborting}
 
     # ------------------------------------------------------------------ events
-    @app.get("/api/events")
+    @router.get("/api/events")
     async def events(request: Request, last_event_id: int | None = None) -> StreamingResponse:
         header = request.headers.get("last-event-id")
         lid = last_event_id
@@ -264,7 +420,7 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
             try:
                 lid = int(header.strip())
             except ValueError:
-                raise ApiError(422, f"Last-Event-ID must be an integer event id, got {header!r}") from None
+                raise ApiError(f"Last-Event-ID must be an integer event id, got {header!r}", status=422) from None
         sub = daemon.events.subscribe(last_event_id=lid)
         loop = asyncio.get_running_loop()
         wake = asyncio.Event()
@@ -298,4 +454,16 @@ def create_app(daemon: Daemon, *, keepalive_s: float = 15.0) -> FastAPI:
         return StreamingResponse(stream(), media_type="text/event-stream",
                                  headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
+    return router
+
+
+def create_app(daemon: Daemon, *, auth: Auth | None = None, stages: Sequence[str] | None = None,
+               result_files: Callable[[str], Collection[str]] | None = None, keepalive_s: float = 15.0) -> FastAPI:
+    """The API app of ``daemon``: JSON errors and the :func:`control_router`. ``auth`` defaults to the config's
+    bearer tokens (:class:`BearerTokens`); the other arguments are :func:`control_router`'s."""
+    app = FastAPI(title="hairbooth capture daemon", version="1", docs_url="/api/docs", openapi_url="/api/openapi.json",
+                  redoc_url=None)
+    install_error_handlers(app)
+    app.include_router(control_router(daemon, auth or Auth(BearerTokens(daemon.config.api)), stages=stages,
+                                      result_files=result_files, keepalive_s=keepalive_s))
     return app

@@ -255,7 +255,7 @@ def test_booth_shot_to_3d_result_console_with_faults_and_refused_requests(served
             rec = json.loads((daemon.store.shoots_dir / sid / "booth.json").read_text())
             assert rec["keep"] is True and rec["by"] == "booth"
             # the booth role is refused the console's calls, from the browser itself
-            status = booth.evaluate("""async () => (await fetch('/web/trigger-test', {method: 'POST',
+            status = booth.evaluate("""async () => (await fetch('/api/trigger-test', {method: 'POST',
                 headers: {'X-CSRF-Token': decodeURIComponent(document.cookie.match(/hb_csrf=([^;]+)/)[1]),
                           'Content-Type': 'application/json'}, body: '{"all": true}'})).status""")
             assert status == 403
@@ -265,7 +265,7 @@ def test_booth_shot_to_3d_result_console_with_faults_and_refused_requests(served
             anon.goto(base + "/console")
             expect(anon.get_by_test_id("login-form")).to_be_visible()
             got = anon.evaluate("""async () => [(await fetch('/web/rig')).status,
-                (await fetch('/web/trigger-test', {method: 'POST', headers: {'Content-Type': 'application/json',
+                (await fetch('/api/trigger-test', {method: 'POST', headers: {'Content-Type': 'application/json',
                  'X-CSRF-Token': decodeURIComponent(document.cookie.match(/hb_csrf=([^;]+)/)[1])},
                  body: '{"all": true}'})).status]""")
             assert got == [401, 401]

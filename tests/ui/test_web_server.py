@@ -118,7 +118,7 @@ def _console(client: TestClient) -> TestClient:
 
 
 def _shoot(client: TestClient, daemon: Daemon) -> str:
-    r = client.post("/web/shots", headers=_csrf(client))
+    r = client.post("/api/shots", headers=_csrf(client))
     assert r.status_code == 202, r.text
     sid = r.json()["id"]
     daemon.wait(sid, 20)
@@ -179,26 +179,26 @@ def app_sessions(client: TestClient) -> SessionStore:
 def test_web_calls_need_a_session_the_csrf_token_and_the_right_role(booth) -> None:
     client, _, rig = booth()
     anon = TestClient(client.app)
-    assert anon.post("/web/shots").status_code == 401
+    assert anon.post("/api/shots").status_code == 401
     assert anon.get("/web/rig").status_code == 401 and "log in" in anon.get("/web/rig").json()["error"]
     client.get("/")
     for headers in ({}, {"X-CSRF-Token": "forged"}):
-        r = client.post("/web/shots", headers=headers)
+        r = client.post("/api/shots", headers=headers)
         assert r.status_code == 403 and "CSRF" in r.json()["error"]
-    r = client.post("/web/shots", headers={**_csrf(client), "Origin": "http://evil.example"})
+    r = client.post("/api/shots", headers={**_csrf(client), "Origin": "http://evil.example"})
     assert r.status_code == 403 and "another origin" in r.json()["error"]
     assert rig.trigger.fired == []
     # the booth page may shoot, but nothing of the console
     for method, url in (("get", "/web/rig"), ("get", "/web/shots"), ("get", "/web/wire-log"), ("get", "/web/faults"),
-                        ("get", "/web/calibration"), ("post", "/web/trigger-test"), ("post", "/web/calibration"),
-                        ("post", "/web/abort"), ("get", "/web/shots/20260101-000000-abcd/summary")):
+                        ("get", "/web/calibration"), ("post", "/api/trigger-test"), ("post", "/web/calibration"),
+                        ("post", "/api/abort"), ("get", "/web/shots/20260101-000000-abcd/summary")):
         r = client.request(method, url, headers=_csrf(client), json={"all": True})
         assert r.status_code == 403 and "booth page may not" in r.json()["error"], url
     assert rig.trigger.fired == []
     # a guest session (the login page) may do nothing at all
     guest = TestClient(client.app)
     guest.get("/console")
-    assert guest.post("/web/shots", headers=_csrf(guest)).status_code == 401
+    assert guest.post("/api/shots", headers=_csrf(guest)).status_code == 401
 
 
 def test_console_login_rotates_the_session_and_logout_ends_it(booth) -> None:
@@ -294,15 +294,15 @@ def test_booth_shot_result_files_and_decision(booth) -> None:
     r = client.get(f"/web/shots/{sid}/result")
     assert r.status_code == 200, r.text
     res = r.json()
-    assert res["hair"] == f"/web/shots/{sid}/files/hair/hair.hair"
-    assert res["reference"] == f"/web/shots/{sid}/files/images/{image_name(FRONTAL, f'SNT{FRONTAL:04d}')}"
+    assert res["hair"] == f"/api/shots/{sid}/files/hair/hair.hair"
+    assert res["reference"] == f"/api/shots/{sid}/files/images/{image_name(FRONTAL, f'SNT{FRONTAL:04d}')}"
     assert res["reference_camera"] == FRONTAL and res["missing"] == [] and res["decision"] is None
     hair = client.get(res["hair"])
     assert hair.status_code == 200 and hair.content[:4] == b"HAIR"
     assert client.get(res["reference"]).content[:2] == b"\xff\xd8"
     # the booth may load its result and nothing else of the shoot
     for other in ("manifest.json", "hair/hair.ply", f"images/{image_name(1, 'SNT0001')}"):
-        assert client.get(f"/web/shots/{sid}/files/{other}").status_code == 403, other
+        assert client.get(f"/api/shots/{sid}/files/{other}").status_code == 403, other
     # another booth page does not see this shot
     stranger = TestClient(client.app)
     stranger.get("/")
@@ -324,8 +324,8 @@ def test_booth_shot_result_files_and_decision(booth) -> None:
 def test_result_is_404_until_the_hair_exists_and_a_second_shot_is_409(booth) -> None:
     client, daemon, _ = booth(3, faults={2: "late"}, late_s=0.8)
     client.get("/")
-    first = client.post("/web/shots", headers=_csrf(client))
-    second = client.post("/web/shots", headers=_csrf(client))
+    first = client.post("/api/shots", headers=_csrf(client))
+    second = client.post("/api/shots", headers=_csrf(client))
     assert first.status_code == 202 and second.status_code == 409 and first.json()["id"] in second.json()["error"]
     sid = first.json()["id"]
     r = client.get(f"/web/shots/{sid}/result")
@@ -354,18 +354,18 @@ def test_console_summary_list_thumbnails_exports_and_rerun(booth) -> None:
     assert th.status_code == 200 and th.headers["content-type"] == "image/jpeg"
     assert cv2.imdecode(np.frombuffer(th.content, np.uint8), cv2.IMREAD_COLOR).shape[1] == 32
     assert client.get(f"/web/shots/{sid}/thumbs/manifest.json").status_code == 404
-    assert client.get(f"/web/shots/{sid}/files/manifest.json").json()["shoot_id"] == sid  # the console sees every file
+    assert client.get(f"/api/shots/{sid}/files/manifest.json").json()["shoot_id"] == sid  # the console sees every file
     for bad in ("..%2F..%2Fpipeline.sqlite", "images/%2e%2e/%2e%2e/%2e%2e/pipeline.sqlite", "%2Fetc%2Fpasswd"):
-        assert client.get(f"/web/shots/{sid}/files/{bad}").status_code == 404, bad
+        assert client.get(f"/api/shots/{sid}/files/{bad}").status_code == 404, bad
     rows = client.get("/web/shots").json()["shots"]
     assert rows[0]["id"] == sid and [m["position"] for m in rows[0]["missing"]] == [4] and rows[0]["cameras_expected"] == 4
     assert rows[0]["timings_s"]["total_s"] > 0 and rows[0]["pipeline"]["state"] == "done"
-    r = client.post(f"/web/shots/{sid}/pipeline", json={"stage": "hairstyle"}, headers=_csrf(client))
+    r = client.post(f"/api/shots/{sid}/pipeline", json={"stage": "hairstyle"}, headers=_csrf(client))
     assert r.status_code == 202 and r.json()["stage"] == "hairstyle"
     assert daemon.queue.wait_idle(20)
     assert daemon.queue.latest_for(sid).report["force"] == ["hairstyle"]
     for bad in ("", "fitting"):
-        r = client.post(f"/web/shots/{sid}/pipeline", json={"stage": bad}, headers=_csrf(client))
+        r = client.post(f"/api/shots/{sid}/pipeline", json={"stage": bad}, headers=_csrf(client))
         assert r.status_code == 422 and "stage" in r.json()["error"], bad
     assert client.get("/web/shots/no-such-shot/summary").status_code == 404
 
@@ -396,7 +396,7 @@ def _until(pred: Callable[[], bool], timeout_s: float = 5.0) -> None:
 
 def _take(client: TestClient, daemon: Daemon) -> str:
     """Start a shot from ``client``'s page and wait until it is stored (not for its pipeline)."""
-    r = client.post("/web/shots", headers=_csrf(client))
+    r = client.post("/api/shots", headers=_csrf(client))
     assert r.status_code == 202, r.text
     daemon.wait(r.json()["id"], 20)
     return r.json()["id"]
@@ -455,7 +455,7 @@ def test_the_console_cancels_a_running_job_and_may_run_it_again(booth) -> None:
         _until(lambda: daemon.queue.latest_for(sid).state == "running")
         s = client.get(f"/web/shots/{sid}/summary").json()
         assert s["pipeline"] == "running" and s["pipeline_cancellable"] is True
-        url = f"/web/shots/{sid}/pipeline/cancel"
+        url = f"/api/shots/{sid}/pipeline/cancel"
         r = client.post(url)
         assert r.status_code == 403 and "CSRF" in r.json()["error"]
         kiosk = TestClient(client.app)
@@ -469,9 +469,9 @@ def test_the_console_cancels_a_running_job_and_may_run_it_again(booth) -> None:
         assert daemon.queue.latest_for(sid).error == "cancelled from the console"
         r = client.post(url, headers=_csrf(client))
         assert r.status_code == 409 and "no queued or running pipeline job" in r.json()["error"]
-        assert client.post("/web/shots/20260101-000000-abcd/pipeline/cancel", headers=_csrf(client)).status_code == 404
+        assert client.post("/api/shots/20260101-000000-abcd/pipeline/cancel", headers=_csrf(client)).status_code == 404
         pipe.release.set()
-        r = client.post(f"/web/shots/{sid}/pipeline", json={}, headers=_csrf(client))
+        r = client.post(f"/api/shots/{sid}/pipeline", json={}, headers=_csrf(client))
         assert r.status_code == 202
         assert daemon.queue.wait_idle(10)
         s = client.get(f"/web/shots/{sid}/summary").json()
@@ -500,18 +500,18 @@ def test_console_rig_grid_trigger_test_wire_log_and_fault_log(booth) -> None:
     assert cams[3]["differs"] is True and cams[3]["settings_differences"]["iso"] == [100, 800]
     assert cams[1]["ok"] is True and cams[1]["last_frame"].startswith(f"/web/shots/{sid}/thumbs/images/pos01_")
     assert client.get(cams[1]["last_frame"]).headers["content-type"] == "image/jpeg"
-    r = client.post("/web/trigger-test", json={"channel": 1}, headers=_csrf(client))
+    r = client.post("/api/trigger-test", json={"channel": 1}, headers=_csrf(client))
     assert r.status_code == 200 and r.json()["channels"] == [1] and rig.trigger.fired[-1] == (1,)
-    assert client.post("/web/trigger-test", json={}, headers=_csrf(client)).status_code == 422
-    assert client.post("/web/trigger-test", json={"channel": True}, headers=_csrf(client)).status_code == 422
-    assert client.post("/web/trigger-test", json={"channel": 99}, headers=_csrf(client)).status_code == 422
-    assert client.post("/web/trigger-test", json={"all": True}, headers=_csrf(client)).json()["channels"] == [0, 1, 2, 3]
+    assert client.post("/api/trigger-test", json={}, headers=_csrf(client)).status_code == 422
+    assert client.post("/api/trigger-test", json={"channel": True}, headers=_csrf(client)).status_code == 422
+    assert client.post("/api/trigger-test", json={"channel": 99}, headers=_csrf(client)).status_code == 422
+    assert client.post("/api/trigger-test", json={"all": True}, headers=_csrf(client)).json()["channels"] == [0, 1, 2, 3]
     assert client.get("/web/wire-log").json() == {"devices": []}  # the fake trigger keeps no wire log
     daemon.events.publish("fault", {"device": "trigger box A", "cause": "no acknowledgement"})
     f = client.get("/web/faults").json()
     assert "trigger box A: no acknowledgement" in [e["text"] for e in f["events"]]
     assert client.get(f"/web/faults?after={f['last_event_id']}").json()["events"] == []
-    assert client.post("/web/abort", headers=_csrf(client)).json() == {"aborting": False}
+    assert client.post("/api/abort", headers=_csrf(client)).json() == {"aborting": False}
 
 
 def test_wire_log_is_split_per_esper_box() -> None:
@@ -573,7 +573,7 @@ def test_calibration_tab_shows_the_rig_calibration_then_a_run(booth, tmp_path: P
     assert row["kind"] == "calibration" and row["pipeline"] is None and row["decision"] is None
     s = client.get(f"/web/shots/{cal}/summary").json()
     assert s["kind"] == "calibration" and s["pipeline"] is None and s["pipeline_jobs"] == [] and not s["pipeline_cancellable"]
-    r = client.post(f"/web/shots/{cal}/pipeline", json={}, headers=_csrf(client))
+    r = client.post(f"/api/shots/{cal}/pipeline", json={}, headers=_csrf(client))
     assert r.status_code == 409 and "calibration shoot" in r.json()["error"]
 
 

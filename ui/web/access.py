@@ -6,33 +6,35 @@ script, SameSite=Strict) carries the session's CSRF token, which every POST must
 as well (defence in depth: SameSite already keeps the cookie off cross-site requests). Cookies get the
 ``Secure`` flag when the request came over HTTPS.
 
-The booth role may only start shots, keep/retake and see results (:data:`BOOTH_ACTIONS`); the console
-role may do everything.
+:class:`Access` is the session :class:`~capture.api.AuthProvider` of the control API: a request with a
+booth or console session becomes a principal of that role (:data:`capture.api.ROLES`: the booth page may
+start shots, keep/retake and see the results of the shots it started; the console may do everything).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from urllib.parse import urlsplit
 
 from fastapi import Request, Response
 
-from ui.web.errors import CsrfRejected, Forbidden, NotLoggedIn
+from capture.api import Principal
+from ui.web.errors import CsrfRejected
 from ui.web.sessions import Session, SessionStore
 
-__all__ = ["BOOTH_ACTIONS", "COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
+__all__ = ["COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
 
 COOKIE = "hb_session"
 CSRF_COOKIE = "hb_csrf"
 CSRF_HEADER = "X-CSRF-Token"
 CSRF_FIELD = "csrf"
-#: what a booth session may do (the tablet stands in a public room)
-BOOTH_ACTIONS = frozenset({"shoot", "result", "decide"})
 _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
 class Access:
-    """Session lookup, cookies and per-action checks over one :class:`SessionStore`."""
+    """Session lookup, cookies and the CSRF check over one :class:`SessionStore`; the sessions' auth provider."""
+
+    how = "open the booth page, or log in to the console"
+    challenge: str | None = None
 
     def __init__(self, store: SessionStore) -> None:
         self.store = store
@@ -67,23 +69,15 @@ class Access:
             raise CsrfRejected(f"missing or wrong CSRF token: send the {CSRF_COOKIE} cookie's value as {CSRF_HEADER} "
                                "(reload the page)")
 
-    def require(self, action: str) -> Callable[[Request], Session]:
-        """A dependency: the request's session, which must exist, pass the CSRF check (POST) and may ``action``."""
-
-        def check(request: Request) -> Session:
-            s = self.session(request)
-            if s is None or s.role == "guest":
-                raise NotLoggedIn("no session: open the booth page, or log in to the console")
-            if request.method not in _SAFE_METHODS:
-                self.check_csrf(request, s, request.headers.get(CSRF_HEADER))
-            if s.role == "console" or (s.role == "booth" and action in BOOTH_ACTIONS):
-                return s
-            raise Forbidden(f"the booth page may not {action}: log in to the console")
-
-        return check
-
-    @staticmethod
-    def owns(session: Session, shot_id: str) -> None:
-        """A booth session sees only the shots it started; a console session sees all."""
-        if session.role != "console" and not session.started(shot_id):
-            raise Forbidden(f"shot {shot_id} was not taken from this booth page")
+    def principal(self, request: Request) -> Principal | None:
+        """The request's session as a :class:`~capture.api.Principal` (an :class:`~capture.api.AuthProvider`):
+        None without a booth or console session; :class:`CsrfRejected` for an unsafe method without the
+        session's CSRF token."""
+        s = self.session(request)
+        if s is None or s.role == "guest":
+            return None
+        if request.method not in _SAFE_METHODS:
+            self.check_csrf(request, s, request.headers.get(CSRF_HEADER))
+        if s.role == "console":
+            return Principal("console", "console", "from the console", shots=s.shots)
+        return Principal(s.role, f"{s.role} page", f"from the {s.role} page", ": log in to the console", shots=s.shots)

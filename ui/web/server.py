@@ -1,6 +1,8 @@
 """The web server of the booth: the daemon's JSON API plus the booth page, the technician console and its login.
 
-:func:`create_web_app` returns the FastAPI app of :func:`capture.api.create_app` with these routes added:
+:func:`create_web_app` returns the FastAPI app of :func:`capture.api.create_app` — the one control API, which
+accepts the pages' sessions (cookie, plus the CSRF token on unsafe methods) as well as the bearer tokens —
+with these page routes added:
 
 =========================================  ======================================================================
 ``GET  /`` (also ``/booth``)               the booth page; gives the browser a ``booth`` session (a console
@@ -11,7 +13,7 @@
 ``POST /console/logout``                   ends the session (CSRF header or form field)
 ``GET  /static/{path}``                    the pages' CSS and bundled JavaScript (every asset is served
                                            from here: the booth has no internet)
-``/web/*``                                 what the pages call (:mod:`ui.web.control`)
+``/web/*``                                 the pages' own views (:mod:`ui.web.control`)
 =========================================  ======================================================================
 
 Sessions and CSRF: :mod:`ui.web.sessions` and :mod:`ui.web.access`. The password and token are checked
@@ -38,12 +40,12 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Redirect
 from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from capture.api import create_app
+from capture.api import Auth, BearerTokens, create_app
 from rig.secrets import verify_secret
 from ui.web.access import CSRF_FIELD, CSRF_HEADER, Access
 from ui.web.calibration import CalibrationRunner
-from ui.web.control import install_control_routes
-from ui.web.errors import CsrfRejected, NotReady, WebError
+from ui.web.control import ShootResults, install_page_routes, pipeline_stage_names
+from ui.web.errors import CsrfRejected, NotReady
 from ui.web.sessions import LoginLimiter, SessionStore
 
 __all__ = ["STATIC_DIR", "create_web_app"]
@@ -111,28 +113,28 @@ def create_web_app(
     calibrate: Callable[..., Any] | None = None,
     static_dir: str | Path | None = None,
 ) -> FastAPI:
-    """The daemon's API app plus the booth page, the console and the ``/web`` endpoints (module docstring).
+    """The daemon's control API (tokens and sessions) plus the booth page, the console and the ``/web`` views
+    (module docstring).
 
     ``config`` is the rig configuration (:class:`rig.config.RigConfig`; its ``api`` section holds the
-    console hashes, ``store_dir`` receives ``calibrations/``). ``sessions`` / ``limiter`` replace the default
+    console and token hashes, ``store_dir`` receives ``calibrations/``). ``sessions`` / ``limiter`` replace the default
     session store and login limiter; ``calibrate`` replaces ``recon.calibrate.calibrate``; ``static_dir``
     the pages' folder (default ``ui/web/static``).
     """
-    app = create_app(daemon, keepalive_s=keepalive_s)
+    access = Access(sessions or SessionStore())
+    api = config.api
+    results = ShootResults(daemon)
+    stages = pipeline_stage_names()  # looked up now, not during the first button press
+    app = create_app(daemon, auth=Auth(BearerTokens(api), access), stages=stages, result_files=results.result_files,
+                     keepalive_s=keepalive_s)
     app.add_middleware(_SecurityHeaders)
     static = Path(static_dir).resolve() if static_dir is not None else STATIC_DIR
-    access = Access(sessions or SessionStore())
     limit = limiter or LoginLimiter()
-    api = config.api
     login_hashes = [h for h in (getattr(api, "console_password_hash", None), getattr(api, "console_token_hash", None)) if h]
     booth_html = _page(static, "booth.html")
     console_html = _page(static, "console.html")
     login_template = (static / "login.html").read_text(encoding="utf-8")
     runner = CalibrationRunner(daemon, config, out_root=Path(config.store_dir) / "calibrations", calibrate=calibrate)
-
-    @app.exception_handler(WebError)
-    async def _web_error(request: Request, exc: WebError) -> JSONResponse:
-        return JSONResponse({"error": str(exc)}, status_code=exc.status, headers=exc.headers or None)
 
     def login_page(request: Request, *, error: str = "", status: int = 200,
                    headers: dict[str, str] | None = None) -> HTMLResponse:
@@ -233,7 +235,7 @@ def create_web_app(
             raise NotReady(f"no static file {path}")
         return FileResponse(target, media_type=kind, headers={"Cache-Control": "no-cache"})
 
-    install_control_routes(app, daemon, config, access, calibration=runner)
+    install_page_routes(app, daemon, Auth(access), results, calibration=runner, stages=stages)
     app.state.web_sessions = access.store
     app.state.web_calibration = runner
     return app

@@ -182,7 +182,7 @@ async function startShot() {
   $('shoot').disabled = true;
   st.starting = true;
   try {
-    const r = await api('/web/shots', { method: 'POST', body: {} });
+    const r = await api('/api/shots', { method: 'POST', body: {} });
     st.shot = r.id;
     if (Array.isArray(r.stages) && r.stages.length) {
       pipelineStages = r.stages;

@@ -109,7 +109,7 @@ async function loadRig() {
 async function fire(body) {
   $('trigger-result').textContent = 'firing…';
   try {
-    const r = await call('/web/trigger-test', { method: 'POST', body });
+    const r = await call('/api/trigger-test', { method: 'POST', body });
     $('trigger-result').textContent = `fired ${r.channels?.length ?? '?'} channel(s); line spread ${num(r.spread_ms)} ms`
       + (r.feedback_spread_ms != null ? `; measured at the cameras (feedback) ${num(r.feedback_spread_ms)} ms` : '; no feedback line')
       + (r.missing_feedback && r.missing_feedback.length ? `; no feedback from channel(s) ${r.missing_feedback.join(', ')}` : '');
@@ -227,7 +227,7 @@ async function rerun() {
   if (!openShot) return;
   const stage = $('rerun-stage').value;
   try {
-    const job = await call(`/web/shots/${encodeURIComponent(openShot)}/pipeline`, { method: 'POST', body: stage ? { stage } : {} });
+    const job = await call(`/api/shots/${encodeURIComponent(openShot)}/pipeline`, { method: 'POST', body: stage ? { stage } : {} });
     $('rerun-result').textContent = `job ${job.id} queued${stage ? ` (from ${stage})` : ''}`;
   } catch (e) {
     $('rerun-result').textContent = `re-run refused: ${e.message}`;
@@ -238,7 +238,7 @@ async function cancelPipeline() {
   if (!openShot) return;
   const id = openShot;
   try {
-    const job = await call(`/web/shots/${encodeURIComponent(id)}/pipeline/cancel`, { method: 'POST', body: {} });
+    const job = await call(`/api/shots/${encodeURIComponent(id)}/pipeline/cancel`, { method: 'POST', body: {} });
     $('rerun-result').textContent = job.state === 'cancelled' ? `job ${job.id} cancelled`
       : `job ${job.id} is stopping at its next progress report`;
   } catch (e) {
@@ -280,7 +280,7 @@ $('cancel-pipeline').addEventListener('click', cancelPipeline);
 $('calibrate').addEventListener('click', calibrate);
 $('refresh-rig').addEventListener('click', loadRig);
 $('abort').addEventListener('click', async () => {
-  try { const r = await call('/web/abort', { method: 'POST', body: {} }); $('rig-summary').textContent = r.aborting ? 'aborting the running shot…' : 'no shot is running'; } catch (e) { /* shown */ }
+  try { const r = await call('/api/abort', { method: 'POST', body: {} }); $('rig-summary').textContent = r.aborting ? 'aborting the running shot…' : 'no shot is running'; } catch (e) { /* shown */ }
 });
 $('logout').addEventListener('click', async () => {
   try { await api('/console/logout', { method: 'POST' }); } catch (e) { /* logged out either way */ }
