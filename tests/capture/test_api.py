@@ -13,7 +13,7 @@ import pytest
 import uvicorn
 from fastapi.testclient import TestClient
 
-from capture.api import create_app
+from capture.api import Auth, BearerTokens, Principal, create_app
 from rig.config import ApiConfig
 from rig.secrets import hash_secret
 
@@ -248,3 +248,62 @@ def test_sse_stream_delivers_a_shot_and_resumes_with_last_event_id(make_daemon) 
         server.should_exit = True
         thread.join(10)
     assert not thread.is_alive()
+
+
+class _HeaderRole:
+    """A stand-in auth provider (what the web console plugs in with its sessions): ``X-Role: booth`` is a booth
+    client that remembers the shots it started."""
+
+    how = "send X-Role"
+    challenge = None
+
+    def __init__(self) -> None:
+        self.shots: list[str] = []
+
+    def principal(self, request) -> Principal | None:
+        role = request.headers.get("x-role")
+        return None if role is None else Principal(role, f"{role} header", f"by the {role} header", shots=self.shots)
+
+
+def test_a_plugged_in_provider_gets_the_same_checks_and_sees_only_its_own_results(make_daemon) -> None:
+    d, rig = make_daemon(3, api=API)
+    header = _HeaderRole()
+    app = create_app(d, auth=Auth(BearerTokens(d.config.api), header), stages=("stereo", "cloud"),
+                     result_files=lambda sid: {"images/pos02_SNT0002.jpg"})
+    with TestClient(app) as client:
+        booth = {"X-Role": "booth"}
+        r = client.post("/api/trigger-test", headers=booth, json={"all": True})
+        assert r.status_code == 403 and r.json() == {"error": "the booth header may not trigger"}
+        r = client.post("/api/shots", headers=booth, json={"kind": "calibration"})
+        assert r.status_code == 403 and r.json() == {"error": "the booth header may not start a calibration shot"}
+        r = client.post("/api/shots", headers=booth)
+        assert r.status_code == 202 and r.json()["stages"] == ["stereo", "cloud"]
+        sid = r.json()["id"]
+        assert header.shots == [sid] and _wait_shot(client, sid)["where"] == "stored"
+        # `result` without `files`: only the result files of its own shots
+        assert client.get(f"/api/shots/{sid}/files/images/pos02_SNT0002.jpg", headers=booth).status_code == 200
+        r = client.get(f"/api/shots/{sid}/files/manifest.json", headers=booth)
+        assert r.status_code == 403 and "may only load its hairstyle and reference photo" in r.json()["error"]
+        header.shots.clear()
+        r = client.get(f"/api/shots/{sid}/files/images/pos02_SNT0002.jpg", headers=booth)
+        assert r.status_code == 403 and r.json()["error"] == f"shot {sid} was not taken from this booth header"
+        assert client.get(f"/api/shots/{sid}/files/manifest.json", headers=_auth(CONSOLE)).status_code == 200
+        # the declared stages are the only ones a re-run may start from, whoever asks
+        assert d.queue.wait_idle(10)
+        for headers in (_auth(CONSOLE), {"X-Role": "console"}):
+            r = client.post(f"/api/shots/{sid}/pipeline", headers=headers, json={"stage": "fitting"})
+            assert r.status_code == 422 and r.json() == {"error": "unknown stage 'fitting' (stages: stereo, cloud)"}
+        # nobody: the 401 names every way in
+        r = client.post("/api/abort")
+        assert r.status_code == 401 and r.json() == {
+            "error": "authentication required: send Authorization: Bearer <token>, or send X-Role"}
+    assert rig.trigger.fired == [(0, 1, 2)]  # the shot's only
+
+
+def test_auth_refuses_to_be_built_wrong() -> None:
+    with pytest.raises(ValueError, match="at least one provider"):
+        Auth()
+    with pytest.raises(ValueError, match="unknown action 'fly'"):
+        Auth(BearerTokens(API)).require("fly")
+    with pytest.raises(ValueError, match="unknown role 'admin'"):
+        Principal("admin", "admin", "somehow")

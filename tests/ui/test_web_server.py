@@ -286,6 +286,82 @@ def test_session_store_expires_evicts_guests_first_and_replaces() -> None:
         store.create("admin")
 
 
+# ---------------------------------------------------------------------------------------------- one control API
+def _bearer(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def test_the_same_control_call_gets_the_same_answer_through_a_token_and_a_session(booth) -> None:
+    """/api is one router whatever the credential: the same bad input is refused with the same status and body
+    through the console token and through a console session."""
+    client, daemon, rig = booth(4)
+    _console(client)
+    sid = _shoot(client, daemon)
+    fired = list(rig.trigger.fired)  # the shot's
+    token = TestClient(client.app)  # no cookies: the token alone
+    cases = [
+        ("post", "/api/shots", {"json": {"kind": 3}}, 422), ("post", "/api/shots", {"json": {"kind": "wig"}}, 422),
+        ("post", "/api/shots", {"content": b"not json"}, 422), ("post", "/api/shots", {"json": [1]}, 422),
+        ("post", "/api/trigger-test", {"json": {}}, 422), ("post", "/api/trigger-test", {"json": {"channel": True}}, 422),
+        ("post", "/api/trigger-test", {"json": {"channel": 99}}, 422),
+        ("post", f"/api/shots/{sid}/pipeline", {"json": {"stage": ""}}, 422),
+        ("post", f"/api/shots/{sid}/pipeline", {"json": {"stage": "fitting"}}, 422),
+        ("post", "/api/shots/20260101-000000-abcd/pipeline", {"json": {}}, 404),
+        ("post", f"/api/shots/{sid}/pipeline/cancel", {}, 409),
+        ("post", "/api/shots/20260101-000000-abcd/pipeline/cancel", {}, 404),
+        ("get", f"/api/shots/{sid}/files/..%2F..%2Fpipeline.sqlite", {}, 404),
+        ("get", f"/api/shots/{sid}/files/images/nope.jpg", {}, 404),
+    ]
+    for method, url, kw, status in cases:
+        by_token = token.request(method, url, headers=_bearer(CONSOLE_TOKEN), **kw)
+        by_session = client.request(method, url, headers=_csrf(client), **kw)
+        assert by_token.status_code == by_session.status_code == status, (url, kw, by_token.text, by_session.text)
+        assert by_token.json() == by_session.json() and set(by_token.json()) == {"error"}, (url, kw)
+    assert "unknown stage 'fitting'" in token.post(f"/api/shots/{sid}/pipeline", json={"stage": "fitting"},
+                                                   headers=_bearer(CONSOLE_TOKEN)).json()["error"]
+    assert rig.trigger.fired == fired and [r["id"] for r in daemon.shots()] == [sid]  # nothing was fired or started
+    assert [j.stage for j in daemon.queue.jobs(shoot_id=sid)] == [None]  # nor re-queued
+
+
+def test_a_session_without_csrf_and_a_token_without_the_permission_are_refused(booth) -> None:
+    client, daemon, rig = booth(3)
+    _console(client)
+    sid = _shoot(client, daemon)
+    fired = list(rig.trigger.fired)  # the shot's
+    kiosk = TestClient(client.app)
+    kiosk.get("/")  # a booth page session
+    plain = TestClient(client.app)
+    control = [("/api/shots", {}), ("/api/trigger-test", {"all": True}), ("/api/abort", {}),
+               (f"/api/shots/{sid}/pipeline", {}), (f"/api/shots/{sid}/pipeline/cancel", {})]
+    for url, body in control:
+        for headers in ({}, {"X-CSRF-Token": "forged"}):  # the console session, without its CSRF token
+            r = client.post(url, json=body, headers=headers)
+            assert r.status_code == 403 and "CSRF" in r.json()["error"], url
+        r = plain.post(url, json=body)
+        assert r.status_code == 401 and r.headers["www-authenticate"].startswith("Bearer"), url
+        assert "Bearer" in r.json()["error"] and "log in to the console" in r.json()["error"]
+    for url, body in control[1:]:  # the booth role may start shots and nothing else here, by token or by page
+        r = plain.post(url, json=body, headers=_bearer(BOOTH_TOKEN))
+        assert r.status_code == 403 and r.json()["error"].startswith("the booth token may not"), url
+        r = kiosk.post(url, json=body, headers=_csrf(kiosk))
+        assert r.status_code == 403 and r.json()["error"].startswith("the booth page may not"), url
+    for who, headers in ((plain, _bearer(BOOTH_TOKEN)), (kiosk, _csrf(kiosk))):
+        r = who.post("/api/shots", json={"kind": "calibration"}, headers=headers)
+        assert r.status_code == 403 and "may not start a calibration shot" in r.json()["error"]
+    r = plain.get(f"/api/shots/{sid}/files/hair/hair.hair", headers=_bearer(BOOTH_TOKEN))
+    assert r.status_code == 403 and r.json()["error"] == f"shot {sid} was not taken from this booth token"
+    assert rig.trigger.fired == fired and [r["id"] for r in daemon.shots()] == [sid]
+    assert daemon.queue.latest_for(sid).state == "done" and len(daemon.queue.jobs(shoot_id=sid)) == 1
+    # a token request is the token's, whatever cookies come with it (and, sent explicitly, needs no CSRF token)
+    r = kiosk.post("/api/trigger-test", json={"channel": 1}, headers=_bearer(CONSOLE_TOKEN))
+    assert r.status_code == 200 and rig.trigger.fired == [*fired, (1,)]
+    assert kiosk.post("/api/trigger-test", json={"all": True}, headers={**_csrf(kiosk), **_bearer("wrong")}).status_code == 401
+    # the console session may start a calibration shot, like the console token
+    r = client.post("/api/shots", json={"kind": "calibration"}, headers=_csrf(client))
+    assert r.status_code == 202, r.text
+    assert daemon.wait(r.json()["id"], 20).kind == "calibration"
+
+
 # ---------------------------------------------------------------------------------------------- booth flow
 def test_booth_shot_result_files_and_decision(booth) -> None:
     client, daemon, _ = booth()
