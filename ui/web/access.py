@@ -1,4 +1,4 @@
-"""Who may do what: the session cookie, the CSRF check and the roles, as FastAPI dependencies.
+"""Who is asking, for the pages: the session cookie and the CSRF check, as the control API's session provider.
 
 ``hb_session`` (HttpOnly, SameSite=Strict) carries the session id; ``hb_csrf`` (readable by the page's
 script, SameSite=Strict) carries the session's CSRF token, which every POST must echo in the

@@ -191,7 +191,8 @@ class ShootResults:
     def result_files(self, shot_id: str) -> set[str]:
         """The shoot-relative paths of the shot's result (what ``/api/shots/{id}/files`` serves a booth page)."""
         _, folder = self.stored_folder(shot_id)
-        return {find_outputs(folder).hair, self.reference_of(shot_id, folder, _manifest(folder))} - {None}
+        found = (find_outputs(folder).hair, self.reference_of(shot_id, folder, _manifest(folder)))
+        return {p for p in found if p is not None}
 
 
 def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootResults, *,
@@ -352,6 +353,6 @@ def _last_frames(daemon: Any, max_shots: int = 20) -> dict[str, tuple[str, str]]
             break
         for c in _cameras(_manifest(folder)):
             s = c.get("serial")
-            if c.get("status") == "ok" and s in want and s not in out and c.get("file"):
+            if isinstance(s, str) and c.get("status") == "ok" and s in want and s not in out and c.get("file"):
                 out[s] = (sid, str(c["file"]))
     return out
