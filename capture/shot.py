@@ -28,18 +28,14 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
 checked and kept, the others are fetched again from the cards (``list_frames``, matched by capture time
 after the trigger time), then verification and storing run as usual.
 
-A shot has a *kind* (:data:`SHOT_KINDS`): ``hair`` (a person in the chair; the daemon queues the stored shoot for
-the hair pipeline) or ``calibration`` (the calibration target; stored the same way, never reconstructed). The
-kind is in the journal from the first write (so a resumed shot keeps it) and in the manifest's ``capture``
-section (``capture.kind``), which :mod:`recon.shoot` keeps verbatim and does not interpret. A shoot without
-it (older shoots, shoots not made by the daemon) is a ``hair`` shoot: :func:`shot_kind`.
+A shot has a *kind* (:mod:`capture.kinds`: ``hair`` or ``calibration``), in its journal and its manifest.
+Around the shot: the rig calibration it is checked against (:mod:`capture.calibration`), downloads bounded per
+bus (:mod:`capture.buses`), the frame checks (:mod:`capture.verify`, with :mod:`capture.jpeg`).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
-import json
 import logging
 import queue as _queue
 import socket
@@ -48,26 +44,27 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from capture.buses import BusScheduler
+from capture.calibration import Calibration, CalibrationMissing, load_calibration
 from capture.devices import LOW_BATTERY_PCT, RigDevices, _problem, device_failure
 from capture.errors import CaptureError
 from capture.events import EventBus
+from capture.kinds import SHOT_KINDS, UnknownShotKind, check_kind, shot_kind
 from capture.state import STORED_STATES, TERMINAL_STATES, ShotState, ShotStateMachine, Transition, utc_iso
-from capture.store import ShootStore, Staging, atomic_write_bytes
-from recon.calibrate import CALIBRATION_FILE
-from recon.calibrate import load_calibration as recon_load_calibration
-from recon.colmap_model import ColmapModel
+from capture.store import ShootStore, Staging, manifest_missing, manifest_status
+from capture.verify import capture_spread, frame_problem
 from recon.errors import ReconError, ShootError
-from recon.shoot import MANIFEST_NAME, ShootWriter, file_digest, image_name, image_size, load_shoot
+from recon.shoot import ShootWriter, file_digest, image_name, load_shoot
 from rig.cameras.base import CameraSettings, Frame, FrameRef
 from rig.errors import CameraError, RigError, TriggerError
 from rig.triggers.base import FireReport
 
+# Calibration, CalibrationMissing, load_calibration and the kind names are imported here by capture.daemon and
+# capture.api until their imports name capture.calibration and capture.kinds.
 __all__ = ["SHOT_KINDS", "Calibration", "CalibrationMissing", "Shot", "ShotAborted", "ShotResult", "UnknownShotKind",
            "check_kind", "load_calibration", "shot_kind"]
 
@@ -77,12 +74,6 @@ S = ShotState
 #: How far (s) before the journalled trigger time a frame on a card may be stamped and still be this shot's
 #: (host and camera clocks, event latency).
 CARD_MATCH_SLACK_S = 2.0
-#: what a shot is of: ``hair`` (reconstructed by the pipeline) or ``calibration`` (the target; never reconstructed)
-SHOT_KINDS = ("hair", "calibration")
-
-
-class CalibrationMissing(CaptureError, FileNotFoundError):
-    """The rig has no usable calibration (``store.calibration`` in the config), so no shoot can be stored."""
 
 
 class CameraSoftwareTriggerFailed(CameraError):
@@ -91,90 +82,6 @@ class CameraSoftwareTriggerFailed(CameraError):
 
 class ShotAborted(CaptureError):
     """Raised inside a shot when an abort was requested (control flow, ends in ``aborted``)."""
-
-
-class UnknownShotKind(CaptureError, ValueError):
-    """A shot was asked for with a kind that is not one of :data:`SHOT_KINDS`."""
-
-
-def check_kind(kind: object) -> str:
-    """``kind`` if it is one of :data:`SHOT_KINDS`; :class:`UnknownShotKind` otherwise."""
-    if not isinstance(kind, str) or kind not in SHOT_KINDS:
-        raise UnknownShotKind(f"unknown shot kind {kind!r} (kinds: {', '.join(SHOT_KINDS)})")
-    return kind
-
-
-def shot_kind(manifest: Mapping[str, Any] | None = None, journal: Mapping[str, Any] | None = None) -> str:
-    """The kind of a shot from its manifest's ``capture.kind``, else its journal's ``kind``, else ``hair``."""
-    capture = (manifest or {}).get("capture") if isinstance(manifest, Mapping) else None
-    for k in ((capture or {}).get("kind") if isinstance(capture, Mapping) else None,
-              (journal or {}).get("kind") if isinstance(journal, Mapping) else None):
-        if k in SHOT_KINDS:
-            return str(k)
-    return "hair"
-
-
-# ---------------------------------------------------------------------------------------------- calibration
-@dataclass(frozen=True)
-class Calibration:
-    """The rig's COLMAP calibration; ``ref`` is its id as :mod:`recon.calibrate` names it (the ``calibration_id``
-    of its ``calibration.json`` record, else ``<folder name>@<digest>``), ``record`` that JSON record ({} if none).
-    """
-
-    model: ColmapModel
-    ref: str
-    source: Path
-    record: dict[str, Any] = field(default_factory=dict)
-
-    def size(self, name: str) -> tuple[int, int] | None:
-        """``(width, height)`` px of the calibration camera of image ``name`` (None if it is not calibrated)."""
-        try:
-            im = self.model.image_by_name(name)
-        except KeyError:
-            return None
-        cam = self.model.cameras.get(im.camera_id)
-        return None if cam is None else (int(cam.width), int(cam.height))
-
-    def subset(self, names: Iterable[str]) -> ColmapModel:
-        """The model restricted to ``names`` (cameras they use; point tracks to kept images)."""
-        want = set(names)
-        images = {i: im for i, im in self.model.images.items() if im.name in want}
-        cameras = {c: self.model.cameras[c] for c in {im.camera_id for im in images.values()} if c in self.model.cameras}
-        keep = np.array(sorted(images), dtype=np.int64)
-        points = {}
-        for pid, pt in self.model.points3D.items():
-            m = np.isin(pt.image_ids, keep)
-            if m.any():
-                points[pid] = replace(pt, image_ids=pt.image_ids[m], point2D_idxs=pt.point2D_idxs[m])
-        kept_pts = np.array(sorted(points), dtype=np.int64)
-        images = {
-            i: replace(im, point3D_ids=np.where(np.isin(im.point3D_ids, kept_pts), im.point3D_ids, -1))
-            for i, im in images.items()
-        }
-        return ColmapModel(cameras, images, points)
-
-    def write_record(self, calib_dir: Path) -> None:
-        """Copy the rig calibration's ``calibration.json`` into a shoot's ``calibration/`` (when it has one), so
-        the shoot names its calibration the way :func:`recon.shoot.load_shoot` checks it."""
-        if self.record:
-            atomic_write_bytes(calib_dir / CALIBRATION_FILE, (json.dumps(self.record, indent=2) + "\n").encode("utf-8"))
-
-
-def load_calibration(directory: str | Path | None) -> Calibration:
-    """Read the rig calibration (COLMAP text or binary model, optional ``calibration.json``) from ``directory``."""
-    if directory is None:
-        raise CalibrationMissing("no calibration configured (store.calibration in the rig config): a shoot needs one")
-    d = Path(directory)
-    try:
-        ref, model, record = recon_load_calibration(d)
-    except FileNotFoundError as exc:
-        raise CalibrationMissing(f"calibration {d}: no COLMAP model there ({exc.strerror or exc})") from None
-    except (ReconError, OSError) as exc:
-        raise CaptureError(f"calibration {d}: {exc}") from None
-    problems = model.check()
-    if problems:
-        raise CaptureError(f"calibration {d}: " + "; ".join(problems[:5]))
-    return Calibration(model, ref, d, dict(record))
 
 
 # ---------------------------------------------------------------------------------------------- result
@@ -202,144 +109,12 @@ class ShotResult:
                 "kind": self.kind}
 
 
-def _iso(epoch: float) -> str:
-    return utc_iso(epoch)
-
-
 def _ref_json(ref: FrameRef) -> dict[str, Any]:
     return {"serial": ref.serial, "folder": ref.folder, "name": ref.name, "capture_time": ref.capture_time}
 
 
 def _ref_from(d: Mapping[str, Any]) -> FrameRef:
     return FrameRef(str(d["serial"]), str(d["folder"]), str(d["name"]), float(d["capture_time"]))
-
-
-#: markers that may follow a scan's entropy-coded data (restart markers are inside it; a progressive or
-#: multi-scan JPEG continues with tables and another SOS; the last scan ends with EOI)
-_AFTER_SCAN = frozenset({0xC4, 0xCC, 0xDA, 0xDB, 0xDD, 0xD9})
-
-
-def _jpeg_problem(data: bytes) -> str | None:
-    """Why ``data`` is not a complete, well-formed, decodable JPEG (None if it is).
-
-    Checked: SOI and EOI markers; the marker structure of every segment; inside entropy-coded data, every
-    0xFF byte is stuffing (0xFF00), a fill byte, a restart marker or the marker that ends the scan — a
-    scrambled stretch of scan data almost always breaks that (random bytes hold an 0xFF every 256 bytes,
-    followed by an arbitrary byte); finally OpenCV must decode it (at 1/8 scale: cheap). Not detectable
-    without a camera-side checksum: damage that keeps the byte syntax valid (a few flipped bits).
-    """
-    import cv2
-
-    if not data.startswith(b"\xff\xd8"):
-        return "not a JPEG (no SOI marker)"
-    if not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
-        return "truncated JPEG (no EOI marker)"
-    buf = np.frombuffer(data, np.uint8)
-    n = len(buf)
-    i = 2
-    while i < n:
-        if buf[i] != 0xFF:
-            return f"corrupt JPEG (no marker at byte {i})"
-        while i < n and buf[i] == 0xFF:
-            i += 1
-        if i >= n:
-            return "truncated JPEG (marker at the end)"
-        marker = int(buf[i])
-        i += 1
-        if marker == 0xD9:
-            return None if (n - i) <= 0 or not buf[i:].any() else "corrupt JPEG (data after EOI)"
-        if 0xD0 <= marker <= 0xD7 or marker == 0x01:
-            continue
-        if i + 2 > n:
-            return "truncated JPEG (segment header)"
-        length = int(buf[i]) << 8 | int(buf[i + 1])
-        if length < 2 or i + length > n:
-            return f"corrupt JPEG (segment 0xFF{marker:02X} at byte {i - 2} has length {length})"
-        i += length
-        if marker != 0xDA:
-            continue
-        # entropy-coded data until the next marker that is not stuffing / fill / restart (vectorised scan)
-        ff = np.flatnonzero(buf[i : n - 1] == 0xFF) + i
-        nxt = buf[ff + 1]
-        ends = ff[(nxt != 0x00) & (nxt != 0xFF) & ((nxt < 0xD0) | (nxt > 0xD7))]
-        if ends.size == 0:
-            return "truncated JPEG (scan data runs to the end)"
-        j = int(ends[0])
-        if int(buf[j + 1]) not in _AFTER_SCAN:
-            return f"corrupt JPEG (scan data broken at byte {j}: 0xFF{int(buf[j + 1]):02X})"
-        i = j
-    img = cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8)
-    if img is None or img.size == 0:
-        return "JPEG does not decode (corrupt)"
-    return None
-
-
-def _best_window(times: Mapping[str, float], width_s: float) -> set[str]:
-    """The largest set of cameras whose capture times fit in ``width_s`` (ties: the window nearest the median)."""
-    if not times:
-        return set()
-    items = sorted(times.items(), key=lambda kv: kv[1])
-    t = np.array([v for _, v in items])
-    ends = np.searchsorted(t, t + width_s, side="right")
-    counts = ends - np.arange(len(t))
-    best = np.flatnonzero(counts == counts.max())
-    med = float(np.median(t))
-    i = int(best[np.argmin(np.abs((t[best] + t[ends[best] - 1]) / 2 - med))])
-    return {k for k, _ in items[i : ends[i]]}
-
-
-class _BusScheduler:
-    """At most ``limit`` downloads at once per bus; the rest wait their turn (FIFO per bus)."""
-
-    def __init__(self, limit: int, launch: Callable[[str, FrameRef], Future], done: Callable[[str, Future], None]) -> None:
-        self._limit = max(1, int(limit))
-        self._launch = launch
-        self._done = done
-        self._lock = threading.Lock()
-        self._active: dict[str, set[str]] = {}
-        self._waiting: dict[str, list[tuple[str, FrameRef]]] = {}
-        self.started: dict[str, float] = {}
-
-    def request(self, bus: str, serial: str, ref: FrameRef) -> None:
-        with self._lock:
-            act = self._active.setdefault(bus, set())
-            if len(act) >= self._limit:
-                self._waiting.setdefault(bus, []).append((serial, ref))
-                return
-            act.add(serial)
-        self._start(bus, serial, ref)
-
-    def _start(self, bus: str, serial: str, ref: FrameRef) -> None:
-        self.started[serial] = time.monotonic()
-        try:
-            fut = self._launch(serial, ref)
-        except Exception as exc:  # the worker refused the job: report it like a failed download
-            fut = Future()
-            fut.set_exception(exc)
-        fut.add_done_callback(lambda f: self._finished(bus, serial, f))
-
-    def _finished(self, bus: str, serial: str, fut: Future | None) -> None:
-        if fut is not None:
-            self._done(serial, fut)
-        nxt = None
-        with self._lock:
-            act = self._active.get(bus, set())
-            if serial not in act:
-                return
-            act.discard(serial)
-            wait = self._waiting.get(bus)
-            if wait:
-                nxt = wait.pop(0)
-                act.add(nxt[0])
-        if nxt is not None:
-            self._start(bus, *nxt)
-
-    def give_up(self, bus: str, serial: str) -> None:
-        """Free the slot of a download that ran past its deadline (its late result is ignored by the shot)."""
-        with self._lock:
-            wait = self._waiting.get(bus, [])
-            self._waiting[bus] = [w for w in wait if w[0] != serial]
-        self._finished(bus, serial, None)
 
 
 # ---------------------------------------------------------------------------------------------- the shot
@@ -467,7 +242,7 @@ class Shot:
         journal = {
             "kind": self.kind,
             "rig_id": cfg.rig_id,
-            "created_at": _iso(self._clock()),
+            "created_at": utc_iso(self._clock()),
             "host": socket.gethostname(),
             "state": self.machine.state.value,
             "history": self.machine.history_json(),
@@ -550,7 +325,7 @@ class Shot:
                 self.devices.focus(channels, True)
                 self._sleep(float(cfg.trigger.focus_lead_ms) / 1000.0)
             trig["epoch"] = self._clock()
-            trig["time"] = _iso(trig["epoch"])
+            trig["time"] = utc_iso(trig["epoch"])
             self.staging.save()  # type: ignore[union-attr]  # the trigger time is durable before anything fires
             self._cp("before-fire")
             if channels:
@@ -562,7 +337,7 @@ class Shot:
                 self.events.publish("fault", {"shot": self.shot_id, "device": self.devices.trigger_label, "cause": trig["error"]})
         if trig["epoch"] is None:  # focus failed: nothing fired, the software cameras still shoot
             trig["epoch"] = self._clock()
-            trig["time"] = _iso(trig["epoch"])
+            trig["time"] = utc_iso(trig["epoch"])
         for s in soft:
             try:
                 self._soft[s] = self.devices.call(s, self.devices.cameras[s].software_trigger)
@@ -616,7 +391,7 @@ class Shot:
         def launch(serial: str, ref: FrameRef) -> Future:
             return self.devices.call(serial, self.devices.cameras[serial].download, ref)
 
-        sched = _BusScheduler(int(cfg.camera_backend.max_downloads_per_bus), launch, lambda s, f: inbox.put(("data", s, f)))
+        sched = BusScheduler(int(cfg.camera_backend.max_downloads_per_bus), launch, lambda s, f: inbox.put(("data", s, f)))
         # frames are written (temp file, fsync, rename) on a few threads: fsyncs overlap instead of queueing
         self._ensure_writer()
         writers = ThreadPoolExecutor(max_workers=4, thread_name_prefix=f"shot-{self.shot_id}-write")
@@ -758,33 +533,14 @@ class Shot:
             except OSError as exc:
                 self._fail_camera_after(s, f"stored file unreadable: {exc}")
                 continue
-            if len(data) != cam["bytes"]:
-                self._reject(s, f"file is {len(data)} bytes, download was {cam['bytes']}")
-                continue
-            if hashlib.sha256(data).hexdigest() != cam["sha256"]:
-                self._reject(s, "SHA-256 of the stored file differs from the download")
-                continue
-            bad = _jpeg_problem(data)
+            bad = frame_problem(path, data, nbytes=cam["bytes"], sha256=cam["sha256"], calibration=self.calibration)
             if bad:
                 self._reject(s, bad)
-                continue
-            name = Path(cam["file"]).name
-            want = self.calibration.size(name)
-            have = image_size(path)
-            if want is None:
-                self._reject(s, f"image {name} is not in the calibration {self.calibration.ref}")
-            elif have != want:
-                self._reject(s, f"image is {have[0]}x{have[1]} px, calibration says {want[0]}x{want[1]}" if have
-                             else "image size unreadable")
         limit_ms = float(self.config.timeouts.max_capture_spread_ms)
-        times = {s: float(c["capture_time"]) for s, c in cams.items() if c["status"] == "stored"}
-        keep = _best_window(times, limit_ms / 1000.0)
-        if keep:
-            ref_t = float(np.median([times[s] for s in keep]))
-            for s in sorted(set(times) - keep):
-                self._reject(s, f"captured {1000 * (times[s] - ref_t):+.0f} ms from the other cameras (limit {limit_ms:g} ms)")
-        kept_t = [times[s] for s in keep]
-        spread = 1000.0 * (max(kept_t) - min(kept_t)) if kept_t else None
+        late, spread = capture_spread({s: float(c["capture_time"]) for s, c in cams.items() if c["status"] == "stored"},
+                                      limit_ms)
+        for s, why in late.items():
+            self._reject(s, why)
         result = {
             "expected": len(cams),
             "ok": sum(c["status"] == "stored" for c in cams.values()),
@@ -859,7 +615,7 @@ class Shot:
         missing = self._missing()
         final_state = S.STORED if not missing else S.INCOMPLETE
         note = "" if not missing else f"{len(missing)} of {ver['expected']} cameras missing: " + self._missing_text()
-        final = Transition(final_state, _iso(self._clock()), " ".join(note.split()))
+        final = Transition(final_state, utc_iso(self._clock()), " ".join(note.split()))
         self._write_manifest(final)
         self._cp("manifest-written")
         try:
@@ -890,7 +646,7 @@ class Shot:
         assert self.staging is not None
         if self.machine.terminal:
             state = self.machine.state
-        final = Transition(state, _iso(self._clock()), " ".join(reason.split()))
+        final = Transition(state, utc_iso(self._clock()), " ".join(reason.split()))
         for c in self.journal["cameras"].values():
             if c["status"] == "pending":
                 c.update(status="failed", error=f"shot {state.value}: {reason}"[:300])
@@ -904,19 +660,11 @@ class Shot:
         self.staging = None
         log.warning("shot %s %s: %s", self.shot_id, state.value, reason)
         shoot = dest / "shoot"
-        status = json_manifest_status(shoot)
+        status = manifest_status(shoot)
         self._publish("stored", {"stored": False, "state": state.value, "note": final.note, "dir": str(shoot),
-                                 "status": status or "failed", "missing": self._missing_from(shoot)})
-        return ShotResult(self.shot_id, state, shoot, status, self._missing_from(shoot), final.note, dict(self._timings),
+                                 "status": status or "failed", "missing": manifest_missing(shoot)})
+        return ShotResult(self.shot_id, state, shoot, status, manifest_missing(shoot), final.note, dict(self._timings),
                           kind=self.kind)
-
-    @staticmethod
-    def _missing_from(shoot: Path) -> dict[str, str]:
-        try:
-            m = json.loads((shoot / MANIFEST_NAME).read_text())
-            return {c["serial"]: c.get("error") or c["status"] for c in m["cameras"] if c["status"] != "ok"}
-        except (OSError, ValueError, KeyError):
-            return {}
 
     def _delete_from_cards(self, cams: Mapping[str, Mapping[str, Any]]) -> None:
         """Delete this shot's frames from the cards — only those now safely on disk (images/ or rejected/)."""
@@ -954,7 +702,7 @@ class Shot:
         removed = staging.remove_temp_files()
         if j.get("journal_error") or not j.get("history"):
             j.clear()
-            j.update(shoot_id=self.shot_id, kind=self.kind, rig_id=self.config.rig_id, created_at=_iso(self._clock()),
+            j.update(shoot_id=self.shot_id, kind=self.kind, rig_id=self.config.rig_id, created_at=utc_iso(self._clock()),
                      host=socket.gethostname(), calibration_ref=self.calibration.ref, trigger=None,
                      cameras={e.serial: {"position": e.position, "bus": e.bus, "channel": e.trigger_channel,
                                          "status": "pending"} for e in self._entries()},
@@ -962,17 +710,17 @@ class Shot:
             return self._finish_unstored(S.FAILED, "interrupted while the shot was being created (no journal); nothing was taken")
         self.machine = ShotStateMachine.from_history(self.shot_id, j["history"], clock=self._clock, on_change=self._on_state)
         last = self.machine.state
-        j.setdefault("resumed", []).append({"at": _iso(self._clock()), "from": last.value, "temp_files_removed": removed})
+        j.setdefault("resumed", []).append({"at": utc_iso(self._clock()), "from": last.value, "temp_files_removed": removed})
         committed = self.store.shoots_dir / self.shot_id
         if committed.is_dir():  # killed after the commit rename, before the staging folder was dropped
             self.store.finish_committed(staging)
             self.staging = None
-            status = json_manifest_status(committed)
+            status = manifest_status(committed)
             final = S.STORED if status == "complete" else S.INCOMPLETE
             if not self.machine.terminal:
                 self.machine.advance(S.RESUMING, f"daemon restarted during {last.value}; the shoot was already committed")
                 self.machine.advance(final, "committed before the restart")
-            return ShotResult(self.shot_id, final, committed, status, self._missing_from(committed), "resumed after commit",
+            return ShotResult(self.shot_id, final, committed, status, manifest_missing(committed), "resumed after commit",
                               kind=self.kind)
         if last in TERMINAL_STATES:  # killed while moving a failed shot away
             return self._finish_unstored(last, next((t.note for t in reversed(self.machine.history) if t.note), last.value))
@@ -1027,10 +775,3 @@ class Shot:
 
         return pick
 
-
-def json_manifest_status(shoot: Path) -> str | None:
-    """The ``status`` of a shoot's manifest, None if unreadable."""
-    try:
-        return str(json.loads((shoot / MANIFEST_NAME).read_text(encoding="utf-8"))["status"])
-    except (OSError, ValueError, KeyError):
-        return None

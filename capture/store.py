@@ -36,7 +36,7 @@ from typing import Any
 from capture.errors import CaptureError
 from recon.shoot import MANIFEST_NAME
 
-__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError"]
+__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "manifest_missing", "manifest_status"]
 
 log = logging.getLogger(__name__)
 
@@ -297,3 +297,24 @@ class ShootStore:
 
     def stored_ids(self) -> list[str]:
         return sorted(p.name for p in self.shoots_dir.iterdir() if p.is_dir() and SHOT_ID.match(p.name))
+
+
+def _read_manifest(shoot: Path) -> Any:
+    return json.loads((shoot / MANIFEST_NAME).read_text(encoding="utf-8"))
+
+
+def manifest_status(shoot: Path) -> str | None:
+    """The ``status`` of the manifest in shoot folder ``shoot`` (None if it is unreadable)."""
+    try:
+        return str(_read_manifest(shoot)["status"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def manifest_missing(shoot: Path) -> dict[str, str]:
+    """Serial -> why, for every camera the manifest in ``shoot`` names as not ``ok`` ({} if it is unreadable)."""
+    try:
+        cams = _read_manifest(shoot)["cameras"]
+        return {c["serial"]: c.get("error") or c["status"] for c in cams if c["status"] != "ok"}
+    except (OSError, ValueError, KeyError):
+        return {}

@@ -1,0 +1,68 @@
+"""Frame verification: which stored frames become shoot images (step ``verifying`` of :mod:`capture.shot`).
+
+A frame on disk is kept when its byte count and SHA-256 are those of the download, it is a complete, decodable
+JPEG (:func:`capture.jpeg.jpeg_problem`), its camera is in the rig calibration and its size is the calibrated one
+(:func:`frame_problem`); and the kept frames' capture times must fit in ``timeouts.max_capture_spread_ms``
+(:func:`capture_spread`: the largest set of cameras that fits stays, the others are named with their offset).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from capture.calibration import Calibration
+from capture.jpeg import jpeg_problem
+from recon.shoot import image_size
+
+__all__ = ["capture_spread", "capture_window", "frame_problem"]
+
+
+def frame_problem(path: Path, data: bytes, *, nbytes: int, sha256: str, calibration: Calibration) -> str | None:
+    """Why the frame stored at ``path`` (its bytes ``data``; the download had ``nbytes`` bytes with digest
+    ``sha256``) cannot be a shoot image, None if it can. Checked in this order, the first problem is the reason."""
+    if len(data) != nbytes:
+        return f"file is {len(data)} bytes, download was {nbytes}"
+    if hashlib.sha256(data).hexdigest() != sha256:
+        return "SHA-256 of the stored file differs from the download"
+    bad = jpeg_problem(data)
+    if bad:
+        return bad
+    want = calibration.size(path.name)
+    if want is None:
+        return f"image {path.name} is not in the calibration {calibration.ref}"
+    have = image_size(path)
+    if have != want:
+        return f"image is {have[0]}x{have[1]} px, calibration says {want[0]}x{want[1]}" if have else "image size unreadable"
+    return None
+
+
+def capture_window(times: Mapping[str, float], width_s: float) -> set[str]:
+    """The largest set of cameras whose capture times fit in ``width_s`` (ties: the window nearest the median)."""
+    if not times:
+        return set()
+    items = sorted(times.items(), key=lambda kv: kv[1])
+    t = np.array([v for _, v in items])
+    ends = np.searchsorted(t, t + width_s, side="right")
+    counts = ends - np.arange(len(t))
+    best = np.flatnonzero(counts == counts.max())
+    med = float(np.median(t))
+    i = int(best[np.argmin(np.abs((t[best] + t[ends[best] - 1]) / 2 - med))])
+    return {k for k, _ in items[i : ends[i]]}
+
+
+def capture_spread(times: Mapping[str, float], limit_ms: float) -> tuple[dict[str, str], float | None]:
+    """``(serial -> why, spread)`` for capture times ``times`` (epoch s per camera): the cameras outside the
+    largest window of ``limit_ms`` (:func:`capture_window`), each with its offset from the kept cameras' median,
+    and the spread (ms) of the kept ones (None if there are none)."""
+    keep = capture_window(times, limit_ms / 1000.0)
+    late: dict[str, str] = {}
+    if keep:
+        ref_t = float(np.median([times[s] for s in keep]))
+        for s in sorted(set(times) - keep):
+            late[s] = f"captured {1000 * (times[s] - ref_t):+.0f} ms from the other cameras (limit {limit_ms:g} ms)"
+    kept_t = [times[s] for s in keep]
+    return late, (1000.0 * (max(kept_t) - min(kept_t)) if kept_t else None)
