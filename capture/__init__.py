@@ -6,7 +6,12 @@ Modules, bottom up:
 - :mod:`capture.events`  the event bus (ids for SSE resume, bounded subscriber queues)
 - :mod:`capture.devices` the trigger and the cameras behind their worker threads; health of every device
 - :mod:`capture.store`   the shoot store: staging + journal, atomic commit into ``shoots/``, ``failed/``
-- :mod:`capture.shot`    one shot: arm, fire, collect (bounded per USB bus), verify, store; resume after a crash
+- :mod:`capture.kinds`   what a shot is of (``hair`` / ``calibration``)
+- :mod:`capture.calibration` the rig calibration a shot is checked against and stored with
+- :mod:`capture.jpeg`    JPEG inspection (complete, well-formed, decodable)
+- :mod:`capture.verify`  the frame checks: download digest, JPEG, size against the calibration, capture spread
+- :mod:`capture.buses`   at most N downloads at once per USB bus
+- :mod:`capture.shot`    one shot: arm, fire, collect, verify, store; resume after a crash
 - :mod:`capture.queue`   the persistent pipeline queue (sqlite) and its worker thread
 - :mod:`capture.daemon`  owns all of the above: one shot at a time, status, clean start/stop
 - :mod:`capture.api`     the HTTP API (FastAPI) with server-sent events and booth/console token roles

@@ -159,7 +159,7 @@ class Shot:
         self._t0 = time.monotonic()
         self._last_transfer: float | None = None
         self._received = 0
-        self._soft: dict[str, Future] = {}
+        self._soft: dict[str, Future[None]] = {}
 
     # ------------------------------------------------------------------ plumbing
     @property
@@ -167,9 +167,14 @@ class Shot:
         return self.machine.state
 
     @property
-    def journal(self) -> dict[str, Any]:
+    def _staged(self) -> Staging:
+        """The staging folder of the shot in progress (from the first journal write until commit or fail)."""
         assert self.staging is not None
-        return self.staging.journal
+        return self.staging
+
+    @property
+    def journal(self) -> dict[str, Any]:
+        return self._staged.journal
 
     def _cp(self, name: str) -> None:
         if self._checkpoint is not None:
@@ -207,7 +212,7 @@ class Shot:
                   what: str, *, fatal: bool = True) -> dict[str, Any]:
         """Run ``fn(camera)()`` on each camera's worker; returns serial -> result. A failure fails the camera
         (``fatal``) or becomes a warning in the journal (the camera still shoots)."""
-        futs: dict[str, Future] = {}
+        futs: dict[str, Future[Any]] = {}
         problems: dict[str, str] = {}
         for s in serials:
             cam = self.devices.cameras[s]
@@ -308,7 +313,7 @@ class Shot:
         t = time.monotonic()
         self._parallel(self._live(), lambda cam: cam.arm, timeout, "arm")
         self._timings["arm_s"] = time.monotonic() - t
-        self.staging.save()  # type: ignore[union-attr]
+        self._staged.save()
 
     def _fire(self) -> None:
         cfg = self.config
@@ -324,9 +329,9 @@ class Shot:
             if channels:
                 self.devices.focus(channels, True)
                 self._sleep(float(cfg.trigger.focus_lead_ms) / 1000.0)
-            trig["epoch"] = self._clock()
-            trig["time"] = utc_iso(trig["epoch"])
-            self.staging.save()  # type: ignore[union-attr]  # the trigger time is durable before anything fires
+            epoch = self._clock()
+            trig.update(epoch=epoch, time=utc_iso(epoch))
+            self._staged.save()  # the trigger time is durable before anything fires
             self._cp("before-fire")
             if channels:
                 report = self.devices.fire(channels)
@@ -336,8 +341,8 @@ class Shot:
             if self.events is not None:
                 self.events.publish("fault", {"shot": self.shot_id, "device": self.devices.trigger_label, "cause": trig["error"]})
         if trig["epoch"] is None:  # focus failed: nothing fired, the software cameras still shoot
-            trig["epoch"] = self._clock()
-            trig["time"] = utc_iso(trig["epoch"])
+            epoch = self._clock()
+            trig.update(epoch=epoch, time=utc_iso(epoch))
         for s in soft:
             try:
                 self._soft[s] = self.devices.call(s, self.devices.cameras[s].software_trigger)
@@ -357,7 +362,7 @@ class Shot:
                 "feedback_ns": {str(k): v for k, v in report.feedback_ns.items()},
             }
         self._timings["fire_s"] = time.monotonic() - t
-        self.staging.save()  # type: ignore[union-attr]
+        self._staged.save()
 
     def _collect_live(self) -> None:
         frame_s = float(self.config.timeouts.frame_s)
@@ -385,11 +390,15 @@ class Shot:
         t_start = time.monotonic()
         shot_deadline = t_start + float(cfg.timeouts.shot_s)
         download_s = float(cfg.timeouts.download_s)
-        inbox: _queue.Queue[tuple[str, str, Future]] = _queue.Queue()
+        inbox: _queue.Queue[tuple[str, str, Future[Any]]] = _queue.Queue()
         cams = self.journal["cameras"]
 
-        def launch(serial: str, ref: FrameRef) -> Future:
+        def launch(serial: str, ref: FrameRef) -> Future[Frame]:
             return self.devices.call(serial, self.devices.cameras[serial].download, ref)
+
+        def post(kind: str, serial: str) -> Callable[[Future[Any]], None]:
+            """A done callback that hands ``serial``'s finished future to the collecting loop as ``kind``."""
+            return lambda f: inbox.put((kind, serial, f))
 
         sched = BusScheduler(int(cfg.camera_backend.max_downloads_per_bus), launch, lambda s, f: inbox.put(("data", s, f)))
         # frames are written (temp file, fsync, rename) on a few threads: fsyncs overlap instead of queueing
@@ -405,7 +414,7 @@ class Shot:
                 continue
             phase[s] = "wait"
             wait_started[s] = time.monotonic()
-            fut.add_done_callback(lambda f, s=s: inbox.put(("ref", s, f)))
+            fut.add_done_callback(post("ref", s))
         expected = len(cams)
         while phase:
             try:
@@ -437,7 +446,7 @@ class Shot:
                         self._last_transfer = time.monotonic()
                         phase[s] = "write"
                         wf = writers.submit(self._write_frame, s, frame)
-                        wf.add_done_callback(lambda f, s=s: inbox.put(("written", s, f)))
+                        wf.add_done_callback(post("written", s))
                 elif kind == "written" and phase[s] == "write":
                     del phase[s]
                     try:
@@ -466,17 +475,17 @@ class Shot:
                     del phase[s]
             if self.abort_event.is_set():
                 writers.shutdown(wait=True)
-                self.staging.save()  # type: ignore[union-attr]
+                self._staged.save()
                 raise ShotAborted(f"shot {self.shot_id} aborted on request while collecting")
         writers.shutdown(wait=True)
         self._timings["collect_s"] = self._timings.get("collect_s", 0.0) + time.monotonic() - t_start
-        self.staging.save()  # type: ignore[union-attr]
+        self._staged.save()
 
     def _ensure_writer(self) -> ShootWriter:
         if self.writer is None:
             trig = self.journal.get("trigger") or {}
             self.writer = ShootWriter(
-                self.staging.shoot_dir,  # type: ignore[union-attr]
+                self._staged.shoot_dir,
                 shoot_id=self.shot_id,
                 rig_id=self.config.rig_id,
                 calibration_ref=self.calibration.ref,
@@ -498,7 +507,7 @@ class Shot:
         cam = self.journal["cameras"][serial]
         cam.update(status="stored", ref=_ref_json(frame.ref), file=rec.file, bytes=rec.size, sha256=rec.sha256,
                    capture_time=frame.ref.capture_time, timestamp=rec.timestamp, mime=frame.mime, error=None)
-        self.staging.save(durable=False)  # type: ignore[union-attr]
+        self._staged.save(durable=False)
         self._received += 1
         self._publish("frame", {"serial": serial, "position": cam["position"], "received": self._received,
                                 "expected": expected})
@@ -507,12 +516,12 @@ class Shot:
     # ------------------------------------------------------------------ verify and store
     def _reject(self, serial: str, why: str) -> None:
         cam = self.journal["cameras"][serial]
-        src = self.staging.shoot_dir / cam["file"]  # type: ignore[union-attr]
+        src = self._staged.shoot_dir / cam["file"]
         name = Path(cam["file"]).name
         kept = None
         if src.is_file():
-            self.staging.rejected_dir.mkdir(parents=True, exist_ok=True)  # type: ignore[union-attr]
-            src.replace(self.staging.rejected_dir / name)  # type: ignore[union-attr]
+            self._staged.rejected_dir.mkdir(parents=True, exist_ok=True)
+            src.replace(self._staged.rejected_dir / name)
             kept = f"rejected/{name}"
         cam.update(status="rejected", error=why + (f" (frame kept as {kept})" if kept else ""), rejected=kept)
         if self.writer is not None:
@@ -523,7 +532,7 @@ class Shot:
     def _verify(self) -> dict[str, Any]:
         t = time.monotonic()
         cams = self.journal["cameras"]
-        root = self.staging.shoot_dir  # type: ignore[union-attr]
+        root = self._staged.shoot_dir
         for s, cam in cams.items():
             if cam["status"] != "stored":
                 continue
@@ -549,7 +558,7 @@ class Shot:
             "failed": {s: c.get("error") for s, c in cams.items() if c["status"] != "stored"},
         }
         self.journal["verification"] = result
-        self.staging.save()  # type: ignore[union-attr]
+        self._staged.save()
         self._timings["verify_s"] = time.monotonic() - t
         self._publish("verify", {"ok": result["ok"], "expected": result["expected"], "failed": result["failed"],
                                  "spread_ms": spread})
@@ -619,11 +628,11 @@ class Shot:
         self._write_manifest(final)
         self._cp("manifest-written")
         try:
-            load_shoot(self.staging.shoot_dir)  # type: ignore[union-attr]
+            load_shoot(self._staged.shoot_dir)
         except ShootError as exc:
             log.error("shot %s: stored folder does not validate: %s", self.shot_id, exc)
             return self._finish_unstored(S.FAILED, f"the written shoot does not validate: {exc}")
-        dest = self.store.commit(self.staging)  # type: ignore[arg-type]
+        dest = self.store.commit(self._staged)
         self._timings["store_s"] = time.monotonic() - t
         if self._last_transfer is not None:
             self._timings["last_transfer_to_stored_s"] = time.monotonic() - self._last_transfer
@@ -744,7 +753,7 @@ class Shot:
                     c.update(status="pending", error=None)
             elif c["status"] == "failed" and not c.get("before_fire"):
                 c.update(status="pending", error=None)  # it may have delivered to its card after all
-        self.staging.save()  # type: ignore[union-attr]
+        self._staged.save()
         pending = self._live()
         for s in pending:
             if s not in self.devices.usable:

@@ -118,7 +118,8 @@ class Staging:
         atomic_write_json(self.root / JOURNAL, self.journal, durable=durable)
 
     def camera(self, serial: str) -> dict[str, Any]:
-        return self.journal["cameras"][serial]
+        cam: dict[str, Any] = self.journal["cameras"][serial]
+        return cam
 
     def write_rejected(self, name: str, data: bytes) -> str:
         """Keep a frame that failed verification under ``rejected/`` (never lost; not a shoot image)."""
@@ -253,17 +254,19 @@ class ShootStore:
         if base is None:
             return None
         try:
-            return json.loads((base / shot_id / JOURNAL).read_text(encoding="utf-8"))
+            journal: dict[str, Any] = json.loads((base / shot_id / JOURNAL).read_text(encoding="utf-8"))
         except (OSError, ValueError):
             return None
+        return journal
 
     def manifest(self, shot_id: str) -> dict[str, Any] | None:
         """The raw ``manifest.json`` of a shot (None while it is not written)."""
         _, d = self.locate(shot_id)
         try:
-            return json.loads((d / MANIFEST_NAME).read_text(encoding="utf-8"))
+            manifest: dict[str, Any] = _read_manifest(d)
         except (OSError, ValueError):
             return None
+        return manifest
 
     def safe_file(self, shot_id: str, relpath: str) -> Path:
         """The file ``relpath`` inside shot ``shot_id``'s folder — never anything outside it.
