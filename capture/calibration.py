@@ -44,7 +44,10 @@ class Calibration:
     record: dict[str, Any] = field(default_factory=dict)
 
     def size(self, name: str) -> tuple[int, int] | None:
-        """``(width, height)`` px of the calibration camera of image ``name`` (None if it is not calibrated)."""
+        """``(width, height)`` px of the calibration camera of image ``name`` (None if it is not calibrated).
+
+        The calibration is of the sensor frame, so this is compared with a frame's stored size
+        (:func:`recon.imagefile.image_size`), never with its size after EXIF orientation."""
         try:
             im = self.model.image_by_name(name)
         except KeyError:

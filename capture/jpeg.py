@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from recon.imagefile import imdecode
+
 __all__ = ["jpeg_problem"]
 
 #: markers that may follow a scan's entropy-coded data (restart markers are inside it; a progressive or
@@ -65,7 +67,7 @@ def jpeg_problem(data: bytes) -> str | None:
         if int(buf[j + 1]) not in _AFTER_SCAN:
             return f"corrupt JPEG (scan data broken at byte {j}: 0xFF{int(buf[j + 1]):02X})"
         i = j
-    img = cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8)
+    img = imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8)
     if img is None or img.size == 0:
         return "JPEG does not decode (corrupt)"
     return None

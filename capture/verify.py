@@ -16,7 +16,7 @@ import numpy as np
 
 from capture.calibration import Calibration
 from capture.jpeg import jpeg_problem
-from recon.shoot import image_size
+from recon.imagefile import image_size
 
 __all__ = ["capture_spread", "capture_window", "frame_problem"]
 

@@ -55,7 +55,8 @@ import numpy as np
 
 from recon.colmap_model import CAMERA_MODELS, ColmapModel, Image, Point3D, read_model, write_model
 from recon.errors import ReconError, ShootError
-from recon.shoot import MANIFEST_NAME, image_name, image_size, parse_manifest
+from recon.imagefile import image_size
+from recon.shoot import MANIFEST_NAME, image_name, parse_manifest
 
 __all__ = [
     "CALIBRATION_FILE",

@@ -25,7 +25,8 @@ import numpy as np
 
 from recon.colmap_model import Camera, ColmapModel, Image, read_model
 from recon.errors import ColmapModelError, ReconError
-from recon.shoot import MANIFEST_NAME, Shoot, image_size, load_shoot
+from recon.imagefile import image_size, imread
+from recon.shoot import MANIFEST_NAME, Shoot, load_shoot
 
 __all__ = ["CALIBRATION_DIRS", "Dataset", "DatasetError", "View", "find_calibration", "load_dataset", "read_bgr"]
 
@@ -97,10 +98,11 @@ class Dataset:
 
 
 def read_bgr(path: str | Path) -> np.ndarray:
-    """``(H, W, 3)`` uint8 BGR photo (grey and 16-bit files are converted); :class:`FileNotFoundError` if unreadable."""
+    """``(H, W, 3)`` uint8 BGR photo as stored (:mod:`recon.imagefile`: no EXIF orientation; grey and 16-bit files
+    are converted); :class:`FileNotFoundError` if unreadable."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img = imread(path, cv2.IMREAD_COLOR)
     if img is None:
         raise FileNotFoundError(2, "cannot read image", str(path))
     return img

@@ -74,6 +74,7 @@ import numba as nb
 import numpy as np
 
 from recon.errors import ReconError
+from recon.imagefile import imread
 from recon.parallel import map_threads
 from recon.shoot import decode_orientation, encode_orientation
 
@@ -467,7 +468,7 @@ def save_orientation_map(path: str | Path, omap: OrientationMap) -> tuple[Path, 
 def _read16(path: Path) -> np.ndarray:
     if not path.is_file():
         raise OrientationFileMissing(2, "orientation map file is missing", str(path))
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    img = imread(path, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise OrientationError(f"{path} is not a readable PNG")
     if img.ndim != 2 or img.dtype != np.uint16:

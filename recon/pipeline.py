@@ -52,6 +52,7 @@ from hairfit.formats import read_strands, write_strands
 from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
+from recon.imagefile import imread
 from recon.mvs import MVSConfig, StereoView, cloud_preview, compute_depth_maps, hair_cloud, read_depth_map, write_depth_map
 from recon.orient2d import OrientationMap, OrientConfig, load_orientation_map, orientation_map, save_orientation_map
 from recon.parallel import one_cv2_thread_per_worker
@@ -250,7 +251,7 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
 def _read_mask(path: Path) -> np.ndarray:
     import cv2
 
-    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    m = imread(path, cv2.IMREAD_GRAYSCALE)
     if m is None:
         raise FileNotFoundError(2, "cannot read mask", str(path))
     return m > 127
@@ -315,7 +316,7 @@ def _run_orient(r: _Run) -> dict[str, Any]:
     def one(v: View) -> float:
         mask = _read_mask(r.mask_path(v))
         if cfg.orientations == "truth":
-            raw = cv2.imread(str(_truth(v, "orientation")), cv2.IMREAD_UNCHANGED)
+            raw = imread(_truth(v, "orientation"), cv2.IMREAD_UNCHANGED)
             if raw is None:
                 raise FileNotFoundError(2, "cannot read orientation map", str(_truth(v, "orientation")))
             angle, valid = decode_orientation(raw)

@@ -52,7 +52,6 @@ import json
 import logging
 import os
 import re
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -61,6 +60,7 @@ import numpy as np
 
 from recon.colmap_model import ColmapModel, Image, read_model, write_model
 from recon.errors import ColmapModelError, ShootError
+from recon.imagefile import image_size, imread
 
 __all__ = [
     "CAMERA_STATUSES",
@@ -334,42 +334,6 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
     )
 
 
-# ---------------------------------------------------------------------------------------------- image headers
-def image_size(path: str | Path) -> tuple[int, int] | None:
-    """``(width, height)`` from a JPEG or PNG header without decoding, None if it is neither."""
-    with open(path, "rb") as fh:
-        head = fh.read(24)
-        if head.startswith(b"\x89PNG\r\n\x1a\n") and head[12:16] == b"IHDR":
-            return struct.unpack(">II", head[16:24])
-        if not head.startswith(b"\xff\xd8"):
-            return None
-        fh.seek(2)
-        while True:
-            b = fh.read(1)
-            while b and b != b"\xff":
-                b = fh.read(1)
-            while b == b"\xff":
-                b = fh.read(1)
-            if not b:
-                return None
-            marker = b[0]
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                continue
-            raw = fh.read(2)
-            if len(raw) < 2:
-                return None
-            (length,) = struct.unpack(">H", raw)
-            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
-                sof = fh.read(5)
-                if len(sof) < 5:
-                    return None
-                h, w = struct.unpack(">HH", sof[1:5])
-                return w, h
-            if marker == 0xD9:
-                return None
-            fh.seek(length - 2, 1)
-
-
 # ---------------------------------------------------------------------------------------------- the shoot
 @dataclass
 class Shoot:
@@ -408,7 +372,7 @@ class Shoot:
         return self.calibration.image_by_name(cam.name)
 
     def read_image(self, cam: CameraRecord) -> np.ndarray:
-        """``(H, W, 3)`` uint8 BGR (OpenCV order)."""
+        """``(H, W, 3)`` uint8 BGR (OpenCV order), as stored (:mod:`recon.imagefile`: no EXIF orientation)."""
         return _imread(self.image_path(cam), colour=True)
 
     def read_plate(self, cam: CameraRecord) -> np.ndarray:
@@ -436,7 +400,7 @@ def _imread(path: Path, *, colour: bool, anydepth: bool = False) -> np.ndarray:
     import cv2
 
     flags = cv2.IMREAD_COLOR if colour else (cv2.IMREAD_UNCHANGED if anydepth else cv2.IMREAD_GRAYSCALE)
-    img = cv2.imread(str(path), flags)
+    img = imread(path, flags)
     if img is None:
         raise FileNotFoundError(2, "cannot read image", str(path))
     return img

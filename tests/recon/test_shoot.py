@@ -12,13 +12,13 @@ import pytest
 
 from recon.colmap_model import Camera, ColmapModel, Image, write_model
 from recon.errors import ReconError, ShootError
+from recon.imagefile import image_size
 from recon.shoot import (
     ShootWriter,
     decode_orientation,
     encode_orientation,
     file_digest,
     image_name,
-    image_size,
     load_shoot,
 )
 
