@@ -31,10 +31,15 @@ after the trigger time), then verification and storing run as usual.
 A shot has a *kind* (:mod:`capture.kinds`: ``hair`` or ``calibration``), in its journal and its manifest.
 Around the shot: the rig calibration it is checked against (:mod:`capture.calibration`), downloads bounded per
 bus (:mod:`capture.buses`), the frame checks (:mod:`capture.verify`, with :mod:`capture.jpeg`).
+
+Every job the shot hands to a camera's worker thread or a frame-writer thread runs in a copy of the context
+(:mod:`contextvars`) of the thread that runs the shot, so a context variable set around the shot — the shoot id
+the daemon puts on log records — is in the records those threads emit too.
 """
 
 from __future__ import annotations
 
+import contextvars
 import datetime as _dt
 import logging
 import queue as _queue
@@ -46,7 +51,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from capture.buses import BusScheduler
 from capture.calibration import Calibration, CalibrationMissing, load_calibration
@@ -69,6 +74,7 @@ __all__ = ["SHOT_KINDS", "Calibration", "CalibrationMissing", "Shot", "ShotAbort
            "check_kind", "load_calibration", "shot_kind"]
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 S = ShotState
 #: How far (s) before the journalled trigger time a frame on a card may be stamped and still be this shot's
@@ -160,8 +166,15 @@ class Shot:
         self._last_transfer: float | None = None
         self._received = 0
         self._soft: dict[str, Future[None]] = {}
+        #: the context (contextvars) of the thread that runs the shot, taken again by run() / resume()
+        self._context = contextvars.copy_context()
 
     # ------------------------------------------------------------------ plumbing
+    def _call(self, serial: str, fn: Callable[..., T], *args: Any) -> Future[T]:
+        """``fn(*args)`` on camera ``serial``'s worker thread, in a copy of the shot's context (module docstring;
+        a fresh copy per job: one context cannot be entered by two threads at once)."""
+        return self.devices.call(serial, self._context.copy().run, fn, *args)
+
     @property
     def state(self) -> ShotState:
         return self.machine.state
@@ -217,7 +230,7 @@ class Shot:
         for s in serials:
             cam = self.devices.cameras[s]
             try:
-                futs[s] = self.devices.call(s, fn(cam))
+                futs[s] = self._call(s, fn(cam))
             except RuntimeError as exc:
                 problems[s] = f"{what}: {exc}"
         out: dict[str, Any] = {}
@@ -243,6 +256,7 @@ class Shot:
     # ------------------------------------------------------------------ a new shot
     def run(self) -> ShotResult:
         """Run the whole shot; every outcome (including device faults) ends in a terminal state and a result."""
+        self._context = contextvars.copy_context()
         cfg = self.config
         journal = {
             "kind": self.kind,
@@ -345,7 +359,7 @@ class Shot:
             trig.update(epoch=epoch, time=utc_iso(epoch))
         for s in soft:
             try:
-                self._soft[s] = self.devices.call(s, self.devices.cameras[s].software_trigger)
+                self._soft[s] = self._call(s, self.devices.cameras[s].software_trigger)
             except RuntimeError as exc:
                 self._fail_camera(s, f"software trigger: {exc}")
         if channels:
@@ -394,10 +408,9 @@ class Shot:
         cams = self.journal["cameras"]
 
         def launch(serial: str, ref: FrameRef) -> Future[Frame]:
-            return self.devices.call(serial, self.devices.cameras[serial].download, ref)
+            return self._call(serial, self.devices.cameras[serial].download, ref)
 
-        def post(kind: str, serial: str) -> Callable[[Future[Any]], None]:
-            """A done callback that hands ``serial``'s finished future to the collecting loop as ``kind``."""
+        def post(kind: str, serial: str) -> Callable[[Future[Any]], None]:  # a done callback into the loop below
             return lambda f: inbox.put((kind, serial, f))
 
         sched = BusScheduler(int(cfg.camera_backend.max_downloads_per_bus), launch, lambda s, f: inbox.put(("data", s, f)))
@@ -408,13 +421,13 @@ class Shot:
         wait_started: dict[str, float] = {}
         for s, job in jobs.items():
             try:
-                fut = self.devices.call(s, job)
+                waiting = self._call(s, job)
             except RuntimeError as exc:
                 self._fail_camera(s, f"{what}: {exc}")
                 continue
             phase[s] = "wait"
             wait_started[s] = time.monotonic()
-            fut.add_done_callback(post("ref", s))
+            waiting.add_done_callback(post("ref", s))
         expected = len(cams)
         while phase:
             try:
@@ -445,7 +458,7 @@ class Shot:
                     else:
                         self._last_transfer = time.monotonic()
                         phase[s] = "write"
-                        wf = writers.submit(self._write_frame, s, frame)
+                        wf = writers.submit(self._context.copy().run, self._write_frame, s, frame)
                         wf.add_done_callback(post("written", s))
                 elif kind == "written" and phase[s] == "write":
                     del phase[s]
@@ -682,7 +695,7 @@ class Shot:
         for s, c in cams.items():
             if c.get("ref") and c["status"] in ("stored", "rejected") and s in self.devices.workers:
                 try:
-                    self.devices.call(s, self.devices.cameras[s].delete, _ref_from(c["ref"]))
+                    self._call(s, self.devices.cameras[s].delete, _ref_from(c["ref"]))
                 except RuntimeError as exc:
                     log.warning("shot %s: cannot delete the frame of %s from its card: %s", self.shot_id, s, exc)
 
@@ -706,6 +719,7 @@ class Shot:
         return shot._resume(staging)
 
     def _resume(self, staging: Staging) -> ShotResult:
+        self._context = contextvars.copy_context()
         self.staging = staging
         j = staging.journal
         removed = staging.remove_temp_files()
