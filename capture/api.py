@@ -61,10 +61,11 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from capture.calibration import CalibrationMissing
 from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, UnknownChannel
 from capture.errors import CaptureError
+from capture.kinds import SHOT_KINDS, UnknownShotKind
 from capture.queue import JobNotFound, QueueBusy
-from capture.shot import SHOT_KINDS, CalibrationMissing, UnknownShotKind
 from capture.store import ShotNotFound
 from rig.errors import RigError
 from rig.secrets import verify_secret

@@ -26,11 +26,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from capture.calibration import Calibration, CalibrationMissing, load_calibration
 from capture.devices import RigDevices
 from capture.errors import CaptureError
 from capture.events import EventBus
+from capture.kinds import check_kind, shot_kind
 from capture.queue import Job, PipelineQueue, QueueBusy
-from capture.shot import Calibration, CalibrationMissing, Shot, ShotResult, check_kind, load_calibration, shot_kind
+from capture.shot import Shot, ShotResult
 from capture.state import ShotState
 from capture.store import ShootStore, ShotNotFound, check_shot_id
 from rig.errors import RigError
@@ -216,7 +218,7 @@ class Daemon:
 
     def shoot(self, kind: str = "hair") -> str:
         """Start a shot of ``kind`` (``"hair"`` or ``"calibration"``); returns its id at once. :class:`DaemonBusy` while
-        another shot runs, :class:`~capture.shot.UnknownShotKind` for another kind."""
+        another shot runs, :class:`~capture.kinds.UnknownShotKind` for another kind."""
         check_kind(kind)
         if not self.started:
             raise DaemonNotStarted("the daemon is not running")

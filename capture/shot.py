@@ -54,11 +54,11 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from capture.buses import BusScheduler
-from capture.calibration import Calibration, CalibrationMissing, load_calibration
+from capture.calibration import Calibration
 from capture.devices import LOW_BATTERY_PCT, RigDevices, _problem, device_failure
 from capture.errors import CaptureError
 from capture.events import EventBus
-from capture.kinds import SHOT_KINDS, UnknownShotKind, check_kind, shot_kind
+from capture.kinds import check_kind, shot_kind
 from capture.state import STORED_STATES, TERMINAL_STATES, ShotState, ShotStateMachine, Transition, utc_iso
 from capture.store import ShootStore, Staging, manifest_missing, manifest_status
 from capture.verify import capture_spread, frame_problem
@@ -68,10 +68,7 @@ from rig.cameras.base import CameraSettings, Frame, FrameRef
 from rig.errors import CameraError, RigError, TriggerError
 from rig.triggers.base import FireReport
 
-# Calibration, CalibrationMissing, load_calibration and the kind names are imported here by capture.daemon and
-# capture.api until their imports name capture.calibration and capture.kinds.
-__all__ = ["SHOT_KINDS", "Calibration", "CalibrationMissing", "Shot", "ShotAborted", "ShotResult", "UnknownShotKind",
-           "check_kind", "load_calibration", "shot_kind"]
+__all__ = ["Shot", "ShotAborted", "ShotResult"]
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")

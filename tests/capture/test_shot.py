@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from capture.calibration import load_calibration
 from capture.daemon import DaemonBusy
-from capture.shot import load_calibration
 from capture.state import ShotState
 from recon.colmap_model import read_model
 from recon.shoot import load_shoot
@@ -271,7 +271,7 @@ def test_a_rig_calibration_record_names_the_shoots_calibration(make_daemon) -> N
 
 
 def test_a_calibration_of_another_rig_refuses_shots(make_daemon) -> None:
-    from capture.shot import CalibrationMissing
+    from capture.calibration import CalibrationMissing
 
     d, _rig = make_daemon(2, start=False)
     (d.config.calibration_dir / "calibration.json").write_text(json.dumps({"calibration_id": "x@1", "rig_id": "other"}))

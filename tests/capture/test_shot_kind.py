@@ -8,7 +8,7 @@ import json
 import pytest
 
 from capture.daemon import NotAHairShoot
-from capture.shot import SHOT_KINDS, UnknownShotKind, shot_kind
+from capture.kinds import SHOT_KINDS, UnknownShotKind, shot_kind
 from capture.state import ShotState
 from recon.shoot import load_shoot
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from capture.shot import shot_kind
+from capture.kinds import shot_kind
 from recon.shoot import load_shoot
 from tests.capture.fakes import write_recorded_shoot
 from ui.cli import main

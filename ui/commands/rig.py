@@ -49,8 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def daemon_problems(config: object) -> list[str]:
     """What the capture daemon needs beyond the schema: calibration covering the cameras, a writable store."""
+    from capture.calibration import load_calibration
     from capture.errors import CaptureError
-    from capture.shot import load_calibration
 
     problems = []
     try:
