@@ -36,7 +36,7 @@ from typing import Any
 from capture.errors import CaptureError
 from recon.shoot import MANIFEST_NAME
 
-__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError"]
+__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "manifest_missing", "manifest_status"]
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +118,8 @@ class Staging:
         atomic_write_json(self.root / JOURNAL, self.journal, durable=durable)
 
     def camera(self, serial: str) -> dict[str, Any]:
-        return self.journal["cameras"][serial]
+        cam: dict[str, Any] = self.journal["cameras"][serial]
+        return cam
 
     def write_rejected(self, name: str, data: bytes) -> str:
         """Keep a frame that failed verification under ``rejected/`` (never lost; not a shoot image)."""
@@ -253,17 +254,19 @@ class ShootStore:
         if base is None:
             return None
         try:
-            return json.loads((base / shot_id / JOURNAL).read_text(encoding="utf-8"))
+            journal: dict[str, Any] = json.loads((base / shot_id / JOURNAL).read_text(encoding="utf-8"))
         except (OSError, ValueError):
             return None
+        return journal
 
     def manifest(self, shot_id: str) -> dict[str, Any] | None:
         """The raw ``manifest.json`` of a shot (None while it is not written)."""
         _, d = self.locate(shot_id)
         try:
-            return json.loads((d / MANIFEST_NAME).read_text(encoding="utf-8"))
+            manifest: dict[str, Any] = _read_manifest(d)
         except (OSError, ValueError):
             return None
+        return manifest
 
     def safe_file(self, shot_id: str, relpath: str) -> Path:
         """The file ``relpath`` inside shot ``shot_id``'s folder — never anything outside it.
@@ -297,3 +300,24 @@ class ShootStore:
 
     def stored_ids(self) -> list[str]:
         return sorted(p.name for p in self.shoots_dir.iterdir() if p.is_dir() and SHOT_ID.match(p.name))
+
+
+def _read_manifest(shoot: Path) -> Any:
+    return json.loads((shoot / MANIFEST_NAME).read_text(encoding="utf-8"))
+
+
+def manifest_status(shoot: Path) -> str | None:
+    """The ``status`` of the manifest in shoot folder ``shoot`` (None if it is unreadable)."""
+    try:
+        return str(_read_manifest(shoot)["status"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def manifest_missing(shoot: Path) -> dict[str, str]:
+    """Serial -> why, for every camera the manifest in ``shoot`` names as not ``ok`` ({} if it is unreadable)."""
+    try:
+        cams = _read_manifest(shoot)["cameras"]
+        return {c["serial"]: c.get("error") or c["status"] for c in cams if c["status"] != "ok"}
+    except (OSError, ValueError, KeyError):
+        return {}
