@@ -16,6 +16,8 @@ from pathlib import Path
 
 import cv2
 
+from recon.imagefile import imread
+
 __all__ = ["ThumbnailCache"]
 
 log = logging.getLogger(__name__)
@@ -54,11 +56,11 @@ class ThumbnailCache:
             raise ValueError(f"thumbnail width must be >= 16 px, got {width}")
         img = None
         if p.suffix.lower() in (".jpg", ".jpeg"):
-            img = cv2.imread(str(p), cv2.IMREAD_REDUCED_COLOR_4)
+            img = imread(p, cv2.IMREAD_REDUCED_COLOR_4)
             if img is not None and img.shape[1] < width:
                 img = None  # a small photo: decode it whole
         if img is None:
-            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            img = imread(p, cv2.IMREAD_COLOR)
         if img is None:
             raise ValueError(f"{p.name} is not a readable image")
         h, w = img.shape[:2]
