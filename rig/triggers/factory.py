@@ -17,12 +17,11 @@ A real rig passes no transport (the adapters open ``gpiod``, the configured port
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Sequence
 from typing import Any
 
-from rig.config import TriggerConfig
+from rig.config import EsperConfig, TriggerConfig
 from rig.errors import TriggerError
 from rig.triggers.base import TriggerOutput
 from rig.triggers.esper import EsperBoxTrigger
@@ -58,7 +57,7 @@ def build_trigger(config: TriggerConfig, *, transport: Any = None) -> TriggerOut
         ports = (transport,) if isinstance(transport, str) else tuple(str(p) for p in transport)
         if len(ports) != len(esper.ports):
             raise TriggerError(f"trigger.esper has {len(esper.ports)} box(es) but the transport names {len(ports)} port(s)")
-        return EsperBoxTrigger(dataclasses.replace(esper, ports=ports))
+        return EsperBoxTrigger(EsperConfig(**{**dict(esper), "ports": ports}))  # the same checks as the file's section
     if config.backend == "usb":
         if config.usb is None:
             raise TriggerError("trigger.backend is 'usb' but the config has no [trigger.usb] section")

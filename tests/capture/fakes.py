@@ -229,7 +229,8 @@ def rig_config(tmp: Path, n: int = 6, *, software: Sequence[int] = (), rig_id: s
                calibration: bool = True, size: tuple[int, int] = (W, H), api: ApiConfig | None = None) -> RigConfig:
     """A rig of ``n`` cameras (positions 1..n, serials SNT0001..), channels = position - 1, calibration in tmp."""
     entries = tuple(
-        CameraEntry(f"SNT{p:04d}", p, f"usb{p % buses}", None if p in software else p - 1) for p in range(1, n + 1)
+        CameraEntry(serial=f"SNT{p:04d}", position=p, bus=f"usb{p % buses}", trigger_channel=None if p in software else p - 1)
+        for p in range(1, n + 1)
     )
     lines = {e.trigger_channel: 100 + e.trigger_channel for e in entries if e.trigger_channel is not None}
     calib_dir = tmp / "calibration"
@@ -289,7 +290,7 @@ def write_recorded_shoot(directory: Path, n: int = 6, *, size: tuple[int, int] =
 
     from recon.shoot import ShootWriter
 
-    entries = [CameraEntry(f"SNR{p:04d}", p, "usb0", p - 1) for p in range(1, n + 1)]
+    entries = [CameraEntry(serial=f"SNR{p:04d}", position=p, bus="usb0", trigger_channel=p - 1) for p in range(1, n + 1)]
     w = ShootWriter(directory, shoot_id=f"recorded-{seed}", rig_id=rig_id, calibration_ref="test:calib",
                     trigger_time=dt.datetime(2026, 1, 1, 9, 0, tzinfo=dt.UTC))
     calib = directory / "_calib"

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import pytest
+from pydantic import ValidationError
 
 from rig.config import (
     CameraEntry,
@@ -107,7 +107,7 @@ def test_minimal_config_has_defaults_everywhere(tmp_path):
     with pytest.raises(UnknownCameraError, match="no camera with serial 'NOPE'") as ei:
         cfg.camera_by_serial("NOPE")
     assert isinstance(ei.value, KeyError)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(ValidationError, match="frozen"):
         cfg.rig_id = "other"  # type: ignore[misc]
 
 
@@ -315,9 +315,9 @@ def test_dataclasses_validate_themselves():
         CameraEntry(serial="a b", position=1)
     with pytest.raises(ConfigError, match=r"release_lines\.1: line offset 4 also used"):
         GpiodConfig(release_lines={0: 4, 1: 4})
-    cam = CameraEntry("SN1", 1, trigger_channel=3)
+    cam = CameraEntry(serial="SN1", position=1, trigger_channel=3)
     trig = TriggerConfig(gpiod=GpiodConfig(release_lines={3: 0}))
-    cfg = RigConfig(rig_id="r", store_dir="/tmp/s", cameras=(CameraEntry("SN2", 5), cam), trigger=trig)  # type: ignore[arg-type]
+    cfg = RigConfig(rig_id="r", store_dir="/tmp/s", cameras=(CameraEntry(serial="SN2", position=5), cam), trigger=trig)  # type: ignore[arg-type]
     assert cfg.store_dir == Path("/tmp/s") and [c.position for c in cfg.cameras] == [1, 5]  # position order
     with pytest.raises(ConfigError, match=r"camera\[1\].serial: duplicate of camera\[0\]"):
-        RigConfig(rig_id="r", store_dir=Path("/s"), cameras=(cam, CameraEntry("SN1", 2)), trigger=trig)
+        RigConfig(rig_id="r", store_dir=Path("/s"), cameras=(cam, CameraEntry(serial="SN1", position=2)), trigger=trig)

@@ -1,0 +1,420 @@
+"""The rig configuration model: frozen pydantic models, one per TOML section, validated strictly.
+
+Why strict: the booth runs unattended and a typo (``pulse_sm = 30``) that silently fell back to a default
+would misfire 66 cameras at the next shot. So an unknown key, a mistyped or out-of-range value and an
+inconsistency between fields is an error, and every one of them is reported at once, each naming its key
+(see :mod:`rig.config.problems`). A config built in code is held to the same rules as one read from a file:
+building a model with a bad value raises :class:`rig.errors.ConfigError` listing every problem.
+
+The names of the models and of their fields are a contract with the capture daemon and the device adapters.
+Units are in the field names (``_ms`` milliseconds, ``_s`` seconds, ``_mb_per_s`` megabytes per second)
+and in each field's doc.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, field_validator, model_validator
+
+from rig.cameras.base import CameraSettings
+from rig.config.errors import UnknownCameraError
+from rig.config.problems import problem_lines
+from rig.config.validators import (
+    ChannelMap,
+    ConfigPath,
+    Flag,
+    Integer,
+    Names,
+    Number,
+    SecretHash,
+    Text,
+    raise_problems,
+)
+from rig.errors import ConfigError
+
+__all__ = [
+    "CAMERA_BACKENDS",
+    "DEFAULT_SETTINGS",
+    "TRIGGER_BACKENDS",
+    "ApiConfig",
+    "CameraEntry",
+    "CamerasConfig",
+    "EsperConfig",
+    "GpiodConfig",
+    "ReplayConfig",
+    "RigConfig",
+    "Section",
+    "TimeoutsConfig",
+    "TriggerConfig",
+    "UsbRelayConfig",
+    "rig_problems",
+]
+
+TRIGGER_BACKENDS = ("gpiod", "esper", "usb")
+CAMERA_BACKENDS = ("gphoto2", "aravis", "replay")
+CAPTURE_TARGETS = ("card", "ram")
+IMAGE_FORMATS = ("jpeg", "raw", "raw+jpeg")
+#: a camera serial is used in file names (``posNN_SERIAL.jpg``): the same rule as :func:`recon.shoot.image_name`
+_SERIAL_RE = re.compile(r"^[A-Za-z0-9-]{1,64}$")
+_RIG_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+_APERTURE_RE = re.compile(r"^\d{1,2}(\.\d)?$")
+_SHUTTER_RE = re.compile(r"^(1/\d{1,5}|\d{1,3}(\.\d{1,2})?)$")
+
+Ms = Annotated[float, Number(0, 10_000, lo_open=True)]
+"""A positive duration in milliseconds, at most 10 s."""
+Seconds = Annotated[float, Number(0, 600, lo_open=True)]
+"""A positive duration in seconds, at most 10 min."""
+Channel = Annotated[int, Integer(0, 4095)]
+"""A trigger channel number."""
+LineMap = Annotated[dict[int, int], ChannelMap(Integer(0, 65535))]
+"""``channel -> GPIO line offset``."""
+Word = Annotated[str, Text()]
+"""A non-blank string."""
+RigId = Annotated[str, Text(pattern=_RIG_ID_RE, what="1-64 letters, digits, '.', '_' or '-' (starting alphanumeric)")]
+"""The rig's name, written into every shoot."""
+PathValue = Annotated[Path, ConfigPath()]
+"""A path (in a file: relative to the file's folder)."""
+
+
+class Section(BaseModel):
+    """Base of the models: frozen, unknown keys forbidden, field docs kept; a bad value raises ConfigError."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
+
+    def __init__(self, /, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as e:
+            source = str(data.get("source", "<string>")) if "source" in type(self).model_fields else type(self).__name__
+            raise ConfigError(source, problem_lines(e, type(self))) from None
+
+    # Only a direct call (``TriggerConfig(pulse_ms=0)``) goes through this __init__: marked as pydantic's own
+    # (as pydantic's RootModel does), validation of a nested section or ``model_validate`` skips it, so their
+    # errors stay pydantic errors with their full key path and the validation context reaches every field.
+    __init__.__pydantic_base_init__ = True  # type: ignore[attr-defined]
+
+
+class CameraEntry(Section):
+    """One ``[[camera]]``: serial number (the identity; never the USB port), rig position, USB bus, trigger channel."""
+
+    serial: Annotated[str, Text(pattern=_SERIAL_RE, what="1-64 letters, digits or '-'")]
+    """The camera's serial number as it reports it."""
+    position: Annotated[int, Integer(0, 9999)]
+    """The rig position, as labelled on the booth."""
+    bus: Word = "usb0"
+    """The USB bus (or hub) whose bandwidth the camera shares: downloads are bounded per bus."""
+    trigger_channel: Channel | None = None
+    """The trigger output wired to the camera; ``None`` for a software-triggered camera."""
+
+
+class GpiodConfig(Section):
+    """GPIO outputs through libgpiod v2: ``channel -> line offset`` maps on one chip, plus optional feedback inputs.
+
+    Every channel with a focus line or a feedback line has a release line, and no line offset is used twice on
+    one chip (feedback inputs share the output chip unless ``feedback_chip`` names another).
+    """
+
+    chip: Word = "/dev/gpiochip0"
+    """The output chip."""
+    focus_lines: LineMap = Field(default_factory=dict)
+    """``channel -> line offset`` of the focus (half-press) outputs: none, or one per release line."""
+    release_lines: LineMap = Field(default_factory=dict)
+    """``channel -> line offset`` of the shutter (release) outputs, one per triggered camera."""
+    feedback_chip: Word | None = None
+    """The chip of the feedback inputs (``None``: the output chip)."""
+    feedback_lines: LineMap = Field(default_factory=dict)
+    """``channel -> input offset`` of the hot-shoe / flash-sync inputs; their rising edges time-stamp when each
+    camera actually fired."""
+    active_low: Annotated[bool, Flag()] = False
+    """The opto-couplers pull the camera's remote contacts when the GPIO is low."""
+    consumer: Word = "hairbooth"
+    """The label ``gpioinfo`` shows for the requested lines."""
+
+    @model_validator(mode="after")
+    def _lines_are_consistent(self) -> GpiodConfig:
+        out: list[tuple[tuple[str | int, ...], str]] = []
+        used: dict[int, str] = {}  # offset on the output chip -> who uses it
+        for name in ("release_lines", "focus_lines"):
+            for ch, off in sorted(getattr(self, name).items()):
+                if off in used:
+                    out.append(((name, str(ch)), f"line offset {off} also used by {used[off]}"))
+                else:
+                    used[off] = f"trigger.gpiod.{name}.{ch}"
+        for ch in sorted(self.focus_lines):
+            if ch not in self.release_lines:
+                out.append((("focus_lines", str(ch)), f"channel {ch} has a focus line but no release line"))
+        fb_used = dict(used) if self.feedback_chip in (None, self.chip) else {}
+        for ch, off in sorted(self.feedback_lines.items()):
+            if ch not in self.release_lines:
+                out.append((("feedback_lines", str(ch)), f"channel {ch} has a feedback line but no release line"))
+            if off in fb_used:
+                out.append((("feedback_lines", str(ch)), f"line offset {off} also used by {fb_used[off]}"))
+            else:
+                fb_used[off] = f"trigger.gpiod.feedback_lines.{ch}"
+        raise_problems(type(self).__name__, out)
+        return self
+
+
+class EsperConfig(Section):
+    """ESPER-style serial trigger boxes: one serial port per daisy-chained box, in chain order.
+
+    Global channel ``c`` is output ``c % channels_per_box`` of box ``c // channels_per_box``.
+    """
+
+    ports: Annotated[tuple[str, ...], Names()] = ("/dev/ttyACM0",)
+    """One serial port per box, in chain order."""
+    channels_per_box: Annotated[int, Integer(1, 64)] = 6
+    """Outputs per box."""
+    baud: Annotated[int, Integer(1200, 4_000_000)] = 115200
+    """Serial speed in baud."""
+    ack_timeout_ms: Ms = 50.0
+    """How long to wait for a box's ``tenFour``, in milliseconds (in a file it defaults to ``timeouts.trigger_ack_ms``)."""
+
+    @property
+    def n_channels(self) -> int:
+        """The outputs of the whole chain."""
+        return len(self.ports) * self.channels_per_box
+
+
+class UsbRelayConfig(Section):
+    """A USB relay/opto board driven by vendor control transfers (see :mod:`rig.triggers.usbrelay`).
+
+    The default ids are the pid.codes test pair (1209:0001); set the ids your board enumerates with.
+    """
+
+    vendor_id: Annotated[int, Integer(0, 0xFFFF)] = 0x1209
+    """The USB vendor id."""
+    product_id: Annotated[int, Integer(0, 0xFFFF)] = 0x0001
+    """The USB product id."""
+    serial: Word | None = None
+    """Picks one board when several with the same ids are plugged in (``None``: the first found)."""
+    channels_per_board: Annotated[int, Integer(1, 256)] = 8
+    """Relay channels used."""
+
+
+class TriggerConfig(Section):
+    """How the cameras are fired: the backend, the pulse and focus timing, per-channel delays, backend sections."""
+
+    backend: Annotated[str, Text(choices=TRIGGER_BACKENDS)] = "gpiod"
+    """The trigger output: ``"gpiod"``, ``"esper"`` or ``"usb"``; its section must exist when cameras use channels."""
+    simulated: Annotated[bool, Flag()] = False
+    """Run the real adapter of ``backend`` over a simulated transport (the wiring in ``ui`` passes one from
+    ``hwmocks``)."""
+    pulse_ms: Annotated[float, Number(0, 1000, lo_open=True)] = 50.0
+    """How long a release line stays asserted, in milliseconds."""
+    focus_lead_ms: Annotated[float, Number(0, 5000)] = 200.0
+    """How long focus (half-press) is held before the release, in milliseconds."""
+    channel_delays_ms: Annotated[dict[int, float], ChannelMap(Number(0, 1000))] = Field(default_factory=dict)
+    """``channel -> extra release delay`` in milliseconds (to even out cameras with a longer shutter lag)."""
+    gpiod: GpiodConfig | None = None
+    """The GPIO outputs (``backend = "gpiod"``)."""
+    esper: EsperConfig | None = None
+    """The serial trigger boxes (``backend = "esper"``)."""
+    usb: UsbRelayConfig | None = None
+    """The USB relay board (``backend = "usb"``)."""
+
+    def section(self) -> GpiodConfig | EsperConfig | UsbRelayConfig | None:
+        """The section of the selected backend (``None`` if the config has none)."""
+        return {"gpiod": self.gpiod, "esper": self.esper, "usb": self.usb}[self.backend]
+
+
+class ReplayConfig(Section):
+    """Replay cameras (``cameras.backend = "replay"``): serve a recorded shoot's images as if just taken."""
+
+    shoot_dir: PathValue | None = None
+    """The recorded shoot to replay."""
+    shutter_lag_ms: Annotated[float, Number(0, 2000)] = 97.0
+    """The simulated trigger-to-exposure lag, in milliseconds."""
+    shutter_jitter_ms: Annotated[float, Number(0, 500)] = 7.0
+    """The Gaussian sigma of that lag, in milliseconds."""
+    bus_mb_per_s: Annotated[float, Number(0, 10_000, lo_open=True)] = 18.0
+    """The simulated download bandwidth of one USB bus, in megabytes per second."""
+    seed: Annotated[int, Integer(0, 2**63 - 1)] = 0
+    """The seed of the jitter."""
+
+
+DEFAULT_SETTINGS = CameraSettings(iso=100, aperture="8", shutter="1/125", capture_target="card", image_format="jpeg")
+
+
+class _SettingsTable(Section):
+    """The checks of ``[cameras.settings]``; a key left out takes its value from :data:`DEFAULT_SETTINGS`."""
+
+    iso: Annotated[int, Integer(25, 409_600)] = DEFAULT_SETTINGS.iso
+    aperture: Annotated[str, Text(pattern=_APERTURE_RE, what='an f-number string like "8" or "5.6"')] = (
+        DEFAULT_SETTINGS.aperture)
+    shutter: Annotated[str, Text(pattern=_SHUTTER_RE, what='a shutter string like "1/125" or "2"')] = (
+        DEFAULT_SETTINGS.shutter)
+    capture_target: Annotated[str, Text(choices=CAPTURE_TARGETS)] = DEFAULT_SETTINGS.capture_target
+    image_format: Annotated[str, Text(choices=IMAGE_FORMATS)] = DEFAULT_SETTINGS.image_format
+
+
+def _camera_settings(v: Any) -> CameraSettings:
+    """A :class:`CameraSettings` or a settings table, checked, as :class:`CameraSettings`."""
+    if isinstance(v, CameraSettings):
+        v = v.to_json()
+    return CameraSettings(**_SettingsTable.model_validate(v).model_dump())
+
+
+class CamerasConfig(Section):
+    """Camera backend and the settings every camera is checked against before a shot."""
+
+    backend: Annotated[str, Text(choices=CAMERA_BACKENDS)] = "gphoto2"
+    """``"gphoto2"`` (DSLRs), ``"aravis"`` (machine vision) or ``"replay"`` (a recorded shoot)."""
+    settings: Annotated[CameraSettings, PlainValidator(_camera_settings)] = DEFAULT_SETTINGS
+    """ISO, aperture, shutter, capture target and image format every camera must have."""
+    max_downloads_per_bus: Annotated[int, Integer(1, 64)] = 2
+    """Concurrent downloads on one USB bus."""
+    keepalive_s: Annotated[float, Number(0, 3600, lo_open=True)] = 30.0
+    """Period of the cheap call that stops idle cameras from sleeping, in seconds."""
+    delete_after_download: Annotated[bool, Flag()] = False
+    """Delete a frame from the card once it is safely stored."""
+    replay: ReplayConfig | None = None
+    """The replay backend's parameters (a file with ``backend = "replay"`` always has them)."""
+
+
+class TimeoutsConfig(Section):
+    """Deadlines of the capture daemon: camera open, frame event, download, trigger acknowledgement, whole shot."""
+
+    camera_open_s: Seconds = 10.0
+    """Connect a camera and check its serial, in seconds."""
+    frame_s: Seconds = 5.0
+    """From the trigger to the camera's new-frame event, in seconds."""
+    download_s: Seconds = 30.0
+    """One frame's download, in seconds."""
+    trigger_ack_ms: Ms = 50.0
+    """A trigger device's acknowledgement, in milliseconds."""
+    max_capture_spread_ms: Ms = 20.0
+    """The largest first-to-last capture-time spread of a shot before it is flagged, in milliseconds (a camera
+    that fired late blurs the reconstruction of moving hair)."""
+    shot_s: Annotated[float, Number(0, 3600, lo_open=True)] = 120.0
+    """A whole shot, trigger to last frame stored, in seconds."""
+
+
+class ApiConfig(Section):
+    """The daemon's HTTP API: where it listens and the scrypt hashes of the booth/console secrets (never plain)."""
+
+    host: Word = "127.0.0.1"
+    """The listen address."""
+    port: Annotated[int, Integer(1, 65535)] = 8080
+    """The listen port."""
+    booth_token_hash: Annotated[str, SecretHash()] | None = None
+    """Hash of the booth page's token (``None``: no booth token)."""
+    console_token_hash: Annotated[str, SecretHash()] | None = None
+    """Hash of the technician console's token (``None``: no console token)."""
+    console_password_hash: Annotated[str, SecretHash()] | None = None
+    """Hash of the console login password (``None``: no console login)."""
+
+
+class RigConfig(Section):
+    """The whole rig. ``cameras`` are in position order; ``source`` names the file (or ``"<string>"``).
+
+    Across sections: serials, positions and trigger channels are unique, every channel a camera uses is
+    driven by the selected trigger backend, and every ``trigger.channel_delays_ms`` channel is used.
+    """
+
+    rig_id: RigId
+    """The rig's name (1-64 letters, digits, '.', '_' or '-'), written into every shoot."""
+    store_dir: PathValue
+    """Where shoots are stored (one folder per shoot); ``store.path`` in the file."""
+    calibration_dir: PathValue | None = None
+    """The COLMAP model of the rig (``None``: none); ``store.calibration`` in the file."""
+    cameras: tuple[CameraEntry, ...] = ()
+    """The ``[[camera]]`` entries, at least one."""
+    trigger: TriggerConfig = Field(default_factory=TriggerConfig)
+    camera_backend: CamerasConfig = Field(default_factory=CamerasConfig)
+    """The ``[cameras]`` section."""
+    timeouts: TimeoutsConfig = Field(default_factory=TimeoutsConfig)
+    api: ApiConfig = Field(default_factory=ApiConfig)
+    source: str = "<string>"
+    """What the config was read from, for messages."""
+
+    @field_validator("cameras", mode="after")
+    @classmethod
+    def _by_position(cls, cameras: tuple[CameraEntry, ...]) -> tuple[CameraEntry, ...]:
+        return tuple(sorted(cameras, key=lambda c: c.position))
+
+    @model_validator(mode="after")
+    def _sections_agree(self) -> RigConfig:
+        raise_problems(type(self).__name__, rig_problems(self.cameras, self.trigger))
+        return self
+
+    def camera_by_serial(self, serial: str) -> CameraEntry:
+        """The camera with this serial number; :class:`UnknownCameraError` (a ``KeyError``) if none."""
+        for c in self.cameras:
+            if c.serial == serial:
+                return c
+        raise UnknownCameraError(f"rig {self.rig_id}: no camera with serial {serial!r}")
+
+    def camera_by_position(self, position: int) -> CameraEntry:
+        """The camera at this rig position; :class:`UnknownCameraError` (a ``KeyError``) if none."""
+        for c in self.cameras:
+            if c.position == position:
+                return c
+        raise UnknownCameraError(f"rig {self.rig_id}: no camera at position {position}")
+
+    def buses(self) -> dict[str, tuple[CameraEntry, ...]]:
+        """``{bus: cameras on it (position order)}``, buses sorted by name."""
+        out: dict[str, list[CameraEntry]] = {}
+        for c in self.cameras:
+            out.setdefault(c.bus, []).append(c)
+        return {b: tuple(out[b]) for b in sorted(out)}
+
+    def trigger_channels(self) -> dict[int, CameraEntry]:
+        """``{trigger channel: camera}`` of the hardware-triggered cameras."""
+        return {c.trigger_channel: c for c in self.cameras if c.trigger_channel is not None}
+
+
+def rig_problems(
+    cameras: Sequence[CameraEntry | None], trigger: TriggerConfig | None,
+) -> list[tuple[tuple[str | int, ...], str]]:
+    """Checks across cameras and trigger, as ``(key path, message)``: unique serials/positions/channels,
+    channels the backend can drive, delays only for used channels.
+
+    ``cameras`` may hold ``None`` for entries that failed their own checks (skipped, indices kept) and
+    ``trigger`` may be None (the trigger section had problems): the checks that can still be made are made,
+    so one pass over a file reports as much as possible.
+    """
+    out: list[tuple[tuple[str | int, ...], str]] = []
+    if not cameras:
+        return [(("camera",), "at least one [[camera]] is required")]
+    first: dict[str, dict[Any, int]] = {"serial": {}, "position": {}, "trigger_channel": {}}
+    for i, c in enumerate(cameras):
+        if c is None:
+            continue
+        for attr, seen in first.items():
+            v = getattr(c, attr)
+            if v is None:
+                continue
+            if v in seen:
+                out.append((("camera", i, attr), f"duplicate of camera[{seen[v]}]"))
+            else:
+                seen[v] = i
+    if trigger is None:
+        return out
+    used = first["trigger_channel"]
+    if used:
+        section = trigger.section()
+        if section is None:
+            out.append((("trigger", trigger.backend), f"missing section (trigger.backend = {trigger.backend!r} "
+                                                      f"drives the cameras' trigger channels)"))
+        for ch, i in sorted(used.items(), key=lambda kv: kv[1]):
+            key: tuple[str | int, ...] = ("camera", i, "trigger_channel")
+            if isinstance(section, GpiodConfig):
+                if ch not in section.release_lines:
+                    out.append((key, f"channel {ch} has no line in trigger.gpiod.release_lines"))
+                elif section.focus_lines and ch not in section.focus_lines:
+                    out.append((key, f"channel {ch} has no line in trigger.gpiod.focus_lines"))
+            elif isinstance(section, EsperConfig) and ch >= section.n_channels:
+                out.append((key, f"channel {ch} exceeds the {section.n_channels} outputs of trigger.esper "
+                                 f"({len(section.ports)} box(es) x {section.channels_per_box})"))
+            elif isinstance(section, UsbRelayConfig) and ch >= section.channels_per_board:
+                out.append((key, f"channel {ch} exceeds the {section.channels_per_board} outputs of trigger.usb"))
+    if all(c is not None for c in cameras):
+        for ch in sorted(trigger.channel_delays_ms):
+            if ch not in used:
+                out.append((("trigger", "channel_delays_ms", str(ch)), f"no camera uses channel {ch}"))
+    return out
