@@ -21,7 +21,6 @@ must be back to where they started. Prints figures only.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime as dt
 import gc
 import os
@@ -122,7 +121,7 @@ def many_shots(tmp: Path, n: int, shots: int, traced: int, warmup: int) -> None:
     shoot = recorded_shoot(tmp / "rec-small", n, scale=2)
     cfg = mock_config(shoot, tmp / "store-many")
     # as a booth runs: frames are deleted from the cards once stored (else the simulated cards grow)
-    cfg = dataclasses.replace(cfg, camera_backend=dataclasses.replace(cfg.camera_backend, delete_after_download=True))
+    cfg = cfg.model_copy(update={"camera_backend": cfg.camera_backend.model_copy(update={"delete_after_download": True})})
     threads0, fds0 = threading.active_count(), n_fds()
     store = ShootStore(cfg.store_dir)
     events = EventBus(history=200)  # fills within 3 shots

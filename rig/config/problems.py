@@ -7,6 +7,7 @@ key gets a suggestion when it looks like a typo of a key the table has (``pulse_
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import types
 import typing
@@ -53,7 +54,11 @@ def _table_keys(root: type[BaseModel], loc: Sequence[str | int]) -> list[str]:
             return []
         t = t.model_fields[part].annotation
     t = _inner(t, False)
-    return sorted(t.model_fields) if isinstance(t, type) and issubclass(t, BaseModel) else []
+    if isinstance(t, type) and issubclass(t, BaseModel):
+        return sorted(t.model_fields)
+    if isinstance(t, type) and dataclasses.is_dataclass(t):  # CameraSettings
+        return sorted(f.name for f in dataclasses.fields(t))
+    return []
 
 
 def _message(err: Any, root: type[BaseModel]) -> str:

@@ -49,6 +49,7 @@ from rig.config.model import (
     rig_problems,
 )
 from rig.config.problems import key_path, problem_lines
+from rig.config.validators import show
 from rig.errors import ConfigError
 
 __all__ = ["check_rig_config", "load_rig_config", "parse_rig_config"]
@@ -97,26 +98,37 @@ def _with_file_defaults(doc: dict[str, Any], context: Mapping[str, Any]) -> dict
     return doc
 
 
-def _parse_document(doc: dict[str, Any], source: str, base_dir: Path | None) -> RigConfig:
-    context = {"base_dir": base_dir}
+def _layout_problems(doc: dict[str, Any]) -> tuple[dict[str, Any], list[str], list[Any] | None]:
+    """Problems of the file's layout worded for the file (no ``[store]``, ``[[cameras]]`` meant as
+    ``[[camera]]``, a ``camera`` that is no array of tables), ``doc`` without the misplaced keys, and the
+    camera tables (None: ``camera`` is no array of tables)."""
     problems: list[str] = []
     if "store" not in doc:
         problems.append("store: missing section (store.path is required)")
     if isinstance(doc.get("cameras"), list):
         problems.append("cameras: must be a table ([cameras] holds the camera backend; each camera is a [[camera]])")
         doc = {k: v for k, v in doc.items() if k != "cameras"}
+    entries = doc.get("camera", [])
+    if isinstance(entries, list) and all(isinstance(c, dict) for c in entries):
+        return doc, problems, entries
+    problems.append(f"camera: must be an array of tables ([[camera]]), got {show(entries)}")
+    return {k: v for k, v in doc.items() if k != "camera"}, problems, None
+
+
+def _parse_document(doc: dict[str, Any], source: str, base_dir: Path | None) -> RigConfig:
+    context = {"base_dir": base_dir}
+    doc, problems, entries = _layout_problems(doc)
     doc = _with_file_defaults(doc, context)
     rig: _RigFile | None = None
-    cameras: list[CameraEntry | None] | None
     try:
         rig = _RigFile.model_validate(doc, context=context)
-        cameras, trigger = list(rig.camera), rig.trigger
+        cameras: list[CameraEntry | None] = list(rig.camera)
+        trigger: TriggerConfig | None = rig.trigger
     except ValidationError as e:
         problems += problem_lines(e, _RigFile)
-        entries = doc.get("camera", [])
-        cameras = [_valid(CameraEntry, c, context) for c in entries] if isinstance(entries, list) else None
+        cameras = [_valid(CameraEntry, c, context) for c in entries or []]
         trigger = _valid(TriggerConfig, doc.get("trigger", {}), context)
-    if cameras is not None:
+    if entries is not None:  # the cross-checks, on what could be read
         problems += [f"{key_path(loc)}: {msg}" for loc, msg in rig_problems(cameras, trigger)]
     if problems or rig is None or rig.store is None:
         raise ConfigError(source, problems)

@@ -3,7 +3,6 @@ clear state and a complete, honest manifest — and a restarted daemon fetches a
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import threading
 from pathlib import Path
@@ -20,14 +19,13 @@ S = ShotState
 
 def _config(recorded: Path, store: Path, **kw):
     cfg = mock_config(recorded, store, **kw)
-    trigger = dataclasses.replace(cfg.trigger, focus_lead_ms=5.0)
+    trigger = cfg.trigger.model_copy(update={"focus_lead_ms": 5.0})
     if trigger.esper is not None:  # the pty boxes answer from a thread: on 2 busy cores 50 ms is too tight a deadline
-        trigger = dataclasses.replace(trigger, esper=dataclasses.replace(trigger.esper, ack_timeout_ms=500.0))
-    return dataclasses.replace(
-        cfg,
-        trigger=trigger,
-        timeouts=dataclasses.replace(cfg.timeouts, frame_s=1.0, download_s=5.0, shot_s=20.0),
-    )
+        trigger = trigger.model_copy(update={"esper": trigger.esper.model_copy(update={"ack_timeout_ms": 500.0})})
+    return cfg.model_copy(update={
+        "trigger": trigger,
+        "timeouts": cfg.timeouts.model_copy(update={"frame_s": 1.0, "download_s": 5.0, "shot_s": 20.0}),
+    })
 
 
 @pytest.fixture(scope="module")

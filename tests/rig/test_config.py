@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import copy
+import json
+import math
+import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from rig.config import (
@@ -321,3 +328,239 @@ def test_dataclasses_validate_themselves():
     assert cfg.store_dir == Path("/tmp/s") and [c.position for c in cfg.cameras] == [1, 5]  # position order
     with pytest.raises(ConfigError, match=r"camera\[1\].serial: duplicate of camera\[0\]"):
         RigConfig(rig_id="r", store_dir=Path("/s"), cameras=(cam, CameraEntry(serial="SN1", position=2)), trigger=trig)
+
+
+def test_every_problem_of_a_file_at_once_each_naming_its_key():
+    text = """
+rig_id = "has space"
+surplus = 1
+[store]
+path = 3
+[api]
+port = 0
+[timeouts]
+frame_s = "5"
+[trigger]
+pulse_ms = 0
+[trigger.gpiod.release_lines]
+"0" = 10
+"x" = 11
+[cameras.settings]
+iso = 3
+[cameras.replay]
+seed = -1
+[[camera]]
+serial = "SN1"
+position = 1
+[[camera]]
+serial = "SN2"
+position = "two"
+[[camera]]
+serial = "SN3"
+position = 3
+lens = "50mm"
+[[camera]]
+serial = "SN1"
+position = 4
+"""
+    assert problems_of(text) == [
+        "rig_id: must be 1-64 letters, digits, '.', '_' or '-' (starting alphanumeric), got 'has space'",
+        "store.path: must be a path string, got integer 3",
+        "api.port: must be in [1, 65535], got 0",
+        "timeouts.frame_s: must be a number, got string '5'",
+        "trigger.pulse_ms: must be in (0, 1000], got 0",
+        "trigger.gpiod.release_lines.x: key must be a channel number (an integer >= 0)",
+        "cameras.settings.iso: must be in [25, 409600], got 3",
+        "cameras.replay.seed: must be in [0, 9223372036854775807], got -1",
+        "camera[1].position: must be an integer, got string 'two'",
+        "camera[2].lens: unknown key",
+        "surplus: unknown key",
+        # the cross-checks still run on the entries that could be read (camera[1] and [2] could not)
+        "camera[3].serial: duplicate of camera[0]",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        (MINIMAL.replace("[store]", "trigger = 5\n[store]"), "trigger: must be a table, got integer 5"),
+        ('rig_id = "a"\nstore = 1\n[[camera]]\nserial = "A"\nposition = 1\n', "store: must be a table, got integer 1"),
+        ('rig_id = "a"\n[store]\npath = "s"\n[camera]\nserial = "A"\nposition = 1\n',
+         "camera: must be an array of tables ([[camera]]), got table {'serial': 'A', 'position': 1}"),
+        (with_lines(MINIMAL, "cameras", "settings = 3"), "cameras.settings: must be a table, got integer 3"),
+        (with_lines(MINIMAL, "trigger", 'gpiod = "x"'), "trigger.gpiod: must be a table, got string 'x'"),
+        (with_lines(MINIMAL, "trigger", "channel_delays_ms = 3"),
+         "trigger.channel_delays_ms: must be a table of channel = value, got integer 3"),
+        (with_lines(MINIMAL, "trigger.esper", 'ports = "/dev/ttyACM0"'),
+         "trigger.esper.ports: must be an array of strings, got string '/dev/ttyACM0'"),
+        (with_lines(MINIMAL, "trigger.esper", "ports = []"), "trigger.esper.ports: must not be empty"),
+        (with_lines(MINIMAL, "trigger.esper", "ports = ['/dev/a', 7]"),
+         "trigger.esper.ports[1]: must be a string, got integer 7"),
+        (with_lines(MINIMAL, "trigger.channel_delays_ms", '"1" = inf'),
+         "trigger.channel_delays_ms.1: must be a finite number, got inf"),
+        (with_lines(MINIMAL, "cameras", "keepalive_s = nan"), "cameras.keepalive_s: must be a finite number, got nan"),
+        (with_lines(MINIMAL, "store", 'path = ""'), "store.path: must not be empty"),
+        (with_lines(MINIMAL, "cameras.settings", 'shutter = "fast"'),
+         "cameras.settings.shutter: must be a shutter string like \"1/125\" or \"2\", got 'fast'"),
+        (MINIMAL.replace('bus = "usb1"', 'bus = " "'), "camera[1].bus: must not be empty"),
+        (with_lines(MINIMAL, "", "rig_id = 1979-05-27"), "rig_id: must be a string, got date datetime.date(1979, 5, 27)"),
+    ],
+)
+def test_wrong_types_of_tables_arrays_and_values(text, problem):
+    probs = problems_of(text)
+    assert problem in probs, probs
+
+
+def test_unknown_keys_in_every_table_suggest_the_near_key():
+    text = with_lines(MINIMAL, "store", "calibraton = 'c'")
+    text = with_lines(text, "cameras.settings", "isoo = 100")
+    text = with_lines(text, "cameras.replay", "seeds = 1")
+    text = with_lines(text, "api", "prot = 1")
+    text = with_lines(text, "trigger.usb", "vendor = 1")
+    probs = problems_of(text)
+    assert "store.calibraton: unknown key (did you mean 'calibration'?)" in probs
+    assert "cameras.settings.isoo: unknown key (did you mean 'iso'?)" in probs
+    assert "cameras.replay.seeds: unknown key (did you mean 'seed'?)" in probs
+    assert "api.prot: unknown key (did you mean 'port'?)" in probs
+    assert any(p.startswith("trigger.usb.vendor: unknown key") for p in probs)
+
+
+def test_models_built_in_code_report_every_problem_at_once():
+    with pytest.raises(ConfigError) as ei:
+        TriggerConfig(pulse_ms=0, focus_lead_ms="x", bogus=1)  # type: ignore[arg-type, call-arg]
+    assert ei.value.source == "TriggerConfig" and ei.value.problems == [
+        "pulse_ms: must be in (0, 1000], got 0", "focus_lead_ms: must be a number, got string 'x'", "bogus: unknown key"]
+    with pytest.raises(ConfigError) as ei:
+        RigConfig(rig_id="r", store_dir=Path("/s"), cameras=(CameraEntry(serial="A", position=1),), source="code",
+                  trigger=TriggerConfig(), timeouts={"frame_s": -1})  # type: ignore[arg-type]
+    assert ei.value.source == "code" and ei.value.problems == ["timeouts.frame_s: must be in (0, 600], got -1"]
+    assert TriggerConfig(pulse_ms=30).pulse_ms == 30.0 and isinstance(TriggerConfig(pulse_ms=30).pulse_ms, float)
+
+
+def test_every_duration_field_says_its_unit():
+    from pydantic import BaseModel
+
+    import rig.config as rc
+
+    units = {"_mb_per_s": "megabytes per second", "_ms": "millisecond", "_s": "second"}
+    checked = 0
+    for name in rc.__all__:
+        model = getattr(rc, name)
+        if not (isinstance(model, type) and issubclass(model, BaseModel)):
+            continue
+        for field_name, info in model.model_fields.items():
+            unit = next((u for suffix, u in units.items() if field_name.endswith(suffix)), None)
+            if unit is not None:
+                assert unit in (info.description or ""), f"{name}.{field_name}: {info.description!r}"
+                checked += 1
+    assert checked == 14
+
+
+EXAMPLE = REPO / "configs" / "example-rig.toml"
+
+
+def _toml(v: Any) -> str:
+    """``v`` as a TOML value (inline tables and arrays), so a mutated document can be written back."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    assert isinstance(v, dict)
+    return "{" + ", ".join(f"{json.dumps(k)} = {_toml(x)}" for k, x in v.items()) + "}"
+
+
+def _document(doc: dict[str, Any]) -> str:
+    return "".join(f"{json.dumps(k)} = {_toml(v)}\n" for k, v in doc.items())
+
+
+def _paths(v: Any, here: tuple[str | int, ...] = ()) -> list[tuple[str | int, ...]]:
+    """Every key path into ``v`` (tables and arrays included)."""
+    items = v.items() if isinstance(v, dict) else enumerate(v) if isinstance(v, list) else ()
+    out = [here] if here else []
+    for k, x in items:
+        out += _paths(x, (*here, k))
+    return out
+
+
+def _with(doc: Any, path: tuple[str | int, ...], value: Any = None, *, delete: bool = False) -> Any:
+    doc = copy.deepcopy(doc)
+    parent = doc
+    for k in path[:-1]:
+        parent = parent[k]
+    if delete:
+        del parent[path[-1]]
+    else:
+        parent[path[-1]] = value
+    return doc
+
+
+def _key_path(path: tuple[str | int, ...]) -> str:
+    return "".join(f"[{k}]" if isinstance(k, int) else (f".{k}" if i else k) for i, k in enumerate(path))
+
+
+def _outcome(text: str) -> list[str]:
+    """The problems of ``text`` (``[]``: it is valid); anything raised but ConfigError fails the test."""
+    try:
+        parse_rig_config(text, base_dir=REPO / "configs")
+    except ConfigError as e:
+        assert e.problems and all(p and "\n" not in p for p in e.problems), e.problems
+        return e.problems
+    return []
+
+
+def test_example_round_trips_through_the_test_writer():
+    doc = tomllib.loads(EXAMPLE.read_text())
+    assert parse_rig_config(_document(doc), base_dir=REPO / "configs") == load_rig_config(EXAMPLE).model_copy(
+        update={"source": "<string>"})
+
+
+@pytest.mark.parametrize("bad", [-1, []], ids=["minus-one", "empty-array"])
+def test_every_value_of_the_example_replaced_by_a_bad_one_is_a_problem_at_its_key(bad):
+    """-1 and [] are valid for no scalar key of the file: each such swap is reported at that key path."""
+    doc = tomllib.loads(EXAMPLE.read_text())
+    leaves = [p for p in _paths(doc) if not isinstance(_with(doc, p, None), type(None)) and
+              not isinstance(_get(doc, p), dict | list)]
+    assert len(leaves) > 60
+    for path in leaves:
+        probs = _outcome(_document(_with(doc, path, bad)))
+        assert any(p.startswith(_key_path(path) + ": ") for p in probs), (path, probs)
+
+
+def _get(doc: Any, path: tuple[str | int, ...]) -> Any:
+    for k in path:
+        doc = doc[k]
+    return doc
+
+
+_TOML_SCALARS = (
+    st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=12) | st.sampled_from(["gpiod", "esper", "usb", "replay", "aravis", "/dev/x", "1/125", "8", "SN1"])
+)
+_TOML_VALUES = st.recursive(
+    _TOML_SCALARS,
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=6,
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_mutated_valid_configs_raise_nothing_but_config_error(data):
+    doc = tomllib.loads(EXAMPLE.read_text())
+    for _ in range(data.draw(st.integers(1, 3), label="mutations")):
+        paths = _paths(doc)
+        path = data.draw(st.sampled_from(paths), label="path")
+        how = data.draw(st.sampled_from(["replace", "delete", "add"]), label="how")
+        if how == "delete":
+            doc = _with(doc, path, delete=True)
+        elif how == "add" and isinstance(_get(doc, path), dict):
+            doc = _with(doc, (*path, data.draw(st.text(min_size=1, max_size=8), label="key")), data.draw(_TOML_VALUES))
+        else:
+            doc = _with(doc, path, data.draw(_TOML_VALUES, label="value"))
+    _outcome(_document(doc))

@@ -52,8 +52,6 @@ def _bind(host: str, port: int) -> socket.socket:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from rig.secrets import new_token
     from ui.wiring import build_daemon, mock_config_toml
 
@@ -74,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
             raise CaptureError("--fault is for a mock booth (--mock SHOOT_DIR)")
         cfg = load_rig_config(args.config)
         if args.store is not None:
-            cfg = dataclasses.replace(cfg, store_dir=args.store)
+            cfg = cfg.model_copy(update={"store_dir": args.store})
     host = args.host or cfg.api.host
     port = cfg.api.port if args.port is None else args.port
     sock = _bind(host, port)
