@@ -325,10 +325,13 @@ class RigConfig(Section):
     cameras: tuple[CameraEntry, ...] = ()
     """The ``[[camera]]`` entries, at least one."""
     trigger: TriggerConfig = Field(default_factory=TriggerConfig)
+    """The ``[trigger]`` section."""
     camera_backend: CamerasConfig = Field(default_factory=CamerasConfig)
     """The ``[cameras]`` section."""
     timeouts: TimeoutsConfig = Field(default_factory=TimeoutsConfig)
+    """The ``[timeouts]`` section."""
     api: ApiConfig = Field(default_factory=ApiConfig)
+    """The ``[api]`` section."""
     source: str = "<string>"
     """What the config was read from, for messages."""
 

@@ -91,7 +91,8 @@ class _Check:
 
 
 def _num(x: float) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
+    r = f"{x:g}" if isinstance(x, float) else str(x)
+    return r if len(r) <= 40 else r[:37] + "..."
 
 
 @dataclass(frozen=True)
@@ -127,13 +128,15 @@ class Number(_Range, _Check):
     def check(self, v: Any, info: ValidationInfo) -> float:
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise problem(f"must be a number, got {show(v)}")
-        if not math.isfinite(v):
+        if isinstance(v, float) and not math.isfinite(v):
             raise problem(f"must be a finite number, got {v}")
-        x = float(v)
-        why = self.problem(x)
+        why = self.problem(v)  # an integer is compared as it is: it may be too large for a float
         if why:
             raise problem(why)
-        return x
+        try:
+            return float(v)
+        except OverflowError:
+            raise problem(f"must be a finite number, got {_num(v)}") from None
 
 
 @dataclass(frozen=True)

@@ -315,7 +315,7 @@ def test_old_cameras_array_gets_a_hint():
     assert any(p.startswith("cameras: must be a table") and "[[camera]]" in p for p in probs)
 
 
-def test_dataclasses_validate_themselves():
+def test_models_validate_themselves():
     with pytest.raises(ConfigError, match=r"pulse_ms: must be in \(0, 1000\], got 0"):
         TriggerConfig(pulse_ms=0)
     with pytest.raises(ConfigError, match="serial: must be 1-64 letters"):
@@ -400,6 +400,10 @@ position = 4
          "trigger.channel_delays_ms.1: must be a finite number, got inf"),
         (with_lines(MINIMAL, "cameras", "keepalive_s = nan"), "cameras.keepalive_s: must be a finite number, got nan"),
         (with_lines(MINIMAL, "store", 'path = ""'), "store.path: must not be empty"),
+        (with_lines(MINIMAL, "trigger", "pulse_ms = " + "9" * 400),  # TOML integers have no size limit in tomllib
+         "trigger.pulse_ms: must be in (0, 1000], got 9999999999999999999999999999999999999..."),
+        (with_lines(MINIMAL, "api", "port = " + "9" * 400),
+         "api.port: must be in [1, 65535], got 9999999999999999999999999999999999999..."),
         (with_lines(MINIMAL, "cameras.settings", 'shutter = "fast"'),
          "cameras.settings.shutter: must be a shutter string like \"1/125\" or \"2\", got 'fast'"),
         (MINIMAL.replace('bus = "usb1"', 'bus = " "'), "camera[1].bus: must not be empty"),
@@ -488,6 +492,12 @@ def _paths(v: Any, here: tuple[str | int, ...] = ()) -> list[tuple[str | int, ..
     return out
 
 
+def _get(doc: Any, path: tuple[str | int, ...]) -> Any:
+    for k in path:
+        doc = doc[k]
+    return doc
+
+
 def _with(doc: Any, path: tuple[str | int, ...], value: Any = None, *, delete: bool = False) -> Any:
     doc = copy.deepcopy(doc)
     parent = doc
@@ -524,22 +534,15 @@ def test_example_round_trips_through_the_test_writer():
 def test_every_value_of_the_example_replaced_by_a_bad_one_is_a_problem_at_its_key(bad):
     """-1 and [] are valid for no scalar key of the file: each such swap is reported at that key path."""
     doc = tomllib.loads(EXAMPLE.read_text())
-    leaves = [p for p in _paths(doc) if not isinstance(_with(doc, p, None), type(None)) and
-              not isinstance(_get(doc, p), dict | list)]
+    leaves = [p for p in _paths(doc) if not isinstance(_get(doc, p), dict | list)]
     assert len(leaves) > 60
     for path in leaves:
         probs = _outcome(_document(_with(doc, path, bad)))
         assert any(p.startswith(_key_path(path) + ": ") for p in probs), (path, probs)
 
 
-def _get(doc: Any, path: tuple[str | int, ...]) -> Any:
-    for k in path:
-        doc = doc[k]
-    return doc
-
-
 _TOML_SCALARS = (
-    st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=True, allow_infinity=True)
+    st.booleans() | st.integers() | st.integers(-(10**400), 10**400) | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=12) | st.sampled_from(["gpiod", "esper", "usb", "replay", "aravis", "/dev/x", "1/125", "8", "SN1"])
 )
 _TOML_VALUES = st.recursive(
