@@ -129,7 +129,7 @@ class VirtualRig:
         n = len(self.cameras)
         max_ch = max(c.trigger_channel for c in self.cameras)
         lines = [
-            "# hairbooth rig configuration of the virtual studio (studio.rig); schema: rig/config.py.",
+            "# hairbooth rig configuration of the virtual studio (studio.rig); schema: rig/config/.",
             "# Simulated trigger and replay cameras. Units are in the key names (_ms, _s, _mb_per_s).",
             f"rig_id = {_toml_str(self.rig_id)}",
             "",
