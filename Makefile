@@ -16,7 +16,7 @@ DEMO_OUT ?= out/demo
 
 help:
 	@echo "make demo   - set up, then run the main job (prints where its outputs are)"
-	@echo "make test   - set up, then lint, layering check and the whole test suite"
+	@echo "make test   - set up, then lint, type check, layering check and the whole test suite"
 	@echo "make test-fast / lint / bench / clean"
 
 # Debian packages: listed in packages-apt.txt; apt-get runs only when one is missing.
@@ -55,6 +55,7 @@ demo: setup
 
 lint: setup
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/lint-imports
 
 test: lint
@@ -67,4 +68,4 @@ bench: setup
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
 
 clean:
-	rm -rf $(STAMPS) out .pytest_cache .ruff_cache
+	rm -rf $(STAMPS) out .pytest_cache .ruff_cache .mypy_cache
