@@ -65,7 +65,7 @@ class OrientedCloud:
     def concatenate(clouds: list[OrientedCloud]) -> OrientedCloud:
         conf = None
         if clouds and all(c.confidence is not None for c in clouds):
-            conf = np.concatenate([c.confidence for c in clouds])  # type: ignore[misc]
+            conf = np.concatenate([c.confidence for c in clouds])
         return OrientedCloud(np.concatenate([c.points for c in clouds]), np.concatenate([c.orientations for c in clouds]), conf)
 
 

@@ -199,7 +199,7 @@ def _triangulate(path: Path, faces: np.ndarray) -> np.ndarray:
             raise HairFormatError(path, "faces need at least 3 vertices")
         k = faces.shape[1]
         return np.concatenate([faces[:, [0, i, i + 1]] for i in range(1, k - 1)]) if k > 3 else faces.astype(np.int64)
-    tris = []
+    tris: list[list[int]] = []
     for f in faces:
         if len(f) < 3:
             raise HairFormatError(path, "a face has fewer than 3 vertices")

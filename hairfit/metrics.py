@@ -148,9 +148,9 @@ def evaluate(result: StrandSet, truth: StrandSet, *, scalp: TriangleMesh | None 
         ht = np.histogram(lt, bins)[0] / lt.size
         out["length_hist_l1"] = float(np.abs(hr - ht).sum())
     if scalp is not None and result.n_strands:
-        d = surface_distance(scalp, result.roots)
-        out[f"roots_on_scalp@{cfg.root_tolerance:g}mm"] = float((d <= cfg.root_tolerance).mean())
-        out["root_scalp_distance_median_mm"] = float(np.median(d))
+        root_d = surface_distance(scalp, result.roots)
+        out[f"roots_on_scalp@{cfg.root_tolerance:g}mm"] = float((root_d <= cfg.root_tolerance).mean())
+        out["root_scalp_distance_median_mm"] = float(np.median(root_d))
     return out
 
 

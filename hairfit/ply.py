@@ -144,7 +144,7 @@ def _read_binary_element(path: Path, name: str, count: int, props: list[_Prop], 
             fields.append((p.name + "__n", order + p.count_dtype))
             fields.append((p.name, order + p.dtype, (k,)))
             probe += np.dtype(p.count_dtype).itemsize + k * np.dtype(p.dtype).itemsize
-    dt = np.dtype(fields)  # type: ignore[arg-type]
+    dt = np.dtype(fields)
     need = dt.itemsize * count
     if pos + need <= len(data):
         arr = np.frombuffer(data, dtype=dt, count=count, offset=pos)
@@ -232,7 +232,7 @@ def write_ply(path: str | Path, elements: list[PlyElement], *, binary: bool = Tr
     for el in elements:
         n = el.count
         header.append(f"element {el.name} {n}")
-        fields = []
+        fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
         arrays = []
         for pname, arr in el.properties.items():
             arr = np.asarray(arr)
@@ -256,7 +256,7 @@ def write_ply(path: str | Path, elements: list[PlyElement], *, binary: bool = Tr
                 arrays.append((pname, arr))
             else:
                 raise HairFormatError(path, f"property {pname} must be 1-D or 2-D")
-        rec = np.empty(n, dtype=np.dtype(fields))  # type: ignore[arg-type]
+        rec = np.empty(n, dtype=np.dtype(fields))
         for fname, arr in arrays:
             rec[fname] = arr
         if binary:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -99,12 +100,12 @@ def render_contact_sheet(
     return img
 
 
-def save_preview(path: str | Path, db: ExampleDatabase, **options: object) -> Path:
+def save_preview(path: str | Path, db: ExampleDatabase, **options: Any) -> Path:
     """Render :func:`render_contact_sheet` and write it as an image (PNG by extension)."""
     path = Path(path)
     if path.suffix.lower() not in (".png", ".jpg", ".jpeg"):
         raise HairFormatError(path, f"preview must be a .png or .jpg file, got {path.suffix or '(no extension)'!r}")
-    img = render_contact_sheet(db, **options)  # type: ignore[arg-type]
+    img = render_contact_sheet(db, **options)
     if path.parent and not path.parent.exists():
         raise FileNotFoundError(2, "No such file or directory", str(path.parent))
     if not cv2.imwrite(str(path), img):

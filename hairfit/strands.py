@@ -289,6 +289,7 @@ class StrandSet:
                 raise StrandError(f"resample needs n >= 2 points per strand, got {n}")
             new_counts = np.full(self.n_strands, int(n), dtype=np.int64)
         else:
+            assert spacing is not None  # exactly one of n and spacing, checked above
             if not np.isfinite(spacing) or spacing <= 0:
                 raise StrandError(f"resample spacing must be a positive number of mm, got {spacing}")
             new_counts = np.maximum(2, np.ceil(lengths / spacing).astype(np.int64) + 1)

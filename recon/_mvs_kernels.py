@@ -61,7 +61,7 @@ def _row_order(h: int) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _hash01(seed: np.uint64, a: np.int64, b: np.int64, c: np.int64) -> float:
+def _hash01(seed: np.uint64, a: np.int64, b: int, c: int) -> float:
     """Uniform [0, 1) from a splitmix64 hash of (seed, a, b, c)."""
     x = seed ^ (np.uint64(a) * np.uint64(0x9E3779B97F4A7C15))
     x ^= np.uint64(b) * np.uint64(0xBF58476D1CE4E5B9)
@@ -293,7 +293,7 @@ def _hyp_cost(
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _random_normal(ax: float, ay: float, seed: np.uint64, key: np.int64, it: np.int64, draw: np.int64, spread: float):
+def _random_normal(ax: float, ay: float, seed: np.uint64, key: np.int64, it: int, draw: int, spread: float):
     """A unit normal facing the camera: the ray's reverse tilted by a random vector of norm ≤ ``spread``."""
     rn = np.sqrt(ax * ax + ay * ay + 1.0)
     bx, by, bz = -ax / rn, -ay / rn, -1.0 / rn

@@ -114,8 +114,7 @@ def merge_voxels(points: np.ndarray, support: np.ndarray, voxel: float) -> tuple
     uniq, inverse = np.unique(key, return_inverse=True)
     w = np.asarray(support, np.float64)
     wsum = np.bincount(inverse, weights=w, minlength=len(uniq))
-    out = np.stack([np.bincount(inverse, weights=w * p[:, k], minlength=len(uniq)) for k in range(3)], axis=1)
-    out /= wsum[:, None]
+    out = np.stack([np.bincount(inverse, weights=w * p[:, k], minlength=len(uniq)) for k in range(3)], axis=1) / wsum[:, None]
     return out.astype(np.float32), np.rint(wsum).astype(np.int32)
 
 

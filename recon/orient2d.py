@@ -192,7 +192,7 @@ class OrientationMap:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.angle.shape  # type: ignore[return-value]
+        return self.angle.shape
 
     @property
     def valid(self) -> np.ndarray:

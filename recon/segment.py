@@ -220,7 +220,7 @@ def hair_cues(image: np.ndarray, *, plate: np.ndarray | None = None, config: Seg
     grey8 = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     residual = (grey8.astype(np.float32) - cv2.medianBlur(grey8, config.median_ksize).astype(np.float32)) * np.float32(1 / 255)
     _, peak = bank_response(residual, _texture_bank(config))
-    tex = cv2.GaussianBlur(peak, (0, 0), config.texture_sigma)
+    tex: np.ndarray = cv2.GaussianBlur(peak, (0, 0), config.texture_sigma)
     floor = float(np.percentile(tex, config.floor_percentile))
     floor = max(floor, 1e-6)
     tex *= np.float32(1.0 / floor)
@@ -241,7 +241,7 @@ def hair_cues(image: np.ndarray, *, plate: np.ndarray | None = None, config: Seg
     # distance to the nearest seed (exact Euclidean), cheaper than dilating with a 121-px disk
     near = cv2.distanceTransform((~sure).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= near_px
     probable = (tex > config.probable_texture) & near
-    smooth = (tex < config.smooth_texture).astype(np.uint8)
+    smooth: np.ndarray = (tex < config.smooth_texture).astype(np.uint8)
     if config.smooth_erode > 0:
         smooth = cv2.erode(smooth, _disk(config.smooth_erode))
 
@@ -251,12 +251,12 @@ def hair_cues(image: np.ndarray, *, plate: np.ndarray | None = None, config: Seg
     labels[smooth.astype(bool)] = cv2.GC_BGD
     if fg is not None:
         labels[~fg] = cv2.GC_BGD
-    b = config.border_px
-    if b > 0:
-        labels[:b] = cv2.GC_BGD
-        labels[-b:] = cv2.GC_BGD
-        labels[:, :b] = cv2.GC_BGD
-        labels[:, -b:] = cv2.GC_BGD
+    border = config.border_px
+    if border > 0:
+        labels[:border] = cv2.GC_BGD
+        labels[-border:] = cv2.GC_BGD
+        labels[:, :border] = cv2.GC_BGD
+        labels[:, -border:] = cv2.GC_BGD
     return SegmentCues(fg, tex, fine, labels, floor)
 
 
@@ -290,7 +290,8 @@ def _grabcut(image: np.ndarray, labels: np.ndarray, config: SegmentConfig) -> np
         bgd = np.zeros((1, 65), np.float64)
         fgd = np.zeros((1, 65), np.float64)
         cv2.setRNGSeed(0)  # GrabCut seeds its GMMs with k-means on cv2's (per-thread) RNG: make views reproducible
-        cv2.grabCut(img_s, lab_s, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
+        # cv2's stub types rect as a required Sequence[int]; the binding takes None, and GC_INIT_WITH_MASK ignores it
+        cv2.grabCut(img_s, lab_s, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)  # type: ignore[call-overload]
         cut = (lab_s == cv2.GC_FGD) | (lab_s == cv2.GC_PR_FGD)
     if s < 1:
         up = cv2.resize(cut.astype(np.uint8) * 255, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR) > 127

@@ -293,6 +293,7 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
         _check_time(c.get("timestamp"), f"camera pos {pos} timestamp", problems)
         file = c.get("file")
         if not bad:
+            assert isinstance(pos, int) and isinstance(serial, str)  # validated above
             expected = f"images/{image_name(pos, serial)}"
             if file != expected:
                 problems.append(f"{where}: file must be {expected!r}, got {file!r}")
@@ -309,6 +310,7 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
                 problems.append(f"{where}: sha256 must be 64 lowercase hex digits, got {sha!r}")
                 bad = True
         if not bad:
+            assert isinstance(pos, int) and isinstance(serial, str) and isinstance(status_c, str)  # validated above
             records.append(
                 CameraRecord(
                     pos, serial, f"images/{image_name(pos, serial)}", str(c.get("timestamp")), status_c, size, sha, c.get("error")
@@ -546,11 +548,11 @@ def load_shoot(directory: str | Path, *, verify_checksums: bool = True) -> Shoot
                 if im is None:
                     problems.append(f"calibration has no image named {cam.name}")
                     continue
-                cm = model.cameras.get(im.camera_id)
-                if cm is not None and cam.name in sizes and sizes[cam.name] != (cm.width, cm.height):
+                im_cam = model.cameras.get(im.camera_id)
+                if im_cam is not None and cam.name in sizes and sizes[cam.name] != (im_cam.width, im_cam.height):
                     w, h = sizes[cam.name]
                     problems.append(
-                        f"image {cam.file} is {w}x{h} but calibration camera {cm.camera_id} is {cm.width}x{cm.height}"
+                        f"image {cam.file} is {w}x{h} but calibration camera {im_cam.camera_id} is {im_cam.width}x{im_cam.height}"
                     )
             for name in sorted(set(calib_names) - listed):
                 problems.append(f"calibration image {name} is not a camera of the manifest")

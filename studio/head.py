@@ -132,6 +132,11 @@ class Head:
         self._ell = np.array([[*p.center, *p.radii] for p in prims if isinstance(p, Ellipsoid)], dtype=np.float64).reshape(-1, 6)
         self._cap = np.array([[*p.a, *p.b, p.radius] for p in prims if isinstance(p, Capsule)], dtype=np.float64).reshape(-1, 7)
 
+    @property
+    def cranium(self) -> Ellipsoid:
+        """The cranium: the first part of the union (the scalp and the hairline are defined on it)."""
+        return self._cranium
+
     # ------------------------------------------------------------------ implicit
     def sdf_grad(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance ``(N,)`` float64 (mm, < 0 inside) and unit outward gradient ``(N, 3)`` float64."""
@@ -358,7 +363,7 @@ def _cached_mesh(head: Head, h: float) -> TriangleMesh:
     lo = lo - 2 * h
     hi = hi + 2 * h
     axes = [np.arange(lo[i], hi[i] + h, h) for i in range(3)]
-    shape = tuple(a.size for a in axes)
+    shape = (axes[0].size, axes[1].size, axes[2].size)
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     vals = head.sdf(grid)
     verts, faces = _marching_tetrahedra(grid, vals, shape)

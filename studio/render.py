@@ -65,9 +65,10 @@ import itertools
 import logging
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 import numba
 import numpy as np
@@ -91,6 +92,9 @@ from studio._raster import (
     _volume_occlusion_kernel,
 )
 from studio.errors import StudioError
+
+if TYPE_CHECKING:
+    import moderngl
 
 __all__ = [
     "HairLook",
@@ -346,6 +350,11 @@ def simplify_for_render(strands: StrandSet, *, tolerance_mm: float = 0.15, max_s
     return strands.resample_counts(new_counts)
 
 
+def _uniform(prog: moderngl.Program, name: str) -> moderngl.Uniform:
+    """The uniform ``name`` of the mesh shader (moderngl types ``prog[name]`` as any kind of program member)."""
+    return cast("moderngl.Uniform", prog[name])
+
+
 def _vertex_normals(mesh: TriangleMesh) -> np.ndarray:
     v = mesh.vertices.astype(np.float64)
     f = mesh.faces
@@ -439,7 +448,7 @@ class HairRenderer:
             raise StudioError(f"samples must be >= 0, got {samples}")
         self.hair, self.studio = hair, studio
         self.head_centre = np.asarray(head_centre, dtype=np.float64).reshape(3)
-        self.ctx = None
+        self.ctx: moderngl.Context | None = None
         self.samples = 0
         self._lock = threading.Lock()  # guards the free buffers and the kernel thread pool
         self._pools: dict[int, ThreadPoolExecutor] = {}
@@ -453,13 +462,13 @@ class HairRenderer:
         self._no_rgba = np.zeros((h, w, 4), np.float32)  # "no mesh" (read only)
         self._no_z = np.zeros((h, w), np.float32)
         self.n_hair_segments = 0
-        self._seg = None
+        self._seg: np.ndarray | None = None
         self._n_points = 0
         if strands is not None and simplify_mm is not None:
             strands = simplify_for_render(strands, tolerance_mm=simplify_mm)
         if strands is not None and strands.n_points > 1:
             self._prepare_hair(strands, seed)
-        self._mesh_vao = None
+        self._mesh_vao: moderngl.VertexArray | None = None
         if mesh is not None and mesh.faces.size:
             self._gl_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hair-render-gl")
             try:
@@ -510,8 +519,8 @@ class HairRenderer:
         # segment k joins points seg[k] and seg[k] + 1 of the same strand
         joins = np.ones(n_p - 1, dtype=bool)
         joins[strands.offsets[1:-1] - 1] = False
-        self._seg = np.flatnonzero(joins).astype(np.int64)
-        self.n_hair_segments = int(self._seg.size)
+        seg = self._seg = np.flatnonzero(joins).astype(np.int64)
+        self.n_hair_segments = int(seg.size)
         self._n_points = n_p
 
         def lobe(exponent: float, strength: float) -> list[float]:
@@ -528,10 +537,10 @@ class HairRenderer:
 
         self._mgl = moderngl
         try:
-            self.ctx = moderngl.create_standalone_context(backend="egl")
+            # moderngl's stub types **settings as dict values; the keyword values are plain strings
+            ctx = self.ctx = moderngl.create_standalone_context(backend="egl")  # type: ignore[arg-type]
         except Exception as exc:
             raise StudioError(f"cannot create a headless OpenGL (EGL) context: {exc}") from exc
-        ctx = self.ctx
         self.samples = int(min(samples, ctx.max_samples))
         log.debug("GL renderer %s, %d samples", ctx.info.get("GL_RENDERER"), self.samples)
         size = (self.width, self.height)
@@ -563,13 +572,13 @@ class HairRenderer:
         st, hl = self.studio, self.hair
         lights = np.zeros((4, 4), np.float32)
         lights[: len(self._lights)] = self._lights
-        prog["lights"].write(lights.tobytes())
-        prog["n_lights"].value = len(self._lights)
-        prog["ambient"].value = st.ambient
-        prog["skin"].value = st.skin
-        prog["clothes"].value = st.clothes
-        prog["scalp_col"].value = tuple(0.5 * np.asarray(hl.colour) + 0.5 * np.asarray(st.skin) * 0.4)
-        prog["clothes_y"].value = st.clothes_below_y
+        _uniform(prog, "lights").write(lights.tobytes())
+        _uniform(prog, "n_lights").value = len(self._lights)
+        _uniform(prog, "ambient").value = st.ambient
+        _uniform(prog, "skin").value = st.skin
+        _uniform(prog, "clothes").value = st.clothes
+        _uniform(prog, "scalp_col").value = tuple(0.5 * np.asarray(hl.colour) + 0.5 * np.asarray(st.skin) * 0.4)
+        _uniform(prog, "clothes_y").value = st.clothes_below_y
 
     # ------------------------------------------------------------------ rendering
     def _check_camera(self, camera: Camera) -> None:
@@ -581,18 +590,19 @@ class HairRenderer:
 
     def _mesh_pass(self, camera: Camera, image: Image, buf: _ViewBuffers) -> None:
         """Draw the mesh into the GL buffers and read them back into ``buf.gl_rgba`` / ``buf.gl_z`` (GL thread only)."""
-        mgl, ctx, prog = self._mgl, self.ctx, self._mesh_prog
+        mgl, ctx, prog, vao = self._mgl, self.ctx, self._mesh_prog, self._mesh_vao
+        assert ctx is not None and vao is not None  # _init_gl made them: render passes the mesh only then
         w2c = image.world_to_camera
-        prog["mvp"].write((gl_projection(camera) @ w2c).T.astype("f4").tobytes())
-        prog["w2c"].write(w2c.T.astype("f4").tobytes())
-        prog["eye"].value = tuple(float(x) for x in image.centre)
+        _uniform(prog, "mvp").write((gl_projection(camera) @ w2c).T.astype("f4").tobytes())
+        _uniform(prog, "w2c").write(w2c.T.astype("f4").tobytes())
+        _uniform(prog, "eye").value = tuple(float(x) for x in image.centre)
         self._fbo.use()
         ctx.viewport = (0, 0, self.width, self.height)
         self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.disable(mgl.CULL_FACE | mgl.BLEND)
         ctx.enable(mgl.DEPTH_TEST)
         ctx.depth_func = "<="
-        self._mesh_vao.render(mgl.TRIANGLES)
+        vao.render(mgl.TRIANGLES)
         if self.samples:
             ctx.copy_framebuffer(self._resolved, self._fbo)
         self._resolved.read_into(buf.gl_rgba, components=4, attachment=0, dtype="f4")
@@ -628,7 +638,9 @@ class HairRenderer:
         cx, cy = camera.principal_point
         rot = np.ascontiguousarray(image.rotation, dtype=np.float64)
         intr = np.array([fx, fy, cx, cy], np.float64)
-        n_p, n_s = self._pos.shape[0], self._seg.size
+        seg = self._seg
+        assert seg is not None  # render bins the hair only when there is some
+        n_p, n_s = self._pos.shape[0], seg.size
         tvec = np.asarray(image.tvec, np.float64)
         self._in_parallel(_project, n_p, (self._pos, self._tan, rot, tvec, intr, buf.uvz, buf.dir2), n_threads)
         box = (self.width, self.height, 0.5 * self.hair.line_width_px + 0.5, NEAR_MM)
@@ -638,7 +650,7 @@ class HairRenderer:
         chunks = list(itertools.pairwise(int(e) for e in edges))
         counts = np.zeros((len(chunks), buf.tile_start.size - 1), np.int64)
         buf.needed[:] = 0
-        cull = (self._seg, buf.uvz, *box, buf.occluder, _TILE, self._n_tx, buf.visible, buf.needed)
+        cull = (seg, buf.uvz, *box, buf.occluder, _TILE, self._n_tx, buf.visible, buf.needed)
         self._run([(_cull_and_count, (lo, hi, *cull, counts[c])) for c, (lo, hi) in enumerate(chunks)], n_threads)
         eye = np.asarray(image.centre, np.float64)
         shade = (buf.needed, self._pos, self._col, self._t12, self._diffuse, self._light_w, self._glint, eye, self._lights)
@@ -650,7 +662,7 @@ class HairRenderer:
         if start[-1] > buf.rec.shape[0]:
             buf.rec = np.zeros((int(start[-1] * 1.1) + 1024, 16), np.float32)
             buf.key = np.zeros(buf.rec.shape[0], np.float32)
-        fill = (self._seg, buf.visible, buf.uvz, buf.rgb, buf.dir2, *box, _TILE, self._n_tx)
+        fill = (seg, buf.visible, buf.uvz, buf.rgb, buf.dir2, *box, _TILE, self._n_tx)
         self._run([(_fill_tiles, (lo, hi, *fill, cursors[c], buf.rec, buf.key)) for c, (lo, hi) in enumerate(chunks)], n_threads)
 
     def render(
@@ -674,6 +686,7 @@ class HairRenderer:
     ) -> ViewRender:
         backdrop = self._backdrop_for(camera, image, buf, n_threads)
         if mesh and self._mesh_vao is not None:
+            assert self._gl_thread is not None  # made with the mesh's GL objects
             self._gl_thread.submit(self._mesh_pass, camera, image, buf).result()
             rgba, mz = buf.gl_rgba, buf.gl_z
         else:
@@ -752,7 +765,7 @@ class HairRenderer:
             raise StudioError(f"threads must be >= 1, got {threads}")
         return int(threads)
 
-    def _run(self, calls: list[tuple[Callable, tuple]], n_threads: int) -> None:
+    def _run(self, calls: Sequence[tuple[Callable, tuple]], n_threads: int) -> None:
         """Run nogil kernel calls on ``n_threads`` of the renderer's threads (in list order, as threads come free)."""
         if len(calls) == 1 or n_threads == 1:
             for fn, args in calls:
@@ -814,7 +827,7 @@ def develop(linear: np.ndarray, *, rng: np.random.Generator, studio: StudioLook 
     """
     import cv2
 
-    x = np.ascontiguousarray(linear, dtype=np.float32)
+    x: np.ndarray = np.ascontiguousarray(linear, dtype=np.float32)
     if x.ndim != 3 or x.shape[2] != 3:
         raise StudioError(f"develop needs an (H, W, 3) linear image, got shape {x.shape}")
     if studio.psf_sigma > 0:

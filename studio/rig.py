@@ -24,6 +24,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -207,10 +208,10 @@ class VirtualRig:
             ]
         return "\n".join(lines)
 
-    def write_toml(self, path: str | Path, **options: object) -> Path:
+    def write_toml(self, path: str | Path, **options: Any) -> Path:
         """Write :meth:`toml` (with ``options``) to ``path``; returns the path."""
         path = Path(path)
-        path.write_text(self.toml(**options), encoding="utf-8")  # type: ignore[arg-type]
+        path.write_text(self.toml(**options), encoding="utf-8")
         return path
 
 

@@ -472,8 +472,7 @@ def _ponytail_guides(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ponytail guide curves ``(G, M, 3)`` (scalp path to the tie, then the tail) and their scalp-path lengths ``(G,)``."""
     g = roots.shape[0]
-    cr = head.config.parts[0][1]
-    center = np.asarray(cr.center)  # type: ignore[union-attr]
+    center = np.asarray(head.cranium.center)
     tie = np.asarray(spec.tie, dtype=np.float64)
     # each guide reaches the tie at its own spot within a ~9 mm gathered bundle
     tie_pts = tie + rng.normal(0.0, 4.0, (g, 3)) * np.array([1.0, 1.0, 0.3])

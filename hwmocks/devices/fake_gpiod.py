@@ -151,6 +151,11 @@ class _Line:
     seqno: int = 0
 
 
+# FakeGpiod's ``LineSettings`` attribute (part of the gpiod module surface) shadows the class inside its body,
+# so its method signatures name the class through this alias.
+_LineSettings = LineSettings
+
+
 def _logical(level: int, settings: LineSettings | None) -> bool:
     return bool(level) != bool(settings is not None and settings.active_low)
 
@@ -276,7 +281,7 @@ class FakeLineRequest:
         self._check()
         gpio = self._chip.gpio
         with gpio.cond:
-            resolved: list[tuple[_Line, Value]] = []
+            resolved: list[tuple[_Line, LineSettings, Value]] = []
             for key, v in values.items():
                 off = self._chip.offset_of(key)
                 if off not in self._offsets:
@@ -287,13 +292,13 @@ class FakeLineRequest:
                     raise OSError(errno.EPERM, "Operation not permitted")
                 if not isinstance(v, Value):
                     raise TypeError(f"value must be a line.Value, got {v!r}")
-                resolved.append((ln, v))
+                resolved.append((ln, ln.settings, v))
             t = time.monotonic_ns()
-            gpio.calls.append(("set_values", self._chip.path, tuple(ln.offset for ln, _ in resolved)))
+            gpio.calls.append(("set_values", self._chip.path, tuple(ln.offset for ln, _, _ in resolved)))
             went_active: list[int] = []
-            for ln, v in resolved:
+            for ln, settings, v in resolved:
                 active = v is Value.ACTIVE
-                level = int(active != ln.settings.active_low)  # type: ignore[union-attr]
+                level = int(active != settings.active_low)
                 if level == ln.level:
                     continue
                 ln.level = level
@@ -457,7 +462,7 @@ class FakeGpiod:
     def request_lines(
         self,
         path: str,
-        config: Mapping[Any, LineSettings | None],
+        config: Mapping[Any, _LineSettings | None],
         consumer: str | None = None,
         event_buffer_size: int | None = None,
         output_values: Mapping[int | str, Value] | None = None,

@@ -52,9 +52,11 @@ def _load_arv(arv_module: ModuleType | None) -> tuple[ModuleType, type[Exception
     gi.require_version("Aravis", "0.8")
     from gi.repository import GLib
 
-    if arv_module is None:
-        from gi.repository import Aravis as arv_module
-    return arv_module, GLib.Error
+    if arv_module is not None:
+        return arv_module, GLib.Error
+    from gi.repository import Aravis
+
+    return Aravis, GLib.Error
 
 
 def discover_aravis_cameras(arv_module: ModuleType | None = None) -> dict[str, str]:
@@ -281,6 +283,7 @@ class AravisCamera:
         """Give back every buffer already waiting (frames from before this shot are not this shot's)."""
         self._camera()
         stream = self._stream
+        assert stream is not None  # open() sets it with the camera
         dropped = 0
         while (buf := stream.try_pop_buffer()) is not None:
             stream.push_buffer(buf)
@@ -299,6 +302,7 @@ class AravisCamera:
         """Pop the next buffer (CameraTimeout after ``timeout_s``), copy it out, requeue the buffer."""
         self._camera()
         arv, stream = self.arv, self._stream
+        assert stream is not None  # open() sets it with the camera
         timeout_us = max(0, int(float(timeout_s) * 1e6))
         buf = stream.timeout_pop_buffer(timeout_us) if timeout_us else stream.try_pop_buffer()
         if buf is None:

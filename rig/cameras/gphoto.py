@@ -219,11 +219,11 @@ def _match_choice(field: str, wanted: Any, choices: list[str], current: str) -> 
         ws = shutter_seconds(str(wanted))
         if ws is None:
             return next((c for c in choices if c.strip().lower() == str(wanted).strip().lower()), None)
-        best = None
+        best, best_err = None, 0.0
         for c in choices:
             cs = shutter_seconds(c)
-            if cs is not None and abs(cs - ws) <= 0.03 * ws and (best is None or abs(cs - ws) < abs(shutter_seconds(best) - ws)):
-                best = c
+            if cs is not None and abs(cs - ws) <= 0.03 * ws and (best is None or abs(cs - ws) < best_err):
+                best, best_err = c, abs(cs - ws)
         return best
     if field == "capture_target":
         return next((c for c in choices if classify_target(c) == wanted), None)

@@ -260,6 +260,11 @@ class UsbRelayTrigger:
             raise self._fail(f"GET_STATUS returned {len(data)} bytes, expected 8")
         return data[0], data[1], struct.unpack_from("<I", data, 2)[0]
 
+    def _board_channels(self) -> int:
+        """The channel count the board reports (board operations run after open(), which reads its identity)."""
+        assert self.identity is not None
+        return self.identity.channels
+
     def _run(self, op: Callable[[], T]) -> T:
         """Run ``op`` on the board; if the board vanished, re-find it once, restore its state, retry once."""
         self.open()
@@ -279,7 +284,7 @@ class UsbRelayTrigger:
             try:
                 self._attach(dev)
                 if focused:
-                    self._focus = channel_mask(focused, self.identity.channels)  # type: ignore[union-attr]
+                    self._focus = channel_mask(focused, self._board_channels())
                     self._raw_out(REQ_SET_FOCUS, 0, self._focus)
                 self.recoveries += 1
                 return op()
@@ -307,7 +312,7 @@ class UsbRelayTrigger:
             new.difference_update(chans)
 
         def op() -> None:
-            mask = channel_mask(sorted(new), self.identity.channels)  # type: ignore[union-attr]
+            mask = channel_mask(sorted(new), self._board_channels())
             self._raw_out(REQ_SET_FOCUS, 0, mask)
             self._focus = mask
 
@@ -330,7 +335,7 @@ class UsbRelayTrigger:
         stamp: list[int] = []
 
         def op() -> None:
-            n = self.identity.channels  # type: ignore[union-attr]
+            n = self._board_channels()
             table = struct.pack(f"<{n}H", *(units.get(c, 0) for c in range(n)))
             if self._delays != table:
                 self._raw_out(REQ_SET_DELAYS, 0, table)
