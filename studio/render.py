@@ -519,8 +519,8 @@ class HairRenderer:
         # segment k joins points seg[k] and seg[k] + 1 of the same strand
         joins = np.ones(n_p - 1, dtype=bool)
         joins[strands.offsets[1:-1] - 1] = False
-        seg = self._seg = np.flatnonzero(joins).astype(np.int64)
-        self.n_hair_segments = int(seg.size)
+        self._seg = np.flatnonzero(joins).astype(np.int64)
+        self.n_hair_segments = int(self._seg.size)
         self._n_points = n_p
 
         def lobe(exponent: float, strength: float) -> list[float]:
