@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -29,6 +28,7 @@ from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_
 from hairfit.fitting import Cluster, FitConfig, FitResult, fit_direct, fit_votes
 from hairfit.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, head_from_mesh, inset_head
 from hairfit.mesh import TriangleMesh
+from hairfit.progress import Progress, no_progress, steps
 from hairfit.selection import DatabaseScore, select_databases
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
@@ -39,8 +39,6 @@ __all__ = ["FitPipelineError", "HairstyleConfig", "HairstyleResult", "adapt_cove
 log = logging.getLogger(__name__)
 #: Cell (mm) of the coverage test that chooses the cover strands kept under a budget (:func:`_cover_budget`).
 COVER_BUDGET_CELL = 8.0
-
-Progress = Callable[[str, float], None]
 
 
 class FitPipelineError(HairfitError, ValueError):
@@ -217,18 +215,17 @@ def _cover_budget(strands: StrandSet, max_strands: int, max_length: float, seed:
 
 def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = None, scalp: TriangleMesh | None = None,
                           databases: list[ExampleDatabase] | None = None, config: HairstyleConfig | None = None,
-                          progress: Progress | None = None) -> HairstyleResult:
+                          progress: Progress = no_progress) -> HairstyleResult:
     """Run the whole §3–§6 chain on ``cloud``.
 
     ``cover``, ``scalp`` and ``databases`` (already simulated, e.g. read with ``hairbooth fit --db``) skip
     their own stages when given. ``progress(stage, fraction)`` is called as the stages advance.
     """
     cfg = config or HairstyleConfig()
-    say = progress or (lambda stage, frac: None)
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    say("head", 0.0)
+    progress("head", 0.0)
     work, voxel = thin_cloud(cloud, max_points=cfg.max_cloud_points, min_voxel=cfg.min_voxel, max_voxel=cfg.max_voxel)
     timings["thin_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -242,7 +239,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     centre = np.asarray(head.center, dtype=np.float64)
 
     t0 = time.perf_counter()
-    say("cover", 0.0)
+    progress("cover", 0.0)
     if cover is None:
         cover_cfg = adapt_cover_config(work, cfg.cover, max_radius=cfg.max_cover_radius) if cfg.adapt_cover else cfg.cover
         grown = grow_cover_passes(work, config=cover_cfg, scales=cfg.cover_scales, max_radius=cfg.max_cover_radius,
@@ -275,7 +272,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         envelope.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre)
 
     t0 = time.perf_counter()
-    say("examples", 0.0)
+    progress("examples", 0.0)
     curl_report: dict[str, object] | None = None
     if databases:
         dbs = list(databases)
@@ -295,11 +292,11 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         for i, p in enumerate(params):
             db, _ = load_or_simulate(p, cache_dir=cfg.cache_dir)
             dbs.append(db)
-            say("examples", (i + 1) / len(params))
+            steps(progress, "examples", i + 1, len(params))
     timings["examples_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    say("selection", 0.0)
+    progress("selection", 0.0)
     sel_cfg = replace(cfg.fit, roots_per_strand=min(cfg.fit.roots_per_strand, 2))
     scores, reason = select_databases(local_cover, [(db.params.name(), db.strands) for db in dbs], fit_scalp_pts,
                                       max_keep=cfg.max_databases, sample=cfg.selection_sample, config=sel_cfg)
@@ -308,7 +305,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     timings["selection_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    say("fitting", 0.0)
+    progress("fitting", 0.0)
     if cfg.method == "voting":
         fit = fit_votes(local_cover, examples, fit_scalp_pts, config=cfg.fit)
     else:
@@ -319,7 +316,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
                                f"({fit.n_votes} votes); the cloud may not be hair")
 
     t0 = time.perf_counter()
-    say("synthesis", 0.0)
+    progress("synthesis", 0.0)
     boundary = SphereBoundary(radius=float(np.min(head.radii)) * 0.98)
     # the hair volume's walls are the fitted head itself, in the head-centred frame of the synthesis
     body = replace(head, center=np.zeros(3))
@@ -327,7 +324,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
                                    config=cfg.synthesis, own=fit.best)
     hair = local_hair.transform(translation=centre)
     timings["synthesis_s"] = time.perf_counter() - t0
-    say("done", 1.0)
+    progress("done", 1.0)
 
     report: dict[str, object] = {
         "method": cfg.method,

@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from hairfit.progress import Progress, no_progress
 from recon.colmap_model import CAMERA_MODELS, ColmapModel, Image, Point3D, read_model, write_model
 from recon.errors import ReconError, ShootError
 from recon.shoot import MANIFEST_NAME, image_name, image_size, parse_manifest
@@ -87,8 +88,6 @@ CALIBRATION_FILE = "calibration.json"
 LAYOUT_FILE = "layout.toml"
 _FORMAT = "hairbooth-calibration"
 _IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
-
-Progress = Callable[[str, float], None]
 
 
 class CalibrationError(ReconError, RuntimeError):
@@ -560,7 +559,7 @@ def _metric_frame(model: ColmapModel, layout: CameraLayout | None, cfg: Calibrat
 
 def calibrate(image_dir: str | Path, names: Sequence[str], *, layout: CameraLayout | None = None,
               config: CalibrationConfig = CalibrationConfig(),
-              rig_id: str | None = None, progress: Progress | None = None,
+              rig_id: str | None = None, progress: Progress = no_progress,
               work_dir: str | Path | None = None) -> CalibrationResult:
     """Calibrate the cameras that took ``names`` (files in ``image_dir``), one COLMAP camera per image.
 
@@ -571,7 +570,6 @@ def calibrate(image_dir: str | Path, names: Sequence[str], *, layout: CameraLayo
     """
     import pycolmap
 
-    say = progress or (lambda stage, frac: None)
     image_dir = Path(image_dir)
     names = list(names)
     if len(names) < 2:
@@ -591,24 +589,24 @@ def calibrate(image_dir: str | Path, names: Sequence[str], *, layout: CameraLayo
         work = Path(tmp)
         db = work / "database.db"
         t0 = time.perf_counter()
-        _extract(pycolmap, db, image_dir, names, focal, cfg, say)
+        _extract(pycolmap, db, image_dir, names, focal, cfg, progress)
         t1 = time.perf_counter()
-        _match(pycolmap, db, work, pairs, cfg, say)
+        _match(pycolmap, db, work, pairs, cfg, progress)
         t2 = time.perf_counter()
-        rec = _map(pycolmap, db, image_dir, work, len(names), cfg, say)
+        rec = _map(pycolmap, db, image_dir, work, len(names), cfg, progress)
         t3 = time.perf_counter()
-        _refine(pycolmap, rec, cfg, say)
+        _refine(pycolmap, rec, cfg, progress)
         t4 = time.perf_counter()
         rec.write_text(work)
         model = read_model(work, ext=".txt")
     timings.update(features_s=t1 - t0, matching_s=t2 - t1, mapping_s=t3 - t2, refinement_s=t4 - t3)
 
     t0 = time.perf_counter()
-    say("alignment", 0.0)
+    progress("alignment", 0.0)
     unregistered = [n for n in names if n not in set(model.names())]
     model, frame = _metric_frame(model, layout, cfg)
     timings["alignment_s"] = time.perf_counter() - t0
-    say("alignment", 1.0)
+    progress("alignment", 1.0)
 
     reg_names = sorted(model.names())
     errors = reprojection_errors(model)
@@ -681,7 +679,7 @@ def _shoot_images(shoot_dir: Path) -> tuple[Path, list[str], str | None, str | N
 
 def calibrate_shoot(shoot_dir: str | Path, out_dir: str | Path, *, layout: str | Path | None = None,
                     config: CalibrationConfig = CalibrationConfig(),
-                    progress: Progress | None = None) -> CalibrationResult:
+                    progress: Progress = no_progress) -> CalibrationResult:
     """Calibrate from a calibration shoot and write the model + ``calibration.json`` into ``out_dir``.
 
     ``shoot_dir`` holds ``images/`` and, usually, ``manifest.json`` (its ``ok`` cameras are used) and the

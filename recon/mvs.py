@@ -38,7 +38,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from hairfit.cloud import OrientedCloud
+from hairfit.progress import Progress, no_progress, steps
 from recon import _mvs_kernels as kern
 from recon.colmap_model import Camera, Image
 from recon.errors import ReconError
@@ -70,8 +71,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, int, int], None]
 
 
 class StereoError(ReconError, ValueError):
@@ -636,12 +635,12 @@ def compute_depth_maps(
     views: Sequence[StereoView],
     *,
     config: MVSConfig = MVSConfig(),
-    progress: Progress | None = None,
+    progress: Progress = no_progress,
 ) -> dict[str, DepthMap]:
     """A depth map per view (name → :class:`DepthMap`) at ``config.scale`` of the image size, hair pixels only.
 
     Distorted views are undistorted first (:func:`undistort_view`); the depth maps' cameras are pinhole.
-    ``progress("stereo", done, total)`` is called after each view. A view without hair pixels, without a
+    ``progress("stereo", fraction, view name)`` is called after each view. A view without hair pixels, without a
     neighbour view in the angle range or that does not see the hair hull gets an empty depth map (logged).
     Raises :class:`StereoError` for fewer than two views, duplicate names, or masks that leave no hull.
     """
@@ -701,8 +700,7 @@ def compute_depth_maps(
         out[view.name] = prev
         log.debug("stereo %s: %d of %d hair pixels with depth in %.2f s", view.name, int(prev.valid.sum()),
                   int(levels[scales[-1]][i].weight.sum()), time.perf_counter() - t1)
-        if progress is not None:
-            progress("stereo", i + 1, len(views))
+        steps(progress, "stereo", i + 1, len(views), view.name)
     log.info("stereo: %d depth maps in %.1f s", len(out), time.perf_counter() - t0)
     return out
 
@@ -712,10 +710,10 @@ def hair_cloud(
     views: Sequence[StereoView],
     *,
     config: MVSConfig = MVSConfig(),
-    progress: Progress | None = None,
+    progress: Progress = no_progress,
     depths: dict[str, DepthMap] | None = None,
 ) -> OrientedCloud:
-    """The oriented hair cloud of calibrated views: stereo, fusion, 3D orientation (``progress(stage, done, total)``).
+    """The oriented hair cloud of calibrated views: stereo, fusion, 3D orientation (``progress(stage, fraction)``).
 
     ``depths`` reuses depth maps computed earlier (e.g. resumed from files) instead of running the stereo.
     Points whose orientation confidence is below ``config.orientation.min_confidence`` are dropped. The cloud's
@@ -726,8 +724,7 @@ def hair_cloud(
         depths = compute_depth_maps(views, config=config, progress=progress)
     t0 = time.perf_counter()
     points, support = fuse_depth_maps(views, depths, config=config.fusion)
-    if progress is not None:
-        progress("fusion", 1, 1)
+    progress("fusion", 1.0)
     t1 = time.perf_counter()
     directions, confidence = orient_points(points, views, config=config.orientation, depths=depths, progress=progress)
     keep = confidence >= config.orientation.min_confidence

@@ -32,12 +32,13 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hairfit.progress import Progress, no_progress, steps
 from recon import _mvs_kernels as kern
 from recon.errors import ReconError
 
@@ -183,7 +184,7 @@ def orient_points(
     *,
     config: Orient3DConfig = Orient3DConfig(),
     depths: Mapping[str, DepthMap] | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
+    progress: Progress = no_progress,
 ) -> tuple[np.ndarray, np.ndarray]:
     """3D line direction and confidence of every point from the views' 2D orientation maps.
 
@@ -193,7 +194,7 @@ def orient_points(
         config: solve parameters.
         depths: depth maps by view name for the visibility test; None: a view sees every point projecting
             into it (only the robust reweighting then rejects occluded views).
-        progress: ``progress("orientation", done, total)`` after each block of points.
+        progress: ``progress("orientation", fraction)`` after each block of points.
 
     Returns ``(directions (N, 3) float32 unit, confidence (N,) float32 in [0, 1])``.
     """
@@ -239,8 +240,7 @@ def orient_points(
         )  # fmt: skip
         directions[start : start + len(block)] = d
         confidence[start : start + len(block)] = c
-        if progress is not None:
-            progress("orientation", min(start + config.chunk, len(p)), len(p))
+        steps(progress, "orientation", min(start + config.chunk, len(p)), len(p))
     log.info("3D orientation of %d points from %d views in %.1f s (median confidence %.2f)", len(p), len(views),
              time.perf_counter() - t0, float(np.median(confidence)) if len(p) else 0.0)
     return directions, confidence

@@ -26,11 +26,14 @@ not on code: after changing the code of a stage, force it.)
 
 Inputs are :func:`recon.dataset.load_dataset` folders: our shoots (``partial`` ones reconstruct from the
 cameras that fired) or plain ``images/`` + COLMAP-model folders. Progress goes to
-``progress(stage, fraction, message)`` (the capture daemon's queue signature). Units: mm, world frame.
+``progress(stage, fraction, message)`` (:class:`hairfit.progress.Progress`, what the capture queue takes).
+The per-view thread pool runs each view in a copy of the caller's context, so the log records of its
+threads carry the capture job's shoot id (:mod:`capture.logcontext`). Units: mm, world frame.
 """
 
 from __future__ import annotations
 
+import contextvars
 import datetime as _dt
 import hashlib
 import json
@@ -50,6 +53,7 @@ from hairfit.cloud import OrientedCloud, read_cloud, write_cloud
 from hairfit.drawing import draw_views, write_png
 from hairfit.formats import read_strands, write_strands
 from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
+from hairfit.progress import Progress, no_progress
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
 from recon.mvs import MVSConfig, StereoView, cloud_preview, compute_depth_maps, hair_cloud, read_depth_map, write_depth_map
@@ -74,8 +78,6 @@ log = logging.getLogger(__name__)
 STAGES = ("segment", "orient", "stereo", "cloud", "hairstyle", "export")
 RECON_STAGES = STAGES[:4]
 _RECORD_FORMAT = "hairbooth-stage-1"
-
-Progress = Callable[[str, float, str], None]
 
 
 class PipelineError(ReconError, ValueError):
@@ -216,9 +218,9 @@ class _Run:
         self.progress(stage, min(float(fraction), 0.99), message)
 
     def map_views(self, stage: str, fn: Callable[[View], Any], *, span: tuple[float, float] = (0.0, 1.0)) -> list[Any]:
-        """``fn`` over every view on the thread pool (cv2 held to one thread per worker, :mod:`recon.parallel`),
-        progress per view (the stage's fraction moves across ``span``: a stage that loads views first reports
-        them as its start)."""
+        """``fn`` over every view on the thread pool (cv2 held to one thread per worker, :mod:`recon.parallel`;
+        each view in a copy of the caller's context), progress per view (the stage's fraction moves across
+        ``span``: a stage that loads views first reports them as its start)."""
         views = self.dataset.views
         out: list[Any] = [None] * len(views)
         done = 0
@@ -226,7 +228,7 @@ class _Run:
         with one_cv2_thread_per_worker(workers):
             pool = ThreadPoolExecutor(max_workers=workers)
             try:
-                futures = {pool.submit(fn, v): i for i, v in enumerate(views)}
+                futures = {pool.submit(contextvars.copy_context().run, fn, v): i for i, v in enumerate(views)}
                 for fut in futures:
                     out[futures[fut]] = fut.result()
                     done += 1
@@ -354,9 +356,10 @@ def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
 
 def _run_stereo(r: _Run) -> dict[str, Any]:
     views = _stereo_views(r, "stereo")
-    depths = compute_depth_maps(views, config=r.config.mvs,
-                                progress=lambda stage, done, total: r.say(
-                                    "stereo", _LOAD_SHARE + (1 - _LOAD_SHARE) * done / max(total, 1), stage))
+    def say(stage: str, fraction: float, message: str = "", /) -> None:  # after the views are loaded
+        r.say("stereo", _LOAD_SHARE + (1 - _LOAD_SHARE) * fraction, stage)
+
+    depths = compute_depth_maps(views, config=r.config.mvs, progress=say)
     valid = {}
     for v in r.dataset.views:
         d = depths[v.name]
@@ -372,8 +375,9 @@ def _cloud_inputs(r: _Run) -> list[Path]:
 def _run_cloud(r: _Run) -> dict[str, Any]:
     views = _stereo_views(r, "cloud")
     depths = {v.name: read_depth_map(r.depth_path(v)) for v in r.dataset.views}
-    def say(stage: str, done: int, total: int) -> None:  # fusion is the first half, 3D orientation the second
-        r.say("cloud", 0.5 if stage == "fusion" else 0.5 + 0.5 * done / max(total, 1), stage)
+
+    def say(stage: str, fraction: float, message: str = "", /) -> None:  # fusion the first half, 3D orientation the second
+        r.say("cloud", 0.5 if stage == "fusion" else 0.5 + 0.5 * fraction, stage)
 
     cloud = hair_cloud(views, config=r.config.mvs, depths=depths, progress=say)
     if len(cloud) == 0:
@@ -388,7 +392,7 @@ def _run_hairstyle(r: _Run) -> dict[str, Any]:
     cloud: OrientedCloud = read_cloud(r.recon_dir / "cloud.ply")
     order = ("head", "cover", "examples", "selection", "fitting", "synthesis", "done")
 
-    def say(stage: str, frac: float) -> None:  # reconstruct_hairstyle's own stages, in their order
+    def say(stage: str, frac: float, message: str = "", /) -> None:  # reconstruct_hairstyle's own stages, in order
         i = order.index(stage) if stage in order else 0
         r.say("hairstyle", (i + min(max(frac, 0.0), 1.0)) / (len(order) - 1), stage)
 
@@ -500,7 +504,7 @@ def _run_stage(r: _Run, stage: _Stage, *, force: bool) -> dict[str, Any]:
 
 def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
                  config: PipelineConfig = PipelineConfig(),
-                 force: Sequence[str] = (), progress: Progress | None = None) -> dict[str, Any]:
+                 force: Sequence[str] = (), progress: Progress = no_progress) -> dict[str, Any]:
     """Run ``stages`` (in pipeline order) on a dataset folder; returns the report (also written as JSON).
 
     The report: dataset id and kind, views used and left out, per stage ``status`` (``ran``, ``skipped``,
@@ -512,12 +516,11 @@ def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
     if bad:
         raise PipelineError(f"unknown stage {bad[0]!r}; stages are {', '.join(STAGES)}")
     wanted = [s for s in STAGES if s in stages]
-    say: Progress = progress or (lambda stage, fraction, message="": None)
     t_start = time.perf_counter()
     dataset = load_dataset(directory)
     if not dataset.views:
         raise PipelineError(f"{dataset.root}: no camera delivered an image; nothing to reconstruct")
-    run = _Run(dataset, config, say, _Digests())
+    run = _Run(dataset, config, progress, _Digests())
     report: dict[str, Any] = {
         "dataset": dataset.dataset_id,
         "kind": dataset.kind,
@@ -531,7 +534,7 @@ def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
         entry["peak_rss_mb"] = round(_peak_rss_mb(), 1)
         report["stages"][name] = entry
     report["total_s"] = round(time.perf_counter() - t_start, 3)
-    outputs = {"cloud": str(run.recon_dir / "cloud.ply"), "cloud_preview": str(run.recon_dir / "cloud.png"),
+    outputs: dict[str, Any] = {"cloud": str(run.recon_dir / "cloud.ply"), "cloud_preview": str(run.recon_dir / "cloud.png"),
                "views": str(run.views_dir)}
     if "hairstyle" in wanted or "export" in wanted:
         outputs.update({"hair": str(run.hair_dir / "hair.hair"), "exports": [str(p) for p in _export_outputs(run)]})
@@ -546,16 +549,13 @@ def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
 
 
 def run_recon(directory: str | Path, *, config: PipelineConfig = PipelineConfig(),
-              force: Sequence[str] = (), progress: Progress | None = None) -> dict[str, Any]:
+              force: Sequence[str] = (), progress: Progress = no_progress) -> dict[str, Any]:
     """Images → oriented hair cloud (:data:`RECON_STAGES`); see :func:`run_pipeline`."""
     return run_pipeline(directory, stages=RECON_STAGES, config=config, force=force, progress=progress)
 
 
-def run_shoot(shoot_dir: str | Path, *, progress: Progress | None = None, force: Sequence[str] = ()) -> dict[str, Any]:
-    """The capture daemon's entry: the whole pipeline on a stored shoot with the default config; returns the report.
-
-    ``force`` names stages to redo even if up to date; ``progress(stage, fraction, message)`` follows the
-    queue's signature.
-    """
+def run_shoot(shoot_dir: str | Path, progress: Progress = no_progress, *, force: Sequence[str] = ()) -> dict[str, Any]:
+    """The capture daemon's entry (a :class:`capture.pipeline.Pipeline`): the whole pipeline on a stored shoot
+    with the default config; returns the report. ``force`` names stages to redo even if up to date."""
     return run_pipeline(shoot_dir, stages=STAGES, config=PipelineConfig(), force=tuple(force), progress=progress)
 

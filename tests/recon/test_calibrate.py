@@ -287,7 +287,7 @@ def test_calibration_recovers_the_front_of_the_rig(tmp_path: Path) -> None:
     shoot = write_calibration_shoot(tmp_path / "shoot", seed=0, rig=rig)
     stages: list[str] = []
     result = calibrate_shoot(shoot, tmp_path / "calib", config=CalibrationConfig(max_features=2000),
-                             progress=lambda stage, frac: stages.append(stage) if stage not in stages else None)
+                             progress=lambda stage, frac, message="": stages.append(stage) if stage not in stages else None)
     assert stages == ["features", "matching", "mapping", "refinement", "alignment"]
     assert result.unregistered == [back.name]
     assert sorted(result.registered) == sorted(c.name for c in front)

@@ -310,7 +310,7 @@ def test_hair_cloud_of_the_sphere_end_to_end() -> None:
     """Stereo → fusion → 3D orientation on five views: points on the surface, strands along the meridians."""
     views, renders = sphere_views(5, spacing_deg=15.0)
     stages: list[str] = []
-    cloud = mvs.hair_cloud(views, config=FAST, progress=lambda stage, done, total: stages.append(stage))
+    cloud = mvs.hair_cloud(views, config=FAST, progress=lambda stage, fraction, message="": stages.append(stage))
     assert {"stereo", "fusion", "orientation"} <= set(stages)
     assert len(cloud) > 3000 and cloud.confidence is not None
     r = np.linalg.norm(cloud.points - SPHERE_CENTRE, axis=1)

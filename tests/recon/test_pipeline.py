@@ -239,15 +239,11 @@ def synthetic_shoot(out: Path, *, max_angle_deg: float = 40.0, failed: int | Non
 
 
 def test_run_shoot_is_the_daemon_entry(tmp_path: Path) -> None:
-    """The capture daemon calls ``run_shoot(shoot_dir, progress=..., force=...)``; bad stage names fail before any work."""
-    import inspect
-
+    """The capture queue calls ``run_shoot(shoot_dir, progress, force=...)``; bad stage names fail before any work."""
     from recon.pipeline import run_shoot
 
-    params = inspect.signature(run_shoot).parameters
-    assert list(params) == ["shoot_dir", "progress", "force"]
-    assert params["progress"].kind is inspect.Parameter.KEYWORD_ONLY and params["force"].default == ()
     root = partial_shoot(tmp_path / "shoot")
+    seen: list[tuple[str, float, str]] = []
     with pytest.raises(PipelineError, match="unknown stage 'everything'"):
-        run_shoot(root, force=("everything",))
-    assert not (root / "recon").exists()
+        run_shoot(root, lambda s, f, m="": seen.append((s, f, m)), force=("everything",))
+    assert not (root / "recon").exists() and seen == []

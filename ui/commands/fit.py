@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
 
 
-def _progress(stage: str, fraction: float) -> None:
+def _progress(stage: str, fraction: float, message: str = "") -> None:
     if sys.stderr.isatty():
         print(f"\r{stage:<10} {'#' * int(20 * fraction):<20} {100 * fraction:3.0f} %", end="", file=sys.stderr, flush=True)
 
