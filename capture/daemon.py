@@ -15,6 +15,9 @@ left in the store's staging area (:meth:`capture.shot.Shot.resume`), queues stor
 not know yet (a crash between commit and enqueue) and starts the pipeline worker. :meth:`Daemon.stop`
 waits for a running shot, stops the worker, closes every device and the event bus — no thread or file
 descriptor of the daemon outlives it.
+
+Every log record of a shot (its run, or its resume after a restart) carries the shot's id, as every record of
+its pipeline job does (:mod:`capture.logcontext`).
 """
 
 from __future__ import annotations
@@ -29,10 +32,12 @@ from typing import Any
 from capture.devices import RigDevices
 from capture.errors import CaptureError
 from capture.events import EventBus
+from capture.logcontext import install_record_factory, shoot_context
 from capture.queue import Job, PipelineQueue, QueueBusy
 from capture.shot import Calibration, CalibrationMissing, Shot, ShotResult, check_kind, load_calibration, shot_kind
 from capture.state import ShotState
 from capture.store import ShootStore, ShotNotFound, check_shot_id
+from rig.config import RigConfig
 from rig.errors import RigError
 from rig.triggers.base import FireReport
 
@@ -63,7 +68,7 @@ class Daemon:
 
     def __init__(
         self,
-        config: Any,
+        config: RigConfig,
         devices: RigDevices,
         store: ShootStore,
         queue: PipelineQueue,
@@ -73,6 +78,7 @@ class Daemon:
         checkpoint: Callable[[str], None] | None = None,
         pipeline_worker: bool = True,
     ) -> None:
+        install_record_factory()
         self.config = config
         self.devices = devices
         self.store = store
@@ -137,20 +143,21 @@ class Daemon:
                 continue
             with self._lock:
                 self._busy_with = f"resuming {staging.shot_id}"
-            try:
-                result = Shot.resume(staging, self.devices, self.store, calibration=self._calibration, events=self.events,
-                                     clock=self._clock, checkpoint=self._checkpoint)
-            except (CaptureError, RigError, OSError) as exc:
-                log.exception("resuming shot %s failed; left in %s", staging.shot_id, staging.root)
-                self.events.publish("fault", {"device": "store", "cause": f"resuming shot {staging.shot_id}: {exc}"})
-                continue
-            finally:
-                with self._lock:
-                    self._busy_with = None
-            log.warning("shot %s interrupted by a restart: %s", result.shot_id, result.state.value)
-            self.resumed.append(result)
-            self._results[result.shot_id] = result
-            self._enqueue_result(result)
+            with shoot_context(staging.shot_id):
+                try:
+                    result = Shot.resume(staging, self.devices, self.store, calibration=self._calibration,
+                                         events=self.events, clock=self._clock, checkpoint=self._checkpoint)
+                except (CaptureError, RigError, OSError) as exc:
+                    log.exception("resuming shot %s failed; left in %s", staging.shot_id, staging.root)
+                    self.events.publish("fault", {"device": "store", "cause": f"resuming shot {staging.shot_id}: {exc}"})
+                    continue
+                finally:
+                    with self._lock:
+                        self._busy_with = None
+                log.warning("shot %s interrupted by a restart: %s", result.shot_id, result.state.value)
+                self.resumed.append(result)
+                self._results[result.shot_id] = result
+                self._enqueue_result(result)
 
     def _queue_unqueued(self) -> None:
         known = self.queue.known_shoots()
@@ -239,13 +246,14 @@ class Daemon:
         return self.wait(self.shoot(kind), timeout_s)
 
     def _run_shot(self, shot: Shot) -> None:
-        try:
-            result = shot.run()
-        except Exception as exc:  # a bug in the orchestration: the shot still ends, and says so
-            log.exception("shot %s crashed", shot.shot_id)
-            result = ShotResult(shot.shot_id, ShotState.FAILED, None, None, {}, f"internal error: {type(exc).__name__}: {exc}",
-                                kind=shot.kind)
-        self._enqueue_result(result)
+        with shoot_context(shot.shot_id):
+            try:
+                result = shot.run()
+            except Exception as exc:  # a bug in the orchestration: the shot still ends, and says so
+                log.exception("shot %s crashed", shot.shot_id)
+                result = ShotResult(shot.shot_id, ShotState.FAILED, None, None, {},
+                                    f"internal error: {type(exc).__name__}: {exc}", kind=shot.kind)
+            self._enqueue_result(result)
         with self._lock:
             self._results[shot.shot_id] = result
             if len(self._results) > 16:  # recent results only (wait() and status); the store holds the rest
@@ -333,7 +341,7 @@ class Daemon:
 
     def shots(self, limit: int = 100) -> list[dict[str, Any]]:
         """Newest first: id, where it is, kind, manifest status, trigger time, cameras ok / expected, states."""
-        out = []
+        out: list[dict[str, Any]] = []
         jobs = {j.shoot_id: j for j in reversed(self.queue.jobs(limit=1000))}
         for sid, where, folder in self.store.iter_shots():
             if len(out) >= limit:
@@ -356,9 +364,10 @@ class Daemon:
         import json
 
         try:
-            return json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+            manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
         except (OSError, ValueError):
             return None
+        return manifest if isinstance(manifest, dict) else None
 
     def _kind(self, sid: str, where: str, manifest: dict[str, Any] | None) -> str:
         """The shot's kind: the live shot's, else the manifest's, else (failed / staged shots) the journal's."""
@@ -374,11 +383,13 @@ class Daemon:
             if self._shot is not None and self._shot.shot_id == sid:
                 return self._shot.state.value
         if manifest and isinstance(manifest.get("capture"), dict):
-            return manifest["capture"].get("state")
-        if where != "stored":
+            state = manifest["capture"].get("state")
+        elif where != "stored":
             j = self.store.journal(sid)
-            return None if j is None else j.get("state")
-        return None
+            state = None if j is None else j.get("state")
+        else:
+            state = None
+        return None if state is None else str(state)
 
     def shot(self, shot_id: str) -> dict[str, Any]:
         """One shot: kind, manifest, capture state and history, pipeline jobs. :class:`ShotNotFound` if unknown."""
@@ -387,6 +398,7 @@ class Daemon:
         manifest = self._manifest_of(folder)
         with self._lock:
             live = self._shot if self._shot is not None and self._shot.shot_id == shot_id else None
+        capture: dict[str, Any]
         if live is not None:
             capture = {"state": live.state.value, "history": live.machine.history_json()}
         elif manifest and isinstance(manifest.get("capture"), dict):

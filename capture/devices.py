@@ -14,6 +14,7 @@ camera must not hold up the others. The trigger output is not thread-safe either
 
 from __future__ import annotations
 
+import contextvars
 import logging
 import threading
 import time
@@ -23,6 +24,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any, Protocol
 
 from rig.cameras.base import Camera, CameraSettings, CameraStatus
+from rig.config import CameraEntry, RigConfig
 from rig.errors import CameraError, CameraNotFound, RigError, RigHealthError, TriggerError
 from rig.health import DeviceHealth
 from rig.triggers.base import FireReport, TriggerOutput
@@ -38,7 +40,7 @@ LOW_BATTERY_PCT = 15
 class Worker(Protocol):
     """What the daemon needs of a camera worker (``rig.cameras.worker.CameraWorker``)."""
 
-    def submit(self, fn: Callable[..., Any], *args: Any) -> Future: ...
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]: ...
 
     def close(self, timeout_s: float = ...) -> None: ...
 
@@ -87,7 +89,7 @@ class RigDevices:
 
     def __init__(
         self,
-        config: Any,
+        config: RigConfig,
         trigger: TriggerOutput,
         cameras: Mapping[str, Camera],
         *,
@@ -117,7 +119,7 @@ class RigDevices:
         self._closed = False
 
     # ------------------------------------------------------------------ naming
-    def entry(self, serial: str) -> Any:
+    def entry(self, serial: str) -> CameraEntry:
         return self._entry[serial]
 
     def label(self, serial: str) -> str:
@@ -133,9 +135,10 @@ class RigDevices:
         return [e.serial for e in self.entries if e.serial in self.workers and self.open_errors.get(e.serial) is None]
 
     # ------------------------------------------------------------------ life cycle
-    def call(self, serial: str, fn: Callable[..., Any], *args: Any) -> Future:
-        """Run ``fn(*args)`` on the camera's worker thread."""
-        return self.workers[serial].submit(fn, *args)
+    def call(self, serial: str, fn: Callable[..., Any], *args: Any) -> Future[Any]:
+        """Run ``fn(*args)`` on the camera's worker thread, in a copy of the caller's context (its log records
+        carry the caller's shoot id, :mod:`capture.logcontext`)."""
+        return self.workers[serial].submit(contextvars.copy_context().run, fn, *args)
 
     def open(self) -> list[DeviceHealth]:
         """Open the trigger and every camera (in parallel, ``timeouts.camera_open_s`` each); returns :meth:`health`.
@@ -153,7 +156,7 @@ class RigDevices:
             self.trigger_error = device_failure(exc)
             log.error("%s: %s", self.trigger_label, self.trigger_error)
         timeout = float(self.config.timeouts.camera_open_s)
-        pending: dict[str, Future] = {}
+        pending: dict[str, Future[Any]] = {}
         for e in self.entries:
             cam = self.cameras.get(e.serial)
             if cam is None:
@@ -262,11 +265,11 @@ class RigDevices:
             self._status_at = time.time()
         return {e.serial: self._statuses.get(e.serial) for e in self.entries}
 
-    def settings_differences(self, statuses: Mapping[str, CameraStatus | None] | None = None) -> dict[str, dict[str, list]]:
+    def settings_differences(self, statuses: Mapping[str, CameraStatus | None] | None = None) -> dict[str, dict[str, list[Any]]]:
         """``{serial: {field: [rig value, camera value]}}`` for every camera whose settings differ from the rig's."""
         want: CameraSettings = self.config.camera_backend.settings
         st = self.statuses(refresh=False) if statuses is None else statuses
-        out: dict[str, dict[str, list]] = {}
+        out: dict[str, dict[str, list[Any]]] = {}
         for serial, s in st.items():
             if s is not None and s.settings is not None:
                 d = want.differences(s.settings)
@@ -300,7 +303,7 @@ class RigDevices:
             return DeviceHealth(name, False, "error", _problem(exc))
         return DeviceHealth(name, h.ok, h.state, h.cause, dict(h.details))
 
-    def _camera_health(self, e: Any, status: CameraStatus | None, diff: dict[str, list] | None) -> DeviceHealth:
+    def _camera_health(self, e: CameraEntry, status: CameraStatus | None, diff: dict[str, list[Any]] | None) -> DeviceHealth:
         name = camera_label(e.position, e.serial)
         details: dict[str, Any] = {"serial": e.serial, "position": e.position, "bus": e.bus,
                                    "trigger_channel": e.trigger_channel}

@@ -1,15 +1,15 @@
 """The persistent pipeline queue: stored shoots wait here for the in-process reconstruction pipeline.
 
 Jobs live in an sqlite3 database (stdlib; one file, crash-safe transactions) so a queue survives a crash
-or a power cut. One worker thread runs the injected pipeline callable, one job at a time — reconstruction
-takes all the cores, so two jobs at once would only make both slower::
+or a power cut. One worker thread runs the injected :class:`~capture.pipeline.Pipeline`, one job at a time —
+reconstruction takes all the cores, so two jobs at once would only make both slower::
 
-    pipeline(shoot_dir: pathlib.Path, progress) -> dict             # the report, stored as JSON
+    pipeline(shoot_dir, progress) -> dict                           # the report, stored as JSON
     pipeline(shoot_dir, progress, force=("stage",)) -> dict         # a stage re-run on request
 
-``progress(stage: str, fraction: float | None = None, message: str = "")`` may be called from the pipeline
-at any rate; the queue keeps the latest value per job (``fraction`` in [0, 1]) and forwards it as a
-``pipeline`` event.
+``progress(stage, fraction, message)`` (:class:`hairfit.progress.Progress`) may be called from the pipeline at
+any rate; the queue keeps the latest report per job (:class:`JobProgress`) and forwards it as a ``pipeline``
+event. Every log record of a job carries its shoot id (:mod:`capture.logcontext`).
 
 Job states: ``queued → running → done | failed | cancelled`` (``error`` holds the one-line reason). A job found
 ``running`` when the queue opens was interrupted by a crash: it goes back to ``queued`` (``attempts`` counts
@@ -25,8 +25,8 @@ exception) ends the job ``cancelled``. A pipeline that finishes without another 
 its outputs exist, and saying otherwise would be false. A job that was ``running`` with a cancel request when
 the daemon crashed ends ``cancelled`` at the restart instead of running again.
 
-Databases made before the ``cancelled`` state existed are migrated when the queue opens (the table is
-rebuilt once, in one transaction: sqlite cannot alter a CHECK constraint in place).
+A database whose ``jobs`` table is not of this schema is refused (:class:`QueueSchemaError`) rather than
+guessed at.
 """
 
 from __future__ import annotations
@@ -44,8 +44,11 @@ from typing import Any
 
 from capture.errors import CaptureError, JobCancelled
 from capture.events import EventBus
+from capture.logcontext import install_record_factory, shoot_context
+from capture.pipeline import Pipeline
 
-__all__ = ["JOB_STATES", "PENDING_STATES", "Job", "JobNotFound", "PipelineQueue", "QueueBusy", "QueueSchemaError"]
+__all__ = ["JOB_STATES", "PENDING_STATES", "Job", "JobNotFound", "JobProgress", "PipelineQueue", "QueueBusy",
+           "QueueSchemaError"]
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +57,7 @@ JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
 PENDING_STATES = ("queued", "running")
 
 _TABLE = """
-CREATE TABLE IF NOT EXISTS {name} (
+CREATE TABLE IF NOT EXISTS jobs (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     shoot_id TEXT NOT NULL,
     shoot_dir TEXT NOT NULL,
@@ -73,8 +76,8 @@ CREATE TABLE IF NOT EXISTS {name} (
 """
 _INDEXES = ("CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, id)",
             "CREATE INDEX IF NOT EXISTS jobs_shoot ON jobs (shoot_id, id)")
-#: the columns of the first schema (no cancelled state, no cancel columns): what a migration copies
-_V1_COLS = "id, shoot_id, shoot_dir, stage, state, enqueued_at, started_at, finished_at, attempts, error, report, progress"
+_COLS = ("id, shoot_id, shoot_dir, stage, state, enqueued_at, started_at, finished_at, attempts, error, report, progress, "
+         "cancel_at, cancel_reason")
 
 
 class JobNotFound(CaptureError, LookupError):
@@ -86,7 +89,23 @@ class QueueBusy(CaptureError, RuntimeError):
 
 
 class QueueSchemaError(CaptureError, RuntimeError):
-    """The queue database's ``jobs`` table is not one this code knows how to use or migrate."""
+    """The queue database's ``jobs`` table is not of the schema this code uses."""
+
+
+@dataclass(frozen=True)
+class JobProgress:
+    """A job's latest progress report: ``fraction`` (in [0, 1]) of pipeline stage ``stage``, and its message."""
+
+    stage: str
+    fraction: float
+    message: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"stage": self.stage, "fraction": self.fraction, "message": self.message}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> JobProgress:
+        return cls(str(d["stage"]), float(d["fraction"]), str(d.get("message", "")))
 
 
 @dataclass(frozen=True)
@@ -106,7 +125,7 @@ class Job:
     attempts: int
     error: str | None
     report: dict[str, Any] | None
-    progress: dict[str, Any] | None
+    progress: JobProgress | None
     cancel_at: float | None = None
     cancel_reason: str | None = None
 
@@ -131,18 +150,17 @@ class Job:
             "id": self.id, "shoot_id": self.shoot_id, "shoot_dir": self.shoot_dir, "stage": self.stage,
             "state": self.state, "enqueued_at": self.enqueued_at, "started_at": self.started_at,
             "finished_at": self.finished_at, "seconds": self.seconds, "attempts": self.attempts,
-            "error": self.error, "report": self.report, "progress": self.progress,
+            "error": self.error, "report": self.report,
+            "progress": None if self.progress is None else self.progress.to_json(),
             "cancel_at": self.cancel_at, "cancel_reason": self.cancel_reason, "cancelling": self.cancelling,
         }  # fmt: skip
 
-
-Pipeline = Callable[..., dict[str, Any]]
 
 
 class PipelineQueue:
     """Jobs in ``db_path``; :meth:`start` launches the worker thread, :meth:`stop` joins it.
 
-    ``pipeline`` is the callable described in the module docstring; ``events`` (optional) receives
+    ``pipeline`` is what each job runs (:class:`~capture.pipeline.Pipeline`); ``events`` (optional) receives
     ``pipeline`` events; ``clock`` gives epoch seconds.
     """
 
@@ -154,6 +172,7 @@ class PipelineQueue:
         events: EventBus | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
+        install_record_factory()
         self.db_path = Path(db_path)
         self.db_path.parent.mkdir(parents=True, exist_ok=True)
         self._pipeline = pipeline
@@ -164,7 +183,11 @@ class PipelineQueue:
         self._db = sqlite3.connect(str(self.db_path), check_same_thread=False, isolation_level=None, timeout=10.0)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
-        self._open_schema()
+        try:
+            self._open_schema()
+        except BaseException:
+            self._db.close()
+            raise
         self._thread: threading.Thread | None = None
         self._stopping = False
         self._current: int | None = None
@@ -173,38 +196,18 @@ class PipelineQueue:
 
     # ------------------------------------------------------------------ storage
     def _open_schema(self) -> None:
-        """Create the table, or migrate one of the first schema (without the ``cancelled`` state) in place.
-
-        All in one write transaction, the schema read again inside it: two processes opening an old database
-        at once migrate it once.
-        """
+        """Create the table and its indexes in a new database; refuse a ``jobs`` table of another schema."""
         with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                row = self._db.execute("SELECT sql FROM sqlite_master WHERE type='table' AND name='jobs'").fetchone()
-                migrated = False
-                if row is None:
-                    self._db.execute(_TABLE.format(name="jobs"))
-                elif "'cancelled'" not in row[0]:
-                    cols = {r[1] for r in self._db.execute("PRAGMA table_info(jobs)")}
-                    missing = set(_V1_COLS.split(", ")) - cols
-                    if missing:
-                        raise QueueSchemaError(f"pipeline queue {self.db_path}: its jobs table lacks "
-                                               f"{', '.join(sorted(missing))}; not a queue database this code can migrate")
-                    self._db.execute("DROP TABLE IF EXISTS jobs_migrating")
-                    self._db.execute(_TABLE.format(name="jobs_migrating"))
-                    self._db.execute(f"INSERT INTO jobs_migrating ({_V1_COLS}) SELECT {_V1_COLS} FROM jobs")
-                    self._db.execute("DROP TABLE jobs")
-                    self._db.execute("ALTER TABLE jobs_migrating RENAME TO jobs")
-                    migrated = True
-                for ddl in _INDEXES:
-                    self._db.execute(ddl)
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-        if migrated:
-            log.info("pipeline queue %s migrated to the schema with cancelled jobs", self.db_path)
+            self._db.execute(_TABLE)
+            cols = {r[1] for r in self._db.execute("PRAGMA table_info(jobs)")}
+            sql = self._db.execute("SELECT sql FROM sqlite_master WHERE type='table' AND name='jobs'").fetchone()[0]
+            missing = [c for c in _COLS.split(", ") if c not in cols]
+            if missing or "'cancelled'" not in sql:
+                lacks = f"column(s) {', '.join(missing)}" if missing else "the 'cancelled' job state"
+                raise QueueSchemaError(f"pipeline queue {self.db_path}: its jobs table lacks {lacks}; not a queue "
+                                       "database of this version (move it aside to start an empty queue)")
+            for ddl in _INDEXES:
+                self._db.execute(ddl)
 
     def _requeue_interrupted(self) -> None:
         with self._lock:
@@ -223,14 +226,13 @@ class PipelineQueue:
                 log.warning("re-queued %d pipeline job(s) interrupted by a restart", cur.rowcount)
 
     @staticmethod
-    def _row(r: tuple) -> Job:
+    def _row(r: tuple[Any, ...]) -> Job:
         return Job(
             id=r[0], shoot_id=r[1], shoot_dir=r[2], stage=r[3], state=r[4], enqueued_at=r[5], started_at=r[6],
             finished_at=r[7], attempts=r[8], error=r[9], report=None if r[10] is None else json.loads(r[10]),
-            progress=None if r[11] is None else json.loads(r[11]), cancel_at=r[12], cancel_reason=r[13],
+            progress=None if r[11] is None else JobProgress.from_json(json.loads(r[11])), cancel_at=r[12],
+            cancel_reason=r[13],
         )  # fmt: skip
-
-    _COLS = _V1_COLS + ", cancel_at, cancel_reason"
 
     def enqueue(self, shoot_id: str, shoot_dir: str | Path, *, stage: str | None = None) -> Job:
         """Queue a shoot (a stage re-run with ``stage``); :class:`QueueBusy` if it already has a pending job."""
@@ -298,7 +300,7 @@ class PipelineQueue:
     def job(self, job_id: int) -> Job:
         with self._lock:
             self._check_open()
-            r = self._db.execute(f"SELECT {self._COLS} FROM jobs WHERE id=?", (job_id,)).fetchone()
+            r = self._db.execute(f"SELECT {_COLS} FROM jobs WHERE id=?", (job_id,)).fetchone()
         if r is None:
             raise JobNotFound(f"no pipeline job {job_id}")
         return self._row(r)
@@ -308,10 +310,10 @@ class PipelineQueue:
         with self._lock:
             self._check_open()
             if shoot_id is None:
-                rows = self._db.execute(f"SELECT {self._COLS} FROM jobs ORDER BY id DESC LIMIT ?", (limit,)).fetchall()
+                rows = self._db.execute(f"SELECT {_COLS} FROM jobs ORDER BY id DESC LIMIT ?", (limit,)).fetchall()
             else:
                 rows = self._db.execute(
-                    f"SELECT {self._COLS} FROM jobs WHERE shoot_id=? ORDER BY id DESC LIMIT ?", (shoot_id, limit)
+                    f"SELECT {_COLS} FROM jobs WHERE shoot_id=? ORDER BY id DESC LIMIT ?", (shoot_id, limit)
                 ).fetchall()
         return [self._row(r) for r in rows]
 
@@ -387,7 +389,7 @@ class PipelineQueue:
     def _claim(self) -> Job | None:
         with self._lock:
             while not self._stopping:
-                r = self._db.execute(f"SELECT {self._COLS} FROM jobs WHERE state='queued' ORDER BY id LIMIT 1").fetchone()
+                r = self._db.execute(f"SELECT {_COLS} FROM jobs WHERE state='queued' ORDER BY id LIMIT 1").fetchone()
                 if r is not None:
                     self._db.execute(
                         "UPDATE jobs SET state='running', started_at=?, finished_at=NULL, attempts=attempts+1, "
@@ -404,14 +406,15 @@ class PipelineQueue:
             job = self._claim()
             if job is None:
                 return
-            self._publish(job)
-            self._run(job)
+            with shoot_context(job.shoot_id):  # every record of the job, its pipeline's threads included
+                self._publish(job)
+                self._run(job)
 
     def _run(self, job: Job) -> None:
         log.info("pipeline job %d: shoot %s starts", job.id, job.shoot_id)
 
-        def progress(stage: str, fraction: float | None = None, message: str = "") -> None:
-            p = {"stage": str(stage), "fraction": None if fraction is None else float(fraction), "message": str(message)}
+        def progress(stage: str, fraction: float, message: str = "", /) -> None:
+            p = JobProgress(str(stage), float(fraction), str(message)).to_json()
             with self._lock:
                 if not self._closed:
                     # one indexed read per report: cheap next to the write below, and it sees a cancel request made
@@ -428,7 +431,7 @@ class PipelineQueue:
                 report = self._pipeline(Path(job.shoot_dir), progress, force=(job.stage,))
             else:
                 report = self._pipeline(Path(job.shoot_dir), progress)
-            text = json.dumps(report if isinstance(report, dict) else {"result": report}, default=str)
+            text: str | None = json.dumps(report, default=str)
             state, error = "done", None
             if self._cancel_reason(job.id) is not None:
                 log.info("pipeline job %d (shoot %s) finished before its cancel request took effect", job.id, job.shoot_id)

@@ -16,37 +16,37 @@ Faults (``"drop:37"``, ``"box-no-ack:A"``, :func:`hwmocks.devices.faults.parse_f
 the replay rig; trigger faults strike the simulator at the first fire (so the shot sees them, not the
 open): ``box-no-ack`` makes that ESPER box stop answering, ``usb-reset`` resets the USB board once.
 
-:func:`build_pipeline` returns the callable the pipeline queue runs (``recon.pipeline.run_shoot``), and
-:func:`mock_config` the configuration of a mock booth replaying a recorded shoot.
+:func:`build_pipeline` returns the pipeline the queue runs (:func:`recon.pipeline.run_shoot`, a
+:class:`capture.pipeline.Pipeline`), and :func:`mock_config` the configuration of a mock booth replaying a
+recorded shoot.
 """
 
 from __future__ import annotations
 
-import importlib
-import inspect
+import functools
 import json
 import logging
 import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from capture.devices import RigDevices
 from capture.errors import CaptureError
+from capture.pipeline import Pipeline
 from rig.config import RigConfig, parse_rig_config
 from rig.errors import ConfigError
 from rig.secrets import hash_secret
 from rig.triggers.base import FireReport, TriggerOutput
 
-__all__ = ["PipelineUnavailable", "build_daemon", "build_devices", "build_pipeline", "mock_config", "mock_config_toml"]
+if TYPE_CHECKING:
+    from capture.daemon import Daemon
+
+__all__ = ["build_daemon", "build_devices", "build_pipeline", "mock_config", "mock_config_toml"]
 
 log = logging.getLogger(__name__)
 
 TRIGGER_FAULTS = ("box-no-ack", "usb-reset")
-
-
-class PipelineUnavailable(CaptureError, RuntimeError):
-    """The reconstruction pipeline (``recon.pipeline.run_shoot``) is not installed in this build."""
 
 
 # ---------------------------------------------------------------------------------------------- faults
@@ -132,7 +132,7 @@ def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...],
             if f.target not in named:
                 raise CaptureError(f"fault {f}: no trigger {'box' if t.backend == 'esper' else 'board'} {f.target!r} "
                                    f"(valid: {', '.join(sorted(named))})")
-            actions.append(lambda f=f: apply_trigger_fault(f, named))
+            actions.append(functools.partial(apply_trigger_fault, f, named))
     trigger = build_trigger(t, transport=transport)
     return _FaultAtFire(trigger, actions) if actions else trigger
 
@@ -192,61 +192,12 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
 
 
 # ---------------------------------------------------------------------------------------------- pipeline
-def build_pipeline(config: RigConfig | None = None) -> Callable[..., dict[str, Any]]:
-    """The pipeline the queue runs: ``recon.pipeline.run_shoot(shoot_dir, progress=..., force=...)``.
+def build_pipeline() -> Pipeline:
+    """The pipeline the queue runs: :func:`recon.pipeline.run_shoot` (imported on first use: it loads the
+    reconstruction code, which a command that never runs a job does not need)."""
+    from recon.pipeline import run_shoot
 
-    When this build has no ``recon.pipeline.run_shoot`` the callable raises :class:`PipelineUnavailable`
-    (the job fails with that one line; nothing pretends to reconstruct).
-    """
-    try:
-        mod = importlib.import_module("recon.pipeline")
-        run_shoot = getattr(mod, "run_shoot", None)
-        why = "recon.pipeline has no run_shoot"
-    except ImportError as exc:
-        run_shoot, why = None, f"recon.pipeline cannot be imported ({exc})"
-    accepts_force = run_shoot is not None and "force" in inspect.signature(run_shoot).parameters
-
-    def pipeline(shoot_dir: Path, progress: Callable[..., None], *, force: tuple[str, ...] = ()) -> dict[str, Any]:
-        if run_shoot is None:
-            raise PipelineUnavailable(f"pipeline not available: {why}")
-        kwargs: dict[str, Any] = {"progress": _progress_adapter(progress)}
-        if force:
-            if not accepts_force:
-                raise PipelineUnavailable("pipeline not available for a stage re-run: run_shoot takes no force=")
-            kwargs["force"] = tuple(force)
-        report = run_shoot(Path(shoot_dir), **kwargs)
-        return report if isinstance(report, dict) else {"report": report}
-
-    return pipeline
-
-
-def _progress_adapter(progress: Callable[..., None]) -> Callable[..., None]:
-    """Turn whatever ``run_shoot`` reports (``(stage, fraction)``, ``(stage, done, total)``, an object with
-    ``stage``/``fraction`` attributes) into the queue's ``progress(stage, fraction, message)``."""
-
-    def report(*args: Any, **kwargs: Any) -> None:
-        stage = kwargs.get("stage")
-        fraction = kwargs.get("fraction")
-        message = kwargs.get("message", "")
-        if args and not isinstance(args[0], str) and hasattr(args[0], "stage"):
-            obj = args[0]
-            stage, fraction = obj.stage, getattr(obj, "fraction", None)
-            message = getattr(obj, "message", "") or ""
-        elif args:
-            stage = args[0]
-            nums = [a for a in args[1:] if isinstance(a, int | float) and not isinstance(a, bool)]
-            strs = [a for a in args[1:] if isinstance(a, str)]
-            if len(nums) >= 2 and nums[1]:
-                fraction = nums[0] / nums[1]
-            elif nums:
-                fraction = nums[0]
-            if strs:
-                message = strs[0]
-        if fraction is not None:
-            fraction = max(0.0, min(1.0, float(fraction)))
-        progress(str(stage or "pipeline"), fraction, str(message))
-
-    return report
+    return run_shoot
 
 
 # ---------------------------------------------------------------------------------------------- mock booth
@@ -297,11 +248,12 @@ def mock_config(shoot_dir: str | Path, store_dir: str | Path, **options: Any) ->
     return parse_rig_config(text, source=f"mock booth for {Path(shoot_dir).resolve()}", base_dir=Path(shoot_dir).resolve())
 
 
-def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Callable[..., dict[str, Any]] | None = None,
-                 checkpoint: Callable[[str], None] | None = None, pipeline_worker: bool = True) -> Any:
+def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Pipeline | None = None,
+                 checkpoint: Callable[[str], None] | None = None, pipeline_worker: bool = True) -> Daemon:
     """The whole daemon of ``config`` (devices, store, queue, events), not yet started.
 
-    ``pipeline_worker=False``: stored shoots are queued (persistently) but this process runs no pipeline job.
+    ``pipeline`` replaces :func:`build_pipeline`'s (tests); ``pipeline_worker=False``: stored shoots are queued
+    (persistently) but this process runs no pipeline job.
     """
     from capture.daemon import Daemon
     from capture.events import EventBus
@@ -312,7 +264,7 @@ def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Cal
     try:
         store = ShootStore(config.store_dir)
         events = EventBus()
-        queue = PipelineQueue(store.queue_path, pipeline or build_pipeline(config), events=events)
+        queue = PipelineQueue(store.queue_path, pipeline or build_pipeline(), events=events)
     except BaseException:
         devices.close()
         raise

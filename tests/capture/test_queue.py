@@ -1,5 +1,5 @@
 """The persistent pipeline queue: states, errors and timings, persistence, crash re-queue, re-runs, cancelling,
-and the migration of a database of the first schema."""
+a database of another schema refused, and the shoot id on every log record of a job."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from capture.errors import CaptureError, JobCancelled
 from capture.events import EventBus
-from capture.queue import JobNotFound, PipelineQueue, QueueBusy, QueueSchemaError
+from capture.queue import JobNotFound, JobProgress, PipelineQueue, QueueBusy, QueueSchemaError
 
 
 class Recorder:
@@ -46,7 +46,8 @@ def test_jobs_run_in_order_with_report_error_and_timings(tmp_path: Path) -> None
     assert jb.state == "failed" and jb.error == "RuntimeError: no hair found in any view" and jb.report is None
     for j in (ja, jb):
         assert j.started_at >= j.enqueued_at and j.finished_at >= j.started_at and j.seconds >= 0 and j.attempts == 1
-        assert j.progress == {"stage": "segment", "fraction": 0.5, "message": "half"}
+        assert j.progress == JobProgress("segment", 0.5, "half")
+        assert j.to_json()["progress"] == {"stage": "segment", "fraction": 0.5, "message": "half"}
     assert [c[0] for c in pipe.calls] == ["a", "bad"]
     assert q.counts() == {"queued": 0, "running": 0, "done": 1, "failed": 1, "cancelled": 0}
     states = [(e.data["job"], e.data["state"]) for e in bus.since(0) if e.kind == "pipeline" and "fraction" not in e.data]
@@ -249,34 +250,27 @@ CREATE INDEX jobs_shoot ON jobs (shoot_id, id);
 """
 
 
-def test_a_database_of_the_first_schema_is_migrated_with_its_jobs(tmp_path: Path) -> None:
+def test_a_database_of_the_first_schema_is_refused_untouched(tmp_path: Path) -> None:
     path = tmp_path / "q.sqlite"
     db = sqlite3.connect(path)
     db.executescript(_FIRST_SCHEMA)
-    db.execute("INSERT INTO jobs (shoot_id, shoot_dir, state, enqueued_at, started_at, finished_at, attempts, error, "
-               "report) VALUES ('old', '/s/old', 'failed', 1.0, 2.0, 3.0, 1, 'RuntimeError: x', NULL)")
-    db.execute("INSERT INTO jobs (shoot_id, shoot_dir, state, enqueued_at, attempts, report) "
-               "VALUES ('new', '/s/new', 'queued', 4.0, 0, NULL)")
+    db.execute("INSERT INTO jobs (shoot_id, shoot_dir, state, enqueued_at, attempts) VALUES ('old', '/s/old', 'queued', 1.0, 0)")
     db.commit()
-    with pytest.raises(sqlite3.IntegrityError):  # what the old CHECK constraint does to the new state
-        db.execute("UPDATE jobs SET state='cancelled' WHERE id=2")
     db.close()
-    q = PipelineQueue(path, Steady())
-    old, new = q.job(1), q.job(2)
-    assert (old.shoot_id, old.state, old.error, old.seconds, old.cancel_at) == ("old", "failed", "RuntimeError: x", 1.0, None)
-    assert (new.shoot_id, new.state) == ("new", "queued")
-    assert q.cancel("new").state == "cancelled"
-    assert q.enqueue("new", "/s/new").id == 3  # AUTOINCREMENT carried on
-    q.close()
+    with pytest.raises(QueueSchemaError, match=r"q\.sqlite: its jobs table lacks column\(s\) cancel_at, cancel_reason"):
+        PipelineQueue(path, Steady())
     db = sqlite3.connect(path)
-    sql = db.execute("SELECT sql FROM sqlite_master WHERE name='jobs'").fetchone()[0]
-    indexes = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='index'")}
-    tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    assert db.execute("SELECT shoot_id, state FROM jobs").fetchall() == [("old", "queued")]
     db.close()
-    assert "'cancelled'" in sql and {"jobs_state", "jobs_shoot"} <= indexes and "jobs_migrating" not in tables
-    q = PipelineQueue(path, Steady())  # opening it again changes nothing
-    assert [j.state for j in q.jobs()] == ["queued", "cancelled", "failed"]
-    q.close()
+
+
+def test_a_jobs_table_without_the_cancelled_state_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "q.sqlite"
+    db = sqlite3.connect(path)
+    db.executescript(_FIRST_SCHEMA.replace("progress TEXT", "progress TEXT, cancel_at REAL, cancel_reason TEXT"))
+    db.close()
+    with pytest.raises(QueueSchemaError, match="lacks the 'cancelled' job state"):
+        PipelineQueue(path, Steady())
 
 
 def test_a_foreign_jobs_table_is_refused(tmp_path: Path) -> None:

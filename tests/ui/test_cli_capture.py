@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-import types
 from pathlib import Path
 
 import httpx
@@ -18,7 +17,7 @@ from capture.shot import shot_kind
 from recon.shoot import load_shoot
 from tests.capture.fakes import write_recorded_shoot
 from ui.cli import main
-from ui.wiring import PipelineUnavailable, build_pipeline, mock_config_toml
+from ui.wiring import build_pipeline, mock_config_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -93,7 +92,7 @@ def test_replay_where_nothing_is_stored_exits_1(recorded: Path, tmp_path: Path, 
 def test_replay_with_pipeline_runs_it(recorded: Path, tmp_path: Path, capsys, monkeypatch) -> None:
     calls = []
 
-    def fake_build_pipeline(config=None):
+    def fake_build_pipeline():
         def pipeline(shoot_dir, progress, *, force=()):
             calls.append(shoot_dir)
             progress("recon", 1.0, "done")
@@ -121,23 +120,10 @@ def test_user_errors_are_one_line(recorded: Path, tmp_path: Path, capsys) -> Non
         assert err and err[-1].startswith("hairbooth: error: ") and "Traceback" not in "\n".join(err), (argv, err)
 
 
-def test_build_pipeline_without_and_with_recon_pipeline(monkeypatch, tmp_path: Path) -> None:
-    monkeypatch.setitem(sys.modules, "recon.pipeline", None)  # "not installed"
-    p = build_pipeline()
-    with pytest.raises(PipelineUnavailable, match="pipeline not available"):
-        p(tmp_path, lambda *a: None)
-    seen = {}
+def test_the_wiring_passes_the_real_pipeline() -> None:
+    from recon.pipeline import run_shoot
 
-    def run_shoot(shoot_dir, *, progress=None, force=()):
-        progress("stereo", 3, 4)
-        seen.update(dir=shoot_dir, force=force)
-        return {"stages": ["stereo"]}
-
-    monkeypatch.setitem(sys.modules, "recon.pipeline", types.SimpleNamespace(run_shoot=run_shoot))
-    got = []
-    p = build_pipeline()
-    assert p(tmp_path, lambda *a: got.append(a), force=("stereo",)) == {"stages": ["stereo"]}
-    assert seen == {"dir": tmp_path, "force": ("stereo",)} and got == [("stereo", 0.75, "")]
+    assert build_pipeline() is run_shoot
 
 
 @pytest.mark.slow

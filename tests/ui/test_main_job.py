@@ -34,7 +34,7 @@ def test_demo_runs_one_shot_through_the_daemon_and_prints_the_hair_folder(tmp_pa
 
     out = tmp_path / "demo"
     calls: list[Path] = []
-    monkeypatch.setattr(ui.wiring, "build_pipeline", lambda config=None: _copy_truth_pipeline(out / "subject", calls))
+    monkeypatch.setattr(ui.wiring, "build_pipeline", lambda: _copy_truth_pipeline(out / "subject", calls))
     argv = ["demo", "--out", str(out), "--cameras", "4", "--subject-strands", "1500", "--style", "short_straight"]
     assert cli.main(argv) == 0
     lines = capsys.readouterr().out.strip().splitlines()
@@ -58,7 +58,7 @@ def test_demo_reports_a_failed_pipeline_in_one_line(tmp_path, monkeypatch, capsy
     def broken(shoot_dir, progress, *, force=()):
         raise ValueError("stereo: no view pair overlaps")
 
-    monkeypatch.setattr(ui.wiring, "build_pipeline", lambda config=None: broken)
+    monkeypatch.setattr(ui.wiring, "build_pipeline", lambda: broken)
     argv = ["demo", "--out", str(tmp_path / "d"), "--cameras", "4", "--subject-strands", "1500", "--style", "short_straight"]
     assert cli.main(argv) == 1
     err = capsys.readouterr().err

@@ -19,7 +19,11 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from capture.daemon import Daemon
+    from capture.queue import Job
 
 #: What identifies a rendered subject: a folder rendered with other values is rendered again.
 _SUBJECT_KEYS = ("style", "seed", "cameras", "subject_strands")
@@ -68,31 +72,30 @@ def _subject(out: Path, args: argparse.Namespace) -> Path:
 
 
 class _StagePrinter:
-    """Prints one line per pipeline stage change (and every 25 % within a long stage)."""
+    """A progress sink (:class:`hairfit.progress.Progress`) printing one line per pipeline stage change (and every
+    25 % within a long stage)."""
 
     def __init__(self) -> None:
         self._last: tuple[str, int] | None = None
         self._t0 = time.perf_counter()
 
-    def __call__(self, progress: dict[str, Any] | None) -> None:
-        if not progress or not progress.get("stage"):
-            return
-        stage = str(progress["stage"])
-        quarter = int(4 * float(progress.get("fraction") or 0.0))
+    def __call__(self, stage: str, fraction: float, message: str = "", /) -> None:
+        quarter = int(4 * fraction)
         if self._last is not None and self._last[0] == stage and self._last[1] >= quarter:
             return
         self._last = (stage, quarter)
-        msg = progress.get("message") or ""
-        print(f"      {time.perf_counter() - self._t0:6.0f} s  {stage:<10} {25 * quarter:3d} %  {msg}", flush=True)
+        print(f"      {time.perf_counter() - self._t0:6.0f} s  {stage:<10} {25 * quarter:3d} %  {message}", flush=True)
 
 
-def _wait_for_job(daemon: Any, shot_id: str, timeout_s: float) -> Any:
+def _wait_for_job(daemon: Daemon, shot_id: str, timeout_s: float) -> Job | None:
+    """The shot's pipeline job once it has ended (or as it stands at ``timeout_s``), its progress printed."""
     show = _StagePrinter()
     deadline = time.monotonic() + timeout_s
     while True:
         job = daemon.queue.latest_for(shot_id)
         if job is not None:
-            show(job.progress)
+            if job.progress is not None:
+                show(job.progress.stage, job.progress.fraction, job.progress.message)
             if job.state not in ("queued", "running"):
                 return job
         if time.monotonic() > deadline:
