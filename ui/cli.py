@@ -55,7 +55,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from capture.logcontext import LOG_FORMAT, install_record_factory
+
+    install_record_factory()  # records of a shot or a pipeline job name its shoot (LOG_FORMAT shows it)
+    logging.basicConfig(level=level, format=LOG_FORMAT)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

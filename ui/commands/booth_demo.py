@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 _SUBJECT_KEYS = ("style", "seed", "cameras", "subject_strands")
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("demo", help="the main job: a mock booth shot of a synthetic subject -> pipeline -> hairstyle",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
