@@ -156,7 +156,6 @@ class Job:
         }  # fmt: skip
 
 
-
 class PipelineQueue:
     """Jobs in ``db_path``; :meth:`start` launches the worker thread, :meth:`stop` joins it.
 

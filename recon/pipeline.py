@@ -356,6 +356,7 @@ def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
 
 def _run_stereo(r: _Run) -> dict[str, Any]:
     views = _stereo_views(r, "stereo")
+
     def say(stage: str, fraction: float, message: str = "", /) -> None:  # after the views are loaded
         r.say("stereo", _LOAD_SHARE + (1 - _LOAD_SHARE) * fraction, stage)
 
@@ -535,7 +536,7 @@ def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
         report["stages"][name] = entry
     report["total_s"] = round(time.perf_counter() - t_start, 3)
     outputs: dict[str, Any] = {"cloud": str(run.recon_dir / "cloud.ply"), "cloud_preview": str(run.recon_dir / "cloud.png"),
-               "views": str(run.views_dir)}
+                               "views": str(run.views_dir)}
     if "hairstyle" in wanted or "export" in wanted:
         outputs.update({"hair": str(run.hair_dir / "hair.hair"), "exports": [str(p) for p in _export_outputs(run)]})
         out_dir = run.hair_dir
