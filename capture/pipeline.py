@@ -19,7 +19,7 @@ __all__ = ["Pipeline", "Progress"]
 class Pipeline(Protocol):
     """``pipeline(shoot_dir, progress, *, force=())``: reconstruct a stored shoot; returns its report (JSON-ready).
 
-    ``progress(stage, fraction, message)`` may be called at any rate, from the calling thread; the queue's
+    ``progress(stage, fraction, message)`` may be called at any rate, from any thread; the queue's
     progress callback raises :class:`~capture.errors.JobCancelled` once a cancel was requested, and the
     pipeline lets it propagate. ``force`` names stages to redo even when their outputs are up to date (a
     stage re-run asked for through the API).
