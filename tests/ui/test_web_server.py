@@ -626,7 +626,7 @@ def test_calibration_tab_shows_the_rig_calibration_then_a_run(booth, tmp_path: P
     client, daemon, _ = booth(4, faults={4: "no-frame"}, calibrate=calibrate)
     _console(client)
     st = client.get("/web/calibration").json()
-    assert st["available"] is True and st["running"] is False and st["source"].startswith("rig calibration")
+    assert "available" not in st and st["running"] is False and st["source"].startswith("rig calibration")
     assert [(c["position"], c["registered"], c["mean_error_px"], c["observations"]) for c in st["cameras"]] == [
         (1, True, None, 0), (2, True, None, 0), (3, True, None, 0), (4, True, None, 0)]  # the fake model has no 3D points
     r = client.post("/web/calibration", headers=_csrf(client))

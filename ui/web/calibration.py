@@ -18,7 +18,6 @@ one, else the errors computed from its ``points3D`` (none when the model has no 
 
 from __future__ import annotations
 
-import importlib
 import json
 import logging
 import shutil
@@ -30,23 +29,16 @@ from typing import Any
 
 import numpy as np
 
+from recon import calibrate as recon_calibrate
 from recon.colmap_model import ColmapModel, read_model, write_model
 from recon.shoot import image_name
-from ui.web.errors import Busy, Unavailable
+from ui.web.errors import Busy
 
 __all__ = ["CalibrationRunner", "calibration_rows"]
 
 log = logging.getLogger(__name__)
 
 RECORD = "calibration.json"
-
-
-def _recon_calibrate() -> Any | None:
-    try:
-        return importlib.import_module("recon.calibrate")
-    except ImportError as exc:
-        log.info("recon.calibrate is not available: %s", exc)
-        return None
 
 
 def calibration_rows(config: Any, per_camera: dict[str, dict[str, Any]], registered: set[str]) -> list[dict[str, Any]]:
@@ -81,7 +73,7 @@ class CalibrationRunner:
     """One calibration at a time for ``daemon`` (see the module docstring); results under ``out_root``.
 
     ``calibrate`` replaces :func:`recon.calibrate.calibrate` (same signature: ``(image_dir, names, *, layout,
-    rig_id, progress) -> CalibrationResult``); by default it is looked up when a run starts.
+    rig_id, progress) -> CalibrationResult``), e.g. in tests.
     """
 
     def __init__(self, daemon: Any, config: Any, *, out_root: str | Path, calibrate: Callable[..., Any] | None = None,
@@ -101,16 +93,9 @@ class CalibrationRunner:
         with self._lock:
             return self._job is not None and self._job["state"] in ("shooting", "calibrating")
 
-    def _calibrate_fn(self) -> tuple[Callable[..., Any], Any]:
-        mod = _recon_calibrate()
-        fn = self._calibrate or (getattr(mod, "calibrate", None) if mod is not None else None)
-        if fn is None:
-            raise Unavailable("calibration is not available in this build (recon.calibrate.calibrate is missing)")
-        return fn, mod
-
     def start(self) -> dict[str, Any]:
         """Start a calibration shoot now (it runs on); :class:`Busy` while one runs. Returns the job record."""
-        fn, mod = self._calibrate_fn()
+        fn = self._calibrate or recon_calibrate.calibrate
         with self._lock:
             if self._job is not None and self._job["state"] in ("shooting", "calibrating"):
                 raise Busy(f"a calibration is already running (shot {self._job['shot']}, {self._job['state']})")
@@ -119,7 +104,7 @@ class CalibrationRunner:
                          "message": f"calibration shoot {shot_id} running", "started_at": self._clock(),
                          "finished_at": None, "out_dir": None, "calibration_id": None}
             job = dict(self._job)
-            self._thread = threading.Thread(target=self._run, args=(shot_id, fn, mod), name="web-calibration", daemon=True)
+            self._thread = threading.Thread(target=self._run, args=(shot_id, fn), name="web-calibration", daemon=True)
             self._thread.start()
         log.info("calibration shoot %s started from the console", shot_id)
         return job
@@ -129,7 +114,7 @@ class CalibrationRunner:
             if self._job is not None:
                 self._job.update(fields)
 
-    def _run(self, shot_id: str, fn: Callable[..., Any], mod: Any) -> None:
+    def _run(self, shot_id: str, fn: Callable[..., Any]) -> None:
         try:
             timeout = float(self.config.timeouts.shot_s) + 30.0
             result = self.daemon.wait(shot_id, timeout)
@@ -140,10 +125,10 @@ class CalibrationRunner:
             names = [Path(c["file"]).name for c in manifest["cameras"] if c.get("status") == "ok"]
             self._update(state="calibrating", stage="features", fraction=0.0,
                          message=f"calibrating {len(names)} cameras from shoot {shot_id}")
-            layout = self._layout(mod, names)
+            layout = self._layout(names)
 
-            def progress(stage: str, fraction: float | None = None) -> None:
-                self._update(stage=str(stage), fraction=None if fraction is None else float(fraction))
+            def progress(stage: str, fraction: float, message: str = "", /) -> None:
+                self._update(stage=str(stage), fraction=float(fraction))
 
             res = fn(shoot / "images", names, layout=layout, rig_id=self.config.rig_id, progress=progress)
             out = self.out_root / shot_id
@@ -164,10 +149,9 @@ class CalibrationRunner:
             self._update(state="failed", finished_at=self._clock(),
                          message=f"calibration failed: {' '.join(f'{type(exc).__name__}: {exc}'.split())}")
 
-    def _layout(self, mod: Any, names: list[str]) -> Any | None:
+    def _layout(self, names: list[str]) -> recon_calibrate.CameraLayout | None:
         """Camera centres of the current rig calibration as the survey (None without one or with < 3 cameras)."""
-        layout_cls = getattr(mod, "CameraLayout", None) if mod is not None else None
-        if layout_cls is None or self.config.calibration_dir is None:
+        if self.config.calibration_dir is None:
             return None
         try:
             model = read_model(self.config.calibration_dir)
@@ -177,7 +161,7 @@ class CalibrationRunner:
         centres = {im.name: im.centre for im in model.images.values() if im.name in set(names)}
         if len(centres) < 3:
             return None
-        return layout_cls(self.config.rig_id, centres, f"rig calibration {self.config.calibration_dir}")
+        return recon_calibrate.CameraLayout(self.config.rig_id, centres, f"rig calibration {self.config.calibration_dir}")
 
     def wait(self, timeout_s: float) -> bool:
         """Block until the running calibration (if any) has ended; True when nothing is running."""
@@ -209,8 +193,7 @@ class CalibrationRunner:
             model = read_model(d)
         except (OSError, ValueError) as exc:
             return None, f"the rig calibration {d} is unreadable: {' '.join(str(exc).split())}"
-        mod = _recon_calibrate()
-        return _record_of_model(model, getattr(mod, "reprojection_errors", None)), f"rig calibration {d}"
+        return _record_of_model(model, recon_calibrate.reprojection_errors), f"rig calibration {d}"
 
     def status(self) -> dict[str, Any]:
         """What the console's calibration tab shows (the running job, else the latest result, per camera)."""
@@ -243,9 +226,7 @@ class CalibrationRunner:
             message = f"{source}: {n_reg} of {len(rows)} cameras registered, mean reprojection error {err}"
         else:
             message = source
-        available = self._calibrate is not None or getattr(_recon_calibrate(), "calibrate", None) is not None
         return {
-            "available": available,
             "running": job is not None and job["state"] in ("shooting", "calibrating"),
             "job": job,
             "source": source,

@@ -73,14 +73,11 @@ def thumb_url(shot_id: str, rel: str | None, width: int = THUMB_WIDTH) -> str | 
     return None if not rel else f"/web/shots/{quote(shot_id)}/thumbs/{quote(rel, safe='/')}?w={int(width)}"
 
 
-def pipeline_stage_names() -> tuple[str, ...] | None:
-    """``recon.pipeline.STAGES``, None when this build cannot import the pipeline (then a re-run's stage is not
-    checked here, and the stage names come from the jobs' reports)."""
-    try:
-        from recon.pipeline import STAGES
-    except ImportError as exc:
-        log.info("recon.pipeline is not available (%s): stage names come from the jobs' reports", exc)
-        return None
+def pipeline_stage_names() -> tuple[str, ...]:
+    """``recon.pipeline.STAGES``: the stages a re-run may name (imported when the server is built, so the
+    first button press does not pay for loading the pipeline)."""
+    from recon.pipeline import STAGES
+
     return tuple(STAGES)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from capture.api import ApiError
 
-__all__ = ["BadRequest", "Busy", "CsrfRejected", "NotReady", "Unavailable", "WebError"]
+__all__ = ["BadRequest", "Busy", "CsrfRejected", "NotReady", "WebError"]
 
 
 class WebError(ApiError):
@@ -43,9 +43,3 @@ class BadRequest(WebError, ValueError):
     """The request body or a parameter is malformed."""
 
     status = 422
-
-
-class Unavailable(WebError, RuntimeError):
-    """A part this build lacks (e.g. ``recon.calibrate``) or the rig cannot provide right now."""
-
-    status = 503

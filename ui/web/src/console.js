@@ -252,8 +252,7 @@ async function loadCalibration() {
   try { r = await call('/web/calibration'); } catch (e) { return; }
   const job = r.job;
   $('calibration-status').textContent = (job && r.running ? `${job.message} — ${job.stage || ''} ${job.fraction != null ? Math.round(100 * job.fraction) + ' %' : ''}` : r.message) || '';
-  $('calibrate').disabled = r.running || !r.available;
-  if (!r.available) $('calibration-status').textContent += ' (calibration is not available in this build)';
+  $('calibrate').disabled = r.running;
   $('calibration-rows').innerHTML = (r.cameras || []).map((c) => `<tr data-testid="calibration-${esc(c.position)}"><td>${esc(c.position)} ${esc(c.serial)}</td>`
     + `<td>${esc(c.image)}</td><td>${c.registered ? 'yes' : '<b class="why">no</b>'}</td><td>${num(c.mean_error_px)}</td><td>${esc(c.observations ?? '')}</td></tr>`).join('');
   clearTimeout(calibTimer);
