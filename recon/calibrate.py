@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from recon.colmap_model import CAMERA_MODELS, ColmapModel, Image, Point3D, read_model, write_model
+from recon.colmap_model import CAMERA_MODELS, ColmapModel, Image, Point3D, read_model, rotmat_to_qvec, write_model
 from recon.errors import ReconError, ShootError
 from recon.shoot import MANIFEST_NAME, image_name, image_size, parse_manifest
 
@@ -313,8 +313,6 @@ def transform_model(model: ColmapModel, scale: float, rotation: np.ndarray, tran
     """The model moved by ``x_new = scale · R x_old + t``: poses, camera units (× scale) and points; cameras kept."""
     r = np.asarray(rotation, dtype=np.float64)
     t = np.asarray(translation, dtype=np.float64)
-    from recon.colmap_model import rotmat_to_qvec
-
     images = {}
     for iid, im in model.images.items():
         r_new = im.rotation @ r.T
@@ -405,13 +403,10 @@ def _quiet_colmap() -> Iterator[None]:
 
 def _camera_params(model: str, width: int, height: int, focal: float) -> str:
     """COLMAP's parameter string for an initial camera: focal, centred principal point, no distortion."""
-    cx, cy = width / 2, height / 2
-    n = CAMERA_MODELS[model][1]
-    if model in ("PINHOLE", "OPENCV", "FULL_OPENCV", "OPENCV_FISHEYE", "THIN_PRISM_FISHEYE"):
-        base = [focal, focal, cx, cy]
-    else:
-        base = [focal, cx, cy]
-    return ",".join(repr(float(v)) for v in base + [0.0] * (n - len(base)))
+    import pycolmap
+
+    cam = pycolmap.Camera.create_from_model_name(1, model, focal, width, height)
+    return ",".join(repr(float(v)) for v in cam.params)
 
 
 def _chunks(seq: Sequence, n: int) -> Iterator[Sequence]:
@@ -644,14 +639,30 @@ def calibrate(image_dir: str | Path, names: Sequence[str], *, layout: CameraLayo
 
 # ---------------------------------------------------------------------------------------------- ids, files
 def calibration_id(model: ColmapModel, rig_id: str) -> str:
-    """``<rig_id>@<12 hex>``: the SHA-256 of the model's camera and image text (the same model, the same id)."""
-    with tempfile.TemporaryDirectory(prefix="hairbooth-calib-id-") as tmp:
-        write_model(tmp, ColmapModel(model.cameras, {i: Image(i, im.qvec, im.tvec, im.camera_id, im.name)
-                                                     for i, im in model.images.items()}))
-        h = hashlib.sha256()
-        for name in ("cameras.txt", "images.txt"):
-            h.update((Path(tmp) / name).read_bytes())
-    return f"{rig_id}@{h.hexdigest()[:12]}"
+    """``<rig_id>@<12 hex>``: the SHA-256 of the model's cameras and poses (the same model, the same id).
+
+    The digest is taken over a fixed text form (:func:`_id_text`), not over the files a writer produces, so the
+    id of a model does not change with the COLMAP writer's number formatting.
+    """
+    return f"{rig_id}@{hashlib.sha256(_id_text(model).encode('utf-8')).hexdigest()[:12]}"
+
+
+def _id_text(model: ColmapModel) -> str:
+    """COLMAP's ``cameras.txt`` then ``images.txt`` layout (no keypoints), numbers as shortest round-trip decimals."""
+    def num(x: float) -> str:
+        return repr(float(x))
+
+    cams = ["# Camera list with one line of data per camera:", "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
+            f"# Number of cameras: {len(model.cameras)}"]
+    for cid in sorted(model.cameras):
+        c = model.cameras[cid]
+        cams.append(" ".join([str(cid), c.model, str(c.width), str(c.height), *(num(p) for p in c.params)]))
+    ims = ["# Image list with two lines of data per image:", "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+           "#   POINTS2D[] as (X, Y, POINT3D_ID)", f"# Number of images: {len(model.images)}, mean observations per image: 0.0"]
+    for iid in sorted(model.images):
+        im = model.images[iid]
+        ims += [" ".join([str(iid), *(num(q) for q in im.qvec), *(num(t) for t in im.tvec), str(im.camera_id), im.name]), ""]
+    return "\n".join(cams) + "\n" + "\n".join(ims) + "\n"
 
 
 def _shoot_images(shoot_dir: Path) -> tuple[Path, list[str], str | None, str | None]:

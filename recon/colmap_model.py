@@ -1,4 +1,8 @@
-"""COLMAP sparse models: read and write ``cameras``/``images``/``points3D`` (text), read the ``.bin`` variants.
+"""COLMAP sparse models: the value types recon projects through, read and written with pycolmap.
+
+pycolmap parses and writes the files (``cameras``/``images``/``points3D``, ``.txt`` or ``.bin``); this module
+converts its reconstruction to the small value types below and keeps the projection arithmetic recon runs on
+numpy arrays (:meth:`Image.project`, :meth:`Camera.distort`).
 
 Conventions (the same as COLMAP's):
 
@@ -12,6 +16,11 @@ Conventions (the same as COLMAP's):
 * Units: whatever the model was written in. In hairbooth the world unit is the millimetre (project frame:
   +y up, origin at the head centre, +z toward the face).
 
+On disk a model is the three classic files. COLMAP 4 adds ``rigs`` and ``frames``; hairbooth's cameras are
+each their own rig and every image its own frame, so :func:`write_model` leaves those two files out (COLMAP 4
+and pycolmap then build exactly these trivial rigs and frames, COLMAP 3 never read them) and :func:`read_model`
+takes every pose from ``images`` (COLMAP 4 writes the composed camera pose there too).
+
 Camera models with projection support: ``SIMPLE_PINHOLE``, ``PINHOLE``, ``SIMPLE_RADIAL``, ``RADIAL``,
 ``OPENCV``, ``FULL_OPENCV``. Every other COLMAP model is read and written (parameters kept verbatim) but
 :meth:`Camera.project` raises for it.
@@ -20,12 +29,15 @@ Camera models with projection support: ``SIMPLE_PINHOLE``, ``PINHOLE``, ``SIMPLE
 from __future__ import annotations
 
 import logging
-import struct
-from collections.abc import Iterator
+import os
+import re
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 
 from recon.errors import ColmapModelError
 
@@ -44,23 +56,16 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: COLMAP model name -> (model id, number of parameters); ids as in ``colmap/sensor/models.h``.
+#: COLMAP model name -> (model id, number of parameters), as pycolmap knows them.
 CAMERA_MODELS: dict[str, tuple[int, int]] = {
-    "SIMPLE_PINHOLE": (0, 3),
-    "PINHOLE": (1, 4),
-    "SIMPLE_RADIAL": (2, 4),
-    "RADIAL": (3, 5),
-    "OPENCV": (4, 8),
-    "OPENCV_FISHEYE": (5, 8),
-    "FULL_OPENCV": (6, 12),
-    "FOV": (7, 5),
-    "SIMPLE_RADIAL_FISHEYE": (8, 4),
-    "RADIAL_FISHEYE": (9, 5),
-    "THIN_PRISM_FISHEYE": (10, 12),
+    name: (int(mid), pycolmap.Camera.create_from_model_name(1, name, 1.0, 1, 1).params.size)
+    for name, mid in pycolmap.CameraModelId.__members__.items()
+    if name != "INVALID"
 }
-_MODEL_BY_ID = {mid: name for name, (mid, _) in CAMERA_MODELS.items()}
+# indices of the focal length(s) and the principal point in each model's parameters
+_FOCAL_IDXS = {n: list(pycolmap.Camera.create_from_model_name(1, n, 1.0, 1, 1).focal_length_idxs()) for n in CAMERA_MODELS}
+_PP_IDXS = {n: list(pycolmap.Camera.create_from_model_name(1, n, 1.0, 1, 1).principal_point_idxs()) for n in CAMERA_MODELS}
 _PROJECTABLE = {"SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV"}
-_INVALID_POINT3D = 2**64 - 1  # COLMAP's kInvalidPoint3DId as written in images.bin
 
 
 # ---------------------------------------------------------------------------------------------- rotations
@@ -140,18 +145,14 @@ class Camera:
     @property
     def focal(self) -> tuple[float, float]:
         """``(fx, fy)`` in pixels."""
-        p = self.params
-        if self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "FOV", "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE"):
-            return float(p[0]), float(p[0])
-        return float(p[0]), float(p[1])
+        f = self.params[_FOCAL_IDXS[self.model]]
+        return float(f[0]), float(f[-1])
 
     @property
     def principal_point(self) -> tuple[float, float]:
         """``(cx, cy)`` in COLMAP pixel coordinates (image centre is ``(W/2, H/2)``)."""
-        p = self.params
-        if self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "FOV", "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE"):
-            return float(p[1]), float(p[2])
-        return float(p[2]), float(p[3])
+        c = self.params[_PP_IDXS[self.model]]
+        return float(c[0]), float(c[1])
 
     @property
     def K(self) -> np.ndarray:
@@ -338,273 +339,187 @@ class ColmapModel:
         return problems
 
 
-# ---------------------------------------------------------------------------------------------- text I/O
-def _data_lines(path: Path) -> Iterator[tuple[int, str]]:
-    with open(path, encoding="utf-8") as fh:
-        for number, line in enumerate(fh, 1):
-            yield number, line.rstrip("\r\n")
+# ---------------------------------------------------------------------------------------------- file I/O
+_FILES = ("cameras", "images", "points3D")
+_EXTS = (".txt", ".bin")
+# what pycolmap raises for a malformed file (its CHECKs are ValueError, missing ids IndexError)
+_PYCOLMAP_ERRORS = (ValueError, IndexError, RuntimeError)
 
 
-def _num(path: Path, number: int, tokens: list[str], kind: type) -> list:
-    try:
-        return [kind(t) for t in tokens]
-    except ValueError:
-        raise ColmapModelError(f"{path}:{number}: expected numbers, got {' '.join(tokens)!r}") from None
+# pycolmap's failed checks of the text readers (the C++ expression) -> the problem in words
+_PLAIN = (
+    ("camera.VerifyParams()", "a camera's parameters do not fit its model (count or values)"),
+    ("line_stream >> camera.", "a camera line is not CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]"),
+    ("line_stream1 >>", "an image line is not IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME"),
+    ("line_stream2 >>", "a POINTS2D line is not triples X Y POINT3D_ID"),
+    ("line_stream >> point3D_id", "a point line is not POINT3D_ID X Y Z R G B ERROR TRACK[] pairs"),
+)
 
 
-def read_cameras_text(path: str | Path) -> dict[int, Camera]:
-    path = Path(path)
-    cameras: dict[int, Camera] = {}
-    for number, line in _data_lines(path):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        tok = s.split()
-        if len(tok) < 5:
-            raise ColmapModelError(f"{path}:{number}: a camera line needs CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]")
-        cid, w, h = _num(path, number, [tok[0], tok[2], tok[3]], int)
-        try:
-            cameras[cid] = Camera(cid, tok[1], w, h, _num(path, number, tok[4:], float))
-        except ColmapModelError as exc:
-            raise ColmapModelError(f"{path}:{number}: {exc}") from None
-    return cameras
+def _problem(exc: BaseException) -> str:
+    """pycolmap's message in one line and in words (it says ``[file.cc:123] Check failed: <C++ expression>``)."""
+    msg = " ".join(str(exc).split())
+    msg = re.sub(r"^\[[\w./]+:\d+\]\s*", "", msg)
+    check = msg.removeprefix("Check failed: ")
+    for start, words in _PLAIN:
+        if check.startswith(start):
+            return words
+    rig = re.fullmatch(r"Rig with ID (\d+) does not exist", msg)
+    if rig:  # every camera is its own rig, so a missing rig is a missing camera
+        return f"an image refers to camera {rig.group(1)}, which the cameras file does not define"
+    return msg or type(exc).__name__
 
 
-def read_images_text(path: str | Path) -> dict[int, Image]:
-    path = Path(path)
-    images: dict[int, Image] = {}
-    lines = list(_data_lines(path))
-    i = 0
-    while i < len(lines):
-        number, line = lines[i]
-        s = line.strip()
-        i += 1
-        if not s or s.startswith("#"):
-            continue
-        tok = s.split()
-        if len(tok) != 10:
-            raise ColmapModelError(f"{path}:{number}: an image line needs IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
-        image_id, camera_id = _num(path, number, [tok[0], tok[8]], int)
-        pose = _num(path, number, tok[1:8], float)
-        # the keypoint line follows unconditionally (it may be empty), as in COLMAP's reader
-        pts = lines[i][1].split() if i < len(lines) else []
-        i += 1
-        if len(pts) % 3:
-            raise ColmapModelError(f"{path}:{number + 1}: POINTS2D must be triples X Y POINT3D_ID")
-        arr = np.array(_num(path, number + 1, pts, float), dtype=np.float64).reshape(-1, 3)
-        try:
-            images[image_id] = Image(image_id, pose[:4], pose[4:], camera_id, tok[9], arr[:, :2], arr[:, 2].astype(np.int64))
-        except ColmapModelError as exc:
-            raise ColmapModelError(f"{path}:{number}: {exc}") from None
-    return images
+def _pycolmap_read(directory: Path, ext: str, files: tuple[str, ...]) -> pycolmap.Reconstruction:
+    """Read ``files`` (of :data:`_FILES`) of ``directory`` with pycolmap; the others as empty, rigs/frames never."""
+    with tempfile.TemporaryDirectory(prefix="hairbooth-colmap-") as tmp:
+        empty = pycolmap.Reconstruction()
+        (empty.write_text if ext == ".txt" else empty.write_binary)(tmp)
+        for name in ("rigs", "frames"):
+            os.remove(os.path.join(tmp, name + ext))
+        for name in files:
+            src = directory / f"{name}{ext}"
+            if src.exists():
+                dst = os.path.join(tmp, name + ext)
+                os.remove(dst)
+                os.symlink(src.resolve(), dst)
+        rec = pycolmap.Reconstruction()
+        (rec.read_text if ext == ".txt" else rec.read_binary)(tmp)
+    return rec
 
 
-def read_points3D_text(path: str | Path) -> dict[int, Point3D]:
-    path = Path(path)
-    points: dict[int, Point3D] = {}
-    for number, line in _data_lines(path):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        tok = s.split()
-        if len(tok) < 8 or (len(tok) - 8) % 2:
-            raise ColmapModelError(f"{path}:{number}: a point line needs POINT3D_ID X Y Z R G B ERROR TRACK[] pairs")
-        pid = _num(path, number, tok[:1], int)[0]
-        xyz = _num(path, number, tok[1:4], float)
-        rgb = _num(path, number, tok[4:7], int)
-        err = _num(path, number, tok[7:8], float)[0]
-        track = np.array(_num(path, number, tok[8:], int), dtype=np.int64).reshape(-1, 2)
-        points[pid] = Point3D(pid, xyz, rgb, err, track[:, 0], track[:, 1])
-    return points
+def _camera(c: pycolmap.Camera) -> Camera:
+    return Camera(int(c.camera_id), c.model.name, int(c.width), int(c.height), np.array(c.params, dtype=np.float64))
 
 
-def _fmt(x: float) -> str:
-    return repr(float(x))  # shortest round-trip representation
+def _image(im: pycolmap.Image) -> Image:
+    pose = im.cam_from_world()
+    x, y, z, w = pose.rotation.quat
+    pts = im.points2D
+    xys = np.array([p.xy for p in pts], dtype=np.float64).reshape(-1, 2)
+    ids = np.array([p.point3D_id if p.has_point3D() else -1 for p in pts], dtype=np.int64)
+    return Image(int(im.image_id), [w, x, y, z], np.array(pose.translation), int(im.camera_id), im.name, xys, ids)
 
 
-def write_cameras_text(path: str | Path, cameras: dict[int, Camera]) -> None:
-    out = ["# Camera list with one line of data per camera:", "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]"]
-    out.append(f"# Number of cameras: {len(cameras)}")
-    for cid in sorted(cameras):
-        c = cameras[cid]
-        out.append(" ".join([str(cid), c.model, str(c.width), str(c.height), *(_fmt(p) for p in c.params)]))
-    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
+def _point(pid: int, p: pycolmap.Point3D) -> Point3D:
+    track = np.array([(e.image_id, e.point2D_idx) for e in p.track.elements], dtype=np.int64).reshape(-1, 2)
+    return Point3D(int(pid), np.array(p.xyz), np.array(p.color), float(p.error), track[:, 0], track[:, 1])
 
 
-def write_images_text(path: str | Path, images: dict[int, Image]) -> None:
-    n_obs = sum(im.xys.shape[0] for im in images.values())
-    mean_obs = n_obs / len(images) if images else 0.0
-    out = [
-        "# Image list with two lines of data per image:",
-        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
-        f"# Number of images: {len(images)}, mean observations per image: {mean_obs}",
-    ]
-    for iid in sorted(images):
-        im = images[iid]
-        out.append(" ".join([str(iid), *(_fmt(q) for q in im.qvec), *(_fmt(t) for t in im.tvec), str(im.camera_id), im.name]))
-        out.append(" ".join(f"{_fmt(x)} {_fmt(y)} {int(p)}" for (x, y), p in zip(im.xys, im.point3D_ids, strict=True)))
-    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
-
-
-def write_points3D_text(path: str | Path, points: dict[int, Point3D]) -> None:
-    track_len = sum(p.image_ids.size for p in points.values())
-    mean_track = track_len / len(points) if points else 0.0
-    out = [
-        "# 3D point list with one line of data per point:",
-        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
-        f"# Number of points: {len(points)}, mean track length: {mean_track}",
-    ]
-    for pid in sorted(points):
-        p = points[pid]
-        track = " ".join(f"{int(i)} {int(j)}" for i, j in zip(p.image_ids, p.point2D_idxs, strict=True))
-        line = " ".join([str(pid), *(_fmt(x) for x in p.xyz), *(str(int(c)) for c in p.rgb), _fmt(p.error)])
-        out.append(f"{line} {track}".rstrip())
-    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
-
-
-# ---------------------------------------------------------------------------------------------- binary I/O
-class _Reader:
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.data = path.read_bytes()
-        self.pos = 0
-
-    def take(self, fmt: str) -> tuple:
-        size = struct.calcsize(fmt)
-        if self.pos + size > len(self.data):
-            raise ColmapModelError(f"{self.path}: truncated at byte {self.pos}")
-        out = struct.unpack_from(fmt, self.data, self.pos)
-        self.pos += size
-        return out
-
-    def array(self, dtype: np.dtype, count: int) -> np.ndarray:
-        dtype = np.dtype(dtype)
-        size = dtype.itemsize * count
-        if self.pos + size > len(self.data):
-            raise ColmapModelError(f"{self.path}: truncated at byte {self.pos}")
-        out = np.frombuffer(self.data, dtype=dtype, count=count, offset=self.pos).copy()
-        self.pos += size
-        return out
-
-    def cstring(self) -> str:
-        end = self.data.find(b"\0", self.pos)
-        if end < 0:
-            raise ColmapModelError(f"{self.path}: unterminated image name at byte {self.pos}")
-        s = self.data[self.pos : end].decode("utf-8")
-        self.pos = end + 1
-        return s
-
-
-def read_cameras_binary(path: str | Path) -> dict[int, Camera]:
-    r = _Reader(Path(path))
-    (n,) = r.take("<Q")
-    cameras = {}
-    for _ in range(n):
-        cid, mid, w, h = r.take("<iiQQ")
-        if mid not in _MODEL_BY_ID:
-            raise ColmapModelError(f"{path}: camera {cid} has unknown model id {mid}")
-        name = _MODEL_BY_ID[mid]
-        params = r.array("<f8", CAMERA_MODELS[name][1])
-        cameras[cid] = Camera(cid, name, w, h, params)
-    return cameras
-
-
-def read_images_binary(path: str | Path) -> dict[int, Image]:
-    r = _Reader(Path(path))
-    (n,) = r.take("<Q")
-    images = {}
-    for _ in range(n):
-        vals = r.take("<I7dI")
-        name = r.cstring()
-        (n2d,) = r.take("<Q")
-        rec = r.array(np.dtype([("x", "<f8"), ("y", "<f8"), ("id", "<u8")]), n2d)
-        ids = rec["id"].astype(np.int64)  # 2**64 - 1 wraps to -1
-        xys = np.stack([rec["x"], rec["y"]], axis=1) if n2d else np.zeros((0, 2))
-        images[vals[0]] = Image(vals[0], vals[1:5], vals[5:8], vals[8], name, xys, ids)
-    return images
-
-
-def read_points3D_binary(path: str | Path) -> dict[int, Point3D]:
-    r = _Reader(Path(path))
-    (n,) = r.take("<Q")
-    points = {}
-    for _ in range(n):
-        pid, x, y, z, cr, cg, cb, err, tl = r.take("<Q3d3BdQ")
-        track = r.array("<i4", 2 * tl).reshape(-1, 2).astype(np.int64)
-        points[pid] = Point3D(pid, (x, y, z), (cr, cg, cb), err, track[:, 0], track[:, 1])
-    return points
-
-
-def write_cameras_binary(path: str | Path, cameras: dict[int, Camera]) -> None:
-    parts = [struct.pack("<Q", len(cameras))]
-    for cid in sorted(cameras):
-        c = cameras[cid]
-        parts.append(struct.pack("<iiQQ", cid, CAMERA_MODELS[c.model][0], c.width, c.height))
-        parts.append(c.params.astype("<f8").tobytes())
-    Path(path).write_bytes(b"".join(parts))
-
-
-def write_images_binary(path: str | Path, images: dict[int, Image]) -> None:
-    parts = [struct.pack("<Q", len(images))]
-    for iid in sorted(images):
-        im = images[iid]
-        parts.append(struct.pack("<I7dI", iid, *im.qvec, *im.tvec, im.camera_id))
-        parts.append(im.name.encode("utf-8") + b"\0")
-        parts.append(struct.pack("<Q", im.xys.shape[0]))
-        rec = np.zeros(im.xys.shape[0], dtype=np.dtype([("x", "<f8"), ("y", "<f8"), ("id", "<i8")]))
-        rec["x"], rec["y"], rec["id"] = im.xys[:, 0], im.xys[:, 1], im.point3D_ids
-        parts.append(rec.tobytes())
-    Path(path).write_bytes(b"".join(parts))
-
-
-def write_points3D_binary(path: str | Path, points: dict[int, Point3D]) -> None:
-    parts = [struct.pack("<Q", len(points))]
-    for pid in sorted(points):
-        p = points[pid]
-        parts.append(struct.pack("<Q3d3BdQ", pid, *p.xyz, *(int(c) for c in p.rgb), p.error, p.image_ids.size))
-        parts.append(np.stack([p.image_ids, p.point2D_idxs], axis=1).astype("<i4").tobytes())
-    Path(path).write_bytes(b"".join(parts))
-
-
-# ---------------------------------------------------------------------------------------------- model I/O
 def read_model(directory: str | Path, *, ext: str | None = None) -> ColmapModel:
     """Read ``cameras``/``images``/``points3D`` from ``directory`` (``ext`` ``".txt"`` or ``".bin"``; found if None).
 
-    ``points3D`` may be missing (an empty point set is read). Raises :class:`ColmapModelError` on any
-    malformed file and :class:`FileNotFoundError` when the cameras or images file is absent.
+    ``points3D`` may be missing (an empty point set is read). Raises :class:`ColmapModelError` naming the file
+    and the problem on any malformed file, and :class:`FileNotFoundError` when the cameras or images file is absent.
     """
     d = Path(directory)
     if ext is None:
-        if (d / "cameras.txt").exists() and (d / "images.txt").exists():
-            ext = ".txt"
-        elif (d / "cameras.bin").exists() and (d / "images.bin").exists():
-            ext = ".bin"
-        else:
+        ext = next((e for e in _EXTS if (d / f"cameras{e}").exists() and (d / f"images{e}").exists()), None)
+        if ext is None:
             raise FileNotFoundError(2, "no COLMAP model (cameras.txt/images.txt or cameras.bin/images.bin)", str(d))
-    if ext not in (".txt", ".bin"):
+    if ext not in _EXTS:
         raise ColmapModelError(f"COLMAP model extension must be .txt or .bin, got {ext!r}")
-    text = ext == ".txt"
-    cameras = (read_cameras_text if text else read_cameras_binary)(d / f"cameras{ext}")
-    images = (read_images_text if text else read_images_binary)(d / f"images{ext}")
-    pfile = d / f"points3D{ext}"
-    points = (read_points3D_text if text else read_points3D_binary)(pfile) if pfile.exists() else {}
+    for name in _FILES[:2]:
+        if not (d / f"{name}{ext}").is_file():
+            raise FileNotFoundError(2, f"no COLMAP {name}{ext}", str(d / f"{name}{ext}"))
+    try:
+        rec = _pycolmap_read(d, ext, _FILES)
+    except _PYCOLMAP_ERRORS as exc:
+        # name the file: the first one that fails when read with only the files before it
+        culprit = next((n for k, n in enumerate(_FILES[:2], 1) if not _reads(d, ext, _FILES[:k])), _FILES[2])
+        problem = _problem(exc) if ext == ".txt" else f"not a valid COLMAP binary file ({_problem(exc)})"
+        raise ColmapModelError(f"{d / (culprit + ext)}: {problem}") from None
+    name = "cameras"
+    try:  # our records check what pycolmap lets through (an image size of 0, white space in a name)
+        cameras = {int(k): _camera(c) for k, c in sorted(rec.cameras.items())}
+        name = "images"
+        images = {int(k): _image(im) for k, im in sorted(rec.images.items())}
+        name = "points3D"
+        points = {int(k): _point(int(k), p) for k, p in sorted(rec.points3D.items())}
+    except ColmapModelError as exc:
+        raise ColmapModelError(f"{d / (name + ext)}: {exc}") from None
+    except UnicodeDecodeError:
+        raise ColmapModelError(f"{d / (name + ext)}: an image name is not UTF-8") from None
     model = ColmapModel(cameras, images, points)
-    log.debug("read COLMAP model %s: %d cameras, %d images, %d points", d, len(cameras), len(images), len(points))
+    if ext == ".bin":
+        _check_binary_sizes(d, model)
+    log.debug("read COLMAP model %s: %d cameras, %d images, %d points", d, len(model.cameras), len(model.images),
+              len(model.points3D))
     return model
 
 
+def _check_binary_sizes(d: Path, model: ColmapModel) -> None:
+    """Raise when a ``.bin`` file is longer or shorter than the records read from it.
+
+    pycolmap reads past the end of a truncated binary file without complaint (the missing bytes come back as
+    zeros or garbage); the record layout is fixed, so the file size tells.
+    """
+    want = {
+        "cameras": 8 + sum(24 + 8 * c.params.size for c in model.cameras.values()),
+        "images": 8 + sum(72 + len(im.name.encode("utf-8")) + 1 + 24 * im.xys.shape[0] for im in model.images.values()),
+        "points3D": 8 + sum(51 + 8 * p.image_ids.size for p in model.points3D.values()),
+    }
+    for name, size in want.items():
+        path = d / f"{name}.bin"
+        if name == "points3D" and not path.exists():
+            continue
+        have = path.stat().st_size
+        if have != size:
+            raise ColmapModelError(f"{path}: {have} bytes, but the records in it need {size} (truncated or corrupt)")
+
+
+def _reads(d: Path, ext: str, files: tuple[str, ...]) -> bool:
+    try:
+        _pycolmap_read(d, ext, files)
+    except _PYCOLMAP_ERRORS:
+        return False
+    return True
+
+
+def _reconstruction(model: ColmapModel) -> pycolmap.Reconstruction:
+    """``model`` as a pycolmap reconstruction: one trivial rig per camera, one trivial frame per image."""
+    rec = pycolmap.Reconstruction()
+    for cid in sorted(model.cameras):
+        c = model.cameras[cid]
+        rec.add_camera_with_trivial_rig(pycolmap.Camera(camera_id=cid, model=c.model, width=c.width, height=c.height,
+                                                        params=c.params))
+    for iid in sorted(model.images):
+        im = model.images[iid]
+        if im.camera_id not in model.cameras:
+            raise ColmapModelError(f"image {iid} ({im.name}) refers to missing camera {im.camera_id}")
+        points2D = pycolmap.Point2DList([pycolmap.Point2D(xy) for xy in im.xys])
+        for p, pid in zip(points2D, im.point3D_ids, strict=True):
+            if pid >= 0:
+                p.point3D_id = int(pid)
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(im.qvec[[1, 2, 3, 0]]), im.tvec)
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=im.name, points2D=points2D, camera_id=im.camera_id,
+                                                        image_id=iid), pose)
+    for pid in sorted(model.points3D):
+        p = model.points3D[pid]
+        track = pycolmap.Track()
+        for i, j in zip(p.image_ids, p.point2D_idxs, strict=True):
+            track.add_element(int(i), int(j))
+        rec.add_point3D_with_id(pid, pycolmap.Point3D(xyz=p.xyz, color=p.rgb, error=p.error, track=track))
+    return rec
+
+
 def write_model(directory: str | Path, model: ColmapModel, *, ext: str = ".txt") -> None:
-    """Write ``model`` as ``cameras``/``images``/``points3D`` + ``ext`` (``.txt`` or ``.bin``) into ``directory``."""
+    """Write ``model`` as ``cameras``/``images``/``points3D`` + ``ext`` (``.txt`` or ``.bin``) into ``directory``.
+
+    Stale ``rigs``/``frames`` files of the same format there are removed (they would override the poses for
+    COLMAP 4 readers).
+    """
+    if ext not in _EXTS:
+        raise ColmapModelError(f"COLMAP model extension must be .txt or .bin, got {ext!r}")
+    try:
+        rec = _reconstruction(model)
+    except _PYCOLMAP_ERRORS as exc:
+        raise ColmapModelError(f"cannot write the COLMAP model to {directory}: {_problem(exc)}") from None
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    if ext == ".txt":
-        write_cameras_text(d / "cameras.txt", model.cameras)
-        write_images_text(d / "images.txt", model.images)
-        write_points3D_text(d / "points3D.txt", model.points3D)
-    elif ext == ".bin":
-        write_cameras_binary(d / "cameras.bin", model.cameras)
-        write_images_binary(d / "images.bin", model.images)
-        write_points3D_binary(d / "points3D.bin", model.points3D)
-    else:
-        raise ColmapModelError(f"COLMAP model extension must be .txt or .bin, got {ext!r}")
+    with tempfile.TemporaryDirectory(prefix="hairbooth-colmap-") as tmp:
+        (rec.write_text if ext == ".txt" else rec.write_binary)(tmp)
+        for name in _FILES:
+            shutil.copyfile(os.path.join(tmp, name + ext), d / f"{name}{ext}")
+    for name in ("rigs", "frames"):
+        (d / f"{name}{ext}").unlink(missing_ok=True)

@@ -1,8 +1,12 @@
-"""COLMAP model I/O and projection (text round trip, binary reader, conventions)."""
+"""COLMAP model I/O through pycolmap (round trips, models our former writer left on disk, errors) and projection."""
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
+import pycolmap
 import pytest
 
 from recon.colmap_model import (
@@ -17,6 +21,9 @@ from recon.colmap_model import (
     write_model,
 )
 from recon.errors import ColmapModelError, ReconError
+
+#: a model written by hairbooth's own text and binary writers before pycolmap wrote them (see :func:`golden`)
+OLD_WRITER = Path(__file__).parent / "data" / "colmap_old_writer"
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -36,8 +43,23 @@ def model(rng: np.random.Generator) -> ColmapModel:
     for i, cid in enumerate([1, 2, 3, 4, 1], start=1):
         r = random_rotation(rng)
         xys = rng.uniform(0, 500, (3, 2))
-        images[i] = Image(i, rotmat_to_qvec(r), rng.normal(0, 100, 3), cid, f"pos{i:02d}_SN00000{i}.jpg", xys, [-1, 7, 8])
-    points = {7: Point3D(7, [1.0, 2.0, 3.0], [10, 20, 30], 0.5, [1, 2], [1, 0]), 8: Point3D(8, [-4, 5, -6], [255, 0, 1], 0.25)}
+        ids = [-1, 7 if i <= 2 else -1, 8]
+        images[i] = Image(i, rotmat_to_qvec(r), rng.normal(0, 100, 3), cid, f"pos{i:02d}_SN00000{i}.jpg", xys, ids)
+    points = {7: Point3D(7, [1.0, 2.0, 3.0], [10, 20, 30], 0.5, [1, 2], [1, 1]),
+              8: Point3D(8, [-4, 5, -6], [255, 0, 1], 0.25, [1, 2, 3, 4, 5], [2, 2, 2, 2, 2])}
+    return ColmapModel(cams, images, points)
+
+
+def golden() -> ColmapModel:
+    """The model in :data:`OLD_WRITER` (both formats)."""
+    cams = {1: Camera(1, "PINHOLE", 864, 1296, [1739.6, 1743.5, 432.0, 648.0]),
+            3: Camera(3, "OPENCV", 800, 600, [610.0, 612.0, 401.0, 299.0, -0.12, 0.03, 0.001, -0.0005])}
+    th = np.radians(30.0)
+    q = np.array([np.cos(th / 2), 0.0, np.sin(th / 2), 0.0])
+    images = {1: Image(1, [1, 0, 0, 0], [0.0, 0.0, 1000.0], 1, "pos01_SN0001.jpg", [[10.5, 20.25], [300.0, 400.125]], [7, -1]),
+              2: Image(2, q, [-12.5, 3.0, 950.0], 3, "pos02_SN0002.jpg", [[1.0 / 3.0, 2.0]], [7]),
+              5: Image(5, rotmat_to_qvec(qvec_to_rotmat([0.9, 0.1, -0.3, 0.2])), [1e-3, -250.0, 1200.0], 1, "pos05_SN0005.jpg")}
+    points = {7: Point3D(7, [1.5, -2.0, 3.25], [10, 20, 30], 0.5, [1, 2], [0, 0])}
     return ColmapModel(cams, images, points)
 
 
@@ -66,8 +88,41 @@ def assert_same(a: ColmapModel, b: ColmapModel) -> None:
 @pytest.mark.parametrize("ext", [".txt", ".bin"])
 def test_round_trip_is_exact(tmp_path, model, ext):
     write_model(tmp_path, model, ext=ext)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"cameras{ext}", f"images{ext}", f"points3D{ext}"]
     assert_same(model, read_model(tmp_path))
     assert model.check() == []
+
+
+@pytest.mark.parametrize("ext", [".txt", ".bin"])
+def test_written_model_is_what_pycolmap_reads(tmp_path, model, ext):
+    """pycolmap (COLMAP 4) reads the three files as one trivial rig per camera and one frame per image."""
+    write_model(tmp_path, model, ext=ext)
+    rec = pycolmap.Reconstruction(tmp_path)
+    assert (rec.num_rigs(), rec.num_frames(), rec.num_reg_images()) == (4, 5, 5)
+    for iid, im in model.images.items():
+        pose = rec.images[iid].cam_from_world()
+        np.testing.assert_array_equal(pose.rotation.quat, im.qvec[[1, 2, 3, 0]])  # pycolmap: (x, y, z, w)
+        np.testing.assert_array_equal(pose.translation, im.tvec)
+        assert rec.images[iid].camera_id == im.camera_id and rec.images[iid].name == im.name
+    assert {pid: p.track.length() for pid, p in rec.points3D.items()} == {7: 2, 8: 5}
+
+
+@pytest.mark.parametrize("sub", ["text", "bin"])
+def test_reads_models_of_the_former_writer(tmp_path, sub):
+    """A calibration written before pycolmap wrote models reads back exactly, and is rewritten exactly."""
+    assert_same(golden(), read_model(OLD_WRITER / sub))
+    write_model(tmp_path, read_model(OLD_WRITER / sub), ext=".txt" if sub == "text" else ".bin")
+    assert_same(golden(), read_model(tmp_path))
+
+
+def test_write_drops_stale_rig_and_frame_files(tmp_path, model):
+    pycolmap.Reconstruction(OLD_WRITER / "text").write_text(tmp_path)  # COLMAP 4's five files, other poses
+    assert (tmp_path / "frames.txt").is_file()
+    write_model(tmp_path, model)
+    assert not (tmp_path / "frames.txt").exists() and not (tmp_path / "rigs.txt").exists()
+    assert_same(model, read_model(tmp_path))
+    rec = pycolmap.Reconstruction(tmp_path)
+    np.testing.assert_array_equal(rec.images[1].cam_from_world().translation, model.images[1].tvec)
 
 
 def test_reads_colmap_text_with_empty_keypoint_lines(tmp_path):
@@ -83,14 +138,63 @@ def test_reads_colmap_text_with_empty_keypoint_lines(tmp_path):
     assert m.cameras[1].focal == (90.5, 90.5)
 
 
-def test_malformed_files_raise_with_file_and_line(tmp_path):
-    (tmp_path / "cameras.txt").write_text("1 PINHOLE 100 80 90 90 50\n")  # one parameter short
-    (tmp_path / "images.txt").write_text("")
-    with pytest.raises(ColmapModelError, match=r"cameras.txt:1: .*PINHOLE needs 4"):
+CAM = "1 PINHOLE 100 80 90 90 50 40\n"
+
+
+@pytest.mark.parametrize(("cameras", "images", "points", "bad", "problem"), [
+    ("1 PINHOLE 100 80 90 90 50\n", "", "", "cameras.txt", "parameters do not fit its model"),
+    ("1 NOPE 100 80 90 90 50 40\n", "", "", "cameras.txt", "Camera model does not exist"),
+    ("1 PINHOLE 100 x 90 90 50 40\n", "", "", "cameras.txt", "a camera line is not CAMERA_ID MODEL"),
+    ("1 PINHOLE 0 80 90 90 50 40\n", "", "", "cameras.txt", "image size must be positive"),
+    (CAM, "1 1 0 0 0 0 0 x 1 a.jpg\n\n", "", "images.txt", "an image line is not IMAGE_ID QW"),
+    (CAM, "1 1 0 0 0 0 0 5 1\n\n", "", "images.txt", "an image line is not IMAGE_ID QW"),
+    (CAM, "1 1 0 0 0 0 0 5 1 a.jpg\n1 2\n", "", "images.txt", "POINTS2D line is not triples"),
+    (CAM, "1 1 0 0 0 0 0 5 2 a.jpg\n\n", "", "images.txt", "refers to camera 2, which the cameras file does not define"),
+    (CAM, "1 1 0 0 0 0 0 5 1 a.jpg\n\n", "7 1 2 3 4 5\n", "points3D.txt", "a point line is not POINT3D_ID"),
+    (CAM, "1 1 0 0 0 0 0 5 1 a.jpg\n\n", "7 1 2 3 4 5 6 0.5 9 0\n", "points3D.txt", "Image with ID 9 does not exist"),
+])
+def test_malformed_text_names_the_file_and_the_problem(tmp_path, cameras, images, points, bad, problem):
+    for name, text in (("cameras.txt", cameras), ("images.txt", images), ("points3D.txt", points)):
+        (tmp_path / name).write_text(text)
+    with pytest.raises(ColmapModelError) as err:
         read_model(tmp_path)
+    msg = str(err.value)
+    assert msg.startswith(f"{tmp_path / bad}: ") and problem in msg and "\n" not in msg and ".cc:" not in msg
+
+
+@pytest.mark.parametrize("name", ["cameras.bin", "images.bin", "points3D.bin"])
+def test_truncated_binary_names_the_file(tmp_path, name):
+    shutil.copytree(OLD_WRITER / "bin", tmp_path, dirs_exist_ok=True)
+    data = (tmp_path / name).read_bytes()
+    (tmp_path / name).write_bytes(data[:-7])
+    with pytest.raises(ColmapModelError, match=rf"^{tmp_path / name}: .*(truncated|not a valid COLMAP binary file)"):
+        read_model(tmp_path)
+
+
+def test_missing_files_and_bad_extension(tmp_path):
     assert issubclass(ColmapModelError, ReconError) and issubclass(ColmapModelError, ValueError)
     with pytest.raises(FileNotFoundError):
         read_model(tmp_path / "nowhere")
+    shutil.copy(OLD_WRITER / "text" / "cameras.txt", tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"images\.txt"):
+        read_model(tmp_path, ext=".txt")
+    with pytest.raises(ColmapModelError, match=r"must be \.txt or \.bin"):
+        read_model(tmp_path, ext=".json")
+    with pytest.raises(ColmapModelError, match=r"must be \.txt or \.bin"):
+        write_model(tmp_path, golden(), ext=".json")
+
+
+def test_non_utf8_image_name_is_a_model_error(tmp_path):
+    (tmp_path / "cameras.txt").write_text(CAM)
+    (tmp_path / "images.txt").write_bytes(b"1 1 0 0 0 0 0 5 1 \xe9.jpg\n\n")
+    with pytest.raises(ColmapModelError, match=r"images.txt: an image name is not UTF-8"):
+        read_model(tmp_path)
+
+
+def test_writing_an_image_on_a_missing_camera_is_refused(tmp_path):
+    m = ColmapModel({}, {1: Image(1, [1, 0, 0, 0], [0, 0, 0], 9, "a.jpg")})
+    with pytest.raises(ColmapModelError, match=r"image 1 \(a.jpg\) refers to missing camera 9"):
+        write_model(tmp_path, m)
 
 
 def test_quaternion_conversions(rng):
@@ -147,6 +251,31 @@ def test_distortion_models_match_opencv(rng):
     np.testing.assert_allclose(
         sr.image_from_normalized(xy), [[600 * 0.1 * (1 - 0.05 * r2) + 400, 600 * -0.2 * (1 - 0.05 * r2) + 300]]
     )
+
+
+@pytest.mark.parametrize(("name", "params"), [
+    ("SIMPLE_PINHOLE", [600.0, 400.0, 300.0]),
+    ("PINHOLE", [610.0, 612.0, 401.0, 299.0]),
+    ("SIMPLE_RADIAL", [600.0, 400.0, 300.0, -0.05]),
+    ("RADIAL", [600.0, 400.0, 300.0, -0.05, 0.01]),
+    ("OPENCV", [610.0, 612.0, 401.0, 299.0, -0.12, 0.03, 0.001, -0.0005]),
+    ("FULL_OPENCV", [610.0, 612.0, 401.0, 299.0, -0.12, 0.03, 0.001, -0.0005, 0.002, 0.01, -0.003, 0.0004]),
+])
+def test_projection_matches_pycolmap(rng, name, params):
+    """Our numpy projection is COLMAP's: pycolmap's ``img_from_cam`` for every model recon projects through."""
+    cam = Camera(1, name, 800, 600, params)
+    ref = pycolmap.Camera(camera_id=1, model=name, width=800, height=600, params=params)
+    xy = rng.uniform(-0.4, 0.4, (40, 2))
+    np.testing.assert_allclose(cam.image_from_normalized(xy), ref.img_from_cam(np.c_[xy, np.ones(len(xy))]), rtol=0, atol=1e-9)
+    assert cam.focal == (ref.focal_length_x, ref.focal_length_y)
+    assert cam.principal_point == (ref.principal_point_x, ref.principal_point_y)
+
+
+def test_focal_and_principal_point_follow_the_model_layout():
+    fov = Camera(1, "FOV", 10, 10, [100.0, 110.0, 5.0, 6.0, 0.3])  # fx, fy, cx, cy, omega
+    assert fov.focal == (100.0, 110.0) and fov.principal_point == (5.0, 6.0)
+    rad = Camera(2, "RADIAL_FISHEYE", 10, 10, [100.0, 5.0, 6.0, 0.1, 0.2])  # f, cx, cy, k1, k2
+    assert rad.focal == (100.0, 100.0) and rad.principal_point == (5.0, 6.0)
 
 
 def test_unsupported_projection_and_bad_records():
