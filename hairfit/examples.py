@@ -30,7 +30,6 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,7 +59,6 @@ __all__ = [
     "load_or_simulate",
     "save_database",
     "simulate_database",
-    "simulate_grid",
 ]
 
 log = logging.getLogger(__name__)
@@ -421,10 +419,3 @@ def load_or_simulate(
     if use_cache:
         save_database(db, path)
     return db, False
-
-
-def simulate_grid(
-    params: Sequence[DatabaseParams], *, cache_dir: str | Path | None = None, use_cache: bool = True
-) -> list[tuple[ExampleDatabase, bool]]:
-    """:func:`load_or_simulate` for each of ``params`` (e.g. :func:`grid_params`)."""
-    return [load_or_simulate(p, cache_dir=cache_dir, use_cache=use_cache) for p in params]
