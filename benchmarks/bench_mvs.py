@@ -164,7 +164,8 @@ def main() -> None:
         orientations = {c.name: o for c, o in zip(shoot.cameras, olist, strict=True)}
         del images, plates
         print(f"automatic inputs: segmentation {t_seg:.1f} s, 2D orientation {t_ori:.1f} s (not counted below)")
-    views, t_load, _ = timed(views_from_shoot, shoot, masks=masks, orientations=orientations)
+    views, t_load, _ = timed(views_from_shoot, shoot, masks=masks, orientations=orientations,
+                            ground_truth=not args.estimated)
     h, w = views[0].gray.shape
     print(f"shoot {root}: {len(views)} views {w}x{h}, inputs: {'automatic' if args.estimated else 'ground truth'}; "
           f"working resolution {config.scale:g} (coarse {config.coarse_scale:g}); views loaded in {t_load:.1f} s")

@@ -6,8 +6,8 @@ NCC finds many false matches on it. COLMAP's PatchMatch needs CUDA, so this is o
 (numba, :mod:`recon._mvs_kernels`):
 
 * **Views** (:class:`StereoView`): a calibrated image (pinhole, or undistorted first), its grey levels, hair
-  mask and 2D orientation map with confidence. :func:`views_from_shoot` builds them from a shoot (ground
-  truth masks/orientations of a synthetic shoot unless the caller passes its own).
+  mask and 2D orientation map with confidence. :func:`views_from_shoot` builds them from a shoot and the
+  caller's masks and orientations (a synthetic shoot's ground truth only when asked for, in benchmarks).
 * **Neighbours**: each reference view matches ``neighbours`` source views whose directions from the scene
   centre (the least-squares meeting point of the optical axes) lie between ``min_angle_deg`` and
   ``max_angle_deg`` of its own, nearest first.
@@ -290,41 +290,45 @@ def views_from_shoot(
     *,
     masks: Mapping[str, np.ndarray] | None = None,
     orientations: Mapping[str, Any] | None = None,
+    ground_truth: bool = False,
 ) -> list[StereoView]:
     """One :class:`StereoView` per camera of a loaded shoot (:class:`recon.shoot.Shoot`), in manifest order.
 
     Args:
         shoot: the shoot.
-        masks: hair masks by image name (``(H, W)`` bool); None: the shoot's ground-truth masks.
+        masks: hair masks by image name (``(H, W)`` bool).
         orientations: 2D orientation maps by image name — objects with ``angle`` and ``confidence`` (as
-            :class:`recon.orient2d.OrientationMap`) or ``(angle, confidence)`` pairs; None: the shoot's ground
-            truth (confidence 1 on the pixels with a valid orientation).
+            :class:`recon.orient2d.OrientationMap`) or ``(angle, confidence)`` pairs.
+        ground_truth: take masks and orientations (confidence 1 on the pixels with a valid orientation) from a
+            synthetic shoot's ``truth/`` instead — for benchmarks that measure stereo apart from segmentation and
+            2D orientation; ``masks`` and ``orientations`` must then be None.
 
-    Raises :class:`StereoError` when a view lacks a mask or an orientation and the shoot has no ground truth.
+    Raises :class:`StereoError` when a view lacks a mask or an orientation, when the maps are both given and
+    asked from the truth, and when ``ground_truth`` is set on a shoot without ground truth.
     """
+    if ground_truth and (masks is not None or orientations is not None):
+        raise StereoError("pass masks= and orientations=, or ground_truth=True, not both")
+    if not ground_truth and (masks is None or orientations is None):
+        raise StereoError("views_from_shoot needs masks= and orientations= (or ground_truth=True for a synthetic shoot)")
     views = []
     for cam in shoot.cameras:
         name = cam.name
         image = shoot.colmap_image(cam)
         camera = shoot.calibration.camera_of(image)
         gray = _gray(shoot.read_image(cam))
-        if masks is not None:
+        if masks is not None and orientations is not None:
             if name not in masks:
                 raise StereoError(f"no hair mask given for view {name}")
-            mask = np.asarray(masks[name], bool)
-        elif shoot.mask_path(cam) is not None:
-            mask = shoot.read_mask(cam)
-        else:
-            raise StereoError(f"shoot {shoot.root} has no ground-truth masks; pass masks= for view {name}")
-        if orientations is not None:
             if name not in orientations:
                 raise StereoError(f"no orientation map given for view {name}")
+            mask = np.asarray(masks[name], bool)
             angle, conf = _orientation_of(orientations[name], name)
-        elif shoot.orientation_path(cam) is not None:
+        else:
+            if shoot.mask_path(cam) is None or shoot.orientation_path(cam) is None:
+                raise StereoError(f"shoot {shoot.root} has no ground-truth mask and orientation for view {name}")
+            mask = shoot.read_mask(cam)
             angle, valid = shoot.read_orientation(cam)
             conf = valid.astype(np.float32)
-        else:
-            raise StereoError(f"shoot {shoot.root} has no ground-truth orientation; pass orientations= for view {name}")
         views.append(StereoView(name, camera, image, gray, mask, angle, conf))
     return views
 

@@ -12,6 +12,8 @@ from recon import mvs
 from recon.colmap_model import Camera, Image, rotmat_to_qvec
 from recon.errors import ReconError
 from recon.mvs import DepthMap, MVSConfig, StereoError, StereoView
+from recon.shoot import load_shoot
+from tests.recon.test_shoot import H, W, make_shoot
 
 SPHERE_CENTRE = np.array([0.0, 0.0, 0.0])
 SPHERE_RADIUS = 120.0
@@ -161,6 +163,29 @@ def test_view_and_config_validation() -> None:
     with pytest.raises(ReconError, match="at least 2 views"):
         mvs.compute_depth_maps([StereoView("a", cam, im, z, z > 0, z, z)])
     assert issubclass(StereoError, ValueError)
+
+
+def test_views_from_shoot_takes_the_truth_only_when_asked(tmp_path) -> None:
+    truth = load_shoot(make_shoot(tmp_path / "t", truth=True))
+    with pytest.raises(StereoError, match="needs masks= and orientations="):
+        mvs.views_from_shoot(truth)  # no silent ground truth, even where the shoot has it
+    views = mvs.views_from_shoot(truth, ground_truth=True)
+    assert [v.name for v in views] == [c.name for c in truth.cameras]
+    assert views[0].mask.sum() == 250 and views[0].confidence.sum() == 250
+    assert abs(float(views[0].angle[views[0].mask].mean()) - 0.3) < 1e-4
+    names = [c.name for c in truth.cameras]
+    mask = np.zeros((H, W), bool)
+    mask[:4] = True
+    own = mvs.views_from_shoot(truth, masks={n: mask for n in names},
+                               orientations={n: (np.full((H, W), 1.0), np.full((H, W), 0.5)) for n in names})
+    assert own[0].mask.sum() == 4 * W and float(own[0].confidence.max()) == 0.5
+    with pytest.raises(StereoError, match="not both"):
+        mvs.views_from_shoot(truth, masks={n: mask for n in names}, ground_truth=True)
+    with pytest.raises(StereoError, match="no orientation map given"):
+        mvs.views_from_shoot(truth, masks={n: mask for n in names}, orientations={})
+    plain = load_shoot(make_shoot(tmp_path / "p"))
+    with pytest.raises(StereoError, match="no ground-truth mask and orientation"):
+        mvs.views_from_shoot(plain, ground_truth=True)
 
 
 # ---------------------------------------------------------------------------------------------- PatchMatch
