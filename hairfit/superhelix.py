@@ -24,17 +24,16 @@ the boundary and is excluded). Those sample points, with the root, are also the 
 points). The gradient is the exact reverse-mode derivative of this (discretized) energy, hand-derived; it is
 checked against finite differences in the tests.
 
-Statics are solved by a batched L-BFGS (one independent quasi-Newton history and Armijo backtracking line
-search per strand, all strands evaluated in one vectorized call), so every strand's energy is non-increasing
-across iterations. ``method="scipy"`` instead runs scipy's L-BFGS-B on the stacked parameters (the total
-energy is the sum of independent strand energies).
+Statics are solved by L-BFGS per strand in compiled code (numba; one quasi-Newton history and Armijo
+backtracking line search per strand, strands spread over threads), so every strand's energy is non-increasing
+across iterations. The numpy :func:`energy_and_gradient` is the reference the compiled kernels are tested
+against (and that the tests' scipy L-BFGS-B oracle minimizes).
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -497,7 +496,7 @@ class StaticsResult:
         frames: ``(S, N + 1, 3, 3)`` material frames at element starts and the tip.
         energy: ``(S,)`` final energies; ``parts``: per-strand energy parts (see :func:`energy_and_gradient`).
         iterations: ``(S,)`` iterations each strand took; ``converged``: ``(S,)`` bool.
-        history: ``(iterations + 1, S)`` energies per iteration (batched solver; one column per strand).
+        history: ``(iterations + 1, S)`` energies per iteration (one column per strand).
     """
 
     q: np.ndarray
@@ -519,15 +518,12 @@ def solve_statics(
     boundary: Boundary | None = None,
     root: np.ndarray | None = None,
     config: SuperHelixConfig | None = None,
-    q_init: np.ndarray | None = None,
-    method: str = "numba",
-    callback: Callable[[int, np.ndarray], None] | None = None,
 ) -> StaticsResult:
     """Minimize ``E = E_e + E_g + E_c`` for every strand of a batch (see the module docstring).
 
     The optimization runs in scaled variables ``z = (q − q⁰) √(2 k ℓ w)`` (``w = (1, 1, A)``) in which the elastic
-    Hessian is the identity. The default start is a straight strand (``κ = 0``, ``τ = τ⁰``), which never starts
-    inside the boundary. ``callback(iteration, energies)`` is called once per iteration.
+    Hessian is the identity. It starts from a straight strand (``κ = 0``, ``τ = τ⁰``), which never starts inside
+    the boundary. The boundary is a sphere, a cylinder or none (the compiled kernels know these three).
     """
     cfg = config or SuperHelixConfig()
     prob = _make_problem(
@@ -538,35 +534,14 @@ def solve_statics(
     w = np.array([1.0, 1.0, max(cfg.twist_weight, 1e-3)])
     scale = np.sqrt(2.0 * prob.stiffness * ell)[:, None, None] * np.sqrt(w)
     q0 = prob.natural[:, None, :]
-    if q_init is None:
-        q_init = np.zeros((s, n, 3))
-        q_init[..., 2] = prob.natural[:, None, 2]
-    q_init = np.broadcast_to(np.asarray(q_init, dtype=np.float64), (s, n, 3))
+    q_init = np.zeros((s, n, 3))
+    q_init[..., 2] = prob.natural[:, None, 2]
     z0 = ((q_init - q0) * scale).reshape(s, -1)
 
-    def fg(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q = z.reshape(s, n, 3) / scale + q0
-        e, g, _ = prob.energy(q)
-        return e, (g / scale).reshape(s, -1)
-
-    kw = {"gtol": cfg.gtol, "max_iter": cfg.max_iter, "history": cfg.history}
-    if method == "numba":
-        code = _boundary_code(prob.boundary)
-        if code is None:
-            raise ParameterError(f"method 'numba' supports sphere, cylinder or no boundary, got {type(prob.boundary).__name__}")
-        if callback is not None:
-            raise ParameterError("method 'numba' takes no callback (use StaticsResult.history)")
-        z, iters, conv, hist = _numba_lbfgs(prob, z0, scale, code, **kw)
-    elif method == "batched":
-
-        def turn_of(d: np.ndarray) -> np.ndarray:
-            return ell * np.linalg.norm(d.reshape(s, n, 3) / scale, axis=2).max(axis=1)
-
-        z, iters, conv, hist = _batched_lbfgs(fg, z0, callback=callback, turn_of=turn_of, **kw)
-    elif method == "scipy":
-        z, iters, conv, hist = _scipy_lbfgs(fg, z0, callback=callback, **kw)
-    else:
-        raise ParameterError(f"method must be 'numba', 'batched' or 'scipy', got {method!r}")
+    code = _boundary_code(prob.boundary)
+    if code is None:
+        raise ParameterError(f"solve_statics supports sphere, cylinder or no boundary, got {type(prob.boundary).__name__}")
+    z, iters, conv, hist = _numba_lbfgs(prob, z0, scale, code, gtol=cfg.gtol, max_iter=cfg.max_iter, history=cfg.history)
     q = z.reshape(s, n, 3) / scale + q0
     e, _, parts = prob.energy(q, want_grad=False)
     pts, frames = forward(
@@ -692,139 +667,6 @@ def numba_energy(
         True,
     )
     return e, grad, pen, pts
-
-
-def _batched_lbfgs(
-    fg: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-    z0: np.ndarray,
-    *,
-    gtol: float,
-    max_iter: int,
-    history: int,
-    callback: Callable[[int, np.ndarray], None] | None,
-    turn_of: Callable[[np.ndarray], np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """L-BFGS run independently per row of ``z (S, n)``, all rows evaluated together.
-
-    Each row has its own curvature pairs and its own Armijo backtracking line search (a step is accepted only
-    if the row's energy does not increase), so every row's energy sequence is non-increasing. Converged rows
-    (max-abs gradient ≤ ``gtol``, or no further decrease possible) are frozen.
-    """
-    s, dim = z0.shape
-    z = z0.copy()
-    e, g = fg(z)
-    # ring buffer of curvature pairs shared in time, not in content: a row that did not produce a valid pair
-    # in some iteration stores rho = 0 there, which makes that slot a no-op in the two-loop recursion.
-    S_hist = np.zeros((history, s, dim))
-    Y_hist = np.zeros((history, s, dim))
-    rho = np.zeros((history, s))
-    gamma = np.ones(s)
-    head = 0
-    active = np.abs(g).max(axis=1) > gtol
-    iters = np.zeros(s, dtype=np.int64)
-    hist = [e.copy()]
-    c1 = 1e-4
-    for it in range(max_iter):
-        if not active.any():
-            break
-        d = -g
-        alphas = np.zeros((history, s))
-        order = [(head - 1 - k) % history for k in range(history)]
-        for slot in order:
-            a = rho[slot] * np.einsum("sd,sd->s", S_hist[slot], d)
-            alphas[slot] = a
-            d = d - a[:, None] * Y_hist[slot]
-        d = d * gamma[:, None]
-        for slot in reversed(order):
-            b = rho[slot] * np.einsum("sd,sd->s", Y_hist[slot], d)
-            d = d + (alphas[slot] - b)[:, None] * S_hist[slot]
-        slope = np.einsum("sd,sd->s", g, d)
-        bad = ~(slope < 0)  # not a descent direction: forget the history, use steepest descent
-        if bad.any():
-            d[bad] = -g[bad]
-            slope[bad] = -np.einsum("sd,sd->s", g[bad], g[bad])
-            rho[:, bad] = 0.0
-            gamma[bad] = 1.0
-        fresh = (rho != 0).sum(axis=0) == 0
-        step = np.where(fresh, np.minimum(1.0, 1.0 / np.maximum(np.abs(g).max(axis=1), 1e-300)), 1.0)
-        if turn_of is not None:
-            turn = turn_of(d)
-            step = np.where(step * turn > _MAX_TURN, _MAX_TURN / np.maximum(turn, 1e-300), step)
-        todo = active.copy()
-        z_new, e_new, g_new = z.copy(), e.copy(), g.copy()
-        for _ in range(40):
-            if not todo.any():
-                break
-            idx = np.flatnonzero(todo)
-            zt = z.copy()
-            zt[idx] = z[idx] + step[idx, None] * d[idx]
-            et, gt = fg(zt)
-            ok = todo & np.isfinite(et) & (et <= e + c1 * step * slope)
-            z_new[ok], e_new[ok], g_new[ok] = zt[ok], et[ok], gt[ok]
-            todo &= ~ok
-            step[todo] *= 0.3
-        stalled = todo  # no acceptable step: converged as far as floating point allows
-        moved = active & ~stalled
-        sv = z_new - z
-        yv = g_new - g
-        sy = np.einsum("sd,sd->s", sv, yv)
-        yy = np.einsum("sd,sd->s", yv, yv)
-        upd = moved & (sy > 1e-12 * np.sqrt(yy * np.einsum("sd,sd->s", sv, sv)))
-        S_hist[head] = np.where(upd[:, None], sv, 0.0)
-        Y_hist[head] = np.where(upd[:, None], yv, 0.0)
-        rho[head] = np.where(upd, 1.0 / np.where(upd, sy, 1.0), 0.0)
-        gamma = np.where(upd, sy / np.where(upd, yy, 1.0), gamma)
-        head = (head + 1) % history
-        de = e - e_new
-        z, e, g = z_new, e_new, g_new
-        iters[active] += 1
-        small = (np.abs(g).max(axis=1) <= gtol) | (de <= 1e-15 * np.maximum(1.0, np.abs(e)))
-        active &= ~(stalled | (moved & small))
-        hist.append(e.copy())
-        if callback is not None:
-            callback(it, e.copy())
-    converged = (np.abs(g).max(axis=1) <= gtol * 10) | ~active
-    return z, iters, converged, np.asarray(hist)
-
-
-def _scipy_lbfgs(
-    fg: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-    z0: np.ndarray,
-    *,
-    gtol: float,
-    max_iter: int,
-    history: int,
-    callback: Callable[[int, np.ndarray], None] | None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """scipy L-BFGS-B over the stacked rows (the total energy is the sum of the rows' energies)."""
-    from scipy.optimize import minimize
-
-    s, dim = z0.shape
-    hist: list[np.ndarray] = []
-
-    def f(zf: np.ndarray) -> tuple[float, np.ndarray]:
-        e, g = fg(zf.reshape(s, dim))
-        return float(e.sum()), g.ravel()
-
-    def cb(zf: np.ndarray) -> None:
-        e, _ = fg(zf.reshape(s, dim))
-        hist.append(e)
-        if callback is not None:
-            callback(len(hist) - 1, e.copy())
-
-    hist.append(fg(z0)[0])
-    res = minimize(
-        f,
-        z0.ravel(),
-        jac=True,
-        method="L-BFGS-B",
-        callback=cb,
-        options={"maxiter": max_iter, "gtol": gtol, "ftol": 1e-15, "maxcor": history},
-    )
-    z = res.x.reshape(s, dim)
-    iters = np.full(s, int(res.nit), dtype=np.int64)
-    conv = np.full(s, bool(res.success))
-    return z, iters, conv, np.asarray(hist)
 
 
 # ----------------------------------------------------------------------------- numba kernels (per strand)

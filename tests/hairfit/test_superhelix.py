@@ -19,6 +19,7 @@ from hairfit.superhelix import (
     numba_energy,
     solve_statics,
 )
+from tests.hairfit.statics_oracle import scipy_statics
 
 NO_FORCES = SuperHelixConfig(gravity_weight=0.0, collision_weight=0.0)
 
@@ -222,27 +223,17 @@ def test_energy_never_increases_and_no_deep_penetration() -> None:
         assert res.parts["penetration"].max() < 0.5
         # a strand whose natural curl points into the head does touch it
         assert res.parts["collision"].max() > 0
-    # the numpy batched solver and scipy: monotone too
-    few = slice(0, 3)
-    hist = []
-    res = solve_statics(lengths=lengths[few], frame0=frame0[few], natural=(0.03, 0, 0), stiffness=2.0,
-                        boundary=SphereBoundary(95.0), method="batched", callback=lambda i, e: hist.append(e))  # fmt: skip
-    assert (np.diff(res.history, axis=0) <= 0).all() and len(hist) == res.history.shape[0] - 1
-    ref = solve_statics(
-        lengths=lengths[few], frame0=frame0[few], natural=(0.03, 0, 0), stiffness=2.0, boundary=SphereBoundary(95.0)
-    )
-    np.testing.assert_allclose(res.points, ref.points, atol=0.05)
 
 
 @pytest.mark.slow
-def test_scipy_lbfgsb_on_stacked_parameters_agrees() -> None:
+def test_solver_agrees_with_the_scipy_oracle() -> None:
     lengths = np.array([100.0, 150.0, 140.0])
     kw = {"lengths": lengths, "frame0": initial_frame([0.0, 0.0, 1.0]), "natural": (0.03, 0, 0), "stiffness": 2.0,
           "boundary": SphereBoundary(95.0)}  # fmt: skip
-    sp = solve_statics(method="scipy", **kw)
+    sp_energy, sp_history = scipy_statics(**kw)
     ref = solve_statics(**kw)
-    assert (np.diff(sp.history.sum(axis=1)) <= 1e-12).all()
-    np.testing.assert_allclose(sp.energy, ref.energy, atol=1e-5)
+    assert (np.diff(sp_history.sum(axis=1)) <= 1e-12).all()
+    np.testing.assert_allclose(sp_energy, ref.energy, atol=1e-5)
 
 
 def test_phi_changes_the_result_and_equal_phi_is_deterministic() -> None:
@@ -258,6 +249,17 @@ def test_phi_changes_the_result_and_equal_phi_is_deterministic() -> None:
 
 
 # ----------------------------------------------------------------------------- parameters
+class ShiftedSphere:
+    """A :class:`hairfit.superhelix.Boundary` the numpy energy accepts but the compiled solver does not know."""
+
+    top = np.array([0.0, 100.0, 0.0])
+
+    def signed_distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = points - [0.0, 5.0, 0.0]
+        r = np.linalg.norm(d, axis=-1)
+        return r - 95.0, d / r[..., None]
+
+
 @pytest.mark.parametrize(
     ("kwargs", "word"),
     [
@@ -266,7 +268,7 @@ def test_phi_changes_the_result_and_equal_phi_is_deterministic() -> None:
         ({"stiffness": 0.0}, "stiffness"),
         ({"stiffness": float("nan")}, "stiffness"),
         ({"natural": (float("nan"), 0, 0)}, "natural"),
-        ({"method": "newton"}, "method"),
+        ({"boundary": ShiftedSphere()}, "supports sphere, cylinder or no boundary"),
     ],
 )
 def test_bad_parameters_raise_parameter_error(kwargs, word) -> None:
