@@ -397,13 +397,40 @@ def _image(im: pycolmap.Image) -> Image:
     x, y, z, w = pose.rotation.quat
     pts = im.points2D
     xys = np.array([p.xy for p in pts], dtype=np.float64).reshape(-1, 2)
-    ids = np.array([p.point3D_id if p.has_point3D() else -1 for p in pts], dtype=np.int64)
+    # pycolmap.INVALID_POINT3D_ID is 2**64 - 1, which wraps to -1
+    ids = np.array([p.point3D_id for p in pts], dtype=np.uint64).astype(np.int64)
     return Image(int(im.image_id), [w, x, y, z], np.array(pose.translation), int(im.camera_id), im.name, xys, ids)
 
 
-def _point(pid: int, p: pycolmap.Point3D) -> Point3D:
-    track = np.array([(e.image_id, e.point2D_idx) for e in p.track.elements], dtype=np.int64).reshape(-1, 2)
-    return Point3D(int(pid), np.array(p.xyz), np.array(p.color), float(p.error), track[:, 0], track[:, 1])
+def _points(rec: pycolmap.Reconstruction, images: dict[int, Image]) -> dict[int, Point3D]:
+    """The points, their tracks gathered from the images' observations in (image id, keypoint) order.
+
+    pycolmap marks every track element on its image, so the observations hold each track; reading them from
+    the numpy arrays is much faster than pycolmap's per-element objects, which are used only for a point
+    whose track an image does not confirm.
+    """
+    iids = np.array(sorted(images), dtype=np.int64)
+    ids = [images[int(i)].point3D_ids for i in iids]
+    owner = np.concatenate(ids) if ids else np.zeros(0, np.int64)
+    img = np.repeat(iids, [a.size for a in ids])
+    idx = np.concatenate([np.arange(a.size) for a in ids]) if ids else np.zeros(0, np.int64)
+    seen = owner >= 0
+    owner, img, idx = owner[seen], img[seen], idx[seen]
+    order = np.argsort(owner, kind="stable")  # stable: image id, then keypoint index within a point
+    owner, img, idx = owner[order], img[order], idx[order]
+    items = sorted(rec.points3D.items())
+    pids = np.array([pid for pid, _ in items], dtype=np.int64)
+    starts, ends = np.searchsorted(owner, pids), np.searchsorted(owner, pids, side="right")
+    points = {}
+    for (pid, p), start, end in zip(items, starts.tolist(), ends.tolist(), strict=True):
+        # every track element is marked on its image, so equal counts mean equal sets
+        if end - start == p.track.length():
+            ti, tk = img[start:end], idx[start:end]
+        else:
+            track = np.array([(e.image_id, e.point2D_idx) for e in p.track.elements], dtype=np.int64).reshape(-1, 2)
+            ti, tk = track[:, 0], track[:, 1]
+        points[int(pid)] = Point3D(int(pid), np.array(p.xyz), np.array(p.color), float(p.error), ti, tk)
+    return points
 
 
 def read_model(directory: str | Path, *, ext: str | None = None) -> ColmapModel:
@@ -435,7 +462,7 @@ def read_model(directory: str | Path, *, ext: str | None = None) -> ColmapModel:
         name = "images"
         images = {int(k): _image(im) for k, im in sorted(rec.images.items())}
         name = "points3D"
-        points = {int(k): _point(int(k), p) for k, p in sorted(rec.points3D.items())}
+        points = _points(rec, images)
     except ColmapModelError as exc:
         raise ColmapModelError(f"{d / (name + ext)}: {exc}") from None
     except UnicodeDecodeError:
@@ -476,8 +503,37 @@ def _reads(d: Path, ext: str, files: tuple[str, ...]) -> bool:
     return True
 
 
+def _check_tracks(model: ColmapModel) -> None:
+    """Raise unless every image's point ids are what the tracks say (pycolmap keeps the tracks, derives the ids)."""
+    pids = np.array(sorted(model.points3D), dtype=np.int64)
+    pts = [model.points3D[int(p)] for p in pids]
+    lengths = np.array([p.image_ids.size for p in pts], dtype=np.int64)
+    owner = np.repeat(pids, lengths)
+    where = np.concatenate([p.image_ids for p in pts]) if pts else np.zeros(0, np.int64)
+    index = np.concatenate([p.point2D_idxs for p in pts]) if pts else np.zeros(0, np.int64)
+    stray = sorted(set(where.tolist()) - set(model.images))
+    if stray:
+        pid = int(owner[np.isin(where, stray)][0])
+        raise ColmapModelError(f"point {pid} track refers to missing image {stray[0]}")
+    for iid, im in model.images.items():
+        sel = where == iid
+        n = im.xys.shape[0]
+        bad = (index[sel] < 0) | (index[sel] >= n)
+        if bad.any():
+            raise ColmapModelError(f"point {int(owner[sel][bad][0])} track refers to keypoint {int(index[sel][bad][0])} "
+                                   f"of image {iid} ({im.name}), which has {n}")
+        want = np.full(n, -1, dtype=np.int64)
+        want[index[sel]] = owner[sel]
+        off = np.flatnonzero(want != np.where(im.point3D_ids >= 0, im.point3D_ids, -1))
+        if off.size:
+            k = int(off[0])
+            raise ColmapModelError(f"image {iid} ({im.name}) keypoint {k} observes point {int(im.point3D_ids[k])}, "
+                                   f"but the tracks say {int(want[k])}")
+
+
 def _reconstruction(model: ColmapModel) -> pycolmap.Reconstruction:
     """``model`` as a pycolmap reconstruction: one trivial rig per camera, one trivial frame per image."""
+    _check_tracks(model)
     rec = pycolmap.Reconstruction()
     for cid in sorted(model.cameras):
         c = model.cameras[cid]
@@ -487,19 +543,17 @@ def _reconstruction(model: ColmapModel) -> pycolmap.Reconstruction:
         im = model.images[iid]
         if im.camera_id not in model.cameras:
             raise ColmapModelError(f"image {iid} ({im.name}) refers to missing camera {im.camera_id}")
-        points2D = pycolmap.Point2DList([pycolmap.Point2D(xy) for xy in im.xys])
-        for p, pid in zip(points2D, im.point3D_ids, strict=True):
-            if pid >= 0:
-                p.point3D_id = int(pid)
         pose = pycolmap.Rigid3d(pycolmap.Rotation3d(im.qvec[[1, 2, 3, 0]]), im.tvec)
-        rec.add_image_with_trivial_frame(pycolmap.Image(name=im.name, points2D=points2D, camera_id=im.camera_id,
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=im.name, keypoints=im.xys, camera_id=im.camera_id,
                                                         image_id=iid), pose)
     for pid in sorted(model.points3D):
         p = model.points3D[pid]
         track = pycolmap.Track()
-        for i, j in zip(p.image_ids, p.point2D_idxs, strict=True):
-            track.add_element(int(i), int(j))
-        rec.add_point3D_with_id(pid, pycolmap.Point3D(xyz=p.xyz, color=p.rgb, error=p.error, track=track))
+        for i, j in zip(p.image_ids.tolist(), p.point2D_idxs.tolist(), strict=True):
+            track.add_element(i, j)
+        point = pycolmap.Point3D()  # attributes, not keyword arguments: those go through a slow dict merge
+        point.xyz, point.color, point.error, point.track = p.xyz, p.rgb, p.error, track
+        rec.add_point3D_with_id(pid, point)  # also marks the track's keypoints as observing the point
     return rec
 
 
@@ -513,6 +567,8 @@ def write_model(directory: str | Path, model: ColmapModel, *, ext: str = ".txt")
         raise ColmapModelError(f"COLMAP model extension must be .txt or .bin, got {ext!r}")
     try:
         rec = _reconstruction(model)
+    except ColmapModelError as exc:
+        raise ColmapModelError(f"cannot write the COLMAP model to {directory}: {exc}") from None
     except _PYCOLMAP_ERRORS as exc:
         raise ColmapModelError(f"cannot write the COLMAP model to {directory}: {_problem(exc)}") from None
     d = Path(directory)

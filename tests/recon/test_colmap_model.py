@@ -141,6 +141,32 @@ def test_reads_colmap_text_with_empty_keypoint_lines(tmp_path):
 CAM = "1 PINHOLE 100 80 90 90 50 40\n"
 
 
+def test_tracks_come_from_the_points_file(tmp_path):
+    """An observation the points file does not list stays on the image but is no part of the track."""
+    (tmp_path / "cameras.txt").write_text(CAM)
+    (tmp_path / "images.txt").write_text("1 1 0 0 0 0 0 5 1 a.jpg\n1 1 5 2 2 5 3 3 -1\n2 1 0 0 0 0 0 6 1 b.jpg\n4 4 5\n")
+    (tmp_path / "points3D.txt").write_text("5 0 0 1 9 9 9 0.1 2 0 1 0\n")  # point 5: (image 2, kp 0), (image 1, kp 0)
+    m = read_model(tmp_path)
+    assert m.images[1].point3D_ids.tolist() == [5, 5, -1] and m.images[2].point3D_ids.tolist() == [5]
+    assert m.points3D[5].image_ids.tolist() == [2, 1] and m.points3D[5].point2D_idxs.tolist() == [0, 0]
+    write_model(tmp_path / "out", read_model(OLD_WRITER / "text"))
+    p = read_model(tmp_path / "out").points3D[7]  # consistent: gathered from the images, in image order
+    assert p.image_ids.tolist() == [1, 2] and p.point2D_idxs.tolist() == [0, 0]
+
+
+def test_writing_inconsistent_tracks_is_refused(tmp_path, model):
+    model.images[3].point3D_ids[0] = 7  # point 7's track does not list it
+    with pytest.raises(ColmapModelError, match=r"image 3 .* keypoint 0 observes point 7, but the tracks say -1"):
+        write_model(tmp_path, model)
+    model.images[3].point3D_ids[0] = -1
+    model.points3D[7] = Point3D(7, [1.0, 2.0, 3.0], [10, 20, 30], 0.5, [1, 9], [1, 0])
+    with pytest.raises(ColmapModelError, match="point 7 track refers to missing image 9"):
+        write_model(tmp_path, model)
+    model.points3D[7] = Point3D(7, [1.0, 2.0, 3.0], [10, 20, 30], 0.5, [1, 2], [1, 3])
+    with pytest.raises(ColmapModelError, match=r"point 7 track refers to keypoint 3 of image 2 .*which has 3"):
+        write_model(tmp_path, model)
+
+
 @pytest.mark.parametrize(("cameras", "images", "points", "bad", "problem"), [
     ("1 PINHOLE 100 80 90 90 50\n", "", "", "cameras.txt", "parameters do not fit its model"),
     ("1 NOPE 100 80 90 90 50 40\n", "", "", "cameras.txt", "Camera model does not exist"),
