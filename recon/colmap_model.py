@@ -399,7 +399,7 @@ def _image(im: pycolmap.Image) -> Image:
     xys = np.array([p.xy for p in pts], dtype=np.float64).reshape(-1, 2)
     # pycolmap.INVALID_POINT3D_ID is 2**64 - 1, which wraps to -1
     ids = np.array([p.point3D_id for p in pts], dtype=np.uint64).astype(np.int64)
-    return Image(int(im.image_id), [w, x, y, z], np.array(pose.translation), int(im.camera_id), im.name, xys, ids)
+    return Image(int(im.image_id), np.array([w, x, y, z]), np.array(pose.translation), int(im.camera_id), im.name, xys, ids)
 
 
 def _points(rec: pycolmap.Reconstruction, images: dict[int, Image]) -> dict[int, Point3D]:
