@@ -315,3 +315,11 @@ def test_unsupported_projection_and_bad_records():
     m = ColmapModel({}, {1: Image(1, [1, 0, 0, 0], [0, 0, 0], 9, "a.jpg"), 2: Image(2, [1, 0, 0, 0], [0, 0, 0], 9, "a.jpg")})
     problems = m.check()
     assert any("missing camera 9" in p for p in problems) and any("used by images 1 and 2" in p for p in problems)
+
+
+def test_calibration_ids_do_not_depend_on_the_writer():
+    """The id digests a fixed text form: the golden model keeps the id the former writer's files gave it."""
+    from recon.calibrate import calibration_id
+
+    assert calibration_id(golden(), "golden") == "golden@6d76b1342b83"
+    assert calibration_id(read_model(OLD_WRITER / "bin"), "golden") == "golden@6d76b1342b83"
