@@ -319,14 +319,14 @@ def save_database(db: ExampleDatabase, path: str | Path) -> list[Path]:
 
         def write_npz(tmp: Path) -> None:
             with tmp.open("wb") as fh:
-                np.savez_compressed(
-                    fh,
-                    params_json=np.array(json.dumps(db.params.to_dict())),
-                    model=np.array(MODEL_VERSION),
-                    points=db.strands.points,
-                    offsets=db.strands.offsets,
+                arrays: dict[str, np.ndarray] = {
+                    "params_json": np.array(json.dumps(db.params.to_dict())),
+                    "model": np.array(MODEL_VERSION),
+                    "points": db.strands.points,
+                    "offsets": db.strands.offsets,
                     **db.arrays(),
-                )
+                }
+                np.savez_compressed(fh, allow_pickle=False, **arrays)
 
         _atomic_write(path, write_npz, ".npz")
         return [path]

@@ -328,7 +328,7 @@ def _forward(q: np.ndarray, lengths: np.ndarray, frame0: np.ndarray, root: np.nd
     x = np.einsum("snk,snk->sn", q, q)
     fs, ds = _element_functions(u, x[:, :, None])
     P = _vec(q[:, :, None, :], x[:, :, None], u, fs[2], fs[3])
-    fe = [None if f.size == 0 else f[:, :, -1] for f in fs]
+    fe = [f[:, :, -1] if f.ndim == 3 else f for f in fs]  # each f_p at the element end; fs[0] is a placeholder
     R = _rot(q, x, fe[1], fe[2])
     Iint = _vec(q, x, np.broadcast_to(0.5 * ell[:, None] ** 2, x.shape), fe[3], fe[4])
     F = np.empty((s_count, n + 1, 3, 3))
@@ -564,7 +564,7 @@ def _boundary_code(boundary: Boundary) -> tuple[int, float, np.ndarray] | None:
 
 def _threads() -> int:
     """Worker threads for the per-strand solver: ``$NUMBA_NUM_THREADS`` if set, else the CPU count."""
-    return int(nb.config.NUMBA_NUM_THREADS) or (os.cpu_count() or 1)
+    return int(getattr(nb.config, "NUMBA_NUM_THREADS", 0)) or (os.cpu_count() or 1)
 
 
 def _numba_lbfgs(

@@ -240,8 +240,8 @@ def read_layout(path: str | Path) -> CameraLayout:
     target = doc.get("target_mm", [0.0, 0.0, 0.0])
     if not (isinstance(target, list) and len(target) == 3 and all(isinstance(v, int | float) for v in target)):
         raise CalibrationError(f"{path}: target_mm must be three numbers (mm), got {target!r}")
-    return CameraLayout(str(doc.get("rig_id", "")), centres, None if focal is None else float(focal),
-                        tuple(float(v) for v in target), str(path))
+    tx, ty, tz = (float(v) for v in target)
+    return CameraLayout(str(doc.get("rig_id", "")), centres, None if focal is None else float(focal), (tx, ty, tz), str(path))
 
 
 def write_layout(path: str | Path, layout: CameraLayout) -> Path:

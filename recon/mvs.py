@@ -447,6 +447,10 @@ def _level(view: StereoView, scale: float) -> _Level:
     conf = np.clip(view.confidence, 0.0, 1.0) * view.mask
     c2 = (conf * np.cos(2.0 * view.angle)).astype(np.float32)
     s2 = (conf * np.sin(2.0 * view.angle)).astype(np.float32)
+    gray: np.ndarray
+    m: np.ndarray
+    fa: np.ndarray
+    fb: np.ndarray
     if size == (view.camera.width, view.camera.height):
         gray, m, fa, fb = view.gray, view.mask.astype(np.float32), c2, s2
     else:
@@ -523,8 +527,8 @@ def _depth_bounds(
     v = np.floor(k[1] * pc[:, 1] / z + k[3]).astype(np.int64)
     inside = (u >= 0) & (v >= 0) & (u < w) & (v < h)
     u, v, z = u[inside], v[inside], z[inside]
-    lo = np.full(h * w, np.inf, np.float32)
-    hi = np.full(h * w, -np.inf, np.float32)
+    lo: np.ndarray = np.full(h * w, np.inf, np.float32)
+    hi: np.ndarray = np.full(h * w, -np.inf, np.float32)
     np.minimum.at(lo, v * w + u, z.astype(np.float32))
     np.maximum.at(hi, v * w + u, z.astype(np.float32))
     lo, hi = lo.reshape(h, w), hi.reshape(h, w)
@@ -697,6 +701,7 @@ def compute_depth_maps(
             depth[bad] = 0.0
             normal[bad] = 0.0
             prev = DepthMap(view.name, depth, cost, normal, cam, view.image)
+        assert prev is not None  # the loop runs at least once (scales is never empty)
         if prev.camera.width != levels[scales[-1]][i].camera.width:  # stopped early: an empty map at the final size
             fin = levels[scales[-1]][i].camera
             prev = DepthMap(view.name, np.zeros((fin.height, fin.width)), np.full((fin.height, fin.width), 2.0),

@@ -637,6 +637,8 @@ def test_calibration_tab_shows_the_rig_calibration_then_a_run(booth, tmp_path: P
     assert st["job"]["state"] == "done", st["job"]
     assert seen["names"] == [image_name(p, f"SNT{p:04d}") for p in (1, 2, 3)] and seen["rig_id"] == "test-rig"
     assert seen["image_dir"].name == "images" and set(seen["layout"].centres) == set(seen["names"])
+    # the survey is the rig calibration's centres: no focal length claimed, its source named
+    assert seen["layout"].focal_px is None and seen["layout"].source.startswith("rig calibration")
     out = Path(st["job"]["out_dir"])
     assert (out / "calibration.json").is_file() and (out / "cameras.txt").is_file() and out.parent.name == "calibrations"
     assert [(c["position"], c["registered"], c["mean_error_px"]) for c in st["cameras"]] == [

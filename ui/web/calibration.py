@@ -161,7 +161,7 @@ class CalibrationRunner:
         centres = {im.name: im.centre for im in model.images.values() if im.name in set(names)}
         if len(centres) < 3:
             return None
-        return recon_calibrate.CameraLayout(self.config.rig_id, centres, f"rig calibration {self.config.calibration_dir}")
+        return recon_calibrate.CameraLayout(self.config.rig_id, centres, source=f"rig calibration {self.config.calibration_dir}")
 
     def wait(self, timeout_s: float) -> bool:
         """Block until the running calibration (if any) has ended; True when nothing is running."""
