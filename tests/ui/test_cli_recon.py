@@ -1,8 +1,8 @@
-"""`hairbooth calibrate`, `hairbooth recon` and `hairbooth run`: progress display, one-line errors, end to end."""
+"""`hairbooth calibrate`, `hairbooth recon` and `hairbooth run`: one-line errors, end to end (the progress display
+itself: test_cli_progress.py)."""
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
 from pathlib import Path
@@ -11,36 +11,6 @@ import pytest
 
 from tests.recon.test_pipeline import plain_folder, synthetic_shoot
 from ui.cli import main
-from ui.commands.recon import ProgressBar
-
-
-class FakeTTY(io.StringIO):
-    def isatty(self) -> bool:
-        return True
-
-
-def test_progress_bar_rewrites_one_line_on_a_terminal() -> None:
-    out = FakeTTY()
-    bar = ProgressBar(out)
-    bar("segment", 0.0, "")
-    bar("segment", 1.0, "done in 1.0 s")
-    bar("orient", 0.5, "view03.png")
-    bar.close()
-    text = out.getvalue()
-    assert text.count("\r") == 3 and text.endswith("\n") and text.count("\n") == 1
-    assert "segment    [########################] 100 % done in 1.0 s" in text
-    assert "orient     [############            ]  50 % view03.png" in text
-
-
-def test_progress_bar_prints_plain_lines_otherwise() -> None:
-    out = io.StringIO()
-    bar = ProgressBar(out)
-    for f in (0.0, 0.3, 0.6, 1.0):
-        bar("stereo", f, "")
-    bar("cloud", None, "fusion")
-    bar("cloud", 1.0, "done in 2.0 s")
-    bar.close()
-    assert out.getvalue().splitlines() == ["stereo: started", "stereo: done", "cloud: started", "cloud: done in 2.0 s"]
 
 
 @pytest.mark.parametrize("command", ["recon", "run"])

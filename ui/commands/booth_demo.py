@@ -19,7 +19,9 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+
+from ui.commands import Outcome, add_json_option, follow_job
+from ui.progress import ProgressDisplay
 
 #: What identifies a rendered subject: a folder rendered with other values is rendered again.
 _SUBJECT_KEYS = ("style", "seed", "cameras", "subject_strands")
@@ -36,6 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
                    help="inject a rig fault, e.g. drop:37 (repeatable; the pipeline runs on the cameras that delivered)")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait for the pipeline (default 3600)")
+    add_json_option(p, "the hair folder, the evaluation and the timings")
     p.set_defaults(func=run)
 
 
@@ -67,40 +70,7 @@ def _subject(out: Path, args: argparse.Namespace) -> Path:
     return folder
 
 
-class _StagePrinter:
-    """Prints one line per pipeline stage change (and every 25 % within a long stage)."""
-
-    def __init__(self) -> None:
-        self._last: tuple[str, int] | None = None
-        self._t0 = time.perf_counter()
-
-    def __call__(self, progress: dict[str, Any] | None) -> None:
-        if not progress or not progress.get("stage"):
-            return
-        stage = str(progress["stage"])
-        quarter = int(4 * float(progress.get("fraction") or 0.0))
-        if self._last is not None and self._last[0] == stage and self._last[1] >= quarter:
-            return
-        self._last = (stage, quarter)
-        msg = progress.get("message") or ""
-        print(f"      {time.perf_counter() - self._t0:6.0f} s  {stage:<10} {25 * quarter:3d} %  {msg}", flush=True)
-
-
-def _wait_for_job(daemon: Any, shot_id: str, timeout_s: float) -> Any:
-    show = _StagePrinter()
-    deadline = time.monotonic() + timeout_s
-    while True:
-        job = daemon.queue.latest_for(shot_id)
-        if job is not None:
-            show(job.progress)
-            if job.state not in ("queued", "running"):
-                return job
-        if time.monotonic() > deadline:
-            return job
-        time.sleep(0.5)
-
-
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int | Outcome:
     from capture.errors import CaptureError
     from hairfit.formats import read_strands
     from hairfit.metrics import evaluate, format_report
@@ -131,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         if not result.stored or result.shoot_dir is None:
             return 1
         print("[4/4] pipeline: segment, orient, stereo, cloud, hairstyle, export", flush=True)
-        job = _wait_for_job(daemon, result.shot_id, args.timeout)
+        with ProgressDisplay() as show:
+            job = follow_job(daemon.queue, result.shot_id, args.timeout, show)
         if job is None or job.state != "done":
             state = "not started" if job is None else job.state
             detail = (job.error if job is not None and job.error else f"still running after {args.timeout:g} s")
@@ -151,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(stages, dict):
         times = ", ".join(f"{name} {s.get('seconds', 0):.0f} s" for name, s in stages.items() if isinstance(s, dict))
         print(f"pipeline stages: {times}")
-    print(f"whole job {time.perf_counter() - t_start:.0f} s; evaluation against the truth in {hair_dir / 'evaluation.json'}")
+    total_s = time.perf_counter() - t_start
+    print(f"whole job {total_s:.0f} s; evaluation against the truth in {hair_dir / 'evaluation.json'}")
     print(hair_dir)
-    return 0
+    return Outcome({"shot": result.shot_id, "hair_dir": str(hair_dir), "hair": str(hair), "evaluation": metrics,
+                    "pipeline": report, "total_s": round(total_s, 2)})

@@ -16,10 +16,10 @@ cameras of the virtual rig; ``studio.calib_target``) into SHOOT_DIR.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from ui.commands.recon import ProgressBar
+from ui.commands import Outcome, add_json_option
+from ui.progress import ProgressDisplay
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,31 +38,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--synthetic", type=int, metavar="N_CAMERAS", default=None,
                    help="first write a synthetic calibration shoot of the virtual rig with N cameras into SHOOT_DIR")
     p.add_argument("--seed", type=int, default=0, help="seed of --synthetic and of COLMAP's RANSAC (default 0)")
-    p.add_argument("--json", action="store_true", help="print calibration.json instead of a summary")
+    add_json_option(p, "calibration.json")
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> Outcome:
     from recon.calibrate import CalibrationConfig, calibrate_shoot
 
-    if args.synthetic is not None:
-        from studio.calib_target import write_calibration_shoot
-
-        write_calibration_shoot(args.shoot_dir, seed=args.seed, n_cameras=args.synthetic)
     kw = {} if args.features is None else {"max_features": args.features}
     config = CalibrationConfig(camera_model=args.camera_model, pairing="exhaustive" if args.exhaustive else "layout",
                                focal_px=args.focal_px,
                                num_threads=args.threads, seed=args.seed, **kw)
-    bar = ProgressBar()
-    try:
-        result = calibrate_shoot(args.shoot_dir, args.out, layout=args.layout, config=config,
-                                 progress=lambda stage, fraction: bar(stage, fraction, ""))
-    finally:
-        bar.close()
+    with ProgressDisplay() as show:
+        if args.synthetic is not None:
+            from studio.calib_target import write_calibration_shoot
+
+            show("synthetic", 0.0, f"rendering the target for {args.synthetic} cameras")
+            write_calibration_shoot(args.shoot_dir, seed=args.seed, n_cameras=args.synthetic)
+            show("synthetic", 1.0)
+        result = calibrate_shoot(args.shoot_dir, args.out, layout=args.layout, config=config, progress=show)
     rep = result.report
     if args.json:
-        print(json.dumps(rep, indent=2))
-        return 0
+        return Outcome(rep)
     frame = rep["frame"]
     print(f"calibration {result.calibration_id}: {len(result.registered)} of {rep['images']} cameras registered, "
           f"{rep['points']} points, mean reprojection error {result.mean_px:.3f} px")
@@ -80,4 +77,4 @@ def run(args: argparse.Namespace) -> int:
     if result.unregistered:
         print(f"not registered ({len(result.unregistered)}): {', '.join(result.unregistered)}")
     print(args.out)
-    return 0
+    return Outcome(rep)

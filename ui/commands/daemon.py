@@ -4,7 +4,8 @@
 whose replay cameras serve that recorded shoot on a simulated trigger (the real daemon, trigger adapter and
 worker code run; only the transports are simulated); it generates a booth and a console token and prints
 them. Either way it prints the base URL first, then serves until Ctrl-C / SIGTERM (a running shot finishes
-first).
+first). A store folder it created is removed again if the daemon fails to start; the temporary store of
+``--mock`` without ``--store`` also when the daemon stops with no shot in it.
 """
 
 from __future__ import annotations
@@ -12,11 +13,11 @@ from __future__ import annotations
 import argparse
 import logging
 import socket
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from rig.config import load_rig_config
+from ui.commands import own_store
 
 log = logging.getLogger(__name__)
 
@@ -55,26 +56,39 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from rig.secrets import new_token
-    from ui.wiring import build_daemon, mock_config_toml
 
-    tokens: dict[str, str] = {}
     if args.mock is not None:
-        store = args.store or Path(tempfile.mkdtemp(prefix="hairbooth-store-"))
-        tokens = {"booth": new_token(), "console": new_token()}
-        text = mock_config_toml(args.mock, store, host=args.host or "127.0.0.1", port=args.port or 8080,
-                                booth_token=tokens["booth"], console_token=tokens["console"], trigger_backend=args.trigger)
-        store.mkdir(parents=True, exist_ok=True)
-        mock_file = store / "mock-rig.toml"
-        mock_file.write_text(text, encoding="utf-8")  # only hashes in it: the tokens are printed, not stored
-        cfg = load_rig_config(mock_file)
-    else:
-        if args.fault:
-            from capture.errors import CaptureError
+        with own_store(args.store) as store:
+            tokens = {"booth": new_token(), "console": new_token()}
+            cfg = _mock_config(args, store, tokens)
+            return _run(args, cfg, tokens)
+    if args.fault:
+        from capture.errors import CaptureError
 
-            raise CaptureError("--fault is for a mock booth (--mock SHOOT_DIR)")
-        cfg = load_rig_config(args.config)
-        if args.store is not None:
-            cfg = dataclasses.replace(cfg, store_dir=args.store)
+        raise CaptureError("--fault is for a mock booth (--mock SHOOT_DIR)")
+    cfg = load_rig_config(args.config)
+    if args.store is not None:
+        cfg = dataclasses.replace(cfg, store_dir=args.store)
+    with own_store(Path(cfg.store_dir)):
+        return _run(args, cfg, {})
+
+
+def _mock_config(args: argparse.Namespace, store: Path, tokens: dict[str, str]) -> Any:
+    """The config of a mock booth replaying ``args.mock``, written to ``store/mock-rig.toml`` and read back."""
+    from ui.wiring import mock_config_toml
+
+    text = mock_config_toml(args.mock, store, host=args.host or "127.0.0.1", port=args.port or 8080,
+                            booth_token=tokens["booth"], console_token=tokens["console"], trigger_backend=args.trigger)
+    store.mkdir(parents=True, exist_ok=True)
+    mock_file = store / "mock-rig.toml"
+    mock_file.write_text(text, encoding="utf-8")  # only hashes in it: the tokens are printed, not stored
+    return load_rig_config(mock_file)
+
+
+def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
+    """Bind, build and start the daemon of ``cfg``, print where it is, serve until stopped."""
+    from ui.wiring import build_daemon
+
     host = args.host or cfg.api.host
     port = cfg.api.port if args.port is None else args.port
     sock = _bind(host, port)

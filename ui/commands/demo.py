@@ -1,9 +1,10 @@
-"""``hairbooth demo --out DIR``: the main job on what the pipeline has so far.
+"""``hairbooth demo-cloud --out DIR``: the fitting half of the method alone, from a sampled cloud to strands.
 
-A synthetic subject from the studio (head, ground-truth hairstyle), an unprocessed oriented cloud of
-its visible hair with outliers (as multi-view stereo gives), then the paper's chain — cover strands,
-head fit, example databases, database selection, voting fitting, synthesis — and an evaluation against
-the truth. Every output lands in DIR; the last lines say where.
+No images and no booth (that is ``hairbooth demo``): a synthetic subject from the studio (head,
+ground-truth hairstyle), an unprocessed oriented cloud of its visible hair with outliers, as multi-view
+stereo gives, then the paper's chain (cover strands, head fit, example databases, database selection,
+voting fitting, synthesis) and an evaluation against the truth. Progress goes to stderr; every output
+lands in DIR, and the last lines say where.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from hairfit.mesh import write_mesh
 from hairfit.metrics import evaluate, format_report
 from ui.commands.fit import preview
+from ui.progress import ProgressDisplay
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--outliers", type=float, default=0.3, help="outlier fraction of the cloud")
     p.add_argument("--strands", type=int, default=30_000, help="output strands")
     p.add_argument("--databases", type=int, default=2, help="example databases kept after selection")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the subject, the cloud and the fitting (default 0)")
     p.set_defaults(func=run)
 
 
@@ -45,28 +47,33 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     head = default_head()
-    print(f"[1/5] ground truth: {args.style}, {args.truth_strands} strands", flush=True)
-    truth = generate_style(args.style, n_strands=args.truth_strands, seed=args.seed)
-    write_strands(out / "truth.hair", truth)
-    write_mesh(out / "head.ply", head.mesh())
-    print(f"[2/5] oriented cloud: {args.points} points, {args.outliers:.0%} outliers", flush=True)
-    sample = sample_cloud(truth, head, n_points=args.points, outliers=args.outliers, rng=args.seed)
-    write_cloud(out / "cloud.ply", sample.cloud)
-    print("[3/5] cover strands, head fit, example databases, selection, voting fitting, synthesis", flush=True)
     base = HairstyleConfig()
     cfg = replace(base, max_databases=args.databases, fit=replace(base.fit, seed=args.seed),
                   synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed))
-    result = reconstruct_hairstyle(sample.cloud, config=cfg)
-    print("[4/5] exports", flush=True)
-    exports = [out / f"hair{ext}" for ext in (".hair", ".usdc", ".data", ".ply")]
-    for path in exports:
-        write_strands(path, result.strands)
-    write_strands(out / "cover.hair", result.cover)
-    write_mesh(out / "scalp.ply", result.head.scalp)
-    preview(result, out / "preview.png")
-    print("[5/5] evaluation against the ground truth", flush=True)
-    metrics = {"hairstyle": evaluate(result.strands, truth, scalp=head.mesh()),
-               "cover": evaluate(result.cover, truth)}
+    with ProgressDisplay() as show:
+        show("truth", 0.0, f"{args.style}, {args.truth_strands} strands")
+        truth = generate_style(args.style, n_strands=args.truth_strands, seed=args.seed)
+        write_strands(out / "truth.hair", truth)
+        write_mesh(out / "head.ply", head.mesh())
+        show("truth", 1.0)
+        show("sampling", 0.0, f"{args.points} points, {args.outliers:.0%} outliers")
+        sample = sample_cloud(truth, head, n_points=args.points, outliers=args.outliers, rng=args.seed)
+        write_cloud(out / "cloud.ply", sample.cloud)
+        show("sampling", 1.0)
+        # then reconstruct_hairstyle's own stages: head, cover, examples, selection, fitting, synthesis
+        result = reconstruct_hairstyle(sample.cloud, config=cfg, progress=show)
+        show("export", 0.0, "hair.hair hair.usdc hair.data hair.ply, cover, scalp, preview")
+        exports = [out / f"hair{ext}" for ext in (".hair", ".usdc", ".data", ".ply")]
+        for path in exports:
+            write_strands(path, result.strands)
+        write_strands(out / "cover.hair", result.cover)
+        write_mesh(out / "scalp.ply", result.head.scalp)
+        preview(result, out / "preview.png")
+        show("export", 1.0)
+        show("evaluation", 0.0, "against the ground truth")
+        metrics = {"hairstyle": evaluate(result.strands, truth, scalp=head.mesh()),
+                   "cover": evaluate(result.cover, truth)}
+        show("evaluation", 1.0)
     report = {**result.report, "evaluation": metrics, "total_s": round(time.perf_counter() - t_start, 2)}
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     print(format_report(metrics["hairstyle"]))

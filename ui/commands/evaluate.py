@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from hairfit.formats import read_strands
 from hairfit.mesh import read_mesh
 from hairfit.metrics import EvalConfig, evaluate, format_report
+from ui.commands import Outcome, add_json_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,15 +20,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scalp", type=Path, help="scalp (or head) mesh, .ply/.obj, for the roots-on-scalp share")
     p.add_argument("--spacing", type=float, default=1.0, help="resampling step, mm (default 1)")
     p.add_argument("--max-queries", type=int, default=300_000, help="query samples per direction before subsampling")
-    p.add_argument("--json", action="store_true", help="print JSON")
+    add_json_option(p, "the metrics")
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> Outcome:
     cfg = EvalConfig(spacing=args.spacing, max_queries=args.max_queries)
     result = read_strands(args.result)
     truth = read_strands(args.truth)
     scalp = read_mesh(args.scalp) if args.scalp else None
     metrics = evaluate(result, truth, scalp=scalp, config=cfg)
-    print(json.dumps(metrics, indent=2) if args.json else format_report(metrics))
-    return 0
+    if not args.json:
+        print(format_report(metrics))
+    return Outcome(metrics)

@@ -2,14 +2,15 @@
 
 Writes the hairstyle, a JSON report (clusters, chosen databases, timings per stage) next to it
 (``--report``, default ``OUT.report.json``) and a preview PNG (cover strands, top clusters, result;
-``--preview``, default ``OUT.preview.png``).
+``--preview``, default ``OUT.preview.png``). Progress goes to stderr; ``--json`` prints what was written,
+the counts and the timings as one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,12 +23,15 @@ from hairfit.formats import format_of, read_strands, write_strands
 from hairfit.hairstyle import HairstyleConfig, HairstyleResult, reconstruct_hairstyle
 from hairfit.mesh import read_mesh
 from hairfit.strands import StrandSet
+from ui.commands import Outcome, add_json_option
+from ui.progress import ProgressDisplay
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fit", help="fit a full hairstyle to an oriented hair cloud (voting fitting + synthesis)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(p)
+    add_json_option(p, "the files written, the counts and the timings")
     p.set_defaults(func=run)
 
 
@@ -49,12 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "inside of hair bundles such as a ponytail's tail")
     p.add_argument("--report", type=Path, help="JSON report path (default OUT.report.json)")
     p.add_argument("--preview", type=Path, help="preview PNG path (default OUT.preview.png)")
-    p.add_argument("--seed", type=int, default=0)
-
-
-def _progress(stage: str, fraction: float) -> None:
-    if sys.stderr.isatty():
-        print(f"\r{stage:<10} {'#' * int(20 * fraction):<20} {100 * fraction:3.0f} %", end="", file=sys.stderr, flush=True)
+    p.add_argument("--seed", type=int, default=0, help="seed of the fitting and the synthesis (default 0)")
 
 
 def preview(result: HairstyleResult, path: Path, *, top: int = 12) -> Path:
@@ -75,7 +74,8 @@ def preview(result: HairstyleResult, path: Path, *, top: int = 12) -> Path:
     return write_png(path, np.concatenate([cover_img, cluster_img, hair_img], axis=0))
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> Outcome:
+    t_start = time.perf_counter()
     format_of(args.out)
     cloud = read_cloud(args.cloud)
     cover = read_strands(args.cover) if args.cover else None
@@ -86,9 +86,8 @@ def run(args: argparse.Namespace) -> int:
                           max_databases=args.databases, fit=replace(base.fit, threshold=args.threshold, seed=args.seed),
                           synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed,
                                             fill_bundles=args.fill))
-    result = reconstruct_hairstyle(cloud, cover=cover, scalp=scalp, databases=dbs, config=cfg, progress=_progress)
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
+    with ProgressDisplay() as show:
+        result = reconstruct_hairstyle(cloud, cover=cover, scalp=scalp, databases=dbs, config=cfg, progress=show)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_strands(args.out, result.strands)
     report_path = args.report or args.out.with_name(args.out.name + ".report.json")
@@ -98,4 +97,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.out}: {result.strands.n_strands} strands from {r['cover_strands']} cover strands, {r['clusters']} clusters "
           f"({r['method']}; databases: {', '.join(d['name'] for d in r['databases'] if d['kept'])})")
     print(f"report {report_path}; preview {preview_path}")
-    return 0
+    return Outcome({
+        "output": str(args.out), "report": str(report_path), "preview": str(preview_path),
+        "strands": result.strands.n_strands, "points": result.strands.n_points, "cover_strands": r["cover_strands"],
+        "clusters": r["clusters"], "method": r["method"],
+        "databases": [d["name"] for d in r["databases"] if d["kept"]],
+        "total_s": round(time.perf_counter() - t_start, 3), "hairstyle": r,
+    })  # fmt: skip

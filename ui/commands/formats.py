@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
+import time
 from pathlib import Path
 
 import numpy as np
 
 from hairfit.formats import FORMATS, format_of, read_strands, write_strands
+from ui.commands import Outcome, add_json_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,20 +18,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=f"Convert between hair formats, chosen by extension ({known}).")
     p.add_argument("input", type=Path, help="input hair file")
     p.add_argument("output", type=Path, help="output hair file")
+    add_json_option(p, "the file written, its counts and the timings")
     p.set_defaults(func=convert)
 
     p = sub.add_parser("info", help="summarize a hair file", description=f"Summarize a hair file ({known}).")
-    p.add_argument("file", type=Path)
-    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.add_argument("file", type=Path, help="hair file")
+    add_json_option(p, "the summary")
     p.set_defaults(func=info)
 
 
-def convert(args: argparse.Namespace) -> int:
+def convert(args: argparse.Namespace) -> Outcome:
     format_of(args.output)  # fail on a bad output extension before reading a large input
+    t0 = time.perf_counter()
     strands = read_strands(args.input)
+    t1 = time.perf_counter()
     write_strands(args.output, strands)
+    t2 = time.perf_counter()
     print(f"{args.output}: {strands.n_strands} strands, {strands.n_points} points ({format_of(args.output)})")
-    return 0
+    return Outcome({"input": str(args.input), "output": str(args.output), "format": format_of(args.output),
+                    "strands": strands.n_strands, "points": strands.n_points,
+                    "seconds": {"read": round(t1 - t0, 3), "write": round(t2 - t1, 3)}})
 
 
 def summary(path: Path) -> dict[str, object]:
@@ -52,11 +59,10 @@ def summary(path: Path) -> dict[str, object]:
     return out
 
 
-def info(args: argparse.Namespace) -> int:
+def info(args: argparse.Namespace) -> Outcome:
     s = summary(args.file)
     if args.json:
-        print(json.dumps(s, indent=2))
-        return 0
+        return Outcome(s)
     print(f"{s['file']}: {s['format']}")
     print(f"  strands {s['strands']}, points {s['points']}, attributes: {', '.join(s['attributes']) or 'none'}")
     if s["strands"]:
@@ -64,4 +70,4 @@ def info(args: argparse.Namespace) -> int:
         print(f"  points per strand: min {pps['min']}, median {pps['median']:g}, max {pps['max']}")
         print(f"  length mm: min {ln['min']:.1f}, median {ln['median']:.1f}, max {ln['max']:.1f}, total {ln['total']:.0f}")
         print(f"  bounds mm: {bb['min']} .. {bb['max']}")
-    return 0
+    return Outcome(s)

@@ -9,7 +9,6 @@ strand) and the timing.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from hairfit.formats import format_of, write_strands
 from hairfit.hairstyle import HairstyleConfig
 from hairfit.head import HeadModel, fit_head, head_from_mesh
 from hairfit.mesh import read_mesh, write_mesh
+from ui.commands import Outcome, add_json_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -87,11 +87,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="head centre, mm (no head fit; strands are oriented toward it)",
     )
     p.add_argument("--scalp-out", type=Path, help="write the fitted scalp mesh here (.ply/.obj)")
-    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_json_option(p, "the summary")
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> Outcome:
     format_of(args.out)  # a bad output extension fails before the work
     cfg = CoverConfig(
         step=args.step,
@@ -144,8 +144,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         summary["head"] = {"source": "--center", "center_mm": [float(v) for v in center]}
     if args.json:
-        print(json.dumps(summary, indent=2))
-        return 0
+        return Outcome(summary)
     print(
         f"{args.out}: {result.strands.n_strands} cover strands, {result.strands.n_points} points "
         f"(median length {summary['length_median_mm']:.1f} mm)"
@@ -159,4 +158,4 @@ def run(args: argparse.Namespace) -> int:
         f"time: read {t_read:.2f} s, head {t_head:.2f} s, grow {result.seconds:.2f} s "
         f"({result.seeds_tried} seeds, {result.rounds} rounds), write {t_write:.2f} s"
     )
-    return 0
+    return Outcome(summary)

@@ -1,49 +1,65 @@
 """``hairbooth rig check|status|test-trigger --config rig.toml``: the rig configuration and its devices.
 
-- ``check`` lists every problem of the file at once (each naming its key), plus what the daemon needs beyond
-  the schema: a readable calibration whose image names cover every camera, a store folder it can write.
-- ``status`` opens every device and prints one line each (trigger, then cameras in rig order: state,
-  battery, free shots, settings differences); any failing device makes it end with one error naming
-  them all (exit status 2).
-- ``test-trigger`` fires one channel (``--channel N``) or all of them (``--all``) and prints the spread of
-  the line assertions (and of the flash feedback where the trigger has it). It takes pictures.
+Each subcommand's own text is in :data:`CHECK`, :data:`STATUS` and :data:`TEST_TRIGGER` (its ``--help``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 
 from recon.shoot import image_name
 from rig.config import check_rig_config, load_rig_config
 from rig.errors import RigHealthError
+from ui.commands import Outcome, add_json_option
+
+#: ``hairbooth rig --help``
+RIG = """The rig configuration (TOML) and the devices it names: check the file, show each device's health,
+fire the trigger. 'hairbooth rig COMMAND --help' describes each command."""
+
+#: ``hairbooth rig check --help``
+CHECK = """List every problem of a rig configuration at once, each naming its key, and then what the capture
+daemon needs beyond the schema: a readable calibration whose image names cover every camera, and a store
+folder it can create and write. Opens no device. Exit status 2 when there is any problem."""
+
+#: ``hairbooth rig status --help``
+STATUS = """Open every device of the rig and print one line each: the trigger, then the cameras in rig order
+(state, battery, free shots, settings that differ from the rig's). Any failing device makes it end with one
+error naming them all (exit status 2)."""
+
+#: ``hairbooth rig test-trigger --help``
+TEST_TRIGGER = """Fire one trigger channel (--channel N) or every wired one (--all) and print the spread of the
+line assertions, and of the flash feedback where the trigger has it. The cameras take pictures."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("rig", help="check the rig configuration, show device health, test the trigger",
-                       description="Rig configuration and devices (see `hairbooth rig COMMAND --help`).")
+                       description=RIG, formatter_class=argparse.RawDescriptionHelpFormatter)
     rs = p.add_subparsers(dest="rig_command", metavar="COMMAND")
     rs.required = True
 
-    c = rs.add_parser("check", help="list every problem of a rig config", description=__doc__)
+    c = rs.add_parser("check", help="list every problem of a rig config", description=CHECK,
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("--config", type=Path, required=True, help="rig configuration (TOML)")
+    add_json_option(c, "the problems (none: the rig's summary)")
     c.set_defaults(func=run_check)
 
-    s = rs.add_parser("status", help="open every device and print its health")
+    s = rs.add_parser("status", help="open every device and print its health", description=STATUS,
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("--config", type=Path, required=True, help="rig configuration (TOML)")
     s.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
                    help="inject a fault into a simulated rig (e.g. missing:37, battery-low:12); repeatable")
-    s.add_argument("--json", action="store_true", help="print the health records as JSON")
+    add_json_option(s, "the health records")
     s.set_defaults(func=run_status)
 
-    t = rs.add_parser("test-trigger", help="fire one channel or all channels and print the spread")
+    t = rs.add_parser("test-trigger", help="fire one channel or all channels and print the spread", description=TEST_TRIGGER,
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("--config", type=Path, required=True, help="rig configuration (TOML)")
     which = t.add_mutually_exclusive_group(required=True)
     which.add_argument("--channel", type=int, help="the trigger channel to fire")
     which.add_argument("--all", action="store_true", help="fire every channel a camera is wired to")
-    t.add_argument("--json", action="store_true", help="print the fire report as JSON")
+    add_json_option(t, "the fire report")
     t.set_defaults(func=run_test_trigger)
 
 
@@ -76,25 +92,30 @@ def daemon_problems(config: object) -> list[str]:
     return problems
 
 
-def run_check(args: argparse.Namespace) -> int:
+def run_check(args: argparse.Namespace) -> Outcome:
     from ui.cli import EXIT_USER_ERROR
 
     problems = check_rig_config(args.config)
     if not problems:
         problems = daemon_problems(load_rig_config(args.config))
     if problems:
+        data = {"config": str(args.config), "ok": False, "problems": problems}
+        if args.json:
+            return Outcome(data, EXIT_USER_ERROR, error=f"{args.config}: {len(problems)} problem(s) (listed in the JSON)")
         print(f"{args.config}: {len(problems)} problem(s):")
         for p in problems:
             print(f"  {p}")
-        return EXIT_USER_ERROR
+        return Outcome(data, EXIT_USER_ERROR)
     cfg = load_rig_config(args.config)
     trig = f"{cfg.trigger.backend}{' (simulated)' if cfg.trigger.simulated else ''}"
     print(f"{args.config}: ok: rig {cfg.rig_id}, {len(cfg.cameras)} cameras on {len(cfg.buses())} bus(es), "
           f"trigger {trig}, cameras {cfg.camera_backend.backend}")
-    return 0
+    return Outcome({"config": str(args.config), "ok": True, "problems": [], "rig_id": cfg.rig_id,
+                    "cameras": len(cfg.cameras), "buses": len(cfg.buses()), "trigger": cfg.trigger.backend,
+                    "trigger_simulated": cfg.trigger.simulated, "camera_backend": cfg.camera_backend.backend})
 
 
-def run_status(args: argparse.Namespace) -> int:
+def run_status(args: argparse.Namespace) -> Outcome:
     from ui.wiring import build_devices
 
     cfg = load_rig_config(args.config)
@@ -103,9 +124,7 @@ def run_status(args: argparse.Namespace) -> int:
         records = devices.open()
     finally:
         devices.close()
-    if args.json:
-        print(json.dumps([r.to_json() for r in records], indent=2))
-    else:
+    if not args.json:
         for r in records:
             d = r.details
             extra = []
@@ -119,12 +138,17 @@ def run_status(args: argparse.Namespace) -> int:
             cause = f": {r.cause}" if r.cause else ""
             print(f"{'ok  ' if r.ok else 'FAIL'} {r.device} [{r.state}]{cause}" + (f"  ({'; '.join(extra)})" if extra else ""))
     failures = {r.device: (r.cause or r.state) for r in records if not r.ok}
+    data = {"ok": not failures, "devices": [r.to_json() for r in records]}
+    if failures and args.json:  # the records say what failed; the one-line error names the devices
+        from ui.cli import EXIT_USER_ERROR
+
+        return Outcome(data, EXIT_USER_ERROR, error=str(RigHealthError(failures)))
     if failures:
         raise RigHealthError(failures)
-    return 0
+    return Outcome(data)
 
 
-def run_test_trigger(args: argparse.Namespace) -> int:
+def run_test_trigger(args: argparse.Namespace) -> Outcome:
     from capture.daemon import UnknownChannel
     from ui.wiring import build_devices
 
@@ -141,8 +165,7 @@ def run_test_trigger(args: argparse.Namespace) -> int:
         devices.close()
     out = {"channels": list(report.channels), "spread_ms": report.spread_ms, "feedback_spread_ms": report.feedback_spread_ms}
     if args.json:
-        print(json.dumps(out))
-        return 0
+        return Outcome(out)
     fb = "" if report.feedback_spread_ms is None else f", flash feedback spread {report.feedback_spread_ms:.3f} ms"
     print(f"fired {len(report.channels)} channel(s) on {devices.trigger_label}: line spread {report.spread_ms:.3f} ms{fb}")
-    return 0
+    return Outcome(out)

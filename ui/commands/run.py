@@ -11,10 +11,11 @@ skipped; ``--force STAGE`` redoes one. The capture daemon runs the same with the
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import replace
 
-from ui.commands.recon import ProgressBar, add_recon_arguments, print_stages, recon_config
+from ui.commands import Outcome
+from ui.commands.recon import add_recon_arguments, print_stages, recon_config
+from ui.progress import ProgressDisplay
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,18 +50,14 @@ def hairstyle_config(args: argparse.Namespace):
     return cfg
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> Outcome:
     from recon.pipeline import STAGES, run_pipeline
 
     config = recon_config(args, hairstyle=hairstyle_config(args), usd=".usda" if args.usda else ".usdc")
-    bar = ProgressBar()
-    try:
-        report = run_pipeline(args.shoot_dir, stages=STAGES, config=config, force=tuple(args.force), progress=bar)
-    finally:
-        bar.close()
+    with ProgressDisplay() as show:
+        report = run_pipeline(args.shoot_dir, stages=STAGES, config=config, force=tuple(args.force), progress=show)
     if args.json:
-        print(json.dumps(report, indent=2, default=str))
-        return 0
+        return Outcome(report)
     hs = report["stages"]["hairstyle"]["info"]
     points = report["stages"]["cloud"]["info"].get("points", 0)
     print(f"{report['dataset']}: {report['views']} views -> {points} hair points -> {hs.get('cover_strands', 0)} cover strands "
@@ -68,4 +65,4 @@ def run(args: argparse.Namespace) -> int:
     print_stages(report)
     print(f"report {report['report']}; exports {' '.join(report['outputs']['exports'])}")
     print(report["outputs"]["hair"])
-    return 0
+    return Outcome(report)

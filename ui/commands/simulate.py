@@ -8,7 +8,8 @@ Examples::
 
 A hair-file ``--out`` gets a ``.json`` sidecar with the parameters and per-example data; ``--out x.npz``
 writes the single-file cache format instead. Databases are cached by a hash of their parameters
-(``--cache-dir``, default ``$HAIRBOOTH_CACHE/examples`` or ``~/.cache/hairbooth/examples``).
+(``--cache-dir``, default ``$HAIRBOOTH_CACHE/examples`` or ``~/.cache/hairbooth/examples``). Progress goes
+to stderr; ``--json`` prints each database's figures and the files written as one JSON object.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from pathlib import Path
 
 from hairfit.errors import ParameterError
 from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_or_simulate, save_database
+from ui.commands import Outcome, add_json_option
+from ui.progress import ProgressDisplay
 
 #: the paper's reported time for one 256-example database, seconds (≈ 5 min)
 PAPER_SECONDS = 300.0
@@ -28,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
         help="simulate example-strand databases (Super-Helix statics)",
-        description="Simulate example strands rooted on the top of a head sphere/cylinder (units: mm, 1/mm).",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--curvature", type=float, default=None, help="natural curvature kappa1^0, 1/mm (default 0.03)")
     p.add_argument("--stiffness", type=float, default=None, help="stiffness k (default 1.0)")
@@ -57,6 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tile", type=int, default=96, help="preview tile size in pixels (default 96)")
     p.add_argument("--cache-dir", type=Path, default=None, help="cache directory (default $HAIRBOOTH_CACHE/examples)")
     p.add_argument("--no-cache", action="store_true", help="always simulate; neither read nor write the cache")
+    add_json_option(p, "each database's figures and the files written")
     p.set_defaults(func=simulate)
 
 
@@ -74,6 +79,14 @@ def _params(args: argparse.Namespace, **override: float) -> dict[str, object]:
     }
 
 
+def _figures(db: ExampleDatabase, cached: bool, seconds: float, written: list[Path]) -> dict[str, object]:
+    """One database's figures for ``--json``."""
+    return {"name": db.params.name(), "examples": len(db), "from_cache": cached,
+            "simulation_s": None if cached else round(db.seconds, 3),
+            "max_penetration_mm": float(db.penetration.max(initial=0.0)), "total_s": round(seconds, 3),
+            "written": [str(p) for p in written]}
+
+
 def _report(db: ExampleDatabase, cached: bool, seconds: float) -> str:
     how = (
         "from cache"
@@ -84,7 +97,7 @@ def _report(db: ExampleDatabase, cached: bool, seconds: float) -> str:
     return f"{db.params.name()}: {len(db)} examples {how}; max penetration {pen:.3f} mm; {seconds:.2f} s total"
 
 
-def simulate(args: argparse.Namespace) -> int:
+def simulate(args: argparse.Namespace) -> Outcome:
     if args.tile < 32:
         raise ParameterError(f"--tile must be at least 32 pixels, got {args.tile}")
     cache = {"cache_dir": args.cache_dir, "use_cache": not args.no_cache}
@@ -104,23 +117,29 @@ def simulate(args: argparse.Namespace) -> int:
                 d.mkdir(parents=True, exist_ok=True)
         t_all = time.perf_counter()
         simulated = 0.0
-        for params in plist:
-            t0 = time.perf_counter()
-            db, cached = load_or_simulate(params, **cache)
-            simulated += 0.0 if cached else db.seconds
-            if args.out is not None:
-                save_database(db, args.out / f"{params.name()}{ext}")
-            if args.preview is not None:
-                from hairfit.simpreview import save_preview
+        databases = []
+        with ProgressDisplay() as show:
+            for i, params in enumerate(plist):
+                show("grid", i / len(plist), params.name())
+                t0 = time.perf_counter()
+                db, cached = load_or_simulate(params, **cache)
+                simulated += 0.0 if cached else db.seconds
+                written: list[Path] = []
+                if args.out is not None:
+                    written += save_database(db, args.out / f"{params.name()}{ext}")
+                if args.preview is not None:
+                    from hairfit.simpreview import save_preview
 
-                save_preview(args.preview / f"{params.name()}.png", db, tile=args.tile)
-            print(_report(db, cached, time.perf_counter() - t0))
+                    written.append(save_preview(args.preview / f"{params.name()}.png", db, tile=args.tile))
+                print(_report(db, cached, time.perf_counter() - t0))
+                databases.append(_figures(db, cached, time.perf_counter() - t0, written))
+            show("grid", 1.0, f"{len(plist)} databases")
         total = time.perf_counter() - t_all
         print(
             f"grid: {len(plist)} databases in {total:.1f} s "
             f"(simulation {simulated:.1f} s; paper ~{len(plist) * PAPER_SECONDS:.0f} s)"
         )
-        return 0
+        return Outcome({"databases": databases, "total_s": round(total, 3), "simulation_s": round(simulated, 3)})
     if args.preview is not None and args.preview.suffix.lower() not in (".png", ".jpg", ".jpeg"):
         raise ParameterError(f"--preview must name a .png or .jpg file, got {args.preview}")
     if args.out is not None and args.out.suffix.lower() != ".npz":
@@ -135,7 +154,10 @@ def simulate(args: argparse.Namespace) -> int:
         )
     )
     t0 = time.perf_counter()
-    db, cached = load_or_simulate(params, **cache)
+    with ProgressDisplay() as show:
+        show("simulate", 0.0, params.name())
+        db, cached = load_or_simulate(params, **cache)
+        show("simulate", 1.0, "from cache" if cached else f"simulated in {db.seconds:.1f} s")
     written = []
     if args.out is not None:
         written += save_database(db, args.out)
@@ -146,4 +168,5 @@ def simulate(args: argparse.Namespace) -> int:
     print(_report(db, cached, time.perf_counter() - t0))
     for path in written:
         print(f"wrote {path}")
-    return 0
+    return Outcome({"databases": [_figures(db, cached, time.perf_counter() - t0, written)],
+                    "total_s": round(time.perf_counter() - t0, 3)})

@@ -10,6 +10,8 @@ import logging
 import time
 from pathlib import Path
 
+from ui.progress import ProgressDisplay
+
 log = logging.getLogger(__name__)
 
 
@@ -53,21 +55,26 @@ def shoot(args: argparse.Namespace) -> int:
     from studio.shoot import write_synthetic_shoot
     from studio.styles import generate_style
 
-    t0 = time.perf_counter()
-    strands = generate_style(args.style, n_strands=args.strands, seed=args.seed)
-    mesh = default_head().mesh(resolution_mm=6.0)
-    t1 = time.perf_counter()
-    out = write_synthetic_shoot(
-        args.out,
-        strands,
-        mesh,
-        seed=args.seed,
-        n_cameras=args.cameras,
-        samples=args.msaa,
-        exist_ok=args.force,
-        shoot_id=f"synthetic-{args.style}-seed{args.seed}",
-    )
-    t2 = time.perf_counter()
+    with ProgressDisplay() as show:
+        t0 = time.perf_counter()
+        show("hair", 0.0, f"{args.style!r}, {args.strands} strands")
+        strands = generate_style(args.style, n_strands=args.strands, seed=args.seed)
+        mesh = default_head().mesh(resolution_mm=6.0)
+        t1 = time.perf_counter()
+        show("hair", 1.0)
+        show("render", 0.0, f"{args.cameras} views")
+        out = write_synthetic_shoot(
+            args.out,
+            strands,
+            mesh,
+            seed=args.seed,
+            n_cameras=args.cameras,
+            samples=args.msaa,
+            exist_ok=args.force,
+            shoot_id=f"synthetic-{args.style}-seed{args.seed}",
+        )
+        t2 = time.perf_counter()
+        show("render", 1.0)
     print(
         f"{out}: {args.cameras} views of {args.style!r} ({strands.n_strands} strands); "
         f"hair {t1 - t0:.1f} s, render {t2 - t1:.1f} s"
