@@ -26,7 +26,7 @@ def test_fit_writes_hair_report_and_preview(tmp_path: Path, capsys, method: str)
     save_database(db, tmp_path / "db.npz")
     out = tmp_path / "hair.usdc"
     code = main(["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--db", str(tmp_path / "db.npz"), "--strands", "1500",
-                 "--method", method, *(["--no-fill"] if method == "ransac" else [])])
+                 "--method", method, *(["--no-fill", "--json"] if method == "ransac" else [])])
     assert code == 0
     assert read_strands(out).n_strands == 1500
     report = json.loads((tmp_path / "hair.usdc.report.json").read_text())
@@ -34,7 +34,14 @@ def test_fit_writes_hair_report_and_preview(tmp_path: Path, capsys, method: str)
     assert report["bundle_fill"] is (method == "voting")
     assert report["cover_pieces"] >= report["cover_strands"]
     assert (tmp_path / "hair.usdc.preview.png").stat().st_size > 10_000
-    assert "clusters" in capsys.readouterr().out
+    cap = capsys.readouterr()
+    if method == "ransac":  # --json: the one object on stdout, the summary on stderr
+        data = json.loads(cap.out)
+        assert data["output"] == str(out) and data["strands"] == 1500 and data["clusters"] == report["clusters"]
+        assert data["report"] == str(tmp_path / "hair.usdc.report.json") and data["total_s"] > 0
+        assert "timings_s" in data["hairstyle"] and "clusters" in cap.err
+    else:
+        assert "clusters" in cap.out and "fitting: started" in cap.err
 
 
 def test_fit_bad_input_is_one_line(tmp_path: Path, capsys) -> None:
@@ -52,8 +59,10 @@ def test_demo_runs_and_says_where_outputs_are(tmp_path: Path, capsys) -> None:
     code = main(["demo-cloud", "--out", str(out), "--truth-strands", "2000", "--points", "30000", "--strands", "2000",
                  "--databases", "1"])
     assert code == 0
-    lines = capsys.readouterr().out.strip().splitlines()
+    cap = capsys.readouterr()
+    lines = cap.out.strip().splitlines()
     assert lines[-1].startswith(f"outputs in {out.resolve()}")
+    assert "truth: started" in cap.err and "synthesis: started" in cap.err and "evaluation: started" in cap.err
     for name in ("hair.hair", "hair.usdc", "hair.data", "hair.ply", "cover.hair", "cloud.ply", "truth.hair",
                  "preview.png", "report.json"):
         assert (out / name).is_file(), name

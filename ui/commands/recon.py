@@ -5,8 +5,8 @@ Writes ``SHOOT_DIR/recon/cloud.ply`` (x y z, orientation in nx ny nz, confidence
 preview ``recon/cloud.png`` coloured by orientation and the report ``recon/report.json`` (timings per stage).
 SHOOT_DIR is a shoot folder or a plain dataset folder (``images/`` + a COLMAP model in ``calibration/`` or
 ``sparse/0/``). Finished stages whose inputs and options did not change are skipped; ``--force STAGE`` redoes
-one. Progress goes to stderr (:class:`ui.progress.ProgressDisplay`: bars on a terminal, plain lines otherwise);
-``--json`` prints the report as one JSON object.
+one. Progress goes to stderr: a bar per stage on a terminal, plain lines otherwise. ``--json`` prints the
+report as one JSON object.
 """
 
 from __future__ import annotations
