@@ -19,11 +19,9 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from capture.daemon import Daemon
-    from capture.queue import Job
+from ui.commands import Outcome, add_json_option, follow_job
+from ui.progress import ProgressDisplay
 
 #: What identifies a rendered subject: a folder rendered with other values is rendered again.
 _SUBJECT_KEYS = ("style", "seed", "cameras", "subject_strands")
@@ -40,6 +38,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
                    help="inject a rig fault, e.g. drop:37 (repeatable; the pipeline runs on the cameras that delivered)")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait for the pipeline (default 3600)")
+    add_json_option(p, "the hair folder, the evaluation and the timings")
     p.set_defaults(func=run)
 
 
@@ -71,39 +70,7 @@ def _subject(out: Path, args: argparse.Namespace) -> Path:
     return folder
 
 
-class _StagePrinter:
-    """A progress sink (:class:`hairfit.progress.Progress`) printing one line per pipeline stage change (and every
-    25 % within a long stage)."""
-
-    def __init__(self) -> None:
-        self._last: tuple[str, int] | None = None
-        self._t0 = time.perf_counter()
-
-    def __call__(self, stage: str, fraction: float, message: str = "", /) -> None:
-        quarter = int(4 * fraction)
-        if self._last is not None and self._last[0] == stage and self._last[1] >= quarter:
-            return
-        self._last = (stage, quarter)
-        print(f"      {time.perf_counter() - self._t0:6.0f} s  {stage:<10} {25 * quarter:3d} %  {message}", flush=True)
-
-
-def _wait_for_job(daemon: Daemon, shot_id: str, timeout_s: float) -> Job | None:
-    """The shot's pipeline job once it has ended (or as it stands at ``timeout_s``), its progress printed."""
-    show = _StagePrinter()
-    deadline = time.monotonic() + timeout_s
-    while True:
-        job = daemon.queue.latest_for(shot_id)
-        if job is not None:
-            if job.progress is not None:
-                show(job.progress.stage, job.progress.fraction, job.progress.message)
-            if job.state not in ("queued", "running"):
-                return job
-        if time.monotonic() > deadline:
-            return job
-        time.sleep(0.5)
-
-
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int | Outcome:
     from capture.errors import CaptureError
     from hairfit.formats import read_strands
     from hairfit.metrics import evaluate, format_report
@@ -134,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         if not result.stored or result.shoot_dir is None:
             return 1
         print("[4/4] pipeline: segment, orient, stereo, cloud, hairstyle, export", flush=True)
-        job = _wait_for_job(daemon, result.shot_id, args.timeout)
+        with ProgressDisplay() as show:
+            job = follow_job(daemon.queue, result.shot_id, args.timeout, show)
         if job is None or job.state != "done":
             state = "not started" if job is None else job.state
             detail = (job.error if job is not None and job.error else f"still running after {args.timeout:g} s")
@@ -154,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(stages, dict):
         times = ", ".join(f"{name} {s.get('seconds', 0):.0f} s" for name, s in stages.items() if isinstance(s, dict))
         print(f"pipeline stages: {times}")
-    print(f"whole job {time.perf_counter() - t_start:.0f} s; evaluation against the truth in {hair_dir / 'evaluation.json'}")
+    total_s = time.perf_counter() - t_start
+    print(f"whole job {total_s:.0f} s; evaluation against the truth in {hair_dir / 'evaluation.json'}")
     print(hair_dir)
-    return 0
+    return Outcome({"shot": result.shot_id, "hair_dir": str(hair_dir), "hair": str(hair), "evaluation": metrics,
+                    "pipeline": report, "total_s": round(total_s, 2)})
