@@ -57,7 +57,8 @@ from hairfit.progress import Progress, no_progress
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
 from recon.imagefile import imread
-from recon.mvs import MVSConfig, StereoView, cloud_preview, compute_depth_maps, hair_cloud, read_depth_map, write_depth_map
+from recon.mvs import MVSConfig, StereoView, compute_depth_maps, hair_cloud
+from recon.mvs_files import cloud_preview, read_depth_map, write_depth_map
 from recon.orient2d import OrientationMap, OrientConfig, load_orientation_map, orientation_map, save_orientation_map
 from recon.parallel import one_cv2_thread_per_worker
 from recon.segment import SegmentConfig, segment_hair

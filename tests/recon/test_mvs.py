@@ -8,7 +8,7 @@ import pytest
 from hairfit.cloud import OrientedCloud
 from hairfit.mesh import TriangleMesh
 from hairfit.strands import StrandSet
-from recon import mvs
+from recon import mvs, mvs_files
 from recon.colmap_model import Camera, Image, rotmat_to_qvec
 from recon.errors import ReconError
 from recon.mvs import DepthMap, MVSConfig, StereoError, StereoView
@@ -251,7 +251,7 @@ def test_depth_map_file_round_trip(tmp_path) -> None:
     n = rng.normal(size=(20, 30, 3))
     n /= np.linalg.norm(n, axis=2, keepdims=True)
     dm = DepthMap(im.name, rng.uniform(1000, 1300, (20, 30)), rng.uniform(0, 2, (20, 30)), n, cam, im)
-    back = mvs.read_depth_map(mvs.write_depth_map(tmp_path / "a.npz", dm))
+    back = mvs_files.read_depth_map(mvs_files.write_depth_map(tmp_path / "a.npz", dm))
     np.testing.assert_array_equal(back.depth, dm.depth)
     np.testing.assert_array_equal(back.cost, dm.cost)
     np.testing.assert_allclose(back.normal, dm.normal, atol=1e-3)
@@ -260,25 +260,25 @@ def test_depth_map_file_round_trip(tmp_path) -> None:
     assert back.name == dm.name
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(StereoError, match=r"bad\.npz"):
-        mvs.read_depth_map(tmp_path / "bad.npz")
+        mvs_files.read_depth_map(tmp_path / "bad.npz")
     with pytest.raises(StereoError, match=r"\.npz"):
-        mvs.write_depth_map(tmp_path / "a.bin", dm)
+        mvs_files.write_depth_map(tmp_path / "a.bin", dm)
 
 
 def test_colmap_array_layout(tmp_path) -> None:
     a = np.arange(2 * 3 * 4, dtype=np.float32).reshape(2, 3, 4)
-    path = mvs.write_colmap_array(tmp_path / "x.bin", a)
+    path = mvs_files.write_colmap_array(tmp_path / "x.bin", a)
     raw = path.read_bytes()
     assert raw.startswith(b"3&2&4&")
     # COLMAP stores channel planes, each row-major (numpy reads it as (W, H, C) in Fortran order)
     body = np.frombuffer(raw[len(b"3&2&4&") :], "<f4")
     np.testing.assert_array_equal(body.reshape((3, 2, 4), order="F").transpose(1, 0, 2), a)
-    np.testing.assert_array_equal(mvs.read_colmap_array(path), a)
+    np.testing.assert_array_equal(mvs_files.read_colmap_array(path), a)
     d = np.random.default_rng(3).random((5, 7)).astype(np.float32)
-    np.testing.assert_array_equal(mvs.read_colmap_array(mvs.write_colmap_array(tmp_path / "d.bin", d)), d)
+    np.testing.assert_array_equal(mvs_files.read_colmap_array(mvs_files.write_colmap_array(tmp_path / "d.bin", d)), d)
     (tmp_path / "t.bin").write_bytes(b"7&5&1&" + b"\0" * 12)
     with pytest.raises(StereoError, match="does not match"):
-        mvs.read_colmap_array(tmp_path / "t.bin")
+        mvs_files.read_colmap_array(tmp_path / "t.bin")
 
 
 def test_cloud_preview_colours_by_orientation() -> None:
@@ -287,7 +287,7 @@ def test_cloud_preview_colours_by_orientation() -> None:
     p = rng.normal(size=(3000, 3))
     p = p / np.linalg.norm(p, axis=1, keepdims=True) * SPHERE_RADIUS
     cloud = OrientedCloud(p, np.tile([1.0, 0.0, 0.0], (3000, 1)))
-    img = mvs.cloud_preview(cloud, views, width=100)
+    img = mvs_files.cloud_preview(cloud, views, width=100)
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
     assert img.shape[1] == 4 * 100 + 3 * 2
     fg = (img != 24).any(axis=2) & (img.sum(axis=2) > 0)
@@ -295,7 +295,7 @@ def test_cloud_preview_colours_by_orientation() -> None:
     # x directions are red: BGR (0, 0, 255) up to depth shading
     assert (img[fg][:, 2] > 100).all() and (img[fg][:, :2] == 0).all()
     with pytest.raises(StereoError, match="no view named"):
-        mvs.cloud_preview(cloud, views, panels=["nope"])
+        mvs_files.cloud_preview(cloud, views, panels=["nope"])
 
 
 # ---------------------------------------------------------------------------------------------- distortion
