@@ -31,8 +31,9 @@ import numpy as np
 
 from hairfit.strands import StrandSet
 from recon.shoot import encode_orientation
+from studio.camera import develop, encode_jpeg
 from studio.head import default_head
-from studio.render import HairRenderer, StudioLook, develop, encode_jpeg
+from studio.render import HairRenderer, StudioLook
 from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig
 from studio.shoot import write_synthetic_shoot
 from studio.styles import generate_style

@@ -31,8 +31,8 @@ import numpy as np
 from recon.calibrate import LAYOUT_FILE, CameraLayout, write_layout
 from recon.colmap_model import Camera, Image, write_model
 from recon.shoot import ShootWriter
+from studio.camera import encode_jpeg
 from studio.errors import StudioError
-from studio.render import encode_jpeg
 from studio.rig import VirtualRig, make_rig, nominal_focal_px
 
 __all__ = ["CalibTarget", "TargetScene", "blob_texture", "render_target", "write_calibration_shoot"]

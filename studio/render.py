@@ -47,8 +47,8 @@ extrinsics, and the hair is projected with the same model, so a world point land
 COLMAP's convention — so NDC ``x = 2u/W - 1`` and ``y = 1 - 2v/H`` (GL rows are read back bottom first).
 Only undistorted (``SIMPLE_PINHOLE``/``PINHOLE``) cameras can be rendered exactly.
 
-:func:`develop` turns a linear render into a photo (lens blur, vignetting, shot + read noise, sRGB, 8 bit) and
-:func:`encode_jpeg` compresses it.
+:func:`studio.camera.develop` turns a linear render into a photo (lens blur, vignetting, shot + read noise, sRGB, 8 bit) and
+:func:`studio.camera.encode_jpeg` compresses it.
 
 The numba kernels live in :mod:`studio._raster`; this module holds the looks, the GL mesh pass and
 the orchestration. The kernels run serially (``nogil``) on the renderer's own threads, as many as numba's
@@ -72,7 +72,6 @@ from typing import TYPE_CHECKING, cast
 
 import numba
 import numpy as np
-from scipy import special
 
 from hairfit.mesh import TriangleMesh
 from hairfit.strands import StrandSet
@@ -82,7 +81,6 @@ from studio._raster import (
     _TILE,
     _backdrop,
     _cull_and_count,
-    _expose,
     _fill_tiles,
     _hair_static,
     _mesh_occluders,
@@ -101,8 +99,6 @@ __all__ = [
     "HairRenderer",
     "StudioLook",
     "ViewRender",
-    "develop",
-    "encode_jpeg",
     "gl_projection",
     "simplify_for_render",
 ]
@@ -802,47 +798,3 @@ class HairRenderer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-# ---------------------------------------------------------------------------------------------- the camera
-_SRGB_LUT_SIZE = 4096
-
-
-def _srgb_lut() -> np.ndarray:
-    x = np.linspace(0.0, 1.0, _SRGB_LUT_SIZE)
-    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.clip(np.rint(y * 255.0), 0, 255).astype(np.uint8)
-
-
-_LUT = _srgb_lut()
-#: the standard normal distribution in 65536 equally likely levels (its quantiles at the level centres, float32):
-#: 16 random bits per sample index it, ten times cheaper than drawing normals (tails cut at 4.3 sigma)
-_NORMAL_LEVELS = special.ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
-
-
-def develop(linear: np.ndarray, *, rng: np.random.Generator, studio: StudioLook = StudioLook()) -> np.ndarray:
-    """Linear RGB ``(H, W, 3)`` → ``(H, W, 3)`` uint8 sRGB photo: lens blur, exposure, vignetting, shot + read noise.
-
-    Deterministic in ``rng`` (it draws ``H x W x 3`` 16-bit numbers: the levels of the normal noise samples).
-    """
-    import cv2
-
-    x: np.ndarray = np.ascontiguousarray(linear, dtype=np.float32)
-    if x.ndim != 3 or x.shape[2] != 3:
-        raise StudioError(f"develop needs an (H, W, 3) linear image, got shape {x.shape}")
-    if studio.psf_sigma > 0:
-        x = cv2.GaussianBlur(x, (0, 0), studio.psf_sigma)
-    noise = rng.integers(0, 65536, size=x.shape, dtype=np.uint16)
-    out = np.empty(x.shape, np.uint8)
-    _expose(x, noise, _NORMAL_LEVELS, studio.exposure, studio.vignetting, studio.shot_noise, studio.read_noise**2, _LUT, out)
-    return out
-
-
-def encode_jpeg(rgb: np.ndarray, *, quality: int = 92) -> bytes:
-    """``(H, W, 3)`` uint8 RGB → JPEG bytes (OpenCV)."""
-    import cv2
-
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise StudioError("JPEG encoding failed")
-    return buf.tobytes()

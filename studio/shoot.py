@@ -31,8 +31,9 @@ from hairfit.formats import write_strands
 from hairfit.mesh import TriangleMesh, write_mesh
 from hairfit.strands import StrandSet
 from recon.shoot import ShootWriter, load_shoot
+from studio.camera import develop, encode_jpeg
 from studio.errors import StudioError
-from studio.render import HairLook, HairRenderer, StudioLook, ViewRender, develop, encode_jpeg
+from studio.render import HairLook, HairRenderer, StudioLook, ViewRender
 from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, RigCamera, VirtualRig, make_rig
 
 __all__ = ["contact_sheet", "write_synthetic_shoot"]

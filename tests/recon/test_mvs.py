@@ -397,7 +397,8 @@ def test_small_studio_case_meets_loose_floors() -> None:
     """
     from scipy.spatial import cKDTree
 
-    from studio.render import HairRenderer, develop
+    from studio.camera import develop
+    from studio.render import HairRenderer
     from studio.rig import make_rig
 
     rng = np.random.default_rng(0)

@@ -12,6 +12,7 @@ from recon.colmap_model import Camera, Image, rotmat_to_qvec
 from studio.rig import make_rig
 
 render = pytest.importorskip("studio.render")
+studio_camera = pytest.importorskip("studio.camera")
 pytest.importorskip("moderngl")
 
 
@@ -337,12 +338,12 @@ def test_plate_is_the_background_and_photo_pipeline(cam):
     # hair is darker than the booth wall, and shaded (not flat)
     hair = out.linear[out.mask].mean(axis=1)
     assert hair.mean() < plate[out.mask].mean() and hair.std() > 0.005
-    photo = render.develop(out.linear, rng=np.random.default_rng(0))
-    again = render.develop(out.linear, rng=np.random.default_rng(0))
+    photo = studio_camera.develop(out.linear, rng=np.random.default_rng(0))
+    again = studio_camera.develop(out.linear, rng=np.random.default_rng(0))
     assert photo.dtype == np.uint8 and photo.shape == (1296, 864, 3)
     np.testing.assert_array_equal(photo, again)
-    assert not np.array_equal(photo, render.develop(out.linear, rng=np.random.default_rng(1)))
-    jpg = render.encode_jpeg(photo, quality=92)
+    assert not np.array_equal(photo, studio_camera.develop(out.linear, rng=np.random.default_rng(1)))
+    jpg = studio_camera.encode_jpeg(photo, quality=92)
     assert jpg[:2] == b"\xff\xd8" and 20_000 < len(jpg) < 1_000_000
 
 
