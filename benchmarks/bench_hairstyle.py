@@ -61,32 +61,53 @@ def _row(style: str, frac: float | str, method: str, cloud: OrientedCloud, truth
     return res.cover
 
 
+def _fields(config, prefix: str = "") -> dict[str, object]:
+    """Every settable leaf of a frozen dataclass, by dotted name (``roots.spread``), with its current value."""
+    out: dict[str, object] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(_fields(value, f"{prefix}{f.name}."))
+        else:
+            out[f"{prefix}{f.name}"] = value
+    return out
+
+
+def _replace(config, key: str, value: object):
+    """``config`` with the (dotted) field ``key`` set to ``value``."""
+    head, _, rest = key.partition(".")
+    if rest:
+        return dataclasses.replace(config, **{head: _replace(getattr(config, head), rest, value)})
+    return dataclasses.replace(config, **{head: value})
+
+
 def _with(config, pairs: list[str], what: str, ap: argparse.ArgumentParser):
-    """``config`` (a frozen dataclass) with ``KEY=VALUE`` pairs applied, each parsed as the field's current type."""
+    """``config`` (a frozen dataclass) with ``KEY=VALUE`` pairs applied (``KEY`` dotted into its groups, e.g.
+    ``roots.spread``), each parsed as the field's current type."""
     if not pairs:
         return config
-    names = [f.name for f in dataclasses.fields(config)]
-    changes = {}
+    leaves = _fields(config)
     for pair in pairs:
         key, sep, text = pair.partition("=")
-        if not sep or key not in names:
-            ap.error(f"--{what} takes KEY=VALUE with KEY one of: {', '.join(names)} (got {pair!r})")
-        kind = type(getattr(config, key))
+        if not sep or key not in leaves:
+            ap.error(f"--{what} takes KEY=VALUE with KEY one of: {', '.join(leaves)} (got {pair!r})")
+        kind = type(leaves[key])
         try:
             if kind is bool:
                 if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
                     raise ValueError(text)
-                changes[key] = text.lower() in ("true", "1", "yes")
+                value: object = text.lower() in ("true", "1", "yes")
             elif kind in (int, float, str):
-                changes[key] = kind(text)
+                value = kind(text)
             else:
                 ap.error(f"--{what} {key}: a {kind.__name__} cannot be given on the command line")
         except ValueError:
             ap.error(f"--{what} {key}: {text!r} is not a {kind.__name__}")
-    try:
-        return dataclasses.replace(config, **changes)
-    except (ValueError, TypeError) as exc:  # the config's own checks (ParameterError is a ValueError)
-        ap.error(f"--{what}: {exc}")
+        try:
+            config = _replace(config, key, value)
+        except (ValueError, TypeError) as exc:  # the config's own checks (ParameterError is a ValueError)
+            ap.error(f"--{what}: {exc}")
+    return config
 
 
 def main() -> None:
@@ -105,7 +126,7 @@ def main() -> None:
     ap.add_argument("--cloud", help="evaluate this oriented cloud PLY (with --truth) instead of the synthetic grid")
     ap.add_argument("--truth", help="ground-truth hairstyle of --cloud")
     ap.add_argument("--synthesis", nargs="+", default=[], metavar="KEY=VALUE",
-                    help="SynthesisConfig overrides for every run, e.g. root_spread=0 fill_bundles=false")
+                    help="SynthesisConfig overrides for every run, e.g. roots.spread=0 fill_bundles=false")
     ap.add_argument("--fit", nargs="+", default=[], metavar="KEY=VALUE", help="FitConfig overrides, e.g. threshold=20")
     args = ap.parse_args()
     head = default_head()

@@ -188,7 +188,7 @@ class FitResult:
         unclaimed: indices into ``strands`` of the pieces that joined no cluster.
         timings: seconds per stage; stats: counters of the mode search.
         best: each piece's own fit of smallest error among its votes (the direct baseline: its accepted fit);
-            synthesis takes a wisp member's hidden root side and tail from it (``SynthesisConfig.own_roots``).
+            synthesis takes a wisp member's hidden root side and tail from it (:class:`hairfit.synthesis.OwnEndConfig`).
     """
 
     clusters: list[Cluster]

@@ -5,7 +5,7 @@ For each cluster (a transformed example strand plus the cover strands it claimed
 1. **Correspondence.** Every cover sample is matched to its closest sample of the example, so each
    cover strand covers the example-index segment ``[i_min, i_max]``.
 2. **Ribbons.** Cover strands whose segments overlap and whose offsets from the example agree within
-   ``ribbon_gap`` mm are grouped (connected components) into ribbons: flat fragments of close, parallel
+   ``ribbons.gap`` mm are grouped (connected components) into ribbons: flat fragments of close, parallel
    strands. A ribbon's centre is, at every example index of its segment, the example sample plus the
    mean offset of the ribbon's samples matched there (interpolated along the index where no sample
    matched), so a ribbon is "resampled" to length ``i_max − i_min + 1`` as in the paper; its width
@@ -19,26 +19,26 @@ For each cluster (a transformed example strand plus the cover strands it claimed
    ``α = 5``), with the run extended by the adjacent ribbon samples as fixed ends — a sparse linear
    least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``). The wisp then starts at
    its sample nearest the scalp before the first matched one (an example stands for strands starting at
-   any of its points, §4) and runs to the example's tip, unless its unmatched tail climbs more than
-   ``tail_rise`` above, or stands out ``tail_spread`` farther from the vertical axis than, the last
-   matched sample (an example turned against gravity; cut there).
+   any of its points, §4) and runs to the example's tip, unless its unmatched tail turns against
+   gravity or leaves the captured hair (:class:`TailConfig`; cut there).
 5. **Dense strands.** The requested number of output strands is spread over the wisps in proportion
    to how many cover strands each explains; each strand follows one of the wisp's cover strands, and
-   beyond the captured hair (the root side and the tail) that strand's own best fit (``own_roots``);
-   it keeps a fixed offset inside the wisp's cross-section (a small disc about that cover strand, in a
-   parallel-transport frame), is re-rooted onto the
-   nearest scalp sample (the displacement fading out over ``root_blend`` mm; a strand that starts far
-   from the scalp, in the captured outer layer above hidden ones, can instead be joined to it by a
-   straight ``root_bridge``) and pushed out of the head boundary, so every strand starts on the scalp and none
-   enters the head. Where a wisp lies on the scalp, its strands start anywhere along its first
-   ``root_spread`` mm (hair rooted under it joins it), and strands on the skin of a hair bundle are
-   spread into the bundle's hidden inside (``fill_bundles``, :mod:`hairfit.volume`).
+   beyond the captured hair (the root side and the tail) that strand's own best fit
+   (:class:`OwnEndConfig`); it keeps a fixed offset inside the wisp's cross-section (a small disc about
+   that cover strand, in a parallel-transport frame), is re-rooted onto the nearest scalp sample (the
+   displacement fading out over ``roots.blend`` mm) and pushed out of the head boundary, so every strand
+   starts on the scalp and none enters the head. Where a wisp lies on the scalp, its strands start
+   anywhere along its first ``roots.spread`` mm (hair rooted under it joins it), and strands on the skin
+   of a hair bundle are spread into the bundle's hidden inside (``fill_bundles``, :mod:`hairfit.volume`).
+
+Steps 2-5 beyond Eq. 7 are this implementation's reading of "the method of Luo et al. [2013a]" the paper
+defers to; their settings are grouped in :class:`SynthesisConfig` (measurements: ``benchmarks/RESULTS.md``).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -52,7 +52,20 @@ from hairfit.fitting import Cluster, PieceFits
 from hairfit.strands import StrandSet
 from hairfit.volume import N_DIRECTIONS, HairVolume
 
-__all__ = ["SynthesisConfig", "Wisp", "build_wisps", "fill_bundles", "solve_gap", "synthesize", "synthesize_strands"]
+__all__ = [
+    "BundleFillConfig",
+    "OwnEndConfig",
+    "RibbonConfig",
+    "RootConfig",
+    "SynthesisConfig",
+    "TailConfig",
+    "Wisp",
+    "build_wisps",
+    "fill_bundles",
+    "solve_gap",
+    "synthesize",
+    "synthesize_strands",
+]
 
 log = logging.getLogger(__name__)
 
@@ -63,180 +76,227 @@ class SignedDistance(Protocol):
         ...
 
 
+def _check(group: str, name: str, value: float, *, low: float = 0.0, strict: bool = True, unit: str = "mm") -> None:
+    """Raise :class:`ParameterError` unless ``value`` is finite and above ``low`` (or at least it, ``strict=False``)."""
+    ok = np.isfinite(value) and (value > low if strict else value >= low)
+    if not ok:
+        bound = f"> {low:g}" if strict else f">= {low:g}"
+        raise ParameterError(f"synthesis parameter {group}{name} must be a number {bound} {unit}, got {value}".rstrip())
+
+
 @dataclass(frozen=True)
-class SynthesisConfig:
-    """Parameters of §6 (mm unless stated).
+class RibbonConfig:
+    """How cover strands of one cluster are grouped into ribbons (§6, step 2).
 
     Attributes:
-        spacing: sample step of examples and wisps.
-        alpha: weight of the smoothness term of Eq. 7.
-        ribbon_gap: strands whose mean offsets from the example differ by less than this join a ribbon.
-            1 mm, not 4: a wisp's unmatched runs are placed from its ribbon centres, and wide ribbons
-            average apart strands that lie side by side in the hair (measured, 150k-point long_straight:
-            F1@3mm/30deg 0.856 -> 0.873, precision 0.800 -> 0.828; wavy at 2 mm: 0.793 -> 0.796).
-        ribbon_overlap: ... and whose example segments overlap by at least this share of the shorter one.
-        min_width / max_width: clamp of the wisp width.
-        n_strands: output strands in total.
-        root_blend: arc length over which re-rooting onto the scalp fades out.
-        root_bridge: a strand starting farther than ``root_blend / 4`` from the scalp is not bent onto it but
-            joined to its nearest scalp sample by a straight segment (the root end of a wisp sits in the
-            captured outer layer; bending its first ``root_blend`` mm over a large gap moves captured hair).
-            Off by default: on the wavy style it scored 0.005 lower in F1@3mm/30deg than the bending.
-        tail_rise: an unmatched tail is cut where it climbs this far above its last matched sample.
-        tail_spread: ... or where it moves this much farther from the vertical head axis than that sample.
-        tail_gap: ... or where it gets farther than this from every cover sample (past the end of the
-            captured hair). 10 mm, not 15 (measured, 50k points, voting, F1@3mm/30deg: short_straight 0.892
-            -> 0.904, layered 0.832 -> 0.842, wavy 0.750 -> 0.754, long_straight 0.825 -> 0.828 and 0.820 ->
-            0.822 at 50 % outliers, ponytail 0.838 -> 0.842, curly unchanged; the tails past the nape of
-            short hair stop, and long hair's strands get a little shorter: length EMD 92 -> 98 mm).
-        tail_angle: ... and a cover sample within ``tail_gap`` counts only if it runs along the tail within this
-            angle (degrees, sign-free; >= 90 disables the test): over short hair lying crosswise, or a
-            layer combed another way, an example's tail is not the hair there. 40 degrees (measured, 50k
-            points, voting, F1@3mm/30deg: short_straight 0.862 -> 0.892, wavy 0.715 -> 0.741,
-            long_straight 0.819 -> 0.823; strands get shorter: wavy's mean length 248 -> 230 mm, truth 314).
-        root_gap: the part before the first matched sample starts where, going back toward the scalp, it
-            first gets farther than this from every cover sample (``inf``: at its sample nearest the scalp).
-        clearance: strands are kept at least this far outside the head boundary.
-        follow_members: each output strand follows one of its wisp's cover strands (offset from the wisp
-            centre as that strand is, within ``strand_jitter``) instead of a random place in the wisp's disc.
-        strand_jitter: radius (mm) of the disc about the followed cover strand. 3 mm, not 1: the cover
-            strands sample only the outer layer, and the output strands spread about them fill the hidden
-            hair beside and under it (measured, 150k-point clouds: F1@3mm/30deg 0.834 -> 0.846 on
-            long_straight, 0.771 -> 0.793 on wavy; recall +0.035 / +0.054 at unchanged precision).
-        own_roots: a wisp's parts beyond its captured hair follow, for each output strand, the followed cover
-            strand's own best fit (its vote of smallest error, :attr:`hairfit.fitting.FitResult.best`) rather
-            than the cluster example: the hidden root side (from the scalp to the wisp's first matched
-            sample) and the tail (after its last matched sample, cut by the same ``tail_*`` rules). The
-            strands of one wisp then part toward their own roots and ends, as each cover strand's fits say,
-            instead of running on as parallel copies of one curve. The own fit is moved rigidly to meet the
-            strand at its sample nearest the joint; where that sample is farther than ``own_root_gap`` mm,
-            or the piece has no fit, the wisp's part is kept. Measured (150k points, 20k strands, 100 m
-            cover, 0 % outliers, F1@3mm/30deg, voting / direct baseline): curly 0.538 / 0.545 -> 0.586 /
-            0.570, short straight 0.918 / 0.913 -> 0.923 / 0.912, long straight 0.856 / 0.829 -> 0.852 /
-            0.828, wavy 0.810 / 0.783 -> 0.808 / 0.783 (the whole grid: README).
-        own_tails: ... the tail as well as the root side (off: the root side only; then curly 0.573, wavy
-            0.813, long straight 0.856, short straight 0.922). Acts only with ``own_roots``.
-        own_inside: a member captured over only part of its wisp's matched range joins its own root side
-            at its own first sample and its own tail at its own last, instead of at the wisp's, where its
-            own fit runs along at least as much captured hair as the wisp's stretch (the other members'
-            hair, at the member's held offset) does: cover samples within ``own_support_gap`` mm running
-            along within ``tail_angle`` (:func:`_own_inside`). Where many short cover strands make a wisp
-            (the nape of short hair, the gathered hair of a ponytail) their strands then part as their own
-            fits say rather than all running down the wisp. Acts with ``own_roots`` and a cover tree
-            (``tail_gap`` finite). Measured (150k points, 20k strands, 0 % outliers, voting, F1@3mm/30deg,
-            synthesis rerun on one fit, strands on their own root side not spread (``root_spread``)):
-            with every cover strand, short straight 0.910 -> 0.918, ponytail 0.860 -> 0.868 (0.848 -> 0.857
-            at 30 % outliers); with a 100 m cover budget, curly 0.586 -> 0.589, long straight 0.852 ->
-            0.850, layered and wavy unchanged.
-        own_support_gap: see ``own_inside``; 4 mm, not ``tail_gap``'s 10: a 10 mm band takes in the
-            neighbouring hair a fit drifts onto (measured as above, at 10 / 4 mm: short straight 0.915 / 0.918,
-            ponytail 0.866 / 0.868, long straight 0.845 / 0.850, layered 0.859 / 0.864).
-        root_spread: hair lying on the scalp covers the roots of the hair beneath it, so a wisp of two or
-            more cover strands starts each of its strands at a uniformly drawn sample of its first
-            ``root_spread`` mm, as long as the wisp runs within ``root_reach`` mm of the head there (and
-            leaves the strand at least ``min_strand`` mm); 0 starts them all at the wisp's root. A single
-            cover strand's fit (the direct baseline's clusters) is one strand, not a wisp, and keeps its
-            start. 60 mm within 6 mm (measured, 50k points, voting, F1@3mm/30deg: short_straight 0.904 ->
-            0.912 and length EMD 60 -> 53 mm, layered 0.842 -> 0.846, long_straight 0.828 -> 0.830, wavy
-            unchanged, ponytail 0.842 -> 0.839; reaching 15 mm, ponytail lost 0.010: a start far above the
-            scalp bends down onto it at a wrong angle). A strand whose member has its own root side
-            (``own_roots``) starts on that instead: its fit says where its root is. Measured (as for
-            ``own_inside``, with it): ponytail 0.868 -> 0.876 and roots within 5 mm of the true scalp 97.5
-            -> 95.9 % (not spreading any strand: 0.877 and 93.8 %), 0.857 -> 0.865 at 30 % outliers; short
-            straight 0.918 -> 0.921; layered 0.864 -> 0.862; long straight, wavy and curly unchanged.
-        fill_bundles: move output strands into the hidden inside of hair bundles (:mod:`hairfit.volume`): a
-            strand on a bundle's skin (where the volume is at least ``fill_min_depth`` deep, its medial point
-            lies in a hidden cavity rather than inside a wall, and ``fill_margin`` mm clear of the head) is
-            moved a random share ``f`` of the way to the bundle's axis, ``f = 1 - sqrt(u)`` (``u`` uniform)
-            so the strands spread evenly over the cross-section; the offset is averaged over
-            ``± fill_smooth`` mm along the strand, so a strand moves as a whole and a curl keeps its turns.
-            Measured (50k points, 10k strands, voting, F1@3mm/30deg): ponytail 0.677 -> 0.838; wavy 0.741
-            -> 0.750; long_straight 0.823 -> 0.825; curly 0.624 -> 0.621 (at ``± 12`` mm and without the
-            cavity test, 0.551: ringlets were pulled onto their axes).
-        fill_voxel / fill_wall / fill_ray / fill_hits: the volume's voxel (mm), wall dilation (voxels), ray
-            length (mm) and how many of the 26 rays must meet a wall (see :class:`hairfit.volume.HairVolume`).
-        seed: seed of the strand offsets.
+        gap: mm; strands whose mean offsets from the example differ by less than this join a ribbon.
+            Small, because a wisp's unmatched runs are placed from its ribbon centres, and a wide ribbon
+            averages apart strands that lie side by side in the hair.
+        overlap: share (0..1); ... and whose example segments overlap by at least this share of the shorter one.
+        min_width / max_width: mm; clamp of a ribbon's width (twice the RMS spread of its samples), kept
+            as :attr:`Wisp.width`.
     """
 
-    spacing: float = 2.0
-    alpha: float = 5.0
-    ribbon_gap: float = 1.0
-    ribbon_overlap: float = 0.3
+    gap: float = 1.0
+    overlap: float = 0.3
     min_width: float = 2.0
     max_width: float = 25.0
-    n_strands: int = 40_000
-    root_blend: float = 30.0
-    root_bridge: bool = False
-    tail_rise: float = 5.0
-    tail_spread: float = 40.0
-    tail_gap: float = 10.0
-    tail_angle: float = 40.0
-    root_gap: float = np.inf
-    clearance: float = 0.5
-    follow_members: bool = True
-    strand_jitter: float = 3.0
-    own_roots: bool = True
-    own_tails: bool = True
-    own_root_gap: float = 10.0
-    own_inside: bool = True
-    own_support_gap: float = 4.0
-    root_spread: float = 60.0
-    root_reach: float = 6.0
-    min_strand: float = 50.0
-    fill_bundles: bool = True
-    fill_voxel: float = 3.0
-    fill_wall: int = 2
-    fill_ray: float = 70.0
-    fill_hits: int = 20
-    fill_min_depth: float = 6.0
-    fill_margin: float = 10.0
-    fill_smooth: float = 40.0
-    seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("spacing", "ribbon_gap", "min_width", "max_width", "root_blend", "fill_voxel", "fill_ray"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ParameterError(f"synthesis parameter {name} must be a positive number, got {v}")
-        if not 0.0 < self.tail_angle <= 180.0:
-            raise ParameterError(f"synthesis parameter tail_angle must be in (0, 180] degrees, got {self.tail_angle}")
-        if not (np.isfinite(self.alpha) and self.alpha >= 0):
-            raise ParameterError(f"synthesis parameter alpha must be >= 0, got {self.alpha}")
-        if not 1 <= int(self.fill_hits) <= N_DIRECTIONS:
-            raise ParameterError(f"synthesis parameter fill_hits must be in 1..{N_DIRECTIONS} ray directions, "
-                                 f"got {self.fill_hits}")
-        if int(self.fill_wall) < 0:
-            raise ParameterError(f"synthesis parameter fill_wall must be >= 0 voxels, got {self.fill_wall}")
-        for name in ("fill_min_depth", "fill_margin", "fill_smooth"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ParameterError(f"synthesis parameter {name} must be a number >= 0, got {v}")
+        for name in ("gap", "min_width", "max_width"):
+            _check("ribbons.", name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class TailConfig:
+    """Where a wisp's unmatched tail (after its last matched sample) is cut (§6, step 4).
+
+    An example hangs under gravity; where the fitted transform turned it away from gravity, or it runs
+    past the captured hair, nothing supports it. The same rules cut a member's own tail.
+
+    Attributes:
+        rise: mm; cut where the tail climbs this far above its last matched sample.
+        spread: mm; ... or where it moves this much farther from the vertical head axis than that sample.
+        gap: mm; ... or where it gets farther than this from every cover sample (past the end of the
+            captured hair; ``inf``: no such test).
+        angle: degrees (0, 180]; ... and a cover sample within ``gap`` counts only if it runs along the tail
+            within this angle, sign-free (>= 90: any direction counts). Over short hair lying crosswise,
+            or a layer combed another way, an example's tail is not the hair there.
+    """
+
+    rise: float = 5.0
+    spread: float = 40.0
+    gap: float = 10.0
+    angle: float = 40.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.angle <= 180.0:
+            raise ParameterError(f"synthesis parameter tails.angle must be in (0, 180] degrees, got {self.angle}")
+
+
+@dataclass(frozen=True)
+class RootConfig:
+    """How the output strands are rooted on the scalp and kept out of the head (§6, step 5).
+
+    Attributes:
+        blend: mm of arc length over which a strand's move onto its nearest scalp sample fades out.
+        spread: mm; hair lying on the scalp covers the roots of the hair beneath it, so the strands of a
+            wisp of two or more cover strands start at a uniformly drawn sample of its first ``spread`` mm
+            (0: all at the wisp's root). A single cover strand's fit is one strand and keeps its start; a
+            strand whose member has its own root side starts on that instead.
+        reach: mm; ... counting only the samples while the wisp runs within this distance of the head
+            (a start far above the scalp would bend down onto it at a wrong angle).
+        min_strand: mm; ... and leaving every strand at least this long.
+        clearance: mm; strands are kept at least this far outside the head boundary.
+    """
+
+    blend: float = 30.0
+    spread: float = 60.0
+    reach: float = 6.0
+    min_strand: float = 50.0
+    clearance: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check("roots.", "blend", self.blend)
+
+
+@dataclass(frozen=True)
+class OwnEndConfig:
+    """When a wisp member's own best fit (:attr:`hairfit.fitting.FitResult.best`) replaces the wisp's hidden
+    parts for the strands following that member (§6, step 5).
+
+    Beyond the captured hair (the root side before the first matched sample, the tail after the last)
+    each strand follows its member's own fit, moved rigidly to meet it at the fit's sample nearest the
+    joint, so the strands of one wisp part toward their own roots and ends instead of running on as
+    parallel copies of one curve. A member captured over only part of its wisp's range joins its own fit
+    at its own first / last sample where that fit runs along at least as much captured hair as the
+    wisp's stretch does (where many short cover strands make a wisp: the nape of short hair, a
+    ponytail's gathered hair).
+
+    Attributes:
+        joint_gap: mm; an own fit whose nearest sample is farther than this from the joint is not used
+            (the wisp's part is kept).
+        support_gap: mm; a cover sample within this distance (running along within ``tails.angle``)
+            counts as captured hair supporting a stretch. Narrower than ``tails.gap``: a wide band takes
+            in the neighbouring hair a fit drifts onto.
+    """
+
+    joint_gap: float = 10.0
+    support_gap: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("joint_gap", "support_gap"):
+            _check("own_ends.", name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class BundleFillConfig:
+    """How output strands are spread into the hidden inside of hair bundles (:mod:`hairfit.volume`).
+
+    A strand on a bundle's skin is moved a random share ``f = 1 - sqrt(u)`` (``u`` uniform, so the strands
+    spread evenly over the cross-section) of the way to the bundle's axis; the move is averaged along the
+    strand, so a strand moves as a whole and a curl keeps its turns.
+
+    Attributes:
+        voxel: mm, edge of the hair volume's voxels.
+        wall: voxels of dilation of the cover strands into walls.
+        ray: mm, length of the rays that test whether a voxel is enclosed.
+        hits: how many of the 26 rays must meet a wall (1..26).
+        min_depth: mm; only where the volume is at least this deep ...
+        margin: mm; ... its medial point lies in a hidden cavity (not inside a wall) and this far clear of
+            the head.
+        smooth: mm; the move is averaged over ``± smooth`` along the strand.
+    """
+
+    voxel: float = 3.0
+    wall: int = 2
+    ray: float = 70.0
+    hits: int = 20
+    min_depth: float = 6.0
+    margin: float = 10.0
+    smooth: float = 40.0
+
+    def __post_init__(self) -> None:
+        for name in ("voxel", "ray"):
+            _check("fill.", name, getattr(self, name))
+        if not 1 <= int(self.hits) <= N_DIRECTIONS:
+            raise ParameterError(f"synthesis parameter fill.hits must be in 1..{N_DIRECTIONS} ray directions, "
+                                 f"got {self.hits}")
+        if int(self.wall) < 0:
+            raise ParameterError(f"synthesis parameter fill.wall must be >= 0 voxels, got {self.wall}")
+        for name in ("min_depth", "margin", "smooth"):
+            _check("fill.", name, getattr(self, name), strict=False)
+
+
+@dataclass(frozen=True)
+class SynthesisConfig:
+    """Parameters of §6: the paper's, then the named groups of this implementation's own choices.
+
+    Attributes:
+        alpha: ``α`` of Eq. 7, the weight of the smoothness term that places a wisp's unmatched runs
+            (paper: 5).
+        spacing: mm, sample step of the examples and wisps (the index ``s_i`` of Eq. 7).
+        n_strands: output strands in total.
+        strand_jitter: mm; each output strand follows one of its wisp's cover strands, at a fixed offset
+            drawn in a disc of this radius about it (the cover strands sample only the outer layer; the
+            strands spread about them fill the hidden hair beside and under it).
+        fill_bundles: spread output strands into the hidden inside of hair bundles (``fill``); off, they
+            stay about the captured surface (``hairbooth fit --no-fill``).
+        seed: seed of the strand offsets and starts.
+        ribbons, tails, roots, own_ends, fill: the groups above.
+    """
+
+    alpha: float = 5.0
+    spacing: float = 2.0
+    n_strands: int = 40_000
+    strand_jitter: float = 3.0
+    fill_bundles: bool = True
+    seed: int = 0
+    ribbons: RibbonConfig = field(default_factory=RibbonConfig)
+    tails: TailConfig = field(default_factory=TailConfig)
+    roots: RootConfig = field(default_factory=RootConfig)
+    own_ends: OwnEndConfig = field(default_factory=OwnEndConfig)
+    fill: BundleFillConfig = field(default_factory=BundleFillConfig)
+
+    def __post_init__(self) -> None:
+        _check("", "spacing", self.spacing)
+        _check("", "alpha", self.alpha, strict=False, unit="")
         if int(self.n_strands) < 1:
             raise ParameterError(f"the number of output strands must be >= 1, got {self.n_strands}")
 
 
 @dataclass
 class Wisp:
-    """A wisp: ``centre (n, 3)`` along the whole example, ``width (n,)`` mm, ``matched (n,)`` bool, how many
-    cover strands its ribbons hold, and ``members (M, n, 3)`` float32: each of those cover strands'
-    offset from the centre (mm) at every sample — the strand itself, resampled to one point per example
-    index over the segment it covers, held at its end values beyond. ``roots`` (``M`` arrays ``(k, 3)``,
-    ``k`` may be 0) is each member's own root side (``SynthesisConfig.own_roots``): the points that replace
-    the wisp's samples before ``first`` for strands following that member; ``tails`` likewise each
-    member's own tail (None: the wisp's), replacing the samples after ``last``. ``first`` / ``last`` are
-    the wisp's first / last matched sample, or ``(M,)`` each member's own joint samples
-    (``SynthesisConfig.own_inside``)."""
+    """A wisp along the whole example (``n`` samples) and its ``M`` members, the cover strands it holds.
+
+    Attributes:
+        centre: ``(n, 3)`` mm.
+        width: ``(n,)`` mm, the ribbons' width.
+        matched: ``(n,)`` bool, samples covered by a ribbon.
+        n_cover: how many cover strands its ribbons hold.
+        cluster: index of its cluster.
+        members: ``(M, n, 3)`` float32, each member's offset from the centre (mm) at every sample: the
+            strand itself, resampled to one point per example index over the segment it covers, held at
+            its end values beyond.
+        first / last: ``(M,)`` int64, per member, the samples where its own root side and own tail join the
+            wisp (the wisp's first / last matched sample, or the member's own where it follows its own fit
+            there, :class:`OwnEndConfig`).
+        roots: ``M`` arrays ``(k, 3)`` (``k`` may be 0): the member's own root side, replacing the samples
+            before ``first`` for the strands following it (non-empty only where ``first`` is above 0).
+        tails: ``M`` arrays ``(k, 3)``, or None where the member has no own tail (the wisp's is kept): its
+            own tail, replacing the samples after ``last``.
+    """
 
     centre: np.ndarray
     width: np.ndarray
     matched: np.ndarray
     n_cover: int
     cluster: int
-    members: np.ndarray | None = None
-    roots: list[np.ndarray] | None = None
-    first: int | np.ndarray = 0
-    tails: list[np.ndarray | None] | None = None
-    last: int | np.ndarray = 0
+    members: np.ndarray
+    first: np.ndarray
+    last: np.ndarray
+    roots: list[np.ndarray]
+    tails: list[np.ndarray | None]
 
 
 # --------------------------------------------------------------------------- Eq. 7
@@ -350,9 +410,8 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
     before its first matched sample: a simulated example also stands for the strands that start at any
     of its middle points (§4), so the part before that point is not hair of this wisp. ``cover_tree`` (a
     KD-tree of the cover samples) and ``cover_tangents`` (their unit tangents) decide where the unmatched
-    tail leaves the captured hair (``tail_gap``, ``tail_angle``). ``own`` (each member's own best fit, at
-    ``cfg.spacing``; None where it has none) gives the members their own root sides and tails
-    (``cfg.own_roots``, ``own_tails``, ``own_inside``).
+    tail leaves the captured hair (``cfg.tails``). ``own`` (each member's own best fit, at ``cfg.spacing``;
+    None where it has none) gives the members their own root sides and tails (:class:`OwnEndConfig`).
     """
     example = np.asarray(example, dtype=np.float64)
     n = len(example)
@@ -374,8 +433,8 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
     hi = np.minimum(seg_hi[:, None], seg_hi[None, :])
     span = seg_hi - seg_lo + 1
     overlap = (hi - lo + 1) / np.minimum(span[:, None], span[None, :])
-    close = np.linalg.norm(mean_off[:, None] - mean_off[None, :], axis=2) < cfg.ribbon_gap
-    adj = sp.csr_matrix((overlap >= cfg.ribbon_overlap) & close)
+    close = np.linalg.norm(mean_off[:, None] - mean_off[None, :], axis=2) < cfg.ribbons.gap
+    adj = sp.csr_matrix((overlap >= cfg.ribbons.overlap) & close)
     n_rib, rib_of_strand = connected_components(adj, directed=False)
     rib_of_point = rib_of_strand[sid]
     # ribbon centre offsets per example index: mean of matched offsets, interpolated along the index
@@ -399,7 +458,7 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         on = rib_of_point == r
         spread = offset[on] - centre_off[r, idx[on]]
         width[r] = 2.0 * np.sqrt(np.mean(np.sum(spread**2, axis=1)))
-    width = np.clip(width, cfg.min_width, cfg.max_width)
+    width = np.clip(width, cfg.ribbons.min_width, cfg.ribbons.max_width)
     member_dev = _member_deviation(sub, idx, example[None] + centre_off[rib_of_strand], seg_lo, seg_hi)
     wisps = []
     for subset in _subsets(r_lo, r_hi):
@@ -422,38 +481,29 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         if scalp_tree is not None:
             d, _ = scalp_tree.query(centre[: have[0] + 1])
             start = int(np.argmin(d))
-        if cover_tree is not None and np.isfinite(cfg.root_gap) and have[0] > start:
-            # the root side follows the example back toward the scalp while it stays in the captured hair;
-            # from where it leaves it, the strand is rooted directly (the re-rooting bridges the rest)
-            d_cov, _ = cover_tree.query(centre[start : have[0]], distance_upper_bound=cfg.root_gap)
-            out = np.flatnonzero(~np.isfinite(d_cov))
-            if out.size:
-                start += int(out[-1]) + 1
         last = int(have[-1])
         stop = last + 1 + _tail_length(centre[last:], cfg, cover_tree, cover_tangents)
         sl = slice(start, max(stop, start + 2))
         mine = np.isin(rib_of_strand, subset)
         dev = member_dev[mine, sl]
-        roots = tails = None
-        first, end = int(have[0]) - start, last - start
-        if own is not None and cfg.own_roots:
-            who = np.flatnonzero(mine).tolist()
-            first = np.full(len(who), first, dtype=np.int64)
-            end = np.full(len(who), end, dtype=np.int64)
-            if cfg.own_inside:
-                # where a member's captured segment stops short of the wisp's first / last matched sample
-                first, end = _own_inside(centre[sl], dev, seg_lo[mine] - start, seg_hi[mine] - start, first, end,
-                                         [own[i] for i in who], cfg, cover_tree, cover_tangents)
+        who = np.flatnonzero(mine).tolist()
+        first = np.full(len(who), int(have[0]) - start, dtype=np.int64)
+        end = np.full(len(who), last - start, dtype=np.int64)
+        roots: list[np.ndarray] = [np.empty((0, 3))] * len(who)
+        tails: list[np.ndarray | None] = [None] * len(who)
+        if own is not None:
+            # where a member's captured segment stops short of the wisp's first / last matched sample
+            first, end = _own_inside(centre[sl], dev, seg_lo[mine] - start, seg_hi[mine] - start, first, end,
+                                     [own[i] for i in who], cfg, cover_tree, cover_tangents)
             rows = np.arange(len(who))
             if (first > 0).any():
                 at = centre[start + first] + dev[rows, first]  # each member's first sample
                 roots = [_own_root(own[i], p, cfg, scalp_tree) if f > 0 else np.empty((0, 3))
                          for i, p, f in zip(who, at, first, strict=True)]
-            if cfg.own_tails:
-                at = centre[start + end] + dev[rows, end]  # ... and its last one
-                tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
+            at = centre[start + end] + dev[rows, end]  # ... and its last one
+            tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
         wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
-                          dev.astype(np.float32), roots, first, tails, end))
+                          dev.astype(np.float32), first, end, roots, tails))
     return wisps
 
 
@@ -464,16 +514,16 @@ def _tail_length(path: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | N
     The tail follows its example only while it hangs: examples hang under gravity (-y) close to the body,
     so a tail climbing above, or standing out sideways from, the last matched sample means T turned the
     example away from gravity there, where no data supports it; nor past where it leaves the captured
-    hair (no cover sample within ``tail_gap``; with ``cover_tangents``, none that also runs along it
-    within ``tail_angle``).
+    hair (no cover sample within ``cfg.tails.gap``; with ``cover_tangents``, none that also runs along it
+    within ``cfg.tails.angle``).
     """
     tail = path[1:]
     if not len(tail):
         return 0
     spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(path[0, 0], path[0, 2])
-    away = (tail[:, 1] > path[0, 1] + cfg.tail_rise) | (spread > cfg.tail_spread)
+    away = (tail[:, 1] > path[0, 1] + cfg.tails.rise) | (spread > cfg.tails.spread)
     if cover_tree is not None:
-        away |= ~_along_cover(tail, _unit_tangents(path)[1:], cfg.tail_gap, cfg, cover_tree, cover_tangents)
+        away |= ~_along_cover(tail, _unit_tangents(path)[1:], cfg.tails.gap, cfg, cover_tree, cover_tangents)
     rising = np.flatnonzero(away)
     return int(rising[0]) if rising.size else len(tail)
 
@@ -481,14 +531,14 @@ def _tail_length(path: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | N
 def _along_cover(points: np.ndarray, tangents: np.ndarray, gap: float, cfg: SynthesisConfig,
                  cover_tree: cKDTree, cover_tangents: np.ndarray | None) -> np.ndarray:
     """``(N,)`` bool: a cover sample lies within ``gap`` mm of each point and (with ``cover_tangents``, unless
-    ``cfg.tail_angle >= 90``) runs along its unit tangent within ``cfg.tail_angle`` degrees, sign-free."""
-    if cover_tangents is None or cfg.tail_angle >= 90.0:
+    ``cfg.tails.angle >= 90``) runs along its unit tangent within ``cfg.tails.angle`` degrees, sign-free."""
+    if cover_tangents is None or cfg.tails.angle >= 90.0:
         d_cov, _ = cover_tree.query(points, distance_upper_bound=gap)
         return np.isfinite(d_cov)
     d_cov, near = cover_tree.query(points, k=8, distance_upper_bound=gap)
     found = np.isfinite(d_cov)
     cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], tangents))
-    return (found & (cos >= np.cos(np.radians(cfg.tail_angle)))).any(axis=1)
+    return (found & (cos >= np.cos(np.radians(cfg.tails.angle)))).any(axis=1)
 
 
 def _unit_tangents(path: np.ndarray) -> np.ndarray:
@@ -506,9 +556,9 @@ def _own_inside(centre: np.ndarray, dev: np.ndarray, seg_first: np.ndarray, seg_
 
     Between the end of its segment and the wisp's end, a member's strand either follows the wisp (the
     other members' captured hair, its own offset held) or its own fit (moved to meet the segment's end),
-    whichever runs along more cover samples (:func:`_along_cover` within ``cfg.own_support_gap``, over
+    whichever runs along more cover samples (:func:`_along_cover` within ``cfg.own_ends.support_gap``, over
     as many samples as that stretch of the wisp has; ties go to the own fit). Without a cover tree, or
-    where the own fit does not come within ``cfg.own_root_gap`` of the segment's end, the wisp's.
+    where the own fit does not come within ``cfg.own_ends.joint_gap`` of the segment's end, the wisp's.
     """
     first, last = first.copy(), last.copy()
     if cover_tree is None:
@@ -520,7 +570,7 @@ def _own_inside(centre: np.ndarray, dev: np.ndarray, seg_first: np.ndarray, seg_
         for root_side in (True, False):
             if root_side and seg_first[r] > first[r]:
                 a, b = first[r], seg_first[r]
-            elif not root_side and cfg.own_tails and seg_last[r] < last[r]:
+            elif not root_side and seg_last[r] < last[r]:
                 a, b = seg_last[r], last[r]
             else:
                 continue
@@ -541,7 +591,7 @@ def _own_inside(centre: np.ndarray, dev: np.ndarray, seg_first: np.ndarray, seg_
         return first, last
     lengths = np.array([len(p) for p, _ in paths])
     hits = _along_cover(np.concatenate([p for p, _ in paths]), np.concatenate([t for _, t in paths]),
-                        cfg.own_support_gap, cfg, cover_tree, cover_tangents)  # one query for the whole wisp
+                        cfg.own_ends.support_gap, cfg, cover_tree, cover_tangents)  # one query for the whole wisp
     score = np.add.reduceat(hits.astype(np.float64), np.cumsum(lengths) - lengths) / lengths
     for (r, root_side), wisp_score, own_score in zip(sides, score[::2], score[1::2], strict=True):
         if own_score >= wisp_score:
@@ -554,12 +604,12 @@ def _own_inside(centre: np.ndarray, dev: np.ndarray, seg_first: np.ndarray, seg_
 
 def _joined(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig) -> tuple[int, np.ndarray] | None:
     """``(j, moved)``: ``curve`` (a member's own fit) moved rigidly so that its sample ``j`` nearest ``joint``
-    lies on it; None where the curve does not come within ``cfg.own_root_gap`` of ``joint``."""
+    lies on it; None where the curve does not come within ``cfg.own_ends.joint_gap`` of ``joint``."""
     if curve is None or len(curve) < 2:
         return None
     d = np.linalg.norm(curve - joint, axis=1)
     j = int(np.argmin(d))
-    if d[j] > cfg.own_root_gap:
+    if d[j] > cfg.own_ends.joint_gap:
         return None
     return j, curve + (joint - curve[j])
 
@@ -568,7 +618,7 @@ def _own_tail(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig,
               cover_tangents: np.ndarray | None) -> np.ndarray | None:
     """``(k, 3)``: the part of ``curve`` (a member's own fit) after its sample nearest ``joint``, moved to
     start from ``joint`` and cut as a wisp's tail is (:func:`_tail_length`); None (keep the wisp's tail)
-    where the curve does not come within ``cfg.own_root_gap`` of ``joint``."""
+    where the curve does not come within ``cfg.own_ends.joint_gap`` of ``joint``."""
     hit = _joined(curve, joint, cfg)
     if hit is None:
         return None
@@ -580,7 +630,7 @@ def _own_tail(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig,
 def _own_root(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig, scalp_tree: cKDTree | None) -> np.ndarray:
     """``(k, 3)``: the part of ``curve`` (a member's own fit) before its sample nearest ``joint``, moved to meet
     ``joint`` and starting at its sample nearest the scalp; empty where the curve does not come within
-    ``cfg.own_root_gap`` of ``joint`` (or leaves nothing before it)."""
+    ``cfg.own_ends.joint_gap`` of ``joint`` (or leaves nothing before it)."""
     hit = _joined(curve, joint, cfg)
     if hit is None or hit[0] == 0:
         return np.empty((0, 3))
@@ -665,7 +715,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     """Dense output strands from ``wisps``: ``cfg.n_strands`` in all, rooted on the scalp samples.
 
     With a ``volume`` (and ``cfg.fill_bundles``) strands on a bundle's skin are spread into its inside;
-    ``body`` (default ``boundary``) is the head the medial points must stay ``cfg.fill_margin`` clear of.
+    ``body`` (default ``boundary``) is the head the medial points must stay ``cfg.fill.margin`` clear of.
     """
     if not wisps:
         raise ParameterError("no wisps to synthesize strands from (the fitting found no cluster)")
@@ -687,24 +737,15 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
         rad = np.sqrt(rng.random(c))
         ang = rng.random(c) * 2 * np.pi
         a, b = rad * np.cos(ang), rad * np.sin(ang)
-        who = None
-        if cfg.follow_members and wisp.members is not None and len(wisp.members):
-            # each strand follows one of the wisp's cover strands, within a small disc about it
-            who = rng.permutation(np.arange(c) % len(wisp.members))
-            disc = (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * cfg.strand_jitter
-            pts = wisp.centre[None] + wisp.members[who].astype(np.float64) + disc
-        else:
-            half = 0.5 * wisp.width
-            pts = (wisp.centre[None] + (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * half[None, :, None])
-        if cfg.root_spread > 0 and wisp.n_cover >= 2 and len(wisp.centre) > 2:
+        # each strand follows one of the wisp's cover strands, within a small disc about it
+        who = rng.permutation(np.arange(c) % len(wisp.members))
+        disc = (a[:, None, None] * u[None] + b[:, None, None] * v[None]) * cfg.strand_jitter
+        pts = wisp.centre[None] + wisp.members[who].astype(np.float64) + disc
+        if cfg.roots.spread > 0 and wisp.n_cover >= 2 and len(wisp.centre) > 2:
             first = _root_starts(wisp.centre, c, body, cfg, start_rng)
         else:
             first = np.zeros(c, dtype=np.int64)
-        if who is not None and (wisp.roots is not None or wisp.tails is not None) and cfg.own_roots:
-            parts.append(_with_own_ends(pts, first, wisp, who, disc))
-        else:
-            keep = np.arange(pts.shape[1])[None, :] >= first[:, None]
-            parts.append((pts[keep], pts.shape[1] - first))
+        parts.append(_with_own_ends(pts, first, wisp, who, disc))
     # every wisp has the length of its example (less where a strand starts along it)
     counts = np.concatenate([n for _, n in parts])
     flat = np.concatenate([p for p, _ in parts])
@@ -714,10 +755,8 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
 
 
-def _ragged(parts: list[np.ndarray | None] | None, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(flat (P, 3), first row (m,), count (m,), given (m,) bool)`` of ``m`` point arrays, each possibly
-    None (``parts`` None: all of them)."""
-    parts = parts if parts is not None else [None] * m
+def _ragged(parts: list[np.ndarray] | list[np.ndarray | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(flat (P, 3), first row (m,), count (m,), given (m,) bool)`` of ``m`` point arrays, each possibly None."""
     given = np.array([p is not None for p in parts], dtype=bool)
     count = np.array([0 if p is None else len(p) for p in parts], dtype=np.int64)
     flat = np.concatenate([p for p in parts if p is not None and len(p)]) if count.any() else np.empty((0, 3))
@@ -733,11 +772,10 @@ def _with_own_ends(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarr
     returns the flat points and the count of each strand. A member's own root side is non-empty only
     where its ``wisp.first`` is above 0 (:func:`build_wisps`)."""
     c, n = pts.shape[:2]
-    m = len(wisp.members)
-    pre_flat, pre_row, pre_n, _ = _ragged(wisp.roots, m)
-    suf_flat, suf_row, suf_n, has_tail = _ragged(wisp.tails, m)
-    w_first = np.broadcast_to(np.asarray(wisp.first, dtype=np.int64), (m,))[who]
-    w_last = np.broadcast_to(np.asarray(wisp.last, dtype=np.int64), (m,))[who]
+    pre_flat, pre_row, pre_n, _ = _ragged(wisp.roots)
+    suf_flat, suf_row, suf_n, has_tail = _ragged(wisp.tails)
+    w_first = wisp.first[who]
+    w_last = wisp.last[who]
     k = pre_n[who]  # prefix length: a strand with its member's own root side starts on it (not at ``first``)
     begin = np.where(k > 0, w_first, first)
     own_tail = has_tail[who] & (begin <= w_last)
@@ -763,14 +801,14 @@ def _with_own_ends(pts: np.ndarray, first: np.ndarray, wisp: Wisp, who: np.ndarr
 def _root_starts(centre: np.ndarray, c: int, body: SignedDistance | None, cfg: SynthesisConfig,
                  rng: np.random.Generator) -> np.ndarray:
     """``(c,)`` int: the wisp sample each of ``c`` strands starts at, uniform over the wisp's first
-    ``cfg.root_spread`` mm while it runs within ``cfg.root_reach`` mm of ``body``, leaving every strand at
-    least ``cfg.min_strand`` mm."""
+    ``cfg.roots.spread`` mm while it runs within ``cfg.roots.reach`` mm of ``body``, leaving every strand at
+    least ``cfg.roots.min_strand`` mm."""
     seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
-    near = np.ones(len(centre), dtype=bool) if body is None else body.signed_distance(centre)[0] <= cfg.root_reach
+    near = np.ones(len(centre), dtype=bool) if body is None else body.signed_distance(centre)[0] <= cfg.roots.reach
     run = len(centre) if near.all() else int(np.argmin(near))  # the first run of samples over the scalp
-    last = min(run - 1, int(np.searchsorted(s, cfg.root_spread, side="right")) - 1,
-               int(np.searchsorted(s, s[-1] - cfg.min_strand, side="right")) - 1)
+    last = min(run - 1, int(np.searchsorted(s, cfg.roots.spread, side="right")) - 1,
+               int(np.searchsorted(s, s[-1] - cfg.roots.min_strand, side="right")) - 1)
     if last <= 0:
         return np.zeros(c, dtype=np.int64)
     return rng.integers(0, last + 1, size=c)
@@ -783,9 +821,9 @@ def _fill_targets(points: np.ndarray, tangents: np.ndarray, volume: HairVolume, 
     offset, depth = volume.medial_offsets(points, tangents)
     # the medial point must lie in a hidden cavity, not just deep inside a wall: curls dilated by the walls
     # look like solid bundles, and a strand moved to a ringlet's axis leaves the ringlet
-    keep = (depth >= cfg.fill_min_depth) & volume.enclosed_at(points + offset)
+    keep = (depth >= cfg.fill.min_depth) & volume.enclosed_at(points + offset)
     if body is not None and keep.any():
-        keep[keep] = body.signed_distance(points[keep] + offset[keep])[0] > cfg.fill_margin
+        keep[keep] = body.signed_distance(points[keep] + offset[keep])[0] > cfg.fill.margin
     offset[~keep] = 0.0
     return offset, np.where(keep, depth, 0.0)
 
@@ -806,7 +844,7 @@ def fill_bundles(strands: StrandSet, volume: HairVolume, body: SignedDistance | 
                  rng: np.random.Generator) -> StrandSet:
     """``strands`` with each one moved a random share of the way from a bundle's skin toward its axis
     (see ``SynthesisConfig.fill_bundles``); samples where the volume is shallow, or whose medial point lies
-    within ``cfg.fill_margin`` of ``body``, do not move."""
+    within ``cfg.fill.margin`` of ``body``, do not move."""
     pts = strands.points.astype(np.float64)
     # the offsets are climbed at every third sample (and each strand's last) and interpolated between:
     # they vary over the bundle's radius, and are smoothed over fill_smooth along the strand anyway
@@ -817,7 +855,7 @@ def fill_bundles(strands: StrandSet, volume: HairVolume, body: SignedDistance | 
     keep = depth > 0
     every = np.arange(strands.n_points)
     offset = np.stack([np.interp(every, at, offset[:, c]) for c in range(3)], axis=1)
-    offset = _smooth_along(strands, offset, round(cfg.fill_smooth / cfg.spacing))
+    offset = _smooth_along(strands, offset, round(cfg.fill.smooth / cfg.spacing))
     share = 1.0 - np.sqrt(rng.random(strands.n_strands))
     log.info("synthesis: %.1f %% of the strand samples lie on a bundle's skin and are spread into it",
              100.0 * keep.mean() if keep.size else 0.0)
@@ -828,43 +866,19 @@ def _root_and_clear(strands: StrandSet, scalp: np.ndarray, tree: cKDTree, bounda
                     cfg: SynthesisConfig) -> StrandSet:
     _, nearest = tree.query(strands.roots.astype(np.float64))
     shift = scalp[nearest] - strands.roots
-    if cfg.root_bridge:
-        gap = np.linalg.norm(shift, axis=1)
-        far = gap > 0.25 * cfg.root_blend
-        if far.any():
-            strands = _bridge(strands, scalp[nearest], np.where(far, np.ceil(gap / cfg.spacing), 0).astype(np.int64))
-            shift[far] = 0.0  # the bridge starts on the scalp
     pts = strands.points.astype(np.float64)
     s = strands.arclength()
     sid = strands.strand_index
-    fade = np.clip(1.0 - s / cfg.root_blend, 0.0, 1.0)
+    fade = np.clip(1.0 - s / cfg.roots.blend, 0.0, 1.0)
     pts += shift[sid] * fade[:, None]
     if boundary is not None:
         for _ in range(3):  # projection along the gradient: exact for a sphere, converges for smooth bodies
             d, grad = boundary.signed_distance(pts)
-            inside = d < cfg.clearance
+            inside = d < cfg.roots.clearance
             if not inside.any():
                 break
-            pts[inside] -= (d[inside] - cfg.clearance)[:, None] * grad[inside]
+            pts[inside] -= (d[inside] - cfg.roots.clearance)[:, None] * grad[inside]
     return StrandSet(pts, strands.offsets)
-
-
-def _bridge(strands: StrandSet, roots: np.ndarray, n_new: np.ndarray) -> StrandSet:
-    """``strands`` with ``n_new[i]`` points prepended to strand ``i``, evenly on the segment from
-    ``roots[i]`` (the first new point) toward its old first point (vectorized over all strands)."""
-    counts = strands.counts
-    total = counts + n_new
-    out = np.empty((int(total.sum()), 3))
-    start = np.concatenate([[0], np.cumsum(total)[:-1]])
-    # the old points, shifted back by the new ones in front
-    old_dst = np.repeat(start + n_new, counts) + (np.arange(strands.n_points) - np.repeat(strands.offsets[:-1], counts))
-    out[old_dst] = strands.points
-    sid = np.repeat(np.arange(strands.n_strands), n_new)
-    k = np.arange(int(n_new.sum())) - np.repeat(np.cumsum(n_new) - n_new, n_new)  # 0 .. n_new - 1
-    first = strands.roots.astype(np.float64)
-    t = (k / np.maximum(n_new[sid], 1))[:, None]
-    out[np.repeat(start, n_new) + k] = roots[sid] + t * (first[sid] - roots[sid])
-    return StrandSet.from_counts(out, total)
 
 
 def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, scalp_points: np.ndarray, *,
@@ -877,24 +891,24 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     head; ``body`` (default ``boundary``) is the head as the hair volume sees it (its walls, and the
     clearance of filled bundles), best the fitted head itself rather than an inset boundary. ``own`` (each
     cover strand's own best fit, :attr:`hairfit.fitting.FitResult.best`) gives the wisp members their own
-    root sides and tails (``cfg.own_roots``, ``cfg.own_tails``), joined where each member's captured
-    segment ends if the fit runs along the captured hair there (``cfg.own_inside``).
+    root sides and tails, joined where each member's captured segment ends if the fit runs along the
+    captured hair there (:class:`OwnEndConfig`).
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)
     scalp_tree = cKDTree(np.asarray(scalp_points, dtype=np.float64))
-    cover_tree = cKDTree(cover.points.astype(np.float64)) if np.isfinite(cfg.tail_gap) else None
-    cover_tangents = cover.tangents().astype(np.float64) if cover_tree is not None and cfg.tail_angle < 90.0 else None
+    cover_tree = cKDTree(cover.points.astype(np.float64)) if np.isfinite(cfg.tails.gap) else None
+    cover_tangents = cover.tangents().astype(np.float64) if cover_tree is not None and cfg.tails.angle < 90.0 else None
     wisps: list[Wisp] = []
     for ci, cl in enumerate(clusters):
         curve = ex.strand(cl.example).astype(np.float64) @ cl.rotation.T + cl.translation
-        mine = [own.curve(int(i), ex) for i in cl.strands] if own is not None and cfg.own_roots else None
+        mine = [own.curve(int(i), ex) for i in cl.strands] if own is not None else None
         wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree,
                                   cover_tangents=cover_tangents, own=mine))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
     body = body if body is not None else boundary
     volume = None
     if cfg.fill_bundles and wisps:
-        volume = HairVolume.build(cover, head=body, voxel=cfg.fill_voxel, wall=cfg.fill_wall, ray=cfg.fill_ray,
-                                  hits=cfg.fill_hits)
+        volume = HairVolume.build(cover, head=body, voxel=cfg.fill.voxel, wall=cfg.fill.wall, ray=cfg.fill.ray,
+                                  hits=cfg.fill.hits)
     return synthesize_strands(wisps, scalp_points, boundary=boundary, cfg=cfg, volume=volume, body=body), wisps

@@ -9,7 +9,18 @@ from scipy.spatial import cKDTree
 from hairfit.errors import ParameterError
 from hairfit.fitting import fit_votes
 from hairfit.superhelix import SphereBoundary
-from hairfit.synthesis import SynthesisConfig, _interval_schedule, _subsets, solve_gap, synthesize
+from hairfit.synthesis import (
+    OwnEndConfig,
+    RibbonConfig,
+    RootConfig,
+    SynthesisConfig,
+    TailConfig,
+    Wisp,
+    _interval_schedule,
+    _subsets,
+    solve_gap,
+    synthesize,
+)
 from tests.hairfit.test_fitting import R, scene  # noqa: F401  (module-scoped fixture reused)
 
 
@@ -83,7 +94,7 @@ def test_synthesis_roots_on_scalp_outside_head_near_cover(scene) -> None:  # noq
     d_root, _ = cKDTree(scalp).query(hair.roots)
     assert np.percentile(d_root, 99) < 1.0  # rooted on the scalp (pushed out by the clearance at most)
     d, _ = boundary.signed_distance(hair.points)
-    assert d.min() >= cfg.clearance - 1e-3  # nothing inside the head
+    assert d.min() >= cfg.roots.clearance - 1e-3  # nothing inside the head
     # the claimed cover strands are explained by the output: most cover samples have hair within 5 mm
     claimed = np.concatenate([c.strands for c in fit.clusters])
     near, _ = cKDTree(hair.points).query(fit.strands.select(np.unique(claimed)).points)
@@ -95,9 +106,15 @@ def test_bad_config() -> None:
         SynthesisConfig(n_strands=0)
     with pytest.raises(ParameterError, match="alpha"):
         SynthesisConfig(alpha=-1)
+    with pytest.raises(ParameterError, match=r"ribbons\.gap"):
+        RibbonConfig(gap=0.0)
+    with pytest.raises(ParameterError, match=r"roots\.blend"):
+        RootConfig(blend=-1.0)
+    with pytest.raises(ParameterError, match=r"own_ends\.joint_gap"):
+        OwnEndConfig(joint_gap=float("nan"))
 
 
-def test_far_roots_are_bridged_and_near_ones_bent_onto_the_scalp() -> None:
+def test_roots_are_bent_onto_their_nearest_scalp_sample_over_the_blend_length() -> None:
     from hairfit.strands import StrandSet
     from hairfit.synthesis import _root_and_clear
 
@@ -106,21 +123,16 @@ def test_far_roots_are_bridged_and_near_ones_bent_onto_the_scalp() -> None:
     s = np.arange(0.0, 60.0, 2.0)
     far = np.column_stack([0.2 + s, np.full_like(s, 12.0), 0.3 + 0 * s])  # 12 mm above the scalp, sideways
     near = np.column_stack([10.2 + s, np.full_like(s, 3.0), 5.3 + 0 * s])  # 3 mm above
-    cfg = SynthesisConfig(root_bridge=True)
+    cfg = SynthesisConfig()
     out = _root_and_clear(StrandSet.from_list([far, near]), scalp, cKDTree(scalp), None, cfg)
-    bridged, bent = out.strand(0).astype(np.float64), out.strand(1).astype(np.float64)
-    assert np.linalg.norm(bridged[0] - [0.0, 0.0, 0.0]) < 1e-6 and np.linalg.norm(bent[0] - [10.0, 0.0, 5.0]) < 1e-6
-    # the far strand keeps all of its captured points, after a straight bridge of ~spacing steps
-    n_b = len(bridged) - len(far)
-    assert n_b == int(np.ceil(np.linalg.norm(far[0] - [0.0, 0, 0]) / cfg.spacing))
-    np.testing.assert_allclose(bridged[n_b:], far, atol=1e-5)
-    step = np.diff(bridged[: n_b + 1], axis=0)
-    np.testing.assert_allclose(step, np.broadcast_to(step[0], step.shape), atol=1e-5)
-    # the near one is bent: same sample count, displacement fading out over root_blend
-    assert len(bent) == len(near)
-    np.testing.assert_allclose(bent[s >= cfg.root_blend], near[s >= cfg.root_blend], atol=1e-5)
-    plain = _root_and_clear(StrandSet.from_list([far]), scalp, cKDTree(scalp), None, SynthesisConfig(root_bridge=False))
-    assert plain.n_points == len(far)
+    assert out.counts.tolist() == [len(far), len(near)]  # bent, not lengthened
+    for got, given, root in ((out.strand(0), far, [0.0, 0.0, 0.0]), (out.strand(1), near, [10.0, 0.0, 5.0])):
+        got = got.astype(np.float64)
+        assert np.linalg.norm(got[0] - root) < 1e-6
+        # the displacement fades out over roots.blend
+        np.testing.assert_allclose(got[s >= cfg.roots.blend], given[s >= cfg.roots.blend], atol=1e-5)
+        moved = np.linalg.norm(got - given, axis=1)
+        assert (np.diff(moved[s < cfg.roots.blend]) < 0).all()
 
 
 def test_side_by_side_strands_keep_their_own_wisps() -> None:
@@ -141,13 +153,13 @@ def test_side_by_side_strands_keep_their_own_wisps() -> None:
     assert len(wisps) == 2
     xs = sorted(float(np.median(w.centre[w.matched, 0])) for w in wisps)
     np.testing.assert_allclose(xs, [0.0, 2.5], atol=0.05)
-    merged = build_wisps(0, example, cover, members, SynthesisConfig(ribbon_gap=4.0))
+    merged = build_wisps(0, example, cover, members, SynthesisConfig(ribbons=RibbonConfig(gap=4.0)))
     assert len(merged) == 1 and abs(float(np.median(merged[0].centre[merged[0].matched, 0])) - 1.25) < 0.05
 
 
 def test_a_tail_stops_where_the_hair_around_it_runs_across_it() -> None:
     """A wisp's unmatched tail follows its example through captured hair only while some cover strand
-    near it runs along it (``tail_angle``): across short hair lying crosswise it stops; beside hair
+    near it runs along it (``tails.angle``): across short hair lying crosswise it stops; beside hair
     running the same way it goes on."""
     from hairfit.strands import StrandSet
     from hairfit.synthesis import build_wisps
@@ -162,7 +174,7 @@ def test_a_tail_stops_where_the_hair_around_it_runs_across_it() -> None:
     def tail_end(others: list[np.ndarray], angle: float) -> float:
         cover = StrandSet.from_list([own, *others])
         pts = cover.points.astype(np.float64)
-        cfg = SynthesisConfig(tail_angle=angle)
+        cfg = SynthesisConfig(tails=TailConfig(angle=angle))
         wisps = build_wisps(0, example, cover, np.array([0]), cfg, cover_tree=cKDTree(pts),
                             cover_tangents=cover.tangents().astype(np.float64))
         assert len(wisps) == 1
@@ -171,8 +183,8 @@ def test_a_tail_stops_where_the_hair_around_it_runs_across_it() -> None:
     assert tail_end(across, 90.0) < -115.0  # the gap test alone: hair is near all the way
     assert -60.0 < tail_end(across, 40.0) < -50.0  # ... but it runs across: stop after the matched part
     assert tail_end(along, 40.0) < -115.0
-    with pytest.raises(ParameterError, match="tail_angle"):
-        SynthesisConfig(tail_angle=0.0)
+    with pytest.raises(ParameterError, match=r"tails\.angle"):
+        TailConfig(angle=0.0)
 
 
 class _Floor:
@@ -185,8 +197,6 @@ class _Floor:
 
 def _lying_wisp(height: float, n_cover: int, flat_mm: float = 150.0):
     """A wisp lying ``height`` mm over the floor for ``flat_mm`` along +x, then hanging down 100 mm (2 mm steps)."""
-    from hairfit.synthesis import Wisp
-
     x = np.arange(0.0, flat_mm, 2.0)
     flat = np.stack([x, np.full_like(x, height), np.zeros_like(x)], axis=1)
     y = height - np.arange(2.0, 102.0, 2.0)
@@ -194,17 +204,27 @@ def _lying_wisp(height: float, n_cover: int, flat_mm: float = 150.0):
     centre = np.concatenate([flat, hang])
     n = len(centre)
     members = np.zeros((n_cover, n, 3), dtype=np.float32)
-    return Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), n_cover, 0, members)
+    return _wisp(centre, members)
+
+
+def _wisp(centre: np.ndarray, members: np.ndarray, first: np.ndarray | None = None, last: np.ndarray | None = None,
+          roots: list[np.ndarray] | None = None, tails: list[np.ndarray | None] | None = None) -> Wisp:
+    """A wisp along ``centre`` of ``members`` (default: joined at its ends, without own root sides or tails)."""
+    n, m = len(centre), len(members)
+    return Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), m, 0, members,
+                np.zeros(m, dtype=np.int64) if first is None else np.asarray(first, dtype=np.int64),
+                np.full(m, n - 1, dtype=np.int64) if last is None else np.asarray(last, dtype=np.int64),
+                [np.empty((0, 3))] * m if roots is None else roots, [None] * m if tails is None else tails)
 
 
 def test_strands_of_a_wisp_lying_on_the_scalp_root_all_along_its_first_part() -> None:
     """Hair lying on the scalp covers the roots of the hair under it: a wisp of several cover strands
-    roots its strands anywhere over its first ``root_spread`` mm there; a single strand's fit does not."""
+    roots its strands anywhere over its first ``roots.spread`` mm there; a single strand's fit does not."""
     from hairfit.synthesis import synthesize_strands
 
     scalp = np.stack(np.meshgrid(np.arange(-10.0, 200.0), np.arange(-30.0, 31.0)), axis=-1).reshape(-1, 2)
     scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])
-    cfg = SynthesisConfig(n_strands=400, root_spread=60.0, root_reach=6.0, strand_jitter=0.0, fill_bundles=False)
+    cfg = SynthesisConfig(n_strands=400, roots=RootConfig(spread=60.0, reach=6.0), strand_jitter=0.0, fill_bundles=False)
     full = len(_lying_wisp(3.0, 5).centre)
     out = synthesize_strands([_lying_wisp(3.0, 5)], scalp, boundary=None, cfg=cfg, body=_Floor())
     root_x = out.roots[:, 0]
@@ -217,7 +237,8 @@ def test_strands_of_a_wisp_lying_on_the_scalp_root_all_along_its_first_part() ->
         same = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg, body=_Floor())
         assert (same.counts == full).all()
     short = synthesize_strands([_lying_wisp(3.0, 5, flat_mm=40.0)], scalp, boundary=None, body=_Floor(),
-                               cfg=SynthesisConfig(n_strands=200, root_spread=60.0, min_strand=130.0, fill_bundles=False))
+                               cfg=SynthesisConfig(n_strands=200, roots=RootConfig(spread=60.0, min_strand=130.0),
+                                                   fill_bundles=False))
     # 40 + 100 mm: strands start within its first 10 mm (5 steps), never leaving less than min_strand
     n_short = len(_lying_wisp(3.0, 5, flat_mm=40.0).centre)
     assert (short.counts >= n_short - 5).all() and short.counts.min() < n_short
@@ -225,7 +246,7 @@ def test_strands_of_a_wisp_lying_on_the_scalp_root_all_along_its_first_part() ->
 
 def test_a_wisp_member_takes_its_own_fits_root_side() -> None:
     """The hidden root side of a wisp (scalp to first captured sample) follows each member's own best fit
-    where that fit passes the member's first wisp sample; a fit that passes farther than ``own_root_gap``
+    where that fit passes the member's first wisp sample; a fit that passes farther than ``own_ends.joint_gap``
     leaves the wisp's own root side."""
     from hairfit.strands import StrandSet
     from hairfit.synthesis import build_wisps
@@ -241,21 +262,20 @@ def test_a_wisp_member_takes_its_own_fits_root_side() -> None:
     own = np.concatenate([slant, np.stack([np.zeros(30), -40.0 - 2.0 * np.arange(1, 31), np.zeros(30)], axis=1)])
     cfg = SynthesisConfig()
     (wisp,) = build_wisps(0, example, cover, np.array([0]), cfg, scalp_tree=cKDTree(scalp), own=[own])
-    assert wisp.first == 20 and np.allclose(wisp.centre[0], [0.0, 0.0, 0.0])  # the wisp's root side: 40 mm straight up
+    assert wisp.first.tolist() == [20] and np.allclose(wisp.centre[0], [0.0, 0.0, 0.0])  # its root side: 40 mm up
     (root,) = wisp.roots
-    joint = wisp.centre[wisp.first] + wisp.members[0, wisp.first]
+    joint = wisp.centre[20] + wisp.members[0, 20]
     np.testing.assert_allclose(root[0], [10.0, 0.0, 0.0], atol=1e-6)  # starts on the scalp, at the fit's root
     assert len(root) == 20 and np.linalg.norm(root[-1] + (slant[1] - slant[0]) - joint) < 0.5  # and meets the wisp
-    far = own + np.array([0.0, 0.0, cfg.own_root_gap + 2.0])  # never within own_root_gap of the joint
+    far = own + np.array([0.0, 0.0, cfg.own_ends.joint_gap + 2.0])  # never within joint_gap of the joint
     (kept,) = build_wisps(0, example, cover, np.array([0]), cfg, scalp_tree=cKDTree(scalp), own=[far])
     assert len(kept.roots[0]) == 0
-    (plain,) = build_wisps(0, example, cover, np.array([0]), SynthesisConfig(own_roots=False), scalp_tree=cKDTree(scalp),
-                           own=[own])
-    assert plain.roots is None
+    (plain,) = build_wisps(0, example, cover, np.array([0]), cfg, scalp_tree=cKDTree(scalp))  # no own fits
+    assert plain.first.tolist() == [20] and len(plain.roots[0]) == 0 and plain.tails == [None]
 
 
 def test_strands_following_a_member_start_on_its_own_root_side() -> None:
-    from hairfit.synthesis import Wisp, synthesize_strands
+    from hairfit.synthesis import synthesize_strands
 
     scalp = np.stack(np.meshgrid(np.arange(-10.0, 120.0), np.arange(-20.0, 21.0)), axis=-1).reshape(-1, 2)
     scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])  # the plane y = 0, 1 mm samples
@@ -266,9 +286,8 @@ def test_strands_following_a_member_start_on_its_own_root_side() -> None:
     root = np.stack([np.linspace(10.0, 18.0, 5), np.linspace(0.0, 8.0, 5), np.zeros(5)], axis=1)  # from the scalp
     last = 39  # the wisp's last matched sample; its samples 40..49 are its tail
     tail = centre[last] + np.stack([np.zeros(3), np.full(3, -1.0), np.zeros(3)], axis=1) * np.arange(1, 4)[:, None]
-    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, np.empty((0, 3))], first,
-                [tail, None], last)
-    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, root_spread=0.0, fill_bundles=False)
+    wisp = _wisp(centre, members, [first, first], [last, last], [root, np.empty((0, 3))], [tail, None])
+    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, roots=RootConfig(spread=0.0), fill_bundles=False)
     out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
     assert sorted(out.counts.tolist()) == [5 + (last + 1 - first) + 3] * 5 + [n] * 5
     for i in range(out.n_strands):
@@ -280,9 +299,7 @@ def test_strands_following_a_member_start_on_its_own_root_side() -> None:
             np.testing.assert_allclose(pts[:5], root, atol=1e-5)
             np.testing.assert_allclose(pts[20:-3], centre[first + 15 : last + 1], atol=1e-5)
             np.testing.assert_allclose(pts[-3:], tail, atol=1e-5)
-    same = synthesize_strands([wisp], scalp, boundary=None, cfg=SynthesisConfig(n_strands=10, strand_jitter=0.0,
-                                                                               root_spread=0.0, fill_bundles=False,
-                                                                               own_roots=False))
+    same = synthesize_strands([_wisp(centre, members)], scalp, boundary=None, cfg=cfg)  # no own ends: the wisp's
     assert (same.counts == n).all()
 
 
@@ -300,20 +317,19 @@ def test_a_wisp_member_takes_its_own_fits_tail_cut_as_a_wisps_tail_is() -> None:
     climb = np.arange(-98.0, -79.0, 2.0)
     swing = np.concatenate([swing, np.stack([np.full_like(climb, 20.0), climb, np.zeros_like(climb)], axis=1)])
     own = np.concatenate([down, swing])
-    cfg = SynthesisConfig(tail_gap=np.inf)
+    cfg = SynthesisConfig(tails=TailConfig(gap=np.inf))
     (wisp,) = build_wisps(0, example, cover, np.array([0]), cfg, own=[own])
     (tail,) = wisp.tails
-    joint = wisp.centre[wisp.last] + wisp.members[0, wisp.last]
+    (last,) = wisp.last
+    joint = wisp.centre[last] + wisp.members[0, last]
     assert np.allclose(joint, [0.0, -100.0, 0.0], atol=1e-6) and len(wisp.centre) == 80  # the wisp's tail: straight on
     assert np.linalg.norm(tail[0] - joint) < 3.0 and tail[:, 0].max() > 19.0  # its own tail swings out...
-    assert tail[-1, 1] <= -100.0 + cfg.tail_rise and tail[:, 1].min() < -125.0  # ... and stops before it climbs back
-    stop = np.flatnonzero(swing[:, 1] > -100.0 + cfg.tail_rise)[0]
+    assert tail[-1, 1] <= -100.0 + cfg.tails.rise and tail[:, 1].min() < -125.0  # ... and stops before it climbs back
+    stop = np.flatnonzero(swing[:, 1] > -100.0 + cfg.tails.rise)[0]
     np.testing.assert_allclose(tail, swing[:stop], atol=1e-6)
-    (far,) = build_wisps(0, example, cover, np.array([0]), cfg, own=[own + np.array([0.0, 0.0, cfg.own_root_gap + 2.0])])
+    (far,) = build_wisps(0, example, cover, np.array([0]), cfg,
+                         own=[own + np.array([0.0, 0.0, cfg.own_ends.joint_gap + 2.0])])
     assert far.tails == [None]  # a fit that does not pass the member's end leaves the wisp's tail
-    (roots_only,) = build_wisps(0, example, cover, np.array([0]), SynthesisConfig(tail_gap=np.inf, own_tails=False),
-                                own=[own])
-    assert roots_only.tails is None
 
 
 def _vertical(x: float, y0: float, y1: float, step: float = 1.0) -> np.ndarray:
@@ -353,14 +369,13 @@ def test_a_member_stopping_inside_its_wisp_goes_on_along_its_own_fit_where_that_
     assert w.last.tolist() == [50, 50, 50] and w.first.tolist() == [0, 0, 0]  # fits leaving the hair: the wisp's
     w = wisp([_vertical(0.0, 0.0, -159.0, 2.0), away_b, straight_c])
     assert w.last[1] == 50 and w.first[2] == 25
-    plain = build_wisps(0, example, cover, np.array([0, 1, 2]), SynthesisConfig(own_inside=False), cover_tree=tree,
-                        cover_tangents=tangents, own=[_vertical(0.0, 0.0, -159.0, 2.0), straight_b, straight_c])[0]
-    assert plain.last.tolist() == [50] * 3 and plain.first.tolist() == [0] * 3
+    plain = build_wisps(0, example, cover, np.array([0, 1, 2]), cfg, cover_tree=tree, cover_tangents=tangents)[0]
+    assert plain.last.tolist() == [50] * 3 and plain.first.tolist() == [0] * 3  # without own fits: the wisp's
 
 
 def test_strands_take_their_members_own_joints() -> None:
     """Each strand joins its member's own root side and tail at that member's own first / last sample."""
-    from hairfit.synthesis import Wisp, synthesize_strands
+    from hairfit.synthesis import synthesize_strands
 
     scalp = np.stack(np.meshgrid(np.arange(-10.0, 120.0), np.arange(-20.0, 21.0)), axis=-1).reshape(-1, 2)
     scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])
@@ -372,9 +387,8 @@ def test_strands_take_their_members_own_joints() -> None:
     tails = [centre[i] + np.stack([np.zeros(3), -np.arange(1.0, 4.0), np.zeros(3)], axis=1) for i in (39, 20)]
     dz = np.array([0.0, 0.0, 4.0])  # member 1's offset
     tails[1] = tails[1] + dz
-    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, root + dz],
-                np.array([10, 4]), tails, np.array([39, 20]))
-    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, root_spread=0.0, fill_bundles=False)
+    wisp = _wisp(centre, members, [10, 4], [39, 20], [root, root + dz], tails)
+    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, roots=RootConfig(spread=0.0), fill_bundles=False)
     out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
     assert sorted(out.counts.tolist()) == [5 + 17 + 3] * 5 + [5 + 30 + 3] * 5
     for i in range(out.n_strands):
@@ -388,8 +402,8 @@ def test_strands_take_their_members_own_joints() -> None:
 
 
 def test_root_spread_leaves_a_strand_with_its_own_root_side_on_it() -> None:
-    """Strands spread along a wisp's first ``root_spread`` mm only where their member has no own root side."""
-    from hairfit.synthesis import Wisp, synthesize_strands
+    """Strands spread along a wisp's first ``roots.spread`` mm only where their member has no own root side."""
+    from hairfit.synthesis import synthesize_strands
 
     scalp = np.stack(np.meshgrid(np.arange(-10.0, 120.0), np.arange(-20.0, 21.0)), axis=-1).reshape(-1, 2)
     scalp = np.column_stack([scalp[:, 0], np.zeros(len(scalp)), scalp[:, 1]])
@@ -398,9 +412,8 @@ def test_root_spread_leaves_a_strand_with_its_own_root_side_on_it() -> None:
     members = np.zeros((2, n, 3), dtype=np.float32)
     members[1, :, 2] = 4.0
     root = np.stack([np.linspace(10.0, 18.0, 5), np.linspace(0.0, 8.0, 5), np.zeros(5)], axis=1)
-    wisp = Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), 2, 0, members, [root, np.empty((0, 3))], first,
-                [None, None], n - 1)
-    cfg = SynthesisConfig(n_strands=40, strand_jitter=0.0, root_spread=60.0, fill_bundles=False)
+    wisp = _wisp(centre, members, [first, first], None, [root, np.empty((0, 3))])
+    cfg = SynthesisConfig(n_strands=40, strand_jitter=0.0, roots=RootConfig(spread=60.0), fill_bundles=False)
     out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
     own = np.abs(out.points[out.offsets[:-1] + 1, 2]) < 1e-6  # member 0's strands (member 1 runs at z = 4)
     assert own.sum() == 20 and (out.counts[own] == 5 + n - first).all()  # all on their own root side

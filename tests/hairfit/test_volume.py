@@ -8,7 +8,7 @@ import pytest
 from hairfit.errors import ParameterError
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
-from hairfit.synthesis import SynthesisConfig, fill_bundles
+from hairfit.synthesis import BundleFillConfig, SynthesisConfig, fill_bundles
 from hairfit.volume import HairVolume
 
 TUBE_R = 25.0
@@ -109,9 +109,10 @@ def test_fill_spreads_a_bundle_skin_evenly_over_its_cross_section(tube_volume: H
 def test_fill_leaves_bundles_against_the_head_and_shallow_hair_alone(tube_volume: HairVolume) -> None:
     skin = _tube(n_around=40, top=-40.0, bottom=-160.0)
     near = SphereBoundary(radius=120.0, center=(0.0, -100.0, -10.0))  # medial axis 30 mm from it: within 50
-    out = fill_bundles(skin, tube_volume, near, SynthesisConfig(fill_margin=50.0), np.random.default_rng(0))
+    out = fill_bundles(skin, tube_volume, near, SynthesisConfig(fill=BundleFillConfig(margin=50.0)), np.random.default_rng(0))
     assert out.equals(skin, atol=1e-4)
-    deep_only = fill_bundles(skin, tube_volume, None, SynthesisConfig(fill_min_depth=60.0), np.random.default_rng(0))
+    deep = SynthesisConfig(fill=BundleFillConfig(min_depth=60.0))
+    deep_only = fill_bundles(skin, tube_volume, None, deep, np.random.default_rng(0))
     assert deep_only.equals(skin, atol=1e-4)
 
 
@@ -126,11 +127,11 @@ def test_an_empty_cover_is_refused() -> None:
         HairVolume.build(StrandSet.empty())
 
 
-@pytest.mark.parametrize("field, value", [("fill_hits", 0), ("fill_wall", -1), ("fill_voxel", 0.0),
-                                          ("fill_min_depth", -1.0), ("fill_smooth", float("nan"))])
+@pytest.mark.parametrize("field, value", [("hits", 0), ("wall", -1), ("voxel", 0.0), ("min_depth", -1.0),
+                                          ("smooth", float("nan"))])
 def test_bad_fill_settings_are_named(field: str, value: float) -> None:
-    with pytest.raises(ParameterError, match=field):
-        SynthesisConfig(**{field: value})
+    with pytest.raises(ParameterError, match=rf"fill\.{field}"):
+        BundleFillConfig(**{field: value})
 
 
 def test_ringlets_keep_their_turns() -> None:
