@@ -133,7 +133,7 @@ def main() -> None:
     scalp = head.mesh()
     base = HairstyleConfig()
     if args.cover_length is not None:
-        base = replace(base, max_cover_length=args.cover_length)
+        base = replace(base, cover_passes=replace(base.cover_passes, max_length=args.cover_length))
     base = replace(base, synthesis=_with(base.synthesis, args.synthesis, "synthesis", ap),
                    fit=_with(base.fit, args.fit, "fit", ap))
     methods = [(m, replace(base, method=m, max_databases=args.databases,

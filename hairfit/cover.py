@@ -259,15 +259,13 @@ def grow_cover_passes(
     each seeded only from the points the earlier passes left uncovered.
 
     A cloud's density varies: a multi-view cloud samples a ponytail's tail, or hair seen by few cameras,
-    several times more sparsely than the crown (measured on the synthetic ponytail at 50k points: 5.6 mm
-    to the 6th neighbour in the tail against 1.4 mm elsewhere), and a neighbourhood sized for the dense
+    several times more sparsely than the crown, and a neighbourhood sized for the dense
     part finds too few points there to grow anything. Later passes widen the neighbourhood (at most
     ``max_radius`` mm) only where the earlier ones found no hair; the dense part keeps its fine strands.
     A wide neighbourhood also reaches from a scattered outlier to the hair beside it, so in the later
     passes a point seeds only if its own orientation agrees with its neighbours' (median angle to its
     8 nearest within the radius at most ``seed_agreement_deg``): hair does, an outlier's random
-    orientation does not (measured, long_straight at 50 % outliers: F1@3mm/30deg 0.810 with one pass,
-    0.800 with the later passes seeded anywhere).
+    orientation does not (measurements: ``benchmarks/RESULTS.md``).
     """
     cfg = config or CoverConfig()
     if not scales or any(not (np.isfinite(f) and f > 0) for f in scales):

@@ -4,8 +4,7 @@ The paper's 18 databases (§4) span natural curvatures ``κ1⁰`` of 0.01–0.06
 planar curls of 17 mm radius and wider, which gravity stretches into waves. Tight ringlets (helices of
 5–10 mm radius) lie outside that range: fitted against the grid, every example is smoother than the
 hair, and the parts of the output that follow an example (roots, tails, hidden hair) cut straight
-through the curls (measured on the synthetic ``curly`` style, 50k points, clean: voting F1@3mm/30deg
-0.40, direct fitting 0.43; output strands turned 4.0 °/mm against the truth's 6.9).
+through the curls (measurements: ``benchmarks/RESULTS.md``).
 
 The paper names inferring simulation parameters from the cover strands as future work (§8). This module
 handles the case the grid cannot represent: it estimates the cover strands' curvature and torsion at a
@@ -47,12 +46,10 @@ class CurlConfig:
     """Options of :func:`estimate_curl` and :func:`curl_databases`.
 
     Attributes:
-        scale: chord length ``h`` of the estimator, mm. 8 mm: on the synthetic styles' cover strands the
-            median curvature of straight, layered and ponytail hair is 0.013-0.022 /mm at 8 mm, against
-            0.025-0.036 at 4 mm (the cloud's noise), while curly stays at 0.10-0.11 at both.
-        threshold: curvature (1/mm, the median at ``scale``) from which helical databases are proposed.
-            0.07: the wavy style measures 0.027-0.029, the curly style 0.10-0.11 (clean and with 50 %
-            outliers); the grid's largest natural curvature is 0.06.
+        scale: chord length ``h`` of the estimator, mm: long enough that the cloud's noise does not read as
+            curl on straight hair, short enough for a ringlet's turns.
+        threshold: curvature (1/mm, the median at ``scale``) from which helical databases are proposed:
+            above the grid's largest natural curvature (0.06), between wavy and curly hair.
         min_samples: fewer estimator samples than this (short or few cover strands) propose nothing.
         curvature_factors / twist_factors: the proposed databases' natural curvature and twist, as
             multiples of the estimate (gravity stretches a simulated ringlet, so the natural values lie

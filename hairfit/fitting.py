@@ -76,22 +76,28 @@ _PULL = 1e-3
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Parameters of the voting fitting (paper values by default).
+    """Parameters of the voting fitting (§5). The first six are the paper's, at its values.
 
     Attributes:
-        threshold: ``T_E`` of Eq. 4, mm² (mean squared distance per cover sample; see the module docstring).
-        sigma: kernel radius of Eq. 5 in the transformation space.
+        threshold: ``T_E`` of Eq. 4, mm² (mean squared distance per cover sample; see the module docstring;
+            paper: 10).
+        sigma: ``σ`` of Eq. 5, the kernel radius of the mean shift in the transformation space (paper: 5).
+        roots_per_strand: potential roots drawn per cover strand (paper: 5).
+        root_radius: mm; potential roots lie within this distance of the strand's nearest scalp point
+            (paper: 20).
+        icp_iterations: ICP iterations per (cover strand, root, example) fit, at most (paper: 30).
+        index_scale: weight of the example index in the 7-dimensional transformation space (only checked
+            to be ≫ ``σ``: the search runs per example, which is what a large scale achieves).
+
+    The rest are this implementation's:
+
+    Attributes:
         rotation_scale: weight of the Euler angles (radians) in the transformation space.
-        index_scale: weight of the example index in the transformation space (only checked to be ≫ σ:
-            the search runs per example, which is what a large scale achieves).
-        roots_per_strand: potential roots drawn per cover strand.
-        root_radius: potential roots lie within this distance (mm) of the strand's nearest scalp point.
-        icp_iterations: ICP iterations per (cover strand, root, example) fit, at most.
-        cover_spacing: cover strands are resampled at this step (mm) for fitting.
-        max_piece_length: cover strands longer than this (mm) are fitted as pieces of at most this length
+        cover_spacing: mm; cover strands are resampled at this step for fitting.
+        max_piece_length: mm; cover strands longer than this are fitted as pieces of at most this length
             (a long strand rarely matches one example within ``T_E`` over its whole length, while its
             pieces do, and the voting joins pieces that one example explains).
-        example_spacing: examples are resampled at this step (mm).
+        example_spacing: mm; examples are resampled at this step.
         early_exit: ``(iteration, factor)`` pruning checkpoints: a fit whose error after ``iteration`` ICP
             steps exceeds ``factor`` × the Eq. 4 bound is abandoned; ``()`` disables pruning.
         max_clusters: stop after this many clusters.
@@ -103,11 +109,11 @@ class FitConfig:
 
     threshold: float = 10.0
     sigma: float = 5.0
-    rotation_scale: float = 10.0
-    index_scale: float = 100.0
     roots_per_strand: int = 5
     root_radius: float = 20.0
     icp_iterations: int = 30
+    index_scale: float = 100.0
+    rotation_scale: float = 10.0
     cover_spacing: float = 4.0
     max_piece_length: float = 60.0
     example_spacing: float = 4.0

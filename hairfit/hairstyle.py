@@ -5,11 +5,12 @@ Frames: the cloud is in the world frame (mm, +y up, +z toward the face). The exa
 simulated about the origin on a sphere of the fitted head radius, so fitting and synthesis run in
 head-centred coordinates (the fitted head centre subtracted) and the result is moved back.
 
-Large clouds (multi-view stereo gives 0.5-1 M points): the cloud is voxel-downsampled to at most
-``max_cloud_points`` (voxels of ``min_voxel``..``max_voxel`` mm) before the head fit and cover growing,
-and the cover strands passed on are capped by count and total length (a seeded random subset), since
-selection and fitting cost grow linearly with the cover length. The head fit finds the inner envelope
-of the visible hair; the scalp the output is rooted on lies ``hair_depth`` mm beneath it.
+Large clouds (multi-view stereo gives 0.5-1 M points): the cloud is voxel-downsampled
+(:class:`ThinningConfig`) before the head fit and cover growing, and the cover strands passed on are
+capped by count and total length (a seeded subset that keeps the hair covered, :class:`CoverPassesConfig`),
+since selection and fitting cost grow linearly with the cover length. The head fit finds the inner
+envelope of the visible hair; the scalp the output is rooted on lies beneath it, as deep as the
+waviness of the cover strands says the hair layer is (:func:`hairfit.head.hair_layer_depth`).
 """
 
 from __future__ import annotations
@@ -34,7 +35,15 @@ from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
 from hairfit.synthesis import SynthesisConfig, Wisp, synthesize
 
-__all__ = ["FitPipelineError", "HairstyleConfig", "HairstyleResult", "adapt_cover_config", "reconstruct_hairstyle"]
+__all__ = [
+    "CoverPassesConfig",
+    "FitPipelineError",
+    "HairstyleConfig",
+    "HairstyleResult",
+    "ThinningConfig",
+    "adapt_cover_config",
+    "reconstruct_hairstyle",
+]
 
 log = logging.getLogger(__name__)
 #: Cell (mm) of the coverage test that chooses the cover strands kept under a budget (:func:`_cover_budget`).
@@ -48,45 +57,85 @@ class FitPipelineError(HairfitError, ValueError):
 
 
 @dataclass(frozen=True)
+class ThinningConfig:
+    """How a large cloud is voxel-downsampled before the head fit and cover growing
+    (:func:`hairfit.cover.thin_cloud`): multi-view stereo gives 0.5-1 M points, the cover strands need
+    far fewer, and the growth and fitting costs grow with them.
+
+    Attributes:
+        max_points: clouds with more points are thinned to at most this many.
+        min_voxel / max_voxel: mm, the smallest and largest voxel of the downsampling (at most about the
+            cover strands' neighbourhood radius, so the hair keeps a few points per neighbourhood).
+    """
+
+    max_points: int = 150_000
+    min_voxel: float = 1.0
+    max_voxel: float = 2.0
+
+    def __post_init__(self) -> None:
+        if int(self.max_points) < 1:
+            raise FitPipelineError(f"thinning.max_points must be >= 1, got {self.max_points}")
+        if not (np.isfinite(self.max_voxel) and 0 < self.min_voxel <= self.max_voxel):
+            raise FitPipelineError(f"need 0 < thinning.min_voxel <= thinning.max_voxel (mm), "
+                                   f"got {self.min_voxel}, {self.max_voxel}")
+
+
+@dataclass(frozen=True)
+class CoverPassesConfig:
+    """How the cover strands are grown over several passes, and how many go on to selection and fitting.
+
+    Attributes:
+        scales: the passes' neighbourhood radii as factors of the (density-adapted) cover radius, each pass
+            seeded only where the earlier ones left the cloud uncovered
+            (:func:`hairfit.cover.grow_cover_passes`), so sparse parts of a cloud (a ponytail's tail) get
+            strands too. ``(1.0,)``: one pass.
+        max_radius: mm, the largest neighbourhood radius of any pass (and of the density adaptation).
+        max_strands / max_length: at most this many cover strands, of at most this total length (mm), go to
+            selection and fitting; beyond, a seeded subset that keeps the hair covered first
+            (:func:`_cover_budget`). The fitting cost is linear in the cover length; the paper's inputs
+            have 700-5,860 strands.
+    """
+
+    scales: tuple[float, ...] = (1.0, 2.0, 3.0)
+    max_radius: float = 8.0
+    max_strands: int = 6000
+    max_length: float = 700_000.0
+
+    def __post_init__(self) -> None:
+        if not self.scales or any(not (np.isfinite(f) and f > 0) for f in self.scales):
+            raise FitPipelineError(f"cover_passes.scales must be positive numbers, got {self.scales!r}")
+        if int(self.max_strands) < 1:
+            raise FitPipelineError(f"cover_passes.max_strands must be >= 1, got {self.max_strands}")
+        if not self.max_length > 0:
+            raise FitPipelineError(f"cover_passes.max_length must be a positive number of mm, got {self.max_length}")
+
+
+@dataclass(frozen=True)
 class HairstyleConfig:
-    """Options of :func:`reconstruct_hairstyle`.
+    """Options of :func:`reconstruct_hairstyle`: the paper's choices first, then the stages' own configs.
 
     Attributes:
         method: ``"voting"`` (§5) or ``"ransac"`` (the direct-fitting baseline of Fig. 11).
         databases: example databases to consider; ``None`` means the paper's 18-database grid
-            (κ1⁰ ∈ 0.01..0.06, k ∈ 1.0/1.5/2.0) at ``n_phi`` × ``n_lengths`` examples each.
+            (κ1⁰ ∈ 0.01..0.06, k ∈ 1.0/1.5/2.0, §4) at ``n_phi`` × ``n_lengths`` examples (φ × L) each,
+            plus helical databases where the cover strands curl more tightly than the grid's examples
+            can (:mod:`hairfit.curl`, parameters ``curl``).
         max_databases: keep at most this many after selection (paper: 1–5).
         selection_sample: cover pieces (as the fitting cuts them) used to rank databases.
-        scalp_spacing: spacing of the scalp samples used for roots, mm.
-        adapt_cover: widen the cover-growing neighbourhood to the cloud's sampling density
-            (:func:`adapt_cover_config`); off, ``cover`` is used as given.
-        cover_scales: the cover strands are grown in passes with the neighbourhood radius scaled by each
-            factor in turn (at most ``max_cover_radius`` mm), every pass seeded only where the earlier ones
-            left the cloud uncovered (:func:`hairfit.cover.grow_cover_passes`): sparse parts of a cloud (a
-            ponytail's tail) get strands too. ``(1.0,)``: one pass.
-        max_cloud_points: clouds with more points are voxel-downsampled to at most this many before the
-            head fit and cover growing (:func:`hairfit.cover.thin_cloud`; multi-view stereo gives 0.5-1 M
-            points, the cover strands need far fewer, and the growth and fitting costs grow with them).
-        min_voxel / max_voxel: the smallest and largest voxel of that downsampling, mm (at most about the
-            cover strands' neighbourhood radius, so that the hair keeps a few points per neighbourhood).
-        hair_depth: the scalp is taken this far (mm) beneath the fitted inner envelope of the cloud
-            (:func:`hairfit.head.inset_head`: the cloud shows only the outer layer of the hair); the output
-            is rooted there and it is the result's ``head``; the potential roots of the fitting stay on the
-            envelope. Not applied to a given ``scalp`` mesh. With ``adaptive_depth`` it only places the
-            provisional scalp that orients the cover strands.
-        adaptive_depth: estimate the depth from the waviness of the cover strands instead
-            (:func:`hairfit.head.hair_layer_depth`, parameters ``layer_depth``): a fixed 10 mm put 77 % of
-            the wavy style's roots within 5 mm of the true scalp but 28 % of long_straight's, whose hair
-            lies 3-4 mm deep.
-        max_cover_strands / max_cover_length: at most this many cover strands, of at most this total
-            length (mm), go to selection and fitting; beyond, a seeded subset that keeps the hair covered
-            first (:func:`_cover_budget`). The fitting cost is linear in the cover length (its pieces);
-            the paper's inputs have 700-5,860 strands; 700 m fit in 1-2 minutes here. Measured (150k
-            points, ponytail, 30 % outliers, 100 m of the 310 m grown, F1@3mm/30deg): a random subset
-            0.704 voting / 0.758 direct, the covering one 0.854 / 0.844; all 310 m: 0.849 / 0.858.
-        curl_databases: with the default grid, also consider helical databases when the cover strands
-            curl more tightly than the grid's examples can (:mod:`hairfit.curl`, parameters ``curl``;
-            measured on the synthetic curly style, 50k points, clean: voting F1@3mm/30deg 0.40 -> 0.56).
+        scalp_spacing: mm, spacing of the scalp samples used for roots.
+        hair_depth: mm; the provisional scalp, which orients the cover strands as they grow, lies this far
+            beneath the fitted inner envelope of the cloud (:func:`hairfit.head.inset_head`: the cloud shows
+            only the outer layer of the hair). The final scalp, on which the output is rooted and which is
+            the result's ``head``, lies at the depth estimated from the waviness of the cover strands
+            (:func:`hairfit.head.hair_layer_depth`, parameters ``layer_depth``). The potential roots of
+            the fitting stay on the envelope. Neither applies to a given ``scalp`` mesh.
+        thinning: downsampling of large clouds (:class:`ThinningConfig`).
+        cover_passes: cover-growth passes and the cover budget (:class:`CoverPassesConfig`).
+        cover: cover-strand growing (:class:`hairfit.cover.CoverConfig`); its neighbourhood radius is
+            widened to the cloud's sampling density (:func:`adapt_cover_config`).
+        fit: the voting fitting (:class:`hairfit.fitting.FitConfig`: ``T_E``, ``σ``, roots per strand …).
+        synthesis: §6 (:class:`hairfit.synthesis.SynthesisConfig`: ``α`` …).
+        cache_dir: folder of simulated databases (None: the default cache).
     """
 
     method: str = "voting"
@@ -96,20 +145,12 @@ class HairstyleConfig:
     max_databases: int = 3
     selection_sample: int = 300
     scalp_spacing: float = 1.5
-    adapt_cover: bool = True
-    cover_scales: tuple[float, ...] = (1.0, 2.0, 3.0)
-    max_cover_radius: float = 8.0
-    max_cloud_points: int = 150_000
-    min_voxel: float = 1.0
-    max_voxel: float = 2.0
     hair_depth: float = 10.0
-    adaptive_depth: bool = True
     layer_depth: LayerDepthConfig = field(default_factory=LayerDepthConfig)
-    max_cover_strands: int = 6000
-    max_cover_length: float = 700_000.0
-    curl_databases: bool = True
-    curl: CurlConfig = field(default_factory=CurlConfig)
+    thinning: ThinningConfig = field(default_factory=ThinningConfig)
+    cover_passes: CoverPassesConfig = field(default_factory=CoverPassesConfig)
     cover: CoverConfig = field(default_factory=CoverConfig)
+    curl: CurlConfig = field(default_factory=CurlConfig)
     fit: FitConfig = field(default_factory=FitConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
     cache_dir: str | None = None
@@ -117,17 +158,11 @@ class HairstyleConfig:
     def __post_init__(self) -> None:
         if self.method not in ("voting", "ransac"):
             raise FitPipelineError(f"unknown fitting method {self.method!r} (use 'voting' or 'ransac')")
-        for name in ("max_databases", "selection_sample", "max_cloud_points", "max_cover_strands"):
+        for name in ("max_databases", "selection_sample"):
             if int(getattr(self, name)) < 1:
                 raise FitPipelineError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not (np.isfinite(self.hair_depth) and self.hair_depth >= 0):
             raise FitPipelineError(f"hair_depth must be a non-negative number of mm, got {self.hair_depth}")
-        if not self.cover_scales or any(not (np.isfinite(f) and f > 0) for f in self.cover_scales):
-            raise FitPipelineError(f"cover_scales must be positive numbers, got {self.cover_scales!r}")
-        if not self.max_cover_length > 0:
-            raise FitPipelineError(f"max_cover_length must be a positive number of mm, got {self.max_cover_length}")
-        if not (np.isfinite(self.max_voxel) and 0 < self.min_voxel <= self.max_voxel):
-            raise FitPipelineError(f"need 0 < min_voxel <= max_voxel (mm), got {self.min_voxel}, {self.max_voxel}")
 
 
 @dataclass
@@ -229,7 +264,8 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
 
     t0 = time.perf_counter()
     say("head", 0.0)
-    work, voxel = thin_cloud(cloud, max_points=cfg.max_cloud_points, min_voxel=cfg.min_voxel, max_voxel=cfg.max_voxel)
+    thin = cfg.thinning
+    work, voxel = thin_cloud(cloud, max_points=thin.max_points, min_voxel=thin.min_voxel, max_voxel=thin.max_voxel)
     timings["thin_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     # the project frame puts the head centre at the origin: the fit starts there (and may move away)
@@ -244,15 +280,15 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     say("cover", 0.0)
     if cover is None:
-        cover_cfg = adapt_cover_config(work, cfg.cover, max_radius=cfg.max_cover_radius) if cfg.adapt_cover else cfg.cover
-        grown = grow_cover_passes(work, config=cover_cfg, scales=cfg.cover_scales, max_radius=cfg.max_cover_radius,
+        passes = cfg.cover_passes
+        cover_cfg = adapt_cover_config(work, cfg.cover, max_radius=passes.max_radius)
+        grown = grow_cover_passes(work, config=cover_cfg, scales=passes.scales, max_radius=passes.max_radius,
                                   head_center=centre, scalp=head.scalp)
         cover = grown.strands
-        passes = [{"radius_mm": r, "strands": n} for r, n in grown.passes]
         cover_stats = {"coverage": grown.coverage, "seeds_tried": grown.seeds_tried, "radius_mm": cover_cfg.radius,
-                       "passes": passes,
+                       "passes": [{"radius_mm": r, "strands": n} for r, n in grown.passes],
                        "cloud_points": len(work), "voxel_mm": voxel}
-        keep = _cover_budget(cover, cfg.max_cover_strands, cfg.max_cover_length, cfg.fit.seed)
+        keep = _cover_budget(cover, passes.max_strands, passes.max_length, cfg.fit.seed)
         if keep.size < cover.n_strands:
             cover_stats["dropped"] = cover.n_strands - keep.size
             cover = cover.select(keep)
@@ -260,8 +296,8 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         cover_stats = {}
     if cover.n_strands == 0:
         raise FitPipelineError("no cover strands could be grown from the cloud (is it an oriented hair cloud?)")
-    depth = 0.0 if scalp is not None else cfg.hair_depth
-    if cfg.adaptive_depth and scalp is None:
+    depth = 0.0
+    if scalp is None:
         depth = hair_layer_depth(cover, envelope, config=cfg.layer_depth)
         head = inset_head(envelope, depth) if depth > 0 else envelope
     timings["cover_s"] = time.perf_counter() - t0
@@ -269,8 +305,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     local_cover = cover.transform(translation=-centre)
     scalp_pts = head.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre
     # the potential roots stay on the envelope: the examples were simulated on it, and the fit is of the
-    # outer layer; the synthesized strands are rooted on the scalp beneath (measured: rooting the fit on
-    # the inset scalp too lowered F1@3mm/30deg by 0.03 on the wavy style)
+    # outer layer; the synthesized strands are rooted on the scalp beneath
     fit_scalp_pts = scalp_pts if envelope is head else (
         envelope.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre)
 
@@ -286,7 +321,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     else:
         # on the envelope: the outer layer, which the cover strands sample, drapes over the hidden layers
         params = _databases(cfg, envelope.radius)
-        if cfg.databases is None and cfg.curl_databases:
+        if cfg.databases is None:
             curl = estimate_curl(local_cover, cfg.curl)
             extra = curl_databases(curl, params[0], cfg.curl)
             params += extra

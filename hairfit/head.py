@@ -437,11 +437,10 @@ class LayerDepthConfig:
     """Parameters of :func:`hair_layer_depth` (mm).
 
     The depth is ``base + gain * max(s - floor, 0)`` clipped to ``max_depth``, where ``s`` is the median
-    :func:`waviness` of the cover samples lying on the upper head within ``band`` mm of the envelope.
-    Calibrated on the six synthetic styles at 60k and 150k cloud points (measured envelope-to-scalp gap
-    → waviness: long_straight 3.1-3.7 mm → 0.54-0.67, short_straight 3.9 → 0.56, layered 2.8 → 0.74,
-    ponytail 1.9 → 0.59, wavy 8.6-11.6 → 0.94-1.11, curly 14.8 → 4.6); ``floor`` is about the waviness
-    of straight cover strands (their noise and the head's curvature under the chord).
+    :func:`waviness` of the cover samples lying on the upper head within ``band`` mm of the envelope:
+    wavy and curly hair stands farther off the scalp than straight hair. The map is calibrated on the
+    synthetic styles (``benchmarks/RESULTS.md``); ``floor`` is about the waviness of straight cover
+    strands (their noise and the head's curvature under the chord).
 
     Attributes:
         half_window: the waviness chord runs this far either side of a sample along the strand.

@@ -90,7 +90,11 @@ class PipelineConfig:
         masks: ``"segment"`` (automatic segmentation) or ``"truth"`` (a synthetic shoot's ground-truth masks).
         orientations: ``"estimate"`` (filter bank) or ``"truth"`` (a synthetic shoot's ground truth, confidence 1).
         segment, orient, mvs, hairstyle: the stages' own configs (``mvs.fusion`` / ``mvs.orientation`` belong
-            to the ``cloud`` stage).
+            to the ``cloud`` stage). The paper's parameters sit in ``hairstyle``: ``hairstyle.fit.threshold``
+            (``T_E``), ``hairstyle.fit.sigma`` (``σ``), ``hairstyle.fit.roots_per_strand``,
+            ``hairstyle.fit.root_radius``, ``hairstyle.max_databases`` and ``hairstyle.synthesis.alpha``
+            (``α``); the rest of ``hairstyle`` is grouped by what it decides (``thinning``,
+            ``cover_passes``, ``synthesis.roots`` …).
         usd: ``".usdc"`` (binary crate) or ``".usda"`` (text) for the USD export.
         workers: threads for the per-view stages (0: one per CPU core).
     """

@@ -10,7 +10,15 @@ from hairfit.cloud import OrientedCloud
 from hairfit.cover import grow_cover_strands
 from hairfit.curl import curl_databases, estimate_curl
 from hairfit.examples import DatabaseParams, load_or_simulate
-from hairfit.hairstyle import FitPipelineError, HairstyleConfig, _cover_budget, adapt_cover_config, reconstruct_hairstyle
+from hairfit.hairstyle import (
+    CoverPassesConfig,
+    FitPipelineError,
+    HairstyleConfig,
+    ThinningConfig,
+    _cover_budget,
+    adapt_cover_config,
+    reconstruct_hairstyle,
+)
 from hairfit.metrics import evaluate
 from hairfit.strands import StrandSet
 from hairfit.synthesis import SynthesisConfig
@@ -55,7 +63,8 @@ def test_report_names_stages_and_choices(result) -> None:
     assert {"head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s"} <= set(r["timings_s"])
     assert r["databases"][0]["kept"] and r["database_selection"].startswith("kept")
     radii = [p["radius_mm"] for p in r["cover_passes"]]  # the coarse cover passes, widening
-    assert len(radii) == len(HairstyleConfig().cover_scales) and radii == sorted(radii) and r["cover_passes"][0]["strands"] > 0
+    assert len(radii) == len(HairstyleConfig().cover_passes.scales) and radii == sorted(radii)
+    assert r["cover_passes"][0]["strands"] > 0
     # clusters claim pieces of the cover strands (FitResult.strands); the share is by length
     pieces = result.fit.strands
     assert r["cover_pieces"] == pieces.n_strands >= r["cover_strands"]
@@ -102,17 +111,18 @@ def test_bad_method() -> None:
 @pytest.mark.slow
 def test_large_clouds_are_thinned_and_cover_strands_capped(subject) -> None:
     truth, sample, db = subject
-    cfg = HairstyleConfig(max_cloud_points=15_000, max_cover_strands=150, max_cover_length=20_000.0,
-                          adaptive_depth=False, hair_depth=7.0, synthesis=SynthesisConfig(n_strands=500))
+    cfg = HairstyleConfig(thinning=ThinningConfig(max_points=15_000),
+                          cover_passes=CoverPassesConfig(max_strands=150, max_length=20_000.0),
+                          synthesis=SynthesisConfig(n_strands=500))
     res = reconstruct_hairstyle(sample.cloud, databases=[db], config=cfg)
     r = res.report
     assert r["cloud_points"] == len(sample.cloud)
-    assert r["cover_cloud_points"] <= 15_000 or r["cover_voxel_mm"] == pytest.approx(cfg.max_voxel)
-    assert cfg.min_voxel <= r["cover_voxel_mm"] <= cfg.max_voxel
+    thin = cfg.thinning
+    assert r["cover_cloud_points"] <= 15_000 or r["cover_voxel_mm"] == pytest.approx(thin.max_voxel)
+    assert thin.min_voxel <= r["cover_voxel_mm"] <= thin.max_voxel
     assert r["cover_strands"] == res.cover.n_strands <= 150 and r["cover_dropped"] > 0
     assert res.cover.lengths().sum() <= 20_000.0
     assert "thin_s" in r["timings_s"]
-    assert r["head"]["hair_depth_mm"] == 7.0  # the fixed prior when the estimate is off
     assert evaluate(res.strands, truth)["precision@4mm/40deg"] > 0.5  # still hair where the hair is
 
 
@@ -140,12 +150,16 @@ def test_a_cover_budget_keeps_every_region_covered() -> None:
 
 
 def test_thinning_options_are_validated() -> None:
-    with pytest.raises(FitPipelineError, match="min_voxel"):
-        HairstyleConfig(min_voxel=3.0, max_voxel=2.0)
-    with pytest.raises(FitPipelineError, match="max_cover_strands"):
-        HairstyleConfig(max_cover_strands=0)
-    with pytest.raises(FitPipelineError, match="cover_scales"):
-        HairstyleConfig(cover_scales=(1.0, 0.0))
+    with pytest.raises(FitPipelineError, match=r"thinning\.min_voxel"):
+        ThinningConfig(min_voxel=3.0, max_voxel=2.0)
+    with pytest.raises(FitPipelineError, match=r"thinning\.max_points"):
+        ThinningConfig(max_points=0)
+    with pytest.raises(FitPipelineError, match=r"cover_passes\.max_strands"):
+        CoverPassesConfig(max_strands=0)
+    with pytest.raises(FitPipelineError, match=r"cover_passes\.scales"):
+        CoverPassesConfig(scales=(1.0, 0.0))
+    with pytest.raises(FitPipelineError, match=r"cover_passes\.max_length"):
+        CoverPassesConfig(max_length=0.0)
 
 
 @pytest.mark.slow

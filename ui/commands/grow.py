@@ -69,11 +69,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--scales",
         type=float,
         nargs="+",
-        default=list(HairstyleConfig().cover_scales),
+        default=list(HairstyleConfig().cover_passes.scales),
         metavar="F",
         help="grow in passes with the radius scaled by each factor, each pass seeded only where the earlier "
         "ones left points uncovered (sparse parts of the cloud); '1' for one pass (default: "
-        + " ".join(f"{f:g}" for f in HairstyleConfig().cover_scales) + ")",
+        + " ".join(f"{f:g}" for f in HairstyleConfig().cover_passes.scales) + ")",
     )
     p.add_argument("--seed-order", choices=("confidence", "random"), default=d.seed_order, help="seed order")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (default 0)")
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         write_mesh(args.scalp_out, head.scalp)
 
     center = np.asarray(args.center, dtype=np.float64) if head is None else head.center
-    result = grow_cover_passes(cloud, config=cfg, scales=tuple(args.scales), max_radius=HairstyleConfig().max_cover_radius,
+    result = grow_cover_passes(cloud, config=cfg, scales=tuple(args.scales), max_radius=HairstyleConfig().cover_passes.max_radius,
                                head_center=center, scalp=None if head is None else head.scalp)
     t0 = time.perf_counter()
     write_strands(args.out, result.strands)
