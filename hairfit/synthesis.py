@@ -8,8 +8,7 @@ For each cluster (a transformed example strand plus the cover strands it claimed
    ``ribbons.gap`` mm are grouped (connected components) into ribbons: flat fragments of close, parallel
    strands. A ribbon's centre is, at every example index of its segment, the example sample plus the
    mean offset of the ribbon's samples matched there (interpolated along the index where no sample
-   matched), so a ribbon is "resampled" to length ``i_max − i_min + 1`` as in the paper; its width
-   ``w`` is twice the RMS spread of its samples about the centre.
+   matched), so a ribbon is "resampled" to length ``i_max − i_min + 1`` as in the paper.
 3. **Subsets.** Ribbons are split into subsets whose segments do not overlap: each subset is a
    maximum-total-length non-overlapping choice (weighted interval scheduling) over the ribbons not yet
    used, then topped up with already-used ribbons that still fit, until every ribbon is in one.
@@ -93,18 +92,13 @@ class RibbonConfig:
             Small, because a wisp's unmatched runs are placed from its ribbon centres, and a wide ribbon
             averages apart strands that lie side by side in the hair.
         overlap: share (0..1); ... and whose example segments overlap by at least this share of the shorter one.
-        min_width / max_width: mm; clamp of a ribbon's width (twice the RMS spread of its samples), kept
-            as :attr:`Wisp.width`.
     """
 
     gap: float = 1.0
     overlap: float = 0.3
-    min_width: float = 2.0
-    max_width: float = 25.0
 
     def __post_init__(self) -> None:
-        for name in ("gap", "min_width", "max_width"):
-            _check("ribbons.", name, getattr(self, name))
+        _check("ribbons.", "gap", self.gap)
 
 
 @dataclass(frozen=True)
@@ -271,7 +265,6 @@ class Wisp:
 
     Attributes:
         centre: ``(n, 3)`` mm.
-        width: ``(n,)`` mm, the ribbons' width.
         matched: ``(n,)`` bool, samples covered by a ribbon.
         n_cover: how many cover strands its ribbons hold.
         cluster: index of its cluster.
@@ -288,7 +281,6 @@ class Wisp:
     """
 
     centre: np.ndarray
-    width: np.ndarray
     matched: np.ndarray
     n_cover: int
     cluster: int
@@ -447,7 +439,6 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
     np.minimum.at(r_lo, rib_of_strand, seg_lo)
     np.maximum.at(r_hi, rib_of_strand, seg_hi)
     centre_off = np.zeros((n_rib, n, 3))
-    width = np.zeros(n_rib)
     n_cover = np.bincount(rib_of_strand, minlength=n_rib)
     for r in range(n_rib):  # ribbons of one cluster: a handful
         have = np.flatnonzero(cnts[r] > 0)
@@ -455,20 +446,14 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         grid = np.arange(n)
         for d in range(3):
             centre_off[r, :, d] = np.interp(grid, have, mean[:, d])
-        on = rib_of_point == r
-        spread = offset[on] - centre_off[r, idx[on]]
-        width[r] = 2.0 * np.sqrt(np.mean(np.sum(spread**2, axis=1)))
-    width = np.clip(width, cfg.ribbons.min_width, cfg.ribbons.max_width)
     member_dev = _member_deviation(sub, idx, example[None] + centre_off[rib_of_strand], seg_lo, seg_hi)
     wisps = []
     for subset in _subsets(r_lo, r_hi):
         centre = np.empty((n, 3))
-        wid = np.empty(n)
         matched = np.zeros(n, dtype=bool)
         for r in subset:
             sl = slice(r_lo[r], r_hi[r] + 1)
             centre[sl] = example[sl] + centre_off[r, sl]
-            wid[sl] = width[r]
             matched[sl] = True
         runs = _runs(~matched)
         for a, b in runs:  # unmatched runs [a, b)
@@ -476,7 +461,6 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
             after = centre[b] if b < n else None
             centre[a:b] = solve_gap(example[a:b], before, after, alpha=cfg.alpha)
         have = np.flatnonzero(matched)
-        wid = np.interp(np.arange(n), have, wid[have])
         start = 0
         if scalp_tree is not None:
             d, _ = scalp_tree.query(centre[: have[0] + 1])
@@ -502,7 +486,7 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
                          for i, p, f in zip(who, at, first, strict=True)]
             at = centre[start + end] + dev[rows, end]  # ... and its last one
             tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
-        wisps.append(Wisp(centre[sl], wid[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
+        wisps.append(Wisp(centre[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
                           dev.astype(np.float32), first, end, roots, tails))
     return wisps
 

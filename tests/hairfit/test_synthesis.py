@@ -211,7 +211,7 @@ def _wisp(centre: np.ndarray, members: np.ndarray, first: np.ndarray | None = No
           roots: list[np.ndarray] | None = None, tails: list[np.ndarray | None] | None = None) -> Wisp:
     """A wisp along ``centre`` of ``members`` (default: joined at its ends, without own root sides or tails)."""
     n, m = len(centre), len(members)
-    return Wisp(centre, np.full(n, 4.0), np.ones(n, dtype=bool), m, 0, members,
+    return Wisp(centre, np.ones(n, dtype=bool), m, 0, members,
                 np.zeros(m, dtype=np.int64) if first is None else np.asarray(first, dtype=np.int64),
                 np.full(m, n - 1, dtype=np.int64) if last is None else np.asarray(last, dtype=np.int64),
                 [np.empty((0, 3))] * m if roots is None else roots, [None] * m if tails is None else tails)

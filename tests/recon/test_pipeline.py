@@ -206,6 +206,20 @@ def test_pipeline_refuses_what_it_cannot_do(tmp_path: Path) -> None:
     assert "fusion" not in stage_config(PipelineConfig(), "stereo")["mvs"]
 
 
+def test_the_hairstyle_stage_keys_on_its_nested_setting_groups() -> None:
+    """A setting deep in a group (``hairstyle.synthesis.roots.spread``) is part of the hairstyle stage's
+    record, under its group's name, and of no other stage's."""
+    from hairfit.synthesis import RootConfig
+
+    base = PipelineConfig()
+    hs = base.hairstyle
+    moved = replace(base, hairstyle=replace(hs, synthesis=replace(hs.synthesis, roots=RootConfig(spread=0.0))))
+    record = stage_config(base, "hairstyle")["hairstyle"]
+    assert record["synthesis"]["roots"]["spread"] == 60.0 and record["fit"]["threshold"] == 10.0
+    json.dumps(record)  # JSON-ready, groups as objects
+    assert [stage_config(base, s) != stage_config(moved, s) for s in STAGES] == [s == "hairstyle" for s in STAGES]
+
+
 # ---------------------------------------------------------------------------------------------- end to end
 def synthetic_shoot(out: Path, *, max_angle_deg: float = 40.0, failed: int | None = None) -> Path:
     """A rendered shoot (short straight hair) from the rig's cameras within ``max_angle_deg`` of the front.
