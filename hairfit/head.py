@@ -77,8 +77,8 @@ class HeadConfig:
         scalp_min_elevation_deg: the scalp covers directions above this elevation (from the centre).
         scalp_front_elevation_deg: ... and above this one over the face (the hairline).
         scalp_resolution_deg: angular spacing of the scalp mesh vertices.
-        ellipsoid: refine the sphere to an axis-aligned ellipsoid (kept only if plausible and better).
-        max_axis_ratio: largest accepted ratio of the ellipsoid's semi-axes.
+        max_axis_ratio: largest accepted ratio of the semi-axes of the ellipsoid the sphere is refined to
+            (an ellipsoid is kept only if plausible and of a better edge score than the sphere).
         coherence_neighbours / min_coherence: with orientations, only points whose neighbourhood has this
             orientation coherence take part (:func:`hair_like`).
         min_hair_share: ... unless fewer than this share of the points pass (then all do).
@@ -99,7 +99,6 @@ class HeadConfig:
     scalp_min_elevation_deg: float = -20.0
     scalp_front_elevation_deg: float = 25.0
     scalp_resolution_deg: float = 3.0
-    ellipsoid: bool = True
     max_axis_ratio: float = 1.35
     coherence_neighbours: int = 12
     min_coherence: float = 0.8
@@ -249,14 +248,13 @@ def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_ce
             if s_edge[0] >= 0.9 * score:
                 center, radius = c_fit, float(r_edge[0])
     radii = np.full(3, radius)
-    if cfg.ellipsoid:
-        # refine from the sphere's centre and from the initial one (asymmetric hair, e.g. a side part,
-        # can pull the sphere search sideways); keep the best edge score, the sphere's included
-        best = float(_edge_scores(pts, center[None], cfg)[1][0])
-        for start in (center, c0):
-            cand = _refine_ellipsoid(pts, start, radius, cfg)
-            if cand is not None and cand[2] > best:
-                center, radii, best = cand
+    # refine to an ellipsoid from the sphere's centre and from the initial one (asymmetric hair, e.g. a side
+    # part, can pull the sphere search sideways); keep the best edge score, the sphere's included
+    best = float(_edge_scores(pts, center[None], cfg)[1][0])
+    for start in (center, c0):
+        cand = _refine_ellipsoid(pts, start, radius, cfg)
+        if cand is not None and cand[2] > best:
+            center, radii, best = cand
     log.info("head: centre %s mm, semi-axes %s mm", np.round(center, 1), np.round(radii, 1))
     return HeadModel(center, radii, scalp_mesh(center, radii, config=cfg))
 

@@ -71,12 +71,6 @@ def test_ellipsoid_head_recovered() -> None:
     head = fit_head(synthetic_head_cloud(rng, center, radii, outlier_share=0.4, thickness=15.0))
     assert np.linalg.norm(head.center - center) < 3.0
     assert np.abs(head.radii - radii).max() < 5.0
-    # a sphere-only fit finds the inner envelope: its radius is near the smallest semi-axis
-    sphere = fit_head(
-        synthetic_head_cloud(rng, center, radii, outlier_share=0.4, thickness=15.0), config=HeadConfig(ellipsoid=False)
-    )
-    assert np.all(sphere.radii == sphere.radii[0])
-    assert radii.min() - 5 < sphere.radius < radii.mean() + 5
 
 
 def test_fit_sphere_and_ellipsoid_exact() -> None:
