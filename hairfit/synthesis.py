@@ -290,6 +290,19 @@ class Wisp:
     roots: list[np.ndarray]
     tails: list[np.ndarray | None]
 
+    def __post_init__(self) -> None:
+        n, m = len(self.centre), len(self.members)
+        if self.members.shape[1:] != (n, 3) or m == 0:
+            raise ParameterError(f"a wisp of {n} samples needs members of shape (M >= 1, {n}, 3), "
+                                 f"got {self.members.shape}")
+        for name in ("first", "last"):
+            if np.shape(getattr(self, name)) != (m,):
+                raise ParameterError(f"wisp {name} must hold one sample index per member ({m}), "
+                                     f"got shape {np.shape(getattr(self, name))}")
+        if len(self.roots) != m or len(self.tails) != m:
+            raise ParameterError(f"a wisp needs one root side and one tail entry per member ({m}), "
+                                 f"got {len(self.roots)} and {len(self.tails)}")
+
 
 # --------------------------------------------------------------------------- Eq. 7
 

@@ -114,6 +114,19 @@ def test_bad_config() -> None:
         OwnEndConfig(joint_gap=float("nan"))
 
 
+def test_a_wisp_holds_one_joint_root_side_and_tail_per_member() -> None:
+    centre = np.zeros((10, 3))
+    members = np.zeros((2, 10, 3), dtype=np.float32)
+    assert _wisp(centre, members).first.tolist() == [0, 0]
+    with pytest.raises(ParameterError, match="one sample index per member"):
+        Wisp(centre, np.ones(10, dtype=bool), 2, 0, members, np.array(0), np.array([9, 9]), [np.empty((0, 3))] * 2,
+             [None, None])
+    with pytest.raises(ParameterError, match="one root side and one tail entry per member"):
+        _wisp(centre, members, tails=[None])
+    with pytest.raises(ParameterError, match="members of shape"):
+        _wisp(centre, np.zeros((2, 9, 3), dtype=np.float32))
+
+
 def test_roots_are_bent_onto_their_nearest_scalp_sample_over_the_blend_length() -> None:
     from hairfit.strands import StrandSet
     from hairfit.synthesis import _root_and_clear
