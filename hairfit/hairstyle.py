@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -138,7 +139,7 @@ class HairstyleResult:
     examples: StrandSet  # head-centred (simulation) frame, all kept databases
     scores: list[DatabaseScore]
     fit: FitResult
-    report: dict[str, object]
+    report: dict[str, Any]  # JSON-ready summary: counts, per-database scores, timings
 
 
 def _databases(cfg: HairstyleConfig, radius: float) -> list[DatabaseParams]:
@@ -326,7 +327,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     timings["synthesis_s"] = time.perf_counter() - t0
     progress("done", 1.0)
 
-    report: dict[str, object] = {
+    report: dict[str, Any] = {
         "method": cfg.method,
         "cloud_points": len(cloud),
         "cover_strands": cover.n_strands,

@@ -23,6 +23,7 @@ import logging
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal, overload
 
 import numba
 import numpy as np
@@ -504,6 +505,30 @@ def _ponytail_guides(
 
 
 # ====================================================================== the generator
+@overload
+def generate_style(
+    name: str | StyleSpec,
+    *,
+    n_strands: int = ...,
+    seed: int = ...,
+    head: Head | None = ...,
+    points: int | None = ...,
+    with_wisps: Literal[False] = ...,
+) -> StrandSet: ...
+
+
+@overload
+def generate_style(
+    name: str | StyleSpec,
+    *,
+    n_strands: int = ...,
+    seed: int = ...,
+    head: Head | None = ...,
+    points: int | None = ...,
+    with_wisps: Literal[True],
+) -> tuple[StrandSet, np.ndarray]: ...
+
+
 def generate_style(
     name: str | StyleSpec,
     *,
@@ -525,7 +550,8 @@ def generate_style(
 
     Returns:
         A :class:`StrandSet` (mm, root first, every strand ``points`` points, lengths in [100, 600] mm,
-        roots on the scalp, no point inside the head).
+        roots on the scalp, no point inside the head); with ``with_wisps=True``, the pair
+        ``(strands, wisp)``.
     """
     spec = name if isinstance(name, StyleSpec) else get_style(name)
     if not isinstance(n_strands, int | np.integer) or not MIN_STRANDS <= n_strands <= MAX_STRANDS:

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from tests.recon.test_pipeline import plain_folder, synthetic_shoot
-from ui.cli import main
+from ui.cli import build_parser, main
+from ui.commands.recon import recon_config
 
 
 @pytest.mark.parametrize("command", ["recon", "run"])
@@ -33,6 +34,20 @@ def test_calibrate_without_images_fails_in_one_line(tmp_path: Path, capsys) -> N
     assert len(err) == 1 and "no PNG or JPEG images" in err[0]
     assert main(["calibrate", str(tmp_path / "shoot"), "--out", str(tmp_path / "calib"), "--camera-model", "NOPE"]) == 2
     assert "unknown COLMAP camera model 'NOPE'" in capsys.readouterr().err
+
+
+def test_recon_config_takes_the_options_and_runs_later_stages(tmp_path: Path) -> None:
+    from hairfit.hairstyle import HairstyleConfig
+    from recon.pipeline import PipelineConfig
+
+    args = build_parser().parse_args(["recon", str(tmp_path), "--masks", "truth", "--stereo-scale", "0.25", "--workers", "3"])
+    cfg = recon_config(args)
+    default = PipelineConfig()
+    assert (cfg.masks, cfg.orientations, cfg.workers, cfg.mvs.scale) == ("truth", "estimate", 3, 0.25)
+    assert cfg.hairstyle == default.hairstyle and cfg.usd == default.usd
+    hairstyle = HairstyleConfig(max_databases=2)
+    cfg = recon_config(args, hairstyle=hairstyle, usd=".usda")
+    assert cfg.hairstyle is hairstyle and cfg.usd == ".usda" and cfg.masks == "truth"
 
 
 def test_unknown_stage_is_refused(tmp_path: Path, capsys) -> None:

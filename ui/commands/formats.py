@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -40,11 +41,11 @@ def convert(args: argparse.Namespace) -> Outcome:
                     "seconds": {"read": round(t1 - t0, 3), "write": round(t2 - t1, 3)}})
 
 
-def summary(path: Path) -> dict[str, object]:
+def summary(path: Path) -> dict[str, Any]:
     strands = read_strands(path)
     lengths = strands.lengths()
     counts = strands.counts
-    out: dict[str, object] = {
+    out: dict[str, Any] = {
         "file": str(path), "format": format_of(path), "strands": strands.n_strands, "points": strands.n_points,
         "attributes": [n for n in ("thickness", "transparency", "color") if getattr(strands, n) is not None],
     }  # fmt: skip

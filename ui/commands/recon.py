@@ -13,10 +13,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ui.commands import Outcome, add_json_option
 from ui.progress import ProgressDisplay
+
+if TYPE_CHECKING:
+    from hairfit.hairstyle import HairstyleConfig
+    from recon.pipeline import PipelineConfig
 
 __all__ = ["add_recon_arguments", "print_stages", "recon_config", "register"]
 
@@ -45,8 +49,12 @@ def add_recon_arguments(p: argparse.ArgumentParser) -> None:
     add_json_option(p, "the report")
 
 
-def recon_config(args: argparse.Namespace, **extra: object):
-    """The :class:`recon.pipeline.PipelineConfig` these options ask for (defaults: the pipeline's own)."""
+def recon_config(args: argparse.Namespace, *, hairstyle: HairstyleConfig | None = None,
+                 usd: str | None = None) -> PipelineConfig:
+    """The :class:`recon.pipeline.PipelineConfig` these options ask for (defaults: the pipeline's own).
+
+    ``hairstyle`` and ``usd`` (``run``'s later stages) replace the defaults when given.
+    """
     from dataclasses import replace
 
     from recon.pipeline import PipelineConfig
@@ -58,7 +66,8 @@ def recon_config(args: argparse.Namespace, **extra: object):
         if coarse is not None and coarse >= args.stereo_scale:
             coarse = None
         mvs = replace(mvs, scale=args.stereo_scale, coarse_scale=coarse)
-    return replace(base, masks=args.masks, orientations=args.orientations, mvs=mvs, workers=args.workers, **extra)
+    return replace(base, masks=args.masks, orientations=args.orientations, mvs=mvs, workers=args.workers,
+                   hairstyle=base.hairstyle if hairstyle is None else hairstyle, usd=base.usd if usd is None else usd)
 
 
 def print_stages(report: dict[str, Any]) -> None:

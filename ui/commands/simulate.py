@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 from hairfit.errors import ParameterError
 from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_or_simulate, save_database
@@ -65,7 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=simulate)
 
 
-def _params(args: argparse.Namespace, **override: float) -> dict[str, object]:
+def _params(args: argparse.Namespace, **override: float) -> dict[str, Any]:
+    """The :class:`DatabaseParams` fields these options set (floats, ints and the boundary name), plus ``override``."""
     return {
         "twist": args.twist,
         "n_phi": args.phi,
