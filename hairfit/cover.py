@@ -550,7 +550,7 @@ def _seed_covered_by_earlier(strands: StrandSet, seed_pts: np.ndarray, cfg: Cove
     idx = idx.reshape(len(seed_pts), k)
     valid = idx < strands.n_points
     own = np.where(valid, owner[np.where(valid, idx, 0)], np.iinfo(np.int64).max)
-    return (own < np.arange(len(seed_pts))[:, None]).any(axis=1)
+    return np.asarray((own < np.arange(len(seed_pts))[:, None]).any(axis=1))
 
 
 def _mark_covered(grid: _Grid, strand_points: np.ndarray, covered: np.ndarray, cfg: CoverConfig) -> None:

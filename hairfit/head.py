@@ -226,8 +226,8 @@ def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_ce
         axis = np.arange(-axis_half, axis_half + 1e-9, spacing)
         grid = center + np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
         radii, scores = _edge_scores(sub, grid, cfg, bin_width=min(1.0, spacing / 2))
-        best = int(np.argmax(scores))
-        center, radius, score = grid[best], float(radii[best]), float(scores[best])
+        top = int(np.argmax(scores))
+        center, radius, score = grid[top], float(radii[top]), float(scores[top])
     score *= len(pts) / min(len(pts), 40000)  # comparable with full-set scores below
     log.debug("head edge search: centre %s radius %.1f score %.0f", np.round(center, 1), radius, score)
 
@@ -532,8 +532,8 @@ def scalp_mesh(center: np.ndarray, radii: float | np.ndarray, *, config: HeadCon
     u = np.concatenate([[[0.0, 1.0, 0.0]], ring, [[0.0, -1.0, 0.0]]])
     n_ring = n_lat - 1
     v = lambda i, j: 1 + i * n_lon + (j % n_lon)  # noqa: E731
-    i, j = np.meshgrid(np.arange(n_ring - 1), np.arange(n_lon), indexing="ij")
-    i, j = i.ravel(), j.ravel()
+    gi, gj = np.meshgrid(np.arange(n_ring - 1), np.arange(n_lon), indexing="ij")
+    i, j = gi.ravel(), gj.ravel()
     quads_a = np.stack([v(i, j), v(i + 1, j), v(i + 1, j + 1)], axis=1)
     quads_b = np.stack([v(i, j), v(i + 1, j + 1), v(i, j + 1)], axis=1)
     jj = np.arange(n_lon)

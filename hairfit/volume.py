@@ -48,7 +48,8 @@ class SignedDistance(Protocol):
 
 def _grid_shape(extent: np.ndarray, voxel: float, pad: int) -> tuple[int, int, int]:
     """Voxels along each axis of a grid over ``extent`` (mm) padded by ``pad`` voxels on every side."""
-    return tuple(int(s) for s in np.ceil((extent + 2 * pad * voxel) / voxel).astype(np.int64) + 1)
+    nx, ny, nz = (int(s) for s in np.ceil((extent + 2 * pad * voxel) / voxel).astype(np.int64) + 1)
+    return nx, ny, nz
 
 
 def _capped_voxel(extent: np.ndarray, voxel: float, pad: int) -> float:
