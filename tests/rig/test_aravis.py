@@ -11,6 +11,7 @@ are tested on synthetic buffers (neither fake streams them through our fixed-siz
 
 from __future__ import annotations
 
+import ctypes
 import os
 import shutil
 import signal
@@ -52,6 +53,11 @@ def fake_interface(arv):
     arv.enable_interface("GigEVision")
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGKILL it when the test process dies, however it dies (PR_SET_PDEATHSIG)."""
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)
+
+
 class GvFake:
     """``arv-fake-gv-camera-0.8 -i 127.0.0.1 -s SERIAL`` as a child process; always killed at the end."""
 
@@ -62,8 +68,12 @@ class GvFake:
     def start(self) -> None:
         exe = shutil.which(GV_TOOL)
         assert exe, f"{GV_TOOL} (Debian package aravis-tools) is not installed"
-        self.proc = subprocess.Popen([exe, "-i", "127.0.0.1", "-s", self.serial],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # another GigE Vision camera on the loopback (a fake left by a killed test run) would answer for ours
+        # once ours is killed, and the disconnect tests would pass or fail for the wrong reason
+        stray = discover_aravis_cameras(self.arv)
+        assert not stray, f"GigE Vision camera(s) already on the network before the test: {sorted(stray)} (kill them)"
+        self.proc = subprocess.Popen([exe, "-i", "127.0.0.1", "-s", self.serial], stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         deadline = time.monotonic() + 15
         while time.monotonic() < deadline:
             assert self.proc.poll() is None, f"{GV_TOOL} exited with {self.proc.returncode}"

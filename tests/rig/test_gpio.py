@@ -94,10 +94,13 @@ def test_delays_group_equal_channels_into_rounds():
     assert fake.count("set_values") - n0 == 4
     on = release_changes(fake, cfg, k0)
     assert on[4] == on[5] and on[0] == on[3]
-    lag_ms = (on[4] - on[0]) / 1e6
-    assert 6.0 <= lag_ms < 30.0
+    # the adapter's own stamps (midpoints of its set_values calls, on which it anchors the schedule) keep the
+    # delay exactly; the fake stamps an edge somewhere inside its call, so the edges it saw may be closer by up
+    # to half the first call's length (microseconds, more when a loaded machine preempts that call)
     assert report.spread_ms == pytest.approx((report.asserted_ns[4] - report.asserted_ns[0]) / 1e6)
     assert 6.0 <= report.spread_ms < 30.0
+    lag_ms = (on[4] - on[0]) / 1e6
+    assert 5.0 <= lag_ms < 30.0
     trig.close()
 
 
