@@ -8,20 +8,17 @@ with its scalp label). ``shoot`` and ``preview`` come from :mod:`ui.commands.syn
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ui.commands import synth_shoot
+
 if TYPE_CHECKING:
     from hairfit.strands import StrandSet
 
 log = logging.getLogger(__name__)
-
-#: modules that add more ``synth`` actions through ``add_actions(actions)``
-EXTRA_ACTION_MODULES: tuple[str, ...] = ("ui.commands.synth_shoot",)
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -73,13 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--resolution", type=float, default=4.0, help="polygonization cell size, mm, 1..20 (default 4)")
     a.set_defaults(func=head)
 
-    for name in EXTRA_ACTION_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ImportError:
-            log.debug("synth: %s not available", name)
-            continue
-        module.add_actions(actions)
+    synth_shoot.add_actions(actions)  # shoot, preview, calibration-target: the virtual rig's actions
 
 
 def _hair_args(a: argparse.ArgumentParser) -> None:
