@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -9,12 +11,17 @@ from scipy.spatial import cKDTree
 from hairfit.cloud import OrientedCloud
 from hairfit.strands import StrandSet
 from studio.cloud_sampler import (
+    FLOATER,
     INLIER,
+    OUTLIER_KINDS,
     SCATTERED,
+    SKIN_FIELD,
+    STRAY,
     STRUCTURED,
     CloudSample,
     CloudSamplerConfig,
     camera_directions,
+    outlier_kind_config,
     sample_cloud,
     visible_mask,
 )
@@ -155,3 +162,152 @@ def test_deterministic(hair: StrandSet) -> None:
 def test_bad_parameters(kwargs: dict, hair: StrandSet) -> None:
     with pytest.raises(StudioError):
         sample_cloud(hair.select(slice(0, 10)), **kwargs)
+
+
+# ---------------------------------------------------------------- oriented (structured) outlier kinds
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Sign-free angle between rows of ``a`` and ``b``."""
+    cos = np.abs(np.einsum("ij,ij->i", a.astype(np.float64), b.astype(np.float64)))
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+@pytest.fixture(scope="module")
+def oriented(hair: StrandSet, head: Head) -> CloudSample:
+    return sample_cloud(
+        hair,
+        head,
+        n_points=N_POINTS,
+        position_noise_mm=SIGMA_MM,
+        orientation_noise_deg=SIGMA_DEG,
+        outliers=0.5,
+        rng=4,
+        config=outlier_kind_config("structured"),
+    )
+
+
+def test_default_cloud_is_unchanged_by_the_oriented_kinds() -> None:
+    # digest of this exact call computed with the sampler before the oriented kinds existed: with their
+    # fractions at 0 (the default) the cloud must stay bit-identical, so no published figure moves
+    hair = generate_style("long_straight", n_strands=300, seed=2)
+    s = sample_cloud(hair, n_points=4000, outliers=0.4, rng=5)
+    h = hashlib.sha256()
+    for a in (s.cloud.points, s.cloud.orientations, s.kind, s.strand, s.true_points, s.true_orientations):
+        h.update(np.ascontiguousarray(a).tobytes())
+    assert h.hexdigest() == "4839e9b0a5cf1d4c9ade93b90b79d592d9303b8f1fe9af18c725b8ea11458503"
+    # and the "random" mix is the default
+    r = sample_cloud(hair, n_points=4000, outliers=0.4, rng=5, config=outlier_kind_config("random"))
+    assert np.array_equal(r.cloud.points, s.cloud.points)
+
+
+@pytest.mark.parametrize(
+    ("fractions", "n_points", "outliers"),
+    [((1.0, 0.0, 0.0), 3001, 0.37), ((0.0, 1.0, 0.0), 2000, 0.5), ((0.0, 0.0, 1.0), 2000, 0.2), ((0.2, 0.3, 0.1), 3001, 0.6)],
+)
+def test_oriented_fractions_are_exact(
+    fractions: tuple[float, float, float], n_points: int, outliers: float, hair: StrandSet
+) -> None:
+    ff, sf, kf = fractions
+    cfg = CloudSamplerConfig(floater_fraction=ff, stray_fraction=sf, skin_field_fraction=kf)
+    s = sample_cloud(hair.select(slice(0, 300)), n_points=n_points, outliers=outliers, rng=1, config=cfg)
+    n_out = round(outliers * n_points)
+    counts = np.bincount(s.kind, minlength=6)
+    assert counts[1:].sum() == n_out == int(s.is_outlier.sum())
+    for code, f in ((FLOATER, ff), (STRAY, sf), (SKIN_FIELD, kf)):
+        assert abs(counts[code] - f * n_out) <= 1
+    n_random = n_out - counts[FLOATER:].sum()
+    assert counts[STRUCTURED] == round(n_random * cfg.structured_fraction)
+    assert np.all(s.strand[s.is_outlier] == -1)
+
+
+def test_structured_mix_is_a_third_of_each(oriented: CloudSample) -> None:
+    counts = np.bincount(oriented.kind, minlength=6)
+    n_out = round(0.5 * N_POINTS)
+    assert counts[SCATTERED] == counts[STRUCTURED] == 0
+    assert counts[FLOATER:].sum() == n_out
+    assert np.all(np.abs(counts[FLOATER:] - n_out / 3) <= 1)
+
+
+def test_floaters_are_oriented_along_their_segment_outside_the_hair(oriented: CloudSample, hair: StrandSet) -> None:
+    m = oriented.kind == FLOATER
+    p, o = oriented.true_points[m].astype(np.float64), oriented.true_orientations[m]
+    # the nearest other floater point lies on the same straight segment: the step to it is the orientation
+    _, j = cKDTree(p).query(p, k=2)
+    step = p[j[:, 1]] - p
+    step /= np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-12)
+    ang = _angle_deg(step, o)
+    assert np.median(ang) < 0.5
+    assert (ang < 5.0).mean() > 0.9
+    # measured orientations carry the usual noise about the segment direction
+    noise = _angle_deg(oriented.cloud.orientations[m], o)
+    assert np.median(noise) == pytest.approx(SIGMA_DEG * np.sqrt(2 * np.log(2)), rel=0.15)
+    # floaters float outside the hair: 5..30 mm from the surface at their centres
+    clear = cKDTree(hair.resample(spacing=1.0).points).query(p)[0]
+    assert np.percentile(clear, 5) > 3.0
+    assert np.median(clear) < 30.0
+
+
+def test_stray_hairs_leave_the_hair_along_themselves(oriented: CloudSample, hair: StrandSet) -> None:
+    m = oriented.kind == STRAY
+    p, o = oriented.true_points[m].astype(np.float64), oriented.true_orientations[m]
+    _, j = cKDTree(p).query(p, k=2)
+    step = p[j[:, 1]] - p
+    step /= np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-12)
+    assert np.median(_angle_deg(step, o)) < 2.0
+    # they start on the hair and reach well out of it
+    clear = cKDTree(hair.resample(spacing=1.0).points).query(p)[0]
+    assert np.percentile(clear, 5) < 2.0
+    assert np.percentile(clear, 75) > 25.0
+
+
+def test_skin_field_is_a_smooth_tangent_field(oriented: CloudSample, head: Head) -> None:
+    m = oriented.kind == SKIN_FIELD
+    p, o = oriented.true_points[m].astype(np.float64), oriented.true_orientations[m].astype(np.float64)
+    assert np.abs(head.sdf(p)).max() < 0.5
+    assert not head.is_scalp(p).any()
+    n = head.normals(p)
+    assert np.abs(np.einsum("ij,ij->i", n, o)).max() < 1e-4  # tangent to the skin
+    # smooth: points within 5 mm of each other share the direction
+    pairs = cKDTree(p).query_pairs(5.0, output_type="ndarray")
+    assert len(pairs) > 1000
+    ang = _angle_deg(o[pairs[:, 0]], o[pairs[:, 1]])
+    assert np.median(ang) < 4.0
+    assert np.percentile(ang, 90) < 10.0
+    # not random: on the front of the face the direction is near horizontal (brows, creases)
+    front = n[:, 2] > 0.9
+    assert front.sum() > 20
+    assert np.median(np.abs(o[front, 1])) < np.sin(np.radians(30.0))
+
+
+def test_oriented_kinds_are_deterministic(hair: StrandSet) -> None:
+    small = hair.select(slice(0, 200))
+    cfg = outlier_kind_config("structured")
+    a = sample_cloud(small, n_points=2000, outliers=0.4, rng=7, config=cfg)
+    b = sample_cloud(small, n_points=2000, outliers=0.4, rng=7, config=cfg)
+    assert np.array_equal(a.cloud.points, b.cloud.points)
+    assert np.array_equal(a.cloud.orientations, b.cloud.orientations)
+    assert np.array_equal(a.kind, b.kind)
+
+
+def test_outlier_kind_names() -> None:
+    assert set(OUTLIER_KINDS) == {"random", "floaters", "stray", "skin", "structured"}
+    assert outlier_kind_config("floaters").floater_fraction == 1.0
+    base = CloudSamplerConfig(n_views=12)
+    assert outlier_kind_config("skin", base).n_views == 12
+    with pytest.raises(StudioError, match="unknown outlier kind"):
+        outlier_kind_config("fog")
+
+
+@pytest.mark.parametrize(
+    ("cfg", "match"),
+    [
+        (CloudSamplerConfig(floater_fraction=0.7, stray_fraction=0.5), "sum to"),
+        (CloudSamplerConfig(stray_fraction=-0.1), "stray_fraction"),
+        (CloudSamplerConfig(floater_length_mm=(80.0, 20.0)), "floater_length_mm"),
+        (CloudSamplerConfig(stray_spacing_mm=0.0), "stray_spacing_mm"),
+    ],
+)
+def test_bad_outlier_settings(cfg: CloudSamplerConfig, match: str, hair: StrandSet) -> None:
+    with pytest.raises(StudioError, match=match):
+        sample_cloud(hair.select(slice(0, 10)), n_points=100, config=cfg)

@@ -83,6 +83,16 @@ def test_cloud_with_truth_head_and_mask(tmp_path: Path, capsys) -> None:
     assert "F=0.200" in capsys.readouterr().out
 
 
+def test_cloud_with_structured_outliers(tmp_path: Path, capsys) -> None:
+    cloud, mask = tmp_path / "c.ply", tmp_path / "m.npy"
+    argv = ["synth", "cloud", "--style", "short_straight", "--seed", "2", "--strands", "300", "--outliers", "0.3"]
+    argv += ["--points", "3000", "--outlier-kind", "structured", "--out", str(cloud), "--outlier-mask", str(mask)]
+    assert main(argv) == 0
+    assert len(read_cloud(cloud)) == 3000
+    assert int(np.load(mask).sum()) == 900
+    assert "300 floater, 300 stray, 300 skin field" in capsys.readouterr().out
+
+
 def test_head_mesh_with_scalp_label(tmp_path: Path) -> None:
     out = tmp_path / "head.ply"
     assert main(["synth", "head", "--out", str(out), "--resolution", "8"]) == 0

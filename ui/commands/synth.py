@@ -20,6 +20,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "synth",
@@ -51,6 +52,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     _hair_args(a)
     a.add_argument(
         "--outliers", type=float, default=0.1, help="outlier fraction F = outliers/(inliers+outliers) in [0, 1) (default 0.1)"
+    )
+    a.add_argument(
+        "--outlier-kind",
+        choices=("random", "floaters", "stray", "skin", "structured"),
+        default="random",
+        help="what the outliers are. random (default): random orientations, half uniform in the box around head "
+        "and hair, half on the visible face/neck/shoulders; floaters: straight 20-80 mm segments 5-30 mm outside "
+        "the hair, oriented along themselves (stereo's depth bleeding of background edges at the silhouette); "
+        "stray: long thin flyaway curves leaving the hair, oriented along themselves; skin: points on the visible "
+        "face/neck/shoulders oriented by a smooth tangent texture field (brows, creases, clothing); "
+        "structured: a third each of floaters, stray and skin",
     )
     a.add_argument("--points", type=int, default=100_000, help="total points (default 100000)")
     a.add_argument("--noise", type=float, default=0.5, help="position noise sigma per axis, mm (default 0.5)")
@@ -122,7 +134,7 @@ def cloud(args: argparse.Namespace) -> int:
     from hairfit.cloud import write_cloud
     from hairfit.formats import format_of, write_strands
     from hairfit.mesh import write_mesh
-    from studio.cloud_sampler import sample_cloud
+    from studio.cloud_sampler import FLOATER, SKIN_FIELD, STRAY, outlier_kind_config, sample_cloud
     from studio.errors import StudioError
     from studio.head import default_head
 
@@ -144,6 +156,7 @@ def cloud(args: argparse.Namespace) -> int:
         orientation_noise_deg=args.orientation_noise,
         outliers=args.outliers,
         rng=args.seed,
+        config=outlier_kind_config(args.outlier_kind),
     )
     write_cloud(args.out, sample.cloud)
     if args.truth is not None:
@@ -153,9 +166,13 @@ def cloud(args: argparse.Namespace) -> int:
     if args.outlier_mask is not None:
         np.save(args.outlier_mask, sample.is_outlier)
     n_out = int(sample.is_outlier.sum())
+    counts = np.bincount(sample.kind, minlength=SKIN_FIELD + 1)
+    oriented = ", ".join(
+        f"{counts[c]} {name}" for c, name in ((FLOATER, "floater"), (STRAY, "stray"), (SKIN_FIELD, "skin field")) if counts[c]
+    )
     print(
-        f"{args.out}: {len(sample.cloud)} points ({n_out} outliers, F={n_out / max(len(sample.cloud), 1):.3f}) "
-        f"of {args.style!r} seed {args.seed}"
+        f"{args.out}: {len(sample.cloud)} points ({n_out} outliers, F={n_out / max(len(sample.cloud), 1):.3f}"
+        f"{'; ' + oriented if oriented else ''}) of {args.style!r} seed {args.seed}"
     )
     return 0
 
