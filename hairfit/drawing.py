@@ -21,7 +21,7 @@ import numpy as np
 from hairfit.errors import ParameterError
 from hairfit.strands import StrandSet
 
-__all__ = ["VIEWS", "draw_views", "with_title", "write_png"]
+__all__ = ["VIEWS", "draw_flagged", "draw_views", "flagged_runs", "with_title", "write_png"]
 
 #: view name -> (image right, image up, toward the viewer) as signed world axes; each triple is right-handed
 #: (right × up = toward the viewer), so no view is mirrored
@@ -88,6 +88,41 @@ def draw_views(layers: Sequence[tuple[StrandSet, tuple[int, int, int]]], *, view
         panels.append(img)
     out = np.concatenate(panels, axis=1)
     return with_title(out, title) if title else out
+
+
+#: BGR colours of :func:`draw_flagged`
+FLAG_GREY = (165, 165, 165)
+FLAG_RED = (30, 30, 220)
+
+
+def flagged_runs(strands: StrandSet, flags: np.ndarray) -> StrandSet:
+    """The runs of consecutive flagged points of each strand (``flags`` ``(P,)`` bool), as strands of their own.
+
+    A run of a single point has no length and is left out.
+    """
+    flags = np.asarray(flags, dtype=bool)
+    if flags.shape != (strands.n_points,):
+        raise ParameterError(f"need one flag per point ({strands.n_points}), got shape {flags.shape}")
+    if not flags.any():
+        return StrandSet.from_counts(np.zeros((0, 3), np.float32), np.zeros(0, np.int64))
+    sid = strands.strand_index
+    start = flags.copy()
+    start[1:] &= ~(flags[:-1] & (sid[1:] == sid[:-1]))  # a flagged point that does not continue a run
+    run = np.cumsum(start) - 1
+    counts = np.bincount(run[flags])
+    keep = np.flatnonzero(flags)[counts[run[flags]] >= 2]
+    return StrandSet.from_counts(strands.points[keep], counts[counts >= 2])
+
+
+def draw_flagged(strands: StrandSet, flags: np.ndarray, *, views: Sequence[str] = ("front", "side"), size: int = 500,
+                 title: str | None = None, max_strands: int = 6000, seed: int = 0,
+                 depth_fade: float = 0.3) -> np.ndarray:
+    """``strands`` in grey with the runs of their flagged points (``flags`` ``(P,)`` bool) in red on top,
+    one panel per view (e.g. the parts of a result lying outside the truth's hair). The depth cue is
+    lighter than :func:`draw_views`' default so that far red parts still read red."""
+    red = flagged_runs(strands, flags)
+    return draw_views([(strands, FLAG_GREY), (red, FLAG_RED)], views=views, size=size, title=title,
+                      max_strands=max_strands, seed=seed, depth_fade=depth_fade)
 
 
 def with_title(image: np.ndarray, title: str) -> np.ndarray:

@@ -17,8 +17,17 @@ at most ``max_queries`` samples (the KD-tree always holds the whole other set): 
 
 Also: point-cloud accuracy (result → truth distances) and completeness (truth → result), median and
 90th percentile in mm; the strand-length histogram distance (1-D earth mover's distance between the
-length distributions, mm, and the L1 distance of their normalized 10 mm histograms); and the share of
-result strands whose root lies within 5 mm of a given scalp surface.
+length distributions, mm, and the L1 distance of their normalized 10 mm histograms); the share of
+result strands whose root lies within 5 mm of a given scalp surface; and the **flyaway share**.
+
+The flyaway share is the share of the result's strand length lying more than ``flyaway_mm`` (10 mm)
+outside the truth's hair volume. The volume is the union of ``flyaway_mm`` balls around the truth's
+samples (at ``spacing``): a result sample is outside when its nearest truth sample is farther than
+``flyaway_mm``. Dense hair has strands a few mm apart, so the balls merge into the hair's solid shape
+and nothing inside the hair counts, while a wisp sticking out of it counts from where it leaves by more
+than ``flyaway_mm``. Each result sample stands for half of each polyline segment next to it, so the
+share is of length, exact up to one segment at each crossing. It is computed over every result sample
+(one nearest-neighbour query each, no subsampling).
 """
 
 from __future__ import annotations
@@ -34,7 +43,7 @@ from hairfit.errors import ParameterError
 from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
 
-__all__ = ["DEFAULT_THRESHOLDS", "EvalConfig", "evaluate", "format_report", "match_fraction"]
+__all__ = ["DEFAULT_THRESHOLDS", "EvalConfig", "evaluate", "flyaway_samples", "flyaway_share", "format_report", "match_fraction"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +63,8 @@ class EvalConfig:
         root_tolerance: a root "lies on the scalp" within this many mm.
         seed: seed of the query subset.
         workers: threads for KD-tree queries (-1: all cores).
+        histogram_bin: bin width of the strand-length histograms, mm.
+        flyaway_mm: a result sample farther than this from every truth sample is outside the hair, mm.
     """
 
     spacing: float = 1.0
@@ -64,6 +75,7 @@ class EvalConfig:
     seed: int = 0
     workers: int = -1
     histogram_bin: float = 10.0
+    flyaway_mm: float = 10.0
 
     def __post_init__(self) -> None:
         if not (self.spacing > 0 and np.isfinite(self.spacing)):
@@ -72,6 +84,8 @@ class EvalConfig:
             raise ParameterError("thresholds need distances > 0 mm and angles in (0, 90] degrees")
         if self.neighbours < 1 or self.max_queries < 1:
             raise ParameterError("neighbours and max_queries must be >= 1")
+        if not (self.flyaway_mm > 0 and np.isfinite(self.flyaway_mm)):
+            raise ParameterError(f"flyaway_mm must be a positive number of mm, got {self.flyaway_mm}")
 
 
 @dataclass
@@ -79,13 +93,53 @@ class _Samples:
     points: np.ndarray  # (M, 3) float64
     tangents: np.ndarray  # (M, 3) float64 unit (zero for bare roots)
     tree: cKDTree = field(repr=False)
+    dense: StrandSet = field(repr=False)  # the resampled strands the rows come from
 
 
 def _samples(strands: StrandSet, spacing: float) -> _Samples:
     multi = strands.select(strands.counts >= 2)
     dense = multi.resample(spacing=spacing) if multi.n_strands else multi
     pts = dense.points.astype(np.float64)
-    return _Samples(pts, dense.tangents().astype(np.float64), cKDTree(pts, balanced_tree=False, compact_nodes=False))
+    return _Samples(pts, dense.tangents().astype(np.float64), cKDTree(pts, balanced_tree=False, compact_nodes=False), dense)
+
+
+def _outside(query: _Samples, ref: _Samples, distance_mm: float, workers: int) -> np.ndarray:
+    """``(M,)`` bool: ``query`` samples with no ``ref`` sample within ``distance_mm``."""
+    if len(query.points) == 0:
+        return np.zeros(0, bool)
+    if len(ref.points) == 0:
+        return np.ones(len(query.points), bool)
+    bound = distance_mm * (1.0 + 1e-9) + 1e-9  # the query's bound is exclusive; test "farther than" below
+    d = ref.tree.query(query.points, k=1, distance_upper_bound=bound, workers=workers)[0]
+    return np.asarray(d > distance_mm)
+
+
+def flyaway_share(dense: StrandSet, outside: np.ndarray) -> float:
+    """Length share of polylines ``dense`` carried by the samples flagged ``outside`` ``(M,)``.
+
+    Each sample carries half of each segment next to it on its strand; 0 for an empty set.
+    """
+    if outside.shape != (dense.n_points,):
+        raise ParameterError(f"need one flag per sample ({dense.n_points}), got shape {outside.shape}")
+    if dense.n_points < 2:
+        return 0.0
+    pts = dense.points.astype(np.float64)
+    same = dense.strand_index[1:] == dense.strand_index[:-1]
+    half = 0.5 * np.linalg.norm(np.diff(pts, axis=0), axis=1) * same
+    w = np.zeros(dense.n_points)
+    w[:-1] += half
+    w[1:] += half
+    total = w.sum()
+    return float(w[outside].sum() / total) if total > 0 else 0.0
+
+
+def flyaway_samples(result: StrandSet, truth: StrandSet, *, config: EvalConfig | None = None) -> tuple[StrandSet, np.ndarray]:
+    """``result`` resampled at ``config.spacing`` and, per sample, whether it lies outside the truth's hair
+    volume (farther than ``config.flyaway_mm`` from every truth sample); :func:`flyaway_share` of the two
+    is :func:`evaluate`'s ``flyaway_share``."""
+    cfg = config or EvalConfig()
+    res = _samples(result, cfg.spacing)
+    return res.dense, _outside(res, _samples(truth, cfg.spacing), cfg.flyaway_mm, cfg.workers)
 
 
 def match_fraction(query: _Samples, ref: _Samples, thresholds: tuple[tuple[float, float], ...], *, neighbours: int,
@@ -147,6 +201,8 @@ def evaluate(result: StrandSet, truth: StrandSet, *, scalp: TriangleMesh | None 
         hr = np.histogram(lr, bins)[0] / lr.size
         ht = np.histogram(lt, bins)[0] / lt.size
         out["length_hist_l1"] = float(np.abs(hr - ht).sum())
+    out["flyaway_mm"] = cfg.flyaway_mm
+    out["flyaway_share"] = flyaway_share(res.dense, _outside(res, tru, cfg.flyaway_mm, cfg.workers))
     if scalp is not None and result.n_strands:
         root_d = surface_distance(scalp, result.roots)
         out[f"roots_on_scalp@{cfg.root_tolerance:g}mm"] = float((root_d <= cfg.root_tolerance).mean())
@@ -173,6 +229,9 @@ def format_report(metrics: dict[str, float | int | str]) -> str:
         lines.append(f"strand length mean {metrics['length_mean_result_mm']:.1f} mm "
                      f"(truth {metrics['length_mean_truth_mm']:.1f}); "
                      f"EMD {metrics['length_emd_mm']:.2f} mm; histogram L1 {metrics['length_hist_l1']:.3f}")
+    if "flyaway_share" in metrics:
+        lines.append(f"flyaway: {100 * float(metrics['flyaway_share']):.2f} % of the result's length lies more than "
+                     f"{metrics['flyaway_mm']:g} mm outside the truth's hair")
     for k, v in metrics.items():
         if k.startswith("roots_on_scalp@"):
             lines.append(f"roots on scalp within {k.split('@')[1]}: {100 * float(v):.1f} % "

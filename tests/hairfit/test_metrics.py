@@ -3,9 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hairfit.drawing import draw_flagged, flagged_runs
 from hairfit.errors import ParameterError
 from hairfit.mesh import TriangleMesh
-from hairfit.metrics import EvalConfig, evaluate
+from hairfit.metrics import EvalConfig, evaluate, flyaway_samples, flyaway_share, format_report
 from hairfit.strands import StrandSet
 
 
@@ -82,3 +83,61 @@ def test_bad_config() -> None:
         EvalConfig(spacing=0)
     with pytest.raises(ParameterError):
         EvalConfig(thresholds=((2.0, 120.0),))
+
+
+def _line(a: tuple[float, float, float], b: tuple[float, float, float], n: int) -> np.ndarray:
+    return np.linspace(np.asarray(a, float), np.asarray(b, float), n)
+
+
+def test_flyaway_share_is_zero_inside_the_hair() -> None:
+    truth = _comb()
+    m = evaluate(truth.transform(translation=[5.0, 0, 0]), truth)  # 5 mm off: inside the 10 mm volume
+    assert m["flyaway_share"] == 0.0
+    assert m["flyaway_mm"] == 10.0
+    assert "flyaway: 0.00 %" in format_report(m)
+
+
+def test_flyaway_share_is_the_length_outside_the_truth() -> None:
+    truth = _comb()  # 40 strands, x = 0..390 mm, y = 0..-100 mm
+    # on the first truth strand for 100 mm, then on past its tip for 100 mm more: the part beyond
+    # y = -110 (more than 10 mm from the tip) is outside, 90 of its 200 mm
+    wisp = _line((0.0, 0.0, 0.0), (0.0, -200.0, 0.0), 41)
+    alone = StrandSet.from_list([wisp])
+    assert evaluate(alone, truth)["flyaway_share"] == pytest.approx(90.0 / 200.0, abs=0.006)
+    both = StrandSet.from_list([*truth, wisp])
+    m = evaluate(both, truth)
+    assert m["flyaway_share"] == pytest.approx(90.0 / (40 * 100.0 + 200.0), abs=3e-4)
+    # a strand entirely far away is all flyaway; the threshold is a setting
+    far = StrandSet.from_list([_line((0.0, 50.0, 0.0), (100.0, 50.0, 0.0), 11)])
+    assert evaluate(far, truth)["flyaway_share"] == 1.0
+    assert evaluate(far, truth, config=EvalConfig(flyaway_mm=60.0))["flyaway_share"] == 0.0
+    with pytest.raises(ParameterError, match="flyaway_mm"):
+        EvalConfig(flyaway_mm=0.0)
+
+
+def test_flyaway_samples_flag_the_outside_part_and_draw_it(tmp_path) -> None:
+    truth = _comb()
+    wisp = StrandSet.from_list([_line((0.0, 0.0, 0.0), (0.0, -200.0, 0.0), 41)])
+    dense, outside = flyaway_samples(wisp, truth)
+    assert outside.shape == (dense.n_points,)
+    y = dense.points[:, 1]
+    assert np.all(outside[y < -110.5]) and not np.any(outside[y > -109.5])
+    assert flyaway_share(dense, outside) == pytest.approx(evaluate(wisp, truth)["flyaway_share"])
+    runs = flagged_runs(dense, outside)
+    assert runs.n_strands == 1 and runs.lengths()[0] == pytest.approx(89.0, abs=1.0)
+    img = draw_flagged(dense, outside, size=120)
+    assert img.shape == (120, 240, 3)
+    red = img[:, :, 2].astype(int) - img[:, :, 0] > 80
+    assert red.any()  # the flyaway part is drawn red
+    with pytest.raises(ParameterError, match="one flag per"):
+        flyaway_share(dense, outside[:-1])
+
+
+def test_flagged_runs_split_at_gaps_and_strands() -> None:
+    s = StrandSet.from_counts(np.arange(24, dtype=np.float32).reshape(8, 3), np.array([5, 3]))
+    flags = np.array([1, 1, 0, 1, 1, 1, 1, 0], bool)  # runs: [0,1], [3,4] (strand 0), [5,6] (strand 1)
+    runs = flagged_runs(s, flags)
+    assert list(runs.counts) == [2, 2, 2]
+    np.testing.assert_array_equal(runs.points, s.points[[0, 1, 3, 4, 5, 6]])
+    assert flagged_runs(s, np.zeros(8, bool)).n_strands == 0
+    assert flagged_runs(s, np.array([0, 0, 1, 0, 0, 0, 0, 1], bool)).n_strands == 0  # single points have no length

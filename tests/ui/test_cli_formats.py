@@ -80,6 +80,22 @@ def test_eval_json_and_table(tmp_path: Path, capsys) -> None:
     assert "3mm/30deg" in capsys.readouterr().out
 
 
+def test_eval_flyaway_share_and_picture(tmp_path: Path, capsys) -> None:
+    t = np.linspace(0, 100, 30)
+    truth = StrandSet.from_list([np.stack([t * 0 + x, -t, t * 0], axis=1) for x in range(0, 100, 5)])
+    wisp = np.stack([np.zeros(41), -np.linspace(0, 200, 41), np.zeros(41)], axis=1)  # 90 of 200 mm outside
+    write_strands(tmp_path / "truth.hair", truth)
+    write_strands(tmp_path / "result.hair", StrandSet.from_list([wisp]))
+    png = tmp_path / "fly.png"
+    args = ["eval", str(tmp_path / "result.hair"), "--truth", str(tmp_path / "truth.hair"), "--flyaway-png", str(png)]
+    assert main([*args, "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["flyaway_share"] == pytest.approx(0.45, abs=0.006)
+    assert png.stat().st_size > 1000
+    assert main([*args[:-1], str(tmp_path / "fly.jpg")]) == 2
+    assert "PNG" in _one_line_error(capsys)
+
+
 def test_console_script_runs() -> None:
     proc = subprocess.run([sys.executable, "-m", "ui.cli", "--help"], capture_output=True, text=True, check=False)
     assert proc.returncode == 0 and "convert" in proc.stdout and "eval" in proc.stdout
