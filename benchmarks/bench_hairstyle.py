@@ -2,7 +2,14 @@
 against the direct-fitting baseline (Fig. 11), F1 at (2 mm, 20°) / (3 mm, 30°) / (4 mm, 40°) side by side,
 the share of output roots within 5 mm of the true head surface, the strand-length plausibility (``lenEMD``:
 earth mover's distance between the output's and the truth's strand-length distributions, mm; Fig. 11's
-point: direct fitting leaves strands of implausible length), and the time of each stage.
+point: direct fitting leaves strands of implausible length), the output's mean strand length (``meanLen``,
+mm, truth's in brackets), the ``flyaway`` share (output strand length more than 10 mm outside the truth's
+hair, :func:`hairfit.metrics.evaluate`), and the time of each stage.
+
+``--outlier-kinds`` picks what the outliers are (``studio.cloud_sampler.OUTLIER_KINDS``): ``random``
+(random orientations, the default), ``floaters``, ``stray``, ``skin`` (oriented kinds as stereo makes
+them) or ``structured`` (a third of each); each kind is its own row. A clean cloud (fraction 0) is the
+same for every kind and is run once, as kind ``-``.
 
 Targets (issue 5): F1@3mm/30° ≥ 0.75 on clean input for straight and wavy styles, falling by ≤ 0.05 from
 0 to 50 % outliers; voting above the baseline everywhere. The figures are printed, never asserted.
@@ -14,6 +21,7 @@ what the pruning costs in F1.
 Run: .venv/bin/python benchmarks/bench_hairstyle.py [--styles wavy long_straight] [--outliers 0 0.5]
      [--truth-strands 20000] [--points 150000] [--strands 20000] [--methods voting ransac] [--compare-pruning]
      [--synthesis KEY=VALUE ...] [--fit KEY=VALUE ...]   (SynthesisConfig / FitConfig overrides)
+     [--outlier-kinds random structured]
      [--cover-length MM]   (the full six-style grid at the issue's cloud size in ~30 min: --points 150000
      --truth-strands 20000 --strands 20000 --cover-length 100000; without --cover-length every grown cover
      strand is fitted, up to the pipeline's own budget, in ~70 min; --points 50000 --truth-strands 10000
@@ -34,7 +42,7 @@ from hairfit.formats import read_strands
 from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from hairfit.metrics import evaluate
 from hairfit.strands import StrandSet
-from studio.cloud_sampler import sample_cloud
+from studio.cloud_sampler import OUTLIER_KINDS, outlier_kind_config, sample_cloud
 from studio.head import default_head
 from studio.styles import generate_style, style_names
 
@@ -42,8 +50,8 @@ KEYS = ("f1@2mm/20deg", "f1@3mm/30deg", "f1@4mm/40deg")
 STAGES = ("thin_s", "head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s")
 
 
-def _row(style: str, frac: float | str, method: str, cloud: OrientedCloud, truth: StrandSet, cfg: HairstyleConfig,
-         cover: StrandSet | None, scalp) -> StrandSet:
+def _row(style: str, frac: float | str, kind: str, method: str, cloud: OrientedCloud, truth: StrandSet,
+         cfg: HairstyleConfig, cover: StrandSet | None, scalp) -> StrandSet:
     t0 = time.perf_counter()
     res = reconstruct_hairstyle(cloud, cover=cover, config=cfg)
     secs = time.perf_counter() - t0
@@ -51,8 +59,10 @@ def _row(style: str, frac: float | str, method: str, cloud: OrientedCloud, truth
     t = res.report["timings_s"]
     frac_s = f"{frac:>8.1f}" if isinstance(frac, float) else f"{frac:>8}"
     kept = ",".join(d["name"] for d in res.report["databases"] if d["kept"])
-    print(f"{style:<15} {frac_s} {method:>9} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
-          + f" {m['roots_on_scalp@5mm']:>7.1%} {m['length_emd_mm']:>7.1f} {secs:>7.1f}"
+    mean_len = f"{m['length_mean_result_mm']:.0f} ({m['length_mean_truth_mm']:.0f})"
+    print(f"{style:<15} {frac_s} {kind:>10} {method:>9} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
+          + f" {m['flyaway_share']:>7.2%} {m['roots_on_scalp@5mm']:>7.1%} {m['length_emd_mm']:>7.1f} {mean_len:>11}"
+          + f" {secs:>7.1f}"
           + f"  depth {res.report['head']['hair_depth_mm']:.1f}  "
           + " ".join(f"{k[:-2]} {t.get(k, 0.0):.1f}" for k in STAGES)
           + f" (fit: icp {t.get('fit_icp_s', 0.0):.1f} clustering {t.get('fit_clustering_s', 0.0):.1f})"
@@ -114,6 +124,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--styles", nargs="+", default=list(style_names()))
     ap.add_argument("--outliers", nargs="+", type=float, default=[0.0, 0.3, 0.5])
+    ap.add_argument("--outlier-kinds", nargs="+", choices=list(OUTLIER_KINDS), default=["random"],
+                    help="what the outliers are: random (random orientations, in the box and on the skin), floaters "
+                         "(oriented segments just outside the hair), stray (flyaway curves off the hair), skin "
+                         "(oriented texture field on face/neck/shoulders), structured (a third of each oriented kind)")
     ap.add_argument("--methods", nargs="+", default=["voting", "ransac"])
     ap.add_argument("--truth-strands", type=int, default=20_000)
     ap.add_argument("--points", type=int, default=150_000)
@@ -142,23 +156,26 @@ def main() -> None:
         methods.append(("unpruned", replace(methods[0][1], method="voting", fit=replace(base.fit, early_exit=()))))
     if args.synthesis or args.fit:
         print("overrides:", " ".join([f"synthesis.{p}" for p in args.synthesis] + [f"fit.{p}" for p in args.fit]))
-    print(f"{'style':<15} {'outliers':>8} {'method':>9} " + " ".join(f"{k:>12}" for k in KEYS)
-          + f" {'roots5mm':>7} {'lenEMD':>7} {'seconds':>7}  stages (s)")
+    print(f"{'style':<15} {'outliers':>8} {'kind':>10} {'method':>9} " + " ".join(f"{k:>12}" for k in KEYS)
+          + f" {'flyaway':>7} {'roots5mm':>7} {'lenEMD':>7} {'meanLen':>11} {'seconds':>7}  stages (s)")
     if args.cloud:
         if not args.truth:
             ap.error("--cloud needs --truth")
         cloud, truth = read_cloud(args.cloud), read_strands(args.truth)
         cover = None
         for name, cfg in methods:
-            cover = _row(f"{len(cloud)} pts", "given", name, cloud, truth, cfg, cover, scalp)
+            cover = _row(f"{len(cloud)} pts", "given", "given", name, cloud, truth, cfg, cover, scalp)
     else:
         for style in args.styles:
             truth = generate_style(style, n_strands=args.truth_strands, seed=args.seed)
             for frac in args.outliers:
-                cloud = sample_cloud(truth, head, n_points=args.points, outliers=frac, rng=args.seed).cloud
-                cover = None  # every method fits the same cover strands
-                for name, cfg in methods:
-                    cover = _row(style, frac, name, cloud, truth, cfg, cover, scalp)
+                for kind in args.outlier_kinds if frac > 0 else ["-"]:  # a clean cloud is the same for every kind
+                    sampler = outlier_kind_config("random" if kind == "-" else kind)
+                    cloud = sample_cloud(truth, head, n_points=args.points, outliers=frac, rng=args.seed,
+                                         config=sampler).cloud
+                    cover = None  # every method fits the same cover strands
+                    for name, cfg in methods:
+                        cover = _row(style, frac, kind, name, cloud, truth, cfg, cover, scalp)
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
     print(f"peak memory {peak_gb:.2f} GB")
 
