@@ -39,8 +39,10 @@ _BACKGROUND = 250
 
 def draw_views(layers: Sequence[tuple[StrandSet, tuple[int, int, int]]], *, views: Sequence[str] = ("front", "side", "back"),
                size: int = 400, extent: float = 330.0, max_strands: int = 6000, title: str | None = None,
-               seed: int = 0, depth_fade: float = 0.6) -> np.ndarray:
-    """A BGR image with one panel per view; each layer drawn in its colour, later layers on top.
+               seed: int = 0, depth_fade: float = 0.6, by_depth: bool = False) -> np.ndarray:
+    """A BGR image with one panel per view; each layer drawn in its colour, later layers on top — or, with
+    ``by_depth``, all layers together far to near, so a near strand of an early layer hides a far one of a
+    later layer (at the resolution of the depth bins).
 
     Each panel fits the bounding box of all layers (at least ``extent`` mm wide, so a small set is not
     blown up); at most ``max_strands`` strands per layer are drawn (a seeded subset) to keep it fast.
@@ -65,7 +67,8 @@ def draw_views(layers: Sequence[tuple[StrandSet, tuple[int, int, int]]], *, view
     for view in views:
         (ha, hs), (va, vs), (da, ds) = VIEWS[view]
         img = np.full((size, size, 3), _BACKGROUND, np.uint8)
-        for sel, (_, colour) in zip(subsets, layers, strict=True):
+        drawn: list[tuple[int, int, list[np.ndarray], tuple[int, int, int]]] = []  # (bin, layer, lines, shade)
+        for li, (sel, (_, colour)) in enumerate(zip(subsets, layers, strict=True)):
             if sel.n_strands == 0:
                 continue
             u = (sel.points[:, ha] - mid[ha]) * hs * scale + size / 2
@@ -82,8 +85,14 @@ def draw_views(layers: Sequence[tuple[StrandSet, tuple[int, int, int]]], *, view
                 if which.size == 0:
                     continue
                 fade = depth_fade * (1.0 - (b + 0.5) / _DEPTH_BINS)
-                shade = tuple(round(c + (_BACKGROUND - c) * fade) for c in colour)
-                cv2.polylines(img, [lines[i] for i in which], False, shade, 1, cv2.LINE_AA, shift=2)
+                shade = (round(colour[0] + (_BACKGROUND - colour[0]) * fade),
+                         round(colour[1] + (_BACKGROUND - colour[1]) * fade),
+                         round(colour[2] + (_BACKGROUND - colour[2]) * fade))
+                drawn.append((b, li, [lines[i] for i in which], shade))
+        if by_depth:
+            drawn.sort(key=lambda d: (d[0], d[1]))  # stable: far to near, later layers on top within a bin
+        for _, _, polylines, shade in drawn:
+            cv2.polylines(img, polylines, False, shade, 1, cv2.LINE_AA, shift=2)
         cv2.putText(img, view, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (60, 60, 60), 1, cv2.LINE_AA)
         panels.append(img)
     out = np.concatenate(panels, axis=1)
@@ -117,12 +126,15 @@ def flagged_runs(strands: StrandSet, flags: np.ndarray) -> StrandSet:
 def draw_flagged(strands: StrandSet, flags: np.ndarray, *, views: Sequence[str] = ("front", "side"), size: int = 500,
                  title: str | None = None, max_strands: int = 6000, seed: int = 0,
                  depth_fade: float = 0.3) -> np.ndarray:
-    """``strands`` in grey with the runs of their flagged points (``flags`` ``(P,)`` bool) in red on top,
-    one panel per view (e.g. the parts of a result lying outside the truth's hair). The depth cue is
-    lighter than :func:`draw_views`' default so that far red parts still read red."""
-    red = flagged_runs(strands, flags)
-    return draw_views([(strands, FLAG_GREY), (red, FLAG_RED)], views=views, size=size, title=title,
-                      max_strands=max_strands, seed=seed, depth_fade=depth_fade)
+    """``strands`` in grey with the runs of their flagged points (``flags`` ``(P,)`` bool) in red, one panel
+    per view (e.g. the parts of a result lying outside the truth's hair). Both are drawn together far to
+    near (``by_depth``), so red behind the head or behind nearer hair stays hidden as it would in a photo;
+    the depth cue is lighter than :func:`draw_views`' default so that far red parts still read red."""
+    flags = np.asarray(flags, dtype=bool)
+    # grey and red are the two complementary sets of runs: a strand's own grey never covers its own red
+    red, grey = flagged_runs(strands, flags), flagged_runs(strands, ~flags)
+    return draw_views([(grey, FLAG_GREY), (red, FLAG_RED)], views=views, size=size, title=title,
+                      max_strands=max_strands, seed=seed, depth_fade=depth_fade, by_depth=True)
 
 
 def with_title(image: np.ndarray, title: str) -> np.ndarray:
