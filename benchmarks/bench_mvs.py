@@ -15,6 +15,12 @@ cloud; median orientation error <= 12 deg. Prints each figure with its ratio to 
 * Visible truth: truth strand samples (1 mm apart) that lie within 2 mm of the rendered depth (hair and
   head mesh, :class:`studio.render.HairRenderer`) on a hair-mask pixel of at least two views —
   the hair any camera pair could reconstruct. The renders are cached next to the shoot.
+* Outside the hair (:func:`recon.cloud_check.outside_mask_share`, against the shoot's truth masks): the
+  share of cloud points that project outside the hair mask in some view that sees them — the recon's own
+  floaters, which must fall without losing coverage. Printed three ways: every view the point projects into
+  judges it; views whose stereo depth map holds a surface more than 5 mm in front of the point leave it
+  alone (hair hidden by nearer hair); and the same with the rendered truth surface (hair and head mesh), which
+  also leaves hair hidden by the head to the views that see it — the figure to compare.
 * The machine is shared: the load average is printed at the start and the end, and CPU seconds (all
   threads of this process) beside each wall time. Peak memory is the process's maximum resident size at
   the end of the stage (before the evaluation renders anything).
@@ -32,6 +38,7 @@ import resource
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +47,8 @@ from scipy.spatial import cKDTree
 from hairfit.formats import read_strands
 from hairfit.mesh import read_mesh
 from hairfit.strands import StrandSet
+from recon.cloud_check import outside_mask_share
+from recon.colmap_model import Camera, Image
 from recon.fusion import fuse_depth_maps
 from recon.mvs import MVSConfig, compute_depth_maps, views_from_shoot
 from recon.orient3d import orient_points
@@ -95,10 +104,38 @@ def polyline_distance(points: np.ndarray, strands: StrandSet, spacing: float = 0
     return best, tangent
 
 
-def visible_truth(shoot: Shoot, strands: StrandSet, *, tol: float = 2.0, min_views: int = 2) -> np.ndarray:
-    """``(M, 3)`` truth samples (1 mm apart) on the rendered visible hair of at least ``min_views`` views (cached)."""
+@dataclass(frozen=True, eq=False)
+class TruthSurface:
+    """One view's rendered truth: ``depth`` ``(H, W)`` float32 mm of the nearest hair or head (0 on the
+    backdrop) and the ``hair`` ``(H, W)`` bool label, at the view's ``camera`` and pose ``image``."""
+
+    name: str
+    camera: Camera
+    image: Image
+    depth: np.ndarray
+    hair: np.ndarray
+
+
+def truth_surfaces(shoot: Shoot, strands: StrandSet) -> dict[str, TruthSurface]:
+    """Every view's rendered truth surface (hair and head mesh, :class:`studio.render.HairRenderer`), by name."""
     from studio.render import HairRenderer
 
+    mesh = read_mesh(shoot.truth_path("head"))
+    first = shoot.colmap_image(shoot.cameras[0])
+    cam0 = shoot.calibration.camera_of(first)
+    out = {}
+    with HairRenderer(strands, mesh, width=cam0.width, height=cam0.height) as r:
+        for c in shoot.cameras:
+            im = shoot.colmap_image(c)
+            cam = shoot.calibration.camera_of(im)
+            v = r.render(cam, im)
+            out[c.name] = TruthSurface(c.name, cam, im, v.depth, v.mask)
+    return out
+
+
+def visible_truth(shoot: Shoot, strands: StrandSet, surfaces: dict[str, TruthSurface], *, tol: float = 2.0,
+                  min_views: int = 2) -> np.ndarray:
+    """``(M, 3)`` truth samples (1 mm apart) on the rendered visible hair of at least ``min_views`` views (cached)."""
     digest = hashlib.sha256((shoot.root / "manifest.json").read_bytes()).hexdigest()[:16]
     cache = shoot.root.parent / f".{shoot.root.name}.visible-{digest}.npy"
     fine = strands.resample(spacing=1.0)
@@ -108,23 +145,18 @@ def visible_truth(shoot: Shoot, strands: StrandSet, *, tol: float = 2.0, min_vie
         if keep.shape == (len(pts),):
             return pts[keep]
     count = np.zeros(len(pts), np.int32)
-    mesh = read_mesh(shoot.truth_path("head"))
-    first = shoot.colmap_image(shoot.cameras[0])
-    cam0 = shoot.calibration.camera_of(first)
-    with HairRenderer(strands, mesh, width=cam0.width, height=cam0.height) as r:
-        for c in shoot.cameras:
-            im = shoot.colmap_image(c)
-            cam = shoot.calibration.camera_of(im)
-            v = r.render(cam, im)
-            depth = np.where(v.mask, v.depth, 0.0)
-            uv, z = im.project(cam, pts)
-            ok = np.isfinite(uv).all(axis=1) & (z > 0)
-            u = np.floor(np.where(ok, uv[:, 0], -1)).astype(np.int64)
-            w = np.floor(np.where(ok, uv[:, 1], -1)).astype(np.int64)
-            ok &= (u >= 0) & (w >= 0) & (u < cam.width) & (w < cam.height)
-            d = np.zeros(len(pts))
-            d[ok] = depth[w[ok], u[ok]]
-            count += (d > 0) & (np.abs(z - d) < tol)
+    for c in shoot.cameras:
+        v = surfaces[c.name]
+        im, cam = v.image, v.camera
+        depth = np.where(v.hair, v.depth, 0.0)
+        uv, z = im.project(cam, pts)
+        ok = np.isfinite(uv).all(axis=1) & (z > 0)
+        u = np.floor(np.where(ok, uv[:, 0], -1)).astype(np.int64)
+        w = np.floor(np.where(ok, uv[:, 1], -1)).astype(np.int64)
+        ok &= (u >= 0) & (w >= 0) & (u < cam.width) & (w < cam.height)
+        d = np.zeros(len(pts))
+        d[ok] = depth[w[ok], u[ok]]
+        count += (d > 0) & (np.abs(z - d) < tol)
     keep = count >= min_views
     np.save(cache, keep)
     return pts[keep]
@@ -184,15 +216,24 @@ def main() -> None:
     strands = read_strands(shoot.truth_path("strands"))
     dist, tangent = polyline_distance(points, strands)
     angle = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", dirs.astype(np.float64), tangent)), 0.0, 1.0)))
-    visible, t_vis, _ = timed(visible_truth, shoot, strands)
+    surfaces, t_ren, _ = timed(truth_surfaces, shoot, strands)
+    visible, t_vis, _ = timed(visible_truth, shoot, strands, surfaces)
     cover, _ = cKDTree(points).query(visible, workers=-1)
-    print(f"evaluation: {len(visible)} visible truth samples ({t_vis:.1f} s)")
+    print(f"evaluation: truth surfaces rendered in {t_ren:.1f} s, {len(visible)} visible truth samples ({t_vis:.1f} s)")
+    truth_masks = {c.name: shoot.read_mask(c) for c in shoot.cameras}
+    (plain, by_depth, by_truth), t_out, _ = timed(lambda: [
+        outside_mask_share(points, views, truth_masks, depth_maps=dm) for dm in (None, depths, surfaces)])  # fmt: skip
+    print(f"outside the hair, {len(points)} points against the truth masks ({t_out:.1f} s for the three):")
     print("figures:")
     line("stereo + fusion (wall)", t_st + t_fu, "s", TARGETS["stereo_fusion_s"])
     line("peak memory", peak_gb, "GB", TARGETS["peak_gb"])
     line("median distance to the truth strands", float(np.median(dist)), "mm", TARGETS["median_mm"])
     line("visible truth within 3 mm of the cloud", float(np.mean(cover < 3.0)), "", TARGETS["coverage"], higher_is_better=True)
     line("median orientation error", float(np.median(angle)), "deg", TARGETS["angle_deg"])
+    for name, r in (("every view it projects into", plain), ("hidden by the stereo depth maps left out", by_depth),
+                    ("hidden by the truth surface left out", by_truth)):
+        print(f"  {'outside the hair: ' + name:<44} {r.share:10.3f}       (lower is better; coverage above must hold; "
+              f"views judging a point: median {int(np.median(r.views))}, none {np.mean(r.views == 0):.3f})")
     print(f"  (90th percentiles: distance {np.percentile(dist, 90):.2f} mm, orientation {np.percentile(angle, 90):.1f} deg; "
           f"visible truth within 2 mm: {np.mean(cover < 2.0):.3f})")  # fmt: skip
 
