@@ -19,8 +19,10 @@ cloud; median orientation error <= 12 deg. Prints each figure with its ratio to 
   share of cloud points that project outside the hair mask in some view that sees them — the recon's own
   floaters, which must fall without losing coverage. Printed three ways: every view the point projects into
   judges it; views whose stereo depth map holds a surface more than 5 mm in front of the point leave it
-  alone (hair hidden by nearer hair); and the same with the rendered truth surface (hair and head mesh), which
-  also leaves hair hidden by the head to the views that see it — the figure to compare.
+  alone (hair hidden by nearer hair); the same with the rendered truth surface (hair and head mesh), which
+  also leaves hair hidden by the head to the views that see it — the figure to compare; and that one again
+  with a 2 px margin around the masks, which forgives points that miss thin hair at the silhouette by a
+  sub-pixel error and leaves the floaters.
 * The machine is shared: the load average is printed at the start and the end, and CPU seconds (all
   threads of this process) beside each wall time. Peak memory is the process's maximum resident size at
   the end of the stage (before the evaluation renders anything).
@@ -221,19 +223,20 @@ def main() -> None:
     cover, _ = cKDTree(points).query(visible, workers=-1)
     print(f"evaluation: truth surfaces rendered in {t_ren:.1f} s, {len(visible)} visible truth samples ({t_vis:.1f} s)")
     truth_masks = {c.name: shoot.read_mask(c) for c in shoot.cameras}
-    (plain, by_depth, by_truth), t_out, _ = timed(lambda: [
-        outside_mask_share(points, views, truth_masks, depth_maps=dm) for dm in (None, depths, surfaces)])  # fmt: skip
-    print(f"outside the hair, {len(points)} points against the truth masks ({t_out:.1f} s for the three):")
+    checks = {"no occlusion": {}, "stereo depth hides": {"depth_maps": depths},
+              "truth surface hides": {"depth_maps": surfaces}, "truth hides, 2 px margin": {"depth_maps": surfaces,
+                                                                                            "margin_px": 2.0}}
+    outside, t_out, _ = timed(lambda: {k: outside_mask_share(points, views, truth_masks, **kw) for k, kw in checks.items()})
+    print(f"outside the hair: {len(points)} points against the truth masks ({t_out:.1f} s for the {len(checks)})")
     print("figures:")
     line("stereo + fusion (wall)", t_st + t_fu, "s", TARGETS["stereo_fusion_s"])
     line("peak memory", peak_gb, "GB", TARGETS["peak_gb"])
     line("median distance to the truth strands", float(np.median(dist)), "mm", TARGETS["median_mm"])
     line("visible truth within 3 mm of the cloud", float(np.mean(cover < 3.0)), "", TARGETS["coverage"], higher_is_better=True)
     line("median orientation error", float(np.median(angle)), "deg", TARGETS["angle_deg"])
-    for name, r in (("every view it projects into", plain), ("hidden by the stereo depth maps left out", by_depth),
-                    ("hidden by the truth surface left out", by_truth)):
-        print(f"  {'outside the hair: ' + name:<44} {r.share:10.3f}       (lower is better; coverage above must hold; "
-              f"views judging a point: median {int(np.median(r.views))}, none {np.mean(r.views == 0):.3f})")
+    for name, r in outside.items():
+        print(f"  {'outside the hair, ' + name:<44} {r.share:10.3f}       lower is better, at equal coverage "
+              f"(views judging a point: median {int(np.median(r.views))}, none {np.mean(r.views == 0):.3f})")
     print(f"  (90th percentiles: distance {np.percentile(dist, 90):.2f} mm, orientation {np.percentile(angle, 90):.1f} deg; "
           f"visible truth within 2 mm: {np.mean(cover < 2.0):.3f})")  # fmt: skip
 

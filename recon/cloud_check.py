@@ -86,6 +86,17 @@ def _pixels(image: Image, camera: Camera, points: np.ndarray) -> tuple[np.ndarra
     return ok, row, col, z
 
 
+def _dilated(mask: np.ndarray, radius: float) -> np.ndarray:
+    """``mask`` grown to every pixel whose centre lies within ``radius`` px of a mask pixel's centre."""
+    import cv2
+
+    if not mask.any():
+        return mask
+    # distance of every pixel to the nearest mask pixel (the mask's pixels are the zeros)
+    dist = cv2.distanceTransform(np.where(mask, 0, 255).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.asarray(dist <= radius)
+
+
 def outside_mask_share(
     points: np.ndarray,
     views: Sequence[ViewLike],
@@ -93,6 +104,7 @@ def outside_mask_share(
     *,
     depth_maps: Mapping[str, DepthLike] | None = None,
     tolerance_mm: float = 5.0,
+    margin_px: float = 0.0,
 ) -> OutsideMask:
     """Share of ``points`` that project outside the hair mask in some view that sees them.
 
@@ -105,10 +117,13 @@ def outside_mask_share(
             one sees a point only when the point is at most ``tolerance_mm`` behind the map's depth at its
             pixel (or the map has no depth there, or the point projects outside the map). None: no occlusion.
         tolerance_mm: how far (mm, camera-frame z) behind a depth map's surface a point still counts as on it.
+        margin_px: a point's pixel counts as hair when it lies within this distance (pixels, Euclidean, between
+            pixel centres) of a mask pixel: 0 judges by the mask itself; 1 or 2 forgive points that miss thin or
+            gappy hair at the silhouette by the reconstruction's sub-pixel error, leaving the floaters.
 
     Returns an :class:`OutsideMask`. Raises :class:`CloudCheckError` for points that are not ``(N, 3)``
     finite, a mask or depth map whose shape is not its camera's, a mask or depth map named after no view, and
-    a ``tolerance_mm`` that is not a finite number >= 0.
+    a ``tolerance_mm`` or ``margin_px`` that is not a finite number >= 0.
     """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
@@ -117,6 +132,8 @@ def outside_mask_share(
         raise CloudCheckError("points must be finite")
     if not (isinstance(tolerance_mm, int | float) and math.isfinite(tolerance_mm) and tolerance_mm >= 0):
         raise CloudCheckError(f"tolerance_mm must be a finite number >= 0, got {tolerance_mm!r}")
+    if not (isinstance(margin_px, int | float) and math.isfinite(margin_px) and margin_px >= 0):
+        raise CloudCheckError(f"margin_px must be a finite number >= 0, got {margin_px!r}")
     names = {v.name for v in views}
     for what, given in (("masks", masks), ("depth maps", depth_maps or {})):
         extra = sorted(set(given) - names)
@@ -131,6 +148,8 @@ def outside_mask_share(
         shape = (view.camera.height, view.camera.width)
         if mask.shape != shape:
             raise CloudCheckError(f"mask of view {view.name} has shape {mask.shape}, its camera is {shape}")
+        if margin_px > 0:
+            mask = _dilated(mask, margin_px)
         sees, row, col, _ = _pixels(view.image, view.camera, p)
         dm = depth_maps.get(view.name) if depth_maps is not None else None
         if dm is not None:

@@ -84,6 +84,14 @@ def test_a_view_behind_which_or_off_whose_image_a_point_lies_does_not_count() ->
     assert r.outside.tolist() == [True, False] and r.views.tolist() == [1, 0] and r.share == 0.5
 
 
+def test_a_margin_forgives_points_that_near_the_hair() -> None:
+    # P1 lands in b's column 30, ten pixel centres from the first hair column (40)
+    for margin, out in ((0.0, True), (9.5, True), (10.0, False), (25.0, False)):
+        assert outside_mask_share(P1[None], [A, B], masks(), margin_px=margin).outside.tolist() == [out], margin
+    empty = {"a.png": np.zeros((H, W), bool)}  # no hair at all: nothing to be near
+    assert outside_mask_share(P0[None], [A, B], empty, margin_px=5.0).outside.tolist() == [True]
+
+
 def test_views_without_a_mask_judge_nothing_and_an_empty_cloud_has_share_zero() -> None:
     r = outside_mask_share(P1[None], [A, B], {"a.png": masks()["a.png"]})
     assert r.outside.tolist() == [False] and r.views.tolist() == [1]
@@ -102,3 +110,5 @@ def test_bad_inputs_are_named() -> None:
         outside_mask_share(P0[None], [A, B], {"c.png": np.ones((H, W), bool)})
     with pytest.raises(CloudCheckError, match="tolerance_mm"):
         outside_mask_share(P0[None], [A, B], masks(), tolerance_mm=-1.0)
+    with pytest.raises(CloudCheckError, match="margin_px"):
+        outside_mask_share(P0[None], [A, B], masks(), margin_px=float("inf"))
