@@ -41,8 +41,14 @@ Control (a credential, see below; 401 without a valid one, 403 when its role may
 ``GET  /api/shots/{id}/files/{path}``      ``files``: one file of that shot (images, calibration, manifest,
                                            results; photos of people, so not open). ``result`` only: the
                                            hairstyle and reference photo of a shot this client started.
-                                           Absolute paths, ``..`` and symlinks leading out of the shoot are 404
+                                           Absolute paths, ``..``, symlinks leading out of the shoot and names
+                                           the file system refuses (too long) are 404
 =========================================  ======================================================================
+
+Bounded input (:mod:`capture.limits`): every request body is capped while it is read, chunked or not (413;
+64 KiB unless :func:`create_app` is told otherwise, per route); a JSON body nested deeper than
+:data:`capture.limits.MAX_JSON_DEPTH` is 422. Any other failure is ``500 {"error": "internal error",
+"error_id": "<id>"}``, the traceback logged under that id (nothing of the server's files or code in the answer).
 
 Who is asking is resolved by an :class:`Auth` over pluggable :class:`AuthProvider` s, tried in order, each
 turning a request into a :class:`Principal` (a role from :data:`ROLES` and what it has started) or passing:
@@ -55,30 +61,36 @@ public room); the console role may do everything.
 
 import asyncio
 import contextlib
+import errno
 import hashlib
 import json
 import logging
+import secrets
 import threading
 from collections.abc import AsyncIterator, Callable, Collection, Mapping, MutableSequence, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Annotated, Any, Protocol
 
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from capture.calibration import CalibrationMissing
 from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, UnknownChannel
 from capture.errors import CaptureError
 from capture.kinds import SHOT_KINDS, UnknownShotKind
+from capture.limits import DEFAULT_BODY_LIMIT, MAX_JSON_DEPTH, BodyLimits, JsonTooDeep, loads_bounded
 from capture.queue import JobNotFound, QueueBusy
 from capture.store import ShotNotFound
 from rig.errors import RigError
 from rig.secrets import verify_secret
 
-__all__ = ["MIME_TYPES", "PERMISSIONS", "ROLES", "ApiError", "Auth", "AuthProvider", "BearerTokens", "Principal",
-           "control_router", "create_app", "install_error_handlers", "json_body", "list_shots"]
+__all__ = ["MIME_TYPES", "PERMISSIONS", "ROLES", "ApiError", "Auth", "AuthProvider", "BearerTokens", "InternalErrors",
+           "Principal", "control_router", "create_app", "install_error_handlers", "json_body", "list_shots",
+           "lookup_shot_file"]
 
 log = logging.getLogger(__name__)
 
@@ -259,8 +271,45 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
+def _internal_error(request_line: str, exc: BaseException) -> JSONResponse:
+    """Log ``exc`` with its traceback under a new error id; the answer names only that id."""
+    error_id = secrets.token_hex(6)
+    log.error("internal error %s on %s: %s", error_id, request_line, type(exc).__name__, exc_info=exc)
+    return JSONResponse({"error": "internal error", "error_id": error_id}, status_code=500)
+
+
+class InternalErrors:
+    """ASGI middleware: an exception no handler answered becomes :func:`_internal_error`'s 500 (logged once,
+    here, and not raised on to the server, which would log it again without the id). After the response has
+    started there is no status left to send: the error is logged and the connection ends."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def watched_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, watched_send)
+        except Exception as exc:
+            response = _internal_error(f"{scope.get('method')} {scope.get('path')}", exc)
+            if not started:
+                await response(scope, receive, send)
+
+
 def install_error_handlers(app: FastAPI) -> None:
-    """Answer every error of ``app`` as ``{"error": "<one line>"}`` with its status."""
+    """Answer every error of ``app`` as ``{"error": "<one line>"}`` with its status; anything unexpected as
+    ``500 {"error": "internal error", "error_id": ...}`` (:class:`InternalErrors`, added here as middleware, plus
+    the same answer for a failure outside it)."""
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -284,19 +333,40 @@ def install_error_handlers(app: FastAPI) -> None:
         where = ".".join(str(p) for p in first.get("loc", ()))
         return JSONResponse({"error": f"invalid request: {where}: {first.get('msg', 'invalid')}"}, status_code=422)
 
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        return _internal_error(f"{request.method} {request.url.path}", exc)
 
-async def json_body(request: Request) -> dict[str, Any]:
-    """The request's JSON object body (``{}`` when empty); 422 for anything else."""
+    app.add_middleware(InternalErrors)
+
+
+async def json_body(request: Request, *, max_depth: int = MAX_JSON_DEPTH) -> dict[str, Any]:
+    """The request's JSON object body (``{}`` when empty), nested at most ``max_depth`` deep; 422 for anything
+    else. (Its size is capped by :class:`capture.limits.BodyLimits` while it is read.)"""
     raw = await request.body()
     if not raw.strip():
         return {}
     try:
-        body = json.loads(raw)
+        body = loads_bounded(raw, max_depth=max_depth)
+    except JsonTooDeep as exc:
+        raise ApiError(f"request body: {exc}", status=422) from None
     except ValueError:
         raise ApiError("request body must be JSON", status=422) from None
     if not isinstance(body, dict):
         raise ApiError("request body must be a JSON object", status=422)
     return body
+
+
+def lookup_shot_file(daemon: Daemon, shot_id: str, path: str) -> Path:
+    """The file ``path`` of shot ``shot_id`` (:meth:`Daemon.shot_file`); a name the file system cannot even
+    look up (too long, say) is as absent as any other: :class:`ShotNotFound` (404)."""
+    try:
+        return daemon.shot_file(shot_id, path)
+    except (OSError, ValueError) as exc:
+        if isinstance(exc, OSError) and exc.errno != errno.ENAMETOOLONG:
+            raise  # the store itself failing (permissions, I/O) is the server's error, not a missing file
+        shown = path if len(path) <= 80 else path[:80] + "..."
+        raise ShotNotFound(f"shot {shot_id}: no file {shown!r} (not a name the file system accepts)") from None
 
 
 def list_shots(daemon: Daemon, limit: int) -> list[dict[str, Any]]:
@@ -357,7 +427,7 @@ def control_router(daemon: Daemon, auth: Auth, *, stages: Sequence[str] | None =
             who.check_sees(shot_id)
             if path not in (result_files(shot_id) if result_files is not None else ()):
                 raise ApiError(f"the {who.name} may only load its hairstyle and reference photo", status=403)
-        p = daemon.shot_file(shot_id, path)
+        p = lookup_shot_file(daemon, shot_id, path)
         return FileResponse(p, media_type=MIME_TYPES.get(p.suffix.lower(), "application/octet-stream"),
                             headers={"Cache-Control": "private, no-cache"})
 
@@ -459,11 +529,18 @@ def control_router(daemon: Daemon, auth: Auth, *, stages: Sequence[str] | None =
 
 
 def create_app(daemon: Daemon, *, auth: Auth | None = None, stages: Sequence[str] | None = None,
-               result_files: Callable[[str], Collection[str]] | None = None, keepalive_s: float = 15.0) -> FastAPI:
-    """The API app of ``daemon``: JSON errors and the :func:`control_router`. ``auth`` defaults to the config's
-    bearer tokens (:class:`BearerTokens`); the other arguments are :func:`control_router`'s."""
+               result_files: Callable[[str], Collection[str]] | None = None, keepalive_s: float = 15.0,
+               body_limit: int = DEFAULT_BODY_LIMIT, body_limits: Mapping[str, int] | None = None) -> FastAPI:
+    """The API app of ``daemon``: JSON errors, bodies capped while read and the :func:`control_router`.
+
+    ``auth`` defaults to the config's bearer tokens (:class:`BearerTokens`); ``body_limit`` is the most bytes
+    of body any route accepts, ``body_limits`` the exceptions (exact path -> bytes; :class:`BodyLimits`); the
+    other arguments are :func:`control_router`'s.
+    """
     app = FastAPI(title="hairbooth capture daemon", version="1", docs_url="/api/docs", openapi_url="/api/openapi.json",
                   redoc_url=None)
+    # middleware added later runs outside: the body limits answer their 413 themselves, inside the error contract
+    app.add_middleware(BodyLimits, default=body_limit, routes=body_limits)
     install_error_handlers(app)
     app.include_router(control_router(daemon, auth or Auth(BearerTokens(daemon.config.api)), stages=stages,
                                       result_files=result_files, keepalive_s=keepalive_s))

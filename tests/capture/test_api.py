@@ -307,3 +307,47 @@ def test_auth_refuses_to_be_built_wrong() -> None:
         Auth(BearerTokens(API)).require("fly")
     with pytest.raises(ValueError, match="unknown role 'admin'"):
         Principal("admin", "admin", "somehow")
+
+
+# ---------------------------------------------------------------------------------------------- bad input, one error contract
+def test_json_nested_too_deep_is_422_on_every_json_route(api) -> None:
+    """A body nested 100,000 deep (a RecursionError inside json) is refused after a flat scan, as JSON."""
+    client, d, rig = api
+    sid = client.post("/api/shots", headers=_auth(CONSOLE)).json()["id"]
+    _wait_shot(client, sid)
+    deep = b"[" * 100_000 + b"]" * 100_000  # 200 KB: over the body limit, so the limit is raised here
+    with TestClient(create_app(d, body_limit=1 << 20)) as big:
+        for url in ("/api/shots", "/api/trigger-test", f"/api/shots/{sid}/pipeline"):
+            for body in (deep, b'{"kind": ' + b"[" * 40 + b"]" * 40 + b"}"):
+                r = big.post(url, headers=_auth(CONSOLE), content=body)
+                assert r.status_code == 422, (url, r.text)
+                assert r.json() == {"error": "request body: JSON nested deeper than 32"}
+    assert rig.trigger.fired != [] and len(client.get("/api/shots").json()["shots"]) == 1  # nothing more was started
+
+
+def test_an_unexpected_failure_is_500_json_with_an_error_id_and_the_traceback_is_logged(api, caplog) -> None:
+    client, d, _rig = api
+
+    def broken() -> dict:
+        raise RuntimeError(f"disk on fire under {d.store.root}")
+
+    d.rig = broken  # type: ignore[method-assign]
+    with caplog.at_level("ERROR", logger="capture.api"):
+        r = client.get("/api/rig")
+    assert r.status_code == 500 and r.headers["content-type"] == "application/json"
+    body = r.json()
+    assert set(body) == {"error", "error_id"} and body["error"] == "internal error"
+    assert str(d.store.root) not in r.text and "Traceback" not in r.text and "RuntimeError" not in r.text
+    logged = [rec for rec in caplog.records if body["error_id"] in rec.getMessage()]
+    assert len(logged) == 1 and logged[0].exc_info is not None and "GET /api/rig" in logged[0].getMessage()
+    assert client.get("/api/health").status_code == 200  # and the app goes on
+
+
+def test_a_file_name_too_long_for_the_file_system_is_404(api) -> None:
+    client, _d, _rig = api
+    sid = client.post("/api/shots", headers=_auth(CONSOLE)).json()["id"]
+    _wait_shot(client, sid)
+    for path in ("a" * 300, "images/" + "b" * 300 + ".jpg", "/".join(["c" * 250] * 20)):
+        r = client.get(f"/api/shots/{sid}/files/{path}", headers=_auth(CONSOLE))
+        assert r.status_code == 404 and r.json()["error"].startswith(f"shot {sid}: no file"), r.text
+        assert len(r.json()["error"]) < 200

@@ -757,3 +757,35 @@ def test_session_store_is_bounded_under_a_flood_of_page_opens() -> None:
     for _ in range(5000):
         store.create("booth")
     assert len(store) == 500 and store.get(tech.id) is tech and store.count("booth") == 499
+
+
+# ---------------------------------------------------------------------------------------------- bad input
+def test_a_chunked_login_form_over_8_kib_is_refused_while_it_is_read(booth) -> None:
+    """No Content-Length: the form is stopped at the login limit as it arrives (413 JSON), never read whole."""
+    client, _, _ = booth()
+
+    def upload() -> Iterator[bytes]:
+        for _ in range(200):  # 12.8 MB
+            yield b"x" * 65536
+
+    r = client.post("/console/login", content=upload(), headers={"content-type": "application/x-www-form-urlencoded"},
+                    follow_redirects=False)
+    assert r.status_code == 413 and r.json() == {"error": "request body too large: /console/login accepts at most 8 KiB"}
+    big = client.post("/console/logout", content=b"csrf=" + b"x" * 9000,
+                      headers={"content-type": "application/x-www-form-urlencoded"})
+    assert big.status_code == 413 and "8 KiB" in big.json()["error"]
+    assert "nosniff" in r.headers["x-content-type-options"]  # the refusal passes the app's other middleware
+    assert _console(TestClient(client.app)).get("/console").status_code == 200  # the login works on
+
+
+def test_bad_names_under_static_and_thumbs_are_404_json(booth) -> None:
+    client, daemon, _ = booth()
+    for bad in ("/static/a%00b.css", "/static/%00", "/static/" + "x" * 300 + ".css", "/static/" + "/".join(["y" * 250] * 20)):
+        r = client.get(bad)
+        assert r.status_code == 404 and r.json()["error"].startswith("no static file"), bad
+    _console(client)
+    sid = _shoot(client, daemon)
+    for path in ("a" * 300 + ".jpg", "images/" + "b" * 300 + ".jpg"):
+        for url in (f"/web/shots/{sid}/thumbs/{path}", f"/api/shots/{sid}/files/{path}"):
+            r = client.get(url)
+            assert r.status_code == 404 and "no file" in r.json()["error"], url

@@ -50,7 +50,7 @@ from urllib.parse import quote
 from fastapi import Depends, FastAPI, Request
 from fastapi.responses import JSONResponse, Response
 
-from capture.api import Auth, Principal, json_body, list_shots
+from capture.api import Auth, Principal, json_body, list_shots, lookup_shot_file
 from capture.queue import PENDING_STATES
 from ui.web.calibration import CalibrationRunner
 from ui.web.errors import BadRequest, Busy, NotReady
@@ -250,7 +250,7 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
     def thumb(shot_id: str, path: str, who: AsFiles, w: int = THUMB_WIDTH) -> Response:
         if not path.lower().endswith(_IMAGE_EXTS):
             raise NotReady(f"{path} is not a photo")
-        p = daemon.shot_file(shot_id, path)
+        p = lookup_shot_file(daemon, shot_id, path)
         try:
             data = thumbs.get(p, max(16, min(int(w), 1024)))
         except ValueError as exc:

@@ -9,10 +9,11 @@ with these page routes added:
                                            session keeps its role)
 ``GET  /console``                          the console, or its login page without a console session
 ``POST /console/login``                    form ``password`` (console password or console token) + ``csrf``;
-                                           failures are rate-limited per client and overall (429)
+                                           failures are rate-limited per client and overall (429); a form
+                                           over 8 KiB is refused while it is read (413)
 ``POST /console/logout``                   ends the session (CSRF header or form field)
 ``GET  /static/{path}``                    the pages' CSS and bundled JavaScript (every asset is served
-                                           from here: the booth has no internet)
+                                           from here: the booth has no internet); any other name is 404
 ``/web/*``                                 the pages' own views (:mod:`ui.web.control`)
 =========================================  ======================================================================
 
@@ -28,6 +29,7 @@ missing says so instead of showing a dead button.
 from __future__ import annotations
 
 import asyncio
+import errno
 import html
 import logging
 from collections.abc import Callable
@@ -41,6 +43,7 @@ from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from capture.api import Auth, BearerTokens, create_app
+from capture.limits import DEFAULT_BODY_LIMIT
 from rig.secrets import verify_secret
 from ui.web.access import CSRF_FIELD, CSRF_HEADER, Access
 from ui.web.calibration import CalibrationRunner
@@ -48,7 +51,7 @@ from ui.web.control import ShootResults, install_page_routes, pipeline_stage_nam
 from ui.web.errors import CsrfRejected, NotReady
 from ui.web.sessions import LoginLimiter, SessionStore
 
-__all__ = ["STATIC_DIR", "create_web_app"]
+__all__ = ["LOGIN_BODY_LIMIT", "STATIC_DIR", "create_web_app"]
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +61,8 @@ _STATIC_TYPES = {".css": "text/css; charset=utf-8", ".js": "text/javascript; cha
                  ".png": "image/png", ".svg": "image/svg+xml", ".ico": "image/x-icon", ".woff2": "font/woff2"}
 _CSP = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
         "connect-src 'self'; font-src 'self'; object-src 'none'; base-uri 'none'; frame-ancestors 'none'; form-action 'self'")
-_MAX_FORM_BYTES = 8192
+#: body limit of the login and logout forms (every other route has the API's, :data:`capture.limits.DEFAULT_BODY_LIMIT`)
+LOGIN_BODY_LIMIT = 8192
 
 
 class _SecurityHeaders:
@@ -112,6 +116,8 @@ def create_web_app(
     keepalive_s: float = 15.0,
     calibrate: Callable[..., Any] | None = None,
     static_dir: str | Path | None = None,
+    body_limit: int = DEFAULT_BODY_LIMIT,
+    login_body_limit: int = LOGIN_BODY_LIMIT,
 ) -> FastAPI:
     """The daemon's control API (tokens and sessions) plus the booth page, the console and the ``/web`` views
     (module docstring).
@@ -119,14 +125,16 @@ def create_web_app(
     ``config`` is the rig configuration (:class:`rig.config.RigConfig`; its ``api`` section holds the
     console and token hashes, ``store_dir`` receives ``calibrations/``). ``sessions`` / ``limiter`` replace the default
     session store and login limiter; ``calibrate`` replaces ``recon.calibrate.calibrate``; ``static_dir``
-    the pages' folder (default ``ui/web/static``).
+    the pages' folder (default ``ui/web/static``). ``body_limit`` caps every request body (bytes, while it is
+    read), ``login_body_limit`` the login and logout forms.
     """
     access = Access(sessions or SessionStore())
     api = config.api
     results = ShootResults(daemon)
     stages = pipeline_stage_names()  # looked up now, not during the first button press
     app = create_app(daemon, auth=Auth(BearerTokens(api), access), stages=stages, result_files=results.result_files,
-                     keepalive_s=keepalive_s)
+                     keepalive_s=keepalive_s, body_limit=body_limit,
+                     body_limits={"/console/login": login_body_limit, "/console/logout": login_body_limit})
     app.add_middleware(_SecurityHeaders)
     static = Path(static_dir).resolve() if static_dir is not None else STATIC_DIR
     limit = limiter or LoginLimiter()
@@ -174,12 +182,7 @@ def create_web_app(
             log.warning("console login from %s refused: rate limited for %d s", client, secs)
             return login_page(request, error=f"Too many failed attempts: try again in {secs} s.", status=429,
                               headers={"Retry-After": str(secs)})
-        declared = request.headers.get("content-length", "0")
-        if not declared.isdigit() or int(declared) > _MAX_FORM_BYTES:
-            return login_page(request, error="The login form is too large.", status=413)
-        raw = await request.body()
-        if len(raw) > _MAX_FORM_BYTES:
-            return login_page(request, error="The login form is too large.", status=413)
+        raw = await request.body()  # at most login_body_limit bytes (the app's body limits)
         try:
             form = parse_qs(raw.decode("utf-8", "replace"), keep_blank_values=True, max_num_fields=20)
         except ValueError:
@@ -229,10 +232,19 @@ def create_web_app(
 
     @app.get("/static/{path:path}", response_model=None)
     def static_file(path: str) -> FileResponse:
+        missing = NotReady(f"no static file {path if len(path) <= 80 else path[:80] + '...'}")
+        if "\x00" in path:
+            raise missing
         target = (static / path).resolve()
         kind = _STATIC_TYPES.get(target.suffix.lower())
-        if kind is None or not target.is_relative_to(static) or not target.is_file():
-            raise NotReady(f"no static file {path}")
+        try:
+            found = kind is not None and target.is_relative_to(static) and target.is_file()
+        except OSError as exc:
+            if exc.errno != errno.ENAMETOOLONG:
+                raise
+            found = False
+        if not found:
+            raise missing
         return FileResponse(target, media_type=kind, headers={"Cache-Control": "no-cache"})
 
     install_page_routes(app, daemon, Auth(access), results, calibration=runner, stages=stages)
