@@ -94,5 +94,11 @@ def verify_secret(secret: str, stored: str) -> bool:
 
 
 def new_token() -> str:
-    """A fresh random token (32 bytes, URL-safe base64, ~43 characters) for a booth or console client."""
-    return _secrets.token_urlsafe(32)
+    """A fresh random token (32 bytes, URL-safe base64, ~43 characters) for a booth or console client.
+
+    It never starts with ``-``: a command line would read such a token as an option (``--token -x…``).
+    """
+    while True:
+        token = _secrets.token_urlsafe(32)
+        if not token.startswith("-"):
+            return token

@@ -286,7 +286,9 @@ def test_calibration_recovers_the_front_of_the_rig(tmp_path: Path) -> None:
     assert 12 <= len(front) <= 14
     shoot = write_calibration_shoot(tmp_path / "shoot", seed=0, rig=rig)
     stages: list[str] = []
-    result = calibrate_shoot(shoot, tmp_path / "calib", config=CalibrationConfig(max_features=2000),
+    # one pycolmap thread: the mapper is then deterministic in its seed (with several, thread timing on a loaded
+    # machine once registered the cameras in a wrong frame)
+    result = calibrate_shoot(shoot, tmp_path / "calib", config=CalibrationConfig(max_features=2000, num_threads=1),
                              progress=lambda stage, frac, message="": stages.append(stage) if stage not in stages else None)
     assert stages == ["features", "matching", "mapping", "refinement", "alignment"]
     assert result.unregistered == [back.name]

@@ -40,3 +40,10 @@ def test_tokens_are_long_random_and_url_safe():
     assert len(tokens) == 50
     for t in tokens:
         assert len(t) >= 43 and set(t) <= set("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789-_")
+
+
+def test_a_token_never_starts_like_a_command_line_option(monkeypatch):
+    # a URL-safe token starts with "-" one time in 64; `hairbooth shoot --token -abc…` would then fail to parse
+    draws = iter(["-starts-like-an-option", "_fine-token"])
+    monkeypatch.setattr("rig.secrets._secrets.token_urlsafe", lambda n: next(draws))
+    assert new_token() == "_fine-token"
