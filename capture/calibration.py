@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from capture.errors import CaptureError
+from capture.files import PRIVATE, Privacy
 from capture.store import atomic_write_bytes
 from recon.calibrate import CALIBRATION_FILE
 from recon.calibrate import load_calibration as recon_load_calibration
@@ -73,11 +74,13 @@ class Calibration:
         }
         return ColmapModel(cameras, images, points)
 
-    def write_record(self, calib_dir: Path) -> None:
+    def write_record(self, calib_dir: Path, *, privacy: Privacy = PRIVATE) -> None:
         """Copy the rig calibration's ``calibration.json`` into a shoot's ``calibration/`` (when it has one), so
-        the shoot names its calibration the way :func:`recon.shoot.load_shoot` checks it."""
+        the shoot names its calibration the way :func:`recon.shoot.load_shoot` checks it; the copy is private
+        (:mod:`capture.files`)."""
         if self.record:
-            atomic_write_bytes(calib_dir / CALIBRATION_FILE, (json.dumps(self.record, indent=2) + "\n").encode("utf-8"))
+            atomic_write_bytes(calib_dir / CALIBRATION_FILE, (json.dumps(self.record, indent=2) + "\n").encode("utf-8"),
+                               privacy=privacy)
 
 
 def load_calibration(directory: str | Path | None) -> Calibration:

@@ -107,11 +107,13 @@ class Daemon:
         return self._started and not self._stopped
 
     def start(self) -> Daemon:
-        """Open devices, resume interrupted shots, queue unqueued shoots, start the pipeline worker."""
+        """Repair the store's modes, open devices, resume interrupted shots, queue unqueued shoots, start the
+        pipeline worker."""
         if self._stopped:
             raise DaemonNotStarted("a stopped daemon cannot be started again; build a new one")
         if self._started:
             return self
+        self.store.repair_modes()
         try:
             self._calibration = load_calibration(self.config.calibration_dir)
             self.calibration_error = None

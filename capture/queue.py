@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sqlite3
 import threading
 import time
@@ -44,6 +45,7 @@ from typing import Any
 
 from capture.errors import CaptureError, JobCancelled
 from capture.events import EventBus
+from capture.files import FILE_MODE, PRIVATE, Privacy
 from capture.logcontext import install_record_factory, shoot_context
 from capture.pipeline import Pipeline
 
@@ -160,7 +162,8 @@ class PipelineQueue:
     """Jobs in ``db_path``; :meth:`start` launches the worker thread, :meth:`stop` joins it.
 
     ``pipeline`` is what each job runs (:class:`~capture.pipeline.Pipeline`); ``events`` (optional) receives
-    ``pipeline`` events; ``clock`` gives epoch seconds.
+    ``pipeline`` events; ``clock`` gives epoch seconds; ``privacy`` (the store's, :mod:`capture.files`) gives the
+    database files and each job's outputs their private mode and group.
     """
 
     def __init__(
@@ -170,10 +173,13 @@ class PipelineQueue:
         *,
         events: EventBus | None = None,
         clock: Callable[[], float] = time.time,
+        privacy: Privacy = PRIVATE,
     ) -> None:
         install_record_factory()
         self.db_path = Path(db_path)
-        self.db_path.parent.mkdir(parents=True, exist_ok=True)
+        self._privacy = privacy
+        privacy.mkdir(self.db_path.parent, parents=True, exist_ok=True)
+        self._create_db_file()
         self._pipeline = pipeline
         self._events = events
         self._clock = clock
@@ -184,6 +190,7 @@ class PipelineQueue:
         self._db.execute("PRAGMA synchronous=FULL")
         try:
             self._open_schema()
+            self._make_private()
         except BaseException:
             self._db.close()
             raise
@@ -194,6 +201,25 @@ class PipelineQueue:
         self._requeue_interrupted()
 
     # ------------------------------------------------------------------ storage
+    def _create_db_file(self) -> None:
+        """Create an empty database file of the private mode (sqlite would take the umask's, and its ``-wal`` and
+        ``-shm`` files copy the database's mode)."""
+        try:
+            fd = os.open(self.db_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, FILE_MODE)
+        except FileExistsError:
+            return
+        try:
+            self._privacy.fix_fd(fd)
+        finally:
+            os.close(fd)
+
+    def _make_private(self) -> None:
+        """The database and its ``-wal``/``-shm`` files: 0640 and the store's group (:mod:`capture.files`)."""
+        for p in (self.db_path, self.db_path.with_name(self.db_path.name + "-wal"),
+                  self.db_path.with_name(self.db_path.name + "-shm")):
+            if p.exists():
+                self._privacy.fix(p)
+
     def _open_schema(self) -> None:
         """Create the table and its indexes in a new database; refuse a ``jobs`` table of another schema."""
         with self._lock:
@@ -444,6 +470,12 @@ class PipelineQueue:
                 state, error = "failed", " ".join(f"{type(exc).__name__}: {exc}".split())
                 log.warning("pipeline job %d (shoot %s) failed: %s", job.id, job.shoot_id, error)
                 log.debug("pipeline job %d traceback:\n%s", job.id, traceback.format_exc())
+        try:  # the pipeline writes its outputs into the shoot with the umask's modes
+            fixed = self._privacy.repair(Path(job.shoot_dir))
+            if fixed:
+                log.debug("pipeline job %d: made %d output path(s) private", job.id, fixed)
+        except OSError as exc:
+            log.warning("pipeline job %d (shoot %s): cannot make its outputs private: %s", job.id, job.shoot_id, exc)
         with self._lock:
             if self._closed:
                 return

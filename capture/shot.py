@@ -509,9 +509,17 @@ class Shot:
         cam = self.journal["cameras"][serial]
         if frame.ref.serial != serial:
             raise CaptureError(f"camera {serial} delivered a frame of camera {frame.ref.serial}")
-        rec = self._ensure_writer().add_image(position=cam["position"], serial=serial, data=frame.data,
-                                              timestamp=_dt.datetime.fromtimestamp(frame.ref.capture_time, _dt.UTC))
+        writer = self._ensure_writer()
+        rec = writer.add_image(position=cam["position"], serial=serial, data=frame.data,
+                               timestamp=_dt.datetime.fromtimestamp(frame.ref.capture_time, _dt.UTC))
+        self._make_private(writer.root / rec.file)
         return rec, frame
+
+    def _make_private(self, path: Path) -> None:
+        """Give a file the shoot writer made, and the folders it made for it, the store's private mode."""
+        privacy = self.store.privacy
+        for p in (path.parent.parent, path.parent, path):
+            privacy.fix(p)
 
     def _frame_stored(self, serial: str, rec: Any, frame: Frame, expected: int) -> None:
         cam = self.journal["cameras"][serial]
@@ -530,7 +538,7 @@ class Shot:
         name = Path(cam["file"]).name
         kept = None
         if src.is_file():
-            self._staged.rejected_dir.mkdir(parents=True, exist_ok=True)
+            self.store.privacy.mkdir(self._staged.rejected_dir, parents=True, exist_ok=True)
             src.replace(self._staged.rejected_dir / name)
             kept = f"rejected/{name}"
         cam.update(status="rejected", error=why + (f" (frame kept as {kept})" if kept else ""), rejected=kept)
@@ -617,10 +625,11 @@ class Shot:
                 writer.add_failed(position=c["position"], serial=s, error=str(c.get("error") or c["status"]),
                                   timestamp=(self.journal.get("trigger") or {}).get("time") or self.journal["created_at"])
         writer.write_calibration(self.calibration.subset(names))
-        self.calibration.write_record(writer.root / "calibration")
+        self.calibration.write_record(writer.root / "calibration", privacy=self.store.privacy)
         n_ok = sum(c["status"] == "stored" for c in self.journal["cameras"].values())
         status = "complete" if n_ok == len(self.journal["cameras"]) else ("failed" if n_ok == 0 else "partial")
         writer.finish(status=status, capture=self._capture_section(final))
+        self.store.privacy.repair(writer.root)  # the writer's calibration model and manifest
 
     def _verify_and_store(self) -> ShotResult:
         self.machine.advance(S.VERIFYING)

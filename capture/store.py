@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from capture.errors import CaptureError
+from capture.files import PRIVATE, Privacy
 from recon.shoot import MANIFEST_NAME
 
 __all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "manifest_missing", "manifest_status"]
@@ -67,11 +68,12 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True) -> None:
+def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True, privacy: Privacy = PRIVATE) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (readers see the old or the new file,
-    never a part); ``durable`` also fsyncs the file first, so it survives a power cut, not just a crash."""
+    never a part); ``durable`` also fsyncs the file first, so it survives a power cut, not just a crash. The
+    file is private from its creation (:mod:`capture.files`: 0640, ``privacy``'s group)."""
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
+    with open(privacy.open_new(tmp), "wb") as fh:
         fh.write(data)
         if durable:
             fh.flush()
@@ -79,8 +81,9 @@ def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True) -> None
     os.replace(tmp, path)
 
 
-def atomic_write_json(path: Path, data: Any, *, durable: bool = True) -> None:
-    atomic_write_bytes(path, (json.dumps(data, separators=(",", ":"), default=str) + "\n").encode("utf-8"), durable=durable)
+def atomic_write_json(path: Path, data: Any, *, durable: bool = True, privacy: Privacy = PRIVATE) -> None:
+    atomic_write_bytes(path, (json.dumps(data, separators=(",", ":"), default=str) + "\n").encode("utf-8"),
+                       durable=durable, privacy=privacy)
 
 
 def check_shot_id(shot_id: str) -> str:
@@ -95,9 +98,10 @@ class Staging:
     :meth:`save` rewrites the journal atomically (temp file, fsync, rename); the shot calls it after each step.
     """
 
-    def __init__(self, root: Path, journal: dict[str, Any]) -> None:
+    def __init__(self, root: Path, journal: dict[str, Any], privacy: Privacy = PRIVATE) -> None:
         self.root = root
         self.journal = journal
+        self.privacy = privacy
 
     @property
     def shot_id(self) -> str:
@@ -115,7 +119,7 @@ class Staging:
         """Rewrite the journal atomically; ``durable=False`` skips the fsync (per-frame progress: a frame the
         journal lost after a power cut is still on disk and on its card, and is checked or fetched again)."""
         self.journal["saved_at"] = time.time()
-        atomic_write_json(self.root / JOURNAL, self.journal, durable=durable)
+        atomic_write_json(self.root / JOURNAL, self.journal, durable=durable, privacy=self.privacy)
 
     def camera(self, serial: str) -> dict[str, Any]:
         cam: dict[str, Any] = self.journal["cameras"][serial]
@@ -123,8 +127,8 @@ class Staging:
 
     def write_rejected(self, name: str, data: bytes) -> str:
         """Keep a frame that failed verification under ``rejected/`` (never lost; not a shoot image)."""
-        self.rejected_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(self.rejected_dir / name, data)
+        self.privacy.mkdir(self.rejected_dir, parents=True, exist_ok=True)
+        atomic_write_bytes(self.rejected_dir / name, data, privacy=self.privacy)
         return f"rejected/{name}"
 
     def remove_temp_files(self) -> int:
@@ -139,12 +143,37 @@ class Staging:
 
 
 class ShootStore:
-    """The store under ``root`` (see the module docstring)."""
+    """The store under ``root`` (see the module docstring).
 
-    def __init__(self, root: str | Path) -> None:
+    Private (:mod:`capture.files`): every folder it creates is 0750, every file 0640, of group ``group`` when
+    given (``store.group``: a separate processing user's group); :meth:`repair_modes` fixes a whole store.
+    """
+
+    def __init__(self, root: str | Path, *, group: str | None = None) -> None:
         self.root = Path(root)
+        try:
+            self.privacy = Privacy(group)
+        except ValueError as exc:
+            raise StoreError(f"store {self.root}: {exc}") from None
         for sub in ("staging", "shoots", "failed"):
-            (self.root / sub).mkdir(parents=True, exist_ok=True)
+            self.privacy.mkdir(self.root / sub, parents=True, exist_ok=True)
+        if group is not None:
+            try:
+                self.privacy.fix(self.root)
+            except OSError as exc:
+                raise StoreError(f"store {self.root}: cannot give it to group {group!r}: "
+                                 f"{exc.strerror or exc}") from None
+
+    def repair_modes(self) -> int:
+        """Give every folder and file of the store its private mode and group; returns (and logs) how many
+        paths were changed."""
+        n = self.privacy.repair(self.root)
+        if n:
+            log.warning("store %s: repaired the mode or group of %d path(s) (folders 0750, files 0640%s)", self.root,
+                        n, f", group {self.privacy.group}" if self.privacy.group else "")
+        else:
+            log.info("store %s: every folder and file is private", self.root)
+        return n
 
     @property
     def queue_path(self) -> Path:
@@ -178,8 +207,8 @@ class ShootStore:
         root = self.staging_dir / shot_id
         if root.exists() or (self.shoots_dir / shot_id).exists() or (self.failed_dir / shot_id).exists():
             raise StoreError(f"shot {shot_id} already exists in {self.root}")
-        root.mkdir()
-        st = Staging(root, {**journal, "shoot_id": shot_id})
+        self.privacy.mkdir(root)
+        st = Staging(root, {**journal, "shoot_id": shot_id}, self.privacy)
         st.save()
         fsync_dir(self.staging_dir)
         return st
@@ -233,7 +262,7 @@ class ShootStore:
             except (OSError, ValueError) as exc:
                 log.warning("staged shot %s has no readable journal (%s)", root.name, exc)
                 journal = {"shoot_id": root.name, "state": None, "history": [], "cameras": {}, "journal_error": str(exc)}
-            out.append(Staging(root, journal))
+            out.append(Staging(root, journal, self.privacy))
         return out
 
     def locate(self, shot_id: str) -> tuple[str, Path]:

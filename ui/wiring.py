@@ -262,9 +262,9 @@ def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Pip
 
     devices = build_devices(config, faults=faults)
     try:
-        store = ShootStore(config.store_dir)
+        store = ShootStore(config.store_dir, group=config.store_group)
         events = EventBus()
-        queue = PipelineQueue(store.queue_path, pipeline or build_pipeline(), events=events)
+        queue = PipelineQueue(store.queue_path, pipeline or build_pipeline(), events=events, privacy=store.privacy)
     except BaseException:
         devices.close()
         raise

@@ -13,12 +13,22 @@ and in each field's doc.
 
 from __future__ import annotations
 
+import grp
 import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from rig.cameras.base import CameraSettings
 from rig.config.errors import UnknownCameraError
@@ -32,6 +42,7 @@ from rig.config.validators import (
     Number,
     SecretHash,
     Text,
+    problem,
     raise_problems,
 )
 from rig.errors import ConfigError
@@ -78,6 +89,18 @@ RigId = Annotated[str, Text(pattern=_RIG_ID_RE, what="1-64 letters, digits, '.',
 """The rig's name, written into every shoot."""
 PathValue = Annotated[Path, ConfigPath()]
 """A path (in a file: relative to the file's folder)."""
+
+
+def _existing_group(name: str) -> str:
+    try:
+        grp.getgrnam(name)
+    except KeyError:
+        raise problem(f"no group {name!r} on this machine") from None
+    return name
+
+
+GroupName = Annotated[str, Text(), AfterValidator(_existing_group)]
+"""The name of a group that exists on this machine."""
 
 
 class Section(BaseModel):
@@ -322,6 +345,9 @@ class RigConfig(Section):
     """Where shoots are stored (one folder per shoot); ``store.path`` in the file."""
     calibration_dir: PathValue | None = None
     """The COLMAP model of the rig (``None``: none); ``store.calibration`` in the file."""
+    store_group: GroupName | None = None
+    """The group given every folder and file of the store, for a separate processing user (``None``: the
+    daemon's own group); ``store.group`` in the file. Folders are 0750 and files 0640 either way."""
     cameras: tuple[CameraEntry, ...] = ()
     """The ``[[camera]]`` entries, at least one."""
     trigger: TriggerConfig = Field(default_factory=TriggerConfig)

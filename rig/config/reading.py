@@ -8,7 +8,7 @@ with its unit and default.
 Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
 
     rig_id = "booth-a"                       # required
-    [store]      path (required), calibration
+    [store]      path (required), calibration, group
     [api]        host, port, booth_token_hash, console_token_hash, console_password_hash
     [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, shot_s
     [trigger]    backend ("gpiod" | "esper" | "usb"), simulated, pulse_ms, focus_lead_ms
@@ -40,6 +40,7 @@ from rig.config.model import (
     ApiConfig,
     CameraEntry,
     CamerasConfig,
+    GroupName,
     PathValue,
     RigConfig,
     RigId,
@@ -62,6 +63,8 @@ class _Store(Section):
     """Where shoots are stored (one folder per shoot)."""
     calibration: PathValue | None = None
     """The COLMAP model of the rig (``None``: none)."""
+    group: GroupName | None = None
+    """The group of the store's folders and files (``None``: the daemon's own)."""
 
 
 class _RigFile(Section):
@@ -133,7 +136,8 @@ def _parse_document(doc: dict[str, Any], source: str, base_dir: Path | None) -> 
     if problems or rig is None or rig.store is None:
         raise ConfigError(source, problems)
     return RigConfig(
-        rig_id=rig.rig_id, store_dir=rig.store.path, calibration_dir=rig.store.calibration, cameras=rig.camera,
+        rig_id=rig.rig_id, store_dir=rig.store.path, calibration_dir=rig.store.calibration,
+        store_group=rig.store.group, cameras=rig.camera,
         trigger=rig.trigger, camera_backend=rig.cameras, timeouts=rig.timeouts, api=rig.api, source=source,
     )
 
