@@ -120,6 +120,16 @@ def test_user_errors_are_one_line(recorded: Path, tmp_path: Path, capsys) -> Non
         assert err and err[-1].startswith("hairbooth: error: ") and "Traceback" not in "\n".join(err), (argv, err)
 
 
+@pytest.mark.parametrize(("url", "why"), [
+    ("notaurl", "must start with http:// or https://"), ("ftp://127.0.0.1", "must start with http:// or https://"),
+    ("http://", "no host"), ("http://127.0.0.1:99999", "Port out of range"), ("http://[::1", "Invalid IPv6 URL"),
+])
+def test_shoot_refuses_a_url_that_is_no_daemon_url(url: str, why: str, capsys) -> None:
+    assert main(["shoot", "--url", url, "--token", "x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"hairbooth: error: --url {url!r}: not a daemon URL (") and why in err[0]
+
+
 def test_the_wiring_passes_the_real_pipeline() -> None:
     from recon.pipeline import run_shoot
 

@@ -17,6 +17,7 @@ import os
 import sys
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from typing import Any
 
@@ -25,6 +26,26 @@ from capture.errors import CaptureError
 
 class ShootFailed(CaptureError):
     """The daemon refused the shot, or the shot stored nothing."""
+
+
+class BadDaemonUrl(CaptureError, ValueError):
+    """``--url`` (or ``$HAIRBOOTH_URL``) is not an http(s) URL with a host."""
+
+
+def daemon_base_url(url: str) -> str:
+    """``url`` without a trailing ``/`` once it is an ``http``/``https`` URL with a host (and a valid port, if
+    any); :class:`BadDaemonUrl` naming it otherwise — urllib would fail later with a bare ValueError."""
+    example = "e.g. http://127.0.0.1:8080"
+    try:
+        parts = urllib.parse.urlsplit(url)
+        parts.port  # noqa: B018 -- parsing the port is the check (ValueError when out of range or not a number)
+    except ValueError as exc:
+        raise BadDaemonUrl(f"--url {url!r}: not a daemon URL ({exc}; {example})") from None
+    if parts.scheme not in ("http", "https"):
+        raise BadDaemonUrl(f"--url {url!r}: not a daemon URL (must start with http:// or https://, {example})")
+    if not parts.hostname:
+        raise BadDaemonUrl(f"--url {url!r}: not a daemon URL (no host, {example})")
+    return url.rstrip("/")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -94,7 +115,7 @@ def _events(base: str, last_id: int, timeout: float) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    base = args.url.rstrip("/")
+    base = daemon_base_url(args.url)
     shot_kind = "calibration" if args.calibration else "hair"
     started = _post(f"{base}/api/shots", args.token, 30.0, {"kind": shot_kind})
     sid = started["id"]
