@@ -15,11 +15,14 @@ Symbolic links are never followed or changed.
 from __future__ import annotations
 
 import grp
+import logging
 import os
 import stat
 from pathlib import Path
 
 __all__ = ["DIR_MODE", "FILE_MODE", "PRIVATE", "Privacy", "group_id"]
+
+log = logging.getLogger(__name__)
 
 DIR_MODE = 0o750
 FILE_MODE = 0o640
@@ -98,21 +101,26 @@ class Privacy:
     def repair(self, root: Path) -> int:
         """Fix ``root`` and everything under it (links are left alone); returns how many paths were changed.
 
-        Paths that vanish during the walk (a writer's temporary file renamed away) are skipped.
+        Paths that vanish during the walk (a writer's temporary file renamed away) are skipped; paths this
+        process may not change (another user's files) are skipped and logged once, with how many there were —
+        one foreign file must not stop the daemon from starting.
         """
         if not root.is_dir() or root.is_symlink():
             return 0
         n = 0
-        for top, dirs, files in os.walk(root):
-            for name in (*dirs, *files):
-                try:
-                    n += self.fix(Path(top) / name)
-                except FileNotFoundError:
-                    continue
-        try:
-            n += self.fix(root)
-        except FileNotFoundError:
-            pass
+        refused: list[tuple[Path, OSError]] = []
+        paths = (Path(top) / name for top, dirs, files in os.walk(root) for name in (*dirs, *files))
+        for p in (*paths, root):
+            try:
+                n += self.fix(p)
+            except FileNotFoundError:
+                continue
+            except PermissionError as exc:
+                refused.append((p, exc))
+        if refused:
+            first, why = refused[0]
+            log.warning("%s: cannot make %d path(s) private (first: %s: %s)", root, len(refused), first,
+                        why.strerror or why)
         return n
 
 

@@ -165,3 +165,24 @@ def test_privacy_mkdir_makes_every_missing_ancestor_private(tmp_path: Path, umas
         Privacy().mkdir(tmp_path / "a")
     with pytest.raises(FileNotFoundError):
         Privacy().mkdir(tmp_path / "x" / "y")
+
+
+def test_a_path_it_may_not_change_is_logged_and_the_rest_repaired(tmp_path: Path, monkeypatch, caplog) -> None:
+    root = tmp_path / "store"
+    (root / "a").mkdir(parents=True)
+    for name in ("foreign.jpg", "mine.jpg"):
+        (root / "a" / name).write_bytes(b"x")
+        os.chmod(root / "a" / name, 0o644)
+    real_chmod = os.chmod
+
+    def chmod(path: Any, mode: int, **kw: Any) -> None:
+        if Path(path).name == "foreign.jpg":
+            raise PermissionError(1, "Operation not permitted")
+        real_chmod(path, mode, **kw)
+
+    monkeypatch.setattr("capture.files.os.chmod", chmod)
+    with caplog.at_level(logging.WARNING, logger="capture.files"):
+        assert Privacy().repair(root) == 3  # root, a, mine.jpg
+    assert _wrong_modes(root) == [f"a/foreign.jpg: 644 gid {(root / 'a' / 'foreign.jpg').stat().st_gid}"]
+    assert any("cannot make 1 path(s) private (first: " in r.getMessage() and "foreign.jpg" in r.getMessage()
+               for r in caplog.records)
