@@ -470,12 +470,7 @@ class PipelineQueue:
                 state, error = "failed", " ".join(f"{type(exc).__name__}: {exc}".split())
                 log.warning("pipeline job %d (shoot %s) failed: %s", job.id, job.shoot_id, error)
                 log.debug("pipeline job %d traceback:\n%s", job.id, traceback.format_exc())
-        try:  # the pipeline writes its outputs into the shoot with the umask's modes
-            fixed = self._privacy.repair(Path(job.shoot_dir))
-            if fixed:
-                log.debug("pipeline job %d: made %d output path(s) private", job.id, fixed)
-        except OSError as exc:
-            log.warning("pipeline job %d (shoot %s): cannot make its outputs private: %s", job.id, job.shoot_id, exc)
+        self._make_outputs_private(job)
         with self._lock:
             if self._closed:
                 return
@@ -485,6 +480,19 @@ class PipelineQueue:
             done = self.job(job.id)
         log.info("pipeline job %d: shoot %s %s in %.1f s", job.id, job.shoot_id, state, done.seconds or 0.0)
         self._publish(done)
+
+    def _make_outputs_private(self, job: Job) -> None:
+        """The pipeline writes its outputs into the shoot with the umask's modes: give them the store's (only inside
+        the store this queue belongs to — the folder of its database — never a folder elsewhere)."""
+        try:
+            shoot = Path(job.shoot_dir).resolve()
+            if not shoot.is_relative_to(self.db_path.parent.resolve()):
+                return
+            fixed = self._privacy.repair(shoot)
+            if fixed:
+                log.debug("pipeline job %d: made %d output path(s) private", job.id, fixed)
+        except OSError as exc:
+            log.warning("pipeline job %d (shoot %s): cannot make its outputs private: %s", job.id, job.shoot_id, exc)
 
     def _cancel_reason(self, job_id: int) -> str | None:
         """The stored cancel reason of job ``job_id`` (None: no cancel requested, or the queue is closed)."""

@@ -186,3 +186,22 @@ def test_a_path_it_may_not_change_is_logged_and_the_rest_repaired(tmp_path: Path
     assert _wrong_modes(root) == [f"a/foreign.jpg: 644 gid {(root / 'a' / 'foreign.jpg').stat().st_gid}"]
     assert any("cannot make 1 path(s) private (first: " in r.getMessage() and "foreign.jpg" in r.getMessage()
                for r in caplog.records)
+
+
+def test_the_queue_repairs_job_outputs_inside_its_store_only(tmp_path: Path, umask) -> None:
+    umask(0o022)
+    store = ShootStore(tmp_path / "store")
+    inside, outside = store.shoots_dir / "20260101-000000-abcd", tmp_path / "elsewhere"
+    inside.mkdir()
+    outside.mkdir()
+    q = PipelineQueue(store.queue_path, _writes_outputs, privacy=store.privacy)
+    q.start()
+    try:
+        q.enqueue(inside.name, inside)
+        q.enqueue("other", outside)
+        assert q.wait_idle(10)
+    finally:
+        q.stop()
+    assert _wrong_modes(inside) == []
+    assert stat.S_IMODE((outside / "hair" / "hairstyle.json").stat().st_mode) == 0o644
+    assert stat.S_IMODE(outside.stat().st_mode) == 0o755
