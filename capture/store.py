@@ -274,7 +274,7 @@ class ShootStore:
             return "failed", self.failed_dir / shot_id / "shoot"
         if (self.staging_dir / shot_id).is_dir():
             return "staging", self.staging_dir / shot_id / "shoot"
-        raise ShotNotFound(f"no shot {shot_id} in {self.root}")
+        raise ShotNotFound(f"no shot {shot_id} in this store")  # the answer of an open route: no server path
 
     def journal(self, shot_id: str) -> dict[str, Any] | None:
         """The journal of a failed or staged shot (committed shoots keep theirs in the manifest)."""
