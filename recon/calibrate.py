@@ -57,7 +57,7 @@ from hairfit.progress import Progress, no_progress
 from recon.colmap_model import CAMERA_MODELS, ColmapModel, Image, Point3D, read_model, rotmat_to_qvec, write_model
 from recon.errors import ReconError, ShootError
 from recon.imagefile import image_size
-from recon.shoot import MANIFEST_NAME, image_name, parse_manifest
+from recon.shoot import MANIFEST_NAME, MAX_NESTING, image_name, nested_deeper_than, read_manifest
 
 __all__ = [
     "CALIBRATION_FILE",
@@ -213,6 +213,10 @@ def read_layout(path: str | Path) -> CameraLayout:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # the parser gave up before the bound below could be checked
+        doc = None
+    if doc is None or nested_deeper_than(doc, MAX_NESTING):
+        raise CalibrationError(f"{path}: nested deeper than {MAX_NESTING} levels")
     entries = next((doc[k] for k in ("camera", "cameras") if isinstance(doc.get(k), list)), None)
     if entries is None:
         raise CalibrationError(f"{path}: no [[camera]] entries (each with image or position + serial, and centre_mm)")
@@ -672,12 +676,10 @@ def _shoot_images(shoot_dir: Path) -> tuple[Path, list[str], str | None, str | N
     mpath = shoot_dir / MANIFEST_NAME
     if mpath.is_file():
         problems: list[str] = []
-        try:
-            manifest = parse_manifest(json.loads(mpath.read_text(encoding="utf-8")), problems)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ShootError(shoot_dir, [f"{MANIFEST_NAME} is not valid JSON: {exc}"]) from None
-        if manifest is None or problems:
+        read = read_manifest(mpath, problems)
+        if read is None or problems:
             raise ShootError(shoot_dir, problems)
+        manifest = read[1]
         names = [c.name for c in manifest.ok_cameras]
         lost = [n for n in names if not (image_dir / n).is_file()]
         if lost:

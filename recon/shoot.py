@@ -65,6 +65,7 @@ from recon.imagefile import image_size, imread
 __all__ = [
     "CAMERA_STATUSES",
     "MANIFEST_NAME",
+    "MAX_NESTING",
     "SHOOT_STATUSES",
     "CameraRecord",
     "Manifest",
@@ -75,6 +76,9 @@ __all__ = [
     "file_digest",
     "image_name",
     "load_shoot",
+    "nested_deeper_than",
+    "parse_manifest",
+    "read_manifest",
 ]
 
 log = logging.getLogger(__name__)
@@ -86,6 +90,10 @@ CAMERA_STATUSES = ("ok", "failed")
 SHOOT_STATUSES = ("complete", "partial", "failed")
 _SERIAL = re.compile(r"^[A-Za-z0-9-]{1,64}$")
 _SHA = re.compile(r"^[0-9a-f]{64}$")
+MAX_NESTING = 64
+"""How deep lists and objects may nest in a manifest (a real one nests about 6 deep). Bounded because the
+JSON decoder and everything after it (validation, ``repr`` in messages) recurse: a file nested thousands
+deep would otherwise end a command with a RecursionError instead of naming the file."""
 
 
 def image_name(position: int, serial: str) -> str:
@@ -229,6 +237,52 @@ def _check_time(value: Any, what: str, problems: list[str]) -> None:
         return
     if t.tzinfo is None:
         problems.append(f"manifest: {what} {value!r} has no UTC offset")
+
+
+def nested_deeper_than(value: Any, limit: int) -> bool:
+    """Whether lists and dicts nest more than ``limit`` levels deep in ``value`` (walked without recursion)."""
+    stack: list[tuple[Any, int]] = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else None
+        if children is None:
+            continue
+        if depth > limit:
+            return True
+        stack.extend((child, depth + 1) for child in children)
+    return False
+
+
+def read_manifest(path: str | Path, problems: list[str]) -> tuple[dict[str, Any], Manifest] | None:
+    """Read and validate the manifest file ``path``: ``(its decoded JSON, the parsed manifest)``, or None when
+    it is unusable. Every problem is appended to ``problems`` as one line: missing or unreadable, not JSON,
+    nested deeper than :data:`MAX_NESTING`, or schema problems (:func:`parse_manifest`)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        problems.append(f"{MANIFEST_NAME} is missing")
+        return None
+    except UnicodeDecodeError as exc:
+        problems.append(f"{MANIFEST_NAME} is not valid JSON: {exc}")
+        return None
+    except OSError as exc:
+        problems.append(f"{MANIFEST_NAME} cannot be read: {exc.strerror or exc}")
+        return None
+    too_deep = f"{MANIFEST_NAME} is nested deeper than {MAX_NESTING} levels"
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        problems.append(f"{MANIFEST_NAME} is not valid JSON: {exc}")
+        return None
+    except RecursionError:  # the decoder gave up before the bound below could be checked
+        problems.append(too_deep)
+        return None
+    if nested_deeper_than(data, MAX_NESTING):
+        problems.append(too_deep)
+        return None
+    manifest = parse_manifest(data, problems)
+    return None if manifest is None else (data, manifest)
 
 
 def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
@@ -450,16 +504,8 @@ def load_shoot(directory: str | Path, *, verify_checksums: bool = True) -> Shoot
     problems: list[str] = []
     if not root.is_dir():
         raise ShootError(root, [f"{root} is not a folder"])
-    manifest: Manifest | None = None
-    mpath = root / MANIFEST_NAME
-    try:
-        data = json.loads(mpath.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        problems.append(f"{MANIFEST_NAME} is missing")
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        problems.append(f"{MANIFEST_NAME} is not valid JSON: {exc}")
-    else:
-        manifest = parse_manifest(data, problems)
+    read = read_manifest(root / MANIFEST_NAME, problems)
+    manifest = None if read is None else read[1]
 
     calib_dir = root / (manifest.calibration_dir if manifest else "calibration")
     model: ColmapModel | None = None

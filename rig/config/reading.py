@@ -52,7 +52,27 @@ from rig.config.problems import key_path, problem_lines
 from rig.config.validators import show
 from rig.errors import ConfigError
 
-__all__ = ["check_rig_config", "load_rig_config", "parse_rig_config"]
+__all__ = ["MAX_NESTING", "check_rig_config", "load_rig_config", "nested_deeper_than", "parse_rig_config"]
+
+MAX_NESTING = 64
+"""How deep arrays and tables may nest in a rig file (a real one nests 4 deep). Bounded because the TOML
+parser and the validation after it recurse: a file nested thousands deep would otherwise end ``rig check``
+or the daemon with a RecursionError instead of naming the file. (``recon.shoot`` bounds manifests the same
+way; the layering keeps ``rig`` from sharing code with it.)"""
+
+
+def nested_deeper_than(value: Any, limit: int) -> bool:
+    """Whether lists and dicts nest more than ``limit`` levels deep in ``value`` (walked without recursion)."""
+    stack: list[tuple[Any, int]] = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else None
+        if children is None:
+            continue
+        if depth > limit:
+            return True
+        stack.extend((child, depth + 1) for child in children)
+    return False
 
 
 class _Store(Section):
@@ -144,10 +164,15 @@ def parse_rig_config(text: str, *, source: str = "<string>", base_dir: Path | No
     ``source`` names the text in messages; relative paths are resolved against ``base_dir`` (kept as
     written when it is None).
     """
+    too_deep = [f"nested deeper than {MAX_NESTING} levels"]
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(source, [f"invalid TOML: {e}"]) from None
+    except RecursionError:  # the parser gave up before the bound below could be checked
+        raise ConfigError(source, too_deep) from None
+    if nested_deeper_than(doc, MAX_NESTING):
+        raise ConfigError(source, too_deep)
     return _parse_document(doc, source, Path(base_dir) if base_dir is not None else None)
 
 

@@ -136,6 +136,10 @@ def test_layout_files_round_trip_and_rig_configs_with_centres_serve(tmp_path: Pa
     (tmp_path / "few.toml").write_text('[[camera]]\nposition = 1\nserial = "SN1"\ncentre_mm = [1, 2, 3]\n')
     with pytest.raises(CalibrationError, match="at least 3 cameras"):
         read_layout(tmp_path / "few.toml")
+    for depth in (70, 100_000):  # nested beyond the bound, or beyond what the parser's recursion allows
+        (tmp_path / "deep.toml").write_text('[[camera]]\nimage = "a.jpg"\ncentre_mm = ' + "[" * depth + "]" * depth + "\n")
+        with pytest.raises(CalibrationError, match=r"deep\.toml: nested deeper than 64 levels"):
+            read_layout(tmp_path / "deep.toml")
 
 
 def test_neighbour_pairs_follow_the_viewing_directions() -> None:

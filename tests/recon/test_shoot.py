@@ -14,12 +14,15 @@ from recon.colmap_model import Camera, ColmapModel, Image, write_model
 from recon.errors import ReconError, ShootError
 from recon.imagefile import image_size
 from recon.shoot import (
+    MAX_NESTING,
     ShootWriter,
     decode_orientation,
     encode_orientation,
     file_digest,
     image_name,
     load_shoot,
+    nested_deeper_than,
+    read_manifest,
 )
 
 W, H = 48, 64
@@ -198,3 +201,53 @@ def test_truth_and_plates_are_checked(tmp_path):
     assert f"clean plate plates/{name} is missing" in text
     assert "truth masks truth/masks/pos08_SN000001.png is missing" in text
     assert "truth head file truth/head.ply is missing" in text
+
+
+@pytest.mark.parametrize("depth", [MAX_NESTING + 1, 100_000])
+def test_a_deeply_nested_manifest_is_one_problem_not_a_recursion_error(tmp_path, depth):
+    root = make_shoot(tmp_path / "s")
+    (root / "manifest.json").write_text("[" * depth + "]" * depth)
+    assert problems_of(root) == [f"manifest.json is nested deeper than {MAX_NESTING} levels"]
+    # nested inside a valid manifest's free-form capture section: the same problem
+    good = make_shoot(tmp_path / "t")
+    text = (good / "manifest.json").read_text()
+    deep = "[" * depth + "]" * depth
+    (good / "manifest.json").write_text(text.rstrip().rstrip("}") + f', "capture": {{"x": {deep}}}}}')
+    problems: list[str] = []
+    assert read_manifest(good / "manifest.json", problems) is None
+    assert problems == [f"manifest.json is nested deeper than {MAX_NESTING} levels"]
+
+
+def test_nesting_depth_is_counted_without_recursion():
+    deep: list = []
+    for _ in range(200_000):
+        deep = [deep]
+    assert nested_deeper_than(deep, 10)
+    assert not nested_deeper_than({"a": [1, {"b": [2]}]}, 4)
+    assert nested_deeper_than({"a": [1, {"b": [2]}]}, 3)
+    assert not nested_deeper_than("scalar", 0)
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ('{"cameras": "x"}', "manifest: cameras must be a non-empty list"),
+    ("[1, 2]", "manifest: top level must be a JSON object"),
+    ("\xff not json", "manifest.json is not valid JSON"),
+    ('{"format": "hairbooth-shoot", "cameras": [3]}', "manifest: cameras[0] must be an object"),
+])
+def test_read_manifest_names_each_kind_of_damage(tmp_path, text, problem):
+    path = tmp_path / "manifest.json"
+    path.write_text(text, encoding="latin-1")
+    problems: list[str] = []
+    read_manifest(path, problems)
+    assert any(p.startswith(problem) for p in problems), problems
+    assert all("\n" not in p for p in problems)
+
+
+def test_read_manifest_of_a_written_shoot(tmp_path):
+    root = make_shoot(tmp_path / "s")
+    problems: list[str] = []
+    read = read_manifest(root / "manifest.json", problems)
+    assert problems == [] and read is not None
+    raw, manifest = read
+    assert raw["shoot_id"] == manifest.shoot_id == "s1" and len(manifest.cameras) == len(SERIALS)
+    assert read_manifest(tmp_path / "none.json", problems) is None and problems == ["manifest.json is missing"]

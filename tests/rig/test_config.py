@@ -25,6 +25,7 @@ from rig.config import (
     load_rig_config,
     parse_rig_config,
 )
+from rig.config.reading import MAX_NESTING, nested_deeper_than
 from rig.errors import ConfigError
 from rig.secrets import hash_secret
 
@@ -567,3 +568,20 @@ def test_mutated_valid_configs_raise_nothing_but_config_error(data):
         else:
             doc = _with(doc, path, data.draw(_TOML_VALUES, label="value"))
     _outcome(_document(doc))
+
+
+@pytest.mark.parametrize("depth", [MAX_NESTING + 1, 100_000])
+def test_deeply_nested_arrays_are_one_problem_not_a_recursion_error(tmp_path, depth):
+    text = MINIMAL + "[trigger]\nchannel_delays_ms = " + "[" * depth + "]" * depth + "\n"
+    assert problems_of(text) == [f"nested deeper than {MAX_NESTING} levels"]
+    p = tmp_path / "rig.toml"
+    p.write_text(text)
+    assert check_rig_config(p) == [f"nested deeper than {MAX_NESTING} levels"]
+    with pytest.raises(ConfigError, match=str(p)):
+        load_rig_config(p)
+
+
+def test_deeply_nested_tables_are_refused_too():
+    deep = "[" + ".".join(f"t{i}" for i in range(MAX_NESTING + 5)) + "]\nx = 1\n"
+    assert problems_of(MINIMAL + deep) == [f"nested deeper than {MAX_NESTING} levels"]
+    assert not nested_deeper_than(tomllib.loads(MINIMAL), 3)
