@@ -38,7 +38,7 @@ from capture.logcontext import install_record_factory, shoot_context
 from capture.queue import Job, PipelineQueue, QueueBusy
 from capture.shot import Shot, ShotResult
 from capture.state import ShotState
-from capture.store import ShootStore, ShotNotFound, check_shot_id
+from capture.store import ShootStore, ShotNotFound, check_shot_id, checked_manifest
 from rig.config import RigConfig
 from rig.errors import RigError
 from rig.triggers.base import FireReport
@@ -342,17 +342,19 @@ class Daemon:
         return self.devices.rig_json(refresh=self.busy is None)
 
     def shots(self, limit: int = 100) -> list[dict[str, Any]]:
-        """Newest first: id, where it is, kind, manifest status, trigger time, cameras ok / expected, states."""
+        """Newest first: id, where it is, kind, manifest status, trigger time, cameras ok / expected, states,
+        and ``damaged``: None, or one line saying why the shot's manifest is unusable (its other fields are
+        then what the journal and the queue still say; the other shots list as usual)."""
         out: list[dict[str, Any]] = []
         jobs = {j.shoot_id: j for j in reversed(self.queue.jobs(limit=1000))}
         for sid, where, folder in self.store.iter_shots():
             if len(out) >= limit:
                 break
-            m = self._manifest_of(folder)
+            m, damaged = checked_manifest(folder)
             cams = (m or {}).get("cameras") or []
             job = jobs.get(sid)
             out.append({
-                "id": sid, "where": where, "kind": self._kind(sid, where, m), "dir": str(folder),
+                "id": sid, "where": where, "kind": self._kind(sid, where, m), "dir": str(folder), "damaged": damaged,
                 "status": (m or {}).get("status"),
                 "trigger_time": (m or {}).get("trigger_time"),
                 "cameras_ok": sum(c.get("status") == "ok" for c in cams), "cameras": len(cams),
@@ -363,13 +365,8 @@ class Daemon:
 
     @staticmethod
     def _manifest_of(folder: Path) -> dict[str, Any] | None:
-        import json
-
-        try:
-            manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return None
-        return manifest if isinstance(manifest, dict) else None
+        """The shoot's manifest when it is there and valid (None when missing or damaged)."""
+        return checked_manifest(folder)[0]
 
     def _kind(self, sid: str, where: str, manifest: dict[str, Any] | None) -> str:
         """The shot's kind: the live shot's, else the manifest's, else (failed / staged shots) the journal's."""
@@ -394,10 +391,11 @@ class Daemon:
         return None if state is None else str(state)
 
     def shot(self, shot_id: str) -> dict[str, Any]:
-        """One shot: kind, manifest, capture state and history, pipeline jobs. :class:`ShotNotFound` if unknown."""
+        """One shot: kind, manifest, capture state and history, pipeline jobs, ``damaged`` (as in :meth:`shots`;
+        the manifest is then None). :class:`ShotNotFound` if unknown."""
         check_shot_id(shot_id)
         where, folder = self.store.locate(shot_id)
-        manifest = self._manifest_of(folder)
+        manifest, damaged = checked_manifest(folder)
         with self._lock:
             live = self._shot if self._shot is not None and self._shot.shot_id == shot_id else None
         capture: dict[str, Any]
@@ -411,7 +409,7 @@ class Daemon:
         jobs = [j.to_json() for j in self.queue.jobs(shoot_id=shot_id)]
         files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() and not p.name.startswith("."))
         return {"id": shot_id, "where": where, "kind": self._kind(shot_id, where, manifest), "dir": str(folder),
-                "manifest": manifest, "capture": capture, "pipeline": jobs, "files": files}
+                "manifest": manifest, "damaged": damaged, "capture": capture, "pipeline": jobs, "files": files}
 
     def shot_file(self, shot_id: str, relpath: str) -> Path:
         return self.store.safe_file(shot_id, relpath)

@@ -34,9 +34,10 @@ from pathlib import Path
 from typing import Any
 
 from capture.errors import CaptureError
-from recon.shoot import MANIFEST_NAME
+from recon.shoot import MANIFEST_NAME, MAX_NESTING, nested_deeper_than, read_manifest
 
-__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "manifest_missing", "manifest_status"]
+__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "checked_manifest", "manifest_missing",
+           "manifest_status"]
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +228,7 @@ class ShootStore:
         out = []
         for root in sorted(p for p in self.staging_dir.iterdir() if p.is_dir()):
             try:
-                journal = json.loads((root / JOURNAL).read_text(encoding="utf-8"))
+                journal = _read_journal(root / JOURNAL)
                 if not isinstance(journal, dict) or journal.get("shoot_id") != root.name:
                     raise ValueError("journal does not name this shot")
             except (OSError, ValueError) as exc:
@@ -254,19 +255,16 @@ class ShootStore:
         if base is None:
             return None
         try:
-            journal: dict[str, Any] = json.loads((base / shot_id / JOURNAL).read_text(encoding="utf-8"))
+            journal = _read_journal(base / shot_id / JOURNAL)
         except (OSError, ValueError):
             return None
-        return journal
+        return journal if isinstance(journal, dict) else None
 
     def manifest(self, shot_id: str) -> dict[str, Any] | None:
-        """The raw ``manifest.json`` of a shot (None while it is not written)."""
+        """The raw ``manifest.json`` of a shot (None while it is not written, or when it is damaged:
+        :func:`checked_manifest`)."""
         _, d = self.locate(shot_id)
-        try:
-            manifest: dict[str, Any] = _read_manifest(d)
-        except (OSError, ValueError):
-            return None
-        return manifest
+        return checked_manifest(d)[0]
 
     def safe_file(self, shot_id: str, relpath: str) -> Path:
         """The file ``relpath`` inside shot ``shot_id``'s folder — never anything outside it.
@@ -302,22 +300,59 @@ class ShootStore:
         return sorted(p.name for p in self.shoots_dir.iterdir() if p.is_dir() and SHOT_ID.match(p.name))
 
 
-def _read_manifest(shoot: Path) -> Any:
-    return json.loads((shoot / MANIFEST_NAME).read_text(encoding="utf-8"))
+#: The longest damage line a listing carries (a problem quotes the bad value, which may be long).
+_DAMAGE_CHARS = 240
+
+
+def checked_manifest(shoot: Path) -> tuple[dict[str, Any] | None, str | None]:
+    """The manifest of shoot folder ``shoot``: ``(its JSON, None)`` when it reads and passes the schema
+    (:func:`recon.shoot.read_manifest`), ``(None, why)`` when it is damaged — ``why`` one line naming the file
+    and the first problem (``manifest.json: cameras must be a non-empty list``) — and ``(None, None)`` when
+    there is none yet (a shot being taken, a failed shot that stored nothing)."""
+    path = shoot / MANIFEST_NAME
+    if not path.is_file():
+        return None, None
+    problems: list[str] = []
+    read = read_manifest(path, problems)
+    if read is not None and not problems:
+        return read[0], None
+    return None, _damage_line(problems or [f"{MANIFEST_NAME} is unusable"])
+
+
+def _damage_line(problems: list[str]) -> str:
+    first = " ".join(problems[0].split())
+    for prefix in ("manifest: ", f"{MANIFEST_NAME} is ", f"{MANIFEST_NAME} "):
+        if first.startswith(prefix):
+            first = first[len(prefix):]
+            break
+    more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+    line = f"{MANIFEST_NAME}: {first}"
+    if len(line) + len(more) > _DAMAGE_CHARS:
+        line = line[: _DAMAGE_CHARS - len(more) - 1] + "…"
+    return line + more
+
+
+def _read_journal(path: Path) -> Any:
+    """A journal's JSON; ValueError (as for any unreadable journal) when it is nested deeper than a journal
+    can be (the decoder would otherwise raise RecursionError)."""
+    too_deep = f"{path.name} is nested deeper than {MAX_NESTING} levels"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except RecursionError:
+        raise ValueError(too_deep) from None
+    if nested_deeper_than(data, MAX_NESTING):
+        raise ValueError(too_deep)
+    return data
 
 
 def manifest_status(shoot: Path) -> str | None:
-    """The ``status`` of the manifest in shoot folder ``shoot`` (None if it is unreadable)."""
-    try:
-        return str(_read_manifest(shoot)["status"])
-    except (OSError, ValueError, KeyError):
-        return None
+    """The ``status`` of the manifest in shoot folder ``shoot`` (None if it is missing or damaged)."""
+    manifest, _ = checked_manifest(shoot)
+    return None if manifest is None else str(manifest["status"])
 
 
 def manifest_missing(shoot: Path) -> dict[str, str]:
-    """Serial -> why, for every camera the manifest in ``shoot`` names as not ``ok`` ({} if it is unreadable)."""
-    try:
-        cams = _read_manifest(shoot)["cameras"]
-        return {c["serial"]: c.get("error") or c["status"] for c in cams if c["status"] != "ok"}
-    except (OSError, ValueError, KeyError):
-        return {}
+    """Serial -> why, for every camera the manifest in ``shoot`` names as not ``ok`` ({} if it is missing or damaged)."""
+    manifest, _ = checked_manifest(shoot)
+    cams = [] if manifest is None else manifest["cameras"]
+    return {c["serial"]: c.get("error") or c["status"] for c in cams if c["status"] != "ok"}

@@ -23,9 +23,11 @@ Console role only:
 =========================================  ======================================================================
 ``GET  /web/rig``                          ``/api/rig`` plus each camera's last-frame thumbnail URL
 ``GET  /web/shots``                        ``/api/shots`` plus missing cameras, timings, decision (keep /
-                                           retake / null) and pipeline time per shot
+                                           retake / null) and pipeline time per shot; a shot whose manifest
+                                           is unusable is listed with ``damaged``: one line saying why
 ``GET  /web/shots/{id}/summary``           kind, status, cameras ok/expected, missing, pipeline and its jobs,
-                                           stages, images, previews, exports ``[{format, url}]``, hair URL
+                                           stages, images, previews, exports ``[{format, url}]``, hair URL,
+                                           ``damaged`` (null, or why the manifest is unusable)
 ``GET  /web/shots/{id}/thumbs/{path}``     a JPEG thumbnail of a photo (``?w=`` px, default 216)
 ``GET  /web/wire-log``                     ``{"devices": [{"device", "lines"}]}`` (trigger adapters with
                                            ``wire_log()``; an ESPER chain is split per box)
@@ -39,7 +41,6 @@ wait for minutes of work on the photos they just rejected before their new photo
 """
 
 import asyncio
-import json
 import logging
 import threading
 from collections.abc import Mapping, Sequence
@@ -52,6 +53,7 @@ from fastapi.responses import JSONResponse, Response
 
 from capture.api import Auth, Principal, json_body, list_shots
 from capture.queue import PENDING_STATES
+from capture.store import checked_manifest
 from ui.web.calibration import CalibrationRunner
 from ui.web.errors import BadRequest, Busy, NotReady
 from ui.web.results import decision_word, find_outputs, read_decision, record_decision, reference_image
@@ -141,11 +143,9 @@ def _fault_text(kind: str, d: Mapping[str, Any]) -> str | None:
 
 
 def _manifest(folder: Path) -> dict[str, Any] | None:
-    try:
-        m = json.loads((Path(folder) / "manifest.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return m if isinstance(m, dict) else None
+    """The shoot's manifest when it is there and valid; None when it is missing or damaged (the listing and the
+    summary say which, :func:`capture.store.checked_manifest`)."""
+    return checked_manifest(Path(folder))[0]
 
 
 def _cameras(manifest: Mapping[str, Any] | None) -> list[dict[str, Any]]:
@@ -294,7 +294,7 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
         capture = info.get("capture") or {}
         decision = read_decision(folder)
         return {
-            "id": shot_id, "where": info["where"], "kind": info.get("kind", "hair"),
+            "id": shot_id, "where": info["where"], "kind": info.get("kind", "hair"), "damaged": info.get("damaged"),
             "status": manifest.get("status") or capture.get("state"),
             "state": capture.get("state"), "trigger_time": manifest.get("trigger_time"),
             "cameras_ok": sum(c.get("status") == "ok" for c in cams), "cameras_expected": len(cams),
