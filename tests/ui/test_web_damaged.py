@@ -56,3 +56,14 @@ def test_console_and_booth_keep_working_over_a_damaged_shoot(booth, damage, says
     new = _shoot(client, daemon)
     rows = {row["id"]: row for row in client.get("/web/shots").json()["shots"]}
     assert sorted(rows) == sorted([good, bad, new]) and rows[new]["damaged"] is None and rows[bad]["damaged"]
+
+
+def test_a_booth_json_nested_too_deep_reads_as_no_decision(booth) -> None:
+    client, daemon, _ = booth(3)
+    _console(client)
+    sid = _shoot(client, daemon)
+    (daemon.store.shoots_dir / sid / "booth.json").write_text("[" * DEEP + "]" * DEEP)
+    row = next(r for r in client.get("/web/shots").json()["shots"] if r["id"] == sid)
+    assert row["decision"] is None and row["damaged"] is None
+    s = client.get(f"/web/shots/{sid}/summary")
+    assert s.status_code == 200 and s.json()["decision"] is None

@@ -173,10 +173,11 @@ def reference_image(shoot_dir: str | Path, manifest: Mapping[str, Any] | None) -
 
 # ---------------------------------------------------------------------------------------------- decisions
 def read_decision(shoot_dir: str | Path) -> dict[str, Any] | None:
-    """The booth's decision record of a shoot (``booth.json``), None when there is none (or it is unreadable)."""
+    """The booth's decision record of a shoot (``booth.json``), None when there is none (or it is unreadable,
+    nested too deep for the decoder included)."""
     try:
         d = json.loads((Path(shoot_dir) / DECISION_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     return d if isinstance(d, dict) else None
 
