@@ -473,10 +473,15 @@ def _calibration_record_problems(calib_dir: Path, manifest: Manifest) -> list[st
     path = calib_dir / _CALIBRATION_RECORD
     if not path.is_file():
         return []
+    too_deep = [f"calibration: {_CALIBRATION_RECORD} is nested deeper than {MAX_NESTING} levels"]
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         return [f"calibration: {_CALIBRATION_RECORD} is not valid JSON: {exc}"]
+    except RecursionError:
+        return too_deep
+    if nested_deeper_than(record, MAX_NESTING):
+        return too_deep
     if not isinstance(record, dict):
         return [f"calibration: {_CALIBRATION_RECORD} must be a JSON object"]
     out = []

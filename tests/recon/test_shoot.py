@@ -251,3 +251,9 @@ def test_read_manifest_of_a_written_shoot(tmp_path):
     raw, manifest = read
     assert raw["shoot_id"] == manifest.shoot_id == "s1" and len(manifest.cameras) == len(SERIALS)
     assert read_manifest(tmp_path / "none.json", problems) is None and problems == ["manifest.json is missing"]
+
+
+def test_a_calibration_record_nested_too_deep_is_one_problem(tmp_path):
+    root = make_shoot(tmp_path / "s")
+    (root / "calibration" / "calibration.json").write_text("[" * 100_000 + "]" * 100_000)
+    assert problems_of(root) == [f"calibration: calibration.json is nested deeper than {MAX_NESTING} levels"]

@@ -67,3 +67,13 @@ def test_a_booth_json_nested_too_deep_reads_as_no_decision(booth) -> None:
     assert row["decision"] is None and row["damaged"] is None
     s = client.get(f"/web/shots/{sid}/summary")
     assert s.status_code == 200 and s.json()["decision"] is None
+
+
+@pytest.mark.parametrize("text", ["[" * DEEP + "]" * DEEP, "[1, 2]"])
+def test_the_calibration_tab_answers_over_a_damaged_calibration_record(booth, text) -> None:
+    client, daemon, _ = booth(3)
+    _console(client)
+    (daemon.config.calibration_dir / "calibration.json").write_text(text)
+    r = client.get("/web/calibration")
+    assert r.status_code == 200, r.text
+    assert len(r.json()["cameras"]) == 3

@@ -187,7 +187,7 @@ class CalibrationRunner:
         if rec.is_file():
             try:
                 return json.loads(rec.read_text(encoding="utf-8")), f"rig calibration {d}"
-            except (OSError, ValueError) as exc:
+            except (OSError, ValueError, RecursionError) as exc:
                 log.warning("%s is unreadable (%s); computing the errors from the model", rec, exc)
         try:
             model = read_model(d)
@@ -206,11 +206,11 @@ class CalibrationRunner:
             try:
                 record = json.loads((latest / RECORD).read_text(encoding="utf-8"))
                 source = f"calibration run {latest}"
-            except (OSError, ValueError) as exc:
+            except (OSError, ValueError, RecursionError) as exc:
                 log.warning("%s is unreadable: %s", latest / RECORD, exc)
-        if record is None:
+        if not isinstance(record, dict):
             record, source = self._rig_record()
-        record = record or {}
+        record = record if isinstance(record, dict) else {}
         rep = record.get("reprojection_error_px") or {}
         per = rep.get("per_camera") or {}
         per_norm = {n: {"mean_px": v.get("mean_px"), "observations": v.get("observations")} for n, v in per.items()
