@@ -728,6 +728,10 @@ def load_calibration(calib_dir: str | Path) -> tuple[str, ColmapModel, dict[str,
             record = json.loads(rec_path.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise CalibrationError(f"{rec_path}: not valid JSON: {exc}") from None
+        except RecursionError:
+            record = None
+        if record is None or nested_deeper_than(record, MAX_NESTING):
+            raise CalibrationError(f"{rec_path}: nested deeper than {MAX_NESTING} levels")
         if not isinstance(record, dict) or not isinstance(record.get("calibration_id"), str):
             raise CalibrationError(f"{rec_path}: no calibration_id")
         return record["calibration_id"], model, record

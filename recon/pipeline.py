@@ -457,7 +457,7 @@ def _up_to_date(r: _Run, stage: _Stage, inputs: dict[str, str], config_digest: s
         return None
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError):
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):  # damaged: the stage runs again
         return None
     if not isinstance(rec, dict) or rec.get("format") != _RECORD_FORMAT:
         return None

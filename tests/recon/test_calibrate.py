@@ -315,3 +315,11 @@ def test_calibration_recovers_the_front_of_the_rig(tmp_path: Path) -> None:
     assert rec["calibration_id"] == result.calibration_id and rec["unregistered"] == [back.name]
     assert rec["frame"]["scaled"] and rec["frame"]["rejected"] == []
     assert set(rec["reprojection_error_px"]["per_camera"]) == {c.name for c in front}
+
+
+def test_a_calibration_record_nested_too_deep_is_a_calibration_error(tmp_path: Path) -> None:
+    calib = _calibration_dir(tmp_path, make_rig(seed=0, n_cameras=3))
+    for depth in (70, 100_000):
+        (calib / CALIBRATION_FILE).write_text("[" * depth + "]" * depth)
+        with pytest.raises(CalibrationError, match=r"calibration\.json: nested deeper than 64 levels"):
+            load_calibration(calib)

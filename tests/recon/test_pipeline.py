@@ -165,6 +165,14 @@ def test_stages_resume_and_rerun_when_their_inputs_or_config_change(tmp_path: Pa
     assert statuses(run_pipeline(root, stages=TWO, config=cfg3)) == {"segment": "skipped", "orient": "ran"}
 
 
+def test_a_stage_record_nested_too_deep_reruns_its_stage(tmp_path: Path) -> None:
+    root = plain_folder(tmp_path / "ds")
+    cfg = PipelineConfig(workers=2)
+    assert statuses(run_pipeline(root, stages=TWO, config=cfg)) == {"segment": "ran", "orient": "ran"}
+    (root / "recon" / "stages" / "orient.json").write_text("[" * 100_000 + "]" * 100_000)
+    assert statuses(run_pipeline(root, stages=TWO, config=cfg)) == {"segment": "skipped", "orient": "ran"}
+
+
 class _Stop(Exception):
     pass
 
