@@ -136,6 +136,10 @@ def test_layout_files_round_trip_and_rig_configs_with_centres_serve(tmp_path: Pa
     (tmp_path / "few.toml").write_text('[[camera]]\nposition = 1\nserial = "SN1"\ncentre_mm = [1, 2, 3]\n')
     with pytest.raises(CalibrationError, match="at least 3 cameras"):
         read_layout(tmp_path / "few.toml")
+    for depth in (70, 100_000):  # nested beyond the bound, or beyond what the parser's recursion allows
+        (tmp_path / "deep.toml").write_text('[[camera]]\nimage = "a.jpg"\ncentre_mm = ' + "[" * depth + "]" * depth + "\n")
+        with pytest.raises(CalibrationError, match=r"deep\.toml: nested deeper than 64 levels"):
+            read_layout(tmp_path / "deep.toml")
 
 
 def test_neighbour_pairs_follow_the_viewing_directions() -> None:
@@ -313,3 +317,11 @@ def test_calibration_recovers_the_front_of_the_rig(tmp_path: Path) -> None:
     assert rec["calibration_id"] == result.calibration_id and rec["unregistered"] == [back.name]
     assert rec["frame"]["scaled"] and rec["frame"]["rejected"] == []
     assert set(rec["reprojection_error_px"]["per_camera"]) == {c.name for c in front}
+
+
+def test_a_calibration_record_nested_too_deep_is_a_calibration_error(tmp_path: Path) -> None:
+    calib = _calibration_dir(tmp_path, make_rig(seed=0, n_cameras=3))
+    for depth in (70, 100_000):
+        (calib / CALIBRATION_FILE).write_text("[" * depth + "]" * depth)
+        with pytest.raises(CalibrationError, match=r"calibration\.json: nested deeper than 64 levels"):
+            load_calibration(calib)
