@@ -126,7 +126,10 @@ def test_repair_at_start_fixes_modes_and_logs_how_many(tmp_path: Path, daemon, c
     (store.root / "link").symlink_to(outside)
     assert len(_wrong_modes(store.root)) == 2
     with caplog.at_level(logging.INFO, logger="capture.store"):
-        daemon()
+        d = daemon()
+    # the daemon queues the unqueued shoot above for the pipeline, whose fake writes outputs the ordinary way
+    # and has them repaired when its job ends: look once that is over
+    assert d.queue.wait_idle(10)
     assert _wrong_modes(store.root) == []
     assert stat.S_IMODE(outside.stat().st_mode) == 0o644  # a link is never followed
     assert any("repaired the mode or group of 2 path(s)" in r.getMessage() for r in caplog.records)
