@@ -35,7 +35,7 @@ from typing import Any
 
 from capture.errors import CaptureError
 from capture.files import PRIVATE, Privacy
-from recon.shoot import MANIFEST_NAME, MAX_NESTING, nested_deeper_than, read_manifest
+from recon.shoot import MANIFEST_NAME, NestedTooDeep, parse_bounded, read_manifest
 
 __all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "checked_manifest", "manifest_missing",
            "manifest_status"]
@@ -364,14 +364,10 @@ def _damage_line(problems: list[str]) -> str:
 def _read_journal(path: Path) -> Any:
     """A journal's JSON; ValueError (as for any unreadable journal) when it is nested deeper than a journal
     can be (the decoder would otherwise raise RecursionError)."""
-    too_deep = f"{path.name} is nested deeper than {MAX_NESTING} levels"
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except RecursionError:
-        raise ValueError(too_deep) from None
-    if nested_deeper_than(data, MAX_NESTING):
-        raise ValueError(too_deep)
-    return data
+        return parse_bounded(json.loads, path.read_text(encoding="utf-8"))
+    except NestedTooDeep as exc:
+        raise NestedTooDeep(f"{path.name} is {exc}") from None
 
 
 def manifest_status(shoot: Path) -> str | None:

@@ -57,7 +57,7 @@ from hairfit.progress import Progress, no_progress
 from recon.colmap_model import CAMERA_MODELS, ColmapModel, Image, Point3D, read_model, rotmat_to_qvec, write_model
 from recon.errors import ReconError, ShootError
 from recon.imagefile import image_size
-from recon.shoot import MANIFEST_NAME, MAX_NESTING, image_name, nested_deeper_than, read_manifest
+from recon.shoot import MANIFEST_NAME, NestedTooDeep, image_name, parse_bounded, read_manifest
 
 __all__ = [
     "CALIBRATION_FILE",
@@ -210,13 +210,11 @@ def read_layout(path: str | Path) -> CameraLayout:
     """
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        doc = parse_bounded(tomllib.loads, path.read_text(encoding="utf-8"))
+    except NestedTooDeep as exc:
+        raise CalibrationError(f"{path}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"{path}: not valid TOML: {exc}") from None
-    except RecursionError:  # the parser gave up before the bound below could be checked
-        doc = None
-    if doc is None or nested_deeper_than(doc, MAX_NESTING):
-        raise CalibrationError(f"{path}: nested deeper than {MAX_NESTING} levels")
     entries = next((doc[k] for k in ("camera", "cameras") if isinstance(doc.get(k), list)), None)
     if entries is None:
         raise CalibrationError(f"{path}: no [[camera]] entries (each with image or position + serial, and centre_mm)")
@@ -725,13 +723,11 @@ def load_calibration(calib_dir: str | Path) -> tuple[str, ColmapModel, dict[str,
     rec_path = d / CALIBRATION_FILE
     if rec_path.is_file():
         try:
-            record = json.loads(rec_path.read_text(encoding="utf-8"))
+            record = parse_bounded(json.loads, rec_path.read_text(encoding="utf-8"))
+        except NestedTooDeep as exc:
+            raise CalibrationError(f"{rec_path}: {exc}") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise CalibrationError(f"{rec_path}: not valid JSON: {exc}") from None
-        except RecursionError:
-            record = None
-        if record is None or nested_deeper_than(record, MAX_NESTING):
-            raise CalibrationError(f"{rec_path}: nested deeper than {MAX_NESTING} levels")
         if not isinstance(record, dict) or not isinstance(record.get("calibration_id"), str):
             raise CalibrationError(f"{rec_path}: no calibration_id")
         return record["calibration_id"], model, record

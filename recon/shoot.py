@@ -52,6 +52,7 @@ import json
 import logging
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,7 @@ __all__ = [
     "SHOOT_STATUSES",
     "CameraRecord",
     "Manifest",
+    "NestedTooDeep",
     "Shoot",
     "ShootWriter",
     "decode_orientation",
@@ -77,6 +79,7 @@ __all__ = [
     "image_name",
     "load_shoot",
     "nested_deeper_than",
+    "parse_bounded",
     "parse_manifest",
     "read_manifest",
 ]
@@ -253,6 +256,23 @@ def nested_deeper_than(value: Any, limit: int) -> bool:
     return False
 
 
+class NestedTooDeep(ValueError):
+    """A decoded file nests lists and objects deeper than :data:`MAX_NESTING` (or its parser recursed too deep)."""
+
+
+def parse_bounded(parse: Callable[[str], Any], text: str) -> Any:
+    """``parse(text)`` (``json.loads``, ``tomllib.loads``), refused with :class:`NestedTooDeep` when the result
+    nests deeper than :data:`MAX_NESTING` or the parser itself gave up on the depth (RecursionError); the
+    parser's own errors pass through."""
+    try:
+        data = parse(text)
+    except RecursionError:
+        raise NestedTooDeep(f"nested deeper than {MAX_NESTING} levels") from None
+    if nested_deeper_than(data, MAX_NESTING):
+        raise NestedTooDeep(f"nested deeper than {MAX_NESTING} levels")
+    return data
+
+
 def read_manifest(path: str | Path, problems: list[str]) -> tuple[dict[str, Any], Manifest] | None:
     """Read and validate the manifest file ``path``: ``(its decoded JSON, the parsed manifest)``, or None when
     it is unusable. Every problem is appended to ``problems`` as one line: missing or unreadable, not JSON,
@@ -269,17 +289,13 @@ def read_manifest(path: str | Path, problems: list[str]) -> tuple[dict[str, Any]
     except OSError as exc:
         problems.append(f"{MANIFEST_NAME} cannot be read: {exc.strerror or exc}")
         return None
-    too_deep = f"{MANIFEST_NAME} is nested deeper than {MAX_NESTING} levels"
     try:
-        data = json.loads(text)
+        data = parse_bounded(json.loads, text)
+    except NestedTooDeep as exc:
+        problems.append(f"{MANIFEST_NAME} is {exc}")
+        return None
     except json.JSONDecodeError as exc:
         problems.append(f"{MANIFEST_NAME} is not valid JSON: {exc}")
-        return None
-    except RecursionError:  # the decoder gave up before the bound below could be checked
-        problems.append(too_deep)
-        return None
-    if nested_deeper_than(data, MAX_NESTING):
-        problems.append(too_deep)
         return None
     manifest = parse_manifest(data, problems)
     return None if manifest is None else (data, manifest)
@@ -473,15 +489,12 @@ def _calibration_record_problems(calib_dir: Path, manifest: Manifest) -> list[st
     path = calib_dir / _CALIBRATION_RECORD
     if not path.is_file():
         return []
-    too_deep = [f"calibration: {_CALIBRATION_RECORD} is nested deeper than {MAX_NESTING} levels"]
     try:
-        record = json.loads(path.read_text(encoding="utf-8"))
+        record = parse_bounded(json.loads, path.read_text(encoding="utf-8"))
+    except NestedTooDeep as exc:
+        return [f"calibration: {_CALIBRATION_RECORD} is {exc}"]
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         return [f"calibration: {_CALIBRATION_RECORD} is not valid JSON: {exc}"]
-    except RecursionError:
-        return too_deep
-    if nested_deeper_than(record, MAX_NESTING):
-        return too_deep
     if not isinstance(record, dict):
         return [f"calibration: {_CALIBRATION_RECORD} must be a JSON object"]
     out = []
