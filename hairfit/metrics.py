@@ -43,7 +43,7 @@ from hairfit.errors import ParameterError
 from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
 
-__all__ = ["DEFAULT_THRESHOLDS", "EvalConfig", "evaluate", "flyaway_samples", "flyaway_share", "format_report", "match_fraction"]
+__all__ = ["DEFAULT_THRESHOLDS", "EvalConfig", "evaluate", "evaluate_flagged", "flyaway_share", "format_report", "match_fraction"]
 
 log = logging.getLogger(__name__)
 
@@ -133,15 +133,6 @@ def flyaway_share(dense: StrandSet, outside: np.ndarray) -> float:
     return float(w[outside].sum() / total) if total > 0 else 0.0
 
 
-def flyaway_samples(result: StrandSet, truth: StrandSet, *, config: EvalConfig | None = None) -> tuple[StrandSet, np.ndarray]:
-    """``result`` resampled at ``config.spacing`` and, per sample, whether it lies outside the truth's hair
-    volume (farther than ``config.flyaway_mm`` from every truth sample); :func:`flyaway_share` of the two
-    is :func:`evaluate`'s ``flyaway_share``."""
-    cfg = config or EvalConfig()
-    res = _samples(result, cfg.spacing)
-    return res.dense, _outside(res, _samples(truth, cfg.spacing), cfg.flyaway_mm, cfg.workers)
-
-
 def match_fraction(query: _Samples, ref: _Samples, thresholds: tuple[tuple[float, float], ...], *, neighbours: int,
                    max_queries: int, rng: np.random.Generator, workers: int) -> tuple[np.ndarray, np.ndarray, int]:
     """Share of ``query`` samples matched in ``ref`` per threshold, the nearest distances, and the query count used."""
@@ -168,6 +159,14 @@ def _key(d: float, a: float) -> str:
 def evaluate(result: StrandSet, truth: StrandSet, *, scalp: TriangleMesh | None = None,
              config: EvalConfig | None = None) -> dict[str, float | int | str]:
     """Compare ``result`` with ``truth``; returns a flat dict (keys like ``"f1@3mm/30deg"``)."""
+    return evaluate_flagged(result, truth, scalp=scalp, config=config)[0]
+
+
+def evaluate_flagged(result: StrandSet, truth: StrandSet, *, scalp: TriangleMesh | None = None,
+                     config: EvalConfig | None = None) -> tuple[dict[str, float | int | str], StrandSet, np.ndarray]:
+    """:func:`evaluate`'s figures, plus ``result`` resampled at ``config.spacing`` and, per sample, whether it lies
+    outside the truth's hair volume (farther than ``config.flyaway_mm`` from every truth sample): what the
+    ``flyaway_share`` was computed from, for a picture of it (:func:`hairfit.drawing.draw_flagged`)."""
     cfg = config or EvalConfig()
     rng = np.random.default_rng(cfg.seed)
     res = _samples(result, cfg.spacing)
@@ -202,12 +201,13 @@ def evaluate(result: StrandSet, truth: StrandSet, *, scalp: TriangleMesh | None 
         ht = np.histogram(lt, bins)[0] / lt.size
         out["length_hist_l1"] = float(np.abs(hr - ht).sum())
     out["flyaway_mm"] = cfg.flyaway_mm
-    out["flyaway_share"] = flyaway_share(res.dense, _outside(res, tru, cfg.flyaway_mm, cfg.workers))
+    outside = _outside(res, tru, cfg.flyaway_mm, cfg.workers)
+    out["flyaway_share"] = flyaway_share(res.dense, outside)
     if scalp is not None and result.n_strands:
         root_d = surface_distance(scalp, result.roots)
         out[f"roots_on_scalp@{cfg.root_tolerance:g}mm"] = float((root_d <= cfg.root_tolerance).mean())
         out["root_scalp_distance_median_mm"] = float(np.median(root_d))
-    return out
+    return out, res.dense, outside
 
 
 def format_report(metrics: dict[str, float | int | str]) -> str:

@@ -6,7 +6,7 @@ import pytest
 from hairfit.drawing import draw_flagged, flagged_runs
 from hairfit.errors import ParameterError
 from hairfit.mesh import TriangleMesh
-from hairfit.metrics import EvalConfig, evaluate, flyaway_samples, flyaway_share, format_report
+from hairfit.metrics import EvalConfig, evaluate, evaluate_flagged, flyaway_share, format_report
 from hairfit.strands import StrandSet
 
 
@@ -118,7 +118,7 @@ def test_flyaway_share_is_the_length_outside_the_truth() -> None:
 def test_flyaway_samples_flag_the_outside_part_and_draw_it(tmp_path) -> None:
     truth = _comb()
     wisp = StrandSet.from_list([_line((0.0, 0.0, 0.0), (0.0, -200.0, 0.0), 41)])
-    dense, outside = flyaway_samples(wisp, truth)
+    _, dense, outside = evaluate_flagged(wisp, truth)
     assert outside.shape == (dense.n_points,)
     y = dense.points[:, 1]
     assert np.all(outside[y < -110.5]) and not np.any(outside[y > -109.5])

@@ -8,7 +8,7 @@ from pathlib import Path
 from hairfit.errors import ParameterError
 from hairfit.formats import read_strands
 from hairfit.mesh import read_mesh
-from hairfit.metrics import EvalConfig, evaluate, flyaway_samples, format_report
+from hairfit.metrics import EvalConfig, evaluate_flagged, format_report
 from ui.commands import Outcome, add_json_option
 
 
@@ -36,11 +36,10 @@ def run(args: argparse.Namespace) -> Outcome:
     result = read_strands(args.result)
     truth = read_strands(args.truth)
     scalp = read_mesh(args.scalp) if args.scalp else None
-    metrics = evaluate(result, truth, scalp=scalp, config=cfg)
+    metrics, dense, outside = evaluate_flagged(result, truth, scalp=scalp, config=cfg)
     if args.flyaway_png is not None:
         from hairfit.drawing import draw_flagged, write_png
 
-        dense, outside = flyaway_samples(result, truth, config=cfg)
         title = (f"{args.result.name}: flyaway {100 * float(metrics['flyaway_share']):.2f} % "
                  f"(red: > {cfg.flyaway_mm:g} mm outside the truth's hair)")
         write_png(args.flyaway_png, draw_flagged(dense, outside, title=title))
