@@ -135,10 +135,13 @@ class RigDevices:
         return [e.serial for e in self.entries if e.serial in self.workers and self.open_errors.get(e.serial) is None]
 
     # ------------------------------------------------------------------ life cycle
-    def call(self, serial: str, fn: Callable[..., Any], *args: Any) -> Future[Any]:
-        """Run ``fn(*args)`` on the camera's worker thread, in a copy of the caller's context (its log records
-        carry the caller's shoot id, :mod:`capture.logcontext`)."""
-        return self.workers[serial].submit(contextvars.copy_context().run, fn, *args)
+    def call(self, serial: str, fn: Callable[..., Any], *args: Any,
+             context: contextvars.Context | None = None) -> Future[Any]:
+        """Run ``fn(*args)`` on the camera's worker thread, in ``context`` (a fresh one: one context cannot be
+        entered by two threads at once) or else a copy of the caller's, so its log records carry the shoot id
+        (:mod:`capture.logcontext`)."""
+        ctx = contextvars.copy_context() if context is None else context  # an empty Context is falsy: no `or`
+        return self.workers[serial].submit(ctx.run, fn, *args)
 
     def open(self) -> list[DeviceHealth]:
         """Open the trigger and every camera (in parallel, ``timeouts.camera_open_s`` each); returns :meth:`health`.

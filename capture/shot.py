@@ -170,7 +170,7 @@ class Shot:
     def _call(self, serial: str, fn: Callable[..., T], *args: Any) -> Future[T]:
         """``fn(*args)`` on camera ``serial``'s worker thread, in a copy of the shot's context (module docstring;
         a fresh copy per job: one context cannot be entered by two threads at once)."""
-        return self.devices.call(serial, self._context.copy().run, fn, *args)
+        return self.devices.call(serial, fn, *args, context=self._context.copy())
 
     @property
     def state(self) -> ShotState:
