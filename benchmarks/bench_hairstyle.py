@@ -142,6 +142,8 @@ def main() -> None:
     ap.add_argument("--synthesis", nargs="+", default=[], metavar="KEY=VALUE",
                     help="SynthesisConfig overrides for every run, e.g. roots.spread=0 fill_bundles=false")
     ap.add_argument("--fit", nargs="+", default=[], metavar="KEY=VALUE", help="FitConfig overrides, e.g. threshold=20")
+    ap.add_argument("--support", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="SupportConfig overrides (hairfit.support), e.g. enabled=false max_gap=20")
     args = ap.parse_args()
     head = default_head()
     scalp = head.mesh()
@@ -149,13 +151,14 @@ def main() -> None:
     if args.cover_length is not None:
         base = replace(base, cover_passes=replace(base.cover_passes, max_length=args.cover_length))
     base = replace(base, synthesis=_with(base.synthesis, args.synthesis, "synthesis", ap),
-                   fit=_with(base.fit, args.fit, "fit", ap))
+                   fit=_with(base.fit, args.fit, "fit", ap), support=_with(base.support, args.support, "support", ap))
     methods = [(m, replace(base, method=m, max_databases=args.databases,
                            synthesis=replace(base.synthesis, n_strands=args.strands))) for m in args.methods]
     if args.compare_pruning:
         methods.append(("unpruned", replace(methods[0][1], method="voting", fit=replace(base.fit, early_exit=()))))
-    if args.synthesis or args.fit:
-        print("overrides:", " ".join([f"synthesis.{p}" for p in args.synthesis] + [f"fit.{p}" for p in args.fit]))
+    if args.synthesis or args.fit or args.support:
+        print("overrides:", " ".join([f"synthesis.{p}" for p in args.synthesis] + [f"fit.{p}" for p in args.fit]
+                                     + [f"support.{p}" for p in args.support]))
     print(f"{'style':<15} {'outliers':>8} {'kind':>10} {'method':>9} " + " ".join(f"{k:>12}" for k in KEYS)
           + f" {'flyaway':>7} {'roots5mm':>7} {'lenEMD':>7} {'meanLen':>11} {'seconds':>7}  stages (s)")
     if args.cloud:

@@ -34,6 +34,7 @@ from hairfit.progress import Progress, no_progress, steps
 from hairfit.selection import DatabaseScore, select_databases
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
+from hairfit.support import HairSupport, SupportConfig, clip_unexplained, explained_clusters
 from hairfit.synthesis import SynthesisConfig, Wisp, synthesize
 
 __all__ = [
@@ -133,6 +134,9 @@ class HairstyleConfig:
         cover: cover-strand growing (:class:`hairfit.cover.CoverConfig`); its neighbourhood radius is
             widened to the cloud's sampling density (:func:`adapt_cover_config`).
         fit: the voting fitting (:class:`hairfit.fitting.FitConfig`: ``T_E``, ``σ``, roots per strand …).
+        support: which fits the captured hair explains (:class:`hairfit.support.SupportConfig`): a cluster
+            whose example reaches its cover strands from the scalp across space no captured hair runs
+            through, or whose cover strands lie on lone curves of the cloud, is dropped (either method).
         synthesis: §6 (:class:`hairfit.synthesis.SynthesisConfig`: ``α`` …).
         cache_dir: folder of simulated databases (None: the default cache).
     """
@@ -151,6 +155,7 @@ class HairstyleConfig:
     cover: CoverConfig = field(default_factory=CoverConfig)
     curl: CurlConfig = field(default_factory=CurlConfig)
     fit: FitConfig = field(default_factory=FitConfig)
+    support: SupportConfig = field(default_factory=SupportConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
     cache_dir: str | None = None
 
@@ -247,6 +252,22 @@ def _cover_budget(strands: StrandSet, max_strands: int, max_length: float, seed:
     if n == 0:
         kept[order[0]] = True
     return np.flatnonzero(kept)
+
+
+def _drop_unexplained(fit: FitResult, examples: StrandSet, support: HairSupport) -> dict[str, Any]:
+    """Drop from ``fit`` the clusters the captured hair does not explain (:mod:`hairfit.support`); their cover
+    pieces join the unclaimed. Returns the report's figures."""
+    keep, gap, share = explained_clusters(fit.clusters, examples, fit.strands, support)
+    cfg = support.config
+    dropped = [c for c, k in zip(fit.clusters, keep, strict=True) if not k]
+    if dropped:
+        fit.clusters = [c for c, k in zip(fit.clusters, keep, strict=True) if k]
+        fit.unclaimed = np.union1d(fit.unclaimed, np.concatenate([c.strands for c in dropped])).astype(np.int64)
+    log.info("hair support: %d of %d clusters dropped (%d by a gap in their path from the scalp, %d on lone curves)",
+             len(dropped), keep.size, int((gap > cfg.max_gap).sum()), int((share < cfg.min_member_sheet).sum()))
+    return {"clusters_dropped": len(dropped), "dropped_by_gap": int((gap > cfg.max_gap).sum()),
+            "dropped_off_sheet": int((share < cfg.min_member_sheet).sum()),
+            "sheet_points": len(support.sheet_points)}
 
 
 def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = None, scalp: TriangleMesh | None = None,
@@ -347,6 +368,16 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     else:
         fit = fit_direct(local_cover, examples, fit_scalp_pts, inits=cfg.fit.roots_per_strand, config=cfg.fit)
     timings["fitting_s"] = time.perf_counter() - t0
+    # the hair volume's walls are the fitted head itself, in the head-centred frame of the fitting
+    body = replace(head, center=np.zeros(3))
+    support_report: dict[str, Any] = {}
+    support = None
+    if cfg.support.enabled and fit.clusters:
+        t0 = time.perf_counter()
+        support = HairSupport.build(work.points.astype(np.float64) - centre, work.orientations, body=body,
+                                    config=cfg.support)
+        support_report = _drop_unexplained(fit, examples, support)
+        timings["support_s"] = time.perf_counter() - t0
     if not fit.clusters:
         raise FitPipelineError(f"the fitting found no cluster among {cover.n_strands} cover strands "
                                f"({fit.n_votes} votes); the cloud may not be hair")
@@ -354,10 +385,12 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     progress("synthesis", 0.0)
     boundary = SphereBoundary(radius=float(np.min(head.radii)) * 0.98)
-    # the hair volume's walls are the fitted head itself, in the head-centred frame of the synthesis
-    body = replace(head, center=np.zeros(3))
     local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary, body=body,
                                    config=cfg.synthesis, own=fit.best)
+    if support is not None:
+        n_before = local_hair.n_strands
+        local_hair, removed = clip_unexplained(local_hair, support)
+        support_report.update(strands_dropped=n_before - local_hair.n_strands, length_clipped=round(removed, 4))
     hair = local_hair.transform(translation=centre)
     timings["synthesis_s"] = time.perf_counter() - t0
     progress("done", 1.0)
@@ -380,6 +413,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         "cover_pieces": fit.strands.n_strands,
         "cover_claimed": round(fit.claimed_fraction(), 4),
         "cluster_sizes": sorted((int(c.strands.size) for c in fit.clusters), reverse=True)[:50],
+        **({"support": support_report} if support_report else {}),
         "wisps": len(wisps),
         "output_strands": hair.n_strands,
         "bundle_fill": cfg.synthesis.fill_bundles,

@@ -26,12 +26,16 @@ def test_fit_writes_hair_report_and_preview(tmp_path: Path, capsys, method: str)
     save_database(db, tmp_path / "db.npz")
     out = tmp_path / "hair.usdc"
     code = main(["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--db", str(tmp_path / "db.npz"), "--strands", "1500",
-                 "--method", method, *(["--no-fill", "--json"] if method == "ransac" else [])])
+                 "--method", method, *(["--no-fill", "--keep-unexplained", "--json"] if method == "ransac" else [])])
     assert code == 0
     assert read_strands(out).n_strands == 1500
     report = json.loads((tmp_path / "hair.usdc.report.json").read_text())
     assert report["clusters"] > 0 and report["databases"][0]["kept"] and report["method"] == method
     assert report["bundle_fill"] is (method == "voting")
+    # the support test runs unless --keep-unexplained
+    assert ("support" in report) is (method == "voting")
+    if method == "voting":
+        assert 0 <= report["support"]["clusters_dropped"] < report["clusters"] + report["support"]["clusters_dropped"]
     assert report["cover_pieces"] >= report["cover_strands"]
     assert (tmp_path / "hair.usdc.preview.png").stat().st_size > 10_000
     cap = capsys.readouterr()

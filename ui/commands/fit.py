@@ -51,6 +51,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-fill", dest="fill", action="store_false",
                    help="keep the output strands about the captured surface: do not spread them into the hidden "
                         "inside of hair bundles such as a ponytail's tail")
+    p.add_argument("--keep-unexplained", dest="support", action="store_false",
+                   help="keep clusters and strand ends no captured hair explains (by default a cluster reached from "
+                        "the scalp across empty space, or lying on lone curves of the cloud, is dropped, and strands "
+                        "are cut where they leave the captured hair)")
     p.add_argument("--report", type=Path, help="JSON report path (default OUT.report.json)")
     p.add_argument("--preview", type=Path, help="preview PNG path (default OUT.preview.png)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fitting and the synthesis (default 0)")
@@ -85,7 +89,8 @@ def run(args: argparse.Namespace) -> Outcome:
     cfg = HairstyleConfig(method=args.method, n_phi=args.examples[0], n_lengths=args.examples[1],
                           max_databases=args.databases, fit=replace(base.fit, threshold=args.threshold, seed=args.seed),
                           synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed,
-                                            fill_bundles=args.fill))
+                                            fill_bundles=args.fill),
+                          support=replace(base.support, enabled=args.support))
     with ProgressDisplay() as show:
         result = reconstruct_hairstyle(cloud, cover=cover, scalp=scalp, databases=dbs, config=cfg, progress=show)
     args.out.parent.mkdir(parents=True, exist_ok=True)
