@@ -16,6 +16,7 @@ Modules, bottom up:
 - :mod:`capture.shot`    one shot: arm, fire, collect, verify, store; resume after a crash
 - :mod:`capture.queue`   the persistent pipeline queue (sqlite) and its worker thread
 - :mod:`capture.daemon`  owns all of the above: one shot at a time, status, clean start/stop
+- :mod:`capture.clients` the client address (trusted proxies) and the limit of wrong credentials per address
 - :mod:`capture.api`     the one control API (FastAPI): pluggable auth (bearer token or page session → role), server-sent events
 
 Layering: capture uses ``rig`` (device protocols), ``recon`` (the shoot layout) and ``hairfit``; it never

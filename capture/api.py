@@ -19,7 +19,8 @@ Open (read-only status, no credentials):
                                            comment every ``keepalive_s``. Event kinds: :mod:`capture.events`
 =========================================  ======================================================================
 
-Control (a credential, see below; 401 without a valid one, 403 when its role may not):
+Control (a credential, see below; 401 without a valid one, 429 after too many wrong ones from that address, 403 when
+its role may not):
 
 =========================================  ======================================================================
 ``POST /api/shots``                        ``shoot``: start a shot -> 202 ``{"id", "event_id", "events",
@@ -53,8 +54,10 @@ Bounded input (:mod:`capture.limits`): every request body is capped while it is 
 Who is asking is resolved by an :class:`Auth` over pluggable :class:`AuthProvider` s, tried in order, each
 turning a request into a :class:`Principal` (a role from :data:`ROLES` and what it has started) or passing:
 :class:`BearerTokens` reads ``Authorization: Bearer <token>`` against the rig config's ``[api]`` hashes
-(scrypt; verified tokens are remembered by their SHA-256 so a poll does not cost an scrypt each time); the
-web console adds its browser sessions (cookie, and the CSRF token on every unsafe method) from ``ui.web``.
+(scrypt; verified tokens are remembered by their SHA-256 so a poll does not cost an scrypt each time; a value
+that is no token is refused without one; wrong tokens are limited per client address, 429 with ``Retry-After``,
+:mod:`capture.clients`); the web console adds its browser sessions (cookie, and the CSRF token on every unsafe
+method) from ``ui.web``.
 The booth role may start shots and see the results of the shots it started (the booth tablet stands in a
 public room); the console role may do everything.
 """
@@ -65,6 +68,7 @@ import errno
 import hashlib
 import json
 import logging
+import math
 import secrets
 import threading
 from collections.abc import AsyncIterator, Callable, Collection, Mapping, MutableSequence, Sequence
@@ -79,6 +83,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from capture.calibration import CalibrationMissing
+from capture.clients import FailureLimiter, client_address, parse_networks
 from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, UnknownChannel
 from capture.errors import CaptureError
 from capture.kinds import SHOT_KINDS, UnknownShotKind
@@ -86,7 +91,7 @@ from capture.limits import DEFAULT_BODY_LIMIT, MAX_JSON_DEPTH, BodyLimits, JsonT
 from capture.queue import JobNotFound, QueueBusy
 from capture.store import ShotNotFound
 from rig.errors import RigError
-from rig.secrets import verify_secret
+from rig.secrets import TOKEN_CHARS, looks_like_token, verify_secret
 
 __all__ = ["MIME_TYPES", "PERMISSIONS", "ROLES", "ApiError", "Auth", "AuthProvider", "BearerTokens", "InternalErrors",
            "Principal", "control_router", "create_app", "install_error_handlers", "json_body", "list_shots",
@@ -182,28 +187,42 @@ class AuthProvider(Protocol):
 class BearerTokens:
     """``Authorization: Bearer <token>``: the booth or console token, checked against the config's scrypt hashes
     (:func:`rig.secrets.verify_secret`) with a small cache of verified tokens. Tokens are sent explicitly, never
-    by the browser on its own, so they need no CSRF check."""
+    by the browser on its own, so they need no CSRF check.
+
+    A value that cannot be a token (:func:`rig.secrets.looks_like_token`) is 401 without an scrypt. Wrong tokens
+    are counted per client address (:func:`capture.clients.client_address` over ``api.trusted_proxies``) by
+    ``limiter`` (:class:`capture.clients.FailureLimiter`, shared with the console login where there is one): an
+    address over its limit gets 429 with ``Retry-After`` and its tokens are not checked until then, except a
+    token this daemon has already verified (the cache: no scrypt, and a 256-bit token cannot be guessed), so a
+    booth that shares its address with a guesser keeps working."""
 
     how = "send Authorization: Bearer <token>"
     challenge = "Bearer"
 
-    def __init__(self, api_config: object) -> None:
+    def __init__(self, api_config: object, *, limiter: FailureLimiter | None = None) -> None:
         self._hashes = {"console": getattr(api_config, "console_token_hash", None),
                         "booth": getattr(api_config, "booth_token_hash", None)}
+        self.trusted_proxies = parse_networks(getattr(api_config, "trusted_proxies", ()))
+        self.limiter = limiter if limiter is not None else FailureLimiter()  # (an empty one is falsy: it has a len)
         self._known: dict[str, str] = {}
         self._lock = threading.Lock()
 
-    def role(self, token: str) -> str | None:
-        key = hashlib.sha256(token.encode("utf-8")).hexdigest()
+    def known(self, token: str) -> str | None:
+        """The role of a token this daemon has already verified (no scrypt), else None."""
         with self._lock:
-            if key in self._known:
-                return self._known[key]
+            return self._known.get(hashlib.sha256(token.encode("utf-8")).hexdigest())
+
+    def role(self, token: str) -> str | None:
+        """The role whose hash ``token`` matches (an scrypt per configured hash unless cached), else None."""
+        role = self.known(token)
+        if role is not None:
+            return role
         for role, stored in self._hashes.items():
             if stored and verify_secret(token, stored):
                 with self._lock:
                     if len(self._known) > 64:
                         self._known.clear()
-                    self._known[key] = role
+                    self._known[hashlib.sha256(token.encode("utf-8")).hexdigest()] = role
                 return role
         return None
 
@@ -212,14 +231,35 @@ class BearerTokens:
         if header is None:
             return None
         scheme, _, token = header.partition(" ")
-        if scheme.lower() != "bearer" or not token.strip():
+        token = token.strip()
+        if scheme.lower() != "bearer" or not token:
             raise ApiError("malformed Authorization header: expected Bearer <token>", status=401,
                            headers={"WWW-Authenticate": "Bearer"})
-        role = self.role(token.strip())
+        role = self.known(token)
         if role is None:
-            raise ApiError("invalid token", status=401, headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
+            role = self._check(token, client_address(request.scope, self.trusted_proxies))
         return Principal(role, f"{role} token", f"through the API ({role} token)",
                          " (it may only start shots)" if role == "booth" else "")
+
+    def _check(self, token: str, address: str) -> str:
+        invalid = {"WWW-Authenticate": 'Bearer error="invalid_token"'}
+        if not looks_like_token(token):
+            raise ApiError(f"invalid token (a token is {TOKEN_CHARS} URL-safe characters, from rig.secrets.new_token)",
+                           status=401, headers=invalid)
+        wait = self.limiter.wait_s(address)
+        if wait > 0:
+            secs = math.ceil(wait)
+            log.warning("token from %s refused: rate limited for %d s after wrong tokens", address, secs)
+            raise ApiError(f"too many wrong tokens from this address: try again in {secs} s", status=429,
+                           headers={"Retry-After": str(secs)})
+        with self.limiter.checking():
+            role = self.role(token)
+        if role is None:
+            self.limiter.failure(address)
+            log.warning("wrong token from %s", address)
+            raise ApiError("invalid token", status=401, headers=invalid)
+        self.limiter.success(address)
+        return role
 
 
 class Auth:

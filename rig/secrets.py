@@ -7,6 +7,7 @@ SHA-256 because console passwords are chosen by people and would fall to a dicti
     stored = hash_secret("correct horse battery staple")   # put this in rig.toml
     verify_secret(attempt, stored)                          # constant-time check at login
     new_token()                                             # a fresh random booth token
+    looks_like_token(header_value)                          # our token's shape: cheap, before any scrypt
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import os
 import re
 import secrets as _secrets
 
-__all__ = ["SCRYPT_N", "SCRYPT_P", "SCRYPT_R", "hash_secret", "is_secret_hash", "new_token", "verify_secret"]
+__all__ = ["SCRYPT_N", "SCRYPT_P", "SCRYPT_R", "TOKEN_CHARS", "hash_secret", "is_secret_hash", "looks_like_token", "new_token",
+           "verify_secret"]
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +36,9 @@ _KEY_BYTES = 32
 _MAX_N = 1 << 20
 _MAX_RP = 64
 
+#: the length of a token from :func:`new_token` (32 random bytes in unpadded URL-safe base64)
+TOKEN_CHARS = 43
+_TOKEN_RE = re.compile(rf"[A-Za-z0-9_-]{{{TOKEN_CHARS}}}")
 _HASH_RE = re.compile(r"^scrypt\$(\d+)\$(\d+)\$(\d+)\$([A-Za-z0-9+/]+={0,2})\$([A-Za-z0-9+/]+={0,2})$")
 
 
@@ -102,3 +107,9 @@ def new_token() -> str:
         token = _secrets.token_urlsafe(32)
         if not token.startswith("-"):
             return token
+
+
+def looks_like_token(value: str) -> bool:
+    """Whether ``value`` has the shape of a :func:`new_token` token (43 URL-safe base64 characters): anything
+    else cannot be one, and is refused without spending an scrypt on it."""
+    return isinstance(value, str) and _TOKEN_RE.fullmatch(value) is not None

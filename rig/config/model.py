@@ -39,6 +39,7 @@ from rig.config.validators import (
     Flag,
     Integer,
     Names,
+    Networks,
     Number,
     SecretHash,
     Text,
@@ -330,6 +331,10 @@ class ApiConfig(Section):
     """Hash of the technician console's token (``None``: no console token)."""
     console_password_hash: Annotated[str, SecretHash()] | None = None
     """Hash of the console login password (``None``: no console login)."""
+    trusted_proxies: Annotated[tuple[str, ...], Networks()] = ()
+    """Addresses or CIDR networks of reverse proxies in front of the daemon: only a request from one of them
+    has its ``X-Forwarded-For`` read for the client's address (the login and token limits count per client
+    address). Empty (the default): the socket peer is the client."""
 
 
 class RigConfig(Section):

@@ -9,7 +9,7 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
 
     rig_id = "booth-a"                       # required
     [store]      path (required), calibration, group
-    [api]        host, port, booth_token_hash, console_token_hash, console_password_hash
+    [api]        host, port, booth_token_hash, console_token_hash, console_password_hash, trusted_proxies
     [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, shot_s
     [trigger]    backend ("gpiod" | "esper" | "usb"), simulated, pulse_ms, focus_lead_ms
       [trigger.channel_delays_ms]  "7" = 0.5            # channel -> extra delay, ms

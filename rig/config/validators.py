@@ -13,6 +13,7 @@ relative path is resolved against the file's folder and ``~`` is expanded; in co
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import re
 from collections.abc import Callable, Mapping
@@ -32,6 +33,7 @@ __all__ = [
     "Flag",
     "Integer",
     "Names",
+    "Networks",
     "Number",
     "SecretHash",
     "Text",
@@ -239,6 +241,27 @@ class Names(_Check):
                 seen[x] = i
         raise_problems(name, out)
         return tuple(v)
+
+
+@dataclass(frozen=True)
+class Networks(_Check):
+    """An array of IP addresses or CIDR networks (``"10.0.0.5"``, ``"10.0.0.0/8"``, ``"::1"``), possibly empty,
+    kept as a tuple of their canonical network strings (``"10.0.0.5/32"``)."""
+
+    def check(self, v: Any, info: ValidationInfo) -> tuple[str, ...]:
+        if not isinstance(v, tuple | list):
+            raise problem(f"must be an array of addresses or networks, got {show(v)}")
+        out: list[str] = []
+        problems: list[tuple[tuple[str | int, ...], str]] = []
+        for i, x in enumerate(v):
+            try:
+                if not isinstance(x, str):
+                    raise ValueError
+                out.append(str(ipaddress.ip_network(x.strip(), strict=False)))
+            except ValueError:
+                problems.append(((i,), f"must be an IP address or network (like 10.0.0.5 or 10.0.0.0/8), got {show(x)}"))
+        raise_problems(info.field_name or "networks", problems)
+        return tuple(out)
 
 
 _CHANNEL_KEY = re.compile(r"\d{1,6}")

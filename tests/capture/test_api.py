@@ -13,11 +13,13 @@ import pytest
 import uvicorn
 from fastapi.testclient import TestClient
 
+import capture.api
 from capture.api import Auth, BearerTokens, Principal, create_app
+from capture.clients import FailureLimiter
 from rig.config import ApiConfig
 from rig.secrets import hash_secret
 
-BOOTH, CONSOLE = "booth-token-123", "console-token-456"
+BOOTH, CONSOLE = "booth-token-" + "1" * 31, "console-token-" + "4" * 29  # the shape of rig.secrets.new_token
 API = ApiConfig(booth_token_hash=hash_secret(BOOTH), console_token_hash=hash_secret(CONSOLE))
 
 
@@ -74,6 +76,34 @@ def test_control_endpoints_need_a_token_and_the_right_role(api) -> None:
     assert r.json()["channels"] == [0, 1, 2, 3] and r.json()["spread_ms"] >= 0
     assert client.post("/api/trigger-test", headers=_auth(CONSOLE), json={"channel": 99}).status_code == 422
     assert client.post("/api/trigger-test", headers=_auth(CONSOLE), json={}).status_code == 422
+
+
+def test_wrong_tokens_are_limited_per_address_and_a_right_one_from_elsewhere_passes(make_daemon, monkeypatch) -> None:
+    d, _ = make_daemon(2, api=API)
+    checks = []
+    real = capture.api.verify_secret
+    monkeypatch.setattr(capture.api, "verify_secret", lambda s, h: checks.append(s) or real(s, h))
+    app = create_app(d, auth=Auth(BearerTokens(API, limiter=FailureLimiter(max_failures=2, lockout_s=30.0))))
+    wrong = "x" * 43
+    with TestClient(app, client=("10.0.0.1", 4000)) as guesser, TestClient(app, client=("10.0.0.2", 4000)) as booth:
+        # malformed values are refused before any scrypt, and do not count
+        for bad in ("wrong", "x" * 42, "x" * 44, "x" * 42 + "=", "x" * 42 + "."):
+            r = guesser.post("/api/abort", headers=_auth(bad))
+            assert r.status_code == 401 and "invalid token" in r.json()["error"]
+        assert checks == []
+        assert guesser.post("/api/abort", headers=_auth(CONSOLE)).status_code == 200  # verified (and cached) once
+        checks.clear()
+        assert [guesser.post("/api/abort", headers=_auth(wrong)).status_code for _ in range(3)] == [401, 401, 429]
+        r = guesser.post("/api/abort", headers=_auth(wrong))
+        assert r.status_code == 429 and 29 <= int(r.headers["retry-after"]) <= 30 and "try again in" in r.json()["error"]
+        assert len(checks) == 2 * 2  # two wrong guesses checked against the two hashes; the refused ones not at all
+        # a token the daemon has verified passes even from the guessing address (no scrypt; unguessable anyway) ...
+        assert guesser.post("/api/abort", headers=_auth(CONSOLE)).status_code == 200
+        # ... one it has not is refused there unchecked, and passes from a clean address
+        assert guesser.post("/api/shots", headers=_auth(BOOTH)).status_code == 429
+        r = booth.post("/api/shots", headers=_auth(BOOTH))
+        assert r.status_code == 202, r.text
+        d.wait(r.json()["id"], 20)
 
 
 def test_the_console_token_starts_a_calibration_shot(api) -> None:

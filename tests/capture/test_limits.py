@@ -17,7 +17,7 @@ from capture.limits import BodyLimits, BodyTooLarge, JsonTooDeep, json_depth, lo
 from rig.config import ApiConfig
 from rig.secrets import hash_secret
 
-BOOTH = "booth-token-123"
+BOOTH = "booth-token-" + "1" * 31  # the shape of rig.secrets.new_token
 API = ApiConfig(booth_token_hash=hash_secret(BOOTH))
 CHUNK = 64 * 1024
 

@@ -271,6 +271,17 @@ def test_secrets_must_be_hashes_and_are_never_echoed():
     assert cfg.api.booth_token_hash == stored
 
 
+def test_trusted_proxies_are_addresses_or_networks():
+    assert parse_rig_config(MINIMAL).api.trusted_proxies == ()
+    cfg = parse_rig_config(with_lines(MINIMAL, "api", 'trusted_proxies = ["127.0.0.1", "10.0.0.0/8", "::1"]'))
+    assert cfg.api.trusted_proxies == ("127.0.0.1/32", "10.0.0.0/8", "::1/128")
+    assert problems_of(with_lines(MINIMAL, "api", 'trusted_proxies = ["proxy", 8]')) == [
+        "api.trusted_proxies[0]: must be an IP address or network (like 10.0.0.5 or 10.0.0.0/8), got string 'proxy'",
+        "api.trusted_proxies[1]: must be an IP address or network (like 10.0.0.5 or 10.0.0.0/8), got integer 8"]
+    assert problems_of(with_lines(MINIMAL, "api", 'trusted_proxies = "127.0.0.1"')) == [
+        "api.trusted_proxies: must be an array of addresses or networks, got string '127.0.0.1'"]
+
+
 def test_replay_backend_gets_replay_defaults(tmp_path):
     text = with_lines(MINIMAL, "cameras", 'backend = "replay"')
     cfg = parse_rig_config(text)

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from capture.clients import FailureLimiter
 from capture.daemon import Daemon
 from capture.devices import RigDevices
 from capture.events import EventBus
@@ -37,9 +38,9 @@ from tests.capture.fakes import FakeRig, rig_config
 from ui.web.control import stages_of, wire_devices
 from ui.web.results import find_outputs, frontal_camera, read_decision, record_decision, viewing_directions
 from ui.web.server import create_web_app
-from ui.web.sessions import LoginLimiter, SessionStore
+from ui.web.sessions import SessionStore
 
-PASSWORD, CONSOLE_TOKEN, BOOTH_TOKEN = "correct horse battery", "console-token-xyz", "booth-token-abc"
+PASSWORD, CONSOLE_TOKEN, BOOTH_TOKEN = "correct horse battery", "console-token-" + "x" * 29, "booth-token-" + "a" * 31
 API = ApiConfig(booth_token_hash=hash_secret(BOOTH_TOKEN), console_token_hash=hash_secret(CONSOLE_TOKEN),
                 console_password_hash=hash_secret(PASSWORD))
 FRONTAL = 3  # the fake rig's camera that looks along -z (the others look along +z, at the back of the head)
@@ -83,7 +84,7 @@ def booth(tmp_path: Path) -> Iterator[Callable[..., tuple[TestClient, Daemon, Fa
     after."""
     made: list[tuple[TestClient, Daemon]] = []
 
-    def make(n: int = 4, *, faults: dict[int, str] | None = None, late_s: float = 3.0, limiter: LoginLimiter | None = None,
+    def make(n: int = 4, *, faults: dict[int, str] | None = None, late_s: float = 3.0, limiter: FailureLimiter | None = None,
              calibrate: Callable[..., Any] | None = None,
              pipeline: Callable[..., dict[str, Any]] = tiny_pipeline) -> tuple[TestClient, Daemon, FakeRig]:
         config = rig_config(tmp_path, n, api=API)
@@ -234,40 +235,57 @@ def test_console_login_rotates_the_session_and_logout_ends_it(booth) -> None:
     assert 'data-testid="login-form"' in client.get("/console").text
 
 
-def test_failed_logins_are_rate_limited_per_client(booth) -> None:
-    client, _, _ = booth(limiter=LoginLimiter(max_failures=3, window_s=60.0, lockout_s=30.0))
-    token = re.search(r'name="csrf" value="([^"]+)"', client.get("/console").text).group(1)
+def _login_form(client: TestClient) -> str:
+    return re.search(r'name="csrf" value="([^"]+)"', client.get("/console").text).group(1)
+
+
+def test_failed_logins_are_rate_limited_per_address_and_never_lock_out_another(booth) -> None:
+    client, _, _ = booth(limiter=FailureLimiter(max_failures=3, window_s=60.0, lockout_s=30.0))
+    token = _login_form(client)
     for _ in range(3):
         assert client.post("/console/login", data={"password": "guess", "csrf": token}, follow_redirects=False).status_code == 401
+    # the guessing address: refused unchecked, the right password too (checking it would let it go on guessing)
     r = client.post("/console/login", data={"password": PASSWORD, "csrf": token}, follow_redirects=False)
     assert r.status_code == 429 and int(r.headers["retry-after"]) >= 29 and "Too many failed attempts" in r.text
+    # another address: logs in with the right password whatever the first one guessed
+    with TestClient(client.app, client=("10.0.0.7", 50000)) as other:
+        r = other.post("/console/login", data={"password": PASSWORD, "csrf": _login_form(other)}, follow_redirects=False)
+        assert r.status_code == 303
 
 
-def test_login_limiter_locks_out_doubles_and_clears() -> None:
-    now = [1000.0]
-    lim = LoginLimiter(max_failures=2, window_s=60.0, lockout_s=10.0, max_lockout_s=35.0, global_max_failures=100,
-                       clock=lambda: now[0])
-    assert lim.wait_s("a") == 0.0
-    lim.failure("a")
-    assert lim.wait_s("a") == 0.0
-    lim.failure("a")
-    assert lim.wait_s("a") == pytest.approx(10.0) and lim.wait_s("b") == 0.0
-    now[0] += 10.5
-    assert lim.wait_s("a") == 0.0
-    lim.failure("a")  # one more after the lockout: twice as long
-    assert lim.wait_s("a") == pytest.approx(20.0)
-    lim.failure("a")
-    lim.failure("a")
-    assert lim.wait_s("a") == pytest.approx(35.0)  # capped
-    lim.success("a")
-    assert lim.wait_s("a") == 0.0
-    # many clients together: everyone waits until the window has passed
-    spread = LoginLimiter(max_failures=5, window_s=60.0, global_max_failures=4, clock=lambda: now[0])
-    for k in range(4):
-        spread.failure(f"10.0.0.{k}")
-    assert spread.wait_s("10.0.0.99") == pytest.approx(60.0)
-    now[0] += 61.0
-    assert spread.wait_s("10.0.0.99") == 0.0
+def test_x_forwarded_for_counts_only_from_a_trusted_proxy(tmp_path: Path) -> None:
+    """A local guesser that rotates X-Forwarded-For stays one address; behind a configured proxy each forwarded
+    client is its own (and a client of the proxy cannot lock out another)."""
+    def make(trusted: tuple[str, ...]) -> tuple[TestClient, Daemon]:
+        api = ApiConfig(**{**API.model_dump(), "trusted_proxies": trusted})
+        config = rig_config(tmp_path / "-".join(trusted or ("none",)), 2, api=api)
+        rig = FakeRig(config, tmp_path / "cards")
+        store = ShootStore(config.store_dir)
+        events = EventBus()
+        daemon = Daemon(config, RigDevices(config, rig.trigger, rig.cameras), store,
+                        PipelineQueue(store.queue_path, tiny_pipeline, events=events), events).start()
+        app = create_web_app(daemon, config, limiter=FailureLimiter(max_failures=2, window_s=60.0, lockout_s=30.0))
+        return TestClient(app, client=("127.0.0.1", 40000)), daemon
+
+    def login(client: TestClient, password: str, forwarded: str) -> int:
+        return client.post("/console/login", data={"password": password, "csrf": _login_form(client)},
+                           headers={"X-Forwarded-For": forwarded}, follow_redirects=False).status_code
+
+    client, daemon = make(())
+    try:
+        assert [login(client, "guess", f"203.0.113.{k}") for k in range(3)] == [401, 401, 429]
+    finally:
+        client.close()
+        daemon.stop()
+    client, daemon = make(("127.0.0.1",))
+    try:
+        assert [login(client, "guess", "203.0.113.5") for _ in range(3)] == [401, 401, 429]
+        # a forged entry left of the proxy's own is the guesser's to write: ignored
+        assert login(client, "guess", "198.51.100.1, 203.0.113.5") == 429
+        assert login(client, PASSWORD, "203.0.113.6") == 303
+    finally:
+        client.close()
+        daemon.stop()
 
 
 def test_session_store_expires_evicts_guests_first_and_replaces() -> None:

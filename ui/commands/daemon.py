@@ -132,6 +132,8 @@ def _serve(daemon: Any, sock: socket.socket, *, verbose: bool) -> None:
             # (devices left open, a running shot cut off): a signal is a request to stop cleanly instead
             self._captured_signals.clear()
 
+    # proxy_headers off: uvicorn would take X-Forwarded-For from any local peer as the client's address; the app
+    # reads it only from the configured api.trusted_proxies (capture.clients)
     config = uvicorn.Config(create_web_app(daemon, daemon.config), log_level="info" if verbose else "warning", lifespan="off",
-                            timeout_graceful_shutdown=5)
+                            timeout_graceful_shutdown=5, proxy_headers=False)
     Server(config).run(sockets=[sock])

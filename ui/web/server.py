@@ -9,8 +9,9 @@ with these page routes added:
                                            session keeps its role)
 ``GET  /console``                          the console, or its login page without a console session
 ``POST /console/login``                    form ``password`` (console password or console token) + ``csrf``;
-                                           failures are rate-limited per client and overall (429); a form
-                                           over 8 KiB is refused while it is read (413)
+                                           failures are limited per client address, together with wrong
+                                           bearer tokens (429, :mod:`capture.clients`); a form over 8 KiB is
+                                           refused while it is read (413)
 ``POST /console/logout``                   ends the session (CSRF header or form field)
 ``GET  /static/{path}``                    the pages' CSS and bundled JavaScript (every asset is served
                                            from here: the booth has no internet); any other name is 404
@@ -32,6 +33,7 @@ import asyncio
 import errno
 import html
 import logging
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -43,13 +45,14 @@ from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from capture.api import Auth, BearerTokens, create_app
+from capture.clients import FailureLimiter, client_address
 from capture.limits import DEFAULT_BODY_LIMIT
 from rig.secrets import verify_secret
 from ui.web.access import CSRF_FIELD, CSRF_HEADER, Access
 from ui.web.calibration import CalibrationRunner
 from ui.web.control import ShootResults, install_page_routes, pipeline_stage_names
 from ui.web.errors import CsrfRejected, NotReady
-from ui.web.sessions import LoginLimiter, SessionStore
+from ui.web.sessions import SessionStore
 
 __all__ = ["LOGIN_BODY_LIMIT", "STATIC_DIR", "create_web_app"]
 
@@ -112,7 +115,7 @@ def create_web_app(
     config: Any,
     *,
     sessions: SessionStore | None = None,
-    limiter: LoginLimiter | None = None,
+    limiter: FailureLimiter | None = None,
     keepalive_s: float = 15.0,
     calibrate: Callable[..., Any] | None = None,
     static_dir: str | Path | None = None,
@@ -123,21 +126,23 @@ def create_web_app(
     (module docstring).
 
     ``config`` is the rig configuration (:class:`rig.config.RigConfig`; its ``api`` section holds the
-    console and token hashes, ``store_dir`` receives ``calibrations/``). ``sessions`` / ``limiter`` replace the default
-    session store and login limiter; ``calibrate`` replaces ``recon.calibrate.calibrate``; ``static_dir``
-    the pages' folder (default ``ui/web/static``). ``body_limit`` caps every request body (bytes, while it is
+    console and token hashes and the trusted proxies, ``store_dir`` receives ``calibrations/``). ``sessions``
+    replaces the default session store, ``limiter`` the count of wrong credentials per address (the console
+    login's and the bearer tokens'); ``calibrate`` replaces ``recon.calibrate.calibrate``; ``static_dir`` the
+    pages' folder (default ``ui/web/static``). ``body_limit`` caps every request body (bytes, while it is
     read), ``login_body_limit`` the login and logout forms.
     """
     access = Access(sessions or SessionStore())
     api = config.api
     results = ShootResults(daemon)
     stages = pipeline_stage_names()  # looked up now, not during the first button press
-    app = create_app(daemon, auth=Auth(BearerTokens(api), access), stages=stages, result_files=results.result_files,
+    tokens = BearerTokens(api, limiter=limiter)
+    limit = tokens.limiter  # one count of wrong guesses per address, at the login form and for tokens
+    app = create_app(daemon, auth=Auth(tokens, access), stages=stages, result_files=results.result_files,
                      keepalive_s=keepalive_s, body_limit=body_limit,
                      body_limits={"/console/login": login_body_limit, "/console/logout": login_body_limit})
     app.add_middleware(_SecurityHeaders)
     static = Path(static_dir).resolve() if static_dir is not None else STATIC_DIR
-    limit = limiter or LoginLimiter()
     login_hashes = [h for h in (getattr(api, "console_password_hash", None), getattr(api, "console_token_hash", None)) if h]
     booth_html = _page(static, "booth.html")
     console_html = _page(static, "console.html")
@@ -173,12 +178,18 @@ def create_web_app(
             return resp
         return login_page(request)
 
+    def login_ok(password: str) -> bool:
+        with limit.checking():
+            return any(verify_secret(password, h) for h in login_hashes)
+
     @app.post("/console/login", response_model=None)
     async def login(request: Request) -> Response:
-        client = request.client.host if request.client else "unknown"
+        # a locked-out address is refused before its password is checked, the right one too (checking it would
+        # let the guesser go on); other addresses are never affected (capture.clients)
+        client = client_address(request.scope, tokens.trusted_proxies)
         wait = limit.wait_s(client)
         if wait > 0:
-            secs = int(wait) + 1
+            secs = math.ceil(wait)
             log.warning("console login from %s refused: rate limited for %d s", client, secs)
             return login_page(request, error=f"Too many failed attempts: try again in {secs} s.", status=429,
                               headers={"Retry-After": str(secs)})
@@ -199,7 +210,7 @@ def create_web_app(
         if not login_hashes:
             return login_page(request, error="No console password or token is configured "
                               "(api.console_password_hash / api.console_token_hash in the rig config).", status=503)
-        ok = bool(password) and any(await asyncio.gather(*(asyncio.to_thread(verify_secret, password, h) for h in login_hashes)))
+        ok = bool(password) and await asyncio.to_thread(login_ok, password)
         if not ok:
             limit.failure(client)
             log.warning("console login from %s failed", client)

@@ -1,4 +1,5 @@
-"""Browser sessions of the booth page and the console, and the login rate limiter.
+"""Browser sessions of the booth page and the console (the login's limit of wrong passwords per address is
+:class:`capture.clients.FailureLimiter`, shared with the bearer tokens).
 
 Why server-side sessions rather than signed cookies: a session can be ended at once (log out, a stolen
 cookie), and the cookie is only a random id (``secrets.token_urlsafe(32)``, 256 bits) that means nothing
@@ -28,7 +29,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-__all__ = ["DEFAULT_IDLE_S", "MAX_AGE_S", "ROLES", "LoginLimiter", "Session", "SessionStore"]
+__all__ = ["DEFAULT_IDLE_S", "MAX_AGE_S", "ROLES", "Session", "SessionStore"]
 
 log = logging.getLogger(__name__)
 
@@ -159,71 +160,3 @@ class SessionStore:
                 log.info("session store full (%d): dropping the least recently seen %s session", self._max, role)
                 self._drop(victim)
                 return
-
-
-class LoginLimiter:
-    """Rate limit of failed console logins, per client and overall.
-
-    A client may fail ``max_failures`` times within ``window_s``; after that each further failure locks it
-    out for ``lockout_s`` doubled per extra failure (at most ``max_lockout_s``). Independently, more than
-    ``global_max_failures`` failures within ``window_s`` from all clients together lock every client out
-    until the window has passed (a guesser spreading over many addresses). A success clears the client.
-    Each attempt costs an scrypt (~50 ms, 16 MiB), so this also keeps a flood of logins from eating the
-    machine the reconstruction runs on.
-    """
-
-    def __init__(self, *, max_failures: int = 5, window_s: float = 300.0, lockout_s: float = 30.0, max_lockout_s: float = 900.0,
-                 global_max_failures: int = 50, clock: Callable[[], float] = time.monotonic) -> None:
-        if max_failures < 1 or global_max_failures < 1:
-            raise ValueError(f"failure limits must be >= 1, got {max_failures}, {global_max_failures}")
-        if window_s <= 0 or lockout_s <= 0 or max_lockout_s < lockout_s:
-            raise ValueError(f"bad login limiter times: window {window_s}, lockout {lockout_s}, max {max_lockout_s}")
-        self.max_failures = max_failures
-        self.window_s = window_s
-        self.lockout_s = lockout_s
-        self.max_lockout_s = max_lockout_s
-        self.global_max_failures = global_max_failures
-        self._clock = clock
-        self._lock = threading.Lock()
-        self._failures: dict[str, collections.deque[float]] = {}
-        self._all: collections.deque[float] = collections.deque()
-
-    def wait_s(self, client: str) -> float:
-        """Seconds ``client`` must wait before its next attempt (0: it may try now)."""
-        now = self._clock()
-        with self._lock:
-            self._prune(now)
-            wait = 0.0
-            if len(self._all) >= self.global_max_failures:
-                wait = self._all[0] + self.window_s - now
-            fails = self._failures.get(client)
-            if fails and len(fails) >= self.max_failures:
-                extra = len(fails) - self.max_failures
-                lock = min(self.lockout_s * 2.0**extra, self.max_lockout_s)
-                wait = max(wait, fails[-1] + lock - now)
-            return max(0.0, wait)
-
-    def failure(self, client: str) -> None:
-        now = self._clock()
-        with self._lock:
-            self._failures.setdefault(client, collections.deque()).append(now)
-            self._all.append(now)
-            self._prune(now)
-
-    def success(self, client: str) -> None:
-        with self._lock:
-            self._failures.pop(client, None)
-
-    def _prune(self, now: float) -> None:
-        horizon = now - self.window_s
-        while self._all and self._all[0] < horizon:
-            self._all.popleft()
-        # a locked-out client's old failures stay until its lockout is over, so waiting out the window
-        # does not reset a lockout that is longer than the window
-        for key in list(self._failures):
-            q = self._failures[key]
-            keep_from = horizon if len(q) < self.max_failures else now - max(self.window_s, self.max_lockout_s)
-            while q and q[0] < keep_from:
-                q.popleft()
-            if not q:
-                del self._failures[key]
