@@ -1,4 +1,5 @@
-"""Private store files: every folder the store holds is 0750, every file 0640, optionally of one group.
+"""Private store files: every folder the store holds is 0750, every file 0640, optionally of one group; a file
+holding secrets (a rig config with the API's hashes) 0600.
 
 Why: the store holds photographs of people (some of which the API shows only to the technician console) and
 the pipeline queue; with the usual umask they would be readable by every local user. The modes are set
@@ -6,6 +7,10 @@ explicitly, never taken from the umask: a folder is chmodded right after ``mkdir
 its mode and ``fchmod``-ed before its first byte, so an atomic write (temporary file, rename) ends with the
 right mode. ``group`` (``store.group`` in the rig config) names the group of a separate processing user:
 every folder and file is then given that group, whose bits (r-x, r--) let that user read the store.
+
+A secret file is the owner's alone (0600): not even the processing group reads it. Which files are secret is
+the caller's to say (``secret=`` of :meth:`Privacy.open_new`, :meth:`Privacy.fix` and :meth:`Privacy.repair`);
+the store's are the rig configs at its top (:meth:`capture.store.ShootStore.is_secret`).
 
 Writers outside capture (recon's shoot writer, the pipeline's outputs) create their files with the umask's
 mode; :meth:`Privacy.repair` fixes a whole folder after them, and the daemon repairs the whole store at start.
@@ -18,14 +23,16 @@ import grp
 import logging
 import os
 import stat
+from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["DIR_MODE", "FILE_MODE", "PRIVATE", "Privacy", "group_id"]
+__all__ = ["DIR_MODE", "FILE_MODE", "PRIVATE", "SECRET_MODE", "Privacy", "group_id"]
 
 log = logging.getLogger(__name__)
 
 DIR_MODE = 0o750
 FILE_MODE = 0o640
+SECRET_MODE = 0o600
 
 
 def group_id(name: str) -> int:
@@ -46,12 +53,13 @@ class Privacy:
     def __repr__(self) -> str:
         return f"Privacy(group={self.group!r})"
 
-    def fix(self, path: Path) -> bool:
-        """Give ``path`` (a folder or a file; never a link) its mode and group; True if anything changed."""
+    def fix(self, path: Path, *, secret: bool = False) -> bool:
+        """Give ``path`` (a folder or a file; never a link) its mode (a ``secret`` file 0600) and group; True if
+        anything changed."""
         st = os.lstat(path)
         if stat.S_ISLNK(st.st_mode):
             return False
-        want = DIR_MODE if stat.S_ISDIR(st.st_mode) else FILE_MODE
+        want = DIR_MODE if stat.S_ISDIR(st.st_mode) else SECRET_MODE if secret else FILE_MODE
         changed = False
         if self.gid is not None and st.st_gid != self.gid:
             os.chown(path, -1, self.gid, follow_symlinks=False)
@@ -61,9 +69,9 @@ class Privacy:
             changed = True
         return changed
 
-    def fix_fd(self, fd: int) -> None:
+    def fix_fd(self, fd: int, *, secret: bool = False) -> None:
         """Give an open new file its mode and group before anything is written to it."""
-        os.fchmod(fd, FILE_MODE)
+        os.fchmod(fd, SECRET_MODE if secret else FILE_MODE)
         if self.gid is not None:
             os.fchown(fd, -1, self.gid)
 
@@ -88,18 +96,19 @@ class Privacy:
                 continue
             self.fix(d)
 
-    def open_new(self, path: Path) -> int:
-        """A new (or truncated) file ``path`` opened for writing, already of the private mode and group."""
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, FILE_MODE)
+    def open_new(self, path: Path, *, secret: bool = False) -> int:
+        """A new (or truncated) file ``path`` opened for writing, already of the private (or secret) mode and group."""
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, SECRET_MODE if secret else FILE_MODE)
         try:
-            self.fix_fd(fd)
+            self.fix_fd(fd, secret=secret)
         except BaseException:
             os.close(fd)
             raise
         return fd
 
-    def repair(self, root: Path) -> int:
-        """Fix ``root`` and everything under it (links are left alone); returns how many paths were changed.
+    def repair(self, root: Path, *, secret: Callable[[Path], bool] | None = None) -> int:
+        """Fix ``root`` and everything under it (links are left alone; the files ``secret`` says hold secrets
+        0600); returns how many paths were changed.
 
         Paths that vanish during the walk (a writer's temporary file renamed away) are skipped; paths this
         process may not change (another user's files) are skipped and logged once, with how many there were —
@@ -112,7 +121,7 @@ class Privacy:
         paths = (Path(top) / name for top, dirs, files in os.walk(root) for name in (*dirs, *files))
         for p in (*paths, root):
             try:
-                n += self.fix(p)
+                n += self.fix(p, secret=secret is not None and secret(p))
             except FileNotFoundError:
                 continue
             except PermissionError as exc:

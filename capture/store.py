@@ -69,12 +69,13 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True, privacy: Privacy = PRIVATE) -> None:
+def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True, privacy: Privacy = PRIVATE,
+                       secret: bool = False) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (readers see the old or the new file,
     never a part); ``durable`` also fsyncs the file first, so it survives a power cut, not just a crash. The
-    file is private from its creation (:mod:`capture.files`: 0640, ``privacy``'s group)."""
+    file is private from its creation (:mod:`capture.files`: 0640, or 0600 when ``secret``; ``privacy``'s group)."""
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(privacy.open_new(tmp), "wb") as fh:
+    with open(privacy.open_new(tmp, secret=secret), "wb") as fh:
         fh.write(data)
         if durable:
             fh.flush()
@@ -165,13 +166,18 @@ class ShootStore:
                 raise StoreError(f"store {self.root}: cannot give it to group {group!r}: "
                                  f"{exc.strerror or exc}") from None
 
+    def is_secret(self, path: Path) -> bool:
+        """Whether ``path`` is one of the store's secret files (0600): a rig config (``*.toml``) at its top, which
+        holds the API's hashes (``hairbooth daemon --mock`` writes its ``mock-rig.toml`` there)."""
+        return path.suffix == ".toml" and path.parent == self.root
+
     def repair_modes(self) -> int:
-        """Give every folder and file of the store its private mode and group; returns (and logs) how many
-        paths were changed."""
-        n = self.privacy.repair(self.root)
+        """Give every folder and file of the store its private mode and group (secret files 0600); returns (and
+        logs) how many paths were changed."""
+        n = self.privacy.repair(self.root, secret=self.is_secret)
         if n:
-            log.warning("store %s: repaired the mode or group of %d path(s) (folders 0750, files 0640%s)", self.root,
-                        n, f", group {self.privacy.group}" if self.privacy.group else "")
+            log.warning("store %s: repaired the mode or group of %d path(s) (folders 0750, files 0640, configs 0600%s)",
+                        self.root, n, f", group {self.privacy.group}" if self.privacy.group else "")
         else:
             log.info("store %s: every folder and file is private", self.root)
         return n

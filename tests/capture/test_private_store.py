@@ -15,10 +15,10 @@ import pytest
 from capture.daemon import Daemon
 from capture.devices import RigDevices
 from capture.events import EventBus
-from capture.files import DIR_MODE, FILE_MODE, Privacy
+from capture.files import DIR_MODE, FILE_MODE, SECRET_MODE, Privacy
 from capture.queue import PipelineQueue
 from capture.state import ShotState
-from capture.store import ShootStore, StoreError
+from capture.store import ShootStore, StoreError, atomic_write_bytes
 from rig.config import parse_rig_config
 from rig.errors import ConfigError
 from tests.capture.fakes import FakeRig, rig_config
@@ -134,6 +134,26 @@ def test_repair_at_start_fixes_modes_and_logs_how_many(tmp_path: Path, daemon, c
     assert stat.S_IMODE(outside.stat().st_mode) == 0o644  # a link is never followed
     assert any("repaired the mode or group of 2 path(s)" in r.getMessage() for r in caplog.records)
     assert store.repair_modes() == 0
+
+
+def test_a_rig_config_at_the_top_of_the_store_is_the_owners_alone(tmp_path: Path, daemon, umask) -> None:
+    """A config there holds the API's hashes: 0600 when written as a secret, and repaired to 0600 at start (a
+    TOML file elsewhere in the store is an ordinary 0640 file)."""
+    umask(0o000)
+    store = ShootStore(tmp_path / "store")
+    written = store.root / "mock-rig.toml"
+    atomic_write_bytes(written, b"rig_id = 'x'\n", secret=True)
+    assert stat.S_IMODE(written.stat().st_mode) == SECRET_MODE
+    loose = store.root / "rig.toml"
+    loose.write_text("rig_id = 'x'\n")
+    os.chmod(loose, 0o644)
+    deeper = store.root / "calibrations" / "layout.toml"
+    deeper.parent.mkdir()
+    deeper.write_text("x = 1\n")
+    d = daemon()
+    assert d.queue.wait_idle(10)
+    assert [stat.S_IMODE(p.stat().st_mode) for p in (written, loose, deeper)] == [SECRET_MODE, SECRET_MODE, FILE_MODE]
+    assert stat.S_IMODE(d.store.queue_path.stat().st_mode) == FILE_MODE
 
 
 def test_the_configured_group_owns_every_path(daemon, umask) -> None:

@@ -12,6 +12,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import httpx
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -57,7 +59,20 @@ def start_mock_daemon(recorded: Path, store: Path, *extra: str) -> Process:
     ``value("API")`` etc. read its lines, ``base`` is on the first."""
     p = start(["daemon", "--mock", str(recorded), "--store", str(store), "--port", "0", *extra])
     p.read_until(lambda ln: ln.startswith("  console token:"))
+    wait_for_http(f"{base_url(p)}/api/health", p)  # it prints before it serves: a SIGTERM in between would kill it
     return p
+
+
+def wait_for_http(url: str, p: Process, timeout_s: float = 30.0) -> None:
+    """Until ``url`` answers at all (the server has started and handles signals)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        assert p.proc.poll() is None and time.monotonic() < deadline, (p.proc.returncode, p.lines)
+        try:
+            httpx.get(url, timeout=5)
+            return
+        except httpx.TransportError:
+            time.sleep(0.05)
 
 
 def base_url(p: Process) -> str:

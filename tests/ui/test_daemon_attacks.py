@@ -3,7 +3,9 @@ stub), each refused cleanly: status, JSON body, and the right credential still g
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,7 +20,11 @@ pytestmark = [pytest.mark.slow, pytest.mark.hwsim]
 
 @pytest.fixture
 def mock_daemon(tmp_path: Path) -> Iterator[Process]:
-    p = start_mock_daemon(write_recorded_shoot(tmp_path / "recorded", 3), tmp_path / "store")
+    old = os.umask(0)  # the daemon inherits it: whatever it writes must be private all the same
+    try:
+        p = start_mock_daemon(write_recorded_shoot(tmp_path / "recorded", 3), tmp_path / "store")
+    finally:
+        os.umask(old)
     try:
         yield p
     finally:
@@ -63,3 +69,10 @@ def test_wrong_bearer_tokens_are_limited_per_address_and_malformed_ones_cost_not
         assert r.status_code == 200
         r = kiosk.post("/api/shots", headers={"Authorization": f"Bearer {booth}"})
         assert r.status_code == 202, r.text
+
+
+def test_the_secrets_file_and_the_queue_are_private(mock_daemon: Process, tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in (store, store / "mock-rig.toml", store / "pipeline.sqlite")}
+    assert modes == {"store": 0o750, "mock-rig.toml": 0o600, "pipeline.sqlite": 0o640}
+    assert Path(mock_daemon.value("config")) == store / "mock-rig.toml"

@@ -73,13 +73,16 @@ def run(args: argparse.Namespace) -> int:
 
 def _mock_config(args: argparse.Namespace, store: Path, tokens: dict[str, str]) -> Any:
     """The config of a mock booth replaying ``args.mock``, written to ``store/mock-rig.toml`` and read back."""
+    from capture.files import PRIVATE
+    from capture.store import atomic_write_bytes
     from ui.wiring import mock_config_toml
 
     text = mock_config_toml(args.mock, store, host=args.host or "127.0.0.1", port=args.port or 8080,
                             booth_token=tokens["booth"], console_token=tokens["console"], trigger_backend=args.trigger)
-    store.mkdir(parents=True, exist_ok=True)
+    PRIVATE.mkdir(store, parents=True, exist_ok=True)
     mock_file = store / "mock-rig.toml"
-    mock_file.write_text(text, encoding="utf-8")  # only hashes in it: the tokens are printed, not stored
+    # only hashes in it (the tokens are printed, not stored), yet the owner's alone: 0600 from its creation
+    atomic_write_bytes(mock_file, text.encode("utf-8"), privacy=PRIVATE, secret=True)
     return load_rig_config(mock_file)
 
 
