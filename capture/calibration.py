@@ -26,7 +26,7 @@ from recon.calibrate import load_calibration as recon_load_calibration
 from recon.colmap_model import ColmapModel, Point3D
 from recon.errors import ReconError
 
-__all__ = ["Calibration", "CalibrationMissing", "load_calibration"]
+__all__ = ["Calibration", "CalibrationMissing", "load_calibration", "rig_calibration"]
 
 
 class CalibrationMissing(CaptureError, FileNotFoundError):
@@ -98,3 +98,14 @@ def load_calibration(directory: str | Path | None) -> Calibration:
     if problems:
         raise CaptureError(f"calibration {d}: " + "; ".join(problems[:5]))
     return Calibration(model, ref, d, dict(record))
+
+
+def rig_calibration(config: Any) -> Calibration:
+    """The calibration of the rig ``config`` (:class:`rig.config.RigConfig`) names, as the daemon starts with it
+    and ``hairbooth rig check`` checks it: :func:`load_calibration` of ``store.calibration``, which must be of this
+    rig when its record names one (CaptureError otherwise)."""
+    calibration = load_calibration(config.calibration_dir)
+    rig = calibration.record.get("rig_id")
+    if isinstance(rig, str) and rig and rig != config.rig_id:
+        raise CaptureError(f"calibration {config.calibration_dir} is of rig {rig!r}, this rig is {config.rig_id!r}")
+    return calibration

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from capture.calibration import Calibration, CalibrationMissing, load_calibration
+from capture.calibration import Calibration, CalibrationMissing, rig_calibration
 from capture.devices import RigDevices
 from capture.errors import CaptureError
 from capture.events import EventBus
@@ -115,13 +115,8 @@ class Daemon:
             return self
         self.store.repair_modes()
         try:
-            self._calibration = load_calibration(self.config.calibration_dir)
+            self._calibration = rig_calibration(self.config)
             self.calibration_error = None
-            rig = self._calibration.record.get("rig_id")
-            if isinstance(rig, str) and rig and rig != self.config.rig_id:
-                self._calibration = None
-                raise CaptureError(f"calibration {self.config.calibration_dir} is of rig {rig!r}, "
-                                   f"this rig is {self.config.rig_id!r}")
         except CaptureError as exc:
             self.calibration_error = str(exc)
             log.error("%s", exc)

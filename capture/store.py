@@ -28,17 +28,18 @@ import os
 import re
 import secrets
 import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from capture.errors import CaptureError
-from capture.files import PRIVATE, Privacy
+from capture.files import PRIVATE, Privacy, group_id
 from recon.shoot import MANIFEST_NAME, NestedTooDeep, parse_bounded, read_manifest
 
 __all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "checked_manifest", "manifest_missing",
-           "manifest_status"]
+           "manifest_status", "store_problems"]
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +87,50 @@ def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True, privacy
 def atomic_write_json(path: Path, data: Any, *, durable: bool = True, privacy: Privacy = PRIVATE) -> None:
     atomic_write_bytes(path, (json.dumps(data, separators=(",", ":"), default=str) + "\n").encode("utf-8"),
                        durable=durable, privacy=privacy)
+
+
+def store_problems(root: str | Path, group: str | None = None) -> list[str]:
+    """Why a store at ``root`` (of ``group``, ``store.group``) could not be used, one line each (none: it can).
+
+    Tried for real rather than guessed from permission bits (root may write anywhere by the bits, and still not
+    under ``/proc``): a throwaway folder with a file in it is made, given the group, and removed again, in the
+    store when it exists, else in the nearest folder above it that does (where the store would be created).
+    Nothing else is left behind; what the daemon starts on is no more than this.
+    """
+    root = Path(root)
+    problems: list[str] = []
+    probe = root
+    while not os.path.lexists(probe) and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        what = "the store" if probe == root else f"{probe}, where it would be created,"
+        return [f"store.path: {root}: {what} is not a folder"]
+    if probe == root:
+        problems += [f"store.path: {root / sub} is not a folder" for sub in ("staging", "shoots", "failed")
+                     if os.path.lexists(root / sub) and not (root / sub).is_dir()]
+    try:
+        trial = Path(tempfile.mkdtemp(prefix=".hairbooth-check-", dir=probe))
+    except OSError as exc:
+        where = "" if probe == root else f" (in {probe})"
+        return [*problems, f"store.path: {root} cannot be created or written{where}: {exc.strerror or exc}"]
+    try:
+        fd = os.open(trial / "probe", os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o600)
+        try:
+            os.write(fd, b"x")
+        finally:
+            os.close(fd)
+        if group is not None:
+            try:
+                os.chown(trial, -1, group_id(group))
+            except (OSError, ValueError) as exc:
+                why = exc.strerror if isinstance(exc, OSError) else str(exc)
+                problems.append(f"store.group: the store cannot be given to group {group!r} ({why}): the daemon's user "
+                                "must be a member of it")
+    except OSError as exc:
+        problems.append(f"store.path: {root} cannot be written: {exc.strerror or exc}")
+    finally:
+        shutil.rmtree(trial, ignore_errors=True)
+    return problems
 
 
 def check_shot_id(shot_id: str) -> str:

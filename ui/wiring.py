@@ -42,7 +42,7 @@ from rig.triggers.base import FireReport, TriggerOutput
 if TYPE_CHECKING:
     from capture.daemon import Daemon
 
-__all__ = ["build_daemon", "build_devices", "build_pipeline", "mock_config", "mock_config_toml"]
+__all__ = ["build_daemon", "build_devices", "build_pipeline", "daemon_problems", "mock_config", "mock_config_toml"]
 
 log = logging.getLogger(__name__)
 
@@ -137,6 +137,57 @@ def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...],
     return _FaultAtFire(trigger, actions) if actions else trigger
 
 
+def _wiring_problems(config: RigConfig) -> list[str]:
+    """What :func:`build_devices` refuses before it builds anything (one line each, naming the key)."""
+    problems = []
+    if config.camera_backend.backend == "replay":
+        rp = config.camera_backend.replay
+        if rp is None or rp.shoot_dir is None:
+            problems.append("cameras.replay.shoot_dir: missing (the replay cameras need a recorded shoot)")
+        if not config.trigger.simulated and any(e.trigger_channel is not None for e in config.cameras):
+            problems.append("trigger.simulated: must be true with cameras.backend = 'replay' (replay cameras expose "
+                            "when the simulated trigger fires)")
+    t = config.trigger
+    if t.simulated and getattr(t, t.backend) is None:
+        problems.append(f"trigger.{t.backend}: missing section (trigger.backend = {t.backend!r})")
+    return problems
+
+
+def _replay_rig(config: RigConfig) -> Any:
+    """The replay cameras of ``config`` serving its recorded shoot (read now); a shoot that cannot be read is a
+    problem of ``cameras.replay.shoot_dir``."""
+    from hwmocks.devices.replay import ReplayRig
+    from hwmocks.errors import MockError
+
+    rp = config.camera_backend.replay
+    assert rp is not None and rp.shoot_dir is not None  # _wiring_problems
+    try:
+        return ReplayRig(rp.shoot_dir, config.cameras, shutter_lag_ms=rp.shutter_lag_ms,
+                         shutter_jitter_ms=rp.shutter_jitter_ms, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed)
+    except MockError as exc:
+        raise ConfigError(config.source, [f"cameras.replay.shoot_dir: {exc}"]) from None
+
+
+def daemon_problems(config: RigConfig) -> list[str]:
+    """Every reason the daemon of ``config`` would refuse to start, one line each naming its key: the store must
+    be a folder it can create and write (:func:`capture.store.store_problems`, of ``store.group``), the devices'
+    wiring must hold (a replay rig's shoot is read). :func:`build_daemon` refuses a config with any (one
+    :class:`~rig.errors.ConfigError` listing them), ``hairbooth rig check`` lists them. Opens no device."""
+    from capture.store import store_problems
+
+    problems = store_problems(config.store_dir, config.store_group)
+    wiring = _wiring_problems(config)
+    if not wiring and config.camera_backend.backend == "replay":
+        try:
+            close = getattr(_replay_rig(config), "close", None)
+        except ConfigError as exc:
+            wiring = list(exc.problems)
+        else:
+            if close is not None:
+                close()
+    return problems + wiring
+
+
 def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevices:
     """The trigger and cameras of ``config`` (real or simulated, see the module docstring), faults applied."""
     parsed = _parse_faults(faults)
@@ -144,21 +195,16 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
     trig_faults = [f for f in parsed if f.kind in TRIGGER_FAULTS]
     closers: list[Callable[[], None]] = []
     unavailable: dict[str, str] = {}
+    problems = _wiring_problems(config)
+    if problems:
+        raise ConfigError(config.source, problems)
     try:
         cb = config.camera_backend
         on_release = None
         if cb.backend == "replay":
-            from hwmocks.devices.replay import ReplayRig
-
-            rp = cb.replay
-            if rp is None or rp.shoot_dir is None:
-                raise ConfigError(config.source, ["cameras.replay.shoot_dir: missing (the replay cameras need a recorded shoot)"])
-            if not config.trigger.simulated and any(e.trigger_channel is not None for e in config.cameras):
-                raise ConfigError(config.source, ["trigger.simulated: must be true with cameras.backend = 'replay' (replay "
-                                                  "cameras expose when the simulated trigger fires)"])
-            replay = ReplayRig(rp.shoot_dir, config.cameras, shutter_lag_ms=rp.shutter_lag_ms,
-                               shutter_jitter_ms=rp.shutter_jitter_ms, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed,
-                               faults=cam_faults)
+            replay = _replay_rig(config)
+            for f in cam_faults:
+                replay.inject(f)
             # ReplayRig.cameras is a tuple of ReplayCamera (the brief said serial -> Camera): key them by serial
             cameras: dict[str, Any] = {c.serial: c for c in replay.cameras}
             on_release = replay.on_release
@@ -260,6 +306,9 @@ def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Pip
     from capture.queue import PipelineQueue
     from capture.store import ShootStore
 
+    problems = daemon_problems(config)
+    if problems:
+        raise ConfigError(config.source, problems)
     devices = build_devices(config, faults=faults)
     try:
         store = ShootStore(config.store_dir, group=config.store_group)

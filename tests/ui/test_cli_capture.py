@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import grp
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -50,6 +52,45 @@ def test_rig_check_lists_every_problem(tmp_path: Path, rig_toml: Path, capsys) -
     assert "store.calibration: no image for camera position(s) 1, 2, 3, 4, 5" in capsys.readouterr().out
     assert main(["rig", "check", "--config", str(tmp_path / "missing.toml")]) == 2
     assert "cannot read" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("change", "problem"), [
+    (lambda t, tmp: re.sub(r'^path = ".*"$', 'path = "/proc/hairbooth-store"', t, count=1, flags=re.M),
+     "store.path: /proc/hairbooth-store cannot be created or written (in /proc): No such file or directory"),
+    (lambda t, tmp: re.sub(r'^shoot_dir = ".*"$', f'shoot_dir = "{tmp / "gone"}"', t, count=1, flags=re.M),
+     "cameras.replay.shoot_dir: replay rig: cannot read"),
+    (lambda t, tmp: re.sub(r'^path = ".*"$', f'path = "{tmp / "a-file" / "store"}"', t, count=1, flags=re.M),
+     "where it would be created, is not a folder"),
+])
+def test_rig_check_refuses_what_the_daemon_refuses_at_start(rig_toml: Path, tmp_path: Path, change, problem, capsys) -> None:
+    (tmp_path / "a-file").write_text("x")
+    bad = tmp_path / "bad.toml"
+    bad.write_text(change(rig_toml.read_text(), tmp_path))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(["rig", "check", "--config", str(bad)]) == 2
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"{bad}: 1 problem(s):" and problem in out[1], out
+    assert main(["daemon", "--config", str(bad), "--port", "0"]) == 2  # the same problem, before anything is made
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"hairbooth: error: {bad}: 1 problem(s): ") and problem in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # neither left a store or a probe behind
+
+
+def test_the_store_check_tries_for_real_and_leaves_nothing(tmp_path: Path) -> None:
+    from capture.store import store_problems
+
+    assert store_problems(tmp_path / "new" / "store") == [] and list(tmp_path.iterdir()) == []
+    (tmp_path / "store").mkdir()
+    (tmp_path / "store" / "shoots").write_text("x")
+    assert store_problems(tmp_path / "store") == [f"store.path: {tmp_path / 'store' / 'shoots'} is not a folder"]
+    assert store_problems(tmp_path / "s2", "no-such-group-hb") == [
+        "store.group: the store cannot be given to group 'no-such-group-hb' (no group 'no-such-group-hb' on this machine): "
+        "the daemon's user must be a member of it"]
+    if os.geteuid() != 0:  # root may give a folder to any group
+        other = next((g.gr_name for g in grp.getgrall() if g.gr_gid not in os.getgroups()), None)
+        if other is not None:
+            refused = store_problems(tmp_path / "s2", other)
+            assert refused[0].startswith(f"store.group: the store cannot be given to group {other!r}")
 
 
 def test_rig_status_and_test_trigger(rig_toml: Path, capsys) -> None:

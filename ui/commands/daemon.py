@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.config import load_rig_config
+from rig.errors import ConfigError
 from ui.commands import own_store
 
 log = logging.getLogger(__name__)
@@ -52,8 +53,22 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def listen_problems(host: str) -> list[str]:
+    """Whether the daemon could listen on ``host`` (any free port: whether the configured one is taken is only
+    known when it starts)."""
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.bind((host, 0))
+    except OSError as exc:
+        return [f"api.host: cannot listen on {host}: {exc.strerror or exc}"]
+    finally:
+        sock.close()
+    return []
+
+
 def run(args: argparse.Namespace) -> int:
     from rig.secrets import new_token
+    from ui.wiring import daemon_problems
 
     if args.mock is not None:
         with own_store(args.store) as store:
@@ -67,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_rig_config(args.config)
     if args.store is not None:
         cfg = cfg.model_copy(update={"store_dir": args.store})
+    problems = daemon_problems(cfg)  # before anything is created (build_daemon checks the same again)
+    if problems:
+        raise ConfigError(str(cfg.source), problems)
     with own_store(Path(cfg.store_dir)):
         return _run(args, cfg, {})
 

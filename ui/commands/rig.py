@@ -6,11 +6,10 @@ Each subcommand's own text is in :data:`CHECK`, :data:`STATUS` and :data:`TEST_T
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from recon.shoot import image_name
-from rig.config import check_rig_config, load_rig_config
+from rig.config import RigConfig, check_rig_config, load_rig_config
 from rig.errors import RigHealthError
 from ui.commands import Outcome, add_json_option
 
@@ -19,9 +18,11 @@ RIG = """The rig configuration (TOML) and the devices it names: check the file, 
 fire the trigger. 'hairbooth rig COMMAND --help' describes each command."""
 
 #: ``hairbooth rig check --help``
-CHECK = """List every problem of a rig configuration at once, each naming its key, and then what the capture
-daemon needs beyond the schema: a readable calibration whose image names cover every camera, and a store
-folder it can create and write. Opens no device. Exit status 2 when there is any problem."""
+CHECK = """List every problem of a rig configuration at once, each naming its key; then every check the capture
+daemon runs when it starts (the store is a folder it can create and write, of store.group; the devices'
+wiring; a replay rig's recorded shoot can be read; the listen address is this machine's), and what shots need
+beyond that: a readable calibration of this rig whose image names cover every camera. Opens no device; tries
+the store with a throwaway folder it removes. Exit status 2 when there is any problem."""
 
 #: ``hairbooth rig status --help``
 STATUS = """Open every device of the rig and print one line each: the trigger, then the cameras in rig order
@@ -63,32 +64,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.set_defaults(func=run_test_trigger)
 
 
-def daemon_problems(config: object) -> list[str]:
-    """What the capture daemon needs beyond the schema: calibration covering the cameras, a writable store."""
-    from capture.calibration import load_calibration
+def start_problems(config: RigConfig) -> list[str]:
+    """Every check the daemon runs when it starts (:func:`ui.wiring.daemon_problems`: the store, the devices'
+    wiring), the listen address, then what a shot needs beyond that: the rig's calibration as the daemon loads
+    it (:func:`capture.calibration.rig_calibration`), with an image for every camera."""
+    from capture.calibration import rig_calibration
     from capture.errors import CaptureError
+    from ui.commands.daemon import listen_problems
+    from ui.wiring import daemon_problems
 
-    problems = []
+    problems = daemon_problems(config) + listen_problems(config.api.host)
     try:
-        calib = load_calibration(getattr(config, "calibration_dir", None))
+        calib = rig_calibration(config)
     except CaptureError as exc:
         problems.append(f"store.calibration: {exc}")
     else:
-        rig = calib.record.get("rig_id")
-        if isinstance(rig, str) and rig and rig != config.rig_id:  # type: ignore[attr-defined]
-            problems.append(f"store.calibration: the calibration is of rig {rig!r}, not {config.rig_id!r}")  # type: ignore[attr-defined]
         names = set(calib.model.names())
-        missing = [f"{c.position}" for c in config.cameras if image_name(c.position, c.serial) not in names]  # type: ignore[attr-defined]
+        missing = [f"{c.position}" for c in config.cameras if image_name(c.position, c.serial) not in names]
         if missing:
             problems.append(f"store.calibration: no image for camera position(s) {', '.join(missing[:12])}"
                             + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
                             + " (names must be posNN_SERIAL.jpg)")
-    store = Path(config.store_dir)  # type: ignore[attr-defined]
-    probe = store
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        problems.append(f"store.path: {store} cannot be created or written")
     return problems
 
 
@@ -97,7 +93,7 @@ def run_check(args: argparse.Namespace) -> Outcome:
 
     problems = check_rig_config(args.config)
     if not problems:
-        problems = daemon_problems(load_rig_config(args.config))
+        problems = start_problems(load_rig_config(args.config))
     if problems:
         data = {"config": str(args.config), "ok": False, "problems": problems}
         if args.json:
