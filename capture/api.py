@@ -31,7 +31,8 @@ its role may not):
                                            target, stored and never reconstructed
 ``POST /api/shots/{id}/pipeline``          ``pipeline``: re-run the pipeline of a stored hair shoot; JSON body
                                            ``{"stage": "<name>"}`` optional (one of the declared stages) -> 202
-                                           job; 409 if one is pending or the shoot is a calibration shoot
+                                           job; 409 if one is pending, the shoot is a calibration shoot or
+                                           its manifest is damaged (the answer says why, in one line)
 ``POST /api/shots/{id}/pipeline/cancel``   ``pipeline``: cancel the shoot's pending job -> the job (``cancelled``,
                                            or ``running`` with ``cancelling`` until its next progress report);
                                            409 when it has no queued or running job
@@ -84,7 +85,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from capture.calibration import CalibrationMissing
 from capture.clients import FailureLimiter, client_address, parse_networks
-from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, UnknownChannel
+from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, ShootDamaged, UnknownChannel
 from capture.errors import CaptureError
 from capture.kinds import SHOT_KINDS, UnknownShotKind
 from capture.limits import DEFAULT_BODY_LIMIT, MAX_JSON_DEPTH, BodyLimits, JsonTooDeep, loads_bounded
@@ -298,7 +299,7 @@ class Auth:
 def _status_of(exc: Exception) -> int:
     if isinstance(exc, ShotNotFound | JobNotFound):
         return 404
-    if isinstance(exc, DaemonBusy | QueueBusy | NotAHairShoot):
+    if isinstance(exc, DaemonBusy | QueueBusy | NotAHairShoot | ShootDamaged):
         return 409
     if isinstance(exc, UnknownChannel | UnknownShotKind):
         return 422

@@ -43,7 +43,7 @@ from rig.config import RigConfig
 from rig.errors import RigError
 from rig.triggers.base import FireReport
 
-__all__ = ["Daemon", "DaemonBusy", "DaemonNotStarted", "NotAHairShoot", "ShotWaitTimeout", "UnknownChannel"]
+__all__ = ["Daemon", "DaemonBusy", "DaemonNotStarted", "NotAHairShoot", "ShootDamaged", "ShotWaitTimeout", "UnknownChannel"]
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +58,10 @@ class DaemonNotStarted(CaptureError, RuntimeError):
 
 class NotAHairShoot(CaptureError, ValueError):
     """The hair pipeline was asked to run on a shoot that is not of a person (a calibration shoot)."""
+
+
+class ShootDamaged(CaptureError, ValueError):
+    """The pipeline was asked to run on a shoot whose manifest is unusable; the message says why, in one line."""
 
 
 class Daemon:
@@ -164,7 +168,11 @@ class Daemon:
             if sid in known:
                 continue
             folder = self.store.shoots_dir / sid
-            if shot_kind(self._manifest_of(folder)) != "hair":
+            manifest, damaged = checked_manifest(folder)
+            if damaged is not None:  # checked again at each start: queued once it is repaired
+                log.warning("shoot %s is damaged (%s): not queued for the pipeline", sid, damaged)
+                continue
+            if shot_kind(manifest) != "hair":
                 continue  # a calibration shoot: never queued (and so never "known"; checked again at each start)
             self._enqueue(sid, folder)
 
@@ -416,11 +424,15 @@ class Daemon:
 
     def rerun_pipeline(self, shot_id: str, stage: str | None = None) -> Job:
         """Queue a stored hair shoot again (whole pipeline, or from ``stage``); :class:`NotAHairShoot` for a
-        calibration shoot."""
+        calibration shoot, :class:`ShootDamaged` for one whose manifest is unusable (the pipeline would only
+        fail on it)."""
         where, folder = self.store.locate(shot_id)
         if where != "stored":
             raise ShotNotFound(f"shot {shot_id} is {where}, not a stored shoot: nothing to reconstruct")
-        kind = shot_kind(self._manifest_of(folder))
+        manifest, damaged = checked_manifest(folder)
+        if damaged is not None:
+            raise ShootDamaged(f"shot {shot_id} is damaged ({damaged}): the pipeline cannot run on it")
+        kind = shot_kind(manifest)
         if kind != "hair":
             raise NotAHairShoot(f"shot {shot_id} is a {kind} shoot: the hair pipeline does not run on it")
         if self.queue.latest_for(shot_id) is None:

@@ -6,6 +6,7 @@ Through the real daemon over the fake card rig and the control API app (``captur
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -119,3 +120,32 @@ def test_the_daemon_restarts_over_a_store_with_damaged_shoots(make_daemon, tmp_p
     # the unreadable journal was replaced by a stub, and the shot failed with a manifest that passes the schema
     assert rows[crashed]["where"] == "failed" and rows[crashed]["state"] == "failed"
     assert rows[crashed]["status"] == "failed" and rows[crashed]["damaged"] is None
+
+
+def test_a_damaged_shoot_is_refused_a_pipeline_rerun_and_not_queued_at_start(make_daemon) -> None:
+    from tests.capture.test_api import API, _auth
+    from tests.capture.test_api import CONSOLE as TOKEN
+
+    d, _rig = make_daemon(2, api=API)
+    ids = [d.shoot_and_wait(20).shot_id for _ in range(2)]
+    assert d.queue.wait_idle(20)
+    _write(d.store.shoots_dir / ids[0] / "manifest.json", '{"cameras": "x"}')
+    with TestClient(create_app(d)) as client:
+        r = client.post(f"/api/shots/{ids[0]}/pipeline", headers=_auth(TOKEN))
+        assert r.status_code == 409
+        assert r.json() == {"error": f"shot {ids[0]} is damaged (manifest.json: format must be 'hairbooth-shoot', got None "
+                                     "(and 7 more problem(s))): the pipeline cannot run on it"}
+        assert client.post(f"/api/shots/{ids[1]}/pipeline", headers=_auth(TOKEN)).status_code == 202
+    assert d.queue.wait_idle(20)
+    d.stop()
+    # a damaged shoot the queue never knew (a crash between commit and enqueue) is not queued at start, a
+    # healthy one is
+    unknown = {"20000101-000000-bad0": '{"cameras": "x"}',
+               "20000101-000000-900d": (d.store.shoots_dir / ids[1] / "manifest.json").read_text()}
+    for sid, text in unknown.items():
+        shutil.copytree(d.store.shoots_dir / ids[1], d.store.shoots_dir / sid)
+        _write(d.store.shoots_dir / sid / "manifest.json", text)
+    again, _ = make_daemon(2)  # the same store
+    assert again.queue.wait_idle(20)
+    known = again.queue.known_shoots()
+    assert "20000101-000000-900d" in known and "20000101-000000-bad0" not in known

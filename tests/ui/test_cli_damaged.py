@@ -27,11 +27,12 @@ def test_a_deeply_nested_manifest_fails_in_one_line(tmp_path: Path, capsys, comm
                       f"manifest.json is nested deeper than {MAX_NESTING} levels")
 
 
+@pytest.mark.parametrize("command", ["recon", "run"])
 @pytest.mark.parametrize("damage", ['{"cameras": "x"}', "{not json", "[]"])
-def test_a_damaged_manifest_fails_in_one_line(tmp_path: Path, capsys, damage: str) -> None:
+def test_a_damaged_manifest_fails_in_one_line(tmp_path: Path, capsys, damage: str, command: str) -> None:
     shoot = make_shoot(tmp_path / "shoot")
     (shoot / "manifest.json").write_text(damage)
-    assert main(["recon", str(shoot)]) == 2
+    assert main([command, str(shoot)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"hairbooth: error: shoot {shoot}: ") and "manifest" in err[0]
 

@@ -425,3 +425,43 @@ def test_a_job_cancelled_from_the_console_is_said_plainly_on_the_booth(served_st
             assert errors == [], errors
         finally:
             browser.close()
+
+
+@pytest.fixture
+def served_small(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    """A small mock booth (4 cameras, no faults) with the substitute pipeline."""
+    yield from _serve(tmp_path, substitute_pipeline, n_cameras=4, faults=[])
+
+
+def test_the_console_lists_a_damaged_shoot_as_damaged_with_why_and_offers_no_rerun(served_small: dict[str, Any]) -> None:
+    from playwright.sync_api import expect, sync_playwright
+
+    base, daemon = served_small["base"], served_small["daemon"]
+    good, bad = (daemon.shoot_and_wait(30).shot_id for _ in range(2))
+    assert daemon.queue.wait_idle(30)
+    (daemon.store.shoots_dir / bad / "manifest.json").write_text('{"cameras": "x"}')
+    with sync_playwright() as p:
+        browser = _launch(p)
+        try:
+            errors: list[str] = []
+            console = browser.new_page(viewport={"width": 1400, "height": 1000})
+            console.on("pageerror", lambda e: errors.append(str(e)))
+            console.goto(base + "/console")
+            console.get_by_test_id("login-password").fill(CONSOLE_TOKEN)
+            console.get_by_test_id("login-submit").click()
+            expect(console.get_by_test_id("camera-1")).to_have_attribute("data-state", "ready")
+            console.get_by_test_id("tab-shots").click()
+            row = console.get_by_test_id(f"shot-{bad}")
+            expect(row).to_have_attribute("data-damaged", "true")
+            expect(row.get_by_test_id("shot-damaged")).to_have_text("damaged")
+            expect(row.get_by_test_id("shot-status")).to_contain_text("manifest.json: format must be 'hairbooth-shoot'")
+            expect(console.get_by_test_id(f"shot-{good}").get_by_test_id("shot-status")).to_have_text("complete")
+            expect(console.get_by_test_id(f"shot-{good}").get_by_test_id("shot-damaged")).to_have_count(0)
+            row.click()
+            expect(console.get_by_test_id("shot-summary")).to_contain_text("damaged: manifest.json:")
+            expect(console.get_by_test_id("rerun-pipeline")).to_be_disabled()
+            console.get_by_test_id(f"shot-{good}").click()
+            expect(console.get_by_test_id("rerun-pipeline")).to_be_enabled()
+            assert errors == [], errors
+        finally:
+            browser.close()

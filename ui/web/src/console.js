@@ -164,11 +164,16 @@ async function loadShots() {
     tr.dataset.kind = s.kind || 'hair';
     if (s.pipeline) tr.dataset.pipeline = s.pipeline.state;
     if (s.decision) tr.dataset.decision = s.decision;
+    if (s.damaged) tr.dataset.damaged = 'true';
+    // a damaged shoot (its manifest is unusable) says so, and why, in its status cell
+    const status = s.damaged
+      ? `<span class="damaged" data-testid="shot-damaged" title="${esc(s.damaged)}">damaged</span> <span class="note">${esc(s.damaged)}</span>`
+      : esc(s.status || s.state || s.where);
     const missing = (s.missing || []).map((m) => esc(m.position)).join(', ');
     const p = s.pipeline ? `${esc(s.pipeline.state)} ${seconds(s.pipeline_seconds)}`
       : (s.kind === 'calibration' ? '<span class="note">not for the hair pipeline</span>' : '');
     tr.innerHTML = `<td>${esc(s.id)}</td><td data-testid="shot-kind">${esc(s.kind || 'hair')}</td>`
-      + `<td>${esc(s.status || s.state || s.where)}</td><td>${esc(s.cameras_ok)} / ${esc(s.cameras_expected)}</td>`
+      + `<td data-testid="shot-status">${status}</td><td>${esc(s.cameras_ok)} / ${esc(s.cameras_expected)}</td>`
       + `<td>${missing}</td><td>${esc(s.trigger_time || '')}</td><td>${seconds(s.timings_s && s.timings_s.total_s)}</td>`
       + `<td data-testid="shot-pipeline" class="job-${esc(s.pipeline ? s.pipeline.state : 'none')}">${p}</td>`
       + `<td data-testid="shot-decision">${esc(s.decision || '')}</td>`;
@@ -185,6 +190,7 @@ async function openShotDetail(id) {
   $('shot-title').textContent = `Shoot ${id}`;
   const t = d.timings_s || {};
   $('shot-summary').textContent = `${d.kind === 'calibration' ? 'calibration shoot · ' : ''}`
+    + (d.damaged ? `damaged: ${d.damaged} · ` : '')
     + `${d.status} (${d.where}) · ${d.cameras_ok} / ${d.cameras_expected} cameras`
     + (d.missing.length ? ` · missing: ${d.missing_detail.map((m) => `${m.position} (${m.error})`).join(', ')}` : '')
     + (t.total_s != null ? ` · capture ${seconds(t.total_s)}` : '')
@@ -192,7 +198,7 @@ async function openShotDetail(id) {
       + `${d.pipeline_error ? `: ${d.pipeline_error}` : ''}`
       : (d.kind === 'calibration' ? ' · not for the hair pipeline' : ' · pipeline not queued'))
     + (d.decision ? ` · booth: ${d.decision.keep ? 'kept' : 'retake'}` : '');
-  $('rerun').disabled = d.kind === 'calibration' || d.where !== 'stored';
+  $('rerun').disabled = d.kind === 'calibration' || d.where !== 'stored' || Boolean(d.damaged);
   $('cancel-pipeline').hidden = !d.pipeline_cancellable;
   $('cancel-pipeline').disabled = Boolean(d.pipeline_job && d.pipeline_job.cancelling);
   $('shot-jobs').innerHTML = (d.pipeline_jobs || []).map((j) => `<tr data-testid="job-${esc(j.id)}" data-state="${esc(j.state)}">`
