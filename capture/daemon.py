@@ -134,6 +134,8 @@ class Daemon:
         self._queue_unqueued()
         if self._pipeline_worker:
             self.queue.start()
+        else:  # another process runs the jobs (hairbooth worker): its progress still reaches the event stream
+            self.queue.watch()
         log.info("daemon for rig %s started: %d of %d cameras usable", self.config.rig_id, len(self.devices.usable),
                  len(self.devices.entries))
         return self

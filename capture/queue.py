@@ -25,20 +25,33 @@ exception) ends the job ``cancelled``. A pipeline that finishes without another 
 its outputs exist, and saying otherwise would be false. A job that was ``running`` with a cancel request when
 the daemon crashed ends ``cancelled`` at the restart instead of running again.
 
+Several processes may share one database (``hairbooth daemon --no-pipeline`` storing and queueing shots,
+``hairbooth worker`` processes running them): a job is claimed in one write transaction (``BEGIN IMMEDIATE``),
+so no two workers run it, and each claim names its worker (``worker``). A worker holds an exclusive ``flock``
+on its own file in ``<db>.workers/`` while it runs; the kernel drops the lock when the process ends, however it
+ends. So a ``running`` job is taken for interrupted — and re-queued, as above — only when its worker's lock is
+free: when a queue opens, and every few seconds while a worker waits for work. Another process opening the
+database never re-queues a job that a live worker is running. :meth:`PipelineQueue.watch` turns what other
+processes do to the jobs into this process's ``pipeline`` events (a capture-only daemon's booth page follows
+the job a separate worker runs).
+
 A database whose ``jobs`` table is not of this schema is refused (:class:`QueueSchemaError`) rather than
 guessed at.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import os
+import secrets
 import sqlite3
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,11 +86,14 @@ CREATE TABLE IF NOT EXISTS jobs (
     report TEXT,
     progress TEXT,
     cancel_at REAL,
-    cancel_reason TEXT
+    cancel_reason TEXT,
+    worker TEXT
 )
 """
 _INDEXES = ("CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, id)",
             "CREATE INDEX IF NOT EXISTS jobs_shoot ON jobs (shoot_id, id)")
+#: how often a waiting worker looks for jobs whose worker died (s)
+_SWEEP_S = 5.0
 _COLS = ("id, shoot_id, shoot_dir, stage, state, enqueued_at, started_at, finished_at, attempts, error, report, progress, "
          "cancel_at, cancel_reason")
 
@@ -195,6 +211,10 @@ class PipelineQueue:
             self._db.close()
             raise
         self._thread: threading.Thread | None = None
+        self._worker_id: str | None = None
+        self._worker_fd: int | None = None
+        self._watcher: threading.Thread | None = None
+        self._watch_stop = threading.Event()
         self._stopping = False
         self._current: int | None = None
         self._closed = False
@@ -231,24 +251,93 @@ class PipelineQueue:
                 lacks = f"column(s) {', '.join(missing)}" if missing else "the 'cancelled' job state"
                 raise QueueSchemaError(f"pipeline queue {self.db_path}: its jobs table lacks {lacks}; not a queue "
                                        "database of this version (move it aside to start an empty queue)")
+            if "worker" not in cols:  # a queue of the version before separate workers: the column is added
+                self._db.execute("ALTER TABLE jobs ADD COLUMN worker TEXT")
             for ddl in _INDEXES:
                 self._db.execute(ddl)
 
     def _requeue_interrupted(self) -> None:
-        with self._lock:
+        """Jobs left ``running`` by a worker that is gone: re-queued (or ``cancelled``, when that was asked)."""
+        with self._lock, self._write():
+            rows = self._db.execute("SELECT id, worker FROM jobs WHERE state='running'").fetchall()
+            dead = [int(i) for i, worker in rows if not self._worker_alive(worker)]
+            if not dead:
+                return
             now = self._clock()
+            ids = ",".join(str(i) for i in dead)  # integers from the database itself
             cur = self._db.execute(
                 "UPDATE jobs SET state='cancelled', finished_at=?, error='cancelled ' || COALESCE(cancel_reason, 'on request') "
-                "|| ' (the daemon restarted before it stopped)' WHERE state='running' AND cancel_at IS NOT NULL", (now,)
+                f"|| ' (the daemon restarted before it stopped)' WHERE id IN ({ids}) AND cancel_at IS NOT NULL", (now,)
             )
             if cur.rowcount:
                 log.warning("%d pipeline job(s) cancelled while running when the daemon stopped: left cancelled", cur.rowcount)
             cur = self._db.execute(
-                "UPDATE jobs SET state='queued', started_at=NULL, error='interrupted (daemon restarted); re-queued' "
-                "WHERE state='running'"
+                "UPDATE jobs SET state='queued', started_at=NULL, worker=NULL, error='interrupted (daemon restarted); re-queued' "
+                f"WHERE id IN ({ids}) AND state='running'"
             )
             if cur.rowcount:
                 log.warning("re-queued %d pipeline job(s) interrupted by a restart", cur.rowcount)
+
+    # ------------------------------------------------------------------ workers of this database
+    @property
+    def workers_dir(self) -> Path:
+        """Where each live worker holds its lock file (``<db>.workers/``)."""
+        return self.db_path.with_name(self.db_path.name + ".workers")
+
+    def _worker_alive(self, worker: str | None) -> bool:
+        """Whether the worker of that id still holds its lock (None, an old row without one: no)."""
+        if not worker or "/" in worker or worker.startswith("."):
+            return False
+        if worker == self._worker_id:
+            return True
+        try:
+            fd = os.open(self.workers_dir / f"{worker}.lock", os.O_RDONLY | os.O_CLOEXEC)
+        except FileNotFoundError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        finally:
+            os.close(fd)
+        with contextlib.suppress(OSError):  # a dead worker's file: tidy it away
+            (self.workers_dir / f"{worker}.lock").unlink()
+        return False
+
+    def live_workers(self) -> int:
+        """How many processes run this database's jobs now (this one included)."""
+        try:
+            names = [p.stem for p in self.workers_dir.glob("*.lock")]
+        except OSError:
+            return 0
+        return sum(self._worker_alive(n) for n in names)
+
+    def _hold_worker_lock(self) -> None:
+        self._privacy.mkdir(self.workers_dir, exist_ok=True)
+        worker = f"{os.getpid()}-{secrets.token_hex(4)}"
+        fd = self._privacy.open_new(self.workers_dir / f"{worker}.lock")
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a new file of our own: never blocks
+        self._worker_id, self._worker_fd = worker, fd
+
+    def _drop_worker_lock(self) -> None:
+        if self._worker_fd is None:
+            return
+        with contextlib.suppress(OSError):
+            (self.workers_dir / f"{self._worker_id}.lock").unlink()
+        os.close(self._worker_fd)
+        self._worker_id, self._worker_fd = None, None
+
+    @contextlib.contextmanager
+    def _write(self) -> Iterator[None]:
+        """One write transaction taken at its start (``BEGIN IMMEDIATE``): what it reads no other process changes
+        before it commits."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+        self._db.execute("COMMIT")
 
     @staticmethod
     def _row(r: tuple[Any, ...]) -> Job:
@@ -263,15 +352,16 @@ class PipelineQueue:
         """Queue a shoot (a stage re-run with ``stage``); :class:`QueueBusy` if it already has a pending job."""
         with self._lock:
             self._check_open()
-            busy = self._db.execute(
-                "SELECT id, state FROM jobs WHERE shoot_id=? AND state IN ('queued','running') ORDER BY id LIMIT 1", (shoot_id,)
-            ).fetchone()
-            if busy:
-                raise QueueBusy(f"shoot {shoot_id} already has pipeline job {busy[0]} ({busy[1]})")
-            cur = self._db.execute(
-                "INSERT INTO jobs (shoot_id, shoot_dir, stage, state, enqueued_at) VALUES (?, ?, ?, 'queued', ?)",
-                (shoot_id, str(shoot_dir), stage, self._clock()),
-            )
+            with self._write():
+                busy = self._db.execute(
+                    "SELECT id, state FROM jobs WHERE shoot_id=? AND state IN ('queued','running') ORDER BY id LIMIT 1",
+                    (shoot_id,)).fetchone()
+                if busy:
+                    raise QueueBusy(f"shoot {shoot_id} already has pipeline job {busy[0]} ({busy[1]})")
+                cur = self._db.execute(
+                    "INSERT INTO jobs (shoot_id, shoot_dir, stage, state, enqueued_at) VALUES (?, ?, ?, 'queued', ?)",
+                    (shoot_id, str(shoot_dir), stage, self._clock()),
+                )
             job = self.job(int(cur.lastrowid or 0))
             self._wake.notify_all()
         log.info("queued pipeline job %d for shoot %s%s", job.id, shoot_id, f" (stage {stage})" if stage else "")
@@ -288,24 +378,25 @@ class PipelineQueue:
         reason = " ".join(str(reason).split()) or "on request"
         with self._lock:
             self._check_open()
-            r = self._db.execute(
-                "SELECT id, state FROM jobs WHERE shoot_id=? AND state IN ('queued','running') ORDER BY id DESC LIMIT 1",
-                (shoot_id,),
-            ).fetchone()
-            if r is None:
-                return None
-            job_id, state = int(r[0]), str(r[1])
-            now = self._clock()
-            if state == "queued":
-                self._db.execute(
-                    "UPDATE jobs SET state='cancelled', finished_at=?, cancel_at=?, cancel_reason=?, error=? WHERE id=?",
-                    (now, now, reason, f"cancelled {reason}", job_id),
-                )
-            else:
-                self._db.execute(
-                    "UPDATE jobs SET cancel_at=COALESCE(cancel_at, ?), cancel_reason=COALESCE(cancel_reason, ?) WHERE id=?",
-                    (now, reason, job_id),
-                )
+            with self._write():
+                r = self._db.execute(
+                    "SELECT id, state FROM jobs WHERE shoot_id=? AND state IN ('queued','running') ORDER BY id DESC LIMIT 1",
+                    (shoot_id,),
+                ).fetchone()
+                if r is None:
+                    return None
+                job_id, state = int(r[0]), str(r[1])
+                now = self._clock()
+                if state == "queued":
+                    self._db.execute(
+                        "UPDATE jobs SET state='cancelled', finished_at=?, cancel_at=?, cancel_reason=?, error=? WHERE id=?",
+                        (now, now, reason, f"cancelled {reason}", job_id),
+                    )
+                else:
+                    self._db.execute(
+                        "UPDATE jobs SET cancel_at=COALESCE(cancel_at, ?), cancel_reason=COALESCE(cancel_reason, ?) WHERE id=?",
+                        (now, reason, job_id),
+                    )
             job = self.job(job_id)
         if job.state == "cancelled":
             log.info("pipeline job %d (shoot %s) cancelled before it ran: %s", job.id, shoot_id, reason)
@@ -358,7 +449,10 @@ class PipelineQueue:
         return {s: int(got.get(s, 0)) for s in JOB_STATES}
 
     def summary(self) -> dict[str, Any]:
-        return {"counts": self.counts(), "running": self._current, "worker": self.running}
+        """Job counts, the job this process runs, and whether any worker (this process's or another's) runs jobs."""
+        workers = self.live_workers()
+        return {"counts": self.counts(), "running": self._current, "worker": self.running or workers > 0,
+                "workers": workers}
 
     # ------------------------------------------------------------------ worker
     @property
@@ -371,6 +465,8 @@ class PipelineQueue:
             if self.running:
                 return
             self._stopping = False
+            if self._worker_fd is None:
+                self._hold_worker_lock()
             self._thread = threading.Thread(target=self._loop, name="pipeline-queue", daemon=True)
             self._thread.start()
 
@@ -387,10 +483,54 @@ class PipelineQueue:
                             self._current, timeout_s)
                 return False
         self._thread = None
+        with self._lock:
+            self._drop_worker_lock()
         return True
 
+    def watch(self, interval_s: float = 0.5) -> None:
+        """Publish ``pipeline`` events for what other processes do to the jobs (a worker's progress and its job's end:
+        :meth:`start` publishes this process's own), polling the database every ``interval_s`` until :meth:`close`.
+        For a process that runs no worker itself: the capture-only daemon, whose booth page follows the job."""
+        with self._lock:
+            self._check_open()
+            if self._events is None or self._watcher is not None:
+                return
+            self._watch_stop.clear()
+            self._watcher = threading.Thread(target=self._watch_loop, args=(interval_s,), name="pipeline-watch",
+                                             daemon=True)
+            self._watcher.start()
+
+    def _watch_loop(self, interval_s: float) -> None:
+        seen: dict[int, tuple[Any, ...]] = {}
+        while not self._watch_stop.wait(interval_s):
+            with self._lock:
+                if self._closed:
+                    return
+                ids = ",".join(str(i) for i in seen)  # integers from the database itself
+                rows = self._db.execute(f"SELECT {_COLS} FROM jobs WHERE state IN ('queued','running')"
+                                        + (f" OR id IN ({ids})" if ids else "")).fetchall()
+            for job in map(self._row, rows):
+                key = (job.state, job.progress, job.cancel_at)
+                before = seen.get(job.id)
+                if job.pending:
+                    seen[job.id] = key
+                else:
+                    seen.pop(job.id, None)
+                if before == key or (before is None and job.state == "queued"):  # a new queued job: its enqueuer said so
+                    continue
+                progressed = before is not None and before[0] == job.state == "running" and before[2] == job.cancel_at
+                if progressed and job.progress is not None and self._events is not None:  # only its progress changed
+                    self._events.publish("pipeline", {"job": job.id, "shot": job.shoot_id, "state": "running",
+                                                      **job.progress.to_json()})
+                else:
+                    self._publish(job)
+
     def close(self, timeout_s: float = 30.0) -> None:
-        """Stop the worker and close the database."""
+        """Stop the worker (and the watcher) and close the database."""
+        self._watch_stop.set()
+        if self._watcher is not None:
+            self._watcher.join(timeout_s)
+            self._watcher = None
         ended = self.stop(timeout_s)
         with self._lock:
             if not self._closed and ended:
@@ -412,17 +552,21 @@ class PipelineQueue:
             raise CaptureError(f"pipeline queue {self.db_path} is closed")
 
     def _claim(self) -> Job | None:
+        """The oldest queued job, now ``running`` under this worker (one transaction: no other worker gets it)."""
+        swept = time.monotonic()
         with self._lock:
             while not self._stopping:
-                r = self._db.execute(f"SELECT {_COLS} FROM jobs WHERE state='queued' ORDER BY id LIMIT 1").fetchone()
+                with self._write():
+                    r = self._db.execute(
+                        "UPDATE jobs SET state='running', started_at=?, finished_at=NULL, attempts=attempts+1, error=NULL, "
+                        "progress=NULL, worker=? WHERE id=(SELECT id FROM jobs WHERE state='queued' ORDER BY id LIMIT 1) "
+                        "RETURNING id", (self._clock(), self._worker_id)).fetchone()
                 if r is not None:
-                    self._db.execute(
-                        "UPDATE jobs SET state='running', started_at=?, finished_at=NULL, attempts=attempts+1, "
-                        "error=NULL, progress=NULL WHERE id=?",
-                        (self._clock(), r[0]),
-                    )
                     self._current = int(r[0])
                     return self.job(int(r[0]))
+                if time.monotonic() - swept >= _SWEEP_S:  # a worker of another process that died mid-job
+                    self._requeue_interrupted()
+                    swept = time.monotonic()
                 self._wake.wait(1.0)
             return None
 

@@ -229,7 +229,12 @@ class ShootStore:
 
     @property
     def queue_path(self) -> Path:
-        return self.root / "pipeline.sqlite"
+        return self.queue_path_of(self.root)
+
+    @staticmethod
+    def queue_path_of(root: str | Path) -> Path:
+        """The pipeline queue's database in the store at ``root``."""
+        return Path(root) / "pipeline.sqlite"
 
     @property
     def shoots_dir(self) -> Path:

@@ -281,3 +281,103 @@ def test_a_foreign_jobs_table_is_refused(tmp_path: Path) -> None:
     db.close()
     with pytest.raises(QueueSchemaError, match="lacks"):
         PipelineQueue(path, Steady())
+
+
+# ---------------------------------------------------------------------------------------------- several workers
+def test_two_workers_on_one_database_run_each_job_once(tmp_path: Path) -> None:
+    """Two queues on one file are two connections and two worker locks, as two processes would have."""
+    ran: list[str] = []
+    lock = threading.Lock()
+
+    def pipeline(shoot_dir: Path, progress, **kw) -> dict:
+        with lock:
+            ran.append(shoot_dir.name)
+        progress("segment", 1.0)
+        time.sleep(0.005)
+        return {}
+
+    a, b = (PipelineQueue(tmp_path / "q.sqlite", pipeline) for _ in range(2))
+    names = [f"s{k:02d}" for k in range(40)]
+    for n in names:
+        a.enqueue(n, tmp_path / n)
+    a.start()
+    b.start()
+    assert a.summary()["workers"] == 2 and b.summary()["worker"] is True
+    assert a.wait_idle(20)
+    assert sorted(ran) == names  # each once
+    assert {j.attempts for j in a.jobs(limit=100)} == {1} and a.counts()["done"] == 40
+    workers = {r[0] for r in a._db.execute("SELECT DISTINCT worker FROM jobs")}
+    assert len(workers) == 2  # both took part
+    a.close()
+    b.close()
+    assert not list(a.workers_dir.iterdir())  # each worker's lock file went with it
+
+
+def test_opening_the_queue_beside_a_live_worker_leaves_its_running_job_alone(tmp_path: Path) -> None:
+    pipe = Steady()
+    worker = PipelineQueue(tmp_path / "q.sqlite", pipe)
+    job = worker.enqueue("s1", tmp_path / "s1")
+    worker.start()
+    assert pipe.started.wait(10)
+    other = PipelineQueue(tmp_path / "q.sqlite", Steady())  # the capture daemon starting on the same store
+    assert other.job(job.id).state == "running" and other.job(job.id).attempts == 1
+    other._requeue_interrupted()  # and what a waiting worker does every few seconds
+    assert other.job(job.id).state == "running"
+    pipe.release.set()
+    assert worker.wait_idle(10) and other.job(job.id).state == "done" and other.job(job.id).attempts == 1
+    worker.close()
+    assert other.summary()["workers"] == 0 and other.summary()["worker"] is False
+    other.close()
+
+
+def test_a_job_whose_worker_is_gone_is_requeued_by_a_waiting_worker(tmp_path: Path, monkeypatch) -> None:
+    pipe = Recorder()
+    q = PipelineQueue(tmp_path / "q.sqlite", pipe)
+    q.enqueue("s1", tmp_path / "s1")
+    q._db.execute("UPDATE jobs SET state='running', attempts=1, worker='4242-deadbeef'")  # a worker that is gone
+    monkeypatch.setattr("capture.queue._SWEEP_S", 0.0)
+    q.start()  # nothing queued: it sweeps while it waits, finds the job's worker lock free, re-queues and runs it
+    deadline = time.monotonic() + 10
+    while q.latest_for("s1").state != "done":
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    assert q.latest_for("s1").attempts == 2 and [c[0] for c in pipe.calls] == ["s1"]
+    q.close()
+
+
+def test_watch_turns_another_workers_progress_and_end_into_events(tmp_path: Path) -> None:
+    bus = EventBus()
+    daemon_side = PipelineQueue(tmp_path / "q.sqlite", Steady(), events=bus)  # runs no worker: it watches
+    daemon_side.watch(interval_s=0.02)
+    pipe = Steady()
+    worker = PipelineQueue(tmp_path / "q.sqlite", pipe)
+    job = daemon_side.enqueue("s1", tmp_path / "s1")
+    worker.start()
+    assert pipe.started.wait(10)
+    time.sleep(0.2)
+    pipe.release.set()
+    assert worker.wait_idle(10)
+    deadline = time.monotonic() + 10
+    while not any(e.data.get("state") == "done" for e in bus.since(0) if e.kind == "pipeline"):
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    events = [e.data for e in bus.since(0) if e.kind == "pipeline"]
+    assert [d["state"] for d in events if "fraction" not in d] == ["queued", "running", "done"]
+    progress = [d for d in events if "fraction" in d]
+    assert progress and all(d["job"] == job.id and d["stage"] == "stereo" and d["state"] == "running" for d in progress)
+    daemon_side.close()
+    worker.close()
+
+
+def test_a_queue_of_the_version_before_workers_gets_the_worker_column(tmp_path: Path) -> None:
+    path = tmp_path / "q.sqlite"
+    db = sqlite3.connect(path)
+    db.executescript(_FIRST_SCHEMA.replace("'failed')", "'failed', 'cancelled')")
+                     .replace("progress TEXT", "progress TEXT, cancel_at REAL, cancel_reason TEXT"))
+    db.execute("INSERT INTO jobs (shoot_id, shoot_dir, state, enqueued_at, attempts) VALUES ('old', '/s/old', 'running', 1.0, 1)")
+    db.commit()
+    db.close()
+    q = PipelineQueue(path, Steady())
+    assert q.latest_for("old").state == "queued"  # running with no worker named: interrupted, as before
+    assert "worker" in {r[1] for r in q._db.execute("PRAGMA table_info(jobs)")}
+    q.close()

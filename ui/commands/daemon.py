@@ -6,6 +6,10 @@ worker code run; only the transports are simulated); it generates a booth and a 
 them. Either way it prints the base URL first, then serves until Ctrl-C / SIGTERM (a running shot finishes
 first). A store folder it created is removed again if the daemon fails to start; the temporary store of
 ``--mock`` without ``--store`` also when the daemon stops with no shot in it.
+
+``--no-pipeline``: capture only. Shots are stored and queued as usual, but no reconstruction runs in this
+process: ``hairbooth worker --store DIR`` runs the queue (another process, or another user of the store's
+group); the booth and console follow its jobs all the same.
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--mock: inject a fault (e.g. drop:37, late:12:8, box-no-ack:A); repeatable")
     p.add_argument("--trigger", choices=("gpiod", "esper", "usb"), default="gpiod",
                    help="--mock: the simulated trigger backend (default gpiod)")
+    p.add_argument("--no-pipeline", action="store_true",
+                   help="capture only: shots are stored and queued, the pipeline is run by `hairbooth worker --store …`")
     p.set_defaults(func=run)
 
 
@@ -114,7 +120,7 @@ def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
     port = sock.getsockname()[1]
     base = f"http://{host if ':' not in host else f'[{host}]'}:{port}"
     try:
-        daemon = build_daemon(cfg, faults=args.fault)
+        daemon = build_daemon(cfg, faults=args.fault, pipeline_worker=not args.no_pipeline)
     except BaseException:
         sock.close()
         raise
@@ -125,6 +131,8 @@ def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
         print(f"  booth:   {base}/booth", flush=True)
         print(f"  console: {base}/console", flush=True)
         print(f"  store:   {cfg.store_dir}", flush=True)
+        if args.no_pipeline:
+            print(f"  pipeline: not run here (--no-pipeline): hairbooth worker --store {cfg.store_dir}", flush=True)
         if tokens:
             print(f"  config:  {cfg.source}", flush=True)
         if tokens:
