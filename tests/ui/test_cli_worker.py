@@ -109,8 +109,8 @@ q.close()
 
 
 def _worker_process(db: Path, log: Path) -> subprocess.Popen[str]:
-    p = subprocess.Popen([sys.executable, "-c", _WORKER, str(db), str(log)], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen([sys.executable, "-c", _WORKER, str(db), str(log)], cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
     return p
 
