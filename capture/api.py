@@ -26,7 +26,9 @@ its role may not):
 ``POST /api/shots``                        ``shoot``: start a shot -> 202 ``{"id", "event_id", "events",
                                            "stages"}`` (``event_id``: the last event before the shot, to follow it
                                            from; ``stages``: the pipeline's stage names, if it declares them); 409
-                                           while another shot runs. JSON body ``{"kind": "calibration"}`` optional
+                                           while another shot runs; 429 with ``Retry-After`` beyond
+                                           ``api.booth_shots_per_minute`` booth shots a minute (the console is
+                                           not limited). JSON body ``{"kind": "calibration"}`` optional
                                            (``calibrate`` too; default ``hair``): a shot of the calibration
                                            target, stored and never reconstructed
 ``POST /api/shots/{id}/pipeline``          ``pipeline``: re-run the pipeline of a stored hair shoot; JSON body
@@ -84,7 +86,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from capture.calibration import CalibrationMissing
-from capture.clients import FailureLimiter, client_address, parse_networks
+from capture.clients import FailureLimiter, RateLimit, client_address, parse_networks
 from capture.daemon import Daemon, DaemonBusy, DaemonNotStarted, NotAHairShoot, ShootDamaged, UnknownChannel
 from capture.errors import CaptureError
 from capture.kinds import SHOT_KINDS, UnknownShotKind
@@ -428,6 +430,7 @@ def control_router(daemon: Daemon, auth: Auth, *, stages: Sequence[str] | None =
     """
     router = APIRouter()
     declared = tuple(stages or ())
+    booth_shots = RateLimit(int(getattr(daemon.config.api, "booth_shots_per_minute", 6)), 60.0)
     # the principal each route needs (evaluated now: this module has no `from __future__ import annotations`, so
     # FastAPI sees the dependency objects themselves)
     Anyone = Annotated[Principal, Depends(auth.principal)]
@@ -480,6 +483,13 @@ def control_router(daemon: Daemon, auth: Auth, *, stages: Sequence[str] | None =
             raise ApiError(f"kind must be a string ({' or '.join(SHOT_KINDS)}), not {json.dumps(kind)}", status=422)
         if kind == "calibration" and not who.may("calibrate"):
             raise ApiError(f"the {who.name} may not start a calibration shot", status=403)
+        if who.role == "booth" and daemon.busy is None:  # (a shot refused as busy is no shot: not counted)
+            wait = booth_shots.take()
+            if wait > 0:
+                secs = math.ceil(wait)
+                log.warning("booth shot refused %s: more than %d in a minute", who.via, booth_shots.count)
+                raise ApiError(f"too many photos in a short time (at most {booth_shots.count} a minute from the booth): "
+                               f"try again in {secs} s", status=429, headers={"Retry-After": str(secs)})
         before = daemon.events.last_id
         sid = await asyncio.to_thread(daemon.shoot, kind)
         who.remember(sid)

@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any
 
-__all__ = ["FailureLimiter", "Networks", "client_address", "parse_networks"]
+__all__ = ["FailureLimiter", "Networks", "RateLimit", "client_address", "parse_networks"]
 
 Network = ipaddress.IPv4Network | ipaddress.IPv6Network
 Networks = tuple[Network, ...]
@@ -183,3 +183,25 @@ class FailureLimiter:
             if q[-1] >= now - self._keep_s:
                 return
             del self._failures[key]
+
+
+class RateLimit:
+    """At most ``count`` events within any ``per_s`` seconds (a sliding window); thread-safe. Memory: ``count`` times."""
+
+    def __init__(self, count: int, per_s: float, *, clock: Callable[[], float] = time.monotonic) -> None:
+        if count < 1 or per_s <= 0:
+            raise ValueError(f"a rate limit needs count >= 1 and per_s > 0, got {count}, {per_s}")
+        self.count = count
+        self.per_s = per_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._times: collections.deque[float] = collections.deque(maxlen=count)
+
+    def take(self) -> float:
+        """Count one event now and return 0, or return the seconds until one is allowed (nothing counted)."""
+        now = self._clock()
+        with self._lock:
+            if len(self._times) == self.count and now - self._times[0] < self.per_s:
+                return self._times[0] + self.per_s - now
+            self._times.append(now)
+            return 0.0

@@ -102,6 +102,9 @@ class Daemon:
         self._calibration: Calibration | None = None
         self.calibration_error: str | None = None
         self.resumed: list[ShotResult] = []
+        self._deferred: dict[str, Path] = {}
+        self._backlog: threading.Thread | None = None
+        self._stop_event = threading.Event()
         self._started = False
         self._stopped = False
 
@@ -189,16 +192,60 @@ class Daemon:
         self._enqueue(result.shot_id, result.shoot_dir)
 
     def _enqueue(self, shot_id: str, shoot_dir: Path) -> Job | None:
+        """Queue a stored hair shoot, unless ``pipeline.max_queued_jobs`` jobs already wait: then it is kept
+        *deferred* (a ``pipeline`` event says so) and queued by :meth:`_queue_deferred` once there is room."""
+        cap = int(self.config.pipeline.max_queued_jobs)
+        waiting = self.queue.counts()["queued"]
+        if waiting >= cap:
+            with self._lock:
+                new = shot_id not in self._deferred
+                self._deferred[shot_id] = shoot_dir
+            if new:
+                log.warning("shoot %s stored; not queued yet: %d pipeline jobs already wait (pipeline.max_queued_jobs)",
+                            shot_id, waiting)
+                self.events.publish("pipeline", {"shot": shot_id, "job": None, "state": "deferred",
+                                                 "error": f"processing is behind ({waiting} shoots wait): the photos are "
+                                                          "kept and queued when there is room"})
+            self._start_backlog()
+            return None
+        with self._lock:
+            self._deferred.pop(shot_id, None)
         try:
             return self.queue.enqueue(shot_id, shoot_dir)
         except QueueBusy:
             return None
+
+    def _start_backlog(self) -> None:
+        with self._lock:
+            if self._backlog is not None or self._stopped:
+                return
+            self._backlog = threading.Thread(target=self._queue_deferred, name="pipeline-backlog", daemon=True)
+            self._backlog.start()
+
+    def _queue_deferred(self, poll_s: float = 2.0) -> None:
+        """Queue the deferred shoots, oldest first, as the queue makes room; ends when none is left (or at stop)."""
+        while not self._stop_event.wait(poll_s):
+            with self._lock:
+                pending = sorted(self._deferred.items())
+                if not pending:
+                    self._backlog = None
+                    return
+            for sid, folder in pending:
+                if self.queue.counts()["queued"] >= int(self.config.pipeline.max_queued_jobs):
+                    break
+                self._enqueue(sid, folder)
+
+    def deferred(self) -> list[str]:
+        """The stored hair shoots waiting for room in the pipeline queue, oldest first."""
+        with self._lock:
+            return sorted(self._deferred)
 
     def stop(self, timeout_s: float | None = None) -> None:
         """Wait for a running shot (``timeouts.shot_s`` by default), stop the queue, close devices and events."""
         if self._stopped:
             return
         self._stopped = True
+        self._stop_event.set()
         t = self._shot_thread
         if t is not None:
             t.join(float(self.config.timeouts.shot_s) + 10.0 if timeout_s is None else timeout_s)
@@ -207,6 +254,9 @@ class Daemon:
                 if self._shot is not None:
                     self._shot.abort_event.set()
                 t.join(10.0)
+        b = self._backlog
+        if b is not None:
+            b.join(10.0)
         self.queue.close()
         self.devices.close()
         self.events.close()
@@ -351,9 +401,11 @@ class Daemon:
     def shots(self, limit: int = 100) -> list[dict[str, Any]]:
         """Newest first: id, where it is, kind, manifest status, trigger time, cameras ok / expected, states,
         and ``damaged``: None, or one line saying why the shot's manifest is unusable (its other fields are
-        then what the journal and the queue still say; the other shots list as usual)."""
+        then what the journal and the queue still say; the other shots list as usual). A shoot waiting for room
+        in the pipeline queue has ``pipeline`` state ``deferred``."""
         out: list[dict[str, Any]] = []
         jobs = {j.shoot_id: j for j in reversed(self.queue.jobs(limit=1000))}
+        deferred = set(self.deferred())
         for sid, where, folder in self.store.iter_shots():
             if len(out) >= limit:
                 break
@@ -366,7 +418,8 @@ class Daemon:
                 "trigger_time": (m or {}).get("trigger_time"),
                 "cameras_ok": sum(c.get("status") == "ok" for c in cams), "cameras": len(cams),
                 "state": self._capture_state(sid, where, m),
-                "pipeline": None if job is None else {"id": job.id, "state": job.state, "error": job.error},
+                "pipeline": {"id": None, "state": "deferred", "error": None} if sid in deferred and job is None
+                else None if job is None else {"id": job.id, "state": job.state, "error": job.error},
             })  # fmt: skip
         return out
 
@@ -399,7 +452,8 @@ class Daemon:
 
     def shot(self, shot_id: str) -> dict[str, Any]:
         """One shot: kind, manifest, capture state and history, pipeline jobs, ``damaged`` (as in :meth:`shots`;
-        the manifest is then None). :class:`ShotNotFound` if unknown."""
+        the manifest is then None), ``deferred`` (stored, waiting for room in the pipeline queue).
+        :class:`ShotNotFound` if unknown."""
         check_shot_id(shot_id)
         where, folder = self.store.locate(shot_id)
         manifest, damaged = checked_manifest(folder)
@@ -414,9 +468,11 @@ class Daemon:
             j = self.store.journal(shot_id) or {}
             capture = {"state": j.get("state"), "history": j.get("history", [])}
         jobs = [j.to_json() for j in self.queue.jobs(shoot_id=shot_id)]
+        deferred = shot_id in self.deferred()
         files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() and not p.name.startswith("."))
         return {"id": shot_id, "where": where, "kind": self._kind(shot_id, where, manifest), "dir": str(folder),
-                "manifest": manifest, "damaged": damaged, "capture": capture, "pipeline": jobs, "files": files}
+                "manifest": manifest, "damaged": damaged, "capture": capture, "pipeline": jobs, "deferred": deferred,
+                "files": files}
 
     def shot_file(self, shot_id: str, relpath: str) -> Path:
         return self.store.safe_file(shot_id, relpath)

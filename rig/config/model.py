@@ -57,6 +57,7 @@ __all__ = [
     "CamerasConfig",
     "EsperConfig",
     "GpiodConfig",
+    "PipelineConfig",
     "ReplayConfig",
     "RigConfig",
     "Section",
@@ -318,6 +319,14 @@ class TimeoutsConfig(Section):
     """A whole shot, trigger to last frame stored, in seconds."""
 
 
+class PipelineConfig(Section):
+    """The pipeline queue: how many stored shoots may wait for the reconstruction."""
+
+    max_queued_jobs: Annotated[int, Integer(1, 100_000)] = 20
+    """At most this many jobs wait in the queue; a hair shoot stored beyond it is kept and marked ``deferred``, and
+    queued once the queue has room again (the booth says that processing is behind)."""
+
+
 class ApiConfig(Section):
     """The daemon's HTTP API: where it listens and the scrypt hashes of the booth/console secrets (never plain)."""
 
@@ -331,6 +340,9 @@ class ApiConfig(Section):
     """Hash of the technician console's token (``None``: no console token)."""
     console_password_hash: Annotated[str, SecretHash()] | None = None
     """Hash of the console login password (``None``: no console login)."""
+    booth_shots_per_minute: Annotated[int, Integer(1, 600)] = 6
+    """How many shots the booth (its page or token) may start within any one minute; beyond it a shot is refused
+    (429) until the minute has passed. The console is not limited."""
     trusted_proxies: Annotated[tuple[str, ...], Networks()] = ()
     """Addresses or CIDR networks of reverse proxies in front of the daemon: only a request from one of them
     has its ``X-Forwarded-For`` read for the client's address (the login and token limits count per client
@@ -363,6 +375,8 @@ class RigConfig(Section):
     """The ``[timeouts]`` section."""
     api: ApiConfig = Field(default_factory=ApiConfig)
     """The ``[api]`` section."""
+    pipeline: PipelineConfig = Field(default_factory=PipelineConfig)
+    """The ``[pipeline]`` section."""
     source: str = "<string>"
     """What the config was read from, for messages."""
 

@@ -9,7 +9,9 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
 
     rig_id = "booth-a"                       # required
     [store]      path (required), calibration, group
-    [api]        host, port, booth_token_hash, console_token_hash, console_password_hash, trusted_proxies
+    [api]        host, port, booth_token_hash, console_token_hash, console_password_hash, booth_shots_per_minute,
+                 trusted_proxies
+    [pipeline]   max_queued_jobs
     [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, shot_s
     [trigger]    backend ("gpiod" | "esper" | "usb"), simulated, pulse_ms, focus_lead_ms
       [trigger.channel_delays_ms]  "7" = 0.5            # channel -> extra delay, ms
@@ -42,6 +44,7 @@ from rig.config.model import (
     CamerasConfig,
     GroupName,
     PathValue,
+    PipelineConfig,
     RigConfig,
     RigId,
     Section,
@@ -94,6 +97,7 @@ class _RigFile(Section):
     rig_id: RigId
     store: _Store | None = None  # its absence is one problem worded by _parse_document
     api: ApiConfig = Field(default_factory=ApiConfig)
+    pipeline: PipelineConfig = Field(default_factory=PipelineConfig)
     timeouts: TimeoutsConfig = Field(default_factory=TimeoutsConfig)
     trigger: TriggerConfig = Field(default_factory=TriggerConfig)
     cameras: CamerasConfig = Field(default_factory=CamerasConfig)
@@ -158,7 +162,8 @@ def _parse_document(doc: dict[str, Any], source: str, base_dir: Path | None) -> 
     return RigConfig(
         rig_id=rig.rig_id, store_dir=rig.store.path, calibration_dir=rig.store.calibration,
         store_group=rig.store.group, cameras=rig.camera,
-        trigger=rig.trigger, camera_backend=rig.cameras, timeouts=rig.timeouts, api=rig.api, source=source,
+        trigger=rig.trigger, camera_backend=rig.cameras, timeouts=rig.timeouts, api=rig.api, pipeline=rig.pipeline,
+        source=source,
     )
 
 

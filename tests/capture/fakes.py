@@ -23,7 +23,16 @@ from recon.colmap_model import Camera as ColmapCamera
 from recon.colmap_model import ColmapModel, Image, write_model
 from recon.shoot import image_name
 from rig.cameras.base import CameraSettings, CameraStatus, Frame, FrameRef
-from rig.config import ApiConfig, CameraEntry, CamerasConfig, GpiodConfig, RigConfig, TimeoutsConfig, TriggerConfig
+from rig.config import (
+    ApiConfig,
+    CameraEntry,
+    CamerasConfig,
+    GpiodConfig,
+    PipelineConfig,
+    RigConfig,
+    TimeoutsConfig,
+    TriggerConfig,
+)
 from rig.errors import CameraError, CameraNotFound, CameraTimeout, TriggerError
 from rig.health import DeviceHealth
 from rig.triggers.base import FireReport
@@ -226,7 +235,8 @@ class ExposingTrigger:
 
 def rig_config(tmp: Path, n: int = 6, *, software: Sequence[int] = (), rig_id: str = "test-rig", buses: int = 2,
                timeouts: TimeoutsConfig | None = None, delete_after_download: bool = False,
-               calibration: bool = True, size: tuple[int, int] = (W, H), api: ApiConfig | None = None) -> RigConfig:
+               calibration: bool = True, size: tuple[int, int] = (W, H), api: ApiConfig | None = None,
+               pipeline_config: PipelineConfig | None = None) -> RigConfig:
     """A rig of ``n`` cameras (positions 1..n, serials SNT0001..), channels = position - 1, calibration in tmp."""
     entries = tuple(
         CameraEntry(serial=f"SNT{p:04d}", position=p, bus=f"usb{p % buses}", trigger_channel=None if p in software else p - 1)
@@ -248,6 +258,7 @@ def rig_config(tmp: Path, n: int = 6, *, software: Sequence[int] = (), rig_id: s
         timeouts=timeouts or TimeoutsConfig(camera_open_s=2.0, frame_s=1.0, download_s=2.0, max_capture_spread_ms=200.0,
                                             shot_s=10.0),
         api=api or ApiConfig(),
+        pipeline=pipeline_config or PipelineConfig(),
     )
 
 

@@ -106,6 +106,21 @@ def test_wrong_tokens_are_limited_per_address_and_a_right_one_from_elsewhere_pas
         d.wait(r.json()["id"], 20)
 
 
+def test_booth_shots_are_limited_per_minute_and_console_shots_are_not(make_daemon) -> None:
+    d, _ = make_daemon(2, api=API.model_copy(update={"booth_shots_per_minute": 2}))
+    with TestClient(create_app(d)) as client:
+        for _ in range(2):
+            r = client.post("/api/shots", headers=_auth(BOOTH))
+            assert r.status_code == 202, r.text
+            d.wait(r.json()["id"], 20)
+        r = client.post("/api/shots", headers=_auth(BOOTH))
+        assert r.status_code == 429 and 55 <= int(r.headers["retry-after"]) <= 60
+        assert r.json()["error"].startswith("too many photos in a short time (at most 2 a minute from the booth)")
+        r = client.post("/api/shots", headers=_auth(CONSOLE))  # the technician is not limited
+        assert r.status_code == 202, r.text
+        d.wait(r.json()["id"], 20)
+
+
 def test_the_console_token_starts_a_calibration_shot(api) -> None:
     """``{"kind": "calibration"}``: console only; stored like any shot, never queued for the hair pipeline."""
     client, _d, _rig = api

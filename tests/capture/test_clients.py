@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from capture.clients import FailureLimiter, client_address, parse_networks
+from capture.clients import FailureLimiter, RateLimit, client_address, parse_networks
 
 
 def _scope(peer: str | None, *forwarded: str) -> dict:
@@ -83,3 +83,18 @@ def test_bad_limits_are_refused() -> None:
         FailureLimiter(max_failures=0)
     with pytest.raises(ValueError):
         FailureLimiter(lockout_s=10.0, max_lockout_s=5.0)
+
+
+def test_a_rate_limit_allows_count_events_in_any_window() -> None:
+    now = [0.0]
+    rate = RateLimit(3, 60.0, clock=lambda: now[0])
+    for t in (0.0, 5.0, 10.0):
+        now[0] = t
+        assert rate.take() == 0.0
+    now[0] = 20.0
+    assert rate.take() == pytest.approx(40.0)  # refused, and not counted
+    now[0] = 60.0
+    assert rate.take() == 0.0  # the first has left the window
+    assert rate.take() == pytest.approx(5.0)  # the second leaves it at 65
+    with pytest.raises(ValueError):
+        RateLimit(0, 60.0)

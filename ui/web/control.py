@@ -299,7 +299,7 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
             "state": capture.get("state"), "trigger_time": manifest.get("trigger_time"),
             "cameras_ok": sum(c.get("status") == "ok" for c in cams), "cameras_expected": len(cams),
             "missing": [m["position"] for m in _missing(manifest)], "missing_detail": _missing(manifest),
-            "pipeline": None if latest is None else latest["state"],
+            "pipeline": latest["state"] if latest is not None else "deferred" if info.get("deferred") else None,
             "pipeline_job": latest, "pipeline_error": None if latest is None else latest.get("error"),
             "pipeline_jobs": [{k: j.get(k) for k in ("id", "stage", "state", "seconds", "attempts", "error", "cancelling")}
                               for j in jobs],

@@ -197,7 +197,8 @@ async function startShot() {
   } catch (e) {
     if (e.sessionLost) { location.reload(); return; }
     problem(e.status === 409 ? 'The booth is still busy with the last photo. Please wait a moment, then try again.'
-      : `The photo could not be started: ${e.message}. Please ask the technician.`, { retakeLabel: 'Try again' });
+      : e.status === 429 ? 'That was a lot of photos in a short time. Please wait a minute, then try again.'
+        : `The photo could not be started: ${e.message}. Please ask the technician.`, { retakeLabel: 'Try again' });
   } finally {
     st.starting = false;
     $('shoot').disabled = false;
@@ -297,6 +298,14 @@ const handlers = {
         problem('We could not build your hair from these photos. Please stay seated and press Retake.', { retakeLabel: 'Retake' });
       }
     }
+    if (d.state === 'deferred') {
+      // the queue is full: the photos are stored and will be processed later; waiting here would take too long
+      if (st.decided || root.dataset.pipeline === 'deferred') return;
+      root.dataset.pipeline = 'deferred';
+      step('pipeline', 'failed');
+      problem('The computer is behind with building hairstyles. Your photos are kept, and your hair will be '
+        + 'built later: please ask the technician for it.', { retakeLabel: 'Take a new photo' });
+    }
     if (d.state === 'cancelled') {
       if (st.cancelled || st.decided) return; // already said, or this page chose to retake
       st.cancelled = true;
@@ -345,6 +354,7 @@ async function resync() {
   if (info.where === 'failed') { handlers.stored({ shot, stored: false, state: info.capture && info.capture.state, missing }); return; }
   if (st.phase === 'capture') handlers.stored({ shot, stored: true, status: info.manifest && info.manifest.status, missing });
   const job = (info.pipeline || [])[0];
+  if (!job && info.deferred) { handlers.pipeline({ shot, state: 'deferred' }); return; }
   if (!job) { armWatchdog(); return; }
   if (job.state === 'done') handlers.pipeline({ shot, state: 'done' });
   else if (job.state === 'failed') handlers.pipeline({ shot, state: 'failed', error: job.error });
