@@ -6,6 +6,10 @@ worker code run; only the transports are simulated); it generates a booth and a 
 them. Either way it prints the base URL first, then serves until Ctrl-C / SIGTERM (a running shot finishes
 first). A store folder it created is removed again if the daemon fails to start; the temporary store of
 ``--mock`` without ``--store`` also when the daemon stops with no shot in it.
+
+``--no-pipeline``: capture only. Shots are stored and queued as usual, but no reconstruction runs in this
+process: ``hairbooth worker --store DIR`` runs the queue (another process, or another user of the store's
+group); the booth and console follow its jobs all the same.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.config import load_rig_config
+from rig.errors import ConfigError
 from ui.commands import own_store
 
 log = logging.getLogger(__name__)
@@ -35,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--mock: inject a fault (e.g. drop:37, late:12:8, box-no-ack:A); repeatable")
     p.add_argument("--trigger", choices=("gpiod", "esper", "usb"), default="gpiod",
                    help="--mock: the simulated trigger backend (default gpiod)")
+    p.add_argument("--no-pipeline", action="store_true",
+                   help="capture only: shots are stored and queued, the pipeline is run by `hairbooth worker --store …`")
     p.set_defaults(func=run)
 
 
@@ -52,8 +59,22 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def listen_problems(host: str) -> list[str]:
+    """Whether the daemon could listen on ``host`` (any free port: whether the configured one is taken is only
+    known when it starts)."""
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.bind((host, 0))
+    except OSError as exc:
+        return [f"api.host: cannot listen on {host}: {exc.strerror or exc}"]
+    finally:
+        sock.close()
+    return []
+
+
 def run(args: argparse.Namespace) -> int:
     from rig.secrets import new_token
+    from ui.wiring import daemon_problems
 
     if args.mock is not None:
         with own_store(args.store) as store:
@@ -67,19 +88,25 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_rig_config(args.config)
     if args.store is not None:
         cfg = cfg.model_copy(update={"store_dir": args.store})
+    problems = daemon_problems(cfg)  # before anything is created (build_daemon checks the same again)
+    if problems:
+        raise ConfigError(str(cfg.source), problems)
     with own_store(Path(cfg.store_dir)):
         return _run(args, cfg, {})
 
 
 def _mock_config(args: argparse.Namespace, store: Path, tokens: dict[str, str]) -> Any:
     """The config of a mock booth replaying ``args.mock``, written to ``store/mock-rig.toml`` and read back."""
+    from capture.files import PRIVATE
+    from capture.store import atomic_write_bytes
     from ui.wiring import mock_config_toml
 
     text = mock_config_toml(args.mock, store, host=args.host or "127.0.0.1", port=args.port or 8080,
                             booth_token=tokens["booth"], console_token=tokens["console"], trigger_backend=args.trigger)
-    store.mkdir(parents=True, exist_ok=True)
+    PRIVATE.mkdir(store, parents=True, exist_ok=True)
     mock_file = store / "mock-rig.toml"
-    mock_file.write_text(text, encoding="utf-8")  # only hashes in it: the tokens are printed, not stored
+    # only hashes in it (the tokens are printed, not stored), yet the owner's alone: 0600 from its creation
+    atomic_write_bytes(mock_file, text.encode("utf-8"), privacy=PRIVATE, secret=True)
     return load_rig_config(mock_file)
 
 
@@ -93,7 +120,7 @@ def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
     port = sock.getsockname()[1]
     base = f"http://{host if ':' not in host else f'[{host}]'}:{port}"
     try:
-        daemon = build_daemon(cfg, faults=args.fault)
+        daemon = build_daemon(cfg, faults=args.fault, pipeline_worker=not args.no_pipeline)
     except BaseException:
         sock.close()
         raise
@@ -104,6 +131,8 @@ def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
         print(f"  booth:   {base}/booth", flush=True)
         print(f"  console: {base}/console", flush=True)
         print(f"  store:   {cfg.store_dir}", flush=True)
+        if args.no_pipeline:
+            print(f"  pipeline: not run here (--no-pipeline): hairbooth worker --store {cfg.store_dir}", flush=True)
         if tokens:
             print(f"  config:  {cfg.source}", flush=True)
         if tokens:
@@ -132,6 +161,8 @@ def _serve(daemon: Any, sock: socket.socket, *, verbose: bool) -> None:
             # (devices left open, a running shot cut off): a signal is a request to stop cleanly instead
             self._captured_signals.clear()
 
+    # proxy_headers off: uvicorn would take X-Forwarded-For from any local peer as the client's address; the app
+    # reads it only from the configured api.trusted_proxies (capture.clients)
     config = uvicorn.Config(create_web_app(daemon, daemon.config), log_level="info" if verbose else "warning", lifespan="off",
-                            timeout_graceful_shutdown=5)
+                            timeout_graceful_shutdown=5, proxy_headers=False)
     Server(config).run(sockets=[sock])
