@@ -514,17 +514,98 @@ def _render_tiles(tiles, rec, key, start, n_tx, tile, half_w, opacity, mesh_rgba
                 out_b[1, gy, gx] = ok
 
 
+@numba.njit(cache=True, inline="always")
+def _band(period: float, w: float) -> float:
+    """Gain of a sinusoid of ``period`` (mm) averaged over a pixel footprint of ``w`` (mm): 1 when coarse, -> 0 when
+    finer than a pixel (a Gaussian footprint of sigma ``w / 2``), so the texture fades rather than aliases."""
+    x = w / period
+    return math.exp(-4.93 * x * x)
+
+
+@numba.njit(cache=True, inline="always")
+def _strip_cover(d: float, half: float, w: float) -> float:
+    """Fraction of a pixel footprint ``w`` (mm) wide, centred at signed distance ``d`` (mm), that a strip of
+    half-width ``half`` (mm) covers (the box filter of the hair lines)."""
+    return max(0.0, min(d + half, 0.5 * w) - max(d - half, -0.5 * w)) / w
+
+
 @numba.njit(cache=True, nogil=True)
-def _backdrop(r0, r1, c2w, intr, eye, wall, floor_col, out):
+def _wall_texture(s, t, w, panel, panels, strips, strip_start, strip_ids, contrast):
+    """Relative albedo of the textured wall at arc length ``s`` and height ``t`` (mm) in panel ``panel``, for a
+    pixel footprint of ``w`` mm (see :func:`studio.render._texture_tables` for ``panels``, ``strips`` and the
+    strips' arc bins ``strip_start`` / ``strip_ids``)."""
+    kind, ca, sa, period, phase, amp = (
+        panels[panel, 0],
+        panels[panel, 1],
+        panels[panel, 2],
+        panels[panel, 3],
+        panels[panel, 4],
+        panels[panel, 5],
+    )
+    u = s * ca + t * sa  # along the panel's direction
+    v = -s * sa + t * ca  # across it
+    tau = 2.0 * math.pi
+    if kind < 0.5:  # fabric twill: diagonal ribs and the threads across them
+        val = 0.75 * math.cos(tau * v / period + phase) * _band(period, w)
+        val += 0.35 * math.cos(tau * u / (0.4 * period)) * _band(0.4 * period, w)
+    elif kind < 1.5:  # wood grain: wavy lines along u, in growth rings that drift slowly
+        pg = 1.6 * period
+        arg = tau * v / pg + 2.2 * math.sin(tau * u / (28.0 * period) + phase) + 0.8 * math.sin(tau * v / (9.0 * period))
+        val = math.cos(arg) * _band(pg, w) * (0.8 + 0.2 * math.cos(tau * u / (45.0 * period)))
+    else:  # brushed: streaks along u of three incommensurate widths
+        val = 0.5 * math.cos(tau * v / (0.6 * period) + phase) * _band(0.6 * period, w)
+        val += 0.4 * math.cos(tau * v / (1.13 * period) + 2.0 * phase) * _band(1.13 * period, w)
+        val += 0.4 * math.cos(tau * v / (2.37 * period) + 3.0 * phase) * _band(2.37 * period, w)
+    g = 1.0 + contrast * amp * val
+    circ = 2.0 * math.pi * 1800.0
+    n_bins = strip_start.shape[0] - 1
+    b = min(max(int((s / circ + 0.5) * n_bins), 0), n_bins - 1)
+    for i in range(strip_start[b], strip_start[b + 1]):  # tape, cables, battens that reach this arc bin
+        k = strip_ids[i]
+        ds = s - strips[k, 0]
+        ds -= circ * math.floor(ds / circ + 0.5)
+        dt = t - strips[k, 1]
+        reach = strips[k, 4] + strips[k, 5] + w
+        if abs(ds) > reach or abs(dt) > reach:
+            continue
+        along = ds * strips[k, 2] + dt * strips[k, 3]
+        across = -ds * strips[k, 3] + dt * strips[k, 2]
+        cov = _strip_cover(across, strips[k, 5], w) * _strip_cover(along, strips[k, 4], w)
+        g *= 1.0 + strips[k, 6] * cov
+    return g
+
+
+@numba.njit(cache=True, nogil=True)
+def _floor_texture(x, z, w, period, contrast):
+    """Relative albedo of the textured floor at ``(x, z)`` (mm): planks 140 mm wide along x, dark joints, a grain."""
+    tau = 2.0 * math.pi
+    q = z / 140.0
+    j = math.floor(q)
+    shade = 0.88 + 0.24 * ((math.sin(j * 12.9898) * 43758.5453) % 1.0)  # one tone per plank
+    joint = _strip_cover(140.0 * (q - j - 0.5), 68.5, w)  # 1 on the plank, 0 on its 3 mm joints
+    pg = 1.6 * period
+    arg = tau * z / pg + 2.0 * math.sin(tau * x / (30.0 * period) + j) + 0.7 * math.sin(tau * z / (8.0 * period))
+    grain = math.cos(arg) * _band(pg, w)
+    return shade * (1.0 + contrast * grain) * (0.45 + 0.55 * joint)
+
+
+@numba.njit(cache=True, nogil=True)
+def _backdrop(r0, r1, c2w, intr, eye, wall, floor_col, texture, panels, strips, strip_start, strip_ids, out):
     """Rows ``r0:r1`` of ``out`` ``(H, W, 3)`` float32: the booth seen through each pixel centre (ray from ``eye``, mm).
 
     A cylindrical wall of radius 1.8 m around the head in 12 panels with a ceiling light ring, the floor
     1.2 m below the head centre. ``c2w``: camera→world rotation; ``intr``: fx, fy, cx, cy (COLMAP pixels).
-    Lengths by ``sqrt`` rather than ``math.hypot`` (a library call per pixel: half the kernel's time).
+    ``texture`` ``(3,)``: on (0: the plain booth, the other arrays unread), contrast, period (mm) of the
+    procedural texture; ``panels`` ``(12, 6)``, ``strips`` ``(N, 7)`` and the strips' arc bins its seeded
+    tables (:func:`studio.render._texture_tables`). Everything is a function of the ray, so a plate is exactly the
+    background of a photo. Lengths by ``sqrt`` rather than ``math.hypot`` (a library call per pixel: half
+    the kernel's time).
     """
     width = out.shape[1]
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     ex, ey, ez = eye[0], eye[1], eye[2]
+    textured = texture[0] != 0.0
+    pixel = 1.0 / min(fx, fy)  # the angle a pixel subtends (rad)
     for r in range(r0, r1):
         yn = (r + 0.5 - cy) / fy
         for c in range(width):
@@ -542,6 +623,9 @@ def _backdrop(r0, r1, c2w, intr, eye, wall, floor_col, out):
             if py < -1200.0 and dy < 0.0:
                 sf = (-1200.0 - ey) / dy
                 f = 1.0 - 0.35 * math.sqrt((ex + sf * dx) ** 2 + (ez + sf * dz) ** 2) / 1800.0
+                if textured:  # footprint: distance x pixel angle / cos(incidence)
+                    w = sf * pixel / max(-dy, 0.2) / dl
+                    f *= _floor_texture(ex + sf * dx, ez + sf * dz, w, texture[2], texture[1])
                 for k in range(3):
                     out[r, c, k] = floor_col[k] * f
             else:
@@ -553,6 +637,11 @@ def _backdrop(r0, r1, c2w, intr, eye, wall, floor_col, out):
                 g *= 1.0 - 0.35 * _smoothstep(0.488, 0.497, seam)
                 if py > 1400.0:  # ceiling light ring
                     g *= 1.15
+                if textured:
+                    incidence = abs(dx * px + dz * pz) / 1800.0  # cos of the angle to the wall's normal
+                    w = s * pixel / max(incidence, 0.2) / dl
+                    panel = int(q + 6.0) % 12  # q in [-6, 6]: the panels counted from the back
+                    g *= _wall_texture(az * 1800.0, py, w, panel, panels, strips, strip_start, strip_ids, texture[1])
                 for k in range(3):
                     out[r, c, k] = wall[k] * g
 

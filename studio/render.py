@@ -98,6 +98,7 @@ __all__ = [
     "HairLook",
     "HairRenderer",
     "StudioLook",
+    "StudioTextures",
     "ViewRender",
     "gl_projection",
     "simplify_for_render",
@@ -154,12 +155,74 @@ class HairLook:
             _check_unit(f"HairLook.{name}", getattr(self, name), hi=10.0)
 
 
+#: the kinds of :class:`StudioTextures`
+TEXTURE_KINDS = ("plain", "textured")
+#: the clothing patterns of :class:`StudioTextures`
+CLOTHES_PATTERNS = ("stripes", "knit")
+
+
+@dataclass(frozen=True)
+class StudioTextures:
+    """Procedural texture of the booth, the clothes and the skin: what a real booth photo holds besides hair.
+
+    ``kind="plain"`` (the default) is the flat booth: a grey cyclorama in 12 panels, flat clothes and skin;
+    every other setting is then ignored and the renders are those of a look without textures, to the bit.
+    ``kind="textured"`` adds structure with strong oriented edges, the kind that fools hair segmentation
+    and orientation filters:
+
+    * **backdrop** (a function of the world ray only, so a clean plate stays exactly the background of every
+      photo): each of the 12 wall panels gets a fabric twill, a wood grain or brushed stripes at its own
+      angle, amplitude ``backdrop_contrast`` (relative to the wall's albedo) and period about
+      ``backdrop_period_mm`` (mm on the wall, which is ~1.7 mm a pixel at booth distance); ``backdrop_strips``
+      long high-contrast strips (tape, cables, battens: 3-12 mm wide, 0.3-0.9 m long, any angle) lie across
+      the wall at heights where head silhouettes fall (±0.9 m); the floor gets planks with a grain.
+    * **clothes** (below ``StudioLook.clothes_below_y``): ``clothes_pattern`` ``"stripes"`` (horizontal
+      bands) or ``"knit"`` (chevron stitches in columns), period ``clothes_period_mm`` (mm on the body),
+      mixed toward a light yarn colour by ``clothes_contrast``; a ribbed collar band at the top either way.
+    * **skin**: fine oriented pore noise of relative amplitude ``skin_contrast`` and two brows of hair-like
+      strokes, darkened by the factor ``brows`` (0: no brows).
+
+    Patterns are band-limited to the pixel footprint (they fade rather than alias when they get finer than a
+    pixel). ``seed`` draws the panels' textures and the strips; the same seed gives the same booth.
+    """
+
+    kind: str = "plain"
+    seed: int = 0
+    backdrop_contrast: float = 0.35
+    backdrop_period_mm: float = 7.0
+    backdrop_strips: int = 40
+    clothes_pattern: str = "stripes"
+    clothes_contrast: float = 0.85
+    clothes_period_mm: float = 16.0
+    skin_contrast: float = 0.12
+    brows: float = 0.75
+
+    def __post_init__(self) -> None:
+        if self.kind not in TEXTURE_KINDS:
+            raise StudioError(f"StudioTextures.kind must be one of {', '.join(TEXTURE_KINDS)}, got {self.kind!r}")
+        if self.clothes_pattern not in CLOTHES_PATTERNS:
+            raise StudioError(
+                f"StudioTextures.clothes_pattern must be one of {', '.join(CLOTHES_PATTERNS)}, got {self.clothes_pattern!r}"
+            )
+        for name in ("backdrop_contrast", "clothes_contrast", "skin_contrast", "brows"):
+            _check_unit(f"StudioTextures.{name}", getattr(self, name))
+        for name in ("backdrop_period_mm", "clothes_period_mm"):
+            _check_unit(f"StudioTextures.{name}", getattr(self, name), lo=0.5, hi=1000.0)
+        if not 0 <= self.backdrop_strips <= 256:
+            raise StudioError(f"StudioTextures.backdrop_strips must be in [0, 256], got {self.backdrop_strips}")
+
+    @property
+    def textured(self) -> bool:
+        return self.kind == "textured"
+
+
 @dataclass(frozen=True)
 class StudioLook:
     """Booth appearance and sensor model. Colours are linear RGB in [0, 1]; directions point toward the lights.
 
     ``psf_sigma`` is the lens + demosaicing blur (Gaussian sigma, px). The strands are anti-aliased by the
-    renderer, so it models optics only (it no longer has to hide stair steps).
+    renderer, so it models optics only (it no longer has to hide stair steps). ``texture``: the procedural
+    texture of the backdrop, clothes and skin (:class:`StudioTextures`; plain by default).
     """
 
     skin: tuple[float, float, float] = (0.56, 0.34, 0.25)
@@ -180,8 +243,11 @@ class StudioLook:
     vignetting: float = 0.25  # brightness loss at the image corners
     psf_sigma: float = 0.4  # lens + demosaicing blur, Gaussian sigma in pixels (0: none)
     jpeg_quality: int = 92
+    texture: StudioTextures = StudioTextures()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.texture, StudioTextures):
+            raise StudioError(f"StudioLook.texture must be a StudioTextures, got {type(self.texture).__name__}")
         for name in ("skin", "clothes", "backdrop", "floor"):
             _check_rgb(f"StudioLook.{name}", getattr(self, name))
         if not 1 <= len(self.lights) <= 4:
@@ -269,6 +335,8 @@ void main() {
 }
 """
 
+# The mesh's fragment shader. Without TEXTURED (the plain look) it is the flat-albedo shader, token for token;
+# _init_gl defines TEXTURED for StudioTextures(kind="textured"): patterned clothes, pores and brows.
 _MESH_FS = """
 #version 330
 uniform vec3 eye;
@@ -285,12 +353,83 @@ in float v_scalp;
 in float v_z;
 layout(location = 0) out vec4 out_colour;  // linear RGB, alpha 1 (coverage after the MSAA resolve)
 layout(location = 1) out float out_z;      // camera depth, mm
+#ifdef TEXTURED
+uniform vec4 tex_clothes;  // pattern (0 stripes, 1 knit), contrast, period (mm), 0
+uniform vec3 tex_skin;     // pore contrast, brow darkening, seed phase
+const vec3 yarn = vec3(0.62, 0.60, 0.55);
+const float TAU = 6.2831853;
+// gain of a sinusoid of this period (mm) over a pixel footprint fw (mm): it fades instead of aliasing
+float band(float period, float fw) {
+    float x = fw / period;
+    return exp(-4.93 * x * x);
+}
+// sharpened stripes in [0, 1], fading to their mean as they get finer than a pixel
+float stripe(float x, float period, float fw) {
+    return 0.5 + 0.5 * clamp(3.0 * cos(TAU * x / period), -1.0, 1.0) * band(period, fw);
+}
+float hash3(vec3 p) {
+    p = fract(p * 0.3183099 + vec3(0.71, 0.113, 0.419));
+    p *= 17.0;
+    return fract(p.x * p.y * p.z * (p.x + p.y + p.z));
+}
+float value_noise(vec3 x) {  // trilinear value noise in [0, 1], one lattice cell per unit
+    vec3 i = floor(x);
+    vec3 f = x - i;
+    f = f * f * (3.0 - 2.0 * f);
+    float n00 = mix(hash3(i), hash3(i + vec3(1, 0, 0)), f.x);
+    float n10 = mix(hash3(i + vec3(0, 1, 0)), hash3(i + vec3(1, 1, 0)), f.x);
+    float n01 = mix(hash3(i + vec3(0, 0, 1)), hash3(i + vec3(1, 0, 1)), f.x);
+    float n11 = mix(hash3(i + vec3(0, 1, 1)), hash3(i + vec3(1, 1, 1)), f.x);
+    return mix(mix(n00, n10, f.y), mix(n01, n11, f.y), f.z);
+}
+vec3 clothes_albedo(vec3 p, float fw) {
+    vec2 r = p.xz - vec2(0.0, -22.0);  // around the neck's axis
+    float arc = atan(r.x, r.y) * length(r);  // mm around the body (a seam at the back)
+    float contrast = tex_clothes.y, period = tex_clothes.z;
+    float pattern;
+    if (p.y > clothes_y - 28.0) {
+        pattern = 0.55 + 0.45 * stripe(arc, 4.0, fw);  // ribbed collar: fine vertical ribs
+    } else if (tex_clothes.x < 0.5) {
+        pattern = stripe(p.y, period, fw);  // horizontal stripes
+    } else {  // knit: columns of chevron stitches, dark gaps between the columns
+        float col = 0.5 * period;
+        float f = fract(arc / col) - 0.5;
+        float stitch = 0.35 * period;
+        pattern = stripe(p.y + 1.4 * stitch * abs(f), stitch, 2.0 * fw) * (0.55 + 0.45 * stripe(arc, col, fw));
+    }
+    return mix(clothes, yarn, contrast * pattern);
+}
+vec3 skin_albedo(vec3 p, float fw) {
+    // pores: fine noise stretched along y (2.5 x 0.8 mm cells)
+    float pores = 2.0 * value_noise(p * vec3(1.25, 0.4, 1.25) + vec3(tex_skin.z)) - 1.0;
+    float g = 1.0 + tex_skin.x * pores * band(1.6, fw);
+    // brows: strokes along an arch above each eye, on the face only
+    float ax = abs(p.x);
+    float t = (ax - 31.0) / 20.0;
+    if (p.z > 45.0 && abs(t) < 1.0) {
+        float centre = 27.0 + 6.0 * (1.0 - t * t);
+        float half_w = 4.5 * (1.0 - 0.45 * (t + 1.0) * 0.5);
+        float d = p.y - centre;
+        float in_brow = 1.0 - smoothstep(half_w - 1.0, half_w + 1.0, abs(d));
+        in_brow *= 1.0 - smoothstep(0.8, 1.0, abs(t));
+        float across = ax * 0.34 - d * 0.94;  // strokes slanted ~20 deg up and outward
+        float strokes = stripe(across, 1.3, fw);
+        g *= 1.0 - tex_skin.y * in_brow * (0.55 + 0.45 * strokes);
+    }
+    return skin * g;
+}
+#endif
 void main() {
     vec3 N = normalize(v_nrm);
     vec3 V = normalize(eye - v_pos);
     if (dot(N, V) < 0.0) N = -N;
     float cloth = 1.0 - smoothstep(clothes_y - 8.0, clothes_y + 8.0, v_pos.y);
+#ifdef TEXTURED
+    float fw = max(length(dFdx(v_pos)), length(dFdy(v_pos)));  // the pixel's footprint on the surface, mm
+    vec3 albedo = mix(mix(skin_albedo(v_pos, fw), scalp_col, clamp(v_scalp, 0.0, 1.0)), clothes_albedo(v_pos, fw), cloth);
+#else
     vec3 albedo = mix(mix(skin, scalp_col, clamp(v_scalp, 0.0, 1.0)), clothes, cloth);
+#endif
     vec3 c = albedo * ambient;
     for (int i = 0; i < n_lights; ++i) {
         vec3 L = lights[i].xyz;
@@ -303,6 +442,65 @@ void main() {
     out_z = v_z;
 }
 """
+
+
+#: the wall's strips are found per pixel through this many bins of arc length
+_STRIP_BINS = 64
+
+
+def _texture_tables(texture: StudioTextures) -> tuple[np.ndarray, ...]:
+    """The backdrop kernel's texture arrays (:func:`studio._raster._backdrop`), drawn from ``texture.seed``.
+
+    Returns ``knobs`` ``(3,)`` float64 (on, contrast, period mm; all 0 for the plain booth), ``panels``
+    ``(12, 6)`` float64 per wall panel (kind 0 twill / 1 grain / 2 brushed, cos and sin of its direction,
+    period mm, phase rad, amplitude), ``strips`` ``(N, 7)`` float64 (arc position and height of the
+    centre mm, cos and sin of the direction, half length and half width mm, relative contrast) and the
+    strips that reach each of ``_STRIP_BINS`` bins of arc length ``[-πR, πR)``: ``strip_ids[start[b]:start[b + 1]]``
+    (int64; a strip's reach is its half length + half width + 20 mm, more than a pixel's footprint).
+    """
+    if not texture.textured:
+        return np.zeros(3), np.zeros((12, 6)), np.zeros((0, 7)), np.zeros(_STRIP_BINS + 1, np.int64), np.zeros(0, np.int64)
+    rng = np.random.default_rng([texture.seed, 0x7E47])
+    period = texture.backdrop_period_mm
+    angle = rng.uniform(0.0, np.pi, 12)
+    panels = np.stack(
+        [
+            rng.integers(0, 3, 12).astype(np.float64),
+            np.cos(angle),
+            np.sin(angle),
+            period * rng.uniform(0.7, 1.4, 12),
+            rng.uniform(0.0, 2 * np.pi, 12),
+            rng.uniform(0.6, 1.0, 12),
+        ],
+        axis=1,
+    )
+    n = texture.backdrop_strips
+    theta = rng.uniform(0.0, np.pi, n)
+    dark = rng.random(n) < 0.5
+    strips = np.stack(
+        [
+            rng.uniform(-np.pi, np.pi, n) * 1800.0,
+            rng.uniform(-900.0, 900.0, n),
+            np.cos(theta),
+            np.sin(theta),
+            rng.uniform(150.0, 450.0, n),
+            rng.uniform(1.5, 6.0, n),
+            np.where(dark, rng.uniform(-0.75, -0.45, n), rng.uniform(0.5, 0.9, n)),
+        ],
+        axis=1,
+    )
+    circ = 2 * np.pi * 1800.0
+    bin_mm = circ / _STRIP_BINS
+    members: list[list[int]] = [[] for _ in range(_STRIP_BINS)]
+    for k, (s0, reach) in enumerate(zip(strips[:, 0], strips[:, 4] + strips[:, 5] + 20.0, strict=True)):
+        lo, hi = math.floor((s0 - reach + circ / 2) / bin_mm), math.floor((s0 + reach + circ / 2) / bin_mm)
+        for b in range(lo, hi + 1):
+            members[b % _STRIP_BINS].append(k)
+    start = np.zeros(_STRIP_BINS + 1, np.int64)
+    start[1:] = np.cumsum([len(m) for m in members])
+    ids = np.array([k for m in members for k in m], np.int64)
+    knobs = np.array([1.0, texture.backdrop_contrast, period])
+    return knobs, np.ascontiguousarray(panels), np.ascontiguousarray(strips), start, ids
 
 
 # ---------------------------------------------------------------------------------------------- scene preparation
@@ -454,6 +652,7 @@ class HairRenderer:
         lights = np.array([light for light in studio.lights[:4]], dtype=np.float64).reshape(-1, 4)
         lights[:, :3] /= np.linalg.norm(lights[:, :3], axis=1, keepdims=True)
         self._lights = np.ascontiguousarray(lights)
+        self._texture = _texture_tables(studio.texture)
         self._n_tx, self._n_ty = -(-w // _TILE), -(-h // _TILE)
         self._no_rgba = np.zeros((h, w, 4), np.float32)  # "no mesh" (read only)
         self._no_z = np.zeros((h, w), np.float32)
@@ -552,7 +751,9 @@ class HairRenderer:
             if self.samples
             else self._fbo
         )
-        prog = self._mesh_prog = ctx.program(vertex_shader=_MESH_VS, fragment_shader=_MESH_FS)
+        tex = self.studio.texture
+        fs = _MESH_FS.replace("#version 330\n", "#version 330\n#define TEXTURED\n", 1) if tex.textured else _MESH_FS
+        prog = self._mesh_prog = ctx.program(vertex_shader=_MESH_VS, fragment_shader=fs)
         nrm = _vertex_normals(mesh)
         scalp = mesh.vertex_labels.get("scalp")
         scalp = np.zeros(mesh.vertices.shape[0], np.float32) if scalp is None else np.asarray(scalp, np.float32)
@@ -575,6 +776,11 @@ class HairRenderer:
         _uniform(prog, "clothes").value = st.clothes
         _uniform(prog, "scalp_col").value = tuple(0.5 * np.asarray(hl.colour) + 0.5 * np.asarray(st.skin) * 0.4)
         _uniform(prog, "clothes_y").value = st.clothes_below_y
+        if tex.textured:
+            pattern = float(CLOTHES_PATTERNS.index(tex.clothes_pattern))
+            _uniform(prog, "tex_clothes").value = (pattern, tex.clothes_contrast, tex.clothes_period_mm, 0.0)
+            phase = float(np.random.default_rng([tex.seed, 0x5C1A]).uniform(0.0, 1000.0))
+            _uniform(prog, "tex_skin").value = (tex.skin_contrast, tex.brows, phase)
 
     # ------------------------------------------------------------------ rendering
     def _check_camera(self, camera: Camera) -> None:
@@ -620,6 +826,7 @@ class HairRenderer:
                 np.asarray(image.centre, np.float64),
                 np.asarray(self.studio.backdrop, np.float64),
                 np.asarray(self.studio.floor, np.float64),
+                *self._texture,
                 buf.plate,
             )
             buf.plate_key = None  # not valid while it is being written
