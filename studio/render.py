@@ -32,8 +32,9 @@ pixels, so our own scan converter (numba) draws it with analytic coverage in a f
    touch (opaque and behind the truth hair there, or behind the mesh) are skipped per 4-px block — most of
    them in dense hair.
 5. **Compose**: ``linear = C + T (mesh + (1 - mesh coverage) backdrop)``; the backdrop is a booth
-   cyclorama computed per pixel from the world ray direction, so the clean plate of
-   :meth:`HairRenderer.render_plate` is exactly the background of every photo.
+   cyclorama computed per pixel from the world ray direction (plain, or with the procedural texture of
+   :class:`StudioTextures`), so the clean plate of :meth:`HairRenderer.render_plate` is exactly the
+   background of every photo.
 
 Truth maps stay exact labels (not anti-aliased): a pixel is **hair** when its centre lies inside a visible
 strand's line (``|d| <= w/2``, in front of the mesh); its orientation and depth are those of the nearest

@@ -120,3 +120,23 @@ def test_user_errors_are_one_line(argv: list[str], tmp_path: Path, monkeypatch, 
     assert main(argv) == EXIT_USER_ERROR
     err = capsys.readouterr().err.strip()
     assert err.startswith("hairbooth: error:") and "\n" not in err
+
+
+@pytest.mark.parametrize("texture", ["plain", "textured"])
+def test_shoot_renders_the_booth_texture_asked_for(texture: str, tmp_path: Path, monkeypatch, capsys) -> None:
+    """``synth shoot --texture`` reaches the renderer's look, seeded by the shoot's seed (the shoot itself is
+    replaced by a recorder: rendering one is the studio tests' business)."""
+    import studio.shoot
+
+    seen = {}
+
+    def record(out, strands, mesh, **kw):
+        seen.update(kw)
+        return Path(out)
+
+    monkeypatch.setattr(studio.shoot, "write_synthetic_shoot", record)
+    argv = ["synth", "shoot", "--style", "wavy", "--strands", "50", "--seed", "7", "--out", str(tmp_path / "s")]
+    assert main([*argv, "--texture", texture]) == 0
+    look = seen["studio"]
+    assert look.texture.kind == texture and look.texture.seed == 7
+    assert f"{texture} booth" in capsys.readouterr().out

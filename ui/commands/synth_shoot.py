@@ -36,6 +36,14 @@ def add_actions(actions: argparse._SubParsersAction) -> None:
         help="multisample anti-aliasing of the head/body mesh silhouettes (default 0: fastest; 4 costs ~0.13 CPU-s "
         "per view); strands are always anti-aliased",
     )
+    p.add_argument(
+        "--texture",
+        default="plain",
+        choices=("plain", "textured"),
+        help="booth photos: plain (flat backdrop, clothes and skin; the default) or textured (wall panels of fabric, "
+        "wood grain and brushed stripes crossed by high-contrast strips, a striped shirt with a ribbed collar, brows "
+        "and pores: the oriented texture a real booth photo holds); seeded by --seed, the clean plates match",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing shoot folder's manifest")
     p.set_defaults(func=shoot)
 
@@ -52,8 +60,11 @@ def add_actions(actions: argparse._SubParsersAction) -> None:
 
 def shoot(args: argparse.Namespace) -> int:
     from studio.head import default_head
+    from studio.render import StudioLook, StudioTextures
     from studio.shoot import write_synthetic_shoot
     from studio.styles import generate_style
+
+    look = StudioLook(texture=StudioTextures(kind=args.texture, seed=args.seed))
 
     with ProgressDisplay() as show:
         t0 = time.perf_counter()
@@ -70,13 +81,14 @@ def shoot(args: argparse.Namespace) -> int:
             seed=args.seed,
             n_cameras=args.cameras,
             samples=args.msaa,
+            studio=look,
             exist_ok=args.force,
             shoot_id=f"synthetic-{args.style}-seed{args.seed}",
         )
         t2 = time.perf_counter()
         show("render", 1.0)
     print(
-        f"{out}: {args.cameras} views of {args.style!r} ({strands.n_strands} strands); "
+        f"{out}: {args.cameras} views of {args.style!r} ({strands.n_strands} strands, {args.texture} booth); "
         f"hair {t1 - t0:.1f} s, render {t2 - t1:.1f} s"
     )
     return 0
