@@ -577,16 +577,17 @@ def _wall_texture(s, t, w, panel, panels, strips, strip_start, strip_ids, contra
 
 @numba.njit(cache=True, nogil=True)
 def _floor_texture(x, z, w, period, contrast):
-    """Relative albedo of the textured floor at ``(x, z)`` (mm): planks 140 mm wide along x, dark joints, a grain."""
+    """Relative albedo of the textured floor at ``(x, z)`` (mm): planks 140 mm wide along x, dark joints, a grain;
+    every term scales with ``contrast`` (0: the plain floor)."""
     tau = 2.0 * math.pi
     q = z / 140.0
     j = math.floor(q)
-    shade = 0.88 + 0.24 * ((math.sin(j * 12.9898) * 43758.5453) % 1.0)  # one tone per plank
+    shade = 1.0 + 0.7 * contrast * ((math.sin(j * 12.9898) * 43758.5453) % 1.0 - 0.5)  # one tone per plank
     joint = _strip_cover(140.0 * (q - j - 0.5), 68.5, w)  # 1 on the plank, 0 on its 3 mm joints
     pg = 1.6 * period
     arg = tau * z / pg + 2.0 * math.sin(tau * x / (30.0 * period) + j) + 0.7 * math.sin(tau * z / (8.0 * period))
     grain = math.cos(arg) * _band(pg, w)
-    return shade * (1.0 + contrast * grain) * (0.45 + 0.55 * joint)
+    return shade * (1.0 + contrast * grain) * (1.0 - min(1.6 * contrast, 1.0) * (1.0 - joint))
 
 
 @numba.njit(cache=True, nogil=True)

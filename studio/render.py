@@ -176,7 +176,8 @@ class StudioTextures:
       angle, amplitude ``backdrop_contrast`` (relative to the wall's albedo) and period about
       ``backdrop_period_mm`` (mm on the wall, which is ~1.7 mm a pixel at booth distance); ``backdrop_strips``
       long high-contrast strips (tape, cables, battens: 3-12 mm wide, 0.3-0.9 m long, any angle) lie across
-      the wall at heights where head silhouettes fall (±0.9 m); the floor gets planks with a grain.
+      the wall at heights where head silhouettes fall (±0.9 m); the floor gets planks with a grain (of
+      contrast ``backdrop_contrast`` too: 0 and no strips give the plain booth behind a textured subject).
     * **clothes** (below ``StudioLook.clothes_below_y``): ``clothes_pattern`` ``"stripes"`` (horizontal
       bands) or ``"knit"`` (chevron stitches in columns), period ``clothes_period_mm`` (mm on the body),
       mixed toward a light yarn colour by ``clothes_contrast``; a ribbed collar band at the top either way.

@@ -124,6 +124,20 @@ def test_textured_plate_is_exactly_the_background_of_the_photo():
         np.testing.assert_array_equal(bare.render_plate(camera, image), plate)
 
 
+def test_textured_subject_before_a_plain_backdrop():
+    """No backdrop contrast and no strips: the textured look's booth is the plain one to the bit (the subject alone
+    textured, for telling what the backdrop does from what the clothes do)."""
+    texture = render.StudioTextures(kind="textured", backdrop_contrast=0.0, backdrop_strips=0)
+    for i in (18, 60):  # behind the head: the wall, and the floor from the top ring
+        camera, image = crop_camera(make_rig(seed=1).cameras[i], 96, 144)
+        plates = []
+        for t in (None, texture, TEXTURED):
+            with render.HairRenderer(None, None, width=camera.width, height=camera.height, studio=look(t)) as rend:
+                plates.append(rend.render_plate(camera, image))
+        np.testing.assert_array_equal(plates[1], plates[0])
+        assert not np.array_equal(plates[2], plates[0])
+
+
 def test_textures_are_deterministic_by_seed():
     camera, image = crop_camera(make_rig(seed=1).cameras[30])
     plates = []
