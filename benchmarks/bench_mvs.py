@@ -6,7 +6,10 @@ cloud; median orientation error <= 12 deg. Prints each figure with its ratio to 
 
 * The shoot is ``hairbooth synth shoot --style STYLE --seed SEED`` (864x1296, 30k strands), made once in a
   separate process and cached under ``$HAIRBOOTH_CACHE/bench_mvs`` (default ``~/.cache/hairbooth/bench_mvs``),
-  or ``--shoot DIR``.
+  or ``--shoot DIR``. ``--cameras N`` renders it from a rig of N cameras instead of 66 (the five rings
+  keep their proportions: a cheaper run on a shared machine); ``--texture textured`` renders the textured
+  booth (:class:`studio.render.StudioTextures`: patterned wall, clothes, brows), what the automatic
+  segmentation and orientation (``--estimated``) meet in a real booth.
 * Inputs: the shoot's ground-truth hair masks and 2D orientation maps (confidence 1), or with ``--estimated``
   the automatic ones (:func:`recon.segment.segment_hairs` with the clean plates, then
   :func:`recon.orient2d.orientation_maps`), timed separately.
@@ -27,7 +30,8 @@ cloud; median orientation error <= 12 deg. Prints each figure with its ratio to 
   threads of this process) beside each wall time. Peak memory is the process's maximum resident size at
   the end of the stage (before the evaluation renders anything).
 
-    .venv/bin/python benchmarks/bench_mvs.py [--shoot DIR] [--style wavy] [--seed 1] [--estimated]
+    .venv/bin/python benchmarks/bench_mvs.py [--shoot DIR] [--style wavy] [--seed 1] [--cameras 66]
+        [--texture plain|textured] [--estimated]
 """
 
 from __future__ import annotations
@@ -67,13 +71,18 @@ def cache_root() -> Path:
 def ensure_shoot(args: argparse.Namespace) -> Path:
     if args.shoot is not None:
         return args.shoot
-    out = cache_root() / f"{args.style}-seed{args.seed}"
+    name = f"{args.style}-seed{args.seed}"  # the default shoot keeps its old cache name
+    if args.cameras != 66:
+        name += f"-{args.cameras}cam"
+    if args.texture != "plain":
+        name += f"-{args.texture}"
+    out = cache_root() / name
     if not (out / "manifest.json").exists():
         out.parent.mkdir(parents=True, exist_ok=True)
         print(f"making the shoot {out} (once) ...", flush=True)
         cli = Path(sys.executable).with_name("hairbooth")
         subprocess.run([str(cli), "synth", "shoot", "--style", args.style, "--seed", str(args.seed), "--out", str(out),
-                        "--force"], check=True)  # fmt: skip
+                        "--cameras", str(args.cameras), "--texture", args.texture, "--force"], check=True)  # fmt: skip
     return out
 
 
@@ -176,6 +185,9 @@ def main() -> None:
     ap.add_argument("--shoot", type=Path, default=None, help="an existing synthetic shoot (default: make/cache one)")
     ap.add_argument("--style", default="wavy")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cameras", type=int, default=66, help="cameras of the rendered shoot (default 66)")
+    ap.add_argument("--texture", choices=("plain", "textured"), default="plain",
+                    help="booth texture of the rendered shoot (default plain; see hairbooth synth shoot --texture)")
     ap.add_argument("--estimated", action="store_true", help="automatic masks and orientation maps instead of the truth")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
@@ -198,6 +210,11 @@ def main() -> None:
         orientations = {c.name: o for c, o in zip(shoot.cameras, olist, strict=True)}
         del images, plates
         print(f"automatic inputs: segmentation {t_seg:.1f} s, 2D orientation {t_ori:.1f} s (not counted below)")
+        truth = [shoot.read_mask(c) for c in shoot.cameras]
+        inter = sum(int(np.count_nonzero(m & g)) for m, g in zip(mlist, truth, strict=True))
+        union = sum(int(np.count_nonzero(m | g)) for m, g in zip(mlist, truth, strict=True))
+        print(f"segmentation vs the truth masks: pooled IoU {inter / max(union, 1):.3f}")
+        del truth
     views, t_load, _ = timed(views_from_shoot, shoot, masks=masks, orientations=orientations,
                             ground_truth=not args.estimated)
     h, w = views[0].gray.shape
@@ -205,6 +222,11 @@ def main() -> None:
           f"working resolution {config.scale:g} (coarse {config.coarse_scale:g}); views loaded in {t_load:.1f} s")
     depths, t_st, c_st = timed(compute_depth_maps, views, config=config)
     (points, support), t_fu, c_fu = timed(fuse_depth_maps, views, depths, config=config.fusion)
+    if len(points) == 0:
+        n_px = sum(int(d.valid.sum()) for d in depths.values())
+        print(f"stereo {t_st:.1f} s ({n_px} hair pixels with depth), fusion {t_fu:.1f} s: no points; figures: no cloud "
+              "(visible truth within 3 mm 0.000)")  # fmt: skip
+        return
     (dirs, conf), t_or, c_or = timed(orient_points, points, views, config=config.orientation, depths=depths)
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
     keep = conf >= config.orientation.min_confidence

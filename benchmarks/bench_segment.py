@@ -4,9 +4,14 @@ For each style a small synthetic shoot (``--cameras`` views, 30k strands) is ren
 ``--shoots``, default ``$HAIRBOOTH_CACHE/bench-shoots`` or ``~/.cache/hairbooth/bench-shoots``); every view is
 segmented with its clean plate and without, on ``--workers`` threads. Prints per style the pooled IoU
 (sum of intersections / sum of unions over the views), the per-view IoUs and the worst view, then the
-segmentation speed (s/view with both cores, and what a 66-view shoot would take). Figures only, no assertions.
+segmentation speed (s/view with both cores, and what a 66-view shoot would take). ``--texture textured``
+renders the textured booth (:class:`studio.render.StudioTextures`: patterned wall panels and strips, a striped
+shirt, brows) instead of the plain one; ``backdrop`` textures the booth only (the subject plain), ``subject``
+the clothes and skin only (before the plain booth), to tell which part the segmentation meets badly. Figures
+only, no assertions.
 
     .venv/bin/python benchmarks/bench_segment.py [--styles wavy,curly] [--cameras 6] [--seed 2] [--shoots DIR]
+        [--texture plain|textured|backdrop|subject]
 """
 
 from __future__ import annotations
@@ -22,6 +27,13 @@ from recon.segment import mask_iou, segment_hairs
 from recon.shoot import Shoot, load_shoot
 
 STYLES = ("short_straight", "long_straight", "wavy", "curly", "layered", "ponytail")
+#: --texture: the booth's StudioTextures settings by name (the booth and the subject textured, or one of them)
+TEXTURES = {
+    "plain": {"kind": "plain"},
+    "textured": {"kind": "textured"},
+    "backdrop": {"kind": "textured", "clothes_contrast": 0.0, "skin_contrast": 0.0, "brows": 0.0},
+    "subject": {"kind": "textured", "backdrop_contrast": 0.0, "backdrop_strips": 0},
+}
 
 
 def default_cache() -> Path:
@@ -29,17 +41,20 @@ def default_cache() -> Path:
     return (Path(root) if root else Path.home() / ".cache" / "hairbooth") / "bench-shoots"
 
 
-def ensure_shoot(cache: Path, style: str, *, cameras: int, seed: int, strands: int = 30000) -> Shoot:
+def ensure_shoot(cache: Path, style: str, *, cameras: int, seed: int, strands: int = 30000, texture: str = "plain") -> Shoot:
     """The cached synthetic shoot of ``style`` (rendered on first use: about 3 s a view on 2 cores)."""
     from studio.head import default_head
+    from studio.render import StudioLook, StudioTextures
     from studio.shoot import write_synthetic_shoot
     from studio.styles import generate_style
 
-    out = cache / f"{style}-{cameras}cam-seed{seed}-{strands}"
+    out = cache / (f"{style}-{cameras}cam-seed{seed}-{strands}" + ("" if texture == "plain" else f"-{texture}"))
     if not (out / "manifest.json").is_file():
         t = time.perf_counter()
         hair = generate_style(style, n_strands=strands, seed=seed)
-        write_synthetic_shoot(out, hair, default_head().mesh(resolution_mm=6.0), seed=seed, n_cameras=cameras, exist_ok=True)
+        look = StudioLook(texture=StudioTextures(seed=seed, **TEXTURES[texture]))
+        write_synthetic_shoot(out, hair, default_head().mesh(resolution_mm=6.0), seed=seed, n_cameras=cameras, studio=look,
+                              exist_ok=True)  # fmt: skip
         print(f"  (rendered {out.name} in {time.perf_counter() - t:.0f} s)")
     return load_shoot(out, verify_checksums=False)
 
@@ -51,17 +66,19 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--shoots", type=Path, default=None, help="shoot cache folder")
+    ap.add_argument("--texture", choices=tuple(TEXTURES), default="plain", help="booth texture (default plain)")
     args = ap.parse_args()
     cache = args.shoots or default_cache()
     cache.mkdir(parents=True, exist_ok=True)
 
-    print(f"segmentation IoU vs ground truth ({args.cameras} views per style, seed {args.seed}); pooled = Σ∩ / Σ∪")
+    print(f"segmentation IoU vs ground truth ({args.cameras} views per style, seed {args.seed}, {args.texture} booth); "
+          "pooled = Σ∩ / Σ∪")  # fmt: skip
     n_views = 0
     seconds = {"plate": 0.0, "none": 0.0}
     cpu = {"plate": 0.0, "none": 0.0}
     pooled_all: dict[str, list[float]] = {"plate": [], "none": []}
     for style in args.styles.split(","):
-        shoot = ensure_shoot(cache, style, cameras=args.cameras, seed=args.seed)
+        shoot = ensure_shoot(cache, style, cameras=args.cameras, seed=args.seed, texture=args.texture)
         images = [shoot.read_image(c) for c in shoot.cameras]
         plates = [shoot.read_plate(c) for c in shoot.cameras]
         truths = [shoot.read_mask(c) for c in shoot.cameras]
