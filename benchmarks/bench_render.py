@@ -12,7 +12,10 @@ the CPU time of the process (all its threads): the machine is shared, so the wal
 numba compilation (cached on disk after the first run) are timed separately and not counted. Prints figures
 only (no assertions).
 
+``--texture textured`` renders the textured booth (:class:`studio.render.StudioTextures`) instead of the plain one.
+
     .venv/bin/python benchmarks/bench_render.py [--style wavy] [--strands 30000] [--cameras 66] [--msaa 0] [--stages 6]
+        [--texture plain|textured]
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from hairfit.strands import StrandSet
 from recon.shoot import encode_orientation
 from studio.camera import develop, encode_jpeg
 from studio.head import default_head
-from studio.render import HairRenderer, StudioLook
+from studio.render import HairRenderer, StudioLook, StudioTextures
 from studio.rig import IMAGE_HEIGHT, IMAGE_WIDTH, make_rig
 from studio.shoot import write_synthetic_shoot
 from studio.styles import generate_style
@@ -67,7 +70,7 @@ def warm_up(mesh, rig, msaa: int) -> float:
 
 def stages(renderer: HairRenderer, cams: list, seed: int) -> dict[str, float]:
     """CPU seconds per view of each stage of a shoot's view, on one thread (the shoot runs one view per core)."""
-    studio = StudioLook()
+    studio = renderer.studio
     total: dict[str, float] = {}
     last = [time.process_time()]
 
@@ -123,7 +126,9 @@ def main() -> None:
     ap.add_argument("--skip-shoot", action="store_true", help="only time the bare renderer")
     ap.add_argument("--skip-bare", action="store_true", help="only time the full shoot write")
     ap.add_argument("--stages", type=int, default=6, help="views to time stage by stage, on one thread (0: none)")
+    ap.add_argument("--texture", choices=("plain", "textured"), default="plain", help="booth texture (default plain)")
     args = ap.parse_args()
+    look = StudioLook(texture=StudioTextures(kind=args.texture, seed=args.seed))
 
     clock = Clock()
     strands = generate_style(args.style, n_strands=args.strands, seed=args.seed)
@@ -137,7 +142,8 @@ def main() -> None:
     if args.stages > 0:
         cams = rig.cameras[:: max(1, len(rig) // args.stages)][: args.stages]
         print(f"stages, CPU ms per view on one thread, {len(cams)} views ({load()}):")
-        with HairRenderer(strands, mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, samples=args.msaa, seed=args.seed) as r:
+        with HairRenderer(strands, mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, samples=args.msaa, seed=args.seed,
+                          studio=look) as r:  # fmt: skip
             per_view = stages(r, cams, args.seed)
         for name, sec in per_view.items():
             print(f"  {name:32s} {sec * 1e3:7.1f}")
@@ -145,7 +151,8 @@ def main() -> None:
     if not args.skip_bare:
         print(f"bare renderer ({load()}):")
         clock = Clock()
-        with HairRenderer(strands, mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, samples=args.msaa, seed=args.seed) as r:
+        with HairRenderer(strands, mesh, width=IMAGE_WIDTH, height=IMAGE_HEIGHT, samples=args.msaa, seed=args.seed,
+                          studio=look) as r:  # fmt: skip
             t_setup = clock.read()[0]
             hair_px = bare(r, rig.cameras)
             segs, samples = r.n_hair_segments, r.samples
@@ -161,7 +168,8 @@ def main() -> None:
     print(f"full synthetic shoot write ({load()}):")
     with tempfile.TemporaryDirectory() as tmp:
         clock = Clock()
-        write_synthetic_shoot(Path(tmp) / "shoot", strands, mesh, seed=args.seed, n_cameras=args.cameras, samples=args.msaa)
+        write_synthetic_shoot(Path(tmp) / "shoot", strands, mesh, seed=args.seed, n_cameras=args.cameras, samples=args.msaa,
+                              studio=look)  # fmt: skip
         wall, cpu = clock.read()
         size = sum(p.stat().st_size for p in (Path(tmp) / "shoot").rglob("*") if p.is_file())
     print(
