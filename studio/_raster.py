@@ -529,7 +529,15 @@ def _strip_cover(d: float, half: float, w: float) -> float:
     return max(0.0, min(d + half, 0.5 * w) - max(d - half, -0.5 * w)) / w
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, inline="always")
+def _wave(x: float) -> float:
+    """A cosine of period 1 in ``x``, ``≈ cos(2πx)`` to within 0.02 (a smoothstep of the triangle wave: C1, with
+    harmonics below 2 %), at a few multiplies where the library cosine of a large argument costs ~30 ns."""
+    y = 2.0 * abs(x - math.floor(x) - 0.5)
+    return 2.0 * y * y * (3.0 - 2.0 * y) - 1.0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _wall_texture(s, t, w, panel, panels, strips, strip_start, strip_ids, contrast):
     """Relative albedo of the textured wall at arc length ``s`` and height ``t`` (mm) in panel ``panel``, for a
     pixel footprint of ``w`` mm (see :func:`studio.render._texture_tables` for ``panels``, ``strips`` and the
@@ -542,31 +550,34 @@ def _wall_texture(s, t, w, panel, panels, strips, strip_start, strip_ids, contra
         panels[panel, 4],
         panels[panel, 5],
     )
-    u = s * ca + t * sa  # along the panel's direction
-    v = -s * sa + t * ca  # across it
-    tau = 2.0 * math.pi
+    u = (s * ca + t * sa) / period  # along the panel's direction, in periods
+    v = (-s * sa + t * ca) / period  # across it
     if kind < 0.5:  # fabric twill: diagonal ribs and the threads across them
-        val = 0.75 * math.cos(tau * v / period + phase) * _band(period, w)
-        val += 0.35 * math.cos(tau * u / (0.4 * period)) * _band(0.4 * period, w)
+        val = 0.75 * _wave(v + phase) * _band(period, w)
+        val += 0.35 * _wave(u / 0.4) * _band(0.4 * period, w)
     elif kind < 1.5:  # wood grain: wavy lines along u, in growth rings that drift slowly
-        pg = 1.6 * period
-        arg = tau * v / pg + 2.2 * math.sin(tau * u / (28.0 * period) + phase) + 0.8 * math.sin(tau * v / (9.0 * period))
-        val = math.cos(arg) * _band(pg, w) * (0.8 + 0.2 * math.cos(tau * u / (45.0 * period)))
+        arg = v / 1.6 + 0.35 * _wave(u / 28.0 + phase - 0.25) + 0.13 * _wave(v / 9.0 - 0.25)
+        val = _wave(arg) * _band(1.6 * period, w) * (0.8 + 0.2 * _wave(u / 45.0))
     else:  # brushed: streaks along u of three incommensurate widths
-        val = 0.5 * math.cos(tau * v / (0.6 * period) + phase) * _band(0.6 * period, w)
-        val += 0.4 * math.cos(tau * v / (1.13 * period) + 2.0 * phase) * _band(1.13 * period, w)
-        val += 0.4 * math.cos(tau * v / (2.37 * period) + 3.0 * phase) * _band(2.37 * period, w)
+        val = 0.5 * _wave(v / 0.6 + phase) * _band(0.6 * period, w)
+        val += 0.4 * _wave(v / 1.13 + 2.0 * phase) * _band(1.13 * period, w)
+        val += 0.4 * _wave(v / 2.37 + 3.0 * phase) * _band(2.37 * period, w)
     g = 1.0 + contrast * amp * val
     circ = 2.0 * math.pi * 1800.0
     n_bins = strip_start.shape[0] - 1
     b = min(max(int((s / circ + 0.5) * n_bins), 0), n_bins - 1)
     for i in range(strip_start[b], strip_start[b + 1]):  # tape, cables, battens that reach this arc bin
         k = strip_ids[i]
-        ds = s - strips[k, 0]
-        ds -= circ * math.floor(ds / circ + 0.5)
-        dt = t - strips[k, 1]
         reach = strips[k, 4] + strips[k, 5] + w
-        if abs(ds) > reach or abs(dt) > reach:
+        dt = t - strips[k, 1]
+        if abs(dt) > reach:
+            continue
+        ds = s - strips[k, 0]
+        if ds > 0.5 * circ:  # the shorter way round the wall
+            ds -= circ
+        elif ds < -0.5 * circ:
+            ds += circ
+        if abs(ds) > reach:
             continue
         along = ds * strips[k, 2] + dt * strips[k, 3]
         across = -ds * strips[k, 3] + dt * strips[k, 2]
@@ -575,18 +586,18 @@ def _wall_texture(s, t, w, panel, panels, strips, strip_start, strip_ids, contra
     return g
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _floor_texture(x, z, w, period, contrast):
     """Relative albedo of the textured floor at ``(x, z)`` (mm): planks 140 mm wide along x, dark joints, a grain;
     every term scales with ``contrast`` (0: the plain floor)."""
-    tau = 2.0 * math.pi
     q = z / 140.0
     j = math.floor(q)
-    shade = 1.0 + 0.7 * contrast * ((math.sin(j * 12.9898) * 43758.5453) % 1.0 - 0.5)  # one tone per plank
+    tone = ((int(j) * 2654435761) & 0xFFFF) / 65536.0  # one tone per plank (a multiplicative hash of its index)
+    shade = 1.0 + 0.7 * contrast * (tone - 0.5)
     joint = _strip_cover(140.0 * (q - j - 0.5), 68.5, w)  # 1 on the plank, 0 on its 3 mm joints
     pg = 1.6 * period
-    arg = tau * z / pg + 2.0 * math.sin(tau * x / (30.0 * period) + j) + 0.7 * math.sin(tau * z / (8.0 * period))
-    grain = math.cos(arg) * _band(pg, w)
+    arg = z / pg + 0.32 * _wave(x / (30.0 * period) + 0.618 * j - 0.25) + 0.11 * _wave(z / (8.0 * period) - 0.25)
+    grain = _wave(arg) * _band(pg, w)
     return shade * (1.0 + contrast * grain) * (1.0 - min(1.6 * contrast, 1.0) * (1.0 - joint))
 
 

@@ -455,7 +455,7 @@ def _texture_tables(texture: StudioTextures) -> tuple[np.ndarray, ...]:
 
     Returns ``knobs`` ``(3,)`` float64 (on, contrast, period mm; all 0 for the plain booth), ``panels``
     ``(12, 6)`` float64 per wall panel (kind 0 twill / 1 grain / 2 brushed, cos and sin of its direction,
-    period mm, phase rad, amplitude), ``strips`` ``(N, 7)`` float64 (arc position and height of the
+    period mm, phase in periods, amplitude), ``strips`` ``(N, 7)`` float64 (arc position and height of the
     centre mm, cos and sin of the direction, half length and half width mm, relative contrast) and the
     strips that reach each of ``_STRIP_BINS`` bins of arc length ``[-πR, πR)``: ``strip_ids[start[b]:start[b + 1]]``
     (int64; a strip's reach is its half length + half width + 20 mm, more than a pixel's footprint).
@@ -471,7 +471,7 @@ def _texture_tables(texture: StudioTextures) -> tuple[np.ndarray, ...]:
             np.cos(angle),
             np.sin(angle),
             period * rng.uniform(0.7, 1.4, 12),
-            rng.uniform(0.0, 2 * np.pi, 12),
+            rng.uniform(0.0, 1.0, 12),
             rng.uniform(0.6, 1.0, 12),
         ],
         axis=1,
