@@ -7,11 +7,12 @@ segmented with its clean plate and without, on ``--workers`` threads. Prints per
 segmentation speed (s/view with both cores, and what a 66-view shoot would take). ``--texture textured``
 renders the textured booth (:class:`studio.render.StudioTextures`: patterned wall panels and strips, a striped
 shirt, brows) instead of the plain one; ``backdrop`` textures the booth only (the subject plain), ``subject``
-the clothes and skin only (before the plain booth), to tell which part the segmentation meets badly. Figures
-only, no assertions.
+the clothes and skin only (before the plain booth), to tell which part the segmentation meets badly;
+``--backdrop-contrast`` sets the wall's and floor's texture amplitude (``StudioTextures.backdrop_contrast``).
+Figures only, no assertions.
 
     .venv/bin/python benchmarks/bench_segment.py [--styles wavy,curly] [--cameras 6] [--seed 2] [--shoots DIR]
-        [--texture plain|textured|backdrop|subject]
+        [--texture plain|textured|backdrop|subject] [--backdrop-contrast 0.35]
 """
 
 from __future__ import annotations
@@ -41,18 +42,24 @@ def default_cache() -> Path:
     return (Path(root) if root else Path.home() / ".cache" / "hairbooth") / "bench-shoots"
 
 
-def ensure_shoot(cache: Path, style: str, *, cameras: int, seed: int, strands: int = 30000, texture: str = "plain") -> Shoot:
+def ensure_shoot(cache: Path, style: str, *, cameras: int, seed: int, strands: int = 30000, texture: str = "plain",
+                 contrast: float | None = None) -> Shoot:  # fmt: skip
     """The cached synthetic shoot of ``style`` (rendered on first use: about 3 s a view on 2 cores)."""
     from studio.head import default_head
     from studio.render import StudioLook, StudioTextures
     from studio.shoot import write_synthetic_shoot
     from studio.styles import generate_style
 
-    out = cache / (f"{style}-{cameras}cam-seed{seed}-{strands}" + ("" if texture == "plain" else f"-{texture}"))
+    settings = dict(TEXTURES[texture])
+    name = f"{style}-{cameras}cam-seed{seed}-{strands}" + ("" if texture == "plain" else f"-{texture}")
+    if contrast is not None and texture != "plain":
+        settings["backdrop_contrast"] = contrast
+        name += f"-contrast{contrast:g}"
+    out = cache / name
     if not (out / "manifest.json").is_file():
         t = time.perf_counter()
         hair = generate_style(style, n_strands=strands, seed=seed)
-        look = StudioLook(texture=StudioTextures(seed=seed, **TEXTURES[texture]))
+        look = StudioLook(texture=StudioTextures(seed=seed, **settings))
         write_synthetic_shoot(out, hair, default_head().mesh(resolution_mm=6.0), seed=seed, n_cameras=cameras, studio=look,
                               exist_ok=True)  # fmt: skip
         print(f"  (rendered {out.name} in {time.perf_counter() - t:.0f} s)")
@@ -67,6 +74,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--shoots", type=Path, default=None, help="shoot cache folder")
     ap.add_argument("--texture", choices=tuple(TEXTURES), default="plain", help="booth texture (default plain)")
+    ap.add_argument("--backdrop-contrast", type=float, default=None, help="the textured backdrop's amplitude (default 0.35)")
     args = ap.parse_args()
     cache = args.shoots or default_cache()
     cache.mkdir(parents=True, exist_ok=True)
@@ -78,7 +86,8 @@ def main() -> None:
     cpu = {"plate": 0.0, "none": 0.0}
     pooled_all: dict[str, list[float]] = {"plate": [], "none": []}
     for style in args.styles.split(","):
-        shoot = ensure_shoot(cache, style, cameras=args.cameras, seed=args.seed, texture=args.texture)
+        shoot = ensure_shoot(cache, style, cameras=args.cameras, seed=args.seed, texture=args.texture,
+                             contrast=args.backdrop_contrast)  # fmt: skip
         images = [shoot.read_image(c) for c in shoot.cameras]
         plates = [shoot.read_plate(c) for c in shoot.cameras]
         truths = [shoot.read_mask(c) for c in shoot.cameras]
