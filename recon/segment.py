@@ -201,6 +201,30 @@ def _texture_bank(config: SegmentConfig) -> np.ndarray:
     )
 
 
+def _plate_noise_floor(
+    grey8: np.ndarray, plate8: np.ndarray, fg: np.ndarray, bank: np.ndarray, config: SegmentConfig
+) -> float | None:
+    """The noise floor measured on the photo-minus-plate difference over the background, or None.
+
+    Where no subject is, photo and plate show the same booth, so their difference is the sum of two independent
+    noise draws (sensor, JPEG) and of nothing the booth draws, however textured: the ``floor_percentile``
+    percentile of its texture ``E`` over the background (eroded by the filters' reach, so their footprint stays off the
+    subject), divided by √2 (``E`` is proportional to its input's amplitude, and the difference's
+    noise is √2 one draw's), is the floor of one photo's smooth parts. None when the eroded background holds
+    fewer than ``min_seed_px`` pixels.
+    """
+    margin = 2 * (config.texture_radius + math.ceil(3 * config.texture_sigma)) + 1
+    bg = cv2.erode((~fg).astype(np.uint8), np.ones((margin, margin), np.uint8), borderValue=1).astype(bool)
+    if int(np.count_nonzero(bg)) < config.min_seed_px:
+        return None
+    # offset by 128 levels so the difference stays uint8 (what cv2's median takes at every size); noise is far inside
+    diff8 = np.clip(grey8.astype(np.int16) - plate8.astype(np.int16) + 128, 0, 255).astype(np.uint8)
+    residual = (diff8.astype(np.float32) - cv2.medianBlur(diff8, config.median_ksize).astype(np.float32)) * np.float32(1 / 255)
+    _, peak = bank_response(residual, bank)
+    e = cv2.GaussianBlur(peak, (0, 0), config.texture_sigma)
+    return float(np.percentile(e[bg], config.floor_percentile)) / math.sqrt(2.0)
+
+
 def hair_cues(image: np.ndarray, *, plate: np.ndarray | None = None, config: SegmentConfig = SegmentConfig()) -> SegmentCues:
     """Steps 1–3 of the module docstring: foreground, texture and the GrabCut initial labels of one view."""
     _check_bgr("image", image)
@@ -218,10 +242,15 @@ def hair_cues(image: np.ndarray, *, plate: np.ndarray | None = None, config: Seg
         fg = cv2.morphologyEx(fg8, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
     grey8 = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    bank = _texture_bank(config)
     residual = (grey8.astype(np.float32) - cv2.medianBlur(grey8, config.median_ksize).astype(np.float32)) * np.float32(1 / 255)
-    _, peak = bank_response(residual, _texture_bank(config))
+    _, peak = bank_response(residual, bank)
     tex: np.ndarray = cv2.GaussianBlur(peak, (0, 0), config.texture_sigma)
     floor = float(np.percentile(tex, config.floor_percentile))
+    if plate is not None and fg is not None:
+        plate_floor = _plate_noise_floor(grey8, cv2.cvtColor(plate, cv2.COLOR_BGR2GRAY), fg, bank, config)
+        if plate_floor is not None:
+            floor = min(floor, plate_floor)
     floor = max(floor, 1e-6)
     tex *= np.float32(1.0 / floor)
     fine = cv2.GaussianBlur(peak, (0, 0), config.post_sigma) * np.float32(1.0 / floor)
