@@ -11,8 +11,15 @@ pipeline that may leave outliers (their fitting is robust). Ours, per view:
    shading (a median preserves edges, so silhouettes and clothing folds, which fool a plain filter bank,
    mostly vanish); the oriented Gabor bank of :mod:`recon.orient2d` (``texture_orientations`` bins) gives
    the Paris peakedness of that residual, smoothed by a ``texture_sigma`` px Gaussian: ``E``. Thresholds are
-   multiples of the view's *noise floor*, the ``floor_percentile`` percentile of ``E`` over the frame
-   (assumes at least that share of the frame is smooth, true for head-and-shoulders booth shots).
+   multiples of the view's *noise floor*, what ``E`` reads on the smooth parts of the photo. Without a plate it
+   is the ``floor_percentile`` percentile of ``E`` over the frame (assumes at least that share of the frame is
+   smooth: true for head-and-shoulders shots in a plain booth, false before a patterned wall, whose weave
+   reads as strong as hair). With a plate it is measured where the plate says there is no subject, on the
+   photo minus the plate: there the booth, however textured, cancels and only the two noise draws remain, so
+   the same percentile of that difference's ``E`` over the background, divided by √2, is one photo's noise
+   floor (the lesser of this and the frame's percentile is taken, as either can only be inflated: by scene
+   texture, or by whatever else differs between photo and plate). Texture present in the plate is thus
+   background whatever its energy: it sets neither the floor nor, outside the foreground, any label.
 3. **GrabCut labels**: sure hair = ``E > sure_texture · floor`` (with a plate: the texture smoothed at
    ``seed_sigma_plate`` px above ``sure_texture_plate · floor``, inside the foreground) opened with a disk
    of up to ``seed_open_radius`` px (a radius that keeps >= ``min_seed_px`` pixels is taken, so thin hair
@@ -31,7 +38,13 @@ pipeline that may leave outliers (their fitting is robust). Ours, per view:
 Measured IoU against the synthetic shoots' ground-truth masks (``benchmarks/bench_segment.py``, six styles,
 six views each): pooled over a style's views 0.90–0.96 with plates and 0.90–0.97 without (mean 0.93 both);
 single views mostly 0.84–0.98, but a view that sees only a thin strip of hair (a ponytail from the front)
-scores about 0.3, since a band of forehead skin along the hairline outweighs the few hair pixels.
+scores about 0.3, since a band of forehead skin along the hairline outweighs the few hair pixels. In the
+textured booth (``--texture textured``: patterned wall, striped shirt, pores, brows; wavy, long straight,
+curly) the mean is 0.93 with plates (0.095 before the plate-difference floor), about what the textured
+subject alone gives before a plain wall. **Without a plate a textured wall still defeats it** (mean about
+0.01): the weave's ``E`` is as high as hair's, so no floor separates them (a floor at the true noise level,
+tried, makes the wall hair instead: 0.07 on wavy and curly); a booth with a patterned backdrop needs its
+clean plates.
 
 Units: pixels of the input image; intensities are 8-bit levels (plate) or noise-floor multiples (texture).
 """
@@ -76,7 +89,8 @@ class SegmentConfig:
             hair's broader bands included (wavelength 4 keeps long-straight and ponytail IoU at 0.90–0.95,
             where wavelength 3 measured 0.74).
         texture_sigma: Gaussian sigma (px) that turns peakedness into the local texture ``E``.
-        floor_percentile: percentile of ``E`` over the frame taken as the noise floor.
+        floor_percentile: percentile of ``E`` taken as the noise floor: over the frame, and with a plate also
+            over the background of the photo-minus-plate difference (divided by √2; the lesser is taken).
         sure_texture, probable_texture, smooth_texture: ``E`` thresholds (noise-floor multiples) of sure hair,
             probable hair and sure non-hair; must increase smooth < probable < sure.
         seed_sigma_plate, sure_texture_plate: with a plate, sure hair is the texture smoothed at this sigma (px)
@@ -208,9 +222,9 @@ def _plate_noise_floor(
 
     Where no subject is, photo and plate show the same booth, so their difference is the sum of two independent
     noise draws (sensor, JPEG) and of nothing the booth draws, however textured: the ``floor_percentile``
-    percentile of its texture ``E`` over the background (eroded by the filters' reach, so their footprint stays off the
-    subject), divided by √2 (``E`` is proportional to its input's amplitude, and the difference's
-    noise is √2 one draw's), is the floor of one photo's smooth parts. None when the eroded background holds
+    percentile of its texture ``E`` over the background (eroded by the filters' reach, so their footprint stays
+    off the subject), divided by √2 (``E`` is proportional to its input's amplitude, and the difference's noise
+    is √2 one draw's), is the floor of one photo's smooth parts. None when the eroded background holds
     fewer than ``min_seed_px`` pixels.
     """
     margin = 2 * (config.texture_radius + math.ceil(3 * config.texture_sigma)) + 1

@@ -179,3 +179,44 @@ def test_synthetic_shoot_iou_floors(small_shoot) -> None:
     pooled = inter / union
     assert pooled[0] >= 0.9
     assert pooled[1] >= 0.85
+
+
+# ---------------------------------------------------------------------------------------------- textured booth
+def textured_booth_view(kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 192×288 crop of a rig view (the rig's focal length, so strands and weave have their photo size) of a
+    hemisphere of hair over an ellipsoid head, in the plain or the textured booth: developed (noise, JPEG) photo,
+    plate (its own noise draw) and truth hair mask."""
+    from tests.studio.test_render import _egl_works, ellipsoid, hemisphere_strands
+
+    if not _egl_works():
+        pytest.skip("no headless EGL OpenGL context")
+    from studio import render
+    from studio.camera import develop, encode_jpeg
+    from studio.rig import make_rig
+    from tests.studio.test_render_textures import crop_camera
+
+    look = render.StudioLook(texture=render.StudioTextures(kind=kind, seed=5))
+    camera, image = crop_camera(make_rig(seed=11).cameras[18], 192, 288)
+    with render.HairRenderer(hemisphere_strands(3000), ellipsoid(), width=192, height=288, seed=3, studio=look) as rend:
+        out = rend.render(camera, image)
+        plate = rend.render_plate(camera, image)
+
+    def photo(linear: np.ndarray, seed: int) -> np.ndarray:
+        jpeg = encode_jpeg(develop(linear, rng=np.random.default_rng(seed), studio=look), quality=look.jpeg_quality)
+        return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+
+    return photo(out.linear, 1), photo(plate, 2), out.mask
+
+
+def test_textured_booth_with_plate_keeps_the_noise_floor_and_the_hair() -> None:
+    """A patterned wall must not raise the noise floor when a plate says where the wall is: the floor comes from
+    the photo-minus-plate difference, in which the wall cancels. Measured: IoU 0.90 plain and textured, floors
+    0.0072 / 0.0076 (before, the frame's 25th percentile: 0.017 / 0.042, IoU 0.71 / 0.13)."""
+    floors = {}
+    for kind in ("plain", "textured"):
+        image, plate, truth = textured_booth_view(kind)
+        assert 0.2 < (~truth).mean() and truth.mean() > 0.3
+        cues = hair_cues(image, plate=plate)
+        floors[kind] = cues.floor
+        assert mask_iou(segment_hair(image, plate=plate), truth) >= 0.8, kind
+    assert floors["textured"] < 1.3 * floors["plain"], floors
