@@ -21,7 +21,7 @@ what the pruning costs in F1.
 Run: .venv/bin/python benchmarks/bench_hairstyle.py [--styles wavy long_straight] [--outliers 0 0.5]
      [--truth-strands 20000] [--points 150000] [--strands 20000] [--methods voting ransac] [--compare-pruning]
      [--synthesis KEY=VALUE ...] [--fit KEY=VALUE ...]   (SynthesisConfig / FitConfig overrides)
-     [--outlier-kinds random structured]
+     [--outlier-kinds random structured] [--head-models ellipsoid template] [--skin-points 20000]
      [--cover-length MM]   (the full six-style grid at the issue's cloud size in ~30 min: --points 150000
      --truth-strands 20000 --strands 20000 --cover-length 100000; without --cover-length every grown cover
      strand is fitted, up to the pipeline's own budget, in ~70 min; --points 50000 --truth-strands 10000
@@ -42,7 +42,7 @@ from hairfit.formats import read_strands
 from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from hairfit.metrics import evaluate
 from hairfit.strands import StrandSet
-from studio.cloud_sampler import OUTLIER_KINDS, outlier_kind_config, sample_cloud
+from studio.cloud_sampler import OUTLIER_KINDS, outlier_kind_config, sample_cloud, sample_skin
 from studio.head import default_head
 from studio.styles import generate_style, style_names
 
@@ -51,16 +51,17 @@ STAGES = ("thin_s", "head_s", "cover_s", "selection_s", "fitting_s", "synthesis_
 
 
 def _row(style: str, frac: float | str, kind: str, method: str, cloud: OrientedCloud, truth: StrandSet,
-         cfg: HairstyleConfig, cover: StrandSet | None, scalp) -> StrandSet:
+         cfg: HairstyleConfig, cover: StrandSet | None, scalp, skin=None) -> StrandSet:
     t0 = time.perf_counter()
-    res = reconstruct_hairstyle(cloud, cover=cover, config=cfg)
+    res = reconstruct_hairstyle(cloud, cover=cover, config=cfg, skin_points=skin)
     secs = time.perf_counter() - t0
     m = evaluate(res.strands, truth, scalp=scalp)
     t = res.report["timings_s"]
     frac_s = f"{frac:>8.1f}" if isinstance(frac, float) else f"{frac:>8}"
     kept = ",".join(d["name"] for d in res.report["databases"] if d["kept"])
     mean_len = f"{m['length_mean_result_mm']:.0f} ({m['length_mean_truth_mm']:.0f})"
-    print(f"{style:<15} {frac_s} {kind:>10} {method:>9} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
+    head = cfg.head_model + ("+skin" if skin is not None and cfg.head_model == "template" else "")
+    print(f"{style:<15} {frac_s} {kind:>10} {method:>9} {head:>13} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
           + f" {m['flyaway_share']:>7.2%} {m['roots_on_scalp@5mm']:>7.1%} {m['length_emd_mm']:>7.1f} {mean_len:>11}"
           + f" {secs:>7.1f}"
           + f"  depth {res.report['head']['hair_depth_mm']:.1f}  "
@@ -142,6 +143,13 @@ def main() -> None:
     ap.add_argument("--synthesis", nargs="+", default=[], metavar="KEY=VALUE",
                     help="SynthesisConfig overrides for every run, e.g. roots.spread=0 fill_bundles=false")
     ap.add_argument("--fit", nargs="+", default=[], metavar="KEY=VALUE", help="FitConfig overrides, e.g. threshold=20")
+    ap.add_argument("--head-models", nargs="+", choices=["ellipsoid", "template"], default=None,
+                    help="the scalp the output is rooted on (HairstyleConfig.head_model); several: one row each, on "
+                         "the same cloud and cover strands (default: the config's)")
+    ap.add_argument("--skin-points", type=int, default=0,
+                    help="give the template head fit this many skin points (studio.cloud_sampler.sample_skin: the "
+                         "visible face, ears, neck and shoulders, 1 mm noise, 10 %% outliers; a simulated stereo of the "
+                         "skin, which the recon does not make today); 0: none")
     args = ap.parse_args()
     head = default_head()
     scalp = head.mesh()
@@ -150,13 +158,14 @@ def main() -> None:
         base = replace(base, cover_passes=replace(base.cover_passes, max_length=args.cover_length))
     base = replace(base, synthesis=_with(base.synthesis, args.synthesis, "synthesis", ap),
                    fit=_with(base.fit, args.fit, "fit", ap))
-    methods = [(m, replace(base, method=m, max_databases=args.databases,
-                           synthesis=replace(base.synthesis, n_strands=args.strands))) for m in args.methods]
+    models = args.head_models or [base.head_model]
+    methods = [(m, replace(base, method=m, max_databases=args.databases, head_model=h,
+                           synthesis=replace(base.synthesis, n_strands=args.strands))) for m in args.methods for h in models]
     if args.compare_pruning:
         methods.append(("unpruned", replace(methods[0][1], method="voting", fit=replace(base.fit, early_exit=()))))
     if args.synthesis or args.fit:
         print("overrides:", " ".join([f"synthesis.{p}" for p in args.synthesis] + [f"fit.{p}" for p in args.fit]))
-    print(f"{'style':<15} {'outliers':>8} {'kind':>10} {'method':>9} " + " ".join(f"{k:>12}" for k in KEYS)
+    print(f"{'style':<15} {'outliers':>8} {'kind':>10} {'method':>9} {'head':>13} " + " ".join(f"{k:>12}" for k in KEYS)
           + f" {'flyaway':>7} {'roots5mm':>7} {'lenEMD':>7} {'meanLen':>11} {'seconds':>7}  stages (s)")
     if args.cloud:
         if not args.truth:
@@ -173,9 +182,11 @@ def main() -> None:
                     sampler = outlier_kind_config("random" if kind == "-" else kind)
                     cloud = sample_cloud(truth, head, n_points=args.points, outliers=frac, rng=args.seed,
                                          config=sampler).cloud
+                    skin = (sample_skin(truth, head, n_points=args.skin_points, rng=args.seed + 1)
+                            if args.skin_points > 0 else None)
                     cover = None  # every method fits the same cover strands
                     for name, cfg in methods:
-                        cover = _row(style, frac, kind, name, cloud, truth, cfg, cover, scalp)
+                        cover = _row(style, frac, kind, name, cloud, truth, cfg, cover, scalp, skin)
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
     print(f"peak memory {peak_gb:.2f} GB")
 

@@ -29,6 +29,7 @@ from hairfit.errors import HairfitError
 from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_or_simulate
 from hairfit.fitting import Cluster, FitConfig, FitResult, fit_direct, fit_votes
 from hairfit.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, head_from_mesh, inset_head
+from hairfit.headfit import TemplateFitConfig, TemplateHead, fit_template_head
 from hairfit.mesh import TriangleMesh
 from hairfit.progress import Progress, no_progress, steps
 from hairfit.selection import DatabaseScore, select_databases
@@ -128,6 +129,11 @@ class HairstyleConfig:
             the result's ``head``, lies at the depth estimated from the waviness of the cover strands
             (:func:`hairfit.head.hair_layer_depth`, parameters ``layer_depth``). The potential roots of
             the fitting stay on the envelope. Neither applies to a given ``scalp`` mesh.
+        head_model: the scalp the output is rooted on: ``"ellipsoid"`` (the envelope ellipsoid inset by the
+            hair-layer depth above) or ``"template"`` (a template head-and-neck fitted to the inner hair
+            envelope, and to ``skin_points`` when given: :func:`hairfit.headfit.fit_template_head`,
+            parameters ``template``). Either way the cover strands grow about the provisional scalp and the
+            fitting's potential roots lie on the envelope.
         thinning: downsampling of large clouds (:class:`ThinningConfig`).
         cover_passes: cover-growth passes and the cover budget (:class:`CoverPassesConfig`).
         cover: cover-strand growing (:class:`hairfit.cover.CoverConfig`); its neighbourhood radius is
@@ -146,6 +152,8 @@ class HairstyleConfig:
     scalp_spacing: float = 1.5
     hair_depth: float = 10.0
     layer_depth: LayerDepthConfig = field(default_factory=LayerDepthConfig)
+    head_model: str = "ellipsoid"
+    template: TemplateFitConfig = field(default_factory=TemplateFitConfig)
     thinning: ThinningConfig = field(default_factory=ThinningConfig)
     cover_passes: CoverPassesConfig = field(default_factory=CoverPassesConfig)
     cover: CoverConfig = field(default_factory=CoverConfig)
@@ -155,6 +163,8 @@ class HairstyleConfig:
     cache_dir: str | None = None
 
     def __post_init__(self) -> None:
+        if self.head_model not in ("ellipsoid", "template"):
+            raise FitPipelineError(f"unknown head model {self.head_model!r} (use 'ellipsoid' or 'template')")
         if self.method not in ("voting", "ransac"):
             raise FitPipelineError(f"unknown fitting method {self.method!r} (use 'voting' or 'ransac')")
         for name in ("max_databases", "selection_sample"):
@@ -168,7 +178,7 @@ class HairstyleConfig:
 class HairstyleResult:
     strands: StrandSet  # world frame
     cover: StrandSet  # world frame
-    head: HeadModel
+    head: HeadModel | TemplateHead
     clusters: list[Cluster]
     wisps: list[Wisp]
     examples: StrandSet  # head-centred (simulation) frame, all kept databases
@@ -251,11 +261,13 @@ def _cover_budget(strands: StrandSet, max_strands: int, max_length: float, seed:
 
 def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = None, scalp: TriangleMesh | None = None,
                           databases: list[ExampleDatabase] | None = None, config: HairstyleConfig | None = None,
-                          progress: Progress = no_progress) -> HairstyleResult:
+                          skin_points: np.ndarray | None = None, progress: Progress = no_progress) -> HairstyleResult:
     """Run the whole §3–§6 chain on ``cloud``.
 
     ``cover``, ``scalp`` and ``databases`` (already simulated, e.g. read with ``hairbooth fit --db``) skip
-    their own stages when given. ``progress(stage, fraction)`` is called as the stages advance.
+    their own stages when given. ``skin_points`` ``(M, 3)`` mm (face/neck surface points, optional) help the
+    template head fit (``config.head_model == "template"``). ``progress(stage, fraction)`` is called as the
+    stages advance.
     """
     cfg = config or HairstyleConfig()
     timings: dict[str, float] = {}
@@ -267,11 +279,16 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     timings["thin_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     # the project frame puts the head centre at the origin: the fit starts there (and may move away)
+    fitted: TemplateHead | None = None
+    head: HeadModel | TemplateHead
     if scalp is not None:
         head = envelope = head_from_mesh(scalp)
     else:
         envelope = fit_head(work.points, initial_center=np.zeros(3), orientations=work.orientations)
         head = inset_head(envelope, cfg.hair_depth) if cfg.hair_depth > 0 else envelope
+        if cfg.head_model == "template":
+            fitted = fit_template_head(work.points, orientations=work.orientations, skin_points=skin_points,
+                                       config=cfg.template, initial=envelope)
     timings["head_s"] = time.perf_counter() - t0
     centre = np.asarray(head.center, dtype=np.float64)
 
@@ -295,9 +312,13 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     if cover.n_strands == 0:
         raise FitPipelineError("no cover strands could be grown from the cloud (is it an oriented hair cloud?)")
     depth = 0.0
-    if scalp is None:
+    final: HeadModel | TemplateHead = head
+    if fitted is not None:
+        final = fitted
+    elif scalp is None:
         depth = hair_layer_depth(cover, envelope, config=cfg.layer_depth)
-        head = inset_head(envelope, depth) if depth > 0 else envelope
+        final = inset_head(envelope, depth) if depth > 0 else envelope
+    head = final
     timings["cover_s"] = time.perf_counter() - t0
 
     local_cover = cover.transform(translation=-centre)
@@ -355,7 +376,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     progress("synthesis", 0.0)
     boundary = SphereBoundary(radius=float(np.min(head.radii)) * 0.98)
     # the hair volume's walls are the fitted head itself, in the head-centred frame of the synthesis
-    body = replace(head, center=np.zeros(3))
+    body = head.translated(-centre)
     local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary, body=body,
                                    config=cfg.synthesis, own=fit.best)
     hair = local_hair.transform(translation=centre)
@@ -368,7 +389,9 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         "cover_strands": cover.n_strands,
         **{f"cover_{k}": v for k, v in cover_stats.items()},
         "head": {"center_mm": centre.round(3).tolist(), "radii_mm": np.asarray(head.radii).round(3).tolist(),
-                 "envelope_radii_mm": np.asarray(envelope.radii).round(3).tolist(), "hair_depth_mm": round(depth, 2)},
+                 "envelope_radii_mm": np.asarray(envelope.radii).round(3).tolist(), "hair_depth_mm": round(depth, 2),
+                 "model": "given" if scalp is not None else cfg.head_model,
+                 **({"template": fitted.report} if fitted is not None else {})},
         "databases": [{"name": dbs[s.index].params.name(), "score_mm2": round(s.score, 4), "explained": round(s.explained, 4),
                        "kept": s.kept} for s in scores],
         "database_selection": reason,

@@ -132,6 +132,13 @@ class HeadModel:
         """Mean semi-axis, mm."""
         return float(np.mean(self.radii))
 
+    def translated(self, offset: np.ndarray) -> HeadModel:
+        """The same head moved by ``offset`` ``(3,)`` mm (scalp included)."""
+        off = np.asarray(offset, dtype=np.float64).reshape(3)
+        sc = self.scalp
+        return HeadModel(np.asarray(self.center, dtype=np.float64) + off, self.radii,
+                         TriangleMesh(sc.vertices + off, sc.faces, sc.vertex_labels))
+
     def signed_distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Approximate signed distance to the head ellipsoid ``(N,)`` mm (< 0 inside) and its unit gradient.
 

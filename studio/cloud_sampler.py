@@ -64,6 +64,7 @@ __all__ = [
     "camera_directions",
     "outlier_kind_config",
     "sample_cloud",
+    "sample_skin",
     "visible_mask",
 ]
 
@@ -581,3 +582,56 @@ def sample_cloud(
         true_points=pts_true[perm].astype(np.float32),
         true_orientations=ori_true[perm].astype(np.float32),
     )
+
+
+def sample_skin(
+    strands: StrandSet,
+    head: Head | None = None,
+    *,
+    n_points: int = 20_000,
+    position_noise_mm: float = 1.0,
+    outliers: float = 0.1,
+    rng: np.random.Generator | int | None = None,
+    config: CloudSamplerConfig | None = None,
+) -> np.ndarray:
+    """A skin cloud ``(n_points, 3)`` float64 mm: what a stereo reconstruction of the face, ears, neck and
+    shoulders would give, as a separate input beside the hair cloud (the template head fit's
+    ``skin_points``).
+
+    Points are area-uniform samples of the head mesh off the scalp, kept where at least ``min_views``
+    virtual cameras see them past the hair (the same z-buffer test as :func:`sample_cloud`), projected onto
+    the skin, with Gaussian noise ``position_noise_mm`` per axis; a share ``outliers`` of the points is
+    scattered uniformly in the box of head and hair (stereo's own mismatches). The hair recon does not make
+    this cloud today (it matches inside the hair masks only); a stereo pass over the rest of the foreground
+    would.
+    """
+    cfg = config or CloudSamplerConfig()
+    if not 1 <= int(n_points) <= 5_000_000:
+        raise StudioError(f"skin n_points must be in [1, 5000000], got {n_points}")
+    if not (np.isfinite(position_noise_mm) and position_noise_mm >= 0):
+        raise StudioError(f"skin position noise must be >= 0 mm, got {position_noise_mm}")
+    if not (np.isfinite(outliers) and 0 <= outliers < 1):
+        raise StudioError(f"skin outlier fraction must be in [0, 1), got {outliers}")
+    if strands.n_strands == 0:
+        raise StudioError("cannot sample skin around an empty strand set")
+    head = head or default_head()
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    dense = strands.resample(spacing=cfg.spacing_mm) if strands.n_points > strands.n_strands else strands
+    hp = dense.points.astype(np.float64)
+    floor = max(float(hp[:, 1].min()) - 50.0, head.config.floor_mm)
+    surface = _head_samples(head, cfg.head_spacing_mm, gen, floor)
+    cand = surface[~head.is_scalp(surface)]
+    cand = cand[gen.choice(len(cand), size=min(len(cand), 4 * int(n_points) + 1000), replace=False)]
+    cand = head.project(cand, iterations=3)
+    seen = visible_mask(np.concatenate([hp, cand]), surface, config=cfg)[len(hp):]
+    vis = cand[seen >= cfg.min_views]
+    if len(vis) == 0:
+        raise StudioError("no skin is visible around this hairstyle")
+    n_out = round(outliers * int(n_points))
+    n_in = int(n_points) - n_out
+    p = vis[gen.choice(len(vis), size=n_in, replace=n_in > len(vis))]
+    p = p + gen.normal(0.0, position_noise_mm, p.shape) if position_noise_mm > 0 else p
+    lo = np.minimum(hp.min(axis=0), surface.min(axis=0)) - cfg.bbox_margin_mm
+    hi = np.maximum(hp.max(axis=0), surface.max(axis=0)) + cfg.bbox_margin_mm
+    out = gen.uniform(lo, hi, (n_out, 3))
+    return gen.permutation(np.concatenate([p, out]))

@@ -108,6 +108,11 @@ def test_bad_method() -> None:
         HairstyleConfig(method="magic")
 
 
+def test_bad_head_model() -> None:
+    with pytest.raises(FitPipelineError, match="head model 'mesh'"):
+        HairstyleConfig(head_model="mesh")
+
+
 @pytest.mark.slow
 def test_large_clouds_are_thinned_and_cover_strands_capped(subject) -> None:
     truth, sample, db = subject

@@ -8,6 +8,7 @@ import pytest
 from hairfit.errors import CoverError
 from hairfit.head import (
     HeadConfig,
+    HeadModel,
     closest_points,
     fit_ellipsoid,
     fit_head,
@@ -188,3 +189,13 @@ def test_hair_layer_depth_grows_with_the_waviness_of_the_cover() -> None:
         LayerDepthConfig(max_depth=0.0)
     with pytest.raises(CoverError, match="base"):
         LayerDepthConfig(base=20.0)
+
+
+def test_translated_head_keeps_its_distances() -> None:
+    center, radii = np.array([1.0, 2.0, 3.0]), np.array([80.0, 95.0, 90.0])
+    head = HeadModel(center, radii, scalp_mesh(center, radii))
+    p = np.random.default_rng(0).normal(size=(50, 3)) * 100
+    off = np.array([5.0, -7.0, 2.0])
+    moved = head.translated(off)
+    np.testing.assert_allclose(moved.signed_distance(p + off)[0], head.signed_distance(p)[0], atol=1e-9)
+    np.testing.assert_allclose(moved.scalp.vertices, head.scalp.vertices + off.astype(np.float32), atol=1e-4)

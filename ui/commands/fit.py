@@ -44,6 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scalp", type=Path, help="scalp mesh (.ply/.obj) instead of fitting the head to the cloud")
     p.add_argument("--strands", type=int, default=40_000, help="output strands (default 40000)")
     p.add_argument("--method", choices=("voting", "ransac"), default="voting", help="voting (§5) or the direct baseline")
+    p.add_argument("--head-model", choices=("ellipsoid", "template"), default=HairstyleConfig().head_model,
+                   help="the scalp the output is rooted on: the envelope ellipsoid inset by the hair-layer depth, or a "
+                        "template head-and-neck fitted to the inner hair envelope (default %(default)s)")
     p.add_argument("--threshold", type=float, default=10.0, help="T_E of Eq. 4, mm² mean squared distance (default 10)")
     p.add_argument("--databases", type=int, default=3, help="keep at most this many databases (default 3)")
     p.add_argument("--examples", type=int, nargs=2, metavar=("PHI", "LENGTHS"), default=(8, 8),
@@ -82,7 +85,7 @@ def run(args: argparse.Namespace) -> Outcome:
     scalp = read_mesh(args.scalp) if args.scalp else None
     dbs = [load_database(p) for p in args.db] or None
     base = HairstyleConfig()
-    cfg = HairstyleConfig(method=args.method, n_phi=args.examples[0], n_lengths=args.examples[1],
+    cfg = HairstyleConfig(method=args.method, n_phi=args.examples[0], n_lengths=args.examples[1], head_model=args.head_model,
                           max_databases=args.databases, fit=replace(base.fit, threshold=args.threshold, seed=args.seed),
                           synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed,
                                             fill_bundles=args.fill))
