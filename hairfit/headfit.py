@@ -27,7 +27,7 @@ the surface, first-order close in the few-centimetre band where hair lives (comp
 
 **Fit** (:func:`fit_template_head`), robust, by Gauss-Newton on robustified residuals
 (:func:`scipy.optimize.least_squares`), from the envelope ellipsoid of :func:`hairfit.head.fit_head`
-moved up and down by ``start_offsets`` (the least cost wins):
+(optionally also moved up and down by ``start_offsets``, the least cost winning):
 
 * *Inner hair envelope* (always). The hair lies **on** the scalp: the cranium must stay inside the hair
   and touch its inner envelope. Hair-like points (orientation coherence, :func:`hairfit.head.hair_like`:
@@ -411,7 +411,9 @@ class TemplateFitConfig:
         touch_scale: mm, envelope points farther outside than this pull less and less (the hair there is
             thick, it says little of the scalp).
         skin_scale: mm, Welsch scale of the skin residuals.
-        skin_weight: weight of the skin term against the hair term (each a mean over its points).
+        skin_weight: weight of the skin term against the hair term (each a mean over its points). Low: the
+            template's face and neck differ from any one person's more than its cranium does, so the skin
+            anchors the fit without reshaping the cranium (measured: ``benchmarks/RESULTS.md``).
         data_weight: both data terms are worth this many observations against the priors.
         size_sigma: prior spread of the log scale (the template's size is the average adult's).
         mode_sigma_factor: the shape modes' prior spreads (:data:`SHAPE_MODES`, population standard
@@ -426,7 +428,9 @@ class TemplateFitConfig:
             first round fits the hair alone).
         max_evaluations: least-squares evaluations per round.
         start_offsets: mm, the fit is run from the start head moved up by each of these (the envelope of a
-            thick hair layer has more than one inscribed fit); the one of least cost is kept.
+            thick hair layer can hold more than one inscribed fit) and the one of least cost is kept. One
+            start by default: on the synthetic grid the least cost of (-10, 0, 10) picked a worse fit as
+            often as a better one (``benchmarks/RESULTS.md``).
         skin_gate: mm, only skin points this close to the previous round's head take part (shoulders,
             clothing and far outliers do not belong to a head-and-neck template).
         max_start_rotation_deg: the skin registration that starts the fit is dropped beyond this tilt.
@@ -448,7 +452,7 @@ class TemplateFitConfig:
     inside_scale: float = 1.0
     touch_scale: float = 5.0
     skin_scale: float = 4.0
-    skin_weight: float = 1.0
+    skin_weight: float = 0.1
     data_weight: float = 300.0
     size_sigma: float = 0.01
     mode_sigma_factor: float = 1.0
@@ -461,7 +465,7 @@ class TemplateFitConfig:
     min_hair_share: float = 0.2
     rounds: int = 2
     max_evaluations: int = 60
-    start_offsets: tuple[float, ...] = (-10.0, 0.0, 10.0)
+    start_offsets: tuple[float, ...] = (0.0,)
     skin_gate: float = 20.0
     max_start_rotation_deg: float = 25.0
     skin_min_elevation_deg: float = -20.0
