@@ -324,7 +324,8 @@ class TemplateHead:
 def _signed_distance(tpl: HeadTemplate, t: np.ndarray, rot: np.ndarray, s: np.ndarray, m: np.ndarray,
                      x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q = np.ascontiguousarray(((x - t) @ rot) / s)
-    f0, grad = _radial_gap(q, np.ascontiguousarray(tpl.field(m)), float(tpl.elevations[0]),
+    kernel = _radial_gap_parallel if len(q) >= 20_000 else _radial_gap  # threads only pay on large batches
+    f0, grad = kernel(q, np.ascontiguousarray(tpl.field(m)), float(tpl.elevations[0]),
                            float(tpl.elevations[1] - tpl.elevations[0]), float(tpl.azimuths[0]),
                            float(tpl.azimuths[1] - tpl.azimuths[0]), 0.25)
     g = grad / s  # gradient of F through the scale, still in the rotated frame
@@ -358,6 +359,21 @@ def _radial_gap(q, field, el0, de, az0, da, h):  # pragma: no cover - compiled
     f0 = np.empty(n)
     grad = np.empty((n, 3))
     for i in range(n):
+        x, y, z = q[i, 0], q[i, 1], q[i, 2]
+        f0[i] = _gap_at(x, y, z, field, el0, de, az0, da)
+        grad[i, 0] = (_gap_at(x + h, y, z, field, el0, de, az0, da) - _gap_at(x - h, y, z, field, el0, de, az0, da)) / (2 * h)
+        grad[i, 1] = (_gap_at(x, y + h, z, field, el0, de, az0, da) - _gap_at(x, y - h, z, field, el0, de, az0, da)) / (2 * h)
+        grad[i, 2] = (_gap_at(x, y, z + h, field, el0, de, az0, da) - _gap_at(x, y, z - h, field, el0, de, az0, da)) / (2 * h)
+    return f0, grad
+
+
+@nb.njit(cache=True, parallel=True)
+def _radial_gap_parallel(q, field, el0, de, az0, da, h):  # pragma: no cover - compiled
+    """:func:`_radial_gap` over threads."""
+    n = q.shape[0]
+    f0 = np.empty(n)
+    grad = np.empty((n, 3))
+    for i in nb.prange(n):
         x, y, z = q[i, 0], q[i, 1], q[i, 2]
         f0[i] = _gap_at(x, y, z, field, el0, de, az0, da)
         grad[i, 0] = (_gap_at(x + h, y, z, field, el0, de, az0, da) - _gap_at(x - h, y, z, field, el0, de, az0, da)) / (2 * h)
