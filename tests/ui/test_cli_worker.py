@@ -63,7 +63,9 @@ def test_a_capture_only_daemon_queues_and_a_separate_worker_runs_the_job(tmp_pat
                         ends.append(d["state"])
                         if d["state"] in ("done", "failed"):
                             break
-        assert ends[0] == "running" and ends[-1] in ("done", "failed")
+        # the daemon reads the other process's progress from the queue database at intervals: a job that fails
+        # within one of them reaches the stream as its end alone
+        assert ends and ends[-1] in ("done", "failed") and ends[0] in ("running", ends[-1])
         job = _job_of(base, sid)
         assert job["state"] in ("done", "failed") and job["attempts"] == 1
         health = httpx.get(f"{base}/api/health", timeout=10).json()["pipeline"]
