@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
+import re
 import types
 import typing
 from collections.abc import Sequence
@@ -21,14 +23,22 @@ from rig.config.validators import PROBLEM, show
 __all__ = ["key_path", "problem_lines"]
 
 
+#: A TOML bare key (written as it is in a key path).
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
 def key_path(loc: Sequence[str | int]) -> str:
-    """``("camera", 3, "serial")`` -> ``camera[3].serial`` (an integer is an array index, a string a key)."""
+    """``("camera", 3, "serial")`` -> ``camera[3].serial`` (an integer is an array index, a string a key; a
+    key that is not a TOML bare key is written quoted, with TOML's escapes, so a problem stays one line)."""
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
         else:
-            out += f".{part}" if out else str(part)
+            name = str(part)
+            if not _BARE_KEY.fullmatch(name):
+                name = json.dumps(name)  # TOML basic-string escapes: quotes, backslashes, control characters
+            out += f".{name}" if out else name
     return out
 
 

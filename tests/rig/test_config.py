@@ -596,3 +596,11 @@ def test_deeply_nested_tables_are_refused_too():
     deep = "[" + ".".join(f"t{i}" for i in range(MAX_NESTING + 5)) + "]\nx = 1\n"
     assert problems_of(MINIMAL + deep) == [f"nested deeper than {MAX_NESTING} levels"]
     assert not nested_deeper_than(tomllib.loads(MINIMAL), 3)
+
+
+def test_a_key_with_control_characters_is_named_quoted_on_one_line():
+    """Found by the mutation test above: an unknown key holding a newline made a two-line problem."""
+    doc = tomllib.loads(EXAMPLE.read_text())
+    doc["store"]["a\nb"] = 1
+    probs = _outcome(_document(doc))
+    assert probs == ['store."a\\nb": unknown key'], probs
