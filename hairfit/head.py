@@ -200,6 +200,22 @@ def hair_like(points: np.ndarray, orientations: np.ndarray, *, neighbours: int =
     return np.linalg.eigvalsh(tensor)[:, -1] >= min_coherence
 
 
+def hair_rows(points: np.ndarray, orientations: np.ndarray | None, *, max_points: int, neighbours: int,
+              min_coherence: float, min_share: float, rng: np.random.Generator, what: str) -> np.ndarray:
+    """Sorted rows of ``points (N, 3)`` a head fit uses: a seeded subset of at most ``max_points``, and of those,
+    with ``orientations``, the hair-like ones (:func:`hair_like`) unless fewer than ``max(20, min_share)`` of
+    the subset are (then all of it, with a warning naming ``what``)."""
+    rows = np.arange(len(points))
+    if len(points) > max_points:
+        rows = np.sort(rng.choice(len(points), max_points, replace=False))
+    if orientations is not None:
+        keep = hair_like(points, orientations, neighbours=neighbours, min_coherence=min_coherence, query=rows)
+        if keep.sum() >= max(20, min_share * len(rows)):
+            return rows[keep]
+        log.warning("%s: only %d of %d points look like hair; fitting to all", what, int(keep.sum()), len(rows))
+    return rows
+
+
 def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_center: np.ndarray | None = None,
              orientations: np.ndarray | None = None) -> HeadModel:
     """Fit the head to a hair cloud's points ``(N, 3)`` mm (outliers allowed); see the module docstring.
@@ -212,16 +228,8 @@ def fit_head(points: np.ndarray, *, config: HeadConfig | None = None, initial_ce
     if len(pts) < 20:
         raise CoverError(f"head fitting needs at least 20 points, got {len(pts)}")
     rng = np.random.default_rng(cfg.seed)
-    rows = np.arange(len(pts))
-    if len(pts) > cfg.max_points:
-        rows = np.sort(rng.choice(len(pts), cfg.max_points, replace=False))
-    if orientations is not None:
-        keep = hair_like(pts, orientations, neighbours=cfg.coherence_neighbours, min_coherence=cfg.min_coherence, query=rows)
-        if keep.sum() >= max(20, cfg.min_hair_share * len(rows)):
-            rows = rows[keep]
-        else:
-            log.warning("head: only %d of %d points look like hair; fitting to all", int(keep.sum()), len(rows))
-    pts = pts[rows]
+    pts = pts[hair_rows(pts, orientations, max_points=cfg.max_points, neighbours=cfg.coherence_neighbours,
+                        min_coherence=cfg.min_coherence, min_share=cfg.min_hair_share, rng=rng, what="head")]
     c0 = np.median(pts, axis=0) if initial_center is None else np.asarray(initial_center, dtype=np.float64).reshape(3)
 
     # 1. coarse-to-fine edge search over the centre

@@ -63,7 +63,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from hairfit.errors import CoverError
-from hairfit.head import HeadModel, fit_head, hair_like
+from hairfit.head import HeadModel, fit_head, hair_rows
 from hairfit.mesh import TriangleMesh
 
 __all__ = [
@@ -623,16 +623,8 @@ def fit_template_head(points: np.ndarray, *, orientations: np.ndarray | None = N
     if orientations is not None and np.asarray(orientations).shape != pts.shape:
         raise HeadFitError(f"orientations must have the points' shape {pts.shape}, got {np.asarray(orientations).shape}")
     rng = np.random.default_rng(cfg.seed)
-    rows = np.arange(len(pts))
-    if len(pts) > cfg.max_points:
-        rows = np.sort(rng.choice(len(pts), cfg.max_points, replace=False))
-    if orientations is not None:
-        keep = hair_like(pts, orientations, neighbours=cfg.coherence_neighbours, min_coherence=cfg.min_coherence, query=rows)
-        if keep.sum() >= max(20, cfg.min_hair_share * len(rows)):
-            rows = rows[keep]
-        else:
-            log.warning("template head: only %d of %d points look like hair; using all", int(keep.sum()), len(rows))
-    hair = pts[rows]
+    hair = pts[hair_rows(pts, orientations, max_points=cfg.max_points, neighbours=cfg.coherence_neighbours,
+                         min_coherence=cfg.min_coherence, min_share=cfg.min_hair_share, rng=rng, what="template head")]
     dense = _radius_inliers(hair, cfg.outlier_radius, cfg.outlier_neighbours)
     if dense.sum() >= 20:
         hair = hair[dense]
