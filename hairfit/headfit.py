@@ -353,17 +353,23 @@ def _gap_at(x, y, z, field, el0, de, az0, da):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True)
+def _gap_row(q, i, field, el0, de, az0, da, h, f0, grad):  # pragma: no cover - compiled
+    """Row ``i`` of :func:`_radial_gap`'s outputs."""
+    x, y, z = q[i, 0], q[i, 1], q[i, 2]
+    f0[i] = _gap_at(x, y, z, field, el0, de, az0, da)
+    grad[i, 0] = (_gap_at(x + h, y, z, field, el0, de, az0, da) - _gap_at(x - h, y, z, field, el0, de, az0, da)) / (2 * h)
+    grad[i, 1] = (_gap_at(x, y + h, z, field, el0, de, az0, da) - _gap_at(x, y - h, z, field, el0, de, az0, da)) / (2 * h)
+    grad[i, 2] = (_gap_at(x, y, z + h, field, el0, de, az0, da) - _gap_at(x, y, z - h, field, el0, de, az0, da)) / (2 * h)
+
+
+@nb.njit(cache=True)
 def _radial_gap(q, field, el0, de, az0, da, h):  # pragma: no cover - compiled
     """``F(q) = |q| - rho(q/|q|)`` ``(N,)`` and its gradient ``(N, 3)`` (central differences of step ``h`` mm)."""
     n = q.shape[0]
     f0 = np.empty(n)
     grad = np.empty((n, 3))
     for i in range(n):
-        x, y, z = q[i, 0], q[i, 1], q[i, 2]
-        f0[i] = _gap_at(x, y, z, field, el0, de, az0, da)
-        grad[i, 0] = (_gap_at(x + h, y, z, field, el0, de, az0, da) - _gap_at(x - h, y, z, field, el0, de, az0, da)) / (2 * h)
-        grad[i, 1] = (_gap_at(x, y + h, z, field, el0, de, az0, da) - _gap_at(x, y - h, z, field, el0, de, az0, da)) / (2 * h)
-        grad[i, 2] = (_gap_at(x, y, z + h, field, el0, de, az0, da) - _gap_at(x, y, z - h, field, el0, de, az0, da)) / (2 * h)
+        _gap_row(q, i, field, el0, de, az0, da, h, f0, grad)
     return f0, grad
 
 
@@ -374,11 +380,7 @@ def _radial_gap_parallel(q, field, el0, de, az0, da, h):  # pragma: no cover - c
     f0 = np.empty(n)
     grad = np.empty((n, 3))
     for i in nb.prange(n):
-        x, y, z = q[i, 0], q[i, 1], q[i, 2]
-        f0[i] = _gap_at(x, y, z, field, el0, de, az0, da)
-        grad[i, 0] = (_gap_at(x + h, y, z, field, el0, de, az0, da) - _gap_at(x - h, y, z, field, el0, de, az0, da)) / (2 * h)
-        grad[i, 1] = (_gap_at(x, y + h, z, field, el0, de, az0, da) - _gap_at(x, y - h, z, field, el0, de, az0, da)) / (2 * h)
-        grad[i, 2] = (_gap_at(x, y, z + h, field, el0, de, az0, da) - _gap_at(x, y, z - h, field, el0, de, az0, da)) / (2 * h)
+        _gap_row(q, i, field, el0, de, az0, da, h, f0, grad)
     return f0, grad
 
 
