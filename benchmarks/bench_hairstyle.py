@@ -4,7 +4,9 @@ the share of output roots within 5 mm of the true head surface, the strand-lengt
 earth mover's distance between the output's and the truth's strand-length distributions, mm; Fig. 11's
 point: direct fitting leaves strands of implausible length), the output's mean strand length (``meanLen``,
 mm, truth's in brackets), the ``flyaway`` share (output strand length more than 10 mm outside the truth's
-hair, :func:`hairfit.metrics.evaluate`), and the time of each stage.
+hair, :func:`hairfit.metrics.evaluate`), the curvature power of the output over the truth's at wave lengths
+of 8–16 and 16–32 mm (``waves``; 1: the truth's waviness kept, below: smoothed), and the time of each stage.
+``--hair-lengths 100:243 100:400`` runs each cell once per span of hair lengths the examples express.
 
 ``--outlier-kinds`` picks what the outliers are (``studio.cloud_sampler.OUTLIER_KINDS``): ``random``
 (random orientations, the default), ``floaters``, ``stray``, ``skin`` (oriented kinds as stereo makes
@@ -50,6 +52,10 @@ KEYS = ("f1@2mm/20deg", "f1@3mm/30deg", "f1@4mm/40deg")
 STAGES = ("thin_s", "head_s", "cover_s", "selection_s", "fitting_s", "synthesis_s")
 
 
+def _ratio(metrics: dict, band: str) -> float:
+    return float(metrics.get(f"curvature_power_ratio@{band}mm", float("nan")))
+
+
 def _row(style: str, frac: float | str, kind: str, method: str, cloud: OrientedCloud, truth: StrandSet,
          cfg: HairstyleConfig, cover: StrandSet | None, scalp, skin=None) -> StrandSet:
     t0 = time.perf_counter()
@@ -61,8 +67,9 @@ def _row(style: str, frac: float | str, kind: str, method: str, cloud: OrientedC
     kept = ",".join(d["name"] for d in res.report["databases"] if d["kept"])
     mean_len = f"{m['length_mean_result_mm']:.0f} ({m['length_mean_truth_mm']:.0f})"
     head = cfg.head_model + ("+skin" if skin is not None and cfg.head_model == "template" else "")
-    print(f"{style:<15} {frac_s} {kind:>10} {method:>9} {head:>13} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
+    print(f"{style:<15} {frac_s} {kind:>10} {method:>13} {head:>13} " + " ".join(f"{m[k]:>12.3f}" for k in KEYS)
           + f" {m['flyaway_share']:>7.2%} {m['roots_on_scalp@5mm']:>7.1%} {m['length_emd_mm']:>7.1f} {mean_len:>11}"
+          + f" {_ratio(m, '8-16'):>5.2f}/{_ratio(m, '16-32'):<5.2f}"
           + f" {secs:>7.1f}"
           + f"  depth {res.report['head']['hair_depth_mm']:.1f}  "
           + " ".join(f"{k[:-2]} {t.get(k, 0.0):.1f}" for k in STAGES)
@@ -152,7 +159,17 @@ def main() -> None:
                     help="give the template head fit this many skin points (studio.cloud_sampler.sample_skin: the "
                          "visible face, ears, neck and shoulders, 1 mm noise, 10 %% outliers; a simulated stereo of the "
                          "skin, which the recon does not make today); 0: none")
+    ap.add_argument("--hair-lengths", nargs="+", default=None, metavar="SHORTEST:LONGEST",
+                    help="HairstyleConfig.hair_lengths, mm (the examples are simulated that long plus the quarter "
+                         "arc of the head); several: one row each, on the same cloud and cover strands (the method "
+                         "column shows LONGEST)")
     args = ap.parse_args()
+    try:
+        lengths = [tuple(float(v) for v in item.split(":")) for item in args.hair_lengths or []]
+        if any(len(pair) != 2 for pair in lengths):
+            raise ValueError
+    except ValueError:
+        ap.error(f"--hair-lengths takes SHORTEST:LONGEST pairs in mm, got {args.hair_lengths}")
     head = default_head()
     scalp = head.mesh()
     base = HairstyleConfig()
@@ -161,15 +178,18 @@ def main() -> None:
     base = replace(base, synthesis=_with(base.synthesis, args.synthesis, "synthesis", ap),
                    fit=_with(base.fit, args.fit, "fit", ap), support=_with(base.support, args.support, "support", ap))
     models = args.head_models or [base.head_model]
-    methods = [(m, replace(base, method=m, max_databases=args.databases, head_model=h,
-                           synthesis=replace(base.synthesis, n_strands=args.strands))) for m in args.methods for h in models]
+    spans = lengths or [base.hair_lengths]
+    methods = [(m if len(spans) == 1 else f"{m}/{span[1]:g}",
+                replace(base, method=m, max_databases=args.databases, head_model=h, hair_lengths=span,
+                        synthesis=replace(base.synthesis, n_strands=args.strands)))
+               for m in args.methods for h in models for span in spans]
     if args.compare_pruning:
         methods.append(("unpruned", replace(methods[0][1], method="voting", fit=replace(base.fit, early_exit=()))))
     if args.synthesis or args.fit or args.support:
         print("overrides:", " ".join([f"synthesis.{p}" for p in args.synthesis] + [f"fit.{p}" for p in args.fit]
                                      + [f"support.{p}" for p in args.support]))
-    print(f"{'style':<15} {'outliers':>8} {'kind':>10} {'method':>9} {'head':>13} " + " ".join(f"{k:>12}" for k in KEYS)
-          + f" {'flyaway':>7} {'roots5mm':>7} {'lenEMD':>7} {'meanLen':>11} {'seconds':>7}  stages (s)")
+    print(f"{'style':<15} {'outliers':>8} {'kind':>10} {'method':>13} {'head':>13} " + " ".join(f"{k:>12}" for k in KEYS)
+          + f" {'flyaway':>7} {'roots5mm':>7} {'lenEMD':>7} {'meanLen':>11} {'waves':>11} {'seconds':>7}  stages (s)")
     if args.cloud:
         if not args.truth:
             ap.error("--cloud needs --truth")

@@ -16,6 +16,7 @@ waviness of the cover strands says the hair layer is (:func:`hairfit.head.hair_l
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -121,6 +122,12 @@ class HairstyleConfig:
             (κ1⁰ ∈ 0.01..0.06, k ∈ 1.0/1.5/2.0, §4) at ``n_phi`` × ``n_lengths`` examples (φ × L) each,
             plus helical databases where the cover strands curl more tightly than the grid's examples
             can (:mod:`hairfit.curl`, parameters ``curl``).
+        hair_lengths: ``(shortest, longest)`` hair length from the root, mm, that the grid's examples can
+            express (paper: L sampled in 100–400 mm). The examples are simulated from the top of the boundary
+            and a strand rooted lower down is the part of an example below its root (§4), so the simulated
+            lengths run from ``shortest`` to ``longest`` plus the quarter arc from the top to the boundary's
+            equator, ``π R / 2``: otherwise a strand rooted at the side or the back is cut short by up to
+            that arc (``benchmarks/RESULTS.md``, "Examples long enough for every root").
         max_databases: keep at most this many after selection (paper: 1–5).
         selection_sample: cover pieces (as the fitting cuts them) used to rank databases.
         scalp_spacing: mm, spacing of the scalp samples used for roots.
@@ -151,6 +158,7 @@ class HairstyleConfig:
     databases: tuple[DatabaseParams, ...] | None = None
     n_phi: int = 8
     n_lengths: int = 8
+    hair_lengths: tuple[float, float] = (100.0, 400.0)
     max_databases: int = 3
     selection_sample: int = 300
     scalp_spacing: float = 1.5
@@ -175,6 +183,10 @@ class HairstyleConfig:
         for name in ("max_databases", "selection_sample"):
             if int(getattr(self, name)) < 1:
                 raise FitPipelineError(f"{name} must be >= 1, got {getattr(self, name)}")
+        lo, hi = (float(v) for v in self.hair_lengths)
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
+            raise FitPipelineError(f"hair_lengths must be (shortest, longest) mm with 0 < shortest <= longest, "
+                                   f"got {self.hair_lengths!r}")
         if not (np.isfinite(self.hair_depth) and self.hair_depth >= 0):
             raise FitPipelineError(f"hair_depth must be a non-negative number of mm, got {self.hair_depth}")
 
@@ -193,9 +205,14 @@ class HairstyleResult:
 
 
 def _databases(cfg: HairstyleConfig, radius: float) -> list[DatabaseParams]:
-    base = cfg.databases if cfg.databases is not None else tuple(grid_params(n_phi=cfg.n_phi, n_lengths=cfg.n_lengths))
     # simulate on the fitted head: the radius is rounded to the mm so nearby heads share the cache
-    return [replace(p, radius=float(round(radius))) for p in base]
+    r = float(round(radius))
+    if cfg.databases is not None:
+        return [replace(p, radius=r) for p in cfg.databases]
+    lo, hi = (float(v) for v in cfg.hair_lengths)
+    # examples start at the top: a root on the equator needs the quarter arc more (cfg.hair_lengths)
+    longest = float(round(hi + math.pi * r / 2.0))
+    return list(grid_params(n_phi=cfg.n_phi, n_lengths=cfg.n_lengths, length_min=lo, length_max=longest, radius=r))
 
 
 def adapt_cover_config(cloud: OrientedCloud, cover: CoverConfig, *, sample: int = 5000, max_radius: float = 8.0) -> CoverConfig:

@@ -18,7 +18,15 @@ at most ``max_queries`` samples (the KD-tree always holds the whole other set): 
 Also: point-cloud accuracy (result → truth distances) and completeness (truth → result), median and
 90th percentile in mm; the strand-length histogram distance (1-D earth mover's distance between the
 length distributions, mm, and the L1 distance of their normalized 10 mm histograms); the share of
-result strands whose root lies within 5 mm of a given scalp surface; and the **flyaway share**.
+result strands whose root lies within 5 mm of a given scalp surface; the **flyaway share**; and the
+**curvature spectrum** of both sets.
+
+The curvature spectrum says whether the result keeps the hair's waviness, wave by wave length. Both sets
+are cut into windows of ``spectrum_window`` samples (64 mm at 1 mm), seeded at most ``spectrum_windows``
+of them; each window's unit tangents ``t(s)`` are tapered (Hann) and Fourier transformed, and the power of
+``dt/ds`` (the curvature vector) at spatial frequency ``f`` is ``(2πf)² |T(f)|²``, averaged over the windows.
+It is reported per octave of wave length, 4–8, 8–16, 16–32 and 32–64 mm, as the result's power over the
+truth's (``curvature_power_ratio@16-32mm``; 1: the same waviness, below 1: smoother, above: kinkier).
 
 The flyaway share is the share of the result's strand length lying more than ``flyaway_mm`` (10 mm)
 outside the truth's hair volume. The volume is the union of ``flyaway_mm`` balls around the truth's
@@ -43,12 +51,16 @@ from hairfit.errors import ParameterError
 from hairfit.mesh import TriangleMesh, surface_distance
 from hairfit.strands import StrandSet
 
-__all__ = ["DEFAULT_THRESHOLDS", "EvalConfig", "evaluate", "evaluate_flagged", "flyaway_share", "format_report", "match_fraction"]
+__all__ = ["DEFAULT_THRESHOLDS", "SPECTRUM_BANDS", "EvalConfig", "curvature_spectrum", "evaluate", "evaluate_flagged",
+           "flyaway_share", "format_report", "match_fraction"]
 
 log = logging.getLogger(__name__)
 
 #: (distance mm, angle degrees) pairs reported by default.
 DEFAULT_THRESHOLDS: tuple[tuple[float, float], ...] = ((2.0, 20.0), (3.0, 30.0), (4.0, 40.0))
+
+#: Wave-length octaves (mm) of the curvature spectrum's report.
+SPECTRUM_BANDS: tuple[tuple[float, float], ...] = ((4.0, 8.0), (8.0, 16.0), (16.0, 32.0), (32.0, 64.0))
 
 
 @dataclass(frozen=True)
@@ -65,6 +77,8 @@ class EvalConfig:
         workers: threads for KD-tree queries (-1: all cores).
         histogram_bin: bin width of the strand-length histograms, mm.
         flyaway_mm: a result sample farther than this from every truth sample is outside the hair, mm.
+        spectrum_window: samples per window of the curvature spectrum (at ``spacing``; >= 16).
+        spectrum_windows: at most this many windows per set (a seeded subset beyond).
     """
 
     spacing: float = 1.0
@@ -76,6 +90,8 @@ class EvalConfig:
     workers: int = -1
     histogram_bin: float = 10.0
     flyaway_mm: float = 10.0
+    spectrum_window: int = 64
+    spectrum_windows: int = 20_000
 
     def __post_init__(self) -> None:
         if not (self.spacing > 0 and np.isfinite(self.spacing)):
@@ -86,6 +102,9 @@ class EvalConfig:
             raise ParameterError("neighbours and max_queries must be >= 1")
         if not (self.flyaway_mm > 0 and np.isfinite(self.flyaway_mm)):
             raise ParameterError(f"flyaway_mm must be a positive number of mm, got {self.flyaway_mm}")
+        if int(self.spectrum_window) < 16 or int(self.spectrum_windows) < 1:
+            raise ParameterError(f"spectrum_window must be >= 16 samples and spectrum_windows >= 1, got "
+                                 f"{self.spectrum_window} and {self.spectrum_windows}")
 
 
 @dataclass
@@ -131,6 +150,39 @@ def flyaway_share(dense: StrandSet, outside: np.ndarray) -> float:
     w[1:] += half
     total = w.sum()
     return float(w[outside].sum() / total) if total > 0 else 0.0
+
+
+def curvature_spectrum(dense: StrandSet, *, spacing: float, window: int = 64, max_windows: int = 20_000,
+                       rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mean curvature power spectrum of polylines ``dense`` resampled at ``spacing`` mm.
+
+    Returns ``(frequencies (window // 2 + 1,) 1/mm, power (same,) mm⁻² per bin, windows used)``: each strand
+    is cut into whole windows of ``window`` samples from its root (the rest of its tip is left out), at most
+    ``max_windows`` of all windows are kept (seeded by ``rng``), and the power of the curvature vector
+    ``dt/ds`` is ``(2πf)²`` times that of the Hann-tapered unit tangents. All zeros when no strand holds a
+    whole window.
+    """
+    freqs = np.fft.rfftfreq(window, d=spacing)
+    per = dense.counts // window
+    if not per.sum():
+        return freqs, np.zeros_like(freqs), 0
+    strand = np.repeat(np.arange(dense.n_strands), per)
+    k = np.arange(strand.size) - np.repeat(np.cumsum(per) - per, per)
+    starts = dense.offsets[:-1][strand] + k * window
+    if starts.size > max_windows:
+        starts = np.sort((rng or np.random.default_rng(0)).choice(starts, size=max_windows, replace=False))
+    t = dense.tangents()[starts[:, None] + np.arange(window)].astype(np.float64)  # (W, window, 3)
+    taper = np.hanning(window)[None, :, None]
+    spec = np.fft.rfft((t - t.mean(axis=1, keepdims=True)) * taper, axis=1)
+    power = (np.abs(spec) ** 2).sum(axis=2).mean(axis=0) * (2 * np.pi * freqs) ** 2
+    return freqs, power / (taper**2).sum(), int(starts.size)
+
+
+def _band_powers(freqs: np.ndarray, power: np.ndarray) -> np.ndarray:
+    """Summed power of each :data:`SPECTRUM_BANDS` octave (wave length ``1 / f`` in ``[lo, hi)`` mm)."""
+    with np.errstate(divide="ignore"):
+        wave = np.where(freqs > 0, 1.0 / np.maximum(freqs, 1e-300), np.inf)
+    return np.array([power[(wave >= lo) & (wave < hi)].sum() for lo, hi in SPECTRUM_BANDS])
 
 
 def match_fraction(query: _Samples, ref: _Samples, thresholds: tuple[tuple[float, float], ...], *, neighbours: int,
@@ -203,6 +255,14 @@ def evaluate_flagged(result: StrandSet, truth: StrandSet, *, scalp: TriangleMesh
     out["flyaway_mm"] = cfg.flyaway_mm
     outside = _outside(res, tru, cfg.flyaway_mm, cfg.workers)
     out["flyaway_share"] = flyaway_share(res.dense, outside)
+    bands = []
+    for dense in (res.dense, tru.dense):
+        freqs, power, _ = curvature_spectrum(dense, spacing=cfg.spacing, window=int(cfg.spectrum_window),
+                                             max_windows=int(cfg.spectrum_windows), rng=rng)
+        bands.append(_band_powers(freqs, power))
+    for (lo, hi), pr, pt in zip(SPECTRUM_BANDS, bands[0], bands[1], strict=True):
+        if 2 * cfg.spacing <= lo and hi <= cfg.spectrum_window * cfg.spacing and pt > 0:
+            out[f"curvature_power_ratio@{lo:g}-{hi:g}mm"] = float(pr / pt)
     if scalp is not None and result.n_strands:
         root_d = surface_distance(scalp, result.roots)
         out[f"roots_on_scalp@{cfg.root_tolerance:g}mm"] = float((root_d <= cfg.root_tolerance).mean())
@@ -232,6 +292,10 @@ def format_report(metrics: dict[str, float | int | str]) -> str:
     if "flyaway_share" in metrics:
         lines.append(f"flyaway: {100 * float(metrics['flyaway_share']):.2f} % of the result's length lies more than "
                      f"{metrics['flyaway_mm']:g} mm outside the truth's hair")
+    ratios = {k.split("@")[1]: float(v) for k, v in metrics.items() if k.startswith("curvature_power_ratio@")}
+    if ratios:
+        lines.append("curvature power, result / truth, by wave length: "
+                     + ", ".join(f"{band} {r:.2f}" for band, r in ratios.items()) + " (1: the truth's waviness)")
     for k, v in metrics.items():
         if k.startswith("roots_on_scalp@"):
             lines.append(f"roots on scalp within {k.split('@')[1]}: {100 * float(v):.1f} % "

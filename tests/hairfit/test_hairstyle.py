@@ -16,6 +16,7 @@ from hairfit.hairstyle import (
     HairstyleConfig,
     ThinningConfig,
     _cover_budget,
+    _databases,
     adapt_cover_config,
     reconstruct_hairstyle,
 )
@@ -106,6 +107,22 @@ def test_a_cloud_without_hair_is_refused_clearly(subject) -> None:
 def test_bad_method() -> None:
     with pytest.raises(FitPipelineError, match="method"):
         HairstyleConfig(method="magic")
+
+
+def test_examples_reach_the_longest_hair_from_a_root_on_the_equator() -> None:
+    # examples start at the top of the boundary; a strand rooted on the equator is the part below it
+    dbs = _databases(HairstyleConfig(hair_lengths=(120.0, 300.0), n_lengths=5), radius=100.4)
+    assert len(dbs) == 18 and {d.radius for d in dbs} == {100.0}
+    lengths = dbs[0].lengths()
+    assert lengths[0] == 120.0 and lengths[-1] == pytest.approx(300.0 + np.pi * 100.0 / 2.0, abs=0.5)
+    given = (DatabaseParams(curvature=0.02, length_max=250.0),)
+    assert _databases(HairstyleConfig(databases=given), radius=92.0)[0].lengths()[-1] == 250.0  # given, kept
+
+
+@pytest.mark.parametrize("span", [(0.0, 400.0), (300.0, 200.0), (100.0, float("nan"))])
+def test_bad_hair_lengths(span) -> None:
+    with pytest.raises(FitPipelineError, match="hair_lengths"):
+        HairstyleConfig(hair_lengths=span)
 
 
 def test_bad_head_model() -> None:

@@ -141,3 +141,37 @@ def test_flagged_runs_split_at_gaps_and_strands() -> None:
     np.testing.assert_array_equal(runs.points, s.points[[0, 1, 3, 4, 5, 6]])
     assert flagged_runs(s, np.zeros(8, bool)).n_strands == 0
     assert flagged_runs(s, np.array([0, 0, 1, 0, 0, 0, 0, 1], bool)).n_strands == 0  # single points have no length
+
+
+def _waves(wavelength: float, amplitude: float, n: int = 20, length: float = 300.0) -> StrandSet:
+    """``n`` parallel planar sine strands hanging along -y, 1 mm apart in x, waving in z."""
+    y = -np.arange(0.0, length, 0.25)
+    z = amplitude * np.sin(2 * np.pi * -y / wavelength)
+    return StrandSet.from_list([np.column_stack([np.full_like(y, float(i)), y, z]) for i in range(n)])
+
+
+def test_curvature_spectrum_peaks_at_the_wave_length() -> None:
+    from hairfit.metrics import SPECTRUM_BANDS, _band_powers, curvature_spectrum
+
+    for wavelength, band in ((12.0, 1), (24.0, 2), (45.0, 3)):
+        dense = _waves(wavelength, 2.0).resample(spacing=1.0)
+        freqs, power, used = curvature_spectrum(dense, spacing=1.0)
+        assert used == (dense.counts // 64).sum() >= 20 * (300 // 64)
+        bands = _band_powers(freqs, power)
+        assert int(np.argmax(bands)) == band, (wavelength, SPECTRUM_BANDS[band], bands)
+    straight = _waves(24.0, 0.0).resample(spacing=1.0)
+    assert curvature_spectrum(straight, spacing=1.0)[1].max() < 1e-12
+    short = _waves(24.0, 2.0, length=40.0).resample(spacing=1.0)  # no strand holds a 64-sample window
+    assert curvature_spectrum(short, spacing=1.0)[2] == 0
+
+
+def test_curvature_power_ratio_tells_smoothed_from_kept_waviness() -> None:
+    truth = _waves(24.0, 1.0)
+    same = evaluate(truth, truth)
+    assert same["curvature_power_ratio@16-32mm"] == pytest.approx(1.0)
+    smooth = evaluate(_waves(24.0, 1.0 / 3.0), truth)
+    # gentle waves: the power goes with the amplitude squared, a third of it gives about a ninth
+    assert 0.09 < smooth["curvature_power_ratio@16-32mm"] < 0.13
+    assert "curvature power" in format_report(smooth)
+    with pytest.raises(ParameterError, match="spectrum_window"):
+        EvalConfig(spectrum_window=8)

@@ -55,6 +55,11 @@ def test_fit_bad_input_is_one_line(tmp_path: Path, capsys) -> None:
     assert len(err) == 1 and "bad.ply" in err[0]
     assert main(["fit", str(tmp_path / "bad.ply"), "--out", str(tmp_path / "o.txt")]) == 2
     assert "unknown hair file extension" in capsys.readouterr().err
+    truth = generate_style("short_straight", n_strands=200, seed=2)
+    write_cloud(tmp_path / "cloud.ply", sample_cloud(truth, default_head(), n_points=2000, rng=2).cloud)
+    assert main(["fit", str(tmp_path / "cloud.ply"), "--out", str(tmp_path / "o.hair"), "--hair-lengths", "300", "200"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "hair_lengths" in err[0]
 
 
 @pytest.mark.slow

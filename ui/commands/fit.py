@@ -51,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--databases", type=int, default=3, help="keep at most this many databases (default 3)")
     p.add_argument("--examples", type=int, nargs=2, metavar=("PHI", "LENGTHS"), default=(8, 8),
                    help="examples per simulated database: phi samples x length samples (default 8 8)")
+    p.add_argument("--hair-lengths", type=float, nargs=2, metavar=("SHORTEST", "LONGEST"), default=(100.0, 400.0),
+                   help="hair lengths from the root the examples can express, mm (default 100 400, the paper's; "
+                        "raise LONGEST for hair past the shoulder blades)")
     p.add_argument("--no-fill", dest="fill", action="store_false",
                    help="keep the output strands about the captured surface: do not spread them into the hidden "
                         "inside of hair bundles such as a ponytail's tail")
@@ -90,7 +93,8 @@ def run(args: argparse.Namespace) -> Outcome:
     dbs = [load_database(p) for p in args.db] or None
     base = HairstyleConfig()
     cfg = HairstyleConfig(method=args.method, n_phi=args.examples[0], n_lengths=args.examples[1], head_model=args.head_model,
-                          max_databases=args.databases, fit=replace(base.fit, threshold=args.threshold, seed=args.seed),
+                          hair_lengths=tuple(args.hair_lengths), max_databases=args.databases,
+                          fit=replace(base.fit, threshold=args.threshold, seed=args.seed),
                           synthesis=replace(base.synthesis, n_strands=args.strands, seed=args.seed,
                                             fill_bundles=args.fill),
                           support=replace(base.support, enabled=args.support))

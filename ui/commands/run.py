@@ -27,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--databases", type=int, default=None, help="keep at most this many example databases (default 3)")
     p.add_argument("--examples", type=int, nargs=2, metavar=("PHI", "LENGTHS"), default=None,
                    help="examples per simulated database: phi samples x length samples (default 8 8)")
+    p.add_argument("--hair-lengths", type=float, nargs=2, metavar=("SHORTEST", "LONGEST"), default=None,
+                   help="hair lengths from the root the examples can express, mm (default 100 400)")
     p.add_argument("--seed", type=int, default=None, help="seed of the fitting and synthesis (default 0)")
     p.add_argument("--usda", action="store_true", help="export text USD (hair.usda) instead of hair.usdc")
     p.set_defaults(func=run)
@@ -43,6 +45,8 @@ def hairstyle_config(args: argparse.Namespace):
         cfg = replace(cfg, max_databases=args.databases)
     if args.examples is not None:
         cfg = replace(cfg, n_phi=args.examples[0], n_lengths=args.examples[1])
+    if args.hair_lengths is not None:
+        cfg = replace(cfg, hair_lengths=tuple(args.hair_lengths))
     if args.strands is not None:
         cfg = replace(cfg, synthesis=replace(cfg.synthesis, n_strands=args.strands))
     if args.seed is not None:
