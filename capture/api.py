@@ -104,7 +104,7 @@ log = logging.getLogger(__name__)
 
 #: every action a role may be allowed: the control router's and the web pages' (results, decisions, views)
 PERMISSIONS = frozenset({"shoot", "calibrate", "result", "decide", "files", "pipeline", "trigger", "abort", "rig", "shots",
-                         "summary", "wire-log", "faults", "calibration"})
+                         "summary", "wire-log", "faults", "calibration", "pairing"})
 #: role -> what it may do
 ROLES: Mapping[str, frozenset[str]] = {"booth": frozenset({"shoot", "result", "decide"}), "console": PERMISSIONS}
 #: media types of shoot files by extension (anything else is ``application/octet-stream``)

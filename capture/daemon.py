@@ -390,9 +390,18 @@ class Daemon:
             "trigger_error": self.devices.trigger_error,
             "calibration": None if self._calibration is None else self._calibration.ref,
             "calibration_error": self.calibration_error,
-            "pipeline": self.queue.summary(),
+            "pipeline": self._pipeline_summary(),
             "last_event_id": self.events.last_id,
         }
+
+    def _pipeline_summary(self) -> dict[str, Any]:
+        """The queue's summary plus the cap: ``deferred`` shoots (stored, waiting for room), ``max_queued_jobs`` and
+        ``behind`` (the queue is at its cap or shoots wait for room: a new shoot would be deferred)."""
+        out = self.queue.summary()
+        cap = int(self.config.pipeline.max_queued_jobs)
+        deferred = len(self.deferred())
+        out.update(deferred=deferred, max_queued_jobs=cap, behind=deferred > 0 or out["counts"]["queued"] >= cap)
+        return out
 
     def rig(self) -> dict[str, Any]:
         """Every device, in rig order (the camera statuses are refreshed unless a shot is using the cameras)."""

@@ -8,6 +8,7 @@ Layout under ``config.store_dir``::
     failed/<shot id>/journal.json       shots that stored nothing usable (or were aborted), kept with
     failed/<shot id>/shoot/             whatever frames they got (a "failed" manifest says why)
     pipeline.sqlite                     the pipeline queue (capture.queue)
+    paired-booths.json                  the paired booth kiosks (ui.web.pairing; 0600, like a rig config here)
 
 Why it is crash-safe: a file in the shoot folder is written to a temporary name, fsynced and renamed
 (recon.shoot's writer does that); the manifest is written last; the folder becomes a shoot only by one
@@ -38,14 +39,16 @@ from capture.errors import CaptureError
 from capture.files import PRIVATE, Privacy, group_id
 from recon.shoot import MANIFEST_NAME, NestedTooDeep, parse_bounded, read_manifest
 
-__all__ = ["SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "checked_manifest", "manifest_missing",
-           "manifest_status", "store_problems"]
+__all__ = ["PAIRINGS_FILE", "SHOT_ID", "ShootStore", "ShotNotFound", "Staging", "StoreError", "checked_manifest",
+           "manifest_missing", "manifest_status", "store_problems"]
 
 log = logging.getLogger(__name__)
 
 #: What a shot id looks like (it names folders and appears in URLs).
 SHOT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,95}$")
 JOURNAL = "journal.json"
+#: the booth pairings at the top of the store (``ui.web.pairing``): a secret file like the rig configs
+PAIRINGS_FILE = "paired-booths.json"
 
 
 class StoreError(CaptureError, OSError):
@@ -213,8 +216,9 @@ class ShootStore:
 
     def is_secret(self, path: Path) -> bool:
         """Whether ``path`` is one of the store's secret files (0600): a rig config (``*.toml``) at its top, which
-        holds the API's hashes (``hairbooth daemon --mock`` writes its ``mock-rig.toml`` there)."""
-        return path.suffix == ".toml" and path.parent == self.root
+        holds the API's hashes (``hairbooth daemon --mock`` writes its ``mock-rig.toml`` there), and the booth
+        pairings (:data:`PAIRINGS_FILE`)."""
+        return path.parent == self.root and (path.suffix == ".toml" or path.name == PAIRINGS_FILE)
 
     def repair_modes(self) -> int:
         """Give every folder and file of the store its private mode and group (secret files 0600); returns (and

@@ -343,6 +343,12 @@ class ApiConfig(Section):
     booth_shots_per_minute: Annotated[int, Integer(1, 600)] = 6
     """How many shots the booth (its page or token) may start within any one minute; beyond it a shot is refused
     (429) until the minute has passed. The console is not limited."""
+    pairing_code_s: Annotated[float, Number(10, 3600)] = 300.0
+    """How long a pairing code shown in the console stays valid, in seconds (each code works once)."""
+    booth_session_days: Annotated[float, Number(0, 3650, lo_open=True)] = 365.0
+    """How long a paired booth kiosk keeps its session, in days; then it shows "not paired" again."""
+    max_paired_booths: Annotated[int, Integer(1, 1000)] = 20
+    """How many booth kiosks may be paired at once; pairing one more is refused until one is unpaired in the console."""
     trusted_proxies: Annotated[tuple[str, ...], Networks()] = ()
     """Addresses or CIDR networks of reverse proxies in front of the daemon: only a request from one of them
     has its ``X-Forwarded-For`` read for the client's address (the login and token limits count per client

@@ -10,7 +10,7 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
     rig_id = "booth-a"                       # required
     [store]      path (required), calibration, group
     [api]        host, port, booth_token_hash, console_token_hash, console_password_hash, booth_shots_per_minute,
-                 trusted_proxies
+                 pairing_code_s, booth_session_days, max_paired_booths, trusted_proxies
     [pipeline]   max_queued_jobs
     [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, shot_s
     [trigger]    backend ("gpiod" | "esper" | "usb"), simulated, pulse_ms, focus_lead_ms

@@ -76,3 +76,74 @@ def test_the_secrets_file_and_the_queue_are_private(mock_daemon: Process, tmp_pa
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in (store, store / "mock-rig.toml", store / "pipeline.sqlite")}
     assert modes == {"store": 0o750, "mock-rig.toml": 0o600, "pipeline.sqlite": 0o640}
     assert Path(mock_daemon.value("config")) == store / "mock-rig.toml"
+
+
+# ---------------------------------------------------------------------------------------------- the paired booth
+def _pair(client: httpx.Client, code: str) -> httpx.Response:
+    """The kiosk's "not paired" page, then its form with ``code`` (a pairing code or the booth token)."""
+    page = client.get("/booth")
+    assert page.status_code == 200 and 'data-testid="not-paired"' in page.text
+    csrf = re.search(r'name="csrf" value="([^"]+)"', page.text).group(1)
+    return client.post("/booth/pair", data={"code": code, "csrf": csrf})
+
+
+def _csrf(client: httpx.Client) -> dict[str, str]:
+    return {"X-CSRF-Token": client.cookies["hb_csrf"]}
+
+
+def test_an_unpaired_browser_may_not_shoot_and_wrong_pairing_codes_are_limited_per_peer(mock_daemon: Process) -> None:
+    base, booth = base_url(mock_daemon), mock_daemon.value("booth token")
+    with _from("127.0.0.7", base) as stranger, _from("127.0.0.8", base) as kiosk:
+        page = stranger.get("/")  # no booth session for opening the page, as there was before pairing existed
+        assert 'data-testid="not-paired"' in page.text and 'data-testid="shoot-button"' not in page.text
+        r = stranger.post("/api/shots", headers=_csrf(stranger))
+        assert r.status_code == 401 and "pair this browser" in r.json()["error"]
+        codes = [_pair(stranger, f"ABCD-EFG{c}").status_code for c in "23456"] + [_pair(stranger, "WXYZ-2345").status_code]
+        assert codes == [401] * 5 + [429]
+        r = _pair(stranger, booth)  # locked out: the right token is not even checked
+        assert r.status_code == 429 and int(r.headers["retry-after"]) > 0 and "try again in" in r.text
+        assert stranger.post("/api/shots", headers=_csrf(stranger)).status_code == 401
+        r = _pair(kiosk, booth)  # another peer pairs at once with the booth token
+        assert r.status_code == 303 and r.headers["location"] == "/booth"
+        r = kiosk.post("/api/shots", headers=_csrf(kiosk))
+        assert r.status_code == 202, r.text
+
+
+def test_a_pairing_code_works_once_a_restart_keeps_the_pairing_and_an_unpaired_booth_is_refused(tmp_path: Path) -> None:
+    recorded, store = write_recorded_shoot(tmp_path / "recorded", 3), tmp_path / "store"
+    p = start_mock_daemon(recorded, store)
+    try:
+        base = base_url(p)
+        with _from("127.0.0.9", base) as console, _from("127.0.0.10", base) as kiosk, _from("127.0.0.11", base) as other:
+            assert _login(console, p.value("console token")).status_code == 303
+            r = console.post("/web/pairing/code", headers=_csrf(console))
+            assert r.status_code == 201, r.text
+            code = r.json()["code"]
+            assert _pair(kiosk, code).status_code == 303
+            r = _pair(other, code)  # used up
+            assert r.status_code == 401 and "wrong or has expired" in r.text
+            jar = httpx.Cookies(kiosk.cookies)
+    finally:
+        code_, rest = p.stop()
+        assert code_ == 0, rest
+    assert oct((store / "paired-booths.json").stat().st_mode & 0o777) == "0o600"
+    p = start_mock_daemon(recorded, store)  # a restart (on another port): the kiosk's cookie still pairs it
+    try:
+        base = base_url(p)
+        with _from("127.0.0.10", base) as kiosk, _from("127.0.0.9", base) as console:
+            kiosk.cookies = jar
+            page = kiosk.get("/booth")
+            assert 'data-testid="shoot-button"' in page.text
+            r = kiosk.post("/api/shots", headers=_csrf(kiosk))
+            assert r.status_code == 202, r.text
+            assert _login(console, p.value("console token")).status_code == 303
+            (row,) = console.get("/web/pairing").json()["booths"]
+            assert row["how"] == "pairing code" and row["address"] == "127.0.0.10"
+            r = console.post(f"/web/pairing/{row['id']}/unpair", headers=_csrf(console))
+            assert r.status_code == 200 and r.json() == {"unpaired": row["id"]}
+            r = kiosk.post("/api/shots", headers=_csrf(kiosk))  # refused at once, with the JSON error
+            assert r.status_code == 401 and "pair this browser" in r.json()["error"]
+            assert 'data-testid="not-paired"' in kiosk.get("/booth").text
+    finally:
+        code_, rest = p.stop()
+        assert code_ == 0, rest

@@ -32,10 +32,11 @@ from hairfit.strands import StrandSet
 from recon.colmap_model import Camera as ColmapCamera
 from recon.colmap_model import ColmapModel, Image, Point3D, qvec_to_rotmat, read_model, write_model
 from recon.shoot import image_name, load_shoot
-from rig.config import ApiConfig
+from rig.config import ApiConfig, PipelineConfig
 from rig.secrets import hash_secret
 from tests.capture.fakes import FakeRig, rig_config
 from ui.web.control import stages_of, wire_devices
+from ui.web.pairing import Pairings
 from ui.web.results import find_outputs, frontal_camera, read_decision, record_decision, viewing_directions
 from ui.web.server import create_web_app
 from ui.web.sessions import SessionStore
@@ -85,16 +86,17 @@ def booth(tmp_path: Path) -> Iterator[Callable[..., tuple[TestClient, Daemon, Fa
     made: list[tuple[TestClient, Daemon]] = []
 
     def make(n: int = 4, *, faults: dict[int, str] | None = None, late_s: float = 3.0, limiter: FailureLimiter | None = None,
-             calibrate: Callable[..., Any] | None = None,
+             calibrate: Callable[..., Any] | None = None, pairings: Pairings | None = None,
+             pipeline_config: PipelineConfig | None = None,
              pipeline: Callable[..., dict[str, Any]] = tiny_pipeline) -> tuple[TestClient, Daemon, FakeRig]:
-        config = rig_config(tmp_path, n, api=API)
+        config = rig_config(tmp_path, n, api=API, pipeline_config=pipeline_config)
         _frontal_calibration(config)
         rig = FakeRig(config, tmp_path / "cards", faults=faults, late_s=late_s)
         store = ShootStore(config.store_dir)
         events = EventBus()
         daemon = Daemon(config, RigDevices(config, rig.trigger, rig.cameras), store,
                         PipelineQueue(store.queue_path, pipeline, events=events), events).start()
-        app = create_web_app(daemon, config, limiter=limiter, calibrate=calibrate)
+        app = create_web_app(daemon, config, limiter=limiter, calibrate=calibrate, pairings=pairings)
         client = TestClient(app)
         made.append((client, daemon))
         return client, daemon, rig
@@ -118,6 +120,17 @@ def _console(client: TestClient) -> TestClient:
     return client
 
 
+def _pair(client: TestClient, code: str = BOOTH_TOKEN) -> TestClient:
+    """Pair ``client`` as a booth kiosk: the "not paired" page, then its form with ``code`` (the booth token by
+    default, or a pairing code from the console)."""
+    page = client.get("/booth")
+    assert page.status_code == 200 and 'data-testid="not-paired"' in page.text
+    token = re.search(r'name="csrf" value="([^"]+)"', page.text).group(1)
+    r = client.post("/booth/pair", data={"code": code, "csrf": token}, follow_redirects=False)
+    assert r.status_code == 303 and r.headers["location"] == "/booth", r.text
+    return client
+
+
 def _shoot(client: TestClient, daemon: Daemon) -> str:
     r = client.post("/api/shots", headers=_csrf(client))
     assert r.status_code == 202, r.text
@@ -128,17 +141,29 @@ def _shoot(client: TestClient, daemon: Daemon) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- pages
-def test_booth_page_gives_a_booth_session_and_serves_every_asset_itself(booth) -> None:
+def test_an_unpaired_browser_gets_the_not_paired_page_and_a_paired_one_a_long_lived_booth_session(booth) -> None:
     client, _, _ = booth()
     r = client.get("/")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert 'data-testid="not-paired"' in r.text and 'action="/booth/pair"' in r.text
     assert "script-src 'self'" in r.headers["content-security-policy"] and r.headers["x-frame-options"] == "DENY"
+    assert app_sessions(client).count("booth") == 0 and app_sessions(client).count("guest") == 1
+    assert client.post("/api/shots", headers=_csrf(client)).status_code == 401  # the guest session may not shoot
+    r = client.get("/booth")
+    token = re.search(r'name="csrf" value="([^"]+)"', r.text).group(1)
+    r = client.post("/booth/pair", data={"code": BOOTH_TOKEN, "csrf": token}, follow_redirects=False)
+    assert r.status_code == 303 and r.headers["location"] == "/booth"
     cookies = r.headers.get_list("set-cookie")
     session = next(c for c in cookies if c.startswith("hb_session="))
     csrf = next(c for c in cookies if c.startswith("hb_csrf="))
     assert "HttpOnly" in session and "SameSite=strict" in session.replace("Strict", "strict")
     assert "HttpOnly" not in csrf and "SameSite=strict" in csrf.replace("Strict", "strict")
-    assert app_sessions(client).count("booth") == 1
+    for c in (session, csrf):  # kept by the kiosk's browser for the pairing's lifetime (365 days by default)
+        age = int(re.search(r"Max-Age=(\d+)", c).group(1))
+        assert 364 * 86400 < age <= 365 * 86400, c
+    assert app_sessions(client).count("booth") == 1 and app_sessions(client).count("guest") == 0
+    r = client.get("/")
+    assert r.status_code == 200 and 'data-testid="booth"' in r.text and "not-paired" not in r.text
     # no CDN: every script, style and image of both pages is served from this origin
     for page in (r.text, _console(TestClient(client.app)).get("/console").text):
         refs = re.findall(r'(?:src|href)="([^"]+)"', page)
@@ -153,8 +178,8 @@ def test_booth_page_gives_a_booth_session_and_serves_every_asset_itself(booth) -
         assert 'data-bundle="missing"' not in r.text
     else:  # not built (`make .make/web`): the page says so instead of showing a dead button
         assert 'data-testid="bundle-missing"' in r.text
-    for bad in ("/static/booth.html", "/static/login.html", "/static/../server.py", "/static/%2e%2e/server.py",
-                "/static/nope.css"):
+    for bad in ("/static/booth.html", "/static/login.html", "/static/pair.html", "/static/../server.py",
+                "/static/%2e%2e/server.py", "/static/nope.css"):
         assert client.get(bad).status_code == 404, bad
     assert client.get("/booth").status_code == 200  # the URL `hairbooth daemon` prints
 
@@ -167,9 +192,10 @@ def test_a_page_whose_script_is_not_built_says_so(booth, tmp_path: Path) -> None
     _, daemon, _ = booth()
     bare = tmp_path / "static"
     bare.mkdir()
-    for name in ("booth.html", "console.html", "login.html", "style.css"):
+    for name in ("booth.html", "console.html", "login.html", "pair.html", "style.css"):
         shutil.copy(STATIC_DIR / name, bare / name)
-    page = TestClient(create_web_app(daemon, daemon.config, static_dir=bare)).get("/")
+    kiosk = _pair(TestClient(create_web_app(daemon, daemon.config, static_dir=bare)))
+    page = kiosk.get("/")
     assert page.status_code == 200 and 'data-testid="bundle-missing"' in page.text and "make .make/web" in page.text
 
 
@@ -182,7 +208,7 @@ def test_web_calls_need_a_session_the_csrf_token_and_the_right_role(booth) -> No
     anon = TestClient(client.app)
     assert anon.post("/api/shots").status_code == 401
     assert anon.get("/web/rig").status_code == 401 and "log in" in anon.get("/web/rig").json()["error"]
-    client.get("/")
+    _pair(client)
     for headers in ({}, {"X-CSRF-Token": "forged"}):
         r = client.post("/api/shots", headers=headers)
         assert r.status_code == 403 and "CSRF" in r.json()["error"]
@@ -347,7 +373,7 @@ def test_a_session_without_csrf_and_a_token_without_the_permission_are_refused(b
     sid = _shoot(client, daemon)
     fired = list(rig.trigger.fired)  # the shot's
     kiosk = TestClient(client.app)
-    kiosk.get("/")  # a booth page session
+    _pair(kiosk)  # a paired booth page's session
     plain = TestClient(client.app)
     control = [("/api/shots", {}), ("/api/trigger-test", {"all": True}), ("/api/abort", {}),
                (f"/api/shots/{sid}/pipeline", {}), (f"/api/shots/{sid}/pipeline/cancel", {})]
@@ -383,7 +409,7 @@ def test_a_session_without_csrf_and_a_token_without_the_permission_are_refused(b
 # ---------------------------------------------------------------------------------------------- booth flow
 def test_booth_shot_result_files_and_decision(booth) -> None:
     client, daemon, _ = booth()
-    client.get("/")
+    _pair(client)
     sid = _shoot(client, daemon)
     r = client.get(f"/web/shots/{sid}/result")
     assert r.status_code == 200, r.text
@@ -399,7 +425,7 @@ def test_booth_shot_result_files_and_decision(booth) -> None:
         assert client.get(f"/api/shots/{sid}/files/{other}").status_code == 403, other
     # another booth page does not see this shot
     stranger = TestClient(client.app)
-    stranger.get("/")
+    _pair(stranger)
     assert stranger.get(f"/web/shots/{sid}/result").status_code == 403
     # the decision lands in booth.json beside the manifest; the shoot itself is untouched and still validates
     folder = daemon.store.shoots_dir / sid
@@ -417,7 +443,7 @@ def test_booth_shot_result_files_and_decision(booth) -> None:
 
 def test_result_is_404_until_the_hair_exists_and_a_second_shot_is_409(booth) -> None:
     client, daemon, _ = booth(3, faults={2: "late"}, late_s=0.8)
-    client.get("/")
+    _pair(client)
     first = client.post("/api/shots", headers=_csrf(client))
     second = client.post("/api/shots", headers=_csrf(client))
     assert first.status_code == 202 and second.status_code == 409 and first.json()["id"] in second.json()["error"]
@@ -500,7 +526,7 @@ def test_a_retake_cancels_the_shoots_pending_pipeline_job(booth) -> None:
     pipe = SteadyPipeline()
     client, daemon, _ = booth(3, pipeline=pipe)
     try:
-        client.get("/")
+        _pair(client)
         first = _take(client, daemon)
         _until(lambda: daemon.queue.latest_for(first).state == "running")
         second = _take(client, daemon)
@@ -553,7 +579,7 @@ def test_the_console_cancels_a_running_job_and_may_run_it_again(booth) -> None:
         r = client.post(url)
         assert r.status_code == 403 and "CSRF" in r.json()["error"]
         kiosk = TestClient(client.app)
-        kiosk.get("/")
+        _pair(kiosk)
         r = kiosk.post(url, headers=_csrf(kiosk))
         assert r.status_code == 403 and "booth page may not" in r.json()["error"]
         assert daemon.queue.latest_for(sid).cancel_at is None
@@ -807,3 +833,135 @@ def test_bad_names_under_static_and_thumbs_are_404_json(booth) -> None:
         for url in (f"/web/shots/{sid}/thumbs/{path}", f"/api/shots/{sid}/files/{path}"):
             r = client.get(url)
             assert r.status_code == 404 and "no file" in r.json()["error"], url
+
+
+# ---------------------------------------------------------------------------------------------- pairing the booth
+def _pairing_code(console: TestClient) -> str:
+    r = console.post("/web/pairing/code", headers=_csrf(console))
+    assert r.status_code == 201, r.text
+    assert re.fullmatch(r"[A-Z2-9]{4}-[A-Z2-9]{4}", r.json()["code"]) and r.json()["expires_in_s"] == 300
+    return r.json()["code"]
+
+
+def _pair_form(client: TestClient, code: str) -> Any:
+    page = client.get("/booth")
+    token = re.search(r'name="csrf" value="([^"]+)"', page.text).group(1)
+    return client.post("/booth/pair", data={"code": code, "csrf": token}, follow_redirects=False)
+
+
+def test_a_pairing_code_from_the_console_pairs_one_kiosk_once(booth) -> None:
+    client, daemon, _ = booth(3)
+    console = _console(TestClient(client.app))
+    kiosk, other = TestClient(client.app), TestClient(client.app)
+    # only the console makes codes and sees the paired booths
+    assert client.post("/web/pairing/code").status_code == 401
+    paired = _pair(TestClient(client.app))
+    r = paired.post("/web/pairing/code", headers=_csrf(paired))
+    assert r.status_code == 403 and r.json()["error"].startswith("the booth page may not pairing")
+    assert kiosk.get("/web/pairing").status_code == 401
+    code = _pairing_code(console)
+    r = _pair_form(kiosk, code.lower().replace("-", " "))  # typed in lower case, with a space: the same code
+    assert r.status_code == 303 and r.headers["location"] == "/booth"
+    assert kiosk.post("/api/shots", headers=_csrf(kiosk)).status_code == 202
+    # the code is used up: a second kiosk typing it is refused, with the page and its plain words
+    r = _pair_form(other, code)
+    assert r.status_code == 401 and "wrong or has expired" in r.text and 'data-testid="not-paired"' in r.text
+    assert other.post("/api/shots", headers=_csrf(other)).status_code == 401
+    rows = console.get("/web/pairing").json()["booths"]  # newest first: the kiosk's, then the one paired by token
+    assert [b["how"] for b in rows] == ["pairing code", "booth token"] and len({b["id"] for b in rows}) == 2
+    assert rows[0]["address"] == "testclient" and "digest" not in rows[0]
+    # the file keeps no secret: neither the code nor the session cookie is in it, and it is the owner's alone
+    path = daemon.store.root / "paired-booths.json"
+    text = path.read_text()
+    assert kiosk.cookies["hb_session"] not in text and code.replace("-", "") not in text
+    assert path.stat().st_mode & 0o777 == 0o600
+
+
+def test_a_pairing_code_expires_and_wrong_codes_are_limited(booth, tmp_path: Path) -> None:
+    now = [1_000_000.0]
+    client, _, _ = booth(3, limiter=FailureLimiter(max_failures=3, window_s=60.0, lockout_s=30.0),
+                         pairings=Pairings(tmp_path / "pairings.json", code_s=60.0, clock=lambda: now[0]))
+    console = _console(TestClient(client.app))
+    code = console.post("/web/pairing/code", headers=_csrf(console)).json()["code"]
+    now[0] += 61.0
+    kiosk = TestClient(client.app)
+    r = _pair_form(kiosk, code)
+    assert r.status_code == 401 and "wrong or has expired" in r.text
+    for wrong in ("ABCD-EFGH", "x"):
+        assert _pair_form(kiosk, wrong).status_code == 401
+    fresh = console.post("/web/pairing/code", headers=_csrf(console)).json()["code"]
+    r = _pair_form(kiosk, fresh)  # locked out: refused before it is checked, the right code too
+    assert r.status_code == 429 and int(r.headers["retry-after"]) > 0 and "try again in" in r.text
+    assert console.get("/web/pairing").json()["booths"] == []
+    assert kiosk.post("/api/shots", headers=_csrf(kiosk)).status_code == 401
+
+
+def test_an_unpaired_booth_is_refused_at_once_and_a_restart_keeps_the_pairing(booth) -> None:
+    client, daemon, _ = booth(3)
+    kiosk = _pair(TestClient(client.app))
+    cookie = kiosk.cookies["hb_session"]
+    # a restart: a new app (new sessions in memory) over the same store; the kiosk's cookie still pairs it
+    restarted = TestClient(create_web_app(daemon, daemon.config))
+    for c in kiosk.cookies.jar:  # the kiosk's browser keeps its cookies (Max-Age) across the restart
+        restarted.cookies.jar.set_cookie(c)
+    assert restarted.cookies["hb_session"] == cookie
+    page = restarted.get("/booth")
+    assert page.status_code == 200 and 'data-testid="booth"' in page.text
+    r = restarted.post("/api/shots", headers=_csrf(restarted))
+    assert r.status_code == 202, r.text
+    daemon.wait(r.json()["id"], 20)
+    # unpaired from the console: its next request is refused, and the page is "not paired" again
+    console = _console(TestClient(restarted.app))
+    (row,) = console.get("/web/pairing").json()["booths"]
+    assert console.post(f"/web/pairing/{row['id']}/unpair", headers=_csrf(console)).json() == {"unpaired": row["id"]}
+    r = restarted.post("/api/shots", headers=_csrf(restarted))
+    assert r.status_code == 401 and "pair this browser" in r.json()["error"]
+    assert 'data-testid="not-paired"' in restarted.get("/booth").text
+    assert console.get("/web/pairing").json()["booths"] == []
+    r = console.post(f"/web/pairing/{row['id']}/unpair", headers=_csrf(console))
+    assert r.status_code == 404 and r.json()["error"] == f"no paired booth {row['id']!r}"
+    # nor does the old app let it in any more
+    assert kiosk.post("/api/shots", headers=_csrf(kiosk)).status_code == 401
+
+
+def test_pairing_is_refused_beyond_max_paired_booths(booth, tmp_path: Path) -> None:
+    client, _, _ = booth(3, pairings=Pairings(tmp_path / "pairings.json", max_booths=1))
+    _pair(TestClient(client.app))
+    r = _pair_form(TestClient(client.app), BOOTH_TOKEN)
+    assert r.status_code == 409 and "1 booths are paired already" in r.text
+
+
+def test_pairings_codes_and_file(tmp_path: Path) -> None:
+    now = [1000.0]
+    p = Pairings(tmp_path / "p.json", code_s=30.0, session_s=100.0, clock=lambda: now[0])
+    codes = [p.new_code().code for _ in range(6)]  # at most five live: the first is gone
+    assert not p.redeem(codes[0]) and p.redeem(codes[1]) and not p.redeem(codes[1])
+    now[0] += 31.0
+    assert not p.redeem(codes[2])  # expired
+    secret, b = p.pair(how="booth token", address="10.0.0.5")
+    assert p.lookup(secret) is b and p.lookup("nope") is None and p.lookup(None) is None
+    again = Pairings(tmp_path / "p.json", session_s=100.0, clock=lambda: now[0])  # a restart reads the file
+    assert again.lookup(secret).id == b.id
+    now[0] += 101.0
+    assert again.lookup(secret) is None and again.booths() == []  # the pairing expired
+    (tmp_path / "p.json").write_text('{"format": "hairbooth-paired-booths", "booths": [{"id": 5}]}')
+    assert Pairings(tmp_path / "p.json").booths() == []  # a damaged file pairs nobody (and says so in the log)
+
+
+def test_the_health_says_when_processing_is_behind(booth) -> None:
+    pipe = SteadyPipeline()
+    client, daemon, _ = booth(3, pipeline=pipe, pipeline_config=PipelineConfig(max_queued_jobs=1))
+    try:
+        kiosk = _pair(TestClient(client.app))
+        assert kiosk.get("/api/health").json()["pipeline"]["behind"] is False
+        first = _take(kiosk, daemon)
+        _until(lambda: daemon.queue.latest_for(first).state == "running")
+        _take(kiosk, daemon)  # queued: the queue is at its cap
+        health = kiosk.get("/api/health").json()["pipeline"]
+        assert health["behind"] is True and health["max_queued_jobs"] == 1 and health["deferred"] == 0
+        third = _take(kiosk, daemon)  # stored, and deferred
+        events = [e.data for e in daemon.events.since(0) if e.kind == "pipeline" and e.data["shot"] == third]
+        assert events[-1]["state"] == "deferred" and "the photos are kept" in events[-1]["error"]
+        assert kiosk.get("/api/health").json()["pipeline"]["deferred"] == 1
+    finally:
+        pipe.release.set()

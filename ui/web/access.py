@@ -4,7 +4,12 @@
 script, SameSite=Strict) carries the session's CSRF token, which every POST must echo in the
 ``X-CSRF-Token`` header (or a form's ``csrf`` field). A POST whose ``Origin`` names another site is refused
 as well (defence in depth: SameSite already keeps the cookie off cross-site requests). Cookies get the
-``Secure`` flag when the request came over HTTPS.
+``Secure`` flag when the request came over HTTPS; a paired booth's cookies last as long as its pairing
+(``Max-Age``), so the kiosk's browser keeps them across its own restarts.
+
+A booth session exists only for a paired booth (:mod:`ui.web.pairing`): its cookie is the pairing's secret,
+checked against the pairings on every request, so an unpaired (revoked) or expired booth is refused at once,
+and a paired one is recognised again after a daemon restart.
 
 :class:`Access` is the session :class:`~capture.api.AuthProvider` of the control API: a request with a
 booth or console session becomes a principal of that role (:data:`capture.api.ROLES`: the booth page may
@@ -19,6 +24,7 @@ from fastapi import Request, Response
 
 from capture.api import Principal
 from ui.web.errors import CsrfRejected
+from ui.web.pairing import Pairings, csrf_of
 from ui.web.sessions import Session, SessionStore
 
 __all__ = ["COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
@@ -33,20 +39,39 @@ _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 class Access:
     """Session lookup, cookies and the CSRF check over one :class:`SessionStore`; the sessions' auth provider."""
 
-    how = "open the booth page, or log in to the console"
+    how = "pair this browser on the booth page (the booth token or a pairing code from the console), or log in to the console"
     challenge: str | None = None
 
-    def __init__(self, store: SessionStore) -> None:
+    def __init__(self, store: SessionStore, pairings: Pairings | None = None) -> None:
         self.store = store
+        self.pairings = pairings
 
     def session(self, request: Request) -> Session | None:
-        return self.store.get(request.cookies.get(COOKIE))
+        """The request's live session: a booth session only while its pairing holds (restored after a restart)."""
+        sid = request.cookies.get(COOKIE)
+        s = self.store.get(sid)
+        if self.pairings is None or (s is not None and s.role != "booth"):
+            return s
+        if sid is None or self.pairings.lookup(sid) is None:
+            if s is not None:  # unpaired from the console, or its pairing expired
+                self.store.remove(s.id)
+            return None
+        return s if s is not None else self.store.restore(sid, "booth", csrf_of(sid))
 
-    @staticmethod
-    def set_cookies(response: Response, request: Request, session: Session) -> None:
+    def max_age_s(self, session: Session) -> int | None:
+        """How long the cookies of ``session`` should last in the browser (s): a paired booth's, until its pairing
+        ends; None (until the browser closes) for the others."""
+        if session.role != "booth" or self.pairings is None:
+            return None
+        booth = self.pairings.lookup(session.id)
+        return None if booth is None else max(0, int(booth.expires_at - self.pairings.now()))
+
+    def set_cookies(self, response: Response, request: Request, session: Session) -> None:
         secure = request.url.scheme == "https"
-        response.set_cookie(COOKIE, session.id, httponly=True, samesite="strict", secure=secure, path="/")
-        response.set_cookie(CSRF_COOKIE, session.csrf, httponly=False, samesite="strict", secure=secure, path="/")
+        age = self.max_age_s(session)
+        response.set_cookie(COOKIE, session.id, max_age=age, httponly=True, samesite="strict", secure=secure, path="/")
+        response.set_cookie(CSRF_COOKIE, session.csrf, max_age=age, httponly=False, samesite="strict", secure=secure,
+                            path="/")
 
     @staticmethod
     def clear_cookies(response: Response) -> None:

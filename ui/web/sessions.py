@@ -3,12 +3,13 @@
 
 Why server-side sessions rather than signed cookies: a session can be ended at once (log out, a stolen
 cookie), and the cookie is only a random id (``secrets.token_urlsafe(32)``, 256 bits) that means nothing
-outside this process. The store is in memory: a daemon restart logs everyone out, which the pages handle
-by reloading (the booth page gets a new booth session; the console shows its login again).
+outside this process. The store is in memory: a daemon restart logs the console out, which its page handles
+by showing its login again. A paired booth's session outlives a restart: its secret is known to the
+pairings (:mod:`ui.web.pairing`, on disk), and :meth:`SessionStore.restore` puts it back here on its next request.
 
-Roles: ``guest`` (the login page only: a session to bind the login form's CSRF token to), ``booth``
-(anyone who opens the booth page: may start shots, keep/retake and see the results of the shots *this
-session* started) and ``console`` (after a login: everything). A login replaces the session (new id, new
+Roles: ``guest`` (the login and pairing pages only: a session to bind their form's CSRF token to), ``booth``
+(a paired booth kiosk: may start shots, keep/retake and see the results of the shots *this session*
+started since the daemon started) and ``console`` (after a login: everything). A login replaces the session (new id, new
 CSRF token), so an id planted before the login is worthless after it (no session fixation).
 
 CSRF protection is the double-submit pattern with the token bound to the session: the readable
@@ -101,6 +102,25 @@ class SessionStore:
         with self._lock:
             if now - self._swept >= self._sweep_s:
                 self._sweep(now)
+            while len(self._sessions) >= self._max:
+                self._evict_one()
+            self._sessions[s.id] = s
+            self._lru[role][s.id] = None
+        return s
+
+    def restore(self, session_id: str, role: str, csrf: str) -> Session:
+        """The session with this id and CSRF token, made now if this store does not hold it (a paired booth's
+        session after a restart, or after it was dropped from here: its secret is kept by the pairings)."""
+        if role not in ROLES:
+            raise ValueError(f"unknown session role {role!r} (known: {', '.join(ROLES)})")
+        got = self.get(session_id)
+        if got is not None and got.role == role and got.csrf == csrf:
+            return got
+        if got is not None:
+            self.remove(got.id)
+        now = self._clock()
+        s = Session(session_id, role, csrf, now, now)
+        with self._lock:
             while len(self._sessions) >= self._max:
                 self._evict_one()
             self._sessions[s.id] = s

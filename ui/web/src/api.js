@@ -8,9 +8,10 @@ export function csrfToken() {
 }
 
 export class ApiError extends Error {
-  constructor(status, message) {
+  constructor(status, message, retryAfterS = null) {
     super(message);
     this.status = status;
+    this.retryAfterS = retryAfterS; // a 429's Retry-After, in seconds (null without one)
   }
 
   /** The session is gone (daemon restarted, logged out, expired): the page must be reloaded. */
@@ -38,7 +39,10 @@ export async function api(path, { method = 'GET', body = undefined, timeoutMs = 
   }
   let data = null;
   try { data = await res.json(); } catch (e) { data = null; }
-  if (!res.ok) throw new ApiError(res.status, (data && data.error) || res.statusText || `HTTP ${res.status}`);
+  if (!res.ok) {
+    const wait = Number.parseInt(res.headers.get('Retry-After') || '', 10);
+    throw new ApiError(res.status, (data && data.error) || res.statusText || `HTTP ${res.status}`, Number.isFinite(wait) ? wait : null);
+  }
   return data;
 }
 

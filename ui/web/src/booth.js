@@ -5,6 +5,9 @@
 // re-reads the shot from the daemon when the events go quiet, so a lost event never leaves the page stuck.
 // A retake records the decision, which cancels the old shot's pipeline job on the daemon (the new photos do not
 // wait behind it); a job cancelled from elsewhere (the console) is said plainly, with the button to start again.
+// Too many photos in a minute (429) says how long to wait, counting down; a pipeline queue over its cap says that
+// processing is behind and the photos are kept (on the idle screen too). The page is served only to a paired booth:
+// if the pairing ends (unpaired from the console), the next call reloads it, and the server shows "not paired".
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
 
@@ -69,8 +72,27 @@ function stopTimers() {
   countdown = null;
 }
 
+/** "Too many photos": how long to wait, counting down, and the button only once the wait is over. */
+function waitProblem(seconds) {
+  problem('', { retakeLabel: 'Try again' });
+  root.dataset.problem = 'rate-limited';
+  let left = Math.max(1, seconds);
+  const button = $('retake-after-problem');
+  const tick = () => {
+    $('problem-text').textContent = left > 0
+      ? `That was a lot of photos in a short time. Please wait ${left} s, then try again.`
+      : 'You can take a photo again now.';
+    button.disabled = left > 0;
+    if (left-- <= 0) { clearInterval(countdown); countdown = null; }
+  };
+  tick();
+  countdown = setInterval(tick, 1000);
+}
+
 function problem(text, { canContinue = false, autoRetakeS = 0, retakeLabel = 'Retake now' } = {}) {
   stopTimers();
+  delete root.dataset.problem;
+  $('retake-after-problem').disabled = false;
   $('problem-text').textContent = text;
   $('continue-anyway').hidden = !canContinue;
   $('retake-after-problem').textContent = retakeLabel;
@@ -196,9 +218,9 @@ async function startShot() {
     armWatchdog();
   } catch (e) {
     if (e.sessionLost) { location.reload(); return; }
+    if (e.status === 429) { waitProblem(e.retryAfterS || 60); return; }
     problem(e.status === 409 ? 'The booth is still busy with the last photo. Please wait a moment, then try again.'
-      : e.status === 429 ? 'That was a lot of photos in a short time. Please wait a minute, then try again.'
-        : `The photo could not be started: ${e.message}. Please ask the technician.`, { retakeLabel: 'Try again' });
+      : `The photo could not be started: ${e.message}. Please ask the technician.`, { retakeLabel: 'Try again' });
   } finally {
     st.starting = false;
     $('shoot').disabled = false;
@@ -303,8 +325,8 @@ const handlers = {
       if (st.decided || root.dataset.pipeline === 'deferred') return;
       root.dataset.pipeline = 'deferred';
       step('pipeline', 'failed');
-      problem('The computer is behind with building hairstyles. Your photos are kept, and your hair will be '
-        + 'built later: please ask the technician for it.', { retakeLabel: 'Take a new photo' });
+      problem('Processing is behind: your photos are kept, and your hair will be built later. '
+        + 'Please ask the technician for it.', { retakeLabel: 'Take a new photo' });
     }
     if (d.state === 'cancelled') {
       if (st.cancelled || st.decided) return; // already said, or this page chose to retake
@@ -442,6 +464,7 @@ async function refreshHealth() {
     else if (h.cameras && h.cameras.usable < h.cameras.configured) {
       text = `${h.cameras.configured - h.cameras.usable} camera(s) need attention — please tell the technician.`;
     } else if (h.busy) text = 'Finishing the previous photo…';
+    else if (h.pipeline && h.pipeline.behind) text = 'Processing is behind: new photos are kept and their hair is built later.';
     $('rig-note').textContent = text;
   } catch (e) {
     $('rig-note').textContent = `The booth computer does not answer (${e.message}).`;

@@ -1,6 +1,6 @@
 // The technician console: camera grid in rig order (settings that differ from the rig's are highlighted),
 // trigger test, live wire and fault logs, daemon/pipeline health, shoots (images, previews, 3D result,
-// re-run, cancel, its pipeline jobs, exports) and calibration. The page is served only to a logged-in session (ui/web/server.py);
+// re-run, cancel, its pipeline jobs, exports), calibration and the paired booth kiosks (a one-time pairing code, unpair). The page is served only to a logged-in session (ui/web/server.py);
 // if the session ends (logout elsewhere, daemon restart) the next call brings the login back.
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
@@ -14,6 +14,7 @@ let lastFault = 0;
 let wireTimer = null;
 let calibTimer = null;
 let rigTimer = null;
+let codeTimer = null;
 
 function fail(e) {
   if (e && e.sessionLost) { location.href = '/console'; return; }
@@ -37,13 +38,52 @@ function current() {
 }
 
 function tab(name) {
-  for (const b of document.querySelectorAll('[data-tab]')) b.setAttribute('aria-selected', String(b.dataset.tab === name));
+  const when = (t) => (t ? new Date(t * 1000).toLocaleString() : '');
+
+async function loadBooths() {
+  let r;
+  try { r = await call('/web/pairing'); } catch (e) { return; }
+  $('booth-rows').innerHTML = (r.booths || []).map((b) => `<tr data-testid="booth-${esc(b.id)}"><td>${esc(b.id)}</td>`
+    + `<td>${esc(when(b.paired_at))}</td><td>${esc(b.how)}</td><td>${esc(b.address)}</td><td>${esc(when(b.last_seen))}</td>`
+    + `<td>${esc(when(b.expires_at))}</td><td><button class="button small" data-unpair="${esc(b.id)}" `
+    + `data-testid="unpair-${esc(b.id)}">Unpair</button></td></tr>`).join('')
+    || '<tr><td colspan="7" class="note">no booth is paired: the kiosk shows "not paired"</td></tr>';
+  for (const btn of document.querySelectorAll('[data-unpair]')) {
+    btn.addEventListener('click', async () => {
+      try { await call(`/web/pairing/${encodeURIComponent(btn.dataset.unpair)}/unpair`, { method: 'POST', body: {} }); } catch (e) { return; }
+      loadBooths();
+    });
+  }
+}
+
+async function pairBooth() {
+  let c;
+  try { c = await call('/web/pairing/code', { method: 'POST', body: {} }); } catch (e) { return; }
+  $('pairing-code').textContent = c.code;
+  clearInterval(codeTimer);
+  const end = Date.now() + 1000 * c.expires_in_s;
+  const tick = () => {
+    const left = Math.round((end - Date.now()) / 1000);
+    if (left <= 0) {
+      clearInterval(codeTimer);
+      $('pairing-code').textContent = '';
+      $('pairing-expiry').textContent = 'the code has expired: press Pair a booth for a new one';
+      return;
+    }
+    $('pairing-expiry').textContent = `type it on the kiosk within ${Math.floor(left / 60)}:${String(left % 60).padStart(2, '0')} (it works once)`;
+  };
+  tick();
+  codeTimer = setInterval(() => { tick(); if (Math.round((end - Date.now()) / 1000) % 5 === 0) loadBooths(); }, 1000);
+}
+
+for (const b of document.querySelectorAll('[data-tab]')) b.setAttribute('aria-selected', String(b.dataset.tab === name));
   for (const p of document.querySelectorAll('[data-panel]')) p.hidden = p.dataset.panel !== name;
   clearInterval(wireTimer);
   if (name === 'cameras') loadRig();
   if (name === 'shots') loadShots();
   if (name === 'trigger') { loadWire(); loadFaults(); wireTimer = setInterval(loadWire, 2000); }
   if (name === 'calibration') loadCalibration();
+  if (name === 'booths') loadBooths();
 }
 
 async function loadHealth() {
@@ -283,6 +323,7 @@ $('wire-device').addEventListener('change', loadWire);
 $('rerun').addEventListener('click', rerun);
 $('cancel-pipeline').addEventListener('click', cancelPipeline);
 $('calibrate').addEventListener('click', calibrate);
+$('pair-booth').addEventListener('click', pairBooth);
 $('refresh-rig').addEventListener('click', loadRig);
 $('abort').addEventListener('click', async () => {
   try { const r = await call('/api/abort', { method: 'POST', body: {} }); $('rig-summary').textContent = r.aborting ? 'aborting the running shot…' : 'no shot is running'; } catch (e) { /* shown */ }
