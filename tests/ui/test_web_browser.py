@@ -37,7 +37,7 @@ STAGES = ("segment", "orient", "stereo", "cloud", "hairstyle", "export")
 CHROMIUM = "/usr/bin/chromium"
 ROOT = Path(__file__).resolve().parents[2]
 BUNDLES = [ROOT / "ui" / "web" / "static" / "dist" / f"{n}.js" for n in ("booth", "console")]
-CONSOLE_TOKEN, BOOTH_TOKEN = "console-token-for-the-browser-test", "booth-token-for-the-browser-test"
+CONSOLE_TOKEN, BOOTH_TOKEN = "console-token-for-the-browser-test", "booth-token-for-the-browser-test-" + "x" * 10
 BATTERY_LOW, DROPPED = 12, 37
 
 pytestmark = [pytest.mark.hwsim, pytest.mark.slow,
@@ -132,10 +132,11 @@ def served(tmp_path: Path) -> Iterator[dict[str, Any]]:
     yield from _serve(tmp_path, substitute_pipeline, n_cameras=66, faults=[f"battery-low:{BATTERY_LOW}"])
 
 
-def _serve(tmp_path: Path, pipeline: Callable[..., dict[str, Any]], *, n_cameras: int,
-           faults: list[str]) -> Iterator[dict[str, Any]]:
+def _serve(tmp_path: Path, pipeline: Callable[..., dict[str, Any]], *, n_cameras: int, faults: list[str],
+           booth_shots_per_minute: int | None = None, max_queued_jobs: int | None = None) -> Iterator[dict[str, Any]]:
     """A mock booth of ``n_cameras`` replay cameras running ``pipeline``, behind uvicorn on a free port (a generator:
-    the fixtures yield from it, and everything is stopped after)."""
+    the fixtures yield from it, and everything is stopped after); ``booth_shots_per_minute`` and
+    ``max_queued_jobs`` replace the config's."""
     import uvicorn
 
     from ui.web.server import create_web_app
@@ -145,6 +146,10 @@ def _serve(tmp_path: Path, pipeline: Callable[..., dict[str, Any]], *, n_cameras
     assert not missing, f"page bundles not built: {missing} (run `make .make/web`)"
     shoot, rig = recorded_shoot(tmp_path / "recorded", n_cameras)
     cfg = mock_config(shoot, tmp_path / "store", booth_token=BOOTH_TOKEN, console_token=CONSOLE_TOKEN)
+    if booth_shots_per_minute is not None:
+        cfg = cfg.model_copy(update={"api": cfg.api.model_copy(update={"booth_shots_per_minute": booth_shots_per_minute})})
+    if max_queued_jobs is not None:
+        cfg = cfg.model_copy(update={"pipeline": cfg.pipeline.model_copy(update={"max_queued_jobs": max_queued_jobs})})
     daemon = build_daemon(cfg, faults=faults, pipeline=pipeline)
     daemon.start()
     server = uvicorn.Server(uvicorn.Config(create_web_app(daemon, cfg, keepalive_s=5.0), host="127.0.0.1", port=0,
@@ -190,6 +195,17 @@ def _images_loaded(area: Any, timeout_s: float = 20.0) -> None:
         time.sleep(0.1)
 
 
+def _pair(page: Any, base: str, code: str = BOOTH_TOKEN) -> None:
+    """Pair the kiosk's browser as a technician does once: the "not paired" page, the code (or the booth token)."""
+    from playwright.sync_api import expect
+
+    page.goto(base + "/")
+    expect(page.get_by_test_id("not-paired")).to_be_visible()
+    page.get_by_test_id("pair-code").fill(code)
+    page.get_by_test_id("pair-submit").click()
+    expect(page.get_by_test_id("booth")).to_have_attribute("data-phase", "idle")
+
+
 def _steps(timeline: list[list[Any]], kind: str, name: str) -> list[str]:
     return [t[2] for t in timeline if t[0] == kind and t[1] == name]
 
@@ -207,8 +223,7 @@ def test_booth_shot_to_3d_result_console_with_faults_and_refused_requests(served
             booth.add_init_script(TIMELINE_JS)
             errors: list[str] = []
             booth.on("pageerror", lambda e: errors.append(str(e)))
-            booth.goto(base + "/")
-            expect(booth.get_by_test_id("booth")).to_have_attribute("data-phase", "idle")
+            _pair(booth, base)
             booth.get_by_test_id("shoot-button").click()
             expect(booth.get_by_test_id("step-pipeline")).to_have_attribute("data-state", "active", timeout=30_000)
             booth.screenshot(path=str(shots / "booth-progress.png"))
@@ -386,7 +401,7 @@ def test_a_job_cancelled_from_the_console_is_said_plainly_on_the_booth(served_st
             errors: list[str] = []
             booth = browser.new_page(viewport={"width": 1280, "height": 900})
             booth.on("pageerror", lambda e: errors.append(str(e)))
-            booth.goto(base + "/")
+            _pair(booth, base)
             booth.get_by_test_id("shoot-button").click()
             expect(booth.get_by_test_id("step-pipeline")).to_have_attribute("data-state", "active", timeout=20_000)
             sid = booth.get_by_test_id("booth").get_attribute("data-shot")
@@ -462,6 +477,100 @@ def test_the_console_lists_a_damaged_shoot_as_damaged_with_why_and_offers_no_rer
             expect(console.get_by_test_id("rerun-pipeline")).to_be_disabled()
             console.get_by_test_id(f"shot-{good}").click()
             expect(console.get_by_test_id("rerun-pipeline")).to_be_enabled()
+            assert errors == [], errors
+        finally:
+            browser.close()
+
+
+@pytest.fixture
+def served_limited(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    """A small mock booth (4 cameras) whose pipeline runs until released, with a pipeline queue capped at one waiting
+    job and at most three booth shots a minute."""
+    pipe = SteadyPipeline()
+    serving = _serve(tmp_path, pipe, n_cameras=4, faults=[], booth_shots_per_minute=3, max_queued_jobs=1)
+    booth = next(serving)
+    try:
+        yield {**booth, "pipeline": pipe}
+    finally:
+        pipe.release.set()
+        for _ in serving:
+            pass
+
+
+def test_the_kiosk_is_paired_with_a_code_then_says_processing_is_behind_and_how_long_to_wait(
+        served_limited: dict[str, Any]) -> None:
+    """Not paired -> the technician's code from the console -> the booth works; the queue over its cap says that
+    processing is behind and the photos are kept; a fourth photo within the minute says how long to wait;
+    unpaired from the console, the kiosk shows "not paired" again."""
+    from playwright.sync_api import expect, sync_playwright
+
+    base, daemon = served_limited["base"], served_limited["daemon"]
+    with sync_playwright() as p:
+        browser = _launch(p)
+        try:
+            errors: list[str] = []
+            booth = browser.new_page(viewport={"width": 1280, "height": 900})
+            booth.on("pageerror", lambda e: errors.append(str(e)))
+            booth.goto(base + "/booth")
+            expect(booth.get_by_test_id("not-paired")).to_contain_text("This booth is not paired")
+            expect(booth.get_by_test_id("shoot-button")).to_have_count(0)
+            console = browser.new_page(viewport={"width": 1400, "height": 1000})
+            console.on("pageerror", lambda e: errors.append(f"console: {e}"))
+            console.goto(base + "/console")
+            console.get_by_test_id("login-password").fill(CONSOLE_TOKEN)
+            console.get_by_test_id("login-submit").click()
+            expect(console.get_by_test_id("camera-1")).to_have_attribute("data-state", "ready")
+            console.get_by_test_id("tab-booths").click()
+            expect(console.get_by_test_id("paired-booths")).to_contain_text("no booth is paired")
+            console.get_by_test_id("pair-booth-button").click()
+            expect(console.get_by_test_id("pairing-code")).to_have_text(re.compile(r"^[A-Z2-9]{4}-[A-Z2-9]{4}$"))
+            expect(console.get_by_test_id("pairing-expiry")).to_contain_text("it works once")
+            code = console.get_by_test_id("pairing-code").inner_text()
+            booth.get_by_test_id("pair-code").fill("WRONG-CODE")
+            booth.get_by_test_id("pair-submit").click()
+            expect(booth.get_by_test_id("pair-error")).to_contain_text("wrong or has expired")
+            _pair(booth, base, code)
+            console.get_by_test_id("tab-booths").click()
+            expect(console.get_by_test_id("paired-booths").locator("tbody tr")).to_have_count(1)
+            expect(console.get_by_test_id("paired-booths")).to_contain_text("pairing code")
+
+            # shot 1 runs in the pipeline, shot 2 waits in the queue (its cap), shot 3 is kept for later
+            for _ in range(2):
+                booth.get_by_test_id("shoot-button").click()
+                expect(booth.get_by_test_id("step-pipeline")).to_have_attribute("data-state", "active", timeout=20_000)
+                booth.get_by_test_id("progress-back-button").click()
+                expect(booth.get_by_test_id("booth")).to_have_attribute("data-phase", "idle")
+            expect(booth.get_by_test_id("rig-note")).to_have_text(
+                "Processing is behind: new photos are kept and their hair is built later.", timeout=10_000)
+            booth.get_by_test_id("shoot-button").click()
+            expect(booth.get_by_test_id("problem-text")).to_have_text(
+                "Processing is behind: your photos are kept, and your hair will be built later. "
+                "Please ask the technician for it.", timeout=20_000)
+            expect(booth.get_by_test_id("booth")).to_have_attribute("data-pipeline", "deferred")
+            third = booth.get_by_test_id("booth").get_attribute("data-shot")
+            assert third in daemon.deferred() and (daemon.store.shoots_dir / third / "manifest.json").is_file()
+
+            # a fourth photo within the minute: how long to wait, counting down, and no button until then
+            booth.get_by_test_id("back-button").click()
+            booth.get_by_test_id("shoot-button").click()
+            text = booth.get_by_test_id("problem-text")
+            expect(text).to_have_text(
+                re.compile(r"^That was a lot of photos in a short time\. Please wait \d+ s, then try again\.$"))
+            expect(booth.get_by_test_id("booth")).to_have_attribute("data-problem", "rate-limited")
+            expect(booth.get_by_test_id("retake-button")).to_be_disabled()
+            first = int(re.search(r"wait (\d+) s", text.inner_text()).group(1))
+            assert 1 <= first <= 60
+            expect(text).not_to_have_text(f"That was a lot of photos in a short time. Please wait {first} s, then try again.",
+                                          timeout=5_000)  # it counts down
+            assert len(daemon.shots()) == 3
+
+            # unpaired from the console: the kiosk's next call finds it out, and it says "not paired" again
+            console.get_by_test_id("paired-booths").locator("[data-unpair]").click()
+            expect(console.get_by_test_id("paired-booths")).to_contain_text("no booth is paired")
+            booth.get_by_test_id("back-button").click()
+            booth.get_by_test_id("shoot-button").click()
+            expect(booth.get_by_test_id("not-paired")).to_be_visible(timeout=10_000)
+            assert len(daemon.shots()) == 3
             assert errors == [], errors
         finally:
             browser.close()

@@ -38,45 +38,7 @@ function current() {
 }
 
 function tab(name) {
-  const when = (t) => (t ? new Date(t * 1000).toLocaleString() : '');
-
-async function loadBooths() {
-  let r;
-  try { r = await call('/web/pairing'); } catch (e) { return; }
-  $('booth-rows').innerHTML = (r.booths || []).map((b) => `<tr data-testid="booth-${esc(b.id)}"><td>${esc(b.id)}</td>`
-    + `<td>${esc(when(b.paired_at))}</td><td>${esc(b.how)}</td><td>${esc(b.address)}</td><td>${esc(when(b.last_seen))}</td>`
-    + `<td>${esc(when(b.expires_at))}</td><td><button class="button small" data-unpair="${esc(b.id)}" `
-    + `data-testid="unpair-${esc(b.id)}">Unpair</button></td></tr>`).join('')
-    || '<tr><td colspan="7" class="note">no booth is paired: the kiosk shows "not paired"</td></tr>';
-  for (const btn of document.querySelectorAll('[data-unpair]')) {
-    btn.addEventListener('click', async () => {
-      try { await call(`/web/pairing/${encodeURIComponent(btn.dataset.unpair)}/unpair`, { method: 'POST', body: {} }); } catch (e) { return; }
-      loadBooths();
-    });
-  }
-}
-
-async function pairBooth() {
-  let c;
-  try { c = await call('/web/pairing/code', { method: 'POST', body: {} }); } catch (e) { return; }
-  $('pairing-code').textContent = c.code;
-  clearInterval(codeTimer);
-  const end = Date.now() + 1000 * c.expires_in_s;
-  const tick = () => {
-    const left = Math.round((end - Date.now()) / 1000);
-    if (left <= 0) {
-      clearInterval(codeTimer);
-      $('pairing-code').textContent = '';
-      $('pairing-expiry').textContent = 'the code has expired: press Pair a booth for a new one';
-      return;
-    }
-    $('pairing-expiry').textContent = `type it on the kiosk within ${Math.floor(left / 60)}:${String(left % 60).padStart(2, '0')} (it works once)`;
-  };
-  tick();
-  codeTimer = setInterval(() => { tick(); if (Math.round((end - Date.now()) / 1000) % 5 === 0) loadBooths(); }, 1000);
-}
-
-for (const b of document.querySelectorAll('[data-tab]')) b.setAttribute('aria-selected', String(b.dataset.tab === name));
+  for (const b of document.querySelectorAll('[data-tab]')) b.setAttribute('aria-selected', String(b.dataset.tab === name));
   for (const p of document.querySelectorAll('[data-panel]')) p.hidden = p.dataset.panel !== name;
   clearInterval(wireTimer);
   if (name === 'cameras') loadRig();
@@ -314,6 +276,44 @@ async function calibrate() {
     return;
   }
   loadCalibration();
+}
+
+const when = (t) => (t ? new Date(t * 1000).toLocaleString() : '');
+
+async function loadBooths() {
+  let r;
+  try { r = await call('/web/pairing'); } catch (e) { return; }
+  $('booth-rows').innerHTML = (r.booths || []).map((b) => `<tr data-testid="booth-${esc(b.id)}"><td>${esc(b.id)}</td>`
+    + `<td>${esc(when(b.paired_at))}</td><td>${esc(b.how)}</td><td>${esc(b.address)}</td><td>${esc(when(b.last_seen))}</td>`
+    + `<td>${esc(when(b.expires_at))}</td><td><button class="button small" data-unpair="${esc(b.id)}" `
+    + `data-testid="unpair-${esc(b.id)}">Unpair</button></td></tr>`).join('')
+    || '<tr><td colspan="7" class="note">no booth is paired: the kiosk shows "not paired"</td></tr>';
+  for (const btn of document.querySelectorAll('[data-unpair]')) {
+    btn.addEventListener('click', async () => {
+      try { await call(`/web/pairing/${encodeURIComponent(btn.dataset.unpair)}/unpair`, { method: 'POST', body: {} }); } catch (e) { return; }
+      loadBooths();
+    });
+  }
+}
+
+async function pairBooth() {
+  let c;
+  try { c = await call('/web/pairing/code', { method: 'POST', body: {} }); } catch (e) { return; }
+  $('pairing-code').textContent = c.code;
+  clearInterval(codeTimer);
+  const end = Date.now() + 1000 * c.expires_in_s;
+  const tick = () => {
+    const left = Math.round((end - Date.now()) / 1000);
+    if (left <= 0) {
+      clearInterval(codeTimer);
+      $('pairing-code').textContent = '';
+      $('pairing-expiry').textContent = 'the code has expired: press Pair a booth for a new one';
+      return;
+    }
+    $('pairing-expiry').textContent = `type it on the kiosk within ${Math.floor(left / 60)}:${String(left % 60).padStart(2, '0')} (it works once)`;
+  };
+  tick();
+  codeTimer = setInterval(() => { tick(); if (Math.round((end - Date.now()) / 1000) % 5 === 0) loadBooths(); }, 1000);
 }
 
 for (const b of document.querySelectorAll('[data-tab]')) b.addEventListener('click', () => tab(b.dataset.tab));
