@@ -14,8 +14,9 @@ What counts, at the end (after a clean stop):
 * **delivered**: every frame the daemon announced on its event stream (a ``frame`` event is published after the
   frame's file is fsynced and renamed and the journal updated), plus every camera of every acknowledged shot
   that no kill interrupted (the cameras are healthy: each must deliver);
-* **stored and verified**: the frames of ``shoots/<id>`` (``recon.shoot.load_shoot`` with its SHA-256 checks)
-  and of ``failed/<id>`` (the journal's size and SHA-256 of each stored frame, checked against the file);
+* **stored and verified**: the frames of ``shoots/<id>`` (each file's size and SHA-256 against the manifest;
+  the shoot as a whole must pass ``recon.shoot.load_shoot``, or it counts as damaged) and of ``failed/<id>``
+  (against the journal's size and SHA-256 of each stored frame);
 * **lost** = delivered, not stored and verified, plus acknowledged shots found nowhere. Printed; it must be 0
   (exit status 1 otherwise).
 
@@ -152,25 +153,39 @@ def shoot(d: Daemon, timeout_s: float = 60.0) -> str:
         time.sleep(0.05)
 
 
+def _verified(folder: Path, cameras: Any, stored: str) -> set[str]:
+    """The serials among ``cameras`` (manifest list or journal table) whose record says ``stored`` and whose file is
+    there with the recorded size and SHA-256."""
+    rows = cameras.items() if isinstance(cameras, dict) else ((c.get("serial"), c) for c in cameras or [])
+    ok = set()
+    for serial, cam in rows:
+        path = folder / str(cam.get("file") or "")
+        if cam.get("status") == stored and path.is_file():
+            data = path.read_bytes()
+            if len(data) == cam.get("bytes") and hashlib.sha256(data).hexdigest() == cam.get("sha256"):
+                ok.add(str(serial))
+    return ok
+
+
 def stored_frames(store: Path, shot_id: str) -> tuple[str, set[str]]:
-    """Where the shot ended (``stored`` / ``failed`` / ``missing``) and the serials of its verified frames."""
+    """Where the shot ended (``stored``, ``damaged``: stored but ``recon.shoot.load_shoot`` refuses it, ``failed``
+    or ``missing``) and the serials of its frames stored and verified (size and SHA-256 against the manifest, or
+    for a failed shot against its journal)."""
+    from recon.errors import ShootError
     from recon.shoot import load_shoot
 
     done = store / "shoots" / shot_id
-    if done.is_dir():
-        return "stored", {c.serial for c in load_shoot(done, verify_checksums=True).manifest.ok_cameras}
+    if (done / "manifest.json").is_file():
+        frames = _verified(done, json.loads((done / "manifest.json").read_text()).get("cameras"), "ok")
+        try:
+            load_shoot(done, verify_checksums=True)
+        except ShootError:
+            return "damaged", frames
+        return "stored", frames
     failed = store / "failed" / shot_id
     if not (failed / "journal.json").is_file():
         return "missing", set()
-    journal = json.loads((failed / "journal.json").read_text())
-    ok = set()
-    for serial, cam in (journal.get("cameras") or {}).items():
-        path = failed / "shoot" / str(cam.get("file") or "")
-        if cam.get("status") == "stored" and path.is_file():
-            data = path.read_bytes()
-            if len(data) == cam.get("bytes") and hashlib.sha256(data).hexdigest() == cam.get("sha256"):
-                ok.add(serial)
-    return "failed", ok
+    return "failed", _verified(failed / "shoot", json.loads((failed / "journal.json").read_text()).get("cameras"), "stored")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -237,7 +252,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"soak: {len(acked)} shots acknowledged, {args.kills} kill -9s, {args.cameras} healthy cameras, "
               f"seed {args.seed}")
         print(f"  shots: {where.get('stored', 0)} stored, {where.get('failed', 0)} failed, "
-              f"{where.get('missing', 0)} found nowhere; {len(interrupted)} interrupted by a kill")
+              f"{where.get('damaged', 0)} stored but damaged, {where.get('missing', 0)} found nowhere; "
+              f"{len(interrupted)} interrupted by a kill")
         print(f"  frames: {len(delivered)} delivered, {len(verified)} stored and verified, "
               f"{not_taken} not taken (a kill before the camera delivered)")
         print(f"  frames lost from healthy cameras: {len(lost)}; acknowledged shots lost: {len(lost_shots)}")
@@ -245,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{len(acked) / max(serving_s, 1e-9):.2f} shots/s while serving")
         for s, c in sorted(lost)[:20]:
             print(f"  lost: shot {s} camera {c}")
-        return 0 if not lost and not lost_shots else 1
+        return 0 if not lost and not lost_shots and not where.get("damaged") else 1
     finally:
         for life in locals().get("lives", []):
             if life.proc.poll() is None:

@@ -54,6 +54,20 @@ def test_rig_check_lists_every_problem(tmp_path: Path, rig_toml: Path, capsys) -
     assert "cannot read" in capsys.readouterr().out
 
 
+def test_rig_check_words_bad_pairing_and_limit_settings_in_one_line_each(tmp_path: Path, rig_toml: Path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    api = ('pairing_code_s = 5\nbooth_session_days = 0\nmax_paired_booths = "many"\nbooth_shots_per_minute = 0\n')
+    bad.write_text(re.sub(r"^\[api\]$", "[api]\n" + api, rig_toml.read_text(), count=1, flags=re.M)
+                   + "\n[pipeline]\nmax_queued_jobs = -1\n")
+    assert main(["rig", "check", "--config", str(bad)]) == 2
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"{bad}: 5 problem(s):", out
+    assert sorted(ln.strip() for ln in out[1:]) == [
+        "api.booth_session_days: must be in (0, 3650], got 0", "api.booth_shots_per_minute: must be in [1, 600], got 0",
+        "api.max_paired_booths: must be an integer, got string 'many'", "api.pairing_code_s: must be in [10, 3600], got 5",
+        "pipeline.max_queued_jobs: must be in [1, 100000], got -1"]
+
+
 @pytest.mark.parametrize(("change", "problem"), [
     (lambda t, tmp: re.sub(r'^path = ".*"$', 'path = "/proc/hairbooth-store"', t, count=1, flags=re.M),
      "store.path: /proc/hairbooth-store cannot be created or written (in /proc): No such file or directory"),
