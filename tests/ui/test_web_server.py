@@ -154,7 +154,7 @@ def test_an_unpaired_browser_gets_the_not_paired_page_and_a_paired_one_a_long_li
     r = client.post("/booth/pair", data={"code": BOOTH_TOKEN, "csrf": token}, follow_redirects=False)
     assert r.status_code == 303 and r.headers["location"] == "/booth"
     cookies = r.headers.get_list("set-cookie")
-    session = next(c for c in cookies if c.startswith("hb_session="))
+    session = next(c for c in cookies if c.startswith("hb_booth="))
     csrf = next(c for c in cookies if c.startswith("hb_csrf="))
     assert "HttpOnly" in session and "SameSite=strict" in session.replace("Strict", "strict")
     assert "HttpOnly" not in csrf and "SameSite=strict" in csrf.replace("Strict", "strict")
@@ -164,6 +164,14 @@ def test_an_unpaired_browser_gets_the_not_paired_page_and_a_paired_one_a_long_li
     assert app_sessions(client).count("booth") == 1 and app_sessions(client).count("guest") == 0
     r = client.get("/")
     assert r.status_code == 200 and 'data-testid="booth"' in r.text and "not-paired" not in r.text
+    # a cross-site link to the booth carries no cookie (SameSite=Strict): the "not paired" page it gets hands out
+    # a guest session, which must not unpair the kiosk; its next booth page load sets the booth's CSRF token again
+    r = TestClient(client.app).get("/booth")
+    client.cookies.set("hb_csrf", r.cookies["hb_csrf"], domain="testserver.local")
+    client.cookies.set("hb_session", r.cookies["hb_session"], domain="testserver.local")
+    assert client.post("/api/shots", headers=_csrf(client)).status_code == 403  # the guest's CSRF token
+    r = client.get("/booth")
+    assert 'data-testid="booth"' in r.text and client.post("/api/shots", headers=_csrf(client)).status_code == 202
     # no CDN: every script, style and image of both pages is served from this origin
     for page in (r.text, _console(TestClient(client.app)).get("/console").text):
         refs = re.findall(r'(?:src|href)="([^"]+)"', page)
@@ -873,7 +881,7 @@ def test_a_pairing_code_from_the_console_pairs_one_kiosk_once(booth) -> None:
     # the file keeps no secret: neither the code nor the session cookie is in it, and it is the owner's alone
     path = daemon.store.root / "paired-booths.json"
     text = path.read_text()
-    assert kiosk.cookies["hb_session"] not in text and code.replace("-", "") not in text
+    assert kiosk.cookies["hb_booth"] not in text and code.replace("-", "") not in text
     assert path.stat().st_mode & 0o777 == 0o600
 
 
@@ -899,12 +907,12 @@ def test_a_pairing_code_expires_and_wrong_codes_are_limited(booth, tmp_path: Pat
 def test_an_unpaired_booth_is_refused_at_once_and_a_restart_keeps_the_pairing(booth) -> None:
     client, daemon, _ = booth(3)
     kiosk = _pair(TestClient(client.app))
-    cookie = kiosk.cookies["hb_session"]
+    cookie = kiosk.cookies["hb_booth"]
     # a restart: a new app (new sessions in memory) over the same store; the kiosk's cookie still pairs it
     restarted = TestClient(create_web_app(daemon, daemon.config))
     for c in kiosk.cookies.jar:  # the kiosk's browser keeps its cookies (Max-Age) across the restart
         restarted.cookies.jar.set_cookie(c)
-    assert restarted.cookies["hb_session"] == cookie
+    assert restarted.cookies["hb_booth"] == cookie
     page = restarted.get("/booth")
     assert page.status_code == 200 and 'data-testid="booth"' in page.text
     r = restarted.post("/api/shots", headers=_csrf(restarted))

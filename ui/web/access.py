@@ -4,12 +4,15 @@
 script, SameSite=Strict) carries the session's CSRF token, which every POST must echo in the
 ``X-CSRF-Token`` header (or a form's ``csrf`` field). A POST whose ``Origin`` names another site is refused
 as well (defence in depth: SameSite already keeps the cookie off cross-site requests). Cookies get the
-``Secure`` flag when the request came over HTTPS; a paired booth's cookies last as long as its pairing
-(``Max-Age``), so the kiosk's browser keeps them across its own restarts.
+``Secure`` flag when the request came over HTTPS.
 
-A booth session exists only for a paired booth (:mod:`ui.web.pairing`): its cookie is the pairing's secret,
-checked against the pairings on every request, so an unpaired (revoked) or expired booth is refused at once,
-and a paired one is recognised again after a daemon restart.
+A booth session exists only for a paired booth (:mod:`ui.web.pairing`): ``hb_booth`` (HttpOnly,
+SameSite=Strict, ``Max-Age`` as long as the pairing, so the kiosk's browser keeps it across its own restarts)
+carries the pairing's secret, checked against the pairings on every request, so an unpaired (revoked) or
+expired booth is refused at once, and a paired one is recognised again after a daemon restart. It is a cookie
+of its own so that no other page ever overwrites it: a page that hands out a ``guest`` session (the login,
+the "not paired" page, even when reached by a cross-site link, which carries no cookies) replaces
+``hb_session`` and ``hb_csrf`` only; the booth page sets the booth's CSRF token again when it is next loaded.
 
 :class:`Access` is the session :class:`~capture.api.AuthProvider` of the control API: a request with a
 booth or console session becomes a principal of that role (:data:`capture.api.ROLES`: the booth page may
@@ -27,9 +30,10 @@ from ui.web.errors import CsrfRejected
 from ui.web.pairing import Pairings, csrf_of
 from ui.web.sessions import Session, SessionStore
 
-__all__ = ["COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
+__all__ = ["BOOTH_COOKIE", "COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
 
 COOKIE = "hb_session"
+BOOTH_COOKIE = "hb_booth"
 CSRF_COOKIE = "hb_csrf"
 CSRF_HEADER = "X-CSRF-Token"
 CSRF_FIELD = "csrf"
@@ -47,16 +51,18 @@ class Access:
         self.pairings = pairings
 
     def session(self, request: Request) -> Session | None:
-        """The request's live session: a booth session only while its pairing holds (restored after a restart)."""
-        sid = request.cookies.get(COOKIE)
-        s = self.store.get(sid)
-        if self.pairings is None or (s is not None and s.role != "booth"):
+        """The request's live session: a console session, else a paired booth's (only while its pairing holds;
+        restored after a restart), else a guest session or None."""
+        s = self.store.get(request.cookies.get(COOKIE))
+        if s is not None and s.role == "console":
             return s
-        if sid is None or self.pairings.lookup(sid) is None:
-            if s is not None:  # unpaired from the console, or its pairing expired
-                self.store.remove(s.id)
-            return None
-        return s if s is not None else self.store.restore(sid, "booth", csrf_of(sid))
+        secret = request.cookies.get(BOOTH_COOKIE)
+        if self.pairings is None or not secret:
+            return s if s is None or s.role == "guest" else None
+        if self.pairings.lookup(secret) is None:  # unpaired from the console, or its pairing expired
+            self.store.remove(secret)
+            return s if s is None or s.role == "guest" else None
+        return self.store.restore(secret, "booth", csrf_of(secret))
 
     def max_age_s(self, session: Session) -> int | None:
         """How long the cookies of ``session`` should last in the browser (s): a paired booth's, until its pairing
@@ -67,9 +73,11 @@ class Access:
         return None if booth is None else max(0, int(booth.expires_at - self.pairings.now()))
 
     def set_cookies(self, response: Response, request: Request, session: Session) -> None:
+        """The session's cookies: ``hb_booth`` for a paired booth (``hb_session`` for any other), and ``hb_csrf``."""
         secure = request.url.scheme == "https"
         age = self.max_age_s(session)
-        response.set_cookie(COOKIE, session.id, max_age=age, httponly=True, samesite="strict", secure=secure, path="/")
+        name = BOOTH_COOKIE if session.role == "booth" else COOKIE
+        response.set_cookie(name, session.id, max_age=age, httponly=True, samesite="strict", secure=secure, path="/")
         response.set_cookie(CSRF_COOKIE, session.csrf, max_age=age, httponly=False, samesite="strict", secure=secure,
                             path="/")
 

@@ -64,7 +64,7 @@ from capture.api import Auth, BearerTokens, create_app
 from capture.clients import FailureLimiter, client_address
 from capture.limits import DEFAULT_BODY_LIMIT
 from rig.secrets import looks_like_token, verify_secret
-from ui.web.access import CSRF_FIELD, CSRF_HEADER, Access
+from ui.web.access import COOKIE, CSRF_FIELD, CSRF_HEADER, Access
 from ui.web.calibration import CalibrationRunner
 from ui.web.control import ShootResults, install_page_routes, pipeline_stage_names
 from ui.web.errors import CsrfRejected, NotReady
@@ -267,6 +267,7 @@ def create_web_app(
         access.store.remove(s.id)
         new = access.store.restore(secret, "booth", csrf_of(secret))
         resp = RedirectResponse("/booth", status_code=303)
+        resp.delete_cookie(COOKIE, path="/", samesite="strict")  # the pairing page's guest session is over
         access.set_cookies(resp, request, new)
         return resp
 

@@ -1,6 +1,6 @@
 // Same-origin calls to the booth computer: /api/* is the daemon's control API (the same routes a token holder
 // uses; the page's session stands in for the token), /web/* the pages' own views. Sessions are cookies set by
-// the server (booth page or console login); state-changing calls carry the CSRF token from the readable
+// the server (a paired booth kiosk, or a console login); state-changing calls carry the CSRF token from the readable
 // `hb_csrf` cookie in the X-CSRF-Token header (double submit). Errors come back as {"error": "<one line>"}.
 export function csrfToken() {
   const m = document.cookie.match(/(?:^|;\s*)hb_csrf=([^;]+)/);
