@@ -458,7 +458,7 @@ def test_every_duration_field_says_its_unit():
 
     import rig.config as rc
 
-    units = {"_mb_per_s": "megabytes per second", "_ms": "millisecond", "_s": "second"}
+    units = {"_mb_per_s": "megabytes per second", "_ms": "millisecond", "_s": "second", "_days": "day"}
     checked = 0
     for name in rc.__all__:
         model = getattr(rc, name)
@@ -469,7 +469,7 @@ def test_every_duration_field_says_its_unit():
             if unit is not None:
                 assert unit in (info.description or ""), f"{name}.{field_name}: {info.description!r}"
                 checked += 1
-    assert checked == 14
+    assert checked == 16
 
 
 EXAMPLE = REPO / "configs" / "example-rig.toml"

@@ -210,8 +210,8 @@ def test_daemon_mock_and_the_shoot_button(recorded: Path, tmp_path: Path, capsys
         assert any(ln.strip().startswith("booth:") for ln in lines) and any(ln.strip().startswith("console:") for ln in lines)
         pages = [ln.strip() for ln in lines if ln.strip().startswith(("booth:", "console:"))]
         urls = {ln.split(":")[0]: ln.split(": ", 1)[-1].strip() for ln in pages}
-        booth = httpx.get(urls["booth"], timeout=10)
-        assert booth.status_code == 200 and 'data-testid="shoot-button"' in booth.text
+        booth = httpx.get(urls["booth"], timeout=10)  # a browser that is not paired: the pairing page, no button
+        assert booth.status_code == 200 and 'data-testid="not-paired"' in booth.text and "shoot-button" not in booth.text
         console = httpx.get(urls["console"], timeout=10)  # no session: the login form, not the console
         assert console.status_code in (200, 401) and 'data-testid="login-form"' in console.text
         assert main(["shoot", "--url", base, "--token", tokens["booth token"]]) == 0

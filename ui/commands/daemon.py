@@ -130,6 +130,8 @@ def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
         print(f"  API:     {base}/api/health  (events: {base}/api/events, docs: {base}/api/docs)", flush=True)
         print(f"  booth:   {base}/booth", flush=True)
         print(f"  console: {base}/console", flush=True)
+        print("  pairing: the booth page works once paired: type the booth token on it, or a code from the console's "
+              "Booths tab", flush=True)
         print(f"  store:   {cfg.store_dir}", flush=True)
         if args.no_pipeline:
             print(f"  pipeline: not run here (--no-pipeline): hairbooth worker --store {cfg.store_dir}", flush=True)
