@@ -908,6 +908,8 @@ def test_an_unpaired_booth_is_refused_at_once_and_a_restart_keeps_the_pairing(bo
     client, daemon, _ = booth(3)
     kiosk = _pair(TestClient(client.app))
     cookie = kiosk.cookies["hb_booth"]
+    before = _shoot(kiosk, daemon)
+    assert kiosk.get(f"/web/shots/{before}/result").status_code == 200
     # a restart: a new app (new sessions in memory) over the same store; the kiosk's cookie still pairs it
     restarted = TestClient(create_web_app(daemon, daemon.config))
     for c in kiosk.cookies.jar:  # the kiosk's browser keeps its cookies (Max-Age) across the restart
@@ -915,6 +917,8 @@ def test_an_unpaired_booth_is_refused_at_once_and_a_restart_keeps_the_pairing(bo
     assert restarted.cookies["hb_booth"] == cookie
     page = restarted.get("/booth")
     assert page.status_code == 200 and 'data-testid="booth"' in page.text
+    assert restarted.get(f"/web/shots/{before}/result").status_code == 200  # it still sees the shot it took
+    assert TestClient(restarted.app).get(f"/web/shots/{before}/result").status_code == 401
     r = restarted.post("/api/shots", headers=_csrf(restarted))
     assert r.status_code == 202, r.text
     daemon.wait(r.json()["id"], 20)

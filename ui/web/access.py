@@ -28,7 +28,7 @@ from fastapi import Request, Response
 from capture.api import Principal
 from ui.web.errors import CsrfRejected
 from ui.web.pairing import Pairings, csrf_of
-from ui.web.sessions import Session, SessionStore
+from ui.web.sessions import RememberedShots, Session, SessionStore
 
 __all__ = ["BOOTH_COOKIE", "COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
 
@@ -59,10 +59,22 @@ class Access:
         secret = request.cookies.get(BOOTH_COOKIE)
         if self.pairings is None or not secret:
             return s if s is None or s.role == "guest" else None
-        if self.pairings.lookup(secret) is None:  # unpaired from the console, or its pairing expired
+        booth = self.pairings.lookup(secret)
+        if booth is None:  # unpaired from the console, or its pairing expired
             self.store.remove(secret)
             return s if s is None or s.role == "guest" else None
-        return self.store.restore(secret, "booth", csrf_of(secret))
+        return self.restore_booth(secret)
+
+    def restore_booth(self, secret: str) -> Session:
+        """The session of the paired booth with this secret (made again after a restart, with its shots)."""
+        assert self.pairings is not None
+        pairings = self.pairings
+
+        def shots() -> RememberedShots:
+            booth = pairings.lookup(secret)
+            return RememberedShots(booth.shots if booth else (), lambda ids: pairings.remember(secret, ids))
+
+        return self.store.restore(secret, "booth", csrf_of(secret), shots=shots)
 
     def max_age_s(self, session: Session) -> int | None:
         """How long the cookies of ``session`` should last in the browser (s): a paired booth's, until its pairing

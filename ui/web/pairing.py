@@ -31,7 +31,7 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +88,8 @@ class PairingCode:
 @dataclass
 class PairedBooth:
     """One paired booth: a short public ``id`` (the console's list, unpairing), the SHA-256 of its session secret,
-    when and how it was paired, from which address, when it was last seen and when its session ends (epoch s)."""
+    when and how it was paired, from which address, when it was last seen and when its session ends (epoch s),
+    and the shots its session started (the results it may see; the latest 50)."""
 
     id: str
     digest: str
@@ -97,10 +98,11 @@ class PairedBooth:
     address: str
     last_seen: float
     expires_at: float
+    shots: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
-        """What the console lists (everything but the digest)."""
-        return {k: v for k, v in asdict(self).items() if k != "digest"}
+        """What the console lists (everything but the digest and the shots)."""
+        return {k: v for k, v in asdict(self).items() if k not in ("digest", "shots")}
 
 
 class Pairings:
@@ -225,6 +227,15 @@ class Pairings:
                 self._save()
             return booth
 
+    def remember(self, secret: str, shots: list[str]) -> None:
+        """Keep the shots the booth with this secret started (written at once: a shot is worth a write)."""
+        with self._lock:
+            self._sync()
+            booth = self._booths.get(_digest(secret))
+            if booth is not None:
+                booth.shots = [str(s) for s in shots][-50:]
+                self._save()
+
     def revoke(self, booth_id: str) -> PairedBooth | None:
         """Unpair the booth with this id: its session is refused from its next request. The booth, or None."""
         with self._lock:
@@ -285,7 +296,7 @@ class Pairings:
             for rec in doc.get("booths") or []:
                 b = PairedBooth(id=str(rec["id"]), digest=str(rec["digest"]), paired_at=float(rec["paired_at"]),
                                 how=str(rec["how"]), address=str(rec["address"]), last_seen=float(rec["last_seen"]),
-                                expires_at=float(rec["expires_at"]))
+                                expires_at=float(rec["expires_at"]), shots=[str(s) for s in rec.get("shots") or []])
                 self._booths[b.digest] = b
                 self._saved_seen[b.digest] = b.last_seen
         except (KeyError, TypeError, ValueError) as exc:

@@ -68,7 +68,7 @@ from ui.web.access import COOKIE, CSRF_FIELD, CSRF_HEADER, Access
 from ui.web.calibration import CalibrationRunner
 from ui.web.control import ShootResults, install_page_routes, pipeline_stage_names
 from ui.web.errors import CsrfRejected, NotReady
-from ui.web.pairing import Pairings, csrf_of
+from ui.web.pairing import Pairings
 from ui.web.sessions import SessionStore
 
 __all__ = ["LOGIN_BODY_LIMIT", "STATIC_DIR", "create_web_app"]
@@ -265,7 +265,7 @@ def create_web_app(
         except ValueError as exc:  # another kiosk took the last place in between
             return not_paired_page(request, status=409, error=str(exc))
         access.store.remove(s.id)
-        new = access.store.restore(secret, "booth", csrf_of(secret))
+        new = access.restore_booth(secret)
         resp = RedirectResponse("/booth", status_code=303)
         resp.delete_cookie(COOKIE, path="/", samesite="strict")  # the pairing page's guest session is over
         access.set_cookies(resp, request, new)

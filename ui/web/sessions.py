@@ -9,8 +9,9 @@ pairings (:mod:`ui.web.pairing`, on disk), and :meth:`SessionStore.restore` puts
 
 Roles: ``guest`` (the login and pairing pages only: a session to bind their form's CSRF token to), ``booth``
 (a paired booth kiosk: may start shots, keep/retake and see the results of the shots *this session*
-started since the daemon started) and ``console`` (after a login: everything). A login replaces the session (new id, new
-CSRF token), so an id planted before the login is worthless after it (no session fixation).
+started, which its pairing remembers across restarts) and ``console`` (after a login: everything). A login
+replaces the session (new id, new CSRF token), so an id planted before the login is worthless after it (no
+session fixation).
 
 CSRF protection is the double-submit pattern with the token bound to the session: the readable
 ``hb_csrf`` cookie holds the session's token, and every POST must echo it (``X-CSRF-Token`` header, or
@@ -27,10 +28,10 @@ import logging
 import secrets
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
-__all__ = ["DEFAULT_IDLE_S", "MAX_AGE_S", "ROLES", "Session", "SessionStore"]
+__all__ = ["DEFAULT_IDLE_S", "MAX_AGE_S", "ROLES", "SHOTS_PER_SESSION", "RememberedShots", "Session", "SessionStore"]
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +42,21 @@ DEFAULT_IDLE_S: Mapping[str, float] = {"guest": 1800.0, "booth": 7 * 86400.0, "c
 #: absolute lifetime of a session of that role (s), however active it is
 MAX_AGE_S: Mapping[str, float] = {"guest": 3600.0, "booth": 30 * 86400.0, "console": 12 * 3600.0}
 #: shots remembered per booth session (the results it may see)
-_SHOTS_PER_SESSION = 50
+SHOTS_PER_SESSION = 50
+_SHOTS_PER_SESSION = SHOTS_PER_SESSION
+
+
+class RememberedShots(collections.deque[str]):
+    """A session's shots that tells ``on_change`` (with every shot, oldest first) each time one is added: a paired
+    booth's are kept with its pairing, so they outlive a restart."""
+
+    def __init__(self, shots: Iterable[str], on_change: Callable[[list[str]], None]) -> None:
+        super().__init__(shots, maxlen=SHOTS_PER_SESSION)
+        self._on_change = on_change
+
+    def append(self, shot_id: str) -> None:
+        super().append(shot_id)
+        self._on_change(list(self))
 
 
 @dataclass
@@ -108,9 +123,11 @@ class SessionStore:
             self._lru[role][s.id] = None
         return s
 
-    def restore(self, session_id: str, role: str, csrf: str) -> Session:
+    def restore(self, session_id: str, role: str, csrf: str,
+                shots: Callable[[], collections.deque[str]] | None = None) -> Session:
         """The session with this id and CSRF token, made now if this store does not hold it (a paired booth's
-        session after a restart, or after it was dropped from here: its secret is kept by the pairings)."""
+        session after a restart, or after it was dropped from here: its secret is kept by the pairings);
+        ``shots`` makes a new one's list of shots (default: empty)."""
         if role not in ROLES:
             raise ValueError(f"unknown session role {role!r} (known: {', '.join(ROLES)})")
         got = self.get(session_id)
@@ -120,6 +137,8 @@ class SessionStore:
             self.remove(got.id)
         now = self._clock()
         s = Session(session_id, role, csrf, now, now)
+        if shots is not None:
+            s.shots = shots()
         with self._lock:
             while len(self._sessions) >= self._max:
                 self._evict_one()
