@@ -6,6 +6,14 @@ script, SameSite=Strict) carries the session's CSRF token, which every POST must
 as well (defence in depth: SameSite already keeps the cookie off cross-site requests). Cookies get the
 ``Secure`` flag when the request came over HTTPS.
 
+A booth session exists only for a paired booth (:mod:`ui.web.pairing`): ``hb_booth`` (HttpOnly,
+SameSite=Strict, ``Max-Age`` as long as the pairing, so the kiosk's browser keeps it across its own restarts)
+carries the pairing's secret, checked against the pairings on every request, so an unpaired (revoked) or
+expired booth is refused at once, and a paired one is recognised again after a daemon restart. It is a cookie
+of its own so that no other page ever overwrites it: a page that hands out a ``guest`` session (the login,
+the "not paired" page, even when reached by a cross-site link, which carries no cookies) replaces
+``hb_session`` and ``hb_csrf`` only; the booth page sets the booth's CSRF token again when it is next loaded.
+
 :class:`Access` is the session :class:`~capture.api.AuthProvider` of the control API: a request with a
 booth or console session becomes a principal of that role (:data:`capture.api.ROLES`: the booth page may
 start shots, keep/retake and see the results of the shots it started; the console may do everything).
@@ -19,11 +27,13 @@ from fastapi import Request, Response
 
 from capture.api import Principal
 from ui.web.errors import CsrfRejected
-from ui.web.sessions import Session, SessionStore
+from ui.web.pairing import Pairings, csrf_of
+from ui.web.sessions import RememberedShots, Session, SessionStore
 
-__all__ = ["COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
+__all__ = ["BOOTH_COOKIE", "COOKIE", "CSRF_COOKIE", "CSRF_FIELD", "CSRF_HEADER", "Access"]
 
 COOKIE = "hb_session"
+BOOTH_COOKIE = "hb_booth"
 CSRF_COOKIE = "hb_csrf"
 CSRF_HEADER = "X-CSRF-Token"
 CSRF_FIELD = "csrf"
@@ -33,20 +43,55 @@ _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 class Access:
     """Session lookup, cookies and the CSRF check over one :class:`SessionStore`; the sessions' auth provider."""
 
-    how = "open the booth page, or log in to the console"
+    how = "pair this browser on the booth page (the booth token or a pairing code from the console), or log in to the console"
     challenge: str | None = None
 
-    def __init__(self, store: SessionStore) -> None:
+    def __init__(self, store: SessionStore, pairings: Pairings | None = None) -> None:
         self.store = store
+        self.pairings = pairings
 
     def session(self, request: Request) -> Session | None:
-        return self.store.get(request.cookies.get(COOKIE))
+        """The request's live session: a console session, else a paired booth's (only while its pairing holds;
+        restored after a restart), else a guest session or None."""
+        s = self.store.get(request.cookies.get(COOKIE))
+        if s is not None and s.role == "console":
+            return s
+        secret = request.cookies.get(BOOTH_COOKIE)
+        if self.pairings is None or not secret:
+            return s if s is None or s.role == "guest" else None
+        booth = self.pairings.lookup(secret)
+        if booth is None:  # unpaired from the console, or its pairing expired
+            self.store.remove(secret)
+            return s if s is None or s.role == "guest" else None
+        return self.restore_booth(secret)
 
-    @staticmethod
-    def set_cookies(response: Response, request: Request, session: Session) -> None:
+    def restore_booth(self, secret: str) -> Session:
+        """The session of the paired booth with this secret (made again after a restart, with its shots)."""
+        assert self.pairings is not None
+        pairings = self.pairings
+
+        def shots() -> RememberedShots:
+            booth = pairings.lookup(secret)
+            return RememberedShots(booth.shots if booth else (), lambda ids: pairings.remember(secret, ids))
+
+        return self.store.restore(secret, "booth", csrf_of(secret), shots=shots)
+
+    def max_age_s(self, session: Session) -> int | None:
+        """How long the cookies of ``session`` should last in the browser (s): a paired booth's, until its pairing
+        ends; None (until the browser closes) for the others."""
+        if session.role != "booth" or self.pairings is None:
+            return None
+        booth = self.pairings.lookup(session.id)
+        return None if booth is None else max(0, int(booth.expires_at - self.pairings.now()))
+
+    def set_cookies(self, response: Response, request: Request, session: Session) -> None:
+        """The session's cookies: ``hb_booth`` for a paired booth (``hb_session`` for any other), and ``hb_csrf``."""
         secure = request.url.scheme == "https"
-        response.set_cookie(COOKIE, session.id, httponly=True, samesite="strict", secure=secure, path="/")
-        response.set_cookie(CSRF_COOKIE, session.csrf, httponly=False, samesite="strict", secure=secure, path="/")
+        age = self.max_age_s(session)
+        name = BOOTH_COOKIE if session.role == "booth" else COOKIE
+        response.set_cookie(name, session.id, max_age=age, httponly=True, samesite="strict", secure=secure, path="/")
+        response.set_cookie(CSRF_COOKIE, session.csrf, max_age=age, httponly=False, samesite="strict", secure=secure,
+                            path="/")
 
     @staticmethod
     def clear_cookies(response: Response) -> None:

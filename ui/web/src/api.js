@@ -1,6 +1,6 @@
 // Same-origin calls to the booth computer: /api/* is the daemon's control API (the same routes a token holder
 // uses; the page's session stands in for the token), /web/* the pages' own views. Sessions are cookies set by
-// the server (booth page or console login); state-changing calls carry the CSRF token from the readable
+// the server (a paired booth kiosk, or a console login); state-changing calls carry the CSRF token from the readable
 // `hb_csrf` cookie in the X-CSRF-Token header (double submit). Errors come back as {"error": "<one line>"}.
 export function csrfToken() {
   const m = document.cookie.match(/(?:^|;\s*)hb_csrf=([^;]+)/);
@@ -8,9 +8,10 @@ export function csrfToken() {
 }
 
 export class ApiError extends Error {
-  constructor(status, message) {
+  constructor(status, message, retryAfterS = null) {
     super(message);
     this.status = status;
+    this.retryAfterS = retryAfterS; // a 429's Retry-After, in seconds (null without one)
   }
 
   /** The session is gone (daemon restarted, logged out, expired): the page must be reloaded. */
@@ -38,7 +39,10 @@ export async function api(path, { method = 'GET', body = undefined, timeoutMs = 
   }
   let data = null;
   try { data = await res.json(); } catch (e) { data = null; }
-  if (!res.ok) throw new ApiError(res.status, (data && data.error) || res.statusText || `HTTP ${res.status}`);
+  if (!res.ok) {
+    const wait = Number.parseInt(res.headers.get('Retry-After') || '', 10);
+    throw new ApiError(res.status, (data && data.error) || res.statusText || `HTTP ${res.status}`, Number.isFinite(wait) ? wait : null);
+  }
   return data;
 }
 
