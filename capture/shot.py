@@ -4,19 +4,25 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
 
 1. ``arming`` — cameras that did not open, are disconnected or have a full card are named as failed;
    settings are read and pushed where they differ from the rig's (what still differs is recorded);
-   every camera is armed (stale events drained, so the next frame event is this shot's).
+   every camera's clock is set to the host's and read back (the offset corrects its EXIF times; a camera
+   without a readable clock is a warning); every camera is armed (stale events drained, so the next frame
+   event is this shot's).
 2. ``firing`` — focus (half-press) on every channel, wait ``trigger.focus_lead_ms``, fire every channel in
    ONE ``TriggerOutput.fire`` call, software-trigger the cameras without a channel, focus off. The trigger
-   time (epoch seconds) is journalled *before* the fire, so a restarted daemon can tell this shot's frames
-   on the cards from older ones.
+   time (epoch seconds, with the monotonic clock read with it) is journalled *before* the fire, so a
+   restarted daemon can tell this shot's frames on the cards from older ones; the fire report's X-contact
+   feedback edges are journalled per camera.
 3. ``collecting`` — every camera waits for its frame (deadline ``timeouts.frame_s``) on its own worker
    thread; downloads run in parallel, at most ``cameras.max_downloads_per_bus`` at a time on one USB bus
    (more only share the bus's bandwidth and make every transfer late), each within ``timeouts.download_s``;
    each frame is written as it arrives (temporary file, fsync, rename) — a frame that reached the host is
    never lost, whatever happens next.
 4. ``verifying`` — byte count and SHA-256 of every file on disk, a complete, decodable JPEG, its size equal
-   to the calibration's, and capture times within ``timeouts.max_capture_spread_ms`` of each other.
-   A frame that fails is moved to ``rejected/`` (kept, not a shoot image) and its camera named as failed.
+   to the calibration's; then each camera's sync level (:mod:`capture.sync`): the X-contact-measured
+   exposures within ``timeouts.max_capture_spread_ms`` of each other, the EXIF-timed ones inside the shot
+   window ± ``timeouts.clock_tolerance_s``; the host's arrival times are never compared. A frame that fails
+   is moved to ``rejected/`` (kept, not a shoot image) and its camera named as failed; every stored camera's
+   manifest entry carries its ``sync`` and ``exposure_time``.
 5. ``storing`` — the calibration's COLMAP model (only this shoot's image names) into ``calibration/``,
    ``manifest.json`` last (with the ``capture`` section: history, fire report, verification, timings),
    validated by :func:`recon.shoot.load_shoot`, then renamed into ``shoots/`` in one step.
@@ -25,8 +31,9 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
    after the shoot is safely stored (``cameras.delete_after_download``).
 
 :meth:`Shot.resume` takes a journal left by a crash through ``resuming``: frames already on disk are
-checked and kept, the others are fetched again from the cards (``list_frames``, matched by capture time
-after the trigger time), then verification and storing run as usual.
+checked and kept, the others are fetched again from the cards (``list_frames``, matched by the card's file
+time after the trigger time, corrected by the camera's clock offset read at arm), then verification and
+storing run as usual.
 
 A shot has a *kind* (:mod:`capture.kinds`: ``hair`` or ``calibration``), in its journal and its manifest.
 Around the shot: the rig calibration it is checked against (:mod:`capture.calibration`), downloads bounded per
@@ -61,10 +68,12 @@ from capture.events import EventBus
 from capture.kinds import check_kind, shot_kind
 from capture.state import STORED_STATES, TERMINAL_STATES, ShotState, ShotStateMachine, Transition, utc_iso
 from capture.store import ShootStore, Staging, manifest_missing, manifest_status
-from capture.verify import capture_spread, frame_problem
+from capture.sync import CameraSync, clock_warning, exif_sync, feedback_epoch, feedback_rejections
+from capture.verify import frame_problem
 from recon.errors import ReconError, ShootError
 from recon.shoot import ShootWriter, file_digest, image_name, load_shoot
-from rig.cameras.base import CameraSettings, Frame, FrameRef
+from rig.cameras.base import CameraSettings, ClockReading, Frame, FrameRef
+from rig.cameras.exif import exif_time
 from rig.errors import CameraError, RigError, TriggerError
 from rig.triggers.base import FireReport
 
@@ -243,9 +252,14 @@ class Shot:
             if fatal:
                 self._fail_camera(s, why, before_fire=True)
             else:
-                self.journal["warnings"][s] = why
-                log.warning("shot %s: %s: %s", self.shot_id, self.devices.label(s), why)
+                self._warn(s, why)
         return out
+
+    def _warn(self, serial: str, why: str) -> None:
+        """A warning for one camera in the journal (the camera still shoots); several are joined."""
+        have = self.journal["warnings"].get(serial)
+        self.journal["warnings"][serial] = why if not have else f"{have}; {why}"
+        log.warning("shot %s: %s: %s", self.shot_id, self.devices.label(serial), why)
 
     def _live(self) -> list[str]:
         return [s for s, c in self.journal["cameras"].items() if c["status"] == "pending"]
@@ -307,7 +321,7 @@ class Shot:
             elif st.free_shots is not None and st.free_shots <= 0:
                 self._fail_camera(s, "card full (0 free shots)", before_fire=True)
             elif st.battery_pct is not None and st.battery_pct < LOW_BATTERY_PCT:
-                self.journal["warnings"][s] = f"battery {st.battery_pct} %"
+                self._warn(s, f"battery {st.battery_pct} %")
         want: CameraSettings = self.config.camera_backend.settings
         current = {s: st.settings for s, st in statuses.items() if st.settings is not None and s in self._live()}
         differ = [s for s, have in current.items() if want.differences(have)]
@@ -321,6 +335,18 @@ class Shot:
         for s, d in diffs.items():
             log.warning("shot %s: %s settings still differ from the rig's: %s", self.shot_id, self.devices.label(s), d)
         self._timings["settings_s"] = time.monotonic() - t
+        t = time.monotonic()
+        clocks: dict[str, ClockReading | None] = self._parallel(self._live(), lambda cam: cam.sync_clock, timeout,
+                                                                "set the clock", fatal=False)
+        for s in self._live():
+            reading = clocks.get(s)
+            self.journal["cameras"][s]["clock"] = None if reading is None else reading.to_json()
+            if s in clocks and reading is None:
+                self._warn(s, "its clock cannot be read: its frames' EXIF times cannot be checked")
+            why = clock_warning(self.journal["cameras"][s]["clock"])
+            if why:
+                self._warn(s, why)
+        self._timings["clock_s"] = time.monotonic() - t
         t = time.monotonic()
         self._parallel(self._live(), lambda cam: cam.arm, timeout, "arm")
         self._timings["arm_s"] = time.monotonic() - t
@@ -340,8 +366,9 @@ class Shot:
             if channels:
                 self.devices.focus(channels, True)
                 self._sleep(float(cfg.trigger.focus_lead_ms) / 1000.0)
+            mono_ns = time.monotonic_ns()
             epoch = self._clock()
-            trig.update(epoch=epoch, time=utc_iso(epoch))
+            trig.update(epoch=epoch, time=utc_iso(epoch), monotonic_ns=(mono_ns + time.monotonic_ns()) // 2)
             self._staged.save()  # the trigger time is durable before anything fires
             self._cp("before-fire")
             if channels:
@@ -371,7 +398,14 @@ class Shot:
                 "feedback_spread_ms": report.feedback_spread_ms,
                 "asserted_ns": {str(k): v for k, v in report.asserted_ns.items()},
                 "feedback_ns": {str(k): v for k, v in report.feedback_ns.items()},
+                "feedback_missing": list(report.feedback_missing),
             }
+            for s in live:
+                ch = cams[s]["channel"]
+                if ch in report.feedback_ns:
+                    cams[s]["feedback_ns"] = int(report.feedback_ns[ch])
+                elif ch in report.feedback_missing:
+                    self._warn(s, "no X-contact feedback edge after the release: its exposure is not measured")
         self._timings["fire_s"] = time.monotonic() - t
         self._staged.save()
 
@@ -523,8 +557,10 @@ class Shot:
 
     def _frame_stored(self, serial: str, rec: Any, frame: Frame, expected: int) -> None:
         cam = self.journal["cameras"][serial]
+        stamp = exif_time(frame.data)
+        exif = None if stamp is None else {"epoch": stamp.epoch, "resolution_s": stamp.resolution_s, "text": stamp.text}
         cam.update(status="stored", ref=_ref_json(frame.ref), file=rec.file, bytes=rec.size, sha256=rec.sha256,
-                   capture_time=frame.ref.capture_time, timestamp=rec.timestamp, mime=frame.mime, error=None)
+                   capture_time=frame.ref.capture_time, timestamp=rec.timestamp, mime=frame.mime, error=None, exif=exif)
         self._staged.save(durable=False)
         self._received += 1
         self._publish("frame", {"serial": serial, "position": cam["position"], "received": self._received,
@@ -563,16 +599,16 @@ class Shot:
             bad = frame_problem(path, data, nbytes=cam["bytes"], sha256=cam["sha256"], calibration=self.calibration)
             if bad:
                 self._reject(s, bad)
-        limit_ms = float(self.config.timeouts.max_capture_spread_ms)
-        late, spread = capture_spread({s: float(c["capture_time"]) for s, c in cams.items() if c["status"] == "stored"},
-                                      limit_ms)
-        for s, why in late.items():
-            self._reject(s, why)
+        spread = self._verify_sync()
+        t_cfg = self.config.timeouts
+        levels = [c["sync"]["sync"] for c in cams.values() if c["status"] == "stored"]
         result = {
             "expected": len(cams),
             "ok": sum(c["status"] == "stored" for c in cams.values()),
+            "sync": {level: levels.count(level) for level in ("feedback", "exif", "unverified")},
             "capture_spread_ms": spread,
-            "max_capture_spread_ms": limit_ms,
+            "max_capture_spread_ms": float(t_cfg.max_capture_spread_ms),
+            "clock_tolerance_s": float(t_cfg.clock_tolerance_s),
             "failed": {s: c.get("error") for s, c in cams.items() if c["status"] != "stored"},
         }
         self.journal["verification"] = result
@@ -581,6 +617,34 @@ class Shot:
         self._publish("verify", {"ok": result["ok"], "expected": result["expected"], "failed": result["failed"],
                                  "spread_ms": spread})
         return result
+
+    def _verify_sync(self) -> float | None:
+        """Each stored camera's sync level (:mod:`capture.sync`) into the journal, rejecting the frames that fail
+        it; returns the spread (ms) of the X-contact-measured exposures kept (None without any)."""
+        cams = self.journal["cameras"]
+        trig = self.journal.get("trigger") or {}
+        t_cfg = self.config.timeouts
+        measured: dict[str, float] = {}
+        if trig.get("monotonic_ns") is not None and trig.get("epoch") is not None:
+            for s, c in cams.items():
+                if c["status"] == "stored" and c.get("feedback_ns") is not None:
+                    measured[s] = feedback_epoch(c["feedback_ns"], monotonic_ns=trig["monotonic_ns"], epoch=trig["epoch"])
+        late, spread = feedback_rejections(measured, float(t_cfg.max_capture_spread_ms))
+        for s, why in late.items():
+            self._reject(s, why)
+        for s, c in cams.items():
+            if c["status"] != "stored":
+                continue
+            if s in measured:
+                c["sync"] = CameraSync("feedback", measured[s], f"X-contact feedback on trigger channel {c['channel']}").to_json()
+                continue
+            sync, problem = exif_sync(c.get("exif"), c.get("clock"), trigger_epoch=float(trig.get("epoch") or 0.0),
+                                      frame_s=float(t_cfg.frame_s), tolerance_s=float(t_cfg.clock_tolerance_s))
+            if problem:
+                self._reject(s, problem)
+            else:
+                c["sync"] = sync.to_json()
+        return spread
 
     def _fail_camera_after(self, serial: str, why: str) -> None:
         cam = self.journal["cameras"][serial]
@@ -611,6 +675,8 @@ class Shot:
             "settings_differences": j.get("settings_differences", {}),
             "warnings": j.get("warnings", {}),
             "rejected": {s: c["rejected"] for s, c in j["cameras"].items() if c.get("rejected")},
+            "sync": {s: {**c["sync"], "clock": c.get("clock")} for s, c in j["cameras"].items()
+                     if c["status"] == "stored" and c.get("sync")},
             "resumed": j.get("resumed", []),
             "host": j.get("host"),
             "timings_s": {k: round(v, 4) for k, v in self._timings.items()},
@@ -621,6 +687,10 @@ class Shot:
         names = []
         for s, c in self.journal["cameras"].items():
             names.append(image_name(c["position"], s))
+            if c["status"] == "stored" and c.get("sync") and c["position"] in writer._cameras:
+                t = c["sync"]["exposure_time"]
+                writer.set_sync(position=c["position"], sync=c["sync"]["sync"],
+                                exposure_time=None if t is None else _dt.datetime.fromtimestamp(t, _dt.UTC))
             if c["status"] != "stored":
                 writer.add_failed(position=c["position"], serial=s, error=str(c.get("error") or c["status"]),
                                   timestamp=(self.journal.get("trigger") or {}).get("time") or self.journal["created_at"])
@@ -791,6 +861,7 @@ class Shot:
     def _card_job(self, serial: str, epoch: float, frame_s: float) -> Callable[[], FrameRef | None]:
         cam = self.devices.cameras[serial]
         hint = self.journal["cameras"][serial].get("ref")
+        clock = self.journal["cameras"][serial].get("clock")
 
         def pick() -> FrameRef | None:
             frames = cam.list_frames()
@@ -798,7 +869,8 @@ class Shot:
                 for f in frames:
                     if f.folder == hint["folder"] and f.name == hint["name"]:
                         return f
-            lo, hi = epoch - CARD_MATCH_SLACK_S, epoch + frame_s + CARD_MATCH_SLACK_S
+            offset = float(clock["offset_s"]) if clock else 0.0  # the card's file times are in the camera's clock
+            lo, hi = epoch + offset - CARD_MATCH_SLACK_S, epoch + offset + frame_s + CARD_MATCH_SLACK_S
             cands = [f for f in frames if lo <= f.capture_time <= hi]
             return min(cands, key=lambda f: f.capture_time) if cands else None
 

@@ -2,8 +2,9 @@
 
 A frame on disk is kept when its byte count and SHA-256 are those of the download, it is a complete, decodable
 JPEG (:func:`capture.jpeg.jpeg_problem`), its camera is in the rig calibration and its size is the calibrated one
-(:func:`frame_problem`); and the kept frames' capture times must fit in ``timeouts.max_capture_spread_ms``
-(:func:`capture_spread`: the largest set of cameras that fits stays, the others are named with their offset).
+(:func:`frame_problem`); and the kept frames' exposure times measured by the trigger's X-contact feedback must
+fit in ``timeouts.max_capture_spread_ms`` (:func:`capture_spread`: the largest set of cameras that fits stays,
+the others are named with their offset; which cameras have such times: :mod:`capture.sync`).
 """
 
 from __future__ import annotations
@@ -54,15 +55,15 @@ def capture_window(times: Mapping[str, float], width_s: float) -> set[str]:
     return {k for k, _ in items[i : ends[i]]}
 
 
-def capture_spread(times: Mapping[str, float], limit_ms: float) -> tuple[dict[str, str], float | None]:
-    """``(serial -> why, spread)`` for capture times ``times`` (epoch s per camera): the cameras outside the
-    largest window of ``limit_ms`` (:func:`capture_window`), each with its offset from the kept cameras' median,
-    and the spread (ms) of the kept ones (None if there are none)."""
+def capture_spread(times: Mapping[str, float], limit_ms: float, *, what: str = "captured") -> tuple[dict[str, str], float | None]:
+    """``(serial -> why, spread)`` for exposure times ``times`` (epoch s per camera): the cameras outside the
+    largest window of ``limit_ms`` (:func:`capture_window`), each with its offset from the kept cameras' median
+    (``why`` starts with ``what``), and the spread (ms) of the kept ones (None if there are none)."""
     keep = capture_window(times, limit_ms / 1000.0)
     late: dict[str, str] = {}
     if keep:
         ref_t = float(np.median([times[s] for s in keep]))
         for s in sorted(set(times) - keep):
-            late[s] = f"captured {1000 * (times[s] - ref_t):+.0f} ms from the other cameras (limit {limit_ms:g} ms)"
+            late[s] = f"{what} {1000 * (times[s] - ref_t):+.1f} ms from the other cameras' median (spread limit {limit_ms:g} ms)"
     kept_t = [times[s] for s in keep]
     return late, (1000.0 * (max(kept_t) - min(kept_t)) if kept_t else None)

@@ -22,7 +22,9 @@ Layout of one shoot (``<dir>`` below)::
      "status": "complete" | "partial" | "failed",
      "cameras": [{"position": 7, "serial": "SN4DA1C3", "file": "images/pos07_SN4DA1C3.jpg",
                   "timestamp": "<ISO 8601>", "bytes": 123456, "sha256": "<64 hex>",
-                  "status": "ok" | "failed", "error": "<why, for failed>"}, ...],
+                  "status": "ok" | "failed", "error": "<why, for failed>",
+                  "exposure_time": "<ISO 8601>" | null,              # optional (older shoots: absent)
+                  "sync": "feedback" | "exif" | "unverified"}, ...],  # optional (absent reads as "unverified")
      "plates": "plates" | null,
      "truth": {"strands": "truth/strands.hair", "head": "truth/head.ply",
                "masks": "truth/masks", "orientation": "truth/orientation"} | null,
@@ -34,6 +36,13 @@ kept verbatim (:attr:`Manifest.capture`); recon only checks that it is an object
 
 A camera with status ``failed`` has no image (its ``bytes``/``sha256`` are null). ``complete`` means every
 camera is ``ok``; ``partial`` that some are; ``failed`` that none is.
+
+A camera's ``timestamp`` is when its frame reached the host; ``exposure_time`` is when it was exposed as far as
+hardware can tell, and ``sync`` how (:data:`SYNC_LEVELS`, defined by the capture daemon, ``capture.sync``):
+``feedback`` — measured by the trigger's X-contact feedback line; ``exif`` — the camera's EXIF time, its clock
+corrected by the offset read back when the shot was armed (good to about a second: a coarse check only);
+``unverified`` — a new file appeared in the shot window, nothing more (``exposure_time`` null). A manifest
+written before these keys existed reads as ``unverified``.
 
 Orientation maps store the image-plane angle ``θ ∈ [0, π)`` of the projected strand direction, measured
 from the +u axis (right) toward +v (down) — pixel coordinates as in :mod:`recon.colmap_model`. PNG value
@@ -53,7 +62,7 @@ import logging
 import os
 import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +77,7 @@ __all__ = [
     "MANIFEST_NAME",
     "MAX_NESTING",
     "SHOOT_STATUSES",
+    "SYNC_LEVELS",
     "CameraRecord",
     "Manifest",
     "NestedTooDeep",
@@ -90,6 +100,8 @@ MANIFEST_NAME = "manifest.json"
 FORMAT = "hairbooth-shoot"
 VERSION = 1
 CAMERA_STATUSES = ("ok", "failed")
+#: how a camera's exposure time is known, strongest first (module docstring)
+SYNC_LEVELS = ("feedback", "exif", "unverified")
 SHOOT_STATUSES = ("complete", "partial", "failed")
 _SERIAL = re.compile(r"^[A-Za-z0-9-]{1,64}$")
 _SHA = re.compile(r"^[0-9a-f]{64}$")
@@ -169,6 +181,8 @@ class CameraRecord:
     size: int | None = None
     sha256: str | None = None
     error: str | None = None
+    exposure_time: str | None = None
+    sync: str = "unverified"
 
     @property
     def name(self) -> str:
@@ -187,6 +201,8 @@ class CameraRecord:
         }
         if self.error:
             d["error"] = self.error
+        d["exposure_time"] = self.exposure_time
+        d["sync"] = self.sync
         return d
 
 
@@ -361,6 +377,15 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
             problems.append(f"{where}: status must be one of {CAMERA_STATUSES}, got {status_c!r}")
             bad = True
         _check_time(c.get("timestamp"), f"camera pos {pos} timestamp", problems)
+        exposure = c.get("exposure_time")
+        if exposure is not None:
+            _check_time(exposure, f"camera pos {pos} exposure_time", problems)
+        sync = c.get("sync", "unverified")
+        if sync not in SYNC_LEVELS:
+            problems.append(f"{where}: sync must be one of {SYNC_LEVELS}, got {sync!r}")
+            sync = "unverified"
+        if sync != "unverified" and exposure is None:
+            problems.append(f"{where}: sync {sync!r} needs an exposure_time")
         file = c.get("file")
         if not bad:
             assert isinstance(pos, int) and isinstance(serial, str)  # validated above
@@ -383,7 +408,8 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
             assert isinstance(pos, int) and isinstance(serial, str) and isinstance(status_c, str)  # validated above
             records.append(
                 CameraRecord(
-                    pos, serial, f"images/{image_name(pos, serial)}", str(c.get("timestamp")), status_c, size, sha, c.get("error")
+                    pos, serial, f"images/{image_name(pos, serial)}", str(c.get("timestamp")), status_c, size, sha,
+                    c.get("error"), None if exposure is None else str(exposure), str(sync),
                 )
             )
     if status in SHOOT_STATUSES and records:
@@ -653,6 +679,17 @@ class ShootWriter:
         name = image_name(position, serial)
         _atomic_write(self.root / "images" / name, data)
         rec = CameraRecord(position, serial, f"images/{name}", _iso(timestamp), "ok", len(data), hashlib.sha256(data).hexdigest())
+        self._cameras[position] = rec
+        return rec
+
+    def set_sync(self, *, position: int, sync: str, exposure_time: _dt.datetime | str | None) -> CameraRecord:
+        """Record how the image of ``position`` was exposed (:data:`SYNC_LEVELS`), once the frame was verified."""
+        if sync not in SYNC_LEVELS:
+            raise ShootError(self.root, [f"sync must be one of {SYNC_LEVELS}, got {sync!r}"])
+        if sync != "unverified" and exposure_time is None:
+            raise ShootError(self.root, [f"sync {sync!r} needs an exposure time"])
+        rec = self._cameras[position]
+        rec = replace(rec, sync=sync, exposure_time=None if exposure_time is None else _iso(exposure_time))
         self._cameras[position] = rec
         return rec
 

@@ -91,7 +91,7 @@ class _FaultAtFire:
 
 # ---------------------------------------------------------------------------------------------- devices
 def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...], int], None] | None,
-                       trigger_faults: Sequence[Any], closers: list[Callable[[], None]]) -> TriggerOutput:
+                       trigger_faults: Sequence[Any], closers: list[Callable[[], None]], replay: Any = None) -> TriggerOutput:
     from rig.triggers.factory import build_trigger
 
     t = config.trigger
@@ -104,7 +104,11 @@ def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...],
 
         if t.gpiod is None:
             raise ConfigError(config.source, ["trigger.gpiod: missing section (trigger.backend = 'gpiod')"])
-        transport: Any = FakeGpiod.for_config(t.gpiod, on_release=on_release)
+        # with replay cameras the bodies close their own X-contacts when they expose (ReplayRig.on_exposure)
+        fb = "camera" if replay is not None else True
+        transport: Any = FakeGpiod.for_config(t.gpiod, on_release=on_release, feedback=fb)
+        if replay is not None:
+            replay.on_exposure = transport.close_contact
         named: dict[str, Any] = {}
     elif t.backend == "esper":
         from hwmocks.devices.esper_box import EsperChain
@@ -163,7 +167,10 @@ def _replay_rig(config: RigConfig) -> Any:
     assert rp is not None and rp.shoot_dir is not None  # _wiring_problems
     try:
         return ReplayRig(rp.shoot_dir, config.cameras, shutter_lag_ms=rp.shutter_lag_ms,
-                         shutter_jitter_ms=rp.shutter_jitter_ms, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed)
+                         shutter_jitter_ms=rp.shutter_jitter_ms, body_lag_spread_ms=rp.body_lag_spread_ms,
+                         processing_s=rp.processing_s, processing_jitter_s=rp.processing_jitter_s,
+                         event_slot_s=rp.event_slot_s, clock_offset_max_s=rp.clock_offset_max_s,
+                         clock_drift_ppm=rp.clock_drift_ppm, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed)
     except MockError as exc:
         raise ConfigError(config.source, [f"cameras.replay.shoot_dir: {exc}"]) from None
 
@@ -201,6 +208,7 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
     try:
         cb = config.camera_backend
         on_release = None
+        replay = None
         if cb.backend == "replay":
             replay = _replay_rig(config)
             for f in cam_faults:
@@ -223,7 +231,7 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
                 except Exception as exc:  # reported as that camera's open error by RigDevices
                     unavailable[e.serial] = f"cannot be built: {' '.join(str(exc).split())}"
         if config.trigger.simulated:
-            trigger = _simulated_trigger(config, on_release, trig_faults, closers)
+            trigger = _simulated_trigger(config, on_release, trig_faults, closers, replay)
         else:
             if trig_faults:
                 raise CaptureError("trigger faults need a simulated trigger (trigger.simulated = true)")
@@ -278,8 +286,9 @@ def mock_config_toml(
         if token:
             api.append(f"{key} = {json.dumps(hash_secret(token))}")
     text = re.sub(r'^host = ".*"$', "\n".join(api), text, count=1, flags=re.M)
-    # the replay cameras' capture times carry the simulated shutter jitter (Gaussian): allow ~10 sigma so a
-    # healthy mock shot is not flagged by chance, while a frame from another shot still is
+    # the replay bodies' X-contact times carry their simulated shutter lags (per-shot jitter and each body's own
+    # mean, both Gaussian, neither evened out by channel delays in a mock booth): allow ~10 sigma of the jitter
+    # so a healthy mock shot is not flagged by chance, while a body firing far off still is
     jitter = re.search(r"^shutter_jitter_ms = ([0-9.]+)$", text, flags=re.M)
     m = re.search(r"^max_capture_spread_ms = ([0-9.]+)$", text, flags=re.M)
     if jitter and m:

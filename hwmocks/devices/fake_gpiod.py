@@ -16,10 +16,14 @@ Every output change is recorded (:attr:`FakeGpiod.changes`) with the ``time.mono
 ``set_values`` call — one time per call, as the kernel applies a request's values in one ioctl — and
 every call is counted (:attr:`FakeGpiod.calls`), so tests can assert "one request, one set_values per edge".
 
-Feedback model: :meth:`FakeGpiod.wire_feedback` connects a release line to an input line; when the release
-line goes active, the input goes high ``flash_delay_ms`` (+ Gaussian ``flash_jitter_ms``, seeded) later and
-low ``flash_ms`` after that. Input changes are applied lazily (when a request looks), and edge events carry
-the scheduled time in the request's event clock, so feedback times are exact and nothing needs a thread.
+Feedback model (a camera's X-contact / flash-sync closing when its shutter opens): :meth:`FakeGpiod.wire_feedback`
+connects a release line to an input line; when the release line goes active, the input goes high after that
+channel's shutter lag — ``channel_lag_ms[channel]``, else ``flash_delay_ms`` — plus Gaussian
+``flash_jitter_ms`` (seeded), and low ``flash_ms`` after that. A camera simulator that decides itself when it
+exposes (:class:`hwmocks.devices.replay.ReplayRig`) instead closes the contact with :meth:`FakeGpiod.close_contact`
+(channels wired with :meth:`FakeGpiod.wire_contact`; :meth:`FakeGpiod.for_config` with ``feedback="camera"``).
+Input changes are applied lazily (when a request looks), and edge events carry the scheduled time in the
+request's event clock, so feedback times are exact and nothing needs a thread.
 
 ``on_release(channels, monotonic_ns)`` is called, synchronously inside ``set_values``, with the channels
 whose release line went active (channels as wired with :meth:`FakeGpiod.wire_release`); keep it short.
@@ -372,8 +376,9 @@ class FakeGpiod:
 
     Args:
         chips: ``{path: number of lines}`` of the simulated chips.
-        flash_delay_ms, flash_jitter_ms, flash_ms: feedback model — release-to-flash delay, its Gaussian
-            sigma and how long the flash input stays high (ms).
+        flash_delay_ms, flash_jitter_ms, flash_ms: feedback model — release-to-flash delay (the shutter lag),
+            its Gaussian sigma and how long the flash input stays high (ms).
+        channel_lag_ms: per-channel shutter lag (ms) replacing ``flash_delay_ms`` for those channels.
         seed: seeds the flash jitter.
         on_release: ``(channels, monotonic_ns)`` callback when wired release lines go active.
     """
@@ -394,9 +399,12 @@ class FakeGpiod:
         flash_ms: float = 1.0,
         seed: int = 0,
         on_release: Callable[[tuple[int, ...], int], None] | None = None,
+        channel_lag_ms: Mapping[int, float] | None = None,
     ) -> None:
-        if flash_delay_ms < 0 or flash_jitter_ms < 0 or flash_ms <= 0:
-            raise MockError("flash_delay_ms and flash_jitter_ms must be >= 0, flash_ms > 0")
+        lags = {int(c): float(v) for c, v in (channel_lag_ms or {}).items()}
+        if flash_delay_ms < 0 or flash_jitter_ms < 0 or flash_ms <= 0 or any(v < 0 for v in lags.values()):
+            raise MockError("flash_delay_ms, channel_lag_ms and flash_jitter_ms must be >= 0, flash_ms > 0")
+        self.channel_lag_ms = lags
         self.cond = threading.Condition(threading.RLock())
         self.chips: dict[str, FakeChip] = {}
         for path, n in (chips or {"/dev/gpiochip0": 64}).items():
@@ -409,6 +417,7 @@ class FakeGpiod:
         self.calls: list[tuple[str, str, tuple[int, ...]]] = []
         self._release_channel: dict[tuple[str, int], int] = {}
         self._feedback_of: dict[tuple[str, int], tuple[str, int]] = {}
+        self._contact_of: dict[int, tuple[str, int]] = {}  # channel -> feedback input a camera closes
         self._rng = np.random.default_rng(seed)
         self._seqno = itertools.count(1)
 
@@ -418,11 +427,13 @@ class FakeGpiod:
         config: GpiodConfig,
         *,
         num_lines: int | None = None,
-        feedback: bool = True,
+        feedback: bool | str = True,
         **kwargs: Any,
     ) -> FakeGpiod:
-        """Chips sized for ``config`` (or ``num_lines`` each), release lines wired to their channels and,
-        with ``feedback``, each channel's release line wired to its feedback line."""
+        """Chips sized for ``config`` (or ``num_lines`` each), release lines wired to their channels and each
+        channel's feedback input wired as its contact (:meth:`close_contact`); with ``feedback`` true, the
+        release line also drives the feedback input through the lag model; ``feedback="camera"``: only a
+        camera simulator closes the contacts."""
         out_offsets = [*config.focus_lines.values(), *config.release_lines.values()]
         fb_chip = config.feedback_chip or config.chip
         chips = {config.chip: num_lines or max(64, max(out_offsets, default=0) + 1)}
@@ -432,8 +443,10 @@ class FakeGpiod:
         fake = cls(chips, **kwargs)
         for ch, off in config.release_lines.items():
             fake.wire_release(ch, config.chip, off)
-            if feedback and ch in config.feedback_lines:
-                fake.wire_feedback(config.chip, off, fb_chip, config.feedback_lines[ch])
+            if ch in config.feedback_lines:
+                fake.wire_contact(ch, fb_chip, config.feedback_lines[ch])
+                if feedback is True:
+                    fake.wire_feedback(config.chip, off, fb_chip, config.feedback_lines[ch])
         return fake
 
     # -- set-up -----------------------------------------------------------------------------------------------
@@ -451,6 +464,21 @@ class FakeGpiod:
     def wire_feedback(self, chip: str, offset: int, feedback_chip: str, feedback_offset: int) -> None:
         """A camera on release line ``chip``/``offset`` whose flash sync drives ``feedback_chip``/``feedback_offset``."""
         self._feedback_of[(chip, offset)] = (feedback_chip, feedback_offset)
+
+    def wire_contact(self, channel: int, feedback_chip: str, feedback_offset: int) -> None:
+        """The X-contact of the camera on ``channel`` drives ``feedback_chip``/``feedback_offset``."""
+        self._contact_of[int(channel)] = (feedback_chip, feedback_offset)
+
+    def close_contact(self, channel: int, at_ns: int) -> None:
+        """The camera on ``channel`` exposed at ``at_ns`` (monotonic): its contact closes then, for ``flash_ms``.
+
+        A channel without a wired contact is ignored (that camera's feedback is not connected).
+        """
+        wired = self._contact_of.get(int(channel))
+        if wired is None:
+            return
+        chip, off = wired
+        self._chip(chip).schedule_many([(off, 1, int(at_ns)), (off, 0, int(at_ns) + round(self.flash_ms * 1e6))])
 
     def drive(self, chip: str, offset: int, level: int, *, at_ns: int | None = None) -> None:
         """Drive an input line's physical level from outside (now, or at ``at_ns`` on the monotonic clock)."""
@@ -515,9 +543,11 @@ class FakeGpiod:
     def _on_outputs_active(self, chip: str, offsets: list[int], t_ns: int) -> tuple[int, ...]:
         """Feedback model and channel mapping for lines that just went active (called under the lock)."""
         channels = [self._release_channel[(chip, off)] for off in offsets if (chip, off) in self._release_channel]
-        flashes = [self._feedback_of[(chip, off)] for off in offsets if (chip, off) in self._feedback_of]
+        wired = [off for off in offsets if (chip, off) in self._feedback_of]
+        flashes = [self._feedback_of[(chip, off)] for off in wired]
         if flashes:
-            delay_ms = np.full(len(flashes), self.flash_delay_ms)
+            delay_ms = np.array([self.channel_lag_ms.get(self._release_channel.get((chip, off), -1), self.flash_delay_ms)
+                                 for off in wired], dtype=float)
             if self.flash_jitter_ms:
                 delay_ms += self._rng.normal(0.0, self.flash_jitter_ms, len(flashes))
             rises = t_ns + np.round(np.maximum(delay_ms, 0.0) * 1e6).astype(np.int64)

@@ -15,6 +15,9 @@ Camera faults (applied by :meth:`hwmocks.devices.replay.ReplayRig.inject`, also 
 ``swapped-serial`` the camera at that port reports another serial (``PARAM``, default the next camera's)
 ``card-full``      0 free shots: it refuses to capture
 ``battery-low``    battery at 5 %
+``clock-skew:T:S`` its clock runs ``S`` seconds (may be negative) off the host's and ignores being set: the
+                   offset read back at arm shows it and corrects its EXIF times; injected after the arm, its
+                   EXIF times are ``S`` off what the shot expects
 =================  =========================================================================================
 
 Trigger faults (``box-no-ack``, ``usb-reset``) are represented and parsed here; the trigger simulators expose
@@ -24,6 +27,7 @@ Trigger faults (``box-no-ack``, ``usb-reset``) are represented and parsed here; 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -44,7 +48,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-CAMERA_FAULTS = ("missing", "drop", "late", "no-frame", "corrupt", "swapped-serial", "card-full", "battery-low")
+CAMERA_FAULTS = ("missing", "drop", "late", "no-frame", "corrupt", "swapped-serial", "card-full", "battery-low",
+                 "clock-skew")
 TRIGGER_FAULTS = ("box-no-ack", "usb-reset")
 FAULT_KINDS = CAMERA_FAULTS + TRIGGER_FAULTS
 LATE_DEFAULT_S = 30.0
@@ -76,9 +81,16 @@ class Fault:
                 ok = False
             if not ok:
                 raise FaultError(f"late fault needs a delay in seconds > 0, got {self.param!r}")
+        elif self.kind == "clock-skew":
+            try:
+                ok = self.param is not None and math.isfinite(float(self.param)) and abs(float(self.param)) <= 1e6
+            except ValueError:
+                ok = False
+            if not ok:
+                raise FaultError(f"clock-skew fault needs an offset in seconds (clock-skew:CAMERA:SECONDS), got {self.param!r}")
         elif self.kind == "corrupt" and self.param is not None and self.param not in CORRUPT_MODES:
             raise FaultError(f"corrupt fault mode must be one of {', '.join(CORRUPT_MODES)}, got {self.param!r}")
-        elif self.kind not in ("late", "corrupt", "swapped-serial") and self.param is not None:
+        elif self.kind not in ("late", "corrupt", "swapped-serial", "clock-skew") and self.param is not None:
             raise FaultError(f"fault {self.kind} takes no parameter, got {self.param!r}")
 
     @property

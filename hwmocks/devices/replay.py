@@ -2,12 +2,29 @@
 
 :class:`ReplayRig` builds one :class:`ReplayCamera` per rig entry from a shoot folder (:mod:`recon.shoot`
 layout). Hand :meth:`ReplayRig.on_release` to a trigger simulator: every camera wired to a fired channel
-"exposes" after its shutter lag (normal, ``shutter_lag_ms`` ± ``shutter_jitter_ms``, seeded per camera, never
-negative) and then has a frame on its simulated card, reported to :meth:`~ReplayCamera.wait_frame` like a
-FILE_ADDED event. The frame's bytes are that serial's JPEG in the shoot and its capture time is the simulated
-exposure time (epoch seconds). :meth:`~ReplayCamera.software_trigger` does the same for cameras without a
-trigger channel. A camera whose shoot record failed (or that the shoot lacks) fires but never delivers,
-as it did when recorded.
+"exposes" after its shutter lag — the body's own mean lag (``shutter_lag_ms`` + a seeded normal of sd
+``body_lag_spread_ms`` drawn once per body) plus a per-shot normal of sd ``shutter_jitter_ms``, never negative.
+At that instant its X-contact closes (:attr:`ReplayRig.on_exposure` ``(channel, t_ns)``, wired to the feedback
+input of a simulated GPIO chip: :meth:`hwmocks.devices.fake_gpiod.FakeGpiod.close_contact`).
+:meth:`~ReplayCamera.software_trigger` does the same for cameras without a trigger channel. A camera whose
+shoot record failed (or that the shoot lacks) fires but never delivers, as it did when recorded.
+
+What reaches the host, as from a real body:
+
+* **The frame event** (FILE_ADDED, :meth:`~ReplayCamera.wait_frame`): the body first writes the file
+  (``processing_s`` ± ``processing_jitter_s`` after the exposure), then its event is served by its USB bus,
+  which serves its cameras' events one after another in the order their files are ready, each holding the bus
+  for ``event_slot_s`` (default: the frame's bytes at ``bus_mb_per_s``: the host serves the bodies of a bus one
+  at a time at USB 2.0 rates). So on 66 cameras over a few buses the events arrive over seconds, in bus
+  order; the event's ``capture_time`` is its arrival time (epoch seconds), as the real adapter stamps it.
+* **The JPEG**: that serial's JPEG in the shoot, with EXIF ``DateTimeOriginal`` + ``SubSecTimeOriginal``
+  (10 ms steps, truncated) of the exposure in the *body's own clock* (:mod:`hwmocks.devices.exif`).
+* **The body's clock**: off the host's by a seeded uniform offset of up to ``clock_offset_max_s`` and drifting
+  by a seeded normal of sd ``clock_drift_ppm``. :meth:`~ReplayCamera.sync_clock` sets it the way a PTP
+  ``DateTime`` does — to the whole second the host sends, so a set clock runs up to 1 s behind — and reads it
+  back in whole seconds. The fault ``clock-skew:CAM:SECONDS`` puts the clock SECONDS off and makes the body
+  ignore being set (as libgphoto2's virtual camera ignores it): the read-back offset shows it.
+* **The card's file time** (:meth:`~ReplayCamera.list_frames`): the exposure in the body's clock, whole seconds.
 
 State that persists like on a real body: settings (a camera may start with settings that differ from the
 rig's), battery (drains ``battery_drain_pct`` per shot), free shots, the card (frames stay until deleted, so
@@ -29,8 +46,10 @@ computed from the clock when a camera is asked.
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -41,10 +60,11 @@ from typing import Any
 
 import numpy as np
 
+from hwmocks.devices.exif import stamp_exif
 from hwmocks.devices.faults import CAMERA_FAULTS, Fault, FaultError, parse_faults
 from hwmocks.errors import MockError
 from recon.shoot import MANIFEST_NAME, parse_manifest
-from rig.cameras.base import CameraSettings, CameraStatus, Frame, FrameRef, camera_health
+from rig.cameras.base import CameraSettings, CameraStatus, ClockReading, Frame, FrameRef, camera_health, clock_reading
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
 from rig.health import DeviceHealth
 
@@ -113,7 +133,7 @@ class SimulatedBus:
             served = self.rate * step / n
             for tid in list(self._remaining):
                 self._remaining[tid] -= served
-                if self._remaining[tid] <= 1e-6:
+                if self._remaining[tid] <= 0.5:  # under a byte: done (a smaller eta is below the clock's resolution)
                     del self._remaining[tid]
                     self._done.add(tid)
             dt -= step
@@ -157,8 +177,10 @@ class _CardFile:
 @dataclass
 class _Exposure:
     expose_at: float  # rig clock, s
-    ready_at: float  # when the frame reaches the card (later than expose_at under a "late" fault)
+    ready_at: float  # when the frame's event reaches the host (later still under a "late" fault)
     shot: int
+    written_at: float = 0.0  # when the body has the file on its card (rig clock, s)
+    event_at: float = 0.0  # when the bus serves its event, before any "late" fault (rig clock, s)
 
 
 class ReplayCamera:
@@ -187,6 +209,18 @@ class ReplayCamera:
         self.keepalives = 0
         self.settings_pushes = 0
         self._rng = np.random.default_rng([rig.seed, self.position, 0x5E7A])
+        body = np.random.default_rng([rig.seed, self.position, 0xB0D7])
+        #: this body's mean shutter lag (ms): the rig's plus the body's own deviation (or as the rig was told)
+        self.lag_ms = max(0.0, rig.shutter_lag_ms + float(body.normal(0.0, rig.body_lag_spread_ms)))
+        told = rig._body_lag_ms.get(serial, rig._body_lag_ms.get(self.position))
+        if told is not None:
+            self.lag_ms = float(told)
+        #: the body's clock: camera epoch = _cam_base + (host epoch - _host_base) * (1 + drift) + skew
+        self.drift = float(body.normal(0.0, rig.clock_drift_ppm)) * 1e-6
+        self._host_base = rig.to_epoch(rig.clock())
+        self._cam_base = self._host_base + float(body.uniform(-rig.clock_offset_max_s, rig.clock_offset_max_s))
+        #: ground truth: when each trigger opened the shutter (epoch seconds, host clock), for tests and diagnostics
+        self.exposures: list[float] = []
         self._cond = threading.Condition()
         self._card: dict[str, _CardFile] = {}
         self._events: deque[FrameRef] = deque()
@@ -225,11 +259,16 @@ class ReplayCamera:
             return
         self._counter += 1
         name = f"IMG_{self._counter:04d}.JPG"
-        ref = FrameRef(self.serial, CARD_FOLDER, name, self.rig.to_epoch(e.expose_at))
-        self._card[name] = _CardFile(ref, self.image, e.shot)
+        exposed = self.rig.to_epoch(e.expose_at)
+        cam_t = self.camera_time(exposed)
+        whole = math.floor(cam_t)
+        wall = _dt.datetime.fromtimestamp(whole)
+        data = stamp_exif(self.image, wall, f"{int((cam_t - whole) * 100):02d}")
+        ref = FrameRef(self.serial, CARD_FOLDER, name, float(whole))
+        self._card[name] = _CardFile(ref, data, e.shot)
         self.free_shots -= 1
         if self.connected:
-            self._events.append(ref)
+            self._events.append(FrameRef(self.serial, CARD_FOLDER, name, self.rig.to_epoch(e.ready_at)))
         if self._drop_pending:
             self._drop_pending = False
             self._disconnect("disconnected after the trigger (drop fault)")
@@ -246,21 +285,37 @@ class ReplayCamera:
         if not self.connected:
             raise CameraDisconnected(self.serial, self.disconnect_reason)
 
-    def _schedule(self, t: float) -> None:
-        """An exposure triggered at rig time ``t`` (s): lands after the seeded shutter lag (lock held)."""
+    def camera_time(self, epoch: float) -> float:
+        """The body's clock (epoch seconds as it counts them) at host epoch ``epoch``."""
+        if "clock-skew" in self.faults:  # the body's clock runs SECONDS off the host's, whatever it was set to
+            return epoch + float(self.faults["clock-skew"].param or 0.0)
+        return self._cam_base + (epoch - self._host_base) * (1.0 + self.drift)
+
+    def _plan(self, t: float) -> _Exposure | None:
+        """An exposure triggered at rig time ``t`` (s): the shutter opens after this body's lag, the file is on
+        the card after the processing time (lock held; the rig schedules its event on the bus)."""
         if not self.present:
-            return
-        lag = max(0.0, float(self._rng.normal(self.rig.shutter_lag_ms, self.rig.shutter_jitter_ms))) / 1000.0
+            return None
+        lag = max(0.0, float(self._rng.normal(self.lag_ms, self.rig.shutter_jitter_ms))) / 1000.0
         expose = t + lag
+        written = expose + max(0.0, float(self._rng.normal(self.rig.processing_s, self.rig.processing_jitter_s)))
+        return _Exposure(expose, written, self._shot, written_at=written)
+
+    def _exposes(self) -> bool:
+        """Whether a trigger now opens the shutter (a body refusing it, or a dead one, stays dark)."""
+        return self.present and "no-frame" not in self.faults and self.free_shots > 0
+
+    def _enqueue(self, e: _Exposure, event_at: float) -> None:
+        """The bus serves this exposure's event at rig time ``event_at`` (lock held)."""
+        e.event_at = event_at
         late = self.faults["late"].late_s if "late" in self.faults else 0.0
-        self._scheduled.append(_Exposure(expose, expose + late, self._shot))
+        e.ready_at = event_at + late
+        self._scheduled.append(e)
         self._cond.notify_all()
 
     def trigger_at(self, t: float) -> None:
         """The release line went active at rig time ``t`` (s)."""
-        with self._cond:
-            self._advance()
-            self._schedule(t)
+        self.rig._trigger([self], t)
 
     # ------------------------------------------------------------------ faults
     def inject(self, fault: Fault) -> None:
@@ -279,7 +334,7 @@ class ReplayCamera:
                     self._drop_pending = True  # at the next exposure: after the trigger, before download
             elif k == "late":
                 for e in self._scheduled:
-                    e.ready_at = e.expose_at + fault.late_s
+                    e.ready_at = e.event_at + fault.late_s
             elif k == "no-frame":
                 self._scheduled.clear()
             elif k == "swapped-serial":
@@ -363,7 +418,21 @@ class ReplayCamera:
             self._require_connected()
             if self.free_shots <= 0:
                 raise CameraError(self.serial, "card full (0 free shots): the camera refuses to capture")
-            self._schedule(self.rig.clock())
+        self.rig._trigger([self], self.rig.clock())
+
+    def sync_clock(self) -> ClockReading | None:
+        """Set the body's clock to the host's whole second (as a PTP DateTime does), read it back.
+
+        Under a ``clock-skew`` fault the body accepts the time and keeps its own (the read-back shows it).
+        """
+        with self._cond:
+            self._require_connected()
+            host = self.rig.to_epoch(self.rig.clock())
+            sent = math.floor(host)
+            if "clock-skew" not in self.faults:
+                self._host_base, self._cam_base = host, float(sent)
+            shown = math.floor(self.camera_time(host))
+            return clock_reading(shown, host, host, widget="datetime", sent=sent, set_start=host, set_end=host)
 
     def wait_frame(self, timeout_s: float) -> FrameRef:
         with self._cond:
@@ -397,7 +466,7 @@ class ReplayCamera:
             f.downloaded = True
             if self.settings.capture_target == "ram" and self._card.pop(ref.name, None) is not None:
                 self.free_shots += 1  # a RAM capture is gone once the host has it
-            return Frame(f.ref, data, "image/jpeg")
+            return Frame(ref, data, "image/jpeg")
 
     def delete(self, ref: FrameRef) -> None:
         with self._cond:
@@ -454,7 +523,13 @@ class ReplayRig:
         shoot_dir: a shoot folder (``manifest.json`` + ``images/``).
         entries: ``(serial, position, bus, trigger_channel)`` tuples or ``rig.config.CameraEntry`` objects;
             ``trigger_channel`` None means the camera is fired with ``software_trigger()``.
-        shutter_lag_ms, shutter_jitter_ms: release-to-exposure lag, mean and standard deviation (ms).
+        shutter_lag_ms, shutter_jitter_ms: release-to-exposure lag, mean and per-shot standard deviation (ms).
+        body_lag_spread_ms: standard deviation (ms) of each body's own mean lag around ``shutter_lag_ms``.
+        processing_s, processing_jitter_s: exposure to file on the card, mean and standard deviation (s).
+        event_slot_s: how long one camera's frame event holds its bus (s); None: its frame's bytes at the bus rate.
+        clock_offset_max_s, clock_drift_ppm: the bodies' clocks before they are set: uniform offset within
+            ± ``clock_offset_max_s`` (s), drift normal with this sd (parts per million).
+        body_lag_ms: some bodies' mean shutter lag (ms), by serial or position, instead of the drawn one.
         bus_mb_per_s: bandwidth of each bus, shared by its concurrent downloads (MB/s, 10^6 bytes).
         seed: seeds every camera's lag draws (per rig position, so independent of entry order).
         clock, sleep: time source (monotonic seconds) and sleeper; see the module docstring.
@@ -470,6 +545,13 @@ class ReplayRig:
         *,
         shutter_lag_ms: float = 97.0,
         shutter_jitter_ms: float = 7.0,
+        body_lag_spread_ms: float = 0.0,
+        processing_s: float = 0.0,
+        processing_jitter_s: float = 0.0,
+        event_slot_s: float | None = None,
+        clock_offset_max_s: float = 0.0,
+        clock_drift_ppm: float = 0.0,
+        body_lag_ms: Mapping[str | int, float] | None = None,
         bus_mb_per_s: float = 18.0,
         seed: int = 0,
         clock: Callable[[], float] = time.monotonic,
@@ -482,8 +564,14 @@ class ReplayRig:
         battery_drain_pct: float = 0.1,
     ) -> None:
         problems = []
-        if shutter_lag_ms < 0 or shutter_jitter_ms < 0:
-            problems.append(f"shutter lag {shutter_lag_ms} ms and jitter {shutter_jitter_ms} ms must be >= 0")
+        if shutter_lag_ms < 0 or shutter_jitter_ms < 0 or body_lag_spread_ms < 0:
+            problems.append(f"shutter lag {shutter_lag_ms} ms, jitter {shutter_jitter_ms} ms and body lag spread "
+                            f"{body_lag_spread_ms} ms must be >= 0")
+        if processing_s < 0 or processing_jitter_s < 0 or (event_slot_s is not None and event_slot_s < 0):
+            problems.append(f"processing {processing_s} s ± {processing_jitter_s} s and event slot {event_slot_s} s "
+                            f"must be >= 0")
+        if clock_offset_max_s < 0 or clock_drift_ppm < 0:
+            problems.append(f"clock offset {clock_offset_max_s} s and drift {clock_drift_ppm} ppm must be >= 0")
         if not bus_mb_per_s > 0:
             problems.append(f"bus_mb_per_s must be > 0, got {bus_mb_per_s}")
         if not 0 <= battery_pct <= 100 or free_shots < 0 or battery_drain_pct < 0:
@@ -501,6 +589,19 @@ class ReplayRig:
         self.shoot_dir = Path(shoot_dir)
         self.shutter_lag_ms = float(shutter_lag_ms)
         self.shutter_jitter_ms = float(shutter_jitter_ms)
+        self.body_lag_spread_ms = float(body_lag_spread_ms)
+        self.processing_s = float(processing_s)
+        self.processing_jitter_s = float(processing_jitter_s)
+        self.event_slot_s = None if event_slot_s is None else float(event_slot_s)
+        self.clock_offset_max_s = float(clock_offset_max_s)
+        self.clock_drift_ppm = float(clock_drift_ppm)
+        self._body_lag_ms = {k: float(v) for k, v in (body_lag_ms or {}).items()}
+        if any(v < 0 for v in self._body_lag_ms.values()):
+            raise MockError(f"replay rig: body_lag_ms must be >= 0, got {self._body_lag_ms}")
+        #: ``(channel, t_ns)`` when a hardware-triggered camera's shutter opens (its X-contact closes)
+        self.on_exposure: Callable[[int, int], None] | None = None
+        self._bus_free: dict[str, float] = {}  # bus -> rig time its last scheduled event is done
+        self._event_lock = threading.Lock()
         self.bus_mb_per_s = float(bus_mb_per_s)
         self.seed = int(seed)
         self.clock = clock
@@ -590,10 +691,46 @@ class ReplayRig:
     def on_release(self, channels: tuple[int, ...], t_ns: int) -> None:
         """Trigger-simulator callback: release lines ``channels`` went active at ``t_ns`` (clock() * 1e9)."""
         fired = set(channels)
-        t = t_ns / 1e9
-        for cam in self._cameras.values():
-            if cam.trigger_channel is not None and cam.trigger_channel in fired:
-                cam.trigger_at(t)
+        self._trigger([c for c in self._cameras.values() if c.trigger_channel is not None and c.trigger_channel in fired],
+                      t_ns / 1e9)
+
+    def _event_slot(self, cam: ReplayCamera) -> float:
+        if self.event_slot_s is not None:
+            return self.event_slot_s
+        return len(cam.image or b"") / (self.bus_mb_per_s * MB)
+
+    def _trigger(self, cams: Sequence[ReplayCamera], t: float) -> None:
+        """Expose ``cams`` (triggered at rig time ``t``) and queue their events on their buses (module docstring).
+
+        Lock order: a camera's lock, or the rig's event lock, never one inside the other from here (a
+        software trigger calls in holding its own camera's re-entrant lock, which phase 1 and 3 take again).
+        """
+        planned: list[tuple[ReplayCamera, _Exposure]] = []
+        contacts: list[tuple[int, int]] = []
+        for cam in cams:
+            with cam._cond:
+                cam._advance()
+                e = cam._plan(t)
+                if e is None:
+                    continue
+                planned.append((cam, e))
+                if cam._exposes():
+                    cam.exposures.append(self.to_epoch(e.expose_at))
+                    if cam.trigger_channel is not None:
+                        contacts.append((cam.trigger_channel, round(e.expose_at * 1e9)))
+        with self._event_lock:
+            events = []
+            for cam, e in sorted(planned, key=lambda ce: (ce[1].written_at, ce[0].position)):
+                at = max(e.written_at, self._bus_free.get(cam.bus, -math.inf))
+                if cam._exposes() and cam.image is not None:  # only a file to announce holds the bus
+                    self._bus_free[cam.bus] = at + self._event_slot(cam)
+                events.append((cam, e, at))
+        for cam, e, at in events:
+            with cam._cond:
+                cam._enqueue(e, at)
+        if self.on_exposure is not None:
+            for channel, t_ns in contacts:
+                self.on_exposure(channel, t_ns)
 
     def inject(self, fault: Fault | str) -> None:
         """Apply a camera fault at run time (FaultError for trigger faults, unknown kinds or targets)."""

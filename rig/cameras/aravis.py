@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.cameras.base import CameraSettings, CameraStatus, Frame, FrameRef, camera_health
+from rig.cameras.base import CameraSettings, CameraStatus, ClockReading, Frame, FrameRef, camera_health
 from rig.cameras.gphoto import normalise_shutter, shutter_seconds
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
 from rig.health import DeviceHealth
@@ -290,6 +290,12 @@ class AravisCamera:
             dropped += 1
         if dropped:
             log.info("camera %s: dropped %d stale buffer(s) while arming", self.serial, dropped)
+
+    def sync_clock(self) -> ClockReading | None:
+        """None: a machine-vision camera's frames carry no EXIF time to correct (its exposure time comes from
+        the trigger's feedback lines, or stays unverified)."""
+        self._camera()
+        return None
 
     def software_trigger(self) -> None:
         cam = self._camera()

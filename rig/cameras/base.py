@@ -1,18 +1,27 @@
 """The camera protocol every backend (libgphoto2 DSLRs, Aravis machine-vision cameras, replay mocks) implements.
 
 A camera is identified by its serial number, never by its port (ports change on replug). Calls on one camera
-must come from one thread: :class:`rig.cameras.worker.CameraWorker` owns that thread. Times: capture times are
-UNIX epoch seconds (float) as the host saw the frame arrive or as the camera stamped it; timeouts are seconds.
+must come from one thread: :class:`rig.cameras.worker.CameraWorker` owns that thread. Times are UNIX epoch
+seconds (float); timeouts are seconds.
+
+A :class:`FrameRef`'s ``capture_time`` is *bookkeeping*, never a measure of when the shutter opened: for a frame
+from :meth:`Camera.wait_frame` it is when the host received the new-file event (with 66 cameras on shared USB
+buses those arrive over seconds), for one from :meth:`Camera.list_frames` the file time the camera reports.
+When each camera really exposed is known only from hardware: the trigger's X-contact feedback lines, or the
+frame's EXIF time in the camera's own clock, corrected by the offset :meth:`Camera.sync_clock` measured at arm
+(see :mod:`capture.sync`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol, runtime_checkable
 
 from rig.health import DeviceHealth
 
-__all__ = ["LOW_BATTERY_PCT", "Camera", "CameraSettings", "CameraStatus", "Frame", "FrameRef", "camera_health"]
+__all__ = ["LOW_BATTERY_PCT", "Camera", "CameraSettings", "CameraStatus", "ClockReading", "Frame", "FrameRef", "camera_health",
+           "clock_reading"]
 
 
 @dataclass(frozen=True)
@@ -58,7 +67,7 @@ class FrameRef:
     serial: str
     folder: str
     name: str
-    capture_time: float  # epoch seconds
+    capture_time: float  # epoch seconds: event arrival at the host, or the card's file time (module docstring)
 
 
 @dataclass(frozen=True)
@@ -68,6 +77,47 @@ class Frame:
     ref: FrameRef
     data: bytes
     mime: str = "image/jpeg"
+
+
+@dataclass(frozen=True)
+class ClockReading:
+    """A camera's clock against the host's, read back right after :meth:`Camera.sync_clock` tried to set it.
+
+    ``offset_s`` is camera clock minus host clock (s; the camera's wall time read as host local time, the way
+    EXIF ``DateTimeOriginal`` is read), known to ± ``uncertainty_s``; ``was_set``: the clock took the time
+    written to it (its read-back agrees), so the offset is that of the write; else it is what the whole-second
+    read-back allows (± 0.5 s). ``widget``: the setting used. Built by :func:`clock_reading`.
+    """
+
+    offset_s: float
+    uncertainty_s: float
+    was_set: bool
+    widget: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"offset_s": round(self.offset_s, 4), "uncertainty_s": round(self.uncertainty_s, 4),
+                "was_set": self.was_set, "widget": self.widget}
+
+
+def clock_reading(value: float, read_start: float, read_end: float, *, widget: str = "", sent: int | None = None,
+                  set_start: float | None = None, set_end: float | None = None) -> ClockReading:
+    """The offset of a camera clock from one whole-second read-back, and the write before it if there was one.
+
+    ``value``: the camera's clock read between host times ``read_start`` and ``read_end`` (epoch s; a PTP date
+    is whole seconds, so the clock was in ``[value, value + 1)``). ``sent``: the whole second written between
+    ``set_start`` and ``set_end`` (None: no write, or the camera refused it). A body that took the write starts
+    that second then (an RTC restarts its sub-second count on a write): its offset is ``sent`` minus the
+    write's midpoint, good to half the write's duration — if the read-back agrees with that offset; else (the
+    body ignored the write) the offset is the read-back's, ``value + 0.5 - read midpoint`` ± 0.5 s. A body that
+    ignores the write but is within a second of it cannot be told from one that took it.
+    """
+    mid = (read_start + read_end) / 2
+    if sent is not None and set_start is not None and set_end is not None:
+        fine = sent - (set_start + set_end) / 2
+        unc = (set_end - set_start) / 2 + 0.01
+        if math.floor(read_start + fine - unc) <= value <= math.floor(read_end + fine + unc):
+            return ClockReading(fine, unc, True, widget)
+    return ClockReading(value + 0.5 - mid, 0.5 + (read_end - read_start) / 2, False, widget)
 
 
 @runtime_checkable
@@ -92,11 +142,20 @@ class Camera(Protocol):
     def arm(self) -> None:
         """Prepare for a hardware trigger: drain stale events so the next frame event is this shot's."""
 
+    def sync_clock(self) -> ClockReading | None:
+        """Set the camera's clock to the host's where the body allows it, then read it back (at arm).
+
+        None: the camera has no clock setting it can read (its frames' EXIF times cannot be trusted).
+        """
+
     def software_trigger(self) -> None:
         """Take a picture without a trigger line (cameras whose config has no trigger channel)."""
 
     def wait_frame(self, timeout_s: float) -> FrameRef:
-        """Block until the camera reports a new frame (FILE_ADDED); :class:`~rig.errors.CameraTimeout` else."""
+        """Block until the camera reports a new frame (FILE_ADDED); :class:`~rig.errors.CameraTimeout` else.
+
+        The reference's ``capture_time`` is when the event reached the host: not an exposure time.
+        """
 
     def download(self, ref: FrameRef) -> Frame: ...
 

@@ -18,6 +18,22 @@ set and why. Every libgphoto2 error becomes a :class:`~rig.errors.CameraError` n
 failed (USB I/O errors: :class:`~rig.errors.CameraDisconnected`, timeouts:
 :class:`~rig.errors.CameraTimeout`, unsupported operations: :class:`~rig.errors.CameraUnsupported`).
 
+Clock (:meth:`GPhotoCamera.sync_clock`, at arm): the body's date widget (:data:`CLOCK_WIDGETS`: ``datetime``,
+a PTP ``DateTime`` string libgphoto2 converts to and from epoch seconds in host local time; Canon's
+``datetimeutc`` where ``datetime`` is missing) is set to the host's time and read back. The read-back offset
+is what the frames' EXIF times are corrected with; a whole-second PTP date makes it known to about ±0.5 s.
+
+Event times: :meth:`GPhotoCamera.wait_frame` stamps a frame with the host's arrival time of the FILE_ADDED
+event. That is bookkeeping only: with many cameras on shared USB buses the events arrive over seconds, so it
+is never used to check that the cameras fired together (:mod:`capture.sync`).
+
+What libgphoto2's virtual camera (python-gphoto2 2.6.4, libgphoto2 2.5.34, ``VCAMERADIR``) really does, as
+the contract tests in ``tests/rig/test_gphoto.py`` pin it: its files are byte copies of the first JPEG of
+``VCAMERADIR`` (no EXIF added: whatever the source holds, it keeps); their file time is the source file's
+``mtime``, not the capture's; ``trigger_capture`` reports FOLDER_ADDED (first time), FILE_ADDED, then
+CAPTURE_COMPLETE about 0.1 s later; the ``datetime`` widget accepts a new value and ignores it (it always
+reads the host's UTC clock, whole seconds).
+
 A :class:`GPhotoCamera` is not thread-safe: drive it from its :class:`~rig.cameras.worker.CameraWorker`.
 """
 
@@ -33,11 +49,11 @@ from collections.abc import Callable, Iterable
 from types import ModuleType
 from typing import Any
 
-from rig.cameras.base import CameraSettings, CameraStatus, Frame, FrameRef, camera_health
+from rig.cameras.base import CameraSettings, CameraStatus, ClockReading, Frame, FrameRef, camera_health, clock_reading
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
 from rig.health import DeviceHealth
 
-__all__ = ["SETTING_WIDGETS", "GPhotoCamera", "discover_gphoto_cameras"]
+__all__ = ["CLOCK_WIDGETS", "SETTING_WIDGETS", "GPhotoCamera", "discover_gphoto_cameras"]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +67,8 @@ SETTING_WIDGETS: dict[str, tuple[str, ...]] = {
 }
 SERIAL_WIDGETS = ("serialnumber", "eosserialnumber")
 BATTERY_WIDGETS = ("batterylevel",)
+#: the body's clock, tried in order: PTP DateTime (host local time, like EXIF), then Canon's UTC clock
+CLOCK_WIDGETS = ("datetime", "datetimeutc")
 #: words some bodies report instead of a percentage (Canon's "Low" is its last warning: flag it like 5 %)
 BATTERY_WORDS = {"full": 100, "normal": 60, "half": 50, "low": 5, "empty": 0}
 
@@ -478,6 +496,46 @@ class GPhotoCamera:
                 return
             if kind == gp.GP_EVENT_FILE_ADDED:
                 log.warning("camera %s: stale frame %s/%s left on the card before arming", self.serial, data.folder, data.name)
+
+    def sync_clock(self) -> ClockReading | None:
+        """Set the date widget (:data:`CLOCK_WIDGETS`) to the host's time, read it back; None without one.
+
+        A body that refuses the new time (read-only widget, unsupported) is still read back: the offset is
+        what corrects its EXIF times (:func:`~rig.cameras.base.clock_reading`: the write's offset when the
+        read-back agrees with it, else the whole-second read-back's, ± 0.5 s).
+        """
+        cam = self._camera()
+        gp = self.gp
+        for name in CLOCK_WIDGETS:
+            try:
+                widget = cam.get_single_config(name)
+            except gp.GPhoto2Error as exc:
+                if getattr(exc, "code", None) in _DISCONNECT_CODES:
+                    raise self._fail("read the clock", exc) from exc
+                continue
+            sent: int | None = None
+            set_start = set_end = 0.0
+            if not widget.get_readonly():
+                try:
+                    set_start = time.time()
+                    widget.set_value(int(set_start))
+                    cam.set_single_config(name, widget)
+                    set_end = time.time()
+                    sent = int(set_start)
+                except gp.GPhoto2Error as exc:
+                    if getattr(exc, "code", None) in _DISCONNECT_CODES:
+                        raise self._fail("set the clock", exc) from exc
+                    log.warning("camera %s: cannot set its clock (%s): %s", self.serial, name, exc)
+            t0 = time.time()
+            value = self._call("read the clock", cam.get_single_config, name).get_value()
+            t1 = time.time()
+            try:
+                cam_s = float(value)
+            except (TypeError, ValueError):
+                log.warning("camera %s: clock widget %s reads %r, not a time", self.serial, name, value)
+                return None
+            return clock_reading(cam_s, t0, t1, widget=name, sent=sent, set_start=set_start, set_end=set_end)
+        return None
 
     def software_trigger(self) -> None:
         """Release the shutter over USB: ``trigger_capture`` (frame reported by event) or ``capture``."""

@@ -152,8 +152,11 @@ class GpiodConfig(Section):
     feedback_chip: Word | None = None
     """The chip of the feedback inputs (``None``: the output chip)."""
     feedback_lines: LineMap = Field(default_factory=dict)
-    """``channel -> input offset`` of the hot-shoe / flash-sync inputs; their rising edges time-stamp when each
-    camera actually fired."""
+    """``channel -> input offset`` of the hot-shoe / flash-sync (X-contact) inputs; their rising edges (kernel
+    timestamps) time-stamp when each camera's shutter actually opened: the ``feedback`` sync level."""
+    feedback_timeout_ms: Ms = 500.0
+    """How long after the last release a fire waits for the X-contact edges, in milliseconds (a DSLR's shutter
+    lag is 50-150 ms, plus the per-channel delays)."""
     active_low: Annotated[bool, Flag()] = False
     """The opto-couplers pull the camera's remote contacts when the GPIO is low."""
     consumer: Word = "hairbooth"
@@ -255,7 +258,21 @@ class ReplayConfig(Section):
     shutter_lag_ms: Annotated[float, Number(0, 2000)] = 97.0
     """The simulated trigger-to-exposure lag, in milliseconds."""
     shutter_jitter_ms: Annotated[float, Number(0, 500)] = 7.0
-    """The Gaussian sigma of that lag, in milliseconds."""
+    """The Gaussian sigma of that lag from shot to shot, in milliseconds."""
+    body_lag_spread_ms: Annotated[float, Number(0, 500)] = 4.0
+    """The Gaussian sigma of each body's own mean lag around ``shutter_lag_ms``, in milliseconds (what
+    ``hairbooth rig test-trigger --measure-lag`` measures and ``--write-delays`` evens out)."""
+    processing_s: Annotated[float, Number(0, 60)] = 0.3
+    """From the exposure to the file on the body's card, in seconds (mean)."""
+    processing_jitter_s: Annotated[float, Number(0, 10)] = 0.05
+    """The Gaussian sigma of that time, in seconds."""
+    event_slot_s: Annotated[float, Number(0, 60)] | None = None
+    """How long one camera's new-file event holds its USB bus, in seconds (a bus serves its cameras' events
+    one after another); ``None``: the frame's bytes at ``bus_mb_per_s``."""
+    clock_offset_max_s: Annotated[float, Number(0, 86_400)] = 30.0
+    """The bodies' clocks start up to this many seconds off the host's (uniform, seeded), in seconds."""
+    clock_drift_ppm: Annotated[float, Number(0, 10_000)] = 20.0
+    """The Gaussian sigma of the bodies' clock drift, in parts per million."""
     bus_mb_per_s: Annotated[float, Number(0, 10_000, lo_open=True)] = 18.0
     """The simulated download bandwidth of one USB bus, in megabytes per second."""
     seed: Annotated[int, Integer(0, 2**63 - 1)] = 0
@@ -313,8 +330,13 @@ class TimeoutsConfig(Section):
     trigger_ack_ms: Ms = 50.0
     """A trigger device's acknowledgement, in milliseconds."""
     max_capture_spread_ms: Ms = 20.0
-    """The largest first-to-last capture-time spread of a shot before it is flagged, in milliseconds (a camera
+    """The largest first-to-last exposure-time spread of a shot, in milliseconds, checked on the cameras whose
+    exposure the trigger's X-contact feedback measured (sync ``feedback``): a camera outside is rejected (one
     that fired late blurs the reconstruction of moving hair)."""
+    clock_tolerance_s: Seconds = 2.0
+    """How far a camera's EXIF exposure time (its clock, corrected by the offset read back at arm) may fall
+    outside the shot window — trigger to ``frame_s`` after it — before the frame is rejected, in seconds
+    (sync ``exif``: a coarse check that the frame is this shot's, not a measure of sync)."""
     shot_s: Annotated[float, Number(0, 3600, lo_open=True)] = 120.0
     """A whole shot, trigger to last frame stored, in seconds."""
 

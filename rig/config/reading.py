@@ -12,7 +12,7 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
     [api]        host, port, booth_token_hash, console_token_hash, console_password_hash, booth_shots_per_minute,
                  trusted_proxies
     [pipeline]   max_queued_jobs
-    [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, shot_s
+    [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, clock_tolerance_s, shot_s
     [trigger]    backend ("gpiod" | "esper" | "usb"), simulated, pulse_ms, focus_lead_ms
       [trigger.channel_delays_ms]  "7" = 0.5            # channel -> extra delay, ms
       [trigger.gpiod]  chip, consumer, active_low, feedback_chip, [focus_lines], [release_lines], [feedback_lines]
@@ -20,7 +20,8 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
       [trigger.usb]    vendor_id, product_id, serial, channels_per_board
     [cameras]    backend ("gphoto2" | "aravis" | "replay"), max_downloads_per_bus, keepalive_s, delete_after_download
       [cameras.settings]  iso, aperture, shutter, capture_target, image_format
-      [cameras.replay]    shoot_dir, shutter_lag_ms, shutter_jitter_ms, bus_mb_per_s, seed
+      [cameras.replay]    shoot_dir, shutter_lag_ms, shutter_jitter_ms, body_lag_spread_ms, processing_s,
+                          processing_jitter_s, event_slot_s, clock_offset_max_s, clock_drift_ppm, bus_mb_per_s, seed
     [[camera]]   serial, position, bus, trigger_channel   # one per camera (required, at least one)
 
 What a file adds to the model: relative paths are resolved against ``base_dir`` (:func:`load_rig_config`:

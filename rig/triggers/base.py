@@ -23,13 +23,15 @@ class FireReport:
     ``asserted_ns`` maps each fired channel to when its release line went active (host clock, ns), as the
     backend knows it (one ``set_values`` call gives every line the same time; a trigger box reports its own
     per-channel delays). ``feedback_ns`` maps channels to measured fire times from a feedback input
-    (flash-sync / hot-shoe edge events) when the backend has one, else it is empty.
+    (flash-sync / hot-shoe edge events) when the backend has one, else it is empty; ``feedback_missing`` lists
+    the fired channels that have a feedback input but whose edge did not come within the backend's window.
     """
 
     channels: tuple[int, ...]
     asserted_ns: Mapping[int, int]
     released_ns: Mapping[int, int]
     feedback_ns: Mapping[int, int] = field(default_factory=dict)
+    feedback_missing: tuple[int, ...] = ()
 
     @property
     def spread_ms(self) -> float:

@@ -85,7 +85,8 @@ class GpiodTrigger:
 
     Args:
         config: chip, ``channel -> offset`` maps, polarity, consumer label, feedback lines.
-        feedback_timeout_ms: how long after the last release assertion to wait for flash-sync edges.
+        feedback_timeout_ms: how long after the last release assertion to wait for flash-sync edges
+            (``None``: ``config.feedback_timeout_ms``).
         gpiod_module: the ``gpiod`` module or a stand-in with its surface; ``None`` imports ``gpiod``.
         name: display name (default ``"gpiod <chip>"``).
     """
@@ -94,12 +95,14 @@ class GpiodTrigger:
         self,
         config: GpiodConfig,
         *,
-        feedback_timeout_ms: float = 100.0,
+        feedback_timeout_ms: float | None = None,
         gpiod_module: Any = None,
         name: str | None = None,
     ) -> None:
         if not config.release_lines:
             raise UnknownChannelError(f"gpiod {config.chip}: no release lines configured")
+        if feedback_timeout_ms is None:
+            feedback_timeout_ms = config.feedback_timeout_ms
         if not 0 < feedback_timeout_ms <= 10_000:
             raise TriggerArgumentError(f"feedback_timeout_ms must be in (0, 10000], got {feedback_timeout_ms}")
         self.config = config
@@ -290,7 +293,8 @@ class GpiodTrigger:
         feedback = self._collect_feedback(chans, max(asserted.values()))
         self.fires += 1
         self._last_error = None
-        report = FireReport(channels=chans, asserted_ns=asserted, released_ns=released, feedback_ns=feedback)
+        report = FireReport(channels=chans, asserted_ns=asserted, released_ns=released, feedback_ns=feedback,
+                            feedback_missing=self._missing_feedback)
         log.debug("%s: fired %d channels, command spread %.3f ms, feedback spread %s ms", self.name, len(chans),
                   report.spread_ms, report.feedback_spread_ms)
         return report

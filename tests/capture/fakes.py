@@ -8,6 +8,7 @@ settable per camera. The trigger implements :class:`rig.triggers.base.TriggerOut
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import os
 import threading
@@ -19,10 +20,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hwmocks.devices.exif import stamp_exif
 from recon.colmap_model import Camera as ColmapCamera
 from recon.colmap_model import ColmapModel, Image, write_model
 from recon.shoot import image_name
-from rig.cameras.base import CameraSettings, CameraStatus, Frame, FrameRef
+from rig.cameras.base import CameraSettings, CameraStatus, ClockReading, Frame, FrameRef
 from rig.config import (
     ApiConfig,
     CameraEntry,
@@ -54,14 +56,17 @@ class CardCamera:
     ``fault`` is one of None, ``"missing"`` (open fails), ``"no-frame"`` (never delivers), ``"late"``
     (delivers after ``late_s``), ``"drop"`` (download fails), ``"corrupt"`` (truncated JPEG), ``"swapped"``
     (reports another serial), ``"card-full"``, ``"battery-low"``, ``"settings"`` (starts with ISO 800 and
-    ignores apply_settings), ``"stale"`` (its frame is stamped 10 s early), ``"hang"`` (download blocks
+    ignores apply_settings), ``"stale"`` (its frame's EXIF says it was exposed 10 s early), ``"hang"`` (download blocks
     ``late_s``), ``"bug"`` (download raises a ValueError, as a driver bug would), ``"open-bug"`` (open
     raises a RuntimeError), ``"status-bug"`` (status raises a KeyError once the camera has been opened and
     asked once).
+
+    Its frames carry EXIF ``DateTimeOriginal`` + ``SubSecTimeOriginal`` of the exposure in ``clock`` + ``clock_offset_s``
+    (the body's clock), and :meth:`sync_clock` reads that offset back.
     """
 
     def __init__(self, serial: str, bus: str, card_dir: Path, *, fault: str | None = None, late_s: float = 3.0,
-                 size: tuple[int, int] = (W, H), clock: Callable[[], float] = time.time) -> None:
+                 size: tuple[int, int] = (W, H), clock: Callable[[], float] = time.time, clock_offset_s: float = 0.0) -> None:
         self.serial = serial
         self.bus = bus
         self.card = Path(card_dir) / serial
@@ -70,6 +75,7 @@ class CardCamera:
         self.late_s = late_s
         self.size = size
         self.clock = clock
+        self.clock_offset_s = clock_offset_s
         self.settings = replace(SETTINGS, iso=800) if fault == "settings" else SETTINGS
         self.opened = False
         self._cond = threading.Condition()
@@ -122,7 +128,9 @@ class CardCamera:
         self.shots += 1
         name = f"IMG_{int(t * 1e6)}_{self.shots:04d}.jpg"
         seed = int(t * 1000) % (2**31) + sum(map(ord, self.serial))
-        data = tiny_jpeg(seed, *self.size)
+        cam_t = t + self.clock_offset_s
+        whole = int(cam_t // 1)
+        data = stamp_exif(tiny_jpeg(seed, *self.size), dt.datetime.fromtimestamp(whole), f"{int((cam_t - whole) * 100):02d}")
         # a camera's card is not half-written when the host's process dies: write, then rename
         meta = json.dumps({"capture_time": t}).encode()
         for target, payload in ((self.card / name, data), (self.card / (name + ".json"), meta)):
@@ -141,6 +149,10 @@ class CardCamera:
         else:
             announce()
         return ref
+
+    def sync_clock(self) -> ClockReading:
+        self._note("sync_clock")
+        return ClockReading(self.clock_offset_s, 0.01, True, "fake")
 
     def software_trigger(self) -> None:
         self._note("software_trigger")

@@ -12,6 +12,7 @@ import pytest
 from capture.state import ShotState
 from recon.shoot import load_shoot
 from tests.capture.fakes import write_recorded_shoot
+from tests.exif import restamped
 from ui.wiring import build_daemon, mock_config
 
 S = ShotState
@@ -65,9 +66,10 @@ def test_camera_fault_gives_an_honest_partial_shoot(recorded: Path, tmp_path: Pa
     (bad,) = [c for c in m.cameras if c.status == "failed"]
     assert (bad.position, bad.serial) == (3, "SNR0003") and why in bad.error
     assert m.capture["state"] == "incomplete" and "camera 3 (SNR0003)" in m.capture["note"]
-    # the healthy cameras' frames are exactly the recorded ones
+    # the healthy cameras' frames are exactly the recorded ones, stamped with this exposure's EXIF time
     for c in m.ok_cameras:
-        assert (r.shoot_dir / c.file).read_bytes() == (recorded / c.file).read_bytes()
+        data = (r.shoot_dir / c.file).read_bytes()
+        assert data == restamped((recorded / c.file).read_bytes(), data)
 
 
 def test_battery_low_is_a_warning_and_the_shoot_complete(recorded: Path, tmp_path: Path) -> None:
@@ -132,6 +134,7 @@ def test_restart_fetches_the_frames_from_the_replay_cards(recorded: Path, tmp_pa
         m = load_shoot(res.shoot_dir).manifest
         assert len(m.ok_cameras) == 6 and "resuming" in [h["state"] for h in m.capture["history"]]
         for c in m.ok_cameras:
-            assert (res.shoot_dir / c.file).read_bytes() == (recorded / c.file).read_bytes()
+            data = (res.shoot_dir / c.file).read_bytes()
+            assert data == restamped((recorded / c.file).read_bytes(), data)
     finally:
         d2.stop()

@@ -35,7 +35,10 @@ def test_complete_shot_is_stored_validated_and_queued(make_daemon) -> None:
     assert [h["state"] for h in cap["history"]] == ["idle", "arming", "firing", "collecting", "verifying", "storing", "stored"]
     assert cap["state"] == "stored" and cap["trigger"]["channels"] == [0, 1, 2, 3, 4]
     assert cap["trigger"]["software"] == ["SNT0006"] and cap["trigger"]["report"]["spread_ms"] >= 0
-    assert cap["verification"]["ok"] == 6 and cap["verification"]["capture_spread_ms"] <= 200
+    # no X-contact feedback on this trigger: every camera is timed by its EXIF, none by the host's arrival times
+    assert cap["verification"]["ok"] == 6 and cap["verification"]["capture_spread_ms"] is None
+    assert cap["verification"]["sync"] == {"feedback": 0, "exif": 6, "unverified": 0}
+    assert {c.sync for c in m.ok_cameras} == {"exif"} and all(c.exposure_time for c in m.ok_cameras)
     # calibration restricted to this shoot's names, calibration ref recorded
     assert sorted(shoot.calibration.names()) == sorted(c.name for c in m.cameras)
     assert m.calibration_ref == load_calibration(d.config.calibration_dir).ref
@@ -69,7 +72,7 @@ def test_each_camera_is_driven_from_one_thread(make_daemon) -> None:
     ("corrupt", "truncated JPEG"),
     ("swapped", "reports serial SWAPPED1"),
     ("card-full", "card full"),
-    ("stale", "ms from the other cameras"),
+    ("stale", "s before the trigger (camera clock offset +0.00 s at arm; tolerance 2 s): not this shot's frame"),
 ])
 def test_a_faulty_camera_gives_an_incomplete_shoot_naming_it(make_daemon, fault: str, why: str) -> None:
     d, rig = make_daemon(5, faults={3: fault}, late_s=2.0,

@@ -14,6 +14,7 @@ from hwmocks.devices.replay import ReplayRig
 from hwmocks.errors import MockError
 from rig.cameras.worker import WorkerPool
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout
+from tests.exif import restamped
 from tests.hwmocks.test_replay import FakeClock, make_shoot
 
 
@@ -50,7 +51,7 @@ def test_parse_forms_and_round_trip() -> None:
     assert parse_fault("late:SN4DA1C3").late_s == 30.0
     assert parse_fault("swapped-serial:5:SN00AA00").param == "SN00AA00"
     assert parse_fault("box-no-ack:box-A").is_trigger_fault and not parse_fault("drop:1").is_trigger_fault
-    for text in ("corrupt:3:garble", "no-frame:SN1", "usb-reset:relay0", "late:37:0.5"):
+    for text in ("corrupt:3:garble", "no-frame:SN1", "usb-reset:relay0", "late:37:0.5", "clock-skew:30:-0.8"):
         assert str(parse_fault(text)) == text
     assert parse_faults(["drop:1", Fault("missing", "2")]) == (Fault("drop", "1"), Fault("missing", "2"))
 
@@ -59,7 +60,8 @@ def test_parse_forms_and_round_trip() -> None:
     ("text", "message"),
     [("explode:3", "unknown fault kind 'explode' \\(valid: missing, drop, late, no-frame"),
      ("drop", "must be KIND:TARGET"), ("drop: ", "needs a target"), ("late:3:soon", "delay in seconds"),
-     ("late:3:-1", "delay in seconds"), ("drop:3:now", "takes no parameter"), ("corrupt:3:melt", "truncate, garble")],
+     ("late:3:-1", "delay in seconds"), ("drop:3:now", "takes no parameter"), ("corrupt:3:melt", "truncate, garble"),
+     ("clock-skew:30", "offset in seconds"), ("clock-skew:30:soon", "offset in seconds"), ("clock-skew:30:nan", "offset")],
 )
 def test_parse_errors_name_the_problem(text: str, message: str) -> None:
     with pytest.raises(FaultError, match=message) as err:
@@ -68,9 +70,9 @@ def test_parse_errors_name_the_problem(text: str, message: str) -> None:
 
 
 def test_every_kind_is_known() -> None:
-    assert len(FAULT_KINDS) == 10
+    assert len(FAULT_KINDS) == 11
     for kind in FAULT_KINDS:
-        assert Fault(kind, "1").kind == kind
+        assert Fault(kind, "1", "0.8" if kind == "clock-skew" else None).kind == kind
 
 
 # ---------------------------------------------------------------------------------------------- camera faults
@@ -108,7 +110,8 @@ def test_drop_before_the_shot_disconnects_after_the_trigger(shoot, clock) -> Non
     rig.clear_faults("SN000003")
     cam.open()
     (ref,) = cam.list_frames()  # the picture was taken: it is on the card
-    assert cam.download(ref).data == image_of(shoot, cam)
+    data = cam.download(ref).data
+    assert data == restamped(image_of(shoot, cam), data)
 
 
 def test_drop_mid_shot_after_the_frame_before_download(shoot, clock) -> None:
@@ -140,8 +143,10 @@ def test_late_frame_arrives_after_the_deadline(shoot, clock) -> None:
     with pytest.raises(CameraTimeout):
         cam.wait_frame(1.0)  # the daemon's deadline
     ref = cam.wait_frame(5.0)
-    assert clock.t - t0 == pytest.approx(2.0 + (ref.capture_time - rig.to_epoch(t0)), abs=1e-6)
-    assert 0.05 < ref.capture_time - rig.to_epoch(t0) < 0.15  # exposed on time, delivered late
+    exposed = cam.exposures[-1] - rig.to_epoch(t0)
+    assert clock.t - t0 == pytest.approx(2.0 + exposed, abs=1e-6)
+    assert 0.05 < exposed < 0.15  # exposed on time, delivered late
+    assert ref.capture_time == pytest.approx(rig.to_epoch(clock.t), abs=1e-6)  # stamped when it reached the host
 
 
 def test_late_injected_during_the_shot_delays_the_pending_frame(shoot, clock) -> None:
@@ -174,7 +179,7 @@ def test_corrupt_downloads(shoot, clock, mode: str) -> None:
     rig.inject(f"corrupt:1:{mode}")
     rig.on_release((0,), clock.ns)
     data = cam.download(cam.wait_frame(1.0)).data
-    good = image_of(shoot, cam)
+    good = restamped(image_of(shoot, cam), data)
     assert data != good and data[:2] == b"\xff\xd8"
     if mode == "truncate":
         assert len(data) == len(good) // 2 and not data.endswith(b"\xff\xd9")

@@ -18,6 +18,7 @@ from recon.shoot import ShootWriter
 from rig.cameras.base import Camera, CameraSettings
 from rig.cameras.worker import WorkerPool
 from rig.errors import CameraDisconnected, CameraError, CameraTimeout, CameraUnsupported
+from tests.exif import restamped
 
 Entry = namedtuple("Entry", "serial position bus trigger_channel")
 
@@ -97,9 +98,10 @@ def test_trigger_delivers_the_shoots_jpeg_after_the_shutter_lag(shoot, clock) ->
     refs = {}
     for c in cams[:3]:
         refs[c.serial] = c.wait_frame(1.0)
-        lag = refs[c.serial].capture_time - rig.to_epoch(t0)
+        lag = c.exposures[-1] - rig.to_epoch(t0)
         assert 0.06 < lag < 0.14
-        assert c.download(refs[c.serial]).data == (shoot[0] / "images" / f"pos{c.position:02d}_{c.serial}.jpg").read_bytes()
+        data = c.download(refs[c.serial]).data
+        assert data == restamped((shoot[0] / "images" / f"pos{c.position:02d}_{c.serial}.jpg").read_bytes(), data)
     assert clock.t - t0 == pytest.approx(max(r.capture_time for r in refs.values()) - rig.to_epoch(t0), abs=0.05)
     for c in cams[3:]:
         with pytest.raises(CameraTimeout):
@@ -116,7 +118,8 @@ def test_shutter_lag_distribution_is_seeded_normal(tmp_path, clock) -> None:
         t0 = clock.t
         rig.on_release(tuple(range(66)), clock.ns)
         for c in rig:
-            lags.append((c.wait_frame(1.0).capture_time - rig.to_epoch(t0)) * 1000)
+            c.wait_frame(1.0)
+            lags.append((c.exposures[-1] - rig.to_epoch(t0)) * 1000)
         clock.sleep(1.0)
     lags = np.array(lags)
     assert lags.size == 1320
@@ -130,7 +133,9 @@ def test_shutter_lag_distribution_is_seeded_normal(tmp_path, clock) -> None:
         for c in r:
             c.open()
         r.on_release(tuple(range(66)), c2.ns)
-        return [c.wait_frame(1.0).capture_time - r.to_epoch(1000.0) for c in r]
+        for c in r:
+            c.wait_frame(1.0)
+        return [c.exposures[-1] - r.to_epoch(1000.0) for c in r]
     assert first_lags(0) == pytest.approx(first_lags(0), abs=1e-9)
     assert first_lags(0) != pytest.approx(first_lags(1), abs=1e-6)
 
@@ -317,3 +322,102 @@ def test_rig_config_entries_are_accepted(shoot, clock) -> None:
     cam.open()
     rig.on_release((5,), clock.ns)
     assert cam.wait_frame(1.0).serial == "SN000006" and cam.bus == "usb0"
+
+
+# ---------------------------------------------------------------------------------------------- events, EXIF, clocks
+def test_frame_events_arrive_over_seconds_in_bus_order_while_the_exposures_coincide(tmp_path, clock) -> None:
+    shoot = make_shoot(tmp_path / "s", n=8)  # 4 cameras on each of usb0 / usb1
+    rig = rig_on(shoot, clock, shutter_jitter_ms=0.5, processing_s=0.3, processing_jitter_s=0.02, event_slot_s=0.8)
+    for c in rig:
+        c.open()
+        c.arm()
+    t0 = rig.to_epoch(clock.t)
+    rig.on_release(tuple(range(8)), clock.ns)
+    arrived = {c.serial: c.wait_frame(10.0).capture_time for c in rig}  # stamped when each event reached the host
+    exposed = {c.serial: c.exposures[-1] for c in rig}
+    assert max(exposed.values()) - min(exposed.values()) < 0.01  # the shutters opened together ...
+    assert max(arrived.values()) - t0 > 2.4  # ... the events took seconds: 4 per bus, 0.8 s each
+    for bus in ("usb0", "usb1"):
+        times = sorted(arrived[c.serial] for c in rig if c.bus == bus)
+        assert np.diff(times) == pytest.approx([0.8, 0.8, 0.8], abs=1e-6)  # one after another on the bus
+        assert times[0] - t0 == pytest.approx(0.097 + 0.3, abs=0.08)  # the first right once its file was written
+
+
+def test_the_default_event_slot_is_the_frame_at_the_bus_rate(tmp_path, clock) -> None:
+    shoot = make_shoot(tmp_path / "s", n=4, size=300)
+    rig = rig_on(shoot, clock, bus_mb_per_s=1.0, shutter_jitter_ms=0.0)
+    for c in rig:
+        c.open()
+    rig.on_release((0, 2), clock.ns)  # positions 1 and 3 share usb1
+    a, b = rig.camera(1).wait_frame(5.0), rig.camera(3).wait_frame(5.0)
+    first = min((a, rig.camera(1)), (b, rig.camera(3)), key=lambda x: x[0].capture_time)
+    assert abs(b.capture_time - a.capture_time) == pytest.approx(len(first[1].image) / 1e6, abs=1e-5)
+
+
+def test_exif_is_stamped_in_each_bodys_own_clock_in_10_ms_steps(tmp_path, clock) -> None:
+    from rig.cameras.exif import exif_time
+
+    shoot = make_shoot(tmp_path / "s", n=6)
+    rig = rig_on(shoot, clock, clock_offset_max_s=30.0, clock_drift_ppm=50.0)
+    offsets = []
+    for c in rig:
+        c.open()
+    clock.sleep(3600.0)  # an hour later the drift shows
+    rig.on_release(tuple(range(6)), clock.ns)
+    for c in rig:
+        data = c.download(c.wait_frame(1.0)).data
+        t = exif_time(data)
+        assert t is not None and len(t.subsec) == 2
+        body = c.camera_time(c.exposures[-1])
+        assert t.epoch <= body < t.epoch + 0.01 + 1e-6  # truncated to 10 ms, as DSLRs write it
+        offsets.append(t.epoch - c.exposures[-1])
+    assert np.ptp(offsets) > 1.0 and max(abs(o) for o in offsets) < 30.0 + 3600 * 150e-6  # each body its own clock
+    # after the clocks are set (at arm), each reading corrects its body's EXIF to the true exposure
+    readings = {c.serial: c.sync_clock() for c in rig}
+    assert all(r is not None and r.was_set for r in readings.values())
+    clock.sleep(0.3)
+    rig.on_release(tuple(range(6)), clock.ns)
+    for c in rig:
+        t = exif_time(c.download(c.wait_frame(1.0)).data)
+        r = readings[c.serial]
+        assert t is not None and r is not None
+        assert abs(t.epoch - r.offset_s - c.exposures[-1]) <= r.uncertainty_s + t.resolution_s
+
+
+def test_clock_skew_fault_shows_in_the_read_back_and_in_exif(shoot, clock) -> None:
+    from rig.cameras.exif import exif_time
+
+    rig = rig_on(shoot, clock, faults=["clock-skew:3:-40"])
+    cam = rig.camera(3)
+    cam.open()
+    r = cam.sync_clock()
+    assert r is not None and not r.was_set and abs(r.offset_s + 40.0) <= r.uncertainty_s  # it ignored the new time
+    rig.on_release((2,), clock.ns)
+    t = exif_time(cam.download(cam.wait_frame(1.0)).data)
+    assert t is not None and abs(t.epoch - r.offset_s - cam.exposures[-1]) <= r.uncertainty_s + 0.01
+    rig.inject("clock-skew:3:5")  # the clock jumps after the arm: its EXIF is 45 s off what the reading says
+    rig.on_release((2,), clock.ns)
+    t = exif_time(cam.download(cam.wait_frame(1.0)).data)
+    assert t is not None and t.epoch - r.offset_s - cam.exposures[-1] == pytest.approx(45.0, abs=0.51)
+
+
+def test_bodies_close_their_x_contacts_when_they_expose(tmp_path) -> None:
+    from hwmocks.devices.fake_gpiod import FakeGpiod
+    from rig.config import GpiodConfig
+    from rig.triggers.gpio import GpiodTrigger
+
+    root, entries = make_shoot(tmp_path / "s", n=4)
+    cfg = GpiodConfig(release_lines={c: 2 * c for c in range(4)}, feedback_chip="/dev/gpiochip1",
+                      feedback_lines={c: c for c in range(4)})
+    rig = ReplayRig(root, entries, shutter_lag_ms=30.0, shutter_jitter_ms=0.0, body_lag_ms={2: 55.0},
+                    faults=["no-frame:4"])
+    fake = FakeGpiod.for_config(cfg, on_release=rig.on_release, feedback="camera")
+    rig.on_exposure = fake.close_contact
+    trig = GpiodTrigger(cfg, gpiod_module=fake, feedback_timeout_ms=200)
+    report = trig.fire(range(4), pulse_ms=5)
+    for c in rig:
+        if c.position != 4:  # the X-contact edge is the body's own exposure, exactly
+            assert abs(report.feedback_ns[c.trigger_channel] / 1e9 - (c.exposures[-1] - rig.to_epoch(0.0))) < 1e-6
+    lag = {c: (report.feedback_ns[c] - report.asserted_ns[c]) / 1e6 for c in report.feedback_ns}
+    assert lag[1] - lag[0] == pytest.approx(25.0, abs=1.0) and report.feedback_missing == (3,)  # no-frame: never exposed
+    trig.close()

@@ -8,7 +8,13 @@ read/write; ``trigger_capture`` and ``capture`` (both duplicate a JPEG of ``VCAM
 (after a trigger, and on demand through the PTP opcode 0x9999, which we use as the hardware-trigger path);
 ``file_get``, ``file_delete`` (virtual: the folder is untouched) and the folder walk. It has **no** ISO and
 **no** image-format widget (only "Capture Formats: JPEG" in its summary), cannot be unplugged or moved to
-another port, and reports its battery as a percentage. Those paths — ISO and image-format widgets under the
+another port, and reports its battery as a percentage. Time, as the sync levels need it (``capture.sync``):
+after ``trigger_capture`` it reports FOLDER_ADDED (the first time), FILE_ADDED, then CAPTURE_COMPLETE about
+0.1 s later; its files are byte copies of a ``VCAMERADIR`` JPEG, so their EXIF is the source's (none is
+added) and their file time is the source file's ``mtime``, not the capture's; its ``datetime`` widget takes a
+new value and ignores it, reading the host's UTC clock in whole seconds (we run it with ``TZ=UTC``: libgphoto2
+reads a PTP date as local time). Its two capture paths count file names separately, so ``trigger_capture``
+and opcode 0x9999 can both name a file ``GPH_0099.JPG``. Those paths — ISO and image-format widgets under the
 vendors' names, Canon's battery words, serial from the summary, the replug rescan, two cameras on two ports,
 ``capture()`` when ``trigger_capture`` is missing, and every error mapping — are tested with the fake module
 below instead.
@@ -132,6 +138,12 @@ class FakeBody:
         self.inits = 0
         self.set_configs: list[dict[str, Any]] = []
         self.single_reads: list[str] = []
+        #: the body's clock (``clock_widget``: None for none): host time + ``clock_offset_s``, whole seconds;
+        #: a write sets it to the second written unless ``clock_ignores_set`` (or the widget is read-only)
+        self.clock_widget: str | None = None
+        self.clock_offset_s = 0.0
+        self.clock_ignores_set = False
+        self.clock_readonly = False
 
     def new_file(self) -> SimpleNamespace:
         name = f"IMG_{self.counter:04d}.JPG"
@@ -232,9 +244,18 @@ def make_fake_gp(bodies: dict[str, FakeBody]) -> SimpleNamespace:
         def get_single_config(self, name: str) -> FakeWidget:
             b = self._body("get_single_config")
             b.single_reads.append(name)
+            if name == b.clock_widget:
+                return FakeWidget(name, int(time.time() + b.clock_offset_s), readonly=b.clock_readonly)
             if name not in b.widgets:
                 raise FakeGPhoto2Error(-2)
             return FakeWidget(name, b.widgets[name][0])
+
+        def set_single_config(self, name: str, widget: FakeWidget) -> None:
+            b = self._body("set_single_config")
+            if name != b.clock_widget or b.clock_readonly:
+                raise FakeGPhoto2Error(-2)
+            if not b.clock_ignores_set:  # the body starts counting from the second written
+                b.clock_offset_s = int(widget.value) - time.time()
 
         def get_storageinfo(self) -> list[SimpleNamespace]:
             b = self._body("get_storageinfo")
@@ -504,17 +525,64 @@ def test_status_while_unplugged_is_not_an_exception(canon) -> None:
     assert h.device == "camera 7 (083073012345)" and not h.ok and h.state == "missing"
 
 
+# ---------------------------------------------------------------------------------------------- the clock
+@pytest.mark.parametrize("widget", ["datetime", "datetimeutc"])
+def test_sync_clock_sets_the_body_to_the_hosts_second_and_reads_it_back(canon, widget: str) -> None:
+    body, gp = canon
+    body.clock_widget, body.clock_offset_s = widget, 1234.5  # never set: 20 minutes off
+    cam = GPhotoCamera(body.serial, gp_module=gp)
+    cam.open()
+    r = cam.sync_clock()
+    assert r is not None and r.widget == widget and r.was_set
+    assert abs(r.offset_s - body.clock_offset_s) <= r.uncertainty_s < 0.1  # the write's offset, to the call's time
+    assert -1.0 < body.clock_offset_s <= 0.0  # the body counts from the whole second it was sent
+
+
+def test_sync_clock_of_a_body_that_keeps_its_own_time_reads_its_offset_back(canon) -> None:
+    body, gp = canon
+    body.clock_widget, body.clock_offset_s, body.clock_ignores_set = "datetime", -3600.3, True
+    cam = GPhotoCamera(body.serial, gp_module=gp)
+    cam.open()
+    r = cam.sync_clock()
+    assert r is not None and not r.was_set and abs(r.offset_s + 3600.3) <= r.uncertainty_s <= 0.6
+    body.clock_ignores_set, body.clock_readonly = False, True  # a read-only widget: not written, only read
+    r = cam.sync_clock()
+    assert r is not None and not r.was_set and abs(r.offset_s + 3600.3) <= r.uncertainty_s
+    assert body.clock_offset_s == -3600.3
+
+
+def test_sync_clock_without_a_clock_widget_is_none_and_a_lost_camera_raises(canon) -> None:
+    body, gp = canon
+    cam = GPhotoCamera(body.serial, gp_module=gp)
+    cam.open()
+    assert cam.sync_clock() is None
+    body.clock_widget = "datetime"
+    body.unplugged = True
+    with pytest.raises(CameraDisconnected, match="read the clock failed"):
+        cam.sync_clock()
+
+
 # ============================================================================================== the virtual camera
+#: the file time given the virtual camera's source JPEGs (2020-01-01): a capture's is never that old
+SOURCE_MTIME = 1_577_836_800
+
+
 def _jpegs(folder: Path, n: int = 3) -> dict[str, bytes]:
+    """Source JPEGs for the virtual camera, each with its own EXIF exposure stamp (2020-01-0N), dated 2020."""
     import cv2
+
+    from tests.exif import exif_datetime_segment
 
     out = {}
     for i in range(n):
         img = (np.random.default_rng(i).random((48, 64, 3)) * 255).astype(np.uint8)
         ok, buf = cv2.imencode(".jpg", img)
         assert ok
-        (folder / f"src{i}.jpg").write_bytes(buf.tobytes())
-        out[f"src{i}.jpg"] = buf.tobytes()
+        data = buf.tobytes()
+        data = data[:2] + exif_datetime_segment(f"2020:01:0{i + 1} 12:00:00", f"{i}5") + data[2:]
+        (folder / f"src{i}.jpg").write_bytes(data)
+        os.utime(folder / f"src{i}.jpg", (SOURCE_MTIME, SOURCE_MTIME))
+        out[f"src{i}.jpg"] = data
     return out
 
 
@@ -525,7 +593,7 @@ def test_libgphoto2_virtual_camera_contract(tmp_path: Path) -> None:
     vdir = tmp_path / "vcam"
     vdir.mkdir()
     _jpegs(vdir)
-    env = dict(os.environ, VCAMERADIR=str(vdir), HAIRBOOTH_VCAM_INNER="1")
+    env = dict(os.environ, VCAMERADIR=str(vdir), HAIRBOOTH_VCAM_INNER="1", TZ="UTC")
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--noconftest", "-k", "TestVcam", str(Path(__file__))]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout[-6000:] + proc.stderr[-3000:]
@@ -653,6 +721,44 @@ class TestVcam:
         cam.arm()  # the stale event is drained ...
         with pytest.raises(CameraTimeout):
             cam.wait_frame(0.3)  # ... so no frame is reported for this shot
+
+    def test_trigger_capture_reports_the_file_then_capture_complete(self, gp, cam) -> None:
+        """The event order the driver really emits (FOLDER_ADDED only the first time a folder is made)."""
+        kinds = {gp.GP_EVENT_FOLDER_ADDED: "folder", gp.GP_EVENT_FILE_ADDED: "file", gp.GP_EVENT_CAPTURE_COMPLETE: "done"}
+        raw = cam._camera()
+        cam.arm()
+        raw.trigger_capture()
+        seen: list[str] = []
+        deadline = time.monotonic() + 3.0
+        while "done" not in seen and time.monotonic() < deadline:
+            kind, _ = raw.wait_for_event(200)
+            if kind in kinds:  # property-changed events (its battery level) come and go
+                seen.append(kinds[kind])
+        assert seen in (["folder", "file", "done"], ["file", "done"]), seen
+
+    def test_frames_carry_the_sources_exif_and_file_time_not_the_captures(self, cam) -> None:
+        from rig.cameras.exif import exif_time
+
+        cam.arm()
+        cam.software_trigger()
+        ref = cam.wait_frame(5.0)
+        assert abs(ref.capture_time - time.time()) < 10  # our adapter stamps the event's arrival ...
+        stamp = exif_time(cam.download(ref).data)
+        sources = {exif_time(d) for d in self.sources().values()}
+        assert stamp in sources and stamp is not None and stamp.wall.year == 2020  # ... the EXIF is a source's
+        on_card = [r for r in cam.list_frames() if (r.folder, r.name) == (ref.folder, ref.name)]
+        assert on_card and {r.capture_time for r in on_card} == {float(SOURCE_MTIME)}  # the source's mtime
+
+    def test_the_clock_takes_a_new_time_and_keeps_the_hosts(self, gp, cam) -> None:
+        raw = cam._camera()
+        w = raw.get_single_config("datetime")
+        w.set_value(int(time.time()) - 3600)
+        raw.set_single_config("datetime", w)  # accepted ...
+        assert abs(float(raw.get_single_config("datetime").get_value()) - time.time()) < 2  # ... and ignored
+        r = cam.sync_clock()
+        # the host's own clock, whole seconds: within a second of the time written, so indistinguishable from a
+        # body that took it (clock_reading's documented limit)
+        assert r is not None and r.widget == "datetime" and abs(r.offset_s) <= 1.0
 
     def test_keepalive_close_reopen(self, gp, cam) -> None:
         cam.keepalive()

@@ -158,6 +158,36 @@ def test_missing_feedback_is_reported_not_raised():
     trig.close()
 
 
+def test_each_camera_closes_its_x_contact_after_its_own_shutter_lag_and_delays_even_them_out():
+    cfg = config(3, feedback=True)
+    lags = {0: 97.0, 1: 61.0, 2: 80.5}
+    fake = FakeGpiod.for_config(cfg, channel_lag_ms=lags)
+    trig = GpiodTrigger(cfg, gpiod_module=fake, feedback_timeout_ms=300)
+    k0 = len(fake.changes)
+    report = trig.fire(range(3), pulse_ms=5)
+    on = release_changes(fake, cfg, k0)
+    for c, lag in lags.items():  # the X-contact edge is exactly the body's lag after the chip saw its release line go active
+        assert report.feedback_ns[c] - on[c] == round(lag * 1e6)
+    assert report.feedback_missing == () and report.feedback_spread_ms == pytest.approx(36.0, abs=0.5)
+    delays = {0: 0.0, 1: 36.0, 2: 16.5}  # what test-trigger --measure-lag writes: max(lag) - lag
+    report = trig.fire(range(3), pulse_ms=5, delays_ms=delays)
+    assert report.feedback_spread_ms < 10.0  # from 36 ms to the scheduling error only (loose: a loaded host preempts)
+    trig.close()
+
+
+def test_a_camera_simulator_closes_the_contacts_itself():
+    cfg = config(2, feedback=True)
+    fake = FakeGpiod.for_config(cfg, feedback="camera", on_release=lambda chans, t: [fake.close_contact(c, t + 7_000_000)
+                                                                                      for c in chans if c == 1])
+    trig = GpiodTrigger(cfg, gpiod_module=fake, feedback_timeout_ms=30)
+    k0 = len(fake.changes)
+    report = trig.fire([0, 1], pulse_ms=1)
+    assert report.feedback_ns[1] - release_changes(fake, cfg, k0)[1] == 7_000_000  # when the body said it exposed
+    assert report.feedback_missing == (0,) and 0 not in report.feedback_ns  # body 0 never exposed: no edge
+    fake.close_contact(5, 0)  # a channel without a wired contact is ignored
+    trig.close()
+
+
 def test_stale_feedback_events_are_drained_before_a_fire():
     cfg = config(2, feedback=True)
     fake = FakeGpiod.for_config(cfg, flash_delay_ms=2.0)

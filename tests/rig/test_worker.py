@@ -69,6 +69,9 @@ class ThreadCheckingCamera:
     def arm(self) -> None:
         self._call("arm")
 
+    def sync_clock(self) -> None:
+        self._call("sync_clock")
+
     def software_trigger(self) -> None:
         self._call("software_trigger")
 

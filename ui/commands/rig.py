@@ -6,6 +6,7 @@ Each subcommand's own text is in :data:`CHECK`, :data:`STATUS` and :data:`TEST_T
 from __future__ import annotations
 
 import argparse
+import statistics
 from pathlib import Path
 
 from recon.shoot import image_name
@@ -31,7 +32,13 @@ error naming them all (exit status 2)."""
 
 #: ``hairbooth rig test-trigger --help``
 TEST_TRIGGER = """Fire one trigger channel (--channel N) or every wired one (--all) and print the spread of the
-line assertions, and of the flash feedback where the trigger has it. The cameras take pictures."""
+line assertions, and of the X-contact (flash-sync) feedback where the trigger has it. The cameras take pictures.
+
+--measure-lag fires the channels --shots times, with no per-channel delays, and prints each camera's shutter
+lag measured from its X-contact feedback (release line active to contact closed: median and first-to-last
+spread, ms) and the per-channel delays that would make every camera expose with the slowest one;
+--write-delays also writes them into the config file as [trigger.channel_delays_ms] (its other settings and
+comments kept), which every trigger backend applies at the fire."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -60,7 +67,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     which = t.add_mutually_exclusive_group(required=True)
     which.add_argument("--channel", type=int, help="the trigger channel to fire")
     which.add_argument("--all", action="store_true", help="fire every channel a camera is wired to")
-    add_json_option(t, "the fire report")
+    t.add_argument("--measure-lag", action="store_true", help="measure each camera's shutter lag from its feedback")
+    t.add_argument("--shots", type=int, default=5, help="firings for --measure-lag (default 5)")
+    t.add_argument("--interval", type=float, default=1.0, metavar="SECONDS",
+                   help="pause between the --measure-lag firings (default 1 s: the bodies write their frames)")
+    t.add_argument("--write-delays", action="store_true",
+                   help="with --measure-lag: write the equalising delays into the config's trigger.channel_delays_ms")
+    add_json_option(t, "the fire report (or the lag measurement)")
     t.set_defaults(func=run_test_trigger)
 
 
@@ -146,8 +159,15 @@ def run_status(args: argparse.Namespace) -> Outcome:
 
 def run_test_trigger(args: argparse.Namespace) -> Outcome:
     from capture.daemon import UnknownChannel
+    from capture.errors import CaptureError
     from ui.wiring import build_devices
 
+    if args.write_delays and not args.measure_lag:
+        raise CaptureError("--write-delays needs --measure-lag")
+    if args.measure_lag and not 1 <= args.shots <= 1000:
+        raise CaptureError(f"--shots must be in [1, 1000], got {args.shots}")
+    if not 0 <= args.interval <= 60:
+        raise CaptureError(f"--interval must be in [0, 60] seconds, got {args.interval:g}")
     cfg = load_rig_config(args.config)
     devices = build_devices(cfg)
     try:
@@ -156,6 +176,8 @@ def run_test_trigger(args: argparse.Namespace) -> Outcome:
         if args.channel is not None and args.channel not in wired:
             raise UnknownChannel(f"no camera is wired to trigger channel {args.channel}")
         chans = sorted(wired) if args.all else [args.channel]
+        if args.measure_lag:
+            return _measure_lag(args, cfg, devices, chans)
         report = devices.fire(chans)
     finally:
         devices.close()
@@ -165,3 +187,35 @@ def run_test_trigger(args: argparse.Namespace) -> Outcome:
     fb = "" if report.feedback_spread_ms is None else f", flash feedback spread {report.feedback_spread_ms:.3f} ms"
     print(f"fired {len(report.channels)} channel(s) on {devices.trigger_label}: line spread {report.spread_ms:.3f} ms{fb}")
     return Outcome(out)
+
+
+def _measure_lag(args: argparse.Namespace, cfg: RigConfig, devices: object, chans: list[int]) -> Outcome:
+    """``--measure-lag`` (and ``--write-delays``): the lag table, then the delays written into the config."""
+    from capture.lag import measure_lags
+    from rig.config.writing import write_channel_delays
+
+    fire = devices.fire  # type: ignore[attr-defined]
+    report = measure_lags(lambda c, d: fire(c, delays_ms=d), chans, shots=args.shots, interval_s=args.interval)
+    delays = report.delays_ms
+    serial_of = {e.trigger_channel: e for e in cfg.cameras if e.trigger_channel is not None}
+    data = report.to_json()
+    if args.write_delays:
+        write_channel_delays(args.config, delays)
+        data["written"] = str(args.config)
+    if args.json:
+        return Outcome(data)
+    print(f"shutter lag over {report.shots} firing(s), from X-contact feedback (ms):")
+    print("  channel  camera                    median   spread  missing  delay")
+    for c, lag in report.channels.items():
+        e = serial_of.get(c)
+        name = f"{e.position} ({e.serial})" if e is not None else "-"
+        med = "-" if lag.median_ms is None else f"{lag.median_ms:8.2f}"
+        spr = "-" if lag.spread_ms is None else f"{lag.spread_ms:8.2f}"
+        dly = "-" if c not in delays else f"{delays[c]:6.1f}"
+        print(f"  {c:7d}  {name:24s} {med:>8s} {spr:>8s} {lag.missing:8d} {dly:>6s}")
+    if report.firing_spreads_ms:
+        print(f"exposure spread per firing without delays: median {statistics.median(report.firing_spreads_ms):.2f} ms, "
+              f"max {max(report.firing_spreads_ms):.2f} ms")
+    if args.write_delays:
+        print(f"wrote trigger.channel_delays_ms for {len(delays)} channel(s) into {args.config}")
+    return Outcome(data)
