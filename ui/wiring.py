@@ -8,7 +8,8 @@ transport underneath simulated:
   fake ``gpiod`` module (:class:`hwmocks.devices.fake_gpiod.FakeGpiod`), a chain of ESPER-style boxes on
   pseudo-terminals (:class:`~hwmocks.devices.esper_box.EsperChain`) or a pyusb backend board
   (:class:`~hwmocks.devices.usb_board.UsbRelayBoardSimulator`); its ``on_release(channels, t_ns)`` is the
-  replay cameras' shutter.
+  replay cameras' shutter, and the replay bodies close their X-contacts (``ReplayRig.on_exposure``) on the
+  simulated feedback inputs (the gpiod chip's, or a fake chip for ``[trigger.feedback]``).
 - ``cameras.backend = "replay"``: :class:`hwmocks.devices.replay.ReplayRig` serving a recorded shoot.
 - otherwise :func:`rig.triggers.factory.build_trigger` / :func:`rig.cameras.factory.build_camera`.
 
@@ -137,7 +138,16 @@ def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...],
                 raise CaptureError(f"fault {f}: no trigger {'box' if t.backend == 'esper' else 'board'} {f.target!r} "
                                    f"(valid: {', '.join(sorted(named))})")
             actions.append(functools.partial(apply_trigger_fault, f, named))
-    trigger = build_trigger(t, transport=transport)
+    feedback = None
+    if t.feedback is not None and t.backend != "gpiod":  # the serial / USB booth's X-contacts on a GPIO chip
+        from hwmocks.devices.fake_gpiod import FakeGpiod
+
+        feedback = FakeGpiod({t.feedback.chip: max(64, max(t.feedback.lines.values(), default=0) + 1)})
+        for ch, off in t.feedback.lines.items():
+            feedback.wire_contact(ch, t.feedback.chip, off)
+        if replay is not None:
+            replay.on_exposure = feedback.close_contact
+    trigger = build_trigger(t, transport=transport, feedback_transport=feedback)
     return _FaultAtFire(trigger, actions) if actions else trigger
 
 

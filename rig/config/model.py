@@ -56,6 +56,7 @@ __all__ = [
     "CameraEntry",
     "CamerasConfig",
     "EsperConfig",
+    "FeedbackConfig",
     "GpiodConfig",
     "PipelineConfig",
     "ReplayConfig",
@@ -224,6 +225,20 @@ class UsbRelayConfig(Section):
     """Relay channels used."""
 
 
+class FeedbackConfig(Section):
+    """X-contact (flash-sync) feedback inputs on a GPIO chip for the serial and USB trigger backends (the gpiod
+    backend has its own, ``trigger.gpiod.feedback_lines``): each camera's shutter-open edge, kernel-timestamped."""
+
+    chip: Word = "/dev/gpiochip0"
+    """The GPIO chip of the inputs."""
+    lines: LineMap = Field(default_factory=dict)
+    """``channel -> input offset``: the camera on trigger channel ``channel`` has its X-contact on that line."""
+    timeout_ms: Ms = 500.0
+    """How long after the last release a fire waits for the X-contact edges, in milliseconds."""
+    consumer: Word = "hairbooth-feedback"
+    """The label ``gpioinfo`` shows for the lines."""
+
+
 class TriggerConfig(Section):
     """How the cameras are fired: the backend, the pulse and focus timing, per-channel delays, backend sections."""
 
@@ -244,6 +259,8 @@ class TriggerConfig(Section):
     """The serial trigger boxes (``backend = "esper"``)."""
     usb: UsbRelayConfig | None = None
     """The USB relay board (``backend = "usb"``)."""
+    feedback: FeedbackConfig | None = None
+    """X-contact feedback inputs for the ``esper`` and ``usb`` backends (``None``: none)."""
 
     def section(self) -> GpiodConfig | EsperConfig | UsbRelayConfig | None:
         """The section of the selected backend (``None`` if the config has none)."""
@@ -487,4 +504,10 @@ def rig_problems(
         for ch in sorted(trigger.channel_delays_ms):
             if ch not in used:
                 out.append((("trigger", "channel_delays_ms", str(ch)), f"no camera uses channel {ch}"))
+        for ch in sorted(trigger.feedback.lines if trigger.feedback is not None else ()):
+            if ch not in used:
+                out.append((("trigger", "feedback", "lines", str(ch)), f"no camera uses channel {ch}"))
+    if trigger.feedback is not None and trigger.backend == "gpiod":
+        out.append((("trigger", "feedback"), "the gpiod backend reads its X-contact inputs from "
+                                             "trigger.gpiod.feedback_lines (this section is for esper and usb)"))
     return out

@@ -18,6 +18,7 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
       [trigger.gpiod]  chip, consumer, active_low, feedback_chip, [focus_lines], [release_lines], [feedback_lines]
       [trigger.esper]  ports, channels_per_box, baud, ack_timeout_ms
       [trigger.usb]    vendor_id, product_id, serial, channels_per_board
+      [trigger.feedback]  chip, timeout_ms, consumer, [lines]   # X-contact inputs for esper / usb
     [cameras]    backend ("gphoto2" | "aravis" | "replay"), max_downloads_per_bus, keepalive_s, delete_after_download
       [cameras.settings]  iso, aperture, shutter, capture_target, image_format
       [cameras.replay]    shoot_dir, shutter_lag_ms, shutter_jitter_ms, body_lag_spread_ms, processing_s,

@@ -13,6 +13,10 @@ usb        a pyusb backend (``hwmocks.devices.usb_board.UsbRelayBoardSimulator``
 =========  =====================================================================================
 
 A real rig passes no transport (the adapters open ``gpiod``, the configured ports, libusb).
+
+``[trigger.feedback]`` (esper, usb): the output is wrapped in :class:`~rig.triggers.feedback.WithFeedback`, its
+X-contact inputs read through ``gpiod`` — or ``feedback_transport`` (a module with the ``gpiod`` surface) when
+simulated.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from rig.config import EsperConfig, TriggerConfig
 from rig.errors import TriggerError
 from rig.triggers.base import TriggerOutput
 from rig.triggers.esper import EsperBoxTrigger
+from rig.triggers.feedback import GpiodFeedback, WithFeedback
 from rig.triggers.gpio import GpiodTrigger
 from rig.triggers.usbrelay import UsbRelayTrigger
 
@@ -33,8 +38,19 @@ __all__ = ["build_trigger"]
 log = logging.getLogger(__name__)
 
 
-def build_trigger(config: TriggerConfig, *, transport: Any = None) -> TriggerOutput:
+def build_trigger(config: TriggerConfig, *, transport: Any = None, feedback_transport: Any = None) -> TriggerOutput:
     """The (unopened) trigger output of ``config.backend``, over ``transport`` when given (see module docstring)."""
+    out = _build_output(config, transport=transport)
+    fb = config.feedback
+    if fb is None or config.backend == "gpiod":
+        return out
+    if config.simulated and feedback_transport is None:
+        raise TriggerError("trigger.simulated is true but no simulated gpiod transport was passed for trigger.feedback")
+    return WithFeedback(out, GpiodFeedback(fb.chip, fb.lines, timeout_ms=fb.timeout_ms, consumer=fb.consumer,
+                                           gpiod_module=feedback_transport))
+
+
+def _build_output(config: TriggerConfig, *, transport: Any = None) -> TriggerOutput:
     if config.simulated and transport is None:
         raise TriggerError(f"trigger.simulated is true but no simulated {config.backend} transport was passed "
                            f"(the wiring must build one)")

@@ -15,11 +15,11 @@ or a release of some group) is one ``set_values`` round, at its time, holding al
 The adapter sleeps coarsely and spins the last ~1.5 ms before each round, so rounds start within tens of µs
 of their schedule on an idle host.
 
-Feedback: when ``feedback_lines`` are configured, a second request watches them (input, rising edges,
-``CLOCK_MONOTONIC`` event clock). After a fire the adapter reads the edge events that arrive within
-``feedback_timeout_ms`` of the last assertion and reports each channel's first rising edge, converted to
-the host ``time.monotonic_ns()`` clock, as :attr:`FireReport.feedback_ns` — the measured spread of the
-actual flashes, not just of the commands.
+Feedback: when ``feedback_lines`` are configured, the cameras' X-contact inputs are watched by a
+:class:`rig.triggers.feedback.GpiodFeedback` (rising edges, ``CLOCK_MONOTONIC`` kernel timestamps). After a
+fire the adapter reads the edge events that arrive within ``feedback_timeout_ms`` of the last assertion and
+reports each channel's first rising edge, in the host ``time.monotonic_ns()`` clock, as
+:attr:`FireReport.feedback_ns` — when each shutter really opened, not just when it was commanded.
 
 The ``gpiod`` module is injected (``gpiod_module``) so :mod:`hwmocks.devices.fake_gpiod` can stand in for a
 chip; the adapter uses only the module surface (``request_lines``, ``LineSettings``, ``line.*`` enums,
@@ -28,24 +28,21 @@ chip; the adapter uses only the module surface (``request_lines``, ``LineSetting
 
 from __future__ import annotations
 
-import errno
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from datetime import timedelta
 from typing import Any
 
 from rig.config import GpiodConfig, TriggerArgumentError, UnknownChannelError
 from rig.errors import TriggerError
 from rig.health import DeviceHealth
 from rig.triggers.base import FireReport
+from rig.triggers.feedback import MAX_LINES_PER_REQUEST, GpiodFeedback, gpio_cause, load_gpiod
 
 __all__ = ["MAX_LINES_PER_REQUEST", "GpiodTrigger", "sleep_until_ns"]
 
 log = logging.getLogger(__name__)
 
-#: ``GPIO_V2_LINES_MAX`` of the Linux GPIO character device: lines per request.
-MAX_LINES_PER_REQUEST = 64
 #: spin (instead of sleeping) for the last this many ns before a scheduled edge: sleep() overshoots ~0.1-1 ms
 _SPIN_NS = 1_500_000
 
@@ -60,20 +57,7 @@ def sleep_until_ns(deadline_ns: int) -> None:
             time.sleep((rem - _SPIN_NS) / 1e9)
 
 
-def _cause(e: BaseException) -> str:
-    """One-line cause of a libgpiod error, with the usual errno spelled out for a technician."""
-    if isinstance(e, OSError) and e.errno == errno.EBUSY:
-        return "line busy (requested by another process or request)"
-    if isinstance(e, OSError) and e.errno == errno.ENOENT:
-        return "no such GPIO chip"
-    if isinstance(e, OSError) and e.errno == errno.E2BIG:
-        return f"too many lines in one request (kernel limit {MAX_LINES_PER_REQUEST})"
-    if isinstance(e, OSError) and e.errno == errno.EACCES:
-        return "permission denied (is the user in the gpio group?)"
-    if isinstance(e, OSError) and e.strerror:
-        return e.strerror
-    text = str(e).strip() or type(e).__name__
-    return text.splitlines()[0]
+_cause = gpio_cause
 
 
 def _chunks(offsets: Sequence[int], n: int) -> list[tuple[int, ...]]:
@@ -112,11 +96,9 @@ class GpiodTrigger:
         self._gpiod = gpiod_module
         self._requests: list[Any] = []
         self._request_of: dict[int, int] = {}  # output offset -> index into _requests
-        self._feedback: list[Any] = []
-        self._feedback_channel: dict[int, int] = {v: k for k, v in config.feedback_lines.items()}
+        self._feedback: GpiodFeedback | None = None
         self._focused: set[int] = set()
         self._last_error: str | None = None
-        self._missing_feedback: tuple[int, ...] = ()
         self.fires = 0
 
     # -- lifecycle ------------------------------------------------------------------------------------------
@@ -128,11 +110,15 @@ class GpiodTrigger:
     def _module(self) -> Any:
         if self._gpiod is None:
             try:
-                import gpiod  # the real binding; only needed when no stand-in is injected
-            except ImportError as e:  # pragma: no cover - pinned dependency
-                raise self._fail(f"python gpiod binding not importable: {e}") from None
-            self._gpiod = gpiod
+                self._gpiod = load_gpiod(None, self.name)
+            except TriggerError as e:  # pragma: no cover - pinned dependency
+                self._last_error = str(e)
+                raise
         return self._gpiod
+
+    @property
+    def _missing_feedback(self) -> tuple[int, ...]:
+        return () if self._feedback is None else self._feedback.missing
 
     def _fail(self, cause: str, exc: type[TriggerError] = TriggerError) -> TriggerError:
         self._last_error = cause
@@ -159,31 +145,31 @@ class GpiodTrigger:
                     self._request_of[off] = i
             if cfg.feedback_lines:
                 fb_chip = cfg.feedback_chip or cfg.chip
-                fb = g.LineSettings(
-                    direction=g.line.Direction.INPUT, edge_detection=g.line.Edge.RISING, event_clock=g.line.Clock.MONOTONIC
-                )
-                for chunk in _chunks(sorted(cfg.feedback_lines.values()), MAX_LINES_PER_REQUEST):
-                    try:
-                        req = g.request_lines(fb_chip, consumer=f"{cfg.consumer}-feedback", config={chunk: fb})
-                    except (OSError, ValueError) as e:
-                        raise self._fail(f"cannot request feedback lines {list(chunk)} on {fb_chip}: {_cause(e)}") from e
-                    self._feedback.append(req)
+                self._feedback = GpiodFeedback(fb_chip, cfg.feedback_lines, timeout_ms=self.feedback_timeout_ms,
+                                               consumer=f"{cfg.consumer}-feedback", gpiod_module=g, name=self.name)
+                try:
+                    self._feedback.open()
+                except TriggerError as e:
+                    self._last_error = str(e).removeprefix(f"{self.name}: ")
+                    raise
         except TriggerError:
             self._release_all()
             raise
         self._last_error = None
         log.info("%s: %d output lines in %d request(s), %d feedback lines in %d", self.name, len(offsets),
-                 len(self._requests), len(cfg.feedback_lines), len(self._feedback))
+                 len(self._requests), len(cfg.feedback_lines), 0 if self._feedback is None else self._feedback.requests)
 
     def _release_all(self) -> None:
-        for req in [*self._requests, *self._feedback]:
+        for req in self._requests:
             try:
                 req.release()
             except Exception as e:  # releasing is best effort; the fds go with the process anyway
                 log.warning("%s: releasing a line request failed: %s", self.name, _cause(e))
+        if self._feedback is not None:
+            self._feedback.close()
         self._requests = []
         self._request_of = {}
-        self._feedback = []
+        self._feedback = None
 
     def close(self) -> None:
         """Drive every output inactive and release the lines; idempotent."""
@@ -269,7 +255,8 @@ class GpiodTrigger:
             for t, v in ((d, active), (d + pulse_ns, inactive)):
                 rounds.setdefault(t, {})[off] = v
                 members.setdefault(t, []).append((c, v is active))
-        self._drain_feedback()
+        if self._feedback is not None:
+            self._feedback.drain()
         asserted: dict[int, int] = {}
         released: dict[int, int] = {}
         t0 = time.monotonic_ns()
@@ -290,7 +277,7 @@ class GpiodTrigger:
         except BaseException:
             self._emergency_release()  # never leave a shutter held (KeyboardInterrupt mid-pulse included)
             raise
-        feedback = self._collect_feedback(chans, max(asserted.values()))
+        feedback = {} if self._feedback is None else self._feedback.collect(chans, max(asserted.values()))
         self.fires += 1
         self._last_error = None
         report = FireReport(channels=chans, asserted_ns=asserted, released_ns=released, feedback_ns=feedback,
@@ -304,50 +291,6 @@ class GpiodTrigger:
             self._set({self.config.release_lines[c]: self._gpiod.line.Value.INACTIVE for c in self.channels})
         except Exception as e:  # already failing; report the original error
             log.error("%s: could not drive release lines inactive after a failure: %s", self.name, _cause(e))
-
-    # -- feedback -------------------------------------------------------------------------------------------
-
-    def _drain_feedback(self) -> None:
-        """Drop stale edge events (a flash fired by hand, a bounce) so the next fire reads only its own."""
-        for req in self._feedback:
-            while req.wait_edge_events(timedelta(0)):
-                req.read_edge_events()
-
-    def _to_host_ns(self, ts_ns: int) -> int:
-        """Event timestamp -> host ``time.monotonic_ns()``.
-
-        The feedback requests ask for the ``CLOCK_MONOTONIC`` event clock, which is the clock Python's
-        ``time.monotonic_ns()`` reads on Linux, so the conversion is the identity; it is kept as one place
-        to change should a chip need ``REALTIME`` or HTE timestamps.
-        """
-        return int(ts_ns)
-
-    def _collect_feedback(self, chans: tuple[int, ...], last_assert_ns: int) -> dict[int, int]:
-        if not self._feedback:
-            return {}
-        g = self._gpiod
-        want = {c for c in chans if c in self.config.feedback_lines}
-        got: dict[int, int] = {}
-        deadline = last_assert_ns + round(self.feedback_timeout_ms * 1e6)
-        rising = g.EdgeEvent.Type.RISING_EDGE
-        # one request: block on it; several (over 64 feedback lines): poll them in 0.5 ms slices
-        slice_us = None if len(self._feedback) == 1 else 500.0
-        while want - got.keys():
-            rem_us = (deadline - time.monotonic_ns()) / 1000
-            if rem_us <= 0:
-                break
-            wait = timedelta(microseconds=rem_us if slice_us is None else min(rem_us, slice_us))
-            ready = [r for r in self._feedback if r.wait_edge_events(wait if r is self._feedback[0] else timedelta(0))]
-            for req in ready:
-                for ev in req.read_edge_events():
-                    c = self._feedback_channel.get(ev.line_offset)
-                    if c in want and c not in got and ev.event_type == rising:
-                        got[c] = self._to_host_ns(ev.timestamp_ns)
-        self._missing_feedback = tuple(sorted(want - got.keys()))
-        if self._missing_feedback:
-            log.warning("%s: no flash feedback from channel(s) %s within %.0f ms", self.name, list(self._missing_feedback),
-                        self.feedback_timeout_ms)
-        return got
 
     # -- health ---------------------------------------------------------------------------------------------
 

@@ -138,3 +138,21 @@ def test_restart_fetches_the_frames_from_the_replay_cards(recorded: Path, tmp_pa
             assert data == restamped((recorded / c.file).read_bytes(), data)
     finally:
         d2.stop()
+
+
+def test_a_usb_booth_with_x_contact_inputs_is_feedback_synced(recorded: Path, tmp_path: Path) -> None:
+    from rig.config import FeedbackConfig
+
+    cfg = _config(recorded, tmp_path / "store", trigger_backend="usb")
+    lines = {e.trigger_channel: k for k, e in enumerate(cfg.cameras) if e.trigger_channel is not None}
+    cfg = cfg.model_copy(update={"trigger": cfg.trigger.model_copy(update={"feedback": FeedbackConfig(lines=lines)})})
+    d = build_daemon(cfg, pipeline=lambda p, pr, **k: {})
+    try:
+        d.start()
+        r = d.shoot_and_wait(30)
+    finally:
+        d.stop()
+    assert r.state is S.STORED, r.note
+    m = load_shoot(r.shoot_dir).manifest
+    assert {c.sync for c in m.cameras} == {"feedback"} and m.capture["verification"]["capture_spread_ms"] is not None
+    assert m.capture["trigger"]["report"]["feedback_missing"] == []

@@ -151,3 +151,47 @@ def test_factory_passes_the_backend():
     assert isinstance(trig, UsbRelayTrigger)
     trig.fire([0, 7], pulse_ms=1)
     assert sim.fires[-1].channels == (0, 7)
+
+
+def test_x_contact_feedback_on_a_gpio_chip_completes_the_usb_boards_fire_reports():
+    from hwmocks.devices.fake_gpiod import FakeGpiod
+    from rig.config import FeedbackConfig
+    from rig.triggers.feedback import WithFeedback
+
+    chip = "/dev/gpiochip3"
+    lags_ns = {0: 92_000_000, 3: 131_000_000}  # two bodies; channel 15 has no input wired
+    fb = FakeGpiod({chip: 64})
+    for ch in lags_ns:
+        fb.wire_contact(ch, chip, 10 + ch)
+    sim = UsbRelayBoardSimulator(channels=16, serial="HBRB0042",
+                                 on_release=lambda chans, t: [fb.close_contact(c, t + lags_ns[c]) for c in chans if c in lags_ns])
+    cfg = TriggerConfig(backend="usb", simulated=True, usb=UsbRelayConfig(serial="HBRB0042", channels_per_board=16),
+                        feedback=FeedbackConfig(chip=chip, lines={0: 10, 3: 13, 15: 25}, timeout_ms=300))
+    trig = build_trigger(cfg, transport=sim, feedback_transport=fb)
+    assert isinstance(trig, WithFeedback) and isinstance(trig, TriggerOutput) and trig.channels == tuple(range(16))
+    report = trig.fire([0, 3, 15], pulse_ms=5)
+    fire = sim.fires[-1]
+    assert {c: report.feedback_ns[c] - fire.received_ns for c in report.feedback_ns} == lags_ns  # kernel edge times
+    assert report.feedback_missing == (15,) and report.feedback_spread_ms == pytest.approx(39.0)
+    h = trig.health()
+    assert h.ok and h.details["missing_feedback"] == [15] and h.details["feedback_lines"] == 3
+    assert fb.consumer_of(chip, 10) == "hairbooth-feedback"
+    trig.close()
+    assert fb.consumer_of(chip, 10) is None
+    with pytest.raises(TriggerError, match=r"no simulated gpiod transport was passed for trigger\.feedback"):
+        build_trigger(cfg, transport=sim)
+
+
+def test_feedback_section_problems_name_their_keys():
+    from rig.config import CameraEntry, FeedbackConfig, RigConfig
+    from rig.errors import ConfigError
+
+    cams = (CameraEntry(serial="SN1", position=1, trigger_channel=0),)
+    usb = TriggerConfig(backend="usb", usb=UsbRelayConfig(), feedback=FeedbackConfig(lines={0: 1, 5: 2}))
+    with pytest.raises(ConfigError, match=r"trigger\.feedback\.lines\.5: no camera uses channel 5"):
+        RigConfig(rig_id="r", store_dir="/tmp/s", cameras=cams, trigger=usb)
+    from rig.config import GpiodConfig
+
+    gpiod = TriggerConfig(backend="gpiod", gpiod=GpiodConfig(release_lines={0: 0}), feedback=FeedbackConfig(lines={0: 1}))
+    with pytest.raises(ConfigError, match=r"trigger\.feedback: the gpiod backend reads its X-contact inputs"):
+        RigConfig(rig_id="r", store_dir="/tmp/s", cameras=cams, trigger=gpiod)

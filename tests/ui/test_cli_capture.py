@@ -111,6 +111,41 @@ def test_rig_status_and_test_trigger(rig_toml: Path, capsys) -> None:
     assert "no camera is wired to trigger channel 40" in capsys.readouterr().err
 
 
+def test_test_trigger_measures_each_cameras_lag_and_writes_the_delays(rig_toml: Path, capsys) -> None:
+    text = rig_toml.read_text()
+    args = ["rig", "test-trigger", "--config", str(rig_toml), "--all", "--measure-lag", "--shots", "3", "--interval", "0"]
+    assert main([*args, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip())
+    lags = {c["channel"]: c for c in report["channels"]}
+    assert sorted(lags) == [0, 1, 2, 3, 4] and all(c["missing"] == 0 and len(c["lags_ms"]) == 3 for c in lags.values())
+    assert all(60 < c["median_ms"] < 140 for c in lags.values())  # the replay bodies' 97 ms +- their own lag
+    slowest = max(c["median_ms"] for c in lags.values())
+    assert report["delays_ms"] == {str(ch): pytest.approx(round(slowest - c["median_ms"], 1), abs=1e-6)
+                                   for ch, c in lags.items()}
+    assert rig_toml.read_text() == text  # nothing written without --write-delays
+    assert main([*args, "--write-delays"]) == 0
+    out = capsys.readouterr().out
+    assert "shutter lag over 3 firing(s), from X-contact feedback (ms):" in out and "wrote trigger.channel_delays_ms" in out
+    from rig.config import load_rig_config
+
+    delays = load_rig_config(rig_toml).trigger.channel_delays_ms
+    assert sorted(delays) == [0, 1, 2, 3, 4] and min(delays.values()) == 0.0
+    assert rig_toml.read_text().count("[trigger.channel_delays_ms]") == 1  # and again: replaced, not added
+    assert main([*args, "--write-delays"]) == 0 and rig_toml.read_text().count("[trigger.channel_delays_ms]") == 1
+    capsys.readouterr()
+    assert main(["rig", "test-trigger", "--config", str(rig_toml), "--all", "--write-delays"]) == 2
+    assert "--write-delays needs --measure-lag" in capsys.readouterr().err
+
+
+def test_replay_with_a_skewed_clock_stores_every_camera_with_its_sync(recorded: Path, tmp_path: Path, capsys) -> None:
+    for trigger, level in (("gpiod", "feedback"), ("usb", "exif")):  # X-contact feedback only on the gpiod booth
+        assert main(["replay", str(recorded), "--store", str(tmp_path / trigger), "--trigger", trigger,
+                     "--fault", "clock-skew:3:0.8", "--fault", "clock-skew:4:-40"]) == 0
+        m = load_shoot(Path(capsys.readouterr().out.strip().splitlines()[-1])).manifest
+        assert m.status == "complete" and {c.sync for c in m.cameras} == {level} and all(c.exposure_time for c in m.cameras)
+        assert "its clock did not take the host's time" in m.capture["warnings"]["SNR0004"]
+
+
 def test_replay_with_faults_prints_the_stored_folder_last(recorded: Path, tmp_path: Path, capsys) -> None:
     assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "drop:2", "--fault", "corrupt:SNR0004"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
