@@ -120,6 +120,15 @@ def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...],
         closers.append(chain.close)
         transport = chain.ports
         named = {b.box_id: b for b in chain.boxes}
+    elif t.backend == "ch340":
+        from hwmocks.devices.ch340_relay import Ch340RelayChain
+
+        if t.ch340 is None:
+            raise ConfigError(config.source, ["trigger.ch340: missing section (trigger.backend = 'ch340')"])
+        relays = Ch340RelayChain(len(t.ch340.ports), t.ch340.channels_per_board, baud=t.ch340.baud,
+                                 on_release=on_release, names=t.ch340.ports)
+        transport = relays.serial_factory
+        named = {}
     else:
         from hwmocks.devices.usb_board import UsbRelayBoardSimulator
 

@@ -55,6 +55,7 @@ __all__ = [
     "ApiConfig",
     "CameraEntry",
     "CamerasConfig",
+    "Ch340RelayConfig",
     "EsperConfig",
     "FeedbackConfig",
     "GpiodConfig",
@@ -68,7 +69,7 @@ __all__ = [
     "rig_problems",
 ]
 
-TRIGGER_BACKENDS = ("gpiod", "esper", "usb")
+TRIGGER_BACKENDS = ("gpiod", "esper", "usb", "ch340")
 CAMERA_BACKENDS = ("gphoto2", "aravis", "replay")
 CAPTURE_TARGETS = ("card", "ram")
 IMAGE_FORMATS = ("jpeg", "raw", "raw+jpeg")
@@ -225,9 +226,29 @@ class UsbRelayConfig(Section):
     """Relay channels used."""
 
 
+class Ch340RelayConfig(Section):
+    """Stock CH340 serial relay modules (LCUS-1/2/4/8), one serial port per board (see :mod:`rig.triggers.ch340`).
+
+    Global channel ``c`` is relay ``c % channels_per_board + 1`` of board ``c // channels_per_board``.
+    """
+
+    ports: Annotated[tuple[str, ...], Names()] = ("/dev/ttyUSB0",)
+    """One serial port per board, in channel order."""
+    channels_per_board: Annotated[int, Integer(1, 8)] = 4
+    """Relays per board (1, 2, 4 or 8 on the common modules)."""
+    baud: Annotated[int, Integer(1200, 115_200)] = 9600
+    """Serial speed in baud (the modules' published rate is 9600)."""
+
+    @property
+    def n_channels(self) -> int:
+        """The relays of all boards."""
+        return len(self.ports) * self.channels_per_board
+
+
 class FeedbackConfig(Section):
     """X-contact (flash-sync) feedback inputs on a GPIO chip for the serial and USB trigger backends (the gpiod
-    backend has its own, ``trigger.gpiod.feedback_lines``): each camera's shutter-open edge, kernel-timestamped."""
+    backend has its own, ``trigger.gpiod.feedback_lines``): each camera's shutter-open edge, kernel-timestamped.
+    The only way a CH340 relay board's fire can be checked: the boards acknowledge nothing."""
 
     chip: Word = "/dev/gpiochip0"
     """The GPIO chip of the inputs."""
@@ -243,7 +264,8 @@ class TriggerConfig(Section):
     """How the cameras are fired: the backend, the pulse and focus timing, per-channel delays, backend sections."""
 
     backend: Annotated[str, Text(choices=TRIGGER_BACKENDS)] = "gpiod"
-    """The trigger output: ``"gpiod"``, ``"esper"`` or ``"usb"``; its section must exist when cameras use channels."""
+    """The trigger output: ``"gpiod"``, ``"esper"``, ``"usb"`` or ``"ch340"``; its section must exist when cameras use
+    channels."""
     simulated: Annotated[bool, Flag()] = False
     """Run the real adapter of ``backend`` over a simulated transport (the wiring in ``ui`` passes one from
     ``hwmocks``)."""
@@ -259,12 +281,14 @@ class TriggerConfig(Section):
     """The serial trigger boxes (``backend = "esper"``)."""
     usb: UsbRelayConfig | None = None
     """The USB relay board (``backend = "usb"``)."""
+    ch340: Ch340RelayConfig | None = None
+    """The CH340 serial relay boards (``backend = "ch340"``)."""
     feedback: FeedbackConfig | None = None
-    """X-contact feedback inputs for the ``esper`` and ``usb`` backends (``None``: none)."""
+    """X-contact feedback inputs for the ``esper``, ``usb`` and ``ch340`` backends (``None``: none)."""
 
-    def section(self) -> GpiodConfig | EsperConfig | UsbRelayConfig | None:
+    def section(self) -> GpiodConfig | EsperConfig | UsbRelayConfig | Ch340RelayConfig | None:
         """The section of the selected backend (``None`` if the config has none)."""
-        return {"gpiod": self.gpiod, "esper": self.esper, "usb": self.usb}[self.backend]
+        return {"gpiod": self.gpiod, "esper": self.esper, "usb": self.usb, "ch340": self.ch340}[self.backend]
 
 
 class ReplayConfig(Section):
@@ -500,6 +524,9 @@ def rig_problems(
                                  f"({len(section.ports)} box(es) x {section.channels_per_box})"))
             elif isinstance(section, UsbRelayConfig) and ch >= section.channels_per_board:
                 out.append((key, f"channel {ch} exceeds the {section.channels_per_board} outputs of trigger.usb"))
+            elif isinstance(section, Ch340RelayConfig) and ch >= section.n_channels:
+                out.append((key, f"channel {ch} exceeds the {section.n_channels} relays of trigger.ch340 "
+                                 f"({len(section.ports)} board(s) x {section.channels_per_board})"))
     if all(c is not None for c in cameras):
         for ch in sorted(trigger.channel_delays_ms):
             if ch not in used:
@@ -509,5 +536,5 @@ def rig_problems(
                 out.append((("trigger", "feedback", "lines", str(ch)), f"no camera uses channel {ch}"))
     if trigger.feedback is not None and trigger.backend == "gpiod":
         out.append((("trigger", "feedback"), "the gpiod backend reads its X-contact inputs from "
-                                             "trigger.gpiod.feedback_lines (this section is for esper and usb)"))
+                                             "trigger.gpiod.feedback_lines (this section is for esper, usb and ch340)"))
     return out

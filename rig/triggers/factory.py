@@ -10,6 +10,7 @@ gpiod      a module with the ``gpiod`` surface (``hwmocks.devices.fake_gpiod.Fak
 esper      the serial ports to open instead of ``trigger.esper.ports`` (a path, or one per box in
            chain order, e.g. ``EsperChain.ports``), or a pyserial-like ``serial_factory`` callable
 usb        a pyusb backend (``hwmocks.devices.usb_board.UsbRelayBoardSimulator``)
+ch340      a pyserial-like ``serial_factory`` callable (``hwmocks.devices.ch340_relay.Ch340RelayChain``)
 =========  =====================================================================================
 
 A real rig passes no transport (the adapters open ``gpiod``, the configured ports, libusb).
@@ -28,6 +29,7 @@ from typing import Any
 from rig.config import EsperConfig, TriggerConfig
 from rig.errors import TriggerError
 from rig.triggers.base import TriggerOutput
+from rig.triggers.ch340 import Ch340RelayTrigger
 from rig.triggers.esper import EsperBoxTrigger
 from rig.triggers.feedback import GpiodFeedback, WithFeedback
 from rig.triggers.gpio import GpiodTrigger
@@ -78,4 +80,11 @@ def _build_output(config: TriggerConfig, *, transport: Any = None) -> TriggerOut
         if config.usb is None:
             raise TriggerError("trigger.backend is 'usb' but the config has no [trigger.usb] section")
         return UsbRelayTrigger(config.usb, backend=transport)
+    if config.backend == "ch340":
+        if config.ch340 is None:
+            raise TriggerError("trigger.backend is 'ch340' but the config has no [trigger.ch340] section")
+        if transport is not None and not callable(transport):
+            raise TriggerError(f"a ch340 transport is a serial factory, got {transport!r}")
+        return Ch340RelayTrigger(config.ch340) if transport is None else Ch340RelayTrigger(config.ch340,
+                                                                                          serial_factory=transport)
     raise TriggerError(f"unknown trigger backend {config.backend!r}")

@@ -156,3 +156,25 @@ def test_a_usb_booth_with_x_contact_inputs_is_feedback_synced(recorded: Path, tm
     m = load_shoot(r.shoot_dir).manifest
     assert {c.sync for c in m.cameras} == {"feedback"} and m.capture["verification"]["capture_spread_ms"] is not None
     assert m.capture["trigger"]["report"]["feedback_missing"] == []
+
+
+def test_a_booth_on_stock_ch340_relay_boards_with_x_contact_inputs(recorded: Path, tmp_path: Path) -> None:
+    from rig.config import Ch340RelayConfig, FeedbackConfig
+
+    cfg = _config(recorded, tmp_path / "store", trigger_backend="usb")
+    lines = {e.trigger_channel: k for k, e in enumerate(cfg.cameras) if e.trigger_channel is not None}
+    trigger = cfg.trigger.model_copy(update={
+        "backend": "ch340", "usb": None, "feedback": FeedbackConfig(lines=lines),
+        "ch340": Ch340RelayConfig(ports=("/dev/ttyUSB0", "/dev/ttyUSB1"), channels_per_board=4)})
+    d = build_daemon(cfg.model_copy(update={"trigger": trigger}), pipeline=lambda p, pr, **k: {})
+    try:
+        d.start()
+        r = d.shoot_and_wait(30)
+    finally:
+        d.stop()
+    assert r.state is S.STORED, r.note
+    m = load_shoot(r.shoot_dir).manifest
+    rep = m.capture["trigger"]["report"]
+    assert {c.sync for c in m.cameras} == {"feedback"} and rep["backend"].startswith("ch340 relay boards")
+    # 6 relays, 4 on the first board: its frames follow one another on the 9600 baud line
+    assert rep["spread_ms"] == pytest.approx(3 * 40 / 9600 * 1000, abs=1.0)

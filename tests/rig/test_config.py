@@ -156,7 +156,7 @@ def test_unknown_keys_everywhere_with_suggestions():
     [
         ("trigger", 'pulse_ms = "fast"', "trigger.pulse_ms: must be a number, got string 'fast'"),
         ("trigger", "simulated = 1", "trigger.simulated: must be true or false, got integer 1"),
-        ("trigger", 'backend = "serial"', "trigger.backend: must be one of 'gpiod', 'esper', 'usb', got 'serial'"),
+        ("trigger", 'backend = "serial"', "trigger.backend: must be one of 'gpiod', 'esper', 'usb', 'ch340', got 'serial'"),
         ("trigger.gpiod", "chip = 0", "trigger.gpiod.chip: must be a string, got integer 0"),
         ("trigger.gpiod", "active_low = 'no'", "trigger.gpiod.active_low: must be true or false, got string 'no'"),
         ("trigger.gpiod.release_lines", '"5" = "a"', "trigger.gpiod.release_lines.5: must be an integer, got string 'a'"),
