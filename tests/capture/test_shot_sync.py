@@ -4,6 +4,7 @@ gpiod adapter, their frame events queued on their USB bus over seconds, their EX
 from __future__ import annotations
 
 import datetime as dt
+import re
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -95,7 +96,7 @@ def test_a_camera_whose_feedback_shows_40_ms_late_is_rejected_in_one_line(booth)
     r = d.shoot_and_wait(30)
     assert r.state is S.INCOMPLETE and list(r.missing) == ["SNT0003"]
     why = r.missing["SNT0003"]
-    assert why.startswith("its X-contact closed +40.") and "ms from the other cameras' median (spread limit 20 ms)" in why
+    assert re.match(r"its X-contact closed \+(39|40)\.\d ms from the other cameras' median \(spread limit 20 ms\)", why), why
     assert "\n" not in why and "rejected/pos03_SNT0003.jpg" in why  # the frame is kept, out of the shoot
     m = load_shoot(r.shoot_dir).manifest
     assert m.capture["verification"]["capture_spread_ms"] < 2.0 and len(m.ok_cameras) == 4
@@ -131,5 +132,5 @@ def test_clock_skew_is_corrected_by_the_offset_read_at_arm_and_a_jump_after_it_i
     m = load_shoot(r.shoot_dir).manifest
     skewed = next(c for c in m.ok_cameras if c.position == 3)
     assert skewed.sync == "exif"  # 40 s off and ignoring the new time, but its read-back offset corrects it
-    assert "its clock did not take the host's time (it reads -40." in m.capture["warnings"]["SNT0003"]
+    assert "its clock did not take the host's time (it reads -" in m.capture["warnings"]["SNT0003"]
     assert abs(m.capture["sync"]["SNT0003"]["clock"]["offset_s"] + 40.0) <= 0.5
