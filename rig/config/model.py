@@ -55,7 +55,9 @@ __all__ = [
     "ApiConfig",
     "CameraEntry",
     "CamerasConfig",
+    "Ch340RelayConfig",
     "EsperConfig",
+    "FeedbackConfig",
     "GpiodConfig",
     "PipelineConfig",
     "ReplayConfig",
@@ -67,7 +69,7 @@ __all__ = [
     "rig_problems",
 ]
 
-TRIGGER_BACKENDS = ("gpiod", "esper", "usb")
+TRIGGER_BACKENDS = ("gpiod", "esper", "usb", "ch340")
 CAMERA_BACKENDS = ("gphoto2", "aravis", "replay")
 CAPTURE_TARGETS = ("card", "ram")
 IMAGE_FORMATS = ("jpeg", "raw", "raw+jpeg")
@@ -152,8 +154,11 @@ class GpiodConfig(Section):
     feedback_chip: Word | None = None
     """The chip of the feedback inputs (``None``: the output chip)."""
     feedback_lines: LineMap = Field(default_factory=dict)
-    """``channel -> input offset`` of the hot-shoe / flash-sync inputs; their rising edges time-stamp when each
-    camera actually fired."""
+    """``channel -> input offset`` of the hot-shoe / flash-sync (X-contact) inputs; their rising edges (kernel
+    timestamps) time-stamp when each camera's shutter actually opened: the ``feedback`` sync level."""
+    feedback_timeout_ms: Ms = 500.0
+    """How long after the last release a fire waits for the X-contact edges, in milliseconds (a DSLR's shutter
+    lag is 50-150 ms, plus the per-channel delays)."""
     active_low: Annotated[bool, Flag()] = False
     """The opto-couplers pull the camera's remote contacts when the GPIO is low."""
     consumer: Word = "hairbooth"
@@ -221,11 +226,46 @@ class UsbRelayConfig(Section):
     """Relay channels used."""
 
 
+class Ch340RelayConfig(Section):
+    """Stock CH340 serial relay modules (LCUS-1/2/4/8), one serial port per board (see :mod:`rig.triggers.ch340`).
+
+    Global channel ``c`` is relay ``c % channels_per_board + 1`` of board ``c // channels_per_board``.
+    """
+
+    ports: Annotated[tuple[str, ...], Names()] = ("/dev/ttyUSB0",)
+    """One serial port per board, in channel order."""
+    channels_per_board: Annotated[int, Integer(1, 8)] = 4
+    """Relays per board (1, 2, 4 or 8 on the common modules)."""
+    baud: Annotated[int, Integer(1200, 115_200)] = 9600
+    """Serial speed in baud (the modules' published rate is 9600)."""
+
+    @property
+    def n_channels(self) -> int:
+        """The relays of all boards."""
+        return len(self.ports) * self.channels_per_board
+
+
+class FeedbackConfig(Section):
+    """X-contact (flash-sync) feedback inputs on a GPIO chip for the serial and USB trigger backends (the gpiod
+    backend has its own, ``trigger.gpiod.feedback_lines``): each camera's shutter-open edge, kernel-timestamped.
+    The only way a CH340 relay board's fire can be checked: the boards acknowledge nothing."""
+
+    chip: Word = "/dev/gpiochip0"
+    """The GPIO chip of the inputs."""
+    lines: LineMap = Field(default_factory=dict)
+    """``channel -> input offset``: the camera on trigger channel ``channel`` has its X-contact on that line."""
+    timeout_ms: Ms = 500.0
+    """How long after the last release a fire waits for the X-contact edges, in milliseconds."""
+    consumer: Word = "hairbooth-feedback"
+    """The label ``gpioinfo`` shows for the lines."""
+
+
 class TriggerConfig(Section):
     """How the cameras are fired: the backend, the pulse and focus timing, per-channel delays, backend sections."""
 
     backend: Annotated[str, Text(choices=TRIGGER_BACKENDS)] = "gpiod"
-    """The trigger output: ``"gpiod"``, ``"esper"`` or ``"usb"``; its section must exist when cameras use channels."""
+    """The trigger output: ``"gpiod"``, ``"esper"``, ``"usb"`` or ``"ch340"``; its section must exist when cameras use
+    channels."""
     simulated: Annotated[bool, Flag()] = False
     """Run the real adapter of ``backend`` over a simulated transport (the wiring in ``ui`` passes one from
     ``hwmocks``)."""
@@ -241,10 +281,14 @@ class TriggerConfig(Section):
     """The serial trigger boxes (``backend = "esper"``)."""
     usb: UsbRelayConfig | None = None
     """The USB relay board (``backend = "usb"``)."""
+    ch340: Ch340RelayConfig | None = None
+    """The CH340 serial relay boards (``backend = "ch340"``)."""
+    feedback: FeedbackConfig | None = None
+    """X-contact feedback inputs for the ``esper``, ``usb`` and ``ch340`` backends (``None``: none)."""
 
-    def section(self) -> GpiodConfig | EsperConfig | UsbRelayConfig | None:
+    def section(self) -> GpiodConfig | EsperConfig | UsbRelayConfig | Ch340RelayConfig | None:
         """The section of the selected backend (``None`` if the config has none)."""
-        return {"gpiod": self.gpiod, "esper": self.esper, "usb": self.usb}[self.backend]
+        return {"gpiod": self.gpiod, "esper": self.esper, "usb": self.usb, "ch340": self.ch340}[self.backend]
 
 
 class ReplayConfig(Section):
@@ -255,7 +299,21 @@ class ReplayConfig(Section):
     shutter_lag_ms: Annotated[float, Number(0, 2000)] = 97.0
     """The simulated trigger-to-exposure lag, in milliseconds."""
     shutter_jitter_ms: Annotated[float, Number(0, 500)] = 7.0
-    """The Gaussian sigma of that lag, in milliseconds."""
+    """The Gaussian sigma of that lag from shot to shot, in milliseconds."""
+    body_lag_spread_ms: Annotated[float, Number(0, 500)] = 4.0
+    """The Gaussian sigma of each body's own mean lag around ``shutter_lag_ms``, in milliseconds (what
+    ``hairbooth rig test-trigger --measure-lag`` measures and ``--write-delays`` evens out)."""
+    processing_s: Annotated[float, Number(0, 60)] = 0.3
+    """From the exposure to the file on the body's card, in seconds (mean)."""
+    processing_jitter_s: Annotated[float, Number(0, 10)] = 0.05
+    """The Gaussian sigma of that time, in seconds."""
+    event_slot_s: Annotated[float, Number(0, 60)] | None = None
+    """How long one camera's new-file event holds its USB bus, in seconds (a bus serves its cameras' events
+    one after another); ``None``: the frame's bytes at ``bus_mb_per_s``."""
+    clock_offset_max_s: Annotated[float, Number(0, 86_400)] = 30.0
+    """The bodies' clocks start up to this many seconds off the host's (uniform, seeded), in seconds."""
+    clock_drift_ppm: Annotated[float, Number(0, 10_000)] = 20.0
+    """The Gaussian sigma of the bodies' clock drift, in parts per million."""
     bus_mb_per_s: Annotated[float, Number(0, 10_000, lo_open=True)] = 18.0
     """The simulated download bandwidth of one USB bus, in megabytes per second."""
     seed: Annotated[int, Integer(0, 2**63 - 1)] = 0
@@ -313,8 +371,13 @@ class TimeoutsConfig(Section):
     trigger_ack_ms: Ms = 50.0
     """A trigger device's acknowledgement, in milliseconds."""
     max_capture_spread_ms: Ms = 20.0
-    """The largest first-to-last capture-time spread of a shot before it is flagged, in milliseconds (a camera
+    """The largest first-to-last exposure-time spread of a shot, in milliseconds, checked on the cameras whose
+    exposure the trigger's X-contact feedback measured (sync ``feedback``): a camera outside is rejected (one
     that fired late blurs the reconstruction of moving hair)."""
+    clock_tolerance_s: Seconds = 2.0
+    """How far a camera's EXIF exposure time (its clock, corrected by the offset read back at arm) may fall
+    outside the shot window — trigger to ``frame_s`` after it — before the frame is rejected, in seconds
+    (sync ``exif``: a coarse check that the frame is this shot's, not a measure of sync)."""
     shot_s: Annotated[float, Number(0, 3600, lo_open=True)] = 120.0
     """A whole shot, trigger to last frame stored, in seconds."""
 
@@ -467,8 +530,17 @@ def rig_problems(
                                  f"({len(section.ports)} box(es) x {section.channels_per_box})"))
             elif isinstance(section, UsbRelayConfig) and ch >= section.channels_per_board:
                 out.append((key, f"channel {ch} exceeds the {section.channels_per_board} outputs of trigger.usb"))
+            elif isinstance(section, Ch340RelayConfig) and ch >= section.n_channels:
+                out.append((key, f"channel {ch} exceeds the {section.n_channels} relays of trigger.ch340 "
+                                 f"({len(section.ports)} board(s) x {section.channels_per_board})"))
     if all(c is not None for c in cameras):
         for ch in sorted(trigger.channel_delays_ms):
             if ch not in used:
                 out.append((("trigger", "channel_delays_ms", str(ch)), f"no camera uses channel {ch}"))
+        for ch in sorted(trigger.feedback.lines if trigger.feedback is not None else ()):
+            if ch not in used:
+                out.append((("trigger", "feedback", "lines", str(ch)), f"no camera uses channel {ch}"))
+    if trigger.feedback is not None and trigger.backend == "gpiod":
+        out.append((("trigger", "feedback"), "the gpiod backend reads its X-contact inputs from "
+                                             "trigger.gpiod.feedback_lines (this section is for esper, usb and ch340)"))
     return out

@@ -10,9 +10,14 @@ gpiod      a module with the ``gpiod`` surface (``hwmocks.devices.fake_gpiod.Fak
 esper      the serial ports to open instead of ``trigger.esper.ports`` (a path, or one per box in
            chain order, e.g. ``EsperChain.ports``), or a pyserial-like ``serial_factory`` callable
 usb        a pyusb backend (``hwmocks.devices.usb_board.UsbRelayBoardSimulator``)
+ch340      a pyserial-like ``serial_factory`` callable (``hwmocks.devices.ch340_relay.Ch340RelayChain``)
 =========  =====================================================================================
 
 A real rig passes no transport (the adapters open ``gpiod``, the configured ports, libusb).
+
+``[trigger.feedback]`` (esper, usb): the output is wrapped in :class:`~rig.triggers.feedback.WithFeedback`, its
+X-contact inputs read through ``gpiod`` — or ``feedback_transport`` (a module with the ``gpiod`` surface) when
+simulated.
 """
 
 from __future__ import annotations
@@ -24,7 +29,9 @@ from typing import Any
 from rig.config import EsperConfig, TriggerConfig
 from rig.errors import TriggerError
 from rig.triggers.base import TriggerOutput
+from rig.triggers.ch340 import Ch340RelayTrigger
 from rig.triggers.esper import EsperBoxTrigger
+from rig.triggers.feedback import GpiodFeedback, WithFeedback
 from rig.triggers.gpio import GpiodTrigger
 from rig.triggers.usbrelay import UsbRelayTrigger
 
@@ -33,8 +40,19 @@ __all__ = ["build_trigger"]
 log = logging.getLogger(__name__)
 
 
-def build_trigger(config: TriggerConfig, *, transport: Any = None) -> TriggerOutput:
+def build_trigger(config: TriggerConfig, *, transport: Any = None, feedback_transport: Any = None) -> TriggerOutput:
     """The (unopened) trigger output of ``config.backend``, over ``transport`` when given (see module docstring)."""
+    out = _build_output(config, transport=transport)
+    fb = config.feedback
+    if fb is None or config.backend == "gpiod":
+        return out
+    if config.simulated and feedback_transport is None:
+        raise TriggerError("trigger.simulated is true but no simulated gpiod transport was passed for trigger.feedback")
+    return WithFeedback(out, GpiodFeedback(fb.chip, fb.lines, timeout_ms=fb.timeout_ms, consumer=fb.consumer,
+                                           gpiod_module=feedback_transport))
+
+
+def _build_output(config: TriggerConfig, *, transport: Any = None) -> TriggerOutput:
     if config.simulated and transport is None:
         raise TriggerError(f"trigger.simulated is true but no simulated {config.backend} transport was passed "
                            f"(the wiring must build one)")
@@ -62,4 +80,11 @@ def build_trigger(config: TriggerConfig, *, transport: Any = None) -> TriggerOut
         if config.usb is None:
             raise TriggerError("trigger.backend is 'usb' but the config has no [trigger.usb] section")
         return UsbRelayTrigger(config.usb, backend=transport)
+    if config.backend == "ch340":
+        if config.ch340 is None:
+            raise TriggerError("trigger.backend is 'ch340' but the config has no [trigger.ch340] section")
+        if transport is not None and not callable(transport):
+            raise TriggerError(f"a ch340 transport is a serial factory, got {transport!r}")
+        return Ch340RelayTrigger(config.ch340) if transport is None else Ch340RelayTrigger(config.ch340,
+                                                                                          serial_factory=transport)
     raise TriggerError(f"unknown trigger backend {config.backend!r}")

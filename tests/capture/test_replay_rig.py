@@ -12,6 +12,7 @@ import pytest
 from capture.state import ShotState
 from recon.shoot import load_shoot
 from tests.capture.fakes import write_recorded_shoot
+from tests.exif import restamped
 from ui.wiring import build_daemon, mock_config
 
 S = ShotState
@@ -65,9 +66,10 @@ def test_camera_fault_gives_an_honest_partial_shoot(recorded: Path, tmp_path: Pa
     (bad,) = [c for c in m.cameras if c.status == "failed"]
     assert (bad.position, bad.serial) == (3, "SNR0003") and why in bad.error
     assert m.capture["state"] == "incomplete" and "camera 3 (SNR0003)" in m.capture["note"]
-    # the healthy cameras' frames are exactly the recorded ones
+    # the healthy cameras' frames are exactly the recorded ones, stamped with this exposure's EXIF time
     for c in m.ok_cameras:
-        assert (r.shoot_dir / c.file).read_bytes() == (recorded / c.file).read_bytes()
+        data = (r.shoot_dir / c.file).read_bytes()
+        assert data == restamped((recorded / c.file).read_bytes(), data)
 
 
 def test_battery_low_is_a_warning_and_the_shoot_complete(recorded: Path, tmp_path: Path) -> None:
@@ -132,6 +134,47 @@ def test_restart_fetches_the_frames_from_the_replay_cards(recorded: Path, tmp_pa
         m = load_shoot(res.shoot_dir).manifest
         assert len(m.ok_cameras) == 6 and "resuming" in [h["state"] for h in m.capture["history"]]
         for c in m.ok_cameras:
-            assert (res.shoot_dir / c.file).read_bytes() == (recorded / c.file).read_bytes()
+            data = (res.shoot_dir / c.file).read_bytes()
+            assert data == restamped((recorded / c.file).read_bytes(), data)
     finally:
         d2.stop()
+
+
+def test_a_usb_booth_with_x_contact_inputs_is_feedback_synced(recorded: Path, tmp_path: Path) -> None:
+    from rig.config import FeedbackConfig
+
+    cfg = _config(recorded, tmp_path / "store", trigger_backend="usb")
+    lines = {e.trigger_channel: k for k, e in enumerate(cfg.cameras) if e.trigger_channel is not None}
+    cfg = cfg.model_copy(update={"trigger": cfg.trigger.model_copy(update={"feedback": FeedbackConfig(lines=lines)})})
+    d = build_daemon(cfg, pipeline=lambda p, pr, **k: {})
+    try:
+        d.start()
+        r = d.shoot_and_wait(30)
+    finally:
+        d.stop()
+    assert r.state is S.STORED, r.note
+    m = load_shoot(r.shoot_dir).manifest
+    assert {c.sync for c in m.cameras} == {"feedback"} and m.capture["verification"]["capture_spread_ms"] is not None
+    assert m.capture["trigger"]["report"]["feedback_missing"] == []
+
+
+def test_a_booth_on_stock_ch340_relay_boards_with_x_contact_inputs(recorded: Path, tmp_path: Path) -> None:
+    from rig.config import Ch340RelayConfig, FeedbackConfig
+
+    cfg = _config(recorded, tmp_path / "store", trigger_backend="usb")
+    lines = {e.trigger_channel: k for k, e in enumerate(cfg.cameras) if e.trigger_channel is not None}
+    trigger = cfg.trigger.model_copy(update={
+        "backend": "ch340", "usb": None, "feedback": FeedbackConfig(lines=lines),
+        "ch340": Ch340RelayConfig(ports=("/dev/ttyUSB0", "/dev/ttyUSB1"), channels_per_board=4)})
+    d = build_daemon(cfg.model_copy(update={"trigger": trigger}), pipeline=lambda p, pr, **k: {})
+    try:
+        d.start()
+        r = d.shoot_and_wait(30)
+    finally:
+        d.stop()
+    assert r.state is S.STORED, r.note
+    m = load_shoot(r.shoot_dir).manifest
+    rep = m.capture["trigger"]["report"]
+    assert {c.sync for c in m.cameras} == {"feedback"} and rep["backend"].startswith("ch340 relay boards")
+    # 6 relays, 4 on the first board: its frames follow one another on the 9600 baud line
+    assert rep["spread_ms"] == pytest.approx(3 * 40 / 9600 * 1000, abs=1.0)

@@ -156,7 +156,7 @@ def test_unknown_keys_everywhere_with_suggestions():
     [
         ("trigger", 'pulse_ms = "fast"', "trigger.pulse_ms: must be a number, got string 'fast'"),
         ("trigger", "simulated = 1", "trigger.simulated: must be true or false, got integer 1"),
-        ("trigger", 'backend = "serial"', "trigger.backend: must be one of 'gpiod', 'esper', 'usb', got 'serial'"),
+        ("trigger", 'backend = "serial"', "trigger.backend: must be one of 'gpiod', 'esper', 'usb', 'ch340', got 'serial'"),
         ("trigger.gpiod", "chip = 0", "trigger.gpiod.chip: must be a string, got integer 0"),
         ("trigger.gpiod", "active_low = 'no'", "trigger.gpiod.active_low: must be true or false, got string 'no'"),
         ("trigger.gpiod.release_lines", '"5" = "a"', "trigger.gpiod.release_lines.5: must be an integer, got string 'a'"),
@@ -469,7 +469,7 @@ def test_every_duration_field_says_its_unit():
             if unit is not None:
                 assert unit in (info.description or ""), f"{name}.{field_name}: {info.description!r}"
                 checked += 1
-    assert checked == 16
+    assert checked == 24
 
 
 EXAMPLE = REPO / "configs" / "example-rig.toml"
