@@ -25,7 +25,7 @@ import numpy as np
 
 from hairfit.cloud import OrientedCloud
 from hairfit.cover import CoverConfig, grow_cover_passes, thin_cloud
-from hairfit.curl import CurlConfig, curl_databases, estimate_curl
+from hairfit.curl import CurlConfig, CurlEstimate, curl_databases, estimate_curl
 from hairfit.errors import HairfitError
 from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_or_simulate
 from hairfit.fitting import Cluster, FitConfig, FitResult, fit_direct, fit_votes
@@ -204,6 +204,11 @@ class HairstyleResult:
     report: dict[str, Any]  # JSON-ready summary: counts, per-database scores, timings
 
 
+#: ``σ κ`` of the strands' low-pass (``SynthesisConfig.smooth``) at most: a Gaussian of width ``σ`` keeps
+#: ``exp(-(σ κ)² / 2)`` of a curl of curvature ``κ``, 99 % here.
+CURL_KEPT = math.sqrt(-2.0 * math.log(0.99))
+
+
 def _databases(cfg: HairstyleConfig, radius: float) -> list[DatabaseParams]:
     # simulate on the fitted head: the radius is rounded to the mm so nearby heads share the cache
     r = float(round(radius))
@@ -369,6 +374,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     progress("examples", 0.0)
     curl_report: dict[str, object] | None = None
+    curl: CurlEstimate | None = None
     if databases:
         dbs = list(databases)
         for db in dbs:
@@ -423,8 +429,14 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     t0 = time.perf_counter()
     progress("synthesis", 0.0)
     boundary = SphereBoundary(radius=float(np.min(head.radii)) * 0.98)
+    syn = cfg.synthesis
+    if syn.smooth > 0:
+        # the low-pass keeps the hair's own curls: at most 1 % off the amplitude of the cover's curvature
+        curl = curl if curl is not None else estimate_curl(local_cover, cfg.curl)
+        if curl.curvature > 0:
+            syn = replace(syn, smooth=min(syn.smooth, CURL_KEPT / curl.curvature))
     local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary, body=body,
-                                   config=cfg.synthesis, own=fit.best)
+                                   config=syn, own=fit.best)
     if support is not None:
         n_before = local_hair.n_strands
         local_hair, removed = clip_unexplained(local_hair, support)
@@ -456,6 +468,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         **({"support": support_report} if support_report else {}),
         "wisps": len(wisps),
         "output_strands": hair.n_strands,
+        "smooth_mm": round(float(syn.smooth), 2),
         "bundle_fill": cfg.synthesis.fill_bundles,
         "threshold_mm2": cfg.fit.threshold,
         "timings_s": {**{k: round(v, 3) for k, v in timings.items()},

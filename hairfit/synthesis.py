@@ -70,6 +70,7 @@ __all__ = [
     "Wisp",
     "build_wisps",
     "fill_bundles",
+    "low_pass",
     "solve_gap",
     "synthesize",
     "synthesize_strands",
@@ -568,7 +569,7 @@ def synthesize_strands(wisps: list[Wisp], scalp_points: np.ndarray, *, boundary:
     strands = StrandSet.from_counts(flat, counts)
     if volume is not None and cfg.fill_bundles:
         strands = fill_bundles(strands, volume, body, cfg, rng)
-    return _root_and_clear(strands, scalp, scalp_tree, boundary, cfg)
+    return _root_and_clear(low_pass(strands, cfg.smooth), scalp, scalp_tree, boundary, cfg)
 
 
 def _ragged(parts: list[np.ndarray] | list[np.ndarray | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -654,6 +655,29 @@ def _smooth_along(strands: StrandSet, values: np.ndarray, half: int) -> np.ndarr
     b = np.minimum(strands.offsets[sid + 1] - 1, i + half)
     cs = np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
     return (cs[b + 1] - cs[a]) / (b - a + 1)[:, None]
+
+
+def low_pass(strands: StrandSet, sigma: float) -> StrandSet:
+    """``strands`` smoothed along each strand to a width of about ``sigma`` mm; roots and tips stay put.
+
+    Three-sample moving averages repeated ``k`` times approach a Gaussian of ``k · 2/3`` samples² variance;
+    ``k`` is chosen from the strands' mean sample step. Each pass holds every strand's root and tip, so
+    neither the rooting nor the length's end moves. ``sigma <= 0`` returns ``strands``.
+    """
+    if sigma <= 0 or strands.n_points < 3:
+        return strands
+    pts = strands.points.astype(np.float64)
+    same = strands.strand_index[1:] == strands.strand_index[:-1]
+    step = np.linalg.norm(np.diff(pts, axis=0), axis=1)[same]
+    if not step.size or step.mean() <= 0:
+        return strands
+    passes = max(1, round(1.5 * (sigma / float(step.mean())) ** 2))
+    ends = np.concatenate([strands.offsets[:-1], strands.offsets[1:] - 1])
+    held = pts[ends]
+    for _ in range(passes):
+        pts = _smooth_along(strands, pts, 1)
+        pts[ends] = held
+    return StrandSet(pts, strands.offsets)
 
 
 def fill_bundles(strands: StrandSet, volume: HairVolume, body: SignedDistance | None, cfg: SynthesisConfig,

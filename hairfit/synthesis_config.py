@@ -183,6 +183,12 @@ class SynthesisConfig:
         fill_bundles: spread output strands into the hidden inside of hair bundles (``fill``); off, they
             stay about the captured surface (``hairbooth fit --no-fill``).
         seed: seed of the strand offsets and starts.
+        smooth: mm, the width (standard deviation) of a low-pass along every output strand. The cover
+            strands grow through a noisy cloud and kink at the scale of their neighbourhood (the cover
+            strands of a wavy cloud carry 5–7 × the truth's curvature power at 8–32 mm wave lengths), and
+            the strands that follow them inherit it; hair is smooth there. Narrowed where the cover strands
+            curl tightly, to keep 99 % of a curl's amplitude (:data:`hairfit.hairstyle.CURL_KEPT`; the
+            report's ``smooth_mm`` is the width used). 0: off.
         ribbons, tails, roots, own_ends, fill: the groups above.
     """
 
@@ -192,6 +198,7 @@ class SynthesisConfig:
     strand_jitter: float = 3.0
     fill_bundles: bool = True
     seed: int = 0
+    smooth: float = 3.0
     ribbons: RibbonConfig = field(default_factory=RibbonConfig)
     tails: TailConfig = field(default_factory=TailConfig)
     roots: RootConfig = field(default_factory=RootConfig)
@@ -201,5 +208,6 @@ class SynthesisConfig:
     def __post_init__(self) -> None:
         _check("", "spacing", self.spacing)
         _check("", "alpha", self.alpha, strict=False, unit="")
+        _check("", "smooth", self.smooth, strict=False)
         if int(self.n_strands) < 1:
             raise ParameterError(f"the number of output strands must be >= 1, got {self.n_strands}")

@@ -66,6 +66,7 @@ def test_report_names_stages_and_choices(result) -> None:
     radii = [p["radius_mm"] for p in r["cover_passes"]]  # the coarse cover passes, widening
     assert len(radii) == len(HairstyleConfig().cover_passes.scales) and radii == sorted(radii)
     assert r["cover_passes"][0]["strands"] > 0
+    assert r["smooth_mm"] == HairstyleConfig().synthesis.smooth  # straight hair: the full width
     # clusters claim pieces of the cover strands (FitResult.strands); the share is by length
     pieces = result.fit.strands
     assert r["cover_pieces"] == pieces.n_strands >= r["cover_strands"]
@@ -201,6 +202,9 @@ def test_ringlets_bring_helical_databases_into_the_selection(tmp_path) -> None:
     assert len(names) == 18 + 4 and set(curl["databases"]) <= set(names)
     best = res.report["databases"][0]
     assert best["kept"] and best["name"] in curl["databases"]
+    # the strands' low-pass narrows to keep the curls (99 % of a curl of the cover's curvature)
+    assert res.report["smooth_mm"] == pytest.approx(0.1418 / curl["curvature_per_mm"], rel=0.01)
+    assert res.report["smooth_mm"] < 2.0
 
 
 def test_straight_hair_adds_no_helical_database(subject) -> None:

@@ -432,3 +432,24 @@ def test_root_spread_leaves_a_strand_with_its_own_root_side_on_it() -> None:
     assert own.sum() == 20 and (out.counts[own] == 5 + n - first).all()  # all on their own root side
     spread = out.counts[~own]
     assert len(np.unique(spread)) > 5 and spread.max() <= n  # member 1's start along the wisp's first 48 mm
+
+
+def test_low_pass_removes_kinks_keeps_waves_roots_and_tips() -> None:
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import low_pass
+
+    rng = np.random.default_rng(3)
+    y = -np.arange(0.0, 200.0, 2.0)
+    wave = 4.0 * np.sin(2 * np.pi * y / 60.0)  # a 60 mm wave: hair's own shape
+    kinks = rng.normal(0.0, 0.5, size=(2, len(y)))  # the cover strands' jitter
+    strands = StrandSet.from_list([np.column_stack([kinks[0], y, wave + kinks[1]]),
+                                   np.column_stack([np.zeros(3), [0.0, -2.0, -4.0], [0.0, 1.0, 0.0]])])
+    out = low_pass(strands, 3.0)
+    a, b = strands.strand(0), out.strand(0)
+    assert np.array_equal(a[[0, -1]], b[[0, -1]]) and np.array_equal(strands.strand(1)[[0, -1]], out.strand(1)[[0, -1]])
+    inner = slice(10, -10)
+    assert np.std(b[inner, 0]) < 0.5 * np.std(a[inner, 0])  # the jitter across the wave is mostly gone
+    assert np.abs(b[inner, 2] - wave[inner]).max() < 1.0  # ... while the wave stays
+    assert low_pass(strands, 0.0) is strands
+    with pytest.raises(ParameterError, match="smooth"):
+        SynthesisConfig(smooth=-1.0)
