@@ -300,7 +300,7 @@ def test_strands_following_a_member_start_on_its_own_root_side() -> None:
     last = 39  # the wisp's last matched sample; its samples 40..49 are its tail
     tail = centre[last] + np.stack([np.zeros(3), np.full(3, -1.0), np.zeros(3)], axis=1) * np.arange(1, 4)[:, None]
     wisp = _wisp(centre, members, [first, first], [last, last], [root, np.empty((0, 3))], [tail, None])
-    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, roots=RootConfig(spread=0.0), fill_bundles=False)
+    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, roots=RootConfig(spread=0.0), fill_bundles=False, smooth=0.0)
     out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
     assert sorted(out.counts.tolist()) == [5 + (last + 1 - first) + 3] * 5 + [n] * 5
     for i in range(out.n_strands):
@@ -401,7 +401,7 @@ def test_strands_take_their_members_own_joints() -> None:
     dz = np.array([0.0, 0.0, 4.0])  # member 1's offset
     tails[1] = tails[1] + dz
     wisp = _wisp(centre, members, [10, 4], [39, 20], [root, root + dz], tails)
-    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, roots=RootConfig(spread=0.0), fill_bundles=False)
+    cfg = SynthesisConfig(n_strands=10, strand_jitter=0.0, roots=RootConfig(spread=0.0), fill_bundles=False, smooth=0.0)
     out = synthesize_strands([wisp], scalp, boundary=None, cfg=cfg)
     assert sorted(out.counts.tolist()) == [5 + 17 + 3] * 5 + [5 + 30 + 3] * 5
     for i in range(out.n_strands):
