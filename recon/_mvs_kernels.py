@@ -482,9 +482,13 @@ def consistency_kernel(
     candidates: np.ndarray,
     max_px: float,
     max_rel: float,
+    masks: np.ndarray,
+    mask_scale: np.ndarray,
+    mask_views: int,
     out_points: np.ndarray,
     out_support: np.ndarray,
     out_violations: np.ndarray,
+    out_off_mask: np.ndarray,
 ) -> None:
     """Multi-view geometric consistency of view ``ref``'s depth map against the views ``candidates``.
 
@@ -492,14 +496,21 @@ def consistency_kernel(
     to a point whose reprojection into ``ref`` lies within ``max_px`` pixels and whose depth (in ``ref``)
     differs from the pixel's by at most ``max_rel`` (relative). It violates ``s`` when ``X`` lies clearly in
     front of what ``s`` saw there (it would have hidden ``s``'s surface: ``z_s(X) < D_s (1 - 3 max_rel)``).
+    ``X`` is **off the mask** of one of the first ``mask_views`` candidates ``s`` when it projects into ``s``'s
+    image, is not hidden behind ``s``'s surface (``z_s(X) <= D_s (1 + 3 max_rel)``, or ``s`` has no depth
+    there) and lands on a zero of ``s``'s hair mask.
 
     Args:
         depths: ``(V, Hm, Wm)`` float32 depth maps (zero-padded to a common size), sizes ``(V, 2)`` int64.
         ks, rs, ts: ``(V, 4)``, ``(V, 3, 3)``, ``(V, 3)`` float64 intrinsics and world-to-camera poses.
         candidates: ``(C,)`` int64 views to test.
+        masks: ``(V, Hk, Wk)`` uint8 hair masks (1 = hair) at their own resolution, zero-padded; mask_scale
+            ``(V, 2)`` float64 mask pixels per depth-map pixel along ``u`` and ``v``; mask_views: how many of the
+            candidates (the first) judge by their masks (0: none, and the masks are not read).
         out_points: ``(H, W, 3)`` float64 world points, the mean over the pixel and its consistent views.
         out_support: ``(H, W)`` int32 number of consistent views (the reference not counted), -1 without depth.
         out_violations: ``(H, W)`` int32 number of free-space violations.
+        out_off_mask: ``(H, W)`` int32 number of those candidates that see ``X`` off their hair mask.
     """
     h, w = sizes[ref, 0], sizes[ref, 1]
     fx, fy, cx, cy = ks[ref, 0], ks[ref, 1], ks[ref, 2], ks[ref, 3]
@@ -513,6 +524,7 @@ def consistency_kernel(
             if not d > 0.0:
                 out_support[y, x] = -1
                 out_violations[y, x] = 0
+                out_off_mask[y, x] = 0
                 out_points[y, x, 0] = 0.0
                 out_points[y, x, 1] = 0.0
                 out_points[y, x, 2] = 0.0
@@ -528,6 +540,7 @@ def consistency_kernel(
             sx, sy, sz = wx, wy, wz
             support = 0
             viol = 0
+            off = 0
             for ci in range(candidates.shape[0]):
                 s = candidates[ci]
                 if s == ref:
@@ -546,6 +559,11 @@ def consistency_kernel(
                 if ix < 0 or iy < 0 or ix >= sizes[s, 1] or iy >= sizes[s, 0]:
                     continue
                 ds = depths[s, iy, ix]
+                if ci < mask_views and not (ds > 0.0 and zz > ds * (1.0 + 3.0 * max_rel)):
+                    mx = min(int(np.floor(us * mask_scale[s, 0])), masks.shape[2] - 1)
+                    my = min(int(np.floor(vs * mask_scale[s, 1])), masks.shape[1] - 1)
+                    if masks[s, my, mx] == 0:
+                        off += 1
                 if not ds > 0.0:
                     continue
                 if zz < ds * (1.0 - 3.0 * max_rel):
@@ -575,6 +593,7 @@ def consistency_kernel(
                 sz += oz
             out_support[y, x] = support
             out_violations[y, x] = viol
+            out_off_mask[y, x] = off
             out_points[y, x, 0] = sx / (support + 1)
             out_points[y, x, 1] = sy / (support + 1)
             out_points[y, x, 2] = sz / (support + 1)

@@ -85,3 +85,86 @@ def test_fusion_errors() -> None:
     with pytest.raises(FusionError, match="voxel"):
         FusionConfig(voxel=-1.0)
     assert issubclass(FusionError, ValueError)
+
+
+# ---------------------------------------------------------------------------------------------- silhouettes
+FLOATER = np.array([0.0, 150.0, 0.0])  # above the sphere (radius 120): off its disc in every view
+
+
+def floater_maps() -> tuple[list, dict, np.ndarray]:
+    """Five sphere views (true depths) and a floating 5 × 16 mm strip at ``FLOATER`` (about 3 pixels wide),
+    facing +z: the first three views hold it in their masks and depth maps (consistent: stereo matched a false
+    surface), the last two see the backdrop there (no mask, no depth). Returns ``(views, maps, floater points)``."""
+    from recon.mvs import StereoView
+
+    views, maps = true_depth_maps(size=(200, 280))
+    gx, gy = np.linspace(-2.5, 2.5, 21), np.linspace(-8.0, 8.0, 65)
+    sq = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+    floater = np.column_stack([FLOATER[0] + sq[:, 0], FLOATER[1] + sq[:, 1], np.full(len(sq), FLOATER[2])])
+    out_views = []
+    for k, v in enumerate(views):
+        if k >= 3:
+            out_views.append(v)
+            continue
+        dm = maps[v.name]
+        uv, _ = v.image.project(v.camera, floater)
+        cols, rows = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        d, mask = dm.depth.copy(), v.mask.copy()
+        hit = np.zeros_like(mask)
+        hit[rows, cols] = True
+        assert not (hit & v.mask).any()  # off the sphere's disc
+        # the square's depth at its pixels (a plane z = 0 in the world: intersect each pixel's ray with it)
+        r, c = np.nonzero(hit)
+        fx, fy = v.camera.focal
+        cx, cy = v.camera.principal_point
+        ray = np.stack([(c + 0.5 - cx) / fx, (r + 0.5 - cy) / fy, np.ones(len(r))], axis=1) @ v.image.rotation
+        centre = v.image.centre
+        d[r, c] = (FLOATER[2] - centre[2]) / ray[:, 2]  # camera-frame z (the camera-frame ray has z = 1)
+        mask[r, c] = True
+        out_views.append(StereoView(v.name, v.camera, v.image, v.gray, mask, v.angle, v.confidence))
+        maps[v.name] = DepthMap(v.name, d, dm.cost, dm.normal, dm.camera, dm.image)
+    return out_views, maps, floater
+
+
+def near(points: np.ndarray, target: np.ndarray, radius: float) -> np.ndarray:
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(target).query(points)
+    return d < radius
+
+
+def test_a_floater_off_the_other_views_masks_is_removed_and_the_hair_kept() -> None:
+    views, maps, floater = floater_maps()
+    off = FusionConfig(silhouette_erode_px=0.0, silhouette_band_px=0.0)
+    p_off, _ = fuse_depth_maps(views, maps, config=off)
+    assert near(p_off, floater, 1.0).sum() > 20  # three views agree on it: the consistency test keeps it
+    p_on, _ = fuse_depth_maps(views, maps)  # the defaults: the silhouette tests on
+    assert near(p_on, floater, 3.0).sum() == 0
+    sphere = sphere_distance(p_on) < 0.5
+    assert sphere.all()
+    # the sphere's points stay, its silhouette band included (it lies on the other views' masks)
+    assert sphere.sum() > 0.9 * (sphere_distance(p_off) < 0.5).sum()
+    limb = np.hypot(p_on[:, 0], p_on[:, 1]) > 110.0  # near the sphere's outline in the middle views
+    assert limb.sum() > 100
+
+
+def test_the_off_mask_ratio_and_the_band_decide() -> None:
+    views, maps, floater = floater_maps()
+    # two views see it off their masks, two agree with it: a ratio of 1 allows that, the default 0.5 does not
+    p, _ = fuse_depth_maps(views, maps, config=FusionConfig(max_off_mask_ratio=1.0))
+    assert near(p, floater, 1.0).sum() > 5
+    # without the band only the eroded rim goes: the strip's middle stays
+    p, _ = fuse_depth_maps(views, maps, config=FusionConfig(silhouette_band_px=0.0))
+    assert near(p, floater, 1.0).sum() > 5
+    # the erosion alone drops the depth maps' outermost hair pixels: the sphere keeps its points, fewer at its rim
+    p_all, _ = fuse_depth_maps(views, maps, config=FusionConfig(silhouette_erode_px=0.0, silhouette_band_px=0.0))
+    p_er, _ = fuse_depth_maps(views, maps, config=FusionConfig(silhouette_band_px=0.0))
+    rim = lambda p: (np.hypot(p[:, 0], p[:, 1]) > 110.0) & (sphere_distance(p) < 0.5)  # noqa: E731
+    assert 0 < rim(p_er).sum() < rim(p_all).sum()
+
+
+def test_silhouette_settings_are_checked() -> None:
+    for kw in ({"silhouette_erode_px": -1.0}, {"silhouette_band_px": float("nan")}, {"max_off_mask_ratio": -0.5},
+               {"mask_views": -1}, {"mask_views": 2.5}):  # fmt: skip
+        with pytest.raises(FusionError, match=next(iter(kw))):
+            FusionConfig(**kw)
