@@ -107,8 +107,15 @@ class Daemon:
         self._stop_event = threading.Event()
         self._started = False
         self._stopped = False
+        listeners = getattr(devices, "listeners", None)
+        if listeners is not None:  # cameras going offline / re-bound by serial reach the event stream
+            listeners.append(self._device_event)
 
     # ------------------------------------------------------------------ life cycle
+    def _device_event(self, kind: str, data: dict[str, Any]) -> None:
+        if not self._stopped:
+            self.events.publish(kind, data)
+
     @property
     def started(self) -> bool:
         return self._started and not self._stopped

@@ -10,11 +10,21 @@ Every call on a camera goes through that camera's worker (``rig.cameras.worker.C
 per camera, ``submit(fn, *args) -> Future``), because camera libraries are not thread-safe and a slow
 camera must not hold up the others. The trigger output is not thread-safe either: :meth:`fire` and
 :meth:`focus` serialise on one lock.
+
+Cameras by serial, always (:mod:`capture.hotplug`): every camera opens on its own worker with its own
+deadline (``timeouts.camera_open_s``, counted from its own start); one that misses it keeps opening and is
+online when it does, one that fails is tried again later. Where each serial was last plugged in is kept in
+the port map (:class:`rig.cameras.ports.PortMap`, the next open's first port). A camera that leaves the bus
+(its port gone from the scan, or a shot's call failing with :class:`~rig.errors.CameraDisconnected`) is
+offline (``state="offline"`` in :meth:`health`) until the hot-plug watch re-binds it by serial on whatever
+port it returns on; each re-bind is kept in :attr:`RigDevices.reconnections` (when, the new port) and a
+``camera`` event (``link``: ``offline`` / ``reconnected``) goes to :attr:`RigDevices.listeners`.
 """
 
 from __future__ import annotations
 
 import contextvars
+import datetime as _dt
 import logging
 import threading
 import time
@@ -23,7 +33,9 @@ from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any, Protocol
 
+from capture.hotplug import CameraWatch, Presence, describe, udev_waker
 from rig.cameras.base import Camera, CameraSettings, CameraStatus
+from rig.cameras.ports import PortMap
 from rig.config import CameraEntry, RigConfig
 from rig.errors import CameraError, CameraNotFound, RigError, RigHealthError, TriggerError
 from rig.health import DeviceHealth
@@ -35,6 +47,8 @@ log = logging.getLogger(__name__)
 
 #: Below this battery level (percent) a camera is reported unhealthy: it may die during the next shots.
 LOW_BATTERY_PCT = 15
+#: An offline camera is tried again at least this often (s), whatever the port scan says.
+RETRY_OFFLINE_S = 10.0
 
 
 class Worker(Protocol):
@@ -85,6 +99,8 @@ class RigDevices:
     configured camera absent here is reported missing). ``worker_factory(camera)`` makes a worker (default:
     ``CameraWorker`` with the config's keep-alive); ``closers`` are called at :meth:`close` (simulators the
     wiring started); ``unavailable`` maps serials the wiring could not build a camera for to why.
+    ``presence()`` lists the ports the backend sees now (hot-plug, :mod:`capture.hotplug`; None: the watch
+    only retries offline cameras); ``port_map`` keeps serial → port across restarts (None: in memory).
     """
 
     def __init__(
@@ -96,6 +112,8 @@ class RigDevices:
         worker_factory: Callable[[Camera], Worker] | None = None,
         closers: Sequence[Callable[[], None]] = (),
         unavailable: Mapping[str, str] | None = None,
+        presence: Presence | None = None,
+        port_map: PortMap | None = None,
     ) -> None:
         self.config = config
         self.trigger = trigger
@@ -117,6 +135,20 @@ class RigDevices:
         self._lock = threading.Lock()
         self._opened = False
         self._closed = False
+        self.presence = presence
+        self.port_map = port_map if port_map is not None else PortMap()
+        #: serial -> every re-bind after the camera had been online: {"at", "port", "port_path", "bus", "previous_port"}
+        self.reconnections: dict[str, list[dict[str, Any]]] = {}
+        #: ``fn(kind, data)`` for each link change (kind ``"camera"``, data with ``link``); the daemon publishes them
+        self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        self._generation: dict[str, int] = {}
+        self._opening: dict[str, Future[Any]] = {}
+        self._online_at: dict[str, float] = {}
+        self._last_try: dict[str, float] = {}
+        self._waiters: dict[str, list[Callable[[], None]]] = {}
+        self._last_port: dict[str, str | None] = {}
+        self._known: set[str] | None = None  # the ports of the last scan (None: none yet)
+        self.watch: CameraWatch | None = None
 
     # ------------------------------------------------------------------ naming
     def entry(self, serial: str) -> CameraEntry:
@@ -159,7 +191,7 @@ class RigDevices:
             self.trigger_error = device_failure(exc)
             log.error("%s: %s", self.trigger_label, self.trigger_error)
         timeout = float(self.config.timeouts.camera_open_s)
-        pending: dict[str, Future[Any]] = {}
+        pending: dict[str, tuple[Future[Any], float]] = {}
         for e in self.entries:
             cam = self.cameras.get(e.serial)
             if cam is None:
@@ -168,27 +200,180 @@ class RigDevices:
                 continue
             if e.serial not in self.workers:
                 self.workers[e.serial] = self._worker_factory(cam)
-            pending[e.serial] = self.call(e.serial, self._open_one, cam, e.serial)
-        deadline = time.monotonic() + timeout
-        for serial, fut in pending.items():
+            self.open_errors.setdefault(e.serial, "opening")
+            self._open_state.setdefault(e.serial, "opening")
+            fut = self._start_open(e.serial)
+            if fut is not None:
+                pending[e.serial] = (fut, time.monotonic())
+        for serial, (fut, started) in pending.items():  # each camera's deadline counts from its own start
             try:
-                status = fut.result(max(0.0, deadline - time.monotonic()))
-                self._statuses[serial] = status
-                self.open_errors[serial] = None
+                fut.result(max(0.0, started + timeout - time.monotonic()))
             except FutureTimeout:
-                self.open_errors[serial] = f"did not open within {timeout:g} s"
-                self._open_state[serial] = "timeout"
-            except Exception as exc:  # any driver failure fails that camera (device_failure)
-                self.open_errors[serial] = device_failure(exc)
-                self._open_state[serial] = "missing" if isinstance(exc, CameraNotFound) else "error"
-            if self.open_errors[serial]:
-                self.last_errors[serial] = str(self.open_errors[serial])
+                with self._lock:
+                    if not fut.done():
+                        self.open_errors[serial] = f"did not open within {timeout:g} s (still trying)"
+                        self._open_state[serial] = "timeout"
+                        self.last_errors[serial] = str(self.open_errors[serial])
                 log.error("%s: %s", self.label(serial), self.open_errors[serial])
+            except Exception:  # recorded by _open_done (device_failure)
+                pass
         self._status_at = time.time()
+        poll = float(getattr(self.config.camera_backend, "hotplug_poll_s", 0.0) or 0.0)
+        if poll > 0 and self.watch is None:
+            self.watch = CameraWatch(self, self.presence, poll_s=poll, wake=udev_waker()).start()
         return self.health(refresh=False)
 
+    # ------------------------------------------------------------------ binding by serial, hot-plug
+    def _start_open(self, serial: str) -> Future[Any] | None:
+        """Open ``serial`` on its worker (the port map's port first); its result is recorded by :meth:`_open_done`."""
+        cam = self.cameras[serial]
+        rec = self.port_map.get(serial)
+        with self._lock:
+            if serial in self._opening or self._closed:
+                return None
+            self._last_try[serial] = time.monotonic()
+            try:
+                fut = self.call(serial, self._open_recorded, cam, serial, None if rec is None else rec.port)
+            except RuntimeError as exc:  # the worker is closing
+                log.warning("%s: cannot open: %s", self.label(serial), exc)
+                return None
+            self._opening[serial] = fut
+        return fut
+
+    def _open_recorded(self, cam: Camera, serial: str, hint: str | None) -> CameraStatus:
+        """On the camera's worker: open it, and record the outcome before the future resolves."""
+        try:
+            status = self._open_one(cam, serial, hint)
+        except Exception as exc:
+            self._open_done(serial, None, exc)
+            raise
+        self._open_done(serial, status, None)
+        return status
+
+    def _open_done(self, serial: str, status: CameraStatus | None, exc: Exception | None) -> None:
+        """An open finished (on the camera's worker thread): online, or why not."""
+        cam = self.cameras[serial]
+        waiters: list[Callable[[], None]] = []
+        event: dict[str, Any] | None = None
+        with self._lock:
+            self._opening.pop(serial, None)
+            if exc is not None or status is None:  # any driver failure fails that camera (device_failure)
+                why = device_failure(exc or RuntimeError("no status"))
+                changed = self.open_errors.get(serial) != why
+                self.open_errors[serial] = why
+                self.last_errors[serial] = why
+                if self._open_state.get(serial) != "offline":
+                    self._open_state[serial] = "missing" if isinstance(exc, CameraNotFound) else "error"
+                if changed:
+                    log.error("%s: %s", self.label(serial), why)
+                return
+            was_online = serial in self._generation
+            self._generation[serial] = self._generation.get(serial, 0) + 1
+            self._online_at[serial] = time.monotonic()
+            self._statuses[serial] = status
+            self.open_errors[serial] = None
+            self._open_state.pop(serial, None)
+            port = getattr(cam, "port", None)
+            path = getattr(cam, "port_path", None)
+            if port:
+                self.port_map.record(serial, str(port), path, getattr(cam, "bus", None))
+            if was_online:
+                rec = {"at": _dt.datetime.fromtimestamp(time.time(), _dt.UTC).isoformat(), "port": port,
+                       "port_path": path, "bus": getattr(cam, "bus", None), "previous_port": self._last_port.get(serial)}
+                self.reconnections.setdefault(serial, []).append(rec)
+                event = {"serial": serial, "position": self._entry[serial].position, "link": "reconnected", **rec}
+                log.warning("%s: re-bound by serial on %s (was %s)", self.label(serial), describe(port),
+                            describe(rec["previous_port"]))
+            self._last_port[serial] = port
+            waiters = self._waiters.pop(serial, [])
+        if event is not None:
+            self._notify("camera", event)
+        for fn in waiters:
+            fn()
+
+    def generation(self, serial: str) -> int:
+        """How many times ``serial`` has been bound (opened); a call made under one generation that fails does
+        not unbind a camera re-bound since (:meth:`mark_offline`)."""
+        with self._lock:
+            return self._generation.get(serial, 0)
+
+    def last_reconnection(self, serial: str) -> dict[str, Any] | None:
+        with self._lock:
+            recs = self.reconnections.get(serial)
+            return dict(recs[-1]) if recs else None
+
+    def mark_offline(self, serial: str, why: str, *, generation: int | None = None,
+                     on_back: Callable[[], None] | None = None) -> None:
+        """``serial`` left the bus: unusable until the watch re-binds it; ``on_back()`` is called then (at once
+        if it was re-bound since ``generation``)."""
+        back_now = False
+        event = None
+        with self._lock:
+            online = serial in self.workers and self.open_errors.get(serial) is None
+            if online and generation is not None and self._generation.get(serial, 0) != generation:
+                back_now = True
+            else:
+                if online:
+                    self.open_errors[serial] = f"offline: {why} (waiting for it to come back)"
+                    self._open_state[serial] = "offline"
+                    self.last_errors[serial] = why
+                    self._statuses.pop(serial, None)
+                    event = {"serial": serial, "position": self._entry[serial].position, "link": "offline", "cause": why,
+                             "port": self._last_port.get(serial)}
+                if on_back is not None:
+                    self._waiters.setdefault(serial, []).append(on_back)
+        if event is not None:
+            log.warning("%s: %s", self.label(serial), why)
+            forget = getattr(self.cameras[serial], "forget", None)
+            if forget is not None:
+                try:
+                    self.call(serial, forget)
+                except RuntimeError:
+                    pass
+            self._notify("camera", event)
+        if back_now and on_back is not None:
+            on_back()
+        if self.watch is not None:
+            self.watch.poke()
+
+    def check_presence(self, present: set[str] | None, *, scanned_at: float | None = None) -> None:
+        """One hot-plug check (:mod:`capture.hotplug`): cameras whose port is not in ``present`` go offline;
+        offline cameras are opened again when a free port appeared, or every :data:`RETRY_OFFLINE_S`."""
+        now = time.monotonic()
+        scanned = now if scanned_at is None else scanned_at
+        gone: list[tuple[str, str]] = []
+        with self._lock:
+            if self._closed or not self._opened:
+                return
+            online = [e.serial for e in self.entries if e.serial in self.workers and self.open_errors.get(e.serial) is None]
+            held = {str(getattr(self.cameras[s], "port", "")) for s in online}
+            if present is not None:
+                for s in online:
+                    port = getattr(self.cameras[s], "port", None)
+                    if port and port not in present and self._online_at.get(s, 0.0) < scanned:
+                        gone.append((s, str(port)))
+            new_ports = set() if present is None or self._known is None else present - self._known - held
+            if present is not None:
+                self._known = set(present)
+            retry = [e.serial for e in self.entries if e.serial in self.workers and self.open_errors.get(e.serial) is not None
+                     and e.serial not in self._opening
+                     and (new_ports or now - self._last_try.get(e.serial, 0.0) >= RETRY_OFFLINE_S)]
+        for s, port in gone:
+            self.mark_offline(s, f"unplugged from {port}")
+        for s in retry:
+            self._start_open(s)
+
+    def _notify(self, kind: str, data: dict[str, Any]) -> None:
+        for fn in list(self.listeners):
+            try:
+                fn(kind, data)
+            except Exception:  # a listener's bug must not stop the hot-plug
+                log.exception("device listener failed")
+
     @staticmethod
-    def _open_one(cam: Camera, serial: str) -> CameraStatus:
+    def _open_one(cam: Camera, serial: str, hint: str | None = None) -> CameraStatus:
+        if hint and getattr(cam, "port", "") is None:
+            cam.port = hint  # type: ignore[attr-defined]  # the port map's last port: tried first
         cam.open()
         status = cam.status()
         if status.serial != serial:
@@ -201,6 +386,8 @@ class RigDevices:
             if self._closed:
                 return
             self._closed = True
+        if self.watch is not None:
+            self.watch.stop()
         # close every worker at once (each closes its camera on its own thread), then join within one deadline
         for w in self.workers.values():
             begin = getattr(w, "begin_close", None)
@@ -308,8 +495,10 @@ class RigDevices:
 
     def _camera_health(self, e: CameraEntry, status: CameraStatus | None, diff: dict[str, list[Any]] | None) -> DeviceHealth:
         name = camera_label(e.position, e.serial)
-        details: dict[str, Any] = {"serial": e.serial, "position": e.position, "bus": e.bus,
-                                   "trigger_channel": e.trigger_channel}
+        cam = self.cameras.get(e.serial)
+        details: dict[str, Any] = {"serial": e.serial, "position": e.position, "bus": getattr(cam, "bus", e.bus),
+                                   "trigger_channel": e.trigger_channel, "port": getattr(cam, "port", None),
+                                   "reconnections": len(self.reconnections.get(e.serial, []))}
         err = self.open_errors.get(e.serial)
         if not self._opened:
             return DeviceHealth(name, False, "closed", "not opened", details)
@@ -339,8 +528,11 @@ class RigDevices:
         for e in self.entries:
             s = statuses.get(e.serial)
             h = self._camera_health(e, s, diffs.get(e.serial))
+            cam = self.cameras.get(e.serial)
             cams.append({
-                "serial": e.serial, "position": e.position, "bus": e.bus, "trigger_channel": e.trigger_channel,
+                "serial": e.serial, "position": e.position, "bus": getattr(cam, "bus", e.bus),
+                "trigger_channel": e.trigger_channel, "port": getattr(cam, "port", None),
+                "port_path": getattr(cam, "port_path", None), "reconnections": self.reconnections.get(e.serial, []),
                 "connection": h.state, "ok": h.ok, "cause": h.cause,
                 "connected": bool(s and s.connected),
                 "battery_pct": None if s is None else s.battery_pct,

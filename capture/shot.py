@@ -16,7 +16,11 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
    thread; downloads run in parallel, at most ``cameras.max_downloads_per_bus`` at a time on one USB bus
    (more only share the bus's bandwidth and make every transfer late), each within ``timeouts.download_s``;
    each frame is written as it arrives (temporary file, fsync, rename) — a frame that reached the host is
-   never lost, whatever happens next.
+   never lost, whatever happens next. A camera that drops off USB meanwhile (a call fails with
+   :class:`~rig.errors.CameraDisconnected`) is not failed at once: the shot waits up to
+   ``timeouts.reconnect_s`` for the hot-plug watch to re-bind it by serial (:mod:`capture.hotplug`), then
+   fetches this shot's frame from its card (matched by name and time, as after a crash); the manifest's
+   ``capture.reconnected`` names it, with when and the port it came back on.
 4. ``verifying`` — byte count and SHA-256 of every file on disk, a complete, decodable JPEG, its size equal
    to the calibration's; then each camera's sync level (:mod:`capture.sync`): the X-contact-measured
    exposures within ``timeouts.max_capture_spread_ms`` of each other, the EXIF-timed ones inside the shot
@@ -31,9 +35,10 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
    after the shoot is safely stored (``cameras.delete_after_download``).
 
 :meth:`Shot.resume` takes a journal left by a crash through ``resuming``: frames already on disk are
-checked and kept, the others are fetched again from the cards (``list_frames``, matched by the card's file
-time after the trigger time, corrected by the camera's clock offset read at arm), then verification and
-storing run as usual.
+checked and kept, the others are fetched again from the cards (``list_frames``: the file the frame event
+named, if its card time agrees; else the first file in the shot window, both in the camera's clock — the
+offset read at arm, ± its uncertainty and :data:`CARD_MATCH_SLACK_S`), then verification and storing run as
+usual.
 
 A shot has a *kind* (:mod:`capture.kinds`: ``hair`` or ``calibration``), in its journal and its manifest.
 Around the shot: the rig calibration it is checked against (:mod:`capture.calibration`), downloads bounded per
@@ -74,7 +79,7 @@ from recon.errors import ReconError, ShootError
 from recon.shoot import ShootWriter, file_digest, image_name, load_shoot
 from rig.cameras.base import CameraSettings, ClockReading, Frame, FrameRef
 from rig.cameras.exif import exif_time
-from rig.errors import CameraError, RigError, TriggerError
+from rig.errors import CameraDisconnected, CameraError, RigError, TriggerError
 from rig.triggers.base import FireReport
 
 __all__ = ["Shot", "ShotAborted", "ShotResult"]
@@ -261,6 +266,10 @@ class Shot:
         self.journal["warnings"][serial] = why if not have else f"{have}; {why}"
         log.warning("shot %s: %s: %s", self.shot_id, self.devices.label(serial), why)
 
+    def _bus(self, e: Any) -> str:
+        """The USB bus a camera is on now (its adapter derives it from the port path; else the config's label)."""
+        return str(getattr(self.devices.cameras.get(e.serial), "bus", None) or e.bus)
+
     def _live(self) -> list[str]:
         return [s for s, c in self.journal["cameras"].items() if c["status"] == "pending"]
 
@@ -279,7 +288,7 @@ class Shot:
             "calibration_ref": self.calibration.ref,
             "trigger": None,
             "cameras": {
-                e.serial: {"position": e.position, "bus": e.bus, "channel": e.trigger_channel, "status": "pending"}
+                e.serial: {"position": e.position, "bus": self._bus(e), "channel": e.trigger_channel, "status": "pending"}
                 for e in self._entries()
             },
             "settings_differences": {},
@@ -448,8 +457,30 @@ class Shot:
         # frames are written (temp file, fsync, rename) on a few threads: fsyncs overlap instead of queueing
         self._ensure_writer()
         writers = ThreadPoolExecutor(max_workers=4, thread_name_prefix=f"shot-{self.shot_id}-write")
-        phase: dict[str, str] = {}  # serial -> "wait" | "download"
+        phase: dict[str, str] = {}  # serial -> "wait" | "download" | "write" | "reconnect"
         wait_started: dict[str, float] = {}
+        reconnect_s = float(cfg.timeouts.reconnect_s)
+        lost_at: dict[str, float] = {}
+        gens = {s: self.devices.generation(s) for s in jobs}
+        refetch: set[str] = set()
+        trig = self.journal.get("trigger") or {}
+
+        def lost(serial: str, exc: BaseException) -> bool:
+            """A camera that dropped off USB waits for its re-bind (True) instead of failing."""
+            if reconnect_s <= 0 or not isinstance(exc, CameraDisconnected) or trig.get("epoch") is None:
+                return False
+            drops = cams[serial].setdefault("offline", [])
+            if len(drops) >= 3:
+                return False
+            why = _problem(exc)
+            drops.append({"at": utc_iso(self._clock()), "cause": why})
+            phase[serial] = "reconnect"
+            lost_at[serial] = time.monotonic()
+            self._warn(serial, f"dropped off USB ({why}); waited for it to come back")
+            self.devices.mark_offline(serial, why, generation=gens.get(serial),
+                                      on_back=lambda: inbox.put(("back", serial, Future())))
+            return True
+
         for s, job in jobs.items():
             try:
                 waiting = self._call(s, job)
@@ -470,11 +501,13 @@ class Shot:
                     try:
                         ref = fut.result()
                     except Exception as exc:  # any driver failure fails that camera (device_failure)
-                        self._fail_camera(s, device_failure(exc))
-                        del phase[s]
+                        if not lost(s, exc):
+                            self._fail_camera(s, device_failure(exc))
+                            del phase[s]
                     else:
                         if ref is None:
-                            self._fail_camera(s, what)
+                            self._fail_camera(s, "re-bound after dropping off USB, but this shot's frame is not on "
+                                                 "its card" if s in refetch else what)
                             del phase[s]
                         else:
                             cams[s]["ref"] = _ref_json(ref)
@@ -484,13 +517,30 @@ class Shot:
                     try:
                         frame: Frame = fut.result()
                     except Exception as exc:  # any driver failure fails that camera (device_failure)
-                        self._fail_camera(s, f"download failed: {device_failure(exc)}")
-                        del phase[s]
+                        if not lost(s, exc):
+                            self._fail_camera(s, f"download failed: {device_failure(exc)}")
+                            del phase[s]
                     else:
                         self._last_transfer = time.monotonic()
                         phase[s] = "write"
                         wf = writers.submit(self._context.copy().run, self._write_frame, s, frame)
                         wf.add_done_callback(post("written", s))
+                elif kind == "back" and phase[s] == "reconnect":
+                    rec = self.devices.last_reconnection(s)
+                    if rec is not None:
+                        cams[s]["reconnected"] = {**rec, "offline_at": cams[s]["offline"][-1]["at"]}
+                        cams[s]["bus"] = rec.get("bus") or cams[s]["bus"]
+                    gens[s] = self.devices.generation(s)
+                    try:
+                        waiting = self._call(s, self._card_job(s, float(trig["epoch"]), float(cfg.timeouts.frame_s)))
+                    except RuntimeError as exc:
+                        self._fail_camera(s, f"re-bound after dropping off USB, but: {exc}")
+                        del phase[s]
+                    else:
+                        phase[s] = "wait"
+                        wait_started[s] = time.monotonic()
+                        refetch.add(s)
+                        waiting.add_done_callback(post("ref", s))
                 elif kind == "written" and phase[s] == "write":
                     del phase[s]
                     try:
@@ -506,10 +556,14 @@ class Shot:
                         continue
                 late = None
                 if now > shot_deadline:
-                    doing = "waiting" if phase[s] == "wait" else "downloading"
+                    doing = {"wait": "waiting", "download": "downloading"}.get(phase[s])
+                    if phase[s] == "reconnect":
+                        doing = f"waiting for it to come back to USB ({cams[s]['offline'][-1]['cause']})"
                     late = f"shot deadline ({float(cfg.timeouts.shot_s):g} s) passed while {doing}"
-                elif phase[s] == "wait" and now - wait_started[s] > wait_deadline_s:
-                    late = what
+                elif phase[s] == "wait" and now - wait_started[s] > (download_s if s in refetch else wait_deadline_s):
+                    late = "re-bound after dropping off USB, but its card did not answer" if s in refetch else what
+                elif phase[s] == "reconnect" and now - lost_at[s] > reconnect_s:
+                    late = f"dropped off USB and not back within {reconnect_s:g} s ({cams[s]['offline'][-1]['cause']})"
                 elif phase[s] == "download" and s in sched.started and now - sched.started[s] > download_s:
                     late = f"download did not finish within {download_s:g} s"
                 if late:
@@ -678,6 +732,8 @@ class Shot:
             "sync": {s: {**c["sync"], "clock": c.get("clock")} for s, c in j["cameras"].items()
                      if c["status"] == "stored" and c.get("sync")},
             "resumed": j.get("resumed", []),
+            "reconnected": {s: {"position": c["position"], **c["reconnected"]} for s, c in j["cameras"].items()
+                            if c.get("reconnected")},
             "host": j.get("host"),
             "timings_s": {k: round(v, 4) for k, v in self._timings.items()},
         }
@@ -865,12 +921,17 @@ class Shot:
 
         def pick() -> FrameRef | None:
             frames = cam.list_frames()
+            # the card's file times are in the camera's clock: the offset read at arm, known to ± its uncertainty
+            offset = float(clock["offset_s"]) if clock else 0.0
+            slack = CARD_MATCH_SLACK_S + (float(clock.get("uncertainty_s") or 0.0) if clock else 0.0)
+            lo, hi = epoch + offset - slack, epoch + offset + frame_s + slack
             if hint:
                 for f in frames:
                     if f.folder == hint["folder"] and f.name == hint["name"]:
-                        return f
-            offset = float(clock["offset_s"]) if clock else 0.0  # the card's file times are in the camera's clock
-            lo, hi = epoch + offset - CARD_MATCH_SLACK_S, epoch + offset + frame_s + CARD_MATCH_SLACK_S
+                        # the named file, unless its time says it is another shot's (a renumbered card); a body
+                        # whose clock was not read, or a card without file times, is matched by name alone
+                        if not clock or not f.capture_time or lo <= f.capture_time <= hi:
+                            return f
             cands = [f for f in frames if lo <= f.capture_time <= hi]
             return min(cands, key=lambda f: f.capture_time) if cands else None
 

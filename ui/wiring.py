@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 from capture.devices import RigDevices
 from capture.errors import CaptureError
 from capture.pipeline import Pipeline
+from rig.cameras.ports import PortMap
 from rig.config import RigConfig, parse_rig_config
 from rig.errors import ConfigError
 from rig.secrets import hash_secret
@@ -189,7 +190,8 @@ def _replay_rig(config: RigConfig) -> Any:
                          shutter_jitter_ms=rp.shutter_jitter_ms, body_lag_spread_ms=rp.body_lag_spread_ms,
                          processing_s=rp.processing_s, processing_jitter_s=rp.processing_jitter_s,
                          event_slot_s=rp.event_slot_s, clock_offset_max_s=rp.clock_offset_max_s,
-                         clock_drift_ppm=rp.clock_drift_ppm, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed)
+                         clock_drift_ppm=rp.clock_drift_ppm, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed,
+                         old_frames=2)  # an earlier session's files on every card, as on a real booth
     except MockError as exc:
         raise ConfigError(config.source, [f"cameras.replay.shoot_dir: {exc}"]) from None
 
@@ -228,6 +230,7 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
         cb = config.camera_backend
         on_release = None
         replay = None
+        presence: Callable[[], set[str] | None] | None = None
         if cb.backend == "replay":
             replay = _replay_rig(config)
             for f in cam_faults:
@@ -235,6 +238,7 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
             # ReplayRig.cameras is a tuple of ReplayCamera (the brief said serial -> Camera): key them by serial
             cameras: dict[str, Any] = {c.serial: c for c in replay.cameras}
             on_release = replay.on_release
+            presence = replay.present_ports
             close = getattr(replay, "close", None)
             if close is not None:
                 closers.append(close)
@@ -249,6 +253,11 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
                     cameras[e.serial] = build_camera(e, cb.backend)
                 except Exception as exc:  # reported as that camera's open error by RigDevices
                     unavailable[e.serial] = f"cannot be built: {' '.join(str(exc).split())}"
+                    continue
+                if hasattr(cameras[e.serial], "open_timeout_s"):  # one camera's search has its own deadline
+                    cameras[e.serial].open_timeout_s = float(config.timeouts.camera_open_s)
+            if cb.backend == "gphoto2":
+                presence = _gphoto_presence
         if config.trigger.simulated:
             trigger = _simulated_trigger(config, on_release, trig_faults, closers, replay)
         else:
@@ -261,7 +270,15 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
         for c in closers:  # a simulator already started must not outlive a failed build
             c()
         raise
-    return RigDevices(config, trigger, cameras, closers=closers, unavailable=unavailable)
+    return RigDevices(config, trigger, cameras, closers=closers, unavailable=unavailable, presence=presence,
+                      port_map=PortMap(Path(config.store_dir) / "camera-ports.json"))
+
+
+def _gphoto_presence() -> set[str]:
+    """The USB ports libgphoto2 detects now (hot-plug scan; imports gphoto2 on first use)."""
+    from rig.cameras.gphoto import _load_gp, shared_ports
+
+    return shared_ports(_load_gp(None)).present_ports()
 
 
 # ---------------------------------------------------------------------------------------------- pipeline
@@ -305,6 +322,8 @@ def mock_config_toml(
         if token:
             api.append(f"{key} = {json.dumps(hash_secret(token))}")
     text = re.sub(r'^host = ".*"$', "\n".join(api), text, count=1, flags=re.M)
+    # replay bodies re-enumerate within seconds (the unplug fault): scan their simulated ports often
+    text = re.sub(r"^\[cameras\]$", "[cameras]\nhotplug_poll_s = 0.5", text, count=1, flags=re.M)
     # the replay bodies' X-contact times carry their simulated shutter lags (per-shot jitter and each body's own
     # mean, both Gaussian, neither evened out by channel delays in a mock booth): allow ~10 sigma of the jitter
     # so a healthy mock shot is not flagged by chance, while a body firing far off still is

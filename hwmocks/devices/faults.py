@@ -18,6 +18,8 @@ Camera faults (applied by :meth:`hwmocks.devices.replay.ReplayRig.inject`, also 
 ``clock-skew:T:S`` its clock runs ``S`` seconds (may be negative) off the host's and ignores being set: the
                    offset read back at arm shows it and corrects its EXIF times; injected after the arm, its
                    EXIF times are ``S`` off what the shot expects
+``unplug[:S]``     it vanishes from USB during the shot (its frame is on the card, the host never got the
+                   event) and re-enumerates on another port ``S`` seconds later (default 3), card intact
 =================  =========================================================================================
 
 Trigger faults (``box-no-ack``, ``usb-reset``) are represented and parsed here; the trigger simulators expose
@@ -39,6 +41,7 @@ __all__ = [
     "FAULT_KINDS",
     "LATE_DEFAULT_S",
     "TRIGGER_FAULTS",
+    "UNPLUG_DEFAULT_S",
     "Fault",
     "FaultError",
     "apply_trigger_fault",
@@ -49,10 +52,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 CAMERA_FAULTS = ("missing", "drop", "late", "no-frame", "corrupt", "swapped-serial", "card-full", "battery-low",
-                 "clock-skew")
+                 "clock-skew", "unplug")
 TRIGGER_FAULTS = ("box-no-ack", "usb-reset")
 FAULT_KINDS = CAMERA_FAULTS + TRIGGER_FAULTS
 LATE_DEFAULT_S = 30.0
+UNPLUG_DEFAULT_S = 3.0
 CORRUPT_MODES = ("truncate", "garble")
 
 
@@ -74,13 +78,13 @@ class Fault:
         if not str(self.target).strip():
             raise FaultError(f"fault {self.kind} needs a target (rig position, camera serial or trigger name)")
         object.__setattr__(self, "target", str(self.target).strip())
-        if self.kind == "late" and self.param is not None:
+        if self.kind in ("late", "unplug") and self.param is not None:
             try:
                 ok = float(self.param) > 0
             except ValueError:
                 ok = False
             if not ok:
-                raise FaultError(f"late fault needs a delay in seconds > 0, got {self.param!r}")
+                raise FaultError(f"{self.kind} fault needs a delay in seconds > 0, got {self.param!r}")
         elif self.kind == "clock-skew":
             try:
                 ok = self.param is not None and math.isfinite(float(self.param)) and abs(float(self.param)) <= 1e6
@@ -90,7 +94,7 @@ class Fault:
                 raise FaultError(f"clock-skew fault needs an offset in seconds (clock-skew:CAMERA:SECONDS), got {self.param!r}")
         elif self.kind == "corrupt" and self.param is not None and self.param not in CORRUPT_MODES:
             raise FaultError(f"corrupt fault mode must be one of {', '.join(CORRUPT_MODES)}, got {self.param!r}")
-        elif self.kind not in ("late", "corrupt", "swapped-serial", "clock-skew") and self.param is not None:
+        elif self.kind not in ("late", "corrupt", "swapped-serial", "clock-skew", "unplug") and self.param is not None:
             raise FaultError(f"fault {self.kind} takes no parameter, got {self.param!r}")
 
     @property
@@ -101,6 +105,11 @@ class Fault:
     def late_s(self) -> float:
         """Delay of a ``late`` fault, seconds."""
         return float(self.param) if self.param is not None else LATE_DEFAULT_S
+
+    @property
+    def unplug_s(self) -> float:
+        """How long an ``unplug`` fault's camera stays off the bus, seconds."""
+        return float(self.param) if self.param is not None else UNPLUG_DEFAULT_S
 
     @property
     def corrupt_mode(self) -> str:

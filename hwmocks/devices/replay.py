@@ -25,6 +25,12 @@ What reaches the host, as from a real body:
   back in whole seconds. The fault ``clock-skew:CAM:SECONDS`` puts the clock SECONDS off and makes the body
   ignore being set (as libgphoto2's virtual camera ignores it): the read-back offset shows it.
 * **The card's file time** (:meth:`~ReplayCamera.list_frames`): the exposure in the body's clock, whole seconds.
+* **Its USB port**: each body is enumerated on a port of its bus (``port`` ``usb:BBB,DDD``, ``port_path``
+  ``B-1.K``; :meth:`ReplayRig.present_ports` is what an autodetect would list). The fault ``unplug:CAM[:S]``
+  pulls its cable during the shot — its frame is on the card, the host never gets the event — and plugs it
+  into another port ``S`` s later (default 3): a new device number and port path, the card as it was; the host
+  must re-open it by serial (until then every call fails as disconnected). ``old_frames`` leaves that many
+  files of an earlier session on every card (a day older, in the body's clock).
 
 State that persists like on a real body: settings (a camera may start with settings that differ from the
 rig's), battery (drains ``battery_drain_pct`` per shot), free shots, the card (frames stay until deleted, so
@@ -229,6 +235,13 @@ class ReplayCamera:
         self._counter = 0
         self._drop_pending = False
         self._saved: dict[str, float] = {}
+        #: the port the host opened it on (kept after an unplug, like an adapter's last port) and where it is now
+        self.port: str | None = None
+        self.port_path: str | None = None
+        self._where: tuple[str, str] = ("", "")
+        self._unplug_pending = False
+        self._back_at: float | None = None
+        self.unplugs = 0
 
     @property
     def label(self) -> str:
@@ -238,6 +251,8 @@ class ReplayCamera:
     def _advance(self) -> float:
         """Bring the simulated body up to the rig clock: land every exposure whose frame is due."""
         now = self.rig.clock()
+        if self._back_at is not None and now >= self._back_at:
+            self._replug()
         due = sorted((e for e in self._scheduled if e.ready_at <= now), key=lambda e: e.ready_at)
         for e in due:
             self._scheduled.remove(e)
@@ -267,6 +282,8 @@ class ReplayCamera:
         ref = FrameRef(self.serial, CARD_FOLDER, name, float(whole))
         self._card[name] = _CardFile(ref, data, e.shot)
         self.free_shots -= 1
+        if self._unplug_pending:  # the cable comes out as the file is written: the host never gets its event
+            self._unplug()
         if self.connected:
             self._events.append(FrameRef(self.serial, CARD_FOLDER, name, self.rig.to_epoch(e.ready_at)))
         if self._drop_pending:
@@ -279,6 +296,27 @@ class ReplayCamera:
         self.disconnect_reason = reason
         self._events.clear()
         log.warning("%s: %s", self.label, reason)
+
+    def _unplug(self) -> None:
+        """Off the bus now (lock held); back on another port after the fault's delay."""
+        f = self.faults.get("unplug")
+        self._unplug_pending = False
+        self.unplugs += 1
+        self._disconnect(f"unplugged from {self.port or self._where[0]} (unplug fault)")
+        self._back_at = self.rig.clock() + (f.unplug_s if f is not None else 3.0)
+
+    def _replug(self) -> None:
+        """Plugged into another port (lock held): a new device number and port path; the host must re-open it."""
+        self._back_at = None
+        self.faults.pop("unplug", None)
+        self.present = True
+        self.disconnect_reason = "not open (re-plugged: open it again)"
+        self._where = self.rig._enumerate(self, moved=True)
+        log.warning("%s: plugged in again on %s (%s)", self.label, *self._where)
+
+    def forget(self) -> None:
+        """The host lost this body (it is off the bus): drop the session."""
+        self.close()
 
     def _require_connected(self) -> None:
         self._advance()
@@ -304,6 +342,15 @@ class ReplayCamera:
     def _exposes(self) -> bool:
         """Whether a trigger now opens the shutter (a body refusing it, or a dead one, stays dark)."""
         return self.present and "no-frame" not in self.faults and self.free_shots > 0
+
+    def _old_frame(self) -> None:
+        """A file of an earlier session on the card: a day older, in the body's clock (construction only)."""
+        if self.image is None:
+            return
+        self._counter += 1
+        name = f"IMG_{self._counter:04d}.JPG"
+        when = math.floor(self.camera_time(self.rig.to_epoch(self.rig.clock())) - 86_400.0 + self._counter)
+        self._card[name] = _CardFile(FrameRef(self.serial, CARD_FOLDER, name, float(when)), self.image, -1, downloaded=True)
 
     def _enqueue(self, e: _Exposure, event_at: float) -> None:
         """The bus serves this exposure's event at rig time ``event_at`` (lock held)."""
@@ -332,6 +379,12 @@ class ReplayCamera:
                     self._disconnect("disconnected before download (drop fault)")
                 else:
                     self._drop_pending = True  # at the next exposure: after the trigger, before download
+            elif k == "unplug":
+                current = [f for f in self._card.values() if f.shot == self._shot and not f.downloaded]
+                if current and self.connected:
+                    self._unplug()
+                else:
+                    self._unplug_pending = True  # at the next exposure: the frame on the card, the event lost
             elif k == "late":
                 for e in self._scheduled:
                     e.ready_at = e.event_at + fault.late_s
@@ -355,6 +408,9 @@ class ReplayCamera:
                 self.present = True
                 self.disconnect_reason = "not open"
             self._drop_pending = False
+            self._unplug_pending = False
+            if self._back_at is not None:
+                self._replug()
             self.reported_serial = self.serial
             if "free_shots" in self._saved:
                 self.free_shots = int(self._saved.pop("free_shots"))
@@ -370,6 +426,7 @@ class ReplayCamera:
                 raise CameraNotFound(self.serial, f"not on any USB port ({self.disconnect_reason})")
             if self.reported_serial != self.serial:
                 raise CameraNotFound(self.serial, f"the camera at its port reports serial {self.reported_serial}")
+            self.port, self.port_path = self._where
             self.connected = True
             self.disconnect_reason = "disconnected"
             self._events.clear()
@@ -536,6 +593,7 @@ class ReplayRig:
         faults: faults present from the start (:class:`~hwmocks.devices.faults.Fault` or ``"drop:37"``).
         settings: every camera's starting settings; ``camera_settings`` overrides some (by serial or position).
         battery_pct, free_shots, battery_drain_pct: starting battery (%), free shots, drain per shot (%).
+        old_frames: files of an earlier session left on every card (module docstring).
     """
 
     def __init__(
@@ -562,6 +620,7 @@ class ReplayRig:
         battery_pct: float = 100.0,
         free_shots: int = 1000,
         battery_drain_pct: float = 0.1,
+        old_frames: int = 0,
     ) -> None:
         problems = []
         if shutter_lag_ms < 0 or shutter_jitter_ms < 0 or body_lag_spread_ms < 0:
@@ -618,6 +677,17 @@ class ReplayRig:
             self._cameras[e.serial] = ReplayCamera(self, e.serial, e.position, e.bus, e.trigger_channel,
                                                    images.get(e.serial), s, battery_pct=battery_pct, free_shots=free_shots)
         self._by_position = {c.position: c for c in self._cameras.values()}
+        # bus "usbN" is USB bus N, so the bus a port path names (rig.cameras.ports.bus_of_path) is the camera's
+        labels = sorted({c.bus for c in self._cameras.values()})
+        nums = [int(b[3:]) for b in labels if b[:3] == "usb" and b[3:].isdigit()]
+        self._busnum = {b: int(b[3:]) if b[:3] == "usb" and b[3:].isdigit() else max(nums, default=0) + 1 + i
+                        for i, b in enumerate(labels)}
+        self._devnum = dict.fromkeys(self._busnum.values(), 1)  # device 1 is the root hub
+        self._hub_ports: dict[int, int] = {}
+        for cam in sorted(self._cameras.values(), key=lambda c: c.position):
+            cam._where = self._enumerate(cam)
+            for _ in range(int(old_frames)):
+                cam._old_frame()
         for f in parse_faults(faults):
             self.inject(f)
 
@@ -677,6 +747,26 @@ class ReplayRig:
     def buses(self) -> dict[str, SimulatedBus]:
         with self._bus_lock:
             return dict(self._buses)
+
+    def _enumerate(self, cam: ReplayCamera, *, moved: bool = False) -> tuple[str, str]:
+        """A port for ``cam`` on its bus: the next device number, and the next free hub port (``moved``: a spare
+        one, past the rig's own); ``(port, port_path)``."""
+        with self._bus_lock:
+            bus = self._busnum[cam.bus]
+            self._devnum[bus] = self._devnum[bus] % 127 + 1
+            self._hub_ports[bus] = self._hub_ports.get(bus, 0) + 1
+            hub = self._hub_ports[bus] + (16 if moved else 0)
+            return f"usb:{bus:03d},{self._devnum[bus]:03d}", f"{bus}-1.{hub}"
+
+    def present_ports(self) -> set[str]:
+        """The USB ports an autodetect would list now (every body on the bus, open or not)."""
+        out = set()
+        for cam in self._cameras.values():
+            with cam._cond:
+                cam._advance()
+                if cam.present:
+                    out.add(cam._where[0])
+        return out
 
     def to_epoch(self, t: float) -> float:
         """Rig clock seconds → UNIX epoch seconds."""

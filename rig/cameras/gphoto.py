@@ -1,11 +1,14 @@
 """DSLRs through libgphoto2 (python-gphoto2 2.6): one :class:`GPhotoCamera` per body, found by serial number.
 
 Why by serial: USB port paths (``usb:001,014``) change whenever a cable is replugged or a hub re-enumerates,
-so :meth:`GPhotoCamera.open` treats its ``port`` only as a hint, rescans every port libgphoto2 detects and
-keeps the one whose PTP serial number (config widget ``serialnumber``/``eosserialnumber``, else the summary's
-``Serial Number:`` line) is ours. Serials are compared case-insensitively with leading zeros stripped (Canon
-pads the PTP serial with zeros that are not printed on the body). Probing a port opens a PTP session on it, so
-probes run under one process-wide lock and skip ports that another :class:`GPhotoCamera` here holds open.
+so :meth:`GPhotoCamera.open` treats its ``port`` only as a hint (the rig's persisted port map,
+:mod:`rig.cameras.ports`), then tries the ports libgphoto2 detects and keeps the one whose PTP serial number
+(config widget ``serialnumber``/``eosserialnumber``, else the summary's ``Serial Number:`` line) is ours.
+Serials are compared case-insensitively with leading zeros stripped (Canon pads the PTP serial with zeros that
+are not printed on the body). The cameras of a rig share one enumeration (:class:`GPhotoPorts`: one autodetect
+for all that open together, a lock per port, the serials probes found); probes skip ports that another
+:class:`GPhotoCamera` here holds open. Once open, a camera's ``port_path`` is its sysfs port (``1-2.3``) and
+its ``bus`` the USB bus that path is on (``usb1``), not the config's label.
 
 Settings (:class:`~rig.cameras.base.CameraSettings`) map to config widgets whose names vary by vendor; each
 field tries its known names in order (:data:`SETTING_WIDGETS`). Values are normalised so that a rig config
@@ -40,20 +43,23 @@ A :class:`GPhotoCamera` is not thread-safe: drive it from its :class:`~rig.camer
 from __future__ import annotations
 
 import logging
+import math
 import re
 import threading
 import time
 import weakref
 from collections import deque
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 from rig.cameras.base import CameraSettings, CameraStatus, ClockReading, Frame, FrameRef, camera_health, clock_reading
+from rig.cameras.ports import SYSFS_USB, bus_of_path, usb_port_path
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
 from rig.health import DeviceHealth
 
-__all__ = ["CLOCK_WIDGETS", "SETTING_WIDGETS", "GPhotoCamera", "discover_gphoto_cameras"]
+__all__ = ["CLOCK_WIDGETS", "SETTING_WIDGETS", "GPhotoCamera", "GPhotoPorts", "discover_gphoto_cameras", "shared_ports"]
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +85,6 @@ _UNSUPPORTED_CODES = {-6}
 _NOT_FOUND_CODES = {-5, -105}  # unknown port, model not found
 _BUSY_CODES = {-53, -60, -110}  # USB claim failed, port locked, camera busy
 
-_SCAN_LOCK = threading.Lock()
 #: the open GPhotoCameras of this process (weak: a camera dropped without close() does not hold its port forever)
 _OPEN: weakref.WeakSet[GPhotoCamera] = weakref.WeakSet()
 
@@ -270,15 +275,24 @@ class GPhotoCamera:
         bus: the USB bus (controller) whose bandwidth this camera's downloads share.
         gp_module: the ``gphoto2`` module (tests pass a fake; default imports python-gphoto2).
         position: rig position, only for display names in health records.
+        ports: the enumeration shared by the cameras of one rig (default: one per ``gphoto2`` module).
+        open_timeout_s: :meth:`open` gives up searching after this long (None: it probes every port).
+
+    ``bus`` is the config's label until the camera is open; then the USB bus its port path is on (``usb1``),
+    where the host's sysfs shows it.
     """
 
     def __init__(
         self, serial: str, *, port: str | None = None, bus: str = "usb0", gp_module: ModuleType | None = None,
-        position: int | None = None,
+        position: int | None = None, ports: GPhotoPorts | None = None, open_timeout_s: float | None = None,
     ) -> None:
         self.serial = str(serial)
         self.port = port
+        #: the sysfs port path of ``port`` once open (``"1-2.3"``; None where sysfs does not show it)
+        self.port_path: str | None = None
         self.bus = bus
+        self.ports = ports
+        self.open_timeout_s = open_timeout_s
         self.position = position
         self.model: str | None = None
         self._gp_module = gp_module
@@ -332,36 +346,58 @@ class GPhotoCamera:
         self._cam = None
         _OPEN.discard(self)
 
+    def forget(self) -> None:
+        """The camera was unplugged: drop its session without talking to it (a later :meth:`open` re-binds it)."""
+        self._drop()
+
     # ------------------------------------------------------------------ open / close
     def open(self) -> None:
-        """Find the camera by serial (port hint first, then every detected port), start a PTP session."""
+        """Find the camera by serial (port hint first, then every detected port), start a PTP session.
+
+        One enumeration serves every camera opening at the same time (:class:`GPhotoPorts`); ports are probed
+        under a lock each, not one lock for all, so 66 cameras open in parallel and a slow one holds up only
+        its own port. With ``open_timeout_s`` set the search stops at that deadline (:class:`CameraTimeout`;
+        the rig retries it later).
+        """
         if self._cam is not None:
             return
         gp = self.gp
         want = _norm_serial(self.serial)
         seen: dict[str, str] = {}
         summary = ""
-        with _SCAN_LOCK:
-            ports: list[str] = []
-            if self.port:
-                ports.append(self.port)
-            try:
-                detected = _autodetect(gp)
+        ports_db = self.ports or shared_ports(gp)
+        deadline = None if self.open_timeout_s is None else time.monotonic() + float(self.open_timeout_s)
+        try:
+            detected = ports_db.detect()
+        except gp.GPhoto2Error as exc:
+            raise CameraError(self.serial, f"USB port scan failed: {exc}") from exc
+        ports = ports_db.candidates(want, self.port, detected)
+        if self.port and self.port not in {p for _, p in detected}:
+            try:  # the hint is not in the (shared, possibly seconds old) scan: it may have just been plugged in
+                detected = ports_db.detect(fresh=True)
             except gp.GPhoto2Error as exc:
                 raise CameraError(self.serial, f"USB port scan failed: {exc}") from exc
-            ports += [p for _, p in detected if p not in ports]
+            ports = ports_db.candidates(want, self.port, detected)
+        for port in ports:
+            if deadline is not None and time.monotonic() > deadline:
+                raise CameraTimeout(self.serial, f"not found within {self.open_timeout_s:g} s "
+                                                 f"({len(seen)} of {len(ports)} port(s) probed)")
             claimed = _claimed_ports(gp)
-            for port in ports:
-                if port in claimed:
-                    if _norm_serial(claimed[port]) == want:
-                        raise CameraError(self.serial, f"already open on {port} by another GPhotoCamera of this process")
-                    seen[port] = claimed[port]
+            if port in claimed:
+                if _norm_serial(claimed[port]) == want:
+                    raise CameraError(self.serial, f"already open on {port} by another GPhotoCamera of this process")
+                seen[port] = claimed[port]
+                continue
+            with ports_db.port_lock(port):
+                if port in _claimed_ports(gp):  # another camera bound it while we waited for the port
+                    seen[port] = _claimed_ports(gp)[port]
                     continue
                 try:
                     cam, serial, text = _probe(gp, port)
                 except gp.GPhoto2Error as exc:
                     seen[port] = f"unreadable ({exc})"
                     continue
+                ports_db.identified(port, serial)
                 if _norm_serial(serial) != want:
                     seen[port] = serial
                     _exit_quietly(cam)
@@ -376,6 +412,8 @@ class GPhotoCamera:
         if self._cam is None:
             found = ", ".join(f"{p}: {s}" for p, s in seen.items()) or "no camera detected"
             raise CameraNotFound(self.serial, f"no camera with this serial on {len(ports)} port(s) ({found})")
+        self.port_path = usb_port_path(self.port or "", sysfs=ports_db.sysfs)
+        self.bus = bus_of_path(self.port_path) or self.bus
         self.model = getattr(self._call("read abilities", self._cam.get_abilities), "model", None)
         self._capture_formats = _capture_formats(summary)
         self._pending.clear()
@@ -660,6 +698,85 @@ def _exit_quietly(cam: Any) -> None:
         log.debug("camera exit failed: %s", exc)
 
 
+class GPhotoPorts:
+    """The USB ports of one ``gphoto2`` library as the cameras of a rig share them (thread-safe).
+
+    * :meth:`detect`: one libgphoto2 autodetect serves every camera that opens within ``max_age_s`` of it
+      (66 cameras opening together cost one enumeration, not 66);
+    * :meth:`port_lock`: one lock per port, so probes of different ports run in parallel;
+    * :meth:`identified` / :meth:`candidates`: which serial a probe found on which port, so the next camera
+      tries its own port first and the others' last (hints only: every port is still tried, as bodies move).
+
+    ``sysfs``: the ``/sys/bus/usb/devices`` tree the port paths are read from.
+    """
+
+    def __init__(self, gp: ModuleType, *, max_age_s: float = 2.0, sysfs: Path = SYSFS_USB) -> None:
+        self.gp = gp
+        self.max_age_s = float(max_age_s)
+        self.sysfs = sysfs
+        self._lock = threading.Lock()
+        self._detect_lock = threading.Lock()
+        self._detected: list[tuple[str, str]] = []
+        self._detected_at = -math.inf
+        self._port_locks: dict[str, threading.Lock] = {}
+        self._serial_at: dict[str, str] = {}
+        self.detect_count = 0
+
+    def detect(self, *, fresh: bool = False) -> list[tuple[str, str]]:
+        """``[(model, port)]`` of the USB scan, reused when younger than ``max_age_s`` (``fresh``: scan now)."""
+        with self._detect_lock:
+            if fresh or time.monotonic() - self._detected_at > self.max_age_s:
+                found = _autodetect(self.gp)
+                self.detect_count += 1
+                with self._lock:
+                    ports = {p for _, p in found}
+                    for gone in [p for p in self._serial_at if p not in ports]:
+                        del self._serial_at[gone]  # that body left: its device number will not come back
+                    self._detected, self._detected_at = found, time.monotonic()
+            return list(self._detected)
+
+    def present_ports(self) -> set[str]:
+        """The ports a fresh scan finds (the hot-plug poll; no PTP session is opened)."""
+        return {p for _, p in self.detect(fresh=True)}
+
+    def port_lock(self, port: str) -> threading.Lock:
+        with self._lock:
+            return self._port_locks.setdefault(port, threading.Lock())
+
+    def identified(self, port: str, serial: str) -> None:
+        with self._lock:
+            self._serial_at[port] = _norm_serial(serial)
+
+    def candidates(self, want: str, hint: str | None, detected: list[tuple[str, str]]) -> list[str]:
+        """The order to probe for serial ``want`` (normalised): the hint, ports last seen with ``want``, ports
+        nobody identified, then the ports where a probe found another serial."""
+        with self._lock:
+            known = dict(self._serial_at)
+        ports = [p for _, p in detected]
+        first = [hint] if hint else []
+        mine = [p for p in ports if known.get(p) == want]
+        unknown = [p for p in ports if p not in known]
+        others = [p for p in ports if p in known and known[p] != want]
+        out: list[str] = []
+        for p in first + mine + unknown + others:
+            if p not in out:
+                out.append(p)
+        return out
+
+
+_SHARED: dict[int, GPhotoPorts] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_ports(gp: ModuleType) -> GPhotoPorts:
+    """The process-wide :class:`GPhotoPorts` of library ``gp`` (what a camera built without one uses)."""
+    with _SHARED_LOCK:
+        ports = _SHARED.get(id(gp))
+        if ports is None or ports.gp is not gp:
+            ports = _SHARED[id(gp)] = GPhotoPorts(gp)
+        return ports
+
+
 def discover_gphoto_cameras(gp_module: ModuleType | None = None) -> dict[str, str]:
     """``{serial: port}`` of every camera libgphoto2 detects (opens a short session on each free port).
 
@@ -668,24 +785,26 @@ def discover_gphoto_cameras(gp_module: ModuleType | None = None) -> dict[str, st
     (serial ``"*"``: no one camera).
     """
     gp = _load_gp(gp_module)
+    ports_db = shared_ports(gp)
     out: dict[str, str] = {}
-    with _SCAN_LOCK:
+    try:
+        detected = ports_db.detect(fresh=True)
+    except gp.GPhoto2Error as exc:
+        raise CameraError("*", f"USB port scan failed: {exc}") from exc
+    for model, port in detected:
         claimed = _claimed_ports(gp)
-        try:
-            detected = _autodetect(gp)
-        except gp.GPhoto2Error as exc:
-            raise CameraError("*", f"USB port scan failed: {exc}") from exc
-        for model, port in detected:
-            if port in claimed:
-                out[claimed[port]] = port
-                continue
+        if port in claimed:
+            out[claimed[port]] = port
+            continue
+        with ports_db.port_lock(port):
             try:
                 cam, serial, _ = _probe(gp, port)
             except gp.GPhoto2Error as exc:
                 log.warning("cannot read the serial of %s on %s: %s", model, port, exc)
                 continue
+            ports_db.identified(port, serial)
             _exit_quietly(cam)
-            if serial in out:
-                log.warning("serial %s reported on both %s and %s", serial, out[serial], port)
-            out[serial] = port
+        if serial in out:
+            log.warning("serial %s reported on both %s and %s", serial, out[serial], port)
+        out[serial] = port
     return out

@@ -355,6 +355,9 @@ class CamerasConfig(Section):
     """Period of the cheap call that stops idle cameras from sleeping, in seconds."""
     delete_after_download: Annotated[bool, Flag()] = False
     """Delete a frame from the card once it is safely stored."""
+    hotplug_poll_s: Annotated[float, Number(0, 600)] = 2.0
+    """How often the USB ports are scanned for cameras that left or came back (re-bound by serial), in seconds
+    (udev events, where there are any, answer sooner); ``0``: no hot-plug (a lost camera stays offline)."""
     replay: ReplayConfig | None = None
     """The replay backend's parameters (a file with ``backend = "replay"`` always has them)."""
 
@@ -380,6 +383,9 @@ class TimeoutsConfig(Section):
     (sync ``exif``: a coarse check that the frame is this shot's, not a measure of sync)."""
     shot_s: Annotated[float, Number(0, 3600, lo_open=True)] = 120.0
     """A whole shot, trigger to last frame stored, in seconds."""
+    reconnect_s: Annotated[float, Number(0, 600)] = 30.0
+    """How long a shot waits for a camera that dropped off USB to be re-bound and hand over the frame on its
+    card, in seconds (``0``: a dropped camera fails the shot at once)."""
 
 
 class PipelineConfig(Section):

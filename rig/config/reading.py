@@ -12,7 +12,7 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
     [api]        host, port, booth_token_hash, console_token_hash, console_password_hash, booth_shots_per_minute,
                  pairing_code_s, booth_session_days, max_paired_booths, trusted_proxies
     [pipeline]   max_queued_jobs
-    [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, clock_tolerance_s, shot_s
+    [timeouts]   camera_open_s, frame_s, download_s, trigger_ack_ms, max_capture_spread_ms, clock_tolerance_s, shot_s, reconnect_s
     [trigger]    backend ("gpiod" | "esper" | "usb" | "ch340"), simulated, pulse_ms, focus_lead_ms
       [trigger.channel_delays_ms]  "7" = 0.5            # channel -> extra delay, ms
       [trigger.gpiod]  chip, consumer, active_low, feedback_chip, [focus_lines], [release_lines], [feedback_lines]
@@ -20,7 +20,8 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
       [trigger.usb]    vendor_id, product_id, serial, channels_per_board
       [trigger.ch340]  ports, channels_per_board, baud          # stock CH340 relay boards (A0 ch state sum frames)
       [trigger.feedback]  chip, timeout_ms, consumer, [lines]   # X-contact inputs for esper / usb / ch340
-    [cameras]    backend ("gphoto2" | "aravis" | "replay"), max_downloads_per_bus, keepalive_s, delete_after_download
+    [cameras]    backend ("gphoto2" | "aravis" | "replay"), max_downloads_per_bus, keepalive_s, delete_after_download,
+                 hotplug_poll_s
       [cameras.settings]  iso, aperture, shutter, capture_target, image_format
       [cameras.replay]    shoot_dir, shutter_lag_ms, shutter_jitter_ms, body_lag_spread_ms, processing_s,
                           processing_jitter_s, event_slot_s, clock_offset_max_s, clock_drift_ppm, bus_mb_per_s, seed

@@ -25,7 +25,8 @@ def _config(recorded: Path, store: Path, **kw):
         trigger = trigger.model_copy(update={"esper": trigger.esper.model_copy(update={"ack_timeout_ms": 500.0})})
     return cfg.model_copy(update={
         "trigger": trigger,
-        "timeouts": cfg.timeouts.model_copy(update={"frame_s": 1.0, "download_s": 5.0, "shot_s": 20.0}),
+        "timeouts": cfg.timeouts.model_copy(update={"frame_s": 1.0, "download_s": 5.0, "shot_s": 20.0,
+                                                    "reconnect_s": 3.0}),
     })
 
 

@@ -70,7 +70,7 @@ def test_parse_errors_name_the_problem(text: str, message: str) -> None:
 
 
 def test_every_kind_is_known() -> None:
-    assert len(FAULT_KINDS) == 11
+    assert len(FAULT_KINDS) == 12
     for kind in FAULT_KINDS:
         assert Fault(kind, "1", "0.8" if kind == "clock-skew" else None).kind == kind
 
@@ -133,6 +133,34 @@ def test_drop_while_the_exposure_is_pending(shoot, clock) -> None:
     with pytest.raises(CameraDisconnected):
         cam.wait_frame(1.0)
     assert clock.t - 1000.0 > 0.05  # it went away at the exposure, not at injection
+
+
+def test_unplug_loses_the_event_and_re_enumerates_on_another_port(shoot, clock) -> None:
+    rig = make_rig(shoot, clock, old_frames=2)
+    cam = opened(rig, 3)
+    port, path = cam.port, cam.port_path
+    assert port in rig.present_ports() and port.startswith("usb:") and path.count("-") == 1
+    old = cam.list_frames()
+    assert [r.name for r in old] == ["IMG_0001.JPG", "IMG_0002.JPG"]  # an earlier session's files
+    rig.inject("unplug:3:2.5")
+    rig.on_release((2,), clock.ns)
+    with pytest.raises(CameraDisconnected, match="unplugged from " + port):
+        cam.wait_frame(1.0)  # the file is on the card; its event never reached the host
+    assert port not in rig.present_ports()
+    with pytest.raises(CameraNotFound):
+        cam.open()
+    clock.sleep(2.5)
+    now = rig.present_ports()
+    assert len(now) == len(rig) and port not in now  # back, on a new device number ...
+    with pytest.raises(CameraDisconnected):
+        cam.list_frames()  # ... and the host must open it again
+    cam.open()
+    assert cam.port in now and cam.port != port and cam.port_path != path and "unplug" not in cam.faults
+    frames = cam.list_frames()
+    (new,) = [r for r in frames if r not in old]
+    assert new.capture_time > old[-1].capture_time + 3600  # today's frame, the old ones a day older
+    data = cam.download(new).data
+    assert data == restamped(image_of(shoot, cam), data)
 
 
 def test_late_frame_arrives_after_the_deadline(shoot, clock) -> None:

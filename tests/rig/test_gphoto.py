@@ -770,6 +770,27 @@ class TestVcam:
         cam.keepalive()
         assert cam.status().connected
 
+    def test_rebind_after_forget(self, gp) -> None:
+        """One shared scan, the port's serial learnt by the probe, a dropped session re-bound on the real driver."""
+        from rig.cameras.gphoto import GPhotoPorts
+
+        ports = GPhotoPorts(gp, max_age_s=60.0)
+        cam = GPhotoCamera(self.SERIAL, gp_module=gp, ports=ports, open_timeout_s=10.0)
+        cam.open()
+        port = cam.port
+        assert port in ports.present_ports() and ports.candidates("0.1", None, ports.detect())[0] == port
+        assert cam.port_path is None and cam.bus == "usb0"  # a virtual port: no sysfs device, the label stays
+        n = ports.detect_count
+        cam.forget()  # as after an unplug: the session is dropped without a word to the body
+        with pytest.raises(CameraDisconnected):
+            cam.keepalive()
+        cam.open()
+        assert cam.port == port and ports.detect_count == n and cam.status().connected
+        cam.arm()
+        cam.software_trigger()
+        assert cam.download(cam.wait_frame(5.0)).data[:2] == b"\xff\xd8"
+        cam.close()
+
 
 # ============================================================================================== factory
 def test_factory_builds_gphoto_cameras_and_refuses_unknown_backends(canon) -> None:
