@@ -352,7 +352,7 @@ class RigDevices:
                     port = getattr(self.cameras[s], "port", None)
                     if port and port not in present and self._online_at.get(s, 0.0) < scanned:
                         gone.append((s, str(port)))
-            new_ports = set() if present is None or self._known is None else present - self._known - held
+            new_ports = set() if present is None else present - (self._known or set()) - held
             if present is not None:
                 self._known = set(present)
             retry = [e.serial for e in self.entries if e.serial in self.workers and self.open_errors.get(e.serial) is not None

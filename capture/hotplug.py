@@ -6,9 +6,9 @@ there — it asks the camera backend which ports are present (``presence()``: a 
 session; the replay rig's simulated ports) and hands the answer to
 :meth:`~capture.devices.RigDevices.check_presence`: an online camera whose port is gone is marked offline, and
 offline cameras are opened again (by serial, on whatever port they came back on) when a port no online camera
-holds appears, or every ``retry_s`` whatever the scan says. Without a presence source (a backend that cannot
-list its ports) it only retries the offline cameras. Polling is the design's base case — CI containers and
-hosts without udev have no events — and udev only makes it answer sooner.
+holds appears, or every :data:`~capture.devices.RETRY_OFFLINE_S` whatever the scan says. Without a presence
+source (a backend that cannot list its ports) it only retries the offline cameras. Polling is the design's
+base case — CI containers and hosts without udev have no events — and udev only makes it answer sooner.
 """
 
 from __future__ import annotations

@@ -563,7 +563,7 @@ class Shot:
                 elif phase[s] == "wait" and now - wait_started[s] > (download_s if s in refetch else wait_deadline_s):
                     late = "re-bound after dropping off USB, but its card did not answer" if s in refetch else what
                 elif phase[s] == "reconnect" and now - lost_at[s] > reconnect_s:
-                    late = f"dropped off USB and not back within {reconnect_s:g} s ({cams[s]['offline'][-1]['cause']})"
+                    late = f"{cams[s]['offline'][-1]['cause']}; not back on USB within {reconnect_s:g} s"
                 elif phase[s] == "download" and s in sched.started and now - sched.started[s] > download_s:
                     late = f"download did not finish within {download_s:g} s"
                 if late:

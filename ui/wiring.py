@@ -324,6 +324,8 @@ def mock_config_toml(
     text = re.sub(r'^host = ".*"$', "\n".join(api), text, count=1, flags=re.M)
     # replay bodies re-enumerate within seconds (the unplug fault): scan their simulated ports often
     text = re.sub(r"^\[cameras\]$", "[cameras]\nhotplug_poll_s = 0.5", text, count=1, flags=re.M)
+    # ... and come back within 3 s (unplug:CAM), so a mock shot waits 6 s for one, not a real booth's 30 s
+    text = re.sub(r"^\[timeouts\]$", "[timeouts]\nreconnect_s = 6.0", text, count=1, flags=re.M)
     # the replay bodies' X-contact times carry their simulated shutter lags (per-shot jitter and each body's own
     # mean, both Gaussian, neither evened out by channel delays in a mock booth): allow ~10 sigma of the jitter
     # so a healthy mock shot is not flagged by chance, while a body firing far off still is

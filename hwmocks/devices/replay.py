@@ -830,6 +830,16 @@ class ReplayRig:
                              f"(faults.apply_trigger_fault); camera faults are {', '.join(CAMERA_FAULTS)}")
         self.camera(f.target).inject(f)
 
+    def unplug(self, target: str | int, back_s: float = 3.0) -> None:
+        """Pull a camera's cable now (between shots, say); it is back on another port ``back_s`` seconds later."""
+        cam = self.camera(target)
+        f = Fault("unplug", str(cam.position), f"{float(back_s):g}")
+        with cam._cond:
+            cam._advance()
+            cam.faults["unplug"] = f
+            cam._unplug()
+            cam._cond.notify_all()
+
     def clear_faults(self, target: str | int | None = None) -> None:
         """Remove the faults of one camera (or all): absent/dropped bodies are plugged back in."""
         for cam in [self.camera(target)] if target is not None else self._cameras.values():

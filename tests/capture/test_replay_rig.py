@@ -179,3 +179,28 @@ def test_a_booth_on_stock_ch340_relay_boards_with_x_contact_inputs(recorded: Pat
     assert {c.sync for c in m.cameras} == {"feedback"} and rep["backend"].startswith("ch340 relay boards")
     # 6 relays, 4 on the first board: its frames follow one another on the 9600 baud line
     assert rep["spread_ms"] == pytest.approx(3 * 40 / 9600 * 1000, abs=1.0)
+
+
+def test_a_camera_unplugged_during_the_shot_is_re_bound_and_its_frame_fetched(recorded: Path, tmp_path: Path) -> None:
+    """The hot-plug thread finds the body on its new port; the shot fetches the frame the host never heard of."""
+    cfg = _config(recorded, tmp_path / "store")
+    cfg = cfg.model_copy(update={"timeouts": cfg.timeouts.model_copy(update={"reconnect_s": 15.0})})
+    before = {t.name for t in threading.enumerate()}
+    d = build_daemon(cfg, faults=["unplug:3:1"], pipeline=lambda p, pr, **k: {})
+    try:
+        d.start()
+        r = d.shoot_and_wait(30)
+        history = d.events.since(0)
+    finally:
+        d.stop()
+    assert not {t.name for t in threading.enumerate()} - before
+    assert r.state is S.STORED, r.note
+    m = load_shoot(r.shoot_dir).manifest
+    rec = m.capture["reconnected"]["SNR0003"]
+    assert rec["position"] == 3 and rec["port"] != rec["previous_port"] and rec["at"] > rec["offline_at"]
+    assert set(m.capture["reconnected"]) == {"SNR0003"} and "dropped off USB" in m.capture["warnings"]["SNR0003"]
+    (cam3,) = [c for c in m.cameras if c.position == 3]
+    data = (r.shoot_dir / cam3.file).read_bytes()
+    assert cam3.sync and data == restamped((recorded / cam3.file).read_bytes(), data)  # this shot's, not an old file
+    links = [e.data.get("link") for e in history if e.kind == "camera" and e.data.get("serial") == "SNR0003"]
+    assert links[:2] == ["offline", "reconnected"]

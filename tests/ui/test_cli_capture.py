@@ -160,6 +160,24 @@ def test_replay_with_a_skewed_clock_stores_every_camera_with_its_sync(recorded: 
         assert "its clock did not take the host's time" in m.capture["warnings"]["SNR0004"]
 
 
+@pytest.mark.slow
+def test_a_66_camera_replay_with_an_unplugged_and_a_skewed_camera_stores_every_frame(tmp_path: Path, capsys) -> None:
+    """Issue 19's done-when: camera 12 drops off USB mid-shot and comes back on another port, camera 30's clock
+    is 0.8 s off and will not be set; all 66 frames are stored, each with its sync level, 12's re-bind named."""
+    recorded = write_recorded_shoot(tmp_path / "rec", 66)
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "unplug:12",
+                 "--fault", "clock-skew:30:0.8"]) == 0
+    folder = Path(capsys.readouterr().out.strip().splitlines()[-1])
+    m = load_shoot(folder).manifest
+    assert m.status == "complete" and len(m.ok_cameras) == 66
+    raw = json.loads((folder / "manifest.json").read_text())
+    assert len(raw["cameras"]) == 66 and all(c["sync"] in ("feedback", "exif", "unverified") for c in raw["cameras"])
+    rec = m.capture["reconnected"]
+    assert list(rec) == ["SNR0012"] and rec["SNR0012"]["position"] == 12
+    assert rec["SNR0012"]["port"].startswith("usb:") and rec["SNR0012"]["port"] != rec["SNR0012"]["previous_port"]
+    assert rec["SNR0012"]["at"] and "its clock did not take the host's time" in m.capture["warnings"]["SNR0030"]
+
+
 def test_replay_with_faults_prints_the_stored_folder_last(recorded: Path, tmp_path: Path, capsys) -> None:
     assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "drop:2", "--fault", "corrupt:SNR0004"]) == 0
     out = capsys.readouterr().out.strip().splitlines()

@@ -4,7 +4,8 @@ the whole daemon on the mock rig.
 The shoot's cameras become replay cameras behind a simulated trigger (the real adapter, worker and daemon
 code run; shutter lag and per-bus transfer are simulated); one shot is taken, verified and stored in
 ``--store``, with the given faults injected (``missing``, ``drop``, ``late[:SECONDS]``, ``no-frame``,
-``corrupt``, ``swapped-serial``, ``card-full``, ``battery-low`` on a camera by rig position or serial;
+``corrupt``, ``swapped-serial``, ``card-full``, ``battery-low``, ``clock-skew:CAM:SECONDS``, ``unplug[:SECONDS]``
+on a camera by rig position or serial;
 ``box-no-ack:A`` with ``--trigger esper``, ``usb-reset:BOARD`` with ``--trigger usb``). ``--pipeline`` also
 runs the reconstruction pipeline on the stored shoot (otherwise it is only queued in the store). Prints
 what happened, and the stored shoot's folder as its LAST line (exit status 1 when nothing was stored);
