@@ -218,6 +218,11 @@ class RigDevices:
             except Exception:  # recorded by _open_done (device_failure)
                 pass
         self._status_at = time.time()
+        if self.presence is not None and self._known is None:
+            try:  # the ports there at open are not "new" to the first hot-plug check
+                self._known = self.presence()
+            except Exception as exc:  # the watch scans again; nobody is marked for a failed scan
+                log.warning("USB port scan failed: %s", exc)
         poll = float(getattr(self.config.camera_backend, "hotplug_poll_s", 0.0) or 0.0)
         if poll > 0 and self.watch is None:
             self.watch = CameraWatch(self, self.presence, poll_s=poll, wake=udev_waker()).start()
@@ -355,9 +360,17 @@ class RigDevices:
             new_ports = set() if present is None else present - (self._known or set()) - held
             if present is not None:
                 self._known = set(present)
-            retry = [e.serial for e in self.entries if e.serial in self.workers and self.open_errors.get(e.serial) is not None
-                     and e.serial not in self._opening
-                     and (new_ports or now - self._last_try.get(e.serial, 0.0) >= RETRY_OFFLINE_S)]
+            # retried: when a port nobody holds appeared, when its own port is still there (a lost session, not a
+            # pulled cable: at most every RETRY_OFFLINE_S / 5), and every RETRY_OFFLINE_S whatever the scan says
+            retry = []
+            for e in self.entries:
+                s = e.serial
+                if s not in self.workers or self.open_errors.get(s) is None or s in self._opening:
+                    continue
+                since = now - self._last_try.get(s, 0.0)
+                stayed = present is not None and self._last_port.get(s) in present - held
+                if new_ports or since >= RETRY_OFFLINE_S or (stayed and since >= RETRY_OFFLINE_S / 5):
+                    retry.append(s)
         for s, port in gone:
             self.mark_offline(s, f"unplugged from {port}")
         for s in retry:
@@ -441,17 +454,23 @@ class RigDevices:
     def statuses(self, *, refresh: bool = True, timeout_s: float = 5.0) -> dict[str, CameraStatus | None]:
         """Every configured camera's last known status (refreshed through the workers unless ``refresh=False``)."""
         if refresh:
-            futs = {s: self.call(s, self.cameras[s].status) for s in self.usable}
+            gens = {s: self.generation(s) for s in self.usable}
+            futs = {s: self.call(s, self.cameras[s].status) for s in gens}
             deadline = time.monotonic() + timeout_s
+            lost: dict[str, str] = {}
             for s, f in futs.items():
                 try:
                     self._statuses[s] = f.result(max(0.0, deadline - time.monotonic()))
+                    if not self._statuses[s].connected:  # its session is gone: re-bind it (capture.hotplug)
+                        lost[s] = self._statuses[s].error or "not connected"
                 except FutureTimeout:
                     self.last_errors[s] = f"status did not answer within {timeout_s:g} s"
                     self._statuses.pop(s, None)
                 except Exception as exc:  # any driver failure marks that camera (device_failure)
                     self.last_errors[s] = device_failure(exc)
                     self._statuses[s] = CameraStatus(s, False, error=self.last_errors[s])
+            for s, why in lost.items():
+                self.mark_offline(s, f"lost its connection ({why})", generation=gens[s])
             self._status_at = time.time()
         return {e.serial: self._statuses.get(e.serial) for e in self.entries}
 

@@ -191,3 +191,26 @@ def test_card_frames_are_matched_by_name_and_time_in_the_cameras_clock() -> None
     assert pick(None) is None  # nothing in the window of a clock that far off
     cam["clock"] = None
     assert pick("IMG_0007.JPG") == "IMG_0007.JPG"  # a clock never read: the name is all there is
+
+
+def test_a_lost_session_on_a_present_port_is_re_bound_from_the_status_poll(recorded: Path, tmp_path: Path,
+                                                                          monkeypatch) -> None:
+    import capture.devices
+
+    dev, rig, _clock, _ = make(recorded, tmp_path)
+    try:
+        dev.open()
+        cam = rig.camera(2)
+        port = cam.port
+        cam.close()  # the session dies (a USB reset), the body stays on its port
+        dev.statuses()  # the health poll sees it
+        st, cause = state(dev, cam.serial)
+        assert st == "offline" and "lost its connection" in cause
+        dev.check_presence(rig.present_ports())  # no port appeared, and it was tried a moment ago: not yet
+        assert cam.serial not in dev.usable and not dev._opening
+        monkeypatch.setattr(capture.devices, "RETRY_OFFLINE_S", 0.0)  # its retry spacing has passed
+        dev.check_presence(rig.present_ports())
+        until(lambda: cam.serial in dev.usable, "camera 2 re-bound")
+        assert dev.last_reconnection(cam.serial)["port"] == port == cam.port
+    finally:
+        dev.close()

@@ -67,7 +67,8 @@ async function loadHealth() {
 }
 
 const CONNECTION = { ready: 'ready', battery: 'low battery', 'card-full': 'card full', disconnected: 'disconnected',
-  missing: 'missing', timeout: 'did not open', busy: 'busy', error: 'error', closed: 'closed' };
+  missing: 'missing', timeout: 'did not open', busy: 'busy', error: 'error', closed: 'closed',
+  offline: 'offline (unplugged)', opening: 'opening' };
 
 function settingsText(s) {
   return s ? `ISO ${esc(s.iso)} · f/${esc(s.aperture)} · ${esc(s.shutter)} · ${esc(s.image_format)} → ${esc(s.capture_target)}` : 'settings unknown';
@@ -93,6 +94,7 @@ async function loadRig() {
     div.dataset.connection = c.connection;
     if (c.differs) div.dataset.settings = 'differ';
     const thumb = c.last_frame ? `<img src="${esc(c.last_frame)}" alt="last frame of camera ${esc(c.position)}">` : '<div class="no-frame">no frame yet</div>';
+    const rebind = (c.reconnections || []).slice(-1)[0];
     const diffText = Object.entries(diffs).map(([k, v]) => `${esc(k)} ${esc(v[1])} (rig ${esc(v[0])})`).join(', ');
     div.innerHTML = `${thumb}<div><span class="pos">${esc(c.position)}</span> ${esc(c.serial)} · ${esc(c.bus || '')}`
       + `${c.trigger_channel != null ? ` · ch ${esc(c.trigger_channel)}` : ''}</div>
@@ -102,7 +104,9 @@ async function loadRig() {
       <div>${settingsText(c.settings)}</div>
       ${diffText ? `<div class="diff" data-testid="camera-diff">differs: ${diffText}</div>` : ''}
       ${c.cause ? `<div class="why" data-testid="camera-error">${esc(c.cause)}</div>` : ''}
-      ${c.last_error && c.last_error !== c.cause ? `<div class="note">last error: ${esc(c.last_error)}</div>` : ''}`;
+      ${c.last_error && c.last_error !== c.cause ? `<div class="note">last error: ${esc(c.last_error)}</div>` : ''}
+      ${rebind ? `<div class="note" data-testid="camera-rebound">re-bound on ${esc(rebind.port)} at ${esc(rebind.at)}`
+        + ` (${esc(c.reconnections.length)}×)</div>` : ''}`;
     grid.appendChild(div);
   }
   grid.dataset.loaded = String(Date.now());
