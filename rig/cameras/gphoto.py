@@ -87,11 +87,14 @@ _BUSY_CODES = {-53, -60, -110}  # USB claim failed, port locked, camera busy
 
 #: the open GPhotoCameras of this process (weak: a camera dropped without close() does not hold its port forever)
 _OPEN: weakref.WeakSet[GPhotoCamera] = weakref.WeakSet()
+_OPEN_LOCK = threading.Lock()  # cameras open and close on their own threads, in parallel
 
 
 def _claimed_ports(gp: ModuleType) -> dict[str, str]:
     """``{port: serial}`` held open by GPhotoCameras of this process using the library ``gp``."""
-    return {c.port: c.serial for c in list(_OPEN) if c._cam is not None and c._gp is gp and c.port}
+    with _OPEN_LOCK:
+        cams = list(_OPEN)
+    return {c.port: c.serial for c in cams if c._cam is not None and c._gp is gp and c.port}
 
 
 def _load_gp(gp_module: ModuleType | None) -> ModuleType:
@@ -344,7 +347,8 @@ class GPhotoCamera:
     def _drop(self) -> None:
         """Forget a camera that stopped answering; exit() on a dead session can crash libgphoto2, so skip it."""
         self._cam = None
-        _OPEN.discard(self)
+        with _OPEN_LOCK:
+            _OPEN.discard(self)
 
     def forget(self) -> None:
         """The camera was unplugged: drop its session without talking to it (a later :meth:`open` re-binds it)."""
@@ -389,8 +393,9 @@ class GPhotoCamera:
                 seen[port] = claimed[port]
                 continue
             with ports_db.port_lock(port):
-                if port in _claimed_ports(gp):  # another camera bound it while we waited for the port
-                    seen[port] = _claimed_ports(gp)[port]
+                held = _claimed_ports(gp)
+                if port in held:  # another camera bound it while we waited for the port
+                    seen[port] = held[port]
                     continue
                 try:
                     cam, serial, text = _probe(gp, port)
@@ -407,7 +412,8 @@ class GPhotoCamera:
                 self.port = port
                 self._cam = cam
                 summary = text
-                _OPEN.add(self)
+                with _OPEN_LOCK:
+                    _OPEN.add(self)
                 break
         if self._cam is None:
             found = ", ".join(f"{p}: {s}" for p, s in seen.items()) or "no camera detected"
