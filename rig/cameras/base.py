@@ -20,27 +20,71 @@ from typing import Any, Protocol, runtime_checkable
 
 from rig.health import DeviceHealth
 
-__all__ = ["LOW_BATTERY_PCT", "Camera", "CameraSettings", "CameraStatus", "ClockReading", "Frame", "FrameRef", "camera_health",
-           "clock_reading"]
+__all__ = ["LOW_BATTERY_PCT", "OPTIONAL_SETTINGS", "Camera", "CameraSettings", "CameraStatus", "ClockReading", "Frame",
+           "FrameRef", "camera_health", "clock_reading", "same_setting"]
+
+
+#: the settings a booth may leave to each body: None in the rig's settings means "whatever the camera has"
+OPTIONAL_SETTINGS = ("white_balance", "picture_style", "focus_mode", "drive_mode", "image_quality", "mirror_lockup")
 
 
 @dataclass(frozen=True)
 class CameraSettings:
-    """Exposure and storage settings, as the camera names them (``aperture="8"``, ``shutter="1/125"``)."""
+    """Exposure, colour, focus and storage settings, as the camera names them (``aperture="8"``, ``shutter="1/125"``).
+
+    The first five every camera is checked against. The others (:data:`OPTIONAL_SETTINGS`) are checked only
+    where the rig's settings give them (None: left as each body has it); read from a camera, None means the body
+    has no such setting:
+
+    * ``white_balance``: a preset as the body names it (``"Daylight"``, ``"Flash"``) or a colour temperature in
+      Kelvin, ``"5500K"`` (Canon: ``whitebalance`` = ``Color Temperature`` and ``colortemperature`` = 5500);
+    * ``picture_style``: ``"Neutral"``, ``"Faithful"``, ... (Canon's picture style; Nikon's picture control);
+    * ``focus_mode``: ``"Manual"`` (also written ``"MF"``), ``"One Shot"``, ...;
+    * ``drive_mode``: ``"Single"``, ...;
+    * ``image_quality``: the JPEG's size and quality, ``"Large Fine"`` (Canon's ``imageformat`` choice without its
+      RAW/JPEG words);
+    * ``mirror_lockup``: mirror lock-up on or off (Canon custom function, where the model has it).
+    """
 
     iso: int
     aperture: str
     shutter: str
     capture_target: str  # "card" or "ram"
     image_format: str  # "jpeg", "raw", "raw+jpeg"
+    white_balance: str | None = None
+    picture_style: str | None = None
+    focus_mode: str | None = None
+    drive_mode: str | None = None
+    image_quality: str | None = None
+    mirror_lockup: bool | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
     def differences(self, other: CameraSettings) -> dict[str, tuple[Any, Any]]:
-        """``{field: (self value, other value)}`` for every field that differs."""
+        """``{field: (self value, other value)}`` for every field that differs, ``self`` being the wanted settings:
+        an optional setting ``self`` leaves at None is not compared (text compared case-blind, ``"MF"`` is
+        ``"Manual"``)."""
         a, b = asdict(self), asdict(other)
-        return {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+        return {k: (a[k], b[k]) for k in a
+                if not (k in OPTIONAL_SETTINGS and a[k] is None) and not same_setting(k, a[k], b[k])}
+
+
+def _setting_key(field: str, value: Any) -> Any:
+    if not isinstance(value, str):
+        return value
+    v = " ".join(value.replace("-", " ").split()).lower()
+    if field == "focus_mode" and v in ("mf", "manual focus", "manual"):
+        return "manual"
+    if field == "white_balance" and v.endswith("k") and v[:-1].strip().isdigit():
+        return f"{int(v[:-1])}k"
+    return v
+
+
+def same_setting(field: str, a: Any, b: Any) -> bool:
+    """Whether two values of setting ``field`` mean the same (text compared case- and space-blind; ``"MF"`` is
+    ``"Manual"`` focus; ``"5500 K"`` is ``"5500K"``)."""
+    return bool(_setting_key(field, a) == _setting_key(field, b))
 
 
 @dataclass(frozen=True)

@@ -49,11 +49,21 @@ from collections.abc import Callable, Iterable
 from types import ModuleType
 from typing import Any
 
-from rig.cameras.base import CameraSettings, CameraStatus, ClockReading, Frame, FrameRef, camera_health, clock_reading
+from rig.cameras.base import (
+    OPTIONAL_SETTINGS,
+    CameraSettings,
+    CameraStatus,
+    ClockReading,
+    Frame,
+    FrameRef,
+    camera_health,
+    clock_reading,
+    same_setting,
+)
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
 from rig.health import DeviceHealth
 
-__all__ = ["CLOCK_WIDGETS", "SETTING_WIDGETS", "GPhotoCamera", "discover_gphoto_cameras"]
+__all__ = ["CLOCK_WIDGETS", "OPTIONAL_WIDGETS", "SETTING_WIDGETS", "GPhotoCamera", "discover_gphoto_cameras"]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +75,21 @@ SETTING_WIDGETS: dict[str, tuple[str, ...]] = {
     "capture_target": ("capturetarget",),
     "image_format": ("imageformat", "imagequality", "imageformatsd", "imageformatcf"),
 }
+#: widgets of the optional settings (:data:`~rig.cameras.base.OPTIONAL_SETTINGS`), as libgphoto2's ptp2 driver
+#: (``camlibs/ptp2/config.c``) names them: Canon EOS ``whitebalance`` + ``colortemperature`` (Kelvin),
+#: ``picturestyle``, ``focusmode``, ``drivemode`` (generic PTP: ``capturemode``); the image quality is part of the
+#: image-format choice (Canon ``imageformat`` "Large Fine JPEG", Nikon ``imagequality`` "JPEG Fine")
+OPTIONAL_WIDGETS: dict[str, tuple[str, ...]] = {
+    "white_balance": ("whitebalance",),
+    "picture_style": ("picturestyle",),
+    "focus_mode": ("focusmode",),
+    "drive_mode": ("drivemode", "capturemode"),
+}
+COLOUR_TEMPERATURE_WIDGETS = ("colortemperature",)
+#: Canon EOS custom functions (one text widget, ``"<size>,<count>,...,<id>,<n>,<value>,..."``); mirror lock-up is
+#: function ``0x60f`` on the bodies that have it (``...,60f,1,1`` on, ``...,60f,1,0`` off)
+CUSTOM_FUNCTIONS_WIDGET = "customfuncex"
+_MIRROR_LOCKUP = re.compile(r"(?<![0-9a-fA-F])60f,1,([01])(?![0-9])")
 SERIAL_WIDGETS = ("serialnumber", "eosserialnumber")
 BATTERY_WIDGETS = ("batterylevel",)
 #: the body's clock, tried in order: PTP DateTime (host local time, like EXIF), then Canon's UTC clock
@@ -166,6 +191,28 @@ def classify_format(value: str) -> str | None:
     return None
 
 
+_FORMAT_WORDS = {"raw", "jpeg", "jpg", "+", "cr2", "cr3", "nef", "arw", "orf", "dng", "crw"}
+
+
+def jpeg_quality(value: str) -> str:
+    """The JPEG size and quality of an image-format choice, its RAW/JPEG words removed: ``"RAW + Large Fine JPEG"``
+    → ``"Large Fine"``, ``"JPEG Fine"`` → ``"Fine"``, ``"RAW"`` → ``""`` (no JPEG)."""
+    words = str(value).replace("+", " + ").split()
+    return " ".join(w for w in words if w.lower() not in _FORMAT_WORDS)
+
+
+def _has_quality(choice: str, quality: str | None) -> bool:
+    return quality is None or jpeg_quality(choice).lower().split() == str(quality).lower().split()
+
+
+def kelvin(value: str | None) -> int | None:
+    """5500 for ``"5500K"``/``"5500 K"``; None for a preset name."""
+    if value is None:
+        return None
+    m = re.fullmatch(r"\s*(\d{4,5})\s*[kK]\s*", str(value))
+    return int(m.group(1)) if m else None
+
+
 def classify_target(value: str) -> str | None:
     """``"card"`` or ``"ram"`` for a capture-target choice (``"Memory card"``, ``"Internal RAM"``, ``"sdram"``)."""
     v = str(value).lower()
@@ -220,8 +267,9 @@ class _Tree:
             return []
 
 
-def _match_choice(field: str, wanted: Any, choices: list[str], current: str) -> str | None:
-    """The widget choice that means ``wanted`` for ``field`` (None if the camera offers none)."""
+def _match_choice(field: str, wanted: Any, choices: list[str], current: str, *, quality: str | None = None) -> str | None:
+    """The widget choice that means ``wanted`` for ``field`` (None if the camera offers none); an image format's
+    choice also has the JPEG ``quality`` when that is given."""
     if field == "iso":
         exact = [c for c in choices if normalise_iso(c) == int(wanted) and ("auto" in c.lower()) == (int(wanted) == 0)]
         return exact[0] if exact else None
@@ -246,7 +294,7 @@ def _match_choice(field: str, wanted: Any, choices: list[str], current: str) -> 
     if field == "capture_target":
         return next((c for c in choices if classify_target(c) == wanted), None)
     if field == "image_format":
-        matching = [c for c in choices if classify_format(c) == wanted]
+        matching = [c for c in choices if classify_format(c) == wanted and _has_quality(c, quality)]
         if not matching:
             return None
         if current in matching:
@@ -257,6 +305,8 @@ def _match_choice(field: str, wanted: Any, choices: list[str], current: str) -> 
             return (0 if "fine" in lc or "extra" in lc else 1, 0 if "large" in lc or lc.startswith("l ") else 1)
 
         return sorted(matching, key=rank)[0]
+    if field in OPTIONAL_WIDGETS:  # picture style, focus, drive, white-balance preset: the body's own words
+        return next((c for c in choices if same_setting(field, c, wanted)), None)
     raise KeyError(field)
 
 
@@ -416,7 +466,26 @@ class GPhotoCamera:
                     fmt = "jpeg"  # no format widget, but the body can only capture JPEG
                     del self.unsupported_settings[field]
                 values[field] = fmt or raw
+        values.update(self._optional_from(tree))
         return CameraSettings(**values)
+
+    def _optional_from(self, tree: _Tree) -> dict[str, Any]:
+        """The optional settings the body has (None where it has no such widget)."""
+        out: dict[str, Any] = {}
+        for field, names in OPTIONAL_WIDGETS.items():
+            w = tree.find(names)
+            out[field] = None if w is None else str(w.get_value())
+        wb = out["white_balance"]
+        if wb is not None and "temperature" in wb.lower():
+            t = tree.find(COLOUR_TEMPERATURE_WIDGETS)
+            k = None if t is None else _num(str(t.get_value()))
+            out["white_balance"] = f"{int(k)}K" if k else wb
+        fmt = tree.find(SETTING_WIDGETS["image_format"])
+        out["image_quality"] = (jpeg_quality(str(fmt.get_value())) or None) if fmt is not None else None
+        cf = tree.find((CUSTOM_FUNCTIONS_WIDGET,))
+        m = None if cf is None else _MIRROR_LOCKUP.search(str(cf.get_value()))
+        out["mirror_lockup"] = None if m is None else m.group(1) == "1"
+        return out
 
     def read_settings(self) -> CameraSettings:
         return self._settings_from(self._tree())
@@ -428,15 +497,25 @@ class GPhotoCamera:
         wanted = settings.to_json()
         changed: list[str] = []
         problems: dict[str, str] = {}
-        for field, (have, want) in current.differences(settings).items():
+        differ = settings.differences(current)
+        if "image_quality" in differ:  # the quality is a part of the image-format choice
+            differ.setdefault("image_format", (settings.image_format, current.image_format))
+        for field, (want, have) in differ.items():
+            if field == "image_quality":
+                continue
+            if field in OPTIONAL_SETTINGS:
+                self._apply_optional(tree, field, want, have, changed, problems)
+                continue
             w = tree.find(SETTING_WIDGETS[field])
             if w is None:
                 problems[field] = f"camera has no {field} setting (tried widgets {', '.join(SETTING_WIDGETS[field])})"
                 continue
             choices = tree.choices(w)
-            choice = _match_choice(field, want, choices, str(w.get_value()))
+            quality = settings.image_quality if field == "image_format" else None
+            choice = _match_choice(field, want, choices, str(w.get_value()), quality=quality)
             if choice is None:
-                problems[field] = f"{want!r} is not offered (choices: {', '.join(choices) or 'none'})"
+                what = f"{want!r}" + (f" with quality {quality!r}" if quality else "")
+                problems[field] = f"{what} is not offered (choices: {', '.join(choices) or 'none'})"
                 continue
             if w.get_readonly():
                 problems[field] = f"widget {w.get_name()} is read-only (now {have!r})"
@@ -450,6 +529,54 @@ class GPhotoCamera:
             detail = "; ".join(f"{k}={wanted[k]!r}: {v}" for k, v in problems.items())
             done = f" (applied {', '.join(changed)})" if changed else ""
             raise CameraUnsupported(self.serial, f"cannot apply {detail}{done}", unsupported=problems)
+
+    def _apply_optional(self, tree: _Tree, field: str, want: Any, have: Any, changed: list[str],
+                        problems: dict[str, str]) -> None:
+        """Set one optional setting in ``tree`` (not yet pushed), or say in ``problems`` why the body cannot."""
+        def put(w: Any, value: Any, what: str) -> bool:
+            if w.get_readonly():
+                problems[field] = f"widget {w.get_name()} is read-only (now {have!r})"
+                return False
+            self._call(f"set {what}", w.set_value, value)
+            changed.append(f"{w.get_name()}={value}")
+            return True
+
+        if field == "mirror_lockup":
+            w = tree.find((CUSTOM_FUNCTIONS_WIDGET,))
+            text = "" if w is None else str(w.get_value())
+            if w is None or not _MIRROR_LOCKUP.search(text):
+                problems[field] = "this model has no mirror lock-up custom function (customfuncex 0x60f)"
+                return
+            put(w, _MIRROR_LOCKUP.sub(f"60f,1,{1 if want else 0}", text, count=1), "mirror lock-up")
+            return
+        names = OPTIONAL_WIDGETS[field]
+        w = tree.find(names)
+        if w is None:
+            problems[field] = f"camera has no {field} setting (tried widgets {', '.join(names)})"
+            return
+        choices = tree.choices(w)
+        k = kelvin(want) if field == "white_balance" else None
+        if k is not None:
+            preset = next((c for c in choices if "temperature" in c.lower()), None)
+            t = tree.find(COLOUR_TEMPERATURE_WIDGETS)
+            if preset is None or t is None:
+                problems[field] = (f"{want!r}: the camera has no colour-temperature white balance "
+                                   f"(choices: {', '.join(choices) or 'none'})")
+                return
+            t_choices = tree.choices(t)
+            value: Any = next((c for c in t_choices if _num(c) == k), None) if t_choices else str(k)
+            if value is None:
+                problems[field] = f"{want!r} is not offered (colour temperatures: {', '.join(t_choices)})"
+                return
+            if str(w.get_value()) != preset and not put(w, preset, "white balance"):
+                return
+            put(t, value, "colour temperature")
+            return
+        choice = _match_choice(field, want, choices, str(w.get_value()))
+        if choice is None:
+            problems[field] = f"{want!r} is not offered (choices: {', '.join(choices) or 'none'})"
+            return
+        put(w, choice, field.replace("_", " "))
 
     def _battery(self, tree: _Tree) -> int | None:
         w = tree.find(BATTERY_WIDGETS)

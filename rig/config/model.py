@@ -78,6 +78,7 @@ _SERIAL_RE = re.compile(r"^[A-Za-z0-9-]{1,64}$")
 _RIG_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _APERTURE_RE = re.compile(r"^\d{1,2}(\.\d)?$")
 _SHUTTER_RE = re.compile(r"^(1/\d{1,5}|\d{1,3}(\.\d{1,2})?)$")
+_WHITE_BALANCE_RE = re.compile(r"^([A-Za-z][A-Za-z0-9 +-]{0,40}|\d{4,5} ?K)$")
 
 Ms = Annotated[float, Number(0, 10_000, lo_open=True)]
 """A positive duration in milliseconds, at most 10 s."""
@@ -323,6 +324,10 @@ class ReplayConfig(Section):
 DEFAULT_SETTINGS = CameraSettings(iso=100, aperture="8", shutter="1/125", capture_target="card", image_format="jpeg")
 
 
+WhiteBalance = Annotated[str, Text(pattern=_WHITE_BALANCE_RE, what='a preset name ("Daylight") or Kelvin ("5500K")')]
+"""A white-balance preset or a colour temperature in Kelvin."""
+
+
 class _SettingsTable(Section):
     """The checks of ``[cameras.settings]``; a key left out takes its value from :data:`DEFAULT_SETTINGS`."""
 
@@ -333,6 +338,18 @@ class _SettingsTable(Section):
         DEFAULT_SETTINGS.shutter)
     capture_target: Annotated[str, Text(choices=CAPTURE_TARGETS)] = DEFAULT_SETTINGS.capture_target
     image_format: Annotated[str, Text(choices=IMAGE_FORMATS)] = DEFAULT_SETTINGS.image_format
+    white_balance: WhiteBalance | None = None
+    """A white-balance preset as the bodies name it, or a colour temperature ``"5500K"`` (None: not checked)."""
+    picture_style: Word | None = None
+    """Picture style (``"Neutral"``, ``"Faithful"``; None: not checked)."""
+    focus_mode: Word | None = None
+    """Focus mode (``"Manual"`` or ``"MF"`` for a booth; None: not checked)."""
+    drive_mode: Word | None = None
+    """Drive mode (``"Single"``; None: not checked)."""
+    image_quality: Word | None = None
+    """The JPEG's size and quality (``"Large Fine"``; None: not checked)."""
+    mirror_lockup: Annotated[bool, Flag()] | None = None
+    """Mirror lock-up on every body that has it (None: not checked)."""
 
 
 def _camera_settings(v: Any) -> CameraSettings:
@@ -348,7 +365,8 @@ class CamerasConfig(Section):
     backend: Annotated[str, Text(choices=CAMERA_BACKENDS)] = "gphoto2"
     """``"gphoto2"`` (DSLRs), ``"aravis"`` (machine vision) or ``"replay"`` (a recorded shoot)."""
     settings: Annotated[CameraSettings, PlainValidator(_camera_settings)] = DEFAULT_SETTINGS
-    """ISO, aperture, shutter, capture target and image format every camera must have."""
+    """ISO, aperture, shutter, capture target and image format every camera must have; white balance, picture
+    style, focus and drive mode, image quality and mirror lock-up where given."""
     max_downloads_per_bus: Annotated[int, Integer(1, 64)] = 2
     """Concurrent downloads on one USB bus."""
     keepalive_s: Annotated[float, Number(0, 3600, lo_open=True)] = 30.0

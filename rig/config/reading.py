@@ -21,7 +21,8 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
       [trigger.ch340]  ports, channels_per_board, baud          # stock CH340 relay boards (A0 ch state sum frames)
       [trigger.feedback]  chip, timeout_ms, consumer, [lines]   # X-contact inputs for esper / usb / ch340
     [cameras]    backend ("gphoto2" | "aravis" | "replay"), max_downloads_per_bus, keepalive_s, delete_after_download
-      [cameras.settings]  iso, aperture, shutter, capture_target, image_format
+      [cameras.settings]  iso, aperture, shutter, capture_target, image_format, white_balance, picture_style,
+                          focus_mode, drive_mode, image_quality, mirror_lockup
       [cameras.replay]    shoot_dir, shutter_lag_ms, shutter_jitter_ms, body_lag_spread_ms, processing_s,
                           processing_jitter_s, event_slot_s, clock_offset_max_s, clock_drift_ppm, bus_mb_per_s, seed
     [[camera]]   serial, position, bus, trigger_channel   # one per camera (required, at least one)

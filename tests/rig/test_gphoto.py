@@ -32,6 +32,7 @@ import subprocess
 import sys
 import time
 from collections import deque
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -360,18 +361,19 @@ def test_canon_settings_read_normalised_and_only_differences_pushed(canon) -> No
     cam.apply_settings(SETTINGS)
     assert body.set_configs == [{"aperture": "8", "shutterspeed": "1/125", "capturetarget": "Memory card",
                                  "imageformat": "Large Fine JPEG"}]  # iso already 100: not pushed
-    assert cam.read_settings() == SETTINGS
+    assert cam.read_settings() == replace(SETTINGS, image_quality="Large Fine")  # the quality is read, not asked for
     cam.apply_settings(SETTINGS)
     assert len(body.set_configs) == 1  # nothing differs: no push at all
     st = cam.status()
-    assert st.connected and st.battery_pct == 100 and st.free_shots == 900 and st.settings == SETTINGS
+    assert st.connected and st.battery_pct == 100 and st.free_shots == 900 and st.settings is not None
+    assert SETTINGS.differences(st.settings) == {}
 
 
 def test_nikon_widget_names_and_format_choice() -> None:
     body = FakeBody("3012345", model="Nikon DSC D750", widgets=NIKON_WIDGETS)
     cam = GPhotoCamera("3012345", gp_module=make_fake_gp({"usb:002,007": body}))
     cam.open()
-    assert cam.read_settings() == CameraSettings(200, "5.6", "1/125", "card", "raw+jpeg")
+    assert cam.read_settings() == CameraSettings(200, "5.6", "1/125", "card", "raw+jpeg", image_quality="Fine")
     cam.apply_settings(CameraSettings(100, "8", "1/125", "card", "jpeg"))
     assert body.set_configs[-1] == {"iso": "ISO 100", "f-number": "f/8", "imagequality": "JPEG Fine"}
     health = cam.health()
@@ -390,6 +392,62 @@ def test_unsupported_settings_are_named_and_the_rest_applied() -> None:
     msg = str(err.value)
     assert "camera SN1" in msg and "no iso setting" in msg and "'1.2' is not offered (choices: 4, 5.6, 8, 11)" in msg
     assert body.set_configs == [{"shutterspeed": "1/250", "capturetarget": "Memory card"}]
+
+
+#: a Canon EOS body's booth settings, with the widget names and choices of libgphoto2's ptp2 driver (config.c)
+EOS_BOOTH_WIDGETS: dict[str, tuple] = {
+    **CANON_WIDGETS,
+    "whitebalance": ("Auto", ("Auto", "Daylight", "Shadow", "Cloudy", "Tungsten", "Fluorescent", "Flash", "Manual",
+                              "Color Temperature"), False),
+    "colortemperature": ("5200", (), False),
+    "picturestyle": ("Standard", ("Auto", "Standard", "Portrait", "Landscape", "Neutral", "Faithful", "Monochrome"), False),
+    "focusmode": ("One Shot", ("One Shot", "AI Focus", "AI Servo", "Manual"), False),
+    "drivemode": ("Continuous", ("Single", "Continuous", "Timer 10 sec", "Timer 2 sec", "Single Silent"), False),
+    "customfuncex": ("b4,4,1,2c,3,101,1,0,103,1,0,10f,1,0,2,2c,3,201,1,0,202,1,0,203,1,0,3,14,1,60f,1,0,4,38,4,701,1,0,"
+                     "704,1,0,811,1,0,80f,1,0,", (), False),
+}
+BOOTH = CameraSettings(100, "8", "1/125", "card", "jpeg", white_balance="5500K", picture_style="Neutral", focus_mode="MF",
+                       drive_mode="Single", image_quality="Large Fine", mirror_lockup=True)
+
+
+def test_booth_settings_white_balance_kelvin_style_focus_drive_quality_mirror_lockup() -> None:
+    body = FakeBody("SN1", widgets=EOS_BOOTH_WIDGETS)
+    cam = GPhotoCamera("SN1", gp_module=make_fake_gp({"usb:001,001": body}))
+    cam.open()
+    have = cam.read_settings()
+    assert (have.white_balance, have.picture_style, have.focus_mode, have.drive_mode, have.mirror_lockup) == (
+        "Auto", "Standard", "One Shot", "Continuous", False)
+    assert set(BOOTH.differences(have)) == {"aperture", "shutter", "capture_target", "image_format", "image_quality",
+                                            "white_balance", "picture_style", "focus_mode", "drive_mode", "mirror_lockup"}
+    cam.apply_settings(BOOTH)
+    pushed = body.set_configs[-1]
+    assert pushed["whitebalance"] == "Color Temperature" and pushed["colortemperature"] == "5500"
+    assert (pushed["picturestyle"], pushed["focusmode"], pushed["drivemode"], pushed["imageformat"]) == (
+        "Neutral", "Manual", "Single", "Large Fine JPEG")
+    assert ",60f,1,1," in pushed["customfuncex"] and pushed["customfuncex"].count(",1,1,") == 1  # only that function
+    after = cam.read_settings()
+    assert BOOTH.differences(after) == {} and after.white_balance == "5500K" and after.focus_mode == "Manual"
+    # raw+jpeg with the same JPEG quality picks the RAW + Large Fine JPEG choice
+    cam.apply_settings(replace(BOOTH, image_format="raw+jpeg"))
+    assert body.set_configs[-1] == {"imageformat": "RAW + Large Fine JPEG"}
+
+
+def test_booth_settings_a_body_lacks_are_named_and_left_out_settings_not_checked() -> None:
+    widgets = {k: v for k, v in EOS_BOOTH_WIDGETS.items() if k not in ("customfuncex", "colortemperature")}
+    body = FakeBody("SN1", widgets=widgets)
+    cam = GPhotoCamera("SN1", gp_module=make_fake_gp({"usb:001,001": body}))
+    cam.open()
+    have = cam.read_settings()
+    assert have.mirror_lockup is None  # no custom-function widget: the body has no mirror lock-up to read
+    with pytest.raises(CameraUnsupported) as err:
+        cam.apply_settings(replace(BOOTH, picture_style="Fine Detail"))
+    assert set(err.value.unsupported) == {"white_balance", "mirror_lockup", "picture_style"}
+    msg = str(err.value)
+    assert "no colour-temperature white balance" in msg and "no mirror lock-up" in msg
+    assert "'Fine Detail' is not offered (choices: Auto, Standard," in msg
+    assert body.set_configs[-1]["focusmode"] == "Manual"  # what the body has was still applied
+    plain = CameraSettings(100, "5.6", "1/60", "ram", "raw")  # no booth settings given: none compared
+    assert plain.differences(have) == {}
 
 
 def test_jpeg_only_body_without_format_widget_reads_jpeg() -> None:
