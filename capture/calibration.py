@@ -23,7 +23,7 @@ from capture.files import PRIVATE, Privacy
 from capture.store import atomic_write_bytes
 from recon.calibrate import CALIBRATION_FILE
 from recon.calibrate import load_calibration as recon_load_calibration
-from recon.colmap_model import ColmapModel, Point3D
+from recon.colmap_model import ColmapModel, Image, Point3D
 from recon.errors import ReconError
 
 __all__ = ["Calibration", "CalibrationMissing", "load_calibration", "rig_calibration"]
@@ -49,16 +49,25 @@ class Calibration:
 
         The calibration is of the sensor frame, so this is compared with a frame's stored size
         (:func:`recon.imagefile.image_size`), never with its size after EXIF orientation."""
-        try:
-            im = self.model.image_by_name(name)
-        except KeyError:
+        im = self._image(name)
+        if im is None:
             return None
         cam = self.model.cameras.get(im.camera_id)
         return None if cam is None else (int(cam.width), int(cam.height))
 
+    def _image(self, name: str) -> Image | None:
+        """The calibration image of a shoot image ``name``: by that name, else by the rig's name for it (a
+        ``posNN_SERIAL.png`` frame is ``posNN_SERIAL.jpg`` in a rig calibration)."""
+        for n in dict.fromkeys((name, str(Path(name).with_suffix(".jpg")))):
+            try:
+                return self.model.image_by_name(n)
+            except KeyError:
+                continue
+        return None
+
     def subset(self, names: Iterable[str]) -> ColmapModel:
         """The model restricted to ``names`` (cameras they use; point tracks to kept images)."""
-        want = set(names)
+        want = {im.name for im in (self._image(n) for n in names) if im is not None}
         images = {i: im for i, im in self.model.images.items() if im.name in want}
         cameras = {c: self.model.cameras[c] for c in {im.camera_id for im in images.values()} if c in self.model.cameras}
         keep = np.array(sorted(images), dtype=np.int64)

@@ -1,17 +1,19 @@
-"""JPEG inspection: is a downloaded frame a complete, well-formed, decodable JPEG?
+"""Frame inspection: is a downloaded frame a complete, well-formed, decodable JPEG (or PNG / TIFF)?
 
 Verification (:mod:`capture.shot`, step ``verifying``) calls :func:`jpeg_problem` on every stored frame before it
 becomes a shoot image: a frame cut short by a dropped USB transfer, or with a stretch of scrambled scan data, is
-rejected with the reason instead of reaching the reconstruction.
+rejected with the reason instead of reaching the reconstruction. Machine-vision cameras deliver PNG (or TIFF):
+:func:`image_problem` checks those by their own structure (a PNG must end with its IEND chunk) and a full decode.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from recon.imagefile import imdecode
+from capture.errors import CaptureError
+from recon.imagefile import RAW_SUFFIXES, develop_raw, image_kind, imdecode
 
-__all__ = ["jpeg_problem"]
+__all__ = ["developed_jpeg", "image_problem", "is_raw_name", "jpeg_problem"]
 
 #: markers that may follow a scan's entropy-coded data (restart markers are inside it; a progressive or
 #: multi-scan JPEG continues with tables and another SOS; the last scan ends with EOI)
@@ -71,3 +73,42 @@ def jpeg_problem(data: bytes) -> str | None:
     if img is None or img.size == 0:
         return "JPEG does not decode (corrupt)"
     return None
+
+
+def image_problem(data: bytes) -> str | None:
+    """Why ``data`` is not a complete, decodable working image — a JPEG (:func:`jpeg_problem`), a PNG (ends with
+    its IEND chunk) or a TIFF — None if it is one."""
+    import cv2
+
+    kind = image_kind(data)
+    if kind == "jpeg":
+        return jpeg_problem(data)
+    if kind is None:
+        return "not a JPEG, PNG or TIFF image"
+    if kind == "png" and not data.endswith(b"IEND\xaeB`\x82"):
+        return "truncated PNG (no IEND chunk at the end)"
+    img = imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        return f"{kind.upper()} does not decode (corrupt)"
+    return None
+
+
+def is_raw_name(name: str) -> bool:
+    """Whether a camera file name is a RAW (``IMG_0001.CR2``, ``.NEF``, ``.DNG``: :data:`recon.imagefile.RAW_SUFFIXES`)."""
+    dot = name.rfind(".")
+    return dot >= 0 and name[dot:].lower() in RAW_SUFFIXES
+
+
+def developed_jpeg(raw: bytes, *, quality: int = 95) -> bytes:
+    """The working JPEG of a RAW-only camera: its RAW developed by LibRaw (:func:`recon.imagefile.develop_raw`),
+    encoded at ``quality``; CaptureError if it does not develop."""
+    import cv2
+
+    try:
+        img = develop_raw(raw)
+    except ValueError as exc:
+        raise CaptureError(str(exc)) from None
+    ok, enc = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise CaptureError("the developed RAW could not be encoded as JPEG")
+    return bytes(enc.tobytes())

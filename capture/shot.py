@@ -65,11 +65,12 @@ from capture.calibration import Calibration
 from capture.devices import LOW_BATTERY_PCT, RigDevices, _problem, device_failure
 from capture.errors import CaptureError
 from capture.events import EventBus
+from capture.jpeg import developed_jpeg, is_raw_name
 from capture.kinds import check_kind, shot_kind
 from capture.state import STORED_STATES, TERMINAL_STATES, ShotState, ShotStateMachine, Transition, utc_iso
 from capture.store import ShootStore, Staging, manifest_missing, manifest_status
 from capture.sync import CameraSync, clock_warning, exif_sync, feedback_epoch, feedback_rejections
-from capture.verify import frame_problem
+from capture.verify import frame_problem, raw_problem
 from recon.errors import ReconError, ShootError
 from recon.shoot import ShootWriter, file_digest, image_name, load_shoot
 from rig.cameras.base import CameraSettings, ClockReading, Frame, FrameRef
@@ -172,6 +173,10 @@ class Shot:
         self._last_transfer: float | None = None
         self._received = 0
         self._soft: dict[str, Future[None]] = {}
+        #: each camera's image format as it read at arm; a raw+jpeg camera's RAW ref and downloaded RAW frame
+        self._formats: dict[str, str] = {}
+        self._raw_refs: dict[str, FrameRef] = {}
+        self._raw_frames: dict[str, Frame] = {}
         #: the context (contextvars) of the thread that runs the shot, taken again by run() / resume()
         self._context = contextvars.copy_context()
 
@@ -332,6 +337,7 @@ class Shot:
         diffs = {s: {k: list(v) for k, v in want.differences(have).items()} for s, have in current.items()
                  if s in self._live() and want.differences(have)}
         self.journal["settings_differences"] = diffs
+        self._formats = {s: have.image_format for s, have in current.items()}
         for s, d in diffs.items():
             log.warning("shot %s: %s settings still differ from the rig's: %s", self.shot_id, self.devices.label(s), d)
         self._timings["settings_s"] = time.monotonic() - t
@@ -422,7 +428,12 @@ class Shot:
                         soft.result(0)
                     except RigError as exc:
                         raise CameraSoftwareTriggerFailed(serial, f"software trigger failed: {_problem(exc)}") from exc
-                return cam.wait_frame(frame_s)
+                ref = cam.wait_frame(frame_s)
+                if self._formats.get(serial) == "raw+jpeg":  # the body writes two files: RAW and JPEG, each announced
+                    other = cam.wait_frame(frame_s)
+                    ref, raw = (other, ref) if is_raw_name(ref.name) else (ref, other)
+                    self._raw_refs[serial] = raw
+                return ref
 
             return wait
 
@@ -439,7 +450,17 @@ class Shot:
         cams = self.journal["cameras"]
 
         def launch(serial: str, ref: FrameRef) -> Future[Frame]:
-            return self._call(serial, self.devices.cameras[serial].download, ref)
+            cam = self.devices.cameras[serial]
+            raw_ref = self._raw_refs.get(serial)
+            if raw_ref is None:
+                return self._call(serial, cam.download, ref)
+
+            def both() -> Frame:  # the JPEG, then the RAW of the same exposure (one bus slot: one body's files)
+                frame = cam.download(ref)
+                self._raw_frames[serial] = cam.download(raw_ref)
+                return frame
+
+            return self._call(serial, both)
 
         def post(kind: str, serial: str) -> Callable[[Future[Any]], None]:  # a done callback into the loop below
             return lambda f: inbox.put((kind, serial, f))
@@ -544,9 +565,17 @@ class Shot:
         if frame.ref.serial != serial:
             raise CaptureError(f"camera {serial} delivered a frame of camera {frame.ref.serial}")
         writer = self._ensure_writer()
-        rec = writer.add_image(position=cam["position"], serial=serial, data=frame.data,
+        raw = self._raw_frames.pop(serial, None)
+        data, developed = frame.data, False
+        if is_raw_name(frame.ref.name):  # a RAW-only camera: its working image is developed from the RAW
+            raw, data, developed = frame, developed_jpeg(frame.data), True
+        rec = writer.add_image(position=cam["position"], serial=serial, data=data,
                                timestamp=_dt.datetime.fromtimestamp(frame.ref.capture_time, _dt.UTC))
         self._make_private(writer.root / rec.file)
+        if raw is not None:
+            rec = writer.add_raw(position=cam["position"], data=raw.data, suffix=Path(raw.ref.name).suffix,
+                                 developed=developed)
+            self._make_private(writer.root / str((rec.raw or {})["file"]))
         return rec, frame
 
     def _make_private(self, path: Path) -> None:
@@ -560,7 +589,8 @@ class Shot:
         stamp = exif_time(frame.data)
         exif = None if stamp is None else {"epoch": stamp.epoch, "resolution_s": stamp.resolution_s, "text": stamp.text}
         cam.update(status="stored", ref=_ref_json(frame.ref), file=rec.file, bytes=rec.size, sha256=rec.sha256,
-                   capture_time=frame.ref.capture_time, timestamp=rec.timestamp, mime=frame.mime, error=None, exif=exif)
+                   capture_time=frame.ref.capture_time, timestamp=rec.timestamp, mime=frame.mime, error=None, exif=exif,
+                   raw=rec.raw)
         self._staged.save(durable=False)
         self._received += 1
         self._publish("frame", {"serial": serial, "position": cam["position"], "received": self._received,
@@ -597,6 +627,8 @@ class Shot:
                 self._fail_camera_after(s, f"stored file unreadable: {exc}")
                 continue
             bad = frame_problem(path, data, nbytes=cam["bytes"], sha256=cam["sha256"], calibration=self.calibration)
+            if not bad and cam.get("raw"):
+                bad = raw_problem(root / cam["raw"]["file"], nbytes=cam["raw"]["bytes"], sha256=cam["raw"]["sha256"])
             if bad:
                 self._reject(s, bad)
         spread = self._verify_sync()

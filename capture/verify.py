@@ -1,7 +1,8 @@
 """Frame verification: which stored frames become shoot images (step ``verifying`` of :mod:`capture.shot`).
 
 A frame on disk is kept when its byte count and SHA-256 are those of the download, it is a complete, decodable
-JPEG (:func:`capture.jpeg.jpeg_problem`), its camera is in the rig calibration and its size is the calibrated one
+JPEG, PNG or TIFF (:func:`capture.jpeg.image_problem`), its camera is in the rig calibration and its size is the
+calibrated one or a whole multiple of it (a full-size frame, read downscaled: :func:`recon.imagefile.working_scale`)
 (:func:`frame_problem`); and the kept frames' exposure times measured by the trigger's X-contact feedback must
 fit in ``timeouts.max_capture_spread_ms`` (:func:`capture_spread`: the largest set of cameras that fits stays,
 the others are named with their offset; which cameras have such times: :mod:`capture.sync`).
@@ -16,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from capture.calibration import Calibration
-from capture.jpeg import jpeg_problem
-from recon.imagefile import image_size
+from capture.jpeg import image_problem
+from recon.imagefile import WorkingSizeError, image_size, working_scale
 
-__all__ = ["capture_spread", "capture_window", "frame_problem"]
+__all__ = ["capture_spread", "capture_window", "frame_problem", "raw_problem"]
 
 
 def frame_problem(path: Path, data: bytes, *, nbytes: int, sha256: str, calibration: Calibration) -> str | None:
@@ -29,15 +30,32 @@ def frame_problem(path: Path, data: bytes, *, nbytes: int, sha256: str, calibrat
         return f"file is {len(data)} bytes, download was {nbytes}"
     if hashlib.sha256(data).hexdigest() != sha256:
         return "SHA-256 of the stored file differs from the download"
-    bad = jpeg_problem(data)
+    bad = image_problem(data)
     if bad:
         return bad
     want = calibration.size(path.name)
     if want is None:
         return f"image {path.name} is not in the calibration {calibration.ref}"
     have = image_size(path)
-    if have != want:
-        return f"image is {have[0]}x{have[1]} px, calibration says {want[0]}x{want[1]}" if have else "image size unreadable"
+    if have is None:
+        return "image size unreadable"
+    try:
+        working_scale(have, want)
+    except WorkingSizeError as exc:
+        return f"{exc} ({calibration.ref})"
+    return None
+
+
+def raw_problem(path: Path, *, nbytes: int, sha256: str) -> str | None:
+    """Why the RAW file stored at ``path`` beside a frame is not the one downloaded (None if it is)."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        return f"RAW file {path.name} unreadable: {exc.strerror or exc}"
+    if len(data) != nbytes:
+        return f"RAW file is {len(data)} bytes, download was {nbytes}"
+    if hashlib.sha256(data).hexdigest() != sha256:
+        return "SHA-256 of the stored RAW file differs from the download"
     return None
 
 

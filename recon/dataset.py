@@ -2,7 +2,9 @@
 
 * A **shoot** (``manifest.json`` present): validated by :func:`recon.shoot.load_shoot`; its views are the
   cameras with status ``ok`` (a ``partial`` shoot simply has fewer), with clean plates and ground truth when
-  the shoot has them.
+  the shoot has them. A view's camera is its calibration camera: recon works at the calibration's resolution,
+  and a full-size photo (a whole multiple of it) is read downscaled to it (:func:`read_bgr` with the view's
+  :attr:`View.size`).
 * A **plain folder**, as public multi-view datasets come: ``images/`` (PNG or JPEG, any size) and a COLMAP model
   (text or binary) in ``calibration/`` or ``sparse/0/`` (also ``sparse/`` itself), no manifest. Image names are
   the model's (they may hold sub-folders of ``images/``). Images the model does not know are skipped with a
@@ -25,7 +27,7 @@ import numpy as np
 
 from recon.colmap_model import Camera, ColmapModel, Image, read_model
 from recon.errors import ColmapModelError, ReconError
-from recon.imagefile import image_size, imread
+from recon.imagefile import WorkingSizeError, image_size, imread
 from recon.shoot import MANIFEST_NAME, Shoot, load_shoot
 
 __all__ = ["CALIBRATION_DIRS", "Dataset", "DatasetError", "View", "find_calibration", "load_dataset", "read_bgr"]
@@ -65,6 +67,11 @@ class View:
     serial: str | None = None
 
     @property
+    def size(self) -> tuple[int, int]:
+        """The working ``(width, height)`` px: the camera's (what :func:`read_bgr` downscales a full-size photo to)."""
+        return int(self.camera.width), int(self.camera.height)
+
+    @property
     def stem(self) -> str:
         """A file-name-safe key for this view's intermediate files (sub-folders flattened with ``__``)."""
         return Path(self.name).with_suffix("").as_posix().replace("/", "__")
@@ -97,12 +104,16 @@ class Dataset:
         raise KeyError(name)
 
 
-def read_bgr(path: str | Path) -> np.ndarray:
+def read_bgr(path: str | Path, *, size: tuple[int, int] | None = None) -> np.ndarray:
     """``(H, W, 3)`` uint8 BGR photo as stored (:mod:`recon.imagefile`: no EXIF orientation; grey and 16-bit files
-    are converted); :class:`FileNotFoundError` if unreadable."""
+    are converted); :class:`FileNotFoundError` if unreadable. ``size``: the working ``(width, height)``: a photo a
+    whole multiple of it is area-downscaled to it, any other size is a :class:`DatasetError` (one line)."""
     import cv2
 
-    img = imread(path, cv2.IMREAD_COLOR)
+    try:
+        img = imread(path, cv2.IMREAD_COLOR, size=size)
+    except WorkingSizeError as exc:
+        raise DatasetError(str(exc)) from None
     if img is None:
         raise FileNotFoundError(2, "cannot read image", str(path))
     return img

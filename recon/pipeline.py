@@ -299,8 +299,8 @@ def _run_segment(r: _Run) -> dict[str, Any]:
         if cfg.masks == "truth":
             mask = _read_mask(_truth(v, "mask"))
         else:
-            plate = read_bgr(v.plate_path) if v.plate_path is not None else None
-            mask = segment_hair(read_bgr(v.image_path), plate=plate, config=cfg.segment)
+            plate = read_bgr(v.plate_path, size=v.size) if v.plate_path is not None else None
+            mask = segment_hair(read_bgr(v.image_path, size=v.size), plate=plate, config=cfg.segment)
         _imwrite(r.mask_path(v), np.where(mask, 255, 0).astype(np.uint8))
         return int(mask.sum())
 
@@ -330,7 +330,7 @@ def _run_orient(r: _Run) -> dict[str, Any]:
             valid &= mask
             omap = OrientationMap(np.where(valid, angle, 0).astype(np.float32), valid.astype(np.float32))
         else:
-            omap = orientation_map(read_bgr(v.image_path), mask=mask, config=cfg.orient)
+            omap = orientation_map(read_bgr(v.image_path, size=v.size), mask=mask, config=cfg.orient)
         save_orientation_map(r.orient_path(v), omap)
         conf = omap.confidence[mask]
         return float(conf.mean()) if conf.size else 0.0
@@ -352,7 +352,7 @@ def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
     import cv2
 
     def one(v: View) -> StereoView:
-        grey = cv2.cvtColor(read_bgr(v.image_path), cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1 / 255)
+        grey = cv2.cvtColor(read_bgr(v.image_path, size=v.size), cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1 / 255)
         omap = load_orientation_map(r.orient_path(v))
         return StereoView(v.name, v.camera, v.image, grey, _read_mask(r.mask_path(v)), omap.angle, omap.confidence)
 

@@ -3,7 +3,10 @@
 Layout of one shoot (``<dir>`` below)::
 
     manifest.json                 what was shot (schema below)
-    images/pos07_SN4DA1C3.jpg     one JPEG per camera, named by rig position (2+ digits) and camera serial
+    images/pos07_SN4DA1C3.jpg     one image per camera, named by rig position (2+ digits) and camera serial: a
+                                  JPEG (DSLRs), PNG or TIFF (``.png``/``.tif``, machine-vision cameras); the
+                                  calibration's size or a whole multiple of it (a full-size frame, read downscaled)
+    raw/pos07_SN4DA1C3.dng        optional: the camera's RAW file (any suffix), kept beside the working image
     calibration/cameras.txt       a COLMAP text model whose image names are the file names in images/
     calibration/images.txt
     calibration/points3D.txt
@@ -24,7 +27,10 @@ Layout of one shoot (``<dir>`` below)::
                   "timestamp": "<ISO 8601>", "bytes": 123456, "sha256": "<64 hex>",
                   "status": "ok" | "failed", "error": "<why, for failed>",
                   "exposure_time": "<ISO 8601>" | null,              # optional (older shoots: absent)
-                  "sync": "feedback" | "exif" | "unverified"}, ...],  # optional (absent reads as "unverified")
+                  "sync": "feedback" | "exif" | "unverified",       # optional (absent reads as "unverified")
+                  "raw": {"file": "raw/pos07_SN4DA1C3.cr2", "bytes": 25000000, "sha256": "<64 hex>",
+                          "developed": false}}, ...],   # optional: the RAW beside the image (developed: the
+                                                        # image was developed from it, a RAW-only camera)
      "plates": "plates" | null,
      "truth": {"strands": "truth/strands.hair", "head": "truth/head.ply",
                "masks": "truth/masks", "orientation": "truth/orientation"} | null,
@@ -70,7 +76,7 @@ import numpy as np
 
 from recon.colmap_model import ColmapModel, Image, read_model, write_model
 from recon.errors import ColmapModelError, ShootError
-from recon.imagefile import image_size, imread
+from recon.imagefile import WorkingSizeError, image_kind, image_size, imread, working_scale
 
 __all__ = [
     "CAMERA_STATUSES",
@@ -111,13 +117,27 @@ JSON decoder and everything after it (validation, ``repr`` in messages) recurse:
 deep would otherwise end a command with a RecursionError instead of naming the file."""
 
 
-def image_name(position: int, serial: str) -> str:
-    """File name of a camera's image: ``pos07_SN4DA1C3.jpg`` (position zero-padded to 2 digits)."""
+#: suffixes of a shoot's working images (JPEG first: the name a rig calibration gives every camera)
+IMAGE_SUFFIXES = (".jpg", ".png", ".tif")
+_RAW_SUFFIX = re.compile(r"^\.[a-z0-9]{2,4}$")
+
+
+def image_name(position: int, serial: str, suffix: str = ".jpg") -> str:
+    """File name of a camera's image: ``pos07_SN4DA1C3.jpg`` (position zero-padded to 2 digits; ``suffix`` one of
+    :data:`IMAGE_SUFFIXES`, or a RAW file's lower-case suffix for ``raw/``)."""
     if not _SERIAL.match(serial):
         raise ShootError("-", [f"camera serial {serial!r} must be 1-64 letters, digits or '-'"])
     if int(position) < 0:
         raise ShootError("-", [f"rig position must be >= 0, got {position}"])
-    return f"pos{int(position):02d}_{serial}.jpg"
+    if not _RAW_SUFFIX.match(suffix):
+        raise ShootError("-", [f"image suffix {suffix!r} must be '.' and 2-4 lower-case letters or digits"])
+    return f"pos{int(position):02d}_{serial}{suffix}"
+
+
+def image_suffix(data: bytes) -> str:
+    """The working-image suffix for encoded image bytes (:data:`IMAGE_SUFFIXES`; JPEG when not PNG or TIFF)."""
+    kind = image_kind(data)
+    return ".png" if kind == "png" else ".tif" if kind == "tiff" else ".jpg"
 
 
 def file_digest(path: str | Path) -> tuple[int, str]:
@@ -183,11 +203,18 @@ class CameraRecord:
     error: str | None = None
     exposure_time: str | None = None
     sync: str = "unverified"
+    raw: dict[str, Any] | None = None
 
     @property
     def name(self) -> str:
         """The bare image name (as in the COLMAP calibration)."""
         return Path(self.file).name
+
+    @property
+    def rig_name(self) -> str:
+        """The rig's name for this camera's image, ``posNN_SERIAL.jpg``, whatever the file's format: what a rig
+        calibration calls it (a PNG or TIFF frame is found in the calibration under this name too)."""
+        return image_name(self.position, self.serial)
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -203,6 +230,8 @@ class CameraRecord:
             d["error"] = self.error
         d["exposure_time"] = self.exposure_time
         d["sync"] = self.sync
+        if self.raw is not None:
+            d["raw"] = self.raw
         return d
 
 
@@ -389,9 +418,10 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
         file = c.get("file")
         if not bad:
             assert isinstance(pos, int) and isinstance(serial, str)  # validated above
-            expected = f"images/{image_name(pos, serial)}"
-            if file != expected:
-                problems.append(f"{where}: file must be {expected!r}, got {file!r}")
+            allowed = [f"images/{image_name(pos, serial, sfx)}" for sfx in IMAGE_SUFFIXES]
+            if file not in allowed:
+                problems.append(f"{where}: file must be {allowed[0]!r} (or .png, .tif), got {file!r}")
+                file = allowed[0]
             for key, val in (("position", pos), ("serial", serial)):
                 if val in seen[key]:
                     problems.append(f"{where}: {key} {val} is also used by cameras[{seen[key][val]}]")
@@ -404,12 +434,25 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
             if not isinstance(sha, str) or not _SHA.match(sha):
                 problems.append(f"{where}: sha256 must be 64 lowercase hex digits, got {sha!r}")
                 bad = True
+        raw = c.get("raw")
+        if raw is not None and not bad:
+            assert isinstance(pos, int) and isinstance(serial, str)
+            stem = Path(image_name(pos, serial)).stem
+            rf = raw.get("file") if isinstance(raw, dict) else None
+            ok_raw = (isinstance(raw, dict) and isinstance(rf, str) and rf.startswith(f"raw/{stem}.")
+                      and bool(_RAW_SUFFIX.match(Path(rf).suffix)) and isinstance(raw.get("bytes"), int)
+                      and isinstance(raw.get("sha256"), str) and bool(_SHA.match(raw["sha256"]))
+                      and isinstance(raw.get("developed", False), bool))
+            if not ok_raw:
+                problems.append(f"{where}: raw must be {{'file': 'raw/{stem}.<suffix>', 'bytes': int, 'sha256': hex, "
+                                f"'developed': bool}}, got {raw!r}")
+                raw = None
         if not bad:
             assert isinstance(pos, int) and isinstance(serial, str) and isinstance(status_c, str)  # validated above
             records.append(
                 CameraRecord(
-                    pos, serial, f"images/{image_name(pos, serial)}", str(c.get("timestamp")), status_c, size, sha,
-                    c.get("error"), None if exposure is None else str(exposure), str(sync),
+                    pos, serial, str(file), str(c.get("timestamp")), status_c, size, sha,
+                    c.get("error"), None if exposure is None else str(exposure), str(sync), raw,
                 )
             )
     if status in SHOOT_STATUSES and records:
@@ -466,18 +509,27 @@ class Shoot:
         return None if t is None else self.root / t[what]
 
     def colmap_image(self, cam: CameraRecord) -> Image:
-        """The calibration's pose of this camera's image."""
-        return self.calibration.image_by_name(cam.name)
+        """The calibration's pose of this camera's image (by its file name, else by the rig's name for it)."""
+        im = calibration_image(self.calibration, cam)
+        if im is None:
+            raise KeyError(cam.name)
+        return im
+
+    def working_size(self, cam: CameraRecord) -> tuple[int, int]:
+        """``(width, height)`` px recon works at for this camera: its calibration camera's."""
+        c = self.calibration.camera_of(self.colmap_image(cam))
+        return int(c.width), int(c.height)
 
     def read_image(self, cam: CameraRecord) -> np.ndarray:
-        """``(H, W, 3)`` uint8 BGR (OpenCV order), as stored (:mod:`recon.imagefile`: no EXIF orientation)."""
-        return _imread(self.image_path(cam), colour=True)
+        """``(H, W, 3)`` uint8 BGR (OpenCV order), as stored (:mod:`recon.imagefile`: no EXIF orientation), at the
+        working size (a full-size frame area-downscaled to its calibration's size)."""
+        return _imread(self.image_path(cam), colour=True, size=self.working_size(cam))
 
     def read_plate(self, cam: CameraRecord) -> np.ndarray:
         path = self.plate_path(cam)
         if path is None:
             raise ShootError(self.root, ["this shoot has no clean plates"])
-        return _imread(path, colour=True)
+        return _imread(path, colour=True, size=self.working_size(cam))
 
     def read_mask(self, cam: CameraRecord) -> np.ndarray:
         """``(H, W)`` bool ground-truth hair mask."""
@@ -494,11 +546,25 @@ class Shoot:
         return decode_orientation(_imread(path, colour=False, anydepth=True))
 
 
-def _imread(path: Path, *, colour: bool, anydepth: bool = False) -> np.ndarray:
+def calibration_image(model: ColmapModel, cam: CameraRecord) -> Image | None:
+    """The calibration image of a shoot camera: the one named as its file, else as the rig names it
+    (:attr:`CameraRecord.rig_name`); None if neither is there."""
+    for name in dict.fromkeys((cam.name, cam.rig_name)):
+        try:
+            return model.image_by_name(name)
+        except KeyError:
+            continue
+    return None
+
+
+def _imread(path: Path, *, colour: bool, anydepth: bool = False, size: tuple[int, int] | None = None) -> np.ndarray:
     import cv2
 
     flags = cv2.IMREAD_COLOR if colour else (cv2.IMREAD_UNCHANGED if anydepth else cv2.IMREAD_GRAYSCALE)
-    img = imread(path, flags)
+    try:
+        img = imread(path, flags, size=size)
+    except WorkingSizeError as exc:
+        raise ShootError(path.parent.parent, [str(exc)]) from None
     if img is None:
         raise FileNotFoundError(2, "cannot read image", str(path))
     return img
@@ -584,9 +650,18 @@ def load_shoot(directory: str | Path, *, verify_checksums: bool = True) -> Shoot
                 problems.append(f"image {cam.file}: SHA-256 does not match the manifest")
             wh = image_size(path)
             if wh is None:
-                problems.append(f"image {cam.file} is not a readable JPEG")
+                problems.append(f"image {cam.file} is not a readable JPEG, PNG or TIFF")
             else:
                 sizes[cam.name] = wh
+            if cam.raw is not None:
+                rp = root / cam.raw["file"]
+                if not rp.is_file():
+                    problems.append(f"raw file {cam.raw['file']} (pos {cam.position}, {cam.serial}) is missing")
+                elif rp.stat().st_size != cam.raw["bytes"]:
+                    problems.append(f"raw file {cam.raw['file']}: size is {rp.stat().st_size} bytes, manifest says "
+                                    f"{cam.raw['bytes']}")
+                elif verify_checksums and file_digest(rp)[1] != cam.raw["sha256"]:
+                    problems.append(f"raw file {cam.raw['file']}: SHA-256 does not match the manifest")
         img_dir = root / "images"
         if img_dir.is_dir():
             for extra in sorted(p.name for p in img_dir.iterdir() if p.is_file() and not p.name.startswith(".")):
@@ -598,16 +673,17 @@ def load_shoot(directory: str | Path, *, verify_checksums: bool = True) -> Shoot
         if model is not None:
             calib_names = {im.name: im for im in model.images.values()}
             for cam in manifest.ok_cameras:
-                im = calib_names.get(cam.name)
+                im = calibration_image(model, cam)
                 if im is None:
                     problems.append(f"calibration has no image named {cam.name}")
                     continue
                 im_cam = model.cameras.get(im.camera_id)
-                if im_cam is not None and cam.name in sizes and sizes[cam.name] != (im_cam.width, im_cam.height):
-                    w, h = sizes[cam.name]
-                    problems.append(
-                        f"image {cam.file} is {w}x{h} but calibration camera {im_cam.camera_id} is {im_cam.width}x{im_cam.height}"
-                    )
+                if im_cam is not None and cam.name in sizes:
+                    try:
+                        working_scale(sizes[cam.name], (im_cam.width, im_cam.height), what=f"image {cam.file}")
+                    except WorkingSizeError as exc:
+                        problems.append(f"{exc} (calibration camera {im_cam.camera_id})")
+            listed |= {c.rig_name for c in manifest.cameras}
             for name in sorted(set(calib_names) - listed):
                 problems.append(f"calibration image {name} is not a camera of the manifest")
             problems.extend(_calibration_record_problems(calib_dir, manifest))
@@ -675,10 +751,22 @@ class ShootWriter:
         self._truth: dict[str, str] | None = None
 
     def add_image(self, *, position: int, serial: str, data: bytes, timestamp: _dt.datetime | str | None = None) -> CameraRecord:
-        """Store one camera's JPEG bytes as ``images/pos<NN>_<serial>.jpg``."""
-        name = image_name(position, serial)
+        """Store one camera's image bytes as ``images/pos<NN>_<serial>.jpg`` (``.png``/``.tif`` for PNG/TIFF bytes)."""
+        name = image_name(position, serial, image_suffix(data))
         _atomic_write(self.root / "images" / name, data)
         rec = CameraRecord(position, serial, f"images/{name}", _iso(timestamp), "ok", len(data), hashlib.sha256(data).hexdigest())
+        self._cameras[position] = rec
+        return rec
+
+    def add_raw(self, *, position: int, data: bytes, suffix: str, developed: bool = False) -> CameraRecord:
+        """Store the RAW file beside the image of ``position`` (added first) as ``raw/pos<NN>_<serial><suffix>``;
+        ``developed``: the image was developed from it."""
+        rec = self._cameras[position]
+        (self.root / "raw").mkdir(exist_ok=True)
+        name = image_name(position, rec.serial, suffix.lower())
+        _atomic_write(self.root / "raw" / name, data)
+        rec = replace(rec, raw={"file": f"raw/{name}", "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest(),
+                                "developed": bool(developed)})
         self._cameras[position] = rec
         return rec
 

@@ -189,7 +189,8 @@ def _replay_rig(config: RigConfig) -> Any:
                          shutter_jitter_ms=rp.shutter_jitter_ms, body_lag_spread_ms=rp.body_lag_spread_ms,
                          processing_s=rp.processing_s, processing_jitter_s=rp.processing_jitter_s,
                          event_slot_s=rp.event_slot_s, clock_offset_max_s=rp.clock_offset_max_s,
-                         clock_drift_ppm=rp.clock_drift_ppm, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed)
+                         clock_drift_ppm=rp.clock_drift_ppm, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed,
+                         frame_scale=rp.frame_scale)
     except MockError as exc:
         raise ConfigError(config.source, [f"cameras.replay.shoot_dir: {exc}"]) from None
 

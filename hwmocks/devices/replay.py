@@ -62,9 +62,20 @@ import numpy as np
 
 from hwmocks.devices.exif import stamp_exif
 from hwmocks.devices.faults import CAMERA_FAULTS, Fault, FaultError, parse_faults
+from hwmocks.devices.frames import dng_from_bgr, full_size_jpeg
 from hwmocks.errors import MockError
 from recon.shoot import MANIFEST_NAME, parse_manifest
-from rig.cameras.base import CameraSettings, CameraStatus, ClockReading, Frame, FrameRef, camera_health, clock_reading
+from rig.cameras.base import (
+    OPTIONAL_SETTINGS,
+    CameraSettings,
+    CameraStatus,
+    ClockReading,
+    Frame,
+    FrameRef,
+    camera_health,
+    clock_reading,
+    same_setting,
+)
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
 from rig.health import DeviceHealth
 
@@ -73,7 +84,19 @@ __all__ = ["DEFAULT_SETTINGS", "ReplayCamera", "ReplayRig", "SimulatedBus"]
 log = logging.getLogger(__name__)
 
 MB = 1_000_000
-DEFAULT_SETTINGS = CameraSettings(iso=100, aperture="8", shutter="1/125", capture_target="card", image_format="jpeg")
+#: what a replay body offers for the booth settings (a Canon EOS's choices, as libgphoto2 names them); a colour
+#: temperature may be 2500-10000 K in 100 K steps; mirror lock-up every body has unless the rig says otherwise
+BODY_CHOICES: dict[str, tuple[str, ...]] = {
+    "white_balance": ("Auto", "Daylight", "Shadow", "Cloudy", "Tungsten", "Fluorescent", "Flash", "Manual"),
+    "picture_style": ("Auto", "Standard", "Portrait", "Landscape", "Neutral", "Faithful", "Monochrome"),
+    "focus_mode": ("One Shot", "AI Focus", "AI Servo", "Manual"),
+    "drive_mode": ("Single", "Continuous", "Single Silent", "Timer 10 sec", "Timer 2 sec"),
+    "image_quality": ("Large Fine", "Large Normal", "Medium Fine", "Medium Normal", "Small Fine", "Small Normal"),
+}
+KELVIN_RANGE = (2500, 10000, 100)
+DEFAULT_SETTINGS = CameraSettings(iso=100, aperture="8", shutter="1/125", capture_target="card", image_format="jpeg",
+                                  white_balance="Auto", picture_style="Standard", focus_mode="One Shot",
+                                  drive_mode="Single", image_quality="Large Fine", mirror_lockup=False)
 CARD_FOLDER = "/store_00020001/DCIM/100CANON"
 _CAPTURE_TARGETS = ("card", "ram")
 _IMAGE_FORMATS = ("jpeg", "raw", "raw+jpeg")
@@ -229,6 +252,8 @@ class ReplayCamera:
         self._counter = 0
         self._drop_pending = False
         self._saved: dict[str, float] = {}
+        self._raw: bytes | None = None
+        self.has_mirror_lockup = True
 
     @property
     def label(self) -> str:
@@ -258,20 +283,46 @@ class ReplayCamera:
             log.info("%s: the shoot has no image for this camera; nothing delivered", self.label)
             return
         self._counter += 1
-        name = f"IMG_{self._counter:04d}.JPG"
         exposed = self.rig.to_epoch(e.expose_at)
         cam_t = self.camera_time(exposed)
         whole = math.floor(cam_t)
         wall = _dt.datetime.fromtimestamp(whole)
-        data = stamp_exif(self.image, wall, f"{int((cam_t - whole) * 100):02d}")
-        ref = FrameRef(self.serial, CARD_FOLDER, name, float(whole))
-        self._card[name] = _CardFile(ref, data, e.shot)
+        for name, data in self._files(f"IMG_{self._counter:04d}", wall, f"{int((cam_t - whole) * 100):02d}"):
+            ref = FrameRef(self.serial, CARD_FOLDER, name, float(whole))
+            self._card[name] = _CardFile(ref, data, e.shot)
+            if self.connected:
+                self._events.append(FrameRef(self.serial, CARD_FOLDER, name, self.rig.to_epoch(e.ready_at)))
         self.free_shots -= 1
-        if self.connected:
-            self._events.append(FrameRef(self.serial, CARD_FOLDER, name, self.rig.to_epoch(e.ready_at)))
         if self._drop_pending:
             self._drop_pending = False
             self._disconnect("disconnected after the trigger (drop fault)")
+
+    def _files(self, stem: str, wall: _dt.datetime, subsec: str) -> list[tuple[str, bytes]]:
+        """The files one exposure writes, in the order the body announces them: the RAW (a DNG, see
+        :mod:`hwmocks.devices.frames`) when the image format has one, then the JPEG when it has one."""
+        assert self.image is not None
+        out = []
+        if self.settings.image_format in ("raw", "raw+jpeg"):
+            out.append((f"{stem}.DNG", self.raw_bytes()))
+        if self.settings.image_format in ("jpeg", "raw+jpeg"):
+            out.append((f"{stem}.JPG", stamp_exif(self.image, wall, subsec)))
+        return out
+
+    def raw_bytes(self) -> bytes:
+        """This body's RAW frame (made once from its JPEG: an uncompressed Bayer DNG of the same size)."""
+        if self._raw is None:
+            import cv2
+
+            img = cv2.imdecode(np.frombuffer(self.image or b"", np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+            if img is None:
+                raise MockError(f"{self.label}: its image does not decode, no RAW can be made")
+            self._raw = dng_from_bgr(img, model=f"hairbooth replay {self.serial}")
+        return self._raw
+
+    def frame_bytes(self) -> int:
+        """Bytes one exposure puts on the bus with the current image format."""
+        n = len(self.image or b"") if self.settings.image_format != "raw" else 0
+        return n + (len(self.raw_bytes()) if self.image is not None and self.settings.image_format != "jpeg" else 0)
 
     def _disconnect(self, reason: str) -> None:
         self.connected = False
@@ -402,9 +453,41 @@ class ReplayCamera:
                 bad["image_format"] = f"{settings.image_format!r} is not one of {', '.join(_IMAGE_FORMATS)}"
             if bad:
                 raise CameraUnsupported(self.serial, "cannot apply " + "; ".join(bad.values()), unsupported=bad)
-            if self.settings.differences(settings):
-                self.settings = settings
+            values = settings.to_json()
+            for field in OPTIONAL_SETTINGS:
+                want = values[field]
+                if want is None:  # not asked for: the body keeps its own
+                    values[field] = getattr(self.settings, field)
+                    continue
+                ok, values[field] = self._offered(field, want)
+                if not ok:
+                    bad[field] = values[field]
+                    values[field] = getattr(self.settings, field)
+            new = CameraSettings(**values)
+            if self.settings.differences(new):
+                self.settings = new
                 self.settings_pushes += 1
+            if bad:
+                raise CameraUnsupported(self.serial, "cannot apply " + "; ".join(f"{k}: {v}" for k, v in bad.items()),
+                                        unsupported=bad)
+
+    def _offered(self, field: str, want: Any) -> tuple[bool, Any]:
+        """``(True, the body's spelling of want)`` if this body offers it for ``field``, else ``(False, why)``."""
+        if field == "mirror_lockup":
+            return (True, bool(want)) if self.has_mirror_lockup or not want else (
+                False, "this model has no mirror lock-up")
+        text = str(want).strip()
+        if field == "white_balance" and text[:-1].strip().isdigit() and text[-1:] in "kK":
+            k = int(text[:-1])
+            lo, hi, step = KELVIN_RANGE
+            if lo <= k <= hi and k % step == 0:
+                return True, f"{k}K"
+            return False, f"{text!r} is not offered (colour temperature {lo}-{hi} K in {step} K steps)"
+        choices = BODY_CHOICES[field]
+        match = next((c for c in choices if same_setting(field, c, text)), None)
+        if match is None:
+            return False, f"{text!r} is not offered (choices: {', '.join(choices)})"
+        return True, match
 
     def arm(self) -> None:
         """Drain the FILE_ADDED events already delivered; the next one is this shot's."""
@@ -466,7 +549,7 @@ class ReplayCamera:
             f.downloaded = True
             if self.settings.capture_target == "ram" and self._card.pop(ref.name, None) is not None:
                 self.free_shots += 1  # a RAM capture is gone once the host has it
-            return Frame(ref, data, "image/jpeg")
+            return Frame(ref, data, "image/x-adobe-dng" if ref.name.endswith(".DNG") else "image/jpeg")
 
     def delete(self, ref: FrameRef) -> None:
         with self._cond:
@@ -536,6 +619,9 @@ class ReplayRig:
         faults: faults present from the start (:class:`~hwmocks.devices.faults.Fault` or ``"drop:37"``).
         settings: every camera's starting settings; ``camera_settings`` overrides some (by serial or position).
         battery_pct, free_shots, battery_drain_pct: starting battery (%), free shots, drain per shot (%).
+        frame_scale: the bodies write full-size frames, ``frame_scale`` × the recorded size (6-9 MB JPEGs at ×4;
+            :func:`~hwmocks.devices.frames.full_size_jpeg`, encoded at ``jpeg_quality``); 1: the recorded JPEGs.
+        no_mirror_lockup: bodies (serial or position) whose model has no mirror lock-up (they refuse it).
     """
 
     def __init__(
@@ -562,6 +648,9 @@ class ReplayRig:
         battery_pct: float = 100.0,
         free_shots: int = 1000,
         battery_drain_pct: float = 0.1,
+        frame_scale: int = 1,
+        jpeg_quality: int = 95,
+        no_mirror_lockup: Iterable[str | int] = (),
     ) -> None:
         problems = []
         if shutter_lag_ms < 0 or shutter_jitter_ms < 0 or body_lag_spread_ms < 0:
@@ -574,6 +663,9 @@ class ReplayRig:
             problems.append(f"clock offset {clock_offset_max_s} s and drift {clock_drift_ppm} ppm must be >= 0")
         if not bus_mb_per_s > 0:
             problems.append(f"bus_mb_per_s must be > 0, got {bus_mb_per_s}")
+        if not (isinstance(frame_scale, int) and 1 <= frame_scale <= 16) or not 1 <= jpeg_quality <= 100:
+            problems.append(f"frame_scale must be a whole number 1-16 and jpeg_quality 1-100, got {frame_scale!r}, "
+                            f"{jpeg_quality!r}")
         if not 0 <= battery_pct <= 100 or free_shots < 0 or battery_drain_pct < 0:
             problems.append(f"battery {battery_pct} %, free shots {free_shots}, drain {battery_drain_pct} % are out of range")
         ents = [_entry(e) for e in entries]
@@ -610,6 +702,8 @@ class ReplayRig:
         self._epoch_offset = time.time() - clock()
         self._buses: dict[str, SimulatedBus] = {}
         self._bus_lock = threading.Lock()
+        self.frame_scale = int(frame_scale)
+        self.jpeg_quality = int(jpeg_quality)
         images = self._load_images(ents)
         overrides = dict(camera_settings or {})
         self._cameras: dict[str, ReplayCamera] = {}
@@ -618,6 +712,8 @@ class ReplayRig:
             self._cameras[e.serial] = ReplayCamera(self, e.serial, e.position, e.bus, e.trigger_channel,
                                                    images.get(e.serial), s, battery_pct=battery_pct, free_shots=free_shots)
         self._by_position = {c.position: c for c in self._cameras.values()}
+        for target in no_mirror_lockup:
+            self.camera(target).has_mirror_lockup = False
         for f in parse_faults(faults):
             self.inject(f)
 
@@ -643,6 +739,14 @@ class ReplayRig:
                 images[e.serial] = (self.shoot_dir / rec.file).read_bytes()
             except OSError as exc:
                 raise MockError(f"replay rig: image of camera {e.serial} unreadable: {exc}") from exc
+        if self.frame_scale > 1:  # the bodies' full-size frames, made once (OpenCV releases the GIL: 2 threads)
+            from concurrent.futures import ThreadPoolExecutor
+
+            pos = {e.serial: e.position for e in ents}
+            with ThreadPoolExecutor(max_workers=2) as pool:
+                full = pool.map(lambda kv: (kv[0], full_size_jpeg(kv[1], scale=self.frame_scale, quality=self.jpeg_quality,
+                                                                  seed=self.seed * 1000 + pos[kv[0]])), images.items())
+                images = dict(full)
         return images
 
     # ------------------------------------------------------------------ access
@@ -697,7 +801,7 @@ class ReplayRig:
     def _event_slot(self, cam: ReplayCamera) -> float:
         if self.event_slot_s is not None:
             return self.event_slot_s
-        return len(cam.image or b"") / (self.bus_mb_per_s * MB)
+        return cam.frame_bytes() / (self.bus_mb_per_s * MB)
 
     def _trigger(self, cams: Sequence[ReplayCamera], t: float) -> None:
         """Expose ``cams`` (triggered at rig time ``t``) and queue their events on their buses (module docstring).

@@ -319,6 +319,8 @@ class ReplayConfig(Section):
     """The simulated download bandwidth of one USB bus, in megabytes per second."""
     seed: Annotated[int, Integer(0, 2**63 - 1)] = 0
     """The seed of the jitter."""
+    frame_scale: Annotated[int, Integer(1, 16)] = 1
+    """The bodies write full-size frames, this whole multiple of the recorded size (4: 18 MP, 6-9 MB JPEGs)."""
 
 
 DEFAULT_SETTINGS = CameraSettings(iso=100, aperture="8", shutter="1/125", capture_target="card", image_format="jpeg")

@@ -71,3 +71,51 @@ def test_a_shoot_of_portrait_tagged_frames_matches_its_calibration(tmp_path: Pat
         calib = shoot.calibration.cameras[shoot.colmap_image(cam).camera_id]
         assert image_size(shoot.image_path(cam)) == (calib.width, calib.height) == (W, H)
         assert shoot.read_image(cam).shape == (calib.height, calib.width, 3)
+
+
+def test_png_and_tiff_sizes_come_from_their_headers(tmp_path: Path) -> None:
+    img = np.zeros((37, 53, 3), np.uint8)
+    for ext in (".png", ".tif"):
+        p = tmp_path / f"f{ext}"
+        assert cv2.imwrite(str(p), img)
+        assert image_size(p) == (53, 37)
+
+
+def test_a_whole_multiple_is_read_downscaled_and_anything_else_is_one_line(tmp_path: Path) -> None:
+    from recon.imagefile import WorkingSizeError, working_scale
+
+    y, x = np.mgrid[0:40, 0:60]
+    small = np.stack([x * 4, y * 6, np.full_like(x, 128)], axis=-1).astype(np.uint8)
+    big = np.repeat(np.repeat(small, 3, axis=0), 3, axis=1)  # each working pixel a 3x3 block
+    p = tmp_path / "big.png"
+    cv2.imwrite(str(p), big)
+    assert working_scale((180, 120), (60, 40)) == 3
+    got = imread(p, cv2.IMREAD_COLOR, size=(60, 40))
+    assert got is not None and np.array_equal(got, small)  # area downscaling of whole blocks is exact
+    for have in ((181, 120), (120, 120), (30, 20)):
+        with pytest.raises(WorkingSizeError) as err:
+            working_scale(have, (60, 40), what="image x.jpg")
+        assert str(err.value) == (f"image x.jpg is {have[0]}x{have[1]} px: neither the calibration's 60x40 nor a whole "
+                                  "multiple of it")
+
+
+def test_libraw_develops_a_dng_written_by_the_replay_bodies() -> None:
+    """The RAW fixture is real: LibRaw (rawpy) reads our uncompressed Bayer DNG as it reads a camera's."""
+    import rawpy
+
+    from hwmocks.devices.frames import dng_from_bgr
+    from recon.imagefile import develop_raw, image_kind
+
+    y, x = np.mgrid[0:64, 0:96].astype(np.float32)
+    bgr = np.stack([30 + 2 * x, 200 - 2 * y, np.full_like(x, 90)], axis=-1).astype(np.uint8)
+    dng = dng_from_bgr(bgr)
+    assert image_kind(dng) == "tiff"  # a DNG is a TIFF: RAW-ness is the file name's (capture.jpeg.is_raw_name)
+    import io
+
+    with rawpy.imread(io.BytesIO(dng)) as raw:
+        assert raw.raw_image.shape == (64, 96) and raw.raw_pattern.tolist() == [[0, 1], [3, 2]]
+    out = develop_raw(dng)
+    assert out.shape == bgr.shape
+    assert np.abs(out.astype(np.int16) - bgr.astype(np.int16))[2:-2, 2:-2].mean() < 1.0
+    with pytest.raises(ValueError, match="does not develop"):
+        develop_raw(b"II*\x00" + b"\x00" * 64)

@@ -140,7 +140,8 @@ def test_every_problem_is_reported_at_once(tmp_path):
     assert "images/stray.jpg is not listed in the manifest" in text
     assert f"calibration has no image named {names[1]}" in text
     assert "calibration image pos08_SNWRONG.jpg is not a camera of the manifest" in text
-    assert f"image images/{names[2]} is {W}x{H} but calibration camera 3 is {2 * W}x{H}" in text
+    assert (f"image images/{names[2]} is {W}x{H} px: neither the calibration's {2 * W}x{H} nor a whole multiple of it "
+            "(calibration camera 3)") in text
     assert len(problems) == 7, problems
     # the exception message carries them all too
     with pytest.raises(ShootError, match="7 problem"):
@@ -152,7 +153,7 @@ def test_image_size_mismatch_with_calibration(tmp_path):
     calib = calibration([image_name(p, s) for p, s in zip(range(7, 10), SERIALS, strict=True)], size=(W, H + 1))
     write_model(root / "calibration", calib)
     problems = problems_of(root)
-    assert len(problems) == 3 and all(f"is {W}x{H} but calibration camera" in p for p in problems)
+    assert len(problems) == 3 and all(f"is {W}x{H} px: neither the calibration's {W}x{H + 1}" in p for p in problems)
 
 
 def test_manifest_schema_errors_are_all_listed(tmp_path):
