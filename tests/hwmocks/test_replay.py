@@ -421,3 +421,49 @@ def test_bodies_close_their_x_contacts_when_they_expose(tmp_path) -> None:
     lag = {c: (report.feedback_ns[c] - report.asserted_ns[c]) / 1e6 for c in report.feedback_ns}
     assert lag[1] - lag[0] == pytest.approx(25.0, abs=1.0) and report.feedback_missing == (3,)  # no-frame: never exposed
     trig.close()
+
+
+def test_booth_settings_take_the_bodys_choices_and_refuse_what_it_lacks(shoot, clock) -> None:
+    from dataclasses import replace
+
+    rig = rig_on(shoot, clock, no_mirror_lockup=[2])
+    booth = replace(DEFAULT_SETTINGS, white_balance="5500 k", picture_style="neutral", focus_mode="MF",
+                    drive_mode="Single", image_quality="Large Fine", mirror_lockup=True)
+    cam = rig.camera(1)
+    cam.open()
+    cam.apply_settings(booth)
+    have = cam.read_settings()
+    assert (have.white_balance, have.picture_style, have.focus_mode, have.mirror_lockup) == (
+        "5500K", "Neutral", "Manual", True)  # the body's own spelling
+    assert booth.differences(have) == {}
+    old = rig.camera(2)
+    old.open()
+    with pytest.raises(CameraUnsupported) as err:
+        old.apply_settings(replace(booth, white_balance="12000K", picture_style="Fine Detail"))
+    assert set(err.value.unsupported) == {"white_balance", "picture_style", "mirror_lockup"}
+    assert "no mirror lock-up" in str(err.value) and "2500-10000 K" in str(err.value)
+    assert old.read_settings().focus_mode == "Manual"  # what the body has was applied
+
+
+def test_raw_and_full_size_frames_at_bus_rates(shoot, clock) -> None:
+    from dataclasses import replace
+
+    from recon.imagefile import image_size
+
+    rig = rig_on(shoot, clock, frame_scale=3, bus_mb_per_s=30.0)
+    cam = rig.camera(1)
+    cam.open()
+    cam.apply_settings(replace(DEFAULT_SETTINGS, image_format="raw+jpeg"))
+    cam.arm()
+    t0 = clock.t
+    cam.trigger_at(t0)
+    first, second = cam.wait_frame(2.0), cam.wait_frame(2.0)
+    assert (first.name, second.name) == ("IMG_0001.DNG", "IMG_0001.JPG")  # the RAW, then the JPEG: two events
+    raw, jpg = cam.download(first), cam.download(second)
+    assert raw.mime == "image/x-adobe-dng" and raw.data[:4] == b"II*\x00" and len(raw.data) > 2 * (3 * 64) ** 2
+    assert jpg.data[:2] == b"\xff\xd8"
+    path = shoot[0] / "full.jpg"
+    path.write_bytes(jpg.data)
+    assert image_size(path) == (3 * 64, 3 * 64)  # the full frame, a whole multiple of the recorded one
+    bus = rig.bus(cam.bus)
+    assert bus.bytes_total == len(raw.data) + len(jpg.data)
