@@ -41,6 +41,9 @@ its role may not):
 ``POST /api/trigger-test``                 ``trigger``: ``{"channel": N}`` or ``{"all": true}`` -> fire report
                                            with ``spread_ms`` (first to last line assertion) and
                                            ``feedback_spread_ms``
+``POST /api/rig/apply-settings``           ``rig``: push the rig's settings to every camera now -> ``applied``
+                                           (serials now matching), ``unsupported`` (serial -> setting -> why the
+                                           body cannot), ``errors``, ``settings_differences``; 409 during a shot
 ``POST /api/abort``                        ``abort``: stop the running shot at its next step
 ``GET  /api/shots/{id}/files/{path}``      ``files``: one file of that shot (images, calibration, manifest,
                                            results; photos of people, so not open). ``result`` only: the
@@ -437,6 +440,7 @@ def control_router(daemon: Daemon, auth: Auth, *, stages: Sequence[str] | None =
     AsShoot = Annotated[Principal, Depends(auth.require("shoot"))]
     AsPipeline = Annotated[Principal, Depends(auth.require("pipeline"))]
     AsTrigger = Annotated[Principal, Depends(auth.require("trigger"))]
+    AsRig = Annotated[Principal, Depends(auth.require("rig"))]
     AsAbort = Annotated[Principal, Depends(auth.require("abort"))]
 
     # ------------------------------------------------------------------ open endpoints
@@ -525,6 +529,12 @@ def control_router(daemon: Daemon, auth: Auth, *, stages: Sequence[str] | None =
         if channel is not None and (isinstance(channel, bool) or not isinstance(channel, int)):
             raise ApiError(f"channel must be an integer, got {channel!r}", status=422)
         return await asyncio.to_thread(daemon.trigger_test, channel)
+
+    @router.post("/api/rig/apply-settings")
+    async def apply_settings(who: AsRig) -> dict[str, Any]:
+        out = await asyncio.to_thread(daemon.apply_settings)
+        log.info("rig settings pushed to every camera %s", who.via)
+        return out
 
     @router.post("/api/abort")
     def abort(who: AsAbort) -> dict[str, Any]:

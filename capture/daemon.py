@@ -373,6 +373,23 @@ class Daemon:
             "missing_feedback": sorted(set(report.channels) - set(report.feedback_ns)) if report.feedback_ns else [],
         }
 
+    def apply_settings(self) -> dict[str, Any]:
+        """Push the rig's settings to every camera now, outside a shot (the console's "apply to all"); what each
+        camera could not take is in the answer (:meth:`capture.devices.RigDevices.apply_settings`)."""
+        with self._lock:
+            busy = self._busy_text()
+            if busy is not None:
+                raise DaemonBusy(f"busy: {busy}; the settings wait for the shot")
+            self._busy_with = "applying settings"
+        try:
+            out = self.devices.apply_settings(timeout_s=float(self.config.timeouts.camera_open_s))
+        finally:
+            with self._lock:
+                self._busy_with = None
+        log.info("rig settings applied: %d camera(s) match, %d cannot take some, %d failed", len(out["applied"]),
+                 len(out["unsupported"]), len(out["errors"]))
+        return out
+
     # ------------------------------------------------------------------ status for the API
     def status(self) -> dict[str, Any]:
         """What the daemon is doing now; cheap (no device calls)."""

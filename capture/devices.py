@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 from rig.cameras.base import Camera, CameraSettings, CameraStatus
 from rig.config import CameraEntry, RigConfig
-from rig.errors import CameraError, CameraNotFound, RigError, RigHealthError, TriggerError
+from rig.errors import CameraError, CameraNotFound, CameraUnsupported, RigError, RigHealthError, TriggerError
 from rig.health import DeviceHealth
 from rig.triggers.base import FireReport, TriggerOutput
 
@@ -279,6 +279,27 @@ class RigDevices:
                 if d:
                     out[serial] = {k: list(v) for k, v in d.items()}
         return out
+
+    def apply_settings(self, *, timeout_s: float = 10.0) -> dict[str, Any]:
+        """Push the rig's settings to every usable camera at once (each on its worker), then read them back:
+        ``{"applied": [serials now matching], "unsupported": {serial: {field: why}} (what a body lacks or
+        refuses), "errors": {serial: one line}, "settings_differences": what still differs}``."""
+        want: CameraSettings = self.config.camera_backend.settings
+        futures = {s: self.call(s, self.cameras[s].apply_settings, want) for s in self.usable}
+        unsupported: dict[str, dict[str, str]] = {}
+        errors: dict[str, str] = {}
+        deadline = time.monotonic() + float(timeout_s)
+        for s, fut in futures.items():
+            try:
+                fut.result(max(0.0, deadline - time.monotonic()))
+            except CameraUnsupported as exc:
+                unsupported[s] = dict(exc.unsupported) or {"settings": _problem(exc)}
+            except Exception as exc:  # any driver failure (or the deadline) is that camera's one line
+                errors[s] = device_failure(exc) if not isinstance(exc, FutureTimeout) else f"no answer within {timeout_s:g} s"
+        statuses = self.statuses(refresh=True, timeout_s=timeout_s)
+        diffs = self.settings_differences(statuses)
+        applied = [s for s in futures if s not in diffs and s not in errors and s not in unsupported]
+        return {"applied": applied, "unsupported": unsupported, "errors": errors, "settings_differences": diffs}
 
     def health(self, *, refresh: bool = True, timeout_s: float = 5.0) -> list[DeviceHealth]:
         """One record for the trigger and one per configured camera, in rig order."""

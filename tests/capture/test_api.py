@@ -396,3 +396,21 @@ def test_a_file_name_too_long_for_the_file_system_is_404(api) -> None:
         r = client.get(f"/api/shots/{sid}/files/{path}", headers=_auth(CONSOLE))
         assert r.status_code == 404 and r.json()["error"].startswith(f"shot {sid}: no file"), r.text
         assert len(r.json()["error"]) < 200
+
+
+def test_apply_the_rigs_settings_to_all_from_the_console(make_daemon) -> None:
+    from dataclasses import replace
+
+    d, rig = make_daemon(4, api=API, faults={3: "settings"})  # camera 3 keeps its own ISO whatever is pushed
+    with TestClient(create_app(d)) as client:
+        cams = list(rig.cameras.values())
+        for c in cams:
+            c.settings = replace(c.settings, iso=400)  # every body was changed by hand
+        assert client.post("/api/rig/apply-settings", headers=_auth(BOOTH)).status_code == 403
+        r = client.post("/api/rig/apply-settings", headers=_auth(CONSOLE))
+        assert r.status_code == 200, r.text
+        out = r.json()
+        odd = cams[2].serial
+        assert sorted(out["applied"]) == sorted(c.serial for c in cams if c.serial != odd)
+        assert list(out["settings_differences"]) == [odd] and out["settings_differences"][odd]["iso"] == [100, 400]
+        assert all(c.settings.iso == 100 for c in cams if c.serial != odd)

@@ -70,7 +70,11 @@ const CONNECTION = { ready: 'ready', battery: 'low battery', 'card-full': 'card 
   missing: 'missing', timeout: 'did not open', busy: 'busy', error: 'error', closed: 'closed' };
 
 function settingsText(s) {
-  return s ? `ISO ${esc(s.iso)} · f/${esc(s.aperture)} · ${esc(s.shutter)} · ${esc(s.image_format)} → ${esc(s.capture_target)}` : 'settings unknown';
+  if (!s) return 'settings unknown';
+  const booth = [['WB', s.white_balance], ['style', s.picture_style], ['focus', s.focus_mode], ['drive', s.drive_mode],
+    ['quality', s.image_quality], ['mirror lock-up', s.mirror_lockup == null ? null : (s.mirror_lockup ? 'on' : 'off')]]
+    .filter(([, v]) => v != null).map(([k, v]) => ` · ${k} ${esc(v)}`).join('');
+  return `ISO ${esc(s.iso)} · f/${esc(s.aperture)} · ${esc(s.shutter)} · ${esc(s.image_format)} → ${esc(s.capture_target)}${booth}`;
 }
 
 async function loadRig() {
@@ -325,6 +329,17 @@ $('cancel-pipeline').addEventListener('click', cancelPipeline);
 $('calibrate').addEventListener('click', calibrate);
 $('pair-booth').addEventListener('click', pairBooth);
 $('refresh-rig').addEventListener('click', loadRig);
+$('apply-settings').addEventListener('click', async () => {
+  $('rig-summary').textContent = 'applying the rig\'s settings to every camera…';
+  try {
+    const r = await call('/api/rig/apply-settings', { method: 'POST', body: {} });
+    const cannot = Object.entries(r.unsupported || {}).map(([s, f]) => `${s}: ${Object.entries(f).map(([k, v]) => `${k} (${v})`).join(', ')}`);
+    const failed = Object.entries(r.errors || {}).map(([s, e]) => `${s}: ${e}`);
+    $('rig-summary').textContent = `${r.applied.length} camera(s) match the rig's settings`
+      + (cannot.length ? `; cannot take: ${cannot.join('; ')}` : '') + (failed.length ? `; failed: ${failed.join('; ')}` : '');
+  } catch (e) { /* shown */ }
+  loadRig();
+});
 $('abort').addEventListener('click', async () => {
   try { const r = await call('/api/abort', { method: 'POST', body: {} }); $('rig-summary').textContent = r.aborting ? 'aborting the running shot…' : 'no shot is running'; } catch (e) { /* shown */ }
 });
