@@ -76,14 +76,14 @@ def _ifd_value(typ: int, vals: bytes | list[int] | list[tuple[int, int]]) -> tup
 def dng_from_bgr(bgr: np.ndarray, *, white_level: int = 16383, model: str = "hairbooth replay") -> bytes:
     """An uncompressed Bayer (RGGB) DNG of the 8-bit sRGB image ``bgr`` (OpenCV order; odd sizes lose a row/column)."""
     h, w = bgr.shape[0] & ~1, bgr.shape[1] & ~1
-    rgb = bgr[:h, :w, ::-1].astype(np.float32) * np.float32(1 / 255)
-    lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
-    cfa = np.empty((h, w), np.float32)
-    cfa[0::2, 0::2] = lin[0::2, 0::2, 0]
-    cfa[0::2, 1::2] = lin[0::2, 1::2, 1]
-    cfa[1::2, 0::2] = lin[1::2, 0::2, 1]
-    cfa[1::2, 1::2] = lin[1::2, 1::2, 2]
-    pixels = np.rint(cfa * white_level).astype("<u2").tobytes()
+    v = np.arange(256, dtype=np.float64) / 255.0  # the sRGB curve undone by a table: 8-bit in, linear light out
+    lut = np.rint(np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4) * white_level).astype("<u2")
+    cfa = np.empty((h, w), "<u2")
+    cfa[0::2, 0::2] = lut[bgr[0:h:2, 0:w:2, 2]]  # R
+    cfa[0::2, 1::2] = lut[bgr[0:h:2, 1:w:2, 1]]  # G
+    cfa[1::2, 0::2] = lut[bgr[1:h:2, 0:w:2, 1]]  # G
+    cfa[1::2, 1::2] = lut[bgr[1:h:2, 1:w:2, 0]]  # B
+    pixels = cfa.tobytes()
     name = model.encode("ascii", "replace") + b"\0"
     tags: list[tuple[int, int, bytes | list[int] | list[tuple[int, int]]]] = [
         (254, 4, [0]), (256, 4, [w]), (257, 4, [h]), (258, 3, [16]), (259, 3, [1]), (262, 3, [32803]),

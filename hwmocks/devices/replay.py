@@ -139,6 +139,9 @@ class SimulatedBus:
         self.bytes_total = 0
         self.transfers_total = 0
         self.peak_concurrency = 0
+        #: clock times of the first transfer's start and the last one's end (None before any): the bus's busy window
+        self.first_start: float | None = None
+        self.last_end: float | None = None
 
     @property
     def active(self) -> int:
@@ -175,6 +178,8 @@ class SimulatedBus:
             if nbytes <= 0:
                 return 0.0
             self._remaining[tid] = float(nbytes)
+            if self.first_start is None:
+                self.first_start = start
             self.peak_concurrency = max(self.peak_concurrency, len(self._remaining))
             self._cond.notify_all()  # the others slow down: let them recompute
             while True:
@@ -182,6 +187,7 @@ class SimulatedBus:
                 self._advance(now)
                 if tid in self._done:
                     self._done.discard(tid)
+                    self.last_end = now if self.last_end is None else max(self.last_end, now)
                     self._cond.notify_all()  # the others speed up
                     return now - start
                 eta = self._remaining[tid] * len(self._remaining) / self.rate
@@ -467,6 +473,8 @@ class ReplayCamera:
             if self.settings.differences(new):
                 self.settings = new
                 self.settings_pushes += 1
+            if new.image_format != "jpeg" and self.image is not None:
+                self.raw_bytes()  # the body is set up for RAW now, not at the shutter
             if bad:
                 raise CameraUnsupported(self.serial, "cannot apply " + "; ".join(f"{k}: {v}" for k, v in bad.items()),
                                         unsupported=bad)
