@@ -15,7 +15,14 @@ everything the daemon retains was allocated under tracing (tracemalloc slows eve
 on for all 100); threads and open file descriptors while running and after the daemon stops, when they
 must be back to where they started. Prints figures only.
 
+(3) ``--real-sizes``: instead, one shot at a real booth's sizes: every body writes its full 18 MP frame (4 × the
+864x1296 working size, 3456x5184, a 6-9 MB JPEG with sensor-like grain; ``--raw`` adds its RAW, a DNG) over 6 USB
+2.0 buses of ``--bus-mb-s`` (30) MB/s shared by their cameras' transfers. Prints the MB per bus, how long the buses
+were busy against the bus limit (a bus's bytes at its rate: no schedule can move them faster), and the time from
+the last transfer to the committed shoot against the 5 s target.
+
     .venv/bin/python benchmarks/bench_capture.py [--cameras 66] [--shots 100]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_capture.py --real-sizes [--raw] [--bus-mb-s 30]
 """
 
 from __future__ import annotations
@@ -98,6 +105,52 @@ def one_shot(tmp: Path, n: int) -> None:
           f"ratio {lag / TARGET_S:.3f})")
 
 
+def real_sizes(tmp: Path, n: int, *, raw: bool, bus_mb_s: float) -> None:
+    from rig.cameras.base import CameraSettings
+
+    shoot = recorded_shoot(tmp / "rec-real", n)
+    cfg = mock_config(shoot, tmp / "store-real")
+    cams = cfg.camera_backend
+    settings = CameraSettings(**{**cams.settings.to_json(), "image_format": "raw+jpeg" if raw else "jpeg"})
+    cams = cams.model_copy(update={"settings": settings, "replay": cams.replay.model_copy(
+        update={"frame_scale": 4, "bus_mb_per_s": bus_mb_s})})
+    cfg = cfg.model_copy(update={"camera_backend": cams, "timeouts": cfg.timeouts.model_copy(
+        update={"frame_s": 120.0, "download_s": 120.0, "shot_s": 300.0})})  # a bus serves its bodies in turn
+    t0 = time.perf_counter()
+    d = build_daemon(cfg, pipeline=lambda p, pr, **k: {})  # the bodies' full-size frames are made here
+    made_s = time.perf_counter() - t0
+    rig = next(iter(d.devices.cameras.values())).rig  # type: ignore[attr-defined]
+    d.start()
+    try:
+        if raw:  # the bodies are set to RAW (each makes its RAW frame then) before the shots, as a technician does
+            d.devices.apply_settings(timeout_s=600)
+        d.shoot_and_wait(300)  # warm-up (imports, first allocations)
+        base = {b: (bus.bytes_total, bus.last_end) for b, bus in rig.buses.items()}
+        for bus in rig.buses.values():
+            bus.first_start = None
+        r = d.shoot_and_wait(300)
+    finally:
+        d.stop()
+    t = r.timings_s
+    per_bus = {b: bus.bytes_total - base[b][0] for b, bus in rig.buses.items()}
+    total = sum(per_bus.values())
+    busy = max(bus.last_end - bus.first_start for bus in rig.buses.values()
+               if bus.first_start is not None and bus.last_end is not None)
+    limit = max(per_bus.values()) / (bus_mb_s * 1e6)
+    sizes = sorted(len(c.image or b"") for c in rig.cameras)
+    what = "JPEG + DNG RAW" if raw else "JPEG"
+    print(f"(3) one {n}-camera shot at real sizes ({what}; 3456x5184 JPEGs {sizes[0] / 1e6:.1f}-{sizes[-1] / 1e6:.1f} MB, "
+          f"made in {made_s:.0f} s) over {len(per_bus)} buses of {bus_mb_s:g} MB/s: {r.state.value} "
+          f"({len(r.missing)} missing)")
+    print(f"    {total / 1e6:.0f} MB moved, {min(per_bus.values()) / 1e6:.0f}-{max(per_bus.values()) / 1e6:.0f} MB per bus")
+    print(f"    transfers: buses busy {busy:.2f} s against the bus limit {limit:.2f} s (the fullest bus's bytes at "
+          f"{bus_mb_s:g} MB/s; ratio {busy / limit:.3f})")
+    print(f"    arm {t['settings_s'] + t['arm_s']:.3f} s, fire {t['fire_s']:.3f} s, collect {t['collect_s']:.3f} s, "
+          f"verify {t['verify_s']:.3f} s, store {t['store_s']:.3f} s, total {t['total_s']:.3f} s")
+    lag = t["last_transfer_to_stored_s"]
+    print(f"    last transfer -> stored and verified: {lag:.3f} s (target <= {TARGET_S:g} s, ratio {lag / TARGET_S:.3f})")
+
+
 def _growth_by_area(before: tracemalloc.Snapshot, after: tracemalloc.Snapshot) -> dict[str, float]:
     """Traced bytes gained between two snapshots, by who allocated them: the simulators (``hwmocks``: they
     keep a log of every line change, by design), the daemon (``capture``, ``rig``, ``recon``, ``ui``), other."""
@@ -177,9 +230,15 @@ def main() -> None:
     ap.add_argument("--traced", type=int, default=10, help="shots between the two tracemalloc samples (slow)")
     ap.add_argument("--warmup", type=int, default=20,
                     help="shots before tracemalloc starts (past the start-up transients: recent-results cache)")
+    ap.add_argument("--real-sizes", action="store_true", help="one shot of full-size frames over USB 2.0 buses (3)")
+    ap.add_argument("--raw", action="store_true", help="with --real-sizes: raw+jpeg (each body adds its RAW)")
+    ap.add_argument("--bus-mb-s", type=float, default=30.0, help="with --real-sizes: USB bus bandwidth, MB/s")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-capture-"))
     try:
+        if args.real_sizes:
+            real_sizes(tmp, args.cameras, raw=args.raw, bus_mb_s=args.bus_mb_s)
+            return
         one_shot(tmp, args.cameras)
         many_shots(tmp, args.cameras, max(args.warmup + 18 + args.traced, args.shots), max(1, args.traced),
                    max(1, args.warmup))

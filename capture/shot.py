@@ -897,14 +897,25 @@ class Shot:
 
         def pick() -> FrameRef | None:
             frames = cam.list_frames()
+            found = None
             if hint:
-                for f in frames:
-                    if f.folder == hint["folder"] and f.name == hint["name"]:
-                        return f
-            offset = float(clock["offset_s"]) if clock else 0.0  # the card's file times are in the camera's clock
-            lo, hi = epoch + offset - CARD_MATCH_SLACK_S, epoch + offset + frame_s + CARD_MATCH_SLACK_S
-            cands = [f for f in frames if lo <= f.capture_time <= hi]
-            return min(cands, key=lambda f: f.capture_time) if cands else None
+                found = next((f for f in frames if f.folder == hint["folder"] and f.name == hint["name"]), None)
+            if found is None:
+                offset = float(clock["offset_s"]) if clock else 0.0  # the card's file times are in the camera's clock
+                lo, hi = epoch + offset - CARD_MATCH_SLACK_S, epoch + offset + frame_s + CARD_MATCH_SLACK_S
+                cands = [f for f in frames if lo <= f.capture_time <= hi]
+                found = min(cands, key=lambda f: (f.capture_time, is_raw_name(f.name))) if cands else None
+            if found is None:
+                return None
+            # a raw+jpeg exposure is two files of one name: the JPEG is the frame, the RAW goes beside it
+            stem = found.name.rsplit(".", 1)[0]
+            pair = [f for f in frames if f.folder == found.folder and f.name.rsplit(".", 1)[0] == stem]
+            jpeg = next((f for f in pair if not is_raw_name(f.name)), None)
+            raw = next((f for f in pair if is_raw_name(f.name)), None)
+            if jpeg is not None and raw is not None:
+                self._raw_refs[serial] = raw
+                return jpeg
+            return found
 
         return pick
 
