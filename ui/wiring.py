@@ -191,6 +191,7 @@ def _replay_rig(config: RigConfig) -> Any:
                          processing_s=rp.processing_s, processing_jitter_s=rp.processing_jitter_s,
                          event_slot_s=rp.event_slot_s, clock_offset_max_s=rp.clock_offset_max_s,
                          clock_drift_ppm=rp.clock_drift_ppm, bus_mb_per_s=rp.bus_mb_per_s, seed=rp.seed,
+                         frame_scale=rp.frame_scale,
                          old_frames=2)  # an earlier session's files on every card, as on a real booth
     except MockError as exc:
         raise ConfigError(config.source, [f"cameras.replay.shoot_dir: {exc}"]) from None
