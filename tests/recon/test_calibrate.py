@@ -228,7 +228,8 @@ def test_binary_calibration_is_accepted_and_every_mismatch_listed_once(tmp_path:
     assert "calibration image pos01_SNRENAMED.jpg is not a camera of the manifest" in text
     assert "calibration camera 2 is OPENCV_FISHEYE" in text
     for c in rig.cameras[1:]:
-        assert f"image images/{c.name} is 432x648 but calibration camera {c.position} is 864x1296" in text
+        assert (f"image images/{c.name} is 432x648 px: neither the calibration's 864x1296 nor a whole multiple of it "
+                f"(calibration camera {c.position})") in text
 
 
 def test_calibrate_shoot_needs_images(tmp_path: Path) -> None:
