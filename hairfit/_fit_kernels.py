@@ -40,13 +40,16 @@ WINDOW = 6
 
 
 @nb.njit(cache=True, nogil=True)
-def _jacobi4_top(n: np.ndarray, q0: np.ndarray) -> None:
+def _jacobi4_top(n: np.ndarray, q0: np.ndarray, v: np.ndarray) -> None:
     """Unit eigenvector of the largest eigenvalue of the symmetric 4×4 ``n`` (overwritten) into ``q0``.
 
     Cyclic Jacobi; ``q0`` on input is the previous solution and breaks ties within a degenerate
     eigenspace (the eigenvector closest to it is returned up to sign, sign chosen to agree with it).
+    ``v`` (4×4) is scratch space.
     """
-    v = np.eye(4)
+    for p in range(4):
+        for q in range(4):
+            v[p, q] = 1.0 if p == q else 0.0
     for _sweep in range(12):
         off = 0.0
         for p in range(3):
@@ -97,6 +100,113 @@ def _jacobi4_top(n: np.ndarray, q0: np.ndarray) -> None:
         q0[k] = sign * v[k, best] / norm
 
 
+#: :func:`_top_eigvec` hands over to Jacobi where the largest eigenvalue is this close (relative) to the next.
+_GAP_MIN = 1e-6
+
+
+@nb.njit(cache=True, nogil=True)
+def _minor3(m: np.ndarray, a: int, b: int, c: int, d: int, e: int, f: int) -> float:
+    """Determinant of rows ``a, b, c`` and columns ``d, e, f`` of ``m``."""
+    return (m[a, d] * (m[b, e] * m[c, f] - m[b, f] * m[c, e]) - m[a, e] * (m[b, d] * m[c, f] - m[b, f] * m[c, d])
+            + m[a, f] * (m[b, d] * m[c, e] - m[b, e] * m[c, d]))
+
+
+@nb.njit(cache=True, nogil=True)
+def _top_eigvec(n: np.ndarray, q0: np.ndarray, v: np.ndarray) -> None:
+    """Unit eigenvector of the largest eigenvalue of the symmetric, traceless 4×4 ``n`` (Horn's matrix) into
+    ``q0``, sign chosen to agree with ``q0`` on input; ``n`` is overwritten, ``v`` (4×4) is scratch.
+
+    The eigenvalue is the largest root of the characteristic polynomial ``λ⁴ − (F/2) λ² − (tr n³/3) λ + det n``
+    (``F = |n|²``, Frobenius), reached by Newton's method from the bound ``√(3F/4)`` above it (monotone
+    for a polynomial with real roots, as Theobald's QCP does), and its eigenvector is the largest column
+    of the adjugate of ``n − λI`` (rank one there). Where the eigenvalue is (nearly) double, that column
+    is ill-determined and cyclic Jacobi (:func:`_jacobi4_top`) decides instead. Either gives the same
+    eigenvector to rounding; this one in about a tenth of the time.
+    """
+    f = 0.0
+    for a in range(4):
+        for b in range(4):
+            f += n[a, b] * n[a, b]
+    if f <= 0.0:
+        _jacobi4_top(n, q0, v)
+        return
+    tr3 = 0.0
+    for a in range(4):
+        for b in range(4):
+            nn = n[a, 0] * n[0, b] + n[a, 1] * n[1, b] + n[a, 2] * n[2, b] + n[a, 3] * n[3, b]
+            tr3 += nn * n[b, a]
+    s0 = n[0, 0] * n[1, 1] - n[1, 0] * n[0, 1]
+    s1 = n[0, 0] * n[1, 2] - n[1, 0] * n[0, 2]
+    s2 = n[0, 0] * n[1, 3] - n[1, 0] * n[0, 3]
+    s3 = n[0, 1] * n[1, 2] - n[1, 1] * n[0, 2]
+    s4 = n[0, 1] * n[1, 3] - n[1, 1] * n[0, 3]
+    s5 = n[0, 2] * n[1, 3] - n[1, 2] * n[0, 3]
+    c5 = n[2, 2] * n[3, 3] - n[3, 2] * n[2, 3]
+    c4 = n[2, 1] * n[3, 3] - n[3, 1] * n[2, 3]
+    c3 = n[2, 1] * n[3, 2] - n[3, 1] * n[2, 2]
+    c2 = n[2, 0] * n[3, 3] - n[3, 0] * n[2, 3]
+    c1 = n[2, 0] * n[3, 2] - n[3, 0] * n[2, 2]
+    c0 = n[2, 0] * n[3, 1] - n[3, 0] * n[2, 1]
+    det = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
+    h = 0.5 * f
+    e3 = tr3 / 3.0
+    lam = np.sqrt(0.75 * f) * (1.0 + 1e-9)
+    for _ in range(100):
+        lam2 = lam * lam
+        pv = (lam2 - h) * lam2 - e3 * lam + det
+        dp = (4.0 * lam2 - f) * lam - e3
+        if dp <= 0.0:
+            break
+        step = pv / dp
+        lam -= step
+        if abs(step) <= 1e-15 * abs(lam):
+            break
+    for a in range(4):
+        n[a, a] -= lam
+    # diagonal of the adjugate: the principal 3×3 minors; the largest picks the column to use
+    best, big = 0, -1.0
+    for k in range(4):
+        i0, i1, i2 = (1, 2, 3) if k == 0 else ((0, 2, 3) if k == 1 else ((0, 1, 3) if k == 2 else (0, 1, 2)))
+        dk = abs(_minor3(n, i0, i1, i2, i0, i1, i2))
+        if dk > big:
+            best, big = k, dk
+    # |adj| = Π (λ − λ_i) over the other eigenvalues: small against F^(3/2) when λ is (nearly) double
+    if not big > _GAP_MIN * f * np.sqrt(f):
+        for a in range(4):
+            n[a, a] += lam
+        _jacobi4_top(n, q0, v)
+        return
+    k = best
+    rows = (1, 2, 3) if k == 0 else ((0, 2, 3) if k == 1 else ((0, 1, 3) if k == 2 else (0, 1, 2)))
+    for rep in range(2):
+        for j in range(4):  # column k of the adjugate: cofactor C[k, j]
+            cols = (1, 2, 3) if j == 0 else ((0, 2, 3) if j == 1 else ((0, 1, 3) if j == 2 else (0, 1, 2)))
+            sgn = 1.0 if (j + k) % 2 == 0 else -1.0
+            v[j, 0] = sgn * _minor3(n, rows[0], rows[1], rows[2], cols[0], cols[1], cols[2])
+        if rep == 1:
+            break
+        # once more at the Rayleigh quotient of that vector, far more accurate than the polynomial's root
+        # (whose rounding grows as the eigenvalue gap shrinks)
+        num = 0.0
+        den = 0.0
+        for a in range(4):
+            na = n[a, 0] * v[0, 0] + n[a, 1] * v[1, 0] + n[a, 2] * v[2, 0] + n[a, 3] * v[3, 0]
+            num += v[a, 0] * na
+            den += v[a, 0] * v[a, 0]
+        shift = num / den
+        for a in range(4):
+            n[a, a] -= shift
+    dot = 0.0
+    norm = 0.0
+    for j in range(4):
+        dot += v[j, 0] * q0[j]
+        norm += v[j, 0] * v[j, 0]
+    norm = np.sqrt(norm)
+    sign = -1.0 if dot < 0 else 1.0
+    for j in range(4):
+        q0[j] = sign * v[j, 0] / norm
+
+
 @nb.njit(cache=True, nogil=True)
 def quat_to_matrix(q: np.ndarray, r: np.ndarray) -> None:
     """Rotation matrix of the unit quaternion ``q = (w, x, y, z)`` into ``r`` (3×3)."""
@@ -121,33 +231,62 @@ def best_rigid(src: np.ndarray, dst: np.ndarray, m: int, q: np.ndarray, r: np.nd
     of the points) biases the rotation toward the previous one, which only matters where the points
     leave it undetermined (collinear points spin freely about their line).
     """
-    cs = np.zeros(3)
-    cd = np.zeros(3)
+    _best_rigid(src, dst, m, q, r, t, pull, np.empty((4, 4)), np.empty((4, 4)))
+
+
+@nb.njit(cache=True, nogil=True)
+def _best_rigid(src: np.ndarray, dst: np.ndarray, m: int, q: np.ndarray, r: np.ndarray, t: np.ndarray,
+                pull: float, n: np.ndarray, v: np.ndarray) -> None:
+    """:func:`best_rigid` with its 4×4 matrices ``n`` and ``v`` as scratch space (no allocation: it runs once
+    per ICP iteration)."""
+    cs0 = cs1 = cs2 = 0.0
+    cd0 = cd1 = cd2 = 0.0
     for i in range(m):
-        for a in range(3):
-            cs[a] += src[i, a]
-            cd[a] += dst[i, a]
-    for a in range(3):
-        cs[a] /= m
-        cd[a] /= m
-    h = np.zeros((3, 3))
+        cs0 += src[i, 0]
+        cs1 += src[i, 1]
+        cs2 += src[i, 2]
+        cd0 += dst[i, 0]
+        cd1 += dst[i, 1]
+        cd2 += dst[i, 2]
+    cs0 /= m
+    cs1 /= m
+    cs2 /= m
+    cd0 /= m
+    cd1 /= m
+    cd2 /= m
+    sxx = sxy = sxz = syx = syy = syz = szx = szy = szz = 0.0
     spread = 0.0
     for i in range(m):
-        for a in range(3):
-            sa = src[i, a] - cs[a]
-            spread += sa * sa
-            for b in range(3):
-                h[a, b] += sa * (dst[i, b] - cd[b])
+        s0 = src[i, 0] - cs0
+        s1 = src[i, 1] - cs1
+        s2 = src[i, 2] - cs2
+        spread += s0 * s0
+        spread += s1 * s1
+        spread += s2 * s2
+        d0 = dst[i, 0] - cd0
+        d1 = dst[i, 1] - cd1
+        d2 = dst[i, 2] - cd2
+        sxx += s0 * d0
+        sxy += s0 * d1
+        sxz += s0 * d2
+        syx += s1 * d0
+        syy += s1 * d1
+        syz += s1 * d2
+        szx += s2 * d0
+        szy += s2 * d1
+        szz += s2 * d2
     # pull toward the previous rotation: pairs (e_k, R_prev e_k) weighted by pull * spread
     quat_to_matrix(q, r)
     mu = pull * spread + 1e-12
-    for a in range(3):
-        for b in range(3):
-            h[a, b] += mu * r[b, a]
-    sxx, sxy, sxz = h[0, 0], h[0, 1], h[0, 2]
-    syx, syy, syz = h[1, 0], h[1, 1], h[1, 2]
-    szx, szy, szz = h[2, 0], h[2, 1], h[2, 2]
-    n = np.empty((4, 4))
+    sxx += mu * r[0, 0]
+    sxy += mu * r[1, 0]
+    sxz += mu * r[2, 0]
+    syx += mu * r[0, 1]
+    syy += mu * r[1, 1]
+    syz += mu * r[2, 1]
+    szx += mu * r[0, 2]
+    szy += mu * r[1, 2]
+    szz += mu * r[2, 2]
     n[0, 0] = sxx + syy + szz
     n[0, 1] = syz - szy
     n[0, 2] = szx - sxz
@@ -161,10 +300,11 @@ def best_rigid(src: np.ndarray, dst: np.ndarray, m: int, q: np.ndarray, r: np.nd
     for a in range(4):
         for b in range(a):
             n[a, b] = n[b, a]
-    _jacobi4_top(n, q)
+    _top_eigvec(n, q, v)
     quat_to_matrix(q, r)
-    for a in range(3):
-        t[a] = cd[a] - (r[a, 0] * cs[0] + r[a, 1] * cs[1] + r[a, 2] * cs[2])
+    t[0] = cd0 - (r[0, 0] * cs0 + r[0, 1] * cs1 + r[0, 2] * cs2)
+    t[1] = cd1 - (r[1, 0] * cs0 + r[1, 1] * cs1 + r[1, 2] * cs2)
+    t[2] = cd2 - (r[2, 0] * cs0 + r[2, 1] * cs1 + r[2, 2] * cs2)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -232,14 +372,45 @@ def _place(src: np.ndarray, ne: int, root: np.ndarray, th: float, r: np.ndarray,
 
 
 @nb.njit(cache=True, nogil=True)
+def _rotate(src: np.ndarray, lo: int, hi: int, r: np.ndarray, p: np.ndarray) -> None:
+    """``p[:, j] = r @ src[j]`` for ``j`` in ``[lo, hi)``; ``p`` is ``(3, ≥ hi)`` (coordinates apart, so that
+    :func:`_nearest` runs over contiguous arrays). Summed as the correspondence search always did."""
+    for j in range(lo, hi):
+        p[0, j] = r[0, 0] * src[j, 0] + r[0, 1] * src[j, 1] + r[0, 2] * src[j, 2]
+        p[1, j] = r[1, 0] * src[j, 0] + r[1, 1] * src[j, 1] + r[1, 2] * src[j, 2]
+        p[2, j] = r[2, 0] * src[j, 0] + r[2, 1] * src[j, 1] + r[2, 2] * src[j, 2]
+
+
+@nb.njit(cache=True, nogil=True)
+def _nearest(p: np.ndarray, lo: int, hi: int, tx: float, ty: float, tz: float, dist: np.ndarray) -> tuple[float, int]:
+    """Smallest squared distance from ``(tx, ty, tz)`` to the rotated samples ``p[:, lo:hi]`` (:func:`_rotate`)
+    and the lowest index reaching it; ``dist`` is scratch space. The distances go to ``dist`` in one loop the
+    compiler vectorizes, then the minimum and its first index are found."""
+    for j in range(lo, hi):
+        qx = p[0, j] - tx
+        qy = p[1, j] - ty
+        qz = p[2, j] - tz
+        dist[j] = qx * qx + qy * qy + qz * qz
+    bd = 1e300
+    for j in range(lo, hi):
+        bd = min(bd, dist[j])
+    for j in range(lo, hi):
+        if dist[j] == bd:
+            return bd, j
+    return bd, lo
+
+
+@nb.njit(cache=True, nogil=True)
 def _icp_one(target: np.ndarray, m: int, src: np.ndarray, ne: int, th: float, n_iter: int, bound: float,
              early_iter: np.ndarray, early_factor: np.ndarray, pull: float, corr: np.ndarray, pairs: np.ndarray,
-             r: np.ndarray, t: np.ndarray, q: np.ndarray) -> tuple[float, int]:
-    """One ICP fit of ``src[:ne]`` (example) to ``target[:m]`` (cover samples, the root last), started
-    from :func:`_place` with the turn ``th``.
+             r: np.ndarray, t: np.ndarray, q: np.ndarray, p: np.ndarray, dist: np.ndarray, n4: np.ndarray,
+             v4: np.ndarray) -> tuple[float, int]:
+    """One ICP fit of ``src[:ne]`` (example) to ``target[:m]`` (cover samples, the root last), started from
+    :func:`_place` with the turn ``th``.
 
     Returns the Eq. 3 error over the cover samples (the root excluded; ``inf`` when pruned) and the
-    iterations run; ``r``, ``t`` hold the final transform.
+    iterations run; ``r``, ``t`` hold the final transform. ``p`` ``(3, ≥ ne)``, ``dist`` ``(≥ ne,)``, ``n4``
+    and ``v4`` (4×4) are scratch space.
     """
     _place(src, ne, target[m - 1], th, r, t, q)
     e_val = np.inf
@@ -249,22 +420,20 @@ def _icp_one(target: np.ndarray, m: int, src: np.ndarray, ne: int, th: float, n_
         full = it % 10 == 0
         changed = False
         e_val = 0.0
+        if full:
+            _rotate(src, 0, ne, r, p)
+        else:  # only the samples the windows reach
+            lo_all, hi_all = ne, 0
+            for i in range(m):
+                lo_all = min(lo_all, corr[i])
+                hi_all = max(hi_all, corr[i])
+            _rotate(src, max(lo_all - WINDOW, 0), min(hi_all + WINDOW + 1, ne), r, p)
         for i in range(m):
-            lo, hi = 0, ne
-            if not full:
-                lo = max(corr[i] - WINDOW, 0)
-                hi = min(corr[i] + WINDOW + 1, ne)
             tx, ty, tz = target[i, 0] - t[0], target[i, 1] - t[1], target[i, 2] - t[2]
-            bd = 1e300
-            bj = lo
-            for j in range(lo, hi):
-                qx = r[0, 0] * src[j, 0] + r[0, 1] * src[j, 1] + r[0, 2] * src[j, 2] - tx
-                qy = r[1, 0] * src[j, 0] + r[1, 1] * src[j, 1] + r[1, 2] * src[j, 2] - ty
-                qz = r[2, 0] * src[j, 0] + r[2, 1] * src[j, 1] + r[2, 2] * src[j, 2] - tz
-                d = qx * qx + qy * qy + qz * qz
-                if d < bd:
-                    bd = d
-                    bj = j
+            if full:
+                bd, bj = _nearest(p, 0, ne, tx, ty, tz, dist)
+            else:
+                bd, bj = _nearest(p, max(corr[i] - WINDOW, 0), min(corr[i] + WINDOW + 1, ne), tx, ty, tz, dist)
             if it == 0 or corr[i] != bj:
                 changed = True
             corr[i] = bj
@@ -277,7 +446,7 @@ def _icp_one(target: np.ndarray, m: int, src: np.ndarray, ne: int, th: float, n_
         it += 1
         if it >= n_iter or not changed:
             return e_val, it
-        best_rigid(pairs, target, m, q, r, t, pull)
+        _best_rigid(pairs, target, m, q, r, t, pull, n4, v4)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -293,6 +462,10 @@ def _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_leng
     pairs = np.empty((m, 3))
     corr = np.zeros(m, dtype=np.int64)
     seen = np.zeros(max_ne, dtype=np.bool_)
+    p = np.empty((3, max_ne))
+    dist = np.empty(max_ne)
+    n4 = np.empty((4, 4))
+    v4 = np.empty((4, 4))
     r = np.empty((3, 3))
     t = np.empty(3)
     q = np.empty(4)
@@ -316,7 +489,7 @@ def _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_leng
             ne = eb - ea
             th = az_root - e_azimuth[ei] + jitter[ci, kk]
             e_val, used = _icp_one(target, m, e_pts[ea:eb], ne, th, n_iter, bound, early_iter, early_factor,
-                                   pull, corr, pairs, r, t, q)
+                                   pull, corr, pairs, r, t, q, p, dist, n4, v4)
             n_it += used
             if not np.isfinite(e_val):
                 continue
