@@ -347,7 +347,7 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
     n_k, n_e = cfg.roots_per_strand, examples.n_strands
     clusters, claimed, stats = _cluster_votes(coords[ok].astype(np.float64), ok % n_e, ok // (n_k * n_e), c_rs, e_rs, cfg)
     timings["clustering_s"] = time.perf_counter() - t0
-    best = _best_votes(err, coords, ok, n_k * n_e, n_e, c_rs, cfg)
+    best = _best_votes(err, coords, n_k * n_e, n_e, c_rs, cfg)
     del err, coords, matched
     unclaimed = np.flatnonzero(~claimed)
     stats["icp_iterations_per_fit"] = float(iters.sum() / max(n_fits, 1))
@@ -356,14 +356,15 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
     return FitResult(clusters, c_rs, parent, int(ok.size), int(n_fits), unclaimed, timings, stats, best)
 
 
-def _best_votes(err: np.ndarray, coords: np.ndarray, ok: np.ndarray, per_strand: int, n_e: int, c_rs: StrandSet,
+def _best_votes(err: np.ndarray, coords: np.ndarray, per_strand: int, n_e: int, c_rs: StrandSet,
                 cfg: FitConfig) -> PieceFits:
-    """Each piece's vote of smallest error (fit rows ``ok``, ``per_strand`` rows per piece)."""
+    """Each piece's vote of smallest error (``per_strand`` rows per piece, ``inf`` where no vote)."""
     n_s = c_rs.n_strands
-    strand = ok // per_strand
-    order = np.lexsort((err[ok], strand))  # per piece, smallest error first
-    first = order[np.r_[True, strand[order][1:] != strand[order][:-1]]] if ok.size else order
-    rows, who = ok[first], strand[first]
+    # a piece's fits are one block of rows: the first of its smallest finite error (non-votes are inf)
+    block = err.reshape(n_s, per_strand)
+    pick = np.argmin(block, axis=1)
+    who = np.flatnonzero(np.isfinite(block[np.arange(n_s), pick]))
+    rows = who * per_strand + pick[who]
     example = np.full(n_s, -1, dtype=np.int64)
     rotation = np.tile(np.eye(3), (n_s, 1, 1))
     translation = np.zeros((n_s, 3))

@@ -16,7 +16,7 @@ For each cluster (a transformed example strand plus the cover strands it claimed
    each run of unmatched indices is placed by minimizing Eq. 7,
    ``Σ |(p_i − p_{i+1}) − (p̃_i − p̃_{i+1})|² + α Σ |p_{i−1} − 2 p_i + p_{i+1}|²`` (``p̃`` the example,
    ``α = 5``), with the run extended by the adjacent ribbon samples as fixed ends — a sparse linear
-   least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``). The wisp then starts at
+   least-squares problem (normal equations, pentadiagonal: a banded Cholesky solve). The wisp then starts at
    its sample nearest the scalp before the first matched one (an example stands for strands starting at
    any of its points, §4) and runs to the example's tip, unless its unmatched tail turns against
    gravity or leaves the captured hair (:class:`TailConfig`; cut there).
@@ -43,9 +43,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
+from hairfit import _synthesis_kernels as _sk
 from hairfit.errors import ParameterError
 from hairfit.fitting import Cluster, PieceFits
 from hairfit.strands import StrandSet
@@ -135,8 +135,9 @@ def solve_gap(reference: np.ndarray, before: np.ndarray | None, after: np.ndarra
             ``None`` where the run reaches the end of the strand.
 
     The chain is extended by the fixed ends (their reference positions continue the example's first and
-    last steps), both terms of Eq. 7 run over the extended chain, and the normal equations of the sparse
-    least-squares problem are solved directly. With neither end fixed the example itself is returned.
+    last steps), both terms of Eq. 7 run over the extended chain, and the normal equations of the
+    least-squares problem (pentadiagonal) are solved directly (:func:`hairfit._synthesis_kernels.gap_solve`).
+    With neither end fixed the example itself is returned.
     """
     ref = np.asarray(reference, dtype=np.float64)
     n = len(ref)
@@ -149,31 +150,11 @@ def solve_gap(reference: np.ndarray, before: np.ndarray | None, after: np.ndarra
         chain.insert(0, (ref[0] - first_step)[None])
     if after is not None:
         chain.append((ref[-1] + last_step)[None])
-    pref = np.concatenate(chain)
-    m = len(pref)
-    d1 = sp.diags([np.ones(m - 1), -np.ones(m - 1)], [0, 1], shape=(m - 1, m))
-    blocks = [d1]
-    rhs = [d1 @ pref]
-    if m >= 3 and alpha > 0:
-        d2 = sp.diags([np.ones(m - 2), -2 * np.ones(m - 2), np.ones(m - 2)], [0, 1, 2], shape=(m - 2, m)) * np.sqrt(alpha)
-        blocks.append(d2)
-        rhs.append(np.zeros((m - 2, 3)))
-    a = sp.vstack(blocks).tocsc()
-    b = np.concatenate(rhs)
-    unknown = np.arange(m)
-    known_vals = []
-    known_cols = []
-    if before is not None:
-        known_cols.append(0)
-        known_vals.append(np.asarray(before, dtype=np.float64))
-    if after is not None:
-        known_cols.append(m - 1)
-        known_vals.append(np.asarray(after, dtype=np.float64))
-    unknown = np.setdiff1d(unknown, known_cols)
-    b = b - a[:, known_cols] @ np.stack(known_vals)
-    au = a[:, unknown]
-    normal = (au.T @ au).tocsc()
-    return np.asarray(spsolve(normal, au.T @ b)).reshape(n, 3)
+    pref = np.ascontiguousarray(np.concatenate(chain))
+    none = np.zeros(3)
+    return _sk.gap_solve(pref, before is not None, after is not None,
+                         none if before is None else np.asarray(before, dtype=np.float64).reshape(3),
+                         none if after is None else np.asarray(after, dtype=np.float64).reshape(3), float(alpha))
 
 
 # --------------------------------------------------------------------------- ribbons, subsets, wisps
@@ -295,8 +276,7 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
         have = np.flatnonzero(matched)
         start = 0
         if scalp_tree is not None:
-            d, _ = scalp_tree.query(centre[: have[0] + 1])
-            start = int(np.argmin(d))
+            start = int(_nearest_to_scalp(centre[: have[0] + 1], np.array([have[0] + 1]), scalp_tree)[0])
         last = int(have[-1])
         stop = last + 1 + _tail_length(centre[last:], cfg, cover_tree, cover_tangents)
         sl = slice(start, max(stop, start + 2))
@@ -314,13 +294,34 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
             rows = np.arange(len(who))
             if (first > 0).any():
                 at = centre[start + first] + dev[rows, first]  # each member's first sample
-                roots = [_own_root(own[i], p, cfg, scalp_tree) if f > 0 else np.empty((0, 3))
-                         for i, p, f in zip(who, at, first, strict=True)]
+                roots = _own_roots([own[i] if f > 0 else None for i, f in zip(who, first, strict=True)], at, cfg,
+                                   scalp_tree)
             at = centre[start + end] + dev[rows, end]  # ... and its last one
-            tails = [_own_tail(own[i], p, cfg, cover_tree, cover_tangents) for i, p in zip(who, at, strict=True)]
+            tails = _own_tails([own[i] for i in who], at, cfg, cover_tree, cover_tangents)
         wisps.append(Wisp(centre[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
                           dev.astype(np.float32), first, end, roots, tails))
     return wisps
+
+
+#: mm; the scalp queries of :func:`_nearest_to_scalp` look this far first (a curve that comes closer has
+#: its nearest sample among those), the whole tree only for curves that stay farther.
+SCALP_REACH = 10.0
+
+
+def _nearest_to_scalp(points: np.ndarray, counts: np.ndarray, scalp_tree: cKDTree) -> np.ndarray:
+    """``(len(counts),)`` int64: per curve (``counts`` consecutive rows of ``points (P, 3)`` each, none empty),
+    the index within it of its first sample nearest a scalp sample — ``argmin`` of the distances, computed
+    exactly but with a query bounded by ``SCALP_REACH`` wherever a curve comes that close (a KD-tree of a
+    surface answers far queries slowly)."""
+    d, _ = scalp_tree.query(points, distance_upper_bound=SCALP_REACH, workers=-1)
+    seg = np.repeat(np.arange(len(counts)), counts)
+    start = np.cumsum(counts) - counts
+    far = ~np.isfinite(np.minimum.reduceat(d, start))
+    if far.any():  # curves that stay beyond the reach: their true distances
+        rows = np.flatnonzero(far[seg])
+        d[rows] = scalp_tree.query(points[rows], workers=-1)[0]
+    order = np.lexsort((d, seg))  # per curve, nearest first (ties: the earliest sample)
+    return order[start] - start
 
 
 def _tail_length(path: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | None,
@@ -333,15 +334,44 @@ def _tail_length(path: np.ndarray, cfg: SynthesisConfig, cover_tree: cKDTree | N
     hair (no cover sample within ``cfg.tails.gap``; with ``cover_tangents``, none that also runs along it
     within ``cfg.tails.angle``).
     """
-    tail = path[1:]
-    if not len(tail):
-        return 0
-    spread = np.hypot(tail[:, 0], tail[:, 2]) - np.hypot(path[0, 0], path[0, 2])
-    away = (tail[:, 1] > path[0, 1] + cfg.tails.rise) | (spread > cfg.tails.spread)
+    return int(_tail_lengths([path], cfg, cover_tree, cover_tangents)[0])
+
+
+def _tail_lengths(paths: list[np.ndarray], cfg: SynthesisConfig, cover_tree: cKDTree | None,
+                  cover_tangents: np.ndarray | None) -> np.ndarray:
+    """``(len(paths),)`` int64: :func:`_tail_length` of each path, with one cover query for them all."""
+    out = np.zeros(len(paths), dtype=np.int64)
+    live = [i for i, p in enumerate(paths) if len(p) > 1]
+    if not live:
+        return out
+    tails = np.concatenate([paths[i][1:] for i in live])
+    n_tail = np.array([len(paths[i]) - 1 for i in live], dtype=np.int64)
+    head = np.repeat(np.array([paths[i][0] for i in live]).reshape(-1, 3), n_tail, axis=0)
+    spread = np.hypot(tails[:, 0], tails[:, 2]) - np.hypot(head[:, 0], head[:, 2])
+    away = (tails[:, 1] > head[:, 1] + cfg.tails.rise) | (spread > cfg.tails.spread)
+    start = np.cumsum(n_tail) - n_tail
+    pos = np.arange(len(tails)) - np.repeat(start, n_tail)
+
+    def first_away() -> np.ndarray:  # per tail, the first sample turning away (its length where none does)
+        return np.minimum.reduceat(np.where(away, pos, np.repeat(n_tail, n_tail)), start)
+
     if cover_tree is not None:
-        away |= ~_along_cover(tail, _unit_tangents(path)[1:], cfg.tails.gap, cfg, cover_tree, cover_tangents)
-    rising = np.flatnonzero(away)
-    return int(rising[0]) if rising.size else len(tail)
+        tangents = np.concatenate([_unit_tangents(paths[i])[1:] for i in live])
+        # the cover test only matters before a tail's first turn away: asked in growing steps along the
+        # tails, each step only of the tails not cut yet
+        done = np.zeros(len(tails), dtype=bool)
+        reach = 8
+        while True:
+            cut = first_away()
+            ask = ~done & (pos < np.repeat(cut, n_tail)) & (pos < reach)
+            if not ask.any():
+                break
+            rows = np.flatnonzero(ask)
+            away[rows] |= ~_along_cover(tails[rows], tangents[rows], cfg.tails.gap, cfg, cover_tree, cover_tangents)
+            done[rows] = True
+            reach *= 2
+    out[live] = first_away()
+    return out
 
 
 def _along_cover(points: np.ndarray, tangents: np.ndarray, gap: float, cfg: SynthesisConfig,
@@ -349,9 +379,9 @@ def _along_cover(points: np.ndarray, tangents: np.ndarray, gap: float, cfg: Synt
     """``(N,)`` bool: a cover sample lies within ``gap`` mm of each point and (with ``cover_tangents``, unless
     ``cfg.tails.angle >= 90``) runs along its unit tangent within ``cfg.tails.angle`` degrees, sign-free."""
     if cover_tangents is None or cfg.tails.angle >= 90.0:
-        d_cov, _ = cover_tree.query(points, distance_upper_bound=gap)
+        d_cov, _ = cover_tree.query(points, distance_upper_bound=gap, workers=-1)
         return np.isfinite(d_cov)
-    d_cov, near = cover_tree.query(points, k=8, distance_upper_bound=gap)
+    d_cov, near = cover_tree.query(points, k=8, distance_upper_bound=gap, workers=-1)
     found = np.isfinite(d_cov)
     cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], tangents))
     return (found & (cos >= np.cos(np.radians(cfg.tails.angle)))).any(axis=1)
@@ -453,8 +483,49 @@ def _own_root(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig,
     j, moved = hit
     part = moved[:j]
     if scalp_tree is not None:
-        part = part[int(np.argmin(scalp_tree.query(part)[0])):]
+        part = part[int(_nearest_to_scalp(part, np.array([len(part)]), scalp_tree)[0]):]
     return part
+
+
+def _own_tails(curves: list[np.ndarray | None], joints: np.ndarray, cfg: SynthesisConfig,
+               cover_tree: cKDTree | None, cover_tangents: np.ndarray | None) -> list[np.ndarray | None]:
+    """:func:`_own_tail` of each ``curves[r]`` at ``joints[r]``, the tails cut in one batch
+    (:func:`_tail_lengths`)."""
+    paths: list[np.ndarray] = []
+    where: list[int] = []
+    for r, curve in enumerate(curves):
+        hit = _joined(curve, joints[r], cfg)
+        if hit is not None:
+            paths.append(hit[1][hit[0]:])
+            where.append(r)
+    out: list[np.ndarray | None] = [None] * len(curves)
+    for r, path, keep in zip(where, paths, _tail_lengths(paths, cfg, cover_tree, cover_tangents), strict=True):
+        out[r] = path[1 : 1 + keep]
+    return out
+
+
+def _own_roots(curves: list[np.ndarray | None], joints: np.ndarray, cfg: SynthesisConfig,
+               scalp_tree: cKDTree | None) -> list[np.ndarray]:
+    """:func:`_own_root` of each ``curves[r]`` (None: an empty root side) at ``joints[r]``, with one scalp
+    query for them all."""
+    out: list[np.ndarray] = [np.empty((0, 3))] * len(curves)
+    parts: list[np.ndarray] = []
+    where: list[int] = []
+    for r, curve in enumerate(curves):
+        hit = _joined(curve, joints[r], cfg)
+        if hit is not None and hit[0] > 0:
+            parts.append(hit[1][: hit[0]])
+            where.append(r)
+    if not parts:
+        return out
+    if scalp_tree is None:
+        for r, part in zip(where, parts, strict=True):
+            out[r] = part
+        return out
+    first = _nearest_to_scalp(np.concatenate(parts), np.array([len(p) for p in parts], dtype=np.int64), scalp_tree)
+    for r, part, f in zip(where, parts, first, strict=True):
+        out[r] = part[int(f):]
+    return out
 
 
 def _member_deviation(strands: StrandSet, idx: np.ndarray, centres: np.ndarray, lo: np.ndarray,
@@ -516,13 +587,7 @@ def _frames(centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if np.linalg.norm(u) < 1e-6:
         u = np.cross(t[0], [1.0, 0.0, 0.0])
     u /= np.linalg.norm(u)
-    us = np.empty_like(centre)
-    us[0] = u
-    for i in range(1, len(centre)):  # along one wisp (≤ a few hundred samples)
-        u = u - np.dot(u, t[i]) * t[i]
-        norm = np.linalg.norm(u)
-        u = u / norm if norm > 1e-9 else us[i - 1]
-        us[i] = u
+    us = _sk.transport_normals(np.ascontiguousarray(t, dtype=np.float64), u)
     return us, np.cross(t, us)
 
 

@@ -65,6 +65,61 @@ def test_gap_bridges_inconsistent_ends_smoothly() -> None:
     assert np.abs(second).max() < 0.5
 
 
+def _gap_reference(ref: np.ndarray, before: np.ndarray | None, after: np.ndarray | None, alpha: float) -> np.ndarray:
+    """Eq. 7 as a sparse least-squares problem: the two terms' rows stacked, the fixed ends moved to the right,
+    the normal equations solved by a general sparse solver (the banded kernel's reference)."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    n = len(ref)
+    step0 = ref[1] - ref[0] if n > 1 else np.zeros(3)
+    step1 = ref[-1] - ref[-2] if n > 1 else np.zeros(3)
+    pref = np.concatenate([[ref[0] - step0]] * (before is not None) + [ref] + [[ref[-1] + step1]] * (after is not None))
+    m = len(pref)
+    d1 = sp.diags([np.ones(m - 1), -np.ones(m - 1)], [0, 1], shape=(m - 1, m))
+    blocks, rhs = [d1], [d1 @ pref]
+    if m >= 3 and alpha > 0:
+        blocks.append(sp.diags([np.ones(m - 2), -2 * np.ones(m - 2), np.ones(m - 2)], [0, 1, 2], shape=(m - 2, m))
+                      * np.sqrt(alpha))
+        rhs.append(np.zeros((m - 2, 3)))
+    a = sp.vstack(blocks).tocsc()
+    known = [0] * (before is not None) + [m - 1] * (after is not None)
+    values = [v for v in (before, after) if v is not None]
+    b = np.concatenate(rhs) - a[:, known] @ np.stack(values)
+    au = a[:, np.setdiff1d(np.arange(m), known)]
+    return np.asarray(spsolve((au.T @ au).tocsc(), au.T @ b)).reshape(n, 3)
+
+
+@pytest.mark.parametrize(("n", "ends", "alpha"), [(1, "both", 5.0), (1, "before", 5.0), (2, "after", 5.0), (2, "both", 0.0),
+                                                  (7, "both", 5.0), (40, "before", 5.0), (40, "after", 0.5)])
+def test_gap_kernel_equals_the_sparse_least_squares_solution(n: int, ends: str, alpha: float) -> None:
+    rng = np.random.default_rng(n)
+    ref = np.cumsum(rng.normal(size=(n, 3)) * 2.0, axis=0)
+    before = ref[0] + rng.normal(size=3) * 5 if ends in ("both", "before") else None
+    after = ref[-1] + rng.normal(size=3) * 5 if ends in ("both", "after") else None
+    np.testing.assert_allclose(solve_gap(ref, before, after, alpha=alpha), _gap_reference(ref, before, after, alpha),
+                               rtol=0, atol=1e-9)
+
+
+def test_transported_normals_equal_the_step_by_step_projection() -> None:
+    from hairfit._synthesis_kernels import transport_normals
+
+    rng = np.random.default_rng(3)
+    t = rng.normal(size=(50, 3))
+    t[20] = t[19]  # a repeated tangent
+    t[30] = [1.0, 0.0, 0.0]
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    u = np.cross(t[0], [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    want = [u]
+    for i in range(1, len(t)):  # the plain loop it replaces
+        v = want[-1] - np.dot(want[-1], t[i]) * t[i]
+        want.append(v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else want[-1])
+    got = transport_normals(t, u)
+    np.testing.assert_allclose(got, np.array(want), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", got, t), 0.0, atol=1e-12)  # normal to each tangent
+
+
 @pytest.mark.parametrize("seed", range(20))
 def test_interval_schedule_is_optimal(seed: int) -> None:
     rng = np.random.default_rng(seed)
