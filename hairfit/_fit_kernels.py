@@ -150,7 +150,12 @@ def _top_eigvec(n: np.ndarray, q0: np.ndarray, v: np.ndarray) -> None:
     det = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
     h = 0.5 * f
     e3 = tr3 / 3.0
-    lam = np.sqrt(0.75 * f) * (1.0 + 1e-9)
+    # start above the largest root: the tighter of sqrt(3F/4) (the eigenvalues sum to 0) and Gershgorin's bound
+    gersh = -np.inf
+    for a in range(4):
+        gersh = max(gersh, n[a, a] + abs(n[a, 0]) + abs(n[a, 1]) + abs(n[a, 2]) + abs(n[a, 3]) - abs(n[a, a]))
+    lam = min(np.sqrt(0.75 * f), gersh)
+    lam += 1e-9 * abs(lam) + 1e-300
     for _ in range(100):
         lam2 = lam * lam
         pv = (lam2 - h) * lam2 - e3 * lam + det
@@ -555,8 +560,18 @@ def icp_fits(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_i
     max_ne = 0
     for ei in range(n_e):
         max_ne = max(max_ne, e_off[ei + 1] - e_off[ei])
-    for ci in nb.prange(n_c):
-        iters[ci] = _fit_strand(np.int64(ci), c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter,
+    # the threads take equal blocks of the loop: each block gets every n_threads-th strand, so that the
+    # blocks mix long and short strands (neighbouring pieces of a long cover strand cost alike)
+    n_threads = nb.get_num_threads()
+    order = np.empty(n_c, dtype=np.int64)
+    j = 0
+    for k in range(n_threads):
+        for ci in range(k, n_c, n_threads):
+            order[j] = ci
+            j += 1
+    for jj in nb.prange(n_c):
+        ci = order[jj]
+        iters[ci] = _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter,
                                 threshold, early_iter, early_factor, pull, mode, rot_scale, max_ne, err, coords, rot,
                                 matched)
     return err, coords, rot, matched, iters
