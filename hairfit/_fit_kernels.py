@@ -9,11 +9,16 @@ The yaw coordinate is periodic (period ``2π·s``); every distance in the transf
 **ICP.** :func:`icp_fits` runs point-to-point ICP (Besl & McKay) of every example against every
 (cover strand, potential root), one cover strand per thread. The best rotation of each iteration is
 Horn's closed form (the unit quaternion of the largest eigenvalue of the 4×4 matrix built from the
-cross-covariance, here by cyclic Jacobi) — no LAPACK call and no allocation in the loop. A small
-pull toward the previous rotation keeps the solution unique for (nearly) straight strands, whose
-spin about their own line the points do not determine. Correspondences are exhaustive at the first
-iteration and every tenth, windowed (±``WINDOW`` example samples around the previous match) between:
-matches move little from one iteration to the next and are ordered along both strands. A fit stops
+cross-covariance: Newton's method on its characteristic polynomial and the adjugate, as in Theobald's
+QCP, refined once at the Rayleigh quotient; cyclic Jacobi where the eigenvalue is nearly double) — no
+LAPACK call and no allocation in the loop. A small pull toward the previous rotation keeps the
+solution unique for (nearly) straight strands, whose spin about their own line the points do not
+determine. Correspondences are exhaustive at the first iteration and every tenth, windowed
+(±``WINDOW`` example samples around the previous match) between: matches move little from one
+iteration to the next and are ordered along both strands. Each iteration rotates the example samples
+it needs once, into one contiguous array per coordinate, and every cover sample's nearest is the
+first minimum of a vectorized distance loop over them (the same sums, so the same correspondences,
+as rotating each sample in place for each cover sample). A fit stops
 when its correspondences no longer change (the next iteration would repeat the transform exactly),
 after ``n_iter`` iterations, or when its error at one of the ``early`` checkpoints exceeds that
 checkpoint's factor × the Eq. 4 bound (pruning).
@@ -531,11 +536,12 @@ def _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_leng
 
 @nb.njit(cache=True, parallel=True)
 def icp_fits(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter, threshold, early_iter,
-             early_factor, pull, mode, rot_scale):
+             early_factor, pull, mode, rot_scale, n_threads=1):
     """ICP of every example against every (cover strand ``S``, potential root ``K``); ``E`` examples.
 
     ``jitter (S, K)`` is added to the initial turn of every fit (stratified over the roots for voting,
-    random for the direct baseline). ``threshold`` is T_E (mm², per cover sample).
+    random for the direct baseline). ``threshold`` is T_E (mm², per cover sample). ``n_threads``: the threads
+    the loop runs on (``numba.get_num_threads()``), to interleave their shares of the cover strands.
 
     Returns ``err, coords, rot, matched, iters``:
 
@@ -562,7 +568,6 @@ def icp_fits(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_i
         max_ne = max(max_ne, e_off[ei + 1] - e_off[ei])
     # the threads take equal blocks of the loop: each block gets every n_threads-th strand, so that the
     # blocks mix long and short strands (neighbouring pieces of a long cover strand cost alike)
-    n_threads = nb.get_num_threads()
     order = np.empty(n_c, dtype=np.int64)
     j = 0
     for k in range(n_threads):

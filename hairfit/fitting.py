@@ -56,6 +56,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 
+import numba as nb
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -276,7 +277,7 @@ def _icp(c_rs: StrandSet, e_rs: StrandSet, roots: np.ndarray, jitter: np.ndarray
         np.ascontiguousarray(c_rs.points, dtype=np.float64), c_rs.offsets, np.ascontiguousarray(roots, dtype=np.float64),
         np.ascontiguousarray(jitter, dtype=np.float64), np.ascontiguousarray(e_rs.points, dtype=np.float64),
         e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths().astype(np.float64), int(cfg.icp_iterations),
-        float(cfg.threshold), early[0], early[1], _PULL, mode, float(cfg.rotation_scale))
+        float(cfg.threshold), early[0], early[1], _PULL, mode, float(cfg.rotation_scale), nb.get_num_threads())
 
 
 def split_strands(strands: StrandSet, max_length: float) -> tuple[StrandSet, np.ndarray]:

@@ -195,6 +195,118 @@ def test_strand_errors_take_the_worst_piece(scene) -> None:  # noqa: F811
     assert whole[0] > first[0]
 
 
+# --------------------------------------------------------------------------------------------- ICP internals
+
+
+def _horn(h: np.ndarray) -> np.ndarray:
+    """Horn's symmetric, traceless 4×4 matrix of a cross-covariance ``h`` (3×3)."""
+    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = h
+    return np.array([[sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+                     [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+                     [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+                     [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz]])
+
+
+@pytest.mark.parametrize("case", ["general", "collinear", "exact", "zero"])
+def test_top_eigenvector_equals_lapack(case: str) -> None:
+    rng = np.random.default_rng(["general", "collinear", "exact", "zero"].index(case))
+    for _ in range(50):
+        src = rng.normal(size=(12, 3)) * 10
+        if case == "collinear":  # the spin about the line is free: the top eigenvalue is (nearly) double
+            src = np.outer(rng.normal(size=12), rng.normal(size=3)) + 1e-7 * rng.normal(size=(12, 3))
+        rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        rot *= np.linalg.det(rot)
+        dst = src @ rot.T + (0 if case == "exact" else rng.normal(size=(12, 3)))
+        h = (src - src.mean(0)).T @ (dst - dst.mean(0))
+        n = _horn(h) if case != "zero" else np.zeros((4, 4))
+        q0 = rng.normal(size=4)
+        q0 /= np.linalg.norm(q0)
+        q = q0.copy()
+        kern._top_eigvec(n.copy(), q, np.empty((4, 4)))
+        w, v = np.linalg.eigh(n)
+        assert abs(np.linalg.norm(q) - 1) < 1e-12 and q @ q0 >= 0  # unit, and the sign agreeing with q0
+        if case in ("collinear", "zero"):  # any unit vector of the top eigenspace
+            assert q @ n @ q >= w[-1] - 1e-9 * max(1.0, abs(w).max())
+        else:
+            np.testing.assert_allclose(abs(q @ v[:, -1]), 1.0, atol=1e-10)
+
+
+def test_nearest_is_the_first_minimum_of_a_full_scan() -> None:
+    rng = np.random.default_rng(0)
+    src = np.round(rng.normal(size=(40, 3)) * 3)  # integer points: exact ties happen
+    r = np.eye(3)
+    p = np.empty((3, 40))
+    kern._rotate(src, 0, 40, r, p)
+    dist = np.empty(40)
+    for _ in range(200):
+        x = np.round(rng.normal(size=3) * 3)
+        lo, hi = sorted(rng.integers(0, 41, size=2))
+        if hi == lo:
+            continue
+        d = ((src[lo:hi] - x) ** 2).sum(axis=1)
+        bd, bj = kern._nearest(p, lo, hi, x[0], x[1], x[2], dist)
+        assert bd == d.min() and bj == lo + int(np.argmin(d))
+
+
+def _icp_reference(target: np.ndarray, src: np.ndarray, th: float, n_iter: int, pull: float) -> tuple[float, int]:
+    """Point-to-point ICP as the kernel's documentation states it, in plain numpy (eigh for Horn's rotation)."""
+    m, ne = len(target), len(src)
+    r = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
+    j = int(np.argmin(((src @ r.T - target[-1]) ** 2).sum(1)))
+    t = target[-1] - r @ src[j]
+    corr = np.zeros(m, dtype=np.int64)
+    it = 0
+    while True:
+        moved = src @ r.T + t
+        d2 = ((target[:, None] - moved[None]) ** 2).sum(axis=2)
+        if it % 10:
+            idx = np.arange(ne)[None, :]
+            d2 = np.where(np.abs(idx - corr[:, None]) <= kern.WINDOW, d2, np.inf)
+        new = np.argmin(d2, axis=1)
+        changed = it == 0 or bool((new != corr).any())
+        corr = new
+        e_val = float(d2[np.arange(m - 1), corr[:-1]].sum())
+        it += 1
+        if it >= n_iter or not changed:
+            return e_val, it
+        pairs = src[corr]
+        cs, cd = pairs.mean(0), target.mean(0)
+        h = (pairs - cs).T @ (target - cd)
+        h += (pull * ((pairs - cs) ** 2).sum() + 1e-12) * r.T
+        q = np.linalg.eigh(_horn(h))[1][:, -1]
+        w, x, y, z = q
+        r = np.array([[w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
+        t = cd - r @ cs
+
+
+def test_icp_fits_equal_a_plain_numpy_icp(scene) -> None:  # noqa: F811
+    examples, cover, _, _ = scene
+    e_rs = examples.resample(spacing=4.0)
+    c_rs = split_strands(cover.resample(spacing=4.0), 60.0)[0].select(np.arange(0, 40, 7))
+    rng = np.random.default_rng(0)
+    roots = c_rs.roots[:, None, :].astype(np.float64) + rng.normal(scale=8.0, size=(c_rs.n_strands, 2, 3))
+    jitter = rng.uniform(-np.pi, np.pi, size=roots.shape[:2])
+    az = np.arctan2(*(e_rs.tips - e_rs.roots).astype(np.float64)[:, [0, 2]].T)
+    e_pts = np.ascontiguousarray(e_rs.points, dtype=np.float64)
+    err, _, _, _, iters = kern.icp_fits(np.ascontiguousarray(c_rs.points, dtype=np.float64), c_rs.offsets, roots, jitter,
+                                        e_pts, e_rs.offsets, az, np.full(e_rs.n_strands, 1e9), 30, 1e9, np.zeros(0, np.int64),
+                                        np.zeros(0), 1e-3, kern.MODE_VOTES, 10.0)
+    n_k, n_e = roots.shape[1], e_rs.n_strands
+    total_iters = np.zeros(c_rs.n_strands, dtype=np.int64)
+    for ci in range(c_rs.n_strands):
+        piece = c_rs.strand(ci).astype(np.float64)
+        for kk in range(n_k):
+            target = np.vstack([piece, roots[ci, kk]])
+            th = np.arctan2(roots[ci, kk, 0], roots[ci, kk, 2]) - az
+            for ei in range(n_e):
+                want, used = _icp_reference(target, e_rs.strand(ei).astype(np.float64), th[ei] + jitter[ci, kk], 30, 1e-3)
+                total_iters[ci] += used
+                np.testing.assert_allclose(err[(ci * n_k + kk) * n_e + ei], want, rtol=1e-8, atol=1e-9)
+    np.testing.assert_array_equal(iters, total_iters)
+
+
 # --------------------------------------------------------------------------------------------- bounds
 
 
