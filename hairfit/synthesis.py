@@ -356,7 +356,8 @@ def _tail_lengths(paths: list[np.ndarray], cfg: SynthesisConfig, cover_tree: cKD
         return np.minimum.reduceat(np.where(away, pos, np.repeat(n_tail, n_tail)), start)
 
     if cover_tree is not None:
-        tangents = np.concatenate([_unit_tangents(paths[i])[1:] for i in live])
+        n_path = n_tail + 1
+        tangents = np.delete(_unit_tangents_of([paths[i] for i in live]), np.cumsum(n_path) - n_path, axis=0)
         # the cover test only matters before a tail's first turn away: asked in growing steps along the
         # tails, each step only of the tails not cut yet
         done = np.zeros(len(tails), dtype=bool)
@@ -390,6 +391,20 @@ def _along_cover(points: np.ndarray, tangents: np.ndarray, gap: float, cfg: Synt
 def _unit_tangents(path: np.ndarray) -> np.ndarray:
     """``(n, 3)`` unit tangents of a polyline (central differences; zero for a single point)."""
     t = np.gradient(path, axis=0) if len(path) > 1 else np.zeros_like(path)
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def _unit_tangents_of(paths: list[np.ndarray]) -> np.ndarray:
+    """:func:`_unit_tangents` of each of ``paths`` (each of at least two points), concatenated: the same
+    differences in one pass."""
+    flat = np.concatenate(paths)
+    n = np.array([len(p) for p in paths], dtype=np.int64)
+    end = np.cumsum(n)
+    start = end - n
+    t = np.empty_like(flat)
+    t[1:-1] = (flat[2:] - flat[:-2]) / 2.0
+    t[start] = flat[start + 1] - flat[start]
+    t[end - 1] = flat[end - 1] - flat[end - 2]
     return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
 
 
