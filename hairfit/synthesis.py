@@ -303,6 +303,11 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
     return wisps
 
 
+def _workers(points: np.ndarray) -> int:
+    """KD-tree query threads: all for large batches, one for small ones (starting threads costs more)."""
+    return -1 if len(points) >= 20_000 else 1
+
+
 #: mm; the scalp queries of :func:`_nearest_to_scalp` look this far first (a curve that comes closer has
 #: its nearest sample among those), the whole tree only for curves that stay farther.
 SCALP_REACH = 10.0
@@ -313,13 +318,13 @@ def _nearest_to_scalp(points: np.ndarray, counts: np.ndarray, scalp_tree: cKDTre
     the index within it of its first sample nearest a scalp sample — ``argmin`` of the distances, computed
     exactly but with a query bounded by ``SCALP_REACH`` wherever a curve comes that close (a KD-tree of a
     surface answers far queries slowly)."""
-    d, _ = scalp_tree.query(points, distance_upper_bound=SCALP_REACH, workers=-1)
+    d, _ = scalp_tree.query(points, distance_upper_bound=SCALP_REACH, workers=_workers(points))
     seg = np.repeat(np.arange(len(counts)), counts)
     start = np.cumsum(counts) - counts
     far = ~np.isfinite(np.minimum.reduceat(d, start))
     if far.any():  # curves that stay beyond the reach: their true distances
         rows = np.flatnonzero(far[seg])
-        d[rows] = scalp_tree.query(points[rows], workers=-1)[0]
+        d[rows] = scalp_tree.query(points[rows], workers=_workers(rows))[0]
     order = np.lexsort((d, seg))  # per curve, nearest first (ties: the earliest sample)
     return order[start] - start
 
@@ -380,9 +385,9 @@ def _along_cover(points: np.ndarray, tangents: np.ndarray, gap: float, cfg: Synt
     """``(N,)`` bool: a cover sample lies within ``gap`` mm of each point and (with ``cover_tangents``, unless
     ``cfg.tails.angle >= 90``) runs along its unit tangent within ``cfg.tails.angle`` degrees, sign-free."""
     if cover_tangents is None or cfg.tails.angle >= 90.0:
-        d_cov, _ = cover_tree.query(points, distance_upper_bound=gap, workers=-1)
+        d_cov, _ = cover_tree.query(points, distance_upper_bound=gap, workers=_workers(points))
         return np.isfinite(d_cov)
-    d_cov, near = cover_tree.query(points, k=8, distance_upper_bound=gap, workers=-1)
+    d_cov, near = cover_tree.query(points, k=8, distance_upper_bound=gap, workers=_workers(points))
     found = np.isfinite(d_cov)
     cos = np.abs(np.einsum("ijk,ik->ij", cover_tangents[np.where(found, near, 0)], tangents))
     return (found & (cos >= np.cos(np.radians(cfg.tails.angle)))).any(axis=1)
