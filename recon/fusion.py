@@ -33,8 +33,10 @@ support-weighted mean of its points; the cell's support is the sum of its points
 removes the duplicates that every surface point seen by many views would otherwise leave.
 
 Depth maps are :class:`recon.mvs.DepthMap` (any object with ``name``, ``depth (h, w)``, ``camera`` (pinhole at
-the depth map's resolution) and ``image`` (pose)); units are mm, world frame. The views' masks
-(:class:`recon.mvs.StereoView`, full image resolution) are undistorted first when their camera has distortion.
+the depth map's resolution) and ``image`` (pose)); units are mm, world frame. The views
+(:class:`recon.mvs.StereoView`, full image resolution) must be the pinhole views the depth maps were made
+from (:func:`recon.mvs.undistort_view`, as :func:`recon.mvs.hair_cloud` does); a distorted one raises
+:class:`FusionError`.
 """
 
 from __future__ import annotations
@@ -231,10 +233,11 @@ def fuse_depth_maps(
 
 
 def _pinhole_mask(view: StereoView) -> np.ndarray:
-    """The view's hair mask in its pinhole (undistorted) image."""
-    from recon.mvs import undistort_view  # recon.mvs imports this module
-
-    return (undistort_view(view) if view.camera.has_distortion else view).mask
+    """The view's hair mask, which must be in its pinhole (undistorted) image, as the depth maps are."""
+    if view.camera.has_distortion:
+        raise FusionError(f"view {view.name} has lens distortion: fusion needs the undistorted views the depth maps "
+                          "were made from (recon.mvs.undistort_view)")
+    return view.mask
 
 
 def _edge_distance(view: StereoView, size: tuple[int, int]) -> np.ndarray:

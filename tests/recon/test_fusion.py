@@ -85,6 +85,16 @@ def test_fusion_errors() -> None:
     with pytest.raises(FusionError, match="voxel"):
         FusionConfig(voxel=-1.0)
     assert issubclass(FusionError, ValueError)
+    del maps["other.png"]
+    # the silhouette tests read the masks in the depth maps' pinhole images: a distorted view is refused
+    from dataclasses import replace
+
+    from recon.colmap_model import Camera
+
+    cam = views[0].camera
+    bent = Camera(cam.camera_id, "OPENCV", cam.width, cam.height, np.array([*cam.params, -0.2, 0.05, 0.0, 0.0]))
+    with pytest.raises(FusionError, match="lens distortion"):
+        fuse_depth_maps([replace(views[0], camera=bent), *views[1:]], maps)
 
 
 # ---------------------------------------------------------------------------------------------- silhouettes
