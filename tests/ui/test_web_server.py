@@ -902,6 +902,8 @@ def test_a_pairing_code_expires_and_wrong_codes_are_limited(booth, tmp_path: Pat
     assert r.status_code == 429 and int(r.headers["retry-after"]) > 0 and "try again in" in r.text
     assert console.get("/web/pairing").json()["booths"] == []
     assert kiosk.post("/api/shots", headers=_csrf(kiosk)).status_code == 401
+    # the kiosk's wrong codes count apart from logins: the technician at the same address still logs in
+    _console(TestClient(client.app))
 
 
 def test_an_unpaired_booth_is_refused_at_once_and_a_restart_keeps_the_pairing(booth) -> None:

@@ -203,9 +203,10 @@ def create_web_app(
         except ValueError:
             return None
 
-    def limited(client: str, what: str) -> int:
-        """Seconds ``client`` must wait before its next guess is checked (0: now), logged when it must."""
-        wait = limit.wait_s(client)
+    def limited(client: str, what: str, *, counted: str | None = None) -> int:
+        """Seconds ``client`` must wait before its next guess is checked (0: now), logged when it must; ``counted``:
+        what its guesses are counted under, when not the address itself."""
+        wait = limit.wait_s(counted or client)
         if wait > 0:
             log.warning("%s from %s refused: rate limited for %d s", what, client, math.ceil(wait))
         return math.ceil(wait) if wait > 0 else 0
@@ -229,9 +230,11 @@ def create_web_app(
 
     @app.post("/booth/pair", response_model=None)
     async def pair(request: Request) -> Response:
-        # like the login: a locked-out address is refused before its code is checked, other addresses never are
+        # like the login: a locked-out address is refused before its code is checked, other addresses never are;
+        # its wrong codes count apart from its logins, so a kiosk on the console's host cannot lock the console out
         client = client_address(request.scope, tokens.trusted_proxies)
-        secs = limited(client, "booth pairing")
+        counted = f"pairing {FailureLimiter.key(client)}"  # an IPv6 client still counts as its /64
+        secs = limited(client, "booth pairing", counted=counted)
         if secs:
             return not_paired_page(request, error=f"Too many wrong codes: try again in {secs} s.", status=429,
                                    headers={"Retry-After": str(secs)})
@@ -255,11 +258,11 @@ def create_web_app(
         elif looks_like_token(typed):  # (anything else is refused without an scrypt)
             how = "booth token" if await asyncio.to_thread(booth_token_ok, typed) else None
         if how is None:
-            limit.failure(client)
+            limit.failure(counted)
             log.warning("booth pairing from %s failed", client)
             return not_paired_page(request, status=401, error="That pairing code is wrong or has expired (or it is not "
                                    "the booth token). Ask the technician for a new code.")
-        limit.success(client)
+        limit.success(counted)
         try:
             secret, _ = pairings.pair(how=how, address=client)
         except ValueError as exc:  # another kiosk took the last place in between
