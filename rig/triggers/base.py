@@ -11,9 +11,25 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+from rig.config import TriggerArgumentError
 from rig.health import DeviceHealth
 
-__all__ = ["FireReport", "TriggerOutput"]
+__all__ = ["FireReport", "TriggerOutput", "fire_delays"]
+
+
+def fire_delays(name: str, chans: Sequence[int], pulse_ms: float,
+                delays_ms: Mapping[int, float] | None) -> dict[int, float]:
+    """Each of ``chans`` (at least one) with its delay in ms (0 where ``delays_ms`` has none), after checking
+    the arguments every ``fire`` takes: ``pulse_ms`` in (0, 10000] and every delay in [0, 10000]. ``name``
+    (the backend) heads the :class:`~rig.config.TriggerArgumentError` message."""
+    if not chans:
+        raise TriggerArgumentError(f"{name}: fire needs at least one channel")
+    if not 0 < pulse_ms <= 10_000:
+        raise TriggerArgumentError(f"{name}: pulse_ms must be in (0, 10000], got {pulse_ms}")
+    delays = {c: float((delays_ms or {}).get(c, 0.0)) for c in chans}
+    if any(d < 0 or d > 10_000 for d in delays.values()):
+        raise TriggerArgumentError(f"{name}: delays_ms must be in [0, 10000], got {delays}")
+    return delays
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ import serial
 from rig.config import Ch340RelayConfig, TriggerArgumentError, UnknownChannelError
 from rig.errors import TriggerError
 from rig.health import DeviceHealth
-from rig.triggers.base import FireReport
+from rig.triggers.base import FireReport, fire_delays
 from rig.triggers.gpio import sleep_until_ns
 
 __all__ = ["FRAME_BITS", "START", "Ch340RelayTrigger", "relay_frame"]
@@ -147,13 +147,7 @@ class Ch340RelayTrigger:
     def fire(self, channels: Sequence[int], *, pulse_ms: float, delays_ms: Mapping[int, float] | None = None) -> FireReport:
         """Close the relays of ``channels`` for ``pulse_ms`` (each after its delay); blocks until all are open again."""
         chans = self._check_channels(channels)
-        if not chans:
-            raise TriggerArgumentError(f"{self.name}: fire needs at least one channel")
-        if not 0 < pulse_ms <= 10_000:
-            raise TriggerArgumentError(f"{self.name}: pulse_ms must be in (0, 10000], got {pulse_ms}")
-        delays = {c: float((delays_ms or {}).get(c, 0.0)) for c in chans}
-        if any(d < 0 or d > 10_000 for d in delays.values()):
-            raise TriggerArgumentError(f"{self.name}: delays_ms must be in [0, 10000], got {delays}")
+        delays = fire_delays(self.name, chans, pulse_ms, delays_ms)
         self.open()
         pulse_ns = round(pulse_ms * 1e6)
         rounds: dict[int, list[tuple[int, bool]]] = {}

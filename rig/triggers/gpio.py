@@ -36,7 +36,7 @@ from typing import Any
 from rig.config import GpiodConfig, TriggerArgumentError, UnknownChannelError
 from rig.errors import TriggerError
 from rig.health import DeviceHealth
-from rig.triggers.base import FireReport
+from rig.triggers.base import FireReport, fire_delays
 from rig.triggers.feedback import MAX_LINES_PER_REQUEST, GpiodFeedback, gpio_cause, load_gpiod
 
 __all__ = ["MAX_LINES_PER_REQUEST", "GpiodTrigger", "sleep_until_ns"]
@@ -235,13 +235,7 @@ class GpiodTrigger:
         Returns when every release line is inactive again and the feedback window (if any) has closed.
         """
         chans = self._check_channels(channels)
-        if not chans:
-            raise TriggerArgumentError(f"{self.name}: fire needs at least one channel")
-        if not 0 < pulse_ms <= 10_000:
-            raise TriggerArgumentError(f"{self.name}: pulse_ms must be in (0, 10000], got {pulse_ms}")
-        delays = {c: float((delays_ms or {}).get(c, 0.0)) for c in chans}
-        if any(d < 0 or d > 10_000 for d in delays.values()):
-            raise TriggerArgumentError(f"{self.name}: delays_ms must be in [0, 10000], got {delays}")
+        delays = fire_delays(self.name, chans, pulse_ms, delays_ms)
         self.open()
         g = self._gpiod
         active, inactive = g.line.Value.ACTIVE, g.line.Value.INACTIVE
