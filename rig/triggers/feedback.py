@@ -20,7 +20,7 @@ import dataclasses
 import errno
 import logging
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from datetime import timedelta
 from typing import Any
 
@@ -28,12 +28,22 @@ from rig.errors import TriggerError
 from rig.health import DeviceHealth
 from rig.triggers.base import FireReport, TriggerOutput
 
-__all__ = ["MAX_LINES_PER_REQUEST", "GpiodFeedback", "WithFeedback", "gpio_cause", "load_gpiod"]
+__all__ = ["MAX_LINES_PER_REQUEST", "GpiodFeedback", "WithFeedback", "gpio_cause", "load_gpiod", "release_requests"]
 
 log = logging.getLogger(__name__)
 
 #: ``GPIO_V2_LINES_MAX`` of the Linux GPIO character device: lines per request.
 MAX_LINES_PER_REQUEST = 64
+
+
+def release_requests(requests: Iterable[Any], name: str) -> None:
+    """Release every gpiod line request of ``requests``, best effort: a failure is logged under ``name`` (the
+    fds go with the process anyway)."""
+    for req in requests:
+        try:
+            req.release()
+        except Exception as e:
+            log.warning("%s: releasing a line request failed: %s", name, gpio_cause(e))
 
 
 def gpio_cause(e: BaseException) -> str:
@@ -114,11 +124,7 @@ class GpiodFeedback:
                                    f"{gpio_cause(e)}") from e
 
     def close(self) -> None:
-        for req in self._requests:
-            try:
-                req.release()
-            except Exception as e:  # releasing is best effort; the fds go with the process anyway
-                log.warning("%s: releasing a line request failed: %s", self.name, gpio_cause(e))
+        release_requests(self._requests, self.name)
         self._requests = []
 
     @property

@@ -37,7 +37,7 @@ from rig.config import GpiodConfig, TriggerArgumentError, UnknownChannelError
 from rig.errors import TriggerError
 from rig.health import DeviceHealth
 from rig.triggers.base import FireReport, fire_delays
-from rig.triggers.feedback import MAX_LINES_PER_REQUEST, GpiodFeedback, gpio_cause, load_gpiod
+from rig.triggers.feedback import MAX_LINES_PER_REQUEST, GpiodFeedback, gpio_cause, load_gpiod, release_requests
 
 __all__ = ["MAX_LINES_PER_REQUEST", "GpiodTrigger", "sleep_until_ns"]
 
@@ -160,11 +160,7 @@ class GpiodTrigger:
                  len(self._requests), len(cfg.feedback_lines), 0 if self._feedback is None else self._feedback.requests)
 
     def _release_all(self) -> None:
-        for req in self._requests:
-            try:
-                req.release()
-            except Exception as e:  # releasing is best effort; the fds go with the process anyway
-                log.warning("%s: releasing a line request failed: %s", self.name, _cause(e))
+        release_requests(self._requests, self.name)
         if self._feedback is not None:
             self._feedback.close()
         self._requests = []
