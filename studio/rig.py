@@ -175,8 +175,9 @@ class VirtualRig:
             lines += ["[trigger.esper]", f"ports = [{ports}]", f"channels_per_box = {channels_per_box}", "baud = 115200",
                       "ack_timeout_ms = 50.0"]
         else:
-            lines += ["[trigger.usb]", "vendor_id = 0x1209", "product_id = 0x0001", 'serial = "HBRB0001"',
-                      f"channels_per_board = {(max_ch + 1 + 7) // 8 * 8}"]
+            serials = ", ".join(f'"HB{i + 1:03d}"' for i in range((max_ch + 1 + 7) // 8))  # stock 8-relay boards
+            lines += ["[trigger.usb]", "vendor_id = 0x16c0", "product_id = 0x05df", f"serials = [{serials}]",
+                      "channels_per_board = 8"]
         lines += [
             "",
             "[cameras]",

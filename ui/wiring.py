@@ -7,7 +7,7 @@ transport underneath simulated:
 - ``trigger.simulated = true``: the real adapter of ``trigger.backend`` over a simulated transport — a
   fake ``gpiod`` module (:class:`hwmocks.devices.fake_gpiod.FakeGpiod`), a chain of ESPER-style boxes on
   pseudo-terminals (:class:`~hwmocks.devices.esper_box.EsperChain`) or a pyusb backend board
-  (:class:`~hwmocks.devices.usb_board.UsbRelayBoardSimulator`); its ``on_release(channels, t_ns)`` is the
+  (:class:`~hwmocks.devices.usb_board.UsbRelayBus` of stock HID relay boards); its ``on_release(channels, t_ns)`` is the
   replay cameras' shutter, and the replay bodies close their X-contacts (``ReplayRig.on_exposure``) on the
   simulated feedback inputs (the gpiod chip's, or a fake chip for ``[trigger.feedback]``).
 - ``cameras.backend = "replay"``: :class:`hwmocks.devices.replay.ReplayRig` serving a recorded shoot.
@@ -15,7 +15,7 @@ transport underneath simulated:
 
 Faults (``"drop:37"``, ``"box-no-ack:A"``, :func:`hwmocks.devices.faults.parse_fault`): camera faults go to
 the replay rig; trigger faults strike the simulator at the first fire (so the shot sees them, not the
-open): ``box-no-ack`` makes that ESPER box stop answering, ``usb-reset`` resets the USB board once.
+open): ``box-no-ack`` makes that ESPER box stop answering, ``usb-reset`` resets that USB relay board (by serial) once.
 
 :func:`build_pipeline` returns the pipeline the queue runs (:func:`recon.pipeline.run_shoot`, a
 :class:`capture.pipeline.Pipeline`), and :func:`mock_config` the configuration of a mock booth replaying a
@@ -131,15 +131,19 @@ def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...],
         transport = relays.serial_factory
         named = {}
     else:
-        from hwmocks.devices.usb_board import UsbRelayBoardSimulator
+        from hwmocks.devices.usb_board import HidRelayBoard, UsbRelayBus
 
         if t.usb is None:
             raise ConfigError(config.source, ["trigger.usb: missing section (trigger.backend = 'usb')"])
-        board = UsbRelayBoardSimulator(vendor_id=t.usb.vendor_id, product_id=t.usb.product_id,
-                                       serial=t.usb.serial or "HBRB0001", channels=t.usb.channels_per_board,
-                                       on_release=on_release)
-        transport = board
-        named = {board.serial: board, "usb": board}
+        n = t.usb.channels_per_board
+        size = next(k for k in (1, 2, 4, 8) if k >= n)  # the smallest stock board with that many relays
+        serials = t.usb.serials or ("HB001",)
+        bus = UsbRelayBus([HidRelayBoard(s, relays=size, channel_offset=i * n, address=7 + i)
+                           for i, s in enumerate(serials)], on_release=on_release)
+        transport = bus
+        named = {b.serial: b for b in bus.boards}
+        if len(bus.boards) == 1:
+            named["usb"] = bus.boards[0]
     if trigger_faults:
         from hwmocks.devices.faults import apply_trigger_fault
 

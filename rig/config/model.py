@@ -78,6 +78,7 @@ _SERIAL_RE = re.compile(r"^[A-Za-z0-9-]{1,64}$")
 _RIG_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _APERTURE_RE = re.compile(r"^\d{1,2}(\.\d)?$")
 _SHUTTER_RE = re.compile(r"^(1/\d{1,5}|\d{1,3}(\.\d{1,2})?)$")
+_RELAY_SERIAL_RE = re.compile(r"^[A-Za-z0-9]{1,5}$")
 _WHITE_BALANCE_RE = re.compile(r"^([A-Za-z][A-Za-z0-9 +-]{0,40}|\d{4,5} ?K)$")
 
 Ms = Annotated[float, Number(0, 10_000, lo_open=True)]
@@ -212,19 +213,40 @@ class EsperConfig(Section):
 
 
 class UsbRelayConfig(Section):
-    """A USB relay/opto board driven by vendor control transfers (see :mod:`rig.triggers.usbrelay`).
+    """Stock HID USB relay boards ("USBRelay1/2/4/8", V-USB firmware, 16c0:05df; see :mod:`rig.triggers.usbrelay`),
+    told apart by the 5-character serial in their feature report.
 
-    The default ids are the pid.codes test pair (1209:0001); set the ids your board enumerates with.
+    Global channel ``c`` is relay ``c % channels_per_board + 1`` of board ``serials[c // channels_per_board]``.
     """
 
-    vendor_id: Annotated[int, Integer(0, 0xFFFF)] = 0x1209
-    """The USB vendor id."""
-    product_id: Annotated[int, Integer(0, 0xFFFF)] = 0x0001
-    """The USB product id."""
-    serial: Word | None = None
-    """Picks one board when several with the same ids are plugged in (``None``: the first found)."""
-    channels_per_board: Annotated[int, Integer(1, 256)] = 8
-    """Relay channels used."""
+    vendor_id: Annotated[int, Integer(0, 0xFFFF)] = 0x16C0
+    """The USB vendor id (the V-USB shared id the stock boards enumerate with)."""
+    product_id: Annotated[int, Integer(0, 0xFFFF)] = 0x05DF
+    """The USB product id (V-USB's shared HID id)."""
+    serials: Annotated[tuple[str, ...], Names()] | None = None
+    """The boards' serials (as ``usbrelay`` lists them: 5 characters from the feature report, never the USB
+    descriptor), in channel order; ``None``: the one board plugged in (two are an error)."""
+    channels_per_board: Annotated[int, Integer(1, 8)] = 8
+    """Relays used per board (the product string says how many a board has: ``USBRelay2`` has 2)."""
+
+    @field_validator("serials")
+    @classmethod
+    def _serials_fit_the_report(cls, v: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        out: list[tuple[tuple[str | int, ...], str]] = [
+            ((i,), f"must be 1-5 letters or digits (the board's report holds 5 bytes), got {s!r}")
+            for i, s in enumerate(v or ()) if not _RELAY_SERIAL_RE.match(s)]
+        raise_problems("serials", out)
+        return v
+
+    @property
+    def n_boards(self) -> int:
+        """How many boards the channels span."""
+        return len(self.serials) if self.serials else 1
+
+    @property
+    def n_channels(self) -> int:
+        """The relays of all boards."""
+        return self.n_boards * self.channels_per_board
 
 
 class Ch340RelayConfig(Section):
@@ -554,8 +576,9 @@ def rig_problems(
             elif isinstance(section, EsperConfig) and ch >= section.n_channels:
                 out.append((key, f"channel {ch} exceeds the {section.n_channels} outputs of trigger.esper "
                                  f"({len(section.ports)} box(es) x {section.channels_per_box})"))
-            elif isinstance(section, UsbRelayConfig) and ch >= section.channels_per_board:
-                out.append((key, f"channel {ch} exceeds the {section.channels_per_board} outputs of trigger.usb"))
+            elif isinstance(section, UsbRelayConfig) and ch >= section.n_channels:
+                out.append((key, f"channel {ch} exceeds the {section.n_channels} relays of trigger.usb "
+                                 f"({section.n_boards} board(s) x {section.channels_per_board})"))
             elif isinstance(section, Ch340RelayConfig) and ch >= section.n_channels:
                 out.append((key, f"channel {ch} exceeds the {section.n_channels} relays of trigger.ch340 "
                                  f"({len(section.ports)} board(s) x {section.channels_per_board})"))

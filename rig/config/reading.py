@@ -17,7 +17,7 @@ Layout (units are in the key names: ``_ms``, ``_s``, ``_mb_per_s``)::
       [trigger.channel_delays_ms]  "7" = 0.5            # channel -> extra delay, ms
       [trigger.gpiod]  chip, consumer, active_low, feedback_chip, [focus_lines], [release_lines], [feedback_lines]
       [trigger.esper]  ports, channels_per_box, baud, ack_timeout_ms
-      [trigger.usb]    vendor_id, product_id, serial, channels_per_board
+      [trigger.usb]    vendor_id, product_id, serials, channels_per_board
       [trigger.ch340]  ports, channels_per_board, baud          # stock CH340 relay boards (A0 ch state sum frames)
       [trigger.feedback]  chip, timeout_ms, consumer, [lines]   # X-contact inputs for esper / usb / ch340
     [cameras]    backend ("gphoto2" | "aravis" | "replay"), max_downloads_per_bus, keepalive_s, delete_after_download,

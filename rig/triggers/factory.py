@@ -9,7 +9,7 @@ backend    ``transport``
 gpiod      a module with the ``gpiod`` surface (``hwmocks.devices.fake_gpiod.FakeGpiod``)
 esper      the serial ports to open instead of ``trigger.esper.ports`` (a path, or one per box in
            chain order, e.g. ``EsperChain.ports``), or a pyserial-like ``serial_factory`` callable
-usb        a pyusb backend (``hwmocks.devices.usb_board.UsbRelayBoardSimulator``)
+usb        a pyusb backend (``hwmocks.devices.usb_board.UsbRelayBus``: stock HID relay boards)
 ch340      a pyserial-like ``serial_factory`` callable (``hwmocks.devices.ch340_relay.Ch340RelayChain``)
 =========  =====================================================================================
 

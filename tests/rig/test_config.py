@@ -240,7 +240,7 @@ def test_backend_section_must_exist_for_triggered_cameras():
                                  "(1 box(es) x 2)"]
     usb = GPIOD.replace('backend = "gpiod"', 'backend = "usb"') + "\n"
     usb = with_lines(usb, "trigger.usb", "channels_per_board = 2")
-    assert problems_of(usb) == ["camera[2].trigger_channel: channel 2 exceeds the 2 outputs of trigger.usb"]
+    assert problems_of(usb) == ["camera[2].trigger_channel: channel 2 exceeds the 2 relays of trigger.usb (1 board(s) x 2)"]
 
 
 def test_esper_section_defaults_its_ack_timeout_from_timeouts():

@@ -1,156 +1,205 @@
-"""The USB relay adapter through the simulated board's pyusb backend: find, focus, fire, USB reset recovery."""
+"""The stock HID USB relay adapter through the simulated boards' pyusb backend: the feature-report bytes,
+finding boards by the serial in their report, read-back checks, several boards, USB reset recovery."""
 
 from __future__ import annotations
 
 import errno
-import struct
 
 import pytest
 import usb.core
 
-from hwmocks.devices.usb_board import UsbRelayBoardSimulator
+from hwmocks.devices.usb_board import HidRelayBoard, UsbRelayBus
+from hwmocks.errors import MockError
 from rig.config import TriggerConfig, UnknownChannelError, UsbRelayConfig
 from rig.errors import TriggerError
 from rig.triggers.base import TriggerOutput
 from rig.triggers.factory import build_trigger
-from rig.triggers.usbrelay import REQ_FIRE, REQ_SET_DELAYS, VENDOR_OUT, UsbRelayTrigger, channel_mask
+from rig.triggers.usbrelay import UsbRelayTrigger, relay_report
+
+SET = (0x21, 0x09, 0x0300)
+GET = (0xA1, 0x01, 0x0300)
 
 
-def make(channels: int = 16, *, serial: str = "HBRB0042", used: int | None = None, **kw):
-    sim = UsbRelayBoardSimulator(channels=channels, serial=serial, **kw)
-    trig = UsbRelayTrigger(UsbRelayConfig(serial=serial, channels_per_board=used or channels), backend=sim, refind_wait_s=0.5)
-    return sim, trig
+def make(n_boards: int = 1, relays: int = 8, *, serials: bool = True, used: int | None = None, **kw):
+    bus = UsbRelayBus(n_boards, relays=relays, transfer_ms=0, **kw)
+    cfg = UsbRelayConfig(serials=tuple(b.serial for b in bus.boards) if serials else None,
+                         channels_per_board=used or relays)
+    return bus, UsbRelayTrigger(cfg, backend=bus, refind_wait_s=0.5)
 
 
-def test_the_simulated_board_enumerates_like_a_device():
-    sim = UsbRelayBoardSimulator(serial="SN-XYZ", channels=12)
-    dev = usb.core.find(idVendor=0x1209, idProduct=0x0001, backend=sim)
-    assert dev is not None and (dev.bus, dev.address) == (1, 7)
-    assert dev.serial_number == "SN-XYZ" and dev.manufacturer == "hairbooth"
-    assert dev.bDeviceClass == 0xFF and dev[0].bNumInterfaces == 1
-    assert usb.core.find(idVendor=0x1234, backend=sim) is None
+def writes(board: HidRelayBoard, since: int = 0) -> list[bytes]:
+    return [data for rt, rq, wv, data in board.requests[since:] if (rt, rq, wv) == SET]
+
+
+def test_the_simulated_board_enumerates_and_answers_like_a_stock_one():
+    bus = UsbRelayBus([HidRelayBoard("QW3RT", relays=2)], transfer_ms=0)
+    dev = usb.core.find(idVendor=0x16C0, idProduct=0x05DF, backend=bus)
+    assert dev is not None and dev.product == "USBRelay2" and dev.manufacturer == "www.dcttech.com"
+    assert dev.iSerialNumber == 0 and dev.bcdUSB == 0x0110  # no serial descriptor: the serial is in the report
+    intf = dev[0][(0, 0)]
+    assert intf.bInterfaceClass == 3 and intf[0].bEndpointAddress == 0x81
+    assert dev.is_kernel_driver_active(0)
+    with pytest.raises(usb.core.USBError) as ei:  # usbhid holds the interface
+        dev.ctrl_transfer(*GET, 0, 8)
+    assert ei.value.errno == errno.EBUSY
+    dev.detach_kernel_driver(0)
+    assert bytes(dev.ctrl_transfer(*GET, 0, 8)) == b"QW3RT\0\0\0"
+    dev.ctrl_transfer(*SET, 0, relay_report(0xFF, 2))
+    assert bytes(dev.ctrl_transfer(*GET, 0, 8))[7] == 0b10  # relays numbered from 1: relay 2 is bit 1
+    dev.ctrl_transfer(*SET, 0, relay_report(0xFF, 3))  # a relay it does not have: acknowledged, ignored
+    dev.ctrl_transfer(*SET, 0, relay_report(0xFE))
+    assert bus.boards[0].closed_relays == [1, 2]
+    dev.ctrl_transfer(*SET, 0, relay_report(0xFD, 1))
+    assert bytes(dev.ctrl_transfer(*GET, 0, 8))[7] == 0b10
+    dev.ctrl_transfer(*SET, 0, relay_report(0xFC))
+    assert bus.boards[0].state == 0
     with pytest.raises(usb.core.USBError) as ei:
-        dev.ctrl_transfer(VENDOR_OUT, 0x7F, 0, 0, b"")
-    assert ei.value.errno == errno.EPIPE  # unknown vendor request: STALL
+        dev.ctrl_transfer(*SET, 0, relay_report(0x42))  # unknown command: STALL
+    assert ei.value.errno == errno.EPIPE
+    with pytest.raises(MockError, match="1, 2, 4 or 8 relays"):
+        HidRelayBoard("X", relays=3)
 
 
-def test_channel_mask_bit_order():
-    assert channel_mask([0, 9, 15], 16) == bytes([0b00000001, 0b10000010])
-    assert channel_mask([], 12) == b"\0\0"
+def test_relay_report_bytes():
+    assert relay_report(0xFF, 1) == bytes.fromhex("ff 01 00 00 00 00 00 00")
+    assert relay_report(0xFD, 8) == bytes.fromhex("fd 08 00 00 00 00 00 00")
+    assert relay_report(0xFC) == bytes(8)[:0] + b"\xfc" + bytes(7)
 
 
-def test_fire_sends_one_transfer_with_mask_and_pulse():
-    seen: list[tuple[tuple[int, ...], int]] = []
-    sim, trig = make(on_release=lambda chans, t: seen.append((chans, t)))
-    assert isinstance(trig, TriggerOutput) and trig.channels == tuple(range(16))
+def test_open_finds_the_board_by_its_report_serial_and_opens_every_relay():
+    bus, trig = make(1, 4)
+    board = bus.boards[0]
+    board.state = 0b0101  # left closed by someone else
+    assert isinstance(trig, TriggerOutput) and trig.channels == (0, 1, 2, 3)
     trig.open()
-    assert trig.identity.channels == 16 and trig.identity.firmware == "1.0"
-    n0 = len(sim.requests)
-    report = trig.fire([0, 3, 15], pulse_ms=12.5)
-    fires = [r for r in sim.requests[n0:] if r[1] == REQ_FIRE]
-    assert len(fires) == 1
-    fire = sim.fires[-1]
-    assert fire.channels == (0, 3, 15) and fire.pulse_ms == pytest.approx(12.5)
-    assert seen == [((0, 3, 15), fire.received_ns)]
-    assert report.channels == (0, 3, 15) and report.spread_ms == 0.0
-    assert abs(report.asserted_ns[0] - fire.received_ns) < 5_000_000
-    assert report.released_ns[3] - report.asserted_ns[3] == 12_500_000
-    assert trig.health().ok and trig.health().details["board_fire_count"] == 1
-    # unchanged delays are not sent again
-    n1 = len(sim.requests)
-    trig.fire([1], pulse_ms=1)
-    assert [r[1] for r in sim.requests[n1:]].count(REQ_SET_DELAYS) == 0
-
-
-def test_delays_are_programmed_into_the_board():
-    sim, trig = make(8)
-    report = trig.fire([1, 2], pulse_ms=2, delays_ms={2: 1.25})
-    assert sim.delays_units[2] == 125 and sim.delays_units[1] == 0
-    fire = sim.fires[-1]
-    assert fire.asserted_ns[2] - fire.asserted_ns[1] == 1_250_000
-    assert report.spread_ms == pytest.approx(1.25)
-
-
-def test_focus_replaces_the_whole_mask():
-    sim, trig = make(8)
-    trig.focus([1, 2], True)
-    trig.focus([5], True)
-    assert [i for i, on in enumerate(sim.focus) if on] == [1, 2, 5]
-    trig.focus([2], False)
-    assert [i for i, on in enumerate(sim.focus) if on] == [1, 5]
+    assert writes(board) == [relay_report(0xFC)] and board.state == 0
+    assert not board.kernel_driver and board.claimed
+    h = trig.health()
+    assert h.ok and h.details["serials"] == ["HB001"] and h.details["board_relays"] == [4]
     trig.close()
-    assert not any(sim.focus)
+    assert board.kernel_driver and not board.claimed  # handed back to usbhid
+
+
+def test_fire_sends_one_report_per_relay_and_stamps_each():
+    seen: list[tuple[tuple[int, ...], int]] = []
+    bus, trig = make(1, 8, on_release=lambda chans, t: seen.append((chans, t)))
+    board = bus.boards[0]
+    trig.open()
+    n0 = len(board.requests)
+    report = trig.fire([0, 3, 5], pulse_ms=5)
+    # one report per closing relay; the last round opens everything that is closed: one "all off"
+    assert writes(board, n0) == [relay_report(0xFF, k) for k in (1, 4, 6)] + [relay_report(0xFC)]
+    assert [c for c, _ in seen] == [(0,), (3,), (5,)]
+    ons = [s for s in board.switches if s.closed]
+    assert {s.relay for s in ons} == {1, 4, 6}
+    for c, relay in ((0, 1), (3, 4), (5, 6)):
+        sw = next(s for s in ons if s.relay == relay)
+        assert abs(report.asserted_ns[c] - sw.t_ns) < 2_000_000  # the host's stamp of that relay's own transfer
+        assert report.released_ns[c] > report.asserted_ns[5]  # the opening round comes after every closing
+    assert report.asserted_ns[0] <= report.asserted_ns[3] <= report.asserted_ns[5]
+    assert board.state == 0 and trig.fires == 1
+
+
+def test_a_whole_board_switches_with_the_all_relays_command():
+    bus, trig = make(1, 4)
+    board = bus.boards[0]
+    trig.open()
+    n0 = len(board.requests)
+    report = trig.fire([0, 1, 2, 3], pulse_ms=2)
+    assert writes(board, n0) == [relay_report(0xFE), relay_report(0xFC)]
+    assert report.spread_ms == 0.0
+
+
+def test_channels_span_boards_and_delays_make_rounds():
+    bus, trig = make(3, 2)
+    trig.open()
+    assert trig.channels == tuple(range(6))
+    marks = [len(b.requests) for b in bus.boards]
+    report = trig.fire([1, 2, 5], pulse_ms=3, delays_ms={5: 4.0})
+    a, b, c = (writes(bd, m) for bd, m in zip(bus.boards, marks, strict=True))
+    assert a == [relay_report(0xFF, 2), relay_report(0xFD, 2)]
+    assert b == [relay_report(0xFF, 1), relay_report(0xFD, 1)]
+    assert c == [relay_report(0xFF, 2), relay_report(0xFD, 2)]
+    assert report.asserted_ns[5] > report.released_ns[1]  # channel 5 closes after its 4 ms delay, past 1 and 2 opening at 3 ms
+    trig.fire([0, 1, 2], pulse_ms=3, delays_ms={1: 2.0})
+    assert writes(bus.boards[0], marks[0])[2:] == [relay_report(0xFF, 1), relay_report(0xFF, 2), relay_report(0xFD, 1),
+                                                   relay_report(0xFD, 2)]
+    with pytest.raises(UnknownChannelError, match=r"channel\(s\) \[6\] beyond the 6 relays"):
+        trig.fire([6], pulse_ms=1)
+
+
+def test_which_board_and_how_many():
+    bus, trig = make(2, 8, serials=False)
+    with pytest.raises(TriggerError, match=r"2 boards found \(HB001, HB002\): name the one\(s\) to use in trigger\.usb\.serials"):
+        trig.open()
+    assert all(b.kernel_driver for b in bus.boards)  # probed boards go back to usbhid
+    one = UsbRelayBus([HidRelayBoard("ONLY1", relays=8)], transfer_ms=0)
+    t1 = UsbRelayTrigger(UsbRelayConfig(), backend=one)
+    t1.fire([7], pulse_ms=1)
+    assert one.boards[0].switches[0].relay == 8
+    with pytest.raises(TriggerError, match=r"board\(s\) \['NOPE1'\] not found \(found: ONLY1\)"):
+        UsbRelayTrigger(UsbRelayConfig(serials=("NOPE1",)), backend=one).open()
+    small = UsbRelayBus([HidRelayBoard("TWO", relays=2)], transfer_ms=0)
+    with pytest.raises(TriggerError, match=r"board TWO is a USBRelay2 \(2 relays\), trigger\.usb\.channels_per_board is 4"):
+        UsbRelayTrigger(UsbRelayConfig(channels_per_board=4), backend=small).open()
+
+
+def test_other_v_usb_gadgets_on_the_shared_ids_are_left_alone():
+    class Gadget(HidRelayBoard):
+        pass
+
+    gadget = Gadget("G1", relays=1, product="LED Blinker")
+    bus = UsbRelayBus([gadget, HidRelayBoard("R1", relays=2)], transfer_ms=0)
+    trig = UsbRelayTrigger(UsbRelayConfig(channels_per_board=2), backend=bus)
+    trig.open()
+    assert gadget.requests == [r for r in gadget.requests if r[0] == 0x80]  # only its descriptors were read
+    assert gadget.kernel_driver
+
+
+def test_a_relay_the_board_lacks_is_caught_by_the_read_back():
+    liar = HidRelayBoard("LIAR", relays=2, product="USBRelay4")  # says 4, has 2: relays 3 and 4 are ignored
+    bus = UsbRelayBus([liar], transfer_ms=0)
+    trig = UsbRelayTrigger(UsbRelayConfig(channels_per_board=4), backend=bus)
+    trig.fire([0, 1], pulse_ms=1)
+    with pytest.raises(TriggerError) as ei:
+        trig.fire([2], pulse_ms=1)
+    msg = str(ei.value)
+    assert "board LIAR: relay 3 open against what was sent" in msg and "product string says 4" in msg
+    assert "\n" not in msg and liar.state == 0  # every relay opened after the failure
 
 
 def test_recovers_from_a_usb_reset():
-    sim, trig = make(8)
-    trig.fire([0], pulse_ms=1, delays_ms={0: 0.5})
-    trig.focus([3], True)
-    old_address = sim.address
-    sim.reset(gone_s=0.05)  # the board vanishes, comes back at a new address with its power-up state
-    report = trig.fire([0, 4], pulse_ms=1, delays_ms={0: 0.5})
-    assert sim.address != old_address and trig.recoveries == 1
-    assert sim.fires[-1].channels == (0, 4) and sim.delays_units[0] == 50  # delays restored
-    assert sim.focus[3]  # the focus held before the reset is asserted again
-    assert report.channels == (0, 4) and trig.health().ok
-
-
-def test_a_board_that_stays_gone_is_a_clear_error():
-    sim, trig = make(8)
-    trig.open()
-    sim.unplug()
-    with pytest.raises(TriggerError) as ei:
-        trig.fire([1], pulse_ms=1)
-    msg = str(ei.value)
-    assert msg.startswith("usb relay board 1209:0001 HBRB0042: device gone (") and "not found again within 0.5 s" in msg
-    assert "\n" not in msg
-    h = trig.health()
-    assert not h.ok and "not found again" in h.cause
-    sim.plug()
-    trig.fire([1], pulse_ms=1)  # opens again once it is back
+    bus, trig = make(2, 4)
+    trig.fire([0], pulse_ms=1)
+    board = bus.boards[1]
+    old = board.address
+    board.reset(gone_s=0.05)  # vanishes, comes back at a new address with usbhid bound again
+    report = trig.fire([0, 5], pulse_ms=1)
+    assert board.address != old and trig.recoveries == 1 and not board.kernel_driver
+    assert [s.relay for s in board.switches if s.closed] == [2] and set(report.channels) == {0, 5}
     assert trig.health().ok
 
 
-def test_not_found_wrong_serial_and_too_few_channels():
-    sim = UsbRelayBoardSimulator(serial="OTHER")
-    with pytest.raises(TriggerError, match="not found"):
-        UsbRelayTrigger(UsbRelayConfig(serial="HBRB0042"), backend=sim).open()
-    sim4 = UsbRelayBoardSimulator(channels=4)
-    with pytest.raises(TriggerError, match=r"board has 4 channels, trigger\.usb\.channels_per_board is 8"):
-        UsbRelayTrigger(UsbRelayConfig(channels_per_board=8), backend=sim4).open()
-    _, trig = make(16, used=8)  # a 16-channel board with 8 channels in use
-    with pytest.raises(UnknownChannelError, match=r"channel\(s\) \[8\] beyond the board's 8 channels"):
-        trig.fire([8], pulse_ms=1)
-    with pytest.raises(ValueError, match="pulse_ms"):
-        trig.fire([1], pulse_ms=0)
-
-
-def test_a_stalled_request_names_it():
-    class PickyBoard(UsbRelayBoardSimulator):
-        def _vendor_out(self, request, value, data):
-            if request == REQ_FIRE:
-                raise usb.core.USBError("Pipe error", -9, errno.EPIPE)
-            return super()._vendor_out(request, value, data)
-
-    trig = UsbRelayTrigger(UsbRelayConfig(), backend=PickyBoard())
-    with pytest.raises(TriggerError, match="request FIRE stalled"):
-        trig.fire([0], pulse_ms=1)
-    assert trig.health().details["last_error"] == "request FIRE stalled (board rejected it)"
-
-
-def test_board_identity_wire_format():
-    sim = UsbRelayBoardSimulator(channels=256, firmware=(2, 7))
-    dev = usb.core.find(idVendor=0x1209, backend=sim)
-    data = bytes(dev.ctrl_transfer(0xC0, 0x01, 0, 0, 8))
-    assert data[:2] == b"HB" and tuple(data[2:4]) == (2, 7) and struct.unpack_from("<H", data, 4)[0] == 256
+def test_a_board_that_stays_gone_is_a_clear_error():
+    bus, trig = make(1, 4)
+    trig.open()
+    bus.boards[0].unplug()
+    with pytest.raises(TriggerError) as ei:
+        trig.fire([1], pulse_ms=1)
+    msg = str(ei.value)
+    assert msg.startswith("usb relay boards 16c0:05df: board HB001 gone (") and "not found again within 0.5 s" in msg
+    assert "\n" not in msg
+    h = trig.health()
+    assert not h.ok and "not found again" in h.cause
 
 
 def test_factory_passes_the_backend():
-    sim = UsbRelayBoardSimulator()
-    trig = build_trigger(TriggerConfig(backend="usb", simulated=True, usb=UsbRelayConfig()), transport=sim)
+    bus = UsbRelayBus(1, transfer_ms=0)
+    trig = build_trigger(TriggerConfig(backend="usb", simulated=True, usb=UsbRelayConfig(serials=("HB001",))),
+                         transport=bus)
     assert isinstance(trig, UsbRelayTrigger)
     trig.fire([0, 7], pulse_ms=1)
-    assert sim.fires[-1].channels == (0, 7)
+    assert sorted(s.relay for s in bus.boards[0].switches if s.closed) == [1, 8]
 
 
 def test_x_contact_feedback_on_a_gpio_chip_completes_the_usb_boards_fire_reports():
@@ -163,35 +212,39 @@ def test_x_contact_feedback_on_a_gpio_chip_completes_the_usb_boards_fire_reports
     fb = FakeGpiod({chip: 64})
     for ch in lags_ns:
         fb.wire_contact(ch, chip, 10 + ch)
-    sim = UsbRelayBoardSimulator(channels=16, serial="HBRB0042",
-                                 on_release=lambda chans, t: [fb.close_contact(c, t + lags_ns[c]) for c in chans if c in lags_ns])
-    cfg = TriggerConfig(backend="usb", simulated=True, usb=UsbRelayConfig(serial="HBRB0042", channels_per_board=16),
+    bus = UsbRelayBus(2, transfer_ms=0,
+                      on_release=lambda chans, t: [fb.close_contact(c, t + lags_ns[c]) for c in chans if c in lags_ns])
+    cfg = TriggerConfig(backend="usb", simulated=True, usb=UsbRelayConfig(serials=("HB001", "HB002")),
                         feedback=FeedbackConfig(chip=chip, lines={0: 10, 3: 13, 15: 25}, timeout_ms=300))
-    trig = build_trigger(cfg, transport=sim, feedback_transport=fb)
-    assert isinstance(trig, WithFeedback) and isinstance(trig, TriggerOutput) and trig.channels == tuple(range(16))
+    trig = build_trigger(cfg, transport=bus, feedback_transport=fb)
+    assert isinstance(trig, WithFeedback) and trig.channels == tuple(range(16))
     report = trig.fire([0, 3, 15], pulse_ms=5)
-    fire = sim.fires[-1]
-    assert {c: report.feedback_ns[c] - fire.received_ns for c in report.feedback_ns} == lags_ns  # kernel edge times
-    assert report.feedback_missing == (15,) and report.feedback_spread_ms == pytest.approx(39.0)
-    h = trig.health()
-    assert h.ok and h.details["missing_feedback"] == [15] and h.details["feedback_lines"] == 3
-    assert fb.consumer_of(chip, 10) == "hairbooth-feedback"
+    on = {s.relay: s.t_ns for s in bus.boards[0].switches if s.closed}
+    assert {c: report.feedback_ns[c] - on[c + 1] for c in report.feedback_ns} == lags_ns  # kernel edge times
+    assert report.feedback_missing == (15,)
     trig.close()
-    assert fb.consumer_of(chip, 10) is None
     with pytest.raises(TriggerError, match=r"no simulated gpiod transport was passed for trigger\.feedback"):
-        build_trigger(cfg, transport=sim)
+        build_trigger(cfg, transport=bus)
 
 
-def test_feedback_section_problems_name_their_keys():
-    from rig.config import CameraEntry, FeedbackConfig, RigConfig
+def test_config_serials_and_channel_counts():
+    from rig.config import CameraEntry, RigConfig
     from rig.errors import ConfigError
 
-    cams = (CameraEntry(serial="SN1", position=1, trigger_channel=0),)
-    usb = TriggerConfig(backend="usb", usb=UsbRelayConfig(), feedback=FeedbackConfig(lines={0: 1, 5: 2}))
-    with pytest.raises(ConfigError, match=r"trigger\.feedback\.lines\.5: no camera uses channel 5"):
-        RigConfig(rig_id="r", store_dir="/tmp/s", cameras=cams, trigger=usb)
-    from rig.config import GpiodConfig
+    assert UsbRelayConfig(serials=("AB12C", "X")).n_channels == 16 and UsbRelayConfig().n_channels == 8
+    with pytest.raises(ConfigError, match=r"serials\[0\]: must be 1-5 letters or digits"):
+        UsbRelayConfig(serials=("TOOLONG",))
+    cams = (CameraEntry(serial="SN1", position=1, trigger_channel=9),)
+    with pytest.raises(ConfigError, match=r"channel 9 exceeds the 8 relays of trigger\.usb \(1 board\(s\) x 8\)"):
+        RigConfig(rig_id="r", store_dir="/tmp/s", cameras=cams, trigger=TriggerConfig(backend="usb", usb=UsbRelayConfig()))
 
-    gpiod = TriggerConfig(backend="gpiod", gpiod=GpiodConfig(release_lines={0: 0}), feedback=FeedbackConfig(lines={0: 1}))
-    with pytest.raises(ConfigError, match=r"trigger\.feedback: the gpiod backend reads its X-contact inputs"):
-        RigConfig(rig_id="r", store_dir="/tmp/s", cameras=cams, trigger=gpiod)
+
+def test_a_lost_board_is_opened_again_once_it_is_back():
+    bus, trig = make(1, 4)
+    trig.open()
+    bus.boards[0].unplug()
+    with pytest.raises(TriggerError, match="not found again"):
+        trig.fire([1], pulse_ms=1)
+    bus.boards[0].plug()
+    trig.fire([1], pulse_ms=1)
+    assert trig.health().ok and bus.boards[0].switches[-1].relay == 2

@@ -115,7 +115,7 @@ def test_rig_toml_parses_without_problems(rig, tmp_path, backend):
     if backend == "esper":
         assert cfg.trigger.esper.n_channels >= 67 and len(cfg.trigger.esper.ports) == 3
     if backend == "usb":
-        assert cfg.trigger.usb.channels_per_board == 72
+        assert cfg.trigger.usb.channels_per_board == 8 and cfg.trigger.usb.n_channels == 72
 
 
 def test_rig_toml_of_other_rigs_and_bad_options(tmp_path):
