@@ -5,7 +5,7 @@ rig runs the *real* daemon, the real trigger adapter and the real camera worker 
 transport underneath simulated:
 
 - ``trigger.simulated = true``: the real adapter of ``trigger.backend`` over a simulated transport — a
-  fake ``gpiod`` module (:class:`hwmocks.devices.fake_gpiod.FakeGpiod`), a chain of ESPER-style boxes on
+  fake ``gpiod`` module (:class:`hwmocks.devices.fake_gpiod.FakeGpiod`), a chain of stock ESPER TriggerBoxes on
   pseudo-terminals (:class:`~hwmocks.devices.esper_box.EsperChain`) or a pyusb backend board
   (:class:`~hwmocks.devices.usb_board.UsbRelayBus` of stock HID relay boards); its ``on_release(channels, t_ns)`` is the
   replay cameras' shutter, and the replay bodies close their X-contacts (``ReplayRig.on_exposure``) on the

@@ -1,10 +1,16 @@
-"""ESPER-style trigger boxes on real pseudo-terminals, so :class:`rig.triggers.esper.EsperBoxTrigger` runs as is.
+"""ESPER TriggerBoxes (stock firmware 1.2) on real pseudo-terminals, so :class:`rig.triggers.esper.EsperBoxTrigger`
+runs as is.
 
 :class:`EsperBoxSimulator` opens a pty pair (``os.openpty``); the adapter opens :attr:`~EsperBoxSimulator.port`
-(the slave path) with pyserial, and a thread on the master side runs the box firmware: the instruction set
-documented in :mod:`rig.triggers.esper` (``I``, ``m2``, ``j0``, ``f…``, ``s…``, ``d…``, ``b…``, ``F1``/``F0``,
-``S``, ``k1``/``k0``, ``x…``, ``C``), a ``tenFour`` after every instruction, ``error:[…]`` for one it
-rejects. Boxes chain like the real ones: with the link output on (``k1``), a fire (``S`` or a link input)
+(the slave path) with pyserial, and a thread on the master side runs the box firmware as ESPER documents it
+("Serial Instruction Set"): settings ``m0``/``m2``, ``j0``, ``f…``, ``s…``, ``d…``, ``b…``, ``F1``/``F0``,
+``k1``/``k0``, ``x…``, ``z…``, ``i…`` answer ``tenFour`` (``d…`` prints ``updating stage delay tables``
+first); queries ``I`` (``BoxID:[<id>]``), ``G`` (``ShutterArray:[EN DIS … ]``), ``V``, ``D``, ``B``, ``M``,
+``K``, ``X``, ``Z`` print their data line and no ``tenFour``; ``S`` fires and prints nothing. Timing values are
+read as whole milliseconds the way the firmware's integer parsing does (``12.5`` is 12; more than 30000 is
+clamped); an instruction it does not know gets no answer at all (the documentation names no error reply).
+There is no fire counter and no firmware version to ask for. Boxes chain like the real ones: with the link
+output on (``k1``), a fire (``S`` or a link input, plus the box's input delay ``z…``)
 fires the next box :attr:`~EsperBoxSimulator.link_to` after the link delay. :class:`EsperChain` builds a
 linked chain.
 
@@ -44,7 +50,7 @@ log = logging.getLogger(__name__)
 
 Fault = Literal["no-ack", "garbled", "slow"]
 _FAULTS = ("no-ack", "garbled", "slow")
-_MS_RE = re.compile(r"^\d{1,5}(\.\d{1,3})?$")
+_MS_RE = re.compile(r"^\d{1,6}")
 
 
 @dataclass(frozen=True)
@@ -60,7 +66,7 @@ class EsperBoxSimulator:
     """One simulated box on a pty (see the module docstring).
 
     Args:
-        box_id, firmware: what ``I`` reports.
+        box_id: what ``I`` reports (``i…`` sets it).
         outputs: number of outputs (channels of this box).
         channel_offset: global channel of output 1 (``box index * outputs`` in a chain), for records and callbacks.
         on_release: ``(channels, monotonic_ns)`` called when outputs assert.
@@ -72,7 +78,6 @@ class EsperBoxSimulator:
         self,
         *,
         box_id: str = "A",
-        firmware: str = "1.2-hb",
         outputs: int = 6,
         channel_offset: int = 0,
         on_release: Callable[[tuple[int, ...], int], None] | None = None,
@@ -82,7 +87,6 @@ class EsperBoxSimulator:
         if not 1 <= outputs <= 64:
             raise MockError(f"a trigger box has 1-64 outputs, got {outputs}")
         self.box_id = box_id
-        self.firmware = firmware
         self.outputs = outputs
         self.channel_offset = channel_offset
         self.on_release = on_release
@@ -98,8 +102,9 @@ class EsperBoxSimulator:
         self.bulb_ms = 100.0
         self.link_enabled = False
         self.link_delay_ms = 0.0
+        self.input_delay_ms = 0.0
         self.focus_out = [False] * outputs
-        self.fire_count = 0
+        self.fires = 0  # what the box did (a stock box cannot be asked: tests read it here)
         self.releases: list[SimRelease] = []
         self.received: list[str] = []
         self._master, self._slave = os.openpty()
@@ -128,7 +133,8 @@ class EsperBoxSimulator:
 
     def trigger_input(self, t_ns: int | None = None) -> None:
         """An edge on the box's trigger input (from the previous box's link output, or a hand release)."""
-        self._fire(time.monotonic_ns() if t_ns is None else t_ns)
+        t = time.monotonic_ns() if t_ns is None else t_ns
+        self._fire(t + round(self.input_delay_ms * 1e6))
 
     def close(self) -> None:
         """Stop the firmware thread and close the pty pair and the wake-up pipe; idempotent."""
@@ -192,10 +198,11 @@ class EsperBoxSimulator:
                 return
             try:
                 data = self._execute(cmd)
-            except ValueError as e:
-                self._reply([f"error:[{e}]"])
+            except ValueError as e:  # the documented firmware names no error reply: it just does not answer
+                log.debug("box %s: ignored %r: %s", self.box_id, cmd, e)
                 return
-        self._reply([*data, "tenFour"])
+        if data:
+            self._reply(data)
 
     def _bits(self, arg: str) -> list[bool]:
         if len(arg) != self.outputs or set(arg) - {"0", "1"}:
@@ -204,16 +211,35 @@ class EsperBoxSimulator:
 
     @staticmethod
     def _ms(arg: str) -> float:
-        if not _MS_RE.match(arg) or float(arg) > 30_000:
-            raise ValueError(f"bad timing value {arg!r} (ms, 0-30000)")
-        return float(arg)
+        """A timing value as the firmware's integer parsing reads it: leading digits, clamped to 30000 ms."""
+        m = _MS_RE.match(arg.strip())
+        if m is None:
+            raise ValueError(f"bad timing value {arg!r}")
+        return float(min(30_000, int(m.group(0))))
+
+    @staticmethod
+    def _ens(flags: Sequence[bool]) -> str:
+        return "".join("EN " if f else "DIS " for f in flags)
 
     def _execute(self, cmd: str) -> list[str]:
         op, arg = cmd[0], cmd[1:]
-        if op == "I" and not arg:
-            return [f"BoxID:[{self.box_id}] Firmware:[{self.firmware}] Outputs:[{self.outputs}]"]
-        if op == "C" and not arg:
-            return [f"FireCount:[{self.fire_count}]"]
+        queries = {
+            "I": lambda: f"BoxID:[{self.box_id}]",
+            "G": lambda: f"ShutterArray:[{self._ens(self.shutter_enable)}]",
+            "V": lambda: f"FocusArray:[{self._ens(self.focus_enable)}]",
+            "D": lambda: "Delays:[" + "".join(f"{round(d)} " for d in self.delays_ms) + "]",
+            "B": lambda: f"BulbTime:[{round(self.bulb_ms)}]",
+            "M": lambda: f"Mode:[ {self.mode} ]",
+            "K": lambda: f"chainEnable:[{'EN' if self.link_enabled else 'DIS'}]",
+            "X": lambda: f"LinkDelayMils:[{round(self.link_delay_ms)} ]",
+            "Z": lambda: f"InDelayMils:[{round(self.input_delay_ms)} ]",
+        }
+        if op in queries and not arg:
+            return [queries[op]()]
+        if op == "S" and not arg:
+            self._fire(time.monotonic_ns())
+            return []  # the one instruction that is not acknowledged
+        notice: list[str] = []
         if op == "m" and arg in ("0", "2"):
             self.mode = int(arg)
         elif op == "j" and arg == "0":
@@ -227,27 +253,30 @@ class EsperBoxSimulator:
             if len(vals) != self.outputs:
                 raise ValueError(f"expected {self.outputs} delays")
             self.delays_ms = [self._ms(v) for v in vals]
+            notice = ["updating stage delay tables"]
         elif op == "b":
             self.bulb_ms = self._ms(arg)
         elif op == "F" and arg in ("0", "1"):
             for i, en in enumerate(self.focus_enable):
                 if en:
                     self.focus_out[i] = arg == "1"
-        elif op == "S" and not arg:
-            self._fire(time.monotonic_ns())
         elif op == "k" and arg in ("0", "1"):
             self.link_enabled = arg == "1"
         elif op == "x":
             self.link_delay_ms = self._ms(arg)
+        elif op == "z":
+            self.input_delay_ms = self._ms(arg)
+        elif op == "i" and arg:
+            self.box_id = arg
         else:
             raise ValueError(f"unknown instruction {cmd!r}")
-        return []
+        return [*notice, "tenFour"]
 
     def _fire(self, t_ns: int) -> None:
         with self._lock:
             if self._fault == "no-ack":  # a hung box ignores its trigger input too
                 return
-            self.fire_count += 1
+            self.fires += 1
             bulb = round(self.bulb_ms * 1e6)
             groups: dict[int, list[int]] = {}
             for i, en in enumerate(self.shutter_enable):
@@ -276,7 +305,6 @@ class EsperChain:
         outputs: int,
         *,
         on_release: Callable[[tuple[int, ...], int], None] | None = None,
-        firmware: str = "1.2-hb",
         slow_ms: float = 200.0,
     ) -> None:
         if not 1 <= n_boxes <= 26:
@@ -285,7 +313,7 @@ class EsperChain:
         try:
             for i in range(n_boxes - 1, -1, -1):  # build from the end so each box knows the next
                 boxes.insert(0, EsperBoxSimulator(
-                    box_id=chr(ord("A") + i), firmware=firmware, outputs=outputs, channel_offset=i * outputs,
+                    box_id=chr(ord("A") + i), outputs=outputs, channel_offset=i * outputs,
                     on_release=on_release, slow_ms=slow_ms, link_to=boxes[0] if boxes else None,
                 ))
         except BaseException:

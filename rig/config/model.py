@@ -192,7 +192,7 @@ class GpiodConfig(Section):
 
 
 class EsperConfig(Section):
-    """ESPER-style serial trigger boxes: one serial port per daisy-chained box, in chain order.
+    """ESPER TriggerBoxes (their documented serial protocol): one serial port per daisy-chained box, in chain order.
 
     Global channel ``c`` is output ``c % channels_per_box`` of box ``c // channels_per_box``.
     """
@@ -204,7 +204,7 @@ class EsperConfig(Section):
     baud: Annotated[int, Integer(1200, 4_000_000)] = 115200
     """Serial speed in baud."""
     ack_timeout_ms: Ms = 50.0
-    """How long to wait for a box's ``tenFour``, in milliseconds (in a file it defaults to ``timeouts.trigger_ack_ms``)."""
+    """How long to wait for a box's ``tenFour`` or data line, in milliseconds (in a file it defaults to ``timeouts.trigger_ack_ms``)."""
 
     @property
     def n_channels(self) -> int:

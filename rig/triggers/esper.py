@@ -1,24 +1,22 @@
-"""Trigger outputs on ESPER-style serial trigger boxes, daisy-chained, over pyserial.
+"""Trigger outputs on ESPER TriggerBoxes, daisy-chained, over pyserial — with only the replies a stock box gives.
 
-Why this box: an ESPER TriggerBox (and boxes speaking its protocol) drives several camera remote ports
-(focus + shutter per output, 3.5 mm jacks) and times the release itself; boxes chain through their
-link output, so one ``S`` to the first box fires every box of the chain within microseconds. Its serial
-protocol is documented by ESPER ("Serial Instruction Set", firmware 1.2); this module speaks the subset
-below, with the deviations our box firmware makes marked (*ours*).
+Why this box: an ESPER TriggerBox drives several camera remote ports (focus + shutter per output, 3.5 mm
+jacks) and times the release itself; boxes chain through their link output, so one ``S`` to the first box
+fires every box of the chain within microseconds. Its serial protocol is documented by ESPER ("Serial
+Instruction Set", firmware 1.2); this module speaks the subset below, exactly as documented.
 
 Wire format: 115200 baud (``EsperConfig.baud``), 8N1, ASCII; every instruction ends with ``\\n``, the box
-answers lines ending ``\\r\\n``. Every instruction is acknowledged with a ``tenFour`` line; instructions
-that return data print their data line first, then ``tenFour`` (*ours*: ESPER firmware 1.2 prints the data
-instead of ``tenFour``, and does not acknowledge ``S``; acknowledging everything lets the host tell a dead
-box from a fired one). A rejected instruction answers ``error:[<why>]`` instead. Timings are milliseconds,
-0-30000 (*ours*: decimals with up to 3 places are accepted, ESPER takes integers).
+answers lines ending ``\\r\\n``. An instruction that sets something is acknowledged with a ``tenFour`` line
+(``d…`` prints ``updating stage delay tables`` first); a query prints its data line and **no** ``tenFour``;
+``S`` (fire) prints nothing at all. Timings are whole milliseconds, 0-30000: per-channel delays are rounded
+to 1 ms, and the reported ``asserted_ns`` carry the rounded delays.
 
 ========================  ==================================================================================
 instruction               meaning (box of ``n`` outputs; output 1 is the first character of an array)
 ========================  ==================================================================================
-``I``                     identity: ``BoxID:[<id>] Firmware:[<version>] Outputs:[<n>]`` (*ours*: ESPER's
-                          ``I`` prints only ``BoxID:[<id>]``); the host's discovery query
-``m2``                    sequencer mode (stage delays apply); this adapter uses stage 0 only
+``I``                     prints ``BoxID:[<id>]``: the identity (nothing else — no firmware, no output count)
+``G``                     prints ``ShutterArray:[EN DIS … ]``: one entry per output, so the output count
+``m2``                    sequencer mode (stage delays apply); the default single stage 0 is used
 ``j0``                    select sequencer stage 0 (with one stage, ``S`` stays on stage 0)
 ``f<n × 0|1>``            focus enable array, e.g. ``f110000``
 ``s<n × 0|1>``            shutter enable array
@@ -29,21 +27,23 @@ instruction               meaning (box of ``n`` outputs; output 1 is the first c
                           the link output pulses at once (plus the link delay) to fire the next box
 ``k1`` / ``k0``           link output on / off
 ``x<ms>``                 link delay, ms
-``C``                     (*ours*) ``FireCount:[<k>]``: fires since power-up (``S`` or link input)
 ========================  ==================================================================================
 
 Chain: ``EsperConfig.ports`` lists one port per box in chain order; global channel ``c`` is output
-``c % channels_per_box`` of box ``c // channels_per_box``. :meth:`EsperBoxTrigger.open` checks every box's
-identity and output count, sets ``m2``, ``j0``, link delay 0 and the link output on for every box but the
-last. :meth:`EsperBoxTrigger.fire` updates the enable arrays, delays and bulb time of boxes whose values
-changed (cached per box), sends ``S`` to the first box only, waits out the pulse, then checks with ``C``
-that every box of the chain counted exactly one fire (an unplugged link cable is an error, not a silent
-miss). ``FireReport.asserted_ns`` is the host time the ``S`` line was written plus each channel's delay.
+``c % channels_per_box`` of box ``c // channels_per_box``. :meth:`EsperBoxTrigger.open` asks every box its
+id (``I``) and counts its outputs (``G``), sets ``m2``, ``j0``, link delay 0 and the link output on for every
+box but the last. :meth:`EsperBoxTrigger.fire` updates the enable arrays, delays and bulb time of boxes
+whose values changed (cached per box), writes ``S`` to the first box only, waits out the pulse, then asks
+every box its id again: a box that hung (or was unplugged) does not answer and the fire is an error. What a
+stock box cannot say is whether it fired — ``S`` is not acknowledged and there is no fire counter, so a
+chained box whose link cable is out is not seen by the host: wire the cameras' X-contacts
+(``[trigger.feedback]``) to know. ``FireReport.asserted_ns`` is the host time the ``S`` line was written
+plus each channel's delay.
 
-No ``tenFour`` within ``ack_timeout_ms`` raises :class:`~rig.errors.TriggerTimeout` naming the box and the
-instruction; a reply that is neither ``tenFour``, ``error:[…]`` nor the expected data is a garbled reply
-(:class:`EsperProtocolError`). After either, the box's input is drained before its next instruction so a
-late acknowledgement is not taken for the next one's.
+No reply within ``ack_timeout_ms`` raises :class:`~rig.errors.TriggerTimeout` naming the box and the
+instruction; a reply that is neither the expected data, ``tenFour`` nor a documented notice is a garbled
+reply (:class:`EsperProtocolError`); an ``error:[…]`` line is taken as a rejection. After any of these the
+box's input is drained before its next instruction, so a late reply is not taken for the next one's.
 
 Each box has a wire log: logger ``rig.wire.box<i>`` (``i`` = chain position) at DEBUG, lines
 ``>>> <instruction>`` / ``<<< <reply>``; the last ~200 wire lines of all boxes are kept in memory
@@ -74,8 +74,10 @@ log = logging.getLogger(__name__)
 
 ACK = "tenFour"
 WIRE_LOG_LINES = 200
-_IDENTITY_RE = re.compile(r"^BoxID:\[(?P<id>[^\]]*)\] Firmware:\[(?P<fw>[^\]]*)\] Outputs:\[(?P<n>\d+)\]$")
-_FIRECOUNT_RE = re.compile(r"^FireCount:\[(\d+)\]$")
+_IDENTITY_RE = re.compile(r"^BoxID:\[(?P<id>[^\]]*)\]$")
+_SHUTTER_ARRAY_RE = re.compile(r"^ShutterArray:\[(?P<a>(?:\s*(?:EN|DIS))*)\s*\]$")
+#: lines a box prints before its ``tenFour`` that are not data
+_NOTICES = ("updating stage delay tables",)
 _ERROR_RE = re.compile(r"^error:\[(.*)\]$")
 #: the port's read timeout: one poll slice of the reply loop (the loop keeps its own deadline)
 _POLL_S = 0.005
@@ -87,18 +89,17 @@ class EsperProtocolError(TriggerError):
 
 @dataclass(frozen=True)
 class BoxIdentity:
-    """What a box says about itself: its id, firmware version and number of outputs."""
+    """What a box says about itself: its id (``I``) and how many outputs its shutter array has (``G``)."""
 
     port: str
     box_id: str
-    firmware: str
     outputs: int
 
 
 def format_ms(v: float) -> str:
-    """A timing value as the box takes it: ms with at most 3 decimals, no trailing zeros (``0.5``, ``20``)."""
-    s = f"{max(0.0, float(v)):.3f}".rstrip("0").rstrip(".")
-    return s or "0"
+    """A timing value as the box takes it: whole milliseconds (``0.4`` -> ``0``, ``2.5`` -> ``2``, ``20`` -> ``20``;
+    halves to even, as :func:`round`)."""
+    return str(max(0, round(float(v))))
 
 
 class _Box:
@@ -118,7 +119,6 @@ class _Box:
         self.shutter_mask: str | None = None
         self.delays: str | None = None
         self.bulb: str | None = None
-        self.fire_count: int | None = None
 
     @property
     def label(self) -> str:
@@ -143,14 +143,12 @@ class _Box:
             if chunk:
                 self.buf += chunk
 
-    def send(self, cmd: str, data_re: re.Pattern[str] | None = None) -> list[re.Match[str]]:
-        """Write one instruction and wait for its ``tenFour``; returns the matched data lines."""
+    def _write(self, cmd: str) -> None:
         owner = self.owner
-        timeout_ns = round(owner.config.ack_timeout_ms * 1e6)
         try:
             if self.desynced:
                 # a late reply to a timed-out or garbled instruction may still be on its way: let it land, drop it
-                time.sleep(timeout_ns / 1e9)
+                time.sleep(owner.config.ack_timeout_ms / 1e3)
                 self.desynced = False
             self.ser.reset_input_buffer()
             self.buf.clear()
@@ -160,8 +158,10 @@ class _Box:
             self.desynced = True
             raise owner._fail(f"{self.label}: writing {cmd!r} failed: {e}") from e
         self._log(">>>", cmd)
-        deadline = time.monotonic_ns() + timeout_ns
-        data: list[re.Match[str]] = []
+
+    def _reply(self, cmd: str, deadline: int, waiting_for: str) -> str:
+        """The next non-empty reply line to ``cmd``; a timeout or an ``error:[…]`` line raises."""
+        owner = self.owner
         while True:
             try:
                 line = self._readline(deadline)
@@ -170,20 +170,43 @@ class _Box:
                 raise owner._fail(f"{self.label}: reading the reply to {cmd!r} failed: {e}") from e
             if line is None:
                 self.desynced = True
-                raise owner._fail(f"{self.label}: no {ACK} to {cmd!r} within {owner.config.ack_timeout_ms:g} ms", TriggerTimeout)
+                raise owner._fail(f"{self.label}: no {waiting_for} to {cmd!r} within {owner.config.ack_timeout_ms:g} ms",
+                                  TriggerTimeout)
             self._log("<<<", line)
-            if line == ACK:
-                return data
             if not line:
                 continue
             m = _ERROR_RE.match(line)
             if m:
-                raise owner._fail(f"{self.label}: rejected {cmd!r}: {m.group(1)}", EsperProtocolError)
-            m = data_re.match(line) if data_re is not None else None
-            if m is None:
                 self.desynced = True
-                raise owner._fail(f"{self.label}: garbled reply {line!r} to {cmd!r}", EsperProtocolError)
-            data.append(m)
+                raise owner._fail(f"{self.label}: rejected {cmd!r}: {m.group(1)}", EsperProtocolError)
+            return line
+
+    def send(self, cmd: str) -> None:
+        """Write an instruction that sets something and wait for its ``tenFour`` (past documented notices)."""
+        self._write(cmd)
+        deadline = time.monotonic_ns() + round(self.owner.config.ack_timeout_ms * 1e6)
+        while True:
+            line = self._reply(cmd, deadline, ACK)
+            if line == ACK:
+                return
+            if line not in _NOTICES:
+                self.desynced = True
+                raise self.owner._fail(f"{self.label}: garbled reply {line!r} to {cmd!r}", EsperProtocolError)
+
+    def query(self, cmd: str, data_re: re.Pattern[str]) -> re.Match[str]:
+        """Write a query and return its one data line (a stock box prints no ``tenFour`` after data)."""
+        self._write(cmd)
+        deadline = time.monotonic_ns() + round(self.owner.config.ack_timeout_ms * 1e6)
+        line = self._reply(cmd, deadline, "reply")
+        m = data_re.match(line)
+        if m is None:
+            self.desynced = True
+            raise self.owner._fail(f"{self.label}: garbled reply {line!r} to {cmd!r}", EsperProtocolError)
+        return m
+
+    def fire(self) -> None:
+        """Write ``S``: a stock box answers nothing."""
+        self._write("S")
 
     def set_if_changed(self, attr: str, prefix: str, value: str) -> None:
         """Send ``<prefix><value>`` unless the box already holds ``value`` (saves round trips per shot)."""
@@ -193,16 +216,14 @@ class _Box:
             setattr(self, attr, value)
 
     def query_identity(self) -> BoxIdentity:
-        m = self.send("I", _IDENTITY_RE)
-        if len(m) != 1:
-            raise self.owner._fail(f"{self.label}: expected one identity line to 'I', got {len(m)}", EsperProtocolError)
-        return BoxIdentity(self.port, m[0].group("id"), m[0].group("fw"), int(m[0].group("n")))
+        """``I`` for the id, ``G`` for the output count (the entries of the shutter array)."""
+        box_id = self.query("I", _IDENTITY_RE).group("id")
+        outputs = len(self.query("G", _SHUTTER_ARRAY_RE).group("a").split())
+        return BoxIdentity(self.port, box_id, outputs)
 
-    def query_fire_count(self) -> int:
-        m = self.send("C", _FIRECOUNT_RE)
-        if len(m) != 1:
-            raise self.owner._fail(f"{self.label}: expected one FireCount line to 'C', got {len(m)}", EsperProtocolError)
-        return int(m[0].group(1))
+    def ping(self) -> str:
+        """The box id (``I``): the box is there and reading its port."""
+        return self.query("I", _IDENTITY_RE).group("id")
 
 
 class EsperBoxTrigger:
@@ -268,7 +289,6 @@ class EsperBoxTrigger:
                 box.send("j0")
                 box.send("x0")
                 box.send("k1" if box.index < last else "k0")
-                box.fire_count = box.query_fire_count()
         except TriggerError:
             self._close_ports()
             raise
@@ -286,7 +306,6 @@ class EsperBoxTrigger:
                     log.warning("%s: closing %s failed: %s", self.name, box.label, e)
                 box.ser = None
             box.focus_mask = box.shutter_mask = box.delays = box.bulb = None
-            box.fire_count = None
             box.buf.clear()
 
     def close(self) -> None:
@@ -347,7 +366,7 @@ class EsperBoxTrigger:
         self._last_error = None
 
     def fire(self, channels: Sequence[int], *, pulse_ms: float, delays_ms: Mapping[int, float] | None = None) -> FireReport:
-        """Fire ``channels`` with one ``S`` to the first box; returns once the pulse is over and counted."""
+        """Fire ``channels`` with one ``S`` to the first box; returns once the pulse is over and every box answered."""
         if not channels:
             raise TriggerArgumentError(f"{self.name}: fire needs at least one channel")
         if not 0 < pulse_ms <= 30_000:
@@ -358,7 +377,7 @@ class EsperBoxTrigger:
         per_box = self._split(channels)
         self.open()
         n = self.config.channels_per_box
-        bulb = format_ms(pulse_ms)
+        bulb = format_ms(max(1.0, pulse_ms))  # whole ms, at least 1
         for box in self._boxes:  # every box of the chain fires on S: those without channels get an empty mask
             outputs = per_box.get(box.index, [])
             box.set_if_changed("shutter_mask", "s", self._mask(outputs))
@@ -366,46 +385,29 @@ class EsperBoxTrigger:
                 delays = " ".join(format_ms(delays_ms.get(box.index * n + o, 0.0)) for o in range(n))
                 box.set_if_changed("delays", "d", delays)
                 box.set_if_changed("bulb", "b", bulb)
-        for box in self._boxes:  # after a failed fire the counts are unknown: take them again first
-            if box.fire_count is None:
-                box.fire_count = box.query_fire_count()
         head = self._boxes[0]
         t_sent = time.monotonic_ns()
-        try:
-            head.send("S")
-        except TriggerError:
-            for box in self._boxes:  # the boxes may or may not have fired
-                box.fire_count = None
-            raise
+        head.fire()
         chans = tuple(dict.fromkeys(int(c) for c in channels))
-        pulse_ns = round(float(bulb) * 1e6)
-        asserted = {c: t_sent + round(float(format_ms(delays_ms.get(c, 0.0))) * 1e6) for c in chans}
+        pulse_ns = int(bulb) * 1_000_000
+        asserted = {c: t_sent + int(format_ms(delays_ms.get(c, 0.0))) * 1_000_000 for c in chans}
         released = {c: t + pulse_ns for c, t in asserted.items()}
         sleep_until_ns(max(released.values()))
-        self._check_fired()
+        for box in self._boxes:  # a hung or unplugged box does not answer (whether it fired, it cannot say)
+            box.ping()
         self.fires += 1
         self._last_error = None
         return FireReport(channels=chans, asserted_ns=asserted, released_ns=released)
 
-    def _check_fired(self) -> None:
-        """Every box of the chain must have counted exactly one more fire (link cable, box reset)."""
-        for box in self._boxes:
-            count = box.query_fire_count()
-            before, box.fire_count = box.fire_count, count
-            if before is not None and count != before + 1:
-                why = "did not fire (link cable from the previous box?)" if count == before else (
-                    f"counted {count - before} fires instead of 1" if count > before else "was reset (fire count went down)")
-                raise self._fail(f"{box.label}: {why}")
-
     # -- health ---------------------------------------------------------------------------------------------
 
     def health(self) -> DeviceHealth:
-        """Ping every box (``I``) when open; the first box not answering makes the chain unhealthy."""
+        """Ask every box its id (``I``) when open; the first box not answering makes the chain unhealthy."""
         details: dict[str, Any] = {
             "opened": self._opened,
             "ports": list(self.config.ports),
             "box_ids": [b.identity.box_id if b.identity else None for b in self._boxes],
-            "firmware": [b.identity.firmware if b.identity else None for b in self._boxes],
+            "fire_acknowledged": False,
             "fires": self.fires,
             "focused": sorted(self._focused),
             "last_error": self._last_error,
@@ -415,7 +417,7 @@ class EsperBoxTrigger:
             return DeviceHealth(self.name, False, "error" if self._last_error else "closed", cause, details)
         for box in self._boxes:
             try:
-                box.query_identity()
+                box.ping()
             except TriggerError as e:
                 details["last_error"] = self._last_error
                 return DeviceHealth(self.name, False, "error", str(e).removeprefix(f"{self.name}: "), details)

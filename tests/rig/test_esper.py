@@ -1,4 +1,5 @@
-"""The ESPER-style trigger-box adapter against simulated boxes on real pseudo-terminals."""
+"""The ESPER TriggerBox adapter against simulated stock boxes (firmware 1.2's documented replies) on real
+pseudo-terminals."""
 
 from __future__ import annotations
 
@@ -34,26 +35,28 @@ def trig(chain):
 
 
 def test_format_ms():
-    assert [format_ms(v) for v in (0, 0.5, 20.0, 1.23456, -1)] == ["0", "0.5", "20", "1.235", "0"]
+    assert [format_ms(v) for v in (0, 0.4, 20.0, 1.6, 2.5, -1)] == ["0", "0", "20", "2", "2", "0"]  # whole ms
 
 
 def test_discovery_and_open(chain, trig):
     found = discover_boxes(chain.ports, ack_timeout_ms=100)
-    assert found == [BoxIdentity(p, b, "1.2-hb", 22) for p, b in zip(chain.ports, "ABC", strict=True)]
+    assert found == [BoxIdentity(p, b, 22) for p, b in zip(chain.ports, "ABC", strict=True)]
     assert [i.box_id for i in trig.identities()] == ["A", "B", "C"]
     assert isinstance(trig, TriggerOutput) and trig.channels == tuple(range(66))
     # chained: the link output is on for every box but the last, sequencer mode, stage 0
     assert [b.link_enabled for b in chain.boxes] == [True, True, False]
     assert all(b.mode == 2 and b.link_delay_ms == 0.0 for b in chain.boxes)
     h = trig.health()
-    assert h.ok and h.details["box_ids"] == ["A", "B", "C"] and h.details["firmware"] == ["1.2-hb"] * 3
+    assert h.ok and h.details["box_ids"] == ["A", "B", "C"] and h.details["fire_acknowledged"] is False
+    # only documented instructions went out: no extended identity, no fire counter
+    assert {cmd[0] for b in chain.boxes for cmd in b.received} <= set("IGmjxks")
 
 
 def test_discovery_names_ports_without_a_box(tmp_path):
     with EsperBoxSimulator(box_id="Z") as box:
         box.set_fault("no-ack")
         found = discover_boxes([box.port, str(tmp_path / "ttyNONE")], ack_timeout_ms=30)
-    assert isinstance(found[0], str) and "no tenFour to 'I'" in found[0]
+    assert isinstance(found[0], str) and "no reply to 'I'" in found[0]
     assert isinstance(found[1], str) and "could not open port" in found[1] and "ttyNONE" in found[1]
 
 
@@ -75,21 +78,21 @@ def test_fire_66_channels_over_3_chained_boxes(chain, trig):
     assert report.channels == tuple(range(66)) and report.spread_ms == 0.0
     assert abs(report.asserted_ns[0] - rel[0].asserted_ns) < 20_000_000
     assert sorted(c for chans, _ in got for c in chans) == list(range(66))
-    assert [b.fire_count for b in chain.boxes] == [1, 1, 1]
-    # a second fire with the same channels sends no set-up again: only S and the fire-count checks
+    assert [b.fires for b in chain.boxes] == [1, 1, 1]
+    # a second fire with the same channels sends no set-up again: only S and a roll call of the boxes
     n_before = [len(b.received) for b in chain.boxes]
     trig.fire(range(66), pulse_ms=20)
-    assert [b.received[n:] for b, n in zip(chain.boxes, n_before, strict=True)] == [["S", "C"], ["C"], ["C"]]
+    assert [b.received[n:] for b, n in zip(chain.boxes, n_before, strict=True)] == [["S", "I"], ["I"], ["I"]]
 
 
 def test_subset_fire_masks_and_per_channel_delays(chain, trig):
-    report = trig.fire([0, 23, 65], pulse_ms=5, delays_ms={23: 2.5})
+    report = trig.fire([0, 23, 65], pulse_ms=5, delays_ms={23: 2.6})
     rel = chain.releases()
     assert [r.channel for r in rel] == [0, 65, 23]
-    assert rel[2].asserted_ns - rel[0].asserted_ns == 2_500_000  # the box times the delay itself
+    assert rel[2].asserted_ns - rel[0].asserted_ns == 3_000_000  # the box times the delay itself, in whole ms
     assert chain.boxes[1].shutter_enable == [False, True] + [False] * 20
-    assert chain.boxes[1].delays_ms[1] == 2.5 and chain.boxes[2].bulb_ms == 5.0
-    assert report.asserted_ns[23] - report.asserted_ns[0] == 2_500_000 and report.spread_ms == 2.5
+    assert chain.boxes[1].delays_ms[1] == 3.0 and chain.boxes[2].bulb_ms == 5.0
+    assert report.asserted_ns[23] - report.asserted_ns[0] == 3_000_000 and report.spread_ms == 3.0  # as sent
 
 
 def test_focus_per_box(chain, trig):
@@ -112,7 +115,7 @@ def test_no_ack_is_a_timeout_naming_box_and_command(chain, trig):
     msg = str(ei.value)
     assert isinstance(ei.value, TimeoutError) and "\n" not in msg
     assert msg.startswith("esper trigger boxes: trigger box 0 (") and "BoxID A" in msg
-    assert "no tenFour to 's" in msg and "within 100 ms" in msg
+    assert "no tenFour to 's" in msg and "within 100 ms" in msg  # the first set-up instruction of the fire
     assert not trig.health().ok
     chain.boxes[0].set_fault(None)
     trig.fire([3], pulse_ms=5)  # recovers once the box answers again
@@ -122,8 +125,8 @@ def test_no_ack_is_a_timeout_naming_box_and_command(chain, trig):
 def test_garbled_reply_is_a_protocol_error(chain, trig):
     trig.fire([1], pulse_ms=2)
     chain.boxes[0].set_fault("garbled")
-    with pytest.raises(EsperProtocolError, match=r"trigger box 0 .*: garbled reply 't.n.o.r' to 'S'"):
-        trig.fire([1], pulse_ms=2)
+    with pytest.raises(EsperProtocolError, match=r"trigger box 0 .*: garbled reply 'B.x.D.\[.\]' to 'I'"):
+        trig.fire([1], pulse_ms=2)  # S is not answered; the roll call after it is
     assert isinstance(EsperProtocolError("x"), TriggerError)
     chain.boxes[0].set_fault(None)
     report = trig.fire([1], pulse_ms=2)
@@ -142,22 +145,29 @@ def test_slow_box_within_and_beyond_the_timeout(chain, trig):
     assert chain.boxes[2].shutter_enable[52 - 44] and not chain.boxes[2].shutter_enable[51 - 44]
 
 
-def test_a_box_that_misses_the_chained_fire_is_an_error(chain, trig):
+def test_a_stock_box_cannot_tell_a_missed_chained_fire(chain, trig):
     chain.boxes[1].link_to = None  # the link cable from B to C is unplugged
-    with pytest.raises(TriggerError, match=r"trigger box 2 .*did not fire \(link cable"):
-        trig.fire([0, 60], pulse_ms=2)
+    report = trig.fire([0, 60], pulse_ms=2)  # no fire counter to ask: only X-contact feedback would tell
+    assert report.channels == (0, 60) and [b.fires for b in chain.boxes] == [1, 1, 0]
+    chain.boxes[2].set_fault("no-ack")  # a hung box, though, does not answer the roll call
+    with pytest.raises(TriggerTimeout, match=r"trigger box 2 .*no reply to 'I'"):
+        trig.fire([0, 60], pulse_ms=2)  # the same set-up: nothing to send box 2 before S
 
 
-def test_rejected_instruction_and_wrong_output_count():
+def test_unknown_instruction_and_wrong_output_count():
     with EsperChain(1, 6) as chain:
         trig = EsperBoxTrigger(EsperConfig(ports=chain.ports, channels_per_box=8, ack_timeout_ms=100))
         with pytest.raises(EsperProtocolError, match=r"box has 6 outputs, trigger\.esper\.channels_per_box is 8"):
-            trig.open()
+            trig.open()  # counted from the G shutter array
         assert not trig.opened
         trig = EsperBoxTrigger(EsperConfig(ports=chain.ports, channels_per_box=6, ack_timeout_ms=100))
         trig.open()
-        with pytest.raises(EsperProtocolError, match=r"rejected 'b40000': bad timing value"):
-            trig._boxes[0].send("b40000")
+        with pytest.raises(TriggerTimeout, match=r"no tenFour to 'C'"):
+            trig._boxes[0].send("C")  # our old fire counter: a stock box does not know it and says nothing
+        trig._boxes[0].send("b40000")  # the firmware clamps to 30000 ms
+        assert chain.boxes[0].bulb_ms == 30_000.0
+        trig._boxes[0].send("d1 2 3 4 5 6")  # "updating stage delay tables", then tenFour
+        assert chain.boxes[0].delays_ms == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
         with pytest.raises(UnknownChannelError, match=r"channel\(s\) \[6\] beyond the chain's 6 outputs"):
             trig.fire([6], pulse_ms=1)
         trig.close()
@@ -169,7 +179,8 @@ def test_wire_log_ring_and_logger(chain, trig, caplog):
     wire = [r for r in caplog.records if r.name == "rig.wire.box0"]
     assert [r.getMessage() for r in wire][:2] == [">>> s" + "0" * 5 + "1" + "0" * 16, "<<< tenFour"]
     log = trig.wire_log()
-    assert "box0 >>> S" in log and log[-1] == "box2 <<< tenFour"
+    assert "box0 >>> S" in log and log[-2:] == ["box2 >>> I", "box2 <<< BoxID:[C]"]
+    assert log[log.index("box0 >>> S") + 1] == "box0 >>> I"  # nothing answers S
     for _ in range(30):
         trig.fire([5], pulse_ms=1)
     assert len(trig.wire_log()) == 200
