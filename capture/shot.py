@@ -21,15 +21,16 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
    ``timeouts.reconnect_s`` for the hot-plug watch to re-bind it by serial (:mod:`capture.hotplug`), then
    fetches this shot's frame from its card (matched by name and time, as after a crash); the manifest's
    ``capture.reconnected`` names it, with when and the port it came back on.
-4. ``verifying`` — byte count and SHA-256 of every file on disk, a complete, decodable JPEG, its size equal
-   to the calibration's; then each camera's sync level (:mod:`capture.sync`): the X-contact-measured
+4. ``verifying`` — byte count and SHA-256 of every image on disk, a complete, decodable JPEG, its size equal
+   to the calibration's (a RAW file beside it: its byte count; its SHA-256 is the one the writer took of the
+   bytes it wrote — read back and hashed again only for files an earlier process wrote, on resume); then each camera's sync level (:mod:`capture.sync`): the X-contact-measured
    exposures within ``timeouts.max_capture_spread_ms`` of each other, the EXIF-timed ones inside the shot
    window ± ``timeouts.clock_tolerance_s``; the host's arrival times are never compared. A frame that fails
    is moved to ``rejected/`` (kept, not a shoot image) and its camera named as failed; every stored camera's
    manifest entry carries its ``sync`` and ``exposure_time``.
 5. ``storing`` — the calibration's COLMAP model (only this shoot's image names) into ``calibration/``,
    ``manifest.json`` last (with the ``capture`` section: history, fire report, verification, timings),
-   validated by :func:`recon.shoot.load_shoot`, then renamed into ``shoots/`` in one step.
+   validated by :func:`recon.shoot.load_shoot` (structure and sizes: no file is hashed twice), then renamed into ``shoots/`` in one step.
 6. ``stored`` (every camera), ``incomplete`` (some; the missing are named), or ``failed`` (none; the shot is
    moved to ``failed/`` with its journal and a manifest saying why). Frames are deleted from the cards only
    after the shoot is safely stored (``cameras.delete_after_download``).
@@ -182,6 +183,9 @@ class Shot:
         self._formats: dict[str, str] = {}
         self._raw_refs: dict[str, FrameRef] = {}
         self._raw_frames: dict[str, Frame] = {}
+        #: RAW files on disk are hashed again at verification only when an earlier process wrote them (resume);
+        #: this process's writer hashed the very bytes it wrote, once
+        self._rehash_raw = False
         #: the context (contextvars) of the thread that runs the shot, taken again by run() / resume()
         self._context = contextvars.copy_context()
 
@@ -682,7 +686,8 @@ class Shot:
                 continue
             bad = frame_problem(path, data, nbytes=cam["bytes"], sha256=cam["sha256"], calibration=self.calibration)
             if not bad and cam.get("raw"):
-                bad = raw_problem(root / cam["raw"]["file"], nbytes=cam["raw"]["bytes"], sha256=cam["raw"]["sha256"])
+                bad = raw_problem(root / cam["raw"]["file"], nbytes=cam["raw"]["bytes"],
+                                  sha256=cam["raw"]["sha256"] if self._rehash_raw else None)
             if bad:
                 self._reject(s, bad)
         spread = self._verify_sync()
@@ -804,8 +809,8 @@ class Shot:
         final = Transition(final_state, utc_iso(self._clock()), " ".join(note.split()))
         self._write_manifest(final)
         self._cp("manifest-written")
-        try:
-            load_shoot(self._staged.shoot_dir)
+        try:  # the structure and sizes; the digests were checked at verifying (images) and taken as written (RAW)
+            load_shoot(self._staged.shoot_dir, verify_checksums=False)
         except ShootError as exc:
             log.error("shot %s: stored folder does not validate: %s", self.shot_id, exc)
             return self._finish_unstored(S.FAILED, f"the written shoot does not validate: {exc}")
@@ -880,6 +885,7 @@ class Shot:
         kind its journal names."""
         shot = cls(staging.shot_id, devices, store, calibration=calibration, events=events, clock=clock,
                    checkpoint=checkpoint, kind=shot_kind(journal=staging.journal))
+        shot._rehash_raw = True
         return shot._resume(staging)
 
     def _resume(self, staging: Staging) -> ShotResult:

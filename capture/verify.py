@@ -19,6 +19,7 @@ import numpy as np
 from capture.calibration import Calibration
 from capture.jpeg import image_problem
 from recon.imagefile import WorkingSizeError, image_size, working_scale
+from recon.shoot import file_digest
 
 __all__ = ["capture_spread", "capture_window", "frame_problem", "raw_problem"]
 
@@ -46,16 +47,23 @@ def frame_problem(path: Path, data: bytes, *, nbytes: int, sha256: str, calibrat
     return None
 
 
-def raw_problem(path: Path, *, nbytes: int, sha256: str) -> str | None:
-    """Why the RAW file stored at ``path`` beside a frame is not the one downloaded (None if it is)."""
+def raw_problem(path: Path, *, nbytes: int, sha256: str | None = None) -> str | None:
+    """Why the RAW file stored at ``path`` beside a frame is not the one downloaded (None if it is): its byte
+    count, and its SHA-256 when ``sha256`` is given (a file this process did not write: the writer already hashed
+    the bytes it wrote, and a 25 MB RAW per camera is not read back and hashed a second time for nothing)."""
     try:
-        data = path.read_bytes()
+        size = path.stat().st_size
     except OSError as exc:
         return f"RAW file {path.name} unreadable: {exc.strerror or exc}"
-    if len(data) != nbytes:
-        return f"RAW file is {len(data)} bytes, download was {nbytes}"
-    if hashlib.sha256(data).hexdigest() != sha256:
-        return "SHA-256 of the stored RAW file differs from the download"
+    if size != nbytes:
+        return f"RAW file is {size} bytes, download was {nbytes}"
+    if sha256 is not None:
+        try:
+            _, digest = file_digest(path)
+        except OSError as exc:
+            return f"RAW file {path.name} unreadable: {exc.strerror or exc}"
+        if digest != sha256:
+            return "SHA-256 of the stored RAW file differs from the download"
     return None
 
 

@@ -151,3 +151,19 @@ def test_machine_vision_png_and_tiff_frames_are_accepted_and_stored_as_such(tmp_
         "pos01_SNA1.jpg", "pos02_SNA2.jpg"}
     assert image_problem(png[:-12]) == "truncated PNG (no IEND chunk at the end)"
     assert image_problem(b"GIF89a....") == "not a JPEG, PNG or TIFF image"
+
+
+def test_raw_problem_checks_the_size_and_hashes_only_when_asked(tmp_path: Path) -> None:
+    import hashlib
+
+    from capture.verify import raw_problem
+
+    p = tmp_path / "pos01_SN1.dng"
+    p.write_bytes(b"II*\0" + bytes(100))
+    good = hashlib.sha256(p.read_bytes()).hexdigest()
+    assert raw_problem(p, nbytes=104) is None and raw_problem(p, nbytes=104, sha256=good) is None
+    assert raw_problem(p, nbytes=105) == "RAW file is 104 bytes, download was 105"
+    p.write_bytes(b"II*\0" + bytes(99) + b"x")  # same size, other bytes: only a hash sees it (a file from before a crash)
+    assert raw_problem(p, nbytes=104) is None
+    assert raw_problem(p, nbytes=104, sha256=good) == "SHA-256 of the stored RAW file differs from the download"
+    assert "unreadable" in (raw_problem(tmp_path / "gone.dng", nbytes=1) or "")
