@@ -23,14 +23,16 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
    ``capture.reconnected`` names it, with when and the port it came back on.
 4. ``verifying`` — byte count and SHA-256 of every image on disk, a complete, decodable JPEG, its size equal
    to the calibration's (a RAW file beside it: its byte count; its SHA-256 is the one the writer took of the
-   bytes it wrote — read back and hashed again only for files an earlier process wrote, on resume); then each camera's sync level (:mod:`capture.sync`): the X-contact-measured
-   exposures within ``timeouts.max_capture_spread_ms`` of each other, the EXIF-timed ones inside the shot
-   window ± ``timeouts.clock_tolerance_s``; the host's arrival times are never compared. A frame that fails
-   is moved to ``rejected/`` (kept, not a shoot image) and its camera named as failed; every stored camera's
-   manifest entry carries its ``sync`` and ``exposure_time``.
+   bytes it wrote — read back and hashed again only for files an earlier process wrote, on resume); then each
+   camera's sync level (:mod:`capture.sync`): the X-contact-measured exposures within
+   ``timeouts.max_capture_spread_ms`` of each other, the EXIF-timed ones inside the shot window
+   ± ``timeouts.clock_tolerance_s``; the host's arrival times are never compared. A frame that fails is moved
+   to ``rejected/`` (kept, not a shoot image) and its camera named as failed; every stored camera's manifest
+   entry carries its ``sync`` and ``exposure_time``.
 5. ``storing`` — the calibration's COLMAP model (only this shoot's image names) into ``calibration/``,
    ``manifest.json`` last (with the ``capture`` section: history, fire report, verification, timings),
-   validated by :func:`recon.shoot.load_shoot` (structure and sizes: no file is hashed twice), then renamed into ``shoots/`` in one step.
+   validated by :func:`recon.shoot.load_shoot` (structure and sizes: no file is hashed twice), then renamed
+   into ``shoots/`` in one step.
 6. ``stored`` (every camera), ``incomplete`` (some; the missing are named), or ``failed`` (none; the shot is
    moved to ``failed/`` with its journal and a manifest saying why). Frames are deleted from the cards only
    after the shoot is safely stored (``cameras.delete_after_download``).
