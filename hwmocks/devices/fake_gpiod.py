@@ -434,19 +434,17 @@ class FakeGpiod:
         channel's feedback input wired as its contact (:meth:`close_contact`); with ``feedback`` true, the
         release line also drives the feedback input through the lag model; ``feedback="camera"``: only a
         camera simulator closes the contacts."""
-        out_offsets = [*config.focus_lines.values(), *config.release_lines.values()]
-        fb_chip = config.feedback_chip or config.chip
-        chips = {config.chip: num_lines or max(64, max(out_offsets, default=0) + 1)}
-        if config.feedback_lines:
-            need = max(config.feedback_lines.values()) + 1
-            chips[fb_chip] = max(chips.get(fb_chip, 0), num_lines or max(64, need))
+        release, fb = config.release_refs(), config.feedback_refs()
+        chips: dict[str, int] = {config.chip: num_lines or 64}
+        for chip, off in (*config.focus_refs().values(), *release.values(), *fb.values()):  # lines may span chips
+            chips[chip] = max(chips.get(chip, 0), num_lines or max(64, off + 1))
         fake = cls(chips, **kwargs)
-        for ch, off in config.release_lines.items():
-            fake.wire_release(ch, config.chip, off)
-            if ch in config.feedback_lines:
-                fake.wire_contact(ch, fb_chip, config.feedback_lines[ch])
+        for ch, (chip, off) in release.items():
+            fake.wire_release(ch, chip, off)
+            if ch in fb:
+                fake.wire_contact(ch, *fb[ch])
                 if feedback is True:
-                    fake.wire_feedback(config.chip, off, fb_chip, config.feedback_lines[ch])
+                    fake.wire_feedback(chip, off, *fb[ch])
         return fake
 
     # -- set-up -----------------------------------------------------------------------------------------------

@@ -38,11 +38,13 @@ from rig.config.validators import (
     ConfigPath,
     Flag,
     Integer,
+    LineRef,
     Names,
     Networks,
     Number,
     SecretHash,
     Text,
+    line_ref,
     problem,
     raise_problems,
 )
@@ -89,6 +91,8 @@ Channel = Annotated[int, Integer(0, 4095)]
 """A trigger channel number."""
 LineMap = Annotated[dict[int, int], ChannelMap(Integer(0, 65535))]
 """``channel -> GPIO line offset``."""
+GpioLineMap = Annotated[dict[int, int | str], ChannelMap(LineRef())]
+"""``channel -> GPIO line``: an offset on the section's chip, or ``"CHIP:OFFSET"`` on another one."""
 Word = Annotated[str, Text()]
 """A non-blank string."""
 RigId = Annotated[str, Text(pattern=_RIG_ID_RE, what="1-64 letters, digits, '.', '_' or '-' (starting alphanumeric)")]
@@ -141,22 +145,24 @@ class CameraEntry(Section):
 
 
 class GpiodConfig(Section):
-    """GPIO outputs through libgpiod v2: ``channel -> line offset`` maps on one chip, plus optional feedback inputs.
+    """GPIO outputs through libgpiod v2: ``channel -> line`` maps, plus optional feedback inputs.
 
-    Every channel with a focus line or a feedback line has a release line, and no line offset is used twice on
-    one chip (feedback inputs share the output chip unless ``feedback_chip`` names another).
+    A line is an offset on ``chip`` (``"3" = 12``) or ``"CHIP:OFFSET"`` on any other chip (``"3" = "gpiochip1:12"``),
+    so the outputs (and the feedback inputs) may span several chips. Every channel with a focus line or a feedback
+    line has a release line, and no line is used twice (feedback inputs default to ``feedback_chip``, or the output
+    chip when that is unset).
     """
 
     chip: Word = "/dev/gpiochip0"
-    """The output chip."""
-    focus_lines: LineMap = Field(default_factory=dict)
-    """``channel -> line offset`` of the focus (half-press) outputs: none, or one per release line."""
-    release_lines: LineMap = Field(default_factory=dict)
-    """``channel -> line offset`` of the shutter (release) outputs, one per triggered camera."""
+    """The output chip (of the lines given as bare offsets)."""
+    focus_lines: GpioLineMap = Field(default_factory=dict)
+    """``channel -> line`` of the focus (half-press) outputs: none, or one per release line."""
+    release_lines: GpioLineMap = Field(default_factory=dict)
+    """``channel -> line`` of the shutter (release) outputs, one per triggered camera."""
     feedback_chip: Word | None = None
-    """The chip of the feedback inputs (``None``: the output chip)."""
-    feedback_lines: LineMap = Field(default_factory=dict)
-    """``channel -> input offset`` of the hot-shoe / flash-sync (X-contact) inputs; their rising edges (kernel
+    """The chip of the feedback inputs given as bare offsets (``None``: the output chip)."""
+    feedback_lines: GpioLineMap = Field(default_factory=dict)
+    """``channel -> input line`` of the hot-shoe / flash-sync (X-contact) inputs; their rising edges (kernel
     timestamps) time-stamp when each camera's shutter actually opened: the ``feedback`` sync level."""
     feedback_timeout_ms: Ms = 500.0
     """How long after the last release a fire waits for the X-contact edges, in milliseconds (a DSLR's shutter
@@ -166,27 +172,40 @@ class GpiodConfig(Section):
     consumer: Word = "hairbooth"
     """The label ``gpioinfo`` shows for the requested lines."""
 
+    def release_refs(self) -> dict[int, tuple[str, int]]:
+        """``channel -> (chip, offset)`` of the release outputs."""
+        return {c: line_ref(v, self.chip) for c, v in self.release_lines.items()}
+
+    def focus_refs(self) -> dict[int, tuple[str, int]]:
+        """``channel -> (chip, offset)`` of the focus outputs."""
+        return {c: line_ref(v, self.chip) for c, v in self.focus_lines.items()}
+
+    def feedback_refs(self) -> dict[int, tuple[str, int]]:
+        """``channel -> (chip, offset)`` of the feedback inputs."""
+        return {c: line_ref(v, self.feedback_chip or self.chip) for c, v in self.feedback_lines.items()}
+
+    @property
+    def output_chips(self) -> tuple[str, ...]:
+        """The chips with output lines, ``chip`` first when it has any."""
+        chips = {ch for ch, _ in (*self.release_refs().values(), *self.focus_refs().values())}
+        return tuple(sorted(chips, key=lambda c: (c != self.chip, c)))
+
     @model_validator(mode="after")
     def _lines_are_consistent(self) -> GpiodConfig:
         out: list[tuple[tuple[str | int, ...], str]] = []
-        used: dict[int, str] = {}  # offset on the output chip -> who uses it
-        for name in ("release_lines", "focus_lines"):
-            for ch, off in sorted(getattr(self, name).items()):
-                if off in used:
-                    out.append(((name, str(ch)), f"line offset {off} also used by {used[off]}"))
+        used: dict[tuple[str, int], str] = {}  # (chip, offset) -> who uses it
+        for name, refs in (("release_lines", self.release_refs()), ("focus_lines", self.focus_refs()),
+                           ("feedback_lines", self.feedback_refs())):
+            for ch, ref in sorted(refs.items()):
+                if ref in used:
+                    out.append(((name, str(ch)), f"line offset {ref[1]} of {ref[0]} also used by {used[ref]}"))
                 else:
-                    used[off] = f"trigger.gpiod.{name}.{ch}"
-        for ch in sorted(self.focus_lines):
-            if ch not in self.release_lines:
-                out.append((("focus_lines", str(ch)), f"channel {ch} has a focus line but no release line"))
-        fb_used = dict(used) if self.feedback_chip in (None, self.chip) else {}
-        for ch, off in sorted(self.feedback_lines.items()):
-            if ch not in self.release_lines:
-                out.append((("feedback_lines", str(ch)), f"channel {ch} has a feedback line but no release line"))
-            if off in fb_used:
-                out.append((("feedback_lines", str(ch)), f"line offset {off} also used by {fb_used[off]}"))
-            else:
-                fb_used[off] = f"trigger.gpiod.feedback_lines.{ch}"
+                    used[ref] = f"trigger.gpiod.{name}.{ch}"
+        for name in ("focus_lines", "feedback_lines"):
+            for ch in sorted(getattr(self, name)):
+                if ch not in self.release_lines:
+                    what = name.removesuffix("_lines")
+                    out.append(((name, str(ch)), f"channel {ch} has a {what} line but no release line"))
         raise_problems(type(self).__name__, out)
         return self
 
@@ -204,7 +223,8 @@ class EsperConfig(Section):
     baud: Annotated[int, Integer(1200, 4_000_000)] = 115200
     """Serial speed in baud."""
     ack_timeout_ms: Ms = 50.0
-    """How long to wait for a box's ``tenFour`` or data line, in milliseconds (in a file it defaults to ``timeouts.trigger_ack_ms``)."""
+    """How long to wait for a box's ``tenFour`` or data line, in milliseconds (in a file it defaults to
+    ``timeouts.trigger_ack_ms``)."""
 
     @property
     def n_channels(self) -> int:

@@ -32,11 +32,13 @@ __all__ = [
     "ConfigPath",
     "Flag",
     "Integer",
+    "LineRef",
     "Names",
     "Networks",
     "Number",
     "SecretHash",
     "Text",
+    "line_ref",
     "problem",
     "raise_problems",
     "show",
@@ -152,6 +154,35 @@ class Integer(_Range, _Check):
         if why:
             raise problem(why)
         return v
+
+
+_LINE_REF = re.compile(r"^(?P<chip>[^:\s]+):(?P<offset>\d{1,5})$")
+
+
+@dataclass(frozen=True)
+class LineRef(_Check):
+    """A GPIO line: an offset (an integer, on the section's own chip) or ``"CHIP:OFFSET"`` on another chip
+    (``"gpiochip1:12"`` or ``"/dev/gpiochip1:12"``). Kept as the integer, or as ``"/dev/CHIP:OFFSET"``."""
+
+    def check(self, v: Any, info: ValidationInfo) -> int | str:
+        if isinstance(v, str):
+            m = _LINE_REF.match(v.strip())
+            if m is None:
+                raise problem(f'must be a line offset or "CHIP:OFFSET" (e.g. "gpiochip1:12"), got {v!r}')
+            offset = int(m.group("offset"))
+            if offset > 65535:
+                raise problem(f"line offset must be in [0, 65535], got {offset}")
+            chip = m.group("chip")
+            return f"{chip if chip.startswith('/') else '/dev/' + chip}:{offset}"
+        return Integer(0, 65535).check(v, info)
+
+
+def line_ref(value: int | str, chip: str) -> tuple[str, int]:
+    """``(chip, offset)`` of a :class:`LineRef` value, an integer offset being on ``chip``."""
+    if isinstance(value, str):
+        chip_part, _, off = value.rpartition(":")
+        return chip_part, int(off)
+    return chip, int(value)
 
 
 @dataclass(frozen=True)
@@ -272,7 +303,7 @@ class ChannelMap(_Check):
     """A table ``channel = value``: channels are integers >= 0 (in TOML, quoted: ``"7" = 0.5``), each value
     checked by ``value`` (an :class:`Integer` or :class:`Number`)."""
 
-    value: Integer | Number
+    value: Integer | Number | LineRef
 
     def check(self, v: Any, info: ValidationInfo) -> dict[int, Any]:
         if not isinstance(v, Mapping):

@@ -78,29 +78,33 @@ def _chunks(offsets: Sequence[int], n: int) -> list[tuple[int, ...]]:
 
 
 class GpiodFeedback:
-    """Rising-edge inputs ``channel -> line offset`` on ``chip`` (see the module docstring).
+    """Rising-edge inputs ``channel -> line`` (see the module docstring), on one chip or several.
 
     Args:
-        chip: the GPIO chip of the inputs.
-        lines: ``channel -> input line offset``.
+        chip: the GPIO chip of the inputs given as bare offsets.
+        lines: ``channel -> input line offset`` on ``chip``, or ``(chip, offset)`` on any chip.
         timeout_ms: how long after the last release assertion to wait for the edges.
         consumer: the label ``gpioinfo`` shows for the lines.
         gpiod_module: the ``gpiod`` module or a stand-in with its surface; ``None`` imports ``gpiod``.
         name: for messages (default ``"feedback <chip>"``).
     """
 
-    def __init__(self, chip: str, lines: Mapping[int, int], *, timeout_ms: float, consumer: str = "hairbooth-feedback",
+    def __init__(self, chip: str, lines: Mapping[int, int] | Mapping[int, tuple[str, int]], *, timeout_ms: float,
+                 consumer: str = "hairbooth-feedback",
                  gpiod_module: Any = None, name: str | None = None) -> None:
         if not 0 < timeout_ms <= 10_000:
             raise TriggerError(f"feedback timeout_ms must be in (0, 10000], got {timeout_ms}")
         self.chip = chip
-        self.lines = {int(c): int(o) for c, o in lines.items()}
+        #: ``channel -> (chip, offset)``
+        self.lines: dict[int, tuple[str, int]] = {
+            int(c): (o[0], int(o[1])) if isinstance(o, tuple) else (chip, int(o)) for c, o in lines.items()}
         self.timeout_ms = float(timeout_ms)
         self.consumer = consumer
         self.name = name or f"feedback {chip}"
         self._gpiod = gpiod_module
         self._requests: list[Any] = []
-        self._channel_of = {o: c for c, o in self.lines.items()}
+        self._channel_of = {ref: c for c, ref in self.lines.items()}
+        self._chip_of: list[str] = []  # the chip of each request
         #: the fired channels whose edge did not come at the last collect
         self.missing: tuple[int, ...] = ()
 
@@ -115,17 +119,23 @@ class GpiodFeedback:
         g = self._gpiod = load_gpiod(self._gpiod, self.name)
         settings = g.LineSettings(direction=g.line.Direction.INPUT, edge_detection=g.line.Edge.RISING,
                                   event_clock=g.line.Clock.MONOTONIC)
-        for chunk in _chunks(sorted(self.lines.values()), MAX_LINES_PER_REQUEST):
-            try:
-                self._requests.append(g.request_lines(self.chip, consumer=self.consumer, config={chunk: settings}))
-            except (OSError, ValueError) as e:
-                self.close()
-                raise TriggerError(f"{self.name}: cannot request feedback lines {list(chunk)} on {self.chip}: "
-                                   f"{gpio_cause(e)}") from e
+        per_chip: dict[str, list[int]] = {}
+        for chip, off in sorted(self.lines.values()):
+            per_chip.setdefault(chip, []).append(off)
+        for chip, offsets in sorted(per_chip.items(), key=lambda kv: (kv[0] != self.chip, kv[0])):
+            for chunk in _chunks(offsets, MAX_LINES_PER_REQUEST):
+                try:
+                    self._requests.append(g.request_lines(chip, consumer=self.consumer, config={chunk: settings}))
+                except (OSError, ValueError) as e:
+                    self.close()
+                    raise TriggerError(f"{self.name}: cannot request feedback lines {list(chunk)} on {chip}: "
+                                       f"{gpio_cause(e)}") from e
+                self._chip_of.append(chip)
 
     def close(self) -> None:
         release_requests(self._requests, self.name)
         self._requests = []
+        self._chip_of = []
 
     @property
     def requests(self) -> int:
@@ -163,8 +173,9 @@ class GpiodFeedback:
             wait = timedelta(microseconds=rem_us if slice_us is None else min(rem_us, slice_us))
             ready = [r for r in self._requests if r.wait_edge_events(wait if r is self._requests[0] else timedelta(0))]
             for req in ready:
+                chip = self._chip_of[self._requests.index(req)]
                 for ev in req.read_edge_events():
-                    c = self._channel_of.get(ev.line_offset)
+                    c = self._channel_of.get((chip, ev.line_offset))
                     if c in want and c not in got and ev.event_type == rising:
                         got[c] = self.to_host_ns(ev.timestamp_ns)
         self.missing = tuple(sorted(want - got.keys()))

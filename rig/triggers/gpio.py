@@ -5,6 +5,10 @@ a GPIO chip, and libgpiod sets many lines of one request in a single ioctl. So t
 line requests as the kernel allows and, per edge, one ``set_values`` call per request for all channels at
 once: on a 66-camera rig the release edges of all cameras land within microseconds.
 
+The lines may span several chips (``"3" = "gpiochip1:12"`` in the config: a rig with two GPIO expanders, or
+an SoC whose free pins sit on several banks): a line request is per chip, so each chip's lines are their own
+requests, and an edge is one ``set_values`` per request of every chip touched, back to back (a few µs apart).
+
 The kernel caps one request at 64 lines (``GPIO_V2_LINES_MAX``); libgpiod refuses more with ``E2BIG``.
 Up to 64 focus + release lines are therefore ONE request and one ``set_values`` per edge; beyond that the
 lines are split into the fewest requests (release lines first, so they share as few requests as possible)
@@ -65,10 +69,11 @@ def _chunks(offsets: Sequence[int], n: int) -> list[tuple[int, ...]]:
 
 
 class GpiodTrigger:
-    """Focus and release lines on one GPIO chip (see the module docstring for timing and limits).
+    """Focus and release lines on one GPIO chip or several (see the module docstring for timing and limits).
 
     Args:
-        config: chip, ``channel -> offset`` maps, polarity, consumer label, feedback lines.
+        config: chip, ``channel -> line`` maps (an offset on ``chip`` or ``"CHIP:OFFSET"``), polarity, consumer
+            label, feedback lines.
         feedback_timeout_ms: how long after the last release assertion to wait for flash-sync edges
             (``None``: ``config.feedback_timeout_ms``).
         gpiod_module: the ``gpiod`` module or a stand-in with its surface; ``None`` imports ``gpiod``.
@@ -90,12 +95,15 @@ class GpiodTrigger:
         if not 0 < feedback_timeout_ms <= 10_000:
             raise TriggerArgumentError(f"feedback_timeout_ms must be in (0, 10000], got {feedback_timeout_ms}")
         self.config = config
-        self.name = name or f"gpiod {config.chip}"
+        self.chips = config.output_chips
+        self.name = name or f"gpiod {' + '.join(self.chips)}"
         self.channels: tuple[int, ...] = tuple(sorted(config.release_lines))
         self.feedback_timeout_ms = float(feedback_timeout_ms)
+        self._release = config.release_refs()  # channel -> (chip, offset)
+        self._focus = config.focus_refs()
         self._gpiod = gpiod_module
         self._requests: list[Any] = []
-        self._request_of: dict[int, int] = {}  # output offset -> index into _requests
+        self._request_of: dict[tuple[str, int], int] = {}  # output (chip, offset) -> index into _requests
         self._feedback: GpiodFeedback | None = None
         self._focused: set[int] = set()
         self._last_error: str | None = None
@@ -131,21 +139,25 @@ class GpiodTrigger:
         g = self._module()
         cfg = self.config
         out = g.LineSettings(direction=g.line.Direction.OUTPUT, output_value=g.line.Value.INACTIVE, active_low=cfg.active_low)
-        # release lines first: with more than 64 lines, the release edge then touches the fewest requests
-        offsets = [cfg.release_lines[c] for c in sorted(cfg.release_lines)]
-        offsets += [cfg.focus_lines[c] for c in sorted(cfg.focus_lines)]
+        # per chip, release lines first: with more than 64 lines on a chip, the release edge touches the fewest requests
+        per_chip: dict[str, list[int]] = {chip: [] for chip in self.chips}
+        for refs in (self._release, self._focus):
+            for c in sorted(refs):
+                per_chip[refs[c][0]].append(refs[c][1])
+        n_lines = sum(len(v) for v in per_chip.values())
         try:
-            for i, chunk in enumerate(_chunks(offsets, MAX_LINES_PER_REQUEST)):
-                try:
-                    req = g.request_lines(cfg.chip, consumer=cfg.consumer, config={chunk: out})
-                except (OSError, ValueError) as e:
-                    raise self._fail(f"cannot request output lines {list(chunk)} on {cfg.chip}: {_cause(e)}") from e
-                self._requests.append(req)
-                for off in chunk:
-                    self._request_of[off] = i
+            for chip, offsets in per_chip.items():
+                for chunk in _chunks(offsets, MAX_LINES_PER_REQUEST):
+                    try:
+                        req = g.request_lines(chip, consumer=cfg.consumer, config={chunk: out})
+                    except (OSError, ValueError) as e:
+                        raise self._fail(f"cannot request output lines {list(chunk)} on {chip}: {_cause(e)}") from e
+                    self._requests.append(req)
+                    for off in chunk:
+                        self._request_of[(chip, off)] = len(self._requests) - 1
             if cfg.feedback_lines:
                 fb_chip = cfg.feedback_chip or cfg.chip
-                self._feedback = GpiodFeedback(fb_chip, cfg.feedback_lines, timeout_ms=self.feedback_timeout_ms,
+                self._feedback = GpiodFeedback(fb_chip, cfg.feedback_refs(), timeout_ms=self.feedback_timeout_ms,
                                                consumer=f"{cfg.consumer}-feedback", gpiod_module=g, name=self.name)
                 try:
                     self._feedback.open()
@@ -156,7 +168,7 @@ class GpiodTrigger:
             self._release_all()
             raise
         self._last_error = None
-        log.info("%s: %d output lines in %d request(s), %d feedback lines in %d", self.name, len(offsets),
+        log.info("%s: %d output lines in %d request(s), %d feedback lines in %d", self.name, n_lines,
                  len(self._requests), len(cfg.feedback_lines), 0 if self._feedback is None else self._feedback.requests)
 
     def _release_all(self) -> None:
@@ -182,14 +194,15 @@ class GpiodTrigger:
 
     # -- edges ----------------------------------------------------------------------------------------------
 
-    def _set(self, values: Mapping[int, Any]) -> list[int]:
-        """Set output offsets -> Value with one ``set_values`` per request touched; returns per-request host times.
+    def _set(self, values: Mapping[tuple[str, int], Any]) -> list[int]:
+        """Set output ``(chip, offset)`` -> Value with one ``set_values`` per request touched (every chip's, back to
+        back); returns per-request host times.
 
         The time of a request is the midpoint of its ``set_values`` call (ns, ``time.monotonic_ns``).
         """
         per_req: dict[int, dict[int, Any]] = {}
-        for off, v in values.items():
-            per_req.setdefault(self._request_of[off], {})[off] = v
+        for ref, v in values.items():
+            per_req.setdefault(self._request_of[ref], {})[ref[1]] = v
         stamps = [0] * len(self._requests)
         for i in sorted(per_req):
             t0 = time.monotonic_ns()
@@ -212,8 +225,7 @@ class GpiodTrigger:
         chans = self._check_channels(channels)
         self.open()
         g = self._gpiod
-        lines = {self.config.focus_lines[c]: (g.line.Value.ACTIVE if on else g.line.Value.INACTIVE)
-                 for c in chans if c in self.config.focus_lines}
+        lines = {self._focus[c]: (g.line.Value.ACTIVE if on else g.line.Value.INACTIVE) for c in chans if c in self._focus}
         if not lines:
             return
         try:
@@ -237,13 +249,13 @@ class GpiodTrigger:
         active, inactive = g.line.Value.ACTIVE, g.line.Value.INACTIVE
         pulse_ns = round(pulse_ms * 1e6)
         # schedule: offset from t0 (ns) -> {release offset: value}; equal times are one set_values round
-        rounds: dict[int, dict[int, Any]] = {}
+        rounds: dict[int, dict[tuple[str, int], Any]] = {}
         members: dict[int, list[tuple[int, bool]]] = {}
         for c in chans:
             d = round(delays[c] * 1e6)
-            off = self.config.release_lines[c]
+            ref = self._release[c]
             for t, v in ((d, active), (d + pulse_ns, inactive)):
-                rounds.setdefault(t, {})[off] = v
+                rounds.setdefault(t, {})[ref] = v
                 members.setdefault(t, []).append((c, v is active))
         if self._feedback is not None:
             self._feedback.drain()
@@ -259,7 +271,7 @@ class GpiodTrigger:
                     # then delays every later edge alike instead of shortening the delays and the pulse
                     t0 = max(t0, stamps[min(self._request_of[o] for o in rounds[t])] - t)
                 for c, is_assert in members[t]:
-                    stamp = stamps[self._request_of[self.config.release_lines[c]]]
+                    stamp = stamps[self._request_of[self._release[c]]]
                     (asserted if is_assert else released)[c] = stamp
         except (OSError, ValueError, RuntimeError) as e:
             self._emergency_release()
@@ -278,7 +290,7 @@ class GpiodTrigger:
 
     def _emergency_release(self) -> None:
         try:
-            self._set({self.config.release_lines[c]: self._gpiod.line.Value.INACTIVE for c in self.channels})
+            self._set({self._release[c]: self._gpiod.line.Value.INACTIVE for c in self.channels})
         except Exception as e:  # already failing; report the original error
             log.error("%s: could not drive release lines inactive after a failure: %s", self.name, _cause(e))
 
@@ -289,6 +301,7 @@ class GpiodTrigger:
         details = {
             "opened": self.opened,
             "chip": self.config.chip,
+            "chips": list(self.chips),
             "release_lines": len(self.config.release_lines),
             "focus_lines": len(self.config.focus_lines),
             "requests": len(self._requests),

@@ -159,7 +159,8 @@ def test_unknown_keys_everywhere_with_suggestions():
         ("trigger", 'backend = "serial"', "trigger.backend: must be one of 'gpiod', 'esper', 'usb', 'ch340', got 'serial'"),
         ("trigger.gpiod", "chip = 0", "trigger.gpiod.chip: must be a string, got integer 0"),
         ("trigger.gpiod", "active_low = 'no'", "trigger.gpiod.active_low: must be true or false, got string 'no'"),
-        ("trigger.gpiod.release_lines", '"5" = "a"', "trigger.gpiod.release_lines.5: must be an integer, got string 'a'"),
+        ("trigger.gpiod.release_lines", '"5" = "a"',
+         "trigger.gpiod.release_lines.5: must be a line offset or \"CHIP:OFFSET\" (e.g. \"gpiochip1:12\"), got 'a'"),
         ("", "rig_id = 7", "rig_id: must be a string, got integer 7"),
         ("", 'rig_id = "has space"', "rig_id: must be 1-64 letters, digits, '.', '_' or '-' (starting alphanumeric), "
                                       "got 'has space'"),
@@ -213,12 +214,36 @@ def test_gpiod_line_conflicts_and_missing_focus_line():
     text = GPIOD.replace('"2" = 22', "").replace('"1" = 11', '"1" = 10')
     text = with_lines(text, "trigger.gpiod", "feedback_lines = {0 = 20}")
     probs = problems_of(text)
-    assert "trigger.gpiod.release_lines.1: line offset 10 also used by trigger.gpiod.release_lines.0" in probs
+    assert ("trigger.gpiod.release_lines.1: line offset 10 of /dev/gpiochip0 also used by trigger.gpiod.release_lines.0"
+            in probs)
     # feedback on the output chip may not reuse an output line
-    assert "trigger.gpiod.feedback_lines.0: line offset 20 also used by trigger.gpiod.focus_lines.0" in probs
+    assert ("trigger.gpiod.feedback_lines.0: line offset 20 of /dev/gpiochip0 also used by trigger.gpiod.focus_lines.0"
+            in probs)
     # cross-checks that need a valid gpiod section wait for it; fix the section and they show
     fixed = GPIOD.replace('"2" = 22', "")
     assert problems_of(fixed) == ["camera[2].trigger_channel: channel 2 has no line in trigger.gpiod.focus_lines"]
+
+
+def test_gpiod_lines_span_chips():
+    from rig.config import GpiodConfig
+
+    cfg = GpiodConfig(release_lines={0: 3, 1: "gpiochip1:3", 2: "/dev/gpiochip2:0"}, focus_lines={0: 4, 1: "gpiochip1:4"},
+                      feedback_lines={0: 3, 2: "gpiochip1:9"}, feedback_chip="/dev/gpiochip7")
+    assert cfg.release_refs() == {0: ("/dev/gpiochip0", 3), 1: ("/dev/gpiochip1", 3), 2: ("/dev/gpiochip2", 0)}
+    assert cfg.release_lines[1] == "/dev/gpiochip1:3"  # normalised to the device path
+    assert cfg.feedback_refs() == {0: ("/dev/gpiochip7", 3), 2: ("/dev/gpiochip1", 9)}
+    assert cfg.output_chips == ("/dev/gpiochip0", "/dev/gpiochip1", "/dev/gpiochip2")
+    with pytest.raises(ConfigError) as ei:
+        GpiodConfig(release_lines={0: "gpiochip1:3", 1: "/dev/gpiochip1:3", 2: "gpiochip1", 3: "x:99999"},
+                    feedback_lines={0: "gpiochip1:3"})
+    assert ei.value.problems == [
+        'release_lines.2: must be a line offset or "CHIP:OFFSET" (e.g. "gpiochip1:12"), got \'gpiochip1\'',
+        "release_lines.3: line offset must be in [0, 65535], got 99999"]
+    with pytest.raises(ConfigError) as ei:
+        GpiodConfig(release_lines={0: "gpiochip1:3", 1: "/dev/gpiochip1:3"}, feedback_lines={0: "gpiochip1:3"})
+    assert ei.value.problems == [
+        "release_lines.1: line offset 3 of /dev/gpiochip1 also used by trigger.gpiod.release_lines.0",
+        "feedback_lines.0: line offset 3 of /dev/gpiochip1 also used by trigger.gpiod.release_lines.0"]
 
 
 def test_missing_required_things():
@@ -332,7 +357,7 @@ def test_models_validate_themselves():
         TriggerConfig(pulse_ms=0)
     with pytest.raises(ConfigError, match="serial: must be 1-64 letters"):
         CameraEntry(serial="a b", position=1)
-    with pytest.raises(ConfigError, match=r"release_lines\.1: line offset 4 also used"):
+    with pytest.raises(ConfigError, match=r"release_lines\.1: line offset 4 of /dev/gpiochip0 also used"):
         GpiodConfig(release_lines={0: 4, 1: 4})
     cam = CameraEntry(serial="SN1", position=1, trigger_channel=3)
     trig = TriggerConfig(gpiod=GpiodConfig(release_lines={3: 0}))

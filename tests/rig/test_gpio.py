@@ -286,3 +286,43 @@ def test_factory_builds_the_gpiod_adapter_over_a_transport():
         build_trigger(TriggerConfig(backend="gpiod", simulated=True, gpiod=cfg))
     with pytest.raises(TriggerError, match=r"no \[trigger.gpiod\] section"):
         build_trigger(TriggerConfig(backend="gpiod"), transport=fake)
+
+
+def test_outputs_and_feedback_span_chips():
+    chips = ("/dev/gpiochip0", "/dev/gpiochip1", "/dev/gpiochip2")
+    # 6 cameras: two on the SoC's own chip (bare offsets), two on each of two expanders; feedback on two chips
+    cfg = GpiodConfig(chip=chips[0],
+                      release_lines={0: 0, 1: 1, 2: "gpiochip1:0", 3: "gpiochip1:1", 4: "gpiochip2:5", 5: "gpiochip2:6"},
+                      focus_lines={0: 10, 1: 11, 2: "gpiochip1:10", 3: "gpiochip1:11", 4: "gpiochip2:15", 5: "gpiochip2:16"},
+                      feedback_chip="/dev/gpiochip3", feedback_lines={0: 0, 1: 1, 2: 2, 3: 3, 4: "gpiochip1:20",
+                                                                      5: "gpiochip1:21"})
+    fake = FakeGpiod.for_config(cfg)
+    trig = GpiodTrigger(cfg, gpiod_module=fake)
+    assert trig.name == "gpiod " + " + ".join(chips) and trig.health().details["chips"] == list(chips)
+    trig.open()
+    outputs = [(c[1], sorted(c[2])) for c in fake.calls if c[0] == "request_lines"]
+    assert outputs[:3] == [(chips[0], [0, 1, 10, 11]), (chips[1], [0, 1, 10, 11]), (chips[2], [5, 6, 15, 16])]
+    assert sorted(outputs[3:]) == [("/dev/gpiochip1", [20, 21]), ("/dev/gpiochip3", [0, 1, 2, 3])]  # feedback inputs
+    trig.focus(range(6), True)
+    assert [fake.active_outputs(c) for c in chips] == [[10, 11], [10, 11], [15, 16]]
+    trig.focus(range(6), False)
+    n0, k0 = fake.count("set_values"), len(fake.changes)
+    report = trig.fire(range(6), pulse_ms=2, delays_ms={3: 4.0})
+    # rounds: t=0 (5 channels on 3 chips), t=2 ms (their release), t=4 ms (channel 3), t=6 ms: one call per chip touched
+    assert fake.count("set_values") - n0 == 3 + 3 + 1 + 1
+    on = {(x.chip, x.offset) for x in fake.changes[k0:] if x.active}
+    assert on == {(chips[0], 0), (chips[0], 1), (chips[1], 0), (chips[1], 1), (chips[2], 5), (chips[2], 6)}
+    assert report.asserted_ns[3] > report.released_ns[2]  # channel 3 waited out its delay on its own chip
+    assert sorted(report.feedback_ns) == list(range(6)) and report.feedback_missing == ()  # both feedback chips read
+    assert all(fake.active_outputs(c) == [] for c in chips)
+    trig.close()
+    assert all(fake.consumer_of(c, o) is None for c, o in [(chips[1], 0), ("/dev/gpiochip1", 20)])
+
+
+def test_a_missing_chip_names_it():
+    cfg = GpiodConfig(release_lines={0: 0, 1: "gpiochip9:3"})
+    fake = FakeGpiod({"/dev/gpiochip0": 8})
+    trig = GpiodTrigger(cfg, gpiod_module=fake)
+    with pytest.raises(TriggerError, match=r"cannot request output lines \[3\] on /dev/gpiochip9"):
+        trig.open()
+    assert fake.consumer_of("/dev/gpiochip0", 0) is None  # the first chip's request was given back
