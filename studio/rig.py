@@ -116,13 +116,14 @@ class VirtualRig:
         The trigger is ``simulated`` (the real adapter over a hwmocks transport) with ``trigger_backend``
         ``"gpiod"`` (release/focus line offsets ``2k``/``2k + 1`` on ``/dev/gpiochip0`` for the ``k``-th
         camera, flash feedback on ``/dev/gpiochip1`` line ``k`` when ``feedback``), ``"esper"`` (enough
-        chained boxes of ``channels_per_box`` outputs for the highest channel) or ``"usb"`` (one board, the
-        channel count rounded up to a multiple of 8). Cameras are replay cameras (``replay_dir``: the shoot
+        chained boxes of ``channels_per_box`` outputs for the highest channel), ``"usb"`` (enough stock 8-relay HID
+        boards ``HB001``, ``HB002``, … for the highest channel) or ``"ch340"`` (enough 8-relay CH340 boards on
+        ``/dev/ttyUSB0``, …). Cameras are replay cameras (``replay_dir``: the shoot
         they replay), spread in position order over ``n_buses`` USB buses ``usb0``… as contiguous blocks
         (neighbouring cameras share a hub). Relative paths are relative to the file's folder.
         """
-        if trigger_backend not in ("gpiod", "esper", "usb"):
-            raise StudioError(f"trigger_backend must be 'gpiod', 'esper' or 'usb', got {trigger_backend!r}")
+        if trigger_backend not in ("gpiod", "esper", "usb", "ch340"):
+            raise StudioError(f"trigger_backend must be 'gpiod', 'esper', 'usb' or 'ch340', got {trigger_backend!r}")
         if not 1 <= n_buses <= 64:
             raise StudioError(f"n_buses must be in [1, 64], got {n_buses}")
         if not 1 <= channels_per_box <= 64:
@@ -174,6 +175,9 @@ class VirtualRig:
             ports = ", ".join(f'"/dev/ttyACM{i}"' for i in range(boxes))
             lines += ["[trigger.esper]", f"ports = [{ports}]", f"channels_per_box = {channels_per_box}", "baud = 115200",
                       "ack_timeout_ms = 50.0"]
+        elif trigger_backend == "ch340":
+            ports = ", ".join(f'"/dev/ttyUSB{i}"' for i in range((max_ch + 1 + 7) // 8))  # 8-relay boards
+            lines += ["[trigger.ch340]", f"ports = [{ports}]", "channels_per_board = 8", "baud = 9600"]
         else:
             serials = ", ".join(f'"HB{i + 1:03d}"' for i in range((max_ch + 1 + 7) // 8))  # stock 8-relay boards
             lines += ["[trigger.usb]", "vendor_id = 0x16c0", "product_id = 0x05df", f"serials = [{serials}]",

@@ -12,6 +12,7 @@ Every problem of a file, or of a config built in code, is raised at once as one 
 
 from rig.config.errors import TriggerArgumentError, UnknownCameraError, UnknownChannelError
 from rig.config.model import (
+    TRIGGER_BACKENDS,
     ApiConfig,
     CameraEntry,
     CamerasConfig,
@@ -29,6 +30,7 @@ from rig.config.model import (
 from rig.config.reading import check_rig_config, load_rig_config, parse_rig_config
 
 __all__ = [
+    "TRIGGER_BACKENDS",
     "ApiConfig",
     "CameraEntry",
     "CamerasConfig",

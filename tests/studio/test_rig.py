@@ -136,3 +136,10 @@ def test_rig_toml_drives_the_simulated_trigger(rig):
     trig.close()
     assert sorted(c for chans in fired for c in chans) == channels == [c.trigger_channel for c in rig.cameras]
     assert sorted(report.feedback_ns) == channels  # every camera's flash feedback came back
+
+
+def test_rig_toml_on_ch340_relay_boards(rig, tmp_path):
+    cfg = load_rig_config(rig.write_toml(tmp_path / "rig.toml", trigger_backend="ch340", replay_dir="shoot",
+                                         calibration_dir="calibration"))
+    assert cfg.trigger.backend == "ch340" and cfg.trigger.ch340.channels_per_board == 8
+    assert len(cfg.trigger.ch340.ports) == 9 and cfg.trigger.ch340.n_channels >= 67

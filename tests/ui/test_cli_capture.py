@@ -152,7 +152,8 @@ def test_test_trigger_measures_each_cameras_lag_and_writes_the_delays(rig_toml: 
 
 
 def test_replay_with_a_skewed_clock_stores_every_camera_with_its_sync(recorded: Path, tmp_path: Path, capsys) -> None:
-    for trigger, level in (("gpiod", "feedback"), ("usb", "exif")):  # X-contact feedback only on the gpiod booth
+    # X-contact feedback only on the gpiod booth; the stock relay boards (HID, CH340) and boxes only fire
+    for trigger, level in (("gpiod", "feedback"), ("usb", "exif"), ("ch340", "exif"), ("esper", "exif")):
         assert main(["replay", str(recorded), "--store", str(tmp_path / trigger), "--trigger", trigger,
                      "--fault", "clock-skew:3:0.8", "--fault", "clock-skew:4:-40"]) == 0
         m = load_shoot(Path(capsys.readouterr().out.strip().splitlines()[-1])).manifest

@@ -20,7 +20,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from rig.config import load_rig_config
+from rig.config import TRIGGER_BACKENDS, load_rig_config
 from rig.errors import ConfigError
 from ui.commands import own_store
 
@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, help="listen port (default: the config's api.port; 8080 for --mock; 0: any free)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
                    help="--mock: inject a fault (e.g. drop:37, late:12:8, box-no-ack:A); repeatable")
-    p.add_argument("--trigger", choices=("gpiod", "esper", "usb"), default="gpiod",
+    p.add_argument("--trigger", choices=TRIGGER_BACKENDS, default="gpiod",
                    help="--mock: the simulated trigger backend (default gpiod)")
     p.add_argument("--no-pipeline", action="store_true",
                    help="capture only: shots are stored and queued, the pipeline is run by `hairbooth worker --store …`")

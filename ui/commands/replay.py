@@ -6,7 +6,10 @@ code run; shutter lag and per-bus transfer are simulated); one shot is taken, ve
 ``--store``, with the given faults injected (``missing``, ``drop``, ``late[:SECONDS]``, ``no-frame``,
 ``corrupt``, ``swapped-serial``, ``card-full``, ``battery-low``, ``clock-skew:CAM:SECONDS``, ``unplug[:SECONDS]``
 on a camera by rig position or serial;
-``box-no-ack:A`` with ``--trigger esper``, ``usb-reset:BOARD`` with ``--trigger usb``). ``--pipeline`` also
+``box-no-ack:A`` with ``--trigger esper``, ``usb-reset:BOARD`` with ``--trigger usb``, the board's serial:
+``HB001``…). ``--trigger`` picks the simulated trigger: ``gpiod`` (a fake chip), ``esper`` (stock TriggerBoxes
+on ptys), ``usb`` (stock HID relay boards) or ``ch340`` (CH340 serial relay boards; they acknowledge nothing, so
+the cameras are EXIF-synced). ``--pipeline`` also
 runs the reconstruction pipeline on the stored shoot (otherwise it is only queued in the store). Prints
 what happened, and the stored shoot's folder as its LAST line (exit status 1 when nothing was stored);
 ``--json`` prints the shot, the folder and the pipeline job as one JSON object instead. A store folder it
@@ -20,6 +23,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rig.config import TRIGGER_BACKENDS
 from ui.commands import Outcome, add_json_option, follow_job, own_store
 from ui.progress import ProgressDisplay
 
@@ -31,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--store", type=Path, required=True, help="shoot store folder (created)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
                    help="inject a fault, e.g. drop:37 or late:12:8 (repeatable)")
-    p.add_argument("--trigger", choices=("gpiod", "esper", "usb"), default="gpiod", help="simulated trigger backend")
+    p.add_argument("--trigger", choices=TRIGGER_BACKENDS, default="gpiod", help="simulated trigger backend")
     p.add_argument("--pipeline", action="store_true", help="run the reconstruction pipeline on the stored shoot")
     p.add_argument("--pipeline-timeout", type=float, default=3600.0, help="seconds to wait for the pipeline")
     add_json_option(p, "the shot, its folder and the pipeline job")
