@@ -139,6 +139,8 @@ class RigDevices:
         self.port_map = port_map if port_map is not None else PortMap()
         #: serial -> every re-bind after the camera had been online: {"at", "port", "port_path", "bus", "previous_port"}
         self.reconnections: dict[str, list[dict[str, Any]]] = {}
+        #: serial -> its latest re-bind that no shot's manifest has named yet (:meth:`take_reconnection`)
+        self._unreported: dict[str, dict[str, Any]] = {}
         #: ``fn(kind, data)`` for each link change (kind ``"camera"``, data with ``link``); the daemon publishes them
         self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
         self._generation: dict[str, int] = {}
@@ -286,6 +288,7 @@ class RigDevices:
                 rec = {"at": _dt.datetime.fromtimestamp(time.time(), _dt.UTC).isoformat(), "port": port,
                        "port_path": path, "bus": getattr(cam, "bus", None), "previous_port": self._last_port.get(serial)}
                 self.reconnections.setdefault(serial, []).append(rec)
+                self._unreported[serial] = rec
                 event = {"serial": serial, "position": self._entry[serial].position, "link": "reconnected", **rec}
                 log.warning("%s: re-bound by serial on %s (was %s)", self.label(serial), describe(port),
                             describe(rec["previous_port"]))
@@ -306,6 +309,21 @@ class RigDevices:
         with self._lock:
             recs = self.reconnections.get(serial)
             return dict(recs[-1]) if recs else None
+
+    def take_reconnection(self, serial: str) -> dict[str, Any] | None:
+        """:meth:`last_reconnection`, now named by a shot: a later shot does not name it again."""
+        with self._lock:
+            self._unreported.pop(serial, None)
+            recs = self.reconnections.get(serial)
+            return dict(recs[-1]) if recs else None
+
+    def take_unreported_reconnections(self) -> dict[str, dict[str, Any]]:
+        """``serial -> latest re-bind`` of the cameras re-bound since a shot last named them (a camera unplugged
+        and plugged back between shots: the next shot's manifest says so); they count as named from now on."""
+        with self._lock:
+            out = {s: dict(r) for s, r in self._unreported.items()}
+            self._unreported.clear()
+            return out
 
     def mark_offline(self, serial: str, why: str, *, generation: int | None = None,
                      on_back: Callable[[], None] | None = None) -> None:

@@ -20,7 +20,8 @@ Steps (each a state of :mod:`capture.state`, each journalled in ``staging/<id>/j
    :class:`~rig.errors.CameraDisconnected`) is not failed at once: the shot waits up to
    ``timeouts.reconnect_s`` for the hot-plug watch to re-bind it by serial (:mod:`capture.hotplug`), then
    fetches this shot's frame from its card (matched by name and time, as after a crash); the manifest's
-   ``capture.reconnected`` names it, with when and the port it came back on.
+   ``capture.reconnected`` names it, with when and the port it came back on. A camera re-bound between shots
+   (unplugged and plugged back while the booth was idle) is named there by the next shot, ``between_shots``.
 4. ``verifying`` — byte count and SHA-256 of every image on disk, a complete, decodable JPEG, its size equal
    to the calibration's (a RAW file beside it: its byte count; its SHA-256 is the one the writer took of the
    bytes it wrote — read back and hashed again only for files an earlier process wrote, on resume); then each
@@ -331,6 +332,10 @@ class Shot:
     def _arm(self) -> None:
         t = time.monotonic()
         timeout = float(self.config.timeouts.camera_open_s)
+        cams = self.journal["cameras"]
+        for s, rec in self.devices.take_unreported_reconnections().items():  # re-bound since the last shot
+            if s in cams:
+                cams[s]["reconnected"] = {**rec, "between_shots": True}
         for e in self._entries():
             if e.serial not in self.devices.usable:
                 self._fail_camera(e.serial, self.devices.open_errors.get(e.serial) or "not opened", before_fire=True)
@@ -553,7 +558,7 @@ class Shot:
                         wf = writers.submit(self._context.copy().run, self._write_frame, s, frame)
                         wf.add_done_callback(post("written", s))
                 elif kind == "back" and phase[s] == "reconnect":
-                    rec = self.devices.last_reconnection(s)
+                    rec = self.devices.take_reconnection(s)
                     if rec is not None:
                         cams[s]["reconnected"] = {**rec, "offline_at": cams[s]["offline"][-1]["at"]}
                         cams[s]["bus"] = rec.get("bus") or cams[s]["bus"]

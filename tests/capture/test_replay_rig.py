@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -204,3 +205,29 @@ def test_a_camera_unplugged_during_the_shot_is_re_bound_and_its_frame_fetched(re
     assert cam3.sync and data == restamped((recorded / cam3.file).read_bytes(), data)  # this shot's, not an old file
     links = [e.data.get("link") for e in history if e.kind == "camera" and e.data.get("serial") == "SNR0003"]
     assert links[:2] == ["offline", "reconnected"]
+
+
+def test_a_camera_re_bound_between_shots_is_named_by_the_next_shot_only(recorded: Path, tmp_path: Path) -> None:
+    d = build_daemon(_config(recorded, tmp_path / "store"), pipeline=lambda p, pr, **k: {})
+    try:
+        d.start()
+        first = d.shoot_and_wait(30)
+        assert first.state is S.STORED and load_shoot(first.shoot_dir).manifest.capture["reconnected"] == {}
+        rig = d.devices.presence.__self__  # the replay rig whose simulated ports the hot-plug watch scans
+        cam = rig.camera(2)
+        old_port = cam.port
+        rig.unplug(2, back_s=0.5)  # the booth is idle: pulled out and plugged back in on another port
+        deadline = time.monotonic() + 20
+        while d.devices.last_reconnection(cam.serial) is None:  # the watch polls every 0.5 s
+            assert time.monotonic() < deadline, "camera 2 was not re-bound"
+            time.sleep(0.05)
+        second = d.shoot_and_wait(30)
+        assert second.state is S.STORED, second.note
+        rec = load_shoot(second.shoot_dir).manifest.capture["reconnected"]
+        assert set(rec) == {cam.serial} and rec[cam.serial]["between_shots"] is True
+        assert rec[cam.serial]["position"] == 2 and rec[cam.serial]["previous_port"] == old_port
+        assert rec[cam.serial]["port"] == cam.port != old_port
+        third = d.shoot_and_wait(30)
+        assert load_shoot(third.shoot_dir).manifest.capture["reconnected"] == {}  # named once
+    finally:
+        d.stop()
