@@ -213,7 +213,7 @@ class UsbRelayTrigger:
                     raise self._fail(f"{b.label} is a {PRODUCT_PREFIX}{b.relays} ({b.relays} relays), "
                                      f"trigger.usb.channels_per_board is {n}")
             for b in self._boards:
-                self._switch(b, relay_report(CMD_ALL_OFF), 0)
+                self._switch(b, relay_report(CMD_ALL_OFF))
                 self._verify(b)
         except TriggerError:
             for b in self._boards:
@@ -234,7 +234,7 @@ class UsbRelayTrigger:
             return
         for b in self._boards:
             try:
-                self._switch(b, relay_report(CMD_ALL_OFF), 0)
+                self._switch(b, relay_report(CMD_ALL_OFF))
             except TriggerError as e:
                 log.warning("%s: could not open the relays of %s before closing: %s", self.name, b.label, e)
             _release(b.dev)
@@ -296,8 +296,9 @@ class UsbRelayTrigger:
                 self._let_go()
                 raise self._fail(f"{b.label} gone again right after re-finding it ({second}) during {what}") from None
 
-    def _switch(self, b: _Board, report: bytes, new_state: int) -> int:
-        """Send one feature report to ``b``; returns the host time of the transfer's mid-point (monotonic ns)."""
+    def _switch(self, b: _Board, report: bytes) -> int:
+        """Send one feature report to ``b`` and note the state it leaves (from the state the board had, as read
+        back after a recovery); returns the host time of the transfer's mid-point (monotonic ns)."""
         def op() -> int:
             t0 = time.monotonic_ns()
             try:
@@ -307,7 +308,7 @@ class UsbRelayTrigger:
             return (t0 + time.monotonic_ns()) // 2
 
         t = self._on_board(b, "SET_REPORT", op)
-        b.state = new_state
+        b.state = _after(b.state, report, b.relays)
         b.transfers += 1
         return t
 
@@ -388,16 +389,14 @@ class UsbRelayTrigger:
             state &= ~(1 << (k - 1))
         stamps: dict[int, int] = {}
         if close and state == everything and len(close) > 1:
-            t = self._switch(b, relay_report(CMD_ALL_ON), everything)
+            t = self._switch(b, relay_report(CMD_ALL_ON))
             stamps.update(dict.fromkeys(close, t))
         elif opening and state == 0 and len(opening) > 1 and not close:
-            t = self._switch(b, relay_report(CMD_ALL_OFF), 0)
+            t = self._switch(b, relay_report(CMD_ALL_OFF))
             stamps.update(dict.fromkeys(opening, t))
         else:
             for _, relay, on in items:
-                bit = 1 << (relay - 1)
-                stamps[relay] = self._switch(b, relay_report(CMD_ON if on else CMD_OFF, relay),
-                                             b.state | bit if on else b.state & ~bit)
+                stamps[relay] = self._switch(b, relay_report(CMD_ON if on else CMD_OFF, relay))
         for c, relay, on in items:
             (asserted if on else released)[c] = stamps[relay]
 
@@ -406,7 +405,7 @@ class UsbRelayTrigger:
             if b.dev is None:
                 continue
             try:
-                self._switch(b, relay_report(CMD_ALL_OFF), 0)
+                self._switch(b, relay_report(CMD_ALL_OFF))
             except (TriggerError, _Gone) as e:  # already failing; report the original error
                 log.error("%s: could not open the relays of %s after a failure: %s", self.name, b.label, e)
 
@@ -443,6 +442,18 @@ class UsbRelayTrigger:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _after(state: int, report: bytes, relays: int) -> int:
+    """The relay state a board of ``relays`` relays holds after ``report`` (as the command is documented: a relay
+    number it does not have changes nothing — :meth:`UsbRelayTrigger._verify` then finds the relay not switched)."""
+    cmd, k = report[0], report[1]
+    if cmd == CMD_ALL_ON:
+        return (1 << relays) - 1
+    if cmd == CMD_ALL_OFF:
+        return 0
+    bit = 1 << (k - 1) if 1 <= k <= 8 else 0
+    return state | bit if cmd == CMD_ON else state & ~bit
 
 
 def _relay_count(product: str) -> int | None:

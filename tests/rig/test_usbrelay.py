@@ -248,3 +248,18 @@ def test_a_lost_board_is_opened_again_once_it_is_back():
     bus.boards[0].plug()
     trig.fire([1], pulse_ms=1)
     assert trig.health().ok and bus.boards[0].switches[-1].relay == 2
+
+
+def test_a_reset_during_the_pulse_is_recovered_and_the_fire_completes():
+    resets: list[int] = []
+
+    def glitch(chans, t):  # the hub resets the board right after it closed relay 1 (power-up: every relay open)
+        if not resets:
+            resets.append(t)
+            bus.boards[0].reset(gone_s=0.02)
+
+    bus, trig = make(1, 4, on_release=glitch)
+    report = trig.fire([0, 1], pulse_ms=5)
+    assert resets and trig.recoveries == 1 and set(report.channels) == {0, 1}
+    assert bus.boards[0].state == 0 and not bus.boards[0].kernel_driver  # re-claimed, and every relay open after
+    assert trig.health().ok
