@@ -12,12 +12,12 @@ STAMPS := .make
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 DEMO_OUT ?= out/demo
 
-.PHONY: help setup demo test test-fast lint bench clean
+.PHONY: help setup blender demo test test-fast lint bench clean
 
 help:
 	@echo "make demo   - set up, then run the main job (prints where its outputs are)"
 	@echo "make test   - set up, then lint, type check, layering check and the whole test suite"
-	@echo "make test-fast / lint / bench / clean"
+	@echo "make test-fast / lint / bench / clean / blender (Blender as a module, for the groom import tests)"
 
 # Debian packages: listed in packages-apt.txt; apt-get runs only when one is missing.
 $(STAMPS)/apt: packages-apt.txt
@@ -50,6 +50,17 @@ $(STAMPS)/web: $(STAMPS)/apt $(WEB)/package.json $(WEB)/package-lock.json $(wild
 
 setup: $(STAMPS)/venv $(STAMPS)/web
 
+# Blender as a Python module (bpy, ~1 GB installed) in its own environment, for the tests that import our
+# USD and Alembic grooms in Blender (tests/blender); never part of the runtime install.
+BLENDER_VENV := .venv-blender
+$(STAMPS)/blender: requirements-blender.txt
+	@mkdir -p $(STAMPS)
+	@[ -x $(BLENDER_VENV)/bin/python ] || $(PYTHON) -m venv $(BLENDER_VENV)
+	@$(BLENDER_VENV)/bin/python -m pip install -q --disable-pip-version-check -r requirements-blender.txt
+	@touch $@
+
+blender: $(STAMPS)/blender
+
 demo: setup
 	$(BIN)/hairbooth demo --out $(DEMO_OUT)
 
@@ -58,10 +69,10 @@ lint: setup
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-test: lint
+test: lint $(STAMPS)/blender
 	$(BIN)/python -m pytest -q
 
-test-fast: lint
+test-fast: lint $(STAMPS)/blender
 	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: setup

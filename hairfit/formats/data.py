@@ -9,13 +9,16 @@ from pathlib import Path
 import numpy as np
 
 from hairfit.errors import HairFormatError, StrandError
+from hairfit.formats.groom import ExportFrame
 from hairfit.strands import StrandSet
 
 __all__ = ["read_data", "write_data"]
 
 
-def write_data(path: str | Path, strands: StrandSet) -> None:
+def write_data(path: str | Path, strands: StrandSet, *, frame: ExportFrame | None = None) -> None:
+    """Write ``strands`` (mm, project frame) in ``frame``'s units and axes; ``.data`` has nowhere to record them."""
     path = Path(path)
+    strands = (frame or ExportFrame()).strands(strands)
     n = strands.n_strands
     counts = strands.counts
     # one record per strand: [count, x0 y0 z0, ...]; build the whole file as one int32/float32 buffer

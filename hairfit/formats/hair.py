@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from hairfit.errors import HairFormatError, StrandError
+from hairfit.formats.groom import ExportFrame
 from hairfit.strands import StrandSet
 
 __all__ = ["HEADER", "read_hair", "write_hair"]
@@ -37,10 +38,19 @@ FLAG_SEGMENTS, FLAG_POINTS, FLAG_THICKNESS, FLAG_TRANSPARENCY, FLAG_COLOR = 1, 2
 MAX_SEGMENTS = 65535
 
 
-def write_hair(path: str | Path, strands: StrandSet, *, info: str = "hairbooth", default_thickness: float = 0.07,
-               default_transparency: float = 0.0, default_color: tuple[float, float, float] = (0.3, 0.2, 0.1)) -> None:
-    """Write ``strands`` as ``.hair``. The segments array is omitted when all strands share a count."""
+def write_hair(path: str | Path, strands: StrandSet, *, frame: ExportFrame | None = None, info: str | None = None,
+               default_thickness: float = 0.07, default_transparency: float = 0.0,
+               default_color: tuple[float, float, float] = (0.3, 0.2, 0.1)) -> None:
+    """Write ``strands`` (mm, project frame) as ``.hair`` in ``frame``'s units and axes (default mm, +y up).
+
+    The info text is ``info`` when given, else ``hairbooth units=mm up=+y front=+z`` (the frame), which
+    :func:`read_hair` honours. The segments array is omitted when all strands share a count.
+    """
     path = Path(path)
+    frame = frame or ExportFrame()
+    if info is None:
+        info = f"hairbooth {frame.describe()}"
+    strands = frame.strands(strands)
     segs = strands.counts - 1
     if strands.n_strands and segs.max() > MAX_SEGMENTS:
         bad = int(np.argmax(segs))
@@ -73,12 +83,13 @@ def read_hair(path: str | Path) -> StrandSet:
     Without a segments array every strand has the default segment count. Without a thickness or
     transparency array a non-zero default fills that attribute for every point. The default colour is
     not expanded into a per-point array (it would be a constant); files that need colour carry the array.
+    An info text naming other units or axes (as :func:`write_hair` writes it) is converted to mm, +y up.
     """
     path = Path(path)
     data = path.read_bytes()
     if len(data) < HEADER.size:
         raise HairFormatError(path, f"truncated: {len(data)} bytes, the .hair header alone is {HEADER.size}")
-    sig, n_strands, n_points, flags, d_seg, d_thick, d_transp, *_colour_and_info = HEADER.unpack_from(data)
+    sig, n_strands, n_points, flags, d_seg, d_thick, d_transp, *_colour, info = HEADER.unpack_from(data)
     if sig != b"HAIR":
         raise HairFormatError(path, f"wrong signature {sig!r} (a .hair file starts with b'HAIR')")
     if flags & ~0x1F:
@@ -117,7 +128,8 @@ def read_hair(path: str | Path) -> StrandSet:
         attrs["color"] = take("<f4", 3 * n_points, "colour").reshape(n_points, 3)
     if pos != len(data):
         raise HairFormatError(path, f"{len(data) - pos} unexpected bytes after the last array (counts do not add up)")
+    frame = ExportFrame.parse(info.split(b"\0", 1)[0].decode("utf-8", "replace")) or ExportFrame()
     try:
-        return StrandSet.from_counts(points, counts, **attrs)
+        return frame.strands_to_mm(StrandSet.from_counts(points, counts, **attrs))
     except StrandError as exc:
         raise HairFormatError(path, str(exc)) from exc

@@ -11,13 +11,17 @@ from pathlib import Path
 import numpy as np
 
 from hairfit.errors import HairFormatError, StrandError
+from hairfit.formats.groom import ExportFrame
 from hairfit.ply import PlyElement, read_ply, write_ply
 from hairfit.strands import StrandSet
 
 __all__ = ["read_ply_strands", "write_ply_strands"]
 
 
-def write_ply_strands(path: str | Path, strands: StrandSet, *, binary: bool = True) -> None:
+def write_ply_strands(path: str | Path, strands: StrandSet, *, frame: ExportFrame | None = None, binary: bool = True) -> None:
+    """Write ``strands`` (mm, project frame) in ``frame``'s units and axes, named in a header comment."""
+    frame = frame or ExportFrame()
+    strands = frame.strands(strands)
     p = strands.points
     props = {"x": p[:, 0], "y": p[:, 1], "z": p[:, 2]}
     if strands.thickness is not None:
@@ -27,12 +31,14 @@ def write_ply_strands(path: str | Path, strands: StrandSet, *, binary: bool = Tr
     start = np.arange(strands.n_points - 1, dtype=np.int64)[strands._segment_mask()] if strands.n_points else np.zeros(0, int)
     edges = {"vertex1": start.astype(np.int32), "vertex2": (start + 1).astype(np.int32)}
     write_ply(path, [PlyElement("vertex", props), PlyElement("edge", edges)], binary=binary,
-              comments=["hairbooth strands as polylines, mm, +y up"])
+              comments=[f"hairbooth strands as polylines, {frame.describe()}"])
 
 
 def read_ply_strands(path: str | Path) -> StrandSet:
+    """Read PLY polylines; a comment naming units and axes (as :func:`write_ply_strands` writes) converts to mm, +y up."""
     path = Path(path)
-    el, _ = read_ply(path)
+    el, comments = read_ply(path)
+    frame = next((f for f in map(ExportFrame.parse, comments) if f is not None), ExportFrame())
     vert = el.get("vertex")
     if vert is None or not all(k in vert for k in "xyz"):
         raise HairFormatError(path, "PLY polylines need a 'vertex' element with x y z")
@@ -60,6 +66,6 @@ def read_ply_strands(path: str | Path) -> StrandSet:
             rgb /= 255.0
         attrs["color"] = rgb
     try:
-        return StrandSet(pts, offsets, **attrs)
+        return frame.strands_to_mm(StrandSet(pts, offsets, **attrs))
     except StrandError as exc:
         raise HairFormatError(path, str(exc)) from exc

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from hairfit.errors import HairFormatError
 from hairfit.formats import FORMATS, read_strands, write_strands
 from hairfit.formats.hair import HEADER, read_hair, write_hair
+from hairfit.formats.usd import PRIM_PATH
 from hairfit.strands import StrandSet
 
 EXTENSIONS = list(FORMATS)
@@ -96,7 +97,7 @@ def test_usd_stage_is_mm_and_y_up(tmp_path: Path, small_set: StrandSet) -> None:
     stage = Usd.Stage.Open(str(tmp_path / "h.usda"))
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
     assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.001)
-    curves = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Hair/Strands"))
+    curves = UsdGeom.BasisCurves(stage.GetPrimAtPath(PRIM_PATH))
     assert curves.GetTypeAttr().Get() == "linear"
     assert list(curves.GetCurveVertexCountsAttr().Get()) == small_set.counts.tolist()
     assert curves.GetWidthsInterpolation() == "vertex"

@@ -9,7 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from hairfit.formats import FORMATS, format_of, read_strands, write_strands
+from hairfit.formats import FORMATS, bind_groom, default_frame, format_of, read_strands, write_groom
+from hairfit.formats.groom import UNITS, UPS
+from hairfit.mesh import read_mesh
 from ui.commands import Outcome, add_json_option
 
 
@@ -19,6 +21,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=f"Convert between hair formats, chosen by extension ({known}).")
     p.add_argument("input", type=Path, help="input hair file")
     p.add_argument("output", type=Path, help="output hair file")
+    p.add_argument("--scalp", type=Path, metavar="MESH",
+                   help="the scalp or head mesh (.ply/.obj, mm) the strands grow from: USD and Alembic carry it, "
+                        "with each strand's root UV and position on it")
+    p.add_argument("--units", choices=list(UNITS), help="units of the file written (default: cm for .abc, else mm)")
+    p.add_argument("--up", choices=list(UPS), help="up axis of the file written (default y; z for Blender/Unreal frames)")
     add_json_option(p, "the file written, its counts and the timings")
     p.set_defaults(func=convert)
 
@@ -32,12 +39,19 @@ def convert(args: argparse.Namespace) -> Outcome:
     format_of(args.output)  # fail on a bad output extension before reading a large input
     t0 = time.perf_counter()
     strands = read_strands(args.input)
+    scalp = read_mesh(args.scalp) if args.scalp is not None else None
     t1 = time.perf_counter()
-    write_strands(args.output, strands)
+    groom = bind_groom(strands, scalp)
+    write_groom(args.output, groom, units=args.units, up=args.up)
     t2 = time.perf_counter()
-    print(f"{args.output}: {strands.n_strands} strands, {strands.n_points} points ({format_of(args.output)})")
+    base = default_frame(args.output)
+    units, up = args.units or base.units, args.up or base.up
+    print(f"{args.output}: {strands.n_strands} strands, {strands.n_points} points ({format_of(args.output)}, {units}, "
+          f"+{up} up" + (f", rooted on {args.scalp.name}" if scalp is not None else "") + ")")
     return Outcome({"input": str(args.input), "output": str(args.output), "format": format_of(args.output),
-                    "strands": strands.n_strands, "points": strands.n_points,
+                    "strands": strands.n_strands, "points": strands.n_points, "units": units, "up": up,
+                    "scalp": str(args.scalp) if scalp is not None else None,
+                    "guides": 0 if groom.guides is None else len(groom.guides), "bytes": args.output.stat().st_size,
                     "seconds": {"read": round(t1 - t0, 3), "write": round(t2 - t1, 3)}})
 
 
