@@ -29,7 +29,16 @@ from hairfit.curl import CurlConfig, CurlEstimate, curl_databases, estimate_curl
 from hairfit.errors import HairfitError
 from hairfit.examples import DatabaseParams, ExampleDatabase, grid_params, load_or_simulate
 from hairfit.fitting import Cluster, FitConfig, FitResult, fit_direct, fit_votes
-from hairfit.head import HeadModel, LayerDepthConfig, fit_head, hair_layer_depth, head_from_mesh, inset_head
+from hairfit.head import (
+    HeadConfig,
+    HeadModel,
+    LayerDepthConfig,
+    fit_head,
+    hair_layer_depth,
+    head_from_mesh,
+    inset_head,
+    scalp_mesh,
+)
 from hairfit.headfit import TemplateFitConfig, TemplateHead, fit_template_head
 from hairfit.mesh import TriangleMesh
 from hairfit.progress import Progress, no_progress, steps
@@ -46,6 +55,7 @@ __all__ = [
     "HairstyleResult",
     "ThinningConfig",
     "adapt_cover_config",
+    "head_mesh",
     "reconstruct_hairstyle",
 ]
 
@@ -202,6 +212,17 @@ class HairstyleResult:
     scores: list[DatabaseScore]
     fit: FitResult
     report: dict[str, Any]  # JSON-ready summary: counts, per-database scores, timings
+
+
+def head_mesh(head: HeadModel | TemplateHead) -> TriangleMesh:
+    """The whole fitted head as a mesh, mm, world frame: the template's deformed head-and-neck mesh, or the
+    closed ellipsoid of an ellipsoid head (the scalp alone when the head was given as a scalp mesh)."""
+    if isinstance(head, TemplateHead):
+        return head.mesh
+    if np.all(np.asarray(head.radii) > 0):
+        whole = HeadConfig(scalp_min_elevation_deg=-90.0, scalp_front_elevation_deg=-90.0)
+        return scalp_mesh(head.center, head.radii, config=whole)
+    return head.scalp
 
 
 #: ``σ κ`` of the strands' low-pass (``SynthesisConfig.smooth``) at most: a Gaussian of width ``σ`` keeps

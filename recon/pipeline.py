@@ -10,9 +10,12 @@ Stages (:data:`STAGES`), each reading the previous ones' files (paths under the 
 * ``cloud`` — fusion + 3D orientation (:func:`recon.mvs.hair_cloud`): ``recon/cloud.ply`` (x y z, orientation
   in nx ny nz, confidence) and the preview ``recon/cloud.png`` coloured by orientation.
 * ``hairstyle`` — grow → fit → synthesis (:func:`hairfit.hairstyle.reconstruct_hairstyle`): ``hair/hair.hair``,
-  ``hair/cover.hair`` and its report ``hair/hairstyle.json``.
-* ``export`` — the hairstyle in every format and a preview: ``hair/hair.usdc`` (or ``.usda``), ``hair/hair.ply``,
-  ``hair/hair.data``, ``hair/preview.png``.
+  ``hair/cover.hair``, the scalp it is rooted on ``hair/scalp.ply``, the fitted head ``hair/head.ply`` and its
+  report ``hair/hairstyle.json``.
+* ``export`` — each strand's captured colour (:func:`recon.colour.sample_strand_colours`: ``hair/colour.npy``,
+  the summary in ``hair/colour.json``) and the hairstyle in every format, USD and Alembic as grooms bound to the
+  scalp: ``hair/hair.usdc`` (or ``.usda``), ``hair/hair.abc``, ``hair/hair.ply``, ``hair/hair.data``, and
+  ``hair/preview.png``.
 
 ``hairbooth recon`` runs the first four (:data:`RECON_STAGES`) and writes ``recon/report.json``;
 ``hairbooth run`` (and :func:`run_shoot`, the capture daemon's entry) all six and ``hair/report.json``.
@@ -51,9 +54,11 @@ import numpy as np
 
 from hairfit.cloud import OrientedCloud, read_cloud, write_cloud
 from hairfit.drawing import draw_views, write_png
-from hairfit.formats import read_strands, write_strands
-from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
+from hairfit.formats import bind_groom, read_strands, write_groom, write_strands
+from hairfit.hairstyle import HairstyleConfig, head_mesh, reconstruct_hairstyle
+from hairfit.mesh import read_mesh, write_mesh
 from hairfit.progress import Progress, no_progress
+from recon.colour import ColourView, sample_strand_colours
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
 from recon.imagefile import imread
@@ -407,26 +412,53 @@ def _run_hairstyle(r: _Run) -> dict[str, Any]:
     r.hair_dir.mkdir(parents=True, exist_ok=True)
     write_strands(r.hair_dir / "hair.hair", result.strands)
     write_strands(r.hair_dir / "cover.hair", result.cover)
+    write_mesh(r.hair_dir / "scalp.ply", result.head.scalp)
+    write_mesh(r.hair_dir / "head.ply", head_mesh(result.head))
     (r.hair_dir / "hairstyle.json").write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8")
     return {"strands": result.strands.n_strands, "cover_strands": result.cover.n_strands, "clusters": len(result.clusters),
             "timings_s": result.report.get("timings_s", {})}
 
 
+_HAIRSTYLE_OUTPUTS = ("hair.hair", "cover.hair", "scalp.ply", "head.ply", "hairstyle.json")
+
+
+def _export_inputs(r: _Run) -> list[Path]:
+    views = [p for v in r.dataset.views for p in (v.image_path, r.mask_path(v), r.depth_path(v))]
+    return [r.hair_dir / n for n in ("hair.hair", "cover.hair", "scalp.ply")] + views
+
+
 def _export_outputs(r: _Run) -> list[Path]:
-    return [r.hair_dir / f"hair{ext}" for ext in (r.config.usd, ".ply", ".data")] + [r.hair_dir / "preview.png"]
+    return ([r.hair_dir / f"hair{ext}" for ext in (r.config.usd, ".abc", ".ply", ".data")]
+            + [r.hair_dir / n for n in ("colour.npy", "colour.json", "preview.png")])
+
+
+def _colour_views(r: _Run) -> list[ColourView]:
+    def one(v: View) -> ColourView:
+        depth = read_depth_map(r.depth_path(v)) if r.depth_path(v).is_file() else None
+        mask = _read_mask(r.mask_path(v)) if r.mask_path(v).is_file() else None
+        return ColourView(v.name, v.camera, v.image, read_bgr(v.image_path, size=v.size), mask, depth)
+
+    return r.map_views("export", one, span=(0.0, 0.3))
 
 
 def _run_export(r: _Run) -> dict[str, Any]:
     hair = read_strands(r.hair_dir / "hair.hair")
     cover = read_strands(r.hair_dir / "cover.hair")
+    scalp = read_mesh(r.hair_dir / "scalp.ply")
+    colours = sample_strand_colours(hair, _colour_views(r))
+    np.save(r.hair_dir / "colour.npy", colours.rgb)
+    (r.hair_dir / "colour.json").write_text(json.dumps(colours.report, indent=2) + "\n", encoding="utf-8")
+    groom = bind_groom(hair, scalp, strand_color=colours.rgb)
     paths = _export_outputs(r)
-    for i, path in enumerate(paths[:-1]):
-        write_strands(path, hair)
-        r.say("export", (i + 1) / len(paths), path.name)
+    strand_files = paths[:4]
+    for i, path in enumerate(strand_files):
+        write_groom(path, groom)
+        r.say("export", 0.3 + 0.6 * (i + 1) / len(strand_files), path.name)
     top = draw_views([(cover, (90, 60, 30))], title=f"cover strands ({cover.n_strands})")
     bottom = draw_views([(hair, (30, 50, 90))], title=f"hairstyle ({hair.n_strands} strands)")
     write_png(paths[-1], np.concatenate([top, bottom], axis=0))
-    return {"files": [p.name for p in paths]}
+    return {"files": [p.name for p in paths], "hair_colour": colours.report,
+            "guides": 0 if groom.guides is None else len(groom.guides)}
 
 
 _STAGE_TABLE: dict[str, _Stage] = {
@@ -436,8 +468,8 @@ _STAGE_TABLE: dict[str, _Stage] = {
     "stereo": _Stage("stereo", _stereo_inputs, lambda r: [r.depth_path(v) for v in r.dataset.views], _run_stereo),
     "cloud": _Stage("cloud", _cloud_inputs, lambda r: [r.recon_dir / "cloud.ply", r.recon_dir / "cloud.png"], _run_cloud),
     "hairstyle": _Stage("hairstyle", lambda r: [r.recon_dir / "cloud.ply"],
-                        lambda r: [r.hair_dir / n for n in ("hair.hair", "cover.hair", "hairstyle.json")], _run_hairstyle),
-    "export": _Stage("export", lambda r: [r.hair_dir / "hair.hair", r.hair_dir / "cover.hair"], _export_outputs, _run_export),
+                        lambda r: [r.hair_dir / n for n in _HAIRSTYLE_OUTPUTS], _run_hairstyle),
+    "export": _Stage("export", _export_inputs, _export_outputs, _run_export),
 }
 
 

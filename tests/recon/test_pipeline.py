@@ -269,3 +269,50 @@ def test_run_shoot_is_the_daemon_entry(tmp_path: Path) -> None:
     with pytest.raises(PipelineError, match="unknown stage 'everything'"):
         run_shoot(root, lambda s, f, m="": seen.append((s, f, m)), force=("everything",))
     assert not (root / "recon").exists() and seen == []
+
+
+def test_export_writes_grooms_with_colour_from_the_photos(tmp_path: Path) -> None:
+    """The export stage on hand-made hairstyle outputs: colours sampled, USD and Alembic grooms on the scalp."""
+    from hairfit.formats import read_strands, write_strands
+    from hairfit.head import scalp_mesh
+    from hairfit.mesh import write_mesh
+    from hairfit.strands import StrandSet
+    from recon.mvs import DepthMap
+    from recon.mvs_files import write_depth_map
+
+    root = plain_folder(tmp_path / "ds")
+    run_pipeline(root, stages=("segment",), config=PipelineConfig(workers=1))
+    ds = load_dataset(root)
+    hair_dir = root / "hair"
+    hair_dir.mkdir()
+    t = np.linspace(0.0, 30.0, 8)
+    pts = [np.stack([np.full_like(t, x), 10.0 - t, np.zeros_like(t)], axis=1) for x in np.linspace(-20, 20, 30)]
+    write_strands(hair_dir / "hair.hair", StrandSet.from_list(pts))
+    write_strands(hair_dir / "cover.hair", StrandSet.from_list(pts[::3]))
+    write_mesh(hair_dir / "scalp.ply", scalp_mesh(np.array([0.0, -40.0, 0.0]), 50.0))
+    for v in ds.views:  # a flat hair surface at the strands' depth, as the stereo stage would leave it
+        px, z = v.image.project(v.camera, np.concatenate(pts))
+        depth = np.zeros((v.camera.height, v.camera.width), np.float32)
+        ok = np.isfinite(px).all(axis=1)
+        c = np.clip(px[ok, 0].astype(int), 0, v.camera.width - 1)
+        r = np.clip(px[ok, 1].astype(int), 0, v.camera.height - 1)
+        depth[r, c] = z[ok]
+        zeros = np.zeros_like(depth)
+        write_depth_map(root / "recon" / "views" / f"{v.stem}.depth.npz",
+                        DepthMap(v.name, depth, zeros, np.zeros((*depth.shape, 3), np.float32), v.camera, v.image))
+    report = run_pipeline(root, stages=("export",), config=PipelineConfig(workers=1))
+    info = report["stages"]["export"]["info"]
+    assert {"hair.usdc", "hair.abc", "colour.npy", "colour.json"} <= set(info["files"])
+    colour = info["hair_colour"]
+    assert colour["strands_seen"] > 0.5 and colour["srgb_hex"].startswith("#")
+    rgb = np.load(hair_dir / "colour.npy")
+    assert rgb.shape == (30, 3) and np.isfinite(rgb).all()
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(hair_dir / "hair.usdc"))
+    assert stage.GetPrimAtPath("/Groom/Scalp").IsA(UsdGeom.Mesh)
+    st = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Groom/Strands")).GetPrimvar("st")
+    assert len(st.Get()) == 30
+    assert read_strands(hair_dir / "hair.abc").n_strands == 30
+    # nothing changed: the export is up to date
+    assert statuses(run_pipeline(root, stages=("export",), config=PipelineConfig(workers=1))) == {"export": "skipped"}

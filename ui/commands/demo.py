@@ -16,7 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from hairfit.cloud import write_cloud
-from hairfit.formats import write_strands
+from hairfit.formats import bind_groom, write_groom, write_strands
 from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from hairfit.mesh import write_mesh
 from hairfit.metrics import evaluate, format_report
@@ -62,10 +62,11 @@ def run(args: argparse.Namespace) -> int:
         show("sampling", 1.0)
         # then reconstruct_hairstyle's own stages: head, cover, examples, selection, fitting, synthesis
         result = reconstruct_hairstyle(sample.cloud, config=cfg, progress=show)
-        show("export", 0.0, "hair.hair hair.usdc hair.data hair.ply, cover, scalp, preview")
-        exports = [out / f"hair{ext}" for ext in (".hair", ".usdc", ".data", ".ply")]
+        show("export", 0.0, "hair.hair hair.usdc hair.abc hair.data hair.ply, cover, scalp, preview")
+        exports = [out / f"hair{ext}" for ext in (".hair", ".usdc", ".abc", ".data", ".ply")]
+        groom = bind_groom(result.strands, result.head.scalp)
         for path in exports:
-            write_strands(path, result.strands)
+            write_groom(path, groom)
         write_strands(out / "cover.hair", result.cover)
         write_mesh(out / "scalp.ply", result.head.scalp)
         preview(result, out / "preview.png")
@@ -81,6 +82,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"\n{r['cover_strands']} cover strands -> {r['clusters']} clusters -> {r['wisps']} wisps -> "
           f"{r['output_strands']} strands in {report['total_s']:.0f} s "
           f"(databases: {', '.join(d['name'] for d in r['databases'] if d['kept'])})")
-    print(f"outputs in {out.resolve()}/: hair.hair hair.usdc hair.data hair.ply (hairstyle), cover.hair, cloud.ply, "
+    print(f"outputs in {out.resolve()}/: hair.hair hair.usdc hair.abc hair.data hair.ply (hairstyle), cover.hair, cloud.ply, "
           "truth.hair, head.ply, scalp.ply, preview.png, report.json")
     return 0

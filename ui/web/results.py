@@ -47,8 +47,8 @@ log = logging.getLogger(__name__)
 
 DECISION_FILE = "booth.json"
 #: hairstyle export formats by extension (what the console offers to download)
-EXPORT_FORMATS: Mapping[str, str] = {".hair": "hair", ".usdc": "usdc", ".usda": "usda", ".usd": "usd", ".ply": "ply",
-                                     ".data": "data"}
+EXPORT_FORMATS: Mapping[str, str] = {".hair": "hair", ".usdc": "usdc", ".usda": "usda", ".usd": "usd", ".abc": "abc",
+                                     ".ply": "ply", ".data": "data"}
 #: file stems in hair/ that are not the hairstyle (intermediate strands, meshes, clouds)
 _NOT_HAIRSTYLE = ("cover", "truth", "scalp", "head", "cloud", "mesh", "db", "examples", "wisps")
 _PREVIEW_EXTS = (".png", ".jpg", ".jpeg")
