@@ -208,15 +208,16 @@ def sample_strand_colours(strands: StrandSet, views: Sequence[ColourView], *,
     overall = np.median(med[seen], axis=0) if seen.any() else med[0] if n else np.array([0.0, 0.0, 0.0])
     srgb = _linear_to_srgb(lab_to_linear(overall[None])[0])
     spread = np.percentile(med[seen, 0], [10, 90]) if seen.any() else np.array([0.0, 0.0])
-    report = {
+    seen_fraction = round(float(seen.mean()), 4) if n else 0.0
+    report: dict[str, Any] = {
         "name": hair_colour_name(overall),
         "srgb_hex": "#" + "".join(f"{round(float(c) * 255):02x}" for c in srgb),
         "lab": [round(float(x), 2) for x in overall],
         "lightness_p10_p90": [round(float(x), 2) for x in spread],
-        "strands_seen": round(float(seen.mean()), 4) if n else 0.0,
+        "strands_seen": seen_fraction,
         "median_samples_per_strand": float(np.median(counts)) if n else 0.0,
         "views_used": views_used,
     }
     log.info("hair colour %s (%s): %.0f %% of %d strands seen in %d views", report["name"], report["srgb_hex"],
-             100 * report["strands_seen"], n, views_used)
+             100 * seen_fraction, n, views_used)
     return StrandColours(rgb, seen, counts.astype(np.int32), report)
