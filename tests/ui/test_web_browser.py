@@ -64,8 +64,11 @@ new MutationObserver((muts) => {
 
 def substitute_pipeline(shoot_dir: Path, progress: Callable[..., None], **kw: Any) -> dict[str, Any]:
     """Stands in for ``recon.pipeline.run_shoot`` (minutes of work) in this browser test: progress through its
-    :data:`STAGES`, then a real 600-strand ``wavy`` hairstyle from the synthetic studio into ``hair/hair.hair``."""
+    :data:`STAGES`, then a real 600-strand ``wavy`` hairstyle from the synthetic studio into ``hair/hair.hair``,
+    with a captured colour per strand (``hair/colour.npy``) and the studio's head (``hair/head.ply``)."""
     from hairfit.formats import write_strands
+    from hairfit.mesh import write_mesh
+    from studio.head import default_head
     from studio.styles import generate_style
 
     for stage in STAGES[:-1]:
@@ -76,6 +79,8 @@ def substitute_pipeline(shoot_dir: Path, progress: Callable[..., None], **kw: An
     strands = generate_style("wavy", n_strands=600, seed=0)
     (shoot_dir / "hair").mkdir(exist_ok=True)
     write_strands(shoot_dir / "hair" / "hair.hair", strands)
+    np.save(shoot_dir / "hair" / "colour.npy", np.tile(np.float32([[0.35, 0.12, 0.04]]), (strands.n_strands, 1)))
+    write_mesh(shoot_dir / "hair" / "head.ply", default_head().mesh(resolution_mm=8.0))
     progress("export", 1.0)
     return {"stages": list(STAGES), "strands": strands.n_strands, "substitute": True}
 
@@ -248,7 +253,8 @@ def test_booth_shot_to_3d_result_console_with_faults_and_refused_requests(served
             view = booth.get_by_test_id("hair-view")
             hair, img = _hair_pixels(view.screenshot())
             assert 0.02 < hair < 0.8, hair
-            assert int(view.get_attribute("data-head") or 0) > 60  # the mannequin head fitted under the roots
+            assert view.get_attribute("data-head") == "mesh"  # the fitted head, not a sphere
+            assert view.get_attribute("data-colour") == "captured"  # the strands in the subject's colour
             booth.screenshot(path=str(shots / "booth-result.png"))
             # orbit with the mouse: the view turns
             box = view.bounding_box()

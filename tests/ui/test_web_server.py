@@ -28,6 +28,8 @@ from capture.queue import PipelineQueue
 from capture.store import ShootStore
 from hairfit.cloud import OrientedCloud, write_cloud
 from hairfit.formats import read_strands, write_strands
+from hairfit.head import scalp_mesh
+from hairfit.mesh import write_mesh
 from hairfit.strands import StrandSet
 from recon.colmap_model import Camera as ColmapCamera
 from recon.colmap_model import ColmapModel, Image, Point3D, qvec_to_rotmat, read_model, write_model
@@ -64,6 +66,8 @@ def tiny_pipeline(shoot_dir: Path, progress: Callable[..., None], **kw: Any) -> 
     for ext in (".hair", ".ply", ".data"):
         write_strands(shoot_dir / "hair" / f"hair{ext}", strands)
     write_strands(shoot_dir / "hair" / "cover.hair", strands)
+    np.save(shoot_dir / "hair" / "colour.npy", np.array([[0.5, 0.2, 0.1]] * 3, np.float32))
+    write_mesh(shoot_dir / "hair" / "head.ply", scalp_mesh(np.array([10.0, 0.0, 0.0]), 80.0))
     cv2.imwrite(str(shoot_dir / "hair" / "preview.png"), np.full((20, 30, 3), 200, np.uint8))
     cloud = OrientedCloud(pts.astype(np.float32), np.tile(np.float32([0, -1, 0]), (len(pts), 1)))
     write_cloud(shoot_dir / "recon" / "cloud.ply", cloud)
@@ -449,6 +453,35 @@ def test_booth_shot_result_files_and_decision(booth) -> None:
     assert not list(folder.glob(".*tmp*"))
 
 
+def test_viewer_preview_is_the_decimated_hairstyle_with_colour_and_head(booth) -> None:
+    import struct
+
+    client, daemon, _ = booth()
+    _pair(client)
+    sid = _shoot(client, daemon)
+    url = client.get(f"/web/shots/{sid}/result").json()["preview"]
+    r = client.get(url)
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    magic, version, n, k, flags, n_v, n_t, total = struct.unpack_from("<4s7I", r.content)
+    assert (magic, version, n, k, flags, total) == (b"HBPV", 1, 3, 16, 3, 3)
+    pts = np.frombuffer(r.content, "<f4", count=3 * n * k, offset=32).reshape(n, k, 3)
+    np.testing.assert_allclose(pts[:, 0], [[0, 80, 5], [10, 80, 5], [20, 80, 5]], atol=1e-4)  # roots kept
+    np.testing.assert_allclose(pts[:, -1, 1], 0.0, atol=1e-4)  # tips kept
+    at = 32 + 12 * n * k
+    rgb = np.frombuffer(r.content, np.uint8, count=3 * n, offset=at).reshape(n, 3)
+    assert rgb[0].tolist() == [188, 124, 89]  # linear (0.5, 0.2, 0.1) as sRGB
+    at += 12
+    verts = np.frombuffer(r.content, "<f4", count=3 * n_v, offset=at).reshape(-1, 3)
+    assert n_t > 100 and len(r.content) == at + 12 * n_v + 12 * n_t
+    assert abs(np.linalg.norm(verts - [10, 0, 0], axis=1).max() - 80.0) < 1e-3
+    two = client.get(f"/web/shots/{sid}/preview?strands=2&points=4").content
+    assert struct.unpack_from("<4s7I", two)[2:4] == (2, 4)
+    assert len(two) < len(r.content)
+    stranger = TestClient(client.app)
+    _pair(stranger)
+    assert stranger.get(url).status_code == 403
+
+
 def test_result_is_404_until_the_hair_exists_and_a_second_shot_is_409(booth) -> None:
     client, daemon, _ = booth(3, faults={2: "late"}, late_s=0.8)
     _pair(client)
@@ -472,6 +505,7 @@ def test_console_summary_list_thumbnails_exports_and_rerun(booth) -> None:
     assert s["status"] == "partial" and s["cameras_ok"] == 3 and s["cameras_expected"] == 4 and s["missing"] == [4]
     assert s["pipeline"] == "done" and s["stages"] == list(STAGES)
     assert [e["format"] for e in s["exports"]] == ["hair", "ply", "data"]  # the hairstyle, not the cover strands
+    assert all(e["bytes"] > 0 and e["suits"] for e in s["exports"]) and s["preview"].startswith(f"/web/shots/{sid}/preview")
     assert s["hair"].endswith("/files/hair/hair.hair") and s["fit_preview"].endswith("/files/hair/preview.png")
     assert s["cloud"].endswith("/files/recon/cloud.ply") and s["cloud_preview"] is None
     assert [im["position"] for im in s["images"]] == [1, 2, 3, 4] and s["images"][3]["url"] is None

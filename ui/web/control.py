@@ -7,8 +7,12 @@ client. What is here exists only for the pages: their result and decision, the c
 Booth role (and console):
 
 =========================================  ======================================================================
-``GET  /web/shots/{id}/result``            ``{"hair": URL, "reference": URL, "reference_camera", "missing":
-                                           [positions], "decision"}``; 404 until the pipeline wrote the hair
+``GET  /web/shots/{id}/result``            ``{"hair": URL, "preview": URL, "reference": URL, "reference_camera",
+                                           "missing": [positions], "decision"}``; 404 until the pipeline wrote
+                                           the hair
+``GET  /web/shots/{id}/preview``           the hairstyle decimated for the viewer (``?strands=N&points=K``):
+                                           strands, their captured colour, the head mesh
+                                           (:mod:`ui.web.preview`)
 ``POST /web/shots/{id}/decision``          ``{"keep": bool}`` -> recorded in the shoot's ``booth.json``; a
                                            retake (``false``) also cancels the shoot's pending pipeline job
                                            (``pipeline`` in the answer: that job, or null) — its result is
@@ -26,7 +30,8 @@ Console role only:
                                            retake / null) and pipeline time per shot; a shot whose manifest
                                            is unusable is listed with ``damaged``: one line saying why
 ``GET  /web/shots/{id}/summary``           kind, status, cameras ok/expected, missing, pipeline and its jobs,
-                                           stages, images, previews, exports ``[{format, url}]``, hair URL,
+                                           stages, images, previews, exports ``[{format, url, name, bytes,
+                                           suits}]``, hair and viewer-preview URLs,
                                            ``damaged`` (null, or why the manifest is unusable)
 ``GET  /web/shots/{id}/thumbs/{path}``     a JPEG thumbnail of a photo (``?w=`` px, default 216)
 ``GET  /web/wire-log``                     ``{"devices": [{"device", "lines"}]}`` (trigger adapters with
@@ -56,6 +61,7 @@ from capture.queue import PENDING_STATES
 from capture.store import checked_manifest
 from ui.web.calibration import CalibrationRunner
 from ui.web.errors import BadRequest, Busy, NotReady
+from ui.web.preview import DEFAULT_POINTS, DEFAULT_STRANDS, PreviewCache
 from ui.web.results import decision_word, find_outputs, read_decision, record_decision, reference_image
 from ui.web.thumbs import ThumbnailCache
 
@@ -65,6 +71,28 @@ log = logging.getLogger(__name__)
 
 _IMAGE_EXTS = (".jpg", ".jpeg", ".png")
 THUMB_WIDTH = 216
+
+
+#: what each export format suits, for the console's download buttons
+EXPORT_SUITS = {
+    "hair": "Cem Yuksel .hair: hair renderers and research code",
+    "usdc": "USD groom with scalp and root UVs: Blender, Houdini, Omniverse",
+    "usda": "USD groom (text) with scalp and root UVs: Blender, Houdini, Omniverse",
+    "usd": "USD groom with scalp and root UVs: Blender, Houdini, Omniverse",
+    "abc": "Alembic groom (cm, Y-up): Unreal Engine, Maya, Blender",
+    "ply": "PLY polylines: MeshLab, CloudCompare",
+    "data": "USC-HairSalon .data: hair research code",
+}
+
+
+def preview_url(shot_id: str) -> str:
+    return f"/web/shots/{quote(shot_id)}/preview?strands={DEFAULT_STRANDS}&points={DEFAULT_POINTS}"
+
+
+def _export_entry(shot_id: str, folder: Path, fmt: str, rel: str) -> dict[str, Any]:
+    p = folder / rel
+    return {"format": fmt, "url": file_url(shot_id, rel), "name": Path(rel).name,
+            "bytes": p.stat().st_size if p.is_file() else None, "suits": EXPORT_SUITS.get(fmt, "")}
 
 
 def file_url(shot_id: str, rel: str | None) -> str | None:
@@ -198,6 +226,7 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
     """Add the ``/web/*`` routes (module docstring) for ``daemon`` to ``app``, guarded by ``auth`` (the sessions);
     ``stages``: the pipeline's declared stage names (the summary offers them for a re-run)."""
     thumbs = thumbs or ThumbnailCache()
+    previews = PreviewCache()
     # the principal each route needs (evaluated now: this module has no `from __future__ import annotations`,
     # so FastAPI sees the dependency objects themselves)
     AsCalibration = Annotated[Principal, Depends(auth.require("calibration"))]
@@ -223,9 +252,20 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
             raise NotReady(f"the hairstyle of shot {shot_id} is not ready ({where}, {state})")
         ref = results.reference_of(shot_id, folder, manifest)
         ref_cam = next((c.get("position") for c in _cameras(manifest) if c.get("file") == ref), None)
-        return {"id": shot_id, "hair": file_url(shot_id, out.hair), "reference": file_url(shot_id, ref),
+        return {"id": shot_id, "hair": file_url(shot_id, out.hair), "preview": preview_url(shot_id),
+                "reference": file_url(shot_id, ref),
                 "reference_camera": ref_cam, "missing": [m["position"] for m in _missing(manifest)],
                 "decision": read_decision(folder)}
+
+    @app.get("/web/shots/{shot_id}/preview")
+    async def preview(shot_id: str, who: AsResult, strands: int = DEFAULT_STRANDS, points: int = DEFAULT_POINTS) -> Response:
+        who.check_sees(shot_id)
+        _, folder = results.stored_folder(shot_id)
+        out = find_outputs(folder)
+        if out.hair is None:
+            raise NotReady(f"the hairstyle of shot {shot_id} is not ready")
+        data = await asyncio.to_thread(previews.get, folder, out.hair, strands=strands, points=points)
+        return Response(data, media_type="application/octet-stream", headers={"Cache-Control": "private, max-age=60"})
 
     @app.post("/web/shots/{shot_id}/decision")
     async def decision(shot_id: str, request: Request, who: AsDecide) -> dict[str, Any]:
@@ -311,8 +351,8 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
                         "thumb": thumb_url(shot_id, c.get("file")) if c.get("status") == "ok" else None} for c in cams],
             "cloud_preview": file_url(shot_id, out.cloud_preview), "fit_preview": file_url(shot_id, out.fit_preview),
             "cloud": file_url(shot_id, out.cloud), "report": file_url(shot_id, out.report),
-            "exports": [{"format": f, "url": file_url(shot_id, p), "name": Path(p).name} for f, p in out.exports],
-            "hair": file_url(shot_id, out.hair),
+            "exports": [_export_entry(shot_id, folder, f, p) for f, p in out.exports],
+            "hair": file_url(shot_id, out.hair), "preview": preview_url(shot_id) if out.hair else None,
             "timings_s": ((manifest.get("capture") or {}).get("timings_s")) or {},
             "history": capture.get("history") or [],
             "decision": decision, "decision_word": decision_word(decision),

@@ -415,7 +415,7 @@ async function showResult() {
   try {
     if (!viewer) viewer = new HairViewer($('viewer'));
     viewer.resize();
-    const n = await viewer.load(r.hair);
+    const n = await viewer.load(r.preview || r.hair);
     $('result-note').textContent = `${n.toLocaleString('en')} strands${missing}`;
     root.dataset.result = 'shown';
   } catch (e) {

@@ -4,6 +4,7 @@
 // if the session ends (logout elsewhere, daemon restart) the next call brings the login back.
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
+import { downloadButtons } from './downloads.js';
 
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
@@ -219,7 +220,7 @@ async function openShotDetail(id) {
   const chosen = $('rerun-stage').value;
   $('rerun-stage').innerHTML = '<option value="">all stages</option>' + (d.stages || []).map((s) => `<option value="${esc(s)}">${esc(s)}</option>`).join('');
   if ((d.stages || []).includes(chosen)) $('rerun-stage').value = chosen;
-  $('downloads').innerHTML = (d.exports || []).map((e) => `<a class="button small" data-testid="download-${esc(e.format)}" href="${esc(e.url)}" download="${esc(e.name)}">${esc(e.format)}</a>`).join(' ')
+  $('downloads').innerHTML = downloadButtons(d.exports)
     + (d.cloud ? ` <a class="button small" data-testid="download-cloud" href="${esc(d.cloud)}" download>cloud (ply)</a>` : '')
     + (d.report ? ` <a class="button small" href="${esc(d.report)}" target="_blank">report</a>` : '')
     || '<span class="note">no exports yet</span>';
@@ -235,7 +236,7 @@ async function openShotDetail(id) {
   if (d.hair) {
     if (!viewer) viewer = new HairViewer(view);
     viewer.resize();
-    viewer.load(d.hair).catch((e) => { $('shot-summary').textContent += ` · cannot draw the hairstyle (${e.message})`; });
+    viewer.load(d.preview || d.hair).catch((e) => { $('shot-summary').textContent += ` · cannot draw the hairstyle (${e.message})`; });
   }
 }
 

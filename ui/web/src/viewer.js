@@ -1,11 +1,13 @@
-// Interactive 3D view of a hairstyle: parses Cem Yuksel's .hair format (as hairfit/formats/hair.py writes it) and
-// draws every strand as a polyline, shaded root (dark) to tip (light), with orbit controls for mouse and touch
-// (one finger / left button turns, two fingers / wheel zoom, right button pans).
+// Interactive 3D view of a hairstyle: reads the server's decimated preview (./preview.js: strands in their
+// captured colour and the fitted head mesh) or Cem Yuksel's .hair format (as hairfit/formats/hair.py writes it),
+// and draws every strand as a polyline, darker at the root, over the head, with orbit controls for mouse and
+// touch (one finger / left button turns, two fingers / wheel zoom, right button pans).
 // Units are millimetres in the project frame (+y up, +z toward the face); the camera starts in front of the face.
 // It renders only when something changed (a load, a resize, an orbit move), which keeps a software-rendered
 // WebGL (the booth tablet without a GPU, headless tests) from spinning a core.
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+import { isPreview, parsePreview, srgbToLinear } from './preview.js';
 
 const HEADER_BYTES = 128;
 const FLAG_SEGMENTS = 1;
@@ -37,9 +39,13 @@ export function parseHair(buffer) {
   return { points, offsets };
 }
 
-/** Line-segment geometry (pairs of vertices) with a root-to-tip colour ramp; at most maxStrands strands (evenly thinned). */
+/**
+ * Line-segment geometry (pairs of vertices); at most maxStrands strands (evenly thinned). Each strand is drawn in
+ * its captured colour (hair.strandColors, sRGB bytes) from 55 % at the root to full at the tip, or without
+ * colours on the default root-to-tip ramp.
+ */
 export function strandGeometry(hair, { maxStrands = 20000, root = [0.16, 0.10, 0.06], tip = [0.78, 0.60, 0.38] } = {}) {
-  const { points, offsets } = hair;
+  const { points, offsets, strandColors } = hair;
   const n = offsets.length - 1;
   const stride = Math.max(1, Math.ceil(n / maxStrands));
   let segs = 0;
@@ -50,14 +56,21 @@ export function strandGeometry(hair, { maxStrands = 20000, root = [0.16, 0.10, 0
   for (let s = 0; s < n; s += stride) {
     const a = offsets[s];
     const m = offsets[s + 1] - a - 1;
+    let r0 = root;
+    let r1 = tip;
+    if (strandColors) {
+      const c = [0, 1, 2].map((i) => srgbToLinear(strandColors[3 * s + i]));
+      r0 = c.map((x) => 0.55 * x);
+      r1 = c;
+    }
     for (let j = 0; j < m; j++) {
       for (let e = 0; e < 2; e++) {
         const p = a + j + e;
         const t = (j + e) / Math.max(1, m);
         pos[k] = points[3 * p]; pos[k + 1] = points[3 * p + 1]; pos[k + 2] = points[3 * p + 2];
-        col[k] = root[0] + t * (tip[0] - root[0]);
-        col[k + 1] = root[1] + t * (tip[1] - root[1]);
-        col[k + 2] = root[2] + t * (tip[2] - root[2]);
+        col[k] = r0[0] + t * (r1[0] - r0[0]);
+        col[k + 1] = r0[1] + t * (r1[1] - r0[1]);
+        col[k + 2] = r0[2] + t * (r1[2] - r0[2]);
         k += 3;
       }
     }
@@ -108,6 +121,16 @@ export function scalpSphere(hair) {
   if (!(r2 > 0)) return null;
   const radius = Math.sqrt(r2);
   return radius > 40 && radius < 200 ? { center, radius } : null; // a head, in mm; anything else is no scalp
+}
+
+/** The fitted head as a lit mesh (hair.head: {vertices, faces} in mm), or null. */
+export function headGeometry(hair) {
+  if (!hair.head || hair.head.faces.length === 0) return null;
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.BufferAttribute(new Float32Array(hair.head.vertices), 3));
+  g.setIndex(new THREE.BufferAttribute(new Uint32Array(hair.head.faces), 1));
+  g.computeVertexNormals();
+  return g;
 }
 
 /** Whether WebGL runs on a software rasteriser (SwiftShader, llvmpipe): then every frame costs a CPU core. */
@@ -189,7 +212,8 @@ export class HairViewer {
     try {
       const res = await fetch(url, { credentials: 'same-origin' });
       if (!res.ok) throw new Error(`could not load the hairstyle (HTTP ${res.status})`);
-      this.show(parseHair(await res.arrayBuffer()));
+      const buffer = await res.arrayBuffer();
+      this.show(isPreview(buffer) ? parsePreview(buffer) : parseHair(buffer));
     } catch (e) {
       this.container.dataset.state = 'error';
       throw e;
@@ -212,16 +236,22 @@ export class HairViewer {
     const geometry = strandGeometry(hair, { maxStrands: this.maxStrands });
     this.lines = new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ vertexColors: true }));
     this.scene.add(this.lines);
-    // a neutral mannequin head under the roots hides the strands behind it, so the hairstyle reads as one
-    const scalp = scalpSphere(hair);
-    if (scalp) {
-      this.head = new THREE.Mesh(new THREE.SphereGeometry(0.96 * scalp.radius, 48, 32),
-        new THREE.MeshLambertMaterial({ color: 0xb9c3d0 }));
+    // the fitted head (or, for a bare .hair, a neutral sphere under the roots) hides the strands behind it, so
+    // the hairstyle reads as one
+    const fitted = headGeometry(hair);
+    const scalp = fitted ? null : scalpSphere(hair);
+    const skin = new THREE.MeshLambertMaterial({ color: 0xb9c3d0 });
+    if (fitted) {
+      this.head = new THREE.Mesh(fitted, skin);
+      this.scene.add(this.head);
+    } else if (scalp) {
+      this.head = new THREE.Mesh(new THREE.SphereGeometry(0.96 * scalp.radius, 48, 32), skin);
       this.head.position.set(...scalp.center);
       this.scene.add(this.head);
     }
-    this.container.dataset.head = scalp ? String(Math.round(scalp.radius)) : '';
-    this.strandCount = hair.offsets.length - 1;
+    this.container.dataset.head = fitted ? 'mesh' : scalp ? String(Math.round(scalp.radius)) : '';
+    this.container.dataset.colour = hair.strandColors ? 'captured' : 'default';
+    this.strandCount = hair.total || hair.offsets.length - 1;
     const sphere = geometry.boundingSphere;
     if (sphere && sphere.radius > 0) {
       this.controls.target.copy(sphere.center);
