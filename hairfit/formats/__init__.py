@@ -55,7 +55,7 @@ def format_of(path: str | Path) -> str:
 
 
 def default_frame(path: str | Path) -> ExportFrame:
-    """The units and axes a format is written in unless told: cm, +y up for Alembic (Unreal), else mm, +y up."""
+    """The units and axes a format is written in unless told: metres, +y up for Alembic, else mm, +y up."""
     return ABC_FRAME if Path(path).suffix.lower() == ".abc" else ExportFrame()
 
 

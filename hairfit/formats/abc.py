@@ -3,7 +3,7 @@
 
 Layout::
 
-    /groom                  Xform; user property ``hairbooth_frame`` = "units=cm up=+y front=+z"
+    /groom                  Xform; user property ``hairbooth_frame`` = "units=m up=+y front=+z"
     /groom/strands/strandsShape   Curves, linear, non-periodic: every strand
     /groom/guides/guidesShape     Curves: the guide strands (copies of some strands), ``groom_guide = 1``
     /groom/scalp/scalpShape       PolyMesh: the scalp, with UVs
@@ -15,9 +15,9 @@ Curves carry per-vertex ``widths`` (diameters, root to tip) and Epic's groom att
 ``groom_root_uv`` (float2, uniform: the root's UV on the scalp) and ``groom_color`` (colour, uniform: linear
 RGB). Unreal converts the curves' widths into its ``groom_width``.
 
-Alembic has no units; Unreal reads centimetres and, by convention, Y-up (its importer's default rotation
-turns Y-up into Z-up), so :data:`DEFAULT_FRAME` is cm, Y-up. Blender's importer treats a unit as a metre:
-import with Scale 0.01 for centimetres.
+Alembic has no units. :data:`DEFAULT_FRAME` is metres, Y-up, the convention Blender's and Houdini's importers
+read at true size. Unreal reads centimetres, Y-up (its importer's default rotation turns Y-up into Z-up):
+write with ``units="cm"`` (``hairbooth convert … --units cm``), or import a metre file with Scale 100.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from hairfit.strands import StrandSet
 
 __all__ = ["DEFAULT_FRAME", "read_abc", "write_abc"]
 
-DEFAULT_FRAME = ExportFrame("cm", "y")
+DEFAULT_FRAME = ExportFrame("m", "y")
 GROOM_VERSION = (1, 4)
 
 
@@ -127,7 +127,7 @@ def read_abc(path: str | Path) -> StrandSet:
     """Read every Curves object of an Alembic archive but guides (``groom_guide = 1``), in mm, +y up.
 
     Units and axes come from the ``hairbooth_frame`` property our files carry; other archives are taken as
-    centimetres, Y-up (Unreal's convention).
+    metres, Y-up (:data:`DEFAULT_FRAME`).
     """
     _, Abc, AbcGeom = _arrays()
     path = Path(path)

@@ -101,8 +101,8 @@ def test_usd_groom_arrives_in_blender(tmp_path: Path, inputs: tuple[Path, Path, 
 def test_alembic_groom_arrives_in_blender(tmp_path: Path, inputs: tuple[Path, Path, StrandSet]) -> None:
     src, scalp, strands = inputs
     out = tmp_path / "h.abc"
-    _convert(src, out, scalp)  # centimetres, Y-up: Unreal's convention; Blender imports it with Scale 0.01
-    scene = _blender(out, "0.01")
+    _convert(src, out, scalp)  # metres, Y-up by default: Blender's importer at its default Scale 1
+    scene = _blender(out)
     curves, meshes = _objects(scene, "CURVES"), _objects(scene, "MESH")
     assert curves["strands"]["curves"] == N_STRANDS
     assert curves["strands"]["points"] == strands.n_points
@@ -112,9 +112,10 @@ def test_alembic_groom_arrives_in_blender(tmp_path: Path, inputs: tuple[Path, Pa
     assert meshes["scalp"]["size_m"][0] == pytest.approx(2 * HEAD_RADIUS_MM / 1000.0, rel=0.02)
 
 
-def test_alembic_in_metres_needs_no_import_scale(tmp_path: Path, inputs: tuple[Path, Path, StrandSet]) -> None:
+def test_alembic_for_unreal_in_centimetres(tmp_path: Path, inputs: tuple[Path, Path, StrandSet]) -> None:
     src, scalp, strands = inputs
-    out = tmp_path / "m.abc"
-    _convert(src, out, scalp, "--units", "m")
-    curves = _objects(_blender(out), "CURVES")
+    out = tmp_path / "cm.abc"
+    _convert(src, out, scalp, "--units", "cm")
+    curves = _objects(_blender(out, "0.01"), "CURVES")  # Blender's Scale 0.01 brings centimetres to metres
+    assert curves["strands"]["curves"] == N_STRANDS
     _check_size(curves["strands"], _hair_size_m(strands))

@@ -126,7 +126,7 @@ def test_alembic_groom_attributes(tmp_path: Path, scalp: TriangleMesh, hanging: 
     uv = np.array(AbcGeom.IV2fGeomParam(arb, "groom_root_uv").getExpandedValue().getVals())
     np.testing.assert_allclose(uv, g.root_uv, atol=1e-6)
     pts = np.array(schema.getValue().getPositions())
-    np.testing.assert_allclose(pts, hanging.points / 10.0, atol=1e-4)  # centimetres, Y-up by default
+    np.testing.assert_allclose(pts, hanging.points / 1000.0, atol=1e-6)  # metres, Y-up by default
     guides = groom.getChild("guides").getChild("guidesShape")
     garb = AbcGeom.ICurves(guides, Abc.WrapExistingFlag.kWrapExisting).getSchema().getArbGeomParams()
     assert int(AbcGeom.IInt16GeomParam(garb, "groom_guide").getExpandedValue().getVals()[0]) == 1

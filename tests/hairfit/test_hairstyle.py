@@ -242,3 +242,16 @@ def test_a_ponytail_tail_is_filled_not_just_its_skin(tmp_path) -> None:
     assert inner_share(hair) > 0.12  # ... the hairstyle fills it (area-uniform would be a quarter)
     assert inner_share(tail) > 0.12
     assert evaluate(res.strands, truth)["precision@3mm/30deg"] > 0.6
+
+
+def test_head_mesh_is_the_whole_fitted_head() -> None:
+    from hairfit.hairstyle import head_mesh
+    from hairfit.head import HeadModel, scalp_mesh
+
+    centre, radii = np.array([1.0, 2.0, 3.0]), np.array([80.0, 95.0, 90.0])
+    head = HeadModel(centre, radii, scalp_mesh(centre, radii))
+    whole = head_mesh(head)
+    d = (whole.vertices - centre) / radii
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-5)
+    assert d[:, 1].min() < -0.99 and d[:, 1].max() > 0.99  # closed: from the bottom pole to the crown
+    assert len(whole.faces) > len(head.scalp.faces)

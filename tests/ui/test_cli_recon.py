@@ -68,9 +68,12 @@ def test_run_then_recon_resume_from_the_command_line(tmp_path: Path, capsys) -> 
     assert lines[-1] == str(shoot / "hair" / "hair.hair")
     assert "cover strands" in lines[0] and "strands in" in lines[0]
     assert "hairstyle: started" in out.err and "export: done" in out.err  # not a terminal: plain lines
-    for name in ("hair.hair", "hair.usda", "hair.ply", "hair.data", "preview.png", "report.json"):
+    for name in ("hair.hair", "hair.usda", "hair.abc", "hair.ply", "hair.data", "scalp.ply", "head.ply", "colour.npy",
+                 "preview.png", "report.json"):
         assert (shoot / "hair" / name).is_file(), name
     report = json.loads((shoot / "hair" / "report.json").read_text())
+    colour = report["stages"]["export"]["info"]["hair_colour"]
+    assert colour["strands_seen"] > 0.3 and colour["views_used"] >= 3, colour
     assert all(s["status"] == "ran" for s in report["stages"].values())
     assert len(report["left_out"]) == 1 and report["left_out"][0].startswith("camera pos 1 ")
     assert report["stages"]["cloud"]["info"]["points"] > 2000

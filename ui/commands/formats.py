@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scalp", type=Path, metavar="MESH",
                    help="the scalp or head mesh (.ply/.obj, mm) the strands grow from: USD and Alembic carry it, "
                         "with each strand's root UV and position on it")
-    p.add_argument("--units", choices=list(UNITS), help="units of the file written (default: cm for .abc, else mm)")
+    p.add_argument("--units", choices=list(UNITS), help="units of the file written (default: m for .abc, else mm; cm for Unreal)")
     p.add_argument("--up", choices=list(UPS), help="up axis of the file written (default y; z for Blender/Unreal frames)")
     add_json_option(p, "the file written, its counts and the timings")
     p.set_defaults(func=convert)

@@ -79,7 +79,7 @@ EXPORT_SUITS = {
     "usdc": "USD groom with scalp and root UVs: Blender, Houdini, Omniverse",
     "usda": "USD groom (text) with scalp and root UVs: Blender, Houdini, Omniverse",
     "usd": "USD groom with scalp and root UVs: Blender, Houdini, Omniverse",
-    "abc": "Alembic groom (cm, Y-up): Unreal Engine, Maya, Blender",
+    "abc": "Alembic groom (metres, Y-up): Blender, Houdini, Maya; Unreal with import Scale 100",
     "ply": "PLY polylines: MeshLab, CloudCompare",
     "data": "USC-HairSalon .data: hair research code",
 }
