@@ -138,27 +138,42 @@ def _sample_points(strands: StrandSet, cfg: ColourConfig) -> tuple[np.ndarray, n
     return pts.reshape(-1, 3).astype(np.float64), np.repeat(np.arange(strands.n_strands), pts.shape[1])
 
 
-def _bilinear(bgr: np.ndarray, px: np.ndarray) -> np.ndarray:
-    """``(M, 3)`` float64 BGR at COLMAP pixel coordinates (pixel centres at +0.5)."""
+#: sRGB byte -> linear value
+_LINEAR_OF_BYTE = _srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)
+
+
+def _bilinear_linear_rgb(bgr: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """``(M, 3)`` float32 linear RGB at COLMAP pixel coordinates (pixel centres at +0.5), interpolated bilinearly
+    in linear light from the four neighbouring pixels (gathered as bytes: the photo is never converted whole)."""
     h, w = bgr.shape[:2]
-    x = np.clip(px[:, 0] - 0.5, 0, w - 1)
-    y = np.clip(px[:, 1] - 0.5, 0, h - 1)
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    x = np.clip(px[:, 0] - 0.5, 0, w - 1).astype(np.float32)
+    y = np.clip(px[:, 1] - 0.5, 0, h - 1).astype(np.float32)
+    x0, y0 = x.astype(np.int64), y.astype(np.int64)
     x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    img = bgr.astype(np.float64)
-    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy) + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
+    lut = _LINEAR_OF_BYTE
+    top = lut[bgr[y0, x0]] * (1 - fx) + lut[bgr[y0, x1]] * fx
+    bottom = lut[bgr[y1, x0]] * (1 - fx) + lut[bgr[y1, x1]] * fx
+    return (top * (1 - fy) + bottom * fy)[:, ::-1]
+
+
+#: CIELAB quantum of the medians (far below a visible difference, ~1 ΔE) and the offset that makes values positive
+_Q, _Q_OFFSET = 0.01, 200.0
 
 
 def _group_median(values: np.ndarray, groups: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-group lower median of ``values`` ``(M, C)``; groups without values get NaN. Returns (medians, counts)."""
+    """Per-group lower median of ``values`` ``(M, C)`` (CIELAB, to :data:`_Q`); groups without values get NaN.
+    Returns (medians, counts). One sort of ``group << 16 | quantized value`` per channel."""
     counts = np.bincount(groups, minlength=n)
     out = np.full((n, values.shape[1]), np.nan)
     have = counts > 0
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pick = starts[have] + (counts[have] - 1) // 2
+    high = groups.astype(np.int64) << 16
     for c in range(values.shape[1]):
-        order = np.lexsort((values[:, c], groups))
-        out[have, c] = values[order, c][starts[have] + (counts[have] - 1) // 2]
+        q = np.clip(np.round((values[:, c] + _Q_OFFSET) / _Q), 0, 0xFFFF).astype(np.int64)
+        key = np.sort(high | q)
+        out[have, c] = (key[pick] & 0xFFFF) * _Q - _Q_OFFSET
     return out, counts
 
 
@@ -191,8 +206,7 @@ def sample_strand_colours(strands: StrandSet, views: Sequence[ColourView], *,
         if not ok.any():
             continue
         views_used += 1
-        bgr = _bilinear(v.bgr, px[ok]) / 255.0
-        labs.append(linear_to_lab(_srgb_to_linear(bgr[:, ::-1])))
+        labs.append(linear_to_lab(_bilinear_linear_rgb(v.bgr, px[ok])).astype(np.float32))
         whose.append(owner[ok])
     if labs:
         med, counts = _group_median(np.concatenate(labs), np.concatenate(whose), n)

@@ -98,3 +98,17 @@ def test_no_view_sees_anything() -> None:
 def test_config_is_checked() -> None:
     with pytest.raises(Exception, match="samples"):
         ColourConfig(samples=0)
+
+
+def test_group_median_against_numpy() -> None:
+    from recon.colour import _group_median
+
+    rng = np.random.default_rng(5)
+    groups = rng.integers(0, 50, 3000)
+    groups[groups == 7] = 8  # group 7 gets no value
+    values = np.stack([rng.uniform(0, 100, 3000), rng.uniform(-100, 100, 3000), rng.uniform(-100, 100, 3000)], axis=1)
+    med, counts = _group_median(values, groups, 50)
+    assert counts[7] == 0 and np.isnan(med[7]).all()
+    for g in (0, 8, 49):
+        vals = np.sort(values[groups == g], axis=0)
+        np.testing.assert_allclose(med[g], vals[(len(vals) - 1) // 2], atol=0.006)  # the lower median, to 0.01
