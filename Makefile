@@ -53,7 +53,7 @@ setup: $(STAMPS)/venv $(STAMPS)/web
 # Blender as a Python module (bpy, ~1 GB installed) in its own environment, for the tests that import our
 # USD and Alembic grooms in Blender (tests/blender); never part of the runtime install.
 BLENDER_VENV := .venv-blender
-$(STAMPS)/blender: requirements-blender.txt
+$(STAMPS)/blender: $(STAMPS)/apt requirements-blender.txt
 	@mkdir -p $(STAMPS)
 	@[ -x $(BLENDER_VENV)/bin/python ] || $(PYTHON) -m venv $(BLENDER_VENV)
 	@$(BLENDER_VENV)/bin/python -m pip install -q --disable-pip-version-check -r requirements-blender.txt
