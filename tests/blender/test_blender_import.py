@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hairfit.formats import bind_groom
 from hairfit.head import scalp_mesh
-from hairfit.mesh import write_mesh
+from hairfit.mesh import read_mesh, write_mesh
 from hairfit.strands import StrandSet
 from ui.cli import main
 
@@ -92,7 +93,8 @@ def test_usd_groom_arrives_in_blender(tmp_path: Path, inputs: tuple[Path, Path, 
     attrs = {a[0]: (a[1], a[2]) for a in curves["strands"]["attributes"]}
     assert attrs["st"] == ("CURVE", "FLOAT2")  # the per-strand root UV
     assert attrs["rootPosition"] == ("CURVE", "FLOAT_VECTOR") and attrs["strandId"] == ("CURVE", "INT")
-    assert all(0.0 <= v <= 1.0 for v in curves["strands"]["st_first"])
+    expected_uv = bind_groom(strands, read_mesh(scalp)).root_uv[0]
+    np.testing.assert_allclose(curves["strands"]["st_first"], expected_uv, atol=1e-5)  # the first strand's root UV
     scalp_obj = meshes["scalp"]
     assert scalp_obj["faces"] > 100 and "st" in scalp_obj["uv_maps"]
     assert scalp_obj["size_m"][0] == pytest.approx(2 * HEAD_RADIUS_MM / 1000.0, rel=0.02)
