@@ -161,6 +161,15 @@ class RigDevices:
     def trigger_label(self) -> str:
         return f"trigger {getattr(self.trigger, 'name', type(self.trigger).__name__)}"
 
+    def node_clients(self) -> dict[str, Any]:
+        """Capture node name -> its client (``rig.cameras.remote.NodeClient``), for the rig's remote cameras."""
+        out: dict[str, Any] = {}
+        for cam in self.cameras.values():
+            client = getattr(cam, "client", None)
+            if client is not None and getattr(cam, "node", None):
+                out.setdefault(str(cam.node), client)  # type: ignore[attr-defined]
+        return out
+
     @property
     def usable(self) -> list[str]:
         """Serials of the cameras that opened and verified, in rig order."""
@@ -372,7 +381,8 @@ class RigDevices:
                 if new_ports or since >= RETRY_OFFLINE_S or (stayed and since >= RETRY_OFFLINE_S / 5):
                     retry.append(s)
         for s, port in gone:
-            self.mark_offline(s, f"unplugged from {port}")
+            node = port[5:].split("/", 1)[0] if port.startswith("node:") else None
+            self.mark_offline(s, f"its capture node {node} stopped answering" if node else f"unplugged from {port}")
         for s in retry:
             self._start_open(s)
 

@@ -275,6 +275,41 @@ class Shot:
         """The USB bus a camera is on now (its adapter derives it from the port path; else the config's label)."""
         return str(getattr(self.devices.cameras.get(e.serial), "bus", None) or e.bus)
 
+    def _node_of(self, serial: str) -> dict[str, str]:
+        """``{"node": name}`` for a camera on a capture node (``hairbooth node``), else nothing."""
+        node = getattr(self.devices.cameras.get(serial), "node", None)
+        return {} if node is None else {"node": str(node)}
+
+    def _check_nodes(self) -> None:
+        """Each capture node's state at arm, in the journal's ``nodes``: up with its clock offset from this host
+        (measured from a round trip's midpoint) or down with why, and its cameras; a down node's cameras are
+        failed naming it (the shot goes on with the others)."""
+        clients = self.devices.node_clients()
+        if not clients:
+            return
+        cams = self.journal["cameras"]
+        report: dict[str, Any] = {}
+        for name, client in clients.items():
+            serials = [s for s, c in cams.items() if c.get("node") == name]
+            entry: dict[str, Any] = {"url": client.url, "cameras": serials,
+                                     "positions": [cams[s]["position"] for s in serials]}
+            try:
+                clock = client.measure_clock()
+            except (RigError, OSError) as exc:
+                why = _problem(exc)
+                entry.update(state="down", error=why)
+                log.warning("shot %s: capture node %s is down at arm: %s", self.shot_id, name, why)
+                self._publish("fault", {"device": f"capture node {name}", "cause": why})
+                for s in serials:
+                    self._fail_camera(s, f"its capture node {name} is down: {why}", before_fire=True)
+            else:
+                entry.update(state="up", clock={k: round(float(v), 6) for k, v in clock.items() if k != "mono"})
+                if abs(float(clock["offset_s"])) > float(self.config.timeouts.clock_tolerance_s):
+                    log.warning("shot %s: capture node %s's clock is %+.3f s off this host's", self.shot_id, name,
+                                clock["offset_s"])
+            report[name] = entry
+        self.journal["nodes"] = report
+
     def _live(self) -> list[str]:
         return [s for s, c in self.journal["cameras"].items() if c["status"] == "pending"]
 
@@ -293,7 +328,8 @@ class Shot:
             "calibration_ref": self.calibration.ref,
             "trigger": None,
             "cameras": {
-                e.serial: {"position": e.position, "bus": self._bus(e), "channel": e.trigger_channel, "status": "pending"}
+                e.serial: {"position": e.position, "bus": self._bus(e), "channel": e.trigger_channel, "status": "pending",
+                           **self._node_of(e.serial)}
                 for e in self._entries()
             },
             "settings_differences": {},
@@ -325,6 +361,7 @@ class Shot:
     def _arm(self) -> None:
         t = time.monotonic()
         timeout = float(self.config.timeouts.camera_open_s)
+        self._check_nodes()
         for e in self._entries():
             if e.serial not in self.devices.usable:
                 self._fail_camera(e.serial, self.devices.open_errors.get(e.serial) or "not opened", before_fire=True)
@@ -767,6 +804,7 @@ class Shot:
             "reconnected": {s: {"position": c["position"], **c["reconnected"]} for s, c in j["cameras"].items()
                             if c.get("reconnected")},
             "host": j.get("host"),
+            **({"nodes": j["nodes"]} if j.get("nodes") else {}),
             "timings_s": {k: round(v, 4) for k, v in self._timings.items()},
         }
 
@@ -782,6 +820,8 @@ class Shot:
             if c["status"] != "stored":
                 writer.add_failed(position=c["position"], serial=s, error=str(c.get("error") or c["status"]),
                                   timestamp=(self.journal.get("trigger") or {}).get("time") or self.journal["created_at"])
+            if c.get("node") and c["position"] in writer._cameras:
+                writer.set_node(position=c["position"], node=str(c["node"]))
         writer.write_calibration(self.calibration.subset(names))
         self.calibration.write_record(writer.root / "calibration", privacy=self.store.privacy)
         n_ok = sum(c["status"] == "stored" for c in self.journal["cameras"].values())

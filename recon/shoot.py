@@ -111,6 +111,7 @@ SYNC_LEVELS = ("feedback", "exif", "unverified")
 SHOOT_STATUSES = ("complete", "partial", "failed")
 _SERIAL = re.compile(r"^[A-Za-z0-9-]{1,64}$")
 _SHA = re.compile(r"^[0-9a-f]{64}$")
+_NODE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,31}$")
 MAX_NESTING = 64
 """How deep lists and objects may nest in a manifest (a real one nests about 6 deep). Bounded because the
 JSON decoder and everything after it (validation, ``repr`` in messages) recurse: a file nested thousands
@@ -204,6 +205,7 @@ class CameraRecord:
     exposure_time: str | None = None
     sync: str = "unverified"
     raw: dict[str, Any] | None = None
+    node: str | None = None
 
     @property
     def name(self) -> str:
@@ -232,6 +234,8 @@ class CameraRecord:
         d["sync"] = self.sync
         if self.raw is not None:
             d["raw"] = self.raw
+        if self.node is not None:
+            d["node"] = self.node
         return d
 
 
@@ -447,12 +451,16 @@ def parse_manifest(data: Any, problems: list[str]) -> Manifest | None:
                 problems.append(f"{where}: raw must be {{'file': 'raw/{stem}.<suffix>', 'bytes': int, 'sha256': hex, "
                                 f"'developed': bool}}, got {raw!r}")
                 raw = None
+        node = c.get("node")
+        if node is not None and not (isinstance(node, str) and _NODE.match(node)):
+            problems.append(f"{where}: node must be a capture node's name (1-32 letters, digits, '_' or '-'), got {node!r}")
+            node = None
         if not bad:
             assert isinstance(pos, int) and isinstance(serial, str) and isinstance(status_c, str)  # validated above
             records.append(
                 CameraRecord(
                     pos, serial, str(file), str(c.get("timestamp")), status_c, size, sha,
-                    c.get("error"), None if exposure is None else str(exposure), str(sync), raw,
+                    c.get("error"), None if exposure is None else str(exposure), str(sync), raw, node,
                 )
             )
     if status in SHOOT_STATUSES and records:
@@ -778,6 +786,12 @@ class ShootWriter:
             raise ShootError(self.root, [f"sync {sync!r} needs an exposure time"])
         rec = self._cameras[position]
         rec = replace(rec, sync=sync, exposure_time=None if exposure_time is None else _iso(exposure_time))
+        self._cameras[position] = rec
+        return rec
+
+    def set_node(self, *, position: int, node: str) -> CameraRecord:
+        """Name the capture node (``hairbooth node``) the camera of ``position`` (added first) hangs off."""
+        rec = replace(self._cameras[position], node=node)
         self._cameras[position] = rec
         return rec
 

@@ -161,10 +161,17 @@ def _simulated_trigger(config: RigConfig, on_release: Callable[[tuple[int, ...],
     return _FaultAtFire(trigger, actions) if actions else trigger
 
 
+def _local_entries(config: RigConfig) -> tuple[Any, ...]:
+    """The cameras on this host (not on a ``[[node]]``)."""
+    return tuple(e for e in config.cameras if config.node_of(e.serial) is None)
+
+
 def _wiring_problems(config: RigConfig) -> list[str]:
     """What :func:`build_devices` refuses before it builds anything (one line each, naming the key)."""
-    problems = []
-    if config.camera_backend.backend == "replay":
+    from ui.nodes import node_token_problems
+
+    problems = node_token_problems(config)
+    if config.camera_backend.backend == "replay" and _local_entries(config):
         rp = config.camera_backend.replay
         if rp is None or rp.shoot_dir is None:
             problems.append("cameras.replay.shoot_dir: missing (the replay cameras need a recorded shoot)")
@@ -186,7 +193,7 @@ def _replay_rig(config: RigConfig) -> Any:
     rp = config.camera_backend.replay
     assert rp is not None and rp.shoot_dir is not None  # _wiring_problems
     try:
-        return ReplayRig(rp.shoot_dir, config.cameras, shutter_lag_ms=rp.shutter_lag_ms,
+        return ReplayRig(rp.shoot_dir, _local_entries(config), shutter_lag_ms=rp.shutter_lag_ms,
                          shutter_jitter_ms=rp.shutter_jitter_ms, body_lag_spread_ms=rp.body_lag_spread_ms,
                          processing_s=rp.processing_s, processing_jitter_s=rp.processing_jitter_s,
                          event_slot_s=rp.event_slot_s, clock_offset_max_s=rp.clock_offset_max_s,
@@ -206,7 +213,7 @@ def daemon_problems(config: RigConfig) -> list[str]:
 
     problems = store_problems(config.store_dir, config.store_group)
     wiring = _wiring_problems(config)
-    if not wiring and config.camera_backend.backend == "replay":
+    if not wiring and config.camera_backend.backend == "replay" and _local_entries(config):
         try:
             close = getattr(_replay_rig(config), "close", None)
         except ConfigError as exc:
@@ -232,12 +239,18 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
         on_release = None
         replay = None
         presence: Callable[[], set[str] | None] | None = None
-        if cb.backend == "replay":
+        local = _local_entries(config)
+        cameras: dict[str, Any] = {}
+        if not local:
+            if cam_faults:
+                raise CaptureError("camera faults are injected into replay cameras on this host; every camera is on a "
+                                   "node here (node faults: node-down:K, node-restart:K)")
+        elif cb.backend == "replay":
             replay = _replay_rig(config)
             for f in cam_faults:
                 replay.inject(f)
             # ReplayRig.cameras is a tuple of ReplayCamera (the brief said serial -> Camera): key them by serial
-            cameras: dict[str, Any] = {c.serial: c for c in replay.cameras}
+            cameras = {c.serial: c for c in replay.cameras}
             on_release = replay.on_release
             presence = replay.present_ports
             close = getattr(replay, "close", None)
@@ -248,8 +261,7 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
                 raise CaptureError("camera faults can only be injected into replay cameras (cameras.backend = 'replay')")
             from rig.cameras.factory import build_camera
 
-            cameras = {}
-            for e in config.cameras:
+            for e in local:
                 try:
                     cameras[e.serial] = build_camera(e, cb.backend)
                 except Exception as exc:  # reported as that camera's open error by RigDevices
@@ -259,6 +271,17 @@ def build_devices(config: RigConfig, *, faults: Sequence[Any] = ()) -> RigDevice
                     cameras[e.serial].open_timeout_s = float(config.timeouts.camera_open_s)
             if cb.backend == "gphoto2":
                 presence = _gphoto_presence
+        if config.nodes:
+            from ui.nodes import NodeRelease, node_presence, remote_cameras
+
+            remote, clients = remote_cameras(config)
+            cameras.update(remote)
+            closers.extend(c.close for c in clients.values())
+            presence = node_presence(clients, cameras, presence)
+            if config.trigger.simulated and replay is None:  # mock nodes: their replay bodies hear the release
+                replay = NodeRelease(clients)
+                on_release = replay.on_release
+                closers.append(replay.close)
         if config.trigger.simulated:
             trigger = _simulated_trigger(config, on_release, trig_faults, closers, replay)
         else:

@@ -278,6 +278,49 @@ class ReplayCamera:
     def label(self) -> str:
         return f"camera {self.position} ({self.serial})"
 
+    # ------------------------------------------------------------------ the card (kept on disk with card_dir)
+    def _card_folder(self) -> Path | None:
+        return None if self.rig.card_dir is None else self.rig.card_dir / self.serial
+
+    def _put(self, f: _CardFile) -> None:
+        self._card[f.ref.name] = f
+        folder = self._card_folder()
+        if folder is None:
+            return
+        folder.mkdir(parents=True, exist_ok=True)
+        meta = json.dumps({"folder": f.ref.folder, "name": f.ref.name, "capture_time": f.ref.capture_time,
+                           "downloaded": f.downloaded, "counter": self._counter}).encode()
+        for target, payload in ((folder / f.ref.name, f.data), (folder / (f.ref.name + ".json"), meta)):
+            tmp = target.with_name(target.name + ".part")
+            tmp.write_bytes(payload)
+            tmp.replace(target)  # a body's card is never half-written when the host process dies
+
+    def _pop(self, name: str) -> _CardFile | None:
+        f = self._card.pop(name, None)
+        folder = self._card_folder()
+        if f is not None and folder is not None:
+            for p in (folder / (name + ".json"), folder / name):
+                p.unlink(missing_ok=True)
+        return f
+
+    def _load_card(self) -> bool:
+        """The card as a previous process left it in ``card_dir`` (False: nothing there)."""
+        folder = self._card_folder()
+        if folder is None or not folder.is_dir():
+            return False
+        found = False
+        for meta in sorted(folder.glob("*.json")):
+            try:
+                m = json.loads(meta.read_text())
+                data = (folder / str(m["name"])).read_bytes()
+            except (OSError, ValueError, KeyError):
+                continue
+            ref = FrameRef(self.serial, str(m["folder"]), str(m["name"]), float(m["capture_time"]))
+            self._card[ref.name] = _CardFile(ref, data, -1, downloaded=bool(m.get("downloaded")))
+            self._counter = max(self._counter, int(m.get("counter") or 0))
+            found = True
+        return found
+
     # ------------------------------------------------------------------ simulation core (lock held)
     def _advance(self) -> float:
         """Bring the simulated body up to the rig clock: land every exposure whose frame is due."""
@@ -310,7 +353,7 @@ class ReplayCamera:
         wall = _dt.datetime.fromtimestamp(whole)
         for name, data in self._files(f"IMG_{self._counter:04d}", wall, f"{int((cam_t - whole) * 100):02d}"):
             ref = FrameRef(self.serial, CARD_FOLDER, name, float(whole))
-            self._card[name] = _CardFile(ref, data, e.shot)
+            self._put(_CardFile(ref, data, e.shot))
             if self._unplug_pending:  # the cable comes out as the file is written: the host never gets its event
                 self._unplug()
             if self.connected:
@@ -407,7 +450,7 @@ class ReplayCamera:
         self._counter += 1
         name = f"IMG_{self._counter:04d}.JPG"
         when = math.floor(self.camera_time(self.rig.to_epoch(self.rig.clock())) - 86_400.0 + self._counter)
-        self._card[name] = _CardFile(FrameRef(self.serial, CARD_FOLDER, name, float(when)), self.image, -1, downloaded=True)
+        self._put(_CardFile(FrameRef(self.serial, CARD_FOLDER, name, float(when)), self.image, -1, downloaded=True))
 
     def _enqueue(self, e: _Exposure, event_at: float) -> None:
         """The bus serves this exposure's event at rig time ``event_at`` (lock held)."""
@@ -612,14 +655,14 @@ class ReplayCamera:
             if not self.connected:
                 raise CameraDisconnected(self.serial, f"connection lost while downloading {ref.name}")
             f.downloaded = True
-            if self.settings.capture_target == "ram" and self._card.pop(ref.name, None) is not None:
+            if self.settings.capture_target == "ram" and self._pop(ref.name) is not None:
                 self.free_shots += 1  # a RAM capture is gone once the host has it
             return Frame(ref, data, "image/x-adobe-dng" if ref.name.endswith(".DNG") else "image/jpeg")
 
     def delete(self, ref: FrameRef) -> None:
         with self._cond:
             self._require_connected()
-            if self._card.pop(ref.name, None) is None:
+            if self._pop(ref.name) is None:
                 raise CameraError(self.serial, f"delete {ref.folder}/{ref.name} failed: no such file on the card")
             self.free_shots += 1
 
@@ -688,6 +731,9 @@ class ReplayRig:
         frame_scale: the bodies write full-size frames, ``frame_scale`` × the recorded size (6-9 MB JPEGs at ×4;
             :func:`~hwmocks.devices.frames.full_size_jpeg`, encoded at ``jpeg_quality``); 1: the recorded JPEGs.
         no_mirror_lockup: bodies (serial or position) whose model has no mirror lock-up (they refuse it).
+        card_dir: the bodies' cards are kept in ``card_dir/<serial>/`` (a file and its ``.json`` each) and read
+            back by the next rig on the same folder, as a real body's card outlives the host process (a mock
+            capture node killed and restarted finds its frames); None: in memory.
     """
 
     def __init__(
@@ -718,6 +764,7 @@ class ReplayRig:
         frame_scale: int = 1,
         jpeg_quality: int = 95,
         no_mirror_lockup: Iterable[str | int] = (),
+        card_dir: str | Path | None = None,
     ) -> None:
         problems = []
         if shutter_lag_ms < 0 or shutter_jitter_ms < 0 or body_lag_spread_ms < 0:
@@ -746,6 +793,7 @@ class ReplayRig:
         if problems:
             raise MockError("replay rig: " + "; ".join(problems))
         self.shoot_dir = Path(shoot_dir)
+        self.card_dir = None if card_dir is None else Path(card_dir)
         self.shutter_lag_ms = float(shutter_lag_ms)
         self.shutter_jitter_ms = float(shutter_jitter_ms)
         self.body_lag_spread_ms = float(body_lag_spread_ms)
@@ -788,6 +836,8 @@ class ReplayRig:
         self._hub_ports: dict[int, int] = {}
         for cam in sorted(self._cameras.values(), key=lambda c: c.position):
             cam._where = self._enumerate(cam)
+            if cam._load_card():
+                continue
             for _ in range(int(old_frames)):
                 cam._old_frame()
         for target in no_mirror_lockup:

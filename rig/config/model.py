@@ -59,6 +59,7 @@ __all__ = [
     "EsperConfig",
     "FeedbackConfig",
     "GpiodConfig",
+    "NodeEntry",
     "PipelineConfig",
     "ReplayConfig",
     "RigConfig",
@@ -78,6 +79,8 @@ _SERIAL_RE = re.compile(r"^[A-Za-z0-9-]{1,64}$")
 _RIG_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _APERTURE_RE = re.compile(r"^\d{1,2}(\.\d)?$")
 _SHUTTER_RE = re.compile(r"^(1/\d{1,5}|\d{1,3}(\.\d{1,2})?)$")
+_NODE_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,31}$")
+_NODE_URL_RE = re.compile(r"^https?://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+)(:\d{1,5})?/?$")
 _WHITE_BALANCE_RE = re.compile(r"^([A-Za-z][A-Za-z0-9 +-]{0,40}|\d{4,5} ?K)$")
 
 Ms = Annotated[float, Number(0, 10_000, lo_open=True)]
@@ -137,6 +140,31 @@ class CameraEntry(Section):
     """The USB bus (or hub) whose bandwidth the camera shares: downloads are bounded per bus."""
     trigger_channel: Channel | None = None
     """The trigger output wired to the camera; ``None`` for a software-triggered camera."""
+
+
+class NodeEntry(Section):
+    """One ``[[node]]``: a capture node on the booth's LAN (``hairbooth node``) serving some of the rig's cameras.
+
+    The daemon reaches it at ``url`` with a bearer token read from the environment variable ``token_env`` or
+    the file ``token_file`` (exactly one; the node keeps only the token's scrypt hash). With an ``https`` URL
+    the node's certificate is checked against ``ca_file`` (the booth's own CA, or the node's self-signed
+    certificate); without one, against the system's CAs.
+    """
+
+    name: Annotated[str, Text(pattern=_NODE_NAME_RE, what="1-32 letters, digits, '_' or '-' (starting alphanumeric)")]
+    """The node's name, as the manifest and the console show it."""
+    url: Annotated[str, Text(pattern=_NODE_URL_RE, what="http(s)://HOST[:PORT] (no path)")]
+    """Where the node's API listens (``https://10.0.0.12:8765``)."""
+    cameras: Annotated[tuple[str, ...], Names()]
+    """The serials of the rig cameras on this node's USB hosts (each a ``[[camera]]``)."""
+    token_env: Word | None = None
+    """The environment variable holding the node's token."""
+    token_file: PathValue | None = None
+    """A file holding the node's token (one line; keep it readable by the daemon's user only)."""
+    ca_file: PathValue | None = None
+    """The CA certificate (PEM) an ``https`` node's certificate is checked against (None: the system's CAs)."""
+    request_s: Seconds = 10.0
+    """One API call to the node (a frame's wait and transfer add their own deadlines), in seconds."""
 
 
 class GpiodConfig(Section):
@@ -472,6 +500,8 @@ class RigConfig(Section):
     """The ``[api]`` section."""
     pipeline: PipelineConfig = Field(default_factory=PipelineConfig)
     """The ``[pipeline]`` section."""
+    nodes: tuple[NodeEntry, ...] = ()
+    """The ``[[node]]`` entries: capture nodes serving some cameras over the LAN (none: every camera is local)."""
     source: str = "<string>"
     """What the config was read from, for messages."""
 
@@ -482,8 +512,15 @@ class RigConfig(Section):
 
     @model_validator(mode="after")
     def _sections_agree(self) -> RigConfig:
-        raise_problems(type(self).__name__, rig_problems(self.cameras, self.trigger))
+        raise_problems(type(self).__name__, rig_problems(self.cameras, self.trigger) + node_problems(self.cameras, self.nodes))
         return self
+
+    def node_of(self, serial: str) -> NodeEntry | None:
+        """The node serving camera ``serial`` (None: a camera on the daemon's own host)."""
+        for n in self.nodes:
+            if serial in n.cameras:
+                return n
+        return None
 
     def camera_by_serial(self, serial: str) -> CameraEntry:
         """The camera with this serial number; :class:`UnknownCameraError` (a ``KeyError``) if none."""
@@ -509,6 +546,34 @@ class RigConfig(Section):
     def trigger_channels(self) -> dict[int, CameraEntry]:
         """``{trigger channel: camera}`` of the hardware-triggered cameras."""
         return {c.trigger_channel: c for c in self.cameras if c.trigger_channel is not None}
+
+
+def node_problems(cameras: Sequence[CameraEntry | None], nodes: Sequence[NodeEntry | None],
+                  ) -> list[tuple[tuple[str | int, ...], str]]:
+    """Checks of the ``[[node]]`` entries against the cameras, as ``(key path, message)``: unique names and URLs,
+    every listed serial a configured camera on one node only, exactly one token source."""
+    out: list[tuple[tuple[str | int, ...], str]] = []
+    serials = {c.serial for c in cameras if c is not None}
+    complete = all(c is not None for c in cameras)
+    names: dict[str, int] = {}
+    urls: dict[str, int] = {}
+    held: dict[str, int] = {}
+    for i, n in enumerate(nodes):
+        if n is None:
+            continue
+        for seen, key, value in ((names, "name", n.name), (urls, "url", n.url.rstrip("/"))):
+            if value in seen:
+                out.append((("node", i, key), f"duplicate of node[{seen[value]}]"))
+            seen.setdefault(value, i)
+        if (n.token_env is None) == (n.token_file is None):
+            out.append((("node", i, "token_env"), "give exactly one of token_env or token_file (the node's token)"))
+        for s in n.cameras:
+            if complete and s not in serials:
+                out.append((("node", i, "cameras"), f"no [[camera]] has serial {s!r}"))
+            elif s in held:
+                out.append((("node", i, "cameras"), f"camera {s} is also on node[{held[s]}]"))
+            held.setdefault(s, i)
+    return out
 
 
 def rig_problems(

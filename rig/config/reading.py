@@ -48,6 +48,7 @@ from rig.config.model import (
     CameraEntry,
     CamerasConfig,
     GroupName,
+    NodeEntry,
     PathValue,
     PipelineConfig,
     RigConfig,
@@ -55,6 +56,7 @@ from rig.config.model import (
     Section,
     TimeoutsConfig,
     TriggerConfig,
+    node_problems,
     rig_problems,
 )
 from rig.config.problems import key_path, problem_lines
@@ -107,6 +109,7 @@ class _RigFile(Section):
     trigger: TriggerConfig = Field(default_factory=TriggerConfig)
     cameras: CamerasConfig = Field(default_factory=CamerasConfig)
     camera: tuple[CameraEntry, ...] = ()
+    node: tuple[NodeEntry, ...] = ()
 
 
 def _valid(cls: type[BaseModel], value: Any, context: Mapping[str, Any]) -> Any:
@@ -147,6 +150,11 @@ def _layout_problems(doc: dict[str, Any]) -> tuple[dict[str, Any], list[str], li
     return {k: v for k, v in doc.items() if k != "camera"}, problems, None
 
 
+def _tables(value: Any) -> list[Any]:
+    """The tables of an array of tables (anything else: none; its problem is reported by the file's model)."""
+    return [v for v in value if isinstance(v, dict)] if isinstance(value, list) else []
+
+
 def _parse_document(doc: dict[str, Any], source: str, base_dir: Path | None) -> RigConfig:
     context = {"base_dir": base_dir}
     doc, problems, entries = _layout_problems(doc)
@@ -162,13 +170,15 @@ def _parse_document(doc: dict[str, Any], source: str, base_dir: Path | None) -> 
         trigger = _valid(TriggerConfig, doc.get("trigger", {}), context)
     if entries is not None:  # the cross-checks, on what could be read
         problems += [f"{key_path(loc)}: {msg}" for loc, msg in rig_problems(cameras, trigger)]
+        nodes = list(rig.node) if rig is not None else [_valid(NodeEntry, n, context) for n in _tables(doc.get("node"))]
+        problems += [f"{key_path(loc)}: {msg}" for loc, msg in node_problems(cameras, nodes)]
     if problems or rig is None or rig.store is None:
         raise ConfigError(source, problems)
     return RigConfig(
         rig_id=rig.rig_id, store_dir=rig.store.path, calibration_dir=rig.store.calibration,
         store_group=rig.store.group, cameras=rig.camera,
         trigger=rig.trigger, camera_backend=rig.cameras, timeouts=rig.timeouts, api=rig.api, pipeline=rig.pipeline,
-        source=source,
+        nodes=rig.node, source=source,
     )
 
 

@@ -469,7 +469,7 @@ def test_every_duration_field_says_its_unit():
             if unit is not None:
                 assert unit in (info.description or ""), f"{name}.{field_name}: {info.description!r}"
                 checked += 1
-    assert checked == 26
+    assert checked == 27  # NodeEntry.request_s: issue 21
 
 
 EXAMPLE = REPO / "configs" / "example-rig.toml"

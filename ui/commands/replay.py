@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND:CAMERA",
                    help="inject a fault, e.g. drop:37 or late:12:8 (repeatable)")
     p.add_argument("--trigger", choices=("gpiod", "esper", "usb"), default="gpiod", help="simulated trigger backend")
+    p.add_argument("--nodes", type=int, default=0, metavar="N",
+                   help="split the cameras over N capture-node processes on 127.0.0.1 (faults node-down:K, "
+                        "node-restart:K[:S])")
     p.add_argument("--pipeline", action="store_true", help="run the reconstruction pipeline on the stored shoot")
     p.add_argument("--pipeline-timeout", type=float, default=3600.0, help="seconds to wait for the pipeline")
     add_json_option(p, "the shot, its folder and the pipeline job")
@@ -40,11 +43,26 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> Outcome:
     from capture.errors import CaptureError
+    from ui.nodes import parse_node_fault
     from ui.wiring import build_daemon, mock_config
 
+    node_faults = [f for f in (parse_node_fault(x) for x in args.fault) if f is not None]
+    faults = [x for x in args.fault if parse_node_fault(x) is None]
+    if node_faults and not args.nodes:
+        raise CaptureError("node faults (node-down:K, node-restart:K) need --nodes N")
     with own_store(args.store) as store:
-        cfg = mock_config(args.shoot, store, trigger_backend=args.trigger)
-        daemon = build_daemon(cfg, faults=args.fault, pipeline_worker=args.pipeline)
+        nodes = None
+        checkpoint = None
+        if args.nodes:
+            cfg, nodes, checkpoint = _with_nodes(args, store, node_faults)
+        else:
+            cfg = mock_config(args.shoot, store, trigger_backend=args.trigger)
+        try:
+            daemon = build_daemon(cfg, faults=faults, pipeline_worker=args.pipeline, checkpoint=checkpoint)
+        except BaseException:
+            if nodes is not None:
+                nodes.close()
+            raise
         code = 0
         data: dict[str, Any] = {}
         try:
@@ -59,6 +77,7 @@ def run(args: argparse.Namespace) -> Outcome:
             for serial, why in result.missing.items():
                 pos = cfg.camera_by_serial(serial).position
                 print(f"  camera {pos} ({serial}): {why}")
+            data["nodes"] = _print_nodes(result.shoot_dir)
             t = result.timings_s
             if "total_s" in t:
                 print(f"  took {t['total_s']:.2f} s (collect {t.get('collect_s', 0):.2f} s, verify {t.get('verify_s', 0):.2f} s, "
@@ -79,6 +98,8 @@ def run(args: argparse.Namespace) -> Outcome:
                     print(f"pipeline: done in {job.seconds or 0.0:.1f} s")
         finally:
             daemon.stop()
+            if nodes is not None:
+                nodes.close()
         if data.get("shoot_dir") is not None:
             print(data["shoot_dir"])
         return Outcome(data, code)
@@ -87,3 +108,55 @@ def run(args: argparse.Namespace) -> Outcome:
 def _failures(daemon: object) -> dict[str, str]:
     recs = daemon.devices.health(refresh=False)  # type: ignore[attr-defined]
     return {r.device: (r.cause or r.state) for r in recs if not r.ok}
+
+
+def _with_nodes(args: argparse.Namespace, store: Path, node_faults: list[Any]) -> tuple[Any, Any, Any]:
+    """The mock rig split over ``args.nodes`` node processes, and the checkpoint that strikes the node faults."""
+    from ui.nodes import node_fault_checkpoint, start_mock_nodes
+    from ui.wiring import mock_config_toml
+
+    text = mock_config_toml(args.shoot, store, trigger_backend=args.trigger)
+    root = Path(args.shoot).resolve()
+    cfg, nodes = start_mock_nodes(text, args.nodes, source=f"mock booth for {root} on {args.nodes} node(s)",
+                                  base_dir=root, keep_cards=any(f.kind == "node-restart" for f in node_faults))
+    try:
+        checkpoint = node_fault_checkpoint(node_faults, nodes) if node_faults else None
+    except BaseException:
+        nodes.close()
+        raise
+    for name, url in zip(nodes.names, nodes.urls, strict=True):
+        print(f"node {name}: {url}", file=sys.stderr)
+    return cfg, nodes, checkpoint
+
+
+def _print_nodes(shoot_dir: Path | None) -> dict[str, Any]:
+    """The stored shoot's capture nodes (state at arm, clock offset), printed; ``{}`` without nodes."""
+    import json
+
+    if shoot_dir is None:
+        return {}
+    try:
+        capture = json.loads((Path(shoot_dir) / "manifest.json").read_text(encoding="utf-8")).get("capture") or {}
+    except (OSError, ValueError):
+        return {}
+    nodes: dict[str, Any] = capture.get("nodes") or {}
+    for name, n in nodes.items():
+        pos = _ranges(n.get("positions", []))
+        if n.get("state") == "up":
+            c = n.get("clock") or {}
+            off, unc = c.get("offset_s", 0.0) * 1000, c.get("uncertainty_s", 0.0) * 1000
+            print(f"  node {name}: up, clock {off:+.1f} ms (± {unc:.1f} ms) off this host's; cameras {pos}")
+        else:
+            print(f"  node {name}: DOWN ({n.get('error')}); its cameras {pos} are missing")
+    return nodes
+
+
+def _ranges(positions: list[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    out: list[str] = []
+    for p in sorted(positions):
+        if out and out[-1].split("-")[-1] == str(p - 1):
+            out[-1] = f"{out[-1].split('-')[0]}-{p}"
+        else:
+            out.append(str(p))
+    return ", ".join(out)
