@@ -69,11 +69,12 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from capture.api import ApiError, install_error_handlers, json_body
-from capture.limits import BodyLimits
+from capture.limits import BodyLimits, JsonTooDeep, loads_bounded
 from rig.cameras.base import Camera, CameraSettings, CameraStatus, ClockReading, Frame, FrameRef
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
 from rig.secrets import looks_like_token, verify_secret
@@ -89,6 +90,66 @@ SPOOL_MAX_FRAMES = 512
 #: the longest frame wait one request may ask for, in seconds
 MAX_WAIT_S = 600.0
 _BODY_LIMIT = 16 * 1024
+
+
+class ApiError(Exception):
+    """A refused request: the one-line message and its HTTP ``status`` (``kind`` ``bad-request`` unless given)."""
+
+    def __init__(self, message: str, *, status: int = 400, kind: str = "bad-request") -> None:
+        super().__init__(" ".join(message.split()))
+        self.status = status
+        self.kind = kind
+
+
+async def json_body(request: Request) -> dict[str, Any]:
+    """The request's JSON object body (``{}`` when empty), nesting bounded; 422 for anything else (its size is
+    capped by :class:`capture.limits.BodyLimits` while it is read)."""
+    raw = await request.body()
+    if not raw.strip():
+        return {}
+    try:
+        body = loads_bounded(raw)
+    except JsonTooDeep as exc:
+        raise ApiError(f"request body: {exc}", status=422) from None
+    except ValueError:
+        raise ApiError("request body must be JSON", status=422) from None
+    if not isinstance(body, dict):
+        raise ApiError("request body must be a JSON object", status=422)
+    return body
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    """Every error as ``{"error": "<one line>", "kind": ...}``; anything unexpected as 500 with an error id (the
+    traceback logged under it, nothing of the node's files or code in the answer)."""
+
+    @app.exception_handler(ApiError)
+    async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
+        return JSONResponse({"error": str(exc), "kind": exc.kind}, status_code=exc.status)
+
+    @app.exception_handler(CameraError)
+    async def _camera_error(request: Request, exc: CameraError) -> JSONResponse:
+        kind, status = error_kind(exc)
+        body: dict[str, Any] = {"error": " ".join(exc.problem.split()), "kind": kind}
+        if isinstance(exc, CameraUnsupported) and exc.unsupported:
+            body["unsupported"] = dict(exc.unsupported)
+        return JSONResponse(body, status_code=status)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return JSONResponse({"error": str(exc.detail), "kind": "bad-request"}, status_code=exc.status_code)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        first = exc.errors()[0] if exc.errors() else {}
+        where = ".".join(str(p) for p in first.get("loc", ()))
+        return JSONResponse({"error": f"invalid request: {where}: {first.get('msg', 'invalid')}", "kind": "bad-request"},
+                            status_code=422)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        error_id = secrets.token_hex(6)
+        log.error("internal error %s on %s %s", error_id, request.method, request.url.path, exc_info=exc)
+        return JSONResponse({"error": "internal error", "kind": "internal", "error_id": error_id}, status_code=500)
 
 
 def error_kind(exc: BaseException) -> tuple[str, int]:
@@ -229,7 +290,7 @@ class NodeCameras:
             item = self._spool.get(fid)
         if item is None or not item.path.is_file():
             raise ApiError(f"node {self.name}: no spooled frame {fid[:40]!r} (fetched and dropped, or the node restarted)",
-                           status=404)
+                           status=404, kind="not-found")
         return item
 
     def unspool(self, fid: str | None = None, *, serial: str | None = None, name: str | None = None) -> int:
@@ -341,18 +402,10 @@ def create_node_app(node: NodeCameras, *, token_hash: str,
     """The node's HTTP app over ``node`` (module docstring); ``token_hash``: the scrypt hash of its token."""
     app = FastAPI(title=f"hairbooth node {node.name}", version=str(API_VERSION), docs_url=None, redoc_url=None,
                   openapi_url="/v1/openapi.json")
-    install_error_handlers(app)
+    _install_error_handlers(app)
     app.add_middleware(BodyLimits, default=_BODY_LIMIT)
     auth = _TokenCheck(token_hash)
     app.state.node = node
-
-    @app.exception_handler(CameraError)
-    async def _camera_error(request: Request, exc: CameraError) -> JSONResponse:
-        kind, status = error_kind(exc)
-        body: dict[str, Any] = {"error": " ".join(exc.problem.split()), "kind": kind}
-        if isinstance(exc, CameraUnsupported) and exc.unsupported:
-            body["unsupported"] = dict(exc.unsupported)
-        return JSONResponse(body, status_code=status)
 
     @app.middleware("http")
     async def _require_token(request: Request, call_next: Callable[[Request], Any]) -> Any:

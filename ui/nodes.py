@@ -237,9 +237,14 @@ class MockNodes:
         self._closed = False
         self._lock = threading.Lock()
         self._timers: list[threading.Timer] = []
+        self._spawner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mock-node-spawner")
         self._log = open(work / "nodes.log", "ab")  # closed in close()
 
     def _spawn(self, k: int, port: int | None = None) -> Path:
+        # on one long-lived thread: PR_SET_PDEATHSIG fires when the *thread* that forked the child ends
+        return self._spawner.submit(self._spawn_now, k, port).result()
+
+    def _spawn_now(self, k: int, port: int | None) -> Path:
         ready = self.work / f"node{k}.ready"
         ready.unlink(missing_ok=True)
         cmd = [sys.executable, "-m", "ui.cli", "node", "--config", str(self.configs[k - 1]), "--ready-file", str(ready)]
@@ -323,6 +328,7 @@ class MockNodes:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait(5)
+        self._spawner.shutdown(wait=True)
         self._log.close()
         if self._own_work:
             shutil.rmtree(self.work, ignore_errors=True)

@@ -52,6 +52,7 @@ computed from the clock when a camera is asked.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import logging
@@ -303,8 +304,23 @@ class ReplayCamera:
                 p.unlink(missing_ok=True)
         return f
 
+    def _save_state(self) -> None:
+        """With ``card_dir``: what the body itself keeps through a host restart — its clock, and the exposures
+        it took whose files are not on the card yet (epoch seconds; lock held)."""
+        folder = self._card_folder()
+        if folder is None:
+            return
+        folder.mkdir(parents=True, exist_ok=True)
+        state = {"host_base": self._host_base, "cam_base": self._cam_base,
+                 "pending": [self.rig.to_epoch(e.expose_at) for e in self._scheduled],
+                 "written": [self.rig.to_epoch(e.written_at) for e in self._scheduled]}
+        tmp = folder / ".state.part"
+        tmp.write_text(json.dumps(state))
+        tmp.replace(folder / ".state")
+
     def _load_card(self) -> bool:
-        """The card as a previous process left it in ``card_dir`` (False: nothing there)."""
+        """The card as a previous process left it in ``card_dir`` (False: nothing there): its files, the body's
+        clock, and the exposures taken before the restart, their files now written (no host got their events)."""
         folder = self._card_folder()
         if folder is None or not folder.is_dir():
             return False
@@ -319,6 +335,15 @@ class ReplayCamera:
             self._card[ref.name] = _CardFile(ref, data, -1, downloaded=bool(m.get("downloaded")))
             self._counter = max(self._counter, int(m.get("counter") or 0))
             found = True
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            state = json.loads((folder / ".state").read_text())
+            self._host_base, self._cam_base = float(state["host_base"]), float(state["cam_base"])
+            offset = self.rig.to_epoch(0.0)
+            for exposed, written in zip(state["pending"], state["written"], strict=True):
+                e = _Exposure(float(exposed) - offset, float(written) - offset, -1, written_at=float(written) - offset)
+                self._land(e)  # not connected yet: on the card, no event
+            found = True
+        self._save_state()
         return found
 
     # ------------------------------------------------------------------ simulation core (lock held)
@@ -331,6 +356,8 @@ class ReplayCamera:
         for e in due:
             self._scheduled.remove(e)
             self._land(e)
+        if due:
+            self._save_state()
         return now
 
     def _land(self, e: _Exposure) -> None:
@@ -458,6 +485,7 @@ class ReplayCamera:
         late = self.faults["late"].late_s if "late" in self.faults else 0.0
         e.ready_at = event_at + late
         self._scheduled.append(e)
+        self._save_state()
         self._cond.notify_all()
 
     def trigger_at(self, t: float) -> None:
@@ -622,6 +650,7 @@ class ReplayCamera:
             sent = math.floor(host)
             if "clock-skew" not in self.faults:
                 self._host_base, self._cam_base = host, float(sent)
+                self._save_state()
             shown = math.floor(self.camera_time(host))
             return clock_reading(shown, host, host, widget="datetime", sent=sent, set_start=host, set_end=host)
 
