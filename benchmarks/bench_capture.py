@@ -22,7 +22,10 @@ were busy against the bus limit (a bus's bytes at its rate: no schedule can move
 the last transfer to the committed shoot against the 5 s target.
 
     .venv/bin/python benchmarks/bench_capture.py [--cameras 66] [--shots 100]
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_capture.py --real-sizes [--raw] [--bus-mb-s 30]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_capture.py --real-sizes [--raw] [--bus-mb-s 30] [--nodes 3]
+
+(4) ``--real-sizes --nodes N``: then the same shot with the cameras over N ``hairbooth node`` processes on the
+loopback (the bodies' buses split between them), the frames streamed to the daemon over HTTP.
 """
 
 from __future__ import annotations
@@ -151,6 +154,63 @@ def real_sizes(tmp: Path, n: int, *, raw: bool, bus_mb_s: float) -> None:
     print(f"    last transfer -> stored and verified: {lag:.3f} s (target <= {TARGET_S:g} s, ratio {lag / TARGET_S:.3f})")
 
 
+def real_sizes_nodes(tmp: Path, n: int, nodes: int, *, bus_mb_s: float) -> None:
+    """(4) The shot of (3) with the cameras split over ``nodes`` capture-node processes on the loopback
+    (``hairbooth node``, as ``replay --nodes``): each node's bodies on its own USB buses (the same 6 buses in all,
+    contiguous blocks), frames spooled on the node and streamed to the daemon over HTTP with their SHA-256."""
+    import re
+
+    from ui.nodes import start_mock_nodes
+    from ui.wiring import mock_config_toml
+
+    shoot = tmp / "rec-real"
+    if not shoot.is_dir():
+        recorded_shoot(shoot, n)
+    text = mock_config_toml(shoot, tmp / "store-nodes")
+    text = re.sub(r"^bus_mb_per_s = .*$", f"bus_mb_per_s = {bus_mb_s}\nframe_scale = 4", text, count=1, flags=re.M)
+    for key, value in (("frame_s", 120.0), ("download_s", 120.0), ("shot_s", 300.0)):
+        text = re.sub(rf"^{key} = .*$", f"{key} = {value}", text, count=1, flags=re.M)
+    t0 = time.perf_counter()
+    cfg, mock = start_mock_nodes(text, nodes, source="bench", base_dir=shoot)  # the nodes make the full-size frames
+    made_s = time.perf_counter() - t0
+    try:
+        d = build_daemon(cfg, pipeline=lambda p, pr, **k: {})
+        clients = d.devices.node_clients()
+        d.start()
+        try:
+            d.shoot_and_wait(300)  # warm-up
+            before = {k: c.call("x", "GET", "/v1/mock/buses") for k, c in clients.items()}
+            r = d.shoot_and_wait(300)
+            after = {k: c.call("x", "GET", "/v1/mock/buses") for k, c in clients.items()}
+            stats = {k: c.stats() for k, c in clients.items()}
+        finally:
+            d.stop()
+    finally:
+        mock.close()
+    t = r.timings_s
+    per_bus = {f"{k}/{b}": v["bytes"] - before[k][b]["bytes"] for k in after for b, v in after[k].items()}
+    # a bus's busy window in this shot: its last transfer's end against the shot's first transfer start on it
+    ends = [v["last_end"] for k in after for v in after[k].values() if v["last_end"] is not None]
+    starts = [v["last_end"] for k in before for v in before[k].values() if v["last_end"] is not None]
+    limit = max(per_bus.values()) / (bus_mb_s * 1e6)
+    total = sum(per_bus.values())
+    collect = t["collect_s"]
+    print(f"(4) the same {n}-camera shot over {nodes} capture nodes (made in {made_s:.0f} s): {r.state.value} "
+          f"({len(r.missing)} missing, {r.status})")
+    print(f"    {total / 1e6:.0f} MB moved over {len(per_bus)} buses, {min(per_bus.values()) / 1e6:.0f}-"
+          f"{max(per_bus.values()) / 1e6:.0f} MB per bus; bus limit {limit:.2f} s (the fullest bus at {bus_mb_s:g} MB/s)")
+    print(f"    collect (trigger's frames waited, downloaded on the nodes, streamed to the daemon and written) {collect:.2f} s "
+          f"against the bus limit: ratio {collect / limit:.3f}; last bus transfer ended {max(ends) - max(starts):.2f} s "
+          f"after the warm-up's")
+    for k, st in stats.items():
+        print(f"    {k}: {st['frames']} frames, {st['mb']:.0f} MB, mean {st['mean_mb_s']} MB/s a frame over HTTP, "
+              f"clock {st['clock']['offset_s'] * 1000 if st['clock'] else float('nan'):+.2f} ms")
+    print(f"    arm {t['settings_s'] + t['arm_s']:.3f} s, fire {t['fire_s']:.3f} s, collect {t['collect_s']:.3f} s, "
+          f"verify {t['verify_s']:.3f} s, store {t['store_s']:.3f} s, total {t['total_s']:.3f} s")
+    lag = t["last_transfer_to_stored_s"]
+    print(f"    last transfer -> stored and verified: {lag:.3f} s (target <= {TARGET_S:g} s, ratio {lag / TARGET_S:.3f})")
+
+
 def _growth_by_area(before: tracemalloc.Snapshot, after: tracemalloc.Snapshot) -> dict[str, float]:
     """Traced bytes gained between two snapshots, by who allocated them: the simulators (``hwmocks``: they
     keep a log of every line change, by design), the daemon (``capture``, ``rig``, ``recon``, ``ui``), other."""
@@ -233,11 +293,15 @@ def main() -> None:
     ap.add_argument("--real-sizes", action="store_true", help="one shot of full-size frames over USB 2.0 buses (3)")
     ap.add_argument("--raw", action="store_true", help="with --real-sizes: raw+jpeg (each body adds its RAW)")
     ap.add_argument("--bus-mb-s", type=float, default=30.0, help="with --real-sizes: USB bus bandwidth, MB/s")
+    ap.add_argument("--nodes", type=int, default=0,
+                    help="with --real-sizes: then the same shot over N capture-node processes (4)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-capture-"))
     try:
         if args.real_sizes:
             real_sizes(tmp, args.cameras, raw=args.raw, bus_mb_s=args.bus_mb_s)
+            if args.nodes:
+                real_sizes_nodes(tmp, args.cameras, args.nodes, bus_mb_s=args.bus_mb_s)
             return
         one_shot(tmp, args.cameras)
         many_shots(tmp, args.cameras, max(args.warmup + 18 + args.traced, args.shots), max(1, args.traced),

@@ -591,10 +591,29 @@ class RigDevices:
                 "settings_differences": diffs.get(e.serial, {}),
                 "last_error": self.last_errors.get(e.serial),
             })  # fmt: skip
-        return {
+            if getattr(cam, "node", None):
+                cams[-1]["node"] = str(cam.node)  # type: ignore[union-attr]
+        out = {
             "rig_id": self.config.rig_id,
             "settings": self.config.camera_backend.settings.to_json(),
             "trigger": self._trigger_health().to_json(),
             "cameras": cams,
             "status_at": self._status_at,
         }
+        nodes = self.nodes_json()
+        if nodes:
+            out["nodes"] = nodes
+        return out
+
+    def nodes_json(self) -> list[dict[str, Any]]:
+        """Each capture node: name, URL, ``state`` (``up``; ``down`` while its last call failed, with
+        ``last_error``), its cameras (how many online), the clock offset last measured, frames and MB fetched,
+        the mean and the last frame's transfer rate (MB/s)."""
+        out = []
+        for name, client in self.node_clients().items():
+            st = dict(client.stats())
+            serials = [s for s, c in self.cameras.items() if getattr(c, "node", None) == name]
+            st.update(state="down" if st.get("last_error") else "up", cameras=len(serials),
+                      online=sum(1 for s in serials if s in self.workers and self.open_errors.get(s) is None))
+            out.append(st)
+        return out

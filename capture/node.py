@@ -46,7 +46,8 @@ frames; the oldest are dropped first (they are still on the cards).
 
 ``on_release`` (the mock rig's simulated trigger line, :mod:`ui.wiring`) adds ``POST /v1/mock/release``
 ``{"channels": [...], "t_ns": N}`` -> ``{"contacts": [[channel, t_ns], ...]}``: a replay node's bodies expose
-when the booth host's simulated trigger fires, and their X-contact closures go back to its feedback inputs.
+when the booth host's simulated trigger fires, and their X-contact closures go back to its feedback inputs;
+``mock_buses`` adds ``GET /v1/mock/buses`` (the simulated buses' bytes and busy windows, for benchmarks).
 """
 
 from __future__ import annotations
@@ -134,9 +135,17 @@ def _install_error_handlers(app: FastAPI) -> None:
             body["unsupported"] = dict(exc.unsupported)
         return JSONResponse(body, status_code=status)
 
+    @app.exception_handler(OSError)
+    async def _os_error(request: Request, exc: OSError) -> JSONResponse:  # a driver's or the spool's I/O error
+        why = f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else " ".join(str(exc).split())
+        return JSONResponse({"error": why or type(exc).__name__, "kind": "camera"}, status_code=502)
+
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        return JSONResponse({"error": str(exc.detail), "kind": "bad-request"}, status_code=exc.status_code)
+        why = str(exc.detail)
+        if exc.status_code in (404, 405):
+            why = f"{why}: {request.method} {request.url.path[:100]} (this node serves API v{API_VERSION} under /v1)"
+        return JSONResponse({"error": why, "kind": "bad-request"}, status_code=exc.status_code)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -398,8 +407,11 @@ class _TokenCheck:
 
 # ---------------------------------------------------------------------------------------------- the app
 def create_node_app(node: NodeCameras, *, token_hash: str,
-                    on_release: Callable[[tuple[int, ...], int], list[tuple[int, int]]] | None = None) -> FastAPI:
-    """The node's HTTP app over ``node`` (module docstring); ``token_hash``: the scrypt hash of its token."""
+                    on_release: Callable[[tuple[int, ...], int], list[tuple[int, int]]] | None = None,
+                    mock_buses: Callable[[], dict[str, Any]] | None = None) -> FastAPI:
+    """The node's HTTP app over ``node`` (module docstring); ``token_hash``: the scrypt hash of its token;
+    ``mock_buses`` (a replay node) adds ``GET /v1/mock/buses``: its simulated USB buses' bytes and busy windows
+    (monotonic seconds, one clock for every process of the host), for the benchmarks."""
     app = FastAPI(title=f"hairbooth node {node.name}", version=str(API_VERSION), docs_url=None, redoc_url=None,
                   openapi_url="/v1/openapi.json")
     _install_error_handlers(app)
@@ -539,5 +551,12 @@ def create_node_app(node: NodeCameras, *, token_hash: str,
             b: ReleaseBody = _parse(ReleaseBody, await json_body(request), "release")
             contacts = await asyncio.to_thread(release, tuple(b.channels), b.t_ns)
             return {"contacts": [[int(c), int(t)] for c, t in contacts]}
+
+    if mock_buses is not None:
+        buses = mock_buses
+
+        @app.get("/v1/mock/buses")
+        async def mock_bus_stats() -> dict[str, Any]:
+            return buses()
 
     return app

@@ -10,8 +10,8 @@
   split in position order over N real ``hairbooth node`` processes on 127.0.0.1 (random free ports, their own
   tokens), stopped and removed on :meth:`MockNodes.close` (and killed with this process: ``PR_SET_PDEATHSIG``).
   The fault ``node-down:K`` kills node K when a shot begins (before its arm); ``node-restart:K[:S]`` kills it
-  with SIGKILL when the shot's first frame is stored and starts it again S seconds later (default 1) on the
-  same port, its bodies' cards as they were.
+  with SIGKILL right after the trigger fired (the other nodes' frames are being transferred, its own are on
+  their way) and starts it again S seconds later (default 1) on the same port, its bodies' cards as they were.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 
 NODE_FAULTS = ("node-down", "node-restart")
 #: how long mock nodes may take to start (s): a Python process importing numpy, OpenCV and FastAPI on a busy host
-NODE_START_S = 90.0
+NODE_START_S = 300.0
 
 
 # ---------------------------------------------------------------------------------------------- daemon side
@@ -112,37 +112,39 @@ class NodeRelease:
     def __init__(self, clients: Mapping[str, Any]) -> None:
         self.clients = dict(clients)
         self.on_exposure: Callable[[int, int], None] | None = None
-        self._pool = ThreadPoolExecutor(max_workers=max(1, len(self.clients)), thread_name_prefix="node-release")
+        self._pool = ThreadPoolExecutor(max_workers=4 * max(1, len(self.clients)), thread_name_prefix="node-release")
 
     def on_release(self, channels: tuple[int, ...], t_ns: int) -> None:
-        def one(item: tuple[str, Any]) -> list[list[int]]:
-            name, client = item
-            try:
-                ans = client.call(f"node-{name}", "POST", "/v1/mock/release",
-                                  json={"channels": list(channels), "t_ns": int(t_ns)}, timeout_s=2.0)
-            except CameraError as exc:  # a node that is down takes no picture: its cameras fail on their own
-                log.warning("trigger release to node %s: %s", name, exc.problem)
-                return []
-            return list(ans.get("contacts", []))
+        """Sent without waiting: the trigger adapter asserts its next lines on time (each node's bodies expose
+        from ``t_ns``, whenever the message arrives), and the contacts are scheduled at their own times."""
+        for name, client in self.clients.items():
+            self._pool.submit(self._send, name, client, tuple(channels), int(t_ns))
 
-        for contacts in self._pool.map(one, self.clients.items()):
-            if self.on_exposure is not None:
-                for ch, t in contacts:
-                    self.on_exposure(int(ch), int(t))
+    def _send(self, name: str, client: Any, channels: tuple[int, ...], t_ns: int) -> None:
+        try:
+            ans = client.call(f"node-{name}", "POST", "/v1/mock/release", json={"channels": list(channels), "t_ns": t_ns},
+                              timeout_s=5.0)
+        except CameraError as exc:  # a node that is down takes no picture: its cameras fail on their own
+            log.warning("trigger release to node %s: %s", name, exc.problem)
+            return
+        if self.on_exposure is not None:
+            for ch, t in ans.get("contacts", []):
+                self.on_exposure(int(ch), int(t))
 
     def close(self) -> None:
         self._pool.shutdown(wait=False)
 
 
 # ---------------------------------------------------------------------------------------------- node side
-def build_node(config: Any) -> tuple[Any, Callable[[tuple[int, ...], int], list[tuple[int, int]]] | None]:
+def build_node(config: Any) -> tuple[Any, dict[str, Any]]:
     """The :class:`~capture.node.NodeCameras` of a node config (:class:`rig.config.node.NodeConfig`) and, for
-    replay cameras, the mock release (``(channels, t_ns) -> [(channel, t_ns) of each X-contact]``)."""
+    replay cameras, the mock hooks of :func:`capture.node.create_node_app`: ``on_release`` (``(channels, t_ns)
+    -> [(channel, t_ns) of each X-contact]``) and ``mock_buses``."""
     from capture.node import NodeCameras
 
     cb = config.cameras
     closers: list[Callable[[], None]] = []
-    release = None
+    hooks: dict[str, Any] = {}
     if cb.backend == "replay":
         from hwmocks.devices.replay import ReplayRig
         from hwmocks.errors import MockError
@@ -172,7 +174,11 @@ def build_node(config: Any) -> tuple[Any, Callable[[tuple[int, ...], int], list[
                     replay.on_exposure = None
             return contacts
 
-        release = on_release
+        def buses() -> dict[str, Any]:
+            return {name: {"bytes": b.bytes_total, "transfers": b.transfers_total, "first_start": b.first_start,
+                           "last_end": b.last_end, "mb_per_s": b.rate / 1e6} for name, b in replay.buses.items()}
+
+        hooks = {"on_release": on_release, "mock_buses": buses}
     else:
         from rig.cameras.factory import build_camera
 
@@ -181,7 +187,7 @@ def build_node(config: Any) -> tuple[Any, Callable[[tuple[int, ...], int], list[
                        keepalive_s=float(cb.keepalive_s), max_downloads_per_bus=int(cb.max_downloads_per_bus),
                        open_s=float(config.timeouts.camera_open_s), download_s=float(config.timeouts.download_s),
                        closers=closers)
-    return node, release
+    return node, hooks
 
 
 # ---------------------------------------------------------------------------------------------- faults
@@ -422,7 +428,7 @@ def node_fault_checkpoint(faults: Sequence[NodeFault], nodes: MockNodes) -> Call
             if f.kind == "node-down" and name == "begun":
                 pending.remove(f)
                 nodes.kill(f.node)
-            elif f.kind == "node-restart" and name.startswith("frame-"):
+            elif f.kind == "node-restart" and name == "after-fire":
                 pending.remove(f)
                 nodes.kill(f.node)
                 nodes.restart_later(f.node, 1.0 if f.param is None else f.param)

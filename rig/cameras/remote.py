@@ -73,15 +73,17 @@ class NodeClient:
     certificate; ``request_s`` bounds one call (a frame wait adds its own timeout)."""
 
     def __init__(self, name: str, url: str, token: str, *, ca_file: Path | None = None, request_s: float = 10.0,
-                 max_frame_bytes: int = MAX_FRAME_BYTES, transport: httpx.BaseTransport | None = None) -> None:
+                 max_frame_bytes: int = MAX_FRAME_BYTES, http: httpx.Client | None = None) -> None:
         self.name = name
         self.url = url.rstrip("/")
         self.request_s = float(request_s)
         self.max_frame_bytes = int(max_frame_bytes)
-        verify: ssl.SSLContext | bool = ssl.create_default_context(cafile=str(ca_file)) if ca_file else True
-        self._http = httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {token}"}, verify=verify,
-                                  timeout=httpx.Timeout(self.request_s), transport=transport,
-                                  limits=httpx.Limits(max_connections=256, max_keepalive_connections=128))
+        if http is None:  # ``http``: a ready client (tests hand in one bound to the app)
+            verify: ssl.SSLContext | bool = ssl.create_default_context(cafile=str(ca_file)) if ca_file else True
+            http = httpx.Client(base_url=self.url, verify=verify, timeout=httpx.Timeout(self.request_s),
+                                limits=httpx.Limits(max_connections=256, max_keepalive_connections=128))
+        http.headers["Authorization"] = f"Bearer {token}"
+        self._http = http
         self._lock = threading.Lock()
         #: the latest clock measurement: {"offset_s", "uncertainty_s", "rtt_s", "at"} (None: none yet)
         self.clock: dict[str, float] | None = None

@@ -7,6 +7,10 @@ them. Either way it prints the base URL first, then serves until Ctrl-C / SIGTER
 first). A store folder it created is removed again if the daemon fails to start; the temporary store of
 ``--mock`` without ``--store`` also when the daemon stops with no shot in it.
 
+``--mock SHOOT_DIR --nodes N`` splits the mock booth's cameras over N capture-node processes on 127.0.0.1
+(``hairbooth node``; real processes and sockets, stopped with the daemon); ``--fault node-down:K`` takes node K
+down as the first shot begins, ``node-restart:K[:S]`` kills it right after the trigger and starts it again S s later.
+
 ``--no-pipeline``: capture only. Shots are stored and queued as usual, but no reconstruction runs in this
 process: ``hairbooth worker --store DIR`` runs the queue (another process, or another user of the store's
 group); the booth and console follow its jobs all the same.
@@ -40,6 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--mock: inject a fault (e.g. drop:37, late:12:8, box-no-ack:A); repeatable")
     p.add_argument("--trigger", choices=("gpiod", "esper", "usb"), default="gpiod",
                    help="--mock: the simulated trigger backend (default gpiod)")
+    p.add_argument("--nodes", type=int, default=0, metavar="N",
+                   help="--mock: split the cameras over N capture-node processes on 127.0.0.1")
     p.add_argument("--no-pipeline", action="store_true",
                    help="capture only: shots are stored and queued, the pipeline is run by `hairbooth worker --store …`")
     p.set_defaults(func=run)
@@ -77,10 +83,35 @@ def run(args: argparse.Namespace) -> int:
     from ui.wiring import daemon_problems
 
     if args.mock is not None:
+        from ui.nodes import node_fault_checkpoint, parse_node_fault
+
+        node_faults = [f for f in (parse_node_fault(x) for x in args.fault) if f is not None]
+        if node_faults and not args.nodes:
+            from capture.errors import CaptureError
+
+            raise CaptureError("node faults (node-down:K, node-restart:K) need --nodes N")
+        faults = [x for x in args.fault if parse_node_fault(x) is None]
         with own_store(args.store) as store:
             tokens = {"booth": new_token(), "console": new_token()}
             cfg = _mock_config(args, store, tokens)
-            return _run(args, cfg, tokens)
+            if not args.nodes:
+                return _run(args, cfg, tokens, faults=faults)
+            from ui.nodes import start_mock_nodes
+
+            cfg, nodes = start_mock_nodes(Path(cfg.source).read_text(encoding="utf-8"), args.nodes, source=cfg.source,
+                                          base_dir=Path(args.mock).resolve(),
+                                          keep_cards=any(f.kind == "node-restart" for f in node_faults))
+            try:
+                for name, url in zip(nodes.names, nodes.urls, strict=True):
+                    print(f"  node {name}: {url}", flush=True)
+                checkpoint = node_fault_checkpoint(node_faults, nodes) if node_faults else None
+                return _run(args, cfg, tokens, faults=faults, checkpoint=checkpoint)
+            finally:
+                nodes.close()
+    if args.nodes:
+        from capture.errors import CaptureError
+
+        raise CaptureError("--nodes is for a mock booth (--mock SHOOT_DIR); a real rig lists its [[node]]s")
     if args.fault:
         from capture.errors import CaptureError
 
@@ -110,7 +141,8 @@ def _mock_config(args: argparse.Namespace, store: Path, tokens: dict[str, str]) 
     return load_rig_config(mock_file)
 
 
-def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
+def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str], *, faults: list[str] | None = None,
+         checkpoint: Any = None) -> int:
     """Bind, build and start the daemon of ``cfg``, print where it is, serve until stopped."""
     from ui.wiring import build_daemon
 
@@ -120,7 +152,8 @@ def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
     port = sock.getsockname()[1]
     base = f"http://{host if ':' not in host else f'[{host}]'}:{port}"
     try:
-        daemon = build_daemon(cfg, faults=args.fault, pipeline_worker=not args.no_pipeline)
+        daemon = build_daemon(cfg, faults=args.fault if faults is None else faults, pipeline_worker=not args.no_pipeline,
+                              checkpoint=checkpoint)
     except BaseException:
         sock.close()
         raise

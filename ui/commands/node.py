@@ -52,12 +52,12 @@ def run(args: argparse.Namespace) -> int:
     scheme = "https" if cfg.node.tls_cert else "http"
     url = f"{scheme}://{host if ':' not in host else f'[{host}]'}:{port}"
     try:
-        node, release = build_node(cfg)
+        node, hooks = build_node(cfg)
     except BaseException:
         sock.close()
         raise
     try:
-        app = create_node_app(node, token_hash=cfg.node.token_hash, on_release=release)
+        app = create_node_app(node, token_hash=cfg.node.token_hash, **hooks)
         threading.Thread(target=node.open_all, name="node-open", daemon=True).start()
         print(f"hairbooth node {cfg.node.name}: {url} ({len(node.cameras)} camera(s))", flush=True)
         if args.ready_file is not None:

@@ -4,6 +4,7 @@
 // if the session ends (logout elsewhere, daemon restart) the next call brings the login back.
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
+import { nodeCell, renderNodes } from './nodes.js';
 
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
@@ -100,7 +101,7 @@ async function loadRig() {
     const thumb = c.last_frame ? `<img src="${esc(c.last_frame)}" alt="last frame of camera ${esc(c.position)}">` : '<div class="no-frame">no frame yet</div>';
     const rebind = (c.reconnections || []).slice(-1)[0];
     const diffText = Object.entries(diffs).map(([k, v]) => `${esc(k)} ${esc(v[1])} (rig ${esc(v[0])})`).join(', ');
-    div.innerHTML = `${thumb}<div><span class="pos">${esc(c.position)}</span> ${esc(c.serial)} · ${esc(c.bus || '')}`
+    div.innerHTML = `${thumb}<div><span class="pos">${esc(c.position)}</span> ${esc(c.serial)} · ${esc(c.bus || '')}${nodeCell(c)}`
       + `${c.trigger_channel != null ? ` · ch ${esc(c.trigger_channel)}` : ''}</div>
       <div data-testid="camera-connection">${c.ok ? esc(CONNECTION[c.connection] || c.connection)
     : `<span class="why">${esc(CONNECTION[c.connection] || c.connection)}</span>`}
@@ -113,6 +114,7 @@ async function loadRig() {
         + ` (${esc(c.reconnections.length)}×)</div>` : ''}`;
     grid.appendChild(div);
   }
+  renderNodes(rig, $('node-list'));
   grid.dataset.loaded = String(Date.now());
 }
 

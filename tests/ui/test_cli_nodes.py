@@ -1,0 +1,78 @@
+"""``hairbooth replay --nodes N``: the mock rig over N real capture-node processes on the loopback (issue 21)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from recon.shoot import load_shoot
+from tests.capture.fakes import write_recorded_shoot
+from ui.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+def _stored(capsys) -> tuple[Path, str]:
+    out = capsys.readouterr().out
+    return Path(out.strip().splitlines()[-1]), out
+
+
+def test_66_cameras_over_3_nodes_are_all_stored_each_naming_its_node(tmp_path: Path, capsys) -> None:
+    recorded = write_recorded_shoot(tmp_path / "rec", 66)
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--nodes", "3"]) == 0
+    folder, out = _stored(capsys)
+    m = load_shoot(folder).manifest  # checksums verified
+    assert m.status == "complete" and len(m.ok_cameras) == 66
+    assert {c.node for c in m.cameras if c.position <= 22} == {"node1"}
+    assert {c.node for c in m.cameras if c.position > 44} == {"node3"}
+    nodes = m.capture["nodes"]
+    assert sorted(nodes) == ["node1", "node2", "node3"] and all(n["state"] == "up" for n in nodes.values())
+    assert all(abs(n["clock"]["offset_s"]) < 0.5 and n["clock"]["rtt_s"] > 0 for n in nodes.values())
+    assert "node node2: up" in out and "cameras 23-44" in out
+    # the X-contacts of the node's bodies reached the booth host's feedback inputs
+    assert {c.sync for c in m.cameras} == {"feedback"}
+
+
+def test_a_node_down_at_arm_leaves_a_partial_shoot_naming_the_node_and_its_cameras(tmp_path: Path, capsys) -> None:
+    recorded = write_recorded_shoot(tmp_path / "rec", 66)
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--nodes", "3", "--fault", "node-down:2"]) == 0
+    folder, out = _stored(capsys)
+    m = load_shoot(folder).manifest  # the other nodes' frames intact: every checksum verified
+    assert m.status == "partial" and len(m.ok_cameras) == 44
+    assert all(c.sha256 and c.size for c in m.ok_cameras)
+    down = [c for c in m.cameras if c.status != "ok"]
+    assert [c.position for c in down] == list(range(23, 45)) and {c.node for c in down} == {"node2"}
+    assert all("its capture node node2 is down" in (c.error or "") for c in down)
+    n2 = m.capture["nodes"]["node2"]
+    assert n2["state"] == "down" and "unreachable" in n2["error"] and n2["positions"] == list(range(23, 45))
+    assert m.capture["nodes"]["node1"]["state"] == "up"
+    raw = json.loads((folder / "manifest.json").read_text())
+    assert sorted(raw["capture"]["missing"]) == [f"SNR{p:04d}" for p in range(23, 45)]
+    assert "node node2: DOWN" in out and "cameras 23-44 are missing" in out
+
+
+def test_a_node_killed_mid_transfer_and_restarted_hands_over_the_frames_on_its_cards(tmp_path: Path, capsys) -> None:
+    """SIGKILL of node 2 right after the trigger, while the other nodes' frames are transferred; it is started
+    again 1 s later on its port: the shot waits for its cameras to be re-bound and fetches this shot's frames
+    from their cards (each with its sync: the bodies' clocks and card times survived the node)."""
+    recorded = write_recorded_shoot(tmp_path / "rec", 9)
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--nodes", "3",
+                 "--fault", "node-restart:2:1"]) == 0
+    folder, _ = _stored(capsys)
+    m = load_shoot(folder).manifest
+    assert m.status == "complete" and len(m.ok_cameras) == 9
+    rebound = m.capture["reconnected"]
+    assert sorted(v["position"] for v in rebound.values()) == [4, 5, 6]
+    assert all(v["port"].startswith("node:node2/") for v in rebound.values())
+
+
+def test_node_faults_are_checked(tmp_path: Path, capsys) -> None:
+    recorded = write_recorded_shoot(tmp_path / "rec", 3)
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--fault", "node-down:2"]) == 2
+    assert "need --nodes N" in capsys.readouterr().err
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--nodes", "2", "--fault", "node-down:x"]) == 2
+    assert "must be node-down:K" in capsys.readouterr().err
+    assert main(["replay", str(recorded), "--store", str(tmp_path / "s"), "--nodes", "9"]) == 2
+    assert "--nodes must be 1..3" in capsys.readouterr().err
