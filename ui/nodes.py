@@ -241,6 +241,8 @@ class MockNodes:
         self.ports: list[int] = [0] * len(configs)
         self._own_work = own_work
         self._closed = False
+        #: the rig config (TOML) with the nodes' [[node]] entries, once started by start_mock_nodes
+        self.rig_toml = ""
         self._lock = threading.Lock()
         self._timers: list[threading.Timer] = []
         self._spawner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mock-node-spawner")
@@ -410,6 +412,7 @@ def start_mock_nodes(config_text: str, n: int, *, source: str, base_dir: Path, w
             text += (f"\n[[node]]\nname = \"node{k}\"\nurl = {_toml_str(nodes.urls[k - 1])}\ncameras = [{serials}]\n"
                      f"token_file = {_toml_str(token_file)}\n")
         cfg = parse_rig_config(text, source=source, base_dir=base_dir)
+        nodes.rig_toml = text
     except BaseException:
         nodes.close()
         raise
