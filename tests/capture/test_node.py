@@ -229,3 +229,18 @@ def test_frame_refs_from_the_node_are_in_this_hosts_clock(node) -> None:
     assert isinstance(ref, FrameRef)
 
 
+
+
+def test_a_cameras_clock_reading_is_against_this_host_through_the_nodes_offset(node, monkeypatch) -> None:
+    _, tc, cams = node
+    cam = _remote(tc)
+    cam.open()
+    cams["SNN0001"].clock_offset_s = 0.25  # the body runs 0.25 s ahead of the node
+    node_clock = {"offset_s": -3.0, "uncertainty_s": 0.004, "rtt_s": 0.008, "at": 1.0, "mono": 0.0}
+    monkeypatch.setattr(cam.client, "measure_clock", lambda **kw: dict(node_clock))  # the node 3 s behind this host
+    reading = cam.sync_clock()
+    assert reading is not None
+    assert reading.offset_s == pytest.approx(-2.75) and reading.uncertainty_s == pytest.approx(0.014)
+    # the measurement itself: the node answers its time; on one host the offset is ~0, within its round trip
+    real = NodeClient("node7", "http://node7.test", TOKEN, http=tc).measure_clock()
+    assert abs(real["offset_s"]) <= real["uncertainty_s"] + 0.05 and real["rtt_s"] >= 0

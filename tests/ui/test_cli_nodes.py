@@ -125,3 +125,64 @@ def test_kill_9_of_the_daemon_mid_shot_then_a_restart_fetches_the_rest_through_t
     m = load_shoot(tmp_path / "store" / "shoots" / r["id"]).manifest
     assert m.status == "complete" and len(m.ok_cameras) == 6 and {c.node for c in m.cameras} == {"node1", "node2"}
     assert "resuming" in [h["state"] for h in m.capture["history"]]
+
+
+def test_a_node_over_tls_is_reached_with_its_ca_and_refused_without(tmp_path: Path) -> None:
+    """``hairbooth node`` with tls_cert / tls_key: the daemon's client checks the certificate against ca_file."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import time
+
+    from rig.cameras.remote import NodeClient, RemoteCamera
+    from rig.errors import CameraDisconnected
+    from rig.secrets import hash_secret, new_token
+
+    if shutil.which("openssl") is None:
+        pytest.skip("no openssl to make a certificate")
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out", str(cert),
+                    "-days", "1", "-subj", "/CN=127.0.0.1", "-addext", "subjectAltName=IP:127.0.0.1"],
+                   check=True, capture_output=True)
+    recorded = write_recorded_shoot(tmp_path / "rec", 2)
+    token = new_token()
+    conf = tmp_path / "node.toml"
+    conf.write_text(f"""[node]
+name = "tls1"
+port = 0
+token_hash = "{hash_secret(token)}"
+tls_cert = "{cert}"
+tls_key = "{key}"
+spool_dir = "{tmp_path / 'spool'}"
+[cameras]
+backend = "replay"
+[cameras.replay]
+shoot_dir = "{recorded}"
+[[camera]]
+serial = "SNR0001"
+position = 1
+""")
+    ready = tmp_path / "ready.json"
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, "-m", "ui.cli", "node", "--config", str(conf), "--ready-file", str(ready)],
+                            cwd=root, env={**os.environ, "PYTHONPATH": str(root)}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not ready.is_file():
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:] if proc.stderr else ""
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        url = json.loads(ready.read_text())["url"]
+        assert url.startswith("https://127.0.0.1:")
+        cam = RemoteCamera(NodeClient("tls1", url, token, ca_file=cert), "SNR0001")
+        cam.open()
+        assert cam.status().serial == "SNR0001"
+        with pytest.raises(CameraDisconnected, match="CERTIFICATE_VERIFY_FAILED"):
+            RemoteCamera(NodeClient("tls1", url, token), "SNR0001").status()
+        with pytest.raises(CameraDisconnected, match="tls1"):
+            RemoteCamera(NodeClient("tls1", url.replace("https", "http"), token), "SNR0001").status()
+    finally:
+        proc.terminate()
+        proc.wait(20)
