@@ -244,3 +244,19 @@ def test_a_cameras_clock_reading_is_against_this_host_through_the_nodes_offset(n
     # the measurement itself: the node answers its time; on one host the offset is ~0, within its round trip
     real = NodeClient("node7", "http://node7.test", TOKEN, http=tc).measure_clock()
     assert abs(real["offset_s"]) <= real["uncertainty_s"] + 0.05 and real["rtt_s"] >= 0
+
+
+def test_a_rig_file_with_nodes_reports_every_node_problem_naming_its_key(tmp_path: Path) -> None:
+    from rig.config import parse_rig_config
+
+    head = f'rig_id = "r"\n[store]\npath = "{tmp_path}"\n[[camera]]\nserial = "A1"\nposition = 1\n'
+    cfg = parse_rig_config(head + '[[node]]\nname = "n1"\nurl = "http://10.0.0.2:8765"\ncameras = ["A1"]\n'
+                                  'token_file = "n1.token"\n', base_dir=tmp_path)
+    assert cfg.nodes[0].token_file == tmp_path / "n1.token" and cfg.node_of("A1") is cfg.nodes[0]
+    with pytest.raises(ConfigError) as ei:
+        parse_rig_config(head + '[[node]]\nname = "-x"\nurl = "http://h:1"\ncameras = ["A1", "Q"]\n'
+                                '[[node]]\nname = "n2"\nurl = "10.0.0.3"\ncameras = []\ntoken_env = "T"\n')
+    probs = ei.value.problems
+    assert any(p.startswith("node[0].name: must be 1-32 letters") for p in probs)
+    assert any(p.startswith("node[1].url: must be http(s)://HOST[:PORT]") for p in probs)
+    assert "node[1].cameras: must not be empty" in probs
