@@ -179,7 +179,7 @@ def real_sizes_nodes(tmp: Path, n: int, nodes: int, *, bus_mb_s: float) -> None:
         d.start()
         try:
             d.shoot_and_wait(300)  # warm-up
-            before = {k: c.call("x", "GET", "/v1/mock/buses") for k, c in clients.items()}
+            before = {k: c.call("x", "GET", "/v1/mock/buses", params={"reset": "true"}) for k, c in clients.items()}
             r = d.shoot_and_wait(300)
             after = {k: c.call("x", "GET", "/v1/mock/buses") for k, c in clients.items()}
             stats = {k: c.stats() for k, c in clients.items()}
@@ -189,9 +189,8 @@ def real_sizes_nodes(tmp: Path, n: int, nodes: int, *, bus_mb_s: float) -> None:
         mock.close()
     t = r.timings_s
     per_bus = {f"{k}/{b}": v["bytes"] - before[k][b]["bytes"] for k in after for b, v in after[k].items()}
-    # a bus's busy window in this shot: its last transfer's end against the shot's first transfer start on it
-    ends = [v["last_end"] for k in after for v in after[k].values() if v["last_end"] is not None]
-    starts = [v["last_end"] for k in before for v in before[k].values() if v["last_end"] is not None]
+    busy = max(v["last_end"] - v["first_start"] for k in after for v in after[k].values()
+               if v["first_start"] is not None and v["last_end"] is not None)
     limit = max(per_bus.values()) / (bus_mb_s * 1e6)
     total = sum(per_bus.values())
     collect = t["collect_s"]
@@ -199,9 +198,8 @@ def real_sizes_nodes(tmp: Path, n: int, nodes: int, *, bus_mb_s: float) -> None:
           f"({len(r.missing)} missing, {r.status})")
     print(f"    {total / 1e6:.0f} MB moved over {len(per_bus)} buses, {min(per_bus.values()) / 1e6:.0f}-"
           f"{max(per_bus.values()) / 1e6:.0f} MB per bus; bus limit {limit:.2f} s (the fullest bus at {bus_mb_s:g} MB/s)")
-    print(f"    collect (trigger's frames waited, downloaded on the nodes, streamed to the daemon and written) {collect:.2f} s "
-          f"against the bus limit: ratio {collect / limit:.3f}; last bus transfer ended {max(ends) - max(starts):.2f} s "
-          f"after the warm-up's")
+    print(f"    transfers: buses busy {busy:.2f} s against the bus limit {limit:.2f} s (ratio {busy / limit:.3f}); collect "
+          f"(frames off the cards on the nodes, streamed to the daemon, written) {collect:.2f} s (ratio {collect / limit:.3f})")
     for k, st in stats.items():
         print(f"    {k}: {st['frames']} frames, {st['mb']:.0f} MB, mean {st['mean_mb_s']} MB/s a frame over HTTP, "
               f"clock {st['clock']['offset_s'] * 1000 if st['clock'] else float('nan'):+.2f} ms")

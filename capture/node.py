@@ -19,7 +19,8 @@ API version 1 (every path under ``/v1``; JSON answers, errors ``{"error": "<one 
 ``POST /v1/cameras/{serial}/clock``             set its clock to the node's and read it back -> the reading and
                                                 the node's time when it was taken (or ``{"reading": null}``)
 ``POST /v1/cameras/{serial}/trigger``           software trigger
-``POST /v1/cameras/{serial}/wait?timeout_s=T``  wait up to T s (0 < T <= 600) for the new-frame event -> the ref
+``POST /v1/cameras/{serial}/wait?timeout_s=T``  wait up to T s (0 < T <= 600) for the new-frame event -> the ref;
+                                                the node starts taking that frame off the card into its spool
 ``GET  /v1/cameras/{serial}/frames``            the frames on its card
 ``POST /v1/cameras/{serial}/download``          ``{"folder", "name", "capture_time"}``: the frame from the card into
                                                 the node's spool (disk) -> ``{"id", "bytes", "sha256", "mime"}``
@@ -224,6 +225,8 @@ class NodeCameras:
         self.spool_dir.mkdir(parents=True, exist_ok=True)
         os.chmod(self.spool_dir, 0o700)
         self._spool: OrderedDict[str, Spooled] = OrderedDict()
+        #: frames being taken off the cards as soon as their event came (serial, folder, name) -> the download
+        self._prefetch: OrderedDict[tuple[str, str, str], Future[Spooled]] = OrderedDict()
         self._lock = threading.Lock()
         self._closers = list(closers)
         self.bytes_sent = 0
@@ -294,6 +297,20 @@ class NodeCameras:
             old.path.unlink(missing_ok=True)
         return item
 
+    def prefetch(self, serial: str, ref: FrameRef) -> None:
+        """Start taking ``ref`` off its card into the spool now, on the camera's worker (its bus's download
+        slots bound it): the USB bus is busy while the daemon streams earlier frames over the LAN."""
+        fut = self.submit(serial, self.download_to_spool, serial, ref)
+        with self._lock:
+            self._prefetch[(serial, ref.folder, ref.name)] = fut
+            while len(self._prefetch) > SPOOL_MAX_FRAMES:
+                self._prefetch.popitem(last=False)
+
+    def prefetched(self, serial: str, ref: FrameRef) -> Future[Spooled] | None:
+        """The prefetch of ``ref`` (taken: a second download of it starts afresh), or None."""
+        with self._lock:
+            return self._prefetch.pop((serial, ref.folder, ref.name), None)
+
     def spooled(self, fid: str) -> Spooled:
         with self._lock:
             item = self._spool.get(fid)
@@ -343,6 +360,12 @@ class NodeCameras:
 
 # ---------------------------------------------------------------------------------------------- wire models
 _MAX_TEXT = 1024
+
+
+class _FrameFile(FileResponse):
+    """A spooled frame streamed from its file in 1 MiB reads (Starlette's 64 KiB would cost a thread hop each)."""
+
+    chunk_size = 1024 * 1024
 
 
 class RefBody(BaseModel):
@@ -408,10 +431,11 @@ class _TokenCheck:
 # ---------------------------------------------------------------------------------------------- the app
 def create_node_app(node: NodeCameras, *, token_hash: str,
                     on_release: Callable[[tuple[int, ...], int], list[tuple[int, int]]] | None = None,
-                    mock_buses: Callable[[], dict[str, Any]] | None = None) -> FastAPI:
+                    mock_buses: Callable[[bool], dict[str, Any]] | None = None) -> FastAPI:
     """The node's HTTP app over ``node`` (module docstring); ``token_hash``: the scrypt hash of its token;
-    ``mock_buses`` (a replay node) adds ``GET /v1/mock/buses``: its simulated USB buses' bytes and busy windows
-    (monotonic seconds, one clock for every process of the host), for the benchmarks."""
+    ``mock_buses(reset)`` (a replay node) adds ``GET /v1/mock/buses[?reset=true]``: its simulated USB buses' bytes
+    and busy windows (monotonic seconds, one clock for every process of the host; ``reset`` starts new windows),
+    for the benchmarks."""
     app = FastAPI(title=f"hairbooth node {node.name}", version=str(API_VERSION), docs_url=None, redoc_url=None,
                   openapi_url="/v1/openapi.json")
     _install_error_handlers(app)
@@ -499,6 +523,7 @@ def create_node_app(node: NodeCameras, *, token_hash: str,
         if not 0 < timeout_s <= MAX_WAIT_S:
             raise ApiError(f"timeout_s must be in (0, {MAX_WAIT_S:g}], got {timeout_s!r}", status=422)
         ref: FrameRef = await run(serial, cam.wait_frame, timeout_s, timeout_s=timeout_s + call_s)
+        node.prefetch(serial, ref)
         return _ref_json(ref)
 
     @app.get("/v1/cameras/{serial}/frames")
@@ -511,6 +536,15 @@ def create_node_app(node: NodeCameras, *, token_hash: str,
         node.camera(serial)
         b: RefBody = _parse(RefBody, await json_body(request), "frame ref")
         ref = FrameRef(serial, b.folder, b.name, b.capture_time)
+        early = node.prefetched(serial, ref)
+        if early is not None:
+            try:
+                got: Spooled = await asyncio.wait_for(asyncio.wrap_future(early), node.download_s + call_s)
+                if got.path.is_file():
+                    return got.to_json()
+            except (CameraError, OSError, TimeoutError) as exc:  # taken again below, in the daemon's own time
+                log.warning("node %s: prefetch of %s from %s failed (%s): downloading it again", node.name, ref.name,
+                            serial, exc)
         item: Spooled = await run(serial, node.download_to_spool, serial, ref, timeout_s=node.download_s + call_s)
         return item.to_json()
 
@@ -518,8 +552,8 @@ def create_node_app(node: NodeCameras, *, token_hash: str,
     async def fetch(fid: str) -> FileResponse:
         item = node.spooled(fid)
         node.bytes_sent += item.size
-        return FileResponse(item.path, media_type=item.mime, headers={"X-Frame-SHA256": item.sha256,
-                                                                      "X-Frame-Bytes": str(item.size)})
+        return _FrameFile(item.path, media_type=item.mime, headers={"X-Frame-SHA256": item.sha256,
+                                                                    "X-Frame-Bytes": str(item.size)})
 
     @app.delete("/v1/frames/{fid}")
     async def drop(fid: str) -> dict[str, Any]:
@@ -556,7 +590,7 @@ def create_node_app(node: NodeCameras, *, token_hash: str,
         buses = mock_buses
 
         @app.get("/v1/mock/buses")
-        async def mock_bus_stats() -> dict[str, Any]:
-            return buses()
+        async def mock_bus_stats(reset: bool = False) -> dict[str, Any]:
+            return buses(reset)
 
     return app

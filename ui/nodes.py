@@ -174,7 +174,10 @@ def build_node(config: Any) -> tuple[Any, dict[str, Any]]:
                     replay.on_exposure = None
             return contacts
 
-        def buses() -> dict[str, Any]:
+        def buses(reset: bool = False) -> dict[str, Any]:
+            if reset:
+                for b in replay.buses.values():
+                    b.first_start = None
             return {name: {"bytes": b.bytes_total, "transfers": b.transfers_total, "first_start": b.first_start,
                            "last_end": b.last_end, "mb_per_s": b.rate / 1e6} for name, b in replay.buses.items()}
 
