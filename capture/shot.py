@@ -289,12 +289,14 @@ class Shot:
             return
         cams = self.journal["cameras"]
         report: dict[str, Any] = {}
+        with ThreadPoolExecutor(max_workers=len(clients), thread_name_prefix=f"shot-{self.shot_id}-nodes") as pool:
+            clocks = {name: pool.submit(self._context.copy().run, client.measure_clock) for name, client in clients.items()}
         for name, client in clients.items():
             serials = [s for s, c in cams.items() if c.get("node") == name]
             entry: dict[str, Any] = {"url": client.url, "cameras": serials,
                                      "positions": [cams[s]["position"] for s in serials]}
             try:
-                clock = client.measure_clock()
+                clock = clocks[name].result()
             except (RigError, OSError) as exc:
                 why = _problem(exc)
                 entry.update(state="down", error=why)
