@@ -163,6 +163,15 @@ class RigDevices:
     def trigger_label(self) -> str:
         return f"trigger {getattr(self.trigger, 'name', type(self.trigger).__name__)}"
 
+    def node_clients(self) -> dict[str, Any]:
+        """Capture node name -> its client (``rig.cameras.remote.NodeClient``), for the rig's remote cameras."""
+        out: dict[str, Any] = {}
+        for cam in self.cameras.values():
+            client = getattr(cam, "client", None)
+            if client is not None and getattr(cam, "node", None):
+                out.setdefault(str(cam.node), client)  # type: ignore[attr-defined]
+        return out
+
     @property
     def usable(self) -> list[str]:
         """Serials of the cameras that opened and verified, in rig order."""
@@ -390,7 +399,8 @@ class RigDevices:
                 if new_ports or since >= RETRY_OFFLINE_S or (stayed and since >= RETRY_OFFLINE_S / 5):
                     retry.append(s)
         for s, port in gone:
-            self.mark_offline(s, f"unplugged from {port}")
+            node = port[5:].split("/", 1)[0] if port.startswith("node:") else None
+            self.mark_offline(s, f"its capture node {node} stopped answering" if node else f"unplugged from {port}")
         for s in retry:
             self._start_open(s)
 
@@ -599,10 +609,29 @@ class RigDevices:
                 "settings_differences": diffs.get(e.serial, {}),
                 "last_error": self.last_errors.get(e.serial),
             })  # fmt: skip
-        return {
+            if getattr(cam, "node", None):
+                cams[-1]["node"] = str(cam.node)  # type: ignore[union-attr]
+        out = {
             "rig_id": self.config.rig_id,
             "settings": self.config.camera_backend.settings.to_json(),
             "trigger": self._trigger_health().to_json(),
             "cameras": cams,
             "status_at": self._status_at,
         }
+        nodes = self.nodes_json()
+        if nodes:
+            out["nodes"] = nodes
+        return out
+
+    def nodes_json(self) -> list[dict[str, Any]]:
+        """Each capture node: name, URL, ``state`` (``up``; ``down`` while its last call failed, with
+        ``last_error``), its cameras (how many online), the clock offset last measured, frames and MB fetched,
+        the mean and the last frame's transfer rate (MB/s)."""
+        out = []
+        for name, client in self.node_clients().items():
+            st = dict(client.stats())
+            serials = [s for s, c in self.cameras.items() if getattr(c, "node", None) == name]
+            st.update(state="down" if st.get("last_error") else "up", cameras=len(serials),
+                      online=sum(1 for s in serials if s in self.workers and self.open_errors.get(s) is None))
+            out.append(st)
+        return out
