@@ -16,7 +16,14 @@ what a vote must be: an example **rooted on the scalp reaching the cover strand 
   hidden layers run under it, roughly parallel. A sample of a path (with tangent ``t``) is *explained* when
   within the radial column from it outward (``depth`` mm, from the head centre; ``angle_bin`` degrees
   wide) the sheet-like cloud points are at least ``min_points`` and their orientations agree with ``t``
-  (mean ``cos²`` ≥ ``cos² angle``), or when it lies inside the head. Skin and clothing texture seen by
+  (mean ``cos²`` ≥ ``cos² angle``), or when it lies inside the head. Curls bound how well any one
+  tangent can agree: over a column a curl's captured orientations turn around the curl, so neither the
+  column's hair nor a curled path has one direction. The bar is therefore ``cos² angle`` times the best
+  agreement the path's own curl allows: the larger of the column's own best (its orientation tensor's
+  largest eigenvalue per point) and the path's coherence over the column's extent (the largest eigenvalue
+  of its tangents' mean outer product within ``depth / 2`` mm of arc each side). A straight path (a floater,
+  a stray hair, an example fitted to one) has coherence 1 and meets the full bar; only a curled path
+  through curled hair has it lowered. Skin and clothing texture seen by
   the orientation filters makes sheets too, but a path from the scalp down the neck crosses their
   bands instead of running with them.
 * **A fit** (an example under its transform, matched to cover samples) is explained when the example's
@@ -42,7 +49,8 @@ from hairfit.fitting import Cluster
 from hairfit.strands import StrandSet
 from hairfit.synthesis_config import SignedDistance
 
-__all__ = ["HairSupport", "SupportConfig", "clip_unexplained", "explained_clusters", "fit_paths", "sheetness"]
+__all__ = ["HairSupport", "SupportConfig", "clip_unexplained", "explained_clusters", "fit_paths", "path_coherence",
+           "sheetness"]
 
 log = logging.getLogger(__name__)
 
@@ -169,8 +177,12 @@ class HairSupport:
         log.info("hair support: %d of %d cloud points sheet-like", int(sheet.sum()), len(p))
         return cls(cfg, body, np.ascontiguousarray(sp), columns[0], np.stack(columns[1:]))
 
-    def explained(self, points: np.ndarray, tangents: np.ndarray) -> np.ndarray:
-        """``(N,)`` bool: whether each path sample ``points (N, 3)`` with unit ``tangents (N, 3)`` is explained."""
+    def explained(self, points: np.ndarray, tangents: np.ndarray, coherence: np.ndarray | None = None) -> np.ndarray:
+        """``(N,)`` bool: whether each path sample ``points (N, 3)`` with unit ``tangents (N, 3)`` is explained.
+
+        ``coherence (N,)`` in [1/3, 1]: the path's own tangent coherence about each sample
+        (:func:`path_coherence`; None: 1, a straight path), which lowers the bar in curled hair (module
+        docstring)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         t = np.asarray(tangents, dtype=np.float64).reshape(-1, 3)
         cfg = self.config
@@ -179,7 +191,14 @@ class HairSupport:
         s = self.tensor[(slice(None), *idx)].astype(np.float64)
         q = (t[:, 0] ** 2 * s[0] + t[:, 1] ** 2 * s[1] + t[:, 2] ** 2 * s[2]
              + 2.0 * (t[:, 0] * t[:, 1] * s[3] + t[:, 0] * t[:, 2] * s[4] + t[:, 1] * t[:, 2] * s[5]))
-        ok = (n >= cfg.min_points) & (q >= np.cos(np.radians(cfg.angle)) ** 2 * np.maximum(n, 1e-12))
+        best = n
+        if coherence is not None and len(p):
+            tensor = np.empty((len(p), 3, 3))
+            for k, (a, b) in enumerate(_COMPONENTS):
+                tensor[:, a, b] = tensor[:, b, a] = s[k]
+            column_best = np.linalg.eigvalsh(tensor)[:, 2]
+            best = np.minimum(n, np.maximum(column_best, np.asarray(coherence, dtype=np.float64).reshape(-1) * n))
+        ok = (n >= cfg.min_points) & (q >= np.cos(np.radians(cfg.angle)) ** 2 * np.maximum(best, 1e-12))
         if self.body is not None:
             ok |= self.body.signed_distance(p)[0] < 0.0
         return ok
@@ -196,10 +215,36 @@ class HairSupport:
         """``(S,)`` mm: each path's longest run of unexplained samples (by arc length)."""
         if paths.n_strands == 0:
             return np.zeros(0)
-        run = _runs(self.explained(paths.points, paths.tangents()), paths)
+        t = paths.tangents().astype(np.float64)
+        ok = self.explained(paths.points, t, path_coherence(paths, t, half_window=0.5 * self.config.depth))
+        run = _runs(ok, paths)
         out = np.zeros(paths.n_strands)
         np.maximum.at(out, paths.strand_index, run)
         return out
+
+
+def path_coherence(paths: StrandSet, tangents: np.ndarray, *, half_window: float) -> np.ndarray:
+    """``(P,)`` in [1/3, 1]: at each sample of ``paths``, the largest eigenvalue of the mean outer product
+    of the unit ``tangents (P, 3)`` of the samples of its own strand within ``half_window`` mm of arc length
+    (1 on a straight stretch, about 1/2 around a flat curl, 1/3 for tangents in every direction)."""
+    n = paths.n_points
+    if n == 0:
+        return np.zeros(0)
+    t = np.asarray(tangents, dtype=np.float64).reshape(-1, 3)
+    sid = paths.strand_index
+    # one increasing arc-length axis over all strands: each strand starts far past the previous one's end
+    s = paths.arclength().astype(np.float64)
+    span = float(s.max()) + 2.0 * half_window + 1.0
+    axis = s + sid * span
+    lo = np.searchsorted(axis, axis - half_window, side="left")
+    hi = np.searchsorted(axis, axis + half_window, side="right")
+    outer = np.concatenate([np.zeros((1, 6)), np.cumsum(np.stack([t[:, a] * t[:, b] for a, b in _COMPONENTS], axis=1),
+                                                         axis=0)])
+    window = (outer[hi] - outer[lo]) / np.maximum(hi - lo, 1)[:, None]
+    tensor = np.empty((n, 3, 3))
+    for k, (a, b) in enumerate(_COMPONENTS):
+        tensor[:, a, b] = tensor[:, b, a] = window[:, k]
+    return np.clip(np.linalg.eigvalsh(tensor)[:, 2], 1.0 / 3.0, 1.0)
 
 
 def _grid_shape(cfg: SupportConfig) -> tuple[int, int, int]:
@@ -279,7 +324,8 @@ def clip_unexplained(strands: StrandSet, support: HairSupport, *, min_length: fl
     if strands.n_strands == 0:
         return strands, 0.0
     pts = strands.points.astype(np.float64)
-    ok = support.explained(pts, strands.tangents().astype(np.float64))
+    t = strands.tangents().astype(np.float64)
+    ok = support.explained(pts, t, path_coherence(strands, t, half_window=0.5 * support.config.depth))
     run = _runs(ok, strands)
     sid = strands.strand_index
     pos = np.arange(strands.n_points) - strands.offsets[sid]

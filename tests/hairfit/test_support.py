@@ -10,7 +10,15 @@ from hairfit.errors import ParameterError
 from hairfit.fitting import Cluster
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
-from hairfit.support import HairSupport, SupportConfig, clip_unexplained, explained_clusters, fit_paths, sheetness
+from hairfit.support import (
+    HairSupport,
+    SupportConfig,
+    clip_unexplained,
+    explained_clusters,
+    fit_paths,
+    path_coherence,
+    sheetness,
+)
 
 SHELL_R = 110.0  # the captured outer layer of a cap of hair
 HEAD_R = 95.0
@@ -93,6 +101,54 @@ def test_a_path_across_the_hair_or_outside_it_is_not(cap) -> None:
     out = _meridian(SHELL_R + 50.0, 70.0, 10.0, 0.5)
     t = np.gradient(out, axis=0)
     assert support.explained(out, t / np.linalg.norm(t, axis=1, keepdims=True)).mean() < 0.05
+
+
+CURL_PERIOD = 20.0  # mm of arc per turn of a curl's orientation
+
+
+def _curled(m: np.ndarray, phase: float) -> np.ndarray:
+    """Unit orientations along a meridian ``m`` that turn in the hair's surface once every CURL_PERIOD mm
+    (the captured orientations of curled hair, or a curled strand's tangents), starting at ``phase``."""
+    down = np.gradient(m, axis=0)
+    down /= np.linalg.norm(down, axis=1, keepdims=True)
+    side = np.cross(m / np.linalg.norm(m, axis=1, keepdims=True), down)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(m, axis=0), axis=1))])
+    a = 2.0 * np.pi * s / CURL_PERIOD + phase
+    return np.cos(a)[:, None] * down + np.sin(a)[:, None] * side
+
+
+def test_path_coherence_is_one_on_a_straight_path_and_about_half_around_a_flat_curl() -> None:
+    s = np.linspace(0.0, 200.0, 101)
+    line = np.column_stack([np.zeros_like(s), -s, np.zeros_like(s)])
+    curl = np.column_stack([8.0 * np.cos(s / 8.0), -0.2 * s, 8.0 * np.sin(s / 8.0)])
+    paths = StrandSet.from_list([line, curl])
+    c = path_coherence(paths, paths.tangents(), half_window=20.0)
+    assert np.allclose(c[:101], 1.0)
+    assert 0.45 < np.median(c[101:]) < 0.6
+    assert path_coherence(StrandSet.from_list([]), np.zeros((0, 3)), half_window=20.0).shape == (0,)
+
+
+def test_a_curled_path_through_curled_hair_is_explained_a_straight_one_not() -> None:
+    rng = np.random.default_rng(3)
+    pts, ori = [], []
+    for az in np.arange(0.0, 2 * np.pi, 2.0 / SHELL_R):  # a cap of curls, each at its own phase
+        m = _meridian(SHELL_R, 89.0, -10.0, az)
+        pts.append(m)
+        ori.append(_curled(m, rng.uniform(0.0, 2.0 * np.pi)))
+    p = np.concatenate(pts)
+    support = HairSupport.build(p + rng.normal(0.0, 0.5, p.shape), np.concatenate(ori),
+                                body=SphereBoundary(radius=HEAD_R))
+    for r in (SHELL_R, SHELL_R - 12.0):
+        m = _meridian(r, 70.0, 10.0, 0.5)
+        curled = _curled(m, 1.0)
+        c = path_coherence(StrandSet.from_list([m]), curled, half_window=20.0)
+        assert support.explained(m, curled).mean() < 0.5  # one tangent against the whole curl: too strict
+        assert support.explained(m, curled, c).mean() > 0.95
+        straight = np.gradient(m, axis=0)
+        straight /= np.linalg.norm(straight, axis=1, keepdims=True)
+        c = path_coherence(StrandSet.from_list([m]), straight, half_window=20.0)
+        assert c.min() > 0.97  # its bar is lowered by the meridian's own bend only
+        assert support.explained(m, straight, c).mean() < 0.6
 
 
 def test_path_gaps_measure_the_longest_unexplained_run(cap) -> None:
