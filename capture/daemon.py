@@ -18,6 +18,12 @@ descriptor of the daemon outlives it.
 
 Every log record of a shot (its run, or its resume after a restart) carries the shot's id, as every record of
 its pipeline job does (:mod:`capture.logcontext`).
+
+With ``checks`` (a :class:`~capture.checks.CheckConfig`) every stored hair shot is checked right after it is
+stored (:mod:`capture.checks`, on a ``checks-<id>`` thread: the shot has ended and the next one may start); the
+result goes beside the shoot, into its manifest and onto the event stream (a ``checks`` event), and only then
+is the shoot queued for the pipeline (the checks need the cores for their few seconds; a retake cancels the
+job anyway). :meth:`Daemon.wait_checks` waits for a shot's checks.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from capture.calibration import Calibration, CalibrationMissing, rig_calibration
+from capture.checks import CheckConfig, ShotChecker
 from capture.devices import RigDevices
 from capture.errors import CaptureError
 from capture.events import EventBus
@@ -83,6 +90,7 @@ class Daemon:
         clock: Callable[[], float] = time.time,
         checkpoint: Callable[[str], None] | None = None,
         pipeline_worker: bool = True,
+        checks: CheckConfig | None = None,
     ) -> None:
         install_record_factory()
         self.config = config
@@ -105,6 +113,11 @@ class Daemon:
         self._deferred: dict[str, Path] = {}
         self._backlog: threading.Thread | None = None
         self._stop_event = threading.Event()
+        self._check_config = checks
+        self._checker: ShotChecker | None = None
+        self._checks: dict[str, dict[str, Any] | None] = {}  # shot id -> summary (None: it could not be checked)
+        self._check_threads: dict[str, threading.Thread] = {}
+        self._prepare: threading.Thread | None = None
         self._started = False
         self._stopped = False
         listeners = getattr(devices, "listeners", None)
@@ -134,6 +147,14 @@ class Daemon:
         except CaptureError as exc:
             self.calibration_error = str(exc)
             log.error("%s", exc)
+        if self._check_config is not None and self._calibration is not None:
+            ref = self._calibration.source.parent / "images"  # a calibration made inside a shoot: its photos
+            self._checker = ShotChecker(self._calibration.model, config=self._check_config,
+                                        reference_dir=ref if ref.is_dir() else None, store_shoots=self.store.shoots_dir,
+                                        privacy=self.store.privacy, clock=self._clock)
+            self._prepare = threading.Thread(target=self._prepare_checks, args=(self._checker,), name="checks-prepare",
+                                             daemon=True)
+            self._prepare.start()
         health = self.devices.open()
         failures = {h.device: (h.cause or h.state) for h in health if not h.ok}
         self.events.publish("rig", {"ok": not failures, "failures": failures})
@@ -264,6 +285,12 @@ class Daemon:
         b = self._backlog
         if b is not None:
             b.join(10.0)
+        with self._lock:
+            checking = list(self._check_threads.values())
+        for c in checking:  # a few seconds at most; the shoot is stored whatever they do
+            c.join(30.0)
+        if self._prepare is not None:
+            self._prepare.join(30.0)
         self.queue.close()
         self.devices.close()
         self.events.close()
@@ -319,13 +346,72 @@ class Daemon:
                 log.exception("shot %s crashed", shot.shot_id)
                 result = ShotResult(shot.shot_id, ShotState.FAILED, None, None, {},
                                     f"internal error: {type(exc).__name__}: {exc}", kind=shot.kind)
-            self._enqueue_result(result)
+            if not self._start_checks(result):
+                self._enqueue_result(result)
         with self._lock:
             self._results[shot.shot_id] = result
             if len(self._results) > 16:  # recent results only (wait() and status); the store holds the rest
                 self._results.pop(next(iter(self._results)))
             self._shot = None
             self._done.notify_all()
+
+    # ------------------------------------------------------------------ shot checks
+    def _start_checks(self, result: ShotResult) -> bool:
+        """Check a stored hair shot on its own thread (then queue it); False when it is not checked."""
+        checker = self._checker
+        if checker is None or not result.stored or result.shoot_dir is None or result.kind != "hair" or self._stopped:
+            return False
+        t = threading.Thread(target=self._run_checks, args=(checker, result), name=f"checks-{result.shot_id}", daemon=True)
+        with self._lock:
+            self._check_threads[result.shot_id] = t
+        t.start()
+        return True
+
+    @staticmethod
+    def _prepare_checks(checker: ShotChecker) -> None:
+        try:
+            log.info("shot checks: %d drift references made from the calibration photos", checker.prepare())
+        except Exception:  # without references drift is judged against each camera's first shot instead
+            log.exception("shot checks: the drift references could not be made")
+
+    def _run_checks(self, checker: ShotChecker, result: ShotResult) -> None:
+        assert result.shoot_dir is not None
+        summary: dict[str, Any] | None = None
+        with shoot_context(result.shot_id):
+            try:
+                if self._prepare is not None:
+                    self._prepare.join()
+                summary = checker.check(result.shot_id, result.shoot_dir).summary()
+                self.events.publish("checks", {"shot": result.shot_id, "dir": str(result.shoot_dir), **summary})
+            except Exception as exc:  # a check must never cost the shoot: it is stored, and is queued below
+                log.exception("shot %s: the shot checks failed", result.shot_id)
+                self.events.publish("checks", {"shot": result.shot_id, "dir": str(result.shoot_dir), "ok": None,
+                                               "failures": [], "recalibrate": False, "retake": False,
+                                               "reason": f"the shot could not be checked: {type(exc).__name__}: {exc}"})
+            finally:
+                try:
+                    self._enqueue_result(result)
+                except Exception:  # the queue closed under it (a stop that gave up waiting): the next start queues it
+                    log.exception("shot %s: not queued after its checks", result.shot_id)
+                with self._lock:
+                    self._checks[result.shot_id] = summary
+                    if len(self._checks) > 16:
+                        self._checks.pop(next(iter(self._checks)))
+                    self._check_threads.pop(result.shot_id, None)
+                    self._done.notify_all()
+
+    def wait_checks(self, shot_id: str, timeout_s: float | None = None) -> dict[str, Any] | None:
+        """The checks summary of shot ``shot_id`` (:meth:`capture.checks.ShotChecks.summary`) once they ran; None
+        when the shot is not checked (no checks configured, not a stored hair shot, the checks failed) or still
+        checking after ``timeout_s``."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._lock:
+            while shot_id not in self._checks and shot_id in self._check_threads:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                self._done.wait(left)
+            return self._checks.get(shot_id)
 
     def wait(self, shot_id: str, timeout_s: float | None = None) -> ShotResult:
         """Block until shot ``shot_id`` has ended; :class:`TimeoutError` (a CaptureError) after ``timeout_s``."""

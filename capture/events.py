@@ -14,6 +14,9 @@ Event kinds (``Event.kind``) and their ``data``:
 - ``verify``     ``{"shot": id, "ok": n, "failed": {serial: why}, "spread_ms": float}``
 - ``stored``     ``{"shot": id, "stored": bool, "state": final state, "dir": path, "status": manifest status,
   "missing": {serial: why}}`` — the last event of every shot (``stored`` false: kept under failed/, ``note`` why)
+- ``checks``     ``{"shot": id, "dir": path, "ok": bool (None: could not check), "failures": [{"serial", "position",
+  "check", "message"}], "recalibrate": bool, "retake": bool, "reason": str, "seconds", "at", "file"}`` — the shot
+  checks of a stored hair shot (:mod:`capture.checks`), seconds after its ``stored``
 - ``pipeline``   ``{"job": id, "shot": id, "state": "queued"|"running"|"done"|"failed"|"cancelled", "stage",
   "fraction"}`` (``"cancelling": true`` while a running job has been asked to stop)
 - ``fault``      ``{"device": name, "cause": str}`` — a device problem outside a shot (or a trigger error)
@@ -33,7 +36,7 @@ from typing import Any
 
 __all__ = ["EVENT_KINDS", "Event", "EventBus", "Subscription"]
 
-EVENT_KINDS = ("state", "frame", "camera", "verify", "stored", "pipeline", "fault", "rig", "dropped")
+EVENT_KINDS = ("state", "frame", "camera", "verify", "stored", "checks", "pipeline", "fault", "rig", "dropped")
 
 
 @dataclass(frozen=True)

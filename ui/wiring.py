@@ -345,8 +345,11 @@ def mock_config(shoot_dir: str | Path, store_dir: str | Path, **options: Any) ->
 
 
 def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Pipeline | None = None,
-                 checkpoint: Callable[[str], None] | None = None, pipeline_worker: bool = True) -> Daemon:
+                 checkpoint: Callable[[str], None] | None = None, pipeline_worker: bool = True,
+                 checks: bool = True) -> Daemon:
     """The whole daemon of ``config`` (devices, store, queue, events), not yet started.
+
+    ``checks``: every stored hair shot is checked (:mod:`capture.checks`) before it is queued.
 
     ``pipeline`` replaces :func:`build_pipeline`'s (tests); ``pipeline_worker=False``: stored shoots are queued
     (persistently) but this process runs no pipeline job.
@@ -367,4 +370,7 @@ def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Pip
     except BaseException:
         devices.close()
         raise
-    return Daemon(config, devices, store, queue, events, checkpoint=checkpoint, pipeline_worker=pipeline_worker)
+    from capture.checks import CheckConfig
+
+    return Daemon(config, devices, store, queue, events, checkpoint=checkpoint, pipeline_worker=pipeline_worker,
+                  checks=CheckConfig() if checks else None)

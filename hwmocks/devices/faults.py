@@ -20,7 +20,15 @@ Camera faults (applied by :meth:`hwmocks.devices.replay.ReplayRig.inject`, also 
                    EXIF times are ``S`` off what the shot expects
 ``unplug[:S]``     it vanishes from USB during the shot (its frame is on the card, the host never got the
                    event) and re-enumerates on another port ``S`` seconds later (default 3), card intact
+``defocus[:D]``    its lens is focused off the subject: every frame blurred by a disc ``D`` working-size px
+                   across (default 8), its sensor grain intact (:mod:`hwmocks.devices.optics`)
+``overexpose[:E]`` its frames get ``E`` stops too much light (default 2), clipped at white
+``bumped:T:DEG``   it was knocked: it turned ``DEG`` degrees about its own centre since the calibration, and
+                   its frames are rendered from the rotated pose (the recorded frame warped by ``K R K⁻¹``)
 =================  =========================================================================================
+
+The image faults (``defocus``, ``overexpose``, ``bumped``) change the frames a body writes from then on;
+they are what the shot checks (:mod:`capture.checks`) must catch.
 
 Trigger faults (``box-no-ack``, ``usb-reset``) are represented and parsed here; the trigger simulators expose
 ``set_fault("no-ack")`` and ``reset()``, and :func:`apply_trigger_fault` calls them.
@@ -39,6 +47,7 @@ from hwmocks.errors import MockError
 __all__ = [
     "CAMERA_FAULTS",
     "FAULT_KINDS",
+    "IMAGE_FAULTS",
     "LATE_DEFAULT_S",
     "TRIGGER_FAULTS",
     "UNPLUG_DEFAULT_S",
@@ -52,11 +61,15 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 CAMERA_FAULTS = ("missing", "drop", "late", "no-frame", "corrupt", "swapped-serial", "card-full", "battery-low",
-                 "clock-skew", "unplug")
+                 "clock-skew", "unplug", "defocus", "overexpose", "bumped")
+#: camera faults that change the picture, not the transport (:mod:`hwmocks.devices.optics`)
+IMAGE_FAULTS = ("defocus", "overexpose", "bumped")
 TRIGGER_FAULTS = ("box-no-ack", "usb-reset")
 FAULT_KINDS = CAMERA_FAULTS + TRIGGER_FAULTS
 LATE_DEFAULT_S = 30.0
 UNPLUG_DEFAULT_S = 3.0
+DEFOCUS_DEFAULT_PX = 8.0
+OVEREXPOSE_DEFAULT_STOPS = 2.0
 CORRUPT_MODES = ("truncate", "garble")
 
 
@@ -92,10 +105,26 @@ class Fault:
                 ok = False
             if not ok:
                 raise FaultError(f"clock-skew fault needs an offset in seconds (clock-skew:CAMERA:SECONDS), got {self.param!r}")
+        elif self.kind in ("defocus", "overexpose", "bumped"):
+            self._check_image_param()
         elif self.kind == "corrupt" and self.param is not None and self.param not in CORRUPT_MODES:
             raise FaultError(f"corrupt fault mode must be one of {', '.join(CORRUPT_MODES)}, got {self.param!r}")
         elif self.kind not in ("late", "corrupt", "swapped-serial", "clock-skew", "unplug") and self.param is not None:
             raise FaultError(f"fault {self.kind} takes no parameter, got {self.param!r}")
+
+    def _check_image_param(self) -> None:
+        try:
+            v = None if self.param is None else float(self.param)
+        except ValueError:
+            v = math.nan
+        if self.kind == "bumped":
+            if v is None or not (math.isfinite(v) and 0 < abs(v) <= 45):
+                raise FaultError(f"bumped fault needs the degrees the camera turned, 0 < |DEGREES| <= 45 "
+                                 f"(bumped:CAMERA:DEGREES), got {self.param!r}")
+        elif self.kind == "defocus" and v is not None and not (math.isfinite(v) and 0 < v <= 200):
+            raise FaultError(f"defocus fault needs a blur diameter in px, 0 < PX <= 200, got {self.param!r}")
+        elif self.kind == "overexpose" and v is not None and not (math.isfinite(v) and 0 < v <= 10):
+            raise FaultError(f"overexpose fault needs a number of stops, 0 < STOPS <= 10, got {self.param!r}")
 
     @property
     def is_trigger_fault(self) -> bool:
@@ -110,6 +139,21 @@ class Fault:
     def unplug_s(self) -> float:
         """How long an ``unplug`` fault's camera stays off the bus, seconds."""
         return float(self.param) if self.param is not None else UNPLUG_DEFAULT_S
+
+    @property
+    def defocus_px(self) -> float:
+        """Blur disc diameter of a ``defocus`` fault, working-size px."""
+        return float(self.param) if self.param is not None else DEFOCUS_DEFAULT_PX
+
+    @property
+    def overexpose_stops(self) -> float:
+        """Extra exposure of an ``overexpose`` fault, stops."""
+        return float(self.param) if self.param is not None else OVEREXPOSE_DEFAULT_STOPS
+
+    @property
+    def bumped_deg(self) -> float:
+        """How far a ``bumped`` camera turned, degrees."""
+        return float(self.param or 0.0)
 
     @property
     def corrupt_mode(self) -> str:

@@ -67,8 +67,9 @@ from typing import Any
 import numpy as np
 
 from hwmocks.devices.exif import stamp_exif
-from hwmocks.devices.faults import CAMERA_FAULTS, Fault, FaultError, parse_faults
+from hwmocks.devices.faults import CAMERA_FAULTS, IMAGE_FAULTS, Fault, FaultError, parse_faults
 from hwmocks.devices.frames import dng_from_bgr, full_size_jpeg
+from hwmocks.devices.optics import bump_rotation, defocus_jpeg, overexpose_jpeg, rotate_view_jpeg
 from hwmocks.errors import MockError
 from recon.shoot import MANIFEST_NAME, parse_manifest
 from rig.cameras.base import (
@@ -233,6 +234,8 @@ class ReplayCamera:
         self.bus = bus
         self.trigger_channel = trigger_channel
         self.image = image
+        #: the recorded frame before any image fault (``defocus``, ``overexpose``, ``bumped``) changed it
+        self.clean_image = image
         self.settings = settings
         self.battery = float(battery_pct)
         self.free_shots = int(free_shots)
@@ -330,6 +333,25 @@ class ReplayCamera:
         if self.settings.image_format in ("jpeg", "raw+jpeg"):
             out.append((f"{stem}.JPG", stamp_exif(self.image, wall, subsec)))
         return out
+
+    def _render_image_faults(self) -> None:
+        """The frame this body writes under its image faults (lock held): the recorded one turned by a ``bumped``
+        fault, then blurred by ``defocus``, then brightened by ``overexpose`` (the order light takes: pose, lens,
+        exposure). Made once per change of faults, so a shot costs no more under a fault."""
+        img = self.clean_image
+        if img is not None:
+            scale = self.rig.frame_scale
+            if "bumped" in self.faults:
+                K = self.rig.intrinsics(self)
+                img = rotate_view_jpeg(img, K=K, R=bump_rotation(self.faults["bumped"].bumped_deg),
+                                       quality=self.rig.jpeg_quality)
+            if "defocus" in self.faults:
+                img = defocus_jpeg(img, blur_px=self.faults["defocus"].defocus_px, scale=scale,
+                                   seed=self.rig.seed * 1000 + self.position, quality=self.rig.jpeg_quality)
+            if "overexpose" in self.faults:
+                img = overexpose_jpeg(img, stops=self.faults["overexpose"].overexpose_stops, quality=self.rig.jpeg_quality)
+        self.image = img
+        self._raw = None
 
     def raw_bytes(self) -> bytes:
         """This body's RAW frame (made once from its JPEG: an uncompressed Bayer DNG of the same size)."""
@@ -455,6 +477,8 @@ class ReplayCamera:
             elif k == "battery-low":
                 self._saved.setdefault("battery", self.battery)
                 self.battery = 5.0
+            elif k in IMAGE_FAULTS:
+                self._render_image_faults()
             self._cond.notify_all()
         log.warning("%s: injected fault %s", self.label, fault)
 
@@ -473,7 +497,10 @@ class ReplayCamera:
                 self.free_shots = int(self._saved.pop("free_shots"))
             if "battery" in self._saved:
                 self.battery = self._saved.pop("battery")
+            had_image_fault = any(k in IMAGE_FAULTS for k in self.faults)
             self.faults.clear()
+            if had_image_fault:
+                self._render_image_faults()
 
     # ------------------------------------------------------------------ the Camera protocol
     def open(self) -> None:
@@ -805,6 +832,8 @@ class ReplayRig:
         manifest = parse_manifest(data, problems)
         if manifest is None:
             raise MockError(f"replay rig: {path}: " + "; ".join(problems))
+        self._calibration_dir = self.shoot_dir / manifest.calibration_dir
+        self._image_names = {c.serial: c.rig_name for c in manifest.cameras}
         images: dict[str, bytes] = {}
         by_serial = {c.serial: c for c in manifest.cameras}
         for e in ents:
@@ -826,6 +855,23 @@ class ReplayRig:
                                                                   seed=self.seed * 1000 + pos[kv[0]])), images.items())
                 images = dict(full)
         return images
+
+    def intrinsics(self, cam: ReplayCamera) -> np.ndarray:
+        """``(3, 3)`` pinhole matrix of ``cam``'s frames as the body writes them (the shoot's calibration scaled by
+        ``frame_scale``; OpenCV pixel centres), for rendering it from another pose. MockError when the shoot's
+        calibration does not have it."""
+        from recon.colmap_model import read_model
+        from recon.errors import ColmapModelError
+
+        try:
+            model = read_model(self._calibration_dir)
+            calib = model.camera_of(model.image_by_name(self._image_names[cam.serial]))
+        except (ColmapModelError, OSError, KeyError) as exc:
+            raise MockError(f"{cam.label}: no calibration of it in {self._calibration_dir} to turn it by ({exc})") from None
+        K = calib.K.copy()
+        K[:2] *= self.frame_scale
+        K[:2, 2] -= 0.5  # COLMAP pixel corners -> OpenCV pixel centres
+        return np.asarray(K, dtype=np.float64)
 
     # ------------------------------------------------------------------ access
     @property

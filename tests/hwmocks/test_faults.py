@@ -61,7 +61,9 @@ def test_parse_forms_and_round_trip() -> None:
     [("explode:3", "unknown fault kind 'explode' \\(valid: missing, drop, late, no-frame"),
      ("drop", "must be KIND:TARGET"), ("drop: ", "needs a target"), ("late:3:soon", "delay in seconds"),
      ("late:3:-1", "delay in seconds"), ("drop:3:now", "takes no parameter"), ("corrupt:3:melt", "truncate, garble"),
-     ("clock-skew:30", "offset in seconds"), ("clock-skew:30:soon", "offset in seconds"), ("clock-skew:30:nan", "offset")],
+     ("clock-skew:30", "offset in seconds"), ("clock-skew:30:soon", "offset in seconds"), ("clock-skew:30:nan", "offset"),
+     ("bumped:40", "degrees the camera turned"), ("bumped:40:0", "degrees"), ("bumped:40:90", "degrees"),
+     ("defocus:12:-3", "blur diameter"), ("overexpose:12:lots", "number of stops")],
 )
 def test_parse_errors_name_the_problem(text: str, message: str) -> None:
     with pytest.raises(FaultError, match=message) as err:
@@ -70,9 +72,27 @@ def test_parse_errors_name_the_problem(text: str, message: str) -> None:
 
 
 def test_every_kind_is_known() -> None:
-    assert len(FAULT_KINDS) == 12
+    assert len(FAULT_KINDS) == 15
     for kind in FAULT_KINDS:
-        assert Fault(kind, "1", "0.8" if kind == "clock-skew" else None).kind == kind
+        assert Fault(kind, "1", "0.8" if kind in ("clock-skew", "bumped") else None).kind == kind
+    assert parse_fault("defocus:12").defocus_px == 8.0 and parse_fault("overexpose:5:1.5").overexpose_stops == 1.5
+    assert parse_fault("bumped:40:2").bumped_deg == 2.0
+
+
+def test_image_faults_change_the_frames_and_clearing_restores_them(shoot, clock) -> None:
+    rig = make_rig(shoot, clock)
+    cam = rig.camera(2)
+    clean = cam.image
+    grey = lambda b: cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE).astype(np.float32)  # noqa: E731
+    detail = lambda g: float(np.abs(g - cv2.GaussianBlur(g, (0, 0), 1.0)).mean())  # noqa: E731
+    rig.inject("overexpose:2")
+    assert grey(cam.image).mean() > grey(clean).mean() + 20
+    rig.clear_faults(2)
+    assert cam.image == clean
+    rig.inject("defocus:2:12")
+    assert detail(grey(cam.image)) < detail(grey(clean)) and cam.image != clean
+    rig.clear_faults()
+    assert cam.image == clean and rig.camera(1).image == rig.camera(1).clean_image
 
 
 # ---------------------------------------------------------------------------------------------- camera faults

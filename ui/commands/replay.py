@@ -4,10 +4,13 @@ the whole daemon on the mock rig.
 The shoot's cameras become replay cameras behind a simulated trigger (the real adapter, worker and daemon
 code run; shutter lag and per-bus transfer are simulated); one shot is taken, verified and stored in
 ``--store``, with the given faults injected (``missing``, ``drop``, ``late[:SECONDS]``, ``no-frame``,
-``corrupt``, ``swapped-serial``, ``card-full``, ``battery-low``, ``clock-skew:CAM:SECONDS``, ``unplug[:SECONDS]``
-on a camera by rig position or serial;
+``corrupt``, ``swapped-serial``, ``card-full``, ``battery-low``, ``clock-skew:CAM:SECONDS``, ``unplug[:SECONDS]``,
+and the image faults ``defocus[:PX]``, ``overexpose[:STOPS]``, ``bumped:CAM:DEGREES``, on a camera by rig position or
+serial;
 ``box-no-ack:A`` with ``--trigger esper``, ``usb-reset:BOARD`` with ``--trigger usb``). ``--pipeline`` also
-runs the reconstruction pipeline on the stored shoot (otherwise it is only queued in the store). Prints
+runs the reconstruction pipeline on the stored shoot (otherwise it is only queued in the store). The stored
+shoot's checks (:mod:`capture.checks`: focus, exposure, hair coverage, calibration drift) are waited for and
+printed, one line per camera they name (``checks: camera 12 is out of focus ...``). Prints
 what happened, and the stored shoot's folder as its LAST line (exit status 1 when nothing was stored);
 ``--json`` prints the shot, the folder and the pipeline job as one JSON object instead. A store folder it
 created is removed again when the replay fails with no shot in it.
@@ -63,6 +66,15 @@ def run(args: argparse.Namespace) -> Outcome:
             if "total_s" in t:
                 print(f"  took {t['total_s']:.2f} s (collect {t.get('collect_s', 0):.2f} s, verify {t.get('verify_s', 0):.2f} s, "
                       f"store {t.get('store_s', 0):.2f} s)")
+            if result.stored:
+                checks = daemon.wait_checks(result.shot_id, 60.0)
+                data["checks"] = checks
+                if checks is not None:
+                    t_checks = checks.get("seconds", 0.0)
+                    print(f"checks: {'all passed' if checks['ok'] else 'take it again'} ({t_checks:.1f} s after storing, "
+                          f"{checks.get('cpu_s', 0.0):.1f} CPU-s)")
+                    for f in checks["failures"]:
+                        print(f"  {f['message']}")
             if not result.stored:
                 code = 1
             elif args.pipeline:
