@@ -549,10 +549,26 @@ def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
     else:
         out_dir = run.recon_dir
     report["outputs"] = outputs
+    if (run.hair_dir / "hair.hair").is_file() and ("hairstyle" in wanted or "export" in wanted):
+        report["quality"] = _quality(run)
     out_dir.mkdir(parents=True, exist_ok=True)
     report["report"] = str(out_dir / "report.json")
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
     return report
+
+
+def _quality(run: _Run) -> dict[str, Any]:
+    """The self-grade of the hairstyle (:mod:`recon.quality`, per view and in total); never fails the run."""
+    from recon.quality import grade_dataset
+
+    t0 = time.perf_counter()
+    try:
+        q = grade_dataset(run.root)
+    except (ReconError, OSError, ValueError) as exc:
+        log.warning("%s: the hairstyle could not be graded: %s", run.root, exc)
+        return {"total": None, "band": None, "error": str(exc)}
+    q["seconds"] = round(time.perf_counter() - t0, 3)
+    return q
 
 
 def run_recon(directory: str | Path, *, config: PipelineConfig = PipelineConfig(),
