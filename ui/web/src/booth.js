@@ -9,6 +9,7 @@
 // processing is behind and the photos are kept (on the idle screen too). The page is served only to a paired booth:
 // if the pairing ends (unpaired from the console), the next call reloads it, and the server shows "not paired".
 import { api, events } from './api.js';
+import { retakeReason } from './checks.js';
 import { HairViewer } from './viewer.js';
 
 const $ = (id) => document.getElementById(id);
@@ -302,6 +303,13 @@ const handlers = {
     }
     toPipeline();
   },
+  checks(d) { // seconds after the photos are stored: a failed check offers the retake, with the reason
+    const why = retakeReason(d);
+    if (!why || !st.stored || st.checked || st.decided || st.resultShown || st.awaitingChoice) return;
+    st.checked = true;
+    st.checksFailed = true;
+    problem(why, { canContinue: true, retakeLabel: "Let's take that again" });
+  },
   pipeline(d) {
     if (!st.stored) return;
     armWatchdog();
@@ -375,6 +383,7 @@ async function resync() {
   if (info.where === 'staging') { note('Still taking the photos…'); armWatchdog(); return; }
   if (info.where === 'failed') { handlers.stored({ shot, stored: false, state: info.capture && info.capture.state, missing }); return; }
   if (st.phase === 'capture') handlers.stored({ shot, stored: true, status: info.manifest && info.manifest.status, missing });
+  if (info.capture && info.capture.checks) handlers.checks({ shot, ...info.capture.checks });
   const job = (info.pipeline || [])[0];
   if (!job && info.deferred) { handlers.pipeline({ shot, state: 'deferred' }); return; }
   if (!job) { armWatchdog(); return; }
@@ -434,7 +443,10 @@ function toStart() {
 }
 
 $('shoot').addEventListener('click', () => retake(false));
-$('retake-after-problem').addEventListener('click', () => retake(false));
+$('retake-after-problem').addEventListener('click', () => {
+  if (st.shot && st.checksFailed && !st.decided) { st.decided = true; decide(st.shot, false); } // the new photos replace these
+  retake(false);
+});
 $('back-to-start').addEventListener('click', () => {
   if (st.shot && st.stored && st.partial && !st.decided) decide(st.shot, false);
   toStart();
@@ -471,7 +483,7 @@ async function refreshHealth() {
   }
 }
 
-const kinds = ['state', 'frame', 'camera', 'verify', 'stored', 'pipeline', 'dropped'];
+const kinds = ['state', 'frame', 'camera', 'verify', 'stored', 'checks', 'pipeline', 'dropped'];
 events(Object.fromEntries(kinds.map((k) => [k, onEvent(k)])), {
   onError: () => { if (root.dataset.phase === 'idle') $('rig-note').textContent = 'Reconnecting to the booth computer…'; },
   onOpen: () => { if (root.dataset.phase === 'idle') refreshHealth(); else if (st.shot) resync(); },

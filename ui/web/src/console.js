@@ -3,6 +3,7 @@
 // re-run, cancel, its pipeline jobs, exports), calibration and the paired booth kiosks (a one-time pairing code, unpair). The page is served only to a logged-in session (ui/web/server.py);
 // if the session ends (logout elsewhere, daemon restart) the next call brings the login back.
 import { api, events } from './api.js';
+import { markGrid, noteChecks } from './checks.js';
 import { HairViewer } from './viewer.js';
 
 const $ = (id) => document.getElementById(id);
@@ -113,6 +114,7 @@ async function loadRig() {
         + ` (${esc(c.reconnections.length)}×)</div>` : ''}`;
     grid.appendChild(div);
   }
+  markGrid(grid);
   grid.dataset.loaded = String(Date.now());
 }
 
@@ -368,6 +370,7 @@ events({
   stored: () => { faultsSoon(); rigSoon(); loadHealth(); shotsSoon(); },
   pipeline: (d) => { loadHealth(); if (d.state === 'failed') faultsSoon(); if (d.state !== 'running' || d.cancelling) shotsSoon(); },
   state: loadHealth,
+  checks: (d) => { noteChecks(d, $('camera-grid')); shotsSoon(); },
   dropped: () => { loadHealth(); loadFaults(); rigSoon(); },
 }, { onOpen: loadHealth });
 loadHealth();
