@@ -22,7 +22,7 @@ part; the shoot was already whole before either). Per camera:
 * **coverage** — the hair mask touching the frame: the share of any edge's band (``edge_band_px``) that is
   hair, above ``edge_hair_max``, means hair cut off there; a hair area below ``hair_min`` of the neighbours'
   median means a camera that should see hair sees none (not judged on a camera out of focus: its texture
-  is gone with its focus).
+  is gone with its focus; nor on a badly exposed one, whose clipped skin and backdrop read as hair).
 * **drift** — the camera moved since the calibration: ORB features of the photo matched against the
   camera's reference photo (the calibration shoot's image of it, else its first shot in this session),
   a RANSAC homography between them (a camera turned about its centre moves every point by one homography,
@@ -79,7 +79,9 @@ class CheckConfig:
         hair_min: hair area below this share of the neighbours' median: the camera sees no hair.
         drift_max_px: median displacement from the reference photo (working-size px) above which the camera moved.
         edge_band_px: width (working-size px) of the band along each frame edge.
-        neighbours: how many nearest rig cameras make a camera's reference on its first shot.
+        neighbours: how many nearest rig cameras make a camera's reference on its first shot; only those seeing the
+            head from within ``neighbour_max_deg`` of its own direction count (a sparse rig has none: its
+            cameras' first shots are not judged on focus and hair area).
         history: how many of a camera's recent passed shots make its own focus reference.
         workers: checker threads (cameras checked in parallel; 0: one per CPU core).
         min_matches: fewer RANSAC inliers than this and drift is not judged.
@@ -93,6 +95,7 @@ class CheckConfig:
     drift_max_px: float = 3.0
     edge_band_px: int = 8
     neighbours: int = 6
+    neighbour_max_deg: float = 40.0
     history: int = 5
     workers: int = 0
     min_matches: int = 20
@@ -389,7 +392,14 @@ class ShotChecker:
         if c is None:
             return others
         others.sort(key=lambda n: float(np.linalg.norm(self._centres[n] - c)))
-        return others[: self.config.neighbours]
+        # comparable: seeing the head from nearly the same side (the angle at the head centre, the world origin)
+        cos_max = math.cos(math.radians(self.config.neighbour_max_deg))
+
+        def cos(n: str) -> float:
+            a, b = c, self._centres[n]
+            return float(a @ b / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-9))
+
+        return [n for n in others[: self.config.neighbours] if cos(n) >= cos_max]
 
     def check(self, shot_id: str, shoot_dir: Path, *, write: bool = True) -> ShotChecks:
         """Check every stored camera of the shoot in ``shoot_dir``; with ``write`` record the result beside it."""
@@ -463,7 +473,7 @@ class ShotChecker:
             ref, ref_src = math.nan, ""
         m["focus_reference"] = None if math.isnan(ref) else round(ref, 4)
         if math.isnan(ref) or ref <= 0:
-            r.not_judged["focus"] = "no reference sharpness (no earlier shot, no neighbour)"
+            r.not_judged["focus"] = "no reference sharpness (no earlier shot, no comparable neighbour)"
         else:
             m["focus_ratio"] = round(m["sharpness"] / ref, 3)
             if m["focus_ratio"] < cfg.focus_min:
@@ -477,7 +487,9 @@ class ShotChecker:
         elif m["shadows"] > cfg.shadows_max:
             r.failed["exposure"] = f"{cam} is underexposed ({m['shadows']:.0%} of its hair crushed black)"
         cut = [k for k, v in m["edge_hair"].items() if v > cfg.edge_hair_max]
-        if cut:
+        if "exposure" in r.failed:  # clipped skin and backdrop read as hair texture: the mask says nothing then
+            r.not_judged["coverage"] = "badly exposed: its hair mask cannot be trusted"
+        elif cut:
             r.failed["coverage"] = f"{cam} cuts the hair off at its {' and '.join(cut)} edge{'s' if len(cut) > 1 else ''}"
         elif near:
             area = float(np.median([n["hair_fraction"] for n in near]))

@@ -79,7 +79,7 @@ def follow_job(queue: PipelineQueue, shoot_id: str, timeout_s: float, progress: 
     deadline = time.monotonic() + timeout_s
     while True:
         job = queue.latest_for(shoot_id)
-        if job is None:  # the daemon queues a stored shoot before its shot ends: none will come
+        if job is None:  # the daemon queues a stored shoot once its shot (and its checks) ended: none will come
             return None
         if job.progress is not None:
             progress(job.progress.stage, job.progress.fraction, job.progress.message)

@@ -100,6 +100,9 @@ def run(args: argparse.Namespace) -> int | Outcome:
             print(f"      camera {cfg.camera_by_serial(serial).position} ({serial}): {why}", flush=True)
         if not result.stored or result.shoot_dir is None:
             return 1
+        checks = daemon.wait_checks(result.shot_id, 60.0)  # the shoot is queued once its checks have run
+        for f in (checks or {}).get("failures", []):
+            print(f"      checks: {f['message']}", flush=True)
         print("[4/4] pipeline: segment, orient, stereo, cloud, hairstyle, export", flush=True)
         with ProgressDisplay() as show:
             job = follow_job(daemon.queue, result.shot_id, args.timeout, show)
