@@ -48,11 +48,14 @@ class QualityConfig:
         close_px: closing radius turning splatted strands into a hair region.
         min_confidence: orientation confidence from which a pixel's measured direction is compared.
         depth_mm: a strand within this distance of the stereo depth agrees with it.
+        weights: how much each agreement counts in a view's score (``mask_iou``, ``orientation``, ``depth``; a
+            missing one is left out); the measured choice is in ``benchmarks/RESULTS.md``.
     """
 
     close_px: int = 4
     min_confidence: float = 0.3
     depth_mm: float = 3.0
+    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
 @dataclass
@@ -158,8 +161,9 @@ def grade(strands: StrandSet, views: Sequence[QualityView], *, config: QualityCo
             sel = hit & (np.asarray(v.depth) > 0)
             if sel.sum() >= 50:
                 rec["depth"] = round(float(np.mean(np.abs(depth[sel] - np.asarray(v.depth)[sel]) <= config.depth_mm)), 4)
-        parts = [x for x in (rec["mask_iou"], rec["orientation"], rec["depth"]) if x is not None]
-        rec["score"] = round(float(np.mean(parts)), 4)
+        parts = [(x, wt) for x, wt in zip((rec["mask_iou"], rec["orientation"], rec["depth"]), config.weights, strict=True)
+                 if x is not None and wt > 0]
+        rec["score"] = round(sum(x * wt for x, wt in parts) / sum(wt for _, wt in parts), 4) if parts else 0.0
         per[v.name] = rec
 
     def mean(key: str) -> float | None:
@@ -170,7 +174,7 @@ def grade(strands: StrandSet, views: Sequence[QualityView], *, config: QualityCo
     return {"total": total, "band": band_of(total) if total is not None and not math.isnan(total) else "retake",
             "mask_iou": mean("mask_iou"), "orientation": mean("orientation"), "depth": mean("depth"),
             "views": per, "config": {"close_px": config.close_px, "min_confidence": config.min_confidence,
-                                     "depth_mm": config.depth_mm}}
+                                     "depth_mm": config.depth_mm, "weights": list(config.weights)}}
 
 
 def grade_dataset(directory: str | Path, strands: StrandSet | None = None, *,
