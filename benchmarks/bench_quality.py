@@ -86,8 +86,8 @@ def main() -> None:
     step = 66 / most
     rig_cams = tuple(full.cameras[int(i * step)] for i in range(most))
     rows: list[tuple[str, float, int, float, dict]] = []
-    print(f"{'style':<15} {'outliers':>8} {'cameras':>7} {'F1@3/30':>8} {'grade':>6} {'mask':>6} {'orient':>6} {'s':>6}",
-          flush=True)
+    print(f"{'style':<15} {'outliers':>8} {'cameras':>7} {'F1@3/30':>8} {'grade':>6} {'band':>6} {'mask':>6} {'orient':>6} "
+          f"{'s':>6}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for style in args.styles:
             truth = generate_style(style, n_strands=args.truth_strands, seed=args.seed)
@@ -104,12 +104,15 @@ def main() -> None:
                     f1 = float(evaluate(strands, truth)["f1@3mm/30deg"])
                     q = grade(strands, views)
                     rows.append((style, frac, count, f1, q))
-                    print(f"{style:<15} {frac:>8.1f} {count:>7} {f1:>8.3f} {q['total']:>6.3f} {q['mask_iou']:>6.3f} "
+                    print(f"{style:<15} {frac:>8.1f} {count:>7} {f1:>8.3f} {q['total']:>6.3f} {q['band']:>6} "
+                          f"{q['mask_iou']:>6.3f} "
                           f"{q['orientation'] or float('nan'):>6.3f} {time.perf_counter() - t0:>6.1f}", flush=True)
     f1s = [r[3] for r in rows]
     for key in ("total", "mask_iou", "orientation"):
         vals = [float(r[4][key] or np.nan) for r in rows]
         print(f"Spearman({key} vs F1@3mm/30deg) over {len(rows)} cells: {_spearman(vals, f1s):.3f}")
+    if len(rows) < 3:
+        return
     totals = np.array([r[4]["total"] for r in rows], float)
     slope, icpt = np.polyfit(totals, np.array(f1s), 1)
     if slope > 0:

@@ -13,8 +13,11 @@ into a z-buffer (hair in front of other hair wins):
 * **depth agreement** — where the view has a stereo depth map: the share of pixels whose nearest strand lies
   within ``depth_mm`` of the stereo depth (camera-frame z).
 
-The view's score is the mean of its agreements, the total the mean over views (each measure's mean over views
-is reported too). Occlusion by the head is not modelled (no head surface is known here): strands behind the
+The view's score is the weighted mean of its agreements (``QualityConfig.weights``: mask 0.25, orientation 1,
+depth 1 — measured: the orientation agreement ranks results by F1 best, the mask IoU barely, since synthesized
+hair fills the hair's silhouette whether or not its strands are right; a quarter of it keeps a misplaced
+result visible), the total the mean over views (each measure's mean over views is reported too).
+Occlusion by the head is not modelled (no head surface is known here): strands behind the
 head project onto the face and lower the mask agreement of the views that see the face, by the same amount in
 every shoot of one rig, so the score ranks results but its absolute level depends on the rig.
 
@@ -37,7 +40,7 @@ from hairfit.strands import StrandSet
 __all__ = ["BANDS", "QualityConfig", "QualityView", "band_of", "grade", "grade_dataset"]
 
 #: ``(lowest total, band)``, best first (measured: module docstring); below the last: "retake"
-BANDS: tuple[tuple[float, str], ...] = ((0.62, "good"), (0.55, "check"))
+BANDS: tuple[tuple[float, str], ...] = ((0.835, "good"), (0.73, "check"))
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,7 @@ class QualityConfig:
     close_px: int = 4
     min_confidence: float = 0.3
     depth_mm: float = 3.0
-    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    weights: tuple[float, float, float] = (0.25, 1.0, 1.0)
 
 
 @dataclass

@@ -56,7 +56,7 @@ def test_a_shifted_or_turned_result_scores_lower(dx: float, tilt: float) -> None
     photo = _photo_of(_strands())
     perfect = grade(_strands(), [photo])
     off = grade(_strands(dx, tilt), [photo])
-    assert off["total"] < perfect["total"] - 0.05
+    assert off["total"] < perfect["total"] - 0.02  # the mask counts a quarter: a shift lowers the total less than a turn
     if tilt:
         assert off["orientation"] < 0.8  # the directions disagree where the strands still cover the hair
     else:
