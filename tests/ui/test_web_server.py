@@ -979,3 +979,14 @@ def test_the_health_says_when_processing_is_behind(booth) -> None:
         assert kiosk.get("/api/health").json()["pipeline"]["deferred"] == 1
     finally:
         pipe.release.set()
+
+
+def test_the_result_carries_the_self_grade_band_of_the_report(tmp_path) -> None:
+    from ui.web.control import _quality
+
+    assert _quality(tmp_path) is None  # no report yet
+    (tmp_path / "hair").mkdir()
+    (tmp_path / "hair" / "report.json").write_text(json.dumps({"quality": {"total": 0.8, "band": "check", "views": {}}}))
+    assert _quality(tmp_path) == {"total": 0.8, "band": "check"}
+    (tmp_path / "hair" / "report.json").write_text("{not json")
+    assert _quality(tmp_path) is None

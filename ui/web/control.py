@@ -8,7 +8,8 @@ Booth role (and console):
 
 =========================================  ======================================================================
 ``GET  /web/shots/{id}/result``            ``{"hair": URL, "reference": URL, "reference_camera", "missing":
-                                           [positions], "decision"}``; 404 until the pipeline wrote the hair
+                                           [positions], "decision", "quality": {"total", "band"} | null}`` (the
+                                           self-grade, recon.quality); 404 until the pipeline wrote the hair
 ``POST /web/shots/{id}/decision``          ``{"keep": bool}`` -> recorded in the shoot's ``booth.json``; a
                                            retake (``false``) also cancels the shoot's pending pipeline job
                                            (``pipeline`` in the answer: that job, or null) — its result is
@@ -41,6 +42,7 @@ wait for minutes of work on the photos they just rejected before their new photo
 """
 
 import asyncio
+import json
 import logging
 import threading
 from collections.abc import Mapping, Sequence
@@ -192,6 +194,17 @@ class ShootResults:
         return {p for p in found if p is not None}
 
 
+def _quality(folder: Path) -> dict[str, Any] | None:
+    """``{"total", "band"}`` of the pipeline report's self-grade (None without one)."""
+    try:
+        q = json.loads((folder / "hair" / "report.json").read_text(encoding="utf-8")).get("quality")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(q, dict) or q.get("band") is None:
+        return None
+    return {"total": q.get("total"), "band": q.get("band")}
+
+
 def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootResults, *,
                         calibration: CalibrationRunner, stages: Sequence[str] | None = None,
                         thumbs: ThumbnailCache | None = None) -> None:
@@ -225,7 +238,7 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
         ref_cam = next((c.get("position") for c in _cameras(manifest) if c.get("file") == ref), None)
         return {"id": shot_id, "hair": file_url(shot_id, out.hair), "reference": file_url(shot_id, ref),
                 "reference_camera": ref_cam, "missing": [m["position"] for m in _missing(manifest)],
-                "decision": read_decision(folder)}
+                "decision": read_decision(folder), "quality": _quality(folder)}
 
     @app.post("/web/shots/{shot_id}/decision")
     async def decision(shot_id: str, request: Request, who: AsDecide) -> dict[str, Any]:

@@ -9,7 +9,7 @@
 // processing is behind and the photos are kept (on the idle screen too). The page is served only to a paired booth:
 // if the pairing ends (unpaired from the console), the next call reloads it, and the server shows "not paired".
 import { api, events } from './api.js';
-import { retakeReason } from './checks.js';
+import { qualityNote, retakeReason } from './checks.js';
 import { HairViewer } from './viewer.js';
 
 const $ = (id) => document.getElementById(id);
@@ -425,7 +425,9 @@ async function showResult() {
     if (!viewer) viewer = new HairViewer($('viewer'));
     viewer.resize();
     const n = await viewer.load(r.hair);
-    $('result-note').textContent = `${n.toLocaleString('en')} strands${missing}`;
+    const graded = qualityNote(r.quality);
+    $('result-note').textContent = `${n.toLocaleString('en')} strands${missing}${graded ? ` — ${graded}` : ''}`;
+    if (r.quality) root.dataset.quality = r.quality.band;
     root.dataset.result = 'shown';
   } catch (e) {
     $('result-note').textContent = `Your hairstyle is saved, but this screen cannot draw it (${e.message}).`;

@@ -65,3 +65,15 @@ export function markGrid(grid) {
       + `(shot ${latest.shot}). Run a calibration shoot before the next subject.`
     : '';
 }
+
+// ------------------------------------------------------------------------------------------------ result
+const BAND_NOTE = { // the self-grade's band (recon.quality.BANDS) in words for the person in the chair
+  good: '',
+  check: 'The technician may want to look this one over.',
+  retake: 'This one did not come out well from the photos — we suggest a retake.',
+};
+
+/** A sentence for the result screen from the result's `quality` ({total, band}), or '' for none / good. */
+export function qualityNote(quality) {
+  return (quality && BAND_NOTE[quality.band]) || '';
+}
