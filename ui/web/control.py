@@ -8,8 +8,9 @@ Booth role (and console):
 
 =========================================  ======================================================================
 ``GET  /web/shots/{id}/result``            ``{"hair": URL, "preview": URL, "reference": URL, "reference_camera",
-                                           "missing": [positions], "decision"}``; 404 until the pipeline wrote
-                                           the hair
+                                           "missing": [positions], "decision", "quality": {"total", "band"} |
+                                           null}`` (the self-grade, recon.quality); 404 until the pipeline
+                                           wrote the hair
 ``GET  /web/shots/{id}/preview``           the hairstyle decimated for the viewer (``?strands=N&points=K``):
                                            strands, their captured colour, the head mesh
                                            (:mod:`ui.web.preview`)
@@ -46,6 +47,7 @@ wait for minutes of work on the photos they just rejected before their new photo
 """
 
 import asyncio
+import json
 import logging
 import threading
 from collections.abc import Mapping, Sequence
@@ -220,6 +222,17 @@ class ShootResults:
         return {p for p in found if p is not None}
 
 
+def _quality(folder: Path) -> dict[str, Any] | None:
+    """``{"total", "band"}`` of the pipeline report's self-grade (None without one)."""
+    try:
+        q = json.loads((folder / "hair" / "report.json").read_text(encoding="utf-8")).get("quality")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(q, dict) or q.get("band") is None:
+        return None
+    return {"total": q.get("total"), "band": q.get("band")}
+
+
 def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootResults, *,
                         calibration: CalibrationRunner, stages: Sequence[str] | None = None,
                         thumbs: ThumbnailCache | None = None) -> None:
@@ -255,7 +268,7 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
         return {"id": shot_id, "hair": file_url(shot_id, out.hair), "preview": preview_url(shot_id),
                 "reference": file_url(shot_id, ref),
                 "reference_camera": ref_cam, "missing": [m["position"] for m in _missing(manifest)],
-                "decision": read_decision(folder)}
+                "decision": read_decision(folder), "quality": _quality(folder)}
 
     @app.get("/web/shots/{shot_id}/preview")
     async def preview(shot_id: str, who: AsResult, strands: int = DEFAULT_STRANDS, points: int = DEFAULT_POINTS) -> Response:
