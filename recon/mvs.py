@@ -640,8 +640,12 @@ def compute_depth_maps(
     *,
     config: MVSConfig = MVSConfig(),
     progress: Progress = no_progress,
+    only: Sequence[str] | None = None,
 ) -> dict[str, DepthMap]:
     """A depth map per view (name → :class:`DepthMap`) at ``config.scale`` of the image size, hair pixels only.
+
+    ``only``: the names of the views to compute (the others still give the scene centre, the neighbours and the
+    hull, so each map is the one a run over all views makes: one view's map per cluster task).
 
     Distorted views are undistorted first (:func:`undistort_view`); the depth maps' cameras are pinhole.
     ``progress("stereo", fraction, view name)`` is called after each view. A view without hair pixels, without a
@@ -664,9 +668,16 @@ def compute_depth_maps(
         raise StereoError("no point of the scene falls in enough hair masks: check the masks and the calibration")
     log.info("stereo: %d views, scene centre %s mm, hull of %d cells", len(views), np.round(centre, 1).tolist(), len(hull))
     scales = [config.scale] if config.coarse_scale is None else [config.coarse_scale, config.scale]
-    levels = {s: [_level(v, s) for v in views] for s in scales}
+    wanted = set(names) if only is None else set(only)
+    if wanted - set(names):
+        raise StereoError(f"no view named {sorted(wanted - set(names))[0]!r}")
+    todo = [i for i, v in enumerate(views) if v.name in wanted]
+    needed = sorted({j for i in todo for j in (i, *nbrs[i])})
+    levels: dict[float, list[_Level | None]] = {s: [_level(v, s) if k in needed else None for k, v in enumerate(views)]
+                                                for s in scales}
     out: dict[str, DepthMap] = {}
-    for i, view in enumerate(views):
+    for n, i in enumerate(todo):
+        view = views[i]
         t1 = time.perf_counter()
         src = nbrs[i]
         if not src:
@@ -674,7 +685,7 @@ def compute_depth_maps(
                         config.max_angle_deg)
         prev: DepthMap | None = None  # the previous (coarser) level's result
         for li, s in enumerate(scales):
-            ref = levels[s][i]
+            ref = _have(levels[s][i])
             cam = ref.camera
             bounds = _depth_bounds(ref, view.image, hull, config.hull_margin, config.hull_step) if src else None
             if bounds is None or not ref.weight.any():
@@ -687,7 +698,7 @@ def compute_depth_maps(
             coarse = li == 0 and len(scales) > 1
             init = None if prev is None else _upsample_planes(prev, cam, lo, hi, ref.weight)
             depth, normal, cost = _run_patchmatch(
-                ref, [levels[s][j] for j in src], view.image, [views[j].image for j in src], lo, hi, init,
+                ref, [_have(levels[s][j]) for j in src], view.image, [views[j].image for j in src], lo, hi, init,
                 iterations=config.coarse_iterations if coarse else config.iterations,
                 radius=config.coarse_patch_radius if coarse else config.patch_radius,
                 config=config, seed=config.seed * 1_000_003 + i * 7 + li, restarts=init is None,
@@ -698,16 +709,22 @@ def compute_depth_maps(
             normal[bad] = 0.0
             prev = DepthMap(view.name, depth, cost, normal, cam, view.image)
         assert prev is not None  # the loop runs at least once (scales is never empty)
-        if prev.camera.width != levels[scales[-1]][i].camera.width:  # stopped early: an empty map at the final size
-            fin = levels[scales[-1]][i].camera
+        final = _have(levels[scales[-1]][i])
+        if prev.camera.width != final.camera.width:  # stopped early: an empty map at the final size
+            fin = final.camera
             prev = DepthMap(view.name, np.zeros((fin.height, fin.width)), np.full((fin.height, fin.width), 2.0),
                             np.zeros((fin.height, fin.width, 3)), fin, view.image)  # fmt: skip
         out[view.name] = prev
         log.debug("stereo %s: %d of %d hair pixels with depth in %.2f s", view.name, int(prev.valid.sum()),
-                  int(levels[scales[-1]][i].weight.sum()), time.perf_counter() - t1)
-        steps(progress, "stereo", i + 1, len(views), view.name)
+                  int(final.weight.sum()), time.perf_counter() - t1)
+        steps(progress, "stereo", n + 1, len(todo), view.name)
     log.info("stereo: %d depth maps in %.1f s", len(out), time.perf_counter() - t0)
     return out
+
+
+def _have(level: _Level | None) -> _Level:
+    assert level is not None  # built for every view computed and each of its sources
+    return level
 
 
 # ---------------------------------------------------------------------------------------------- the stage

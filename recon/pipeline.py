@@ -41,11 +41,13 @@ import logging
 import os
 import resource
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -57,12 +59,15 @@ from hairfit.progress import Progress, no_progress
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
 from recon.imagefile import imread
-from recon.mvs import MVSConfig, StereoView, compute_depth_maps, hair_cloud
+from recon.mvs import DepthMap, MVSConfig, StereoView, compute_depth_maps, hair_cloud
 from recon.mvs_files import cloud_preview, read_depth_map, write_depth_map
 from recon.orient2d import OrientationMap, OrientConfig, load_orientation_map, orientation_map, save_orientation_map
 from recon.parallel import one_cv2_thread_per_worker
 from recon.segment import SegmentConfig, segment_hair
 from recon.shoot import decode_orientation
+
+if TYPE_CHECKING:
+    from recon.cluster import Cluster
 
 __all__ = [
     "RECON_STAGES",
@@ -179,17 +184,10 @@ class _Digests:
 
 # ---------------------------------------------------------------------------------------------- context
 @dataclass
-class _Run:
-    """Everything a stage needs: the dataset, where files go, the config and the progress sink."""
+class _Files:
+    """Where a dataset's pipeline files go (small and picklable: what a cluster task gets)."""
 
-    dataset: Dataset
-    config: PipelineConfig
-    progress: Progress
-    digests: _Digests
-
-    @property
-    def root(self) -> Path:
-        return self.dataset.root
+    root: Path
 
     @property
     def recon_dir(self) -> Path:
@@ -215,6 +213,22 @@ class _Run:
     def depth_path(self, v: View) -> Path:
         return self.views_dir / f"{v.stem}.depth.npz"
 
+
+@dataclass
+class _Run(_Files):
+    """Everything a stage needs: the dataset, where files go, the config and the progress sink; ``cluster``:
+    the Dask cluster the stages' work is submitted to (None: this process, :mod:`recon.cluster`)."""
+
+    dataset: Dataset
+    config: PipelineConfig
+    progress: Progress
+    digests: _Digests
+    cluster: Cluster | None = None
+
+    @property
+    def files(self) -> _Files:
+        return _Files(self.root)
+
     def calibration_files(self) -> list[Path]:
         d = self.dataset.calibration_dir
         return sorted(p for p in d.iterdir() if p.is_file() and p.name.split(".")[0] in ("cameras", "images"))
@@ -223,22 +237,28 @@ class _Run:
         """Progress from inside a stage: below 1 (the runner reports the end, with the stage's time)."""
         self.progress(stage, min(float(fraction), 0.99), message)
 
-    def map_views(self, stage: str, fn: Callable[[View], Any], *, span: tuple[float, float] = (0.0, 1.0)) -> list[Any]:
-        """``fn`` over every view on the thread pool (cv2 held to one thread per worker, :mod:`recon.parallel`;
-        each view in a copy of the caller's context), progress per view (the stage's fraction moves across
-        ``span``: a stage that loads views first reports them as its start)."""
+    def map_views(self, stage: str, fn: Callable[..., Any], *args: Any, span: tuple[float, float] = (0.0, 1.0),
+                  here: bool = False) -> list[Any]:
+        """``fn(files, config, *args, view)`` over every view, progress per view (the stage's fraction moves
+        across ``span``: a stage that loads views first reports them as its start). On the cluster one task per
+        view (``fn`` a module-level function writing its outputs atomically); else, or with ``here``, on the
+        thread pool (cv2 held to one thread per worker, :mod:`recon.parallel`; each view in a copy of the
+        caller's context)."""
         views = self.dataset.views
+        say = self._view_done(stage, span)
+        if self.cluster is not None and not here:
+            return self.cluster.map(f"{stage}-{self.dataset.dataset_id}", fn, views, self.files, self.config, *args,
+                                    done=lambda i, _: say(i), heartbeat=lambda d, n: self.heartbeat(stage, span, d, n))
         out: list[Any] = [None] * len(views)
-        done = 0
+        one = partial(fn, self.files, self.config, *args)
         workers = min(self.config.threads, len(views))
         with one_cv2_thread_per_worker(workers):
             pool = ThreadPoolExecutor(max_workers=workers)
             try:
-                futures = {pool.submit(contextvars.copy_context().run, fn, v): i for i, v in enumerate(views)}
+                futures = {pool.submit(contextvars.copy_context().run, one, v): i for i, v in enumerate(views)}
                 for fut in futures:
                     out[futures[fut]] = fut.result()
-                    done += 1
-                    self.say(stage, span[0] + (span[1] - span[0]) * done / len(views), views[futures[fut]].name)
+                    say(futures[fut])
             except BaseException:
                 # a failed view or a cancelled job (raised by the progress report): the views not started yet
                 # are dropped rather than computed for nothing; those running finish
@@ -247,12 +267,39 @@ class _Run:
             pool.shutdown(wait=True)
         return out
 
+    def _view_done(self, stage: str, span: tuple[float, float]) -> Callable[[int], None]:
+        views = self.dataset.views
+        count = [0]
+
+        def say(i: int) -> None:
+            count[0] += 1
+            self.say(stage, span[0] + (span[1] - span[0]) * count[0] / len(views), views[i].name)
+
+        return say
+
+    def heartbeat(self, stage: str, span: tuple[float, float], done: int, total: int) -> None:
+        """While the cluster works: the stage's progress again (a cancelled job raises from it)."""
+        self.say(stage, span[0] + (span[1] - span[0]) * done / max(total, 1),
+                 f"{done}/{total} on the cluster" if total > 1 else "on the cluster")
+
+
+def _temp_beside(path: Path) -> Path:
+    """A unique temporary name in ``path``'s folder with the same suffixes (cv2 and numpy pick the format by it)."""
+    return path.with_name(f".tmp-{uuid.uuid4().hex[:12]}.{path.name}")
+
 
 def _imwrite(path: Path, image: np.ndarray) -> None:
+    """Write an image through a temporary file and a rename: a reader (or a task rerun elsewhere) never sees
+    half a file."""
     import cv2
 
-    if not cv2.imwrite(str(path), image):
-        raise OSError(5, "cannot write image", str(path))
+    tmp = _temp_beside(path)
+    try:
+        if not cv2.imwrite(str(tmp), image):
+            raise OSError(5, "cannot write image", str(path))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _read_mask(path: Path) -> np.ndarray:
@@ -271,6 +318,8 @@ class _Stage:
     inputs: Callable[[_Run], list[Path]]
     outputs: Callable[[_Run], list[Path]]
     run: Callable[[_Run], dict[str, Any]]
+    per_view: bool = False
+    """On a cluster: a task per view (the stage's ``run`` submits them); else the whole ``run`` is one task."""
 
 
 def _segment_inputs(r: _Run) -> list[Path]:
@@ -292,19 +341,19 @@ def _truth(v: View, what: str) -> Path:
     return p
 
 
+def _segment_view(f: _Files, cfg: PipelineConfig, v: View) -> int:
+    """One view's hair mask (written); its hair pixels."""
+    if cfg.masks == "truth":
+        mask = _read_mask(_truth(v, "mask"))
+    else:
+        plate = read_bgr(v.plate_path, size=v.size) if v.plate_path is not None else None
+        mask = segment_hair(read_bgr(v.image_path, size=v.size), plate=plate, config=cfg.segment)
+    _imwrite(f.mask_path(v), np.where(mask, 255, 0).astype(np.uint8))
+    return int(mask.sum())
+
+
 def _run_segment(r: _Run) -> dict[str, Any]:
-    cfg = r.config
-
-    def one(v: View) -> int:
-        if cfg.masks == "truth":
-            mask = _read_mask(_truth(v, "mask"))
-        else:
-            plate = read_bgr(v.plate_path, size=v.size) if v.plate_path is not None else None
-            mask = segment_hair(read_bgr(v.image_path, size=v.size), plate=plate, config=cfg.segment)
-        _imwrite(r.mask_path(v), np.where(mask, 255, 0).astype(np.uint8))
-        return int(mask.sum())
-
-    pixels = r.map_views("segment", one)
+    pixels = r.map_views("segment", _segment_view)
     return {"hair_pixels": dict(zip([v.name for v in r.dataset.views], pixels, strict=True)),
             "views_without_hair": [v.name for v, n in zip(r.dataset.views, pixels, strict=True) if n == 0]}
 
@@ -315,27 +364,34 @@ def _orient_inputs(r: _Run) -> list[Path]:
     return [p for v in r.dataset.views for p in (v.image_path, r.mask_path(v))]
 
 
-def _run_orient(r: _Run) -> dict[str, Any]:
+def _orient_view(f: _Files, cfg: PipelineConfig, v: View) -> float:
+    """One view's orientation map and confidence (written, each through a temporary file); its mean confidence."""
     import cv2
 
-    cfg = r.config
+    mask = _read_mask(f.mask_path(v))
+    if cfg.orientations == "truth":
+        raw = imread(_truth(v, "orientation"), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise FileNotFoundError(2, "cannot read orientation map", str(_truth(v, "orientation")))
+        angle, valid = decode_orientation(raw)
+        valid &= mask
+        omap = OrientationMap(np.where(valid, angle, 0).astype(np.float32), valid.astype(np.float32))
+    else:
+        omap = orientation_map(read_bgr(v.image_path, size=v.size), mask=mask, config=cfg.orient)
+    tmp = _temp_beside(f.orient_path(v))
+    written = save_orientation_map(tmp, omap)
+    try:
+        os.replace(written[1], f.conf_path(v))
+        os.replace(written[0], f.orient_path(v))
+    finally:
+        for p in written:
+            p.unlink(missing_ok=True)
+    conf = omap.confidence[mask]
+    return float(conf.mean()) if conf.size else 0.0
 
-    def one(v: View) -> float:
-        mask = _read_mask(r.mask_path(v))
-        if cfg.orientations == "truth":
-            raw = imread(_truth(v, "orientation"), cv2.IMREAD_UNCHANGED)
-            if raw is None:
-                raise FileNotFoundError(2, "cannot read orientation map", str(_truth(v, "orientation")))
-            angle, valid = decode_orientation(raw)
-            valid &= mask
-            omap = OrientationMap(np.where(valid, angle, 0).astype(np.float32), valid.astype(np.float32))
-        else:
-            omap = orientation_map(read_bgr(v.image_path, size=v.size), mask=mask, config=cfg.orient)
-        save_orientation_map(r.orient_path(v), omap)
-        conf = omap.confidence[mask]
-        return float(conf.mean()) if conf.size else 0.0
 
-    means = r.map_views("orient", one)
+def _run_orient(r: _Run) -> dict[str, Any]:
+    means = r.map_views("orient", _orient_view)
     return {"mean_confidence": round(float(np.mean(means)), 4) if means else 0.0}
 
 
@@ -348,19 +404,46 @@ def _stereo_inputs(r: _Run) -> list[Path]:
 _LOAD_SHARE = 0.05
 
 
-def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
+def _stereo_view(f: _Files, cfg: PipelineConfig, v: View) -> StereoView:
+    """One view as stereo and fusion take it (photo in grey, mask, orientation map)."""
     import cv2
 
-    def one(v: View) -> StereoView:
-        grey = cv2.cvtColor(read_bgr(v.image_path, size=v.size), cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1 / 255)
-        omap = load_orientation_map(r.orient_path(v))
-        return StereoView(v.name, v.camera, v.image, grey, _read_mask(r.mask_path(v)), omap.angle, omap.confidence)
+    grey = cv2.cvtColor(read_bgr(v.image_path, size=v.size), cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1 / 255)
+    omap = load_orientation_map(f.orient_path(v))
+    return StereoView(v.name, v.camera, v.image, grey, _read_mask(f.mask_path(v)), omap.angle, omap.confidence)
 
+
+def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
     r.say(stage, 0.0, "loading views")
-    return r.map_views(stage, one, span=(0.0, _LOAD_SHARE))
+    return r.map_views(stage, _stereo_view, span=(0.0, _LOAD_SHARE), here=True)
+
+
+def _depth_view(f: _Files, cfg: PipelineConfig, views: Sequence[View], v: View) -> int:
+    """One view's depth map (a cluster task: every view loaded for the scene's centre, neighbours and hull, the
+    map the same as a run over all views makes); written through a temporary file; its pixels with depth."""
+    loaded = [_stereo_view(f, cfg, w) for w in views]
+    d = compute_depth_maps(loaded, config=cfg.mvs, only=(v.name,))[v.name]
+    _write_atomically(f.depth_path(v), partial(_write_depth, d))
+    return int(d.valid.sum())
+
+
+def _write_depth(d: DepthMap, path: Path) -> None:
+    write_depth_map(path, d)
+
+
+def _write_atomically(path: Path, write: Callable[[Path], object]) -> None:
+    tmp = _temp_beside(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _run_stereo(r: _Run) -> dict[str, Any]:
+    if r.cluster is not None:  # one task per view
+        pixels = r.map_views("stereo", _depth_view, r.dataset.views)
+        return {"depth_pixels": dict(zip([v.name for v in r.dataset.views], pixels, strict=True))}
     views = _stereo_views(r, "stereo")
 
     def say(stage: str, fraction: float, message: str = "", /) -> None:  # after the views are loaded
@@ -370,7 +453,7 @@ def _run_stereo(r: _Run) -> dict[str, Any]:
     valid = {}
     for v in r.dataset.views:
         d = depths[v.name]
-        write_depth_map(r.depth_path(v), d)
+        _write_atomically(r.depth_path(v), partial(_write_depth, d))
         valid[v.name] = int(d.valid.sum())
     return {"depth_pixels": valid}
 
@@ -389,7 +472,7 @@ def _run_cloud(r: _Run) -> dict[str, Any]:
     cloud = hair_cloud(views, config=r.config.mvs, depths=depths, progress=say)
     if len(cloud) == 0:
         raise PipelineError("the hair cloud is empty: no depth survived fusion (check the masks and the calibration)")
-    write_cloud(r.recon_dir / "cloud.ply", cloud)
+    _write_atomically(r.recon_dir / "cloud.ply", lambda p: write_cloud(p, cloud))
     _imwrite(r.recon_dir / "cloud.png", cloud_preview(cloud, views))
     return {"points": len(cloud), "mean_confidence": round(float(cloud.confidence.mean()), 4)
             if cloud.confidence is not None else None}
@@ -405,9 +488,10 @@ def _run_hairstyle(r: _Run) -> dict[str, Any]:
 
     result = reconstruct_hairstyle(cloud, config=r.config.hairstyle, progress=say)
     r.hair_dir.mkdir(parents=True, exist_ok=True)
-    write_strands(r.hair_dir / "hair.hair", result.strands)
-    write_strands(r.hair_dir / "cover.hair", result.cover)
-    (r.hair_dir / "hairstyle.json").write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8")
+    _write_atomically(r.hair_dir / "hair.hair", lambda p: write_strands(p, result.strands))
+    _write_atomically(r.hair_dir / "cover.hair", lambda p: write_strands(p, result.cover))
+    _write_atomically(r.hair_dir / "hairstyle.json",
+                      lambda p: p.write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8"))
     return {"strands": result.strands.n_strands, "cover_strands": result.cover.n_strands, "clusters": len(result.clusters),
             "timings_s": result.report.get("timings_s", {})}
 
@@ -421,19 +505,21 @@ def _run_export(r: _Run) -> dict[str, Any]:
     cover = read_strands(r.hair_dir / "cover.hair")
     paths = _export_outputs(r)
     for i, path in enumerate(paths[:-1]):
-        write_strands(path, hair)
+        _write_atomically(path, lambda p: write_strands(p, hair))
         r.say("export", (i + 1) / len(paths), path.name)
     top = draw_views([(cover, (90, 60, 30))], title=f"cover strands ({cover.n_strands})")
     bottom = draw_views([(hair, (30, 50, 90))], title=f"hairstyle ({hair.n_strands} strands)")
-    write_png(paths[-1], np.concatenate([top, bottom], axis=0))
+    _write_atomically(paths[-1], lambda p: write_png(p, np.concatenate([top, bottom], axis=0)))
     return {"files": [p.name for p in paths]}
 
 
 _STAGE_TABLE: dict[str, _Stage] = {
-    "segment": _Stage("segment", _segment_inputs, lambda r: [r.mask_path(v) for v in r.dataset.views], _run_segment),
+    "segment": _Stage("segment", _segment_inputs, lambda r: [r.mask_path(v) for v in r.dataset.views], _run_segment,
+                       per_view=True),
     "orient": _Stage("orient", _orient_inputs, lambda r: [p for v in r.dataset.views for p in (r.orient_path(v), r.conf_path(v))],
-                     _run_orient),
-    "stereo": _Stage("stereo", _stereo_inputs, lambda r: [r.depth_path(v) for v in r.dataset.views], _run_stereo),
+                     _run_orient, per_view=True),
+    "stereo": _Stage("stereo", _stereo_inputs, lambda r: [r.depth_path(v) for v in r.dataset.views], _run_stereo,
+                      per_view=True),
     "cloud": _Stage("cloud", _cloud_inputs, lambda r: [r.recon_dir / "cloud.ply", r.recon_dir / "cloud.png"], _run_cloud),
     "hairstyle": _Stage("hairstyle", lambda r: [r.recon_dir / "cloud.ply"],
                         lambda r: [r.hair_dir / n for n in ("hair.hair", "cover.hair", "hairstyle.json")], _run_hairstyle),
@@ -487,7 +573,11 @@ def _run_stage(r: _Run, stage: _Stage, *, force: bool) -> dict[str, Any]:
     r.views_dir.mkdir(parents=True, exist_ok=True)
     r.progress(stage.name, 0.0, "forced" if force else "")
     t0 = time.perf_counter()
-    info = stage.run(r)
+    if r.cluster is None or stage.per_view:
+        info = stage.run(r)
+    else:  # one task; its files appear in the shoot folder, the driver records them
+        info = r.cluster.call(f"{stage.name}-{r.dataset.dataset_id}", _stage_task, r.root, r.config, stage.name,
+                              heartbeat=lambda d, n: r.heartbeat(stage.name, (0.0, 0.0), d, n))
     seconds = time.perf_counter() - t0
     rec = {
         "format": _RECORD_FORMAT,
@@ -509,10 +599,21 @@ def _run_stage(r: _Run, stage: _Stage, *, force: bool) -> dict[str, Any]:
     return {"status": "forced" if force else "ran", "seconds": round(seconds, 3), "info": info}
 
 
+def _stage_task(root: Path, config: PipelineConfig, stage: str) -> dict[str, Any]:
+    """A whole-shoot stage as a cluster task: the stage's work on the worker (its record is the driver's)."""
+    dataset = load_dataset(root)
+    return _STAGE_TABLE[stage].run(_Run(dataset.root, dataset, config, no_progress, _Digests()))
+
+
 def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
                  config: PipelineConfig = PipelineConfig(),
-                 force: Sequence[str] = (), progress: Progress = no_progress) -> dict[str, Any]:
+                 force: Sequence[str] = (), progress: Progress = no_progress,
+                 cluster: Cluster | None = None) -> dict[str, Any]:
     """Run ``stages`` (in pipeline order) on a dataset folder; returns the report (also written as JSON).
+
+    ``cluster``: submit the stages' work to this Dask cluster (:mod:`recon.cluster`; per-view tasks for
+    segment, orient and stereo, one task per later stage) instead of running it in this process; the folder
+    must be at the same path on every worker. The records, the report and the results are the same.
 
     The report: dataset id and kind, views used and left out, per stage ``status`` (``ran``, ``skipped``,
     ``forced``), ``seconds``, ``peak_rss_mb`` (the process's peak so far) and the stage's own figures, the total
@@ -527,9 +628,10 @@ def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
     dataset = load_dataset(directory)
     if not dataset.views:
         raise PipelineError(f"{dataset.root}: no camera delivered an image; nothing to reconstruct")
-    run = _Run(dataset, config, progress, _Digests())
+    run = _Run(dataset.root, dataset, config, progress, _Digests(), cluster)
     report: dict[str, Any] = {
         "dataset": dataset.dataset_id,
+        "cluster": None if cluster is None else cluster.address,
         "kind": dataset.kind,
         "root": str(dataset.root),
         "views": len(dataset.views),
@@ -556,13 +658,16 @@ def run_pipeline(directory: str | Path, *, stages: Sequence[str] = STAGES,
 
 
 def run_recon(directory: str | Path, *, config: PipelineConfig = PipelineConfig(),
-              force: Sequence[str] = (), progress: Progress = no_progress) -> dict[str, Any]:
+              force: Sequence[str] = (), progress: Progress = no_progress, cluster: Cluster | None = None) -> dict[str, Any]:
     """Images → oriented hair cloud (:data:`RECON_STAGES`); see :func:`run_pipeline`."""
-    return run_pipeline(directory, stages=RECON_STAGES, config=config, force=force, progress=progress)
+    return run_pipeline(directory, stages=RECON_STAGES, config=config, force=force, progress=progress, cluster=cluster)
 
 
-def run_shoot(shoot_dir: str | Path, progress: Progress = no_progress, *, force: Sequence[str] = ()) -> dict[str, Any]:
+def run_shoot(shoot_dir: str | Path, progress: Progress = no_progress, *, force: Sequence[str] = (),
+              cluster: Cluster | None = None) -> dict[str, Any]:
     """The capture daemon's entry (a :class:`capture.pipeline.Pipeline`): the whole pipeline on a stored shoot
-    with the default config; returns the report. ``force`` names stages to redo even if up to date."""
-    return run_pipeline(shoot_dir, stages=STAGES, config=PipelineConfig(), force=tuple(force), progress=progress)
+    with the default config; returns the report. ``force`` names stages to redo even if up to date; ``cluster``
+    as in :func:`run_pipeline`."""
+    return run_pipeline(shoot_dir, stages=STAGES, config=PipelineConfig(), force=tuple(force), progress=progress,
+                        cluster=cluster)
 

@@ -212,6 +212,20 @@ def test_patchmatch_recovers_a_textured_sphere_from_three_views() -> None:
     assert np.median(np.degrees(np.arccos(np.clip(cosang, -1, 1)))) < 10.0
 
 
+def test_one_views_depth_map_alone_is_the_one_of_a_run_over_all_views() -> None:
+    """``only`` (one view per cluster task) keeps the scene centre, neighbours, hull and seeds of the full run."""
+    views, _ = sphere_views(3)
+    full = mvs.compute_depth_maps(views, config=FAST)
+    alone = mvs.compute_depth_maps(views, config=FAST, only=[views[2].name])
+    assert list(alone) == [views[2].name]
+    a, b = alone[views[2].name], full[views[2].name]
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_array_equal(a.normal, b.normal)
+    assert full[views[2].name].valid.sum() > 100
+    with pytest.raises(StereoError, match="no view named 'nope'"):
+        mvs.compute_depth_maps(views, config=FAST, only=["nope"])
+
+
 def _true_plane_costs(w_ori: float, offsets_mm: list[float]) -> np.ndarray:
     """Cost of planes at the true depth + offsets (true normal) for central sphere pixels of view 1 vs view 2."""
     views, renders = sphere_views(3)
