@@ -94,6 +94,9 @@ RigId = Annotated[str, Text(pattern=_RIG_ID_RE, what="1-64 letters, digits, '.',
 """The rig's name, written into every shoot."""
 PathValue = Annotated[Path, ConfigPath()]
 """A path (in a file: relative to the file's folder)."""
+SchedulerAddress = Annotated[str, Text(pattern=re.compile(r"^(tcp|tls|inproc|ucx)://\S+$"),
+                                     what="a Dask scheduler address like tcp://HOST:PORT")]
+"""A Dask scheduler's address."""
 
 
 def _existing_group(name: str) -> str:
@@ -414,6 +417,20 @@ class PipelineConfig(Section):
     max_queued_jobs: Annotated[int, Integer(1, 100_000)] = 20
     """At most this many jobs wait in the queue; a hair shoot stored beyond it is kept and marked ``deferred``, and
     queued once the queue has room again (the booth says that processing is behind)."""
+    scheduler: SchedulerAddress | None = None
+    """The Dask scheduler the pipeline worker submits each job's tasks to, ``tcp://HOST:PORT`` (``None`` and no
+    ``scheduler_file``: the pipeline runs in the daemon's own process). Every worker must see the store at the
+    same path."""
+    scheduler_file: PathValue | None = None
+    """The file ``dask scheduler --scheduler-file`` writes, naming the scheduler (instead of ``scheduler``)."""
+    scheduler_timeout_s: Seconds = 10.0
+    """How long connecting to the scheduler may take before the job fails, in seconds."""
+
+    @model_validator(mode="after")
+    def _one_scheduler(self) -> PipelineConfig:
+        if self.scheduler is not None and self.scheduler_file is not None:
+            raise_problems(type(self).__name__, [(("scheduler_file",), "give scheduler or scheduler_file, not both")])
+        return self
 
 
 class ApiConfig(Section):

@@ -282,6 +282,20 @@ def test_trusted_proxies_are_addresses_or_networks():
         "api.trusted_proxies: must be an array of addresses or networks, got string '127.0.0.1'"]
 
 
+def test_pipeline_scheduler_is_an_address_or_a_file_not_both(tmp_path):
+    assert parse_rig_config(MINIMAL).pipeline.scheduler is None and parse_rig_config(MINIMAL).pipeline.scheduler_file is None
+    cfg = parse_rig_config(with_lines(MINIMAL, "pipeline", 'scheduler = "tcp://10.0.0.5:8786"'))
+    assert cfg.pipeline.scheduler == "tcp://10.0.0.5:8786" and cfg.pipeline.scheduler_timeout_s == 10.0
+    cfg = parse_rig_config(with_lines(MINIMAL, "pipeline", 'scheduler_file = "dask.json"'), base_dir=tmp_path)
+    assert cfg.pipeline.scheduler_file == tmp_path / "dask.json"
+    assert problems_of(with_lines(MINIMAL, "pipeline", 'scheduler = "10.0.0.5:8786"')) == [
+        "pipeline.scheduler: must be a Dask scheduler address like tcp://HOST:PORT, got '10.0.0.5:8786'"]
+    assert problems_of(with_lines(MINIMAL, "pipeline", 'scheduler = "tcp://h:1"', 'scheduler_file = "f.json"')) == [
+        "pipeline.scheduler_file: give scheduler or scheduler_file, not both"]
+    assert problems_of(with_lines(MINIMAL, "pipeline", "scheduler_timeout_s = 0")) == [
+        "pipeline.scheduler_timeout_s: must be in (0, 600], got 0"]
+
+
 def test_replay_backend_gets_replay_defaults(tmp_path):
     text = with_lines(MINIMAL, "cameras", 'backend = "replay"')
     cfg = parse_rig_config(text)
@@ -469,7 +483,7 @@ def test_every_duration_field_says_its_unit():
             if unit is not None:
                 assert unit in (info.description or ""), f"{name}.{field_name}: {info.description!r}"
                 checked += 1
-    assert checked == 26
+    assert checked == 27
 
 
 EXAMPLE = REPO / "configs" / "example-rig.toml"
