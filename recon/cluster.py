@@ -32,7 +32,7 @@ from recon.errors import ReconError
 if TYPE_CHECKING:
     from distributed import Client, Future
 
-__all__ = ["Cluster", "ClusterError", "SchedulerSpec", "connect"]
+__all__ = ["Cluster", "ClusterError", "ClusterPipeline", "SchedulerSpec", "connect"]
 
 log = logging.getLogger(__name__)
 
@@ -91,8 +91,8 @@ def connect(spec: SchedulerSpec) -> Cluster:
         client = Client(address, timeout=spec.timeout_s, set_as_default=False)
     except (OSError, TimeoutError) as exc:
         where = address if spec.file is None else f"{address} (from {spec.file})"
-        raise ClusterError(f"cannot reach the Dask scheduler at {where} within {spec.timeout_s:g} s: "
-                           f"{type(exc).__name__}") from None
+        raise ClusterError(f"cannot reach the Dask scheduler at {where} within {spec.timeout_s:g} s "
+                           f"({'timed out' if 'Timed out' in str(exc) else type(exc).__name__}; is it running?)") from None
     log.info("connected to the Dask scheduler at %s (%d workers)", address, len(client.scheduler_info()["workers"]))
     return Cluster(client, address)
 
@@ -164,3 +164,30 @@ class Cluster:
                 log.info("cancelled %d Dask task(s)", len(left))
             for f in futures:
                 f.release()
+
+
+class ClusterPipeline:
+    """The capture daemon's pipeline (a :class:`capture.pipeline.Pipeline`) with each job's work on the cluster
+    ``spec`` names: :func:`recon.pipeline.run_shoot` with a :class:`Cluster`, connected at the first job (and
+    again after a job that found the scheduler gone). A job that cannot reach the scheduler fails with the one
+    line of :class:`ClusterError`; the shoot's stage records let a later rerun continue where it stopped."""
+
+    def __init__(self, spec: SchedulerSpec) -> None:
+        self.spec = spec
+        self._cluster: Cluster | None = None
+
+    def __call__(self, shoot_dir: Path, progress: Callable[..., None], *, force: tuple[str, ...] = ()) -> dict[str, Any]:
+        from recon.pipeline import run_shoot
+
+        if self._cluster is None:
+            self._cluster = connect(self.spec)
+        try:
+            return run_shoot(shoot_dir, progress, force=force, cluster=self._cluster)
+        except OSError:  # the scheduler went away (CommClosedError is an OSError): connect anew next time
+            self.close()
+            raise
+
+    def close(self) -> None:
+        cluster, self._cluster = self._cluster, None
+        if cluster is not None:
+            cluster.close()

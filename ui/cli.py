@@ -26,7 +26,7 @@ from ui.commands import Outcome
 #: Subcommand modules under ``ui.commands``, in the order ``hairbooth --help`` lists them.
 COMMANDS: tuple[str, ...] = (
     "formats", "evaluate", "simulate", "synth", "grow", "fit", "booth_demo", "demo",
-    "calibrate", "recon", "run", "rig", "daemon", "worker", "shoot", "replay",
+    "calibrate", "recon", "run", "batch", "rig", "daemon", "worker", "shoot", "replay",
 )
 
 #: Exit status for a user error (bad input, bad parameter, missing file).

@@ -44,7 +44,8 @@ from rig.triggers.base import FireReport, TriggerOutput
 if TYPE_CHECKING:
     from capture.daemon import Daemon
 
-__all__ = ["build_daemon", "build_devices", "build_pipeline", "daemon_problems", "mock_config", "mock_config_toml"]
+__all__ = ["build_daemon", "build_devices", "build_pipeline", "daemon_problems", "mock_config", "mock_config_toml",
+           "pipeline_of"]
 
 log = logging.getLogger(__name__)
 
@@ -291,6 +292,17 @@ def build_pipeline() -> Pipeline:
     return run_shoot
 
 
+def pipeline_of(config: RigConfig) -> Pipeline:
+    """:func:`build_pipeline`'s, in this process; with ``pipeline.scheduler`` or ``pipeline.scheduler_file``
+    in ``config``, each job's work on that Dask cluster (:class:`recon.cluster.ClusterPipeline`)."""
+    p = config.pipeline
+    if p.scheduler is None and p.scheduler_file is None:
+        return build_pipeline()
+    from recon.cluster import ClusterPipeline, SchedulerSpec
+
+    return ClusterPipeline(SchedulerSpec(p.scheduler, p.scheduler_file, p.scheduler_timeout_s))
+
+
 # ---------------------------------------------------------------------------------------------- mock booth
 def mock_config_toml(
     shoot_dir: str | Path,
@@ -363,7 +375,7 @@ def build_daemon(config: RigConfig, *, faults: Sequence[Any] = (), pipeline: Pip
     try:
         store = ShootStore(config.store_dir, group=config.store_group)
         events = EventBus()
-        queue = PipelineQueue(store.queue_path, pipeline or build_pipeline(), events=events, privacy=store.privacy)
+        queue = PipelineQueue(store.queue_path, pipeline or pipeline_of(config), events=events, privacy=store.privacy)
     except BaseException:
         devices.close()
         raise

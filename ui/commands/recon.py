@@ -6,12 +6,15 @@ preview ``recon/cloud.png`` coloured by orientation and the report ``recon/repor
 SHOOT_DIR is a shoot folder or a plain dataset folder (``images/`` + a COLMAP model in ``calibration/`` or
 ``sparse/0/``). Finished stages whose inputs and options did not change are skipped; ``--force STAGE`` redoes
 one. Progress goes to stderr: a bar per stage on a terminal, plain lines otherwise. ``--json`` prints the
-report as one JSON object.
+report as one JSON object. ``--scheduler tcp://HOST:PORT`` or ``--scheduler-file F`` runs the stages' work on
+a Dask cluster (every worker must see SHOOT_DIR at the same path); by default it runs in this process.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,9 +23,10 @@ from ui.progress import ProgressDisplay
 
 if TYPE_CHECKING:
     from hairfit.hairstyle import HairstyleConfig
+    from recon.cluster import Cluster
     from recon.pipeline import PipelineConfig
 
-__all__ = ["add_recon_arguments", "print_stages", "recon_config", "register"]
+__all__ = ["add_recon_arguments", "add_scheduler_arguments", "open_cluster", "print_stages", "recon_config", "register"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,7 +50,32 @@ def add_recon_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stereo-scale", type=float, default=None,
                    help="depth-map resolution as a fraction of the image size (default 0.5)")
     p.add_argument("--workers", type=int, default=0, help="threads for the per-view stages (default: one per core)")
+    add_scheduler_arguments(p)
     add_json_option(p, "the report")
+
+
+def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
+    """``--scheduler ADDRESS`` | ``--scheduler-file F`` and ``--scheduler-timeout S``: the Dask cluster to use."""
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="run the work on the Dask cluster of this scheduler, tcp://HOST:PORT (default: in this process)")
+    where.add_argument("--scheduler-file", type=Path, metavar="F", default=None,
+                       help="the same, the scheduler named by the file `dask scheduler --scheduler-file F` writes")
+    p.add_argument("--scheduler-timeout", type=float, default=10.0, metavar="S",
+                   help="give up connecting to the scheduler after S seconds (default 10)")
+
+
+@contextlib.contextmanager
+def open_cluster(args: argparse.Namespace) -> Iterator[Cluster | None]:
+    """The cluster ``--scheduler``/``--scheduler-file`` name, connected for the block (None: neither given);
+    an unreachable scheduler is a :class:`recon.cluster.ClusterError` (one line)."""
+    if args.scheduler is None and args.scheduler_file is None:
+        yield None
+        return
+    from recon.cluster import SchedulerSpec, connect
+
+    with connect(SchedulerSpec(args.scheduler, args.scheduler_file, args.scheduler_timeout)) as cluster:
+        yield cluster
 
 
 def recon_config(args: argparse.Namespace, *, hairstyle: HairstyleConfig | None = None,
@@ -82,8 +111,9 @@ def print_stages(report: dict[str, Any]) -> None:
 def run(args: argparse.Namespace) -> Outcome:
     from recon.pipeline import run_recon
 
-    with ProgressDisplay() as show:
-        report = run_recon(args.shoot_dir, config=recon_config(args), force=tuple(args.force), progress=show)
+    with open_cluster(args) as cluster, ProgressDisplay() as show:
+        report = run_recon(args.shoot_dir, config=recon_config(args), force=tuple(args.force), progress=show,
+                           cluster=cluster)
     if args.json:
         return Outcome(report)
     cloud = report["stages"]["cloud"]["info"]

@@ -5,7 +5,8 @@ The recon stages of ``hairbooth recon`` (segment, orient, stereo, cloud), then g
 ``hair.usdc`` (``--usda``: text USD), ``hair.ply``, ``hair.data``, ``cover.hair``, ``preview.png`` and
 ``report.json`` (timings and figures per stage). Finished stages whose inputs and options did not change are
 skipped; ``--force STAGE`` redoes one. The capture daemon runs the same with the defaults
-(``recon.pipeline.run_shoot``).
+(``recon.pipeline.run_shoot``). ``--scheduler``/``--scheduler-file``: the work on a Dask cluster (``hairbooth
+batch`` runs several shoots there at once).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import argparse
 from dataclasses import replace
 
 from ui.commands import Outcome
-from ui.commands.recon import add_recon_arguments, print_stages, recon_config
+from ui.commands.recon import add_recon_arguments, open_cluster, print_stages, recon_config
 from ui.progress import ProgressDisplay
 
 
@@ -58,8 +59,9 @@ def run(args: argparse.Namespace) -> Outcome:
     from recon.pipeline import STAGES, run_pipeline
 
     config = recon_config(args, hairstyle=hairstyle_config(args), usd=".usda" if args.usda else ".usdc")
-    with ProgressDisplay() as show:
-        report = run_pipeline(args.shoot_dir, stages=STAGES, config=config, force=tuple(args.force), progress=show)
+    with open_cluster(args) as cluster, ProgressDisplay() as show:
+        report = run_pipeline(args.shoot_dir, stages=STAGES, config=config, force=tuple(args.force), progress=show,
+                              cluster=cluster)
     if args.json:
         return Outcome(report)
     hs = report["stages"]["hairstyle"]["info"]
