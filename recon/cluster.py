@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -38,6 +39,8 @@ log = logging.getLogger(__name__)
 
 #: Seconds between the heartbeats that a waiting driver sends to its progress callback.
 HEARTBEAT_S = 0.5
+#: Seconds between two looks at the tasks' states.
+POLL_S = 0.05
 
 
 class ClusterError(ReconError, ConnectionError):
@@ -140,22 +143,21 @@ class Cluster:
         return self._gather([future], lambda i, r: None, heartbeat)[0]
 
     def _gather(self, futures: list[Future], done: Callable[[int, Any], None], heartbeat: Heartbeat) -> list[Any]:
-        from distributed import wait
-
-        index = {f.key: i for i, f in enumerate(futures)}
+        # polled: distributed.wait() needs a default client, and the drivers share this one without making it so
         out: list[Any] = [None] * len(futures)
-        pending = set(futures)
+        pending = dict(enumerate(futures))
+        beat = time.monotonic()
         try:
             while pending:
-                try:
-                    finished, pending = wait(pending, timeout=HEARTBEAT_S, return_when="FIRST_COMPLETED")
-                except TimeoutError:
-                    heartbeat(len(futures) - len(pending), len(futures))
-                    continue
-                for f in sorted(finished, key=lambda f: index[f.key]):
-                    i = index[f.key]
-                    out[i] = f.result()  # a task's exception is raised here
+                finished = [i for i, f in pending.items() if f.done()]
+                for i in finished:
+                    out[i] = pending.pop(i).result()  # a task's exception is raised here
                     done(i, out[i])
+                if not finished:
+                    if time.monotonic() - beat >= HEARTBEAT_S:
+                        heartbeat(len(futures) - len(pending), len(futures))
+                        beat = time.monotonic()
+                    time.sleep(POLL_S)
             return out
         finally:
             left = [f for f in futures if not f.done()]
