@@ -238,3 +238,18 @@ def test_batch_here_runs_the_shoots_one_after_another_and_its_status_says_if_one
     assert capsys.readouterr().out.splitlines() == [f"{a} done", f"{bad} failed: the hair cloud is empty", f"{b} done"]
     assert main(["batch", str(a), str(a)]) == 2
     assert "named twice" in capsys.readouterr().err
+
+
+def test_the_daemon_and_the_worker_submit_to_the_configured_scheduler(tmp_path: Path) -> None:
+    from recon.pipeline import run_shoot
+    from rig.config.model import PipelineConfig as QueueConfig
+    from rig.config.reading import load_rig_config
+    from ui.wiring import pipeline_of
+
+    example = load_rig_config(REPO / "configs" / "example-rig.toml")
+    assert pipeline_of(example) is run_shoot  # no scheduler: in the daemon's process, as before
+    on = pipeline_of(example.model_copy(update={"pipeline": QueueConfig(scheduler="tcp://10.0.0.5:8786",
+                                                                        scheduler_timeout_s=3.0)}))
+    assert isinstance(on, ClusterPipeline) and on.spec == SchedulerSpec("tcp://10.0.0.5:8786", timeout_s=3.0)
+    by_file = pipeline_of(example.model_copy(update={"pipeline": QueueConfig(scheduler_file=tmp_path / "f.json")}))
+    assert isinstance(by_file, ClusterPipeline) and by_file.spec.file == tmp_path / "f.json"

@@ -11,6 +11,7 @@ It prints one line when it is running and serves until Ctrl-C / SIGTERM; a runni
 ``--stop-timeout`` seconds to end, after which the worker exits anyway and that job is queued again for the
 next worker (its pipeline resumes from its finished stages). The store must already hold a queue
 (``pipeline.sqlite``, made by the daemon): a mistyped folder is refused, not given a new empty queue.
+``--scheduler``/``--scheduler-file``: each job's work on that Dask cluster (as the daemon's ``pipeline.scheduler``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from ui.commands.recon import add_scheduler_arguments
+
 log = logging.getLogger(__name__)
 
 
@@ -33,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--store", type=Path, required=True, help="the shoot store folder whose queue to run")
     p.add_argument("--stop-timeout", type=float, default=30.0, metavar="S",
                    help="seconds a running job has to end after Ctrl-C / SIGTERM (default 30)")
+    add_scheduler_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -60,7 +64,13 @@ def run(args: argparse.Namespace) -> int:
                            "this store first")
     if not args.stop_timeout >= 0:
         raise CaptureError(f"--stop-timeout must be >= 0 seconds, got {args.stop_timeout}")
-    queue = PipelineQueue(queue_path, build_pipeline(), privacy=Privacy(_store_group(store_dir)))
+    if args.scheduler is None and args.scheduler_file is None:
+        pipeline = build_pipeline()
+    else:
+        from recon.cluster import ClusterPipeline, SchedulerSpec
+
+        pipeline = ClusterPipeline(SchedulerSpec(args.scheduler, args.scheduler_file, args.scheduler_timeout))
+    queue = PipelineQueue(queue_path, pipeline, privacy=Privacy(_store_group(store_dir)))
     stop = threading.Event()
 
     def on_signal(sig: int, frame: Any) -> None:
