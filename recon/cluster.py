@@ -151,7 +151,10 @@ class Cluster:
             while pending:
                 finished = [i for i, f in pending.items() if f.done()]
                 for i in finished:
-                    out[i] = pending.pop(i).result()  # a task's exception is raised here
+                    f = pending.pop(i)
+                    out[i] = f.result()  # a task's exception is raised here
+                    # forgotten at once: the scheduler would recompute a held result lost with its worker
+                    f.release()
                     done(i, out[i])
                 if not finished:
                     if time.monotonic() - beat >= HEARTBEAT_S:

@@ -29,6 +29,11 @@ cameras that fired) or plain ``images/`` + COLMAP-model folders. Progress goes t
 ``progress(stage, fraction, message)`` (:class:`hairfit.progress.Progress`, what the capture queue takes).
 The per-view thread pool runs each view in a copy of the caller's context, so the log records of its
 threads carry the capture job's shoot id (:mod:`capture.logcontext`). Units: mm, world frame.
+
+**On a Dask cluster** (``cluster``, :mod:`recon.cluster`) the same stages' work runs as tasks: one per view
+for ``segment``, ``orient`` and ``stereo`` (each view's depth map computed alone, the same map), one for each
+later stage; this process still checks and writes the records. Every output is written through a temporary
+file and a rename, so a task rerun after its worker died replaces whole files.
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ The recon stages of ``hairbooth recon`` (segment, orient, stereo, cloud), then g
 ``hair.usdc`` (``--usda``: text USD), ``hair.ply``, ``hair.data``, ``cover.hair``, ``preview.png`` and
 ``report.json`` (timings and figures per stage). Finished stages whose inputs and options did not change are
 skipped; ``--force STAGE`` redoes one. The capture daemon runs the same with the defaults
-(``recon.pipeline.run_shoot``). ``--scheduler``/``--scheduler-file``: the work on a Dask cluster (``hairbooth
-batch`` runs several shoots there at once).
+(``recon.pipeline.run_shoot``). ``--scheduler``/``--scheduler-file``: the work on a Dask cluster
+(``hairbooth batch`` runs several shoots there at once).
 """
 
 from __future__ import annotations
