@@ -95,10 +95,13 @@ class Workers:
         self.log.close()
 
 
-def run_once(shoot: Path, stages: tuple[str, ...], cluster: Cluster | None) -> float:
+def run_once(shoot: Path, stages: tuple[str, ...], cluster: Cluster | None, *, show: str = "") -> float:
     t = time.perf_counter()
-    run_pipeline(shoot, stages=stages, config=PipelineConfig(), force=stages, cluster=cluster)
-    return time.perf_counter() - t
+    report = run_pipeline(shoot, stages=stages, config=PipelineConfig(), force=stages, cluster=cluster)
+    took = time.perf_counter() - t
+    if show:
+        print(f"  {show}: " + ", ".join(f"{k} {v['seconds']:.1f} s" for k, v in report["stages"].items()))
+    return took
 
 
 def run_many(shoots: list[Path], stages: tuple[str, ...], cluster: Cluster) -> float:
@@ -156,7 +159,7 @@ def main() -> None:
             shutil.copytree(shoots[0], warm, ignore=shutil.ignore_patterns("recon", "hair"))
 
         run_once(warm, stages, None)  # this process's imports and numba cache
-        embedded = run_once(shoots[0], stages, None)
+        embedded = run_once(shoots[0], stages, None, show="embedded stages")
         print(f"embedded (this process, threads): one shoot {embedded:.1f} s")
 
         t = time.perf_counter()
@@ -175,7 +178,7 @@ def main() -> None:
             try:
                 run_once(warm, stages, w.cluster)  # the workers' imports and numba cache
                 overhead = task_overhead(w.cluster, args.tasks)
-                latency[n] = run_once(shoots[0], stages, w.cluster)
+                latency[n] = run_once(shoots[0], stages, w.cluster, show=f"{n} worker(s) stages")
                 many = run_many(shoots, stages, w.cluster)
                 per_hour[n] = 3600.0 * len(shoots) / many
                 print(f"{n} worker(s): one shoot {latency[n]:.1f} s; {len(shoots)} shoots at once {many:.1f} s = "

@@ -64,7 +64,7 @@ from hairfit.progress import Progress, no_progress
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
 from recon.imagefile import imread
-from recon.mvs import DepthMap, MVSConfig, StereoView, compute_depth_maps, hair_cloud
+from recon.mvs import DepthMap, MVSConfig, StereoView, compute_depth_maps, hair_cloud, select_neighbours
 from recon.mvs_files import cloud_preview, read_depth_map, write_depth_map
 from recon.orient2d import OrientationMap, OrientConfig, load_orientation_map, orientation_map, save_orientation_map
 from recon.parallel import one_cv2_thread_per_worker
@@ -424,10 +424,21 @@ def _stereo_views(r: _Run, stage: str) -> list[StereoView]:
 
 
 def _depth_view(f: _Files, cfg: PipelineConfig, views: Sequence[View], v: View) -> int:
-    """One view's depth map (a cluster task: every view loaded for the scene's centre, neighbours and hull, the
-    map the same as a run over all views makes); written through a temporary file; its pixels with depth."""
-    loaded = [_stereo_view(f, cfg, w) for w in views]
-    d = compute_depth_maps(loaded, config=cfg.mvs, only=(v.name,))[v.name]
+    """One view's depth map (a cluster task), the map a run over all views makes; written through a temporary
+    file; its pixels with depth.
+
+    The scene centre, the neighbours and the hull need only every view's pose and mask: the photos and
+    orientation maps are read for this view and its source views only (the others' stay zeros, unused).
+    """
+    light = []
+    for w in views:
+        blank = np.zeros((w.camera.height, w.camera.width), np.float32)
+        light.append(StereoView(w.name, w.camera, w.image, blank, _read_mask(f.mask_path(w)), blank, blank))
+    m = cfg.mvs
+    i = next(k for k, w in enumerate(views) if w.name == v.name)
+    sources = select_neighbours(light, count=m.neighbours, min_angle_deg=m.min_angle_deg, max_angle_deg=m.max_angle_deg)[i]
+    loaded = [_stereo_view(f, cfg, w) if k == i or k in sources else light[k] for k, w in enumerate(views)]
+    d = compute_depth_maps(loaded, config=m, only=(v.name,))[v.name]
     _write_atomically(f.depth_path(v), partial(_write_depth, d))
     return int(d.valid.sum())
 
