@@ -135,6 +135,9 @@ def _run(args: argparse.Namespace, cfg: Any, tokens: dict[str, str]) -> int:
         print(f"  store:   {cfg.store_dir}", flush=True)
         if args.no_pipeline:
             print(f"  pipeline: not run here (--no-pipeline): hairbooth worker --store {cfg.store_dir}", flush=True)
+        elif cfg.pipeline.scheduler is not None or cfg.pipeline.scheduler_file is not None:
+            where = cfg.pipeline.scheduler or f"the scheduler of {cfg.pipeline.scheduler_file}"
+            print(f"  pipeline: on the Dask cluster at {where}", flush=True)
         if tokens:
             print(f"  config:  {cfg.source}", flush=True)
         if tokens:
