@@ -70,6 +70,7 @@ class Workers:
 
     def __init__(self, root: Path, n: int) -> None:
         self.file = root / f"scheduler-{n}.json"
+        self.file.unlink(missing_ok=True)  # a stale one names a scheduler that is gone
         env = {**os.environ, "PYTHONPATH": str(REPO)}
         self.log = open(root / f"dask-{n}.log", "ab")
         self.procs = [subprocess.Popen([str(DASK), "scheduler", "--scheduler-file", str(self.file), "--port", "0",
@@ -82,12 +83,19 @@ class Workers:
                 [str(DASK), "worker", "--scheduler-file", str(self.file), "--no-nanny", "--nthreads", "1",
                  "--name", f"w{i}", "--no-dashboard", "--host", "127.0.0.1", "--local-directory", str(root / "work")],
                 env=env, stdout=self.log, stderr=subprocess.STDOUT))
-        self.cluster = connect(SchedulerSpec(file=self.file, timeout_s=30))
-        while self.cluster.workers() < n:
-            time.sleep(0.2)
+        try:
+            self.cluster = connect(SchedulerSpec(file=self.file, timeout_s=30))
+            while self.cluster.workers() < n:
+                time.sleep(0.2)
+        except BaseException:
+            self._end()
+            raise
 
     def stop(self) -> None:
         self.cluster.close()
+        self._end()
+
+    def _end(self) -> None:
         for p in reversed(self.procs):
             p.terminate()
         for p in self.procs:
