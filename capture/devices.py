@@ -474,9 +474,13 @@ class RigDevices:
         return report
 
     @property
-    def channels(self) -> dict[int, str]:
-        """Trigger channel -> serial for the cameras wired to a channel."""
-        return {e.trigger_channel: e.serial for e in self.entries if e.trigger_channel is not None}
+    def channels(self) -> dict[int, tuple[str, ...]]:
+        """Trigger channel -> serials of the cameras wired to it (several share one output through a splitter)."""
+        out: dict[int, list[str]] = {}
+        for e in self.entries:
+            if e.trigger_channel is not None:
+                out.setdefault(e.trigger_channel, []).append(e.serial)
+        return {ch: tuple(v) for ch, v in out.items()}
 
     # ------------------------------------------------------------------ status and health
     def statuses(self, *, refresh: bool = True, timeout_s: float = 5.0) -> dict[str, CameraStatus | None]:

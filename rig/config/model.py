@@ -602,9 +602,14 @@ class RigConfig(Section):
             out.setdefault(c.bus, []).append(c)
         return {b: tuple(out[b]) for b in sorted(out)}
 
-    def trigger_channels(self) -> dict[int, CameraEntry]:
-        """``{trigger channel: camera}`` of the hardware-triggered cameras."""
-        return {c.trigger_channel: c for c in self.cameras if c.trigger_channel is not None}
+    def trigger_channels(self) -> dict[int, tuple[CameraEntry, ...]]:
+        """``{trigger channel: cameras}`` of the hardware-triggered cameras (several on one channel share its
+        output through a splitter cable)."""
+        out: dict[int, list[CameraEntry]] = {}
+        for c in self.cameras:
+            if c.trigger_channel is not None:
+                out.setdefault(c.trigger_channel, []).append(c)
+        return {ch: tuple(v) for ch, v in out.items()}
 
 
 def node_problems(cameras: Sequence[CameraEntry | None], nodes: Sequence[NodeEntry | None],
@@ -638,8 +643,10 @@ def node_problems(cameras: Sequence[CameraEntry | None], nodes: Sequence[NodeEnt
 def rig_problems(
     cameras: Sequence[CameraEntry | None], trigger: TriggerConfig | None,
 ) -> list[tuple[tuple[str | int, ...], str]]:
-    """Checks across cameras and trigger, as ``(key path, message)``: unique serials/positions/channels,
-    channels the backend can drive, delays only for used channels.
+    """Checks across cameras and trigger, as ``(key path, message)``: unique serials and positions, channels the
+    backend can drive, delays only for used channels. Cameras may share a channel (one output, a splitter
+    cable: they fire together, with its one delay), but not one with an X-contact feedback line, whose one edge
+    could not tell their exposures apart.
 
     ``cameras`` may hold ``None`` for entries that failed their own checks (skipped, indices kept) and
     ``trigger`` may be None (the trigger section had problems): the checks that can still be made are made,
@@ -648,21 +655,22 @@ def rig_problems(
     out: list[tuple[tuple[str | int, ...], str]] = []
     if not cameras:
         return [(("camera",), "at least one [[camera]] is required")]
-    first: dict[str, dict[Any, int]] = {"serial": {}, "position": {}, "trigger_channel": {}}
+    first: dict[str, dict[Any, int]] = {"serial": {}, "position": {}}
+    sharing: dict[int, list[int]] = {}  # channel -> the cameras wired to it
     for i, c in enumerate(cameras):
         if c is None:
             continue
         for attr, seen in first.items():
             v = getattr(c, attr)
-            if v is None:
-                continue
             if v in seen:
                 out.append((("camera", i, attr), f"duplicate of camera[{seen[v]}]"))
             else:
                 seen[v] = i
+        if c.trigger_channel is not None:
+            sharing.setdefault(c.trigger_channel, []).append(i)
     if trigger is None:
         return out
-    used = first["trigger_channel"]
+    used = {ch: idx[0] for ch, idx in sharing.items()}
     if used:
         section = trigger.section()
         if section is None:
@@ -691,6 +699,16 @@ def rig_problems(
         for ch in sorted(trigger.feedback.lines if trigger.feedback is not None else ()):
             if ch not in used:
                 out.append((("trigger", "feedback", "lines", str(ch)), f"no camera uses channel {ch}"))
+    section = trigger.section()
+    feedback = set(trigger.feedback.lines if trigger.feedback is not None else ())
+    if isinstance(section, GpiodConfig):
+        feedback |= set(section.feedback_lines)
+    for ch in sorted(feedback):
+        if len(sharing.get(ch, ())) > 1:
+            names = ", ".join(f"camera[{i}]" for i in sharing[ch])
+            out.append((("camera", sharing[ch][1], "trigger_channel"),
+                        f"channel {ch} is shared by {names} but has an X-contact feedback line, whose one edge cannot "
+                        f"tell their exposures apart (give each camera its own channel, or drop that feedback line)"))
     if trigger.feedback is not None and trigger.backend == "gpiod":
         out.append((("trigger", "feedback"), "the gpiod backend reads its X-contact inputs from "
                                              "trigger.gpiod.feedback_lines (this section is for esper, usb and ch340)"))

@@ -167,3 +167,26 @@ def test_raw_problem_checks_the_size_and_hashes_only_when_asked(tmp_path: Path) 
     assert raw_problem(p, nbytes=104) is None
     assert raw_problem(p, nbytes=104, sha256=good) == "SHA-256 of the stored RAW file differs from the download"
     assert "unreadable" in (raw_problem(tmp_path / "gone.dng", nbytes=1) or "")
+
+
+def test_two_cameras_on_one_output_fire_together_and_are_both_stored(recorded: Path, tmp_path: Path) -> None:
+    """A splitter cable: cameras 2 and 3 share trigger channel 1 (channel 2's output unused); the shared channel has
+    no X-contact line (the rig check refuses one), so those two are EXIF-synced while camera 1 is feedback-synced."""
+    from rig.config import parse_rig_config
+    from ui.wiring import build_daemon, mock_config_toml
+
+    text = mock_config_toml(recorded, tmp_path / "store")
+    text = text.replace("trigger_channel = 2", "trigger_channel = 1").replace('[trigger.gpiod.feedback_lines]\n"0" = 0\n"1" = 1\n"2" = 2',
+                                                                         '[trigger.gpiod.feedback_lines]\n"0" = 0')
+    cfg = parse_rig_config(text, base_dir=recorded)
+    assert [e.position for e in cfg.trigger_channels()[1]] == [2, 3]
+    d = build_daemon(cfg, pipeline=lambda p, pr, **k: {}, checks=False)
+    try:
+        d.start()
+        r = d.shoot_and_wait(60)
+    finally:
+        d.stop()
+    assert r.state is S.STORED, r
+    m = load_shoot(r.shoot_dir).manifest
+    assert [c.status for c in m.cameras] == ["ok", "ok", "ok"]
+    assert [c.sync for c in m.cameras] == ["feedback", "exif", "exif"]

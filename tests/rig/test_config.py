@@ -202,12 +202,22 @@ def test_bad_camera_fields_and_duplicates():
     assert "camera[3].position: must be in [0, 9999], got -1" in probs
 
 
-def test_duplicate_trigger_channels_and_channels_without_lines():
-    text = GPIOD.replace("trigger_channel = 2", "trigger_channel = 1")
-    text += '[[camera]]\nserial = "SN000004"\nposition = 4\ntrigger_channel = 9\n'
-    probs = problems_of(text)
-    assert "camera[2].trigger_channel: duplicate of camera[1]" in probs
-    assert "camera[3].trigger_channel: channel 9 has no line in trigger.gpiod.release_lines" in probs
+def test_cameras_may_share_a_channel_and_channels_without_lines_are_named():
+    shared = GPIOD.replace("trigger_channel = 2", "trigger_channel = 1")  # a splitter cable on output 1
+    cfg = parse_rig_config(shared)
+    assert {ch: [e.serial for e in cams] for ch, cams in cfg.trigger_channels().items()} == {
+        0: ["SN000001"], 1: ["SN000002", "SN000003"]}
+    text = shared + '[[camera]]\nserial = "SN000004"\nposition = 4\ntrigger_channel = 9\n'
+    assert problems_of(text) == ["camera[3].trigger_channel: channel 9 has no line in trigger.gpiod.release_lines"]
+
+
+def test_a_shared_channel_cannot_have_an_x_contact_feedback_line():
+    shared = GPIOD.replace("trigger_channel = 2", "trigger_channel = 1")
+    probs = problems_of(with_lines(shared, "trigger.gpiod", "feedback_lines = {1 = 31}"))
+    assert probs == ["camera[2].trigger_channel: channel 1 is shared by camera[1], camera[2] but has an X-contact "
+                     "feedback line, whose one edge cannot tell their exposures apart (give each camera its own "
+                     "channel, or drop that feedback line)"]
+    assert parse_rig_config(with_lines(shared, "trigger.gpiod", "feedback_lines = {0 = 30}"))  # unshared: fine
 
 
 def test_gpiod_line_conflicts_and_missing_focus_line():

@@ -197,7 +197,7 @@ def _measure_lag(args: argparse.Namespace, cfg: RigConfig, devices: object, chan
     fire = devices.fire  # type: ignore[attr-defined]
     report = measure_lags(lambda c, d: fire(c, delays_ms=d), chans, shots=args.shots, interval_s=args.interval)
     delays = report.delays_ms
-    serial_of = {e.trigger_channel: e for e in cfg.cameras if e.trigger_channel is not None}
+    wired = cfg.trigger_channels()
     data = report.to_json()
     if args.write_delays:
         write_channel_delays(args.config, delays)
@@ -207,8 +207,7 @@ def _measure_lag(args: argparse.Namespace, cfg: RigConfig, devices: object, chan
     print(f"shutter lag over {report.shots} firing(s), from X-contact feedback (ms):")
     print("  channel  camera                    median   spread  missing  delay")
     for c, lag in report.channels.items():
-        e = serial_of.get(c)
-        name = f"{e.position} ({e.serial})" if e is not None else "-"
+        name = " + ".join(f"{e.position} ({e.serial})" for e in wired.get(c, ())) or "-"
         med = "-" if lag.median_ms is None else f"{lag.median_ms:8.2f}"
         spr = "-" if lag.spread_ms is None else f"{lag.spread_ms:8.2f}"
         dly = "-" if c not in delays else f"{delays[c]:6.1f}"
