@@ -457,7 +457,7 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         if curl.curvature > 0:
             syn = replace(syn, smooth=min(syn.smooth, CURL_KEPT / curl.curvature))
     local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary, body=body,
-                                   config=syn, own=fit.best)
+                                   config=syn, own=fit.best, parent=fit.parent)
     if support is not None:
         n_before = local_hair.n_strands
         local_hair, removed = clip_unexplained(local_hair, support)

@@ -209,7 +209,7 @@ def _subsets(starts: np.ndarray, ends: np.ndarray) -> list[list[int]]:
 def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, members: np.ndarray,
                 cfg: SynthesisConfig, *, scalp_tree: cKDTree | None = None,
                 cover_tree: cKDTree | None = None, cover_tangents: np.ndarray | None = None,
-                own: list[np.ndarray | None] | None = None) -> list[Wisp]:
+                own: list[np.ndarray | None] | None = None, own_captured: list[int] | None = None) -> list[Wisp]:
     """The wisps of one cluster. ``example`` is the transformed example ``(n, 3)`` at ``cfg.spacing``.
 
     With ``scalp_tree`` (a KD-tree of scalp samples) each wisp starts at its sample nearest the scalp
@@ -217,7 +217,9 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
     of its middle points (§4), so the part before that point is not hair of this wisp. ``cover_tree`` (a
     KD-tree of the cover samples) and ``cover_tangents`` (their unit tangents) decide where the unmatched
     tail leaves the captured hair (``cfg.tails``). ``own`` (each member's own best fit, at ``cfg.spacing``;
-    None where it has none) gives the members their own root sides and tails (:class:`OwnEndConfig`).
+    None where it has none) gives the members their own root sides and tails (:class:`OwnEndConfig`);
+    ``own_captured`` (per member, the sample of its own curve where the captured hair it runs along ends, -1
+    where it runs along none: :func:`continued_fits`) exempts that captured stretch from the tail's cuts.
     """
     example = np.asarray(example, dtype=np.float64)
     n = len(example)
@@ -298,7 +300,8 @@ def build_wisps(cluster_index: int, example: np.ndarray, cover: StrandSet, membe
                 roots = _own_roots([own[i] if f > 0 else None for i, f in zip(who, first, strict=True)], at, cfg,
                                    scalp_tree)
             at = centre[start + end] + dev[rows, end]  # ... and its last one
-            tails = _own_tails([own[i] for i in who], at, cfg, cover_tree, cover_tangents)
+            tails = _own_tails([own[i] for i in who], at, cfg, cover_tree, cover_tangents,
+                               captured=None if own_captured is None else [own_captured[i] for i in who])
         wisps.append(Wisp(centre[sl], matched[sl], int(n_cover[subset].sum()), cluster_index,
                           dev.astype(np.float32), first, end, roots, tails))
     return wisps
@@ -509,19 +512,27 @@ def _own_root(curve: np.ndarray | None, joint: np.ndarray, cfg: SynthesisConfig,
 
 
 def _own_tails(curves: list[np.ndarray | None], joints: np.ndarray, cfg: SynthesisConfig,
-               cover_tree: cKDTree | None, cover_tangents: np.ndarray | None) -> list[np.ndarray | None]:
+               cover_tree: cKDTree | None, cover_tangents: np.ndarray | None, *,
+               captured: list[int] | None = None) -> list[np.ndarray | None]:
     """:func:`_own_tail` of each ``curves[r]`` at ``joints[r]``, the tails cut in one batch
-    (:func:`_tail_lengths`)."""
+    (:func:`_tail_lengths`). With ``captured`` (per curve, its last sample on captured hair, -1: none) the
+    stretch up to that sample is kept whole and the cuts start from it: the hair there was seen, so neither
+    gravity nor the cover's reach is a reason to stop (a strand over the shoulder, a curl turning up)."""
     paths: list[np.ndarray] = []
+    held: list[np.ndarray] = []
     where: list[int] = []
     for r, curve in enumerate(curves):
         hit = _joined(curve, joints[r], cfg)
         if hit is not None:
-            paths.append(hit[1][hit[0]:])
+            j, moved = hit
+            seen = max(int(captured[r]) - j, 0) if captured is not None else 0
+            held.append(moved[j + 1 : j + seen + 1])
+            paths.append(moved[j + seen :])
             where.append(r)
     out: list[np.ndarray | None] = [None] * len(curves)
-    for r, path, keep in zip(where, paths, _tail_lengths(paths, cfg, cover_tree, cover_tangents), strict=True):
-        out[r] = path[1 : 1 + keep]
+    for r, kept, path, keep in zip(where, held, paths, _tail_lengths(paths, cfg, cover_tree, cover_tangents),
+                                   strict=True):
+        out[r] = np.concatenate([kept, path[1 : 1 + keep]])
     return out
 
 
@@ -806,9 +817,67 @@ def _root_and_clear(strands: StrandSet, scalp: np.ndarray, tree: cKDTree, bounda
     return StrandSet(pts, strands.offsets)
 
 
+def continued_fits(own: PieceFits, pieces: StrandSet, parent: np.ndarray, examples: StrandSet,
+                   spacing: float) -> tuple[list[np.ndarray | None], list[int]]:
+    """Per cover piece, its own fit continued along the captured hair (``OwnEndConfig.along_cover``): the fit
+    up to its sample nearest the piece's end, the piece's end, the rest of its cover strand (the pieces after
+    it with the same ``parent``; the fitting's pieces are consecutive and share their end samples), then the
+    own fit of that strand's last piece beyond the strand's end (moved to start there); ``(n, 3)`` float64
+    at about ``spacing`` mm, or None where the piece has no own fit. ``examples`` at ``spacing``. Also, per
+    piece, the sample of its curve nearest its strand's end (the last on captured hair; -1 for a strand's
+    last piece, whose curve runs along no more of it, and for a piece without a fit)."""
+    n = pieces.n_strands
+    par = np.asarray(parent, dtype=np.int64)
+    if len(par) != n:
+        raise ParameterError(f"continued_fits needs one parent per piece ({n}), got {len(par)}")
+    pts = pieces.points.astype(np.float64)
+    last_of = np.arange(n)
+    for i in range(n - 2, -1, -1):  # the last piece of each piece's strand (pieces of a strand are consecutive)
+        if par[i + 1] == par[i]:
+            last_of[i] = last_of[i + 1]
+    out: list[np.ndarray | None] = []
+    captured: list[int] = []
+    for i in range(n):  # one small array per piece (thousands)
+        curve = own.curve(i, examples)
+        captured.append(-1)
+        if curve is None:
+            out.append(None)
+            continue
+        end = pts[pieces.offsets[i + 1] - 1]
+        j = int(np.argmin(np.linalg.norm(curve - end, axis=1)))
+        parts = [curve[: j + 1], end[None]]
+        k = int(last_of[i])
+        if k > i:
+            parts.append(pts[pieces.offsets[i + 1] : pieces.offsets[k + 1]])  # the following pieces' samples
+            beyond = own.curve(k, examples)
+            if beyond is not None:
+                tip = pts[pieces.offsets[k + 1] - 1]
+                jk = int(np.argmin(np.linalg.norm(beyond - tip, axis=1)))
+                parts.append(beyond[jk + 1 :] + (tip - beyond[jk]))
+        else:
+            parts.append(curve[j + 1 :] + (end - curve[j]))
+        path = np.concatenate(parts)
+        keep = np.ones(len(path), dtype=bool)
+        keep[1:] = np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-9  # the shared end samples, once
+        out.append(_resampled(path[keep], spacing))
+        if k > i:
+            captured[-1] = int(np.argmin(np.linalg.norm(out[-1] - pts[pieces.offsets[k + 1] - 1], axis=1)))
+    return out, captured
+
+
+def _resampled(path: np.ndarray, spacing: float) -> np.ndarray:
+    """``path (n, 3)`` resampled by arc length every ``spacing`` mm (its last sample kept)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    if s[-1] <= 0:
+        return path[:1].copy()
+    t = np.append(np.arange(0.0, s[-1], spacing), s[-1])
+    return np.stack([np.interp(t, s, path[:, d]) for d in range(3)], axis=1)
+
+
 def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, scalp_points: np.ndarray, *,
                boundary: SignedDistance | None = None, body: SignedDistance | None = None,
-               config: SynthesisConfig | None = None, own: PieceFits | None = None) -> tuple[StrandSet, list[Wisp]]:
+               config: SynthesisConfig | None = None, own: PieceFits | None = None,
+               parent: np.ndarray | None = None) -> tuple[StrandSet, list[Wisp]]:
     """§6 end to end: wisps from every cluster, then dense output strands.
 
     ``cover`` must be the cover strands the cluster indices refer to; ``examples`` the examples in
@@ -817,7 +886,9 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     clearance of filled bundles), best the fitted head itself rather than an inset boundary. ``own`` (each
     cover strand's own best fit, :attr:`hairfit.fitting.FitResult.best`) gives the wisp members their own
     root sides and tails, joined where each member's captured segment ends if the fit runs along the
-    captured hair there (:class:`OwnEndConfig`).
+    captured hair there (:class:`OwnEndConfig`). ``parent`` (:attr:`hairfit.fitting.FitResult.parent`: the cover
+    strand each of ``cover``'s pieces comes from) lets a member's own tail run on along the rest of its cover
+    strand (``own_ends.along_cover``, :func:`continued_fits`).
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)
@@ -825,11 +896,19 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     cover_tree = cKDTree(cover.points.astype(np.float64)) if np.isfinite(cfg.tails.gap) else None
     cover_tangents = cover.tangents().astype(np.float64) if cover_tree is not None and cfg.tails.angle < 90.0 else None
     wisps: list[Wisp] = []
+    continued = (continued_fits(own, cover, parent, ex, cfg.spacing)
+                 if own is not None and parent is not None and cfg.own_ends.along_cover else None)
+    seen: list[int] | None = None
     for ci, cl in enumerate(clusters):
         curve = ex.strand(cl.example).astype(np.float64) @ cl.rotation.T + cl.translation
-        mine = [own.curve(int(i), ex) for i in cl.strands] if own is not None else None
+        mine = None
+        if continued is not None:
+            mine = [continued[0][int(i)] for i in cl.strands]
+            seen = [continued[1][int(i)] for i in cl.strands]
+        elif own is not None:
+            mine = [own.curve(int(i), ex) for i in cl.strands]
         wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree,
-                                  cover_tangents=cover_tangents, own=mine))
+                                  cover_tangents=cover_tangents, own=mine, own_captured=seen))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
     body = body if body is not None else boundary
     volume = None

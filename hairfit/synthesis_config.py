@@ -119,10 +119,16 @@ class OwnEndConfig:
         support_gap: mm; a cover sample within this distance (running along within ``tails.angle``)
             counts as captured hair supporting a stretch. Narrower than ``tails.gap``: a wide band takes
             in the neighbouring hair a fit drifts onto.
+        along_cover: a member's own tail first runs along the rest of its cover strand (the pieces the
+            fitting cut after its own, :func:`hairfit.fitting.split_strands`), then on along the own fit of
+            that strand's last piece beyond the strand's end. The captured hair says where a strand goes
+            better than an example fitted to one piece of it does: without this a wisp ends about where its
+            piece does, and a strand captured over several pieces comes out as several short ones.
     """
 
     joint_gap: float = 10.0
     support_gap: float = 4.0
+    along_cover: bool = True
 
     def __post_init__(self) -> None:
         for name in ("joint_gap", "support_gap"):

@@ -508,3 +508,84 @@ def test_low_pass_removes_kinks_keeps_waves_roots_and_tips() -> None:
     assert low_pass(strands, 0.0) is strands
     with pytest.raises(ParameterError, match="smooth"):
         SynthesisConfig(smooth=-1.0)
+
+
+def _fits(curves: list[np.ndarray | None]):
+    """A PieceFits whose piece k fits example k (``curves[k]`` in place, identity transform); None: no fit."""
+    from hairfit.fitting import PieceFits
+    from hairfit.strands import StrandSet
+
+    n = len(curves)
+    ex = StrandSet.from_list([c if c is not None else np.zeros((2, 3)) for c in curves])
+    fits = PieceFits(np.array([k if c is not None else -1 for k, c in enumerate(curves)], dtype=np.int64),
+                     np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3)), np.zeros(n))
+    return fits, ex
+
+
+def test_continued_fits_run_along_the_rest_of_the_cover_strand_then_on_along_its_last_pieces_fit() -> None:
+    from hairfit.fitting import split_strands
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import continued_fits
+
+    # one cover strand hanging 0 -> -150 mm, bent towards +z below -60 (captured), cut into pieces of <= 60 mm
+    y = np.arange(0.0, -150.5, -1.0)
+    strand = np.stack([np.zeros_like(y), y, np.where(y < -60.0, 0.6 * (-60.0 - y), 0.0)], axis=1)
+    pieces, parent = split_strands(StrandSet.from_list([strand, _vertical(40.0, 0.0, -50.0)]), 60.0)
+    assert pieces.n_strands == 4 and parent.tolist() == [0, 0, 0, 1]
+    first_end = pieces.strand(0)[-1].astype(np.float64)
+    tip = pieces.strand(2)[-1].astype(np.float64)
+    # piece 0's own fit goes straight on down past its end (not the way the hair bends); piece 2's own fit
+    # follows piece 2 and hangs on 40 mm below the strand's tip; piece 1 has no fit; piece 3's hangs on
+    own0 = _vertical(0.0, 0.0, -200.0)
+    own2 = np.concatenate([pieces.strand(2).astype(np.float64), tip + _vertical(0.0, 0.0, -40.0)[1:]])
+    own3 = _vertical(40.0, 0.0, -90.0)
+    fits, ex = _fits([own0, None, own2, own3])
+    (c0, c1, c2, c3), seen = continued_fits(fits, pieces, parent, ex, 1.0)
+    assert c1 is None and seen[1:] == [-1, -1, -1]  # no fit; strands' last pieces
+    # piece 0: its own fit to its end, then the captured bend, then piece 2's fit beyond the tip
+    j = int(np.argmin(np.linalg.norm(c0 - first_end, axis=1)))
+    assert np.linalg.norm(c0[j] - first_end) < 1e-6 and np.allclose(c0[: j + 1], own0[: j + 1], atol=1e-6)
+    d_cover, _ = cKDTree(strand).query(c0[j:])
+    k = seen[0]
+    assert np.linalg.norm(c0[k] - tip) < 1.0 and d_cover[: k - j + 1].max() < 1.0  # along the captured hair (1 mm samples)
+    np.testing.assert_allclose(c0[-1], tip + np.array([0.0, -40.0, 0.0]), atol=1e-6)
+    assert np.allclose(np.linalg.norm(np.diff(c0, axis=0), axis=1)[:-1], 1.0, atol=0.05)  # resampled
+    # the last piece of a strand keeps its own fit; a strand of one piece too
+    np.testing.assert_allclose(c2[-1], tip + np.array([0.0, -40.0, 0.0]), atol=1e-6)
+    np.testing.assert_allclose(c3[-1], own3[-1], atol=1e-6)
+    with pytest.raises(ParameterError, match="one parent per piece"):
+        continued_fits(fits, pieces, parent[:2], ex, 1.0)
+
+
+def test_a_wisp_member_cut_from_a_longer_cover_strand_goes_on_along_it() -> None:
+    from hairfit.fitting import split_strands
+    from hairfit.strands import StrandSet
+    from hairfit.synthesis import build_wisps, continued_fits
+
+    y = np.arange(0.0, -150.5, -1.0)
+    strand = np.stack([np.zeros_like(y), y, np.where(y < -60.0, 0.6 * (-60.0 - y), 0.0)], axis=1)
+    pieces, parent = split_strands(StrandSet.from_list([strand]), 60.0)
+    example = _vertical(0.0, 0.0, -200.0, step=2.0)  # fitted to piece 0, it runs straight on: off the hair
+    own0 = _vertical(0.0, 0.0, -200.0, step=2.0)
+    fits, ex = _fits([own0, own0.copy(), own0.copy()])
+    cfg = SynthesisConfig()
+    cover_tree = cKDTree(pieces.points.astype(np.float64))
+    tangents = pieces.tangents().astype(np.float64)
+    plain = build_wisps(0, example, pieces, np.array([0]), cfg, cover_tree=cover_tree, cover_tangents=tangents,
+                        own=[fits.curve(0, ex)])
+    (c0, *_), (seen0, *_) = continued_fits(fits, pieces, parent, ex, cfg.spacing)
+    along = build_wisps(0, example, pieces, np.array([0]), cfg, cover_tree=cover_tree, cover_tangents=tangents,
+                        own=[c0], own_captured=[seen0])
+    # without the exemption the spread rule (40 mm out from the head's axis) cuts the captured bend
+    cut = build_wisps(0, example, pieces, np.array([0]), cfg, cover_tree=cover_tree, cover_tangents=tangents,
+                      own=[c0])
+    assert -cut[0].tails[0][:, 1].min() < 130.0
+    (t_plain,), (t_along,) = plain[0].tails, along[0].tails
+    # the piece's own fit leaves the bending hair soon after the piece's end; the continued one runs along it
+    # to the strand's tip (150 mm), where the hair ends and the tail is cut
+    reach_plain = 0.0 if t_plain is None else -t_plain[:, 1].min()
+    assert reach_plain < 85.0
+    assert t_along is not None and -t_along[:, 1].min() > 140.0
+    d = cKDTree(strand).query(t_along)[0]
+    on = t_along[:, 1] >= -150.0
+    assert d[on].max() < 1.0 and d.max() <= cfg.tails.gap + 1.0  # beyond the tip: its last piece's fit, cut as a tail
