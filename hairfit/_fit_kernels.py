@@ -461,7 +461,7 @@ def _icp_one(target: np.ndarray, m: int, src: np.ndarray, ne: int, th: float, n_
 
 @nb.njit(cache=True, nogil=True)
 def _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter, threshold, early_iter,
-                early_factor, pull, mode, rot_scale, max_ne, err, coords, rot, matched):
+                early_factor, pull, mode, rot_scale, max_ne, err, coords, rot, matched, e_turn):
     """Every fit of cover strand ``ci`` (see :func:`icp_fits`); returns the ICP iterations run."""
     n_k = roots.shape[1]
     n_e = e_off.size - 1
@@ -497,7 +497,7 @@ def _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_leng
                 continue
             ea, eb = e_off[ei], e_off[ei + 1]
             ne = eb - ea
-            th = az_root - e_azimuth[ei] + jitter[ci, kk]
+            th = e_turn[ei] * (az_root - e_azimuth[ei]) + jitter[ci, kk]
             e_val, used = _icp_one(target, m, e_pts[ea:eb], ne, th, n_iter, bound, early_iter, early_factor,
                                    pull, corr, pairs, r, t, q, p, dist, n4, v4)
             n_it += used
@@ -536,8 +536,11 @@ def _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_leng
 
 @nb.njit(cache=True, parallel=True)
 def icp_fits(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter, threshold, early_iter,
-             early_factor, pull, mode, rot_scale, n_threads=1):
+             early_factor, pull, mode, rot_scale, n_threads, e_turn):
     """ICP of every example against every (cover strand ``S``, potential root ``K``); ``E`` examples.
+
+    ``e_turn (E,)``: 1 where an example starts turned toward the root's azimuth (a simulated example, drawn
+    at the top of the head), 0 where it starts where it lies (a user-sketched one).
 
     ``jitter (S, K)`` is added to the initial turn of every fit (stratified over the roots for voting,
     random for the direct baseline). ``threshold`` is T_E (mm², per cover sample). ``n_threads``: the threads
@@ -578,7 +581,7 @@ def icp_fits(c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_i
         ci = order[jj]
         iters[ci] = _fit_strand(ci, c_pts, c_off, roots, jitter, e_pts, e_off, e_azimuth, e_length, n_iter,
                                 threshold, early_iter, early_factor, pull, mode, rot_scale, max_ne, err, coords, rot,
-                                matched)
+                                matched, e_turn)
     return err, coords, rot, matched, iters
 
 
@@ -820,7 +823,7 @@ def _heap_pop(keys, vals, n):
 def extract_clusters(x, vote_example, vote_strand, ukeys, ustart, active, modes, mode_example, mode_c, mode_k, by_strand,
                      by_strand_start, c_pts, c_off, g_pts, g_strand, starts, origin, dims, cell, e_pts, e_off,
                      threshold, sigma, period, rot_scale, max_clusters, min_strands, claimed, out_q, out_e,
-                     out_density, out_matched, out_members, out_member_start, n_out):
+                     out_density, out_matched, out_members, out_member_start, n_out, e_weight):
     """The paper's iterative mode extraction (§5) over candidate ``modes (M, 6)`` of ``mode_example``.
 
     Lazy greedy: scores ``ρ = C(T) Σ K`` (active votes within σ; C over unclaimed cover samples within
@@ -833,7 +836,8 @@ def extract_clusters(x, vote_example, vote_strand, ukeys, ustart, active, modes,
     ``active (V,)``, ``claimed (S,)`` and the ``out_*`` arrays are updated in place (``out_members`` holds
     the member strands of cluster ``k`` at ``out_member_start[k]:out_member_start[k + 1]``; a strand joins
     one cluster at most, so ``S`` rows always suffice); returns the number of clusters, ``n_out`` plus
-    those found here.
+    those found here. ``e_weight (E,)`` multiplies the scores of each example's modes (a prior: user-sketched
+    examples first).
     """
     n_modes = modes.shape[0]
     radius = np.sqrt(threshold)
@@ -850,7 +854,7 @@ def extract_clusters(x, vote_example, vote_strand, ukeys, ustart, active, modes,
     c_mode = mode_c.copy()
     for mi in range(n_modes):
         if mode_c[mi] * mode_k[mi] > 0:
-            n_heap = _heap_push(keys, vals, n_heap, mode_c[mi] * mode_k[mi], mi)
+            n_heap = _heap_push(keys, vals, n_heap, mode_c[mi] * mode_k[mi] * e_weight[mode_example[mi]], mi)
     n_s = c_off.size - 1
     cand_mark = np.zeros(n_s, dtype=np.bool_)
     cand = np.empty(n_s, dtype=np.int64)
@@ -862,7 +866,7 @@ def extract_clusters(x, vote_example, vote_strand, ukeys, ustart, active, modes,
         ea, ne = e_off[e], e_off[e + 1] - e_off[e]
         q = pos[mi]
         k_sum = _kernel_sum(x, active, ukeys, ustart, e, q, sigma, period, acc)
-        fresh = c_mode[mi] * k_sum
+        fresh = c_mode[mi] * k_sum * e_weight[e]
         if fresh <= 0:
             continue
         if n_heap > 0 and fresh < keys[0] * (1.0 - 1e-9):
@@ -929,5 +933,5 @@ def extract_clusters(x, vote_example, vote_strand, ukeys, ustart, active, modes,
         out_member_start[n_out] = n_member_total
         k_sum = _kernel_sum(x, active, ukeys, ustart, e, q, sigma, period, acc)
         if k_sum > 0:  # the same example may explain another wisp nearby
-            n_heap = _heap_push(keys, vals, n_heap, c_t * k_sum, mi)
+            n_heap = _heap_push(keys, vals, n_heap, c_t * k_sum * e_weight[e], mi)
     return n_out

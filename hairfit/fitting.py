@@ -272,12 +272,14 @@ def _example_azimuth(examples: StrandSet) -> np.ndarray:
 
 
 def _icp(c_rs: StrandSet, e_rs: StrandSet, roots: np.ndarray, jitter: np.ndarray, cfg: FitConfig, mode: int,
-         early: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+         early: tuple[np.ndarray, np.ndarray], in_place: np.ndarray | None = None
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    turn = np.ones(e_rs.n_strands) if in_place is None else np.where(np.asarray(in_place, dtype=bool), 0.0, 1.0)
     return kern.icp_fits(
         np.ascontiguousarray(c_rs.points, dtype=np.float64), c_rs.offsets, np.ascontiguousarray(roots, dtype=np.float64),
         np.ascontiguousarray(jitter, dtype=np.float64), np.ascontiguousarray(e_rs.points, dtype=np.float64),
         e_rs.offsets, _example_azimuth(e_rs), e_rs.lengths().astype(np.float64), int(cfg.icp_iterations),
-        float(cfg.threshold), early[0], early[1], _PULL, mode, float(cfg.rotation_scale), nb.get_num_threads())
+        float(cfg.threshold), early[0], early[1], _PULL, mode, float(cfg.rotation_scale), nb.get_num_threads(), turn)
 
 
 def split_strands(strands: StrandSet, max_length: float) -> tuple[StrandSet, np.ndarray]:
@@ -319,13 +321,18 @@ def _prepare(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, cf
 
 
 def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *,
-              config: FitConfig | None = None) -> FitResult:
+              config: FitConfig | None = None, example_weight: np.ndarray | None = None,
+              in_place: np.ndarray | None = None) -> FitResult:
     """Cluster ``cover`` strands by voting for transformed ``examples`` (§5).
 
     Args:
         cover: cover strands (mm, head-centred frame of the examples).
         examples: example strands of one or more databases, simulated about the origin (mm).
         scalp_points: ``(M, 3)`` dense samples of the scalp surface, mm.
+        example_weight: ``(E,)`` factor on the density of each example's modes when clusters are extracted
+            (default 1: the paper's order; user-sketched examples weigh more, :mod:`hairfit.sketch`).
+        in_place: ``(E,)`` bool, examples whose ICP starts where they lie instead of turned toward the root's
+            azimuth (user-sketched examples are drawn where the hair is).
 
     Cluster strand indices refer to :attr:`FitResult.strands`: ``cover`` resampled at ``cover_spacing``
     and split into pieces of at most ``max_piece_length`` (in order; ``FitResult.parent`` maps back).
@@ -339,14 +346,15 @@ def fit_votes(cover: StrandSet, examples: StrandSet, scalp_points: np.ndarray, *
 
     t0 = time.perf_counter()
     err, coords, _, matched, iters = _icp(c_rs, e_rs, roots, _stratified_turns(roots), cfg, kern.MODE_VOTES,
-                                          cfg._early())
+                                          cfg._early(), in_place)
     timings["icp_s"] = time.perf_counter() - t0
     n_fits = err.size
 
     t0 = time.perf_counter()
     ok = np.flatnonzero(np.isfinite(err))
     n_k, n_e = cfg.roots_per_strand, examples.n_strands
-    clusters, claimed, stats = _cluster_votes(coords[ok].astype(np.float64), ok % n_e, ok // (n_k * n_e), c_rs, e_rs, cfg)
+    clusters, claimed, stats = _cluster_votes(coords[ok].astype(np.float64), ok % n_e, ok // (n_k * n_e), c_rs, e_rs, cfg,
+                                              example_weight)
     timings["clustering_s"] = time.perf_counter() - t0
     best = _best_votes(err, coords, n_k * n_e, n_e, c_rs, cfg)
     del err, coords, matched
@@ -418,14 +426,18 @@ def _cell_seeds(x: np.ndarray, example: np.ndarray, rows: np.ndarray, sigma: flo
 
 
 def _cluster_votes(x: np.ndarray, vote_example: np.ndarray, vote_strand: np.ndarray, c_rs: StrandSet, e_rs: StrandSet,
-                   cfg: FitConfig) -> tuple[list[Cluster], np.ndarray, dict[str, float]]:
-    """Mode search and iterative extraction over votes ``x (V, 6)`` (see the module docstring)."""
+                   cfg: FitConfig, example_weight: np.ndarray | None = None
+                   ) -> tuple[list[Cluster], np.ndarray, dict[str, float]]:
+    """Mode search and iterative extraction over votes ``x (V, 6)`` (see the module docstring);
+    ``example_weight (E,)`` multiplies each example's mode scores (default 1)."""
     n_s = c_rs.n_strands
     claimed = np.zeros(n_s, dtype=np.bool_)
     stats: dict[str, float] = {"seeds": 0.0, "modes": 0.0, "rounds": 0.0}
     if len(x) == 0:
         return [], claimed, stats
     sigma, period = float(cfg.sigma), float(2 * np.pi * cfg.rotation_scale)
+    e_weight = (np.ones(e_rs.n_strands) if example_weight is None
+                else np.ascontiguousarray(example_weight, dtype=np.float64).reshape(e_rs.n_strands))
     order, ukeys, ustart = vote_index(x, vote_example, sigma)
     x = np.ascontiguousarray(x[order])
     vote_example = vote_example[order].astype(np.int64)
@@ -471,7 +483,7 @@ def _cluster_votes(x: np.ndarray, vote_example: np.ndarray, vote_strand: np.ndar
             c_pts,
             c_rs.offsets, grid.points, grid.strand, grid.starts, grid.origin, grid.dims, grid.cell, e_pts, e_rs.offsets,
             float(cfg.threshold), sigma, period, float(cfg.rotation_scale), max_clusters, int(cfg.min_cluster_strands),
-            claimed, out_q, out_e, out_density, out_matched, out_members, out_member_start, n_out)
+            claimed, out_q, out_e, out_density, out_matched, out_members, out_member_start, n_out, e_weight)
         t4 = time.perf_counter()
         for name, secs in (("seeding_s", t1 - t0), ("mean_shift_s", t2 - t1), ("scoring_s", t3 - t2), ("extraction_s", t4 - t3)):
             stats[name] = stats.get(name, 0.0) + secs

@@ -34,6 +34,7 @@ from hairfit.headfit import TemplateFitConfig, TemplateHead, fit_template_head
 from hairfit.mesh import TriangleMesh
 from hairfit.progress import Progress, no_progress, steps
 from hairfit.selection import DatabaseScore, select_databases
+from hairfit.sketch import SketchConfig, user_examples
 from hairfit.strands import StrandSet
 from hairfit.superhelix import SphereBoundary
 from hairfit.support import HairSupport, SupportConfig, clip_unexplained, explained_clusters
@@ -151,6 +152,8 @@ class HairstyleConfig:
             whose example reaches its cover strands from the scalp across space no captured hair runs
             through, or whose cover strands lie on lone curves of the cloud, is dropped (either method).
         synthesis: §6 (:class:`hairfit.synthesis.SynthesisConfig`: ``α`` …).
+        sketch: how user-sketched strokes (§7, ``strokes`` of :func:`reconstruct_hairstyle`) become examples and
+            how much they weigh (:class:`hairfit.sketch.SketchConfig`).
         cache_dir: folder of simulated databases (None: the default cache).
     """
 
@@ -173,6 +176,7 @@ class HairstyleConfig:
     fit: FitConfig = field(default_factory=FitConfig)
     support: SupportConfig = field(default_factory=SupportConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
+    sketch: SketchConfig = field(default_factory=SketchConfig)
     cache_dir: str | None = None
 
     def __post_init__(self) -> None:
@@ -304,8 +308,14 @@ def _drop_unexplained(fit: FitResult, examples: StrandSet, support: HairSupport)
 
 def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = None, scalp: TriangleMesh | None = None,
                           databases: list[ExampleDatabase] | None = None, config: HairstyleConfig | None = None,
-                          skin_points: np.ndarray | None = None, progress: Progress = no_progress) -> HairstyleResult:
+                          skin_points: np.ndarray | None = None, strokes: list[np.ndarray] | None = None,
+                          mirror_strokes: bool = False, progress: Progress = no_progress) -> HairstyleResult:
     """Run the whole §3–§6 chain on ``cloud``.
+
+    ``strokes``: user-sketched strands (§7), world polylines ``(n, 3)`` mm, root first (3D strokes, or 2D ones
+    lifted with :func:`hairfit.sketch.strokes_to_world`): they become user examples rooted on the scalp
+    (mirrored ``x → −x`` about the head too with ``mirror_strokes``), fitted with priority and given wisps of
+    their own in synthesis (:mod:`hairfit.sketch`; the result's ``examples`` end with them).
 
     ``cover``, ``scalp`` and ``databases`` (already simulated, e.g. read with ``hairbooth fit --db``) skip
     their own stages when given. ``skin_points`` ``(M, 3)`` mm (face/neck surface points, optional) help the
@@ -371,6 +381,11 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     fit_scalp_pts = scalp_pts if envelope is head else (
         envelope.scalp.sample_surface(cfg.scalp_spacing, rng=np.random.default_rng(cfg.fit.seed)) - centre)
 
+    user: StrandSet | None = None
+    if strokes:
+        user = user_examples(strokes, scalp_pts + centre, centre, mirror=mirror_strokes,
+                             config=cfg.sketch).transform(translation=-centre)
+
     t0 = time.perf_counter()
     progress("examples", 0.0)
     curl_report: dict[str, object] | None = None
@@ -402,13 +417,16 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
     scores, reason = select_databases(local_cover, [(db.params.name(), db.strands) for db in dbs], fit_scalp_pts,
                                       max_keep=cfg.max_databases, sample=cfg.selection_sample, config=sel_cfg)
     kept = [s.index for s in scores if s.kept]
-    examples = StrandSet.concatenate([dbs[i].strands for i in kept])
+    examples = StrandSet.concatenate([dbs[i].strands for i in kept] + ([user] if user is not None else []))
+    n_user = user.n_strands if user is not None else 0
+    is_user = np.arange(examples.n_strands) >= examples.n_strands - n_user
     timings["selection_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     progress("fitting", 0.0)
     if cfg.method == "voting":
-        fit = fit_votes(local_cover, examples, fit_scalp_pts, config=cfg.fit)
+        weight = np.where(is_user, cfg.sketch.vote_weight, 1.0)
+        fit = fit_votes(local_cover, examples, fit_scalp_pts, config=cfg.fit, example_weight=weight, in_place=is_user)
     else:
         fit = fit_direct(local_cover, examples, fit_scalp_pts, inits=cfg.fit.roots_per_strand, config=cfg.fit)
     timings["fitting_s"] = time.perf_counter() - t0
@@ -436,7 +454,8 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         if curl.curvature > 0:
             syn = replace(syn, smooth=min(syn.smooth, CURL_KEPT / curl.curvature))
     local_hair, wisps = synthesize(fit.clusters, examples, fit.strands, scalp_pts, boundary=boundary, body=body,
-                                   config=syn, own=fit.best)
+                                   config=syn, own=fit.best, user=user, user_share=cfg.sketch.wisp_share,
+                                   user_radius=cfg.sketch.wisp_radius)
     if support is not None:
         n_before = local_hair.n_strands
         local_hair, removed = clip_unexplained(local_hair, support)
@@ -459,6 +478,10 @@ def reconstruct_hairstyle(cloud: OrientedCloud, *, cover: StrandSet | None = Non
         "database_selection": reason,
         **({"cover_curl": curl_report} if curl_report is not None else {}),
         "examples": examples.n_strands,
+        **({"sketch": {"user_examples": n_user, "mirrored": bool(mirror_strokes),
+                       "clusters_of_user_examples": int(sum(bool(is_user[c.example]) for c in fit.clusters)),
+                       "vote_weight": cfg.sketch.vote_weight, "wisp_share": cfg.sketch.wisp_share}}
+           if n_user else {}),
         "fits": fit.n_fits,
         "votes": fit.n_votes,
         "clusters": len(fit.clusters),

@@ -74,6 +74,7 @@ __all__ = [
     "solve_gap",
     "synthesize",
     "synthesize_strands",
+    "user_wisps",
 ]
 
 log = logging.getLogger(__name__)
@@ -806,9 +807,35 @@ def _root_and_clear(strands: StrandSet, scalp: np.ndarray, tree: cKDTree, bounda
     return StrandSet(pts, strands.offsets)
 
 
+#: Members of a user example's wisp: the strands following it spread over as many offsets about it.
+USER_WISP_MEMBERS = 16
+
+
+def user_wisps(user: StrandSet, n_cover: int, *, share: float, radius: float, seed: int) -> list[Wisp]:
+    """One wisp along each user-sketched example (:mod:`hairfit.sketch`), together weighing ``share`` of the
+    strands against ``n_cover`` cover strands of the fitted wisps: the hidden inside of a bundle the user drew
+    through gets strands, whatever the captured skin of the bundle says. Each wisp's members lie at fixed
+    offsets, uniform over a disc of ``radius`` mm about the example (parallel-transport frame)."""
+    rng = np.random.default_rng([seed, 7])
+    each = max(1, round(share / (1.0 - share) * max(n_cover, 1) / user.n_strands))
+    out = []
+    for i in range(user.n_strands):
+        centre = user.strand(i).astype(np.float64)
+        n = len(centre)
+        u, v = _frames(centre)
+        rad = radius * np.sqrt(rng.random(USER_WISP_MEMBERS))
+        ang = rng.random(USER_WISP_MEMBERS) * 2 * np.pi
+        members = (rad * np.cos(ang))[:, None, None] * u[None] + (rad * np.sin(ang))[:, None, None] * v[None]
+        m = USER_WISP_MEMBERS
+        out.append(Wisp(centre, np.ones(n, dtype=bool), each, -1, members.astype(np.float32), np.zeros(m, np.int64),
+                        np.full(m, n - 1, np.int64), [np.empty((0, 3))] * m, [None] * m))
+    return out
+
+
 def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, scalp_points: np.ndarray, *,
                boundary: SignedDistance | None = None, body: SignedDistance | None = None,
-               config: SynthesisConfig | None = None, own: PieceFits | None = None) -> tuple[StrandSet, list[Wisp]]:
+               config: SynthesisConfig | None = None, own: PieceFits | None = None, user: StrandSet | None = None,
+               user_share: float = 0.0, user_radius: float = 8.0) -> tuple[StrandSet, list[Wisp]]:
     """§6 end to end: wisps from every cluster, then dense output strands.
 
     ``cover`` must be the cover strands the cluster indices refer to; ``examples`` the examples in
@@ -817,7 +844,8 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
     clearance of filled bundles), best the fitted head itself rather than an inset boundary. ``own`` (each
     cover strand's own best fit, :attr:`hairfit.fitting.FitResult.best`) gives the wisp members their own
     root sides and tails, joined where each member's captured segment ends if the fit runs along the
-    captured hair there (:class:`OwnEndConfig`).
+    captured hair there (:class:`OwnEndConfig`). ``user`` (user-sketched examples, same frame) adds a wisp
+    along each of them holding ``user_share`` of the output strands in all (:func:`user_wisps`).
     """
     cfg = config or SynthesisConfig()
     ex = examples.resample(spacing=cfg.spacing)
@@ -830,6 +858,9 @@ def synthesize(clusters: list[Cluster], examples: StrandSet, cover: StrandSet, s
         mine = [own.curve(int(i), ex) for i in cl.strands] if own is not None else None
         wisps.extend(build_wisps(ci, curve, cover, cl.strands, cfg, scalp_tree=scalp_tree, cover_tree=cover_tree,
                                   cover_tangents=cover_tangents, own=mine))
+    if user is not None and user.n_strands and user_share > 0 and wisps:
+        wisps.extend(user_wisps(user.resample(spacing=cfg.spacing), sum(w.n_cover for w in wisps), share=user_share,
+                                radius=user_radius, seed=cfg.seed))
     log.info("synthesis: %d clusters -> %d wisps -> %d strands", len(clusters), len(wisps), cfg.n_strands)
     body = body if body is not None else boundary
     volume = None

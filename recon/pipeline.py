@@ -54,6 +54,7 @@ from hairfit.drawing import draw_views, write_png
 from hairfit.formats import read_strands, write_strands
 from hairfit.hairstyle import HairstyleConfig, reconstruct_hairstyle
 from hairfit.progress import Progress, no_progress
+from hairfit.sketch import Projector, read_strokes, strokes_to_world
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
 from recon.imagefile import imread
@@ -101,6 +102,9 @@ class PipelineConfig:
             ``cover_passes``, ``synthesis.roots`` …).
         usd: ``".usdc"`` (binary crate) or ``".usda"`` (text) for the USD export.
         workers: threads for the per-view stages (0: one per CPU core).
+        sketch: a stroke file of user-sketched strands (:mod:`hairfit.sketch`; 2D strokes name the shoot's
+            views) for the hairstyle stage; its content's digest is part of that stage's config, so a new
+            sketch redoes only the hairstyle and the export.
     """
 
     masks: str = "segment"
@@ -111,6 +115,7 @@ class PipelineConfig:
     hairstyle: HairstyleConfig = field(default_factory=HairstyleConfig)
     usd: str = ".usdc"
     workers: int = 0
+    sketch: str | None = None
 
     def __post_init__(self) -> None:
         if self.masks not in ("segment", "truth"):
@@ -139,7 +144,8 @@ def stage_config(config: PipelineConfig, stage: str) -> dict[str, Any]:
     if stage == "cloud":
         return {"fusion": asdict(config.mvs.fusion), "orientation": asdict(config.mvs.orientation)}
     if stage == "hairstyle":
-        return {"hairstyle": asdict(config.hairstyle)}
+        sketch = {"sketch": read_strokes(config.sketch).digest} if config.sketch else {}
+        return {"hairstyle": asdict(config.hairstyle), **sketch}
     if stage == "export":
         return {"usd": config.usd}
     raise PipelineError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
@@ -395,6 +401,13 @@ def _run_cloud(r: _Run) -> dict[str, Any]:
             if cloud.confidence is not None else None}
 
 
+def _projector(v: View) -> Projector:
+    """World points → (pixels, depth) in view ``v`` (what a 2D stroke on it is lifted with)."""
+    def project(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return v.image.project(v.camera, points)
+    return project
+
+
 def _run_hairstyle(r: _Run) -> dict[str, Any]:
     cloud: OrientedCloud = read_cloud(r.recon_dir / "cloud.ply")
     order = ("head", "cover", "examples", "selection", "fitting", "synthesis", "done")
@@ -403,7 +416,16 @@ def _run_hairstyle(r: _Run) -> dict[str, Any]:
         i = order.index(stage) if stage in order else 0
         r.say("hairstyle", (i + min(max(frac, 0.0), 1.0)) / (len(order) - 1), stage)
 
-    result = reconstruct_hairstyle(cloud, config=r.config.hairstyle, progress=say)
+    strokes, mirror = None, False
+    if r.config.sketch:
+        sketch = read_strokes(r.config.sketch)
+        views: dict[str, Projector] = {}
+        for v in r.dataset.views:  # by view name and by image name
+            views[v.name] = views[v.image.name] = _projector(v)
+        strokes = strokes_to_world(sketch, views=views, cloud_points=cloud.points, config=r.config.hairstyle.sketch,
+                                   source=str(r.config.sketch))
+        mirror = sketch.mirror
+    result = reconstruct_hairstyle(cloud, config=r.config.hairstyle, strokes=strokes, mirror_strokes=mirror, progress=say)
     r.hair_dir.mkdir(parents=True, exist_ok=True)
     write_strands(r.hair_dir / "hair.hair", result.strands)
     write_strands(r.hair_dir / "cover.hair", result.cover)

@@ -85,6 +85,9 @@ class StyleSpec:
         layered: lengths grow from crown (short) to nape (long).
         ponytail: gather at ``tie`` then hang.
         tie: tie point of the ponytail (mm); tail_mm: range of tail lengths (mm).
+        braid_mm: half-width of a three-strand braid the ponytail's tail is plaited into (0 = a plain tail):
+            each guide belongs to one of three sections, which cross over one another every
+            ``braid_pitch_mm / 3`` mm along the tail (half as deep front to back as wide).
     """
 
     name: str
@@ -115,6 +118,8 @@ class StyleSpec:
     ponytail: bool = False
     tie: tuple[float, float, float] = (0.0, 30.0, -112.0)
     tail_mm: tuple[float, float] = (180.0, 300.0)
+    braid_mm: float = 0.0
+    braid_pitch_mm: float = 60.0
 
 
 STYLES: dict[str, StyleSpec] = {
@@ -212,6 +217,22 @@ STYLES: dict[str, StyleSpec] = {
             layer_mm=(0.5, 3.0),
             jitter_mm=1.0,
             ponytail=True,
+        ),
+        StyleSpec(
+            "braid",
+            "hair drawn to a tie behind the head as the ponytail, its tail plaited into a three-strand braid",
+            (100.0, 600.0),
+            points=110,
+            gravity=0.03,
+            stiff_mm=10.0,
+            wisp_strands=50,
+            clump=1.0,
+            layer_mm=(0.5, 3.0),
+            jitter_mm=0.5,
+            ponytail=True,
+            tail_mm=(200.0, 280.0),
+            braid_mm=9.0,
+            braid_pitch_mm=60.0,
         ),
     )
 }
@@ -497,11 +518,26 @@ def _ponytail_guides(
     flat[:, -1] = tie_pts
     scalp_len = _arclength(flat)[:, -1]
     # the tail: leave the tie backward and down, then hang
-    d0 = _normalize(np.array([0.0, -0.35, -1.0]) + rng.normal(0.0, 0.08, (g, 3)))
+    # a braid holds its tail together: its guides leave the tie nearly parallel
+    d0 = _normalize(np.array([0.0, -0.35, -1.0]) + rng.normal(0.0, 0.02 if spec.braid_mm > 0 else 0.08, (g, 3)))
     zero = np.zeros((g, 3))
     tail_spec = replace(spec, comb=0.0, sweep=0.0)
     tail = _grow(head, tail_spec, tie_pts, d0, tail_len, np.full(g, 3.0), zero, zero, steps=spec.guide_steps)
+    if spec.braid_mm > 0:
+        tail = _plait(tail, spec)
     return np.concatenate([flat, tail[:, 1:]], axis=1), scalp_len
+
+
+def _plait(tail: np.ndarray, spec: StyleSpec) -> np.ndarray:
+    """Ponytail tails ``(G, M, 3)`` plaited into a three-strand braid: guide ``g`` belongs to section ``g % 3``,
+    which swings across the tail (``braid_mm`` wide, half as deep) a third of a period out of phase with the
+    others, the swing fading in over the first 15 mm below the tie."""
+    g = tail.shape[0]
+    _, u, v = _transport_frames(tail, np.array([1.0, 0.0, 0.0]))
+    s = _arclength(tail)[..., None]
+    w = 2 * np.pi * s / spec.braid_pitch_mm + (2 * np.pi / 3) * (np.arange(g) % 3)[:, None, None]
+    fade = _smoothstep(np.clip(s / 15.0, 0.0, 1.0))
+    return tail + fade * spec.braid_mm * (np.sin(w) * u + 0.5 * np.sin(2 * w) * v)
 
 
 # ====================================================================== the generator

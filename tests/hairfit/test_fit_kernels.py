@@ -292,7 +292,8 @@ def test_icp_fits_equal_a_plain_numpy_icp(scene) -> None:  # noqa: F811
     e_pts = np.ascontiguousarray(e_rs.points, dtype=np.float64)
     err, _, _, _, iters = kern.icp_fits(np.ascontiguousarray(c_rs.points, dtype=np.float64), c_rs.offsets, roots, jitter,
                                         e_pts, e_rs.offsets, az, np.full(e_rs.n_strands, 1e9), 30, 1e9, np.zeros(0, np.int64),
-                                        np.zeros(0), 1e-3, kern.MODE_VOTES, 10.0)
+                                        np.zeros(0), 1e-3, kern.MODE_VOTES, 10.0, 1,
+                                        np.ones(e_rs.n_strands))
     n_k, n_e = roots.shape[1], e_rs.n_strands
     total_iters = np.zeros(c_rs.n_strands, dtype=np.int64)
     for ci in range(c_rs.n_strands):

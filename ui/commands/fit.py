@@ -13,6 +13,7 @@ import json
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -64,6 +65,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--report", type=Path, help="JSON report path (default OUT.report.json)")
     p.add_argument("--preview", type=Path, help="preview PNG path (default OUT.preview.png)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fitting and the synthesis (default 0)")
+    p.add_argument("--sketch", type=Path, metavar="STROKES.json",
+                   help="user-sketched strands (paper §7; a stroke file: 3D polylines in the world frame, mm, root "
+                        "first, or 2D polylines on named views, lifted with --calibration): examples fitted first, "
+                        "and strands along them through the hidden inside of bundles (ponytails, braids)")
+    p.add_argument("--calibration", type=Path, help="calibration folder (COLMAP model) the 2D strokes of --sketch "
+                   "are drawn in; view names are its image names")
 
 
 def preview(result: HairstyleResult, path: Path, *, top: int = 12) -> Path:
@@ -84,10 +91,31 @@ def preview(result: HairstyleResult, path: Path, *, top: int = 12) -> Path:
     return write_png(path, np.concatenate([cover_img, cluster_img, hair_img], axis=0))
 
 
+def _projector(model: Any, name: str) -> Any:
+    return lambda points: model.project(name, points)
+
+
+def sketch_polylines(path: Path, cloud_points: np.ndarray, calibration: Path | None) -> tuple[list[np.ndarray], bool, str]:
+    """The world polylines of the stroke file ``path`` (2D strokes lifted onto ``cloud_points`` through the
+    calibration folder's views), whether to mirror them, and the file's digest."""
+    from hairfit.sketch import read_strokes, strokes_to_world
+
+    strokes = read_strokes(path)
+    views = None
+    if calibration is not None:
+        from recon.calibrate import load_calibration
+
+        _, model, _ = load_calibration(calibration)
+        views = {name: _projector(model, name) for name in model.names()}
+    return strokes_to_world(strokes, views=views, cloud_points=cloud_points, source=str(path)), strokes.mirror, strokes.digest
+
+
 def run(args: argparse.Namespace) -> Outcome:
     t_start = time.perf_counter()
     format_of(args.out)
     cloud = read_cloud(args.cloud)
+    strokes, mirror, sketch_digest = (sketch_polylines(args.sketch, cloud.points, args.calibration)
+                                      if args.sketch else (None, False, None))
     cover = read_strands(args.cover) if args.cover else None
     scalp = read_mesh(args.scalp) if args.scalp else None
     dbs = [load_database(p) for p in args.db] or None
@@ -99,7 +127,10 @@ def run(args: argparse.Namespace) -> Outcome:
                                             fill_bundles=args.fill),
                           support=replace(base.support, enabled=args.support))
     with ProgressDisplay() as show:
-        result = reconstruct_hairstyle(cloud, cover=cover, scalp=scalp, databases=dbs, config=cfg, progress=show)
+        result = reconstruct_hairstyle(cloud, cover=cover, scalp=scalp, databases=dbs, config=cfg, strokes=strokes,
+                                       mirror_strokes=mirror, progress=show)
+    if sketch_digest is not None:
+        result.report.setdefault("sketch", {})["digest"] = sketch_digest
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_strands(args.out, result.strands)
     report_path = args.report or args.out.with_name(args.out.name + ".report.json")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+from pathlib import Path
 
 from ui.commands import Outcome
 from ui.commands.recon import add_recon_arguments, print_stages, recon_config
@@ -31,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="hair lengths from the root the examples can express, mm (default 100 400)")
     p.add_argument("--seed", type=int, default=None, help="seed of the fitting and synthesis (default 0)")
     p.add_argument("--usda", action="store_true", help="export text USD (hair.usda) instead of hair.usdc")
+    p.add_argument("--sketch", type=Path, metavar="STROKES.json",
+                   help="user-sketched strands (paper §7; 3D world polylines in mm, or 2D polylines on the shoot's "
+                        "named views): only the hairstyle and export stages rerun for a new sketch")
     p.set_defaults(func=run)
 
 
@@ -58,6 +62,11 @@ def run(args: argparse.Namespace) -> Outcome:
     from recon.pipeline import STAGES, run_pipeline
 
     config = recon_config(args, hairstyle=hairstyle_config(args), usd=".usda" if args.usda else ".usdc")
+    if args.sketch is not None:
+        from hairfit.sketch import read_strokes
+
+        read_strokes(args.sketch)  # a bad stroke file is named before any stage runs
+        config = replace(config, sketch=str(args.sketch))
     with ProgressDisplay() as show:
         report = run_pipeline(args.shoot_dir, stages=STAGES, config=config, force=tuple(args.force), progress=show)
     if args.json:
