@@ -85,9 +85,11 @@ class SketchConfig:
         wisp_share: share of the output strands given to the user examples' own wisps (0: none).
         wisp_radius: mm, the radius of the disc about a user example its own wisp's strands are spread over.
         alpha: α of Eq. 7's smoothness term for lifted 2D strokes (paper: 5).
-        position: β, weight of the positional term that holds a lifted stroke near where it was drawn.
+        position: β, weight of the positional term that holds a lifted stroke near where it was drawn (against
+            ``alpha``: the smoothing reaches over about ``(alpha / position)^¼`` samples, 6 mm here).
         pick_px: pixels; cloud points projecting this near a 2D stroke point lift it (twice as far if none).
         front_mm: mm; of those, the ones within this depth of the nearest are the visible surface.
+        median_px: pixels, the running median along a lifted stroke before the smoothing.
     """
 
     spacing: float = 2.0
@@ -96,11 +98,14 @@ class SketchConfig:
     wisp_share: float = 0.1
     wisp_radius: float = 8.0
     alpha: float = 5.0
-    position: float = 1.0
+    position: float = 0.05
     pick_px: float = 3.0
     front_mm: float = 15.0
+    median_px: int = 15
 
     def __post_init__(self) -> None:
+        if int(self.median_px) < 0:
+            raise SketchError(f"sketch.median_px must be >= 0, got {self.median_px}")
         for name in ("spacing", "max_root_gap", "vote_weight", "wisp_radius", "position", "pick_px", "front_mm"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -250,6 +255,13 @@ def lift_stroke(pixels: np.ndarray, project: Projector, cloud_points: np.ndarray
         raise SketchError(f"{label}: no cloud point lies under it (draw it over the hair)")
     k = np.arange(len(dense))
     lifted = np.stack([np.interp(k, have, lifted[have, c]) for c in range(3)], axis=1)[have[0] : have[-1] + 1]
+    # a running median over ``median_px`` pixels first: where the stroke crosses from one layer of hair to
+    # another the surface jumps, and a least-squares smoothing alone would keep the jumps as wiggles
+    half = max(0, int(config.median_px) // 2)
+    if half and len(lifted) > 2 * half + 1:
+        pad = np.concatenate([np.repeat(lifted[:1], half, 0), lifted, np.repeat(lifted[-1:], half, 0)])
+        win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1, axis=0)
+        lifted = np.median(win, axis=2)
     return smooth_polyline(_resample(lifted, config.spacing), alpha=config.alpha, position=config.position)
 
 

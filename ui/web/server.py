@@ -70,6 +70,7 @@ from ui.web.control import ShootResults, install_page_routes, pipeline_stage_nam
 from ui.web.errors import CsrfRejected, NotReady
 from ui.web.pairing import Pairings
 from ui.web.sessions import SessionStore
+from ui.web.sketch import SketchJobs, install_sketch_routes
 
 __all__ = ["LOGIN_BODY_LIMIT", "STATIC_DIR", "create_web_app"]
 
@@ -387,6 +388,8 @@ def create_web_app(
         return {"unpaired": booth_id}
 
     install_page_routes(app, daemon, Auth(access), results, calibration=runner, stages=stages)
+    app.state.web_sketch = SketchJobs()
+    install_sketch_routes(app, daemon, Auth(access), results, app.state.web_sketch)
     app.state.web_sessions = access.store
     app.state.web_pairings = pairings
     app.state.web_calibration = runner

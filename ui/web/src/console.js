@@ -4,6 +4,7 @@
 // if the session ends (logout elsewhere, daemon restart) the next call brings the login back.
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
+import { SketchTool } from './sketch.js';
 
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
@@ -15,6 +16,7 @@ let wireTimer = null;
 let calibTimer = null;
 let rigTimer = null;
 let codeTimer = null;
+let sketch = null;
 
 function fail(e) {
   if (e && e.sessionLost) { location.href = '/console'; return; }
@@ -237,6 +239,19 @@ async function openShotDetail(id) {
     viewer.resize();
     viewer.load(d.hair).catch((e) => { $('shot-summary').textContent += ` · cannot draw the hairstyle (${e.message})`; });
   }
+  openSketch(id, d);
+}
+
+// the sketch tool (src/sketch.js) on a stored hair shoot with a result; opened once per shoot (a refresh of the
+// shoot's details keeps the strokes being drawn)
+function openSketch(id, d) {
+  const area = $('shot-sketch');
+  if (!d.hair || d.kind === 'calibration' || d.where !== 'stored' || d.damaged) { area.hidden = true; return; }
+  if (!sketch) {
+    sketch = new SketchTool(area, call);
+    sketch.onAccepted = (shot) => { if (openShot === shot && viewer) viewer.load(`${d.hair}?t=${Date.now()}`).catch(() => {}); };
+  }
+  if (sketch.shot !== id || area.hidden) sketch.open(id);
 }
 
 async function rerun() {
