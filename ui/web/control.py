@@ -8,7 +8,9 @@ Booth role (and console):
 
 =========================================  ======================================================================
 ``GET  /web/shots/{id}/result``            ``{"hair": URL, "reference": URL, "reference_camera", "missing":
-                                           [positions], "decision"}``; 404 until the pipeline wrote the hair
+                                           [positions], "decision", "colour"}`` (the captured hair colour
+                                           ``[r, g, b]`` under the reference photo's hair mask, or null); 404
+                                           until the pipeline wrote the hair
 ``POST /web/shots/{id}/decision``          ``{"keep": bool}`` -> recorded in the shoot's ``booth.json``; a
                                            retake (``false``) also cancels the shoot's pending pipeline job
                                            (``pipeline`` in the answer: that job, or null) — its result is
@@ -56,7 +58,7 @@ from capture.queue import PENDING_STATES
 from capture.store import checked_manifest
 from ui.web.calibration import CalibrationRunner
 from ui.web.errors import BadRequest, Busy, NotReady
-from ui.web.results import decision_word, find_outputs, read_decision, record_decision, reference_image
+from ui.web.results import decision_word, find_outputs, hair_colour, read_decision, record_decision, reference_image
 from ui.web.thumbs import ThumbnailCache
 
 __all__ = ["ShootResults", "file_url", "install_page_routes", "pipeline_stage_names", "stages_of", "wire_devices"]
@@ -165,6 +167,7 @@ class ShootResults:
     def __init__(self, daemon: Any) -> None:
         self.daemon = daemon
         self._refs: dict[str, str | None] = {}
+        self._colours: dict[str, list[int] | None] = {}
         self._lock = threading.Lock()
 
     def stored_folder(self, shot_id: str) -> tuple[str, Path]:
@@ -184,6 +187,19 @@ class ShootResults:
                 self._refs.clear()
             self._refs[shot_id] = ref
         return ref
+
+    def colour_of(self, shot_id: str, folder: Path, ref: str | None) -> list[int] | None:
+        """The captured hair colour of the shot's reference photo (:func:`ui.web.results.hair_colour`), cached."""
+        key = f"colour:{shot_id}"
+        with self._lock:
+            if key in self._colours:
+                return self._colours[key]
+        colour = hair_colour(folder, ref)
+        with self._lock:
+            if len(self._colours) > 1000:
+                self._colours.clear()
+            self._colours[key] = colour
+        return colour
 
     def result_files(self, shot_id: str) -> set[str]:
         """The shoot-relative paths of the shot's result (what ``/api/shots/{id}/files`` serves a booth page)."""
@@ -225,7 +241,7 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
         ref_cam = next((c.get("position") for c in _cameras(manifest) if c.get("file") == ref), None)
         return {"id": shot_id, "hair": file_url(shot_id, out.hair), "reference": file_url(shot_id, ref),
                 "reference_camera": ref_cam, "missing": [m["position"] for m in _missing(manifest)],
-                "decision": read_decision(folder)}
+                "decision": read_decision(folder), "colour": results.colour_of(shot_id, folder, ref)}
 
     @app.post("/web/shots/{shot_id}/decision")
     async def decision(shot_id: str, request: Request, who: AsDecide) -> dict[str, Any]:

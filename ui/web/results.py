@@ -38,6 +38,7 @@ __all__ = [
     "decision_word",
     "find_outputs",
     "frontal_camera",
+    "hair_colour",
     "read_decision",
     "record_decision",
     "viewing_directions",
@@ -148,6 +149,36 @@ def frontal_camera(model: ColmapModel, names: Iterable[str] | None = None) -> st
     axes = viewing_directions(np.stack([im.qvec for im in images]))
     order = np.lexsort((np.abs(axes[:, 1]), np.round(axes[:, 2], 9)))  # primary: the most negative z
     return images[int(order[0])].name
+
+
+#: hair pixels a photo's mask must hold for its median colour to stand for the hair
+MIN_HAIR_PIXELS = 400
+
+
+def hair_colour(shoot_dir: str | Path, photo: str | None) -> list[int] | None:
+    """The captured hair colour ``[r, g, b]`` (0..255): the median of the photo's pixels under its hair mask
+    (``recon/views/<stem>.mask.png``, the segment stage's), or None without a mask or with too little hair."""
+    import cv2
+
+    if not photo:
+        return None
+    root = Path(shoot_dir)
+    stem = Path(photo).relative_to("images").with_suffix("").as_posix().replace("/", "__") \
+        if photo.startswith("images/") else Path(photo).stem
+    mask_path = root / "recon" / "views" / f"{stem}.mask.png"
+    if not mask_path.is_file():
+        return None
+    image = cv2.imread(str(root / photo), cv2.IMREAD_COLOR)
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
+    if image is None or mask is None:
+        return None
+    if mask.shape != image.shape[:2]:
+        mask = cv2.resize(mask, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
+    hair = image[mask > 127]
+    if len(hair) < MIN_HAIR_PIXELS:
+        return None
+    b, g, r = (int(v) for v in np.median(hair, axis=0))
+    return [r, g, b]
 
 
 def reference_image(shoot_dir: str | Path, manifest: Mapping[str, Any] | None) -> str | None:

@@ -10,6 +10,7 @@
 // if the pairing ends (unpaired from the console), the next call reloads it, and the server shows "not paired".
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
+import { CAPTURE_SHARE, StageClock, countdown as countDown, plainMessage, stageWords, timeLeftWords, turnSlowly } from './boothguide.js';
 
 const $ = (id) => document.getElementById(id);
 const root = $('booth');
@@ -18,11 +19,7 @@ const PIPELINE_STALL_MS = 300000; // no progress while the hair is built
 const AUTO_RETAKE_S = 6;
 const MAX_AUTO_RETAKES = 1; // per button press: a second failure asks the person
 const DONE_RETURN_MS = 45000;
-const STAGE_NAMES = { // recon.pipeline.STAGES, in words for the person in the chair
-  segment: 'Finding your hair in the photos', orient: 'Following the direction of your hair',
-  stereo: 'Measuring your hair in 3D', cloud: 'Joining the views into one shape', hairstyle: 'Growing every strand',
-  export: 'Saving your hairstyle',
-};
+const COUNTDOWN_S = 3; // 3-2-1 before the cameras fire (src/boothguide.js)
 
 let st = null; // the shot being followed (see fresh())
 let viewer = null;
@@ -31,6 +28,7 @@ let countdown = null;
 let doneTimer = null;
 let autoRetakes = 0;
 let pipelineStages = [];
+let clock = null; // the pipeline's stage clock (bar and time left) of the shot being followed
 
 function fresh() {
   return {
@@ -128,7 +126,7 @@ function whoFailed(missing) {
 }
 
 function stageLabel(name) {
-  return STAGE_NAMES[name] || String(name).replace(/[_-]+/g, ' ').replace(/^./, (c) => c.toUpperCase());
+  return stageWords(name);
 }
 
 function stageItem(name) {
@@ -164,10 +162,12 @@ function stageProgress(name, fraction, message) {
   li.dataset.state = 'active';
   if (typeof fraction === 'number') li.querySelector('.pct').textContent = `${Math.round(100 * fraction)} %`;
   $('stage').textContent = `— ${stageLabel(name)}`;
-  if (message) note(message);
-  const total = Math.max(st.stages.length, pipelineStages.length, 1);
-  const done = st.stages.indexOf(name) + (typeof fraction === 'number' ? fraction : 0);
-  bar(0.45 + 0.55 * Math.min(1, done / total));
+  const plain = plainMessage(message);
+  if (plain) note(plain);
+  if (!clock) clock = new StageClock(pipelineStages.length ? pipelineStages : st.stages);
+  const at = clock.at(name, typeof fraction === 'number' ? fraction : 0);
+  bar(CAPTURE_SHARE + (1 - CAPTURE_SHARE) * Math.min(1, at.fraction));
+  $('time-left').textContent = timeLeftWords(at.leftS);
 }
 
 function resetProgress() {
@@ -178,6 +178,8 @@ function resetProgress() {
   for (const name of pipelineStages) stageItem(name);
   $('progress-title').textContent = 'Taking your photo…';
   $('progress-back').hidden = true;
+  $('time-left').textContent = '';
+  clock = null;
   bar(0);
   note('Hold still…');
   delete root.dataset.result;
@@ -200,9 +202,13 @@ async function startShot() {
   st = fresh();
   if (previous.shot && previous.stored && !previous.decided) decide(previous.shot, false); // abandoned: a retake
   resetProgress();
-  show('progress');
   $('shoot').disabled = true;
   st.starting = true;
+  if (!autoRetakes) { // a retake the booth starts by itself has counted down on its problem screen already
+    show('get-ready');
+    await countDown($('countdown-number'), COUNTDOWN_S);
+  }
+  show('progress');
   try {
     const r = await api('/api/shots', { method: 'POST', body: {} });
     st.shot = r.id;
@@ -251,7 +257,7 @@ function toPipeline() {
   step('pipeline', 'active');
   $('progress-title').textContent = 'Building your hair…';
   $('progress-back').hidden = false;
-  if (!st.current) { bar(0.45); note(st.partial ? 'Some cameras did not deliver; building from the others…' : 'Building your hair…'); }
+  if (!st.current) { bar(CAPTURE_SHARE); note(st.partial ? 'Some cameras did not deliver; building from the others…' : 'Building your hair…'); }
   show('progress');
   if (st.resultReady) showResult();
   else armWatchdog();
@@ -263,7 +269,7 @@ const handlers = {
     if (d.state === 'arming') note('Getting the cameras ready…');
     if (d.state === 'firing') step('fired', 'active');
     if (d.state === 'collecting') { step('fired', 'done'); step('frames', 'active'); note('Photos arriving…'); }
-    if (d.state === 'verifying') { step('frames', 'done'); step('verify', 'active'); note('Checking the photos…'); bar(0.4); }
+    if (d.state === 'verifying') { step('frames', 'done'); step('verify', 'active'); note('Checking the photos…'); bar(CAPTURE_SHARE); }
     if (d.state === 'storing') { step('verify', 'done'); step('stored', 'active'); }
     if (d.state === 'failed' || d.state === 'aborted') step('stored', 'failed');
   },
@@ -271,7 +277,7 @@ const handlers = {
     armWatchdog();
     st.cams.set(d.serial, d.position);
     $('frame-count').textContent = `${d.received} / ${d.expected}`;
-    bar(0.4 * d.received / Math.max(1, d.expected));
+    bar(CAPTURE_SHARE * d.received / Math.max(1, d.expected));
   },
   camera(d) {
     st.cams.set(d.serial, d.position);
@@ -310,6 +316,8 @@ const handlers = {
     if (d.state === 'done') {
       for (const li of document.querySelectorAll('#stages li')) { li.dataset.state = 'done'; li.querySelector('.pct').textContent = ''; }
       step('pipeline', 'done');
+      if (clock) clock.finish();
+      $('time-left').textContent = '';
       bar(1);
       st.resultReady = true;
       if (st.phase === 'pipeline' && !st.awaitingChoice) showResult();
@@ -414,14 +422,22 @@ async function showResult() {
   $('result-note').textContent = `Loading your hairstyle…${missing}`;
   try {
     if (!viewer) viewer = new HairViewer($('viewer'));
+    viewer.colours = r.colour ? hairColours(r.colour) : null; // the captured colour, else the viewer's own
     viewer.resize();
     const n = await viewer.load(r.hair);
+    turnSlowly(viewer);
     $('result-note').textContent = `${n.toLocaleString('en')} strands${missing}`;
     root.dataset.result = 'shown';
   } catch (e) {
     $('result-note').textContent = `Your hairstyle is saved, but this screen cannot draw it (${e.message}).`;
     root.dataset.result = 'error';
   }
+}
+
+/** A root-to-tip ramp about the captured hair colour ``[r, g, b]`` (0..255): darker at the root, lighter at the tip. */
+function hairColours(rgb) {
+  const c = rgb.map((v) => Math.max(0, Math.min(255, Number(v) || 0)) / 255);
+  return { root: c.map((v) => 0.55 * v), tip: c.map((v) => Math.min(1, 0.25 + 1.1 * v)) };
 }
 
 function toStart() {

@@ -209,7 +209,8 @@ export class HairViewer {
       this.head.material.dispose();
       this.head = null;
     }
-    const geometry = strandGeometry(hair, { maxStrands: this.maxStrands });
+    // ``colours`` ({root, tip} RGB 0..1, e.g. the captured hair colour) replaces the default ramp when set
+    const geometry = strandGeometry(hair, { maxStrands: this.maxStrands, ...(this.colours || {}) });
     this.lines = new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ vertexColors: true }));
     this.scene.add(this.lines);
     // a neutral mannequin head under the roots hides the strands behind it, so the hairstyle reads as one
