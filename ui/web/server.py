@@ -69,6 +69,7 @@ from ui.web.calibration import CalibrationRunner
 from ui.web.control import ShootResults, install_page_routes, pipeline_stage_names
 from ui.web.errors import CsrfRejected, NotReady
 from ui.web.pairing import Pairings
+from ui.web.rigmap import install_rigmap_routes
 from ui.web.sessions import SessionStore
 from ui.web.sketch import SketchJobs, install_sketch_routes
 
@@ -390,6 +391,7 @@ def create_web_app(
     install_page_routes(app, daemon, Auth(access), results, calibration=runner, stages=stages)
     app.state.web_sketch = SketchJobs()
     install_sketch_routes(app, daemon, Auth(access), results, app.state.web_sketch)
+    install_rigmap_routes(app, daemon, Auth(access), config)
     app.state.web_sessions = access.store
     app.state.web_pairings = pairings
     app.state.web_calibration = runner

@@ -5,6 +5,7 @@
 import { api, events } from './api.js';
 import { HairViewer } from './viewer.js';
 import { SketchTool } from './sketch.js';
+import { drawRigMap } from './rigmap.js';
 
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
@@ -116,6 +117,18 @@ async function loadRig() {
     grid.appendChild(div);
   }
   grid.dataset.loaded = String(Date.now());
+  loadRigMap(cams);
+}
+
+// the rig map (src/rigmap.js): the calibration's camera places, coloured by the states just read
+async function loadRigMap(cams) {
+  let map;
+  try { map = await api('/web/rig-map'); } catch (e) { map = { cameras: [], error: e.message }; }
+  drawRigMap($('rig-map'), map, cams, (cam, pos) => {
+    const card = document.querySelector(`[data-testid="camera-${pos}"]`);
+    for (const el of document.querySelectorAll('.cam.picked')) el.classList.remove('picked');
+    if (card) { card.classList.add('picked'); card.scrollIntoView({ block: 'nearest' }); }
+  });
 }
 
 async function fire(body) {
@@ -153,10 +166,14 @@ async function loadFaults() {
   let r;
   try { r = await api(`/web/faults?after=${lastFault}`); } catch (e) { fail(e); return; }
   const el = $('fault-log');
-  for (const ev of r.events || []) {
+  const evs = r.events || [];
+  if (evs.length && el.dataset.empty === 'true') el.textContent = '';
+  for (const ev of evs) {
     el.textContent += `${new Date(ev.time * 1000).toLocaleTimeString()}  ${ev.text}\n`;
   }
   lastFault = Math.max(lastFault, r.last_event_id || 0);
+  // an empty log says so, rather than being an empty black box
+  if (!el.textContent) { el.textContent = 'no faults'; el.dataset.empty = 'true'; } else if (evs.length) el.dataset.empty = 'false';
   el.scrollTop = el.scrollHeight;
 }
 
