@@ -43,7 +43,7 @@ def test_registry_lists_required_styles() -> None:
     assert all(text and "\n" not in text for _, text in describe_styles())
 
 
-@pytest.mark.parametrize("name", ["short_straight", "long_straight", "wavy", "curly", "layered", "ponytail"])
+@pytest.mark.parametrize("name", ["short_straight", "long_straight", "wavy", "curly", "layered", "ponytail", "braid"])
 def test_style_invariants(name: str, hair: dict[str, StrandSet], head: Head) -> None:
     s = hair[name]
     assert s.n_strands == N
