@@ -46,3 +46,10 @@ def test_fit_with_a_bad_sketch_is_one_line(tmp_path: Path, capsys) -> None:
                      str(tmp_path / "s.json")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and words in err[0] and "s.json" in err[0], err
+
+
+def test_run_with_a_bad_sketch_is_named_before_any_stage(tmp_path: Path, capsys) -> None:
+    (tmp_path / "s.json").write_text('{"version": 1, "strokes": []}')
+    assert main(["run", str(tmp_path / "shoot"), "--sketch", str(tmp_path / "s.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'strokes' must be a non-empty list" in err[0], err
