@@ -177,29 +177,24 @@ class ShootResults:
             raise Busy(f"shot {shot_id} is still being taken")
         return where, folder
 
+    def _cached(self, cache: dict[str, Any], shot_id: str, make: Any) -> Any:
+        """``cache[shot_id]``, made once with ``make()`` (a stored shoot's photos, masks and calibration do not change)."""
+        with self._lock:
+            if shot_id in cache:
+                return cache[shot_id]
+        value = make()
+        with self._lock:
+            if len(cache) > 1000:
+                cache.clear()
+            cache[shot_id] = value
+        return value
+
     def reference_of(self, shot_id: str, folder: Path, manifest: Mapping[str, Any] | None) -> str | None:
-        with self._lock:
-            if shot_id in self._refs:
-                return self._refs[shot_id]
-        ref = reference_image(folder, manifest)
-        with self._lock:
-            if len(self._refs) > 1000:
-                self._refs.clear()
-            self._refs[shot_id] = ref
-        return ref
+        return self._cached(self._refs, shot_id, lambda: reference_image(folder, manifest))
 
     def colour_of(self, shot_id: str, folder: Path, ref: str | None) -> list[int] | None:
         """The captured hair colour of the shot's reference photo (:func:`ui.web.results.hair_colour`), cached."""
-        key = f"colour:{shot_id}"
-        with self._lock:
-            if key in self._colours:
-                return self._colours[key]
-        colour = hair_colour(folder, ref)
-        with self._lock:
-            if len(self._colours) > 1000:
-                self._colours.clear()
-            self._colours[key] = colour
-        return colour
+        return self._cached(self._colours, shot_id, lambda: hair_colour(folder, ref))
 
     def result_files(self, shot_id: str) -> set[str]:
         """The shoot-relative paths of the shot's result (what ``/api/shots/{id}/files`` serves a booth page)."""
