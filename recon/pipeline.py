@@ -583,8 +583,16 @@ def run_recon(directory: str | Path, *, config: PipelineConfig = PipelineConfig(
     return run_pipeline(directory, stages=RECON_STAGES, config=config, force=force, progress=progress)
 
 
+#: The sketch a technician accepted for a shoot (the console's sketch tool, :mod:`ui.web.sketch`), which the
+#: daemon's runs of the shoot keep using.
+ACCEPTED_SKETCH = Path("sketch") / "accepted.strokes.json"
+
+
 def run_shoot(shoot_dir: str | Path, progress: Progress = no_progress, *, force: Sequence[str] = ()) -> dict[str, Any]:
     """The capture daemon's entry (a :class:`capture.pipeline.Pipeline`): the whole pipeline on a stored shoot
-    with the default config; returns the report. ``force`` names stages to redo even if up to date."""
-    return run_pipeline(shoot_dir, stages=STAGES, config=PipelineConfig(), force=tuple(force), progress=progress)
+    with the default config, and the shoot's accepted sketch (:data:`ACCEPTED_SKETCH`) where it has one;
+    returns the report. ``force`` names stages to redo even if up to date."""
+    sketch = Path(shoot_dir) / ACCEPTED_SKETCH
+    config = PipelineConfig(sketch=str(sketch) if sketch.is_file() else None)
+    return run_pipeline(shoot_dir, stages=STAGES, config=config, force=tuple(force), progress=progress)
 

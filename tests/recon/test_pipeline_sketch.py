@@ -22,3 +22,15 @@ def test_a_sketch_keys_only_the_hairstyle_stage(tmp_path: Path) -> None:
     # the same strokes laid out differently are the same sketch
     path.write_text(json.dumps({"strokes": [{"points": [[0, 90, 0], [0, 0, -130]]}], "version": 1, "mirror": False}, indent=2))
     assert _digest_json(stage_config(sketched, "hairstyle")) == after
+
+
+def test_the_daemons_runs_keep_an_accepted_sketch(tmp_path: Path, monkeypatch) -> None:
+    import recon.pipeline as pipeline
+
+    seen: list[str | None] = []
+    monkeypatch.setattr(pipeline, "run_pipeline", lambda d, **kw: seen.append(kw["config"].sketch) or {})
+    pipeline.run_shoot(tmp_path)
+    (tmp_path / "sketch").mkdir()
+    (tmp_path / pipeline.ACCEPTED_SKETCH).write_text("{}")
+    pipeline.run_shoot(tmp_path)
+    assert seen == [None, str(tmp_path / pipeline.ACCEPTED_SKETCH)]

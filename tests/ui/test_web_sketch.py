@@ -145,6 +145,8 @@ def test_sketch_refit_accept_replaces_the_result_only_when_accepted(served_sketc
             expect(page.get_by_test_id("sketch-status")).to_contain_text("accepted")
             assert read_strands(folder / "hair" / "hair.hair").n_strands == TRUTH_STRANDS + 2
             assert (folder / "sketch" / "previous" / "hair.hair").read_bytes() == before
+            # the daemon's later runs of the shoot keep the accepted sketch
+            assert (folder / "sketch" / "accepted.strokes.json").read_bytes() == (folder / "sketch" / "strokes.json").read_bytes()
             # the lifted strokes lie on the hair they were drawn over (its visible surface), about as long as drawn
             from scipy.spatial import cKDTree
 

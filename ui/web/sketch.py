@@ -8,7 +8,9 @@ Files, all in the shoot folder (the photos, the manifest and the calibration are
 * ``sketch/candidate/hair.hair`` and ``report.json`` — the last re-fit's result, shown beside the current one;
 * on accept the candidate becomes ``hair/hair.hair`` (and every hairstyle export already in ``hair/`` is
   rewritten from it), the result it replaced is kept as ``sketch/previous/hair.hair``, and
-  ``sketch/accepted.json`` records the sketch's digest and when.
+  ``sketch/accepted.json`` records the sketch's digest and when; the accepted strokes are kept as
+  ``sketch/accepted.strokes.json``, which the daemon's later runs of the shoot use
+  (:func:`recon.pipeline.run_shoot`), so a re-run keeps the sketch.
 
 Console role only (``summary`` to look, ``pipeline`` to save, re-fit and accept):
 
@@ -195,6 +197,11 @@ def _accept(folder: Path, digest: str | None) -> dict[str, Any]:
     for p in hair_dir.iterdir():  # the exports already there follow the accepted hairstyle
         if p.suffix in EXPORT_FORMATS and p.stem == "hair" and p.suffix != ".hair":
             write_strands(p, strands)
+    strokes = folder / SKETCH_DIR / "strokes.json"
+    if strokes.is_file():  # the daemon's later runs of the shoot keep the accepted sketch (recon.pipeline.run_shoot)
+        from recon.pipeline import ACCEPTED_SKETCH
+
+        shutil.copy2(strokes, folder / ACCEPTED_SKETCH)
     rec = {"digest": digest, "accepted_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
            "strands": strands.n_strands}
     (folder / SKETCH_DIR).mkdir(exist_ok=True)
