@@ -85,6 +85,9 @@ class StyleSpec:
         layered: lengths grow from crown (short) to nape (long).
         ponytail: gather at ``tie`` then hang.
         tie: tie point of the ponytail (mm); tail_mm: range of tail lengths (mm).
+        braid_mm: half-width of a three-strand braid the ponytail's tail is plaited into (0 = a plain tail):
+            each guide belongs to one of three sections, which cross over one another every
+            ``braid_pitch_mm / 3`` mm along the tail (half as deep front to back as wide).
     """
 
     name: str
@@ -115,104 +118,113 @@ class StyleSpec:
     ponytail: bool = False
     tie: tuple[float, float, float] = (0.0, 30.0, -112.0)
     tail_mm: tuple[float, float] = (180.0, 300.0)
+    braid_mm: float = 0.0
+    braid_pitch_mm: float = 60.0
 
 
+_STYLES: tuple[StyleSpec, ...] = (
+    StyleSpec(
+        "short_straight",
+        "short straight hair (100-150 mm) combed back and to the sides",
+        (100.0, 150.0),
+        points=32,
+        guide_steps=80,
+        gravity=0.012,
+        stiff_mm=5.0,
+        lift=0.35,
+        comb=0.02,
+        comb_mm=150.0,
+        part=((0.0, 90.0, 190.0), (0.0, 90.0, 190.0)),
+        wisp_strands=40,
+        clump=0.3,
+        layer_mm=(0.5, 8.0),
+        jitter_mm=1.0,
+        adhesion=0.04,
+        wrap=True,
+    ),
+    StyleSpec(
+        "long_straight",
+        "long straight hair (300-550 mm), centre part, hanging past the shoulders",
+        (300.0, 550.0),
+        points=80,
+        gravity=0.03,
+        lift=0.3,
+        comb=0.025,
+        wisp_strands=50,
+        clump=0.65,
+        layer_mm=(1.0, 9.0),
+    ),
+    StyleSpec(
+        "wavy",
+        "shoulder-length wavy hair (250-450 mm): planar waves of ~70 mm wavelength about clumped wisps",
+        (250.0, 450.0),
+        points=100,
+        gravity=0.028,
+        lift=0.35,
+        comb=0.025,
+        part=((-25.0, 90.0, 75.0), (-25.0, 104.0, -20.0)),
+        wisp_strands=60,
+        clump=0.7,
+        layer_mm=(1.5, 9.0),
+        wave_mm=6.0,
+        wave_len_mm=70.0,
+    ),
+    StyleSpec(
+        "curly",
+        "curly hair in tight ringlets (150-350 mm of strand): helices of 7 mm radius, 22 mm pitch",
+        (150.0, 350.0),
+        points=128,
+        guide_steps=100,
+        gravity=0.03,
+        lift=0.6,
+        comb=0.01,
+        part=((0.0, 100.0, 10.0), (0.0, 100.0, 10.0)),
+        wisp_strands=35,
+        clump=0.85,
+        clump_power=0.6,
+        layer_mm=(2.0, 14.0),
+        curl_mm=7.0,
+        curl_pitch_mm=22.0,
+        jitter_mm=0.8,
+    ),
+    StyleSpec(
+        "layered",
+        "layered cut (120-480 mm, short at the crown, long at the nape) with crossing swept wisps",
+        (120.0, 480.0),
+        points=80,
+        gravity=0.025,
+        lift=0.4,
+        comb=0.025,
+        part=((28.0, 88.0, 75.0), (28.0, 104.0, -20.0)),
+        wisp_strands=45,
+        clump=0.7,
+        layer_mm=(1.0, 9.0),
+        jitter_mm=2.0,
+        sweep=0.012,
+        layered=True,
+    ),
+    StyleSpec(
+        "ponytail",
+        "hair drawn over the scalp to a tie behind the head (y=30, z=-112), then hanging 180-300 mm",
+        (100.0, 600.0),
+        points=110,
+        gravity=0.03,
+        stiff_mm=10.0,
+        wisp_strands=50,
+        clump=1.0,
+        layer_mm=(0.5, 3.0),
+        jitter_mm=1.0,
+        ponytail=True,
+    ),
+)
+_PONYTAIL = next(spec for spec in _STYLES if spec.name == "ponytail")
 STYLES: dict[str, StyleSpec] = {
     s.name: s
     for s in (
-        StyleSpec(
-            "short_straight",
-            "short straight hair (100-150 mm) combed back and to the sides",
-            (100.0, 150.0),
-            points=32,
-            guide_steps=80,
-            gravity=0.012,
-            stiff_mm=5.0,
-            lift=0.35,
-            comb=0.02,
-            comb_mm=150.0,
-            part=((0.0, 90.0, 190.0), (0.0, 90.0, 190.0)),
-            wisp_strands=40,
-            clump=0.3,
-            layer_mm=(0.5, 8.0),
-            jitter_mm=1.0,
-            adhesion=0.04,
-            wrap=True,
-        ),
-        StyleSpec(
-            "long_straight",
-            "long straight hair (300-550 mm), centre part, hanging past the shoulders",
-            (300.0, 550.0),
-            points=80,
-            gravity=0.03,
-            lift=0.3,
-            comb=0.025,
-            wisp_strands=50,
-            clump=0.65,
-            layer_mm=(1.0, 9.0),
-        ),
-        StyleSpec(
-            "wavy",
-            "shoulder-length wavy hair (250-450 mm): planar waves of ~70 mm wavelength about clumped wisps",
-            (250.0, 450.0),
-            points=100,
-            gravity=0.028,
-            lift=0.35,
-            comb=0.025,
-            part=((-25.0, 90.0, 75.0), (-25.0, 104.0, -20.0)),
-            wisp_strands=60,
-            clump=0.7,
-            layer_mm=(1.5, 9.0),
-            wave_mm=6.0,
-            wave_len_mm=70.0,
-        ),
-        StyleSpec(
-            "curly",
-            "curly hair in tight ringlets (150-350 mm of strand): helices of 7 mm radius, 22 mm pitch",
-            (150.0, 350.0),
-            points=128,
-            guide_steps=100,
-            gravity=0.03,
-            lift=0.6,
-            comb=0.01,
-            part=((0.0, 100.0, 10.0), (0.0, 100.0, 10.0)),
-            wisp_strands=35,
-            clump=0.85,
-            clump_power=0.6,
-            layer_mm=(2.0, 14.0),
-            curl_mm=7.0,
-            curl_pitch_mm=22.0,
-            jitter_mm=0.8,
-        ),
-        StyleSpec(
-            "layered",
-            "layered cut (120-480 mm, short at the crown, long at the nape) with crossing swept wisps",
-            (120.0, 480.0),
-            points=80,
-            gravity=0.025,
-            lift=0.4,
-            comb=0.025,
-            part=((28.0, 88.0, 75.0), (28.0, 104.0, -20.0)),
-            wisp_strands=45,
-            clump=0.7,
-            layer_mm=(1.0, 9.0),
-            jitter_mm=2.0,
-            sweep=0.012,
-            layered=True,
-        ),
-        StyleSpec(
-            "ponytail",
-            "hair drawn over the scalp to a tie behind the head (y=30, z=-112), then hanging 180-300 mm",
-            (100.0, 600.0),
-            points=110,
-            gravity=0.03,
-            stiff_mm=10.0,
-            wisp_strands=50,
-            clump=1.0,
-            layer_mm=(0.5, 3.0),
-            jitter_mm=1.0,
-            ponytail=True,
-        ),
+        *_STYLES,
+        replace(_PONYTAIL, name="braid",
+                description="hair drawn to a tie behind the head as the ponytail, its tail plaited into a three-strand braid",
+                jitter_mm=0.5, tail_mm=(200.0, 280.0), braid_mm=9.0, braid_pitch_mm=60.0),
     )
 }
 
@@ -497,11 +509,26 @@ def _ponytail_guides(
     flat[:, -1] = tie_pts
     scalp_len = _arclength(flat)[:, -1]
     # the tail: leave the tie backward and down, then hang
-    d0 = _normalize(np.array([0.0, -0.35, -1.0]) + rng.normal(0.0, 0.08, (g, 3)))
+    # a braid holds its tail together: its guides leave the tie nearly parallel
+    d0 = _normalize(np.array([0.0, -0.35, -1.0]) + rng.normal(0.0, 0.02 if spec.braid_mm > 0 else 0.08, (g, 3)))
     zero = np.zeros((g, 3))
     tail_spec = replace(spec, comb=0.0, sweep=0.0)
     tail = _grow(head, tail_spec, tie_pts, d0, tail_len, np.full(g, 3.0), zero, zero, steps=spec.guide_steps)
+    if spec.braid_mm > 0:
+        tail = _plait(tail, spec)
     return np.concatenate([flat, tail[:, 1:]], axis=1), scalp_len
+
+
+def _plait(tail: np.ndarray, spec: StyleSpec) -> np.ndarray:
+    """Ponytail tails ``(G, M, 3)`` plaited into a three-strand braid: guide ``g`` belongs to section ``g % 3``,
+    which swings across the tail (``braid_mm`` wide, half as deep) a third of a period out of phase with the
+    others, the swing fading in over the first 15 mm below the tie."""
+    g = tail.shape[0]
+    _, u, v = _transport_frames(tail, np.array([1.0, 0.0, 0.0]))
+    s = _arclength(tail)[..., None]
+    w = 2 * np.pi * s / spec.braid_pitch_mm + (2 * np.pi / 3) * (np.arange(g) % 3)[:, None, None]
+    fade = _smoothstep(np.clip(s / 15.0, 0.0, 1.0))
+    return tail + fade * spec.braid_mm * (np.sin(w) * u + 0.5 * np.sin(2 * w) * v)
 
 
 # ====================================================================== the generator

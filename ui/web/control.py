@@ -9,8 +9,9 @@ Booth role (and console):
 =========================================  ======================================================================
 ``GET  /web/shots/{id}/result``            ``{"hair": URL, "preview": URL, "reference": URL, "reference_camera",
                                            "missing": [positions], "decision", "quality": {"total", "band"} |
-                                           null}`` (the self-grade, recon.quality); 404 until the pipeline
-                                           wrote the hair
+                                           null, "colour"}`` (the self-grade, recon.quality; the captured hair
+                                           colour ``[r, g, b]`` under the reference photo's hair mask, or null);
+                                           404 until the pipeline wrote the hair
 ``GET  /web/shots/{id}/preview``           the hairstyle decimated for the viewer (``?strands=N&points=K``):
                                            strands, their captured colour, the head mesh
                                            (:mod:`ui.web.preview`)
@@ -64,7 +65,7 @@ from capture.store import checked_manifest
 from ui.web.calibration import CalibrationRunner
 from ui.web.errors import BadRequest, Busy, NotReady
 from ui.web.preview import DEFAULT_POINTS, DEFAULT_STRANDS, PreviewCache
-from ui.web.results import decision_word, find_outputs, read_decision, record_decision, reference_image
+from ui.web.results import decision_word, find_outputs, hair_colour, read_decision, record_decision, reference_image
 from ui.web.thumbs import ThumbnailCache
 
 __all__ = ["ShootResults", "file_url", "install_page_routes", "pipeline_stage_names", "stages_of", "wire_devices"]
@@ -195,6 +196,7 @@ class ShootResults:
     def __init__(self, daemon: Any) -> None:
         self.daemon = daemon
         self._refs: dict[str, str | None] = {}
+        self._colours: dict[str, list[int] | None] = {}
         self._lock = threading.Lock()
 
     def stored_folder(self, shot_id: str) -> tuple[str, Path]:
@@ -204,16 +206,24 @@ class ShootResults:
             raise Busy(f"shot {shot_id} is still being taken")
         return where, folder
 
+    def _cached(self, cache: dict[str, Any], shot_id: str, make: Any) -> Any:
+        """``cache[shot_id]``, made once with ``make()`` (a stored shoot's photos, masks and calibration do not change)."""
+        with self._lock:
+            if shot_id in cache:
+                return cache[shot_id]
+        value = make()
+        with self._lock:
+            if len(cache) > 1000:
+                cache.clear()
+            cache[shot_id] = value
+        return value
+
     def reference_of(self, shot_id: str, folder: Path, manifest: Mapping[str, Any] | None) -> str | None:
-        with self._lock:
-            if shot_id in self._refs:
-                return self._refs[shot_id]
-        ref = reference_image(folder, manifest)
-        with self._lock:
-            if len(self._refs) > 1000:
-                self._refs.clear()
-            self._refs[shot_id] = ref
-        return ref
+        return self._cached(self._refs, shot_id, lambda: reference_image(folder, manifest))
+
+    def colour_of(self, shot_id: str, folder: Path, ref: str | None) -> list[int] | None:
+        """The captured hair colour of the shot's reference photo (:func:`ui.web.results.hair_colour`), cached."""
+        return self._cached(self._colours, shot_id, lambda: hair_colour(folder, ref))
 
     def result_files(self, shot_id: str) -> set[str]:
         """The shoot-relative paths of the shot's result (what ``/api/shots/{id}/files`` serves a booth page)."""
@@ -268,7 +278,8 @@ def install_page_routes(app: FastAPI, daemon: Any, auth: Auth, results: ShootRes
         return {"id": shot_id, "hair": file_url(shot_id, out.hair), "preview": preview_url(shot_id),
                 "reference": file_url(shot_id, ref),
                 "reference_camera": ref_cam, "missing": [m["position"] for m in _missing(manifest)],
-                "decision": read_decision(folder), "quality": _quality(folder)}
+                "decision": read_decision(folder), "quality": _quality(folder),
+                "colour": results.colour_of(shot_id, folder, ref)}
 
     @app.get("/web/shots/{shot_id}/preview")
     async def preview(shot_id: str, who: AsResult, strands: int = DEFAULT_STRANDS, points: int = DEFAULT_POINTS) -> Response:

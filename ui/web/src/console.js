@@ -7,6 +7,8 @@ import { markGrid, noteChecks } from './checks.js';
 import { HairViewer } from './viewer.js';
 import { downloadButtons } from './downloads.js';
 import { nodeCell, renderNodes } from './nodes.js';
+import { SketchTool } from './sketch.js';
+import { drawRigMap } from './rigmap.js';
 
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
@@ -18,6 +20,7 @@ let wireTimer = null;
 let calibTimer = null;
 let rigTimer = null;
 let codeTimer = null;
+let sketch = null;
 
 function fail(e) {
   if (e && e.sessionLost) { location.href = '/console'; return; }
@@ -119,6 +122,18 @@ async function loadRig() {
   renderNodes(rig, $('node-list'));
   markGrid(grid);
   grid.dataset.loaded = String(Date.now());
+  loadRigMap(cams);
+}
+
+// the rig map (src/rigmap.js): the calibration's camera places, coloured by the states just read
+async function loadRigMap(cams) {
+  let map;
+  try { map = await api('/web/rig-map'); } catch (e) { map = { cameras: [], error: e.message }; }
+  drawRigMap($('rig-map'), map, cams, (cam, pos) => {
+    const card = document.querySelector(`[data-testid="camera-${pos}"]`);
+    for (const el of document.querySelectorAll('.cam.picked')) el.classList.remove('picked');
+    if (card) { card.classList.add('picked'); card.scrollIntoView({ block: 'nearest' }); }
+  });
 }
 
 async function fire(body) {
@@ -156,10 +171,14 @@ async function loadFaults() {
   let r;
   try { r = await api(`/web/faults?after=${lastFault}`); } catch (e) { fail(e); return; }
   const el = $('fault-log');
-  for (const ev of r.events || []) {
+  const evs = r.events || [];
+  if (evs.length && el.dataset.empty === 'true') el.textContent = '';
+  for (const ev of evs) {
     el.textContent += `${new Date(ev.time * 1000).toLocaleTimeString()}  ${ev.text}\n`;
   }
   lastFault = Math.max(lastFault, r.last_event_id || 0);
+  // an empty log says so, rather than being an empty black box
+  if (!el.textContent) { el.textContent = 'no faults'; el.dataset.empty = 'true'; } else if (evs.length) el.dataset.empty = 'false';
   el.scrollTop = el.scrollHeight;
 }
 
@@ -242,6 +261,19 @@ async function openShotDetail(id) {
     viewer.resize();
     viewer.load(d.preview || d.hair).catch((e) => { $('shot-summary').textContent += ` · cannot draw the hairstyle (${e.message})`; });
   }
+  openSketch(id, d);
+}
+
+// the sketch tool (src/sketch.js) on a stored hair shoot with a result; opened once per shoot (a refresh of the
+// shoot's details keeps the strokes being drawn)
+function openSketch(id, d) {
+  const area = $('shot-sketch');
+  if (!d.hair || d.kind === 'calibration' || d.where !== 'stored' || d.damaged) { area.hidden = true; return; }
+  if (!sketch) {
+    sketch = new SketchTool(area, call);
+    sketch.onAccepted = (shot) => { if (openShot === shot && viewer) viewer.load(`${d.hair}?t=${Date.now()}`).catch(() => {}); };
+  }
+  if (sketch.shot !== id || area.hidden) sketch.open(id);
 }
 
 async function rerun() {

@@ -233,7 +233,8 @@ export class HairViewer {
       this.head.material.dispose();
       this.head = null;
     }
-    const geometry = strandGeometry(hair, { maxStrands: this.maxStrands });
+    // ``colours`` ({root, tip} RGB 0..1, e.g. the captured hair colour) replaces the default ramp when set
+    const geometry = strandGeometry(hair, { maxStrands: this.maxStrands, ...(this.colours || {}) });
     this.lines = new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ vertexColors: true }));
     this.scene.add(this.lines);
     // the fitted head (or, for a bare .hair, a neutral sphere under the roots) hides the strands behind it, so
