@@ -65,8 +65,8 @@ from hairfit.formats import bind_groom, read_strands, write_groom, write_strands
 from hairfit.hairstyle import HairstyleConfig, head_mesh, reconstruct_hairstyle
 from hairfit.mesh import read_mesh, write_mesh
 from hairfit.progress import Progress, no_progress
-from recon.colour import ColourView, sample_strand_colours
 from hairfit.sketch import Projector, read_strokes, strokes_to_world
+from recon.colour import ColourView, sample_strand_colours
 from recon.dataset import Dataset, View, load_dataset, read_bgr
 from recon.errors import ReconError
 from recon.imagefile import imread
