@@ -362,9 +362,18 @@ function dispatch(kind, d) {
   handlers[kind](d);
 }
 
+// the idle screen's note follows the queue: a shoot joins it only after its checks, so re-read the health
+// (at most twice a second) as checks and pipeline events arrive
+let healthTimer = null;
+function healthSoon() {
+  if (healthTimer !== null) return;
+  healthTimer = setTimeout(() => { healthTimer = null; if (root.dataset.phase === 'idle') refreshHealth(); }, 500);
+}
+
 function onEvent(kind) {
   return (d) => {
     if (kind === 'dropped') { if (st.shot) resync(); return; }
+    if ((kind === 'checks' || kind === 'pipeline') && root.dataset.phase === 'idle') healthSoon();
     if (st.starting && !st.shot) { if (st.buffer.length < 1000) st.buffer.push([kind, d]); return; }
     if (st.shot) dispatch(kind, d);
   };
