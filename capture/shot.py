@@ -87,7 +87,7 @@ from rig.cameras.exif import exif_time
 from rig.errors import CameraDisconnected, CameraError, RigError, TriggerError
 from rig.triggers.base import FireReport
 
-__all__ = ["Shot", "ShotAborted", "ShotResult"]
+__all__ = ["Shot", "ShotAborted", "ShotResult", "readopt_stored"]
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -100,6 +100,26 @@ CARD_MATCH_SLACK_S = 2.0
 
 class CameraSoftwareTriggerFailed(CameraError):
     """A camera without a trigger channel refused its software trigger (so it has no frame to wait for)."""
+
+
+
+def readopt_stored(writer: ShootWriter, shoot_dir: Path, serial: str, cam: dict[str, Any]) -> bool:
+    """After a restart, take a camera the journal says was stored back into a new shoot ``writer``: its image,
+    and its RAW file beside it when it has one, each only if the file on disk still has the journalled size
+    and SHA-256. False (nothing taken) where either is missing or differs: the camera's frame is fetched
+    again from its card."""
+    path = shoot_dir / cam["file"]
+    if not (path.is_file() and file_digest(path) == (cam["bytes"], cam["sha256"])):
+        return False
+    raw: dict[str, Any] = cam.get("raw") or {}
+    raw_path = shoot_dir / raw["file"] if raw else None
+    if raw_path is not None and not (raw_path.is_file() and file_digest(raw_path) == (raw["bytes"], raw["sha256"])):
+        return False
+    writer.add_image(position=cam["position"], serial=serial, data=path.read_bytes(), timestamp=cam["timestamp"])
+    if raw_path is not None:
+        writer.add_raw(position=cam["position"], data=raw_path.read_bytes(), suffix=raw_path.suffix,
+                       developed=bool(raw.get("developed")))
+    return True
 
 
 class ShotAborted(CaptureError):
@@ -977,10 +997,7 @@ class Shot:
         writer = self._ensure_writer()
         for s, c in cams.items():
             if c["status"] == "stored":
-                path = staging.shoot_dir / c["file"]
-                ok = path.is_file() and file_digest(path) == (c["bytes"], c["sha256"])
-                if ok:
-                    writer.add_image(position=c["position"], serial=s, data=path.read_bytes(), timestamp=c["timestamp"])
+                if readopt_stored(writer, staging.shoot_dir, s, c):
                     self._received += 1
                 else:
                     c.update(status="pending", error=None)

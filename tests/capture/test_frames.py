@@ -176,8 +176,8 @@ def test_two_cameras_on_one_output_fire_together_and_are_both_stored(recorded: P
     from ui.wiring import build_daemon, mock_config_toml
 
     text = mock_config_toml(recorded, tmp_path / "store")
-    text = text.replace("trigger_channel = 2", "trigger_channel = 1").replace('[trigger.gpiod.feedback_lines]\n"0" = 0\n"1" = 1\n"2" = 2',
-                                                                         '[trigger.gpiod.feedback_lines]\n"0" = 0')
+    text = text.replace("trigger_channel = 2", "trigger_channel = 1")
+    text = text.replace('[trigger.gpiod.feedback_lines]\n"0" = 0\n"1" = 1\n"2" = 2', '[trigger.gpiod.feedback_lines]\n"0" = 0')
     cfg = parse_rig_config(text, base_dir=recorded)
     assert [e.position for e in cfg.trigger_channels()[1]] == [2, 3]
     d = build_daemon(cfg, pipeline=lambda p, pr, **k: {}, checks=False)
@@ -190,3 +190,25 @@ def test_two_cameras_on_one_output_fire_together_and_are_both_stored(recorded: P
     m = load_shoot(r.shoot_dir).manifest
     assert [c.status for c in m.cameras] == ["ok", "ok", "ok"]
     assert [c.sync for c in m.cameras] == ["feedback", "exif", "exif"]
+
+
+def test_a_restart_takes_a_stored_cameras_raw_file_back_with_its_image(tmp_path: Path) -> None:
+    """Resume after a crash re-adds what the journal says was stored: the JPEG and the RAW beside it, both
+    checked against their journalled digests; a RAW that changed on disk sends the camera back to its card."""
+    from capture.shot import readopt_stored
+    from recon.shoot import ShootWriter
+
+    first = ShootWriter(tmp_path / "shoot", shoot_id="s1", rig_id="r", calibration_ref="c")
+    rec = first.add_image(position=3, serial="SN3", data=b"\xff\xd8jpeg bytes\xff\xd9", timestamp="2026-12-18T10:00:00Z")
+    rec = first.add_raw(position=3, data=b"II*\x00raw bytes", suffix=".CR2")
+    cam = {"position": 3, "file": rec.file, "bytes": rec.size, "sha256": rec.sha256, "timestamp": rec.timestamp,
+           "raw": rec.raw}
+    again = ShootWriter(tmp_path / "shoot", shoot_id="s1", rig_id="r", calibration_ref="c", exist_ok=True)
+    assert readopt_stored(again, tmp_path / "shoot", "SN3", cam)
+    (c,) = again.finish().cameras
+    assert c.raw == rec.raw and c.sha256 == rec.sha256
+    assert (tmp_path / "shoot" / rec.raw["file"]).read_bytes() == b"II*\x00raw bytes"
+    (tmp_path / "shoot" / rec.raw["file"]).write_bytes(b"II*\x00changed!")
+    third = ShootWriter(tmp_path / "shoot", shoot_id="s1", rig_id="r", calibration_ref="c", exist_ok=True)
+    assert not readopt_stored(third, tmp_path / "shoot", "SN3", cam)
+    assert not readopt_stored(third, tmp_path / "shoot", "SN3", {**cam, "file": "images/gone.jpg"})
