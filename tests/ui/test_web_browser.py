@@ -459,6 +459,8 @@ def test_the_console_lists_a_damaged_shoot_as_damaged_with_why_and_offers_no_rer
 
     base, daemon = served_small["base"], served_small["daemon"]
     good, bad = (daemon.shoot_and_wait(30).shot_id for _ in range(2))
+    for sid in (good, bad):
+        daemon.wait_checks(sid, 60)  # a stored shoot joins the pipeline queue after its checks
     assert daemon.queue.wait_idle(30)
     (daemon.store.shoots_dir / bad / "manifest.json").write_text('{"cameras": "x"}')
     with sync_playwright() as p:

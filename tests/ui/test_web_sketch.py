@@ -101,6 +101,7 @@ def test_sketch_refit_accept_replaces_the_result_only_when_accepted(served_sketc
 
     base, daemon, rig = served_sketch["base"], served_sketch["daemon"], served_sketch["rig"]
     shot = daemon.shoot_and_wait(30).shot_id
+    daemon.wait_checks(shot, 60)  # a stored shoot joins the pipeline queue after its checks
     assert daemon.queue.wait_idle(60)
     folder = daemon.store.shoots_dir / shot
     before = (folder / "hair" / "hair.hair").read_bytes()
