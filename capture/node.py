@@ -35,11 +35,15 @@ API version 1 (every path under ``/v1``; JSON answers, errors ``{"error": "<one 
 
 Errors name their ``kind`` so the daemon raises the same camera errors a local adapter would: ``not-found``
 (404 for an unknown serial too), ``timeout`` (504), ``disconnected`` (503), ``unsupported`` (422, with
-``unsupported``: setting -> why), ``camera`` (502), ``bad-request`` (400/413/422), ``unauthorized`` (401).
+``unsupported``: setting -> why), ``camera`` (502), ``bad-request`` (400/413/422), ``unauthorized`` (401),
+``rate-limited`` (429, with ``Retry-After``: too many wrong tokens from that address).
 
 Every path but ``/v1/version`` needs ``Authorization: Bearer <token>``: the token is checked against the
 node's scrypt hash once, then by the SHA-256 of the verified token (``hmac.compare_digest``: constant time);
-a value that is not even a token's shape is refused without an scrypt. Over HTTPS when the node has a
+a value that is not even a token's shape is refused without an scrypt. Wrong bearer tokens are counted per address
+(:class:`capture.clients.FailureLimiter`: an IPv6 client as its /64); past five in five minutes that address
+is answered 429 without a check, for a lockout doubling from 30 s, so no one can guess the token or keep the
+node busy with scrypts. The first check runs off the event loop. Over HTTPS when the node has a
 certificate (``node.tls_cert`` / ``node.tls_key``). Request bodies are capped (:class:`capture.limits.BodyLimits`),
 a frame ref's folder and name are bounded strings without control characters, and a spooled frame is served
 from its file in chunks (never read whole into memory). The spool holds at most :data:`SPOOL_MAX_FRAMES`
@@ -58,6 +62,7 @@ import contextlib
 import hashlib
 import hmac
 import logging
+import math
 import os
 import secrets
 import shutil
@@ -76,6 +81,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from capture.clients import FailureLimiter
 from capture.limits import BodyLimits, JsonTooDeep, loads_bounded
 from rig.cameras.base import Camera, CameraSettings, CameraStatus, ClockReading, Frame, FrameRef
 from rig.errors import CameraDisconnected, CameraError, CameraNotFound, CameraTimeout, CameraUnsupported
@@ -441,13 +447,25 @@ def create_node_app(node: NodeCameras, *, token_hash: str,
     _install_error_handlers(app)
     app.add_middleware(BodyLimits, default=_BODY_LIMIT)
     auth = _TokenCheck(token_hash)
+    limiter = FailureLimiter()
     app.state.node = node
 
     @app.middleware("http")
     async def _require_token(request: Request, call_next: Callable[[Request], Any]) -> Any:
-        if request.url.path != "/v1/version" and not auth.ok(request.headers.get("authorization")):
-            return JSONResponse({"error": f"node {node.name}: missing or wrong token", "kind": "unauthorized"},
-                                status_code=401, headers={"WWW-Authenticate": "Bearer"})
+        if request.url.path != "/v1/version":
+            peer = request.client.host if request.client is not None else "unknown"
+            wait = limiter.wait_s(peer)
+            if wait > 0:
+                after = max(1, math.ceil(wait))
+                return JSONResponse({"error": f"node {node.name}: too many wrong tokens from {peer}; try again in "
+                                              f"{after} s", "kind": "rate-limited"},
+                                    status_code=429, headers={"Retry-After": str(after)})
+            header = request.headers.get("authorization")
+            if not await asyncio.to_thread(auth.ok, header):
+                if header is not None and header.startswith("Bearer "):  # a guess (no token at all is none)
+                    limiter.failure(peer)
+                return JSONResponse({"error": f"node {node.name}: missing or wrong token", "kind": "unauthorized"},
+                                    status_code=401, headers={"WWW-Authenticate": "Bearer"})
         return await call_next(request)
 
     async def run(serial: str, fn: Callable[..., Any], *args: Any, timeout_s: float) -> Any:

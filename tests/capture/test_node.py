@@ -52,17 +52,29 @@ def test_version_is_open_and_everything_else_needs_the_token(node) -> None:
     _, tc, _ = node
     tc.headers.pop("Authorization", None)
     assert tc.get("/v1/version").json() == {"api": 1, "versions": [1], "node": "node7"}
-    for headers in ({}, {"Authorization": "Bearer " + new_token()}, {"Authorization": "Basic abc"},
-                    {"Authorization": "Bearer " + TOKEN[:-1] + ("A" if TOKEN[-1] != "A" else "B")},
-                    {"Authorization": "Bearer not-a-token"}):
-        r = tc.get("/v1/health", headers=headers)
+    for i, headers in enumerate(({}, {"Authorization": "Bearer " + new_token()}, {"Authorization": "Basic abc"},
+                                 {"Authorization": "Bearer " + TOKEN[:-1] + ("A" if TOKEN[-1] != "A" else "B")},
+                                 {"Authorization": "Bearer not-a-token"})):
+        path = "/v1/health" if i % 2 else "/v1/cameras/SNN0001/arm"
+        r = tc.get(path, headers=headers) if i % 2 else tc.post(path, headers=headers)
         assert r.status_code == 401 and r.json()["kind"] == "unauthorized" and "token" in r.json()["error"]
-        assert tc.post("/v1/cameras/SNN0001/arm", headers=headers).status_code == 401
     r = tc.get("/v1/health", headers={"Authorization": f"Bearer {TOKEN}"})
     assert r.status_code == 200 and [c["serial"] for c in r.json()["cameras"]] == ["SNN0001", "SNN0002", "SNN0003"]
     # through the client: a wrong token is a camera error naming the node and the fix
     with pytest.raises(CameraError, match="refused the token"):
         _remote(tc, token=new_token()).status()
+
+
+def test_an_address_guessing_tokens_is_locked_out(node) -> None:
+    _, tc, _ = node
+    wrong = {"Authorization": "Bearer " + new_token()}
+    for _ in range(5):
+        assert tc.get("/v1/health", headers=wrong).status_code == 401
+    for headers in (wrong, {"Authorization": f"Bearer {TOKEN}"}):  # locked out: not even checked
+        r = tc.get("/v1/health", headers=headers)
+        assert r.status_code == 429 and r.json()["kind"] == "rate-limited" and "too many wrong tokens" in r.json()["error"]
+        assert 1 <= int(r.headers["Retry-After"]) <= 30
+    assert tc.get("/v1/version").status_code == 200  # the version stays open
 
 
 def test_a_shot_through_the_remote_camera_delivers_the_card_file_checked(node) -> None:
