@@ -14,7 +14,19 @@ from typing import Protocol, runtime_checkable
 from rig.config import TriggerArgumentError
 from rig.health import DeviceHealth
 
-__all__ = ["FireReport", "TriggerOutput", "fire_delays"]
+__all__ = ["FireReport", "TriggerOutput", "fire_delays", "switch_rounds"]
+
+
+def switch_rounds(delays_ms: Mapping[int, float], pulse_ms: float) -> dict[int, list[tuple[int, bool]]]:
+    """A relay board's switching schedule: ``{ns after the start: [(channel, close?), ...]}``, each channel
+    closed after its delay (``delays_ms``, :func:`fire_delays`) and opened ``pulse_ms`` later, channels in order."""
+    pulse_ns = round(pulse_ms * 1e6)
+    rounds: dict[int, list[tuple[int, bool]]] = {}
+    for c in sorted(delays_ms):
+        d = round(delays_ms[c] * 1e6)
+        rounds.setdefault(d, []).append((c, True))
+        rounds.setdefault(d + pulse_ns, []).append((c, False))
+    return rounds
 
 
 def fire_delays(name: str, chans: Sequence[int], pulse_ms: float,

@@ -36,7 +36,7 @@ import serial
 from rig.config import Ch340RelayConfig, TriggerArgumentError, UnknownChannelError
 from rig.errors import TriggerError
 from rig.health import DeviceHealth
-from rig.triggers.base import FireReport, fire_delays
+from rig.triggers.base import FireReport, fire_delays, switch_rounds
 from rig.triggers.gpio import sleep_until_ns
 
 __all__ = ["FRAME_BITS", "START", "Ch340RelayTrigger", "relay_frame"]
@@ -149,12 +149,7 @@ class Ch340RelayTrigger:
         chans = self._check_channels(channels)
         delays = fire_delays(self.name, chans, pulse_ms, delays_ms)
         self.open()
-        pulse_ns = round(pulse_ms * 1e6)
-        rounds: dict[int, list[tuple[int, bool]]] = {}
-        for c in sorted(chans):
-            d = round(delays[c] * 1e6)
-            rounds.setdefault(d, []).append((c, True))
-            rounds.setdefault(d + pulse_ns, []).append((c, False))
+        rounds = switch_rounds(delays, pulse_ms)
         asserted: dict[int, int] = {}
         released: dict[int, int] = {}
         t0 = time.monotonic_ns()

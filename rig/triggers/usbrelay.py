@@ -52,7 +52,7 @@ import usb.util
 from rig.config import UnknownChannelError, UsbRelayConfig
 from rig.errors import TriggerError
 from rig.health import DeviceHealth
-from rig.triggers.base import FireReport, fire_delays
+from rig.triggers.base import FireReport, fire_delays, switch_rounds
 from rig.triggers.gpio import sleep_until_ns
 
 __all__ = [
@@ -349,12 +349,7 @@ class UsbRelayTrigger:
         chans = self._check_channels(channels)
         delays = fire_delays(self.name, chans, pulse_ms, delays_ms)
         self.open()
-        pulse_ns = round(pulse_ms * 1e6)
-        rounds: dict[int, list[tuple[int, bool]]] = {}
-        for c in sorted(chans):
-            d = round(delays[c] * 1e6)
-            rounds.setdefault(d, []).append((c, True))
-            rounds.setdefault(d + pulse_ns, []).append((c, False))
+        rounds = switch_rounds(delays, pulse_ms)
         asserted: dict[int, int] = {}
         released: dict[int, int] = {}
         t0 = time.monotonic_ns()
